@@ -1,0 +1,17 @@
+//! PyO3 bindings of the fieldray core, imported as `fieldray._native`.
+//! Only conversion and dispatch live here; every algorithm is in the core.
+
+mod dvr;
+mod kernel;
+
+use pyo3::prelude::*;
+
+#[pymodule]
+fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    // Classes
+    m.add_class::<dvr::PyRenderer>()?;
+    // Functions
+    m.add_function(wrap_pyfunction!(dvr::preintegrate, m)?)?;
+    m.add("__version__", env!("CARGO_PKG_VERSION"))?;
+    Ok(())
+}

@@ -1,0 +1,728 @@
+//! Emission–absorption direct volume rendering by front-to-back ray casting
+//! (thesis ch. 2.2.4, Eqs. 2.35–2.42; ch. 2.3.2).
+//!
+//! The ray marcher ([`march`]) is written once: it walks the occupied blocks
+//! of the min/max grid with a DDA and hands the optical model every segment
+//! `[t_k, t_{k+1}]` of a fixed lattice along the ray, so skipping empty space
+//! leaves the sample positions (and hence the image) unchanged. The
+//! emission–absorption model composites `L_q` and `α = 1 − exp(−σ_t Δ)` per
+//! segment, optionally pre-integrated and Blinn–Phong shaded.
+
+use crate::camera::Camera;
+use crate::cancel::Cancel;
+use crate::geometry::{Dda, Ray, V3};
+use crate::grid::{Grid, Scalar};
+use crate::macrocell::MinMaxGrid;
+use crate::transfer::{Lut, PreintTable, TransferFunction};
+use crate::{ensure_shape, ensure_value, rng, Result};
+use rayon::prelude::*;
+
+/// A directional light: `direction` is where the light travels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DirectionalLight {
+    pub direction: [f32; 3],
+    pub color: [f32; 3],
+}
+
+/// Blinn–Phong coefficients and lights for gradient shading.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Shading {
+    pub ambient: f32,
+    pub diffuse: f32,
+    pub specular: f32,
+    pub shininess: f32,
+    /// A white light at the eye, shining along the view direction.
+    pub head_light: bool,
+    pub lights: Vec<DirectionalLight>,
+}
+
+impl Default for Shading {
+    fn default() -> Self {
+        Self {
+            ambient: 0.3,
+            diffuse: 0.7,
+            specular: 0.25,
+            shininess: 32.0,
+            head_light: true,
+            lights: Vec::new(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOptions {
+    pub width: usize,
+    pub height: usize,
+    /// Distance between samples in voxels (of the smallest spacing).
+    pub step: f32,
+    pub shading: Option<Shading>,
+    pub preintegrated: bool,
+    /// Stop a ray once its opacity reaches this (≥ 1 disables).
+    pub early_termination: f32,
+    pub empty_space_skipping: bool,
+    /// Straight (not premultiplied) RGBA behind the volume.
+    pub background: [f32; 4],
+    /// Offset each ray's samples by a per-pixel random fraction of a step.
+    pub jitter: bool,
+    pub seed: u64,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            width: 512,
+            height: 512,
+            step: 0.5,
+            shading: None,
+            preintegrated: false,
+            early_termination: 0.98,
+            empty_space_skipping: true,
+            background: [0.0; 4],
+            jitter: false,
+            seed: 0,
+        }
+    }
+}
+
+impl RenderOptions {
+    fn validate(&self) -> Result<()> {
+        ensure_value!(
+            self.width > 0 && self.height > 0 && self.width <= 32768 && self.height <= 32768,
+            "size",
+            "width and height in 1..=32768",
+            format!("{}x{}", self.width, self.height)
+        );
+        ensure_value!(
+            self.step.is_finite() && self.step > 0.0,
+            "step",
+            "a positive number of voxels",
+            self.step
+        );
+        ensure_value!(
+            self.early_termination.is_finite() && self.early_termination > 0.0,
+            "early_termination",
+            "an opacity in (0, 1] (values above 1 disable it)",
+            self.early_termination
+        );
+        ensure_value!(
+            self.background.iter().all(|c| c.is_finite() && *c >= 0.0) && self.background[3] <= 1.0,
+            "background",
+            "RGBA with finite non-negative components and alpha <= 1",
+            format!("{:?}", self.background)
+        );
+        if let Some(s) = &self.shading {
+            ensure_value!(
+                [s.ambient, s.diffuse, s.specular, s.shininess]
+                    .iter()
+                    .all(|v| v.is_finite() && *v >= 0.0),
+                "shading",
+                "finite non-negative coefficients",
+                format!("{s:?}")
+            );
+            for l in &s.lights {
+                let d = V3::from_array(l.direction);
+                ensure_value!(
+                    d.is_finite()
+                        && d.length() > 0.0
+                        && l.color.iter().all(|c| c.is_finite() && *c >= 0.0),
+                    "lights",
+                    "non-zero finite directions and non-negative colours",
+                    format!("{l:?}")
+                );
+            }
+        }
+        Ok(())
+    }
+}
+
+/// How often each cache was built: lets callers (and tests) see that a
+/// change rebuilt only what depends on it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CacheStats {
+    pub minmax_builds: u64,
+    pub classification_builds: u64,
+    pub preintegration_builds: u64,
+}
+
+/// A renderer for one volume, keeping the caches derived from it and from the
+/// transfer function, each keyed by what it was built from.
+#[derive(Debug)]
+pub struct Renderer {
+    dims: [usize; 3],
+    tf: TransferFunction,
+    tf_version: u64,
+    lut: Lut,
+    minmax: MinMaxGrid,
+    /// (transfer-function version, occupied blocks)
+    occupancy: Option<(u64, Vec<bool>)>,
+    /// (transfer-function version, segment length, table)
+    preint: Option<(u64, f32, PreintTable)>,
+    stats: CacheStats,
+}
+
+impl Renderer {
+    pub fn new<T: Scalar>(grid: &Grid<T>, tf: TransferFunction) -> Self {
+        let minmax = MinMaxGrid::new(grid, MinMaxGrid::DEFAULT_BLOCK);
+        Self {
+            dims: grid.dims(),
+            lut: Lut::new(&tf, Lut::DEFAULT_SIZE),
+            tf,
+            tf_version: 0,
+            minmax,
+            occupancy: None,
+            preint: None,
+            stats: CacheStats {
+                minmax_builds: 1,
+                ..Default::default()
+            },
+        }
+    }
+
+    pub fn transfer_function(&self) -> &TransferFunction {
+        &self.tf
+    }
+
+    /// Replace the transfer function; the caches that depend on it are rebuilt
+    /// lazily on the next render (the min/max grid is kept).
+    pub fn set_transfer_function(&mut self, tf: TransferFunction) {
+        if tf != self.tf {
+            self.lut = Lut::new(&tf, Lut::DEFAULT_SIZE);
+            self.tf = tf;
+            self.tf_version += 1;
+        }
+    }
+
+    pub fn stats(&self) -> CacheStats {
+        self.stats
+    }
+
+    fn occupancy(&mut self) -> &[bool] {
+        let stale = !matches!(&self.occupancy, Some((v, _)) if *v == self.tf_version);
+        if stale {
+            self.occupancy = Some((self.tf_version, self.minmax.classify(&self.lut)));
+            self.stats.classification_builds += 1;
+        }
+        &self.occupancy.as_ref().expect("built above").1
+    }
+
+    fn preint(&mut self, length: f32) -> Result<&PreintTable> {
+        let stale =
+            !matches!(&self.preint, Some((v, l, _)) if *v == self.tf_version && *l == length);
+        if stale {
+            let table = PreintTable::new(&self.tf, length, PreintTable::DEFAULT_SIZE)?;
+            self.preint = Some((self.tf_version, length, table));
+            self.stats.preintegration_builds += 1;
+        }
+        Ok(&self.preint.as_ref().expect("built above").2)
+    }
+
+    /// Render an image: `height × width × 4` linear, premultiplied RGBA, row 0
+    /// at the top. `grid` must be the volume the renderer was made for.
+    pub fn render<T: Scalar>(
+        &mut self,
+        grid: &Grid<T>,
+        camera: &Camera,
+        opts: &RenderOptions,
+        cancel: &Cancel,
+    ) -> Result<Vec<f32>> {
+        opts.validate()?;
+        ensure_shape!(
+            grid.dims() == self.dims,
+            "volume",
+            format!("the renderer's volume dims {:?}", self.dims),
+            format!("{:?}", grid.dims())
+        );
+        let dt = opts.step * grid.min_spacing();
+        if opts.empty_space_skipping {
+            self.occupancy();
+        }
+        if opts.preintegrated {
+            self.preint(dt)?;
+        }
+        let ctx = Context {
+            grid,
+            camera,
+            opts,
+            dt,
+            lut: &self.lut,
+            minmax: &self.minmax,
+            occupancy: if opts.empty_space_skipping {
+                self.occupancy.as_ref().map(|o| o.1.as_slice())
+            } else {
+                None
+            },
+            preint: if opts.preintegrated {
+                self.preint.as_ref().map(|p| &p.2)
+            } else {
+                None
+            },
+        };
+        render_tiles(opts.width, opts.height, cancel, |x, y| ctx.pixel(x, y))
+    }
+}
+
+/// Render with fresh caches (the one-shot form of [`Renderer`]).
+pub fn render<T: Scalar>(
+    grid: &Grid<T>,
+    tf: TransferFunction,
+    camera: &Camera,
+    opts: &RenderOptions,
+    cancel: &Cancel,
+) -> Result<Vec<f32>> {
+    Renderer::new(grid, tf).render(grid, camera, opts, cancel)
+}
+
+const TILE: usize = 16;
+
+/// The pixel loop, written once: tiles in parallel, each pixel from `shade`.
+pub fn render_tiles<F>(width: usize, height: usize, cancel: &Cancel, shade: F) -> Result<Vec<f32>>
+where
+    F: Fn(usize, usize) -> [f32; 4] + Sync,
+{
+    let tiles_x = width.div_ceil(TILE);
+    let tiles_y = height.div_ceil(TILE);
+    let tiles: Vec<Vec<[f32; 4]>> = (0..tiles_x * tiles_y)
+        .into_par_iter()
+        .map(|t| {
+            if cancel.is_cancelled() {
+                return Vec::new();
+            }
+            let (tx, ty) = (t % tiles_x, t / tiles_x);
+            let mut out = Vec::with_capacity(TILE * TILE);
+            for y in ty * TILE..((ty + 1) * TILE).min(height) {
+                for x in tx * TILE..((tx + 1) * TILE).min(width) {
+                    out.push(shade(x, y));
+                }
+            }
+            out
+        })
+        .collect();
+    cancel.check()?;
+    let mut img = vec![0.0f32; width * height * 4];
+    for (t, tile) in tiles.iter().enumerate() {
+        let (tx, ty) = (t % tiles_x, t / tiles_x);
+        let x0 = tx * TILE;
+        let w = (x0 + TILE).min(width) - x0;
+        for (n, px) in tile.iter().enumerate() {
+            let (x, y) = (x0 + n % w, ty * TILE + n / w);
+            img[(y * width + x) * 4..][..4].copy_from_slice(px);
+        }
+    }
+    Ok(img)
+}
+
+/// Walk the segments `k` of the lattice `t_base + k·dt` that overlap
+/// `[t0, t1)`, clipped to it, skipping blocks the occupancy marks empty.
+/// `visit(k, t_start, t_end)` returns `false` to stop the ray.
+///
+/// `ray_v` is the ray in voxel coordinates with the world parameter `t`.
+#[allow(clippy::too_many_arguments)]
+pub fn march(
+    ray_v: &Ray,
+    t0: f32,
+    t1: f32,
+    t_base: f32,
+    dt: f32,
+    minmax: &MinMaxGrid,
+    occupancy: Option<&[bool]>,
+    mut visit: impl FnMut(i64, f32, f32) -> bool,
+) {
+    let seg = |k: i64| {
+        let a = (t_base + k as f32 * dt).max(t0);
+        let b = (t_base + (k + 1) as f32 * dt).min(t1);
+        (a, b)
+    };
+    let first = |t: f32| ((t - t_base) / dt).floor() as i64;
+    // Segments [k_from, k_to) overlapping [ta, tb).
+    let mut run = |k_from: i64, k_to: i64| -> bool {
+        for k in k_from..k_to {
+            let (a, b) = seg(k);
+            if b > a && !visit(k, a, b) {
+                return false;
+            }
+        }
+        true
+    };
+    let Some(occ) = occupancy else {
+        run(first(t0).max(0), first(t1) + 1);
+        return;
+    };
+    let bs = minmax.block as f32;
+    let ray_m = Ray {
+        origin: ray_v.origin * (1.0 / bs),
+        dir: ray_v.dir * (1.0 / bs),
+    };
+    let [mx, my, _] = minmax.dims;
+    let mut next_k = first(t0).max(0);
+    for span in Dda::new(&ray_m, minmax.dims, t0, t1) {
+        let [i, j, k] = span.cell;
+        if !occ[(k * my + j) * mx + i] {
+            continue;
+        }
+        let k_from = next_k.max(first(span.t_in));
+        let k_to = first(span.t_out) + 1;
+        if k_to > k_from {
+            if !run(k_from, k_to) {
+                return;
+            }
+            next_k = k_to;
+        }
+    }
+}
+
+struct Context<'a, T: Scalar> {
+    grid: &'a Grid<'a, T>,
+    camera: &'a Camera,
+    opts: &'a RenderOptions,
+    dt: f32,
+    lut: &'a Lut,
+    minmax: &'a MinMaxGrid,
+    occupancy: Option<&'a [bool]>,
+    preint: Option<&'a PreintTable>,
+}
+
+impl<T: Scalar> Context<'_, T> {
+    fn pixel(&self, x: usize, y: usize) -> [f32; 4] {
+        let o = self.opts;
+        let ray = self
+            .camera
+            .ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
+        let bg = o.background;
+        let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
+        let Some((t0, t1)) = self.grid.bounds().intersect(&ray) else {
+            return bg_pm;
+        };
+        let g = self.grid;
+        let ray_v = Ray {
+            origin: g.to_voxel(ray.origin),
+            dir: ray.dir.div_elem(g.spacing()),
+        };
+        let t_base = if o.jitter {
+            let u = rng::uniform(o.seed, (y * o.width + x) as u64);
+            t0 - (1.0 - u) * self.dt
+        } else {
+            t0
+        };
+        let view = -ray.dir;
+        let mut rgb = [0.0f32; 3];
+        let mut trans = 1.0f32;
+        let stop_at = 1.0 - o.early_termination;
+        // Pre-integration carries the back sample of segment k to k + 1.
+        let mut carried: Option<(i64, f32)> = None;
+        let sample = |t: f32| g.trilinear(ray_v.at(t));
+        march(
+            &ray_v,
+            t0,
+            t1,
+            t_base,
+            self.dt,
+            self.minmax,
+            self.occupancy,
+            |k, ta, tb| {
+                let len = tb - ta;
+                let (mut c, alpha) = match self.preint {
+                    None => {
+                        let e = self.lut.lookup(sample(ta));
+                        if e[3] <= 0.0 {
+                            return true;
+                        }
+                        let a = 1.0 - (-e[3] * len).exp();
+                        ([e[0] * a, e[1] * a, e[2] * a], a)
+                    }
+                    Some(table) => {
+                        let sf = match carried {
+                            Some((ck, s)) if ck == k => s,
+                            _ => sample(ta),
+                        };
+                        let sb = sample(tb);
+                        carried = Some((k + 1, sb));
+                        let e = table.lookup(sf, sb);
+                        if e[3] <= 0.0 {
+                            return true;
+                        }
+                        if len < table.length() * 0.999 {
+                            // Shorter last or first segment: α' = 1 − (1 − α)^(len/d).
+                            let a2 = 1.0 - (1.0 - e[3].min(0.999_999)).powf(len / table.length());
+                            let f = a2 / e[3];
+                            ([e[0] * f, e[1] * f, e[2] * f], a2)
+                        } else {
+                            ([e[0], e[1], e[2]], e[3])
+                        }
+                    }
+                };
+                if let Some(sh) = &o.shading {
+                    c = shade(sh, c, alpha, g.gradient(ray_v.at(ta)), view);
+                }
+                for ch in 0..3 {
+                    rgb[ch] += trans * c[ch];
+                }
+                trans *= 1.0 - alpha;
+                trans > stop_at
+            },
+        );
+        [
+            rgb[0] + trans * bg_pm[0],
+            rgb[1] + trans * bg_pm[1],
+            rgb[2] + trans * bg_pm[2],
+            (1.0 - trans) + trans * bg_pm[3],
+        ]
+    }
+}
+
+/// Two-sided Blinn–Phong on premultiplied colour `c` of opacity `alpha`, with
+/// the normal along the gradient; flat regions keep their unshaded colour.
+#[inline]
+fn shade(sh: &Shading, c: [f32; 3], alpha: f32, grad: V3, view: V3) -> [f32; 3] {
+    let gl = grad.length();
+    if !(gl > 1e-12) {
+        return c;
+    }
+    let n = grad * (1.0 / gl);
+    let mut diffuse = [sh.ambient; 3];
+    let mut spec = [0.0f32; 3];
+    let mut add = |l: V3, color: [f32; 3]| {
+        let d = n.dot(l).abs() * sh.diffuse;
+        let h = (l + view).normalized();
+        let s = if sh.specular > 0.0 {
+            sh.specular * n.dot(h).abs().powf(sh.shininess)
+        } else {
+            0.0
+        };
+        for ch in 0..3 {
+            diffuse[ch] += d * color[ch];
+            spec[ch] += s * color[ch];
+        }
+    };
+    if sh.head_light {
+        add(view, [1.0; 3]);
+    }
+    for l in &sh.lights {
+        add(-V3::from_array(l.direction).normalized(), l.color);
+    }
+    [
+        c[0] * diffuse[0] + alpha * spec[0],
+        c[1] * diffuse[1] + alpha * spec[1],
+        c[2] * diffuse[2] + alpha * spec[2],
+    ]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Projection;
+    use crate::transfer::ControlPoint;
+
+    fn sphere(n: usize) -> Vec<f32> {
+        let c = (n - 1) as f32 / 2.0;
+        let mut v = Vec::with_capacity(n * n * n);
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    let r =
+                        ((i as f32 - c).powi(2) + (j as f32 - c).powi(2) + (k as f32 - c).powi(2))
+                            .sqrt();
+                    v.push((1.0 - r / c).max(0.0));
+                }
+            }
+        }
+        v
+    }
+
+    fn tf() -> TransferFunction {
+        TransferFunction::new(vec![
+            ControlPoint {
+                s: 0.0,
+                rgb: [1.0, 0.5, 0.2],
+                sigma_t: 0.0,
+            },
+            ControlPoint {
+                s: 0.2,
+                rgb: [1.0, 0.5, 0.2],
+                sigma_t: 0.0,
+            },
+            ControlPoint {
+                s: 1.0,
+                rgb: [0.2, 0.5, 1.0],
+                sigma_t: 0.4,
+            },
+        ])
+        .unwrap()
+    }
+
+    fn camera(n: usize) -> Camera {
+        let c = (n - 1) as f32 / 2.0;
+        Camera::new(
+            [c, -3.0 * n as f32, c + 5.0],
+            [c, c, c],
+            [0.0, 0.0, 1.0],
+            Projection::Perspective { fov_deg: 30.0 },
+        )
+        .unwrap()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn single_ray_through_homogeneous_slab_is_closed_form() {
+        // Constant field with σ_t = 0.1 per world unit along a 9-unit chord.
+        let data = vec![0.5f32; 10 * 10 * 10];
+        let g = Grid::new(&data, [10, 10, 10], [1.0; 3], [0.0; 3]).unwrap();
+        let tf = TransferFunction::new(vec![ControlPoint {
+            s: 0.0,
+            rgb: [1.0, 1.0, 1.0],
+            sigma_t: 0.1,
+        }])
+        .unwrap();
+        let cam = Camera::new(
+            [4.5, 4.5, -10.0],
+            [4.5, 4.5, 0.0],
+            [0.0, 1.0, 0.0],
+            Projection::Orthographic { height: 1.0 },
+        )
+        .unwrap();
+        let opts = RenderOptions {
+            width: 1,
+            height: 1,
+            step: 0.37,
+            early_termination: 2.0,
+            ..Default::default()
+        };
+        for preintegrated in [false, true] {
+            let img = render(
+                &g,
+                tf.clone(),
+                &cam,
+                &RenderOptions {
+                    preintegrated,
+                    ..opts.clone()
+                },
+                &Cancel::new(),
+            )
+            .unwrap();
+            let alpha = 1.0 - (-0.9f32).exp();
+            assert!((img[3] - alpha).abs() < 1e-4, "{} vs {alpha}", img[3]);
+            assert!((img[0] - alpha).abs() < 1e-4);
+        }
+    }
+
+    #[test]
+    fn empty_space_skipping_does_not_change_the_image() {
+        let n = 24;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        for preintegrated in [false, true] {
+            let base = RenderOptions {
+                width: 40,
+                height: 32,
+                preintegrated,
+                early_termination: 2.0,
+                ..Default::default()
+            };
+            let a = render(&g, tf(), &camera(n), &base, &Cancel::new()).unwrap();
+            let b = render(
+                &g,
+                tf(),
+                &camera(n),
+                &RenderOptions {
+                    empty_space_skipping: false,
+                    ..base
+                },
+                &Cancel::new(),
+            )
+            .unwrap();
+            assert!(a.iter().any(|&v| v > 0.05));
+            assert!(max_diff(&a, &b) < 1e-5, "{}", max_diff(&a, &b));
+        }
+    }
+
+    #[test]
+    fn cache_rebuilds_follow_their_inputs() {
+        let n = 12;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        let mut r = Renderer::new(&g, tf());
+        let opts = RenderOptions {
+            width: 8,
+            height: 8,
+            preintegrated: true,
+            ..Default::default()
+        };
+        r.render(&g, &camera(n), &opts, &Cancel::new()).unwrap();
+        r.render(&g, &camera(n), &opts, &Cancel::new()).unwrap();
+        assert_eq!(
+            r.stats(),
+            CacheStats {
+                minmax_builds: 1,
+                classification_builds: 1,
+                preintegration_builds: 1
+            }
+        );
+        r.render(
+            &g,
+            &camera(n),
+            &RenderOptions {
+                step: 0.25,
+                ..opts.clone()
+            },
+            &Cancel::new(),
+        )
+        .unwrap();
+        assert_eq!(r.stats().preintegration_builds, 2);
+        assert_eq!(r.stats().classification_builds, 1);
+        let mut pts = tf().points().to_vec();
+        pts[2].sigma_t = 0.8;
+        r.set_transfer_function(TransferFunction::new(pts).unwrap());
+        r.render(&g, &camera(n), &opts, &Cancel::new()).unwrap();
+        assert_eq!(
+            r.stats(),
+            CacheStats {
+                minmax_builds: 1,
+                classification_builds: 2,
+                preintegration_builds: 3
+            }
+        );
+    }
+
+    #[test]
+    fn cancelled_render_returns_interrupted() {
+        let n = 12;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        let c = Cancel::new();
+        c.cancel();
+        let r = render(&g, tf(), &camera(n), &RenderOptions::default(), &c);
+        assert_eq!(r.unwrap_err(), crate::Error::Interrupted);
+    }
+
+    #[test]
+    fn bad_options_are_errors() {
+        let n = 4;
+        let data = vec![0u8; n * n * n];
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        for o in [
+            RenderOptions {
+                step: 0.0,
+                ..Default::default()
+            },
+            RenderOptions {
+                width: 0,
+                ..Default::default()
+            },
+            RenderOptions {
+                step: f32::NAN,
+                ..Default::default()
+            },
+            RenderOptions {
+                background: [0.0, 0.0, 0.0, 2.0],
+                ..Default::default()
+            },
+        ] {
+            assert!(render(&g, tf(), &camera(n), &o, &Cancel::new()).is_err());
+        }
+    }
+}

@@ -1,0 +1,54 @@
+//! The core's error type. Every variant names the argument and what was
+//! expected, so the bindings can pass the message to Python unchanged.
+
+/// Errors returned by the core. No core function panics on bad input.
+#[derive(Debug, thiserror::Error, Clone, PartialEq)]
+pub enum Error {
+    /// An argument has the wrong shape or size.
+    #[error("{arg}: expected {expected}, got {got}")]
+    Shape {
+        arg: &'static str,
+        expected: String,
+        got: String,
+    },
+    /// An argument has a value outside its domain (NaN, negative, ...).
+    #[error("{arg}: expected {expected}, got {got}")]
+    Value {
+        arg: &'static str,
+        expected: String,
+        got: String,
+    },
+    /// The caller asked the kernel to stop (Ctrl-C).
+    #[error("interrupted")]
+    Interrupted,
+}
+
+pub type Result<T> = std::result::Result<T, Error>;
+
+/// Return `Error::Value` unless `cond` holds.
+#[macro_export]
+macro_rules! ensure_value {
+    ($cond:expr, $arg:expr, $expected:expr, $got:expr) => {
+        if !($cond) {
+            return Err($crate::Error::Value {
+                arg: $arg,
+                expected: ($expected).to_string(),
+                got: ($got).to_string(),
+            });
+        }
+    };
+}
+
+/// Return `Error::Shape` unless `cond` holds.
+#[macro_export]
+macro_rules! ensure_shape {
+    ($cond:expr, $arg:expr, $expected:expr, $got:expr) => {
+        if !($cond) {
+            return Err($crate::Error::Shape {
+                arg: $arg,
+                expected: ($expected).to_string(),
+                got: ($got).to_string(),
+            });
+        }
+    };
+}

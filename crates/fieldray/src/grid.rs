@@ -1,0 +1,264 @@
+//! The data model: a scalar field sampled on a uniform grid.
+//!
+//! A volume is stored C-ordered and indexed `[z, y, x]` (x fastest). Voxel
+//! `(i, j, k)` sits at `origin + (i·sx, j·sy, k·sz)` (cell-vertex convention),
+//! so `nx` samples span `(nx − 1)·sx`.
+
+use crate::geometry::{Aabb, V3};
+use crate::{ensure_shape, ensure_value, Result};
+
+/// Element types a volume may hold without conversion.
+pub trait Scalar: Copy + Send + Sync + 'static {
+    const NAME: &'static str;
+    fn to_f32(self) -> f32;
+}
+
+impl Scalar for u8 {
+    const NAME: &'static str = "uint8";
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+impl Scalar for u16 {
+    const NAME: &'static str = "uint16";
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self as f32
+    }
+}
+impl Scalar for f32 {
+    const NAME: &'static str = "float32";
+    #[inline(always)]
+    fn to_f32(self) -> f32 {
+        self
+    }
+}
+
+/// A borrowed view of a volume: no copy of the samples.
+#[derive(Debug, Clone, Copy)]
+pub struct Grid<'a, T: Scalar> {
+    data: &'a [T],
+    /// Number of samples along (x, y, z).
+    dims: [usize; 3],
+    spacing: V3,
+    origin: V3,
+}
+
+impl<'a, T: Scalar> Grid<'a, T> {
+    /// `dims` = samples along (x, y, z); `data.len()` must be their product.
+    pub fn new(
+        data: &'a [T],
+        dims: [usize; 3],
+        spacing: [f32; 3],
+        origin: [f32; 3],
+    ) -> Result<Self> {
+        ensure_shape!(
+            dims.iter().all(|&n| n >= 2),
+            "volume",
+            "at least 2 samples along every axis",
+            format!("{} x {} x {} (z, y, x)", dims[2], dims[1], dims[0])
+        );
+        let n = dims[0]
+            .checked_mul(dims[1])
+            .and_then(|v| v.checked_mul(dims[2]));
+        ensure_shape!(
+            n == Some(data.len()),
+            "volume",
+            format!("{} samples", dims.iter().product::<usize>()),
+            data.len()
+        );
+        ensure_value!(
+            spacing.iter().all(|s| s.is_finite() && *s > 0.0),
+            "spacing",
+            "three finite positive numbers",
+            format!("{spacing:?}")
+        );
+        ensure_value!(
+            origin.iter().all(|s| s.is_finite()),
+            "origin",
+            "three finite numbers",
+            format!("{origin:?}")
+        );
+        Ok(Self {
+            data,
+            dims,
+            spacing: V3::from_array(spacing),
+            origin: V3::from_array(origin),
+        })
+    }
+
+    pub fn data(&self) -> &'a [T] {
+        self.data
+    }
+    pub fn dims(&self) -> [usize; 3] {
+        self.dims
+    }
+    pub fn spacing(&self) -> V3 {
+        self.spacing
+    }
+    pub fn origin(&self) -> V3 {
+        self.origin
+    }
+    /// Smallest spacing: the unit of "voxels" in render parameters.
+    pub fn min_spacing(&self) -> f32 {
+        self.spacing.x.min(self.spacing.y).min(self.spacing.z)
+    }
+    /// World-space bounding box of the samples.
+    pub fn bounds(&self) -> Aabb {
+        let ext = V3::new(
+            (self.dims[0] - 1) as f32,
+            (self.dims[1] - 1) as f32,
+            (self.dims[2] - 1) as f32,
+        );
+        Aabb {
+            lo: self.origin,
+            hi: self.origin + ext.mul_elem(self.spacing),
+        }
+    }
+
+    /// World position → continuous voxel coordinates.
+    #[inline]
+    pub fn to_voxel(&self, p: V3) -> V3 {
+        (p - self.origin).div_elem(self.spacing)
+    }
+
+    #[inline(always)]
+    pub fn at(&self, i: usize, j: usize, k: usize) -> f32 {
+        self.data[(k * self.dims[1] + j) * self.dims[0] + i].to_f32()
+    }
+
+    /// Trilinear interpolation at continuous voxel coordinates `u`, clamped to
+    /// the grid (so samples on the boundary faces are exact).
+    #[inline]
+    pub fn trilinear(&self, u: V3) -> f32 {
+        let [nx, ny, nz] = self.dims;
+        let fx = u.x.clamp(0.0, (nx - 1) as f32);
+        let fy = u.y.clamp(0.0, (ny - 1) as f32);
+        let fz = u.z.clamp(0.0, (nz - 1) as f32);
+        let i = (fx as usize).min(nx - 2);
+        let j = (fy as usize).min(ny - 2);
+        let k = (fz as usize).min(nz - 2);
+        let (ax, ay, az) = (fx - i as f32, fy - j as f32, fz - k as f32);
+        let sx = 1;
+        let sy = nx;
+        let sz = nx * ny;
+        let b = (k * ny + j) * nx + i;
+        let d = &self.data[b..=b + sz + sy + sx];
+        let c000 = d[0].to_f32();
+        let c100 = d[sx].to_f32();
+        let c010 = d[sy].to_f32();
+        let c110 = d[sy + sx].to_f32();
+        let c001 = d[sz].to_f32();
+        let c101 = d[sz + sx].to_f32();
+        let c011 = d[sz + sy].to_f32();
+        let c111 = d[sz + sy + sx].to_f32();
+        let c00 = c000 + ax * (c100 - c000);
+        let c10 = c010 + ax * (c110 - c010);
+        let c01 = c001 + ax * (c101 - c001);
+        let c11 = c011 + ax * (c111 - c011);
+        let c0 = c00 + ay * (c10 - c00);
+        let c1 = c01 + ay * (c11 - c01);
+        c0 + az * (c1 - c0)
+    }
+
+    /// World-space gradient at voxel coordinates `u` by central differences of
+    /// the trilinear interpolant, half a voxel to either side along each axis.
+    #[inline]
+    pub fn gradient(&self, u: V3) -> V3 {
+        let h = 0.5;
+        let gx =
+            self.trilinear(V3::new(u.x + h, u.y, u.z)) - self.trilinear(V3::new(u.x - h, u.y, u.z));
+        let gy =
+            self.trilinear(V3::new(u.x, u.y + h, u.z)) - self.trilinear(V3::new(u.x, u.y - h, u.z));
+        let gz =
+            self.trilinear(V3::new(u.x, u.y, u.z + h)) - self.trilinear(V3::new(u.x, u.y, u.z - h));
+        V3::new(gx, gy, gz).div_elem(self.spacing * (2.0 * h))
+    }
+
+    /// Smallest and largest sample value.
+    pub fn min_max(&self) -> (f32, f32) {
+        self.data
+            .iter()
+            .fold((f32::INFINITY, f32::NEG_INFINITY), |(lo, hi), v| {
+                let v = v.to_f32();
+                (lo.min(v), hi.max(v))
+            })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn linear_field(dims: [usize; 3]) -> Vec<f32> {
+        let mut v = Vec::new();
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    v.push(1.0 + 2.0 * i as f32 - 3.0 * j as f32 + 0.5 * k as f32);
+                }
+            }
+        }
+        v
+    }
+
+    #[test]
+    fn trilinear_reproduces_linear_fields_and_grid_points() {
+        let dims = [4, 5, 6];
+        let data = linear_field(dims);
+        let g = Grid::new(&data, dims, [1.0; 3], [0.0; 3]).unwrap();
+        for &(x, y, z) in &[
+            (0.3, 1.7, 2.2),
+            (2.999, 3.5, 4.99),
+            (0.0, 0.0, 0.0),
+            (3.0, 4.0, 5.0),
+        ] {
+            let v = g.trilinear(V3::new(x, y, z));
+            let exact = 1.0 + 2.0 * x - 3.0 * y + 0.5 * z;
+            assert!((v - exact).abs() < 1e-4, "{v} vs {exact}");
+        }
+        assert_eq!(g.trilinear(V3::new(2.0, 3.0, 1.0)), g.at(2, 3, 1));
+    }
+
+    #[test]
+    fn trilinear_matches_the_product_formula() {
+        // A non-linear field: xyz at the corners of one cell.
+        let dims = [2, 2, 2];
+        let data: Vec<u8> = vec![0, 10, 20, 30, 40, 50, 60, 255];
+        let g = Grid::new(&data, dims, [1.0; 3], [0.0; 3]).unwrap();
+        let (x, y, z) = (0.25f32, 0.6f32, 0.9f32);
+        let mut exact = 0.0;
+        for (n, &c) in data.iter().enumerate() {
+            let (i, j, k) = (n & 1, (n >> 1) & 1, (n >> 2) & 1);
+            let wx = if i == 1 { x } else { 1.0 - x };
+            let wy = if j == 1 { y } else { 1.0 - y };
+            let wz = if k == 1 { z } else { 1.0 - z };
+            exact += wx * wy * wz * c as f32;
+        }
+        assert!((g.trilinear(V3::new(x, y, z)) - exact).abs() < 1e-3);
+    }
+
+    #[test]
+    fn gradient_of_linear_field_respects_spacing() {
+        let dims = [6, 6, 6];
+        let data = linear_field(dims);
+        let g = Grid::new(&data, dims, [2.0, 0.5, 1.0], [0.0; 3]).unwrap();
+        let gr = g.gradient(V3::new(2.5, 2.5, 2.5));
+        assert!((gr.x - 1.0).abs() < 1e-4);
+        assert!((gr.y + 6.0).abs() < 1e-4);
+        assert!((gr.z - 0.5).abs() < 1e-4);
+    }
+
+    #[test]
+    fn bad_shapes_and_spacing_are_errors() {
+        let data = vec![0u16; 8];
+        assert!(Grid::new(&data, [2, 2, 3], [1.0; 3], [0.0; 3]).is_err());
+        assert!(Grid::new(&data, [8, 1, 1], [1.0; 3], [0.0; 3]).is_err());
+        assert!(Grid::new(&data, [2, 2, 2], [1.0, 0.0, 1.0], [0.0; 3]).is_err());
+        assert!(Grid::new(&data, [2, 2, 2], [1.0, f32::NAN, 1.0], [0.0; 3]).is_err());
+        let g = Grid::new(&data, [2, 2, 2], [1.0, 2.0, 3.0], [1.0, 0.0, 0.0]).unwrap();
+        let b = g.bounds();
+        assert_eq!(b.hi.to_array(), [2.0, 2.0, 3.0]);
+    }
+}

@@ -1,0 +1,132 @@
+//! Empty-space skipping: a coarse grid of min/max values over blocks of
+//! cells, classified against a transfer function. The min/max grid depends
+//! only on the volume; the classification depends only on the transfer
+//! function, so a transfer-function change rebuilds just the latter.
+
+use crate::grid::{Grid, Scalar};
+use crate::transfer::Lut;
+use rayon::prelude::*;
+
+/// Min/max of the samples of each block of `block³` cells. A block covers
+/// sample indices `[b·block, (b+1)·block]` inclusive, so it bounds every
+/// trilinear value inside it.
+#[derive(Debug, Clone)]
+pub struct MinMaxGrid {
+    pub block: usize,
+    /// Number of blocks along (x, y, z).
+    pub dims: [usize; 3],
+    pub ranges: Vec<[f32; 2]>,
+}
+
+impl MinMaxGrid {
+    pub const DEFAULT_BLOCK: usize = 8;
+
+    pub fn new<T: Scalar>(grid: &Grid<T>, block: usize) -> Self {
+        let block = block.max(1);
+        let nd = grid.dims();
+        let dims = [0, 1, 2].map(|a| (nd[a] - 1).div_ceil(block));
+        let plane = dims[0] * dims[1];
+        let mut ranges = vec![[f32::INFINITY, f32::NEG_INFINITY]; plane * dims[2]];
+        ranges
+            .par_chunks_mut(plane)
+            .enumerate()
+            .for_each(|(bz, out)| {
+                let z1 = ((bz + 1) * block).min(nd[2] - 1);
+                for k in bz * block..=z1 {
+                    for by in 0..dims[1] {
+                        let y1 = ((by + 1) * block).min(nd[1] - 1);
+                        for j in by * block..=y1 {
+                            let row = (k * nd[1] + j) * nd[0];
+                            for (bx, r) in
+                                out[by * dims[0]..(by + 1) * dims[0]].iter_mut().enumerate()
+                            {
+                                let x1 = ((bx + 1) * block).min(nd[0] - 1);
+                                for v in &grid.data()[row + bx * block..=row + x1] {
+                                    let v = v.to_f32();
+                                    r[0] = r[0].min(v);
+                                    r[1] = r[1].max(v);
+                                }
+                            }
+                        }
+                    }
+                }
+            });
+        Self {
+            block,
+            dims,
+            ranges,
+        }
+    }
+
+    /// Which blocks contain any scalar with non-zero extinction.
+    pub fn classify(&self, lut: &Lut) -> Vec<bool> {
+        self.ranges
+            .par_iter()
+            .map(|r| lut.any_visible(r[0], r[1]))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::transfer::{ControlPoint, TransferFunction};
+
+    #[test]
+    fn block_ranges_bound_every_sample_in_the_block() {
+        let dims = [11usize, 9, 10];
+        let data: Vec<f32> = (0..dims.iter().product::<usize>())
+            .map(|n| ((n * 7919) % 1000) as f32)
+            .collect();
+        let g = Grid::new(&data, dims, [1.0; 3], [0.0; 3]).unwrap();
+        let mm = MinMaxGrid::new(&g, 4);
+        assert_eq!(mm.dims, [3, 2, 3]);
+        for bz in 0..mm.dims[2] {
+            for by in 0..mm.dims[1] {
+                for bx in 0..mm.dims[0] {
+                    let (mut lo, mut hi) = (f32::INFINITY, f32::NEG_INFINITY);
+                    for k in bz * 4..=((bz + 1) * 4).min(9) {
+                        for j in by * 4..=((by + 1) * 4).min(8) {
+                            for i in bx * 4..=((bx + 1) * 4).min(10) {
+                                lo = lo.min(g.at(i, j, k));
+                                hi = hi.max(g.at(i, j, k));
+                            }
+                        }
+                    }
+                    let r = mm.ranges[(bz * mm.dims[1] + by) * mm.dims[0] + bx];
+                    assert_eq!(r, [lo, hi]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn classification_follows_the_transfer_function() {
+        let data: Vec<u8> = (0..64).map(|n| if n < 32 { 10 } else { 200 }).collect();
+        let g = Grid::new(&data, [4, 4, 4], [1.0; 3], [0.0; 3]).unwrap();
+        let mm = MinMaxGrid::new(&g, 1);
+        let tf = TransferFunction::new(vec![
+            ControlPoint {
+                s: 0.0,
+                rgb: [1.0; 3],
+                sigma_t: 0.0,
+            },
+            ControlPoint {
+                s: 100.0,
+                rgb: [1.0; 3],
+                sigma_t: 0.0,
+            },
+            ControlPoint {
+                s: 150.0,
+                rgb: [1.0; 3],
+                sigma_t: 1.0,
+            },
+        ])
+        .unwrap();
+        let occ = mm.classify(&Lut::new(&tf, 1024));
+        // Blocks at z = 0 see only 10; z = 1 straddles; z = 2 sees only 200.
+        let plane = mm.dims[0] * mm.dims[1];
+        assert!(occ[..plane].iter().all(|&o| !o));
+        assert!(occ[plane..].iter().all(|&o| o));
+    }
+}

@@ -1,0 +1,233 @@
+"""The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``."""
+
+from __future__ import annotations
+
+import argparse
+import html
+import os
+import sys
+import time
+
+import numpy as np
+
+from . import datasets
+from ._checks import size2
+
+
+def _open_input(spec: str, args) -> "Volume":  # noqa: F821
+    """A file path, or ``dataset:NAME[:N]`` for a built-in field."""
+    from .io import load
+
+    if spec.startswith("dataset:"):
+        parts = spec.split(":")
+        name = parts[1]
+        if name not in datasets.BUILTIN:
+            raise ValueError(f"INPUT: unknown dataset {name!r}; expected one of "
+                             f"{', '.join(datasets.BUILTIN)}")
+        kw = {"n": int(parts[2])} if len(parts) > 2 else {}
+        return datasets.BUILTIN[name](**kw)
+    hints = {}
+    if getattr(args, "shape", None):
+        hints["shape"] = tuple(int(v) for v in args.shape.split("x"))[::-1]
+    if getattr(args, "dtype", None):
+        hints["dtype"] = args.dtype
+    if getattr(args, "spacing", None):
+        hints["spacing"] = tuple(float(v) for v in args.spacing.split(","))
+    if getattr(args, "big_endian", False):
+        hints["byteorder"] = "big"
+    return load(spec, **hints)
+
+
+def _add_input(p: argparse.ArgumentParser) -> None:
+    p.add_argument("input", metavar="INPUT",
+                   help="volume file (.nrrd .nhdr .nii .nii.gz .npy .npz .raw) or "
+                        "dataset:NAME[:N] (" + ", ".join(datasets.BUILTIN) + ")")
+    g = p.add_argument_group("hints for files without a header (.raw, .npy)")
+    g.add_argument("--shape", help="NXxNYxNZ samples (raw)")
+    g.add_argument("--dtype", help="element type, e.g. uint8, uint16, float32 (raw)")
+    g.add_argument("--spacing", help="SX,SY,SZ voxel size in world units")
+    g.add_argument("--big-endian", action="store_true", help="raw data is big-endian")
+
+
+def cmd_render(args) -> int:
+    from .camera import Camera
+    from .image import save_animation, save_image
+    from .render import Renderer
+    from .transfer import TransferFunction
+
+    vol = _open_input(args.input, args)
+    tf = TransferFunction.coerce(args.tf)
+    w, h = size2(args.size)
+    r = Renderer(vol, tf, step=args.step, shading=args.shading, preintegrated=args.preintegrated,
+                 jitter=args.jitter, background=args.background, threads=args.threads)
+
+    def cam(az):
+        return Camera.orbit(vol, azimuth=az, elevation=args.elevation, zoom=args.zoom,
+                            fov=args.fov, orthographic=args.orthographic)
+
+    t0 = time.perf_counter()
+    if args.frames > 1:
+        if not args.output.lower().endswith(".gif"):
+            raise ValueError("-o: an orbit (--frames > 1) is written as a .gif")
+        from tqdm import tqdm
+
+        frames = [r.render(cam(args.azimuth + 360.0 * i / args.frames), (w, h))
+                  for i in tqdm(range(args.frames), desc="rendering", unit="frame",
+                                disable=args.quiet)]
+        save_animation(frames, args.output, fps=args.fps)
+    else:
+        save_image(r.render(cam(args.azimuth), (w, h)), args.output)
+    if not args.quiet:
+        print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
+              f"{time.perf_counter() - t0:.2f} s)")
+    return 0
+
+
+def cmd_info(args) -> int:
+    vol = _open_input(args.input, args)
+    a = vol.array
+    lo, hi = vol.bounds
+    print(f"shape    {vol.shape[2]} x {vol.shape[1]} x {vol.shape[0]} (x, y, z)  "
+          f"[array {vol.shape}, z, y, x]")
+    print(f"dtype    {vol.dtype}")
+    print(f"spacing  {vol.spacing}")
+    print(f"origin   {vol.origin}")
+    print(f"bounds   {tuple(round(v, 6) for v in lo)} .. {tuple(round(v, 6) for v in hi)}")
+    vmin, vmax = vol.range
+    print(f"range    {vmin:.6g} .. {vmax:.6g}   mean {float(a.mean()):.6g}  "
+          f"std {float(a.std()):.6g}")
+    q = np.percentile(a, [1, 5, 25, 50, 75, 95, 99])
+    print("percent  " + "  ".join(f"p{p}={v:.4g}" for p, v in zip((1, 5, 25, 50, 75, 95, 99), q)))
+    counts, edges = np.histogram(a, bins=args.bins, range=(vmin, vmax if vmax > vmin else vmin + 1))
+    print("histogram (log-scaled bars)")
+    top = np.log1p(counts).max() or 1.0
+    for c, e0, e1 in zip(counts, edges[:-1], edges[1:]):
+        bar = "#" * int(round(40 * np.log1p(c) / top))
+        print(f"  {e0:>11.4g} .. {e1:<11.4g} {c:>10d} {bar}")
+    return 0
+
+
+def cmd_presets(args) -> int:
+    from .transfer import TransferFunction
+
+    for name in TransferFunction.presets():
+        print(name)
+    return 0
+
+
+DEMO = [
+    # (file, title, dataset, n, preset, azimuth, elevation, options)
+    ("marschner_lobb.png", "Marschner–Lobb (64³), shaded, pre-integrated", "marschner_lobb", 64,
+     "bands", 30, 25, {"shading": True, "preintegrated": True}),
+    ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, {}),
+    ("bucky_ball.png", "C60 electron density (64³), shaded", "bucky_ball", 64, "cool-warm", 35,
+     25, {"shading": True}),
+    ("turbulent_shell.png", "Turbulent shell (128³), shaded", "turbulent_shell", 128, "fire",
+     40, 20, {"shading": True, "jitter": True}),
+]
+
+
+def cmd_demo(args) -> int:
+    from tqdm import tqdm
+
+    from .camera import Camera
+    from .image import save_image
+    from .render import Renderer
+
+    out = args.output
+    os.makedirs(out, exist_ok=True)
+    w, h = size2(args.size)
+    rows = []
+    t_all = time.perf_counter()
+    for fname, title, ds, n, preset, az, el, opts in tqdm(DEMO, desc="demo", unit="image",
+                                                           disable=args.quiet):
+        t0 = time.perf_counter()
+        vol = datasets.BUILTIN[ds](n)
+        r = Renderer(vol, preset, background=(0.02, 0.02, 0.03, 1.0), **opts)
+        img = r.render(Camera.orbit(vol, azimuth=az, elevation=el), (w, h))
+        save_image(img, os.path.join(out, fname))
+        rows.append((fname, title, preset, time.perf_counter() - t0))
+    items = "\n".join(
+        f'<figure><img src="{html.escape(f)}" width="{w}" height="{h}">'
+        f"<figcaption>{html.escape(t)} — preset <code>{html.escape(p)}</code>, "
+        f"{s:.2f} s</figcaption></figure>" for f, t, p, s in rows)
+    with open(os.path.join(out, "index.html"), "w") as f:
+        f.write(f"""<!doctype html><meta charset="utf-8"><title>fieldray demo</title>
+<style>body{{font-family:sans-serif;background:#111;color:#ddd}}figure{{display:inline-block;
+margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
+<p>Emission–absorption ray casting of the built-in data sets (thesis ch. 2.2.4, 2.3.2).</p>
+{items}
+""")
+    if not args.quiet:
+        print(f"wrote {len(rows)} images and index.html to {out} "
+              f"in {time.perf_counter() - t_all:.1f} s")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="fieldray", description="Compute and visualize scalar "
+                                "fields on uniform grids.")
+    p.add_argument("--version", action="version",
+                   version=f"fieldray {__import__('fieldray').__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    r = sub.add_parser("render", help="render a volume to an image or an orbit GIF",
+                       description="Ray-cast a volume (emission–absorption) to PNG/EXR/JPEG, "
+                       "or an orbit animation to GIF with --frames.")
+    _add_input(r)
+    r.add_argument("-o", "--output", required=True, help="output image (.png .exr .jpg .tif) "
+                   "or .gif with --frames")
+    r.add_argument("--tf", default="bands", help="preset name (see 'fieldray presets') or a "
+                   "transfer-function JSON file [bands]")
+    r.add_argument("--size", default="512x512", help="WIDTHxHEIGHT [512x512]")
+    r.add_argument("--azimuth", type=float, default=30.0, help="degrees about +z [30]")
+    r.add_argument("--elevation", type=float, default=20.0, help="degrees above x-y [20]")
+    r.add_argument("--zoom", type=float, default=1.0, help=">1 moves closer [1]")
+    r.add_argument("--fov", type=float, default=30.0, help="vertical field of view [30]")
+    r.add_argument("--orthographic", action="store_true", help="parallel projection")
+    r.add_argument("--step", type=float, default=0.5, help="sample distance in voxels [0.5]")
+    r.add_argument("--shading", action="store_true", help="gradient Blinn-Phong shading")
+    r.add_argument("--preintegrated", action="store_true", help="pre-integrated classification")
+    r.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
+    r.add_argument("--background", default="black", help="colour name or #rrggbb [black]; "
+                   "'transparent' for alpha")
+    r.add_argument("--frames", type=int, default=1, help="orbit frames (writes a GIF) [1]")
+    r.add_argument("--fps", type=float, default=15.0, help="GIF frame rate [15]")
+    r.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
+    r.add_argument("-q", "--quiet", action="store_true")
+    r.set_defaults(func=cmd_render)
+
+    i = sub.add_parser("info", help="print shape, dtype, spacing, value range and histogram")
+    _add_input(i)
+    i.add_argument("--bins", type=int, default=16, help="histogram bins [16]")
+    i.set_defaults(func=cmd_info)
+
+    d = sub.add_parser("demo", help="render the built-in data sets to a folder with an "
+                       "index page")
+    d.add_argument("-o", "--output", default="fieldray-demo", help="folder [fieldray-demo]")
+    d.add_argument("--size", default="512x512", help="WIDTHxHEIGHT [512x512]")
+    d.add_argument("-q", "--quiet", action="store_true")
+    d.set_defaults(func=cmd_demo)
+
+    ps = sub.add_parser("presets", help="list the shipped transfer-function presets")
+    ps.set_defaults(func=cmd_presets)
+    return p
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    if getattr(args, "background", None) == "transparent":
+        args.background = (0.0, 0.0, 0.0, 0.0)
+    try:
+        return args.func(args)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, TypeError, OSError) as e:
+        print(f"fieldray {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,150 @@
+"""Deterministic procedural fields for demos and tests, at any resolution.
+Each returns a :class:`~fieldray.Volume` with physical spacing and origin."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+
+from .volume import Volume
+
+
+def _check_n(n, name="n", lo=4):
+    if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < lo:
+        raise ValueError(f"{name}: expected an integer >= {lo}, got {n!r}")
+    return int(n)
+
+
+def _axes(n: int, lo: float, hi: float):
+    c = np.linspace(lo, hi, n, dtype=np.float64)
+    return c[:, None, None], c[None, :, None], c[None, None, :]  # z, y, x
+
+
+def _cube(a: np.ndarray, n: int, lo: float, hi: float, dtype) -> Volume:
+    h = (hi - lo) / (n - 1)
+    if np.dtype(dtype) == np.uint8:
+        a = np.round(np.clip(a, 0, 1) * 255).astype(np.uint8)
+    elif np.dtype(dtype) == np.uint16:
+        a = np.round(np.clip(a, 0, 1) * 65535).astype(np.uint16)
+    else:
+        a = a.astype(np.float32)
+    return Volume(a, spacing=(h, h, h), origin=(lo, lo, lo))
+
+
+def marschner_lobb(n: int = 64, fm: float = 6.0, alpha: float = 0.25,
+                   dtype=np.float32) -> Volume:
+    """The Marschner–Lobb test signal on ``[-1, 1]³`` (values in [0, 1]):
+    ``ρ = (1 − sin(πz/2) + α(1 + cos(2π f_M cos(π r/2)))) / (2(1 + α))``,
+    ``r = √(x² + y²)``. A hard case for reconstruction filters."""
+    n = _check_n(n)
+    z, y, x = _axes(n, -1.0, 1.0)
+    r = np.sqrt(x * x + y * y)
+    rho_r = np.cos(2 * np.pi * fm * np.cos(np.pi * r / 2))
+    v = (1 - np.sin(np.pi * z / 2) + alpha * (1 + rho_r)) / (2 * (1 + alpha))
+    return _cube(np.broadcast_to(v, (n, n, n)), n, -1.0, 1.0, dtype)
+
+
+def hydrogen(n: int = 128, dtype=np.float32) -> Volume:
+    """Probability density |ψ₃₂₀|² of the hydrogen 3d_z² orbital, in Bohr
+    radii on ``[-24, 24]³``, scaled to a maximum of 1: two lobes along z and a
+    torus around them, like the classic H-atom data set."""
+    n = _check_n(n)
+    z, y, x = _axes(n, -24.0, 24.0)
+    r2 = x * x + y * y + z * z
+    r = np.sqrt(r2)
+    # ψ ∝ r² e^{−r/3} (3 cos²θ − 1) = e^{−r/3} (3 z² − r²)
+    psi = np.exp(-r / 3) * (3 * z * z - r2)
+    d = psi * psi
+    return _cube(d / d.max(), n, -24.0, 24.0, dtype)
+
+
+def c60_atoms() -> np.ndarray:
+    """The 60 carbon positions of buckminsterfullerene in Å (a truncated
+    icosahedron of circumradius 3.55 Å)."""
+    phi = (1 + 5 ** 0.5) / 2
+    base = [(0, 1, 3 * phi), (1, 2 + phi, 2 * phi), (phi, 2, 2 * phi + 1)]
+    pts = set()
+    for b in base:
+        for shift in range(3):  # even (cyclic) permutations
+            p = b[shift:] + b[:shift]
+            for signs in itertools.product((1, -1), repeat=3):
+                pts.add(tuple(round(s * c, 9) for s, c in zip(signs, p)))
+    a = np.array(sorted(pts))
+    assert len(a) == 60
+    return a * (3.55 / np.linalg.norm(a[0]))
+
+
+def bucky_ball(n: int = 32, dtype=np.float32) -> Volume:
+    """Electron density of C60 on ``[-5.5, 5.5]³`` Å from the real atom
+    positions: a Slater-type density per atom plus a Gaussian tube per C–C bond
+    (the 90 nearest-neighbour pairs), scaled to a maximum of 1."""
+    n = _check_n(n)
+    atoms = c60_atoms()
+    lo, hi = -5.5, 5.5
+    c = np.linspace(lo, hi, n)
+    h = c[1] - c[0]
+    rho = np.zeros((n, n, n))
+    cut = 2.0  # Å: both terms are < 1e-4 beyond
+    r_c = int(math.ceil(cut / h))
+
+    def window(p):
+        idx = [int(round((p[a] - lo) / h)) for a in (2, 1, 0)]
+        sl = tuple(slice(max(i - r_c, 0), min(i + r_c + 1, n)) for i in idx)
+        return sl, c[sl[0]][:, None, None], c[sl[1]][None, :, None], c[sl[2]][None, None, :]
+
+    for p in atoms:
+        sl, zz, yy, xx = window(p)
+        r = np.sqrt((xx - p[0]) ** 2 + (yy - p[1]) ** 2 + (zz - p[2]) ** 2)
+        rho[sl] += np.exp(-r / 0.25)  # carbon valence ~ exp(−2ζr), ζ ≈ 1.6 / a0
+    d = np.linalg.norm(atoms[:, None] - atoms[None], axis=2)
+    bonds = [(i, j) for i in range(60) for j in range(i + 1, 60) if d[i, j] < 1.6]
+    for i, j in bonds:
+        a, b = atoms[i], atoms[j]
+        sl, zz, yy, xx = window((a + b) / 2)
+        ab = b - a
+        px, py, pz = xx - a[0], yy - a[1], zz - a[2]
+        t = np.clip((px * ab[0] + py * ab[1] + pz * ab[2]) / ab.dot(ab), 0, 1)
+        dist2 = (px - t * ab[0]) ** 2 + (py - t * ab[1]) ** 2 + (pz - t * ab[2]) ** 2
+        rho[sl] += 0.35 * np.exp(-dist2 / 0.3 ** 2)
+    return _cube(rho / rho.max(), n, lo, hi, dtype)
+
+
+def _gaussian_random_fields(n: int, slope: float, seed: int):
+    """Two independent isotropic Gaussian random fields with power spectrum
+    ∝ k^slope, unit variance (real and imaginary parts of one FFT)."""
+    rng = np.random.default_rng(seed)
+    k = np.fft.fftfreq(n)
+    kk = np.sqrt(k[:, None, None] ** 2 + k[None, :, None] ** 2 + k[None, None, :] ** 2)
+    kk[0, 0, 0] = np.inf
+    amp = kk ** (slope / 2)
+    noise = (rng.standard_normal((n, n, n)) + 1j * rng.standard_normal((n, n, n))) * amp
+    f = np.fft.ifftn(noise)
+    a, b = f.real, f.imag
+    return a / a.std(), b / b.std()
+
+
+def turbulent_shell(n: int = 128, seed: int = 0, dtype=np.float32) -> Volume:
+    """A simulation-like field: a thin, turbulent spherical shell (like a
+    supernova remnant) on ``[-1, 1]³`` — its radius and brightness perturbed by
+    Kolmogorov-spectrum (k^(−11/3)) random fields; values in [0, 1]."""
+    n = _check_n(n)
+    a, b = _gaussian_random_fields(n, -11 / 3, seed)
+    z, y, x = _axes(n, -1.0, 1.0)
+    r = np.sqrt(x * x + y * y + z * z)
+    radius = 0.62 + 0.07 * a
+    shell = np.exp(-(((r - radius) / 0.07) ** 2))
+    bright = np.clip(0.65 + 0.35 * b, 0, None)
+    core = 0.25 * np.exp(-((r / 0.18) ** 2))
+    v = shell * bright + core
+    return _cube(v / v.max(), n, -1.0, 1.0, dtype)
+
+
+#: Name → constructor, for the CLI (``dataset:NAME[:N]``) and the demo.
+BUILTIN = {
+    "marschner_lobb": marschner_lobb,
+    "hydrogen": hydrogen,
+    "bucky_ball": bucky_ball,
+    "turbulent_shell": turbulent_shell,
+}

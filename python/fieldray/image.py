@@ -1,0 +1,112 @@
+"""Image output. Renders are linear, premultiplied RGBA floats; PNG/JPEG/TIFF
+are written as sRGB-encoded 8-bit, EXR stays linear float (DESIGN.md)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import numpy as np
+
+
+def _check_image(img, name: str = "img") -> np.ndarray:
+    a = np.asarray(img, dtype=np.float32)
+    if a.ndim != 3 or a.shape[2] not in (3, 4) or a.shape[0] < 1 or a.shape[1] < 1:
+        raise ValueError(f"{name}: expected an (height, width, 3 or 4) array, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError(f"{name}: expected finite values")
+    return a
+
+
+def linear_to_srgb(x: np.ndarray) -> np.ndarray:
+    x = np.clip(x, 0.0, 1.0)
+    return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
+
+
+def to_srgb8(img) -> np.ndarray:
+    """Linear premultiplied RGBA → sRGB 8-bit straight-alpha RGBA (or RGB if
+    the image is opaque everywhere)."""
+    a = _check_image(img)
+    if a.shape[2] == 3:
+        return np.round(linear_to_srgb(a) * 255).astype(np.uint8)
+    alpha = np.clip(a[..., 3:4], 0.0, 1.0)
+    straight = np.where(alpha > 0, a[..., :3] / np.maximum(alpha, 1e-12), 0.0)
+    rgb = np.round(linear_to_srgb(straight) * 255).astype(np.uint8)
+    if np.all(alpha >= 1 - 1 / 512):
+        return rgb
+    return np.concatenate([rgb, np.round(alpha * 255).astype(np.uint8)], axis=2)
+
+
+def _atomic_path(path: str) -> str:
+    d = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(d):
+        raise FileNotFoundError(f"path: directory {d!r} does not exist")
+    fd, tmp = tempfile.mkstemp(dir=d, prefix=".fieldray-", suffix=os.path.splitext(path)[1])
+    os.close(fd)
+    return tmp
+
+
+def save_image(img, path) -> None:
+    """Write a render: ``.png``, ``.jpg``/``.jpeg``, ``.tif``/``.tiff`` (sRGB
+    8-bit) or ``.exr`` (linear float, premultiplied). Written atomically."""
+    path = os.fspath(path)
+    ext = os.path.splitext(path)[1].lower()
+    a = _check_image(img)
+    tmp = _atomic_path(path)
+    try:
+        if ext == ".exr":
+            import OpenEXR
+
+            if a.shape[2] == 3:
+                a = np.concatenate([a, np.ones_like(a[..., :1])], axis=2)
+            header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
+            with OpenEXR.File(header, {"RGBA": np.ascontiguousarray(a)}) as f:
+                f.write(tmp)
+        elif ext in (".png", ".jpg", ".jpeg", ".tif", ".tiff"):
+            from PIL import Image
+
+            px = to_srgb8(a)
+            if ext in (".jpg", ".jpeg") and px.shape[2] == 4:
+                # JPEG has no alpha: composite over black (premultiplied already is).
+                px = np.round(linear_to_srgb(np.clip(a[..., :3], 0, 1)) * 255).astype(np.uint8)
+            Image.fromarray(px).save(tmp, format={".png": "PNG", ".jpg": "JPEG",
+                                                  ".jpeg": "JPEG", ".tif": "TIFF",
+                                                  ".tiff": "TIFF"}[ext])
+        else:
+            raise ValueError(f"path: unknown image extension {ext!r}; expected .png, .jpg, "
+                             f".tif or .exr")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0)) -> None:
+    """Write frames (linear premultiplied RGBA) as an animated ``.gif``,
+    composited over ``background`` (sRGB 0–255)."""
+    from PIL import Image
+
+    path = os.fspath(path)
+    if not path.lower().endswith(".gif"):
+        raise ValueError(f"path: expected a .gif file, got {path!r}")
+    frames = list(frames)
+    if not frames:
+        raise ValueError("frames: expected at least one frame")
+    images = []
+    bg = np.asarray(background, dtype=np.float32) / 255.0
+    for n, f in enumerate(frames):
+        a = _check_image(f, f"frames[{n}]")
+        rgb = a[..., :3]
+        if a.shape[2] == 4:
+            bg_lin = np.where(bg <= 0.04045, bg / 12.92, ((bg + 0.055) / 1.055) ** 2.4)
+            rgb = rgb + (1 - a[..., 3:4]) * bg_lin
+        px = np.round(linear_to_srgb(rgb) * 255).astype(np.uint8)
+        images.append(Image.fromarray(px).quantize(colors=255, method=Image.Quantize.MEDIANCUT))
+    tmp = _atomic_path(path)
+    try:
+        images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
+                       duration=max(int(round(1000 / fps)), 20), loop=0)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)

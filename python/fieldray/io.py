@@ -1,0 +1,254 @@
+"""Volume files, read and written through the field's own libraries:
+NRRD (pynrrd; ``.nrrd`` and ``.nhdr`` with detached data, raw or gzip),
+NIfTI (nibabel; ``.nii``, ``.nii.gz``), NumPy (``.npy``; ``.npz`` with spacing
+and origin) and headerless raw (``.raw`` with hints). Spacing and origin are
+carried through; a file that fails to parse is never half-loaded, and a file
+is written completely or not at all."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import tempfile
+import warnings
+
+import numpy as np
+
+from .volume import Volume
+
+
+class FormatError(OSError, ValueError):
+    """A file exists but cannot be read as the format its extension names."""
+
+
+_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", ".npy", ".npz", ".raw")
+
+
+def _kind(path: str) -> str:
+    low = path.lower()
+    for ext in sorted(_EXTENSIONS, key=len, reverse=True):
+        if low.endswith(ext):
+            return ext
+    raise ValueError(f"path: unknown volume extension in {os.path.basename(path)!r}; "
+                     f"expected one of {', '.join(_EXTENSIONS)}")
+
+
+def load(path, **hints) -> Volume:
+    """Read a volume, choosing the format from the extension.
+
+    ``hints`` fill in what a format lacks: ``spacing`` and ``origin`` (any
+    format without them; they override nothing a header states unless given),
+    and for ``.raw`` files ``shape=(nz, ny, nx)``, ``dtype``, ``byteorder``
+    (``'little'``/``'big'``) and ``offset`` (header bytes to skip). Raw files
+    named like ``name_256x256x128_uint8.raw`` (x × y × z) need no hints.
+    """
+    path = os.fspath(path)
+    kind = _kind(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"path: no such file {path!r}")
+    reader = {".nrrd": _load_nrrd, ".nhdr": _load_nrrd, ".nii": _load_nifti,
+              ".nii.gz": _load_nifti, ".npy": _load_npy, ".npz": _load_npz,
+              ".raw": _load_raw}[kind]
+    allowed = {"spacing", "origin"} | ({"shape", "dtype", "byteorder", "offset"}
+                                       if kind == ".raw" else set())
+    unknown = set(hints) - allowed
+    if unknown:
+        raise TypeError(f"load: unknown hint(s) {sorted(unknown)} for {kind} files; "
+                        f"expected {sorted(allowed)}")
+    return reader(path, **hints)
+
+
+def save(volume, path, **options) -> None:
+    """Write ``volume`` (a :class:`Volume` or array) in the format of the
+    extension. NRRD takes ``encoding='raw'|'gzip'`` (default gzip)."""
+    if not isinstance(volume, Volume):
+        volume = Volume(volume)
+    path = os.fspath(path)
+    kind = _kind(path)
+    writer = {".nrrd": _save_nrrd, ".nhdr": _save_nrrd, ".nii": _save_nifti,
+              ".nii.gz": _save_nifti, ".npy": _save_npy, ".npz": _save_npz,
+              ".raw": _save_raw}[kind]
+    target_dir = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(target_dir):
+        raise FileNotFoundError(f"path: directory {target_dir!r} does not exist")
+    # Write everything (header and detached data) into a scratch folder beside
+    # the target, then move it into place: never a half-written file.
+    scratch = tempfile.mkdtemp(dir=target_dir, prefix=".fieldray-")
+    try:
+        writer(volume, os.path.join(scratch, os.path.basename(path)), **options)
+        for name in os.listdir(scratch):
+            os.replace(os.path.join(scratch, name), os.path.join(target_dir, name))
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _volume(array, path: str, spacing, origin, hints: dict) -> Volume:
+    spacing = hints.get("spacing", spacing)
+    origin = hints.get("origin", origin)
+    try:
+        return Volume(array, spacing=spacing, origin=origin)
+    except ValueError as e:
+        raise FormatError(f"{path}: {e}") from None
+
+
+# -- NRRD -------------------------------------------------------------------
+
+def _load_nrrd(path: str, **hints) -> Volume:
+    import nrrd
+
+    try:
+        data, header = nrrd.read(path, index_order="C")
+    except Exception as e:  # pynrrd raises many types for broken files
+        raise FormatError(f"{path}: not a readable NRRD file ({type(e).__name__}: {e})") from e
+    if data.ndim != 3:
+        raise FormatError(f"{path}: expected a 3-D scalar NRRD, got dimension {data.ndim}")
+    spacing, origin = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
+    dirs = header.get("space directions")
+    if dirs is not None:
+        dirs = np.asarray(dirs, dtype=np.float64)
+        rows = [r for r in dirs if np.all(np.isfinite(r))]
+        if len(rows) == 3:
+            m = np.asarray(rows)
+            spacing = tuple(float(v) for v in np.linalg.norm(m, axis=1))
+            if np.abs(m - np.diag(np.diag(m))).max() > 1e-6 * max(spacing) or np.any(np.diag(m) < 0):
+                warnings.warn(f"{path}: oblique or flipped space directions; fieldray keeps "
+                              "only the spacing (axis-aligned grid)", stacklevel=3)
+    elif "spacings" in header:
+        spacing = tuple(float(v) for v in header["spacings"])
+    if "space origin" in header:
+        origin = tuple(float(v) for v in header["space origin"])
+    return _volume(data, path, spacing, origin, hints)
+
+
+def _save_nrrd(volume: Volume, path: str, encoding: str = "gzip") -> None:
+    import nrrd
+
+    if encoding not in ("raw", "gzip"):
+        raise ValueError(f"encoding: expected 'raw' or 'gzip', got {encoding!r}")
+    header = {
+        "space dimension": 3,
+        "space directions": np.diag(volume.spacing),
+        "space origin": np.asarray(volume.origin),
+        "encoding": encoding,
+        "kinds": ["domain", "domain", "domain"],
+    }
+    nrrd.write(path, np.asarray(volume.array), header, index_order="C",
+               detached_header=path.lower().endswith(".nhdr"))
+
+
+# -- NIfTI ------------------------------------------------------------------
+
+def _load_nifti(path: str, **hints) -> Volume:
+    import nibabel as nib
+
+    try:
+        img = nib.load(path)
+        data = np.asarray(img.dataobj)
+    except Exception as e:
+        raise FormatError(f"{path}: not a readable NIfTI file ({type(e).__name__}: {e})") from e
+    while data.ndim > 3 and data.shape[-1] == 1:
+        data = data[..., 0]
+    if data.ndim != 3:
+        raise FormatError(f"{path}: expected a 3-D scalar image, got shape {data.shape}")
+    zooms = img.header.get_zooms()[:3]
+    affine = img.affine
+    lin = affine[:3, :3]
+    if np.abs(lin - np.diag(np.diag(lin))).max() > 1e-6 * max(zooms) or np.any(np.diag(lin) < 0):
+        warnings.warn(f"{path}: rotated or flipped affine; fieldray keeps only the voxel size "
+                      "and translation (axis-aligned grid)", stacklevel=3)
+    # NIfTI stores x fastest, so the transpose is the C-ordered [z, y, x] view.
+    return _volume(data.T, path, tuple(float(z) for z in zooms),
+                   tuple(float(v) for v in affine[:3, 3]), hints)
+
+
+def _save_nifti(volume: Volume, path: str) -> None:
+    import nibabel as nib
+
+    affine = np.diag([*volume.spacing, 1.0])
+    affine[:3, 3] = volume.origin
+    img = nib.Nifti1Image(np.asarray(volume.array).T, affine)
+    img.header.set_xyzt_units("mm")
+    nib.save(img, path)
+
+
+# -- NumPy ------------------------------------------------------------------
+
+def _load_npy(path: str, **hints) -> Volume:
+    try:
+        data = np.load(path, allow_pickle=False)
+    except Exception as e:
+        raise FormatError(f"{path}: not a readable .npy file ({type(e).__name__}: {e})") from e
+    return _volume(data, path, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), hints)
+
+
+def _save_npy(volume: Volume, path: str) -> None:
+    if volume.spacing != (1.0, 1.0, 1.0) or volume.origin != (0.0, 0.0, 0.0):
+        warnings.warn(".npy files store no spacing or origin; use .npz, .nrrd or .nii to "
+                      "keep them", stacklevel=3)
+    with open(path, "wb") as f:
+        np.save(f, volume.array)
+
+
+def _load_npz(path: str, **hints) -> Volume:
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "data" not in z:
+                raise KeyError("no 'data' array")
+            data = z["data"]
+            spacing = tuple(z["spacing"]) if "spacing" in z else (1.0, 1.0, 1.0)
+            origin = tuple(z["origin"]) if "origin" in z else (0.0, 0.0, 0.0)
+    except Exception as e:
+        raise FormatError(f"{path}: not a readable fieldray .npz file "
+                          f"({type(e).__name__}: {e})") from e
+    return _volume(data, path, spacing, origin, hints)
+
+
+def _save_npz(volume: Volume, path: str) -> None:
+    with open(path, "wb") as f:
+        np.savez_compressed(f, data=volume.array, spacing=np.asarray(volume.spacing),
+                            origin=np.asarray(volume.origin))
+
+
+# -- raw --------------------------------------------------------------------
+
+_RAW_NAME = re.compile(r"(\d+)x(\d+)x(\d+)_(u?int\d+|float\d+)", re.IGNORECASE)
+
+
+def _load_raw(path: str, shape=None, dtype=None, byteorder: str = "little", offset: int = 0,
+              **hints) -> Volume:
+    if shape is None or dtype is None:
+        m = _RAW_NAME.search(os.path.basename(path))
+        if m is None:
+            raise ValueError(f"{path}: raw files need shape=(nz, ny, nx) and dtype= hints "
+                             "(or a name like 'data_256x256x128_uint8.raw', x × y × z)")
+        nx, ny, nz = (int(v) for v in m.groups()[:3])
+        shape = shape if shape is not None else (nz, ny, nx)
+        dtype = dtype if dtype is not None else m.group(4).lower()
+    try:
+        shape = tuple(int(s) for s in shape)
+    except (TypeError, ValueError):
+        raise ValueError(f"shape: expected (nz, ny, nx), got {shape!r}") from None
+    if len(shape) != 3 or min(shape) < 1:
+        raise ValueError(f"shape: expected three positive sizes (nz, ny, nx), got {shape}")
+    if byteorder not in ("little", "big"):
+        raise ValueError(f"byteorder: expected 'little' or 'big', got {byteorder!r}")
+    try:
+        dt = np.dtype(dtype).newbyteorder("<" if byteorder == "little" else ">")
+    except TypeError:
+        raise ValueError(f"dtype: expected a numpy dtype name, got {dtype!r}") from None
+    offset = int(offset)
+    expected = int(np.prod(shape)) * dt.itemsize + offset
+    actual = os.path.getsize(path)
+    if actual != expected:
+        raise ValueError(f"{path}: size is {actual} bytes, but shape {shape} of {dt.name} "
+                         f"with offset {offset} needs {expected} bytes")
+    data = np.fromfile(path, dtype=dt, offset=offset).reshape(shape)
+    if not dt.isnative:
+        data = data.astype(dt.newbyteorder("="))
+    return _volume(data, path, (1.0, 1.0, 1.0), (0.0, 0.0, 0.0), hints)
+
+
+def _save_raw(volume: Volume, path: str) -> None:
+    with open(path, "wb") as f:
+        np.asarray(volume.array).astype(volume.dtype.newbyteorder("<"), copy=False).tofile(f)

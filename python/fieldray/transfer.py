@@ -1,0 +1,173 @@
+"""Transfer functions: piecewise-linear colour and extinction over the scalar
+range (thesis ch. 2.3.2). Extinction is sigma_t per world unit; per-sample
+opacity is derived from it and the actual step, so images do not change with
+the sampling rate."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+from importlib import resources
+
+import numpy as np
+
+_PRESET_PACKAGE = "fieldray.presets"
+
+
+class TransferFunction:
+    """Control points ``(scalar, r, g, b, sigma_t)`` in linear RGB.
+
+    With ``normalized=True`` (all presets) the scalar axis is ``[0, 1]`` over a
+    volume's value range and ``sigma_t`` is optical depth per volume extent
+    (its largest side); :meth:`resolve` turns it into data units for a volume.
+    """
+
+    def __init__(self, points, *, normalized: bool = False, name: str | None = None):
+        pts = _as_points(points)
+        self._points = pts
+        self._points.flags.writeable = False
+        self.normalized = bool(normalized)
+        self.name = name
+
+    @classmethod
+    def from_points(cls, points, *, normalized: bool = False, name: str | None = None):
+        """From ``[(scalar, r, g, b, sigma_t), ...]`` sorted by scalar."""
+        return cls(points, normalized=normalized, name=name)
+
+    @classmethod
+    def from_opacity_points(cls, points, *, unit_length: float = 1.0,
+                            normalized: bool = False, name: str | None = None):
+        """From ``[(scalar, r, g, b, opacity), ...]`` where ``opacity`` is the
+        opacity of a slab ``unit_length`` thick (VTK's scalar opacity unit
+        distance): ``sigma_t = -ln(1 - opacity) / unit_length``."""
+        pts = np.array(_as_points(points, what="opacity"))
+        if not (np.all(pts[:, 4] >= 0) and np.all(pts[:, 4] < 1)):
+            raise ValueError("points: expected opacities in [0, 1)")
+        if not (math.isfinite(unit_length) and unit_length > 0):
+            raise ValueError(f"unit_length: expected a positive length, got {unit_length}")
+        pts[:, 4] = -np.log1p(-pts[:, 4]) / unit_length
+        return cls(pts, normalized=normalized, name=name)
+
+    @property
+    def points(self) -> np.ndarray:
+        """``(n, 5)`` array of ``(scalar, r, g, b, sigma_t)``."""
+        return self._points
+
+    @property
+    def domain(self) -> tuple[float, float]:
+        return float(self._points[0, 0]), float(self._points[-1, 0])
+
+    def resolve(self, volume) -> TransferFunction:
+        """This transfer function in the data units of ``volume``."""
+        if not self.normalized:
+            return self
+        lo, hi = volume.range
+        if hi <= lo:
+            hi = lo + 1.0
+        pts = self._points.copy()
+        pts[:, 0] = lo + pts[:, 0] * (hi - lo)
+        pts[:, 4] = pts[:, 4] / volume.extent
+        return TransferFunction(pts, name=self.name)
+
+    def evaluate(self, s):
+        """``(rgb, sigma_t)`` at scalar(s) ``s``; constant beyond the ends."""
+        s = np.asarray(s, dtype=np.float64)
+        p = self._points
+        rgb = np.stack([np.interp(s, p[:, 0], p[:, c]) for c in (1, 2, 3)], axis=-1)
+        return rgb, np.interp(s, p[:, 0], p[:, 4])
+
+    def to_dict(self) -> dict:
+        d = {"normalized": self.normalized, "points": self._points.tolist()}
+        if self.name:
+            d["name"] = self.name
+        return d
+
+    def save(self, path) -> None:
+        """Write as JSON (``{"normalized": bool, "points": [[s, r, g, b, sigma_t], ...]}``)."""
+        tmp = f"{os.fspath(path)}.tmp{os.getpid()}"
+        with open(tmp, "w") as f:
+            json.dump(self.to_dict(), f, indent=1)
+        os.replace(tmp, path)
+
+    @classmethod
+    def from_dict(cls, d: dict, source: str = "transfer function") -> TransferFunction:
+        if not isinstance(d, dict) or "points" not in d:
+            raise ValueError(f"{source}: expected a JSON object with a 'points' list")
+        normalized = bool(d.get("normalized", False))
+        kind = d.get("extinction", "sigma_t")
+        if kind == "sigma_t":
+            return cls(d["points"], normalized=normalized, name=d.get("name"))
+        if kind == "opacity":
+            return cls.from_opacity_points(d["points"], unit_length=float(d.get("unit_length", 1)),
+                                           normalized=normalized, name=d.get("name"))
+        raise ValueError(f"{source}: 'extinction' must be 'sigma_t' or 'opacity', got {kind!r}")
+
+    @classmethod
+    def load(cls, path) -> TransferFunction:
+        """Read a JSON file written by :meth:`save` (or by hand)."""
+        try:
+            with open(path) as f:
+                d = json.load(f)
+        except json.JSONDecodeError as e:
+            raise ValueError(f"{path}: not valid JSON: {e}") from None
+        return cls.from_dict(d, source=os.fspath(path))
+
+    @staticmethod
+    def presets() -> list[str]:
+        """Names of the presets shipped with the package."""
+        files = resources.files(_PRESET_PACKAGE).iterdir()
+        return sorted(f.name[:-5] for f in files if f.name.endswith(".json"))
+
+    @classmethod
+    def preset(cls, name: str) -> TransferFunction:
+        """A shipped preset (normalized: scaled to a volume's range on use)."""
+        names = cls.presets()
+        if name not in names:
+            raise ValueError(f"preset: unknown name {name!r}; expected one of {', '.join(names)}")
+        text = resources.files(_PRESET_PACKAGE).joinpath(f"{name}.json").read_text()
+        return cls.from_dict(json.loads(text), source=f"preset {name}")
+
+    @classmethod
+    def coerce(cls, tf) -> TransferFunction:
+        """Accept a TransferFunction, a preset name, or a JSON path."""
+        if isinstance(tf, TransferFunction):
+            return tf
+        if tf is None:
+            return cls.preset("bands")
+        if isinstance(tf, (str, os.PathLike)):
+            s = os.fspath(tf)
+            if s.endswith(".json") or os.path.exists(s):
+                return cls.load(s)
+            return cls.preset(s)
+        raise TypeError(f"tf: expected a TransferFunction, preset name or JSON path, "
+                        f"got {type(tf).__name__}")
+
+    def __eq__(self, other) -> bool:
+        return (isinstance(other, TransferFunction) and self.normalized == other.normalized
+                and np.array_equal(self._points, other._points))
+
+    def __repr__(self) -> str:
+        label = f"{self.name!r}, " if self.name else ""
+        return (f"TransferFunction({label}{len(self._points)} points, domain={self.domain}, "
+                f"normalized={self.normalized})")
+
+
+def _as_points(points, what: str = "sigma_t") -> np.ndarray:
+    try:
+        pts = np.array(points, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"points: expected a sequence of (scalar, r, g, b, {what}), "
+                         f"got {points!r:.80}") from None
+    if pts.ndim != 2 or pts.shape[1] != 5 or pts.shape[0] < 1:
+        raise ValueError(f"points: expected a sequence of (scalar, r, g, b, {what}) "
+                         f"rows, got an array of shape {pts.shape}")
+    if not np.all(np.isfinite(pts)):
+        raise ValueError("points: expected finite numbers")
+    if np.any(np.diff(pts[:, 0]) < 0):
+        raise ValueError("points: expected scalar values in non-decreasing order")
+    if np.any(pts[:, 1:4] < 0):
+        raise ValueError("points: expected colours >= 0")
+    if np.any(pts[:, 4] < 0):
+        raise ValueError(f"points: expected {what} >= 0")
+    return pts

@@ -1,0 +1,118 @@
+"""The data model: a scalar field on a uniform grid (DESIGN.md, Conventions)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._checks import vec3
+
+#: Element types the core renders without a converting copy.
+NATIVE_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.float32))
+
+
+class Volume:
+    """A scalar field sampled on a uniform grid.
+
+    ``array`` is indexed ``[z, y, x]``; voxel ``(i, j, k)`` = ``array[k, j, i]``
+    sits at ``origin + (i*sx, j*sy, k*sz)``. ``uint8``, ``uint16`` and ``float32``
+    arrays are kept as they are (no copy when C-contiguous); other numeric
+    types are converted to ``float32``.
+    """
+
+    def __init__(self, array, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0)):
+        a = np.asarray(array)
+        if a.dtype == np.bool_ or not (np.issubdtype(a.dtype, np.integer)
+                                       or np.issubdtype(a.dtype, np.floating)):
+            raise TypeError(f"array: expected a numeric array, got dtype {a.dtype}")
+        if a.ndim != 3:
+            raise ValueError(f"array: expected a 3-D array [z, y, x], got {a.ndim}-D "
+                             f"with shape {a.shape}")
+        if min(a.shape) < 2:
+            raise ValueError(f"array: expected at least 2 samples along every axis, "
+                             f"got shape {a.shape}")
+        if a.dtype.newbyteorder("=") in NATIVE_DTYPES and not a.dtype.isnative:
+            a = a.astype(a.dtype.newbyteorder("="))
+        if a.dtype not in NATIVE_DTYPES:
+            converted = a.astype(np.float32)
+            if np.issubdtype(a.dtype, np.floating) and np.isfinite(a).all() \
+                    and not np.isfinite(converted).all():
+                raise ValueError("array: values overflow float32")
+            a = converted
+        a = np.ascontiguousarray(a)
+        if a.dtype == np.float32:
+            bad = ~np.isfinite(a)
+            if bad.any():
+                raise ValueError(f"array: expected finite values, found {int(bad.sum())} "
+                                 f"NaN or infinite samples (first at [z, y, x] = "
+                                 f"{tuple(int(i) for i in np.argwhere(bad)[0])})")
+        view = a.view()
+        view.flags.writeable = False
+        self._array = view
+        self._spacing = vec3(spacing, "spacing", positive=True)
+        self._origin = vec3(origin, "origin")
+        self._range: tuple[float, float] | None = None
+
+    @property
+    def array(self) -> np.ndarray:
+        """The samples, ``[z, y, x]``, read-only."""
+        return self._array
+
+    @property
+    def spacing(self) -> tuple[float, float, float]:
+        """Distance between samples along (x, y, z), world units."""
+        return self._spacing
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        """World position of voxel (0, 0, 0)."""
+        return self._origin
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """Array shape ``(nz, ny, nx)``."""
+        return self._array.shape
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self._array.dtype
+
+    @property
+    def bounds(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """``((x0, y0, z0), (x1, y1, z1))`` in world units."""
+        nz, ny, nx = self.shape
+        lo = self._origin
+        ext = ((nx - 1) * self._spacing[0], (ny - 1) * self._spacing[1],
+               (nz - 1) * self._spacing[2])
+        return lo, tuple(o + e for o, e in zip(lo, ext))
+
+    @property
+    def center(self) -> tuple[float, float, float]:
+        lo, hi = self.bounds
+        return tuple(0.5 * (a + b) for a, b in zip(lo, hi))
+
+    @property
+    def extent(self) -> float:
+        """Largest side of the bounding box, world units."""
+        lo, hi = self.bounds
+        return max(b - a for a, b in zip(lo, hi))
+
+    @property
+    def range(self) -> tuple[float, float]:
+        """``(min, max)`` of the samples."""
+        if self._range is None:
+            self._range = (float(self._array.min()), float(self._array.max()))
+        return self._range
+
+    def __repr__(self) -> str:
+        return (f"Volume(shape={self.shape}, dtype={self.dtype}, spacing={self.spacing}, "
+                f"origin={self.origin})")
+
+
+def as_volume(obj, name: str = "volume") -> Volume:
+    """Accept a :class:`Volume` or a bare array (spacing 1, origin 0)."""
+    if isinstance(obj, Volume):
+        return obj
+    if isinstance(obj, np.ndarray):
+        return Volume(obj)
+    raise TypeError(f"{name}: expected a fieldray.Volume or a 3-D numpy array, "
+                    f"got {type(obj).__name__}")
