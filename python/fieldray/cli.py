@@ -116,14 +116,16 @@ def cmd_presets(args) -> int:
 
 
 DEMO = [
-    # (file, title, dataset, n, preset, azimuth, elevation, options)
-    ("marschner_lobb.png", "Marschner–Lobb (64³), shaded, pre-integrated", "marschner_lobb", 64,
-     "bands", 30, 25, {"shading": True, "preintegrated": True}),
-    ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, {}),
+    # (file, title, dataset, n, preset, azimuth, elevation, zoom, options)
+    ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5, shaded, pre-integrated",
+     "marschner_lobb", 128, "isosurface", 30, 30, 1.3, {"shading": True, "preintegrated": True}),
+    ("marschner_lobb_bands.png", "Marschner–Lobb (64³), three bands, shaded", "marschner_lobb",
+     64, "bands", 30, 30, 1.3, {"shading": True}),
+    ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, 2.2, {}),
     ("bucky_ball.png", "C60 electron density (64³), shaded", "bucky_ball", 64, "cool-warm", 35,
-     25, {"shading": True}),
+     25, 1.6, {"shading": True}),
     ("turbulent_shell.png", "Turbulent shell (128³), shaded", "turbulent_shell", 128, "fire",
-     40, 20, {"shading": True, "jitter": True}),
+     40, 20, 1.7, {"shading": True, "jitter": True}),
 ]
 
 
@@ -139,12 +141,12 @@ def cmd_demo(args) -> int:
     w, h = size2(args.size)
     rows = []
     t_all = time.perf_counter()
-    for fname, title, ds, n, preset, az, el, opts in tqdm(DEMO, desc="demo", unit="image",
+    for fname, title, ds, n, preset, az, el, zoom, opts in tqdm(DEMO, desc="demo", unit="image",
                                                            disable=args.quiet):
         t0 = time.perf_counter()
         vol = datasets.BUILTIN[ds](n)
         r = Renderer(vol, preset, background=(0.02, 0.02, 0.03, 1.0), **opts)
-        img = r.render(Camera.orbit(vol, azimuth=az, elevation=el), (w, h))
+        img = r.render(Camera.orbit(vol, azimuth=az, elevation=el, zoom=zoom), (w, h))
         save_image(img, os.path.join(out, fname))
         rows.append((fname, title, preset, time.perf_counter() - t0))
     items = "\n".join(
