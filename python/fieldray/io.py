@@ -45,8 +45,6 @@ def load(path, **hints) -> Volume:
     """
     path = os.fspath(path)
     kind = _kind(path)
-    if not os.path.exists(path):
-        raise FileNotFoundError(f"path: no such file {path!r}")
     reader = {".nrrd": _load_nrrd, ".nhdr": _load_nrrd, ".nii": _load_nifti,
               ".nii.gz": _load_nifti, ".npy": _load_npy, ".npz": _load_npz,
               ".raw": _load_raw}[kind]
@@ -56,6 +54,8 @@ def load(path, **hints) -> Volume:
     if unknown:
         raise TypeError(f"load: unknown hint(s) {sorted(unknown)} for {kind} files; "
                         f"expected {sorted(allowed)}")
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"path: no such file {path!r}")
     return reader(path, **hints)
 
 

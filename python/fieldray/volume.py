@@ -33,7 +33,8 @@ class Volume:
         if a.dtype.newbyteorder("=") in NATIVE_DTYPES and not a.dtype.isnative:
             a = a.astype(a.dtype.newbyteorder("="))
         if a.dtype not in NATIVE_DTYPES:
-            converted = a.astype(np.float32)
+            with np.errstate(over="ignore"):
+                converted = a.astype(np.float32)
             if np.issubdtype(a.dtype, np.floating) and np.isfinite(a).all() \
                     and not np.isfinite(converted).all():
                 raise ValueError("array: values overflow float32")

@@ -1,0 +1,70 @@
+"""The command line, run in-process and as the installed script."""
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import fieldray as fr
+from fieldray.cli import main
+
+
+def test_render_png_and_gif(tmp_path):
+    out = tmp_path / "a.png"
+    assert main(["render", "dataset:hydrogen:24", "-o", str(out), "--size", "40x30",
+                 "--tf", "fire", "--shading", "--preintegrated", "--azimuth", "45",
+                 "--zoom", "2", "-q"]) == 0
+    im = Image.open(out)
+    assert im.size == (40, 30)
+    assert np.asarray(im).max() > 50
+    gif = tmp_path / "o.gif"
+    assert main(["render", "dataset:bucky_ball:16", "-o", str(gif), "--frames", "4",
+                 "--size", "24", "-q"]) == 0
+    assert Image.open(gif).n_frames == 4
+
+
+def test_render_file_with_tf_json(tmp_path):
+    fr.save(fr.datasets.marschner_lobb(20), tmp_path / "ml.nrrd")
+    fr.TransferFunction.preset("bands").save(tmp_path / "tf.json")
+    assert main(["render", str(tmp_path / "ml.nrrd"), "-o", str(tmp_path / "ml.exr"),
+                 "--tf", str(tmp_path / "tf.json"), "--size", "16x16", "-q"]) == 0
+    assert (tmp_path / "ml.exr").stat().st_size > 0
+
+
+def test_info_prints_the_facts(tmp_path, capsys):
+    a = np.arange(2 * 3 * 4, dtype=np.uint16).reshape(2, 3, 4)
+    a.tofile(tmp_path / "v_4x3x2_uint16.raw")
+    assert main(["info", str(tmp_path / "v_4x3x2_uint16.raw"), "--spacing", "1,2,3"]) == 0
+    out = capsys.readouterr().out
+    assert "4 x 3 x 2 (x, y, z)" in out
+    assert "uint16" in out and "(1.0, 2.0, 3.0)" in out
+    assert "0 .. 23" in out and "histogram" in out
+
+
+def test_errors_are_reported_not_raised(tmp_path, capsys):
+    assert main(["render", str(tmp_path / "missing.nrrd"), "-o", str(tmp_path / "x.png")]) == 2
+    assert "no such file" in capsys.readouterr().err
+    assert main(["render", "dataset:nope", "-o", str(tmp_path / "x.png")]) == 2
+    assert main(["render", "dataset:hydrogen:8", "-o", str(tmp_path / "x.png"),
+                 "--tf", "nope"]) == 2
+    assert "unknown name" in capsys.readouterr().err
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_demo_writes_images_and_index(tmp_path):
+    assert main(["demo", "-o", str(tmp_path), "--size", "32x32", "-q"]) == 0
+    pngs = sorted(p.name for p in tmp_path.glob("*.png"))
+    assert len(pngs) >= 4
+    index = (tmp_path / "index.html").read_text()
+    assert all(p in index for p in pngs)
+    for p in pngs:
+        assert np.asarray(Image.open(tmp_path / p))[..., :3].max() > 40, p
+
+
+@pytest.mark.parametrize("cmd", [[], ["render"], ["info"], ["demo"], ["presets"]])
+def test_every_subcommand_has_help(cmd):
+    r = subprocess.run([sys.executable, "-m", "fieldray.cli", *cmd, "--help"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0 and "usage: fieldray" in r.stdout

@@ -1,0 +1,167 @@
+"""File formats: round trips, interoperability with pynrrd/nibabel, and
+broken files."""
+
+import gzip
+import os
+
+import nibabel as nib
+import nrrd
+import numpy as np
+import pytest
+
+import fieldray as fr
+
+DTYPES = [np.uint8, np.uint16, np.float32]
+
+
+def sample(dtype, shape=(5, 6, 7)):
+    rng = np.random.default_rng(1)
+    if np.dtype(dtype).kind == "f":
+        return rng.standard_normal(shape).astype(dtype)
+    return rng.integers(0, np.iinfo(dtype).max, shape, endpoint=True).astype(dtype)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("ext", [".nrrd", ".nhdr", ".nii", ".nii.gz", ".npz"])
+def test_round_trip_keeps_values_dtype_spacing_origin(tmp_path, dtype, ext):
+    vol = fr.Volume(sample(dtype), spacing=(0.5, 1.25, 2.0), origin=(-3.0, 4.5, 10.0))
+    path = tmp_path / f"v{ext}"
+    fr.save(vol, path)
+    back = fr.load(path)
+    assert back.dtype == np.dtype(dtype)
+    assert back.shape == vol.shape
+    np.testing.assert_array_equal(back.array, vol.array)
+    np.testing.assert_allclose(back.spacing, vol.spacing, rtol=1e-6)
+    np.testing.assert_allclose(back.origin, vol.origin, rtol=1e-6)
+    # Nothing but the file itself (and a detached data file) is left behind.
+    leftovers = sorted(p.name for p in tmp_path.iterdir())
+    assert all(not n.startswith(".fieldray-") for n in leftovers), leftovers
+
+
+@pytest.mark.parametrize("encoding", ["raw", "gzip"])
+def test_nrrd_encodings_and_detached_data(tmp_path, encoding):
+    vol = fr.Volume(sample(np.uint16), spacing=(1, 2, 3))
+    fr.save(vol, tmp_path / "a.nhdr", encoding=encoding)
+    files = sorted(p.name for p in tmp_path.iterdir())
+    assert "a.nhdr" in files and len(files) == 2, files  # header + detached data
+    np.testing.assert_array_equal(fr.load(tmp_path / "a.nhdr").array, vol.array)
+    fr.save(vol, tmp_path / "b.nrrd", encoding=encoding)
+    _, header = nrrd.read(str(tmp_path / "b.nrrd"))
+    assert header["encoding"] == encoding
+
+
+def test_nrrd_written_here_is_read_by_pynrrd(tmp_path):
+    a = sample(np.float32)
+    fr.save(fr.Volume(a, spacing=(0.5, 0.25, 2.0), origin=(1, 2, 3)), tmp_path / "x.nrrd")
+    data, header = nrrd.read(str(tmp_path / "x.nrrd"))  # pynrrd's default: Fortran order
+    np.testing.assert_array_equal(data, a.T)
+    assert list(header["sizes"]) == [7, 6, 5]
+    np.testing.assert_allclose(np.diag(header["space directions"]), [0.5, 0.25, 2.0])
+    np.testing.assert_allclose(header["space origin"], [1, 2, 3])
+
+
+def test_nrrd_written_by_pynrrd_is_read_here(tmp_path):
+    a = sample(np.uint8)  # [z, y, x]
+    header = {"spacings": [0.7, 0.8, 0.9]}
+    nrrd.write(str(tmp_path / "p.nrrd"), a.T.copy(), header)  # x fastest in the file
+    v = fr.load(tmp_path / "p.nrrd")
+    np.testing.assert_array_equal(v.array, a)
+    np.testing.assert_allclose(v.spacing, (0.7, 0.8, 0.9))
+    header = {"space directions": np.diag([2.0, 3.0, 4.0]), "space origin": [5.0, 6.0, 7.0],
+              "space": "left-posterior-superior"}
+    nrrd.write(str(tmp_path / "q.nhdr"), a.T.copy(), header, detached_header=True)
+    v = fr.load(tmp_path / "q.nhdr")
+    np.testing.assert_array_equal(v.array, a)
+    assert v.spacing == (2.0, 3.0, 4.0) and v.origin == (5.0, 6.0, 7.0)
+
+
+def test_nifti_interoperates_with_nibabel(tmp_path):
+    a = sample(np.int16)  # a common CT type: converted to float32 on load
+    affine = np.diag([0.9, 0.8, 2.5, 1.0])
+    affine[:3, 3] = [-100, -120, 30]
+    nib.save(nib.Nifti1Image(a.T.copy(), affine), str(tmp_path / "ct.nii.gz"))
+    v = fr.load(tmp_path / "ct.nii.gz")
+    assert v.dtype == np.float32
+    np.testing.assert_array_equal(v.array, a.astype(np.float32))
+    np.testing.assert_allclose(v.spacing, (0.9, 0.8, 2.5), rtol=1e-6)
+    np.testing.assert_allclose(v.origin, (-100, -120, 30))
+    fr.save(fr.Volume(sample(np.uint8), spacing=(1, 2, 3)), tmp_path / "o.nii")
+    img = nib.load(str(tmp_path / "o.nii"))
+    assert img.header.get_zooms()[:3] == (1.0, 2.0, 3.0)
+    np.testing.assert_array_equal(np.asarray(img.dataobj).T, fr.load(tmp_path / "o.nii").array)
+
+
+def test_npy_and_hints(tmp_path):
+    a = sample(np.float32)
+    np.save(tmp_path / "a.npy", a)
+    v = fr.load(tmp_path / "a.npy", spacing=(2, 2, 2))
+    np.testing.assert_array_equal(v.array, a)
+    assert v.spacing == (2.0, 2.0, 2.0)
+    with pytest.warns(UserWarning, match="no spacing"):
+        fr.save(v, tmp_path / "b.npy")
+    np.testing.assert_array_equal(np.load(tmp_path / "b.npy"), a)
+
+
+@pytest.mark.parametrize("byteorder", ["little", "big"])
+def test_raw_with_hints_and_byte_order(tmp_path, byteorder):
+    a = sample(np.uint16)
+    a.astype(">u2" if byteorder == "big" else "<u2").tofile(tmp_path / "d.raw")
+    v = fr.load(tmp_path / "d.raw", shape=a.shape, dtype="uint16", byteorder=byteorder,
+                spacing=(1, 1, 4))
+    np.testing.assert_array_equal(v.array, a)
+    assert v.spacing == (1.0, 1.0, 4.0)
+
+
+def test_raw_shape_and_dtype_from_file_name(tmp_path):
+    a = sample(np.uint8)  # (5, 6, 7) = z, y, x
+    a.tofile(tmp_path / "bonsai_7x6x5_uint8.raw")
+    v = fr.load(tmp_path / "bonsai_7x6x5_uint8.raw")
+    np.testing.assert_array_equal(v.array, a)
+    fr.save(v, tmp_path / "copy_7x6x5_uint8.raw")
+    np.testing.assert_array_equal(fr.load(tmp_path / "copy_7x6x5_uint8.raw").array, a)
+
+
+def test_raw_of_the_wrong_size_is_refused(tmp_path):
+    np.zeros(100, np.uint8).tofile(tmp_path / "x.raw")
+    with pytest.raises(ValueError, match="size is 100 bytes.*needs 210 bytes"):
+        fr.load(tmp_path / "x.raw", shape=(5, 6, 7), dtype="uint8")
+    with pytest.raises(ValueError, match="shape="):
+        fr.load(tmp_path / "x.raw")
+
+
+def test_truncated_and_corrupt_files_raise_clear_errors(tmp_path):
+    vol = fr.Volume(sample(np.float32, (20, 20, 20)))
+    for ext in (".nrrd", ".nii.gz", ".npy", ".npz", ".nii"):
+        p = tmp_path / f"t{ext}"
+        fr.save(vol, p)
+        data = p.read_bytes()
+        p.write_bytes(data[: len(data) // 2])
+        with pytest.raises(OSError, match=os.path.basename(p)):
+            fr.load(p)
+    garbage = tmp_path / "g.nrrd"
+    garbage.write_bytes(b"not a nrrd at all\n" * 10)
+    with pytest.raises(fr.FormatError, match="NRRD"):
+        fr.load(garbage)
+    gz = tmp_path / "g.nii.gz"
+    gz.write_bytes(gzip.compress(b"\0" * 400))
+    with pytest.raises(fr.FormatError, match="NIfTI"):
+        fr.load(gz)
+
+
+def test_missing_files_and_unknown_extensions(tmp_path):
+    with pytest.raises(FileNotFoundError):
+        fr.load(tmp_path / "nope.nrrd")
+    with pytest.raises(ValueError, match="unknown volume extension"):
+        fr.load(tmp_path / "a.vtk")
+    with pytest.raises(TypeError, match="unknown hint"):
+        fr.load(tmp_path / "a.nrrd", shape=(1, 2, 3))
+    with pytest.raises(FileNotFoundError, match="directory"):
+        fr.save(fr.Volume(sample(np.uint8)), tmp_path / "no" / "dir.nrrd")
+
+
+def test_files_with_nan_are_refused(tmp_path):
+    a = sample(np.float32)
+    a[1, 2, 3] = np.nan
+    np.save(tmp_path / "n.npy", a)
+    with pytest.raises(ValueError, match=r"NaN.*\(1, 2, 3\)"):
+        fr.load(tmp_path / "n.npy")
