@@ -78,10 +78,24 @@ def segment_integral(points, sf, sb, length, m=64):
     return c, 1 - np.prod(1 - a, -1)
 
 
+def quantized_normals(arr, spacing):
+    """Per-voxel unit gradients (central differences, one-sided at borders,
+    world units) as int8 × 127, zero where flat: the shading normals."""
+    a = arr.astype(np.float64)
+    raw = np.stack([np.gradient(a, axis=ax) for ax in (2, 1, 0)], -1)  # voxel units, (x, y, z)
+    flat = np.abs(raw).max(-1) <= 1e-6 * max(a.max() - a.min(), 1e-38)
+    g = raw / spacing
+    n = g / np.maximum(np.linalg.norm(g, axis=-1, keepdims=True), 1e-300) * 127
+    q = np.sign(n) * np.floor(np.abs(n) + 0.5)
+    q[flat] = 0
+    return q
+
+
 def render(volume, points, cam, w, h, step=0.5, shading=None, preintegrated=False,
            background=(0, 0, 0, 0)):
     """Reference image (h, w, 4), linear premultiplied. ``shading`` is None or
-    (ambient, diffuse, specular, shininess) with a head light."""
+    (ambient, diffuse, specular, shininess) with a head light and the
+    quantized per-voxel normals of :func:`quantized_normals`."""
     arr = volume.array
     sp = np.asarray(volume.spacing, float)
     org = np.asarray(volume.origin, float)
@@ -108,16 +122,15 @@ def render(volume, points, cam, w, h, step=0.5, shading=None, preintegrated=Fals
         c = rgb * alpha[..., None]
     if shading is not None:
         ka, kd, ks, shin = shading
-        p = pv(ta)
-        g = np.stack([trilinear(arr, p + 0.5 * e) - trilinear(arr, p - 0.5 * e)
-                      for e in np.eye(3)], -1) / sp
+        nq = quantized_normals(arr, sp)
+        g = np.stack([trilinear(nq[..., c], pv(ta)) for c in range(3)], -1) / 127.0
         gl = np.linalg.norm(g, axis=-1)
         n = g / np.maximum(gl, 1e-300)[..., None]
         view = -d[:, None, :]
         ndl = np.abs((n * view).sum(-1))
         spec = ks * ndl ** shin  # head light: half vector = view
         shaded = c * (ka + kd * ndl)[..., None] + (alpha * spec)[..., None]
-        c = np.where((gl > 1e-12)[..., None], shaded, c)
+        c = np.where((gl >= 1e-3)[..., None], shaded, c)
     trans = np.cumprod(np.concatenate([np.ones_like(alpha[:, :1]), 1 - alpha[:, :-1]], 1), 1)
     rgb_out = (trans[..., None] * c).sum(1)
     t_end = np.prod(1 - alpha, 1)

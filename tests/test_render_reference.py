@@ -2,9 +2,9 @@
 
 import numpy as np
 import pytest
-import reference
 
 import fieldray as fr
+import reference
 
 W, H = 26, 20
 

@@ -24,7 +24,8 @@ class Camera:
         dist = float(np.linalg.norm(f))
         if dist == 0:
             raise ValueError("target: expected a point different from eye")
-        if np.linalg.norm(np.cross(f / dist, self.up)) < 1e-6 * max(np.linalg.norm(self.up), 1e-300):
+        up_len = max(np.linalg.norm(self.up), 1e-300)
+        if np.linalg.norm(np.cross(f / dist, self.up)) < 1e-6 * up_len:
             raise ValueError(f"up: expected a vector not parallel to the view direction, "
                              f"got {self.up}")
         self.orthographic = bool(orthographic)

@@ -14,7 +14,7 @@ from . import datasets
 from ._checks import size2
 
 
-def _open_input(spec: str, args) -> "Volume":  # noqa: F821
+def _open_input(spec: str, args) -> Volume:  # noqa: F821
     """A file path, or ``dataset:NAME[:N]`` for a built-in field."""
     from .io import load
 

@@ -111,7 +111,8 @@ def _load_nrrd(path: str, **hints) -> Volume:
         if len(rows) == 3:
             m = np.asarray(rows)
             spacing = tuple(float(v) for v in np.linalg.norm(m, axis=1))
-            if np.abs(m - np.diag(np.diag(m))).max() > 1e-6 * max(spacing) or np.any(np.diag(m) < 0):
+            off_diagonal = np.abs(m - np.diag(np.diag(m))).max() > 1e-6 * max(spacing)
+            if off_diagonal or np.any(np.diag(m) < 0):
                 warnings.warn(f"{path}: oblique or flipped space directions; fieldray keeps "
                               "only the spacing (axis-aligned grid)", stacklevel=3)
     elif "spacings" in header:

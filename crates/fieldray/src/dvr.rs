@@ -13,7 +13,8 @@ use crate::cancel::Cancel;
 use crate::geometry::{Dda, Ray, V3};
 use crate::grid::{Grid, Scalar};
 use crate::macrocell::MinMaxGrid;
-use crate::transfer::{Lut, PreintTable, TransferFunction};
+use crate::normals::NormalVolume;
+use crate::transfer::{rescale_segment, Lut, PreintTable, StepLut, TransferFunction};
 use crate::{ensure_shape, ensure_value, rng, Result};
 use rayon::prelude::*;
 
@@ -142,6 +143,7 @@ pub struct CacheStats {
     pub minmax_builds: u64,
     pub classification_builds: u64,
     pub preintegration_builds: u64,
+    pub normal_builds: u64,
 }
 
 /// A renderer for one volume, keeping the caches derived from it and from the
@@ -157,6 +159,10 @@ pub struct Renderer {
     occupancy: Option<(u64, Vec<bool>)>,
     /// (transfer-function version, segment length, table)
     preint: Option<(u64, f32, PreintTable)>,
+    /// (transfer-function version, step table)
+    step_lut: Option<(u64, StepLut)>,
+    /// Gradient directions; depend on the volume only, built on first shading.
+    normals: Option<NormalVolume>,
     stats: CacheStats,
 }
 
@@ -171,6 +177,8 @@ impl Renderer {
             minmax,
             occupancy: None,
             preint: None,
+            step_lut: None,
+            normals: None,
             stats: CacheStats {
                 minmax_builds: 1,
                 ..Default::default()
@@ -238,13 +246,24 @@ impl Renderer {
         }
         if opts.preintegrated {
             self.preint(dt)?;
+        } else {
+            let stale = !matches!(&self.step_lut, Some((v, l)) if *v == self.tf_version && l.length() == dt);
+            if stale {
+                self.step_lut = Some((self.tf_version, StepLut::new(&self.lut, dt)));
+            }
+        }
+        if opts.shading.is_some() && self.normals.is_none() {
+            self.normals = Some(NormalVolume::new(grid));
+            self.stats.normal_builds += 1;
         }
         let ctx = Context {
             grid,
             camera,
             opts,
             dt,
-            lut: &self.lut,
+            step_lut: self.step_lut.as_ref().map(|l| &l.1),
+            normals: self.normals.as_ref(),
+            lighting: opts.shading.as_ref().map(Lighting::new),
             minmax: &self.minmax,
             occupancy: if opts.empty_space_skipping {
                 self.occupancy.as_ref().map(|o| o.1.as_slice())
@@ -257,7 +276,9 @@ impl Renderer {
                 None
             },
         };
-        render_tiles(opts.width, opts.height, cancel, |x, y| ctx.pixel(x, y))
+        render_tiles(opts.width, opts.height, cancel, |x0, y0, x1, y1| {
+            ctx.tile(x0, y0, x1, y1)
+        })
     }
 }
 
@@ -272,12 +293,15 @@ pub fn render<T: Scalar>(
     Renderer::new(grid, tf).render(grid, camera, opts, cancel)
 }
 
-const TILE: usize = 16;
+/// Tile edge in pixels: small tiles keep the rays that march together
+/// through the volume (see [`Context::tile`]) close in memory.
+const TILE: usize = 8;
 
-/// The pixel loop, written once: tiles in parallel, each pixel from `shade`.
+/// The pixel loop, written once: tiles in parallel; `shade(x0, y0, x1, y1)`
+/// returns the tile's pixels in row-major order.
 pub fn render_tiles<F>(width: usize, height: usize, cancel: &Cancel, shade: F) -> Result<Vec<f32>>
 where
-    F: Fn(usize, usize) -> [f32; 4] + Sync,
+    F: Fn(usize, usize, usize, usize) -> Vec<[f32; 4]> + Sync,
 {
     let tiles_x = width.div_ceil(TILE);
     let tiles_y = height.div_ceil(TILE);
@@ -287,14 +311,8 @@ where
             if cancel.is_cancelled() {
                 return Vec::new();
             }
-            let (tx, ty) = (t % tiles_x, t / tiles_x);
-            let mut out = Vec::with_capacity(TILE * TILE);
-            for y in ty * TILE..((ty + 1) * TILE).min(height) {
-                for x in tx * TILE..((tx + 1) * TILE).min(width) {
-                    out.push(shade(x, y));
-                }
-            }
-            out
+            let (x0, y0) = ((t % tiles_x) * TILE, (t / tiles_x) * TILE);
+            shade(x0, y0, (x0 + TILE).min(width), (y0 + TILE).min(height))
         })
         .collect();
     cancel.check()?;
@@ -311,63 +329,90 @@ where
     Ok(img)
 }
 
-/// Walk the segments `k` of the lattice `t_base + k·dt` that overlap
-/// `[t0, t1)`, clipped to it, skipping blocks the occupancy marks empty.
-/// `visit(k, t_start, t_end)` returns `false` to stop the ray.
+/// Walk the segments `k ∈ [k_lo, k_hi)` of the lattice `t_base + k·dt`
+/// whose parameter range lies in `[t_lo, t_hi)`, skipping blocks the
+/// occupancy marks empty, and hand them to `visit(k_from, k_to)` in runs of
+/// consecutive segments (the caller clips each segment to the ray's
+/// entry/exit). `visit` returns `false` to stop the ray.
+///
+/// A segment that starts in an empty block but ends in an occupied one is
+/// visited, so skipping never drops a pre-integrated segment: `t_hi` must
+/// reach the end of segment `k_hi − 1`.
 ///
 /// `ray_v` is the ray in voxel coordinates with the world parameter `t`.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub fn march(
     ray_v: &Ray,
-    t0: f32,
-    t1: f32,
+    t_lo: f32,
+    t_hi: f32,
+    k_lo: i64,
+    k_hi: i64,
     t_base: f32,
     dt: f32,
     minmax: &MinMaxGrid,
     occupancy: Option<&[bool]>,
-    mut visit: impl FnMut(i64, f32, f32) -> bool,
-) {
-    let seg = |k: i64| {
-        let a = (t_base + k as f32 * dt).max(t0);
-        let b = (t_base + (k + 1) as f32 * dt).min(t1);
-        (a, b)
+    mut visit: impl FnMut(i64, i64) -> bool,
+) -> bool {
+    if k_hi <= k_lo || t_hi <= t_lo {
+        return true;
+    }
+    let Some(occ) = occupancy else {
+        return visit(k_lo, k_hi);
     };
     let first = |t: f32| ((t - t_base) / dt).floor() as i64;
-    // Segments [k_from, k_to) overlapping [ta, tb).
-    let mut run = |k_from: i64, k_to: i64| -> bool {
-        for k in k_from..k_to {
-            let (a, b) = seg(k);
-            if b > a && !visit(k, a, b) {
-                return false;
-            }
-        }
-        true
-    };
-    let Some(occ) = occupancy else {
-        run(first(t0).max(0), first(t1) + 1);
-        return;
-    };
     let bs = minmax.block as f32;
     let ray_m = Ray {
         origin: ray_v.origin * (1.0 / bs),
         dir: ray_v.dir * (1.0 / bs),
     };
     let [mx, my, _] = minmax.dims;
-    let mut next_k = first(t0).max(0);
-    for span in Dda::new(&ray_m, minmax.dims, t0, t1) {
+    let mut next_k = k_lo;
+    // Consecutive occupied blocks are merged into one run.
+    let mut run: Option<(i64, i64)> = None;
+    for span in Dda::new(&ray_m, minmax.dims, t_lo, t_hi) {
         let [i, j, k] = span.cell;
         if !occ[(k * my + j) * mx + i] {
             continue;
         }
         let k_from = next_k.max(first(span.t_in));
-        let k_to = first(span.t_out) + 1;
-        if k_to > k_from {
-            if !run(k_from, k_to) {
-                return;
-            }
-            next_k = k_to;
+        let k_to = (first(span.t_out) + 1).min(k_hi);
+        if k_to <= k_from {
+            continue;
         }
+        next_k = k_to;
+        run = match run {
+            Some((a, b)) if k_from == b => Some((a, k_to)),
+            Some((a, b)) => {
+                if !visit(a, b) {
+                    return false;
+                }
+                Some((k_from, k_to))
+            }
+            None => Some((k_from, k_to)),
+        };
     }
+    match run {
+        Some((a, b)) => visit(a, b),
+        None => true,
+    }
+}
+
+/// One ray of a tile, with the compositing state carried between depth chunks.
+struct RayState {
+    ray_v: Ray,
+    view: V3,
+    t0: f32,
+    t1: f32,
+    t_base: f32,
+    rgb: [f32; 3],
+    trans: f32,
+    /// Pre-integration carries the back sample of segment k to k + 1.
+    carried: Option<(i64, f32)>,
+    /// First segment not yet processed, and one past the last.
+    k_next: i64,
+    k_end: i64,
+    done: bool,
 }
 
 struct Context<'a, T: Scalar> {
@@ -375,135 +420,266 @@ struct Context<'a, T: Scalar> {
     camera: &'a Camera,
     opts: &'a RenderOptions,
     dt: f32,
-    lut: &'a Lut,
+    step_lut: Option<&'a StepLut>,
+    normals: Option<&'a NormalVolume>,
+    lighting: Option<Lighting>,
     minmax: &'a MinMaxGrid,
     occupancy: Option<&'a [bool]>,
     preint: Option<&'a PreintTable>,
 }
 
 impl<T: Scalar> Context<'_, T> {
-    fn pixel(&self, x: usize, y: usize) -> [f32; 4] {
+    /// Render pixels `[x0, x1) × [y0, y1)`, row-major, with the widest
+    /// instruction set this CPU has (runtime dispatch: a plain build targets
+    /// baseline x86-64; AVX2 + FMA make the ray caster ~1.4× faster).
+    fn tile(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU supports the features the function is compiled for.
+            return unsafe { self.tile_avx2(x0, y0, x1, y1) };
+        }
+        self.tile_generic(x0, y0, x1, y1)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn tile_avx2(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
+        self.tile_generic(x0, y0, x1, y1)
+    }
+
+    #[inline(always)]
+    fn tile_generic(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
         let o = self.opts;
-        let ray = self
-            .camera
-            .ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
+        let g = self.grid;
+        let dt = self.dt;
+        let bounds = g.bounds();
+        let mut rays: Vec<Option<RayState>> = Vec::with_capacity((x1 - x0) * (y1 - y0));
+        for y in y0..y1 {
+            for x in x0..x1 {
+                let ray = self
+                    .camera
+                    .ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
+                rays.push(bounds.intersect(&ray).map(|(t0, t1)| {
+                    let t_base = if o.jitter {
+                        t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
+                    } else {
+                        t0
+                    };
+                    RayState {
+                        ray_v: Ray {
+                            origin: g.to_voxel(ray.origin),
+                            dir: ray.dir.div_elem(g.spacing()),
+                        },
+                        view: -ray.dir,
+                        t0,
+                        t1,
+                        t_base,
+                        rgb: [0.0; 3],
+                        trans: 1.0,
+                        carried: None,
+                        k_next: ((t0 - t_base) / dt).floor().max(0.0) as i64,
+                        k_end: ((t1 - t_base) / dt).floor() as i64 + 1,
+                        done: false,
+                    }
+                }));
+            }
+        }
+        for r in rays.iter_mut().flatten() {
+            let (t_lo, k_hi) = (r.t0, r.k_end);
+            self.march_ray(r, t_lo, r.t1, k_hi);
+        }
         let bg = o.background;
         let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
-        let Some((t0, t1)) = self.grid.bounds().intersect(&ray) else {
-            return bg_pm;
-        };
+        rays.iter()
+            .map(|r| match r {
+                None => bg_pm,
+                Some(r) => [
+                    r.rgb[0] + r.trans * bg_pm[0],
+                    r.rgb[1] + r.trans * bg_pm[1],
+                    r.rgb[2] + r.trans * bg_pm[2],
+                    (1.0 - r.trans) + r.trans * bg_pm[3],
+                ],
+            })
+            .collect()
+    }
+
+    /// Composite segments `[r.k_next, k_hi)` of one ray, front to back.
+    #[inline(always)]
+    fn march_ray(&self, r: &mut RayState, t_lo: f32, t_hi: f32, k_hi: i64) {
+        let o = self.opts;
         let g = self.grid;
-        let ray_v = Ray {
-            origin: g.to_voxel(ray.origin),
-            dir: ray.dir.div_elem(g.spacing()),
-        };
-        let t_base = if o.jitter {
-            let u = rng::uniform(o.seed, (y * o.width + x) as u64);
-            t0 - (1.0 - u) * self.dt
-        } else {
-            t0
-        };
-        let view = -ray.dir;
-        let mut rgb = [0.0f32; 3];
-        let mut trans = 1.0f32;
+        let dt = self.dt;
         let stop_at = 1.0 - o.early_termination;
-        // Pre-integration carries the back sample of segment k to k + 1.
-        let mut carried: Option<(i64, f32)> = None;
-        let sample = |t: f32| g.trilinear(ray_v.at(t));
-        march(
+        let (ray_v, view, t0, t1, t_base) = (r.ray_v, r.view, r.t0, r.t1, r.t_base);
+        let mut acc = (r.rgb, r.trans);
+        let mut carried = r.carried;
+        let seg = |k: i64| {
+            (
+                (t_base + k as f32 * dt).max(t0),
+                (t_base + (k + 1) as f32 * dt).min(t1),
+            )
+        };
+        // Composite one segment's premultiplied colour and opacity `e` (for a
+        // full step) over `[ta, tb]`; false once the ray is opaque enough.
+        let composite = |acc: &mut ([f32; 3], f32), e: [f32; 4], ta: f32, tb: f32| -> bool {
+            if e[3] <= 0.0 || tb <= ta {
+                return true;
+            }
+            let e = rescale_segment(e, tb - ta, dt);
+            let (mut c, alpha) = ([e[0], e[1], e[2]], e[3]);
+            if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
+                c = light.shade(c, alpha, nv.sample(ray_v.at(ta)), view);
+            }
+            let (rgb, trans) = acc;
+            for ch in 0..3 {
+                rgb[ch] += *trans * c[ch];
+            }
+            *trans *= 1.0 - alpha;
+            *trans > stop_at
+        };
+        let finished = !march(
             &ray_v,
-            t0,
-            t1,
+            t_lo,
+            t_hi,
+            r.k_next,
+            k_hi,
             t_base,
-            self.dt,
+            dt,
             self.minmax,
             self.occupancy,
-            |k, ta, tb| {
-                let len = tb - ta;
-                let (mut c, alpha) = match self.preint {
-                    None => {
-                        let e = self.lut.lookup(sample(ta));
-                        if e[3] <= 0.0 {
-                            return true;
+            |k_from, k_to| {
+                let mut k = k_from;
+                if let (None, Some(lut)) = (self.preint, self.step_lut) {
+                    // Four samples at a time: interpolation and look-up in SIMD lanes.
+                    while k + 4 <= k_to {
+                        let (mut px, mut py, mut pz) = ([0.0f32; 4], [0.0f32; 4], [0.0f32; 4]);
+                        for l in 0..4 {
+                            let p = ray_v.at(seg(k + l as i64).0);
+                            (px[l], py[l], pz[l]) = (p.x, p.y, p.z);
                         }
-                        let a = 1.0 - (-e[3] * len).exp();
-                        ([e[0] * a, e[1] * a, e[2] * a], a)
+                        let e4 = lut.lookup4(g.trilinear4(px, py, pz));
+                        for (l, e) in e4.into_iter().enumerate() {
+                            let (ta, tb) = seg(k + l as i64);
+                            if !composite(&mut acc, e, ta, tb) {
+                                return false;
+                            }
+                        }
+                        k += 4;
                     }
-                    Some(table) => {
-                        let sf = match carried {
-                            Some((ck, s)) if ck == k => s,
-                            _ => sample(ta),
-                        };
-                        let sb = sample(tb);
-                        carried = Some((k + 1, sb));
-                        let e = table.lookup(sf, sb);
-                        if e[3] <= 0.0 {
-                            return true;
-                        }
-                        if len < table.length() * 0.999 {
-                            // Shorter last or first segment: α' = 1 − (1 − α)^(len/d).
-                            let a2 = 1.0 - (1.0 - e[3].min(0.999_999)).powf(len / table.length());
-                            let f = a2 / e[3];
-                            ([e[0] * f, e[1] * f, e[2] * f], a2)
-                        } else {
-                            ([e[0], e[1], e[2]], e[3])
-                        }
+                }
+                for k in k..k_to {
+                    let (ta, tb) = seg(k);
+                    if tb <= ta {
+                        continue;
                     }
-                };
-                if let Some(sh) = &o.shading {
-                    c = shade(sh, c, alpha, g.gradient(ray_v.at(ta)), view);
+                    let e = match self.preint {
+                        None => self
+                            .step_lut
+                            .expect("built in render")
+                            .lookup(g.trilinear(ray_v.at(ta))),
+                        Some(table) => {
+                            let sf = match carried {
+                                Some((ck, s)) if ck == k => s,
+                                _ => g.trilinear(ray_v.at(ta)),
+                            };
+                            let sb = g.trilinear(ray_v.at(tb));
+                            carried = Some((k + 1, sb));
+                            table.lookup(sf, sb)
+                        }
+                    };
+                    if !composite(&mut acc, e, ta, tb) {
+                        return false;
+                    }
                 }
-                for ch in 0..3 {
-                    rgb[ch] += trans * c[ch];
-                }
-                trans *= 1.0 - alpha;
-                trans > stop_at
+                true
             },
         );
-        [
-            rgb[0] + trans * bg_pm[0],
-            rgb[1] + trans * bg_pm[1],
-            rgb[2] + trans * bg_pm[2],
-            (1.0 - trans) + trans * bg_pm[3],
-        ]
+        (r.rgb, r.trans) = acc;
+        r.carried = carried;
+        r.k_next = k_hi;
+        r.done = finished || k_hi >= r.k_end;
     }
 }
 
-/// Two-sided Blinn–Phong on premultiplied colour `c` of opacity `alpha`, with
-/// the normal along the gradient; flat regions keep their unshaded colour.
-#[inline]
-fn shade(sh: &Shading, c: [f32; 3], alpha: f32, grad: V3, view: V3) -> [f32; 3] {
-    let gl = grad.length();
-    if !(gl > 1e-12) {
-        return c;
-    }
-    let n = grad * (1.0 / gl);
-    let mut diffuse = [sh.ambient; 3];
-    let mut spec = [0.0f32; 3];
-    let mut add = |l: V3, color: [f32; 3]| {
-        let d = n.dot(l).abs() * sh.diffuse;
-        let h = (l + view).normalized();
-        let s = if sh.specular > 0.0 {
-            sh.specular * n.dot(h).abs().powf(sh.shininess)
-        } else {
-            0.0
-        };
-        for ch in 0..3 {
-            diffuse[ch] += d * color[ch];
-            spec[ch] += s * color[ch];
+/// Shading prepared once per render: light directions toward the lights,
+/// and `x^shininess` tabulated so no sample calls `powf`.
+#[derive(Debug)]
+struct Lighting {
+    ambient: f32,
+    diffuse: f32,
+    specular: f32,
+    head_light: bool,
+    lights: Vec<(V3, [f32; 3])>,
+    pow: Vec<f32>,
+}
+
+impl Lighting {
+    const POW_SIZE: usize = 4096;
+
+    fn new(sh: &Shading) -> Self {
+        let pow = (0..Self::POW_SIZE)
+            .map(|i| (i as f32 / (Self::POW_SIZE - 1) as f32).powf(sh.shininess))
+            .collect();
+        Self {
+            ambient: sh.ambient,
+            diffuse: sh.diffuse,
+            specular: sh.specular,
+            head_light: sh.head_light,
+            lights: sh
+                .lights
+                .iter()
+                .map(|l| (-V3::from_array(l.direction).normalized(), l.color))
+                .collect(),
+            pow,
         }
-    };
-    if sh.head_light {
-        add(view, [1.0; 3]);
     }
-    for l in &sh.lights {
-        add(-V3::from_array(l.direction).normalized(), l.color);
+
+    /// `x^shininess` for x in [0, 1], linear between table entries.
+    #[inline(always)]
+    fn pow(&self, x: f32) -> f32 {
+        let f = x.max(0.0).min(1.0) * (Self::POW_SIZE - 1) as f32;
+        // SAFETY: f is finite (NaN-safe clamp) and in [0, POW_SIZE - 1].
+        let i = unsafe { f.to_int_unchecked::<i32>() }.min(Self::POW_SIZE as i32 - 2) as usize;
+        let w = f - i as f32;
+        self.pow[i] + w * (self.pow[i + 1] - self.pow[i])
     }
-    [
-        c[0] * diffuse[0] + alpha * spec[0],
-        c[1] * diffuse[1] + alpha * spec[1],
-        c[2] * diffuse[2] + alpha * spec[2],
-    ]
+
+    /// Two-sided Blinn–Phong on premultiplied colour `c` of opacity `alpha`,
+    /// with the normal along the interpolated gradient direction `dir`; flat
+    /// regions (where the directions vanish or cancel) keep their colour.
+    #[inline(always)]
+    fn shade(&self, c: [f32; 3], alpha: f32, dir: V3, view: V3) -> [f32; 3] {
+        let gl = dir.length();
+        if gl < 1e-3 {
+            return c;
+        }
+        let n = dir * (1.0 / gl);
+        let mut diffuse = [self.ambient; 3];
+        let mut spec = [0.0f32; 3];
+        if self.head_light {
+            // Light along the view: the half vector is the view direction.
+            let nv = n.dot(view).abs();
+            let sp = self.specular * self.pow(nv);
+            for ch in 0..3 {
+                diffuse[ch] += nv * self.diffuse;
+                spec[ch] += sp;
+            }
+        }
+        for &(l, color) in &self.lights {
+            let d = n.dot(l).abs() * self.diffuse;
+            let sp = self.specular * self.pow(n.dot((l + view).normalized()).abs());
+            for ch in 0..3 {
+                diffuse[ch] += d * color[ch];
+                spec[ch] += sp * color[ch];
+            }
+        }
+        [
+            c[0] * diffuse[0] + alpha * spec[0],
+            c[1] * diffuse[1] + alpha * spec[1],
+            c[2] * diffuse[2] + alpha * spec[2],
+        ]
+    }
 }
 
 #[cfg(test)]
@@ -659,7 +835,8 @@ mod tests {
             CacheStats {
                 minmax_builds: 1,
                 classification_builds: 1,
-                preintegration_builds: 1
+                preintegration_builds: 1,
+                normal_builds: 0,
             }
         );
         r.render(
@@ -683,8 +860,21 @@ mod tests {
             CacheStats {
                 minmax_builds: 1,
                 classification_builds: 2,
-                preintegration_builds: 3
+                preintegration_builds: 3,
+                normal_builds: 0,
             }
+        );
+        let shaded = RenderOptions {
+            shading: Some(Shading::default()),
+            ..opts.clone()
+        };
+        r.render(&g, &camera(n), &shaded, &Cancel::new()).unwrap();
+        r.set_transfer_function(tf());
+        r.render(&g, &camera(n), &shaded, &Cancel::new()).unwrap();
+        assert_eq!(
+            r.stats().normal_builds,
+            1,
+            "normals depend on the volume only"
         );
     }
 

@@ -28,27 +28,31 @@ pub type Result<T> = std::result::Result<T, Error>;
 /// Return `Error::Value` unless `cond` holds.
 #[macro_export]
 macro_rules! ensure_value {
-    ($cond:expr, $arg:expr, $expected:expr, $got:expr) => {
-        if !($cond) {
+    ($cond:expr, $arg:expr, $expected:expr, $got:expr) => {{
+        // Bound first, so a NaN comparison (false) fails the check.
+        let ok: bool = $cond;
+        if !ok {
             return Err($crate::Error::Value {
                 arg: $arg,
                 expected: ($expected).to_string(),
                 got: ($got).to_string(),
             });
         }
-    };
+    }};
 }
 
 /// Return `Error::Shape` unless `cond` holds.
 #[macro_export]
 macro_rules! ensure_shape {
-    ($cond:expr, $arg:expr, $expected:expr, $got:expr) => {
-        if !($cond) {
+    ($cond:expr, $arg:expr, $expected:expr, $got:expr) => {{
+        // Bound first, so a NaN comparison (false) fails the check.
+        let ok: bool = $cond;
+        if !ok {
             return Err($crate::Error::Shape {
                 arg: $arg,
                 expected: ($expected).to_string(),
                 got: ($got).to_string(),
             });
         }
-    };
+    }};
 }

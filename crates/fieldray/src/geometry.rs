@@ -20,7 +20,7 @@ impl V3 {
     pub fn to_array(self) -> [f32; 3] {
         [self.x, self.y, self.z]
     }
-    #[inline]
+    #[inline(always)]
     pub fn dot(self, o: V3) -> f32 {
         self.x * o.x + self.y * o.y + self.z * o.z
     }
@@ -166,6 +166,7 @@ pub struct Dda {
 }
 
 impl Dda {
+    #[inline(always)]
     pub fn new(ray: &Ray, dims: [usize; 3], t_start: f32, t_end: f32) -> Self {
         let o = ray.origin.to_array();
         let d = ray.dir.to_array();
@@ -205,6 +206,7 @@ impl Dda {
 impl Iterator for Dda {
     type Item = CellSpan;
 
+    #[inline(always)]
     fn next(&mut self) -> Option<CellSpan> {
         if self.t >= self.t_end {
             return None;

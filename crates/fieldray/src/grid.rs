@@ -130,36 +130,47 @@ impl<'a, T: Scalar> Grid<'a, T> {
 
     /// Trilinear interpolation at continuous voxel coordinates `u`, clamped to
     /// the grid (so samples on the boundary faces are exact).
-    #[inline]
+    #[inline(always)]
     pub fn trilinear(&self, u: V3) -> f32 {
-        let [nx, ny, nz] = self.dims;
-        let fx = u.x.clamp(0.0, (nx - 1) as f32);
-        let fy = u.y.clamp(0.0, (ny - 1) as f32);
-        let fz = u.z.clamp(0.0, (nz - 1) as f32);
-        let i = (fx as usize).min(nx - 2);
-        let j = (fy as usize).min(ny - 2);
-        let k = (fz as usize).min(nz - 2);
-        let (ax, ay, az) = (fx - i as f32, fy - j as f32, fz - k as f32);
-        let sx = 1;
-        let sy = nx;
-        let sz = nx * ny;
-        let b = (k * ny + j) * nx + i;
-        let d = &self.data[b..=b + sz + sy + sx];
-        let c000 = d[0].to_f32();
-        let c100 = d[sx].to_f32();
-        let c010 = d[sy].to_f32();
-        let c110 = d[sy + sx].to_f32();
-        let c001 = d[sz].to_f32();
-        let c101 = d[sz + sx].to_f32();
-        let c011 = d[sz + sy].to_f32();
-        let c111 = d[sz + sy + sx].to_f32();
-        let c00 = c000 + ax * (c100 - c000);
-        let c10 = c010 + ax * (c110 - c010);
-        let c01 = c001 + ax * (c101 - c001);
-        let c11 = c011 + ax * (c111 - c011);
-        let c0 = c00 + ay * (c10 - c00);
-        let c1 = c01 + ay * (c11 - c01);
-        c0 + az * (c1 - c0)
+        let (b, a) = self.cell(u.x, u.y, u.z);
+        self.interpolate(b, a)
+    }
+
+    /// Four trilinear samples at once (lanes = samples): index and weight
+    /// arithmetic runs in SIMD lanes, only the corner loads are scalar.
+    #[inline(always)]
+    pub fn trilinear4(&self, ux: [f32; 4], uy: [f32; 4], uz: [f32; 4]) -> [f32; 4] {
+        let mut out = [0.0f32; 4];
+        let mut cells = [(0usize, [0.0f32; 3]); 4];
+        for l in 0..4 {
+            cells[l] = self.cell(ux[l], uy[l], uz[l]);
+        }
+        for l in 0..4 {
+            out[l] = self.interpolate(cells[l].0, cells[l].1);
+        }
+        out
+    }
+
+    #[inline(always)]
+    fn cell(&self, ux: f32, uy: f32, uz: f32) -> (usize, [f32; 3]) {
+        cell_at(self.dims, ux, uy, uz)
+    }
+
+    #[inline(always)]
+    fn interpolate(&self, b: usize, a: [f32; 3]) -> f32 {
+        let [nx, ny, _] = self.dims;
+        let (sy, sz) = (nx, nx * ny);
+        // i <= nx-2, j <= ny-2, k <= nz-2 (see `cell`), so the farthest corner
+        // b + sz + sy + 1 <= nx*ny*nz - 1: every read is in bounds.
+        debug_assert!(b + sz + sy + 1 < self.data.len());
+        let at = |o: usize| unsafe { self.data.get_unchecked(b + o).to_f32() };
+        let c00 = at(0) + a[0] * (at(1) - at(0));
+        let c10 = at(sy) + a[0] * (at(sy + 1) - at(sy));
+        let c01 = at(sz) + a[0] * (at(sz + 1) - at(sz));
+        let c11 = at(sz + sy) + a[0] * (at(sz + sy + 1) - at(sz + sy));
+        let c0 = c00 + a[1] * (c10 - c00);
+        let c1 = c01 + a[1] * (c11 - c01);
+        c0 + a[2] * (c1 - c0)
     }
 
     /// World-space gradient at voxel coordinates `u` by central differences of
@@ -185,6 +196,30 @@ impl<'a, T: Scalar> Grid<'a, T> {
                 (lo.min(v), hi.max(v))
             })
     }
+}
+
+/// For continuous voxel coordinates, clamped to a grid of `dims` samples:
+/// the linear index of the enclosing cell's first corner and the fractions
+/// within the cell. The cell is at most `n − 2` along each axis, so all its
+/// corners are in bounds.
+#[inline(always)]
+pub fn cell_at(dims: [usize; 3], ux: f32, uy: f32, uz: f32) -> (usize, [f32; 3]) {
+    let [nx, ny, nz] = dims;
+    // NaN-safe clamp (`max`/`min` return the number), so the conversions
+    // below always see a finite value in [0, n − 1].
+    let fx = ux.max(0.0).min((nx - 1) as f32);
+    let fy = uy.max(0.0).min((ny - 1) as f32);
+    let fz = uz.max(0.0).min((nz - 1) as f32);
+    // SAFETY: finite and within [0, n − 1] < i32::MAX (dims fit in memory).
+    let (i, j, k) = unsafe {
+        (
+            fx.to_int_unchecked::<i32>().min(nx as i32 - 2),
+            fy.to_int_unchecked::<i32>().min(ny as i32 - 2),
+            fz.to_int_unchecked::<i32>().min(nz as i32 - 2),
+        )
+    };
+    let b = (k as usize * ny + j as usize) * nx + i as usize;
+    (b, [fx - i as f32, fy - j as f32, fz - k as f32])
 }
 
 #[cfg(test)]

@@ -16,6 +16,7 @@ pub mod error;
 pub mod geometry;
 pub mod grid;
 pub mod macrocell;
+pub mod normals;
 pub mod rng;
 pub mod transfer;
 

@@ -140,7 +140,7 @@ impl Lut {
     }
 
     /// `[r, g, b, σ_t]` at `s`, linear between table entries.
-    #[inline]
+    #[inline(always)]
     pub fn lookup(&self, s: f32) -> [f32; 4] {
         let n = self.entries.len();
         let f = ((s - self.lo) * self.scale).clamp(0.0, (n - 1) as f32);
@@ -165,6 +165,92 @@ impl Lut {
         let i1 = (idx(s_hi).ceil() as usize).min(n - 1);
         self.visible[i1 + 1] > self.visible[i0]
     }
+}
+
+/// The look-up table turned into premultiplied colour and opacity of one
+/// step of length `d`: `[r·α, g·α, b·α, α]` with `α = 1 − exp(−σ_t d)`, so
+/// the ray caster needs no `exp` per sample.
+#[derive(Debug, Clone)]
+pub struct StepLut {
+    lo: f32,
+    scale: f32,
+    length: f32,
+    entries: Vec<[f32; 4]>,
+}
+
+impl StepLut {
+    pub fn new(lut: &Lut, length: f32) -> Self {
+        let entries = lut
+            .entries
+            .iter()
+            .map(|e| {
+                let a = 1.0 - (-e[3] * length).exp();
+                [e[0] * a, e[1] * a, e[2] * a, a]
+            })
+            .collect();
+        Self {
+            lo: lut.lo,
+            scale: lut.scale,
+            length,
+            entries,
+        }
+    }
+
+    pub fn length(&self) -> f32 {
+        self.length
+    }
+
+    /// Four look-ups at once (lanes = samples).
+    #[inline(always)]
+    pub fn lookup4(&self, s: [f32; 4]) -> [[f32; 4]; 4] {
+        let n = self.entries.len();
+        let top = (n - 1) as f32;
+        let mut idx = [0usize; 4];
+        let mut w = [0.0f32; 4];
+        for l in 0..4 {
+            let f = ((s[l] - self.lo) * self.scale).max(0.0).min(top);
+            // SAFETY: f is finite (NaN-safe clamp above) and in [0, n - 1].
+            let i = unsafe { f.to_int_unchecked::<i32>() }.min(n as i32 - 2);
+            idx[l] = i as usize;
+            w[l] = f - i as f32;
+        }
+        let mut out = [[0.0f32; 4]; 4];
+        for l in 0..4 {
+            let (a, b) = (self.entries[idx[l]], self.entries[idx[l] + 1]);
+            for ch in 0..4 {
+                out[l][ch] = a[ch] + w[l] * (b[ch] - a[ch]);
+            }
+        }
+        out
+    }
+
+    /// Premultiplied `[r, g, b, α]` of one step at scalar `s`.
+    #[inline(always)]
+    pub fn lookup(&self, s: f32) -> [f32; 4] {
+        let n = self.entries.len();
+        let f = ((s - self.lo) * self.scale).clamp(0.0, (n - 1) as f32);
+        let i = (f as usize).min(n - 2);
+        let w = f - i as f32;
+        let (a, b) = (self.entries[i], self.entries[i + 1]);
+        [
+            a[0] + w * (b[0] - a[0]),
+            a[1] + w * (b[1] - a[1]),
+            a[2] + w * (b[2] - a[2]),
+            a[3] + w * (b[3] - a[3]),
+        ]
+    }
+}
+
+/// Premultiplied colour and opacity `e` of a segment of length `full`,
+/// rescaled to a segment of length `len`: `α' = 1 − (1 − α)^(len/full)`.
+#[inline(always)]
+pub fn rescale_segment(e: [f32; 4], len: f32, full: f32) -> [f32; 4] {
+    if len >= full * 0.9999 || e[3] <= 0.0 {
+        return e;
+    }
+    let a2 = 1.0 - (1.0 - e[3].min(0.999_999)).powf(len / full);
+    let f = a2 / e[3];
+    [e[0] * f, e[1] * f, e[2] * f, a2]
 }
 
 /// Pre-integrated colour and opacity of linear segments of length `d` for
@@ -222,7 +308,7 @@ impl PreintTable {
 
     /// Bilinear look-up of `[r, g, b, α]` (premultiplied) for a segment of the
     /// table's length from scalar `sf` to `sb`.
-    #[inline]
+    #[inline(always)]
     pub fn lookup(&self, sf: f32, sb: f32) -> [f32; 4] {
         let n = self.n;
         let fx = ((sf - self.lo) * self.scale).clamp(0.0, (n - 1) as f32);
