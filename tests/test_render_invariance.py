@@ -94,11 +94,15 @@ def test_caches_rebuild_only_what_changed(scene):
     r.render(cam, SIZE)
     r.render(fr.Camera.orbit(vol, azimuth=100), SIZE)
     assert r.stats == {"minmax_builds": 1, "classification_builds": 1,
-                       "preintegration_builds": 1}
+                       "preintegration_builds": 1, "normal_builds": 0}
     r.set_transfer_function("bands")
     img = r.render(cam, SIZE)
     assert r.stats == {"minmax_builds": 1, "classification_builds": 2,
-                       "preintegration_builds": 2}
+                       "preintegration_builds": 2, "normal_builds": 0}
     np.testing.assert_allclose(img, fr.render(vol, "bands", cam, SIZE, preintegrated=True))
     r.render(cam, SIZE, step=0.25)  # a new step needs a new table, not a new classification
     assert r.stats["preintegration_builds"] == 3 and r.stats["classification_builds"] == 2
+    r.render(cam, SIZE, shading=True)
+    r.set_transfer_function("fire")
+    r.render(cam, SIZE, shading=True)
+    assert r.stats["normal_builds"] == 1  # normals depend on the volume only

@@ -111,13 +111,14 @@ impl PyRenderer {
         Ok(())
     }
 
-    /// Build counts of the caches: minmax, classification, preintegration.
+    /// Build counts of the caches: minmax, classification, preintegration, normals.
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
         let d = PyDict::new(py);
         d.set_item("minmax_builds", s.minmax_builds)?;
         d.set_item("classification_builds", s.classification_builds)?;
         d.set_item("preintegration_builds", s.preintegration_builds)?;
+        d.set_item("normal_builds", s.normal_builds)?;
         Ok(d)
     }
 

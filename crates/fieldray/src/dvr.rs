@@ -428,6 +428,9 @@ struct Context<'a, T: Scalar> {
     preint: Option<&'a PreintTable>,
 }
 
+/// How many segments ahead the ray caster prefetches the volume.
+const PREFETCH_AHEAD: i64 = 8;
+
 impl<T: Scalar> Context<'_, T> {
     /// Render pixels `[x0, x1) × [y0, y1)`, row-major, with the widest
     /// instruction set this CPU has (runtime dispatch: a plain build targets
@@ -553,6 +556,12 @@ impl<T: Scalar> Context<'_, T> {
                 if let (None, Some(lut)) = (self.preint, self.step_lut) {
                     // Four samples at a time: interpolation and look-up in SIMD lanes.
                     while k + 4 <= k_to {
+                        // Memory latency, not arithmetic, bounds large volumes.
+                        let ahead = ray_v.at(seg(k + PREFETCH_AHEAD).0);
+                        g.prefetch(ahead);
+                        if let Some(nv) = self.normals.filter(|_| self.lighting.is_some()) {
+                            nv.prefetch(ahead);
+                        }
                         let (mut px, mut py, mut pz) = ([0.0f32; 4], [0.0f32; 4], [0.0f32; 4]);
                         for l in 0..4 {
                             let p = ray_v.at(seg(k + l as i64).0);
@@ -637,6 +646,7 @@ impl Lighting {
 
     /// `x^shininess` for x in [0, 1], linear between table entries.
     #[inline(always)]
+    #[allow(clippy::manual_clamp)] // NaN-safe on purpose: max/min return the number
     fn pow(&self, x: f32) -> f32 {
         let f = x.max(0.0).min(1.0) * (Self::POW_SIZE - 1) as f32;
         // SAFETY: f is finite (NaN-safe clamp) and in [0, POW_SIZE - 1].

@@ -136,6 +136,14 @@ impl<'a, T: Scalar> Grid<'a, T> {
         self.interpolate(b, a)
     }
 
+    /// Ask the cache for the corners of the cell at `u` (a hint, no effect
+    /// on results): the ray caster requests samples a few steps ahead.
+    #[inline(always)]
+    pub fn prefetch(&self, u: V3) {
+        let (b, _) = self.cell(u.x, u.y, u.z);
+        prefetch_cell(self.data, b, self.dims);
+    }
+
     /// Four trilinear samples at once (lanes = samples): index and weight
     /// arithmetic runs in SIMD lanes, only the corner loads are scalar.
     #[inline(always)]
@@ -198,11 +206,30 @@ impl<'a, T: Scalar> Grid<'a, T> {
     }
 }
 
+/// Prefetch the rows holding the corners of the cell whose first corner is
+/// `data[b]` (in bounds by [`cell_at`]'s guarantee).
+#[inline(always)]
+pub fn prefetch_cell<E>(data: &[E], b: usize, dims: [usize; 3]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T0};
+        let (sy, sz) = (dims[0], dims[0] * dims[1]);
+        for o in [0, sy, sz, sz + sy] {
+            // SAFETY: b + o is within the slice (the cell's corners are), and
+            // a prefetch never faults.
+            unsafe { _mm_prefetch(data.as_ptr().add(b + o) as *const i8, _MM_HINT_T0) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (data, b, dims);
+}
+
 /// For continuous voxel coordinates, clamped to a grid of `dims` samples:
 /// the linear index of the enclosing cell's first corner and the fractions
 /// within the cell. The cell is at most `n − 2` along each axis, so all its
 /// corners are in bounds.
 #[inline(always)]
+#[allow(clippy::manual_clamp)] // NaN-safe on purpose: max/min return the number
 pub fn cell_at(dims: [usize; 3], ux: f32, uy: f32, uz: f32) -> (usize, [f32; 3]) {
     let [nx, ny, nz] = dims;
     // NaN-safe clamp (`max`/`min` return the number), so the conversions

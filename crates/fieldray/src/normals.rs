@@ -5,7 +5,7 @@
 //! trilinear look-ups per shaded sample.
 
 use crate::geometry::V3;
-use crate::grid::{cell_at, Grid, Scalar};
+use crate::grid::{cell_at, prefetch_cell, Grid, Scalar};
 use rayon::prelude::*;
 
 #[derive(Debug, Clone)]
@@ -50,6 +50,13 @@ impl NormalVolume {
             dims: [nx, ny, nz],
             data,
         }
+    }
+
+    /// Cache hint for the corners around `u` (see [`Grid::prefetch`]).
+    #[inline(always)]
+    pub fn prefetch(&self, u: V3) {
+        let (b, _) = cell_at(self.dims, u.x, u.y, u.z);
+        prefetch_cell(&self.data, b, self.dims);
     }
 
     /// Interpolated (not renormalized) direction at voxel coordinates `u`;

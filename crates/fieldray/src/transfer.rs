@@ -202,6 +202,7 @@ impl StepLut {
 
     /// Four look-ups at once (lanes = samples).
     #[inline(always)]
+    #[allow(clippy::manual_clamp)] // NaN-safe on purpose: max/min return the number
     pub fn lookup4(&self, s: [f32; 4]) -> [[f32; 4]; 4] {
         let n = self.entries.len();
         let top = (n - 1) as f32;
