@@ -61,7 +61,8 @@ SHADING = dict(ambient=0.1, diffuse=0.7, specular=0.2, shininess=10.0)
 def cameras(vol, frames):
     import fieldray as fr
 
-    return [fr.Camera.orbit(vol, azimuth=30 + 360 * i / frames, elevation=25) for i in range(frames)]
+    return [fr.Camera.orbit(vol, azimuth=30 + 360 * i / frames, elevation=25)
+            for i in range(frames)]
 
 
 def run_fieldray(args, shading):
@@ -85,9 +86,10 @@ def run_fieldray(args, shading):
 
 
 def run_vtk(args, shading):
-    import fieldray as fr
     import vtk
     from vtk.util import numpy_support
+
+    import fieldray as fr
 
     vol = fr.datasets.marschner_lobb(args.n)
     n = args.n
@@ -159,8 +161,8 @@ def worker(args):
     fn = {"fieldray": run_fieldray, "vtk": run_vtk}[args.worker]
     times, cpu, first = fn(args, args.shading)
     os.makedirs(args.out, exist_ok=True)
-    np.save(os.path.join(args.out, f"{args.worker}_{args.tf}_{'shaded' if args.shading else 'flat'}.npy"),
-            first)
+    tag = f"{args.tf}_{'shaded' if args.shading else 'flat'}"
+    np.save(os.path.join(args.out, f"{args.worker}_{tag}.npy"), first)
     print(json.dumps({"times": times, "cpu": cpu,
                       "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 
