@@ -120,7 +120,7 @@ DEMO = [
     ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5, shaded, pre-integrated",
      "marschner_lobb", 128, "isosurface", 30, 30, 1.3, {"shading": True, "preintegrated": True}),
     ("marschner_lobb_bands.png", "Marschner–Lobb (64³), three bands, shaded", "marschner_lobb",
-     64, "bands", 30, 30, 1.3, {"shading": True}),
+     64, "bands", 30, 30, 1.0, {"shading": True}),
     ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, 2.2, {}),
     ("bucky_ball.png", "C60 electron density (64³), shaded", "bucky_ball", 64, "cool-warm", 35,
      25, 1.6, {"shading": True}),
