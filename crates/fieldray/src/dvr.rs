@@ -353,12 +353,13 @@ pub fn march(
     minmax: &MinMaxGrid,
     occupancy: Option<&[bool]>,
     mut visit: impl FnMut(i64, i64) -> bool,
-) -> bool {
+) {
     if k_hi <= k_lo || t_hi <= t_lo {
-        return true;
+        return;
     }
     let Some(occ) = occupancy else {
-        return visit(k_lo, k_hi);
+        visit(k_lo, k_hi);
+        return;
     };
     let first = |t: f32| ((t - t_base) / dt).floor() as i64;
     let bs = minmax.block as f32;
@@ -385,20 +386,19 @@ pub fn march(
             Some((a, b)) if k_from == b => Some((a, k_to)),
             Some((a, b)) => {
                 if !visit(a, b) {
-                    return false;
+                    return;
                 }
                 Some((k_from, k_to))
             }
             None => Some((k_from, k_to)),
         };
     }
-    match run {
-        Some((a, b)) => visit(a, b),
-        None => true,
+    if let Some((a, b)) = run {
+        visit(a, b);
     }
 }
 
-/// One ray of a tile, with the compositing state carried between depth chunks.
+/// One ray of a tile and its compositing state.
 struct RayState {
     ray_v: Ray,
     view: V3,
@@ -409,10 +409,9 @@ struct RayState {
     trans: f32,
     /// Pre-integration carries the back sample of segment k to k + 1.
     carried: Option<(i64, f32)>,
-    /// First segment not yet processed, and one past the last.
-    k_next: i64,
+    /// The ray's lattice segments `[k_first, k_end)`.
+    k_first: i64,
     k_end: i64,
-    done: bool,
 }
 
 struct Context<'a, T: Scalar> {
@@ -481,16 +480,14 @@ impl<T: Scalar> Context<'_, T> {
                         rgb: [0.0; 3],
                         trans: 1.0,
                         carried: None,
-                        k_next: ((t0 - t_base) / dt).floor().max(0.0) as i64,
+                        k_first: ((t0 - t_base) / dt).floor().max(0.0) as i64,
                         k_end: ((t1 - t_base) / dt).floor() as i64 + 1,
-                        done: false,
                     }
                 }));
             }
         }
         for r in rays.iter_mut().flatten() {
-            let (t_lo, k_hi) = (r.t0, r.k_end);
-            self.march_ray(r, t_lo, r.t1, k_hi);
+            self.march_ray(r);
         }
         let bg = o.background;
         let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
@@ -507,9 +504,9 @@ impl<T: Scalar> Context<'_, T> {
             .collect()
     }
 
-    /// Composite segments `[r.k_next, k_hi)` of one ray, front to back.
+    /// Composite the segments of one ray, front to back.
     #[inline(always)]
-    fn march_ray(&self, r: &mut RayState, t_lo: f32, t_hi: f32, k_hi: i64) {
+    fn march_ray(&self, r: &mut RayState) {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
@@ -541,12 +538,12 @@ impl<T: Scalar> Context<'_, T> {
             *trans *= 1.0 - alpha;
             *trans > stop_at
         };
-        let finished = !march(
+        march(
             &ray_v,
-            t_lo,
-            t_hi,
-            r.k_next,
-            k_hi,
+            t0,
+            t1,
+            r.k_first,
+            r.k_end,
             t_base,
             dt,
             self.minmax,
@@ -606,8 +603,6 @@ impl<T: Scalar> Context<'_, T> {
         );
         (r.rgb, r.trans) = acc;
         r.carried = carried;
-        r.k_next = k_hi;
-        r.done = finished || k_hi >= r.k_end;
     }
 }
 

@@ -181,20 +181,6 @@ impl<'a, T: Scalar> Grid<'a, T> {
         c0 + a[2] * (c1 - c0)
     }
 
-    /// World-space gradient at voxel coordinates `u` by central differences of
-    /// the trilinear interpolant, half a voxel to either side along each axis.
-    #[inline]
-    pub fn gradient(&self, u: V3) -> V3 {
-        let h = 0.5;
-        let gx =
-            self.trilinear(V3::new(u.x + h, u.y, u.z)) - self.trilinear(V3::new(u.x - h, u.y, u.z));
-        let gy =
-            self.trilinear(V3::new(u.x, u.y + h, u.z)) - self.trilinear(V3::new(u.x, u.y - h, u.z));
-        let gz =
-            self.trilinear(V3::new(u.x, u.y, u.z + h)) - self.trilinear(V3::new(u.x, u.y, u.z - h));
-        V3::new(gx, gy, gz).div_elem(self.spacing * (2.0 * h))
-    }
-
     /// Smallest and largest sample value.
     pub fn min_max(&self) -> (f32, f32) {
         self.data
@@ -299,17 +285,6 @@ mod tests {
             exact += wx * wy * wz * c as f32;
         }
         assert!((g.trilinear(V3::new(x, y, z)) - exact).abs() < 1e-3);
-    }
-
-    #[test]
-    fn gradient_of_linear_field_respects_spacing() {
-        let dims = [6, 6, 6];
-        let data = linear_field(dims);
-        let g = Grid::new(&data, dims, [2.0, 0.5, 1.0], [0.0; 3]).unwrap();
-        let gr = g.gradient(V3::new(2.5, 2.5, 2.5));
-        assert!((gr.x - 1.0).abs() < 1e-4);
-        assert!((gr.y + 6.0).abs() < 1e-4);
-        assert!((gr.z - 0.5).abs() < 1e-4);
     }
 
     #[test]

@@ -142,17 +142,7 @@ impl Lut {
     /// `[r, g, b, σ_t]` at `s`, linear between table entries.
     #[inline(always)]
     pub fn lookup(&self, s: f32) -> [f32; 4] {
-        let n = self.entries.len();
-        let f = ((s - self.lo) * self.scale).clamp(0.0, (n - 1) as f32);
-        let i = (f as usize).min(n - 2);
-        let w = f - i as f32;
-        let (a, b) = (self.entries[i], self.entries[i + 1]);
-        [
-            a[0] + w * (b[0] - a[0]),
-            a[1] + w * (b[1] - a[1]),
-            a[2] + w * (b[2] - a[2]),
-            a[3] + w * (b[3] - a[3]),
-        ]
+        table_lerp(&self.entries, self.lo, self.scale, s)
     }
 
     /// Whether any scalar in `[s_lo, s_hi]` has σ_t > 0 (conservative at the
@@ -202,44 +192,34 @@ impl StepLut {
 
     /// Four look-ups at once (lanes = samples).
     #[inline(always)]
-    #[allow(clippy::manual_clamp)] // NaN-safe on purpose: max/min return the number
     pub fn lookup4(&self, s: [f32; 4]) -> [[f32; 4]; 4] {
-        let n = self.entries.len();
-        let top = (n - 1) as f32;
-        let mut idx = [0usize; 4];
-        let mut w = [0.0f32; 4];
-        for l in 0..4 {
-            let f = ((s[l] - self.lo) * self.scale).max(0.0).min(top);
-            // SAFETY: f is finite (NaN-safe clamp above) and in [0, n - 1].
-            let i = unsafe { f.to_int_unchecked::<i32>() }.min(n as i32 - 2);
-            idx[l] = i as usize;
-            w[l] = f - i as f32;
-        }
-        let mut out = [[0.0f32; 4]; 4];
-        for l in 0..4 {
-            let (a, b) = (self.entries[idx[l]], self.entries[idx[l] + 1]);
-            for ch in 0..4 {
-                out[l][ch] = a[ch] + w[l] * (b[ch] - a[ch]);
-            }
-        }
-        out
+        s.map(|v| self.lookup(v))
     }
 
     /// Premultiplied `[r, g, b, α]` of one step at scalar `s`.
     #[inline(always)]
     pub fn lookup(&self, s: f32) -> [f32; 4] {
-        let n = self.entries.len();
-        let f = ((s - self.lo) * self.scale).clamp(0.0, (n - 1) as f32);
-        let i = (f as usize).min(n - 2);
-        let w = f - i as f32;
-        let (a, b) = (self.entries[i], self.entries[i + 1]);
-        [
-            a[0] + w * (b[0] - a[0]),
-            a[1] + w * (b[1] - a[1]),
-            a[2] + w * (b[2] - a[2]),
-            a[3] + w * (b[3] - a[3]),
-        ]
+        table_lerp(&self.entries, self.lo, self.scale, s)
     }
+}
+
+/// Linear interpolation in a table of `[f32; 4]` whose entry `i` holds
+/// scalar `lo + i / scale`, clamped at both ends.
+#[inline(always)]
+#[allow(clippy::manual_clamp)] // NaN-safe on purpose: max/min return the number
+fn table_lerp(entries: &[[f32; 4]], lo: f32, scale: f32, s: f32) -> [f32; 4] {
+    let n = entries.len();
+    let f = ((s - lo) * scale).max(0.0).min((n - 1) as f32);
+    // SAFETY: f is finite (NaN-safe clamp above) and in [0, n - 1].
+    let i = unsafe { f.to_int_unchecked::<i32>() }.min(n as i32 - 2) as usize;
+    let w = f - i as f32;
+    let (a, b) = (entries[i], entries[i + 1]);
+    [
+        a[0] + w * (b[0] - a[0]),
+        a[1] + w * (b[1] - a[1]),
+        a[2] + w * (b[2] - a[2]),
+        a[3] + w * (b[3] - a[3]),
+    ]
 }
 
 /// Premultiplied colour and opacity `e` of a segment of length `full`,
