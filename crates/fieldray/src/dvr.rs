@@ -275,6 +275,7 @@ impl Renderer {
             } else {
                 None
             },
+            avx2: avx2_available() && grid.data().len() < crate::simd::MAX_SAMPLES,
         };
         render_tiles(opts.width, opts.height, cancel, |x0, y0, x1, y1| {
             ctx.tile(x0, y0, x1, y1)
@@ -425,6 +426,24 @@ struct Context<'a, T: Scalar> {
     minmax: &'a MinMaxGrid,
     occupancy: Option<&'a [bool]>,
     preint: Option<&'a PreintTable>,
+    /// Use the AVX2 + FMA code path (CPU support checked, grid small enough).
+    avx2: bool,
+}
+
+/// Whether this CPU runs the AVX2 + FMA path; `FIELDRAY_SIMD=baseline` turns
+/// it off (to compare or test the portable path).
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVAILABLE.get_or_init(|| {
+            std::env::var("FIELDRAY_SIMD").map_or(true, |v| v != "baseline")
+                && std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
 }
 
 /// How many segments ahead the ray caster prefetches the volume.
@@ -436,22 +455,29 @@ impl<T: Scalar> Context<'_, T> {
     /// baseline x86-64; AVX2 + FMA make the ray caster ~1.4× faster).
     fn tile(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: the CPU supports the features the function is compiled for.
+        if self.avx2 {
+            // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
             return unsafe { self.tile_avx2(x0, y0, x1, y1) };
         }
-        self.tile_generic(x0, y0, x1, y1)
+        self.tile_generic::<false>(x0, y0, x1, y1)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn tile_avx2(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
-        self.tile_generic(x0, y0, x1, y1)
+        self.tile_generic::<true>(x0, y0, x1, y1)
     }
 
+    /// `AVX`: compiled inside [`Self::tile_avx2`], so the eight-lane kernels
+    /// of [`crate::simd`] may be called.
     #[inline(always)]
-    fn tile_generic(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
+    fn tile_generic<const AVX: bool>(
+        &self,
+        x0: usize,
+        y0: usize,
+        x1: usize,
+        y1: usize,
+    ) -> Vec<[f32; 4]> {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
@@ -487,7 +513,7 @@ impl<T: Scalar> Context<'_, T> {
             }
         }
         for r in rays.iter_mut().flatten() {
-            self.march_ray(r);
+            self.march_ray::<AVX>(r);
         }
         let bg = o.background;
         let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
@@ -506,7 +532,7 @@ impl<T: Scalar> Context<'_, T> {
 
     /// Composite the segments of one ray, front to back.
     #[inline(always)]
-    fn march_ray(&self, r: &mut RayState) {
+    fn march_ray<const AVX: bool>(&self, r: &mut RayState) {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
@@ -549,8 +575,50 @@ impl<T: Scalar> Context<'_, T> {
             self.minmax,
             self.occupancy,
             |k_from, k_to| {
+                // One segment through the portable path (any model).
+                let mut one = |acc: &mut ([f32; 3], f32), k: i64| -> bool {
+                    let (ta, tb) = seg(k);
+                    if tb <= ta {
+                        return true;
+                    }
+                    let e = match self.preint {
+                        None => self
+                            .step_lut
+                            .expect("built in render")
+                            .lookup(g.trilinear(ray_v.at(ta))),
+                        Some(table) => {
+                            let sf = match carried {
+                                Some((ck, s)) if ck == k => s,
+                                _ => g.trilinear(ray_v.at(ta)),
+                            };
+                            let sb = g.trilinear(ray_v.at(tb));
+                            carried = Some((k + 1, sb));
+                            table.lookup(sf, sb)
+                        }
+                    };
+                    composite(acc, e, ta, tb)
+                };
                 let mut k = k_from;
-                if let (None, Some(lut)) = (self.preint, self.step_lut) {
+                #[cfg(target_arch = "x86_64")]
+                if let (true, None, Some(lut)) = (AVX, self.preint, self.step_lut) {
+                    // Eight full segments at a time; the partial ones at the
+                    // ray's ends go through `one`.
+                    while k < k_to && t_base + k as f32 * dt < t0 {
+                        if !one(&mut acc, k) {
+                            return false;
+                        }
+                        k += 1;
+                    }
+                    while k + 8 <= k_to && t_base + (k + 8) as f32 * dt <= t1 {
+                        // SAFETY: AVX is true only inside `tile_avx2`.
+                        if !unsafe { self.batch8(&mut acc, &ray_v, view, t_base, k, lut, stop_at) }
+                        {
+                            return false;
+                        }
+                        k += 8;
+                    }
+                }
+                if let (false, None, Some(lut)) = (AVX, self.preint, self.step_lut) {
                     // Four samples at a time: interpolation and look-up in SIMD lanes.
                     while k + 4 <= k_to {
                         // Memory latency, not arithmetic, bounds large volumes.
@@ -575,26 +643,7 @@ impl<T: Scalar> Context<'_, T> {
                     }
                 }
                 for k in k..k_to {
-                    let (ta, tb) = seg(k);
-                    if tb <= ta {
-                        continue;
-                    }
-                    let e = match self.preint {
-                        None => self
-                            .step_lut
-                            .expect("built in render")
-                            .lookup(g.trilinear(ray_v.at(ta))),
-                        Some(table) => {
-                            let sf = match carried {
-                                Some((ck, s)) if ck == k => s,
-                                _ => g.trilinear(ray_v.at(ta)),
-                            };
-                            let sb = g.trilinear(ray_v.at(tb));
-                            carried = Some((k + 1, sb));
-                            table.lookup(sf, sb)
-                        }
-                    };
-                    if !composite(&mut acc, e, ta, tb) {
+                    if !one(&mut acc, k) {
                         return false;
                     }
                 }
@@ -603,6 +652,106 @@ impl<T: Scalar> Context<'_, T> {
         );
         (r.rgb, r.trans) = acc;
         r.carried = carried;
+    }
+
+    /// Eight full segments `k .. k + 8` of one ray in AVX2 lanes: positions,
+    /// trilinear gathers, the step table, normals and lighting; then
+    /// front-to-back compositing. False once the ray is opaque enough.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn batch8(
+        &self,
+        acc: &mut ([f32; 3], f32),
+        ray_v: &Ray,
+        view: V3,
+        t_base: f32,
+        k: i64,
+        lut: &StepLut,
+        stop_at: f32,
+    ) -> bool {
+        use crate::simd::{self, splat};
+        use std::arch::x86_64::*;
+        let g = self.grid;
+        let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let t = _mm256_fmadd_ps(
+            _mm256_add_ps(splat(k as f32), lanes),
+            splat(self.dt),
+            splat(t_base),
+        );
+        let (o, d) = (ray_v.origin, ray_v.dir);
+        let cells = simd::cells(
+            g.dims(),
+            _mm256_fmadd_ps(t, splat(d.x), splat(o.x)),
+            _mm256_fmadd_ps(t, splat(d.y), splat(o.y)),
+            _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
+        );
+        let (lo, scale, entries) = lut.raw();
+        let [mut r, mut gr, mut b, a] = simd::table(entries, lo, scale, simd::trilinear(g, &cells));
+        if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(a, _mm256_setzero_ps())) == 0 {
+            return true;
+        }
+        if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
+            let n = simd::normals(nv.raw(), g.dims(), &cells);
+            let len = _mm256_sqrt_ps(_mm256_fmadd_ps(
+                n[2],
+                n[2],
+                _mm256_fmadd_ps(n[1], n[1], _mm256_mul_ps(n[0], n[0])),
+            ));
+            let flat = _mm256_cmp_ps::<_CMP_LT_OQ>(len, splat(1e-3));
+            let inv = _mm256_div_ps(splat(1.0), _mm256_max_ps(len, splat(1e-3)));
+            let n = [
+                _mm256_mul_ps(n[0], inv),
+                _mm256_mul_ps(n[1], inv),
+                _mm256_mul_ps(n[2], inv),
+            ];
+            let mut dif = [splat(light.ambient); 3];
+            let mut spec = [_mm256_setzero_ps(); 3];
+            let kd = splat(light.diffuse);
+            let ks = splat(light.specular);
+            if light.head_light {
+                let nv_ = simd::abs_dot(&n, view.to_array());
+                let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, nv_));
+                for ch in 0..3 {
+                    dif[ch] = _mm256_fmadd_ps(kd, nv_, dif[ch]);
+                    spec[ch] = _mm256_add_ps(spec[ch], sp);
+                }
+            }
+            for &(l, color) in &light.lights {
+                let dl = _mm256_mul_ps(kd, simd::abs_dot(&n, l.to_array()));
+                let h = (l + view).normalized().to_array();
+                let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, simd::abs_dot(&n, h)));
+                for ch in 0..3 {
+                    dif[ch] = _mm256_fmadd_ps(dl, splat(color[ch]), dif[ch]);
+                    spec[ch] = _mm256_fmadd_ps(sp, splat(color[ch]), spec[ch]);
+                }
+            }
+            let shade = |c: __m256, ch: usize| {
+                let lit = _mm256_fmadd_ps(c, dif[ch], _mm256_mul_ps(a, spec[ch]));
+                _mm256_blendv_ps(lit, c, flat)
+            };
+            (r, gr, b) = (shade(r, 0), shade(gr, 1), shade(b, 2));
+        }
+        let (r, gr, b, a) = (
+            simd::to_array(r),
+            simd::to_array(gr),
+            simd::to_array(b),
+            simd::to_array(a),
+        );
+        let (rgb, trans) = acc;
+        for l in 0..8 {
+            if a[l] <= 0.0 {
+                continue;
+            }
+            rgb[0] += *trans * r[l];
+            rgb[1] += *trans * gr[l];
+            rgb[2] += *trans * b[l];
+            *trans *= 1.0 - a[l];
+            if *trans <= stop_at {
+                return false;
+            }
+        }
+        true
     }
 }
 

@@ -10,6 +10,8 @@ use crate::{ensure_shape, ensure_value, Result};
 /// Element types a volume may hold without conversion.
 pub trait Scalar: Copy + Send + Sync + 'static {
     const NAME: &'static str;
+    /// True for `f32`, whose samples SIMD code may gather directly.
+    const IS_F32: bool = false;
     fn to_f32(self) -> f32;
 }
 
@@ -29,6 +31,7 @@ impl Scalar for u16 {
 }
 impl Scalar for f32 {
     const NAME: &'static str = "float32";
+    const IS_F32: bool = true;
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self

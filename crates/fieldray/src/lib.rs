@@ -18,6 +18,7 @@ pub mod grid;
 pub mod macrocell;
 pub mod normals;
 pub mod rng;
+pub mod simd;
 pub mod transfer;
 
 pub use error::{Error, Result};

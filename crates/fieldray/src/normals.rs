@@ -89,6 +89,11 @@ impl NormalVolume {
         V3::new(out[0], out[1], out[2]) * (1.0 / 127.0)
     }
 
+    /// The packed normals, one `[x, y, z, 0]` per voxel, C order.
+    pub fn raw(&self) -> &[[i8; 4]] {
+        &self.data
+    }
+
     /// Bytes held.
     pub fn bytes(&self) -> usize {
         self.data.len() * 4

@@ -190,10 +190,20 @@ impl StepLut {
         self.length
     }
 
+    /// `(lo, scale, entries)`: entry `i` holds scalar `lo + i / scale`.
+    pub fn raw(&self) -> (f32, f32, &[[f32; 4]]) {
+        (self.lo, self.scale, &self.entries)
+    }
+
     /// Four look-ups at once (lanes = samples).
     #[inline(always)]
     pub fn lookup4(&self, s: [f32; 4]) -> [[f32; 4]; 4] {
-        s.map(|v| self.lookup(v))
+        // A plain loop: `array::map` is not reliably inlined into the hot path.
+        let mut out = [[0.0f32; 4]; 4];
+        for l in 0..4 {
+            out[l] = table_lerp(&self.entries, self.lo, self.scale, s[l]);
+        }
+        out
     }
 
     /// Premultiplied `[r, g, b, α]` of one step at scalar `s`.

@@ -1,0 +1,195 @@
+//! AVX2 + FMA kernels for the ray caster: eight consecutive samples of one
+//! ray per call, with the corner loads as hardware gathers. Used only after
+//! a run-time feature check (see `dvr`); results equal the scalar path's up
+//! to rounding (FMA).
+
+#![cfg(target_arch = "x86_64")]
+#![allow(clippy::missing_safety_doc)]
+
+use crate::grid::{Grid, Scalar};
+use std::arch::x86_64::*;
+
+/// Eight lanes of `f32`.
+pub type F8 = __m256;
+
+/// Largest number of samples whose indices fit the gathers' `i32` offsets.
+pub const MAX_SAMPLES: usize = i32::MAX as usize;
+
+/// Index of each lane's cell and its fractions (see `grid::cell_at`).
+pub struct Cells {
+    pub base: __m256i,
+    pub ax: F8,
+    pub ay: F8,
+    pub az: F8,
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn splat(v: f32) -> F8 {
+    _mm256_set1_ps(v)
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn to_array(v: F8) -> [f32; 8] {
+    let mut out = [0.0f32; 8];
+    _mm256_storeu_ps(out.as_mut_ptr(), v);
+    out
+}
+
+/// Clamp voxel coordinates to the grid and locate their cells. `max`/`min`
+/// with the coordinate first return the bound for NaN lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn cells(dims: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
+    let [nx, ny, nz] = dims;
+    let zero = _mm256_setzero_ps();
+    let clamp = |u: F8, n: usize| _mm256_min_ps(_mm256_max_ps(u, zero), splat((n - 1) as f32));
+    let (fx, fy, fz) = (clamp(ux, nx), clamp(uy, ny), clamp(uz, nz));
+    let idx =
+        |f: F8, n: usize| _mm256_min_epi32(_mm256_cvttps_epi32(f), _mm256_set1_epi32(n as i32 - 2));
+    let (i, j, k) = (idx(fx, nx), idx(fy, ny), idx(fz, nz));
+    let base = _mm256_add_epi32(
+        _mm256_mullo_epi32(
+            _mm256_add_epi32(_mm256_mullo_epi32(k, _mm256_set1_epi32(ny as i32)), j),
+            _mm256_set1_epi32(nx as i32),
+        ),
+        i,
+    );
+    Cells {
+        base,
+        ax: _mm256_sub_ps(fx, _mm256_cvtepi32_ps(i)),
+        ay: _mm256_sub_ps(fy, _mm256_cvtepi32_ps(j)),
+        az: _mm256_sub_ps(fz, _mm256_cvtepi32_ps(k)),
+    }
+}
+
+/// The samples at `base + offset` in each lane.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn gather<T: Scalar>(data: &[T], base: __m256i, offset: usize) -> F8 {
+    let idx = _mm256_add_epi32(base, _mm256_set1_epi32(offset as i32));
+    if T::IS_F32 {
+        // SAFETY: T is f32; every index is a corner of an in-bounds cell.
+        _mm256_i32gather_ps::<4>(data.as_ptr() as *const f32, idx)
+    } else {
+        let mut ix = [0i32; 8];
+        _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, idx);
+        let v = ix.map(|i| data.get_unchecked(i as usize).to_f32());
+        _mm256_loadu_ps(v.as_ptr())
+    }
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn lerp(a: F8, b: F8, w: F8) -> F8 {
+    _mm256_fmadd_ps(w, _mm256_sub_ps(b, a), a)
+}
+
+/// Trilinear interpolation in eight lanes. The grid must hold fewer than
+/// [`MAX_SAMPLES`] samples.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn trilinear<T: Scalar>(grid: &Grid<T>, c: &Cells) -> F8 {
+    let [nx, ny, _] = grid.dims();
+    let (sy, sz) = (nx, nx * ny);
+    let d = grid.data();
+    let g = |o: usize| gather(d, c.base, o);
+    let c00 = lerp(g(0), g(1), c.ax);
+    let c10 = lerp(g(sy), g(sy + 1), c.ax);
+    let c01 = lerp(g(sz), g(sz + 1), c.ax);
+    let c11 = lerp(g(sz + sy), g(sz + sy + 1), c.ax);
+    lerp(lerp(c00, c10, c.ay), lerp(c01, c11, c.ay), c.az)
+}
+
+/// Linear look-up in a table of `[f32; 4]` entries (entry `i` at scalar
+/// `lo + i / scale`), eight lanes: the four channels.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn table(entries: &[[f32; 4]], lo: f32, scale: f32, s: F8) -> [F8; 4] {
+    let n = entries.len();
+    let f = _mm256_mul_ps(_mm256_sub_ps(s, splat(lo)), splat(scale));
+    let f = _mm256_min_ps(_mm256_max_ps(f, _mm256_setzero_ps()), splat((n - 1) as f32));
+    let i = _mm256_min_epi32(_mm256_cvttps_epi32(f), _mm256_set1_epi32(n as i32 - 2));
+    let w = _mm256_sub_ps(f, _mm256_cvtepi32_ps(i));
+    let i4 = _mm256_slli_epi32::<2>(i);
+    let p = entries.as_ptr() as *const f32;
+    let mut out = [_mm256_setzero_ps(); 4];
+    for (ch, o) in out.iter_mut().enumerate() {
+        let a = _mm256_i32gather_ps::<4>(p, _mm256_add_epi32(i4, _mm256_set1_epi32(ch as i32)));
+        let b = _mm256_i32gather_ps::<4>(p, _mm256_add_epi32(i4, _mm256_set1_epi32(ch as i32 + 4)));
+        *o = lerp(a, b, w);
+    }
+    out
+}
+
+/// Trilinearly interpolated packed normals (`[x, y, z, 0]` as `i8`, one
+/// `i32` per voxel) for the cells `c` of a grid of `dims`; divided by 127.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn normals(packed: &[[i8; 4]], dims: [usize; 3], c: &Cells) -> [F8; 3] {
+    let (sy, sz) = (dims[0], dims[0] * dims[1]);
+    let p = packed.as_ptr() as *const i32;
+    let (bx, by, bz) = (
+        _mm256_sub_ps(splat(1.0), c.ax),
+        _mm256_sub_ps(splat(1.0), c.ay),
+        _mm256_sub_ps(splat(1.0), c.az),
+    );
+    let corners = [
+        (0, bx, by, bz),
+        (1, c.ax, by, bz),
+        (sy, bx, c.ay, bz),
+        (sy + 1, c.ax, c.ay, bz),
+        (sz, bx, by, c.az),
+        (sz + 1, c.ax, by, c.az),
+        (sz + sy, bx, c.ay, c.az),
+        (sz + sy + 1, c.ax, c.ay, c.az),
+    ];
+    let mut out = [_mm256_setzero_ps(); 3];
+    for (o, wx, wy, wz) in corners {
+        let v =
+            _mm256_i32gather_epi32::<4>(p, _mm256_add_epi32(c.base, _mm256_set1_epi32(o as i32)));
+        let w = _mm256_mul_ps(_mm256_mul_ps(wx, wy), wz);
+        // Sign-extend byte 0, 1, 2 of each lane (little endian: x, y, z).
+        let x = _mm256_srai_epi32::<24>(_mm256_slli_epi32::<24>(v));
+        let y = _mm256_srai_epi32::<24>(_mm256_slli_epi32::<16>(v));
+        let z = _mm256_srai_epi32::<24>(_mm256_slli_epi32::<8>(v));
+        out[0] = _mm256_fmadd_ps(w, _mm256_cvtepi32_ps(x), out[0]);
+        out[1] = _mm256_fmadd_ps(w, _mm256_cvtepi32_ps(y), out[1]);
+        out[2] = _mm256_fmadd_ps(w, _mm256_cvtepi32_ps(z), out[2]);
+    }
+    let s = splat(1.0 / 127.0);
+    [
+        _mm256_mul_ps(out[0], s),
+        _mm256_mul_ps(out[1], s),
+        _mm256_mul_ps(out[2], s),
+    ]
+}
+
+/// `|a · b|` for eight 3-vectors `a` and one broadcast vector `b`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn abs_dot(a: &[F8; 3], b: [f32; 3]) -> F8 {
+    let d = _mm256_fmadd_ps(
+        a[2],
+        splat(b[2]),
+        _mm256_fmadd_ps(a[1], splat(b[1]), _mm256_mul_ps(a[0], splat(b[0]))),
+    );
+    _mm256_andnot_ps(splat(-0.0), d)
+}
+
+/// Linear look-up in a table of `x^p` sampled on `[0, 1]`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn pow_table(table: &[f32], x: F8) -> F8 {
+    let n = table.len();
+    let f = _mm256_mul_ps(
+        _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), splat(1.0)),
+        splat((n - 1) as f32),
+    );
+    let i = _mm256_min_epi32(_mm256_cvttps_epi32(f), _mm256_set1_epi32(n as i32 - 2));
+    let w = _mm256_sub_ps(f, _mm256_cvtepi32_ps(i));
+    let a = _mm256_i32gather_ps::<4>(table.as_ptr(), i);
+    let b = _mm256_i32gather_ps::<4>(table.as_ptr(), _mm256_add_epi32(i, _mm256_set1_epi32(1)));
+    lerp(a, b, w)
+}
