@@ -106,3 +106,31 @@ def test_caches_rebuild_only_what_changed(scene):
     r.set_transfer_function("fire")
     r.render(cam, SIZE, shading=True)
     assert r.stats["normal_builds"] == 1  # normals depend on the volume only
+
+
+def test_portable_and_simd_paths_agree(tmp_path):
+    """The AVX2 path (chosen at run time where the CPU has it) and the
+    portable path give the same image; FIELDRAY_SIMD=baseline forces the
+    latter in a fresh process."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, numpy as np, fieldray as fr\n"
+        "v = fr.datasets.bucky_ball(40, dtype=np.uint16)\n"
+        "out = []\n"
+        "for opts in ({}, {'shading': True}, {'shading': True, 'jitter': True},\n"
+        "             {'preintegrated': True}):\n"
+        "    out.append(fr.render(v, 'cool-warm', fr.Camera.orbit(v, zoom=1.5), (40, 32),"
+        " **opts))\n"
+        "np.save(sys.argv[1], np.stack(out))\n"
+    )
+    imgs = {}
+    for mode in ("baseline", "auto"):
+        env = dict(os.environ, FIELDRAY_SIMD=mode)
+        path = tmp_path / f"{mode}.npy"
+        subprocess.run([sys.executable, "-c", script, str(path)], check=True, env=env)
+        imgs[mode] = np.load(path)
+    assert imgs["auto"][..., 3].max() > 0.3
+    np.testing.assert_allclose(imgs["auto"], imgs["baseline"], atol=2e-5)

@@ -610,6 +610,12 @@ impl<T: Scalar> Context<'_, T> {
                         k += 1;
                     }
                     while k + 8 <= k_to && t_base + (k + 8) as f32 * dt <= t1 {
+                        // A few batches ahead: memory latency bounds large volumes.
+                        let ahead = ray_v.at(seg(k + 4 * PREFETCH_AHEAD).0);
+                        g.prefetch(ahead);
+                        if let Some(nv) = self.normals.filter(|_| self.lighting.is_some()) {
+                            nv.prefetch(ahead);
+                        }
                         // SAFETY: AVX is true only inside `tile_avx2`.
                         if !unsafe { self.batch8(&mut acc, &ray_v, view, t_base, k, lut, stop_at) }
                         {
@@ -618,8 +624,9 @@ impl<T: Scalar> Context<'_, T> {
                         k += 8;
                     }
                 }
-                if let (false, None, Some(lut)) = (AVX, self.preint, self.step_lut) {
-                    // Four samples at a time: interpolation and look-up in SIMD lanes.
+                if let (None, Some(lut)) = (self.preint, self.step_lut) {
+                    // Four samples at a time (the portable path, and the rest of an
+                    // AVX2 run): interpolation and look-up in SIMD lanes.
                     while k + 4 <= k_to {
                         // Memory latency, not arithmetic, bounds large volumes.
                         let ahead = ray_v.at(seg(k + PREFETCH_AHEAD).0);
@@ -739,10 +746,9 @@ impl<T: Scalar> Context<'_, T> {
             simd::to_array(a),
         );
         let (rgb, trans) = acc;
+        // Branch-free: a transparent sample has zero (premultiplied) colour
+        // and leaves the transmittance as it is.
         for l in 0..8 {
-            if a[l] <= 0.0 {
-                continue;
-            }
             rgb[0] += *trans * r[l];
             rgb[1] += *trans * gr[l];
             rgb[2] += *trans * b[l];

@@ -103,7 +103,9 @@ pub unsafe fn trilinear<T: Scalar>(grid: &Grid<T>, c: &Cells) -> F8 {
 }
 
 /// Linear look-up in a table of `[f32; 4]` entries (entry `i` at scalar
-/// `lo + i / scale`), eight lanes: the four channels.
+/// `lo + i / scale`), eight lanes: the four channels. Each lane loads its
+/// two entries whole and the 8 × 4 results are transposed, which beats eight
+/// gathers.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 pub unsafe fn table(entries: &[[f32; 4]], lo: f32, scale: f32, s: F8) -> [F8; 4] {
@@ -111,16 +113,31 @@ pub unsafe fn table(entries: &[[f32; 4]], lo: f32, scale: f32, s: F8) -> [F8; 4]
     let f = _mm256_mul_ps(_mm256_sub_ps(s, splat(lo)), splat(scale));
     let f = _mm256_min_ps(_mm256_max_ps(f, _mm256_setzero_ps()), splat((n - 1) as f32));
     let i = _mm256_min_epi32(_mm256_cvttps_epi32(f), _mm256_set1_epi32(n as i32 - 2));
-    let w = _mm256_sub_ps(f, _mm256_cvtepi32_ps(i));
-    let i4 = _mm256_slli_epi32::<2>(i);
+    let w = to_array(_mm256_sub_ps(f, _mm256_cvtepi32_ps(i)));
+    let mut ix = [0i32; 8];
+    _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, i);
     let p = entries.as_ptr() as *const f32;
-    let mut out = [_mm256_setzero_ps(); 4];
-    for (ch, o) in out.iter_mut().enumerate() {
-        let a = _mm256_i32gather_ps::<4>(p, _mm256_add_epi32(i4, _mm256_set1_epi32(ch as i32)));
-        let b = _mm256_i32gather_ps::<4>(p, _mm256_add_epi32(i4, _mm256_set1_epi32(ch as i32 + 4)));
-        *o = lerp(a, b, w);
+    let mut e = [_mm_setzero_ps(); 8];
+    for l in 0..8 {
+        // SAFETY: 0 <= ix[l] <= n - 2, so entries ix[l] and ix[l] + 1 exist.
+        let a = _mm_loadu_ps(p.add(ix[l] as usize * 4));
+        let b = _mm_loadu_ps(p.add(ix[l] as usize * 4 + 4));
+        e[l] = _mm_fmadd_ps(_mm_set1_ps(w[l]), _mm_sub_ps(b, a), a);
     }
-    out
+    let lo4 = transpose4(e[0], e[1], e[2], e[3]);
+    let hi4 = transpose4(e[4], e[5], e[6], e[7]);
+    [0, 1, 2, 3].map(|ch| _mm256_set_m128(hi4[ch], lo4[ch]))
+}
+
+/// Rows `a, b, c, d` of a 4 × 4 matrix → its columns.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn transpose4(a: __m128, b: __m128, c: __m128, d: __m128) -> [__m128; 4] {
+    let t0 = _mm_unpacklo_ps(a, b);
+    let t1 = _mm_unpacklo_ps(c, d);
+    let t2 = _mm_unpackhi_ps(a, b);
+    let t3 = _mm_unpackhi_ps(c, d);
+    [_mm_movelh_ps(t0, t1), _mm_movehl_ps(t1, t0), _mm_movelh_ps(t2, t3), _mm_movehl_ps(t3, t2)]
 }
 
 /// Trilinearly interpolated packed normals (`[x, y, z, 0]` as `i8`, one
