@@ -203,7 +203,10 @@ def main():
                    "--tf", args.tf]
             if shading:
                 cmd.append("--shading")
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
+            # Idle OpenBLAS threads (numpy) spin and steal cores from both renderers.
+            env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+            out = subprocess.run(cmd, check=True, capture_output=True, text=True,
+                                 env=env).stdout
             res[name] = json.loads(out.strip().splitlines()[-1])
             tag = f"{args.tf}_{'shaded' if shading else 'flat'}"
             img = np.load(os.path.join(args.out, f"{name}_{tag}.npy"))

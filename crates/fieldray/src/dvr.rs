@@ -156,7 +156,7 @@ pub struct Renderer {
     lut: Lut,
     minmax: MinMaxGrid,
     /// (transfer-function version, occupied blocks)
-    occupancy: Option<(u64, Vec<bool>)>,
+    occupancy: Option<(u64, Vec<u8>)>,
     /// (transfer-function version, segment length, table)
     preint: Option<(u64, f32, PreintTable)>,
     /// (transfer-function version, step table)
@@ -204,7 +204,7 @@ impl Renderer {
         self.stats
     }
 
-    fn occupancy(&mut self) -> &[bool] {
+    fn occupancy(&mut self) -> &[u8] {
         let stale = !matches!(&self.occupancy, Some((v, _)) if *v == self.tf_version);
         if stale {
             self.occupancy = Some((self.tf_version, self.minmax.classify(&self.lut)));
@@ -352,7 +352,7 @@ pub fn march(
     t_base: f32,
     dt: f32,
     minmax: &MinMaxGrid,
-    occupancy: Option<&[bool]>,
+    occupancy: Option<&[u8]>,
     mut visit: impl FnMut(i64, i64) -> bool,
 ) {
     if k_hi <= k_lo || t_hi <= t_lo {
@@ -369,12 +369,29 @@ pub fn march(
         dir: ray_v.dir * (1.0 / bs),
     };
     let [mx, my, _] = minmax.dims;
+    // Parameter length of one block along the ray's fastest axis.
+    let leap = 1.0
+        / ray_m
+            .dir
+            .x
+            .abs()
+            .max(ray_m.dir.y.abs())
+            .max(ray_m.dir.z.abs());
     let mut next_k = k_lo;
     // Consecutive occupied blocks are merged into one run.
     let mut run: Option<(i64, i64)> = None;
-    for span in Dda::new(&ray_m, minmax.dims, t_lo, t_hi) {
+    let mut dda = Dda::new(&ray_m, minmax.dims, t_lo, t_hi);
+    while let Some(span) = dda.next() {
         let [i, j, k] = span.cell;
-        if !occ[(k * my + j) * mx + i] {
+        let dist = occ[(k * my + j) * mx + i];
+        if dist > 0 {
+            // All blocks closer than `dist` (L∞) are empty: leap over them.
+            if dist > 2 {
+                let t = span.t_in + (dist - 1) as f32 * leap;
+                if t > span.t_out && t < t_hi {
+                    dda = Dda::new(&ray_m, minmax.dims, t, t_hi);
+                }
+            }
             continue;
         }
         let k_from = next_k.max(first(span.t_in));
@@ -424,7 +441,7 @@ struct Context<'a, T: Scalar> {
     normals: Option<&'a NormalVolume>,
     lighting: Option<Lighting>,
     minmax: &'a MinMaxGrid,
-    occupancy: Option<&'a [bool]>,
+    occupancy: Option<&'a [u8]>,
     preint: Option<&'a PreintTable>,
     /// Use the AVX2 + FMA code path (CPU support checked, grid small enough).
     avx2: bool,

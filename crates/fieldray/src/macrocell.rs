@@ -58,14 +58,82 @@ impl MinMaxGrid {
         }
     }
 
-    /// Which blocks contain any scalar with non-zero extinction.
-    pub fn classify(&self, lut: &Lut) -> Vec<bool> {
-        self.ranges
+    /// Classify the blocks against a transfer function: 0 for a block with
+    /// any scalar of non-zero extinction, else the Chebyshev distance (in
+    /// blocks, at most 255) to the nearest such block, so a ray may leap
+    /// `distance − 1` blocks along every axis without missing one.
+    pub fn classify(&self, lut: &Lut) -> Vec<u8> {
+        let occupied: Vec<bool> = self
+            .ranges
             .par_iter()
             .map(|r| lut.any_visible(r[0], r[1]))
-            .collect()
+            .collect();
+        chebyshev_distance(&occupied, self.dims)
     }
 }
+
+/// Exact L∞ distance transform (two chamfer passes over the 26-neighbourhood):
+/// 0 at `seed` cells, else the distance to the nearest seed, capped at 255.
+pub fn chebyshev_distance(seed: &[bool], dims: [usize; 3]) -> Vec<u8> {
+    let [nx, ny, nz] = dims;
+    let mut d: Vec<u8> = seed.iter().map(|&s| if s { 0 } else { 255 }).collect();
+    let idx = |i: usize, j: usize, k: usize| (k * ny + j) * nx + i;
+    for forward in [true, false] {
+        let order = |n: usize, m: usize| if forward { m } else { n - 1 - m };
+        for kk in 0..nz {
+            let k = order(nz, kk);
+            for jj in 0..ny {
+                let j = order(ny, jj);
+                for ii in 0..nx {
+                    let i = order(nx, ii);
+                    let mut best = d[idx(i, j, k)];
+                    if best == 0 {
+                        continue;
+                    }
+                    // Neighbours already visited in this pass's order.
+                    for (di, dj, dk) in HALF_NEIGHBOURS {
+                        let (di, dj, dk) = if forward {
+                            (di, dj, dk)
+                        } else {
+                            (-di, -dj, -dk)
+                        };
+                        let (a, b, c) = (i as i64 + di, j as i64 + dj, k as i64 + dk);
+                        if a < 0
+                            || b < 0
+                            || c < 0
+                            || a >= nx as i64
+                            || b >= ny as i64
+                            || c >= nz as i64
+                        {
+                            continue;
+                        }
+                        best =
+                            best.min(d[idx(a as usize, b as usize, c as usize)].saturating_add(1));
+                    }
+                    d[idx(i, j, k)] = best;
+                }
+            }
+        }
+    }
+    d
+}
+
+/// The 13 neighbours that precede a cell in z-, then y-, then x-order.
+const HALF_NEIGHBOURS: [(i64, i64, i64); 13] = [
+    (-1, -1, -1),
+    (0, -1, -1),
+    (1, -1, -1),
+    (-1, 0, -1),
+    (0, 0, -1),
+    (1, 0, -1),
+    (-1, 1, -1),
+    (0, 1, -1),
+    (1, 1, -1),
+    (-1, -1, 0),
+    (0, -1, 0),
+    (1, -1, 0),
+    (-1, 0, 0),
+];
 
 #[cfg(test)]
 mod tests {
@@ -101,6 +169,28 @@ mod tests {
     }
 
     #[test]
+    fn chebyshev_distance_matches_brute_force() {
+        let dims = [9usize, 7, 8];
+        let n = dims.iter().product::<usize>();
+        let seed: Vec<bool> = (0..n).map(|v| (v * 2654435761) % 97 < 2).collect();
+        let d = chebyshev_distance(&seed, dims);
+        let coords = |v: usize| (v % 9, (v / 9) % 7, v / 63);
+        for v in 0..n {
+            let (i, j, k) = coords(v);
+            let exact = (0..n)
+                .filter(|&w| seed[w])
+                .map(|w| {
+                    let (a, b, c) = coords(w);
+                    i.abs_diff(a).max(j.abs_diff(b)).max(k.abs_diff(c))
+                })
+                .min()
+                .unwrap_or(255)
+                .min(255);
+            assert_eq!(d[v] as usize, exact, "at {:?}", (i, j, k));
+        }
+    }
+
+    #[test]
     fn classification_follows_the_transfer_function() {
         let data: Vec<u8> = (0..64).map(|n| if n < 32 { 10 } else { 200 }).collect();
         let g = Grid::new(&data, [4, 4, 4], [1.0; 3], [0.0; 3]).unwrap();
@@ -124,9 +214,10 @@ mod tests {
         ])
         .unwrap();
         let occ = mm.classify(&Lut::new(&tf, 1024));
-        // Blocks at z = 0 see only 10; z = 1 straddles; z = 2 sees only 200.
+        // Blocks at z = 0 see only 10 (one block from the occupied z = 1);
+        // z = 1 straddles; z = 2 sees only 200.
         let plane = mm.dims[0] * mm.dims[1];
-        assert!(occ[..plane].iter().all(|&o| !o));
-        assert!(occ[plane..].iter().all(|&o| o));
+        assert!(occ[..plane].iter().all(|&o| o == 1));
+        assert!(occ[plane..].iter().all(|&o| o == 0));
     }
 }

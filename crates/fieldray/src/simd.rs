@@ -137,7 +137,12 @@ unsafe fn transpose4(a: __m128, b: __m128, c: __m128, d: __m128) -> [__m128; 4] 
     let t1 = _mm_unpacklo_ps(c, d);
     let t2 = _mm_unpackhi_ps(a, b);
     let t3 = _mm_unpackhi_ps(c, d);
-    [_mm_movelh_ps(t0, t1), _mm_movehl_ps(t1, t0), _mm_movelh_ps(t2, t3), _mm_movehl_ps(t3, t2)]
+    [
+        _mm_movelh_ps(t0, t1),
+        _mm_movehl_ps(t1, t0),
+        _mm_movelh_ps(t2, t3),
+        _mm_movehl_ps(t3, t2),
+    ]
 }
 
 /// Trilinearly interpolated packed normals (`[x, y, z, 0]` as `i8`, one
