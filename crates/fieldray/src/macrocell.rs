@@ -175,7 +175,7 @@ mod tests {
         let seed: Vec<bool> = (0..n).map(|v| (v * 2654435761) % 97 < 2).collect();
         let d = chebyshev_distance(&seed, dims);
         let coords = |v: usize| (v % 9, (v / 9) % 7, v / 63);
-        for v in 0..n {
+        for (v, &dv) in d.iter().enumerate() {
             let (i, j, k) = coords(v);
             let exact = (0..n)
                 .filter(|&w| seed[w])
@@ -186,7 +186,7 @@ mod tests {
                 .min()
                 .unwrap_or(255)
                 .min(255);
-            assert_eq!(d[v] as usize, exact, "at {:?}", (i, j, k));
+            assert_eq!(dv as usize, exact, "at {:?}", (i, j, k));
         }
     }
 
