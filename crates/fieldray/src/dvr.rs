@@ -362,7 +362,10 @@ pub fn march(
         visit(k_lo, k_hi);
         return;
     };
-    let first = |t: f32| ((t - t_base) / dt).floor() as i64;
+    let inv_dt = 1.0 / dt;
+    // Index of the segment containing t; t is finite and |index| ≪ 2^62, so
+    // the unchecked conversion is exact (and saves the saturation checks).
+    let first = |t: f32| unsafe { ((t - t_base) * inv_dt).floor().to_int_unchecked::<i64>() };
     let bs = minmax.block as f32;
     let ray_m = Ray {
         origin: ray_v.origin * (1.0 / bs),
@@ -626,7 +629,16 @@ impl<T: Scalar> Context<'_, T> {
                         }
                         k += 1;
                     }
-                    while k + 8 <= k_to && t_base + (k + 8) as f32 * dt <= t1 {
+                    // Up to eight full segments per call; a run's last few are
+                    // masked lanes, so only a partial last segment is left.
+                    loop {
+                        let mut n = (k_to - k).min(8);
+                        while n > 0 && t_base + (k + n) as f32 * dt > t1 {
+                            n -= 1;
+                        }
+                        if n == 0 {
+                            break;
+                        }
                         // A few batches ahead: memory latency bounds large volumes.
                         let ahead = ray_v.at(seg(k + 4 * PREFETCH_AHEAD).0);
                         g.prefetch(ahead);
@@ -634,16 +646,17 @@ impl<T: Scalar> Context<'_, T> {
                             nv.prefetch(ahead);
                         }
                         // SAFETY: AVX is true only inside `tile_avx2`.
-                        if !unsafe { self.batch8(&mut acc, &ray_v, view, t_base, k, lut, stop_at) }
-                        {
+                        if !unsafe {
+                            self.batch8(&mut acc, &ray_v, view, t_base, k, n, lut, stop_at)
+                        } {
                             return false;
                         }
-                        k += 8;
+                        k += n;
                     }
                 }
-                if let (None, Some(lut)) = (self.preint, self.step_lut) {
-                    // Four samples at a time (the portable path, and the rest of an
-                    // AVX2 run): interpolation and look-up in SIMD lanes.
+                if let (false, None, Some(lut)) = (AVX, self.preint, self.step_lut) {
+                    // Four samples at a time (the portable path): interpolation and
+                    // look-up in SIMD lanes.
                     while k + 4 <= k_to {
                         // Memory latency, not arithmetic, bounds large volumes.
                         let ahead = ray_v.at(seg(k + PREFETCH_AHEAD).0);
@@ -678,7 +691,7 @@ impl<T: Scalar> Context<'_, T> {
         r.carried = carried;
     }
 
-    /// Eight full segments `k .. k + 8` of one ray in AVX2 lanes: positions,
+    /// Full segments `k .. k + n` (n ≤ 8) of one ray in AVX2 lanes: positions,
     /// trilinear gathers, the step table, normals and lighting; then
     /// front-to-back compositing. False once the ray is opaque enough.
     #[cfg(target_arch = "x86_64")]
@@ -691,6 +704,7 @@ impl<T: Scalar> Context<'_, T> {
         view: V3,
         t_base: f32,
         k: i64,
+        n: i64,
         lut: &StepLut,
         stop_at: f32,
     ) -> bool {
@@ -711,7 +725,15 @@ impl<T: Scalar> Context<'_, T> {
             _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
         );
         let (lo, scale, entries) = lut.raw();
-        let [mut r, mut gr, mut b, a] = simd::table(entries, lo, scale, simd::trilinear(g, &cells));
+        let [r, gr, b, a] = simd::table(entries, lo, scale, simd::trilinear(g, &cells));
+        // Lanes past the `n` requested contribute nothing.
+        let live = _mm256_cmp_ps::<_CMP_LT_OQ>(lanes, splat(n as f32));
+        let (mut r, mut gr, mut b, a) = (
+            _mm256_and_ps(r, live),
+            _mm256_and_ps(gr, live),
+            _mm256_and_ps(b, live),
+            _mm256_and_ps(a, live),
+        );
         if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(a, _mm256_setzero_ps())) == 0 {
             return true;
         }

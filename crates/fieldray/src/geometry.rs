@@ -227,7 +227,15 @@ impl Iterator for Dda {
         } else {
             2
         };
-        let t_out = self.t_max[axis].min(self.t_end).max(self.t);
+        // Plain comparisons: the values are finite, and f32::min/max would
+        // add NaN handling to the hottest loop of empty-space skipping.
+        let mut t_out = self.t_max[axis];
+        if t_out > self.t_end {
+            t_out = self.t_end;
+        }
+        if t_out < self.t {
+            t_out = self.t;
+        }
         let span = CellSpan {
             cell: [
                 self.cell[0] as usize,
