@@ -7,7 +7,8 @@ converted exactly for fieldray). Each renderer runs in its own process so its
 peak memory is its own. Images are compared against a fine-step fieldray
 reference (step 0.05 voxel) on the first frame.
 
-    python benchmarks/dvr.py [--n 256] [--size 512] [--frames 10] [--out benchmarks/out]
+    python benchmarks/dvr.py [--tf bands|surface] [--n 256] [--size 512] [--frames 10]
+                             [--rounds 3] [--out benchmarks/out]
 """
 
 from __future__ import annotations
@@ -182,6 +183,7 @@ def main():
     p.add_argument("--n", type=int, default=256)
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--frames", type=int, default=10)
+    p.add_argument("--rounds", type=int, default=3, help="alternating runs of each renderer")
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "out"))
     p.add_argument("--worker", choices=["fieldray", "vtk"])
     p.add_argument("--shading", action="store_true")
@@ -197,18 +199,28 @@ def main():
     for shading in (False, True):
         ref = reference(args, shading)
         res = {}
-        for name in ("fieldray", "vtk"):
-            cmd = [sys.executable, __file__, "--worker", name, "--n", str(args.n), "--size",
-                   str(args.size), "--frames", str(args.frames), "--out", args.out,
-                   "--tf", args.tf]
-            if shading:
-                cmd.append("--shading")
-            # Idle OpenBLAS threads (numpy) spin and steal cores from both renderers.
-            env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
-            out = subprocess.run(cmd, check=True, capture_output=True, text=True,
-                                 env=env).stdout
-            res[name] = json.loads(out.strip().splitlines()[-1])
-            tag = f"{args.tf}_{'shaded' if shading else 'flat'}"
+        # Alternate the two renderers over several rounds, so a slow spell of
+        # this shared machine hits both; medians are over all timed frames.
+        for _ in range(args.rounds):
+            for name in ("fieldray", "vtk"):
+                cmd = [sys.executable, __file__, "--worker", name, "--n", str(args.n), "--size",
+                       str(args.size), "--frames", str(args.frames), "--out", args.out,
+                       "--tf", args.tf]
+                if shading:
+                    cmd.append("--shading")
+                # Idle OpenBLAS threads (numpy) spin and steal cores from both renderers.
+                env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1")
+                out = subprocess.run(cmd, check=True, capture_output=True, text=True,
+                                     env=env).stdout
+                got = json.loads(out.strip().splitlines()[-1])
+                if name in res:
+                    for key in ("times", "cpu"):
+                        res[name][key] += got[key]
+                    res[name]["peak_rss_mb"] = max(res[name]["peak_rss_mb"], got["peak_rss_mb"])
+                else:
+                    res[name] = got
+        tag = f"{args.tf}_{'shaded' if shading else 'flat'}"
+        for name in res:
             img = np.load(os.path.join(args.out, f"{name}_{tag}.npy"))
             diff = np.clip(img, 0, 1) - np.clip(ref, 0, 1)
             res[name]["rmse"] = float(np.sqrt(np.mean(diff ** 2)))
@@ -221,8 +233,9 @@ def main():
         ratio = np.median(res["vtk"]["times"]) / np.median(res["fieldray"]["times"])
         rows.append((("shaded" if shading else "unshaded"), "ratio fieldray / VTK (fps)", ratio,
                      None, None, None))
-    print(f"marschner_lobb({args.n}), {args.size}x{args.size}, {args.frames} orbit frames, "
-          f"step 0.5 voxel, transfer function '{args.tf}', {os.cpu_count()} cores")
+    print(f"marschner_lobb({args.n}), {args.size}x{args.size}, {args.frames} orbit frames x "
+          f"{args.rounds} alternating rounds, step 0.5 voxel, transfer function '{args.tf}', "
+          f"{os.cpu_count()} cores")
     print("| mode | renderer | frames/s (median) | CPU s/frame | peak RSS MB | RMSE vs fine ref |")
     print("|---|---|---|---|---|---|")
     for mode, name, fps, cpu, mem, rmse in rows:
