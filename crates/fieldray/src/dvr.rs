@@ -2,11 +2,17 @@
 //! (thesis ch. 2.2.4, Eqs. 2.35–2.42; ch. 2.3.2).
 //!
 //! The ray marcher ([`march`]) is written once: it walks the occupied blocks
-//! of the min/max grid with a DDA and hands the optical model every segment
-//! `[t_k, t_{k+1}]` of a fixed lattice along the ray, so skipping empty space
-//! leaves the sample positions (and hence the image) unchanged. The
-//! emission–absorption model composites `L_q` and `α = 1 − exp(−σ_t Δ)` per
-//! segment, optionally pre-integrated and Blinn–Phong shaded.
+//! of the min/max grid with a DDA (leaping over empty regions by their
+//! distance to the nearest visible block) and hands the optical model every
+//! segment `[t_k, t_{k+1}]` of a fixed lattice along the ray, so skipping
+//! empty space leaves the sample positions (and hence the image) unchanged.
+//! The emission–absorption model composites `L_q` and `α = 1 − exp(−σ_t Δ)`
+//! per segment (from a per-step table, no `exp` per sample), optionally
+//! pre-integrated and Blinn–Phong shaded with precomputed per-voxel normals.
+//!
+//! Speed: tiles of 8 × 8 pixels in parallel (rayon); on CPUs with AVX2 + FMA
+//! (checked at run time) eight samples of a ray are processed per step with
+//! hardware gathers ([`crate::simd`]); elsewhere a portable four-lane path.
 
 use crate::camera::Camera;
 use crate::cancel::Cancel;
@@ -471,8 +477,9 @@ const PREFETCH_AHEAD: i64 = 8;
 
 impl<T: Scalar> Context<'_, T> {
     /// Render pixels `[x0, x1) × [y0, y1)`, row-major, with the widest
-    /// instruction set this CPU has (runtime dispatch: a plain build targets
-    /// baseline x86-64; AVX2 + FMA make the ray caster ~1.4× faster).
+    /// instruction set this CPU has (run-time dispatch: a plain build targets
+    /// baseline x86-64; the AVX2 + FMA path is 2–3× faster, see
+    /// benchmarks/RESULTS.md).
     fn tile(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
         #[cfg(target_arch = "x86_64")]
         if self.avx2 {
