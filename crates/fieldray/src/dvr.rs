@@ -174,7 +174,7 @@ pub struct Renderer {
 
 impl Renderer {
     pub fn new<T: Scalar>(grid: &Grid<T>, tf: TransferFunction) -> Self {
-        let minmax = MinMaxGrid::new(grid, MinMaxGrid::block_for(grid.dims()));
+        let minmax = MinMaxGrid::new(grid, MinMaxGrid::DEFAULT_BLOCK);
         Self {
             dims: grid.dims(),
             lut: Lut::new(&tf, Lut::DEFAULT_SIZE),

@@ -21,15 +21,6 @@ pub struct MinMaxGrid {
 impl MinMaxGrid {
     pub const DEFAULT_BLOCK: usize = 8;
 
-    /// Block edge for a grid of `dims` samples: about 16 blocks along the
-    /// largest axis, a power of two in 8..=32. Finer blocks skip more but cost
-    /// more DDA steps; leaping covers large empty regions either way
-    /// (measured on marschner_lobb: 8 is best at 128³, 16 at 256³).
-    pub fn block_for(dims: [usize; 3]) -> usize {
-        let n = dims.into_iter().max().unwrap_or(1);
-        (n / 16).next_power_of_two().clamp(Self::DEFAULT_BLOCK, 32)
-    }
-
     pub fn new<T: Scalar>(grid: &Grid<T>, block: usize) -> Self {
         let block = block.max(1);
         let nd = grid.dims();
