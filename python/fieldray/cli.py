@@ -118,7 +118,7 @@ def cmd_presets(args) -> int:
 DEMO = [
     # (file, title, dataset, n, preset, azimuth, elevation, zoom, options)
     ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5, shaded, pre-integrated",
-     "marschner_lobb", 128, "isosurface", 30, 30, 1.3, {"shading": True, "preintegrated": True}),
+     "marschner_lobb", 128, "isosurface", 30, 30, 1.15, {"shading": True, "preintegrated": True}),
     ("marschner_lobb_bands.png", "Marschner–Lobb (64³), three bands, shaded", "marschner_lobb",
      64, "bands", 30, 30, 1.0, {"shading": True}),
     ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, 2.2, {}),
