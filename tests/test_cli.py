@@ -47,6 +47,11 @@ def test_errors_are_reported_not_raised(tmp_path, capsys):
     assert main(["render", str(tmp_path / "missing.nrrd"), "-o", str(tmp_path / "x.png")]) == 2
     assert "no such file" in capsys.readouterr().err
     assert main(["render", "dataset:nope", "-o", str(tmp_path / "x.png")]) == 2
+    assert main(["render", "dataset:hydrogen:big", "-o", str(tmp_path / "x.png")]) == 2
+    assert "integer N" in capsys.readouterr().err
+    np.save(tmp_path / "v.npy", np.zeros((3, 3, 3), np.uint8))
+    assert main(["info", str(tmp_path / "v.npy"), "--spacing", "1,x,2"]) == 2
+    assert "--spacing" in capsys.readouterr().err
     assert main(["render", "dataset:hydrogen:8", "-o", str(tmp_path / "x.png"),
                  "--tf", "nope"]) == 2
     assert "unknown name" in capsys.readouterr().err

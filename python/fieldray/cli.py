@@ -24,15 +24,20 @@ def _open_input(spec: str, args) -> Volume:  # noqa: F821
         if name not in datasets.BUILTIN:
             raise ValueError(f"INPUT: unknown dataset {name!r}; expected one of "
                              f"{', '.join(datasets.BUILTIN)}")
+        if len(parts) > 2 and not parts[2].isdigit():
+            raise ValueError(f"INPUT: expected dataset:NAME[:N] with an integer N, got {spec!r}")
         kw = {"n": int(parts[2])} if len(parts) > 2 else {}
         return datasets.BUILTIN[name](**kw)
     hints = {}
-    if getattr(args, "shape", None):
-        hints["shape"] = tuple(int(v) for v in args.shape.split("x"))[::-1]
+    try:
+        if getattr(args, "shape", None):
+            hints["shape"] = tuple(int(v) for v in args.shape.lower().split("x"))[::-1]
+        if getattr(args, "spacing", None):
+            hints["spacing"] = tuple(float(v) for v in args.spacing.split(","))
+    except ValueError:
+        raise ValueError("--shape: expected NXxNYxNZ, --spacing: expected SX,SY,SZ") from None
     if getattr(args, "dtype", None):
         hints["dtype"] = args.dtype
-    if getattr(args, "spacing", None):
-        hints["spacing"] = tuple(float(v) for v in args.spacing.split(","))
     if getattr(args, "big_endian", False):
         hints["byteorder"] = "big"
     return load(spec, **hints)
