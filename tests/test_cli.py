@@ -73,3 +73,31 @@ def test_every_subcommand_has_help(cmd):
     r = subprocess.run([sys.executable, "-m", "fieldray.cli", *cmd, "--help"],
                        capture_output=True, text=True)
     assert r.returncode == 0 and "usage: fieldray" in r.stdout
+
+
+def test_ctrl_c_interrupts_a_long_render():
+    """SIGINT during a render stops the kernel and raises KeyboardInterrupt
+    (the render itself would take far longer than the wait below)."""
+    import signal
+    import time
+
+    script = (
+        "import sys, fieldray as fr\n"
+        "v = fr.datasets.marschner_lobb(64)\n"
+        "print('ready', flush=True)\n"
+        "fr.render(v, 'bands', size=(8000, 8000), step=0.05, shading=True,"
+        " early_termination=2.0)\n"
+        "print('finished', flush=True)\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                         stderr=subprocess.PIPE, text=True)
+    assert p.stdout.readline().strip() == "ready"
+    time.sleep(1.0)
+    p.send_signal(signal.SIGINT)
+    try:
+        out, err = p.communicate(timeout=60)
+    except subprocess.TimeoutExpired:
+        p.kill()
+        raise AssertionError("the render did not stop on SIGINT") from None
+    assert "finished" not in out
+    assert "KeyboardInterrupt" in err and p.returncode != 0
