@@ -300,8 +300,7 @@ pub fn render<T: Scalar>(
     Renderer::new(grid, tf).render(grid, camera, opts, cancel)
 }
 
-/// Tile edge in pixels: small tiles keep the rays that march together
-/// through the volume (see [`Context::tile`]) close in memory.
+/// Tile edge in pixels: neighbouring rays of a tile read the same cache lines.
 const TILE: usize = 8;
 
 /// The pixel loop, written once: tiles in parallel; `shade(x0, y0, x1, y1)`
@@ -336,42 +335,40 @@ where
     Ok(img)
 }
 
-/// Walk the segments `k ∈ [k_lo, k_hi)` of the lattice `t_base + k·dt`
-/// whose parameter range lies in `[t_lo, t_hi)`, skipping blocks the
-/// occupancy marks empty, and hand them to `visit(k_from, k_to)` in runs of
-/// consecutive segments (the caller clips each segment to the ray's
-/// entry/exit). `visit` returns `false` to stop the ray.
+/// Walk the segments `k ≥ 0` of the lattice `t_base + k·dt` (with
+/// `t_base ≤ t0`) that overlap `[t0, t1)`, skipping blocks the occupancy marks
+/// empty, and hand them to `visit(k_from, k_to)` in runs of consecutive
+/// segments (the caller clips each segment to `[t0, t1)`). `visit` returns
+/// `false` to stop the ray.
 ///
 /// A segment that starts in an empty block but ends in an occupied one is
-/// visited, so skipping never drops a pre-integrated segment: `t_hi` must
-/// reach the end of segment `k_hi − 1`.
+/// visited, so skipping never drops a pre-integrated segment.
 ///
 /// `ray_v` is the ray in voxel coordinates with the world parameter `t`.
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn march(
     ray_v: &Ray,
-    t_lo: f32,
-    t_hi: f32,
-    k_lo: i64,
-    k_hi: i64,
+    t0: f32,
+    t1: f32,
     t_base: f32,
     dt: f32,
     minmax: &MinMaxGrid,
     occupancy: Option<&[u8]>,
     mut visit: impl FnMut(i64, i64) -> bool,
 ) {
-    if k_hi <= k_lo || t_hi <= t_lo {
+    let inv_dt = 1.0 / dt;
+    // Index of the segment containing t; t is finite and |index| ≪ 2^62, so
+    // the unchecked conversion is exact (and saves the saturation checks).
+    let first = |t: f32| unsafe { ((t - t_base) * inv_dt).floor().to_int_unchecked::<i64>() };
+    let (k_lo, k_hi) = (first(t0).max(0), first(t1) + 1);
+    if k_hi <= k_lo || t1 <= t0 {
         return;
     }
     let Some(occ) = occupancy else {
         visit(k_lo, k_hi);
         return;
     };
-    let inv_dt = 1.0 / dt;
-    // Index of the segment containing t; t is finite and |index| ≪ 2^62, so
-    // the unchecked conversion is exact (and saves the saturation checks).
-    let first = |t: f32| unsafe { ((t - t_base) * inv_dt).floor().to_int_unchecked::<i64>() };
     let bs = minmax.block as f32;
     let ray_m = Ray {
         origin: ray_v.origin * (1.0 / bs),
@@ -389,7 +386,7 @@ pub fn march(
     let mut next_k = k_lo;
     // Consecutive occupied blocks are merged into one run.
     let mut run: Option<(i64, i64)> = None;
-    let mut dda = Dda::new(&ray_m, minmax.dims, t_lo, t_hi);
+    let mut dda = Dda::new(&ray_m, minmax.dims, t0, t1);
     while let Some(span) = dda.next() {
         let [i, j, k] = span.cell;
         let dist = occ[(k * my + j) * mx + i];
@@ -397,8 +394,8 @@ pub fn march(
             // All blocks closer than `dist` (L∞) are empty: leap over them.
             if dist > 2 {
                 let t = span.t_in + (dist - 1) as f32 * leap;
-                if t > span.t_out && t < t_hi {
-                    dda = Dda::new(&ray_m, minmax.dims, t, t_hi);
+                if t > span.t_out && t < t1 {
+                    dda = Dda::new(&ray_m, minmax.dims, t, t1);
                 }
             }
             continue;
@@ -423,22 +420,6 @@ pub fn march(
     if let Some((a, b)) = run {
         visit(a, b);
     }
-}
-
-/// One ray of a tile and its compositing state.
-struct RayState {
-    ray_v: Ray,
-    view: V3,
-    t0: f32,
-    t1: f32,
-    t_base: f32,
-    rgb: [f32; 3],
-    trans: f32,
-    /// Pre-integration carries the back sample of segment k to k + 1.
-    carried: Option<(i64, f32)>,
-    /// The ray's lattice segments `[k_first, k_end)`.
-    k_first: i64,
-    k_end: i64,
 }
 
 struct Context<'a, T: Scalar> {
@@ -505,73 +486,57 @@ impl<T: Scalar> Context<'_, T> {
         x1: usize,
         y1: usize,
     ) -> Vec<[f32; 4]> {
-        let o = self.opts;
-        let g = self.grid;
-        let dt = self.dt;
-        let bounds = g.bounds();
-        let mut rays: Vec<Option<RayState>> = Vec::with_capacity((x1 - x0) * (y1 - y0));
+        let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
         for y in y0..y1 {
             for x in x0..x1 {
-                let ray = self
-                    .camera
-                    .ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
-                rays.push(bounds.intersect(&ray).map(|(t0, t1)| {
-                    let t_base = if o.jitter {
-                        t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
-                    } else {
-                        t0
-                    };
-                    RayState {
-                        ray_v: Ray {
-                            origin: g.to_voxel(ray.origin),
-                            dir: ray.dir.div_elem(g.spacing()),
-                        },
-                        view: -ray.dir,
-                        t0,
-                        t1,
-                        t_base,
-                        rgb: [0.0; 3],
-                        trans: 1.0,
-                        carried: None,
-                        k_first: ((t0 - t_base) / dt).floor().max(0.0) as i64,
-                        k_end: ((t1 - t_base) / dt).floor() as i64 + 1,
-                    }
-                }));
+                out.push(self.pixel::<AVX>(x, y));
             }
         }
-        for r in rays.iter_mut().flatten() {
-            self.march_ray::<AVX>(r);
-        }
-        let bg = o.background;
-        let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
-        rays.iter()
-            .map(|r| match r {
-                None => bg_pm,
-                Some(r) => [
-                    r.rgb[0] + r.trans * bg_pm[0],
-                    r.rgb[1] + r.trans * bg_pm[1],
-                    r.rgb[2] + r.trans * bg_pm[2],
-                    (1.0 - r.trans) + r.trans * bg_pm[3],
-                ],
-            })
-            .collect()
+        out
     }
 
-    /// Composite the segments of one ray, front to back.
+    /// One pixel: its ray composited front to back over the background.
     #[inline(always)]
-    fn march_ray<const AVX: bool>(&self, r: &mut RayState) {
+    fn pixel<const AVX: bool>(&self, x: usize, y: usize) -> [f32; 4] {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
+        let bg = o.background;
+        let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
+        let ray = self
+            .camera
+            .ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
+        let Some((t0, t1)) = g.bounds().intersect(&ray) else {
+            return bg_pm;
+        };
+        let t_base = if o.jitter {
+            t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
+        } else {
+            t0
+        };
+        let ray_v = Ray {
+            origin: g.to_voxel(ray.origin),
+            dir: ray.dir.div_elem(g.spacing()),
+        };
+        let view = -ray.dir;
         let stop_at = 1.0 - o.early_termination;
-        let (ray_v, view, t0, t1, t_base) = (r.ray_v, r.view, r.t0, r.t1, r.t_base);
-        let mut acc = (r.rgb, r.trans);
-        let mut carried = r.carried;
+        let mut acc = ([0.0f32; 3], 1.0f32);
+        // Pre-integration carries the back sample of segment k to k + 1.
+        let mut carried: Option<(i64, f32)> = None;
         let seg = |k: i64| {
             (
                 (t_base + k as f32 * dt).max(t0),
                 (t_base + (k + 1) as f32 * dt).min(t1),
             )
+        };
+        // Cache hint for the cell of segment k: memory latency, not arithmetic,
+        // bounds large volumes.
+        let prefetch = |k: i64| {
+            let p = ray_v.at(seg(k).0);
+            g.prefetch(p);
+            if let Some(nv) = self.normals.filter(|_| self.lighting.is_some()) {
+                nv.prefetch(p);
+            }
         };
         // Composite one segment's premultiplied colour and opacity `e` (for a
         // full step) over `[ta, tb]`; false once the ray is opaque enough.
@@ -595,8 +560,6 @@ impl<T: Scalar> Context<'_, T> {
             &ray_v,
             t0,
             t1,
-            r.k_first,
-            r.k_end,
             t_base,
             dt,
             self.minmax,
@@ -646,12 +609,7 @@ impl<T: Scalar> Context<'_, T> {
                         if n == 0 {
                             break;
                         }
-                        // A few batches ahead: memory latency bounds large volumes.
-                        let ahead = ray_v.at(seg(k + 4 * PREFETCH_AHEAD).0);
-                        g.prefetch(ahead);
-                        if let Some(nv) = self.normals.filter(|_| self.lighting.is_some()) {
-                            nv.prefetch(ahead);
-                        }
+                        prefetch(k + 4 * PREFETCH_AHEAD);
                         // SAFETY: AVX is true only inside `tile_avx2`.
                         if !unsafe {
                             self.batch8(&mut acc, &ray_v, view, t_base, k, n, lut, stop_at)
@@ -665,12 +623,7 @@ impl<T: Scalar> Context<'_, T> {
                     // Four samples at a time (the portable path): interpolation and
                     // look-up in SIMD lanes.
                     while k + 4 <= k_to {
-                        // Memory latency, not arithmetic, bounds large volumes.
-                        let ahead = ray_v.at(seg(k + PREFETCH_AHEAD).0);
-                        g.prefetch(ahead);
-                        if let Some(nv) = self.normals.filter(|_| self.lighting.is_some()) {
-                            nv.prefetch(ahead);
-                        }
+                        prefetch(k + PREFETCH_AHEAD);
                         let (mut px, mut py, mut pz) = ([0.0f32; 4], [0.0f32; 4], [0.0f32; 4]);
                         for l in 0..4 {
                             let p = ray_v.at(seg(k + l as i64).0);
@@ -694,8 +647,13 @@ impl<T: Scalar> Context<'_, T> {
                 true
             },
         );
-        (r.rgb, r.trans) = acc;
-        r.carried = carried;
+        let (rgb, trans) = acc;
+        [
+            rgb[0] + trans * bg_pm[0],
+            rgb[1] + trans * bg_pm[1],
+            rgb[2] + trans * bg_pm[2],
+            (1.0 - trans) + trans * bg_pm[3],
+        ]
     }
 
     /// Full segments `k .. k + n` (n ≤ 8) of one ray in AVX2 lanes: positions,
