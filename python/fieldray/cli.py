@@ -12,9 +12,10 @@ import numpy as np
 
 from . import datasets
 from ._checks import size2
+from .volume import Volume
 
 
-def _open_input(spec: str, args) -> Volume:  # noqa: F821
+def _open_input(spec: str, args) -> Volume:
     """A file path, or ``dataset:NAME[:N]`` for a built-in field."""
     from .io import load
 
