@@ -3,6 +3,7 @@
 
 mod dvr;
 mod kernel;
+mod poisson;
 
 use pyo3::prelude::*;
 
@@ -10,6 +11,7 @@ use pyo3::prelude::*;
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // Classes
     m.add_class::<dvr::PyRenderer>()?;
+    m.add_class::<poisson::PyDomain>()?;
     // Functions
     m.add_function(wrap_pyfunction!(dvr::preintegrate, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

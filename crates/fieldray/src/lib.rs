@@ -17,6 +17,7 @@ pub mod geometry;
 pub mod grid;
 pub mod macrocell;
 pub mod normals;
+pub mod poisson;
 pub mod rng;
 pub mod simd;
 pub mod transfer;

@@ -1,0 +1,326 @@
+//! The discretized domain: cell types, spacing, and the per-cell code the
+//! matrix-free kernels read instead of an assembled matrix.
+
+use super::Real;
+use crate::{ensure_shape, ensure_value, Result};
+use std::collections::VecDeque;
+
+/// An unknown of the system.
+pub const FLUID: i8 = 0;
+/// A Neumann wall: no flux through the face it shares with a FLUID cell.
+pub const SOLID: i8 = 1;
+/// A Dirichlet cell: its value is given (the free surface of a fluid).
+pub const AIR: i8 = 2;
+
+/// What lies beyond the faces of the grid.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Outside {
+    /// Walls (homogeneous Neumann).
+    Solid,
+    /// Zero-valued Dirichlet cells: the textbook Poisson matrix.
+    Air,
+}
+
+// Code bits: one per neighbour (x-, x+, y-, y+, z-, z+) that is not SOLID,
+// so it adds to the diagonal; the top bit marks the cell itself as FLUID.
+pub(crate) const FLUID_BIT: u8 = 0x80;
+const NEIGHBOURS: [(usize, isize); 6] = [(0, -1), (0, 1), (1, -1), (1, 1), (2, -1), (2, 1)];
+
+/// A 2D (`nz == 1`) or 3D grid of cell types.
+#[derive(Clone, Debug)]
+pub struct Domain {
+    /// Cells along x, y, z.
+    pub dims: [usize; 3],
+    /// True when the grid is 2D: no z neighbours at all (5-point operator).
+    pub planar: bool,
+    /// Cell size along x, y, z (world units).
+    pub spacing: [f64; 3],
+    pub outside: Outside,
+    pub(crate) types: Vec<i8>,
+    pub(crate) codes: Vec<u8>,
+    n_fluid: usize,
+    /// Per FLUID cell: the index of its floating component (no Dirichlet
+    /// contact: the operator is singular there), or `u32::MAX`.
+    floating: Vec<u32>,
+    floating_sizes: Vec<usize>,
+}
+
+/// Coefficients indexed by a cell code, in the working precision.
+#[derive(Clone, Copy)]
+pub(crate) struct Tables<T> {
+    pub diag: [T; 256],
+    /// 1 / diag for FLUID cells with a non-zero diagonal, else 0.
+    pub inv: [T; 256],
+    /// 1 for FLUID cells, 0 otherwise.
+    pub mask: [T; 256],
+    /// Off-diagonal magnitudes 1 / h² along x, y, z.
+    pub a: [T; 3],
+}
+
+impl Domain {
+    /// `types` in C order over `dims = [nx, ny, nz]`; `planar` requires `nz == 1`.
+    pub fn new(
+        types: &[i8],
+        dims: [usize; 3],
+        planar: bool,
+        spacing: [f64; 3],
+        outside: Outside,
+    ) -> Result<Self> {
+        Self::build(types, dims, planar, spacing, outside, true)
+    }
+
+    pub(crate) fn build(
+        types: &[i8],
+        dims: [usize; 3],
+        planar: bool,
+        spacing: [f64; 3],
+        outside: Outside,
+        find_floating: bool,
+    ) -> Result<Self> {
+        let [nx, ny, nz] = dims;
+        let n = nx * ny * nz;
+        ensure_shape!(
+            n > 0 && types.len() == n,
+            "cell_types",
+            format!("{n} cells ({nz} x {ny} x {nx})"),
+            types.len()
+        );
+        ensure_shape!(!planar || nz == 1, "cell_types", "nz == 1 for a 2D grid", nz);
+        for (axis, s) in spacing.iter().enumerate() {
+            ensure_value!(
+                s.is_finite() && *s > 0.0,
+                "spacing",
+                format!("a positive finite cell size along {}", ["x", "y", "z"][axis]),
+                s
+            );
+        }
+        if let Some(bad) = types.iter().find(|&&t| !(FLUID..=AIR).contains(&t)) {
+            ensure_value!(
+                false,
+                "cell_types",
+                "only FLUID (0), SOLID (1) and AIR (2)",
+                format!("the value {bad}")
+            );
+        }
+        let n_fluid = types.iter().filter(|&&t| t == FLUID).count();
+        ensure_value!(
+            n_fluid > 0,
+            "cell_types",
+            "at least one FLUID cell (an unknown)",
+            "none"
+        );
+        let mut dom = Domain {
+            dims,
+            planar,
+            spacing,
+            outside,
+            types: types.to_vec(),
+            codes: vec![0; n],
+            n_fluid,
+            floating: Vec::new(),
+            floating_sizes: Vec::new(),
+        };
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    let c = dom.index(x, y, z);
+                    if types[c] != FLUID {
+                        continue;
+                    }
+                    let mut code = FLUID_BIT;
+                    for (bit, &(axis, dir)) in NEIGHBOURS.iter().enumerate() {
+                        if dom.neighbour_type([x, y, z], axis, dir) != SOLID {
+                            code |= 1 << bit;
+                        }
+                    }
+                    dom.codes[c] = code;
+                }
+            }
+        }
+        if find_floating {
+            dom.find_floating();
+        }
+        Ok(dom)
+    }
+
+    #[inline]
+    pub fn index(&self, x: usize, y: usize, z: usize) -> usize {
+        (z * self.dims[1] + y) * self.dims[0] + x
+    }
+
+    pub fn len(&self) -> usize {
+        self.types.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.types.is_empty()
+    }
+
+    /// Number of unknowns (FLUID cells).
+    pub fn n_fluid(&self) -> usize {
+        self.n_fluid
+    }
+
+    pub fn types(&self) -> &[i8] {
+        &self.types
+    }
+
+    /// The type beyond face `dir` (±1) along `axis` of cell `p`.
+    fn neighbour_type(&self, p: [usize; 3], axis: usize, dir: isize) -> i8 {
+        let q = p[axis] as isize + dir;
+        if q < 0 || q >= self.dims[axis] as isize {
+            return if axis == 2 && self.planar {
+                SOLID
+            } else {
+                match self.outside {
+                    Outside::Solid => SOLID,
+                    Outside::Air => AIR,
+                }
+            };
+        }
+        let mut r = p;
+        r[axis] = q as usize;
+        self.types[self.index(r[0], r[1], r[2])]
+    }
+
+    pub(crate) fn tables<T: Real>(&self) -> Tables<T> {
+        let a64 = self.spacing.map(|s| 1.0 / (s * s));
+        let mut t = Tables {
+            diag: [T::ZERO; 256],
+            inv: [T::ZERO; 256],
+            mask: [T::ZERO; 256],
+            a: a64.map(T::from_f64),
+        };
+        for code in 0..256usize {
+            if code as u8 & FLUID_BIT == 0 {
+                continue;
+            }
+            let d: f64 = (0..6)
+                .filter(|bit| code & (1 << bit) != 0)
+                .map(|bit| a64[bit / 2])
+                .sum();
+            t.diag[code] = T::from_f64(d);
+            t.inv[code] = if d > 0.0 {
+                T::from_f64(1.0 / d)
+            } else {
+                T::ZERO
+            };
+            t.mask[code] = T::ONE;
+        }
+        t
+    }
+
+    /// The homogeneous right-hand side: `b` at FLUID cells plus the
+    /// Dirichlet values of AIR neighbours times their coupling; zero elsewhere.
+    pub fn rhs(&self, b: &[f64]) -> Vec<f64> {
+        let [nx, ny, nz] = self.dims;
+        let a = self.spacing.map(|s| 1.0 / (s * s));
+        let mut out = vec![0.0; self.len()];
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    let c = self.index(x, y, z);
+                    if self.types[c] != FLUID {
+                        continue;
+                    }
+                    let mut v = b[c];
+                    for &(axis, dir) in &NEIGHBOURS {
+                        let mut p = [x, y, z];
+                        let q = p[axis] as isize + dir;
+                        if q < 0 || q >= self.dims[axis] as isize {
+                            continue; // outside AIR holds zero
+                        }
+                        p[axis] = q as usize;
+                        let j = self.index(p[0], p[1], p[2]);
+                        if self.types[j] == AIR {
+                            v += a[axis] * b[j];
+                        }
+                    }
+                    out[c] = v;
+                }
+            }
+        }
+        out
+    }
+
+    /// Label the FLUID components that touch no Dirichlet cell: on each of
+    /// them the operator has the constants as null space.
+    fn find_floating(&mut self) {
+        let n = self.len();
+        let mut label = vec![u32::MAX; n];
+        let mut seen = vec![false; n];
+        let mut sizes = Vec::new();
+        let mut queue = VecDeque::new();
+        let mut members = Vec::new();
+        for start in 0..n {
+            if self.types[start] != FLUID || seen[start] {
+                continue;
+            }
+            seen[start] = true;
+            queue.push_back(start);
+            members.clear();
+            let mut grounded = false;
+            while let Some(c) = queue.pop_front() {
+                members.push(c);
+                let [nx, ny] = [self.dims[0], self.dims[1]];
+                let p = [c % nx, (c / nx) % ny, c / (nx * ny)];
+                for &(axis, dir) in &NEIGHBOURS {
+                    match self.neighbour_type(p, axis, dir) {
+                        AIR => grounded = true,
+                        FLUID => {
+                            let mut q = p;
+                            q[axis] = (q[axis] as isize + dir) as usize;
+                            let j = self.index(q[0], q[1], q[2]);
+                            if !seen[j] {
+                                seen[j] = true;
+                                queue.push_back(j);
+                            }
+                        }
+                        _ => {}
+                    }
+                }
+            }
+            if !grounded {
+                for &c in &members {
+                    label[c] = sizes.len() as u32;
+                }
+                sizes.push(members.len());
+            }
+        }
+        if !sizes.is_empty() {
+            self.floating = label;
+        }
+        self.floating_sizes = sizes;
+    }
+
+    /// Number of FLUID components without Dirichlet contact (the dimension
+    /// of the operator's null space).
+    pub fn n_floating(&self) -> usize {
+        self.floating_sizes.len()
+    }
+
+    /// Remove the null-space part of `v`: subtract, on each floating
+    /// component, its mean. Returns the largest mean removed.
+    pub fn project<T: Real>(&self, v: &mut [T]) -> f64 {
+        if self.floating_sizes.is_empty() {
+            return 0.0;
+        }
+        let mut sums = vec![0.0f64; self.floating_sizes.len()];
+        for (c, &l) in self.floating.iter().enumerate() {
+            if l != u32::MAX {
+                sums[l as usize] += v[c].to_f64();
+            }
+        }
+        let means: Vec<f64> = sums
+            .iter()
+            .zip(&self.floating_sizes)
+            .map(|(s, &k)| s / k as f64)
+            .collect();
+        for (c, &l) in self.floating.iter().enumerate() {
+            if l != u32::MAX {
+                v[c] -= T::from_f64(means[l as usize]);
+            }
+        }
+        means.iter().fold(0.0, |m, x| m.max(x.abs()))
+    }
+}

@@ -1,0 +1,293 @@
+//! Geometric multigrid V-cycle preconditioner for the cell-typed Poisson
+//! operator (beyond the thesis; what a user would otherwise get from AMG).
+//!
+//! Coarse levels are re-discretized: a coarse cell is AIR if any child is
+//! AIR, else FLUID if any child is FLUID, else SOLID; its size doubles along
+//! every coarsened axis. Prolongation is cell-centred (bi/tri)linear
+//! interpolation (weights 3/4, 1/4 per axis), restriction its transpose
+//! scaled by 2⁻ᵏ, the smoother red–black Gauss–Seidel, red then black before
+//! the coarse correction and black then red after it, so the cycle is a
+//! symmetric operator and PCG may use it.
+
+use super::domain::{Domain, AIR, FLUID, SOLID};
+use super::kernels::{gs_colour, n_rows, par_rows, residual, Shared};
+use super::precond::Preconditioner;
+use super::Real;
+use crate::{ensure_value, Result};
+use std::sync::Mutex;
+
+/// Coarsening stops when every axis has at most this many cells.
+const COARSEST: usize = 8;
+
+/// Interpolation weights along one axis: for each fine index, up to two
+/// coarse (index, weight) pairs; for each coarse index, up to four fine ones.
+#[derive(Clone, Debug)]
+struct AxisMap {
+    prolong: Vec<[(usize, f64); 2]>,
+    restrict: Vec<[(usize, f64); 4]>,
+}
+
+impl AxisMap {
+    fn new(n_fine: usize, n_coarse: usize, coarsened: bool) -> Self {
+        let mut prolong = vec![[(0, 0.0); 2]; n_fine];
+        let mut lists: Vec<Vec<(usize, f64)>> = vec![Vec::new(); n_coarse];
+        for (i, p) in prolong.iter_mut().enumerate() {
+            let pairs: Vec<(usize, f64)> = if !coarsened {
+                vec![(i, 1.0)]
+            } else {
+                let parent = i / 2;
+                let other = if i % 2 == 0 {
+                    parent.checked_sub(1)
+                } else {
+                    Some(parent + 1).filter(|&o| o < n_coarse)
+                };
+                match other {
+                    Some(o) => vec![(parent, 0.75), (o, 0.25)],
+                    None => vec![(parent, 1.0)],
+                }
+            };
+            for (k, &(j, w)) in pairs.iter().enumerate() {
+                p[k] = (j, w);
+                lists[j].push((i, w));
+            }
+            if pairs.len() == 1 {
+                p[1] = (pairs[0].0, 0.0);
+            }
+        }
+        let restrict = lists
+            .into_iter()
+            .map(|l| {
+                let mut a = [(l[0].0, 0.0); 4];
+                for (k, e) in l.into_iter().enumerate() {
+                    a[k] = e;
+                }
+                a
+            })
+            .collect();
+        AxisMap { prolong, restrict }
+    }
+}
+
+struct Level {
+    dom: Domain,
+    /// Maps from this level to the next coarser one.
+    maps: [AxisMap; 3],
+    /// 2^-k for k coarsened axes.
+    scale: f64,
+}
+
+struct Scratch<T> {
+    b: Vec<Vec<T>>,
+    x: Vec<Vec<T>>,
+    r: Vec<Vec<T>>,
+}
+
+/// The V-cycle preconditioner.
+pub struct Multigrid<T: Real> {
+    levels: Vec<Level>,
+    coarsest: Domain,
+    sweeps: usize,
+    coarse_sweeps: usize,
+    scratch: Mutex<Scratch<T>>,
+}
+
+fn coarsen(dom: &Domain) -> (Domain, [AxisMap; 3], f64) {
+    let f = dom.dims;
+    let coarsened = [0, 1, 2].map(|a| f[a] > 2 && !(a == 2 && dom.planar));
+    let c = [0, 1, 2].map(|a| if coarsened[a] { f[a].div_ceil(2) } else { f[a] });
+    let mut types = vec![SOLID; c[0] * c[1] * c[2]];
+    for z in 0..f[2] {
+        for y in 0..f[1] {
+            for x in 0..f[0] {
+                let t = dom.types[dom.index(x, y, z)];
+                let p = [x, y, z];
+                let q = [0, 1, 2].map(|a| if coarsened[a] { p[a] / 2 } else { p[a] });
+                let ci = (q[2] * c[1] + q[1]) * c[0] + q[0];
+                let cur = &mut types[ci];
+                if t == AIR || (t == FLUID && *cur == SOLID) {
+                    *cur = t;
+                }
+            }
+        }
+    }
+    let mut spacing = dom.spacing;
+    for a in 0..3 {
+        if coarsened[a] {
+            spacing[a] *= 2.0;
+        }
+    }
+    let maps = [0, 1, 2].map(|a| AxisMap::new(f[a], c[a], coarsened[a]));
+    let k = coarsened.iter().filter(|&&b| b).count();
+    // A level without FLUID cells cannot be built; the caller stops before.
+    let coarse = Domain::build(&types, c, dom.planar, spacing, dom.outside, false)
+        .unwrap_or_else(|_| dom.clone());
+    (coarse, maps, 0.5f64.powi(k as i32))
+}
+
+impl<T: Real> Multigrid<T> {
+    /// Build the hierarchy for `dom`: `sweeps` red–black sweeps before and
+    /// after each coarse correction.
+    pub fn new(dom: &Domain, sweeps: usize) -> Result<Self> {
+        ensure_value!(
+            (1..=16).contains(&sweeps),
+            "sweeps",
+            "1 to 16 smoothing sweeps",
+            sweeps
+        );
+        let mut levels = Vec::new();
+        let mut cur = dom.clone();
+        while cur.dims.iter().any(|&n| n > COARSEST) && levels.len() < 24 {
+            let (coarse, maps, scale) = coarsen(&cur);
+            if coarse.dims == cur.dims || coarse.n_fluid() == 0 {
+                break;
+            }
+            levels.push(Level {
+                dom: cur,
+                maps,
+                scale,
+            });
+            cur = coarse;
+        }
+        let mut all: Vec<usize> = levels.iter().map(|l| l.dom.len()).collect();
+        all.push(cur.len());
+        let alloc = || all.iter().map(|&n| vec![T::ZERO; n]).collect::<Vec<_>>();
+        let coarse_sweeps = 4 * cur.dims.iter().max().copied().unwrap_or(1).max(2);
+        Ok(Multigrid {
+            levels,
+            coarsest: cur,
+            sweeps,
+            coarse_sweeps,
+            scratch: Mutex::new(Scratch {
+                b: alloc(),
+                x: alloc(),
+                r: alloc(),
+            }),
+        })
+    }
+
+    /// Number of grids, the finest included.
+    pub fn n_levels(&self) -> usize {
+        self.levels.len() + 1
+    }
+
+    fn dom(&self, l: usize) -> &Domain {
+        if l < self.levels.len() {
+            &self.levels[l].dom
+        } else {
+            &self.coarsest
+        }
+    }
+
+    /// One V-cycle from a zero guess: x ≈ A_l⁻¹ b at level `l`.
+    fn vcycle(&self, l: usize, s: &mut Scratch<T>, b: &[T], x: &mut [T]) {
+        let dom = self.dom(l);
+        x.iter_mut().for_each(|v| *v = T::ZERO);
+        if l == self.levels.len() {
+            for _ in 0..self.coarse_sweeps {
+                gs_colour(dom, b, x, 0);
+                gs_colour(dom, b, x, 1);
+            }
+            for _ in 0..self.coarse_sweeps {
+                gs_colour(dom, b, x, 1);
+                gs_colour(dom, b, x, 0);
+            }
+            return;
+        }
+        for _ in 0..self.sweeps {
+            gs_colour(dom, b, x, 0);
+            gs_colour(dom, b, x, 1);
+        }
+        let mut r = std::mem::take(&mut s.r[l]);
+        residual(dom, b, x, &mut r);
+        let mut bc = std::mem::take(&mut s.b[l + 1]);
+        let mut xc = std::mem::take(&mut s.x[l + 1]);
+        let level = &self.levels[l];
+        restrict(level, self.dom(l + 1), &r, &mut bc);
+        self.vcycle(l + 1, s, &bc, &mut xc);
+        prolong_add(level, self.dom(l + 1), &xc, x);
+        for _ in 0..self.sweeps {
+            gs_colour(dom, b, x, 1);
+            gs_colour(dom, b, x, 0);
+        }
+        s.r[l] = r;
+        s.b[l + 1] = bc;
+        s.x[l + 1] = xc;
+    }
+}
+
+/// `bc = scale · Pᵀ r`, zero at coarse non-FLUID cells.
+fn restrict<T: Real>(level: &Level, coarse: &Domain, r: &[T], bc: &mut [T]) {
+    let [mx, my, mz] = &level.maps;
+    let f = level.dom.dims;
+    let [cx, cy, _] = coarse.dims;
+    let out = Shared::new(bc);
+    let scale = level.scale;
+    par_rows(coarse, 0..n_rows(coarse), |rows| {
+        for row in rows {
+            let (y, z) = (row % cy, row / cy);
+            for x in 0..cx {
+                let c = row * cx + x;
+                let mut v = 0.0;
+                if coarse.codes[c] != 0 {
+                    for &(fz, wz) in &mz.restrict[z] {
+                        for &(fy, wy) in &my.restrict[y] {
+                            let base = (fz * f[1] + fy) * f[0];
+                            let wzy = wz * wy;
+                            if wzy == 0.0 {
+                                continue;
+                            }
+                            for &(fx, wx) in &mx.restrict[x] {
+                                v += wzy * wx * r[base + fx].to_f64();
+                            }
+                        }
+                    }
+                }
+                // SAFETY: chunks own disjoint coarse rows.
+                unsafe { out.set(c, T::from_f64(v * scale)) }
+            }
+        }
+    });
+}
+
+/// `x += P xc` at fine FLUID cells.
+fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
+    let [mx, my, mz] = &level.maps;
+    let fine = &level.dom;
+    let [fx, fy, _] = fine.dims;
+    let [cx, cy, _] = coarse.dims;
+    let out = Shared::new(x);
+    par_rows(fine, 0..n_rows(fine), |rows| {
+        for row in rows {
+            let (y, z) = (row % fy, row / fy);
+            for (zc, wz) in mz.prolong[z] {
+                for (yc, wy) in my.prolong[y] {
+                    let w = T::from_f64(wz * wy);
+                    if wz * wy == 0.0 {
+                        continue;
+                    }
+                    let cbase = (zc * cy + yc) * cx;
+                    for i in 0..fx {
+                        let c = row * fx + i;
+                        if fine.codes[c] == 0 {
+                            continue;
+                        }
+                        let [(a, wa), (b, wb)] = mx.prolong[i];
+                        let v = T::from_f64(wa) * xc[cbase + a] + T::from_f64(wb) * xc[cbase + b];
+                        // SAFETY: chunks own disjoint fine rows.
+                        unsafe { out.set(c, out.get(c) + w * v) }
+                    }
+                }
+            }
+        }
+    });
+}
+
+impl<T: Real> Preconditioner<T> for Multigrid<T> {
+    fn apply(&self, _dom: &Domain, r: &[T], h: &mut [T]) {
+        let mut s = self.scratch.lock().unwrap_or_else(|e| e.into_inner());
+        self.vcycle(0, &mut s, r, h);
+    }
+    fn name(&self) -> &'static str {
+        "mg"
+    }
+}
