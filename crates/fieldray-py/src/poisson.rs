@@ -250,8 +250,15 @@ fn run_solve<T: Real>(
                 }
             })
         };
-        let (x, info) =
-            poisson::solve::<T>(dom, b, x0.as_deref(), pc.as_ref(), opts, &mut progress, cancel)?;
+        let (x, info) = poisson::solve::<T>(
+            dom,
+            b,
+            x0.as_deref(),
+            pc.as_ref(),
+            opts,
+            &mut progress,
+            cancel,
+        )?;
         Ok((x, setup, t0.elapsed().as_secs_f64(), info, err))
     })
 }

@@ -49,10 +49,12 @@ pub struct Domain {
 #[derive(Clone, Copy)]
 pub(crate) struct Tables<T> {
     pub diag: [T; 256],
-    /// 1 / diag for FLUID cells with a non-zero diagonal, else 0.
+    /// 1 / diag for FLUID cells (1 where the diagonal is zero), else 0.
     pub inv: [T; 256],
     /// 1 for FLUID cells, 0 otherwise.
     pub mask: [T; 256],
+    /// 1 for FLUID cells with at least one non-SOLID neighbour.
+    pub coupled: [T; 256],
     /// Off-diagonal magnitudes 1 / h² along x, y, z.
     pub a: [T; 3],
 }
@@ -85,12 +87,20 @@ impl Domain {
             format!("{n} cells ({nz} x {ny} x {nx})"),
             types.len()
         );
-        ensure_shape!(!planar || nz == 1, "cell_types", "nz == 1 for a 2D grid", nz);
+        ensure_shape!(
+            !planar || nz == 1,
+            "cell_types",
+            "nz == 1 for a 2D grid",
+            nz
+        );
         for (axis, s) in spacing.iter().enumerate() {
             ensure_value!(
                 s.is_finite() && *s > 0.0,
                 "spacing",
-                format!("a positive finite cell size along {}", ["x", "y", "z"][axis]),
+                format!(
+                    "a positive finite cell size along {}",
+                    ["x", "y", "z"][axis]
+                ),
                 s
             );
         }
@@ -189,6 +199,7 @@ impl Domain {
             diag: [T::ZERO; 256],
             inv: [T::ZERO; 256],
             mask: [T::ZERO; 256],
+            coupled: [T::ZERO; 256],
             a: a64.map(T::from_f64),
         };
         for code in 0..256usize {
@@ -200,12 +211,11 @@ impl Domain {
                 .map(|bit| a64[bit / 2])
                 .sum();
             t.diag[code] = T::from_f64(d);
-            t.inv[code] = if d > 0.0 {
-                T::from_f64(1.0 / d)
-            } else {
-                T::ZERO
-            };
+            // A FLUID cell walled in on every side is its own floating
+            // component; scaling it by 1 keeps every preconditioner SPD.
+            t.inv[code] = T::from_f64(if d > 0.0 { 1.0 / d } else { 1.0 });
             t.mask[code] = T::ONE;
+            t.coupled[code] = if d > 0.0 { T::ONE } else { T::ZERO };
         }
         t
     }

@@ -61,7 +61,11 @@ pub(crate) struct Cells<'a, T>(&'a [T]);
 impl<'a, T: Copy> Cells<'a, T> {
     #[inline(always)]
     pub fn new(s: &'a [T], dom: &Domain) -> Self {
-        assert_eq!(s.len(), dom.len(), "vector length must equal the number of cells");
+        assert_eq!(
+            s.len(),
+            dom.len(),
+            "vector length must equal the number of cells"
+        );
         Cells(s)
     }
     #[inline(always)]
@@ -131,15 +135,44 @@ pub(crate) struct XGeo<T> {
 pub(crate) fn row_cells<T: Real>(nx: usize, a: T, mut f: impl FnMut(usize, XGeo<T>)) {
     let z = T::ZERO;
     if nx == 1 {
-        f(0, XGeo { oxm: 0, oxp: 0, wxm: z, wxp: z });
+        f(
+            0,
+            XGeo {
+                oxm: 0,
+                oxp: 0,
+                wxm: z,
+                wxp: z,
+            },
+        );
         return;
     }
-    f(0, XGeo { oxm: 0, oxp: 1, wxm: z, wxp: a });
-    let mid = XGeo { oxm: 1, oxp: 1, wxm: a, wxp: a };
+    f(
+        0,
+        XGeo {
+            oxm: 0,
+            oxp: 1,
+            wxm: z,
+            wxp: a,
+        },
+    );
+    let mid = XGeo {
+        oxm: 1,
+        oxp: 1,
+        wxm: a,
+        wxp: a,
+    };
     for i in 1..nx - 1 {
         f(i, mid);
     }
-    f(nx - 1, XGeo { oxm: 1, oxp: 0, wxm: a, wxp: z });
+    f(
+        nx - 1,
+        XGeo {
+            oxm: 1,
+            oxp: 0,
+            wxm: a,
+            wxp: z,
+        },
+    );
 }
 
 /// `(A v)_c` for `v_j = val(j)`.
@@ -252,7 +285,8 @@ pub fn true_residual<T: Real>(dom: &Domain, b: &[f64], x: &[T]) -> (Vec<f64>, f6
             let g = RowGeo::new(dom, &tb, row);
             row_cells(nx, tb.a[0], |i, xg| {
                 let c = g.base + i;
-                let v = tb.mask[codes.at(c) as usize] * (b.at(c) - a_at(&tb, codes, c, &g, xg, &val));
+                let v =
+                    tb.mask[codes.at(c) as usize] * (b.at(c) - a_at(&tb, codes, c, &g, xg, &val));
                 s += v * v;
                 // SAFETY: chunks own disjoint rows.
                 unsafe { o.set(c, v) }
@@ -264,7 +298,8 @@ pub fn true_residual<T: Real>(dom: &Domain, b: &[f64], x: &[T]) -> (Vec<f64>, f6
     (r, n)
 }
 
-/// `r = b − A x` in the working precision (multigrid levels).
+/// `r = b − A x` in the working precision (multigrid levels); zero at cells
+/// without neighbours, which the multigrid hierarchy leaves out.
 pub(crate) fn residual<T: Real>(dom: &Domain, b: &[T], x: &[T], r: &mut [T]) {
     let tb = dom.tables::<T>();
     let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
@@ -276,7 +311,8 @@ pub(crate) fn residual<T: Real>(dom: &Domain, b: &[T], x: &[T], r: &mut [T]) {
             let g = RowGeo::new(dom, &tb, row);
             row_cells(nx, tb.a[0], |i, xg| {
                 let c = g.base + i;
-                let v = tb.mask[codes.at(c) as usize] * (b.at(c) - a_at(&tb, codes, c, &g, xg, &val));
+                let v = tb.coupled[codes.at(c) as usize]
+                    * (b.at(c) - a_at(&tb, codes, c, &g, xg, &val));
                 // SAFETY: chunks own disjoint rows.
                 unsafe { o.set(c, v) }
             });
@@ -288,7 +324,12 @@ pub(crate) fn residual<T: Real>(dom: &Domain, b: &[T], x: &[T], r: &mut [T]) {
 pub fn dot<T: Real>(a: &[T], b: &[T]) -> f64 {
     a.par_chunks(CHUNK_CELLS)
         .zip(b.par_chunks(CHUNK_CELLS))
-        .map(|(x, y)| x.iter().zip(y).map(|(p, q)| (*p * *q).to_f64()).sum::<f64>())
+        .map(|(x, y)| {
+            x.iter()
+                .zip(y)
+                .map(|(p, q)| (*p * *q).to_f64())
+                .sum::<f64>()
+        })
         .collect::<Vec<_>>()
         .iter()
         .sum()

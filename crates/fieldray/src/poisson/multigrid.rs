@@ -9,7 +9,7 @@
 //! the coarse correction and black then red after it, so the cycle is a
 //! symmetric operator and PCG may use it.
 
-use super::domain::{Domain, AIR, FLUID, SOLID};
+use super::domain::{Domain, AIR, FLUID, FLUID_BIT, SOLID};
 use super::kernels::{gs_colour, n_rows, par_rows, residual, Shared};
 use super::precond::Preconditioner;
 use super::Real;
@@ -268,8 +268,9 @@ fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
                     let cbase = (zc * cy + yc) * cx;
                     for i in 0..fx {
                         let c = row * fx + i;
-                        if fine.codes[c] == 0 {
-                            continue;
+                        let code = fine.codes[c];
+                        if code == 0 || code == FLUID_BIT {
+                            continue; // not FLUID, or walled in (left out)
                         }
                         let [(a, wa), (b, wb)] = mx.prolong[i];
                         let v = T::from_f64(wa) * xc[cbase + a] + T::from_f64(wb) * xc[cbase + b];

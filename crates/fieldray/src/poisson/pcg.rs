@@ -181,7 +181,9 @@ pub fn solve<T: Real>(
             }
             let alpha = T::from_f64(rho / sigma);
             let (rho_new, rr) = match fused {
-                Some(kind) => update_fused(dom, kind, alpha, &d, &t, &mut x, &r, &mut r_new, &mut h),
+                Some(kind) => {
+                    update_fused(dom, kind, alpha, &d, &t, &mut x, &r, &mut r_new, &mut h)
+                }
                 None => {
                     let rr = update(dom, alpha, &d, &t, &mut x, &r, &mut r_new);
                     precondition(&r_new, &mut h);
