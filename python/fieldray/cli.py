@@ -1,4 +1,5 @@
-"""The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``."""
+"""The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``, ``poisson``,
+``flow``."""
 
 from __future__ import annotations
 
@@ -172,6 +173,69 @@ margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
     return 0
 
 
+def _sizes(spec: str) -> list[int]:
+    try:
+        sizes = [int(v) for v in str(spec).split(",")]
+    except ValueError:
+        raise ValueError(f"--size: expected N or N1,N2,..., got {spec!r}") from None
+    if any(n < 2 for n in sizes):
+        raise ValueError(f"--size: expected sizes of at least 2, got {spec!r}")
+    return sizes
+
+
+def cmd_poisson(args) -> int:
+    from tqdm import tqdm
+
+    from . import poisson as P
+
+    sizes = _sizes(args.size)
+    names = list(P.PRECONDITIONERS) if args.precond == "all" else args.precond.split(",")
+    for name in names:
+        P._check_precond(name)
+    if args.dim not in (2, 3):
+        raise ValueError(f"--dim: expected 2 or 3, got {args.dim}")
+    studies = {}
+    if not args.quiet:
+        print(f"{'size':>10} {'precond':>10} {'iters':>6} {'setup':>9} {'total':>9} "
+              f"{'per iter':>9} {'rel. residual':>13}  result")
+    for n in sizes:
+        dom = P.Domain.box((n,) * args.dim)
+        if args.rhs == "random":
+            b = np.random.default_rng(args.seed).standard_normal(dom.shape)
+        else:
+            b = np.ones(dom.shape)
+        studies[n] = {}
+        for name in names:
+            bar = None if args.quiet else tqdm(desc=f"{n}^{args.dim} {name}", unit="it",
+                                               leave=False, disable=None)
+            stamps = []
+            t0 = time.perf_counter()
+
+            def progress(k, r, bar=bar, stamps=stamps, t0=t0):
+                stamps.append(time.perf_counter() - t0)
+                if bar is not None:
+                    bar.update(1)
+                    bar.set_postfix(residual=f"{r:.2e}", refresh=False)
+
+            _, info = P.solve(b, dom, precond=name, rtol=args.rtol, dtype=args.dtype,
+                              maxiter=args.maxiter, callback=progress, threads=args.threads)
+            if bar is not None:
+                bar.close()
+            info.times = np.concatenate([[0.0], stamps])
+            studies[n][name] = info
+            if not args.quiet:
+                per = (info.seconds - info.setup_seconds) / max(info.iterations, 1)
+                print(f"{str(n) + '^' + str(args.dim):>10} {name:>10} {info.iterations:>6} "
+                      f"{info.setup_seconds:>8.3f}s {info.seconds:>8.3f}s {per * 1e3:>7.2f}ms "
+                      f"{info.relative_residual:>13.2e}  "
+                      f"{'converged' if info.converged else info.reason}")
+    if args.plot:
+        P.plot_convergence(studies, args.plot)
+        if not args.quiet:
+            print(f"wrote {args.plot}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fieldray", description="Compute and visualize scalar "
                                 "fields on uniform grids.")
@@ -220,6 +284,29 @@ def build_parser() -> argparse.ArgumentParser:
 
     ps = sub.add_parser("presets", help="list the shipped transfer-function presets")
     ps.set_defaults(func=cmd_presets)
+
+    po = sub.add_parser("poisson", help="solve the Dirichlet Poisson box problem and compare "
+                        "preconditioners (convergence plots as in thesis Figs. 8.4-8.7)",
+                        description="Solve -laplace(x) = b on an N^3 (or N^2) box with zero "
+                        "Dirichlet boundary, with PCG and the chosen preconditioners; print "
+                        "iterations and times, optionally plot residual against iteration "
+                        "and time.")
+    po.add_argument("--size", default="64", help="grid size N, or a list N1,N2,... [64]")
+    po.add_argument("--dim", type=int, default=3, help="2 or 3 [3]")
+    po.add_argument("--precond", default="ip", help="none, jacobi, ssor, block-ssor, ip, mg, "
+                    "a comma-separated list, or 'all' [ip]")
+    po.add_argument("--rhs", choices=("ones", "random"), default="ones", help="right-hand "
+                    "side [ones]")
+    po.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance on the true "
+                    "residual [1e-6]")
+    po.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    po.add_argument("--maxiter", type=int, default=None, help="iteration limit "
+                    "[10 N + 100]")
+    po.add_argument("--seed", type=int, default=0, help="seed of the random right-hand side")
+    po.add_argument("--plot", default=None, help="write a convergence plot (.png/.pdf/.svg)")
+    po.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
+    po.add_argument("-q", "--quiet", action="store_true")
+    po.set_defaults(func=cmd_poisson)
     return p
 
 

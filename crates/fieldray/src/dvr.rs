@@ -437,21 +437,7 @@ struct Context<'a, T: Scalar> {
     avx2: bool,
 }
 
-/// Whether this CPU runs the AVX2 + FMA path; `FIELDRAY_SIMD=baseline` turns
-/// it off (to compare or test the portable path).
-fn avx2_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVAILABLE.get_or_init(|| {
-            std::env::var("FIELDRAY_SIMD").map_or(true, |v| v != "baseline")
-                && std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
-}
+use crate::simd::avx2_available;
 
 /// How many segments ahead the ray caster prefetches the volume.
 const PREFETCH_AHEAD: i64 = 8;

@@ -215,3 +215,19 @@ pub unsafe fn pow_table(table: &[f32], x: F8) -> F8 {
     let b = _mm256_i32gather_ps::<4>(table.as_ptr(), _mm256_add_epi32(i, _mm256_set1_epi32(1)));
     lerp(a, b, w)
 }
+
+/// Whether this CPU runs the AVX2 + FMA paths; `FIELDRAY_SIMD=baseline` turns
+/// them off (to compare or test the portable paths).
+pub fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+        *AVAILABLE.get_or_init(|| {
+            std::env::var("FIELDRAY_SIMD").map_or(true, |v| v != "baseline")
+                && std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma")
+        })
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    false
+}

@@ -43,7 +43,12 @@ pub struct Domain {
     /// contact: the operator is singular there), or `u32::MAX`.
     floating: Vec<u32>,
     floating_sizes: Vec<usize>,
+    /// Per row: the code shared by the interior cells (x in 1..nx-1) of the
+    /// row and of its y- and z- neighbour rows, or `NO_CODE`.
+    uniform: Vec<u16>,
 }
+
+const NO_CODE: u16 = u16::MAX;
 
 /// Coefficients indexed by a cell code, in the working precision.
 #[derive(Clone, Copy)]
@@ -129,6 +134,7 @@ impl Domain {
             n_fluid,
             floating: Vec::new(),
             floating_sizes: Vec::new(),
+            uniform: Vec::new(),
         };
         for z in 0..nz {
             for y in 0..ny {
@@ -147,10 +153,51 @@ impl Domain {
                 }
             }
         }
+        dom.find_uniform_rows();
         if find_floating {
             dom.find_floating();
         }
         Ok(dom)
+    }
+
+    fn find_uniform_rows(&mut self) {
+        let [nx, ny, nz] = self.dims;
+        let interior = |row: usize| -> u16 {
+            let cells = &self.codes[row * nx..(row + 1) * nx];
+            match cells.get(1..nx.saturating_sub(1)) {
+                Some(inner) if !inner.is_empty() && inner.iter().all(|&c| c == inner[0]) => {
+                    inner[0] as u16
+                }
+                _ => NO_CODE,
+            }
+        };
+        let own: Vec<u16> = (0..ny * nz).map(interior).collect();
+        self.uniform = (0..ny * nz)
+            .map(|row| {
+                let (y, z) = (row % ny, row / ny);
+                let k = own[row];
+                let same = |other: Option<usize>| match other {
+                    Some(o) => own[o] == k,
+                    None => true,
+                };
+                let ym = (y > 0).then(|| row - 1);
+                let zm = (z > 0).then(|| row - ny);
+                if k != NO_CODE && same(ym) && same(zm) {
+                    k
+                } else {
+                    NO_CODE
+                }
+            })
+            .collect();
+    }
+
+    /// The uniform interior code of `row` (see the field), if any.
+    #[inline]
+    pub(crate) fn uniform_code(&self, row: usize) -> Option<usize> {
+        match self.uniform[row] {
+            NO_CODE => None,
+            k => Some(k as usize),
+        }
     }
 
     #[inline]

@@ -21,7 +21,7 @@ const CHUNK_CELLS: usize = 1 << 15;
 #[derive(Clone, Copy)]
 pub(crate) struct Shared<T> {
     ptr: *mut T,
-    len: usize,
+    pub(crate) len: usize,
 }
 // SAFETY: every user writes a set of cells no other task reads or writes
 // concurrently (disjoint row chunks, or one colour of a red–black sweep).
@@ -35,19 +35,18 @@ impl<T: Copy> Shared<T> {
             len: s.len(),
         }
     }
-    /// # Safety
-    /// `i < len`, and no other task writes cell `i` concurrently.
+    /// The base pointer, for kernels that read and write one array in place.
     #[inline(always)]
-    pub unsafe fn get(&self, i: usize) -> T {
-        debug_assert!(i < self.len);
-        *self.ptr.add(i)
+    pub fn as_ptr(&self) -> *mut T {
+        self.ptr
     }
     /// # Safety
-    /// `i < len`, and no other task reads or writes cell `i` concurrently.
+    /// The range is in bounds and no other task touches it concurrently.
     #[inline(always)]
-    pub unsafe fn set(&self, i: usize, v: T) {
-        debug_assert!(i < self.len);
-        *self.ptr.add(i) = v;
+    #[allow(clippy::mut_from_ref)]
+    pub unsafe fn row_mut(&self, start: usize, len: usize) -> &mut [T] {
+        debug_assert!(start + len <= self.len);
+        std::slice::from_raw_parts_mut(self.ptr.add(start), len)
     }
 }
 
@@ -66,6 +65,11 @@ impl<'a, T: Copy> Cells<'a, T> {
             dom.len(),
             "vector length must equal the number of cells"
         );
+        Cells(s)
+    }
+    /// Wrap a slice a kernel entry point already checked.
+    #[inline(always)]
+    fn checked(s: &'a [T]) -> Self {
         Cells(s)
     }
     #[inline(always)]
@@ -91,6 +95,9 @@ pub(crate) struct RowGeo<T> {
     pub wyp: T,
     pub wzm: T,
     pub wzp: T,
+    /// The code shared by the interior cells of this row and of its lower
+    /// neighbour rows, when they all share one (the fast path).
+    pub uniform: Option<usize>,
 }
 
 impl<T: Real> RowGeo<T> {
@@ -116,63 +123,87 @@ impl<T: Real> RowGeo<T> {
             wyp,
             wzm,
             wzp,
+            uniform: dom.uniform_code(row),
         }
     }
 }
 
-/// x-neighbour offsets and weights of one cell.
+/// x-neighbour offsets and weights of one cell, and its code when the
+/// row's fast path knows it (so the tables are read once per row).
 #[derive(Clone, Copy)]
 pub(crate) struct XGeo<T> {
     pub oxm: usize,
     pub oxp: usize,
     pub wxm: T,
     pub wxp: T,
+    pub code: Option<usize>,
 }
 
-/// Call `f(i, xgeo)` for every cell of a row; the interior loop sees
-/// constant weights, so it compiles without branches.
+/// Run `$body` for every cell `$i` of a row with its [`XGeo`] `$x`. Interior
+/// cells see constant weights and, in uniform rows, a constant code: that
+/// loop compiles to straight vector code without gathers or branches. A
+/// macro rather than a closure so the body is always inlined.
+macro_rules! row_cells {
+    ($nx:expr, $a:expr, $uniform:expr, |$i:ident, $x:ident| $body:block) => {{
+        let (nx, a) = ($nx, $a);
+        let z = a - a; // zero of the working type
+        let geo = |oxm, oxp, wxm, wxp, code| XGeo {
+            oxm,
+            oxp,
+            wxm,
+            wxp,
+            code,
+        };
+        if nx == 1 {
+            let ($i, $x) = (0usize, geo(0, 0, z, z, None));
+            $body
+        } else {
+            {
+                let ($i, $x) = (0usize, geo(0, 1, z, a, None));
+                $body
+            }
+            match $uniform {
+                Some(k) if nx > 3 => {
+                    // Cell 1's x- neighbour is cell 0, outside the uniform interior.
+                    {
+                        let ($i, $x) = (1usize, geo(1, 1, a, a, None));
+                        $body
+                    }
+                    let mid = geo(1, 1, a, a, Some(k));
+                    for $i in 2..nx - 1 {
+                        let $x = mid;
+                        $body
+                    }
+                }
+                _ => {
+                    let mid = geo(1, 1, a, a, None);
+                    for $i in 1..nx - 1 {
+                        let $x = mid;
+                        $body
+                    }
+                }
+            }
+            let ($i, $x) = (nx - 1, geo(1, 0, a, z, None));
+            $body
+        }
+    }};
+}
+
+/// Dot product of two row slices, in four f64 lanes (vectorizes; fixed order).
 #[inline(always)]
-pub(crate) fn row_cells<T: Real>(nx: usize, a: T, mut f: impl FnMut(usize, XGeo<T>)) {
-    let z = T::ZERO;
-    if nx == 1 {
-        f(
-            0,
-            XGeo {
-                oxm: 0,
-                oxp: 0,
-                wxm: z,
-                wxp: z,
-            },
-        );
-        return;
+pub(crate) fn dot_row<T: Real>(a: &[T], b: &[T]) -> f64 {
+    let n4 = a.len() / 4 * 4;
+    let mut acc = [0.0f64; 4];
+    for (x, y) in a[..n4].chunks_exact(4).zip(b[..n4].chunks_exact(4)) {
+        for k in 0..4 {
+            acc[k] += (x[k] * y[k]).to_f64();
+        }
     }
-    f(
-        0,
-        XGeo {
-            oxm: 0,
-            oxp: 1,
-            wxm: z,
-            wxp: a,
-        },
-    );
-    let mid = XGeo {
-        oxm: 1,
-        oxp: 1,
-        wxm: a,
-        wxp: a,
-    };
-    for i in 1..nx - 1 {
-        f(i, mid);
+    let mut s = (acc[0] + acc[1]) + (acc[2] + acc[3]);
+    for i in n4..a.len() {
+        s += (a[i] * b[i]).to_f64();
     }
-    f(
-        nx - 1,
-        XGeo {
-            oxm: 1,
-            oxp: 0,
-            wxm: a,
-            wxp: z,
-        },
-    );
+    s
 }
 
 /// `(A v)_c` for `v_j = val(j)`.
@@ -185,7 +216,7 @@ pub(crate) fn a_at<T: Real>(
     x: XGeo<T>,
     val: &impl Fn(usize) -> T,
 ) -> T {
-    let k = codes.at(c) as usize;
+    let k = x.code.unwrap_or_else(|| codes.at(c) as usize);
     let s = x.wxm * val(c - x.oxm)
         + x.wxp * val(c + x.oxp)
         + r.wym * val(c - r.oym)
@@ -207,10 +238,18 @@ pub(crate) fn ip_at<T: Real>(
     x: XGeo<T>,
     val: &impl Fn(usize) -> T,
 ) -> T {
-    let k = codes.at(c) as usize;
-    let mx = x.wxm * tb.inv[codes.at(c - x.oxm) as usize];
-    let my = r.wym * tb.inv[codes.at(c - r.oym) as usize];
-    let mz = r.wzm * tb.inv[codes.at(c - r.ozm) as usize];
+    let (k, kx, ky, kz) = match x.code {
+        Some(k) => (k, k, k, k),
+        None => (
+            codes.at(c) as usize,
+            codes.at(c - x.oxm) as usize,
+            codes.at(c - r.oym) as usize,
+            codes.at(c - r.ozm) as usize,
+        ),
+    };
+    let mx = x.wxm * tb.inv[kx];
+    let my = r.wym * tb.inv[ky];
+    let mz = r.wzm * tb.inv[kz];
     let mii = T::ONE + mx * mx + my * my + mz * mz;
     let up = x.wxp * val(c + x.oxp) + r.wyp * val(c + r.oyp) + r.wzp * val(c + r.ozp);
     let lo = mx * val(c - x.oxm) + my * val(c - r.oym) + mz * val(c - r.ozm);
@@ -251,93 +290,138 @@ pub fn apply<T: Real>(dom: &Domain, v: &[T], out: &mut [T]) {
     apply_rows(dom, 0..n_rows(dom), v, out)
 }
 
+// Row kernels. Each takes its inputs as whole-grid slices and its outputs as
+// the row's own `&mut` slices: as function parameters they carry no-alias
+// information into the inlined loop, which then vectorizes. (Going through
+// the `Shared` pointers directly makes the compiler reload every captured
+// pointer after every store.)
+
+#[inline(always)]
+fn apply_row<T: Real>(tb: &Tables<T>, codes: &[u8], g: &RowGeo<T>, v: &[T], out: &mut [T]) {
+    let nx = out.len();
+    let (codes, v) = (Cells::checked(codes), Cells::checked(v));
+    let val = |j: usize| v.at(j);
+    row_cells!(nx, tb.a[0], g.uniform, |i, x| {
+        out[i] = a_at(tb, codes, g.base + i, g, x, &val);
+    });
+}
+
 /// `out = A v` on `rows` only (the rest of `out` is untouched).
 pub fn apply_rows<T: Real>(dom: &Domain, rows: Range<usize>, v: &[T], out: &mut [T]) {
-    assert!(v.len() == dom.len() && out.len() == dom.len());
-    let tb = dom.tables::<T>();
-    let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
+    let tb = &dom.tables::<T>();
+    let codes = Cells::new(&dom.codes, dom).0;
+    let v = Cells::new(v, dom).0;
     let o = Shared::new(out);
-    let v = Cells::new(v, dom);
-    let val = |j: usize| v.at(j);
+    assert_eq!(o.len, dom.len());
+    let nx = dom.dims[0];
     par_rows(dom, rows, |rr| {
         for row in rr {
-            let g = RowGeo::new(dom, &tb, row);
-            row_cells(nx, tb.a[0], |i, x| {
-                let c = g.base + i;
-                // SAFETY: chunks own disjoint rows of `out`.
-                unsafe { o.set(c, a_at(&tb, codes, c, &g, x, &val)) }
-            });
+            let g = RowGeo::new(dom, tb, row);
+            // SAFETY: chunks own disjoint rows of `out`.
+            apply_row(tb, codes, &g, v, unsafe { o.row_mut(g.base, nx) });
         }
     });
 }
 
-/// `r = b − A x` and `‖r‖`, in f64 whatever the working precision.
-pub fn true_residual<T: Real>(dom: &Domain, b: &[f64], x: &[T]) -> (Vec<f64>, f64) {
-    let tb = dom.tables::<f64>();
-    let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
-    let mut r = vec![0.0; dom.len()];
-    let o = Shared::new(&mut r);
-    let (x, b) = (Cells::new(x, dom), Cells::new(b, dom));
-    let val = |j: usize| x.at(j).to_f64();
+#[inline(always)]
+fn residual_row<T: Real, U: Real>(
+    tb: &Tables<U>,
+    keep: &[U; 256],
+    codes: &[u8],
+    g: &RowGeo<U>,
+    b: &[U],
+    x: &[T],
+    out: &mut [U],
+) -> f64 {
+    let nx = out.len();
+    let (codes, b, x) = (Cells::checked(codes), Cells::checked(b), Cells::checked(x));
+    let val = |j: usize| U::from_f64(x.at(j).to_f64());
+    row_cells!(nx, tb.a[0], g.uniform, |i, xg| {
+        let c = g.base + i;
+        let k = xg.code.unwrap_or_else(|| codes.at(c) as usize);
+        out[i] = keep[k] * (b.at(c) - a_at(tb, codes, c, g, xg, &val));
+    });
+    dot_row(out, out)
+}
+
+/// `r = b − A x` (zero at non-FLUID cells; at walled-in cells too when
+/// `coupled_only`) into `r`; returns `‖r‖²` in f64.
+fn residual_into<T: Real, U: Real>(
+    dom: &Domain,
+    b: &[U],
+    x: &[T],
+    r: &mut [U],
+    coupled_only: bool,
+) -> f64 {
+    let tb = &dom.tables::<U>();
+    let codes = Cells::new(&dom.codes, dom).0;
+    let (x, b) = (Cells::new(x, dom).0, Cells::new(b, dom).0);
+    let o = Shared::new(r);
+    assert_eq!(o.len, dom.len());
+    let keep = if coupled_only { &tb.coupled } else { &tb.mask };
+    let nx = dom.dims[0];
     let parts = par_rows(dom, 0..n_rows(dom), |rr| {
         let mut s = 0.0;
         for row in rr {
-            let g = RowGeo::new(dom, &tb, row);
-            row_cells(nx, tb.a[0], |i, xg| {
-                let c = g.base + i;
-                let v =
-                    tb.mask[codes.at(c) as usize] * (b.at(c) - a_at(&tb, codes, c, &g, xg, &val));
-                s += v * v;
-                // SAFETY: chunks own disjoint rows.
-                unsafe { o.set(c, v) }
-            });
+            let g = RowGeo::new(dom, tb, row);
+            // SAFETY: chunks own disjoint rows.
+            s += residual_row(tb, keep, codes, &g, b, x, unsafe { o.row_mut(g.base, nx) });
         }
         s
     });
-    let n = parts.iter().sum::<f64>().sqrt();
-    (r, n)
+    parts.iter().sum()
+}
+
+/// `r = b − A x` and `‖r‖`, in f64 whatever the working precision.
+pub fn true_residual<T: Real>(dom: &Domain, b: &[f64], x: &[T]) -> (Vec<f64>, f64) {
+    let mut r = vec![0.0; dom.len()];
+    let n2 = residual_into(dom, b, x, &mut r, false);
+    (r, n2.sqrt())
 }
 
 /// `r = b − A x` in the working precision (multigrid levels); zero at cells
 /// without neighbours, which the multigrid hierarchy leaves out.
 pub(crate) fn residual<T: Real>(dom: &Domain, b: &[T], x: &[T], r: &mut [T]) {
-    let tb = dom.tables::<T>();
-    let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
-    let o = Shared::new(r);
-    let (x, b) = (Cells::new(x, dom), Cells::new(b, dom));
-    let val = |j: usize| x.at(j);
-    par_rows(dom, 0..n_rows(dom), |rr| {
-        for row in rr {
-            let g = RowGeo::new(dom, &tb, row);
-            row_cells(nx, tb.a[0], |i, xg| {
-                let c = g.base + i;
-                let v = tb.coupled[codes.at(c) as usize]
-                    * (b.at(c) - a_at(&tb, codes, c, &g, xg, &val));
-                // SAFETY: chunks own disjoint rows.
-                unsafe { o.set(c, v) }
-            });
-        }
-    });
+    residual_into(dom, b, x, r, true);
 }
 
 /// Deterministic parallel dot product, accumulated in f64.
 pub fn dot<T: Real>(a: &[T], b: &[T]) -> f64 {
     a.par_chunks(CHUNK_CELLS)
         .zip(b.par_chunks(CHUNK_CELLS))
-        .map(|(x, y)| {
-            x.iter()
-                .zip(y)
-                .map(|(p, q)| (*p * *q).to_f64())
-                .sum::<f64>()
-        })
+        .map(|(x, y)| dot_row(x, y))
         .collect::<Vec<_>>()
         .iter()
         .sum()
 }
 
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn direction_row<T: Real>(
+    tb: &Tables<T>,
+    codes: &[u8],
+    g: &RowGeo<T>,
+    h: &[T],
+    d: &[T],
+    beta: T,
+    dn: &mut [T],
+    t: &mut [T],
+) -> f64 {
+    let nx = dn.len();
+    assert_eq!(t.len(), nx);
+    let (codes, h, d) = (Cells::checked(codes), Cells::checked(h), Cells::checked(d));
+    let val = |j: usize| h.at(j) + beta * d.at(j);
+    row_cells!(nx, tb.a[0], g.uniform, |i, x| {
+        let c = g.base + i;
+        dn[i] = val(c);
+        t[i] = a_at(tb, codes, c, g, x, &val);
+    });
+    dot_row(dn, t)
+}
+
 /// PCG pass 1 (Algorithm 8.1, lines 14 and 7–8 fused): `d' = h + β d`,
-/// `t = A d'`, returns `d'·t`. The stencil reads `h + β d` on the fly, so the
-/// new direction never has to be re-read.
+/// `t = A d'`, returns `d'·t`. The stencil reads `h + β d` on the fly, so
+/// rows can be processed in any order without a separate update pass.
 pub fn direction_matvec<T: Real>(
     dom: &Domain,
     h: &[T],
@@ -346,26 +430,19 @@ pub fn direction_matvec<T: Real>(
     d_new: &mut [T],
     t: &mut [T],
 ) -> f64 {
-    let tb = dom.tables::<T>();
-    let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
+    let tb = &dom.tables::<T>();
+    let codes = Cells::new(&dom.codes, dom).0;
     let (od, ot) = (Shared::new(d_new), Shared::new(t));
-    let (h, d) = (Cells::new(h, dom), Cells::new(d, dom));
-    let val = |j: usize| h.at(j) + beta * d.at(j);
+    assert!(od.len == dom.len() && ot.len == dom.len());
+    let (h, d) = (Cells::new(h, dom).0, Cells::new(d, dom).0);
+    let nx = dom.dims[0];
     let parts = par_rows(dom, 0..n_rows(dom), |rr| {
         let mut s = 0.0;
         for row in rr {
-            let g = RowGeo::new(dom, &tb, row);
-            row_cells(nx, tb.a[0], |i, x| {
-                let c = g.base + i;
-                let dc = val(c);
-                let tc = a_at(&tb, codes, c, &g, x, &val);
-                s += (dc * tc).to_f64();
-                // SAFETY: chunks own disjoint rows.
-                unsafe {
-                    od.set(c, dc);
-                    ot.set(c, tc);
-                }
-            });
+            let g = RowGeo::new(dom, tb, row);
+            // SAFETY: chunks own disjoint rows.
+            let (dn, tn) = unsafe { (od.row_mut(g.base, nx), ot.row_mut(g.base, nx)) };
+            s += direction_row(tb, codes, &g, h, d, beta, dn, tn);
         }
         s
     });
@@ -378,6 +455,53 @@ pub enum Fused {
     Identity,
     Jacobi,
     IncompletePoisson,
+}
+
+#[inline(always)]
+fn fused_at<T: Real>(
+    kind: Fused,
+    tb: &Tables<T>,
+    codes: Cells<u8>,
+    c: usize,
+    g: &RowGeo<T>,
+    xg: XGeo<T>,
+    val: &impl Fn(usize) -> T,
+) -> T {
+    let k = || xg.code.unwrap_or_else(|| codes.at(c) as usize);
+    match kind {
+        Fused::Identity => tb.mask[k()] * val(c),
+        Fused::Jacobi => tb.inv[k()] * val(c),
+        Fused::IncompletePoisson => ip_at(tb, codes, c, g, xg, val),
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn update_row<T: Real>(
+    kind: Fused,
+    tb: &Tables<T>,
+    codes: &[u8],
+    g: &RowGeo<T>,
+    alpha: T,
+    d: &[T],
+    t: &[T],
+    r: &[T],
+    x: &mut [T],
+    rn: &mut [T],
+    h: &mut [T],
+) -> (f64, f64) {
+    let nx = x.len();
+    assert!(rn.len() == nx && h.len() == nx);
+    let codes = Cells::checked(codes);
+    let (d, t, r) = (Cells::checked(d), Cells::checked(t), Cells::checked(r));
+    let val = |j: usize| r.at(j) - alpha * t.at(j);
+    row_cells!(nx, tb.a[0], g.uniform, |i, xg| {
+        let c = g.base + i;
+        x[i] += alpha * d.at(c);
+        rn[i] = val(c);
+        h[i] = fused_at(kind, tb, codes, c, g, xg, &val);
+    });
+    (dot_row(rn, h), dot_row(rn, rn))
 }
 
 /// PCG pass 2 (lines 9–12 fused): `x += α d`, `r' = r − α t`, `h = M⁻¹ r'`
@@ -395,32 +519,31 @@ pub fn update_fused<T: Real>(
     r_new: &mut [T],
     h: &mut [T],
 ) -> (f64, f64) {
-    let tb = dom.tables::<T>();
-    let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
+    let tb = &dom.tables::<T>();
+    let codes = Cells::new(&dom.codes, dom).0;
     let (ox, or, oh) = (Shared::new(x), Shared::new(r_new), Shared::new(h));
-    let (r, t, d) = (Cells::new(r, dom), Cells::new(t, dom), Cells::new(d, dom));
-    let val = |j: usize| r.at(j) - alpha * t.at(j);
+    assert!([&ox, &or, &oh].iter().all(|o| o.len == dom.len()));
+    let (r, t, d) = (
+        Cells::new(r, dom).0,
+        Cells::new(t, dom).0,
+        Cells::new(d, dom).0,
+    );
+    let nx = dom.dims[0];
     let parts = par_rows(dom, 0..n_rows(dom), |rr| {
         let (mut rh, mut r2) = (0.0, 0.0);
         for row in rr {
-            let g = RowGeo::new(dom, &tb, row);
-            row_cells(nx, tb.a[0], |i, xg| {
-                let c = g.base + i;
-                let rc = val(c);
-                let hc = match kind {
-                    Fused::Identity => rc,
-                    Fused::Jacobi => tb.inv[codes.at(c) as usize] * rc,
-                    Fused::IncompletePoisson => ip_at(&tb, codes, c, &g, xg, &val),
-                };
-                rh += (rc * hc).to_f64();
-                r2 += (rc * rc).to_f64();
-                // SAFETY: chunks own disjoint rows; `x` is read only at `c`.
-                unsafe {
-                    ox.set(c, ox.get(c) + alpha * d.at(c));
-                    or.set(c, rc);
-                    oh.set(c, hc);
-                }
-            });
+            let g = RowGeo::new(dom, tb, row);
+            // SAFETY: chunks own disjoint rows.
+            let (xr, rn, hr) = unsafe {
+                (
+                    ox.row_mut(g.base, nx),
+                    or.row_mut(g.base, nx),
+                    oh.row_mut(g.base, nx),
+                )
+            };
+            let (a, b) = update_row(kind, tb, codes, &g, alpha, d, t, r, xr, rn, hr);
+            rh += a;
+            r2 += b;
         }
         (rh, r2)
     });
@@ -438,45 +561,56 @@ pub fn update<T: Real>(
     r: &[T],
     r_new: &mut [T],
 ) -> f64 {
-    let (ox, or) = (Shared::new(x), Shared::new(r_new));
-    let nx = dom.dims[0];
-    let (r, t, d) = (Cells::new(r, dom), Cells::new(t, dom), Cells::new(d, dom));
-    let parts = par_rows(dom, 0..n_rows(dom), |rr| {
-        let mut r2 = 0.0;
-        for c in rr.start * nx..rr.end * nx {
-            let rc = r.at(c) - alpha * t.at(c);
-            r2 += (rc * rc).to_f64();
-            // SAFETY: chunks own disjoint rows.
-            unsafe {
-                ox.set(c, ox.get(c) + alpha * d.at(c));
-                or.set(c, rc);
-            }
+    #[inline(always)]
+    fn chunk<T: Real>(alpha: T, d: &[T], t: &[T], r: &[T], x: &mut [T], rn: &mut [T]) -> f64 {
+        for i in 0..x.len() {
+            x[i] += alpha * d[i];
+            rn[i] = r[i] - alpha * t[i];
         }
-        r2
+        dot_row(rn, rn)
+    }
+    let (ox, or) = (Shared::new(x), Shared::new(r_new));
+    assert!(ox.len == dom.len() && or.len == dom.len());
+    let nx = dom.dims[0];
+    let parts = par_rows(dom, 0..n_rows(dom), |rr| {
+        let (lo, hi) = (rr.start * nx, rr.end * nx);
+        // SAFETY: chunks own disjoint rows.
+        let (xr, rn) = unsafe { (ox.row_mut(lo, hi - lo), or.row_mut(lo, hi - lo)) };
+        chunk(alpha, &d[lo..hi], &t[lo..hi], &r[lo..hi], xr, rn)
     });
     parts.iter().sum()
 }
 
+#[inline(always)]
+fn precondition_row<T: Real>(
+    kind: Fused,
+    tb: &Tables<T>,
+    codes: &[u8],
+    g: &RowGeo<T>,
+    r: &[T],
+    h: &mut [T],
+) {
+    let nx = h.len();
+    let (codes, r) = (Cells::checked(codes), Cells::checked(r));
+    let val = |j: usize| r.at(j);
+    row_cells!(nx, tb.a[0], g.uniform, |i, xg| {
+        h[i] = fused_at(kind, tb, codes, g.base + i, g, xg, &val);
+    });
+}
+
 /// `h = M⁻¹ r` for a stencil preconditioner, outside the solver.
 pub fn apply_fused<T: Real>(dom: &Domain, kind: Fused, r: &[T], h: &mut [T]) {
-    let tb = dom.tables::<T>();
-    let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
+    let tb = &dom.tables::<T>();
+    let codes = Cells::new(&dom.codes, dom).0;
     let oh = Shared::new(h);
-    let r = Cells::new(r, dom);
-    let val = |j: usize| r.at(j);
+    assert_eq!(oh.len, dom.len());
+    let r = Cells::new(r, dom).0;
+    let nx = dom.dims[0];
     par_rows(dom, 0..n_rows(dom), |rr| {
         for row in rr {
-            let g = RowGeo::new(dom, &tb, row);
-            row_cells(nx, tb.a[0], |i, xg| {
-                let c = g.base + i;
-                let hc = match kind {
-                    Fused::Identity => tb.mask[codes.at(c) as usize] * r.at(c),
-                    Fused::Jacobi => tb.inv[codes.at(c) as usize] * r.at(c),
-                    Fused::IncompletePoisson => ip_at(&tb, codes, c, &g, xg, &val),
-                };
-                // SAFETY: chunks own disjoint rows.
-                unsafe { oh.set(c, hc) }
-            });
+            let g = RowGeo::new(dom, tb, row);
+            // SAFETY: chunks own disjoint rows.
+            precondition_row(kind, tb, codes, &g, r, unsafe { oh.row_mut(g.base, nx) });
         }
     });
 }
@@ -484,39 +618,53 @@ pub fn apply_fused<T: Real>(dom: &Domain, kind: Fused, r: &[T], h: &mut [T]) {
 /// One red–black Gauss–Seidel half sweep over the cells with
 /// `(x + y + z) % 2 == colour`: `x_c = (b_c + Σ a_cj x_j) / A_cc`.
 pub(crate) fn gs_colour<T: Real>(dom: &Domain, b: &[T], x: &mut [T], colour: usize) {
-    let tb = dom.tables::<T>();
-    let (codes, nx) = (Cells::new(&dom.codes, dom), dom.dims[0]);
-    let ox = Shared::new(x);
-    let b = Cells::new(b, dom);
-    // SAFETY: cells of one colour are never neighbours, so each task reads
-    // only cells no task writes during this half sweep.
-    let val = |j: usize| unsafe { ox.get(j) };
-    par_rows(dom, 0..n_rows(dom), |rr| {
-        for row in rr {
-            let g = RowGeo::new(dom, &tb, row);
-            let first = (colour + g.y + g.z) % 2;
-            let mut i = first;
-            while i < nx {
-                let c = g.base + i;
-                let k = codes.at(c) as usize;
-                if k != 0 {
-                    let xg = XGeo {
-                        oxm: (i > 0) as usize,
-                        oxp: (i + 1 < nx) as usize,
-                        wxm: if i > 0 { tb.a[0] } else { T::ZERO },
-                        wxp: if i + 1 < nx { tb.a[0] } else { T::ZERO },
-                    };
-                    let s = xg.wxm * val(c - xg.oxm)
-                        + xg.wxp * val(c + xg.oxp)
-                        + g.wym * val(c - g.oym)
-                        + g.wyp * val(c + g.oyp)
-                        + g.wzm * val(c - g.ozm)
-                        + g.wzp * val(c + g.ozp);
-                    // SAFETY: see above.
-                    unsafe { ox.set(c, (b.at(c) + s) * tb.inv[k]) }
-                }
-                i += 2;
+    /// # Safety
+    /// `x` points at the whole grid; no other task writes this row's cells
+    /// of `colour` or reads them (they neighbour only the other colour).
+    #[inline(always)]
+    unsafe fn row<T: Real>(
+        tb: &Tables<T>,
+        codes: &[u8],
+        g: &RowGeo<T>,
+        b: &[T],
+        x: *mut T,
+        nx: usize,
+        colour: usize,
+    ) {
+        let (codes, b) = (Cells::checked(codes), Cells::checked(b));
+        let val = |j: usize| *x.add(j);
+        let a = tb.a[0];
+        let mut i = (colour + g.y + g.z) % 2;
+        while i < nx {
+            let c = g.base + i;
+            let k = codes.at(c) as usize;
+            if k != 0 {
+                let (oxm, wxm) = if i > 0 { (1, a) } else { (0, T::ZERO) };
+                let (oxp, wxp) = if i + 1 < nx { (1, a) } else { (0, T::ZERO) };
+                let s = wxm * val(c - oxm)
+                    + wxp * val(c + oxp)
+                    + g.wym * val(c - g.oym)
+                    + g.wyp * val(c + g.oyp)
+                    + g.wzm * val(c - g.ozm)
+                    + g.wzp * val(c + g.ozp);
+                *x.add(c) = (b.at(c) + s) * tb.inv[k];
             }
+            i += 2;
+        }
+    }
+    let tb = &dom.tables::<T>();
+    let codes = Cells::new(&dom.codes, dom).0;
+    let b = Cells::new(b, dom).0;
+    let ox = Shared::new(x);
+    assert_eq!(ox.len, dom.len());
+    let nx = dom.dims[0];
+    par_rows(dom, 0..n_rows(dom), |rr| {
+        let ptr = ox.as_ptr();
+        for r in rr {
+            let g = RowGeo::new(dom, tb, r);
+            // SAFETY: cells of one colour are never neighbours, so each
+            // task reads only cells no task writes during this half sweep.
+            unsafe { row(tb, codes, &g, b, ptr, nx, colour) }
         }
     });
 }

@@ -217,66 +217,77 @@ impl<T: Real> Multigrid<T> {
 
 /// `bc = scale · Pᵀ r`, zero at coarse non-FLUID cells.
 fn restrict<T: Real>(level: &Level, coarse: &Domain, r: &[T], bc: &mut [T]) {
-    let [mx, my, mz] = &level.maps;
-    let f = level.dom.dims;
-    let [cx, cy, _] = coarse.dims;
-    let out = Shared::new(bc);
-    let scale = level.scale;
-    par_rows(coarse, 0..n_rows(coarse), |rows| {
-        for row in rows {
-            let (y, z) = (row % cy, row / cy);
-            for x in 0..cx {
-                let c = row * cx + x;
-                let mut v = 0.0;
-                if coarse.codes[c] != 0 {
-                    for &(fz, wz) in &mz.restrict[z] {
-                        for &(fy, wy) in &my.restrict[y] {
-                            let base = (fz * f[1] + fy) * f[0];
-                            let wzy = wz * wy;
-                            if wzy == 0.0 {
-                                continue;
-                            }
-                            for &(fx, wx) in &mx.restrict[x] {
-                                v += wzy * wx * r[base + fx].to_f64();
-                            }
+    #[inline(always)]
+    fn row<T: Real>(level: &Level, codes: &[u8], y: usize, z: usize, r: &[T], out: &mut [T]) {
+        let [mx, my, mz] = &level.maps;
+        let f = level.dom.dims;
+        for (x, o) in out.iter_mut().enumerate() {
+            let mut v = 0.0;
+            if codes[x] != 0 {
+                for &(fz, wz) in &mz.restrict[z] {
+                    for &(fy, wy) in &my.restrict[y] {
+                        let wzy = wz * wy;
+                        if wzy == 0.0 {
+                            continue;
                         }
+                        let fine = &r[(fz * f[1] + fy) * f[0]..][..f[0]];
+                        let mut s = 0.0;
+                        for &(fx, wx) in &mx.restrict[x] {
+                            s += wx * fine[fx].to_f64();
+                        }
+                        v += wzy * s;
                     }
                 }
-                // SAFETY: chunks own disjoint coarse rows.
-                unsafe { out.set(c, T::from_f64(v * scale)) }
             }
+            *o = T::from_f64(v * level.scale);
+        }
+    }
+    let [cx, cy, _] = coarse.dims;
+    let out = Shared::new(bc);
+    assert_eq!(r.len(), level.dom.len());
+    par_rows(coarse, 0..n_rows(coarse), |rows| {
+        for rw in rows {
+            let codes = &coarse.codes[rw * cx..][..cx];
+            // SAFETY: chunks own disjoint coarse rows.
+            row(level, codes, rw % cy, rw / cy, r, unsafe {
+                out.row_mut(rw * cx, cx)
+            });
         }
     });
 }
 
 /// `x += P xc` at fine FLUID cells.
 fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
+    #[inline(always)]
+    fn row<T: Real>(mx: &AxisMap, w: T, codes: &[u8], xc: &[T], out: &mut [T]) {
+        for (i, o) in out.iter_mut().enumerate() {
+            let code = codes[i];
+            if code == 0 || code == FLUID_BIT {
+                continue; // not FLUID, or walled in (left out)
+            }
+            let [(a, wa), (b, wb)] = mx.prolong[i];
+            *o += w * (T::from_f64(wa) * xc[a] + T::from_f64(wb) * xc[b]);
+        }
+    }
     let [mx, my, mz] = &level.maps;
     let fine = &level.dom;
     let [fx, fy, _] = fine.dims;
     let [cx, cy, _] = coarse.dims;
     let out = Shared::new(x);
+    assert_eq!(xc.len(), coarse.len());
     par_rows(fine, 0..n_rows(fine), |rows| {
-        for row in rows {
-            let (y, z) = (row % fy, row / fy);
+        for rw in rows {
+            let (y, z) = (rw % fy, rw / fy);
+            let codes = &fine.codes[rw * fx..][..fx];
+            // SAFETY: chunks own disjoint fine rows.
+            let o = unsafe { out.row_mut(rw * fx, fx) };
             for (zc, wz) in mz.prolong[z] {
                 for (yc, wy) in my.prolong[y] {
-                    let w = T::from_f64(wz * wy);
                     if wz * wy == 0.0 {
                         continue;
                     }
-                    let cbase = (zc * cy + yc) * cx;
-                    for i in 0..fx {
-                        let c = row * fx + i;
-                        let code = fine.codes[c];
-                        if code == 0 || code == FLUID_BIT {
-                            continue; // not FLUID, or walled in (left out)
-                        }
-                        let [(a, wa), (b, wb)] = mx.prolong[i];
-                        let v = T::from_f64(wa) * xc[cbase + a] + T::from_f64(wb) * xc[cbase + b];
-                        // SAFETY: chunks own disjoint fine rows.
-                        unsafe { out.set(c, out.get(c) + w * v) }
-                    }
+                    let crow = &xc[(zc * cy + yc) * cx..][..cx];
+                    row(mx, T::from_f64(wz * wy), codes, crow, o);
                 }
             }
         }
