@@ -236,6 +236,68 @@ def cmd_poisson(args) -> int:
     return 0
 
 
+def cmd_flow(args) -> int:
+    import imageio.v2 as imageio
+    from PIL import Image
+    from tqdm import tqdm
+
+    from . import flow
+
+    out = args.output
+    ext = os.path.splitext(out)[1].lower()
+    if ext not in (".mp4", ".gif"):
+        raise ValueError(f"--output: expected a .mp4 or .gif file, got {out!r}")
+    w, h = size2(args.size, "--size")
+    if args.steps < 1 or args.every < 1:
+        raise ValueError("--steps and --every: expected positive integers")
+    if args.ftle and not 1 <= args.ftle_steps <= args.steps:
+        raise ValueError(f"--ftle-steps: expected 1 to --steps ({args.steps}), "
+                         f"got {args.ftle_steps}")
+    scene = flow.FlowScene() if (w, h) == (410, 256) else flow.FlowScene.scaled(w, h)
+    sim = flow.FlowSimulation(scene, dt=args.dt, viscosity=args.viscosity,
+                              particles=args.particles, seed=args.seed,
+                              record=args.ftle_steps if args.ftle else 0)
+    stem = os.path.splitext(out)[0]
+    frames_dir = stem + "_frames"
+    os.makedirs(frames_dir, exist_ok=True)
+    kw = {"fps": args.fps, "macro_block_size": 1} if ext == ".mp4" else {"duration": 1 / args.fps,
+                                                                        "loop": 0}
+    t0 = time.perf_counter()
+    solve_s = 0.0
+    writer = imageio.get_writer(out + ".part" + ext, format="FFMPEG" if ext == ".mp4"
+                                else "GIF", **kw)
+    try:
+        for k in tqdm(range(args.steps), desc="flow", unit="step", disable=None if not
+                      args.quiet else True):
+            info = sim.step()
+            solve_s += info.seconds
+            if k % args.every == 0 or k == args.steps - 1:
+                img = flow.render_field(sim, scale=args.scale)
+                Image.fromarray(img).save(os.path.join(frames_dir, f"frame_{k:05d}.png"))
+                writer.append_data(img)
+    finally:
+        writer.close()
+    os.replace(out + ".part" + ext, out)
+    written = [out, frames_dir + os.sep]
+    if args.ftle:
+        fields = sim.history
+        fwd = flow.ftle(fields, sim.dt, sim.h, "forward")
+        bwd = flow.ftle(fields, sim.dt, sim.h, "backward")
+        for name, val in (("forward", fwd), ("backward", bwd)):
+            path = f"{stem}_ftle_{name}.png"
+            Image.fromarray(flow.render_field(sim, f"ftle-{name}", val, scale=args.scale)).save(
+                path)
+            written.append(path)
+        np.savez_compressed(f"{stem}_ftle.npz", forward=fwd, backward=bwd,
+                            steps=len(fields), dt=sim.dt)
+        written.append(f"{stem}_ftle.npz")
+    if not args.quiet:
+        total = time.perf_counter() - t0
+        print(f"{args.steps} steps of {w}x{h} in {total:.1f} s ({solve_s:.1f} s in the "
+              f"pressure solve); wrote {', '.join(written)}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fieldray", description="Compute and visualize scalar "
                                 "fields on uniform grids.")
@@ -307,6 +369,34 @@ def build_parser() -> argparse.ArgumentParser:
     po.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
     po.add_argument("-q", "--quiet", action="store_true")
     po.set_defaults(func=cmd_poisson)
+
+    fl = sub.add_parser("flow", help="2D Navier-Stokes flow around an obstacle (thesis "
+                        "Fig. 8.3): pressure + tracers animation, FTLE images",
+                        description="Simulate the box of thesis Fig. 8.3 (inflow on the left, "
+                        "a square obstacle, three pressure outlets, no-slip walls) with the "
+                        "PCG pressure projection; write colour-mapped pressure with tracer "
+                        "particles as PNG frames (OUTPUT_frames/) and an animation, and with "
+                        "--ftle the forward (red) and backward (blue) FTLE of the last "
+                        "--ftle-steps steps.")
+    fl.add_argument("-o", "--output", default="flow.mp4", help="animation, .mp4 or .gif "
+                    "[flow.mp4]")
+    fl.add_argument("--steps", type=int, default=240, help="time steps [240]")
+    fl.add_argument("--every", type=int, default=2, help="write a frame every N steps [2]")
+    fl.add_argument("--fps", type=float, default=30.0, help="animation frame rate [30]")
+    fl.add_argument("--ftle", action="store_true", help="also write FTLE images")
+    fl.add_argument("--ftle-steps", type=int, default=80, help="FTLE integration window in "
+                    "steps [80]")
+    fl.add_argument("--size", default="410x256", help="box WIDTHxHEIGHT in cells, the "
+                    "geometry scaled [410x256]")
+    fl.add_argument("--dt", type=float, default=0.5, help="time step (cells per unit "
+                    "inflow speed) [0.5]")
+    fl.add_argument("--viscosity", type=float, default=0.02, help="kinematic viscosity "
+                    "[0.02]")
+    fl.add_argument("--particles", type=int, default=20000, help="tracer particles [20000]")
+    fl.add_argument("--scale", type=int, default=2, help="pixels per cell [2]")
+    fl.add_argument("--seed", type=int, default=0)
+    fl.add_argument("-q", "--quiet", action="store_true")
+    fl.set_defaults(func=cmd_flow)
     return p
 
 

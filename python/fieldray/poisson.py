@@ -162,6 +162,8 @@ class SolveInfo:
     dtype: str
     restarts: int = 0
     projected: float = 0.0
+    shape: tuple = ()
+    #: wall time at each entry of ``residuals`` (filled by convergence studies)
     times: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
@@ -226,7 +228,7 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
         converged=d["converged"], reason=d["reason"], seconds=d["seconds"],
         setup_seconds=d["setup_seconds"], true_residual=d["true_residual"],
         tolerance=d["tolerance"], b_norm=d["b_norm"], precond=precond, dtype=dt.name,
-        restarts=d["restarts"], projected=d["projected"],
+        restarts=d["restarts"], projected=d["projected"], shape=domain.shape,
     )
     return xf.reshape(domain.shape), info
 
@@ -347,7 +349,7 @@ def convergence_study(size: int, preconds=PRECONDITIONERS, rhs: str = "random", 
         stamps = []
         t0 = time.perf_counter()
         _, info = solve(b, dom, precond=name, rtol=rtol, dtype=dtype, maxiter=maxiter,
-                        callback=lambda k, r, s=stamps: s.append(time.perf_counter() - t0),
+                        callback=lambda k, r, s=stamps, t0=t0: s.append(time.perf_counter() - t0),
                         **params)
         info.times = np.concatenate([[0.0], np.asarray(stamps)])
         out[name] = info
@@ -371,8 +373,8 @@ def plot_convergence(studies: dict[int, dict[str, SolveInfo]], path):
             t = info.times if len(info.times) == len(res) else np.linspace(0, info.seconds,
                                                                             len(res))
             axes[1, col].semilogy(t * 1e3, res, label=name)
-        axes[0, col].set_title(f"{n}³ unknowns" if len(next(iter(studies[n].values())).residuals)
-                               else str(n))
+        shape = next(iter(studies[n].values())).shape
+        axes[0, col].set_title(" × ".join(map(str, shape)) + " unknowns")
         axes[0, col].set_xlabel("iteration")
         axes[1, col].set_xlabel("time [ms]")
         for row in (0, 1):

@@ -634,22 +634,48 @@ pub(crate) fn gs_colour<T: Real>(dom: &Domain, b: &[T], x: &mut [T], colour: usi
         let (codes, b) = (Cells::checked(codes), Cells::checked(b));
         let val = |j: usize| *x.add(j);
         let a = tb.a[0];
-        let mut i = (colour + g.y + g.z) % 2;
-        while i < nx {
+        let cell = |i: usize, k: usize, wxm: T, wxp: T, oxm: usize, oxp: usize| {
             let c = g.base + i;
-            let k = codes.at(c) as usize;
+            let s = wxm * val(c - oxm)
+                + wxp * val(c + oxp)
+                + g.wym * val(c - g.oym)
+                + g.wyp * val(c + g.oyp)
+                + g.wzm * val(c - g.ozm)
+                + g.wzp * val(c + g.ozp);
+            *x.add(c) = (b.at(c) + s) * tb.inv[k];
+        };
+        let edge = |i: usize| {
+            let k = codes.at(g.base + i) as usize;
             if k != 0 {
                 let (oxm, wxm) = if i > 0 { (1, a) } else { (0, T::ZERO) };
                 let (oxp, wxp) = if i + 1 < nx { (1, a) } else { (0, T::ZERO) };
-                let s = wxm * val(c - oxm)
-                    + wxp * val(c + oxp)
-                    + g.wym * val(c - g.oym)
-                    + g.wyp * val(c + g.oyp)
-                    + g.wzm * val(c - g.ozm)
-                    + g.wzp * val(c + g.ozp);
-                *x.add(c) = (b.at(c) + s) * tb.inv[k];
+                cell(i, k, wxm, wxp, oxm, oxp);
             }
-            i += 2;
+        };
+        let first = (colour + g.y + g.z) % 2;
+        match g.uniform {
+            // Interior of a uniform row: no type tests, constant weights.
+            Some(k) if nx > 4 && k != 0 => {
+                let mut i = first;
+                while i < 2 {
+                    edge(i);
+                    i += 2;
+                }
+                while i < nx - 1 {
+                    cell(i, k, a, a, 1, 1);
+                    i += 2;
+                }
+                if i == nx - 1 {
+                    edge(i);
+                }
+            }
+            _ => {
+                let mut i = first;
+                while i < nx {
+                    edge(i);
+                    i += 2;
+                }
+            }
         }
     }
     let tb = &dom.tables::<T>();
