@@ -618,66 +618,6 @@ pub fn apply_fused<T: Real>(dom: &Domain, kind: Fused, r: &[T], h: &mut [T]) {
 /// One red–black Gauss–Seidel half sweep over the cells with
 /// `(x + y + z) % 2 == colour`: `x_c = (b_c + Σ a_cj x_j) / A_cc`.
 pub(crate) fn gs_colour<T: Real>(dom: &Domain, b: &[T], x: &mut [T], colour: usize) {
-    /// # Safety
-    /// `x` points at the whole grid; no other task writes this row's cells
-    /// of `colour` or reads them (they neighbour only the other colour).
-    #[inline(always)]
-    unsafe fn row<T: Real>(
-        tb: &Tables<T>,
-        codes: &[u8],
-        g: &RowGeo<T>,
-        b: &[T],
-        x: *mut T,
-        nx: usize,
-        colour: usize,
-    ) {
-        let (codes, b) = (Cells::checked(codes), Cells::checked(b));
-        let val = |j: usize| *x.add(j);
-        let a = tb.a[0];
-        let cell = |i: usize, k: usize, wxm: T, wxp: T, oxm: usize, oxp: usize| {
-            let c = g.base + i;
-            let s = wxm * val(c - oxm)
-                + wxp * val(c + oxp)
-                + g.wym * val(c - g.oym)
-                + g.wyp * val(c + g.oyp)
-                + g.wzm * val(c - g.ozm)
-                + g.wzp * val(c + g.ozp);
-            *x.add(c) = (b.at(c) + s) * tb.inv[k];
-        };
-        let edge = |i: usize| {
-            let k = codes.at(g.base + i) as usize;
-            if k != 0 {
-                let (oxm, wxm) = if i > 0 { (1, a) } else { (0, T::ZERO) };
-                let (oxp, wxp) = if i + 1 < nx { (1, a) } else { (0, T::ZERO) };
-                cell(i, k, wxm, wxp, oxm, oxp);
-            }
-        };
-        let first = (colour + g.y + g.z) % 2;
-        match g.uniform {
-            // Interior of a uniform row: no type tests, constant weights.
-            Some(k) if nx > 4 && k != 0 => {
-                let mut i = first;
-                while i < 2 {
-                    edge(i);
-                    i += 2;
-                }
-                while i < nx - 1 {
-                    cell(i, k, a, a, 1, 1);
-                    i += 2;
-                }
-                if i == nx - 1 {
-                    edge(i);
-                }
-            }
-            _ => {
-                let mut i = first;
-                while i < nx {
-                    edge(i);
-                    i += 2;
-                }
-            }
-        }
-    }
     let tb = &dom.tables::<T>();
     let codes = Cells::new(&dom.codes, dom).0;
     let b = Cells::new(b, dom).0;
@@ -690,7 +630,188 @@ pub(crate) fn gs_colour<T: Real>(dom: &Domain, b: &[T], x: &mut [T], colour: usi
             let g = RowGeo::new(dom, tb, r);
             // SAFETY: cells of one colour are never neighbours, so each
             // task reads only cells no task writes during this half sweep.
-            unsafe { row(tb, codes, &g, b, ptr, nx, colour) }
+            unsafe { gs_row(tb, codes, &g, b, ptr, nx, colour) }
         }
     });
+}
+
+/// Two half sweeps, colour `first` then the other, in one pass over memory:
+/// the second colour trails the first by one plane plus one row, so each of
+/// its cells sees final first-colour neighbours. The result equals
+/// `gs_colour(first)` followed by `gs_colour(1 - first)` exactly (cells of a
+/// colour do not interact), for any chunking and thread count.
+pub(crate) fn gs_pair<T: Real>(dom: &Domain, b: &[T], x: &mut [T], first: usize) {
+    let [nx, ny, nz] = dom.dims;
+    let rows = n_rows(dom);
+    let lag = if nz > 1 { ny + 1 } else { 2 };
+    let per = rows
+        .div_ceil(rayon::current_num_threads().max(1))
+        .max(4 * lag);
+    if rows < 4 * lag {
+        gs_colour(dom, b, x, first);
+        gs_colour(dom, b, x, 1 - first);
+        return;
+    }
+    let second = 1 - first;
+    let tb = &dom.tables::<T>();
+    let codes = Cells::new(&dom.codes, dom).0;
+    let b = Cells::new(b, dom).0;
+    let ox = Shared::new(x);
+    assert_eq!(ox.len, dom.len());
+    let chunks: Vec<(usize, usize)> = (0..rows.div_ceil(per))
+        .map(|k| (k * per, ((k + 1) * per).min(rows)))
+        .collect();
+    let run = |r: usize, colour: usize| {
+        let g = RowGeo::new(dom, tb, r);
+        // SAFETY: see the phase comments below.
+        unsafe { gs_row(tb, codes, &g, b, ox.as_ptr(), nx, colour) }
+    };
+    // Phase 1: per chunk, the first colour on every row and the second on
+    // rows at least `lag` inside the chunk. A second-colour row q reads
+    // first-colour rows within q ± ny, all in this chunk and final; a
+    // first-colour row reads second-colour rows no task has updated yet.
+    chunks.par_iter().for_each(|&(lo, hi)| {
+        for r in lo..hi {
+            run(r, first);
+            if r >= lo + 2 * lag {
+                run(r - lag, second);
+            }
+        }
+    });
+    // Phase 2: the second colour on the rows near chunk edges (the first
+    // colour is final everywhere now).
+    chunks.par_iter().for_each(|&(lo, hi)| {
+        let head = lo..(lo + lag).min(hi);
+        let tail = (hi.saturating_sub(lag)).max(lo + lag)..hi;
+        for q in head.chain(tail) {
+            run(q, second);
+        }
+    });
+}
+
+/// # Safety
+/// `x` points at the whole grid; no other task writes this row's cells
+/// of `colour` or reads them (they neighbour only the other colour).
+#[inline(always)]
+unsafe fn gs_row<T: Real>(
+    tb: &Tables<T>,
+    codes: &[u8],
+    g: &RowGeo<T>,
+    b: &[T],
+    x: *mut T,
+    nx: usize,
+    colour: usize,
+) {
+    /// # Safety
+    /// As for `row`; `c` and its in-grid neighbours are in bounds.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn cell<T: Real>(
+        x: *mut T,
+        b: T,
+        inv: T,
+        c: usize,
+        g: &RowGeo<T>,
+        wxm: T,
+        wxp: T,
+        oxm: usize,
+        oxp: usize,
+    ) {
+        let val = |j: usize| *x.add(j);
+        let s = wxm * val(c - oxm)
+            + wxp * val(c + oxp)
+            + g.wym * val(c - g.oym)
+            + g.wyp * val(c + g.oyp)
+            + g.wzm * val(c - g.ozm)
+            + g.wzp * val(c + g.ozp);
+        *x.add(c) = (b + s) * inv;
+    }
+    let (codes, b) = (Cells::checked(codes), Cells::checked(b));
+    let a = tb.a[0];
+    let edge = |i: usize| {
+        let c = g.base + i;
+        let k = codes.at(c) as usize;
+        if k != 0 {
+            let (oxm, wxm) = if i > 0 { (1, a) } else { (0, T::ZERO) };
+            let (oxp, wxp) = if i + 1 < nx { (1, a) } else { (0, T::ZERO) };
+            cell(x, b.at(c), tb.inv[k], c, g, wxm, wxp, oxm, oxp);
+        }
+    };
+    let first = (colour + g.y + g.z) % 2;
+    match g.uniform {
+        // Interior of a uniform row: no type tests, constant weights.
+        Some(k) if nx > 4 && k != 0 => {
+            let inv = tb.inv[k];
+            let mut i = first;
+            while i < 2 {
+                edge(i);
+                i += 2;
+            }
+            while i < nx - 1 {
+                let c = g.base + i;
+                cell(x, b.at(c), inv, c, g, a, a, 1, 1);
+                i += 2;
+            }
+            if i == nx - 1 {
+                edge(i);
+            }
+        }
+        _ => {
+            let mut i = first;
+            while i < nx {
+                edge(i);
+                i += 2;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::poisson::domain::{Outside, FLUID, SOLID};
+    use crate::rng::uniform;
+
+    #[test]
+    fn fused_pair_equals_two_half_sweeps() {
+        for (dims, planar) in [([10, 6, 40], false), ([13, 90, 1], true)] {
+            let n: usize = dims.iter().product();
+            let types: Vec<i8> = (0..n)
+                .map(|i| {
+                    if uniform(4, i as u64) < 0.85 {
+                        FLUID
+                    } else {
+                        SOLID
+                    }
+                })
+                .collect();
+            let dom = Domain::new(&types, dims, planar, [1.0, 0.8, 1.2], Outside::Air).unwrap();
+            let b: Vec<f64> = (0..n).map(|i| uniform(5, i as u64) as f64).collect();
+            let x0: Vec<f64> = (0..n)
+                .map(|i| {
+                    if types[i] == FLUID {
+                        uniform(6, i as u64) as f64
+                    } else {
+                        0.0
+                    }
+                })
+                .collect();
+            for threads in [1, 3] {
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()
+                    .unwrap();
+                pool.install(|| {
+                    for first in [0, 1] {
+                        let mut a = x0.clone();
+                        gs_colour(&dom, &b, &mut a, first);
+                        gs_colour(&dom, &b, &mut a, 1 - first);
+                        let mut p = x0.clone();
+                        gs_pair(&dom, &b, &mut p, first);
+                        assert_eq!(a, p, "dims {dims:?}, {threads} threads, first {first}");
+                    }
+                });
+            }
+        }
+    }
 }

@@ -10,7 +10,7 @@
 //! symmetric operator and PCG may use it.
 
 use super::domain::{Domain, AIR, FLUID, FLUID_BIT, SOLID};
-use super::kernels::{gs_colour, n_rows, par_rows, residual, Shared};
+use super::kernels::{gs_pair, n_rows, par_rows, residual, Shared};
 use super::precond::Preconditioner;
 use super::Real;
 use crate::{ensure_value, Result};
@@ -184,18 +184,15 @@ impl<T: Real> Multigrid<T> {
         x.iter_mut().for_each(|v| *v = T::ZERO);
         if l == self.levels.len() {
             for _ in 0..self.coarse_sweeps {
-                gs_colour(dom, b, x, 0);
-                gs_colour(dom, b, x, 1);
+                gs_pair(dom, b, x, 0);
             }
             for _ in 0..self.coarse_sweeps {
-                gs_colour(dom, b, x, 1);
-                gs_colour(dom, b, x, 0);
+                gs_pair(dom, b, x, 1);
             }
             return;
         }
         for _ in 0..self.sweeps {
-            gs_colour(dom, b, x, 0);
-            gs_colour(dom, b, x, 1);
+            gs_pair(dom, b, x, 0); // red, then black
         }
         let mut r = std::mem::take(&mut s.r[l]);
         residual(dom, b, x, &mut r);
@@ -206,8 +203,7 @@ impl<T: Real> Multigrid<T> {
         self.vcycle(l + 1, s, &bc, &mut xc);
         prolong_add(level, self.dom(l + 1), &xc, x);
         for _ in 0..self.sweeps {
-            gs_colour(dom, b, x, 1);
-            gs_colour(dom, b, x, 0);
+            gs_pair(dom, b, x, 1); // black, then red: the adjoint order
         }
         s.r[l] = r;
         s.b[l + 1] = bc;
@@ -215,60 +211,58 @@ impl<T: Real> Multigrid<T> {
     }
 }
 
-/// `bc = scale · Pᵀ r`, zero at coarse non-FLUID cells.
+/// `bc = scale · Pᵀ r`, zero at coarse non-FLUID cells. Separable: the
+/// fine rows under a coarse row are first combined with their z and y
+/// weights (whole-row vector updates), then reduced along x.
 fn restrict<T: Real>(level: &Level, coarse: &Domain, r: &[T], bc: &mut [T]) {
-    #[inline(always)]
-    fn row<T: Real>(level: &Level, codes: &[u8], y: usize, z: usize, r: &[T], out: &mut [T]) {
-        let [mx, my, mz] = &level.maps;
-        let f = level.dom.dims;
-        for (x, o) in out.iter_mut().enumerate() {
-            let mut v = 0.0;
-            if codes[x] != 0 {
-                for &(fz, wz) in &mz.restrict[z] {
-                    for &(fy, wy) in &my.restrict[y] {
-                        let wzy = wz * wy;
-                        if wzy == 0.0 {
-                            continue;
-                        }
-                        let fine = &r[(fz * f[1] + fy) * f[0]..][..f[0]];
-                        let mut s = 0.0;
-                        for &(fx, wx) in &mx.restrict[x] {
-                            s += wx * fine[fx].to_f64();
-                        }
-                        v += wzy * s;
-                    }
-                }
-            }
-            *o = T::from_f64(v * level.scale);
-        }
-    }
+    let [mx, my, mz] = &level.maps;
+    let f = level.dom.dims;
     let [cx, cy, _] = coarse.dims;
     let out = Shared::new(bc);
     assert_eq!(r.len(), level.dom.len());
     par_rows(coarse, 0..n_rows(coarse), |rows| {
+        let mut acc = vec![T::ZERO; f[0]];
         for rw in rows {
+            let (y, z) = (rw % cy, rw / cy);
+            acc.iter_mut().for_each(|v| *v = T::ZERO);
+            for &(fz, wz) in &mz.restrict[z] {
+                for &(fy, wy) in &my.restrict[y] {
+                    let w = wz * wy * level.scale;
+                    if w != 0.0 {
+                        axpy(
+                            T::from_f64(w),
+                            &r[(fz * f[1] + fy) * f[0]..][..f[0]],
+                            &mut acc,
+                        );
+                    }
+                }
+            }
             let codes = &coarse.codes[rw * cx..][..cx];
             // SAFETY: chunks own disjoint coarse rows.
-            row(level, codes, rw % cy, rw / cy, r, unsafe {
-                out.row_mut(rw * cx, cx)
-            });
+            let o = unsafe { out.row_mut(rw * cx, cx) };
+            for (x, o) in o.iter_mut().enumerate() {
+                let [a, b, c, d] = mx.restrict[x];
+                let v = T::from_f64(a.1) * acc[a.0]
+                    + T::from_f64(b.1) * acc[b.0]
+                    + T::from_f64(c.1) * acc[c.0]
+                    + T::from_f64(d.1) * acc[d.0];
+                *o = if codes[x] != 0 { v } else { T::ZERO };
+            }
         }
     });
 }
 
-/// `x += P xc` at fine FLUID cells.
-fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
-    #[inline(always)]
-    fn row<T: Real>(mx: &AxisMap, w: T, codes: &[u8], xc: &[T], out: &mut [T]) {
-        for (i, o) in out.iter_mut().enumerate() {
-            let code = codes[i];
-            if code == 0 || code == FLUID_BIT {
-                continue; // not FLUID, or walled in (left out)
-            }
-            let [(a, wa), (b, wb)] = mx.prolong[i];
-            *o += w * (T::from_f64(wa) * xc[a] + T::from_f64(wb) * xc[b]);
-        }
+/// `y += a x` on equal-length rows.
+#[inline(always)]
+fn axpy<T: Real>(a: T, x: &[T], y: &mut [T]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * *x;
     }
+}
+
+/// `x += P xc` at fine FLUID cells: the (up to four) coarse rows under a
+/// fine row are combined first, then interpolated along x.
+fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
     let [mx, my, mz] = &level.maps;
     let fine = &level.dom;
     let [fx, fy, _] = fine.dims;
@@ -276,19 +270,30 @@ fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
     let out = Shared::new(x);
     assert_eq!(xc.len(), coarse.len());
     par_rows(fine, 0..n_rows(fine), |rows| {
+        let mut acc = vec![T::ZERO; cx];
         for rw in rows {
             let (y, z) = (rw % fy, rw / fy);
+            acc.iter_mut().for_each(|v| *v = T::ZERO);
+            for (zc, wz) in mz.prolong[z] {
+                for (yc, wy) in my.prolong[y] {
+                    if wz * wy != 0.0 {
+                        axpy(
+                            T::from_f64(wz * wy),
+                            &xc[(zc * cy + yc) * cx..][..cx],
+                            &mut acc,
+                        );
+                    }
+                }
+            }
             let codes = &fine.codes[rw * fx..][..fx];
             // SAFETY: chunks own disjoint fine rows.
             let o = unsafe { out.row_mut(rw * fx, fx) };
-            for (zc, wz) in mz.prolong[z] {
-                for (yc, wy) in my.prolong[y] {
-                    if wz * wy == 0.0 {
-                        continue;
-                    }
-                    let crow = &xc[(zc * cy + yc) * cx..][..cx];
-                    row(mx, T::from_f64(wz * wy), codes, crow, o);
-                }
+            for (i, o) in o.iter_mut().enumerate() {
+                let [(a, wa), (b, wb)] = mx.prolong[i];
+                let v = T::from_f64(wa) * acc[a] + T::from_f64(wb) * acc[b];
+                // Not FLUID, or walled in (left out of the hierarchy): no correction.
+                let keep = codes[i] != 0 && codes[i] != FLUID_BIT;
+                *o += if keep { v } else { T::ZERO };
             }
         }
     });
