@@ -64,8 +64,8 @@ class Domain:
             raise ValueError("cell_types: expected a non-empty array")
         if not (np.issubdtype(t.dtype, np.integer) or t.dtype == bool):
             raise TypeError(f"cell_types: expected integers (FLUID, SOLID, AIR), got {t.dtype}")
-        bad = ~np.isin(t, (FLUID, SOLID, AIR))
-        if bad.any():
+        if t.min() < FLUID or t.max() > AIR:  # the three codes are 0, 1, 2
+            bad = ~np.isin(t, (FLUID, SOLID, AIR))
             raise ValueError(
                 f"cell_types: expected only FLUID ({FLUID}), SOLID ({SOLID}) and AIR ({AIR}), "
                 f"got the value {t[bad].flat[0]}"

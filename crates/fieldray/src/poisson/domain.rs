@@ -3,7 +3,7 @@
 
 use super::Real;
 use crate::{ensure_shape, ensure_value, Result};
-use std::collections::VecDeque;
+use rayon::prelude::*;
 
 /// An unknown of the system.
 pub const FLUID: i8 = 0;
@@ -25,6 +25,33 @@ pub enum Outside {
 // so it adds to the diagonal; the top bit marks the cell itself as FLUID.
 pub(crate) const FLUID_BIT: u8 = 0x80;
 const NEIGHBOURS: [(usize, isize); 6] = [(0, -1), (0, 1), (1, -1), (1, 1), (2, -1), (2, 1)];
+
+/// The type beyond face `dir` (±1) along `axis` of cell `p` of a grid.
+#[inline]
+fn neighbour_type(
+    types: &[i8],
+    dims: [usize; 3],
+    planar: bool,
+    outside: Outside,
+    p: [usize; 3],
+    axis: usize,
+    dir: isize,
+) -> i8 {
+    let q = p[axis] as isize + dir;
+    if q < 0 || q >= dims[axis] as isize {
+        return if axis == 2 && planar {
+            SOLID
+        } else {
+            match outside {
+                Outside::Solid => SOLID,
+                Outside::Air => AIR,
+            }
+        };
+    }
+    let mut r = p;
+    r[axis] = q as usize;
+    types[(r[2] * dims[1] + r[1]) * dims[0] + r[0]]
+}
 
 /// A 2D (`nz == 1`) or 3D grid of cell types.
 #[derive(Clone, Debug)]
@@ -136,23 +163,26 @@ impl Domain {
             floating_sizes: Vec::new(),
             uniform: Vec::new(),
         };
-        for z in 0..nz {
-            for y in 0..ny {
-                for x in 0..nx {
-                    let c = dom.index(x, y, z);
-                    if types[c] != FLUID {
+        // Rows in parallel: this is most of the set-up time of a large grid.
+        dom.codes
+            .par_chunks_mut(nx)
+            .enumerate()
+            .for_each(|(row, out)| {
+                let (y, z) = (row % ny, row / ny);
+                for (x, o) in out.iter_mut().enumerate() {
+                    if types[row * nx + x] != FLUID {
                         continue;
                     }
                     let mut code = FLUID_BIT;
                     for (bit, &(axis, dir)) in NEIGHBOURS.iter().enumerate() {
-                        if dom.neighbour_type([x, y, z], axis, dir) != SOLID {
+                        let t = neighbour_type(types, dims, planar, outside, [x, y, z], axis, dir);
+                        if t != SOLID {
                             code |= 1 << bit;
                         }
                     }
-                    dom.codes[c] = code;
+                    *o = code;
                 }
-            }
-        }
+            });
         dom.find_uniform_rows();
         if find_floating {
             dom.find_floating();
@@ -222,24 +252,6 @@ impl Domain {
         &self.types
     }
 
-    /// The type beyond face `dir` (±1) along `axis` of cell `p`.
-    fn neighbour_type(&self, p: [usize; 3], axis: usize, dir: isize) -> i8 {
-        let q = p[axis] as isize + dir;
-        if q < 0 || q >= self.dims[axis] as isize {
-            return if axis == 2 && self.planar {
-                SOLID
-            } else {
-                match self.outside {
-                    Outside::Solid => SOLID,
-                    Outside::Air => AIR,
-                }
-            };
-        }
-        let mut r = p;
-        r[axis] = q as usize;
-        self.types[self.index(r[0], r[1], r[2])]
-    }
-
     pub(crate) fn tables<T: Real>(&self) -> Tables<T> {
         let a64 = self.spacing.map(|s| 1.0 / (s * s));
         let mut t = Tables {
@@ -304,34 +316,45 @@ impl Domain {
     /// them the operator has the constants as null space.
     fn find_floating(&mut self) {
         let n = self.len();
+        let [nx, ny, _] = self.dims;
+        let strides = [1usize, nx, nx * ny];
         let mut label = vec![u32::MAX; n];
         let mut seen = vec![false; n];
         let mut sizes = Vec::new();
-        let mut queue = VecDeque::new();
+        let mut stack = Vec::new();
         let mut members = Vec::new();
         for start in 0..n {
             if self.types[start] != FLUID || seen[start] {
                 continue;
             }
             seen[start] = true;
-            queue.push_back(start);
+            stack.push(start);
             members.clear();
             let mut grounded = false;
-            while let Some(c) = queue.pop_front() {
+            while let Some(c) = stack.pop() {
                 members.push(c);
-                let [nx, ny] = [self.dims[0], self.dims[1]];
+                let code = self.codes[c];
                 let p = [c % nx, (c / nx) % ny, c / (nx * ny)];
-                for &(axis, dir) in &NEIGHBOURS {
-                    match self.neighbour_type(p, axis, dir) {
+                // Only non-SOLID neighbours (the code's bits) can ground or join.
+                for (bit, &(axis, dir)) in NEIGHBOURS.iter().enumerate() {
+                    if code & (1 << bit) == 0 {
+                        continue;
+                    }
+                    let q = p[axis] as isize + dir;
+                    if q < 0 || q >= self.dims[axis] as isize {
+                        grounded = true; // beyond the grid, and not SOLID: AIR
+                        continue;
+                    }
+                    let j = if dir < 0 {
+                        c - strides[axis]
+                    } else {
+                        c + strides[axis]
+                    };
+                    match self.types[j] {
                         AIR => grounded = true,
-                        FLUID => {
-                            let mut q = p;
-                            q[axis] = (q[axis] as isize + dir) as usize;
-                            let j = self.index(q[0], q[1], q[2]);
-                            if !seen[j] {
-                                seen[j] = true;
-                                queue.push_back(j);
-                            }
+                        FLUID if !seen[j] => {
+                            seen[j] = true;
+                            stack.push(j);
                         }
                         _ => {}
                     }

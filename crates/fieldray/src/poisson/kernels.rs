@@ -285,6 +285,76 @@ fn sum2(parts: Vec<(f64, f64)>) -> (f64, f64) {
         .fold((0.0, 0.0), |(a, b), (x, y)| (a + x, b + y))
 }
 
+/// Define `$best(args)`: calls the row kernel `$plain` compiled for AVX2 +
+/// FMA where the CPU has them (the kernel is inlined into a function with
+/// those target features, so its loops are vectorized 4 × f64 wide), else
+/// the baseline build. `FIELDRAY_SIMD=baseline` forces the latter.
+macro_rules! best_of {
+    (fn $best:ident <$($g:ident),*> ($($a:ident : $t:ty),* $(,)?) -> $r:ty = $plain:ident) => {
+        #[inline(always)]
+        #[allow(clippy::too_many_arguments)]
+        fn $best<$($g: Real),*>($($a: $t),*) -> $r {
+            #[cfg(target_arch = "x86_64")]
+            {
+                #[target_feature(enable = "avx2,fma")]
+                #[allow(clippy::too_many_arguments)]
+                unsafe fn wide<$($g: Real),*>($($a: $t),*) -> $r {
+                    $plain($($a),*)
+                }
+                if crate::simd::avx2_available() {
+                    // SAFETY: the CPU has AVX2 and FMA (checked at run time).
+                    return unsafe { wide($($a),*) };
+                }
+            }
+            $plain($($a),*)
+        }
+    };
+}
+
+best_of!(fn apply_row_best<T>(tb: &Tables<T>, codes: &[u8], g: &RowGeo<T>, v: &[T],
+                               out: &mut [T]) -> () = apply_row);
+best_of!(fn residual_row_best<T, U>(tb: &Tables<U>, keep: &[U; 256], codes: &[u8],
+                                     g: &RowGeo<U>, b: &[U], x: &[T], out: &mut [U])
+                                     -> f64 = residual_row);
+best_of!(fn direction_row_best<T>(tb: &Tables<T>, codes: &[u8], g: &RowGeo<T>, h: &[T],
+                                   d: &[T], beta: T, dn: &mut [T], t: &mut [T])
+                                   -> f64 = direction_row);
+// One update kernel per preconditioner kind, so each loop is compiled with
+// its stencil known (a run-time `match` inside it blocks vectorization).
+macro_rules! update_row_for {
+    ($name:ident, $best:ident, $kind:expr) => {
+        #[inline(always)]
+        #[allow(clippy::too_many_arguments)]
+        fn $name<T: Real>(
+            tb: &Tables<T>,
+            codes: &[u8],
+            g: &RowGeo<T>,
+            alpha: T,
+            d: &[T],
+            t: &[T],
+            r: &[T],
+            x: &mut [T],
+            rn: &mut [T],
+            h: &mut [T],
+        ) -> (f64, f64) {
+            update_row($kind, tb, codes, g, alpha, d, t, r, x, rn, h)
+        }
+        best_of!(fn $best<T>(tb: &Tables<T>, codes: &[u8], g: &RowGeo<T>, alpha: T,
+                             d: &[T], t: &[T], r: &[T], x: &mut [T], rn: &mut [T],
+                             h: &mut [T]) -> (f64, f64) = $name);
+    };
+}
+update_row_for!(
+    update_row_identity,
+    update_row_identity_best,
+    Fused::Identity
+);
+update_row_for!(update_row_jacobi, update_row_jacobi_best, Fused::Jacobi);
+update_row_for!(update_row_ip, update_row_ip_best, Fused::IncompletePoisson);
+best_of!(fn precondition_row_best<T>(kind: Fused, tb: &Tables<T>, codes: &[u8],
+                                      g: &RowGeo<T>, r: &[T], h: &mut [T])
+                                      -> () = precondition_row);
+
 /// `out = A v` on all rows.
 pub fn apply<T: Real>(dom: &Domain, v: &[T], out: &mut [T]) {
     apply_rows(dom, 0..n_rows(dom), v, out)
@@ -318,7 +388,7 @@ pub fn apply_rows<T: Real>(dom: &Domain, rows: Range<usize>, v: &[T], out: &mut 
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
             // SAFETY: chunks own disjoint rows of `out`.
-            apply_row(tb, codes, &g, v, unsafe { o.row_mut(g.base, nx) });
+            apply_row_best(tb, codes, &g, v, unsafe { o.row_mut(g.base, nx) });
         }
     });
 }
@@ -365,7 +435,7 @@ fn residual_into<T: Real, U: Real>(
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
             // SAFETY: chunks own disjoint rows.
-            s += residual_row(tb, keep, codes, &g, b, x, unsafe { o.row_mut(g.base, nx) });
+            s += residual_row_best(tb, keep, codes, &g, b, x, unsafe { o.row_mut(g.base, nx) });
         }
         s
     });
@@ -442,7 +512,7 @@ pub fn direction_matvec<T: Real>(
             let g = RowGeo::new(dom, tb, row);
             // SAFETY: chunks own disjoint rows.
             let (dn, tn) = unsafe { (od.row_mut(g.base, nx), ot.row_mut(g.base, nx)) };
-            s += direction_row(tb, codes, &g, h, d, beta, dn, tn);
+            s += direction_row_best(tb, codes, &g, h, d, beta, dn, tn);
         }
         s
     });
@@ -541,7 +611,15 @@ pub fn update_fused<T: Real>(
                     oh.row_mut(g.base, nx),
                 )
             };
-            let (a, b) = update_row(kind, tb, codes, &g, alpha, d, t, r, xr, rn, hr);
+            let (a, b) = match kind {
+                Fused::Identity => {
+                    update_row_identity_best(tb, codes, &g, alpha, d, t, r, xr, rn, hr)
+                }
+                Fused::Jacobi => update_row_jacobi_best(tb, codes, &g, alpha, d, t, r, xr, rn, hr),
+                Fused::IncompletePoisson => {
+                    update_row_ip_best(tb, codes, &g, alpha, d, t, r, xr, rn, hr)
+                }
+            };
             rh += a;
             r2 += b;
         }
@@ -610,7 +688,7 @@ pub fn apply_fused<T: Real>(dom: &Domain, kind: Fused, r: &[T], h: &mut [T]) {
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
             // SAFETY: chunks own disjoint rows.
-            precondition_row(kind, tb, codes, &g, r, unsafe { oh.row_mut(g.base, nx) });
+            precondition_row_best(kind, tb, codes, &g, r, unsafe { oh.row_mut(g.base, nx) });
         }
     });
 }
