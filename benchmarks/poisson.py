@@ -67,6 +67,12 @@ def triad_bandwidth(threads: int = 2, n: int = 1 << 24, reps: int = 5) -> float:
 
 
 def rss_mb() -> float:
+    """Peak resident memory of this process in MB. VmHWM, not ru_maxrss: the
+    latter survives exec, so a worker would inherit its parent's peak."""
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
@@ -186,7 +192,8 @@ def table(rows, bw) -> str:
                     and q["method"] == "scipy cg" and "error" not in q), None)
         speed = f"{ref['total'] / r['total']:.1f}×" if ref else "–"
         per = r["solve"] / max(r["iterations"], 1) / r["n"] ** 3 * 1e9
-        over = f"{per / bound:.2f}" if r["method"].startswith("fieldray cg") else ""
+        two = r["method"].startswith("fieldray cg") and "1 thread" not in r["method"]
+        over = f"{per / bound:.2f}" if two else ""
         lines.append(
             f"| {r['n']} | {r['rhs']} | {r['method']} | {r['iterations']} | "
             f"{r['assemble']:.2f} | {r['setup']:.2f} | {r['solve']:.2f} | {r['total']:.2f} | "
