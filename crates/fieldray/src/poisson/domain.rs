@@ -73,6 +73,9 @@ pub struct Domain {
     /// Per row: the code shared by the interior cells (x in 1..nx-1) of the
     /// row and of its y- and z- neighbour rows, or `NO_CODE`.
     uniform: Vec<u16>,
+    /// Multigrid coarse levels only: per-cell addition to the diagonal that
+    /// moves each Dirichlet face's coupling from `a` to `γ a`.
+    pub(crate) extra_diag: Option<Vec<f64>>,
 }
 
 const NO_CODE: u16 = u16::MAX;
@@ -162,6 +165,7 @@ impl Domain {
             floating: Vec::new(),
             floating_sizes: Vec::new(),
             uniform: Vec::new(),
+            extra_diag: None,
         };
         // Rows in parallel: this is most of the set-up time of a large grid.
         dom.codes
@@ -219,6 +223,42 @@ impl Domain {
                 }
             })
             .collect();
+    }
+
+    /// Scale the Dirichlet couplings through the grid's faces (outside =
+    /// AIR) by `gamma`: a coarse multigrid level whose cells are `2^l` times
+    /// larger keeps the fine grid's Dirichlet position (half a fine cell
+    /// beyond the face) with `gamma = 2 / (1 + 2^-l)`. AIR cells inside the
+    /// grid keep `gamma = 1`: coarsening moves those boundaries anyway, and
+    /// scaling them measured slightly worse.
+    pub(crate) fn with_dirichlet_scale(mut self, gamma: f64) -> Self {
+        if gamma == 1.0 || self.outside != Outside::Air {
+            return self;
+        }
+        let [nx, ny, nz] = self.dims;
+        let a = self.spacing.map(|s| 1.0 / (s * s));
+        let mut extra = vec![0.0; self.len()];
+        for z in 0..nz {
+            for y in 0..ny {
+                for x in 0..nx {
+                    let c = self.index(x, y, z);
+                    if self.types[c] != FLUID {
+                        continue;
+                    }
+                    let p = [x, y, z];
+                    for &(axis, dir) in &NEIGHBOURS {
+                        let q = p[axis] as isize + dir;
+                        let beyond = q < 0 || q >= self.dims[axis] as isize;
+                        if beyond && !(axis == 2 && self.planar) {
+                            extra[c] += (gamma - 1.0) * a[axis];
+                        }
+                    }
+                }
+            }
+        }
+        self.extra_diag = Some(extra);
+        self.uniform.iter_mut().for_each(|u| *u = NO_CODE);
+        self
     }
 
     /// The uniform interior code of `row` (see the field), if any.

@@ -414,6 +414,30 @@ fn residual_row<T: Real, U: Real>(
     dot_row(out, out)
 }
 
+/// [`residual_row`] with a per-cell diagonal addition (coarse levels).
+#[allow(clippy::too_many_arguments)]
+fn residual_row_extra<U: Real>(
+    tb: &Tables<U>,
+    keep: &[U; 256],
+    codes: &[u8],
+    g: &RowGeo<U>,
+    b: &[U],
+    x: &[U],
+    extra: &[f64],
+    out: &mut [U],
+) -> f64 {
+    let nx = out.len();
+    let (codes, b, xs) = (Cells::checked(codes), Cells::checked(b), Cells::checked(x));
+    let val = |j: usize| xs.at(j);
+    row_cells!(nx, tb.a[0], None, |i, xg| {
+        let c = g.base + i;
+        let k = codes.at(c) as usize;
+        let ax = a_at(tb, codes, c, g, xg, &val) + U::from_f64(extra[c]) * xs.at(c);
+        out[i] = keep[k] * (b.at(c) - ax);
+    });
+    dot_row(out, out)
+}
+
 /// `r = b − A x` (zero at non-FLUID cells; at walled-in cells too when
 /// `coupled_only`) into `r`; returns `‖r‖²` in f64.
 fn residual_into<T: Real, U: Real>(
@@ -452,7 +476,24 @@ pub fn true_residual<T: Real>(dom: &Domain, b: &[f64], x: &[T]) -> (Vec<f64>, f6
 /// `r = b − A x` in the working precision (multigrid levels); zero at cells
 /// without neighbours, which the multigrid hierarchy leaves out.
 pub(crate) fn residual<T: Real>(dom: &Domain, b: &[T], x: &[T], r: &mut [T]) {
-    residual_into(dom, b, x, r, true);
+    let Some(extra) = &dom.extra_diag else {
+        residual_into(dom, b, x, r, true);
+        return;
+    };
+    let tb = &dom.tables::<T>();
+    let codes = Cells::new(&dom.codes, dom).0;
+    let (x, b) = (Cells::new(x, dom).0, Cells::new(b, dom).0);
+    let o = Shared::new(r);
+    assert_eq!(o.len, dom.len());
+    let nx = dom.dims[0];
+    par_rows(dom, 0..n_rows(dom), |rr| {
+        for row in rr {
+            let g = RowGeo::new(dom, tb, row);
+            // SAFETY: chunks own disjoint rows.
+            let out = unsafe { o.row_mut(g.base, nx) };
+            residual_row_extra(tb, &tb.coupled, codes, &g, b, x, extra, out);
+        }
+    });
 }
 
 /// Deterministic parallel dot product, accumulated in f64.
@@ -708,7 +749,7 @@ pub(crate) fn gs_colour<T: Real>(dom: &Domain, b: &[T], x: &mut [T], colour: usi
             let g = RowGeo::new(dom, tb, r);
             // SAFETY: cells of one colour are never neighbours, so each
             // task reads only cells no task writes during this half sweep.
-            unsafe { gs_row(tb, codes, &g, b, ptr, nx, colour) }
+            unsafe { gs_row(tb, codes, &g, b, ptr, nx, colour, dom.extra_diag.as_deref()) }
         }
     });
 }
@@ -742,7 +783,18 @@ pub(crate) fn gs_pair<T: Real>(dom: &Domain, b: &[T], x: &mut [T], first: usize)
     let run = |r: usize, colour: usize| {
         let g = RowGeo::new(dom, tb, r);
         // SAFETY: see the phase comments below.
-        unsafe { gs_row(tb, codes, &g, b, ox.as_ptr(), nx, colour) }
+        unsafe {
+            gs_row(
+                tb,
+                codes,
+                &g,
+                b,
+                ox.as_ptr(),
+                nx,
+                colour,
+                dom.extra_diag.as_deref(),
+            )
+        }
     };
     // Phase 1: per chunk, the first colour on every row and the second on
     // rows at least `lag` inside the chunk. A second-colour row q reads
@@ -771,6 +823,7 @@ pub(crate) fn gs_pair<T: Real>(dom: &Domain, b: &[T], x: &mut [T], first: usize)
 /// `x` points at the whole grid; no other task writes this row's cells
 /// of `colour` or reads them (they neighbour only the other colour).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 unsafe fn gs_row<T: Real>(
     tb: &Tables<T>,
     codes: &[u8],
@@ -779,6 +832,7 @@ unsafe fn gs_row<T: Real>(
     x: *mut T,
     nx: usize,
     colour: usize,
+    extra: Option<&[f64]>,
 ) {
     /// # Safety
     /// As for `row`; `c` and its in-grid neighbours are in bounds.
@@ -816,6 +870,22 @@ unsafe fn gs_row<T: Real>(
         }
     };
     let first = (colour + g.y + g.z) % 2;
+    if let Some(extra) = extra {
+        // Coarse level with Dirichlet scaling: per-cell diagonals.
+        let mut i = first;
+        while i < nx {
+            let c = g.base + i;
+            let k = codes.at(c) as usize;
+            let d = tb.diag[k].to_f64() + extra[c];
+            if k != 0 && d > 0.0 {
+                let (oxm, wxm) = if i > 0 { (1, a) } else { (0, T::ZERO) };
+                let (oxp, wxp) = if i + 1 < nx { (1, a) } else { (0, T::ZERO) };
+                cell(x, b.at(c), T::from_f64(1.0 / d), c, g, wxm, wxp, oxm, oxp);
+            }
+            i += 2;
+        }
+        return;
+    }
     match g.uniform {
         // Interior of a uniform row: no type tests, constant weights.
         Some(k) if nx > 4 && k != 0 => {

@@ -91,7 +91,7 @@ pub struct Multigrid<T: Real> {
     scratch: Mutex<Scratch<T>>,
 }
 
-fn coarsen(dom: &Domain) -> (Domain, [AxisMap; 3], f64) {
+fn coarsen(dom: &Domain, finest_spacing: f64) -> (Domain, [AxisMap; 3], f64) {
     let f = dom.dims;
     let coarsened = [0, 1, 2].map(|a| f[a] > 2 && !(a == 2 && dom.planar));
     let c = [0, 1, 2].map(|a| if coarsened[a] { f[a].div_ceil(2) } else { f[a] });
@@ -121,6 +121,10 @@ fn coarsen(dom: &Domain) -> (Domain, [AxisMap; 3], f64) {
     // A level without FLUID cells cannot be built; the caller stops before.
     let coarse = Domain::build(&types, c, dom.planar, spacing, dom.outside, false)
         .unwrap_or_else(|_| dom.clone());
+    // Keep the finest grid's Dirichlet position at the grid's faces (see
+    // `with_dirichlet_scale`).
+    let level = (spacing[0] / finest_spacing).log2().round() as i32;
+    let coarse = coarse.with_dirichlet_scale(2.0 / (1.0 + 0.5f64.powi(level)));
     (coarse, maps, 0.5f64.powi(k as i32))
 }
 
@@ -137,7 +141,7 @@ impl<T: Real> Multigrid<T> {
         let mut levels = Vec::new();
         let mut cur = dom.clone();
         while cur.dims.iter().any(|&n| n > COARSEST) && levels.len() < 24 {
-            let (coarse, maps, scale) = coarsen(&cur);
+            let (coarse, maps, scale) = coarsen(&cur, dom.spacing[0]);
             if coarse.dims == cur.dims || coarse.n_fluid() == 0 {
                 break;
             }
