@@ -139,3 +139,50 @@ fn bad_domains_are_errors() {
     assert!(Domain::new(&[FLUID; 7], [2, 2, 2], false, one, Outside::Air).is_err());
     assert!(Domain::new(&[FLUID; 8], [2, 2, 2], true, one, Outside::Air).is_err());
 }
+
+#[test]
+fn large_planes_are_swept_in_blocks_with_the_same_results() {
+    // nx * ny above the blocking threshold: the kernels walk y-blocks along z.
+    let dom = domain([160, 110, 5], false, Outside::Air, 11);
+    let n = dom.len();
+    let exact: Vec<f64> = (0..n)
+        .map(|i| match dom.types()[i] {
+            FLUID => uniform(3, i as u64) as f64 - 0.5,
+            _ => 0.0,
+        })
+        .collect();
+    let mut b = vec![0.0; n];
+    kernels::apply(&dom, &exact, &mut b);
+    // The blocked operator equals a row-range application row by row.
+    let mut by_rows = vec![0.0; n];
+    for row in 0..110 * 5 {
+        kernels::apply_rows(&dom, row..row + 1, &exact, &mut by_rows);
+    }
+    assert_eq!(b, by_rows);
+    let opts = SolveOptions {
+        rtol: 1e-10,
+        ..SolveOptions::default()
+    };
+    let run = |threads: usize, pc: &dyn Preconditioner<f64>| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            let mut go = |_, _| true;
+            solve::<f64>(&dom, &b, None, pc, &opts, &mut go, &Cancel::new()).unwrap()
+        })
+    };
+    let mg = Multigrid::<f64>::new(&dom, 2).unwrap();
+    for pc in [&IncompletePoisson as &dyn Preconditioner<f64>, &mg] {
+        let (x1, info) = run(1, pc);
+        assert!(info.reason.converged());
+        let err = x1
+            .iter()
+            .zip(&exact)
+            .map(|(a, e)| (a - e).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-6, "{}: {err}", pc.name());
+        assert_eq!(x1, run(3, pc).0);
+    }
+}

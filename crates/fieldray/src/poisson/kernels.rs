@@ -262,19 +262,88 @@ pub(crate) fn n_rows(dom: &Domain) -> usize {
     dom.dims[1] * dom.dims[2]
 }
 
-/// Run `f` on fixed chunks of `rows` in parallel; results in chunk order.
+/// A chunk of rows: z-planes `z..z_end` of the y-range `y0..y1` (y
+/// fastest), or, for grids with small planes, a run of consecutive rows.
+#[derive(Clone, Debug)]
+pub(crate) struct RowBlock {
+    run: Range<usize>,
+    y0: usize,
+    y1: usize,
+    y: usize,
+    z: usize,
+    z_end: usize,
+    ny: usize,
+}
+
+impl Iterator for RowBlock {
+    type Item = usize;
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        if let Some(r) = self.run.next() {
+            return Some(r);
+        }
+        if self.z >= self.z_end || self.y0 >= self.y1 {
+            return None;
+        }
+        let row = self.z * self.ny + self.y;
+        self.y += 1;
+        if self.y == self.y1 {
+            self.y = self.y0;
+            self.z += 1;
+        }
+        Some(row)
+    }
+}
+
+/// Planes larger than this many cells are swept in y-blocks along z, so the
+/// stencil's three planes of each input stay in a core's L2 cache.
+const BLOCK_PLANE_CELLS: usize = 1 << 13;
+
+/// Run `f` on fixed chunks of `rows` in parallel; results in chunk order
+/// (the chunks depend only on the grid, so reductions do not depend on the
+/// thread count).
 pub(crate) fn par_rows<R: Send>(
     dom: &Domain,
     rows: Range<usize>,
-    f: impl Fn(Range<usize>) -> R + Sync,
+    f: impl Fn(RowBlock) -> R + Sync,
 ) -> Vec<R> {
-    let per = (CHUNK_CELLS / dom.dims[0].max(1)).max(1);
+    let [nx, ny, nz] = dom.dims;
+    let whole = rows.start == 0 && rows.end == ny * nz;
+    if whole && nz > 1 && nx * ny > BLOCK_PLANE_CELLS {
+        let by = (BLOCK_PLANE_CELLS / nx).clamp(1, ny);
+        let bz = (CHUNK_CELLS * 8 / (by * nx)).clamp(1, nz);
+        let (ky, kz) = (ny.div_ceil(by), nz.div_ceil(bz));
+        return (0..ky * kz)
+            .into_par_iter()
+            .map(|k| {
+                let (y0, z0) = ((k % ky) * by, (k / ky) * bz);
+                f(RowBlock {
+                    run: 0..0,
+                    y0,
+                    y1: (y0 + by).min(ny),
+                    y: y0,
+                    z: z0,
+                    z_end: (z0 + bz).min(nz),
+                    ny,
+                })
+            })
+            .collect();
+    }
+    let per = (CHUNK_CELLS / nx.max(1)).max(1);
     let n = rows.len().div_ceil(per);
     (0..n)
         .into_par_iter()
         .map(|k| {
             let lo = rows.start + k * per;
-            f(lo..(lo + per).min(rows.end))
+            f(RowBlock {
+                run: lo..(lo + per).min(rows.end),
+                y0: 0,
+                y1: 0,
+                y: 0,
+                z: 0,
+                z_end: 0,
+                ny,
+            })
         })
         .collect()
 }
@@ -691,12 +760,17 @@ pub fn update<T: Real>(
     let (ox, or) = (Shared::new(x), Shared::new(r_new));
     assert!(ox.len == dom.len() && or.len == dom.len());
     let nx = dom.dims[0];
-    let parts = par_rows(dom, 0..n_rows(dom), |rr| {
-        let (lo, hi) = (rr.start * nx, rr.end * nx);
-        // SAFETY: chunks own disjoint rows.
-        let (xr, rn) = unsafe { (ox.row_mut(lo, hi - lo), or.row_mut(lo, hi - lo)) };
-        chunk(alpha, &d[lo..hi], &t[lo..hi], &r[lo..hi], xr, rn)
-    });
+    let per = (CHUNK_CELLS / nx.max(1)).max(1);
+    let rows = n_rows(dom);
+    let parts: Vec<f64> = (0..rows.div_ceil(per))
+        .into_par_iter()
+        .map(|k| {
+            let (lo, hi) = (k * per * nx, ((k + 1) * per).min(rows) * nx);
+            // SAFETY: chunks own disjoint rows.
+            let (xr, rn) = unsafe { (ox.row_mut(lo, hi - lo), or.row_mut(lo, hi - lo)) };
+            chunk(alpha, &d[lo..hi], &t[lo..hi], &r[lo..hi], xr, rn)
+        })
+        .collect();
     parts.iter().sum()
 }
 
