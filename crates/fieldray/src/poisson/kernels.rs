@@ -2,10 +2,12 @@
 //!
 //! A row is the run of `nx` cells at fixed `(y, z)`. Kernels split the rows
 //! into fixed chunks (so reductions are summed in the same order for any
-//! thread count) and evaluate stencils with per-row neighbour offsets whose
-//! weight is zero where the neighbour lies outside the grid: the inner loop
-//! has no branches. Every kernel takes its row range, so a slab decomposition
-//! can process inner and boundary planes separately.
+//! thread count; large planes in y-blocks swept along z, for the cache) and
+//! evaluate stencils with per-row neighbour offsets whose weight is zero
+//! where the neighbour lies outside the grid: the inner loop has no branches.
+//! Every kernel is a function of one row; the operator also takes a row range
+//! (`apply_rows`), so a slab decomposition can process inner and boundary
+//! planes separately (the fused PCG passes still take the whole slab).
 
 use super::domain::{Domain, Tables};
 use super::Real;

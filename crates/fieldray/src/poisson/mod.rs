@@ -9,7 +9,7 @@
 //!
 //! Vectors are full-grid arrays in C order (`[z, y, x]`, x fastest) that hold
 //! zero at every non-FLUID cell; the kernels rely on that invariant instead of
-//! testing neighbour types. Every kernel works on a range of rows, so a slab
+//! testing neighbour types. Every kernel is a function of one row, so a slab
 //! of a larger grid (with ghost planes) can reuse it.
 
 pub mod domain;
