@@ -235,27 +235,13 @@ impl Domain {
         if gamma == 1.0 || self.outside != Outside::Air {
             return self;
         }
-        let [nx, ny, nz] = self.dims;
         let a = self.spacing.map(|s| 1.0 / (s * s));
         let mut extra = vec![0.0; self.len()];
-        for z in 0..nz {
-            for y in 0..ny {
-                for x in 0..nx {
-                    let c = self.index(x, y, z);
-                    if self.types[c] != FLUID {
-                        continue;
-                    }
-                    let p = [x, y, z];
-                    for &(axis, dir) in &NEIGHBOURS {
-                        let q = p[axis] as isize + dir;
-                        let beyond = q < 0 || q >= self.dims[axis] as isize;
-                        if beyond && !(axis == 2 && self.planar) {
-                            extra[c] += (gamma - 1.0) * a[axis];
-                        }
-                    }
-                }
+        self.fluid_faces(|c, axis, neighbour| {
+            if neighbour.is_none() {
+                extra[c] += (gamma - 1.0) * a[axis];
             }
-        }
+        });
         self.extra_diag = Some(extra);
         self.uniform.iter_mut().for_each(|u| *u = NO_CODE);
         self
@@ -319,12 +305,12 @@ impl Domain {
         t
     }
 
-    /// The homogeneous right-hand side: `b` at FLUID cells plus the
-    /// Dirichlet values of AIR neighbours times their coupling; zero elsewhere.
-    pub fn rhs(&self, b: &[f64]) -> Vec<f64> {
+    /// Call `f(c, axis, neighbour)` for each face of each FLUID cell `c`:
+    /// `neighbour` is the cell beyond the face, `None` beyond the grid. A 2D
+    /// grid has no z faces.
+    fn fluid_faces(&self, mut f: impl FnMut(usize, usize, Option<usize>)) {
         let [nx, ny, nz] = self.dims;
-        let a = self.spacing.map(|s| 1.0 / (s * s));
-        let mut out = vec![0.0; self.len()];
+        let strides = [1, nx, nx * ny];
         for z in 0..nz {
             for y in 0..ny {
                 for x in 0..nx {
@@ -332,23 +318,37 @@ impl Domain {
                     if self.types[c] != FLUID {
                         continue;
                     }
-                    let mut v = b[c];
+                    let p = [x, y, z];
                     for &(axis, dir) in &NEIGHBOURS {
-                        let mut p = [x, y, z];
+                        if axis == 2 && self.planar {
+                            continue;
+                        }
                         let q = p[axis] as isize + dir;
-                        if q < 0 || q >= self.dims[axis] as isize {
-                            continue; // outside AIR holds zero
-                        }
-                        p[axis] = q as usize;
-                        let j = self.index(p[0], p[1], p[2]);
-                        if self.types[j] == AIR {
-                            v += a[axis] * b[j];
-                        }
+                        let inside = q >= 0 && q < self.dims[axis] as isize;
+                        let j = (c as isize + dir * strides[axis] as isize) as usize;
+                        f(c, axis, inside.then_some(j));
                     }
-                    out[c] = v;
                 }
             }
         }
+    }
+
+    /// The homogeneous right-hand side: `b` at FLUID cells plus the
+    /// Dirichlet values of AIR neighbours times their coupling; zero elsewhere
+    /// (AIR beyond the grid holds zero).
+    pub fn rhs(&self, b: &[f64]) -> Vec<f64> {
+        let a = self.spacing.map(|s| 1.0 / (s * s));
+        let mut out = vec![0.0; self.len()];
+        for (c, o) in out.iter_mut().enumerate() {
+            if self.types[c] == FLUID {
+                *o = b[c];
+            }
+        }
+        self.fluid_faces(|c, axis, neighbour| {
+            if let Some(j) = neighbour.filter(|&j| self.types[j] == AIR) {
+                out[c] += a[axis] * b[j];
+            }
+        });
         out
     }
 
