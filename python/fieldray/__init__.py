@@ -16,7 +16,7 @@ from ._native import __version__  # noqa: E402
 from .camera import Camera  # noqa: E402
 from .image import save_animation, save_image, to_srgb8  # noqa: E402
 from .io import FormatError, load, save  # noqa: E402
-from .render import DirectionalLight, Renderer, Shading, render  # noqa: E402
+from .render import DirectionalLight, PointLight, Renderer, Shading, render  # noqa: E402
 from .transfer import TransferFunction  # noqa: E402
 from .volume import Volume  # noqa: E402
 
@@ -24,6 +24,7 @@ __all__ = [
     "Camera",
     "DirectionalLight",
     "FormatError",
+    "PointLight",
     "Renderer",
     "Shading",
     "TransferFunction",

@@ -26,8 +26,8 @@ def vec3(value, name: str, positive: bool = False) -> tuple[float, float, float]
 
 
 def number(value, name: str, lo: float | None = None, hi: float | None = None,
-           lo_open: bool = False) -> float:
-    """A finite float within ``[lo, hi]`` (``(lo, hi]`` if ``lo_open``)."""
+           lo_open: bool = False, hi_open: bool = False) -> float:
+    """A finite float within ``[lo, hi]`` (open ends with ``lo_open`` / ``hi_open``)."""
     try:
         v = float(value)
     except (TypeError, ValueError):
@@ -37,8 +37,9 @@ def number(value, name: str, lo: float | None = None, hi: float | None = None,
     if lo is not None and (v < lo or (lo_open and v == lo)):
         op = ">" if lo_open else ">="
         raise ValueError(f"{name}: expected a number {op} {lo}, got {v}")
-    if hi is not None and v > hi:
-        raise ValueError(f"{name}: expected a number <= {hi}, got {v}")
+    if hi is not None and (v > hi or (hi_open and v == hi)):
+        op = "<" if hi_open else "<="
+        raise ValueError(f"{name}: expected a number {op} {hi}, got {v}")
     return v
 
 

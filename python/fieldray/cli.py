@@ -1,5 +1,5 @@
-"""The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``, ``poisson``,
-``flow``."""
+"""The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``,
+``precompute-ambient``, ``poisson``, ``flow``."""
 
 from __future__ import annotations
 
@@ -56,6 +56,33 @@ def _add_input(p: argparse.ArgumentParser) -> None:
     g.add_argument("--big-endian", action="store_true", help="raw data is big-endian")
 
 
+def parse_light(spec: str, vol: Volume):
+    """``point:X,Y,Z[:I]``, ``point:center[:I]`` or ``dir:DX,DY,DZ[:I]``; I is
+    an intensity or R,G,B (world units; ``dir`` is where the light travels)."""
+    from .render import DirectionalLight, PointLight
+
+    parts = spec.split(":")
+    kind = parts[0].lower()
+    if kind not in ("point", "dir", "directional") or len(parts) not in (2, 3):
+        raise ValueError(f"--light: expected point:X,Y,Z[:I], point:center[:I] or "
+                         f"dir:DX,DY,DZ[:I], got {spec!r}")
+    try:
+        if kind == "point" and parts[1].lower() == "center":
+            lo, hi = vol.bounds
+            v = tuple((a + b) / 2 for a, b in zip(lo, hi))
+        else:
+            v = tuple(float(x) for x in parts[1].split(","))
+        color = 1.0
+        if len(parts) == 3:
+            c = tuple(float(x) for x in parts[2].split(","))
+            color = c[0] if len(c) == 1 else c
+    except ValueError:
+        raise ValueError(f"--light: expected numbers in {spec!r}") from None
+    if len(v) != 3:
+        raise ValueError(f"--light: expected three coordinates in {spec!r}")
+    return PointLight(v, color) if kind == "point" else DirectionalLight(v, color)
+
+
 def cmd_render(args) -> int:
     from .camera import Camera
     from .image import save_animation, save_image
@@ -65,8 +92,11 @@ def cmd_render(args) -> int:
     vol = _open_input(args.input, args)
     tf = TransferFunction.coerce(args.tf)
     w, h = size2(args.size)
+    lights = [parse_light(s, vol) for s in args.light or []]
     r = Renderer(vol, tf, step=args.step, shading=args.shading, preintegrated=args.preintegrated,
-                 jitter=args.jitter, background=args.background, threads=args.threads)
+                 jitter=args.jitter, background=args.background, threads=args.threads,
+                 model=args.model, lights=lights, g=args.g, radius=args.radius,
+                 albedo=args.albedo, emission=args.emission, ao_fill=args.ao_fill)
 
     def cam(az):
         return Camera.orbit(vol, azimuth=az, elevation=args.elevation, zoom=args.zoom,
@@ -122,6 +152,34 @@ def cmd_presets(args) -> int:
     return 0
 
 
+def cmd_precompute_ambient(args) -> int:
+    from .ambient import _name, cache_dir, precompute_ambient
+
+    try:
+        albedos = [float(a) for a in str(args.albedo).split(",")]
+    except ValueError:
+        raise ValueError(f"--albedo: expected a number or a list, got {args.albedo!r}") from None
+    out = args.output
+    if out is None:
+        out = str(cache_dir())
+    if len(albedos) > 1 or os.path.isdir(out) or not out.endswith(".npz"):
+        os.makedirs(out, exist_ok=True)
+        paths = [os.path.join(out, _name(a)) for a in albedos]
+    else:
+        paths = [out]
+    for a, path in zip(albedos, paths):
+        t0 = time.perf_counter()
+        t = precompute_ambient(a, n_theta=args.theta, n_tau=args.tau, n_g=args.g_count,
+                               tau_max=args.tau_max, g_range=(-args.g_max, args.g_max),
+                               paths=args.paths, seed=args.seed, threads=args.threads,
+                               progress=not args.quiet)
+        t.save(path)
+        if not args.quiet:
+            print(f"wrote {path} ({args.g_count}x{args.tau}x{args.theta}, albedo {a:g}, "
+                  f"{args.paths} paths per entry, {time.perf_counter() - t0:.1f} s)")
+    return 0
+
+
 DEMO = [
     # (file, title, dataset, n, preset, azimuth, elevation, zoom, options)
     ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5, shaded, pre-integrated",
@@ -156,6 +214,14 @@ def cmd_demo(args) -> int:
         img = r.render(Camera.orbit(vol, azimuth=az, elevation=el, zoom=zoom), (w, h))
         save_image(img, os.path.join(out, fname))
         rows.append((fname, title, preset, time.perf_counter() - t0))
+    # Fig. 4.1: the same field under the four optical models.
+    t0 = time.perf_counter()
+    strip = illumination_strip(w, h)
+    save_image(strip, os.path.join(out, "illumination.png"))
+    rows.append(("illumination.png", "Turbulent shell (128³) with a point light at the centre: "
+                 "emission–absorption | ambient occlusion | single scattering (g = 0.6) | "
+                 "ambient volume scattering (g = 0.6, r = 8, highlights)", "fire",
+                 time.perf_counter() - t0))
     items = "\n".join(
         f'<figure><img src="{html.escape(f)}" width="{w}" height="{h}">'
         f"<figcaption>{html.escape(t)} — preset <code>{html.escape(p)}</code>, "
@@ -171,6 +237,40 @@ margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
         print(f"wrote {len(rows)} images and index.html to {out} "
               f"in {time.perf_counter() - t_all:.1f} s")
     return 0
+
+
+ILLUMINATION = [
+    # (label, options) of the Fig. 4.1 strip
+    ("emission-absorption", {"model": "ea"}),
+    ("ambient occlusion", {"model": "ao", "radius": 8, "shading": True}),
+    ("single scattering", {"model": "shadow", "g": 0.6}),
+    ("ambient scattering", {"model": "ambient", "g": 0.6, "radius": 8, "shading": True}),
+]
+
+
+def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
+    """The four optical models side by side (thesis Fig. 4.1) on the turbulent
+    shell, lit by a point light at its centre; a labelled RGBA array."""
+    from PIL import Image, ImageDraw
+
+    from .camera import Camera
+    from .image import to_srgb8
+    from .render import PointLight, Renderer
+
+    vol = datasets.turbulent_shell(n)
+    lo, hi = vol.bounds
+    light = PointLight(tuple((a + b) / 2 for a, b in zip(lo, hi)), 2.0)
+    r = Renderer(vol, "fire", background=(0.02, 0.02, 0.03, 1.0), lights=[light])
+    cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
+    tiles = []
+    for label, opts in ILLUMINATION:
+        img = Image.fromarray(to_srgb8(r.render(cam, (w, h), **opts))).convert("RGB")
+        ImageDraw.Draw(img).text((8, 8), label, fill=(230, 230, 230))
+        tiles.append(np.asarray(img).astype(np.float32) / 255.0)
+    # Back to linear (opaque), so save_image's sRGB encoding restores these pixels.
+    srgb = np.concatenate(tiles, axis=1)
+    rgb = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    return np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32)
 
 
 def _sizes(spec: str) -> list[int]:
@@ -326,6 +426,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
     r.add_argument("--background", default="black", help="colour name or #rrggbb [black]; "
                    "'transparent' for alpha")
+    il = r.add_argument_group("illumination (thesis ch. 4)")
+    il.add_argument("--model", choices=("ea", "shadow", "ao", "ambient"), default="ea",
+                    help="optical model: emission-absorption, single scattering with shadows, "
+                    "ambient occlusion, ambient volume scattering [ea]")
+    il.add_argument("--light", action="append", metavar="SPEC",
+                    help="point:X,Y,Z[:I], point:center[:I] or dir:DX,DY,DZ[:I] (I: intensity "
+                    "or R,G,B); repeat for several lights [one directional light]")
+    il.add_argument("--g", type=float, default=0.0, help="Henyey-Greenstein anisotropy, "
+                    "-1 < g < 1 [0]")
+    il.add_argument("--radius", type=float, default=8.0, help="ambient radius in voxels [8]")
+    il.add_argument("--albedo", type=float, default=0.9, help="scattering albedo [0.9]")
+    il.add_argument("--emission", type=float, default=0.0, help="emission of the absorbing "
+                    "part, times the colour [0]")
+    il.add_argument("--ao-fill", type=float, default=0.0, help="ambient-occlusion fill light "
+                    "for --model ambient [0]")
     r.add_argument("--frames", type=int, default=1, help="orbit frames (writes a GIF) [1]")
     r.add_argument("--fps", type=float, default=15.0, help="GIF frame rate [15]")
     r.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
@@ -346,6 +461,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     ps = sub.add_parser("presets", help="list the shipped transfer-function presets")
     ps.set_defaults(func=cmd_presets)
+    pa = sub.add_parser("precompute-ambient", help="path-trace the pre-integrated table of "
+                        "ambient volume scattering (thesis Section 4.4.1)",
+                        description="Monte-Carlo path tracing of the light leaving a "
+                        "homogeneous unit sphere lit by a parallel front, over the angle, the "
+                        "ambient extinction and the HG anisotropy. The default tables ship with "
+                        "fieldray; generated ones go to the user cache, where rendering finds "
+                        "them.")
+    pa.add_argument("--albedo", default="0.9", help="albedo, or a comma-separated list [0.9]")
+    pa.add_argument("-o", "--output", help="output .npz (one albedo) or folder [user cache: "
+                    "$FIELDRAY_CACHE or ~/.cache/fieldray]")
+    pa.add_argument("--paths", type=int, default=1024, help="paths per entry [1024]")
+    pa.add_argument("--theta", type=int, default=256, help="angles over [0, pi] [256]")
+    pa.add_argument("--tau", type=int, default=256, help="extinctions over [0, tau-max] [256]")
+    pa.add_argument("--tau-max", type=float, default=20.0, help="largest r*sigma [20]")
+    pa.add_argument("--g-count", type=int, default=19, help="anisotropies [19]")
+    pa.add_argument("--g-max", type=float, default=0.9, help="anisotropy range +-g-max [0.9]")
+    pa.add_argument("--seed", type=int, default=0, help="random seed [0]")
+    pa.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
+    pa.add_argument("-q", "--quiet", action="store_true")
+    pa.set_defaults(func=cmd_precompute_ambient)
 
     po = sub.add_parser("poisson", help="solve the Dirichlet Poisson box problem and compare "
                         "preconditioners (convergence plots as in thesis Figs. 8.4-8.7)",

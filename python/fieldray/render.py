@@ -1,9 +1,13 @@
-"""Direct volume rendering (emission–absorption, thesis ch. 2.2.4 and 2.3.2).
+"""Direct volume rendering: emission–absorption (thesis ch. 2.2.4 and 2.3.2)
+and the illumination models of ch. 4 (``model="shadow" | "ao" | "ambient"``).
 
 :class:`Renderer` keeps the caches derived from the volume (min/max blocks for
-empty-space skipping) and the transfer function (their classification, the
-pre-integration table), so changing the camera re-renders without rebuilding,
-and changing the transfer function rebuilds only what depends on it."""
+empty-space skipping), the transfer function (their classification, the
+pre-integration table, the extinction volume and its summed-area table) and
+the illumination parameters (ambient extinction, occlusion, transmittance and
+radiance caches), each keyed by what it depends on: changing the camera
+re-renders without rebuilding, changing the lights rebuilds only the light
+caches, and so on (``Renderer.stats`` counts the builds)."""
 
 from __future__ import annotations
 
@@ -37,6 +41,32 @@ class DirectionalLight:
 
 
 @dataclass(frozen=True)
+class PointLight:
+    """Light from ``position`` (world) in all directions, with linear RGB
+    ``color`` (a single number: white of that intensity). The illumination
+    models apply no distance fall-off, as in the thesis; emission–absorption
+    shading treats it as a directional light from the position toward the
+    volume's centre."""
+
+    position: tuple = (0.0, 0.0, 0.0)
+    color: tuple | float = 1.0
+
+    def _native(self):
+        p = vec3(self.position, "lights.position")
+        c = vec3(self.color, "lights.color")
+        if min(c) < 0:
+            raise ValueError(f"lights.color: expected non-negative values, got {self.color}")
+        return p, c
+
+
+#: The light the illumination models use when none is given: from the
+#: upper left of the default view.
+DEFAULT_LIGHT = DirectionalLight((0.35, 0.61, -0.71), 1.0)
+
+MODELS = ("ea", "shadow", "ao", "ambient")
+
+
+@dataclass(frozen=True)
 class Shading:
     """Blinn–Phong coefficients for gradient shading (two-sided)."""
 
@@ -62,6 +92,14 @@ class _Options:
     background: tuple = (0.0, 0.0, 0.0, 0.0)
     jitter: bool = False
     seed: int = 0
+    model: str = "ea"
+    g: float = 0.0
+    radius: float = 8.0
+    albedo: float = 0.9
+    emission: float = 0.0
+    ao_fill: float = 0.0
+    cache_scale: float = 0.5
+    shadow_step: float = 1.0
 
 
 def _background(bg) -> tuple:
@@ -102,6 +140,25 @@ class Renderer:
       name; transparent), ``jitter`` and ``seed`` (random ray offsets against
       wood-grain artifacts);
     - ``threads``: worker threads (default: ``FIELDRAY_THREADS`` or all cores).
+
+    Illumination (thesis ch. 4), selected with ``model``:
+
+    - ``"ea"``: emission–absorption (default);
+    - ``"shadow"``: single scattering with a transmittance cache per light and
+      the Henyey–Greenstein phase function of anisotropy ``g``;
+    - ``"ao"``: SAT-based volumetric ambient occlusion (Schlegel et al.) over
+      ``radius`` voxels, with gradient shading if ``shading`` is set;
+    - ``"ambient"``: ambient volume scattering (Section 4.4): pre-integrated
+      multiple scattering in spheres of ``radius`` voxels, soft shadows by
+      tube marching, ``g`` anisotropy; ``shading`` adds specular highlights,
+      ``ao_fill`` an ambient-occlusion fill light.
+
+    ``lights`` takes :class:`PointLight` and :class:`DirectionalLight`
+    (default: :data:`DEFAULT_LIGHT`); ``albedo`` (0.9) splits σ_t into
+    scattering (colour × σ_t × albedo) and absorption; ``emission`` adds
+    ``emission × colour`` emitted by the absorbing part; ``cache_scale``
+    (0.5) is the resolution of the light caches; ``shadow_step`` the shadow
+    ray step in voxels.
     """
 
     def __init__(self, volume, tf=None, *, threads: int | None = None, **options):
@@ -149,8 +206,23 @@ class Renderer:
                             f"got {o.shading!r}")
         if o.lights is None:
             o.lights = []
-        if not all(isinstance(light, DirectionalLight) for light in o.lights):
-            raise TypeError("lights: expected a list of fieldray.DirectionalLight")
+        if isinstance(o.lights, (DirectionalLight, PointLight)):
+            o.lights = [o.lights]
+        o.lights = list(o.lights)
+        if not all(isinstance(light, (DirectionalLight, PointLight)) for light in o.lights):
+            raise TypeError("lights: expected a list of fieldray.PointLight / DirectionalLight")
+        if o.model not in MODELS:
+            raise ValueError(f"model: expected one of {', '.join(MODELS)}, got {o.model!r}")
+        o.g = number(o.g, "g", -1.0, 1.0, lo_open=True, hi_open=True)
+        o.radius = number(o.radius, "radius", 0.5, 1024.0)
+        o.albedo = number(o.albedo, "albedo", 0.0, 1.0)
+        o.emission = number(o.emission, "emission", 0.0)
+        o.ao_fill = number(o.ao_fill, "ao_fill", 0.0)
+        o.cache_scale = number(o.cache_scale, "cache_scale", 0.0, 1.0, lo_open=True)
+        o.shadow_step = number(o.shadow_step, "shadow_step", 0.0, lo_open=True)
+        if o.preintegrated and o.model != "ea":
+            raise ValueError(f"preintegrated: expected False with model={o.model!r} "
+                             f"(pre-integration is emission-absorption only)")
         o.background = _background(o.background)
         o.seed = int(o.seed)
         return o
@@ -165,15 +237,80 @@ class Renderer:
         w, h = size2(size)
         o = self._merged(overrides)
         sh = o.shading or Shading()
-        head = o.head_light if o.head_light is not None else not o.lights
+        illumination = None
+        if o.model == "ea":
+            head = o.head_light if o.head_light is not None else not o.lights
+            shading_lights = [self._as_directional(light) for light in o.lights]
+        else:
+            head = False
+            shading_lights = []
+            lights = o.lights or [DEFAULT_LIGHT]
+            if o.model == "ambient":
+                self._ensure_table(o.albedo)
+            illumination = (
+                o.model,
+                [("point", *light._native()) if isinstance(light, PointLight)
+                 else ("directional", *light._native()) for light in lights],
+                o.g, o.radius, o.albedo, o.emission, o.ao_fill, o.cache_scale, o.shadow_step)
         flat = self._native.render(
             camera.eye, camera.target, camera.up, camera.fov,
             camera.ortho_height if camera.orthographic else None,
             w, h, o.step, o.shading is not None, *sh._validated(), bool(head),
-            [light._native() for light in o.lights], bool(o.preintegrated),
+            shading_lights, bool(o.preintegrated),
             o.early_termination, bool(o.empty_space_skipping), o.background,
-            bool(o.jitter), o.seed)
+            bool(o.jitter), o.seed, illumination)
         return flat.reshape(h, w, 4)
+
+    # Illumination parameters: each setter changes the defaults of later
+    # renders; the caches that depend on the value are rebuilt on the next one.
+    def set_lights(self, lights) -> None:
+        """Change the lights: rebuilds only the transmittance / radiance caches."""
+        self._options = self._merged({"lights": lights})
+
+    def set_phase(self, g: float) -> None:
+        """Change the HG anisotropy: rebuilds only the radiance cache."""
+        self._options = self._merged({"g": g})
+
+    def set_radius(self, radius: float) -> None:
+        """Change the ambient radius (voxels): rebuilds the ambient extinction,
+        occlusion and radiance caches, not the SAT."""
+        self._options = self._merged({"radius": radius})
+
+    def cache(self, name: str, light: int = 0):
+        """An illumination cache as a :class:`~fieldray.Volume` (``extinction``,
+        ``ambient_extinction``, ``occlusion``, ``transmittance``, ``radiance``;
+        the last two per light), or ``None`` if not built yet."""
+        from .volume import Volume
+
+        got = self._native.cache(str(name), int(light))
+        if got is None:
+            return None
+        array, spacing, origin = got
+        return Volume(array, spacing=spacing, origin=origin)
+
+    def _ensure_table(self, albedo: float) -> None:
+        from .ambient import ambient_table, shipped_albedos
+
+        key = round(albedo, 2)
+        if key == 0.0:
+            # Nothing scatters; the table only shades highlights.
+            key = min(shipped_albedos(), default=0.9)
+        if getattr(self, "_table_albedo", None) == key:
+            return
+        t = ambient_table(key)
+        self._native.set_ambient_table(np.ascontiguousarray(t.values, np.float32), t.tau_max,
+                                       t.g_range[0], t.g_range[1], t.albedo)
+        self._table_albedo = key
+
+    def _as_directional(self, light):
+        if isinstance(light, DirectionalLight):
+            return light._native()
+        p, c = light._native()
+        lo, hi = self.volume.bounds
+        d = np.add(lo, hi) / 2 - np.asarray(p)
+        if not np.any(d):
+            d = np.array([0.0, 0.0, -1.0])
+        return tuple(float(v) for v in d), c
 
 
 def render(volume, tf=None, camera: Camera | None = None, size=(512, 512),

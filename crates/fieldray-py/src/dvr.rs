@@ -4,11 +4,14 @@ use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::camera::{Camera, Projection};
 use fieldray::dvr::{DirectionalLight, RenderOptions, Renderer, Shading};
 use fieldray::grid::{Grid, Scalar};
+use fieldray::illum::table::{AmbientTable, Axes};
+use fieldray::illum::{Illumination, Light, Model};
 use fieldray::transfer::{ControlPoint, PreintTable, TransferFunction};
-use numpy::{PyArray1, PyReadonlyArray3, PyUntypedArrayMethods};
+use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
+use std::sync::Arc;
 
 /// The three element types a volume may have without a converting copy.
 #[derive(FromPyObject)]
@@ -119,14 +122,61 @@ impl PyRenderer {
         d.set_item("classification_builds", s.classification_builds)?;
         d.set_item("preintegration_builds", s.preintegration_builds)?;
         d.set_item("normal_builds", s.normal_builds)?;
+        let i = self.inner.illum_stats();
+        d.set_item("extinction_builds", i.extinction_builds)?;
+        d.set_item("ambient_extinction_builds", i.ambient_extinction_builds)?;
+        d.set_item("occlusion_builds", i.occlusion_builds)?;
+        d.set_item("transmittance_builds", i.transmittance_builds)?;
+        d.set_item("radiance_builds", i.radiance_builds)?;
         Ok(d)
+    }
+
+    /// Use this pre-integrated table (`[g][tau][theta]`) for the ambient model.
+    fn set_ambient_table(
+        &mut self,
+        data: PyReadonlyArray3<'_, f32>,
+        tau_max: f32,
+        g_min: f32,
+        g_max: f32,
+        albedo: f32,
+    ) -> PyResult<()> {
+        let sh = data.shape();
+        let axes = Axes {
+            n_g: sh[0],
+            n_tau: sh[1],
+            n_theta: sh[2],
+            tau_max,
+            g_min,
+            g_max,
+        };
+        let values = data.as_array().iter().copied().collect();
+        let t = AmbientTable::from_data(axes, albedo, values).map_err(to_pyerr)?;
+        self.inner.set_ambient_table(Arc::new(t));
+        Ok(())
+    }
+
+    /// An illumination cache as `(array [z, y, x], spacing, origin)`, or None
+    /// if it has not been built.
+    #[allow(clippy::type_complexity)]
+    fn cache<'py>(
+        &self,
+        py: Python<'py>,
+        name: &str,
+        light: usize,
+    ) -> PyResult<Option<(Bound<'py, PyArray3<f32>>, [f32; 3], [f32; 3])>> {
+        let Some(f) = self.inner.illum_caches().field(name, light) else {
+            return Ok(None);
+        };
+        let [nx, ny, nz] = f.dims;
+        let a = PyArray1::from_slice(py, &f.data).reshape([nz, ny, nx])?;
+        Ok(Some((a, f.spacing, f.origin)))
     }
 
     /// Render; returns a flat float32 array of `height * width * 4`.
     #[pyo3(signature = (
         eye, target, up, fov, ortho_height, width, height, step, shading, ambient, diffuse,
         specular, shininess, head_light, lights, preintegrated, early_termination,
-        empty_space_skipping, background, jitter, seed
+        empty_space_skipping, background, jitter, seed, illumination=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
@@ -153,6 +203,7 @@ impl PyRenderer {
         background: [f32; 4],
         jitter: bool,
         seed: u64,
+        illumination: Option<IllumArg>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let projection = match ortho_height {
             Some(height) => Projection::Orthographic { height },
@@ -180,6 +231,7 @@ impl PyRenderer {
             background,
             jitter,
             seed,
+            illumination: illumination.map(illumination_from).transpose()?,
         };
         let volume = self.volume.bind(py).clone();
         let arg = extract_volume(&volume)?;
@@ -192,6 +244,95 @@ impl PyRenderer {
         });
         Ok(PyArray1::from_vec(py, img))
     }
+}
+
+/// `(model, lights, g, radius, albedo, emission, ao_fill, cache_scale,
+/// shadow_step)`; a light is `(kind, vector, colour)` with kind "point"
+/// (vector = position) or "directional" (vector = direction of travel).
+type IllumArg = (
+    String,
+    Vec<(String, [f32; 3], [f32; 3])>,
+    f32,
+    f32,
+    f32,
+    f32,
+    f32,
+    f32,
+    f32,
+);
+
+fn illumination_from(a: IllumArg) -> PyResult<Illumination> {
+    let (model, lights, g, radius, albedo, emission, ao_fill, cache_scale, shadow_step) = a;
+    let model = match model.as_str() {
+        "shadow" => Model::Shadow,
+        "ao" => Model::Ao,
+        "ambient" => Model::Ambient,
+        m => {
+            return Err(PyValueError::new_err(format!(
+                "model: expected 'ea', 'shadow', 'ao' or 'ambient', got {m:?}"
+            )))
+        }
+    };
+    let lights = lights
+        .into_iter()
+        .map(|(kind, v, color)| match kind.as_str() {
+            "point" => Ok(Light::Point { position: v, color }),
+            "directional" => Ok(Light::Directional {
+                direction: v,
+                color,
+            }),
+            k => Err(PyValueError::new_err(format!(
+                "lights: expected 'point' or 'directional', got {k:?}"
+            ))),
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    Ok(Illumination {
+        model,
+        lights,
+        g,
+        radius,
+        albedo,
+        emission,
+        ao_fill,
+        cache_scale,
+        shadow_step,
+    })
+}
+
+/// `ambient_table(n_theta, n_tau, g_values, tau_max, albedo, paths, seed)`:
+/// path-traced `L̄o` as a float32 array `[g][tau][theta]`; each g uses the
+/// PCG streams of seed `seed + k`.
+#[pyfunction]
+#[pyo3(signature = (n_theta, n_tau, g_values, tau_max=20.0, albedo=0.9, paths=256, seed=0, threads=None))]
+#[allow(clippy::too_many_arguments)]
+pub fn ambient_table<'py>(
+    py: Python<'py>,
+    n_theta: usize,
+    n_tau: usize,
+    g_values: Vec<f32>,
+    tau_max: f32,
+    albedo: f32,
+    paths: usize,
+    seed: u64,
+    threads: Option<usize>,
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    let pool = make_pool(threads)?;
+    let mut flat = Vec::with_capacity(n_theta * n_tau * g_values.len());
+    for (k, &g) in g_values.iter().enumerate() {
+        let axes = Axes {
+            n_theta,
+            n_tau,
+            n_g: 1,
+            tau_max,
+            g_min: g,
+            g_max: g,
+        };
+        let t = run_kernel(py, pool.as_ref(), |cancel| {
+            AmbientTable::compute(axes, albedo, paths, seed.wrapping_add(k as u64), cancel)
+        })?;
+        flat.extend_from_slice(t.data());
+    }
+    Ok(PyArray1::from_vec(py, flat).reshape([g_values.len(), n_tau, n_theta])?)
 }
 
 /// `preintegrate(points, length, size)`: the pre-integration table as a flat

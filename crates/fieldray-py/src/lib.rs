@@ -14,6 +14,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<poisson::PyDomain>()?;
     // Functions
     m.add_function(wrap_pyfunction!(dvr::preintegrate, m)?)?;
+    m.add_function(wrap_pyfunction!(dvr::ambient_table, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -18,11 +18,15 @@ use crate::camera::Camera;
 use crate::cancel::Cancel;
 use crate::geometry::{Dda, Ray, V3};
 use crate::grid::{Grid, Scalar};
+use crate::illum::render::Scene;
+use crate::illum::table::AmbientTable;
+use crate::illum::{Caches, IllumStats, Illumination};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
 use crate::transfer::{rescale_segment, Lut, PreintTable, StepLut, TransferFunction};
 use crate::{ensure_shape, ensure_value, rng, Result};
 use rayon::prelude::*;
+use std::sync::Arc;
 
 /// A directional light: `direction` is where the light travels.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,6 +76,10 @@ pub struct RenderOptions {
     /// Offset each ray's samples by a per-pixel random fraction of a step.
     pub jitter: bool,
     pub seed: u64,
+    /// An illumination model (ch. 4) instead of emission–absorption; with
+    /// `shading`, its lights add specular highlights (ambient occlusion:
+    /// full Blinn–Phong).
+    pub illumination: Option<Illumination>,
 }
 
 impl Default for RenderOptions {
@@ -87,6 +95,7 @@ impl Default for RenderOptions {
             background: [0.0; 4],
             jitter: false,
             seed: 0,
+            illumination: None,
         }
     }
 }
@@ -117,6 +126,15 @@ impl RenderOptions {
             "RGBA with finite non-negative components and alpha <= 1",
             format!("{:?}", self.background)
         );
+        if let Some(il) = &self.illumination {
+            il.validate()?;
+            ensure_value!(
+                !self.preintegrated,
+                "preintegrated",
+                "False with an illumination model (it is emission-absorption only)",
+                "True"
+            );
+        }
         if let Some(s) = &self.shading {
             ensure_value!(
                 [s.ambient, s.diffuse, s.specular, s.shininess]
@@ -170,6 +188,10 @@ pub struct Renderer {
     /// Gradient directions; depend on the volume only, built on first shading.
     normals: Option<NormalVolume>,
     stats: CacheStats,
+    /// Caches of the illumination models.
+    illum: Caches,
+    /// The pre-integrated table of ambient volume scattering.
+    table: Option<Arc<AmbientTable>>,
 }
 
 impl Renderer {
@@ -189,7 +211,24 @@ impl Renderer {
                 minmax_builds: 1,
                 ..Default::default()
             },
+            illum: Caches::new(),
+            table: None,
         }
+    }
+
+    /// The table the ambient model looks up (its g range and albedo fix
+    /// what the model can render).
+    pub fn set_ambient_table(&mut self, table: Arc<AmbientTable>) {
+        self.table = Some(table);
+    }
+
+    pub fn illum_stats(&self) -> IllumStats {
+        self.illum.stats
+    }
+
+    /// The illumination caches (for inspection and tests).
+    pub fn illum_caches(&self) -> &Caches {
+        &self.illum
     }
 
     pub fn transfer_function(&self) -> &TransferFunction {
@@ -217,6 +256,14 @@ impl Renderer {
             self.stats.classification_builds += 1;
         }
         &self.occupancy.as_ref().expect("built above").1
+    }
+
+    fn step_lut_for(&mut self, dt: f32) {
+        let stale =
+            !matches!(&self.step_lut, Some((v, l)) if *v == self.tf_version && l.length() == dt);
+        if stale {
+            self.step_lut = Some((self.tf_version, StepLut::new(&self.lut, dt)));
+        }
     }
 
     fn preint(&mut self, length: f32) -> Result<&PreintTable> {
@@ -253,14 +300,40 @@ impl Renderer {
         if opts.preintegrated {
             self.preint(dt)?;
         } else {
-            let stale = !matches!(&self.step_lut, Some((v, l)) if *v == self.tf_version && l.length() == dt);
-            if stale {
-                self.step_lut = Some((self.tf_version, StepLut::new(&self.lut, dt)));
-            }
+            self.step_lut_for(dt);
         }
-        if opts.shading.is_some() && self.normals.is_none() {
+        let needs_normals = opts.shading.is_some();
+        if needs_normals && self.normals.is_none() {
             self.normals = Some(NormalVolume::new(grid));
             self.stats.normal_builds += 1;
+        }
+        if let Some(il) = &opts.illumination {
+            let prep = self.illum.prepare(
+                grid,
+                &self.lut,
+                self.tf_version,
+                il,
+                self.table.as_deref(),
+                cancel,
+            )?;
+            let lighting = opts.shading.as_ref().map(Lighting::new);
+            let scene = Scene {
+                grid,
+                camera,
+                opts,
+                dt,
+                step_lut: &self.step_lut.as_ref().expect("built above").1,
+                normals: self.normals.as_ref(),
+                lighting: lighting.as_ref(),
+                minmax: &self.minmax,
+                occupancy: if opts.empty_space_skipping {
+                    self.occupancy.as_ref().map(|o| o.1.as_slice())
+                } else {
+                    None
+                },
+                prep: &prep,
+            };
+            return scene.render(cancel);
         }
         let ctx = Context {
             grid,
@@ -754,7 +827,7 @@ impl<T: Scalar> Context<'_, T> {
 /// Shading prepared once per render: light directions toward the lights,
 /// and `x^shininess` tabulated so no sample calls `powf`.
 #[derive(Debug)]
-struct Lighting {
+pub(crate) struct Lighting {
     ambient: f32,
     diffuse: f32,
     specular: f32,
@@ -766,7 +839,7 @@ struct Lighting {
 impl Lighting {
     const POW_SIZE: usize = 4096;
 
-    fn new(sh: &Shading) -> Self {
+    pub(crate) fn new(sh: &Shading) -> Self {
         let pow = (0..Self::POW_SIZE)
             .map(|i| (i as f32 / (Self::POW_SIZE - 1) as f32).powf(sh.shininess))
             .collect();
@@ -798,8 +871,20 @@ impl Lighting {
     /// Two-sided Blinn–Phong on premultiplied colour `c` of opacity `alpha`,
     /// with the normal along the interpolated gradient direction `dir`; flat
     /// regions (where the directions vanish or cancel) keep their colour.
+    /// The specular Blinn–Phong term alone, `k_s |n·h|^shininess`, for a
+    /// light in direction `to_light` (unit); 0 where the field is flat.
     #[inline(always)]
-    fn shade(&self, c: [f32; 3], alpha: f32, dir: V3, view: V3) -> [f32; 3] {
+    pub(crate) fn highlight(&self, dir: V3, to_light: V3, view: V3) -> f32 {
+        let gl = dir.length();
+        if gl < 1e-3 {
+            return 0.0;
+        }
+        let n = dir * (1.0 / gl);
+        self.specular * self.pow(n.dot((to_light + view).normalized()).abs())
+    }
+
+    #[inline(always)]
+    pub(crate) fn shade(&self, c: [f32; 3], alpha: f32, dir: V3, view: V3) -> [f32; 3] {
         let gl = dir.length();
         if gl < 1e-3 {
             return c;

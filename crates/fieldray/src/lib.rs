@@ -7,7 +7,9 @@
 //! Modules follow the parts of the thesis: [`grid`] (the data model),
 //! [`geometry`] (rays, boxes, DDA traversal), [`camera`], [`transfer`]
 //! (transfer functions and pre-integration), [`macrocell`] (empty-space
-//! skipping) and [`dvr`] (emission–absorption ray casting, ch. 2.2.4/2.3.2).
+//! skipping), [`dvr`] (emission–absorption ray casting, ch. 2.2.4/2.3.2),
+//! [`illum`] (shadows, ambient occlusion, ambient volume scattering, ch. 4)
+//! and [`poisson`] (the PCG Poisson solver, ch. 8).
 
 pub mod camera;
 pub mod cancel;
@@ -15,6 +17,7 @@ pub mod dvr;
 pub mod error;
 pub mod geometry;
 pub mod grid;
+pub mod illum;
 pub mod macrocell;
 pub mod normals;
 pub mod poisson;

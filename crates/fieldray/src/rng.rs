@@ -21,6 +21,44 @@ pub fn uniform(seed: u64, index: u64) -> f32 {
     (h >> 8) as f32 * (1.0 / 16_777_216.0)
 }
 
+/// A PCG32 stream (O'Neill 2014) for work that draws many numbers per
+/// item (a Monte-Carlo path): seeded by `(seed, item)`, so results do not
+/// depend on which thread takes the item.
+#[derive(Debug, Clone)]
+pub struct Stream {
+    state: u64,
+    inc: u64,
+}
+
+impl Stream {
+    pub fn new(seed: u64, item: u64) -> Self {
+        let mut s = Self {
+            state: 0,
+            inc: (item << 1) | 1,
+        };
+        s.next_u32();
+        s.state = s.state.wrapping_add(seed ^ 0x853c_49e6_748f_ea9b);
+        s.next_u32();
+        s
+    }
+
+    #[inline]
+    pub fn next_u32(&mut self) -> u32 {
+        let old = self.state;
+        self.state = old
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(self.inc);
+        let xorshifted = (((old >> 18) ^ old) >> 27) as u32;
+        xorshifted.rotate_right((old >> 59) as u32)
+    }
+
+    /// Uniform in [0, 1).
+    #[inline]
+    pub fn next_f32(&mut self) -> f32 {
+        (self.next_u32() >> 8) as f32 * (1.0 / 16_777_216.0)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -1,0 +1,336 @@
+"""Illumination models (thesis ch. 4): the pre-integrated table, the SAT-based
+ambient extinction and occlusion, tube marching, shadows, and cache reuse."""
+
+import numpy as np
+import pytest
+from scipy.ndimage import map_coordinates
+
+import fieldray as fr
+from fieldray import _native
+from fieldray.ambient import AmbientTable, ambient_table, precompute_ambient
+
+
+def hg(mu, g):
+    d = 1 + g * g - 2 * g * mu
+    return (1 - g * g) / (4 * np.pi * d * np.sqrt(d))
+
+
+def mc_lo(theta, tau, g, albedo, n, seed=1):
+    """Independent (NumPy) path tracer for one table entry: paths start on the
+    unit sphere at polar angle theta heading for the centre, exponential free
+    paths, Russian roulette on the albedo, HG scattering; on leaving at x_s they
+    collect exp(-d tau) P_HG(w_z . w), d = the front's path inside up to x_s."""
+    rng = np.random.default_rng(seed)
+    p = np.tile([np.sin(theta), 0.0, np.cos(theta)], (n, 1))
+    d = -p.copy()
+    out = np.zeros(n)
+    alive = np.ones(n, bool)
+    for _ in range(400):
+        idx = np.nonzero(alive)[0]
+        if idx.size == 0:
+            break
+        pp, dd = p[idx], d[idx]
+        b = np.einsum("ij,ij->i", pp, dd)
+        c = np.minimum(np.einsum("ij,ij->i", pp, pp) - 1, 0)
+        t_exit = -b + np.sqrt(np.maximum(b * b - c, 0))
+        free = rng.exponential(1 / tau, idx.size) if tau > 0 else np.full(idx.size, np.inf)
+        esc = free >= t_exit
+        z = pp[esc, 2] + dd[esc, 2] * t_exit[esc]
+        out[idx[esc]] = np.exp(-(z + np.abs(z)) * tau) * hg(-dd[esc, 2], g)
+        alive[idx[esc]] = False
+        ii = idx[~esc]
+        p[ii] = pp[~esc] + dd[~esc] * free[~esc, None]
+        absorbed = rng.random(ii.size) >= albedo
+        alive[ii[absorbed]] = False
+        ii = ii[~absorbed]
+        u = rng.random(ii.size)
+        if abs(g) < 1e-3:
+            mu = 1 - 2 * u
+        else:
+            q = (1 - g * g) / (1 - g + 2 * g * u)
+            mu = np.clip((1 + g * g - q * q) / (2 * g), -1, 1)
+        phi = 2 * np.pi * rng.random(ii.size)
+        old = d[ii]
+        helper = np.zeros_like(old)
+        helper[np.arange(ii.size), np.where(np.abs(old[:, 0]) < 0.9, 0, 1)] = 1
+        t1 = np.cross(old, helper)
+        t1 /= np.linalg.norm(t1, axis=1)[:, None]
+        t2 = np.cross(old, t1)
+        s = np.sqrt(np.maximum(1 - mu * mu, 0))
+        d[ii] = (t1 * (s * np.cos(phi))[:, None] + t2 * (s * np.sin(phi))[:, None]
+                 + old * mu[:, None])
+    return out.mean(), out.std() / np.sqrt(n)
+
+
+@pytest.fixture(scope="module")
+def table() -> AmbientTable:
+    return ambient_table(0.9)
+
+
+# --- the pre-integrated table -------------------------------------------------------------
+
+def test_shipped_table_has_the_thesis_layout(table):
+    assert table.values.shape == (19, 256, 256)
+    assert table.tau_max == 20.0 and table.g_range == (-0.9, 0.9) and table.albedo == 0.9
+    assert table.paths >= 512
+
+
+def test_thin_limit_is_the_phase_function_and_hg_symmetric(table):
+    # sigma_t = 0: every path crosses the sphere unscattered; L_o = P_HG(cos theta).
+    th, gs = table.thetas, table.gs
+    expect = hg(np.cos(th)[None, :], gs[:, None])
+    got = table.values[:, 0, :]
+    np.testing.assert_allclose(got, expect, rtol=2e-3)  # float16 storage
+    # P_HG(theta; g) = P_HG(pi - theta; -g)
+    np.testing.assert_allclose(got, got[::-1, ::-1], rtol=2e-3)
+
+
+def test_energy_outgoing_never_exceeds_incoming(table):
+    # The boundary radiance is at most max_theta P_HG; paths only lose throughput.
+    for k, g in enumerate(table.gs):
+        pmax = hg(np.sign(g) if g != 0 else 1.0, g)
+        assert table.values[k].max() <= pmax * 1.002
+    # The forward factor a tube step keeps: 1 in vacuum, never above 1, and falling
+    # with the optical radius for forward and isotropic scattering.
+    for g in (0.0, 0.6, 0.9):
+        k = int(np.argmin(abs(table.gs - g)))
+        fwd = table.values[k, :, 0] / hg(1.0, table.gs[k])
+        assert fwd[0] == pytest.approx(1.0, rel=2e-3)
+        assert fwd.max() <= 1.002
+        # (Where a step keeps under 1 % the estimate is dominated by rare paths.)
+        coarse = fwd[::16]
+        assert np.all(np.diff(coarse)[coarse[:-1] > 1e-2] < 0)
+
+
+def test_with_albedo_one_a_thin_sphere_transmits_the_front():
+    t = precompute_ambient(1.0, n_theta=3, n_tau=3, n_g=1, tau_max=0.02, g_range=(0.5, 0.5),
+                           paths=20000)
+    fwd = t.values[0, :, 0] / hg(1.0, 0.5)
+    assert fwd[0] == pytest.approx(1.0, rel=1e-3)
+    assert fwd[-1] == pytest.approx(1.0, abs=0.03)
+
+
+@pytest.mark.parametrize("i,j,k", [(0, 12, 15), (128, 26, 9), (255, 6, 4), (20, 64, 17),
+                                   (200, 128, 13)])
+def test_table_agrees_with_an_independent_monte_carlo(table, i, j, k):
+    theta, tau, g = table.thetas[i], table.taus[j], table.gs[k]
+    mean, err = mc_lo(theta, tau, g, 0.9, 100_000, seed=i + 7 * j + 11 * k)
+    # The table's own noise: the same per-path spread with its paths per entry.
+    table_err = err * np.sqrt(100_000 / table.paths)
+    got = table.values[k, j, i]
+    assert abs(got - mean) < 4.5 * np.hypot(err, table_err) + 2e-3 * mean, (got, mean)
+
+
+def test_table_is_deterministic_and_thread_independent():
+    a = _native.ambient_table(5, 4, [0.3], 4.0, 0.9, 64, 7, 1)
+    b = _native.ambient_table(5, 4, [0.3], 4.0, 0.9, 64, 7, 2)
+    c = _native.ambient_table(5, 4, [0.3], 4.0, 0.9, 64, 8, 2)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_table_roundtrip_and_bad_files(tmp_path):
+    t = precompute_ambient(0.5, n_theta=4, n_tau=3, n_g=2, tau_max=2.0, paths=8)
+    t.save(tmp_path / "t.npz")
+    u = AmbientTable.load(tmp_path / "t.npz")
+    # float16 storage: 3 digits, and absolute 6e-8 below its normal range
+    np.testing.assert_allclose(u.values, t.values, rtol=1e-3, atol=1e-7)
+    assert (u.albedo, u.tau_max, u.g_range) == (0.5, 2.0, (-0.9, 0.9))
+    (tmp_path / "bad.npz").write_bytes(b"not a table")
+    with pytest.raises(OSError, match="not an ambient table"):
+        AmbientTable.load(tmp_path / "bad.npz")
+    with pytest.raises(ValueError, match="albedo"):
+        precompute_ambient(1.5)
+    with pytest.raises(ValueError, match="g_range"):
+        precompute_ambient(0.5, g_range=(0.5, -0.5))
+
+
+# --- volume caches -------------------------------------------------------------------------
+
+def box_weights(n, c, a):
+    """Overlap of voxel cells [i - 1/2, i + 1/2] with [c - a, c + a]."""
+    i = np.arange(n)
+    return np.clip(np.minimum(i + 0.5, c + a) - np.maximum(i - 0.5, c - a), 0, None)
+
+
+def test_ambient_extinction_is_the_sat_box_average():
+    rng = np.random.default_rng(3)
+    arr = rng.random((20, 18, 16)).astype(np.float32)
+    vol = fr.Volume(arr, spacing=(1.0, 1.0, 1.0))
+    tf = fr.TransferFunction.from_points([(0.0, 1, 1, 1, 0.0), (1.0, 1, 1, 1, 2.0)])
+    r = fr.Renderer(vol, tf, model="ambient", radius=3.3)
+    r.render(size=(8, 8))
+    sigma = r.cache("extinction").array
+    np.testing.assert_allclose(sigma, np.interp(arr, [0, 1], [0, 2]), atol=1e-3)
+    amb = r.cache("ambient_extinction").array
+    a = 3.3 * (np.pi / 6) ** (1 / 3)
+    for z, y, x in [(10, 9, 8), (0, 0, 0), (19, 3, 15), (5, 17, 2)]:
+        w = np.einsum("k,j,i->kji", box_weights(20, z, a), box_weights(18, y, a),
+                      box_weights(16, x, a))
+        expect = (w * sigma).sum() / (2 * a) ** 3
+        assert amb[z, y, x] == pytest.approx(expect, rel=1e-4)
+
+
+def test_homogeneous_medium_ambient_extinction_and_occlusion():
+    vol = fr.Volume(np.full((40, 40, 40), 0.5, np.float32))
+    tf = fr.TransferFunction.from_points([(0.0, 1, 1, 1, 0.3), (1.0, 1, 1, 1, 0.3)])
+    r = fr.Renderer(vol, tf, model="ambient", radius=6, ao_fill=1.0, cache_scale=1.0)
+    r.render(size=(8, 8))
+    amb = r.cache("ambient_extinction").array
+    inner = amb[8:-8, 8:-8, 8:-8]
+    np.testing.assert_allclose(inner, 0.3, rtol=1e-5)
+    # On the border face: the cube reaches half a voxel past the last sample.
+    a = 6 * (np.pi / 6) ** (1 / 3)
+    assert amb[0, 20, 20] == pytest.approx(0.3 * (a + 0.5) / (2 * a), rel=1e-5)
+    # Occlusion: optical depth sigma * r through uniform shells.
+    occ = r.cache("occlusion").array
+    np.testing.assert_allclose(occ[8:-8, 8:-8, 8:-8], np.exp(-0.3 * 6), rtol=1e-4)
+
+
+def test_tube_marching_attenuates_by_the_table_per_step(table):
+    n, radius, sigma, g = 64, 4.0, 0.2, 0.6
+    vol = fr.Volume(np.full((n, n, n), 0.5, np.float32))
+    tf = fr.TransferFunction.from_points([(0.0, 1, 1, 1, sigma), (1.0, 1, 1, 1, sigma)])
+    light = fr.DirectionalLight((0.0, 0.0, 1.0))  # travels +z, enters at z = 0
+    r = fr.Renderer(vol, tf, model="ambient", radius=radius, g=g, lights=[light],
+                    cache_scale=1.0)
+    r.render(size=(8, 8))
+    ld = r.cache("radiance").array[:, 32, 32]
+    # Inside, sigma_bar = sigma: each tube step of 2r keeps the table's forward
+    # fraction at tau = r sigma (Eq. 4.11), wherever the point sits between steps.
+    k = int(np.argmin(abs(table.gs - g)))
+    fwd = np.interp(radius * sigma, table.taus, table.values[k, :, 0]) / hg(1.0, table.gs[k])
+    for z in (19, 22, 24, 27):
+        assert ld[z + 8] / ld[z] == pytest.approx(fwd, rel=3e-3)
+    # Entry: the light arrives unattenuated, and falls monotonically with depth.
+    assert ld[0] == pytest.approx(1.0, abs=1e-6)
+    assert np.all(np.diff(ld) <= 1e-7)
+
+
+def test_ambient_without_scattering_equals_emission_absorption():
+    vol = fr.datasets.marschner_lobb(32)
+    cam = fr.Camera.orbit(vol, azimuth=20, elevation=25)
+    for et in (0.98, 1.0):
+        ea = fr.render(vol, "bands", cam, size=(48, 40), early_termination=et)
+        amb = fr.render(vol, "bands", cam, size=(48, 40), model="ambient", albedo=0.0,
+                        emission=1.0, early_termination=et, g=0.4)
+        assert ea[..., 3].max() > 0.3
+        np.testing.assert_allclose(amb, ea, atol=2e-5)
+
+
+def test_point_light_behind_an_opaque_slab_leaves_the_far_side_dark():
+    n = 48
+    arr = np.full((n, n, n), 0.2, np.float32)
+    arr[20:26] = 1.0  # opaque slab across z
+    vol = fr.Volume(arr)
+    tf = fr.TransferFunction.from_points([(0.0, 1, 1, 1, 0.02), (0.5, 1, 1, 1, 0.02),
+                                          (0.6, 1, 1, 1, 5.0), (1.0, 1, 1, 1, 5.0)])
+    light = fr.PointLight((23.5, 23.5, 2.0), 1.0)
+    r = fr.Renderer(vol, tf, model="shadow", lights=[light], cache_scale=1.0)
+    cam = fr.Camera((23.5, 23.5, 200.0), (23.5, 23.5, 23.5), up=(0, 1, 0), fov=20)
+    img = r.render(cam, size=(32, 32))
+    t = r.cache("transmittance").array
+    assert t[5:18, 20:28, 20:28].min() > 0.7
+    assert t[28:, :, :].max() < 1e-3
+    # Seen from the far side the lit medium is hidden, so remove the slab to compare.
+    arr2 = np.full((n, n, n), 0.2, np.float32)
+    img2 = fr.Renderer(fr.Volume(arr2), tf, model="shadow", lights=[light],
+                       cache_scale=1.0).render(cam, size=(32, 32))
+    assert img[..., :3].mean() < 0.02 * img2[..., :3].mean()
+
+
+def test_transmittance_cache_matches_brute_force_shadow_rays():
+    rng = np.random.default_rng(5)
+    n = 12
+    arr = rng.random((n, n, n)).astype(np.float32)
+    vol = fr.Volume(arr, spacing=(1.0, 1.0, 1.0))
+    pts = [(0.0, 1, 1, 1, 0.0), (0.4, 1, 1, 1, 0.1), (1.0, 1, 1, 1, 0.8)]
+    tf = fr.TransferFunction.from_points(pts)
+    lights = [fr.PointLight((5.0, -6.0, 14.0)), fr.DirectionalLight((0.3, 0.5, -1.0))]
+    r = fr.Renderer(vol, tf, model="shadow", lights=lights, cache_scale=1.0, shadow_step=0.25)
+    r.render(size=(8, 8))
+    s_pts = np.array(pts)
+    sigma = np.interp(arr, s_pts[:, 0], s_pts[:, 4])
+    for li, light in enumerate(lights):
+        cache = r.cache("transmittance", li).array
+        for z, y, x in [(0, 0, 0), (5, 6, 7), (11, 2, 9), (3, 11, 11), (8, 8, 1)]:
+            p = np.array([x, y, z], float)
+            if isinstance(light, fr.PointLight):
+                to = np.array(light.position) - p
+                length = np.linalg.norm(to)
+            else:
+                to = -np.asarray(light.direction, float)
+                length = 40.0
+            d = to / np.linalg.norm(to)
+            ts = (np.arange(4000) + 0.5) * (length / 4000)
+            q = p[None, :] + ts[:, None] * d[None, :]
+            inside = np.all((q >= 0) & (q <= n - 1), axis=1)
+            vals = map_coordinates(sigma, q[:, ::-1].T, order=1, mode="nearest")
+            expect = np.exp(-(vals * inside).sum() * (length / 4000))
+            assert cache[z, y, x] == pytest.approx(expect, abs=0.01), (li, z, y, x)
+
+
+def test_changing_only_what_changed_rebuilds_only_its_caches():
+    vol = fr.datasets.marschner_lobb(24)
+    r = fr.Renderer(vol, "bands", model="ambient", radius=3, g=0.2)
+    r.render(size=(16, 16))
+    base = r.stats
+    assert base["ambient_extinction_builds"] == 1 and base["radiance_builds"] == 1
+
+    def delta():
+        s = r.stats
+        return {k: s[k] - base[k] for k in s if s[k] != base[k]}
+
+    r.render(size=(16, 16), **{})
+    assert delta() == {}
+    r.set_lights([fr.PointLight((0.0, 0.0, 30.0)), fr.DirectionalLight((1, 0, 0))])
+    r.render(size=(16, 16))
+    assert delta() == {"radiance_builds": 1}
+    r.set_phase(-0.5)
+    r.render(size=(16, 16))
+    assert delta() == {"radiance_builds": 2}
+    r.set_radius(5)
+    r.render(size=(16, 16))
+    assert delta() == {"radiance_builds": 3, "ambient_extinction_builds": 1}
+    r.set_transfer_function("fire")
+    r.render(size=(16, 16))
+    d = delta()
+    assert d["extinction_builds"] == 1 and d["ambient_extinction_builds"] == 2
+    # The shadow model's transmittance follows the lights, not g.
+    r.render(size=(16, 16), model="shadow")
+    t0 = r.stats["transmittance_builds"]
+    r.set_phase(0.7)
+    r.render(size=(16, 16), model="shadow")
+    assert r.stats["transmittance_builds"] == t0
+    r.set_lights([fr.DirectionalLight((0, 1, 0))])
+    r.render(size=(16, 16), model="shadow")
+    assert r.stats["transmittance_builds"] == t0 + 1
+
+
+def test_models_render_finite_images_with_several_lights():
+    vol = fr.datasets.hydrogen(32)
+    lights = [fr.PointLight((0.0, 0.0, 40.0), (1.0, 0.8, 0.6)),
+              fr.DirectionalLight((1, 1, -1), 0.5), fr.DirectionalLight((-1, 0, 0), 0.3)]
+    for model in ("shadow", "ao", "ambient"):
+        img = fr.render(vol, "fire", size=(24, 20), model=model, lights=lights, shading=True,
+                        ao_fill=0.3)
+        assert img.shape == (20, 24, 4) and np.all(np.isfinite(img)) and img.min() >= 0
+        assert img[..., :3].max() > 0.01
+
+
+def test_bad_illumination_input():
+    vol = fr.datasets.marschner_lobb(8)
+    with pytest.raises(ValueError, match="model"):
+        fr.render(vol, model="phong")
+    with pytest.raises(ValueError, match="g"):
+        fr.render(vol, model="shadow", g=1.0)
+    with pytest.raises(ValueError, match="radius"):
+        fr.render(vol, model="ambient", radius=0.0)
+    with pytest.raises(ValueError, match="albedo"):
+        fr.render(vol, model="ambient", albedo=1.5)
+    with pytest.raises(TypeError, match="lights"):
+        fr.render(vol, model="shadow", lights=[(1, 2, 3)])
+    with pytest.raises(ValueError, match="preintegrated"):
+        fr.render(vol, model="ambient", preintegrated=True)
+    with pytest.raises(ValueError, match="lights.direction"):
+        fr.render(vol, model="shadow", lights=[fr.DirectionalLight((0, 0, 0))])
