@@ -188,20 +188,25 @@ def test_homogeneous_medium_ambient_extinction_and_occlusion():
 
 
 def test_tube_marching_attenuates_by_the_table_per_step(table):
-    n, radius, sigma, g = 64, 4.0, 0.2, 0.6
+    n, radius, sigma, g = 65, 4.0, 0.2, 0.6
     vol = fr.Volume(np.full((n, n, n), 0.5, np.float32))
     tf = fr.TransferFunction.from_points([(0.0, 1, 1, 1, sigma), (1.0, 1, 1, 1, sigma)])
     light = fr.DirectionalLight((0.0, 0.0, 1.0))  # travels +z, enters at z = 0
     r = fr.Renderer(vol, tf, model="ambient", radius=radius, g=g, lights=[light],
                     cache_scale=1.0)
     r.render(size=(8, 8))
-    ld = r.cache("radiance").array[:, 32, 32]
+    cache = r.cache("radiance")
+    h = cache.spacing[2]
+    assert h == pytest.approx(2.0)  # lattice of r/2 voxels
+    ld = cache.array[:, cache.shape[1] // 2, cache.shape[2] // 2]
     # Inside, sigma_bar = sigma: each tube step of 2r keeps the table's forward
     # fraction at tau = r sigma (Eq. 4.11), wherever the point sits between steps.
     k = int(np.argmin(abs(table.gs - g)))
     fwd = np.interp(radius * sigma, table.taus, table.values[k, :, 0]) / hg(1.0, table.gs[k])
-    for z in (19, 22, 24, 27):
-        assert ld[z + 8] / ld[z] == pytest.approx(fwd, rel=3e-3)
+    step = int(round(2 * radius / h))
+    for z in (20, 22, 24, 26):
+        i = int(round(z / h))
+        assert ld[i + step] / ld[i] == pytest.approx(fwd, rel=3e-3)
     # Entry: the light arrives unattenuated, and falls monotonically with depth.
     assert ld[0] == pytest.approx(1.0, abs=1e-6)
     assert np.all(np.diff(ld) <= 1e-7)

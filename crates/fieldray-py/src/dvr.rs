@@ -164,11 +164,11 @@ impl PyRenderer {
         name: &str,
         light: usize,
     ) -> PyResult<Option<(Bound<'py, PyArray3<f32>>, [f32; 3], [f32; 3])>> {
-        let Some(f) = self.inner.illum_caches().field(name, light) else {
+        let Some((values, f)) = self.inner.illum_caches().field(name, light) else {
             return Ok(None);
         };
         let [nx, ny, nz] = f.dims;
-        let a = PyArray1::from_slice(py, &f.data).reshape([nz, ny, nx])?;
+        let a = PyArray1::from_vec(py, values).reshape([nz, ny, nx])?;
         Ok(Some((a, f.spacing, f.origin)))
     }
 

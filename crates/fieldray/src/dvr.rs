@@ -18,7 +18,7 @@ use crate::camera::Camera;
 use crate::cancel::Cancel;
 use crate::geometry::{Dda, Ray, V3};
 use crate::grid::{Grid, Scalar};
-use crate::illum::render::Scene;
+use crate::illum::render::{Scene, SceneLight};
 use crate::illum::table::AmbientTable;
 use crate::illum::{Caches, IllumStats, Illumination};
 use crate::macrocell::MinMaxGrid;
@@ -332,6 +332,8 @@ impl Renderer {
                     None
                 },
                 prep: &prep,
+                avx2: avx2_available() && grid.data().len() < crate::simd::MAX_SAMPLES,
+                lights: il.lights.iter().map(SceneLight::new).collect(),
             };
             return scene.render(cancel);
         }

@@ -231,3 +231,33 @@ pub fn avx2_available() -> bool {
     #[cfg(not(target_arch = "x86_64"))]
     false
 }
+
+/// Premultiplied `[r, g, b, α]` (from the step table `lut`) of the eight
+/// full segments `k .. k + 8` of the lattice `t_base + k·dt` along `ray_v`
+/// (voxel coordinates): the classification part of the ray caster, for the
+/// illumination models.
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn classify8<T: Scalar>(
+    grid: &Grid<T>,
+    ray_v: &crate::geometry::Ray,
+    t_base: f32,
+    dt: f32,
+    k: i64,
+    lut: &crate::transfer::StepLut,
+) -> [[f32; 8]; 4] {
+    let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+    let t = _mm256_fmadd_ps(
+        _mm256_add_ps(splat(k as f32), lanes),
+        splat(dt),
+        splat(t_base),
+    );
+    let (o, d) = (ray_v.origin, ray_v.dir);
+    let c = cells(
+        grid.dims(),
+        _mm256_fmadd_ps(t, splat(d.x), splat(o.x)),
+        _mm256_fmadd_ps(t, splat(d.y), splat(o.y)),
+        _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
+    );
+    let (lo, scale, entries) = lut.raw();
+    table(entries, lo, scale, trilinear(grid, &c)).map(|v| to_array(v))
+}

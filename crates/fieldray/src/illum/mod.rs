@@ -27,11 +27,10 @@ pub mod table;
 
 use crate::cancel::Cancel;
 use crate::geometry::{Aabb, Ray, V3};
-use crate::grid::{Grid, Scalar};
+use crate::grid::{cell_at, Grid, Scalar};
 use crate::transfer::Lut;
 use crate::{ensure_value, Result};
 use rayon::prelude::*;
-use sat::Sat3;
 use std::sync::Arc;
 use table::{AmbientTable, PhaseSlice};
 
@@ -176,10 +175,16 @@ impl Illumination {
             self.shadow_step
         );
         ensure_value!(
-            self.lights.len() <= 64,
+            self.lights.len() <= MAX_LIGHTS,
             "lights",
-            "at most 64 lights",
+            format!("at most {MAX_LIGHTS} lights"),
             self.lights.len()
+        );
+        ensure_value!(
+            self.model == Model::Ao || !self.lights.is_empty(),
+            "lights",
+            "at least one light for the shadow and ambient models",
+            "none"
         );
         for l in &self.lights {
             let ok = match *l {
@@ -205,66 +210,164 @@ impl Illumination {
     }
 }
 
-/// A scalar field on its own lattice over the volume's bounds (a cache).
+/// A field of `channels` values per point on its own lattice over the
+/// volume's bounds (a cache), interleaved so one trilinear look-up reads
+/// every channel from the same cache lines.
 #[derive(Debug, Clone)]
 pub struct Field {
     pub data: Vec<f32>,
     pub dims: [usize; 3],
     pub spacing: [f32; 3],
     pub origin: [f32; 3],
+    pub channels: usize,
+    inv_spacing: V3,
 }
 
 impl Field {
     /// A lattice of about `scale` times the volume's resolution spanning
     /// the same box (corners on corners).
-    fn over<T: Scalar>(grid: &Grid<T>, scale: f32) -> Self {
+    fn over<T: Scalar>(grid: &Grid<T>, scale: f32, channels: usize) -> Self {
         let d = grid.dims();
-        let dims = d.map(|n| (((n as f32) * scale).round() as usize).clamp(2.min(n), n));
+        let dims = d.map(|n| (((n as f32) * scale).round() as usize).clamp(2, n));
         let b = grid.bounds();
         let ext = (b.hi - b.lo).to_array();
-        let spacing = [0, 1, 2].map(|a| {
-            if dims[a] > 1 {
-                ext[a] / (dims[a] - 1) as f32
-            } else {
-                grid.spacing().to_array()[a]
-            }
-        });
+        let spacing = [0, 1, 2].map(|a| ext[a] / (dims[a] - 1) as f32);
         Self {
-            data: vec![0.0; dims[0] * dims[1] * dims[2]],
+            data: vec![0.0; dims[0] * dims[1] * dims[2] * channels],
             dims,
             spacing,
             origin: b.lo.to_array(),
+            channels,
+            inv_spacing: V3::new(1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]),
         }
     }
 
-    pub fn grid(&self) -> Grid<'_, f32> {
-        Grid::new(&self.data, self.dims, self.spacing, self.origin).expect("valid by construction")
+    /// Channel `c` as its own array (x fastest).
+    pub fn channel(&self, c: usize) -> Vec<f32> {
+        self.data
+            .iter()
+            .skip(c)
+            .step_by(self.channels)
+            .copied()
+            .collect()
     }
 
-    /// Fill every lattice point from its world position, planes in parallel.
-    fn fill(&mut self, cancel: &Cancel, f: impl Fn(V3) -> f32 + Sync) -> Result<()> {
+    /// Fill every lattice point from its world position, planes in parallel:
+    /// `f(p, out)` writes the point's channels.
+    fn fill(&mut self, cancel: &Cancel, f: impl Fn(V3, &mut [f32]) + Sync) -> Result<()> {
         let [nx, ny, _] = self.dims;
+        let ch = self.channels;
         let (sp, or) = (V3::from_array(self.spacing), V3::from_array(self.origin));
         self.data
-            .par_chunks_mut(nx * ny)
+            .par_chunks_mut(nx * ny * ch)
             .enumerate()
             .try_for_each(|(k, plane)| {
                 cancel.check()?;
                 for j in 0..ny {
                     for i in 0..nx {
                         let p = or + V3::new(i as f32, j as f32, k as f32).mul_elem(sp);
-                        plane[j * nx + i] = f(p);
+                        f(p, &mut plane[(j * nx + i) * ch..][..ch]);
                     }
                 }
                 Ok(())
             })
     }
 
-    /// Trilinear sample at world position `p`.
+    /// Trilinear interpolation of every channel at world position `p`
+    /// (clamped to the lattice) into `out[..channels]`; the common channel
+    /// counts get unrolled copies.
+    #[inline(always)]
+    pub fn sample_into(&self, p: V3, out: &mut [f32]) {
+        match self.channels {
+            1 => self.sample_n::<1>(p, out),
+            2 => self.sample_n::<2>(p, out),
+            3 => self.sample_n::<3>(p, out),
+            4 => self.sample_n::<4>(p, out),
+            _ => self.sample_any(p, out),
+        }
+    }
+
+    #[inline(always)]
+    fn sample_n<const N: usize>(&self, p: V3, out: &mut [f32]) {
+        let u = (p - V3::from_array(self.origin)).mul_elem(self.inv_spacing);
+        let (b, a) = cell_at(self.dims, u.x, u.y, u.z);
+        let [nx, ny, _] = self.dims;
+        let (sy, sz) = (nx * N, nx * ny * N);
+        let b = b * N;
+        debug_assert!(b + sz + sy + 2 * N <= self.data.len());
+        // SAFETY: `cell_at` keeps the cell's far corner in bounds.
+        let at = |o: usize| -> [f32; N] {
+            let mut v = [0.0; N];
+            for (c, x) in v.iter_mut().enumerate() {
+                *x = unsafe { *self.data.get_unchecked(b + o + c) };
+            }
+            v
+        };
+        let lerp = |x: [f32; N], y: [f32; N], t: f32| -> [f32; N] {
+            let mut v = x;
+            for c in 0..N {
+                v[c] += t * (y[c] - x[c]);
+            }
+            v
+        };
+        let c00 = lerp(at(0), at(N), a[0]);
+        let c10 = lerp(at(sy), at(sy + N), a[0]);
+        let c01 = lerp(at(sz), at(sz + N), a[0]);
+        let c11 = lerp(at(sz + sy), at(sz + sy + N), a[0]);
+        let v = lerp(lerp(c00, c10, a[1]), lerp(c01, c11, a[1]), a[2]);
+        out[..N].copy_from_slice(&v);
+    }
+
+    #[inline(always)]
+    fn sample_any(&self, p: V3, out: &mut [f32]) {
+        let u = (p - V3::from_array(self.origin)).mul_elem(self.inv_spacing);
+        let (b, a) = cell_at(self.dims, u.x, u.y, u.z);
+        let ch = self.channels;
+        let [nx, ny, _] = self.dims;
+        let (sy, sz) = (nx * ch, nx * ny * ch);
+        let b = b * ch;
+        let w = [
+            (1.0 - a[0]) * (1.0 - a[1]) * (1.0 - a[2]),
+            a[0] * (1.0 - a[1]) * (1.0 - a[2]),
+            (1.0 - a[0]) * a[1] * (1.0 - a[2]),
+            a[0] * a[1] * (1.0 - a[2]),
+            (1.0 - a[0]) * (1.0 - a[1]) * a[2],
+            a[0] * (1.0 - a[1]) * a[2],
+            (1.0 - a[0]) * a[1] * a[2],
+            a[0] * a[1] * a[2],
+        ];
+        let offs = [0, ch, sy, sy + ch, sz, sz + ch, sz + sy, sz + sy + ch];
+        debug_assert!(b + offs[7] + ch <= self.data.len());
+        for (c, o) in out[..ch].iter_mut().enumerate() {
+            let mut v = 0.0;
+            for n in 0..8 {
+                // SAFETY: `cell_at` keeps the cell's far corner in bounds, so
+                // b + offs[n] + c < data.len().
+                v += w[n] * unsafe { *self.data.get_unchecked(b + offs[n] + c) };
+            }
+            *o = v;
+        }
+    }
+
+    /// Trilinear sample of a one-channel field (the hot path of the light
+    /// distribution: nested lerps, no channel loop).
     #[inline(always)]
     pub fn sample(&self, p: V3) -> f32 {
-        let g = self.grid();
-        g.trilinear(g.to_voxel(p))
+        debug_assert_eq!(self.channels, 1);
+        let u = (p - V3::from_array(self.origin)).mul_elem(self.inv_spacing);
+        let (b, a) = cell_at(self.dims, u.x, u.y, u.z);
+        let [nx, ny, _] = self.dims;
+        let (sy, sz) = (nx, nx * ny);
+        debug_assert!(b + sz + sy + 1 < self.data.len());
+        // SAFETY: `cell_at` keeps the cell's far corner in bounds.
+        let at = |o: usize| unsafe { *self.data.get_unchecked(b + o) };
+        let c00 = at(0) + a[0] * (at(1) - at(0));
+        let c10 = at(sy) + a[0] * (at(sy + 1) - at(sy));
+        let c01 = at(sz) + a[0] * (at(sz + 1) - at(sz));
+        let c11 = at(sz + sy) + a[0] * (at(sz + sy + 1) - at(sz + sy));
+        let c0 = c00 + a[1] * (c10 - c00);
+        let c1 = c01 + a[1] * (c11 - c01);
+        c0 + a[2] * (c1 - c0)
     }
 }
 
@@ -281,16 +384,19 @@ pub struct IllumStats {
 /// The caches of the illumination models (see the module docs).
 #[derive(Debug, Default)]
 pub struct Caches {
-    /// (TF version, σ_t per voxel, its SAT)
-    extinction: Option<(u64, Field, Arc<Sat3>)>,
-    /// (TF version, radius, σ̄_t per voxel)
-    ambient: Option<(u64, f32, Field)>,
+    /// (TF version, σ_t per voxel)
+    extinction: Option<(u64, Field)>,
+    /// (TF version, radius, σ̄_t per voxel, σ̄_t at the cache resolution)
+    ambient: Option<(u64, f32, Field, Field)>,
     /// (TF version, radius, scale, occlusion factor)
     occlusion: Option<(u64, f32, f32, Field)>,
-    /// One transmittance field per light.
-    transmittance: Option<(LightKey, Vec<Field>)>,
-    /// One radiance field per light.
-    radiance: Option<(LightKey, Vec<Field>)>,
+    /// Transmittance, one channel per light.
+    transmittance: Option<(LightKey, Field)>,
+    /// Distributed radiance L̄_d, one channel per light.
+    radiance: Option<(LightKey, Field)>,
+    /// What the ambient ray caster reads per sample, in one look-up:
+    /// `[r σ̄_t(x), L̄_d,1(x − r ω_1), …]` (Algorithm 4.1, lines 9 and 16).
+    lit: Option<(LightKey, Field)>,
     /// (g, table slice)
     slice: Option<(f32, Arc<PhaseSlice>)>,
     pub stats: IllumStats,
@@ -311,11 +417,11 @@ struct LightKey {
 /// The cache views one render needs.
 pub struct Prepared<'a> {
     pub illum: &'a Illumination,
-    pub extinction: &'a Field,
-    pub ambient: Option<&'a Field>,
     pub occlusion: Option<&'a Field>,
-    pub transmittance: &'a [Field],
-    pub radiance: &'a [Field],
+    /// Transmittance per light (shadow model).
+    pub transmittance: Option<&'a Field>,
+    /// `[r σ̄_t, L̄_d per light]` (ambient model).
+    pub lit: Option<&'a Field>,
     pub slice: Option<&'a PhaseSlice>,
     /// Ambient radius in world units.
     pub radius_world: f32,
@@ -327,13 +433,8 @@ pub fn cube_half_side() -> f32 {
     (std::f32::consts::PI / 6.0).cbrt()
 }
 
-/// Box average of σ_t over the cube of half-side `half` (world) around `p`.
-fn box_average<T: Scalar>(sat: &Sat3, grid: &Grid<T>, p: V3, half: f32) -> f32 {
-    let u = grid.to_voxel(p);
-    let h = V3::new(half, half, half).div_elem(grid.spacing());
-    let sum = sat.box_sum((u - h).to_array(), (u + h).to_array());
-    (sum / (8.0 * h.x as f64 * h.y as f64 * h.z as f64)) as f32
-}
+/// Largest number of lights of the illumination models.
+pub const MAX_LIGHTS: usize = 16;
 
 impl Caches {
     pub fn new() -> Self {
@@ -342,13 +443,19 @@ impl Caches {
 
     /// A built cache by name (`extinction`, `ambient_extinction`,
     /// `occlusion`, `transmittance`, `radiance`; the last two per light).
-    pub fn field(&self, name: &str, light: usize) -> Option<&Field> {
+    pub fn field(&self, name: &str, light: usize) -> Option<(Vec<f32>, &Field)> {
+        fn one(f: &Field) -> Option<(Vec<f32>, &Field)> {
+            Some((f.channel(0), f))
+        }
+        fn nth(f: &Field, c: usize) -> Option<(Vec<f32>, &Field)> {
+            (c < f.channels).then(|| (f.channel(c), f))
+        }
         match name {
-            "extinction" => self.extinction.as_ref().map(|c| &c.1),
-            "ambient_extinction" => self.ambient.as_ref().map(|c| &c.2),
-            "occlusion" => self.occlusion.as_ref().map(|c| &c.3),
-            "transmittance" => self.transmittance.as_ref().and_then(|c| c.1.get(light)),
-            "radiance" => self.radiance.as_ref().and_then(|c| c.1.get(light)),
+            "extinction" => self.extinction.as_ref().and_then(|c| one(&c.1)),
+            "ambient_extinction" => self.ambient.as_ref().and_then(|c| one(&c.2)),
+            "occlusion" => self.occlusion.as_ref().and_then(|c| one(&c.3)),
+            "transmittance" => self.transmittance.as_ref().and_then(|c| nth(&c.1, light)),
+            "radiance" => self.radiance.as_ref().and_then(|c| nth(&c.1, light)),
             _ => None,
         }
     }
@@ -367,9 +474,14 @@ impl Caches {
         illum.validate()?;
         let radius_world = illum.radius * grid.min_spacing();
         let scale = illum.cache_scale;
-        // σ_t per voxel (pre-classified) and its SAT.
-        if !matches!(&self.extinction, Some((v, _, _)) if *v == tf_version) {
-            let mut f = Field::over(grid, 1.0);
+        let nl = illum.lights.len();
+        // σ̄_t is an average over a cube of about r voxels and the light is
+        // distributed in steps of 2r, so the ambient model's light caches
+        // need no finer lattice than r/2 voxels (at most `cache_scale`).
+        let light_scale = scale.min(2.0 / illum.radius);
+        // σ_t per voxel (pre-classified).
+        if !matches!(&self.extinction, Some((v, _)) if *v == tf_version) {
+            let mut f = Field::over(grid, 1.0, 1);
             let [nx, ny, _] = f.dims;
             f.data
                 .par_chunks_mut(nx * ny)
@@ -382,19 +494,23 @@ impl Caches {
                     }
                 });
             cancel.check()?;
-            let sat = Arc::new(Sat3::new(&f.data, f.dims));
-            self.extinction = Some((tf_version, f, sat));
+            self.extinction = Some((tf_version, f));
             self.stats.extinction_builds += 1;
         }
-        let (_, ext, sat) = self.extinction.as_ref().expect("built above");
+        let ext = &self.extinction.as_ref().expect("built above").1;
         let needs_ambient = illum.model == Model::Ambient;
         let half = radius_world * cube_half_side();
+        let half_voxels = |h: f32| (V3::new(h, h, h).div_elem(grid.spacing())).to_array();
         if needs_ambient
-            && !matches!(&self.ambient, Some((v, r, _)) if *v == tf_version && *r == illum.radius)
+            && !matches!(&self.ambient, Some((v, r, _, c)) if *v == tf_version
+                && *r == illum.radius && c.dims == Field::over(grid, light_scale, 0).dims)
         {
-            let mut f = Field::over(grid, 1.0);
-            f.fill(cancel, |p| box_average(sat, grid, p, half))?;
-            self.ambient = Some((tf_version, illum.radius, f));
+            let mut f = Field::over(grid, 1.0, 1);
+            f.data = sat::box_average(&ext.data, ext.dims, half_voxels(half), cancel)?;
+            // The light distribution reads a copy at its own resolution.
+            let mut coarse = Field::over(grid, light_scale, 1);
+            coarse.fill(cancel, |p, out| out[0] = f.sample(p))?;
+            self.ambient = Some((tf_version, illum.radius, f, coarse));
             self.stats.ambient_extinction_builds += 1;
         }
         let needs_ao = illum.model == Model::Ao || (needs_ambient && illum.ao_fill > 0.0);
@@ -402,25 +518,33 @@ impl Caches {
             && !matches!(&self.occlusion, Some((v, r, s, _))
                 if *v == tf_version && *r == illum.radius && *s == scale)
         {
-            // Schlegel et al.: optical depth through three nested cubic
-            // shells, each with its mean extinction.
+            // Schlegel et al.: optical depth through nested cubic shells,
+            // each with its mean extinction (three SAT evaluations).
             const SHELLS: usize = 3;
-            let mut f = Field::over(grid, scale);
-            f.fill(cancel, |p| {
-                let mut depth = 0.0f64;
-                let (mut inner_sum, mut inner_vol) = (0.0f64, 0.0f64);
-                for s in 1..=SHELLS {
-                    let h = half * s as f32 / SHELLS as f32;
-                    let hv = V3::new(h, h, h).div_elem(grid.spacing());
-                    let u = grid.to_voxel(p);
-                    let sum = sat.box_sum((u - hv).to_array(), (u + hv).to_array());
-                    let vol = 8.0 * hv.x as f64 * hv.y as f64 * hv.z as f64;
-                    let mean = (sum - inner_sum) / (vol - inner_vol);
-                    depth += mean * (radius_world / SHELLS as f32) as f64;
-                    (inner_sum, inner_vol) = (sum, vol);
-                }
-                (-depth).exp() as f32
-            })?;
+            let mut depth = vec![0.0f32; ext.data.len()];
+            let (mut inner_mean, mut inner_vol) = (vec![0.0f32; depth.len()], 0.0f32);
+            for s in 1..=SHELLS {
+                let h = half * s as f32 / SHELLS as f32;
+                let mean = sat::box_average(&ext.data, ext.dims, half_voxels(h), cancel)?;
+                let vol = h * h * h;
+                let thick = radius_world / SHELLS as f32;
+                depth
+                    .par_iter_mut()
+                    .zip(&mean)
+                    .zip(&inner_mean)
+                    .for_each(|((d, m), im)| {
+                        // Shell mean from the two box means.
+                        let shell = (m * vol - im * inner_vol) / (vol - inner_vol);
+                        *d += shell * thick;
+                    });
+                (inner_mean, inner_vol) = (mean, vol);
+            }
+            let full = Field {
+                data: depth.iter().map(|d| (-d).exp()).collect(),
+                ..Field::over(grid, 1.0, 1)
+            };
+            let mut f = Field::over(grid, scale, 1);
+            f.fill(cancel, |p, out| out[0] = full.sample(p))?;
             self.occlusion = Some((tf_version, illum.radius, scale, f));
             self.stats.occlusion_builds += 1;
         }
@@ -436,16 +560,13 @@ impl Caches {
         if illum.model == Model::Shadow && !matches!(&self.transmittance, Some((k, _)) if *k == key)
         {
             let h = illum.shadow_step * grid.min_spacing();
-            let sigma = ext.grid();
-            let mut fields = Vec::new();
-            for light in &illum.lights {
-                let mut f = Field::over(grid, scale);
-                f.fill(cancel, |p| {
-                    transmittance(&sigma, light.start(p, &bounds), p, h)
-                })?;
-                fields.push(f);
-            }
-            self.transmittance = Some((key, fields));
+            let mut f = Field::over(grid, scale, nl);
+            f.fill(cancel, |p, out| {
+                for (o, light) in out.iter_mut().zip(&illum.lights) {
+                    *o = transmittance(ext, light.start(p, &bounds), p, h);
+                }
+            })?;
+            self.transmittance = Some((key, f));
             self.stats.transmittance_builds += 1;
         }
         if needs_ambient {
@@ -467,37 +588,46 @@ impl Caches {
                 radius: illum.radius,
             };
             if !matches!(&self.radiance, Some((k, _)) if *k == key) {
-                let amb = &self.ambient.as_ref().expect("built above").2;
+                let amb = &self.ambient.as_ref().expect("built above").3;
                 let step = 2.0 * radius_world;
-                let mut fields = Vec::new();
-                for light in &illum.lights {
-                    let mut f = Field::over(grid, scale);
-                    f.fill(cancel, |p| {
-                        tube_march(amb, &slice, light.start(p, &bounds), p, step, radius_world)
-                    })?;
-                    fields.push(f);
-                }
-                self.radiance = Some((key, fields));
+                let mut f = Field::over(grid, light_scale, nl);
+                f.fill(cancel, |p, out| {
+                    for (o, light) in out.iter_mut().zip(&illum.lights) {
+                        *o =
+                            tube_march(amb, &slice, light.start(p, &bounds), p, step, radius_world);
+                    }
+                })?;
+                // The per-sample view: optical radius and the radiance where
+                // each light's ray enters the sphere around the sample.
+                let mut lit = Field::over(grid, light_scale, nl + 1);
+                lit.fill(cancel, |p, out| {
+                    out[0] = radius_world * amb.sample(p);
+                    // (p is a lattice point of amb: this is a copy, not a blur)
+                    let mut all = [0.0f32; MAX_LIGHTS];
+                    for (j, light) in illum.lights.iter().enumerate() {
+                        f.sample_into(p - light.travel(p) * radius_world, &mut all);
+                        out[1 + j] = all[j];
+                    }
+                })?;
+                self.radiance = Some((key.clone(), f));
+                self.lit = Some((key, lit));
                 self.stats.radiance_builds += 1;
             }
         }
-        let ext = &self.extinction.as_ref().expect("built above").1;
         Ok(Prepared {
             illum,
-            extinction: ext,
-            ambient: needs_ambient.then(|| &self.ambient.as_ref().expect("built").2),
             occlusion: if needs_ao {
                 self.occlusion.as_ref().map(|o| &o.3)
             } else {
                 None
             },
             transmittance: match (&self.transmittance, illum.model) {
-                (Some(t), Model::Shadow) => &t.1,
-                _ => &[],
+                (Some(t), Model::Shadow) => Some(&t.1),
+                _ => None,
             },
-            radiance: match (&self.radiance, illum.model) {
-                (Some(r), Model::Ambient) => &r.1,
-                _ => &[],
+            lit: match (&self.lit, illum.model) {
+                (Some(r), Model::Ambient) => Some(&r.1),
+                _ => None,
             },
             slice: if needs_ambient {
                 self.slice.as_ref().map(|s| &*s.1)
@@ -511,7 +641,7 @@ impl Caches {
 
 /// Transmittance from `from` to `to` through the σ_t field: midpoint rule
 /// with steps of at most `h`, stopping once it is below 1e-4.
-pub fn transmittance(sigma: &Grid<f32>, from: V3, to: V3, h: f32) -> f32 {
+pub fn transmittance(sigma: &Field, from: V3, to: V3, h: f32) -> f32 {
     let d = to - from;
     let len = d.length();
     if len <= 0.0 {
@@ -519,11 +649,11 @@ pub fn transmittance(sigma: &Grid<f32>, from: V3, to: V3, h: f32) -> f32 {
     }
     let n = (len / h).ceil().max(1.0) as usize;
     let dt = len / n as f32;
-    let du = sigma.to_voxel(from + d * (0.5 / n as f32));
-    let step = d.div_elem(sigma.spacing()) * (1.0 / n as f32);
+    let first = from + d * (0.5 / n as f32);
+    let step = d * (1.0 / n as f32);
     let mut depth = 0.0f32;
     for i in 0..n {
-        depth += sigma.trilinear(du + step * i as f32);
+        depth += sigma.sample(first + step * i as f32);
         if depth * dt > 9.2 {
             return 0.0;
         }
@@ -551,16 +681,15 @@ pub fn tube_march(
     let f = dist / step;
     let k = f.floor() as usize;
     let eta = f - k as f32;
-    let g = ambient.grid();
     let mut lf = 1.0f32;
     for i in 0..k {
         let p = x0 + dir * (i as f32 * step);
-        lf *= slice.forward(radius * g.trilinear(g.to_voxel(p)));
+        lf *= slice.forward(radius * ambient.sample(p));
         if lf < 1e-6 {
             return 0.0;
         }
     }
     let pk = x0 + dir * (k as f32 * step);
-    let next = lf * slice.forward(radius * g.trilinear(g.to_voxel(pk)));
+    let next = lf * slice.forward(radius * ambient.sample(pk));
     (1.0 - eta) * lf + eta * next
 }

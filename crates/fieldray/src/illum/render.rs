@@ -4,7 +4,7 @@
 //! empty-space skipping and the early termination are the emission–absorption
 //! renderer's ([`crate::dvr::march`]).
 
-use super::{phase, Light, Model, Prepared};
+use super::{phase, Model, Prepared};
 use crate::camera::Camera;
 use crate::cancel::Cancel;
 use crate::dvr::{march, render_tiles, Lighting, RenderOptions};
@@ -28,6 +28,54 @@ pub(crate) struct Scene<'a, T: Scalar> {
     pub(crate) minmax: &'a MinMaxGrid,
     pub(crate) occupancy: Option<&'a [u8]>,
     pub(crate) prep: &'a Prepared<'a>,
+    /// Classify with the AVX2 + FMA kernels (checked at run time).
+    pub(crate) avx2: bool,
+    /// The illumination's lights, prepared for the per-sample loop.
+    pub(crate) lights: Vec<SceneLight>,
+}
+
+/// A light as the ray caster reads it.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SceneLight {
+    /// Position of a point light.
+    point: Option<V3>,
+    /// Unit direction of travel of a directional light.
+    dir: V3,
+    color: [f32; 3],
+}
+
+impl SceneLight {
+    pub(crate) fn new(l: &super::Light) -> Self {
+        match *l {
+            super::Light::Point { position, color } => Self {
+                point: Some(V3::from_array(position)),
+                dir: V3::new(0.0, 0.0, -1.0),
+                color,
+            },
+            super::Light::Directional { direction, color } => Self {
+                point: None,
+                dir: V3::from_array(direction).normalized(),
+                color,
+            },
+        }
+    }
+
+    /// Direction of travel at `p`.
+    #[inline(always)]
+    fn travel(&self, p: V3) -> V3 {
+        match self.point {
+            None => self.dir,
+            Some(q) => {
+                let d = p - q;
+                let l2 = d.dot(d);
+                if l2 > 0.0 {
+                    d * (1.0 / l2.sqrt())
+                } else {
+                    self.dir
+                }
+            }
+        }
+    }
 }
 
 /// Transmittance along the ray as a function of t: the points where it
@@ -38,11 +86,11 @@ struct History {
 }
 
 impl History {
-    fn new(t0: f32) -> Self {
-        Self {
-            points: vec![(t0, 1.0)],
-            cursor: 0,
-        }
+    /// Start a ray at `t0`, reusing the buffer.
+    fn restart(&mut self, t0: f32) {
+        self.points.clear();
+        self.points.push((t0, 1.0));
+        self.cursor = 0;
     }
 
     /// Record `T` just before a segment starting at `ta` and after it ends at `tb`.
@@ -76,20 +124,22 @@ impl<T: Scalar> Scene<'_, T> {
         let o = self.opts;
         render_tiles(o.width, o.height, cancel, |x0, y0, x1, y1| {
             let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
+            let mut history = History {
+                points: Vec::with_capacity(256),
+                cursor: 0,
+            };
             for y in y0..y1 {
                 for x in x0..x1 {
-                    out.push(self.pixel(x, y));
+                    out.push(self.pixel(x, y, &mut history));
                 }
             }
             out
         })
     }
 
-    fn pixel(&self, x: usize, y: usize) -> [f32; 4] {
+    fn pixel(&self, x: usize, y: usize, history: &mut History) -> [f32; 4] {
         let o = self.opts;
         let g = self.grid;
-        let prep = self.prep;
-        let il = prep.illum;
         let dt = self.dt;
         let bg = o.background;
         let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
@@ -108,22 +158,28 @@ impl<T: Scalar> Scene<'_, T> {
             origin: g.to_voxel(ray.origin),
             dir: ray.dir.div_elem(g.spacing()),
         };
-        let view = -ray.dir;
-        let stop_at = 1.0 - o.early_termination;
-        let radius = prep.radius_world;
-        let scatter = il.albedo > 0.0;
-        let emit = (1.0 - il.albedo) * il.emission;
-        let mut rgb = [0.0f32; 3];
-        let mut trans = 1.0f32;
-        let mut history = History::new(t0);
+        history.restart(t0);
+        let mut st = RayState {
+            rgb: [0.0; 3],
+            trans: 1.0,
+            history,
+        };
         let seg = |k: i64| {
             (
                 (t_base + k as f32 * dt).max(t0),
                 (t_base + (k + 1) as f32 * dt).min(t1),
             )
         };
-        // Per light: travel direction, colour and the visibility cache.
-        let light_at = |l: &Light, p: V3| (l.travel(p), l.color());
+        let stop_at = 1.0 - o.early_termination;
+        let view = -ray.dir;
+        // A directional light's angle to the ray, located on the table once.
+        let mut angles = [(0usize, 0.0f32); super::MAX_LIGHTS];
+        if let Some(slice) = self.prep.slice {
+            for (a, l) in angles.iter_mut().zip(&self.lights) {
+                *a = slice.angle(l.dir.dot(view));
+            }
+        }
+        let angles = &angles;
         march(
             &ray_v,
             t0,
@@ -133,103 +189,66 @@ impl<T: Scalar> Scene<'_, T> {
             self.minmax,
             self.occupancy,
             |k_from, k_to| {
-                for k in k_from..k_to {
+                // A segment through the portable path (the ray's partial ends).
+                let one = |st: &mut RayState, k: i64| -> bool {
                     let (ta, tb) = seg(k);
                     if tb <= ta {
-                        continue;
+                        return true;
                     }
-                    let u = ray_v.at(ta);
-                    let e = rescale_segment(self.step_lut.lookup(g.trilinear(u)), tb - ta, dt);
-                    let a = e[3];
-                    if a <= 0.0 {
-                        continue;
-                    }
-                    let c = [e[0], e[1], e[2]];
-                    let p = ray.at(ta);
-                    let normal = self.lighting.and(self.normals).map(|nv| nv.sample(u));
-                    // Light arriving toward the viewer (RGB) and the
-                    // transmittance it is attenuated with on the way out.
-                    let mut scattered = [0.0f32; 3];
-                    let mut t_out = trans;
-                    let mut spec = [0.0f32; 3];
-                    let mut add_spec = |dir: V3, color: [f32; 3], vis: f32| {
-                        if let (Some(li), Some(n)) = (self.lighting, normal) {
-                            let s = li.highlight(n, -dir, view) * vis * a;
-                            for ch in 0..3 {
-                                spec[ch] += s * color[ch];
-                            }
-                        }
-                    };
-                    let mut own = [0.0f32; 3];
-                    match il.model {
-                        Model::Ao => {
-                            let occ = prep.occlusion.expect("prepared").sample(p);
-                            own = [c[0] * occ, c[1] * occ, c[2] * occ];
-                            if let (Some(li), Some(n)) = (self.lighting, normal) {
-                                own = li.shade(own, a, n, view);
-                            }
-                        }
-                        Model::Shadow => {
-                            for (l, cache) in il.lights.iter().zip(prep.transmittance) {
-                                let (dir, color) = light_at(l, p);
-                                let vis = cache.sample(p);
-                                if scatter {
-                                    let ph = 4.0 * PI * phase::hg(dir.dot(view), il.g) * vis;
-                                    for ch in 0..3 {
-                                        scattered[ch] += ph * color[ch];
-                                    }
-                                }
-                                add_spec(dir, color, vis);
-                            }
-                        }
-                        Model::Ambient => {
-                            // x_o = x' + r·view: the sphere's exit toward the eye.
-                            if scatter {
-                                t_out = history.at(ta - radius);
-                            }
-                            let slice = prep.slice.expect("prepared");
-                            let tau = if scatter {
-                                radius * prep.ambient.expect("prepared").sample(p)
-                            } else {
-                                0.0
-                            };
-                            for (l, cache) in il.lights.iter().zip(prep.radiance) {
-                                let (dir, color) = light_at(l, p);
-                                let ld = cache.sample(p - dir * radius);
-                                if scatter {
-                                    let lo = 4.0 * PI * slice.lookup(dir.dot(view), tau) * ld;
-                                    for ch in 0..3 {
-                                        scattered[ch] += lo * color[ch];
-                                    }
-                                }
-                                add_spec(dir, color, ld);
-                            }
-                            if il.ao_fill > 0.0 {
-                                let occ = il.ao_fill * prep.occlusion.expect("prepared").sample(p);
-                                own = [c[0] * occ, c[1] * occ, c[2] * occ];
-                            }
-                        }
-                    }
-                    for ch in 0..3 {
-                        rgb[ch] += t_out * il.albedo * c[ch] * scattered[ch]
-                            + trans * (emit * c[ch] + own[ch] + spec[ch]);
-                    }
-                    let before = trans;
-                    trans *= 1.0 - a;
-                    if il.model == Model::Ambient && scatter {
-                        history.push(ta, before, tb, trans);
-                        // Stop when the transmittance later samples read
-                        // (r behind them) is negligible.
-                        if history.at(tb - radius) <= stop_at {
+                    let e = rescale_segment(
+                        self.step_lut.lookup(g.trilinear(ray_v.at(ta))),
+                        tb - ta,
+                        dt,
+                    );
+                    e[3] <= 0.0 || self.sample(st, &ray, &ray_v, view, angles, ta, tb, e, stop_at)
+                };
+                let mut k = k_from;
+                #[cfg(target_arch = "x86_64")]
+                if self.avx2 {
+                    while k < k_to && t_base + k as f32 * dt < t0 {
+                        if !one(&mut st, k) {
                             return false;
                         }
-                    } else if trans <= stop_at {
+                        k += 1;
+                    }
+                    // Eight full segments classified at once; only visible
+                    // samples are lit.
+                    while k + 8 <= k_to && t_base + (k + 8) as f32 * dt <= t1 {
+                        // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
+                        let e8 = unsafe {
+                            crate::simd::classify8(g, &ray_v, t_base, dt, k, self.step_lut)
+                        };
+                        for l in 0..8 {
+                            if e8[3][l] > 0.0 {
+                                let ta = t_base + (k + l as i64) as f32 * dt;
+                                let e = [e8[0][l], e8[1][l], e8[2][l], e8[3][l]];
+                                if !self.sample(
+                                    &mut st,
+                                    &ray,
+                                    &ray_v,
+                                    view,
+                                    angles,
+                                    ta,
+                                    ta + dt,
+                                    e,
+                                    stop_at,
+                                ) {
+                                    return false;
+                                }
+                            }
+                        }
+                        k += 8;
+                    }
+                }
+                for k in k..k_to {
+                    if !one(&mut st, k) {
                         return false;
                     }
                 }
                 true
             },
         );
+        let (rgb, trans) = (st.rgb, st.trans);
         [
             rgb[0] + trans * bg_pm[0],
             rgb[1] + trans * bg_pm[1],
@@ -237,4 +256,124 @@ impl<T: Scalar> Scene<'_, T> {
             (1.0 - trans) + trans * bg_pm[3],
         ]
     }
+
+    /// Light and composite one visible segment `[ta, tb]` with premultiplied
+    /// colour and opacity `e`; false once the ray may stop.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn sample(
+        &self,
+        st: &mut RayState,
+        ray: &Ray,
+        ray_v: &Ray,
+        view: V3,
+        angles: &[(usize, f32); super::MAX_LIGHTS],
+        ta: f32,
+        tb: f32,
+        e: [f32; 4],
+        stop_at: f32,
+    ) -> bool {
+        let prep = self.prep;
+        let il = prep.illum;
+        let nl = il.lights.len();
+        let radius = prep.radius_world;
+        let scatter = il.albedo > 0.0;
+        let a = e[3];
+        let c = [e[0], e[1], e[2]];
+        let p = ray.at(ta);
+        let normal = self
+            .lighting
+            .and(self.normals)
+            .map(|nv| nv.sample(ray_v.at(ta)));
+        let mut cached = [0.0f32; super::MAX_LIGHTS + 1];
+        // Light scattered toward the viewer (RGB), the transmittance it is
+        // attenuated with on the way out, and the sample's own emission.
+        let mut scattered = [0.0f32; 3];
+        let mut t_out = st.trans;
+        let mut own = [0.0f32; 3];
+        let mut spec = [0.0f32; 3];
+        let mut add_spec = |dir: V3, color: [f32; 3], vis: f32| {
+            if let (Some(li), Some(n)) = (self.lighting, normal) {
+                let s = li.highlight(n, -dir, view) * vis * a;
+                for ch in 0..3 {
+                    spec[ch] += s * color[ch];
+                }
+            }
+        };
+        match il.model {
+            Model::Ao => {
+                let occ = prep.occlusion.expect("prepared").sample(p);
+                own = [c[0] * occ, c[1] * occ, c[2] * occ];
+                if let (Some(li), Some(n)) = (self.lighting, normal) {
+                    own = li.shade(own, a, n, view);
+                }
+            }
+            Model::Shadow => {
+                prep.transmittance
+                    .expect("prepared")
+                    .sample_into(p, &mut cached);
+                for (l, &vis) in self.lights.iter().zip(&cached[..nl]) {
+                    let (dir, color) = (l.travel(p), l.color);
+                    if scatter {
+                        let ph = 4.0 * PI * phase::hg(dir.dot(view), il.g) * vis;
+                        for ch in 0..3 {
+                            scattered[ch] += ph * color[ch];
+                        }
+                    }
+                    add_spec(dir, color, vis);
+                }
+            }
+            Model::Ambient => {
+                // Algorithm 4.1: attenuation from x_o = x' + r·view, the
+                // sphere's exit toward the eye; the table at the optical
+                // radius r σ̄_t and the angle to each light.
+                if scatter {
+                    t_out = st.history.at(ta - radius);
+                }
+                let slice = prep.slice.expect("prepared");
+                prep.lit.expect("prepared").sample_into(p, &mut cached);
+                let tau = cached[0];
+                for ((l, &ld), &angle) in self.lights.iter().zip(&cached[1..=nl]).zip(angles) {
+                    let (dir, color) = (l.travel(p), l.color);
+                    if scatter {
+                        let lo = match l.point {
+                            None => slice.lookup_at(angle, tau),
+                            Some(_) => slice.lookup(dir.dot(view), tau),
+                        };
+                        let lo = lo * ld;
+                        for ch in 0..3 {
+                            scattered[ch] += lo * color[ch];
+                        }
+                    }
+                    add_spec(dir, color, ld);
+                }
+                if il.ao_fill > 0.0 {
+                    let occ = il.ao_fill * prep.occlusion.expect("prepared").sample(p);
+                    own = [c[0] * occ, c[1] * occ, c[2] * occ];
+                }
+            }
+        }
+        let emit = (1.0 - il.albedo) * il.emission;
+        let trans = st.trans;
+        for ch in 0..3 {
+            st.rgb[ch] += t_out * il.albedo * c[ch] * scattered[ch]
+                + trans * (emit * c[ch] + own[ch] + spec[ch]);
+        }
+        st.trans *= 1.0 - a;
+        if il.model == Model::Ambient && scatter {
+            st.history.push(ta, trans, tb, st.trans);
+            // Stop when the transmittance later samples read (r behind
+            // them) is negligible.
+            st.history.at(tb - radius) > stop_at
+        } else {
+            st.trans > stop_at
+        }
+    }
+}
+
+/// The accumulating state of one ray.
+struct RayState<'h> {
+    rgb: [f32; 3],
+    trans: f32,
+    history: &'h mut History,
 }

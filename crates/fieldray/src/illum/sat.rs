@@ -1,166 +1,149 @@
-//! Three-dimensional summed-area tables (Crow 1984; volumetric use after
-//! Schlegel et al. [288]): the integral of a voxel field over any axis-aligned
-//! box in eight reads.
+//! Box averages of a voxel field by summed-area tables (Crow 1984; in volume
+//! rendering Schlegel et al. [288] and thesis Eq. 4.8).
 //!
-//! Voxel `(i, j, k)` is taken as constant over the cell `[i − ½, i + ½]³`.
-//! Then the integral from the volume's corner to a point is *multilinear*
-//! inside each cell, so trilinear interpolation of the table gives exact
-//! integrals over boxes with fractional corners, and the ambient radius can
-//! vary continuously. Space outside the volume contributes nothing.
-//! Sums are kept in f64: a 256³ field of values near 1 sums to 1.7e7, where
-//! f32 would keep only whole units.
+//! Voxel `(i, j, k)` is taken as constant over the cell `[i − ½, i + ½]³`;
+//! the integral from the volume's corner is then multilinear inside each
+//! cell, so boxes with fractional corners are integrated exactly and the
+//! ambient radius can vary continuously. Space outside the volume
+//! contributes nothing.
+//!
+//! Every box here has the same size at every voxel (a cube of the ambient
+//! radius), so the 3D table factorizes into one-dimensional tables along x,
+//! then y, then z: three streaming passes that give the same box sums as the
+//! eight-corner 3D evaluation, which would read 64 table entries per voxel
+//! (about 1 s at 256³ on two cores against 0.1 s). Prefix sums are kept in
+//! f64.
 
+use crate::cancel::Cancel;
+use crate::Result;
 use rayon::prelude::*;
 
-#[derive(Debug, Clone)]
-pub struct Sat3 {
-    /// Padded: `(nx + 1) × (ny + 1) × (nz + 1)`, entry `(i, j, k)` = sum of
-    /// the voxels below `i, j, k` along each axis.
-    table: Vec<f64>,
+/// Average over the box of half-widths `half` (voxels, per axis) around
+/// every voxel: the box integral divided by the full box volume.
+pub fn box_average(
+    values: &[f32],
     dims: [usize; 3],
+    half: [f32; 3],
+    cancel: &Cancel,
+) -> Result<Vec<f32>> {
+    let [nx, ny, nz] = dims;
+    assert_eq!(values.len(), nx * ny * nz, "box_average: values and dims");
+    let mut a = values.to_vec();
+    let mut b = vec![0.0f32; a.len()];
+    // (lines, length, lanes): the field seen as [outer][n][inner].
+    for (axis, (outer, n, inner)) in [(ny * nz, nx, 1), (nz, ny, nx), (1, nz, nx * ny)]
+        .into_iter()
+        .enumerate()
+    {
+        cancel.check()?;
+        filter_axis(&a, &mut b, outer, n, inner, half[axis]);
+        std::mem::swap(&mut a, &mut b);
+    }
+    let vol = 8.0 * half[0] * half[1] * half[2];
+    a.par_iter_mut().for_each(|v| *v /= vol);
+    Ok(a)
 }
 
-impl Sat3 {
-    /// `values` in x-fastest order over `dims`.
-    pub fn new(values: &[f32], dims: [usize; 3]) -> Self {
-        let [nx, ny, nz] = dims;
-        assert_eq!(values.len(), nx * ny * nz, "Sat3::new: values and dims");
-        let (px, py) = (nx + 1, ny + 1);
-        let plane = px * py;
-        let mut table = vec![0.0f64; plane * (nz + 1)];
-        // Rows (x prefix) and then columns (y prefix) inside each z plane,
-        // planes in parallel; then the z prefix across planes, in parallel
-        // over the plane's entries.
-        table[plane..]
-            .par_chunks_mut(plane)
-            .enumerate()
-            .for_each(|(k, out)| {
-                for j in 0..ny {
-                    let src = &values[(k * ny + j) * nx..][..nx];
-                    let mut run = 0.0f64;
-                    let row = &mut out[(j + 1) * px..][..px];
-                    for (o, v) in row[1..].iter_mut().zip(src) {
-                        run += *v as f64;
-                        *o = run;
-                    }
-                }
-                for j in 1..py {
-                    let (prev, cur) = out.split_at_mut(j * px);
-                    let prev = &prev[(j - 1) * px..];
-                    for (c, p) in cur[..px].iter_mut().zip(prev) {
-                        *c += *p;
-                    }
-                }
-            });
-        const CHUNK: usize = 4096;
-        let columns: Vec<usize> = (0..plane).step_by(CHUNK).collect();
-        let ptr = SyncPtr(table.as_mut_ptr());
-        columns.par_iter().for_each(|&c0| {
-            let c1 = (c0 + CHUNK).min(plane);
-            let p = &ptr;
-            for k in 1..=nz {
-                for c in c0..c1 {
-                    // SAFETY: each task owns columns [c0, c1) of every plane.
-                    unsafe {
-                        *p.0.add(k * plane + c) += *p.0.add((k - 1) * plane + c);
-                    }
-                }
+/// Position `u` on the prefix-sum axis of a line of `n` cells: the index of
+/// the entry below and the fraction to the next (clamped to the line).
+#[inline(always)]
+fn at(u: f32, n: usize) -> (usize, f64) {
+    let f = (u as f64).clamp(0.0, n as f64);
+    let i = (f as usize).min(n - 1);
+    (i, f - i as f64)
+}
+
+/// One axis: for every line, the integral over `[i − h, i + h]` (voxel
+/// coordinates) from the line's prefix sums; `inner` neighbouring lines are
+/// processed together so the inner loop runs over contiguous lanes.
+fn filter_axis(src: &[f32], dst: &mut [f32], outer: usize, n: usize, inner: usize, h: f32) {
+    const LANES: usize = 512;
+    let block = n * inner;
+    // Box ends for output i: prefix coordinates i + ½ ± h, the same weights
+    // for every lane.
+    let ends: Vec<((usize, f64), (usize, f64))> = (0..n)
+        .map(|i| (at(i as f32 + 0.5 - h, n), at(i as f32 + 0.5 + h, n)))
+        .collect();
+    let chunks = inner.div_ceil(LANES);
+    let ptr = SyncPtr(dst.as_mut_ptr());
+    (0..outer * chunks).into_par_iter().for_each(|task| {
+        let ptr = &ptr;
+        let (o, c) = (task / chunks, task % chunks);
+        let (l0, l1) = (c * LANES, ((c + 1) * LANES).min(inner));
+        let w = l1 - l0;
+        let base = o * block;
+        // prefix[m][lane] = sum of cells < m.
+        let mut prefix = vec![0.0f64; (n + 1) * w];
+        for m in 0..n {
+            let (done, rest) = prefix.split_at_mut((m + 1) * w);
+            let prev = &done[m * w..];
+            let row = &src[base + m * inner + l0..][..w];
+            for ((p, q), v) in rest[..w].iter_mut().zip(prev).zip(row) {
+                *p = q + *v as f64;
             }
-        });
-        Self { table, dims }
-    }
-
-    pub fn dims(&self) -> [usize; 3] {
-        self.dims
-    }
-
-    /// The table's bytes (for memory reports).
-    pub fn bytes(&self) -> usize {
-        self.table.len() * 8
-    }
-
-    /// Integral from the volume's lower corner to `u` (voxel coordinates,
-    /// clamped to the volume).
-    #[inline(always)]
-    fn corner(&self, u: [f32; 3]) -> f64 {
-        let [nx, ny, nz] = self.dims;
-        let (px, py) = (nx + 1, ny + 1);
-        let mut idx = [0usize; 3];
-        let mut w = [0.0f64; 3];
-        for a in 0..3 {
-            let n = self.dims[a];
-            let f = (u[a] as f64 + 0.5).clamp(0.0, n as f64);
-            let i = (f as usize).min(n - 1);
-            idx[a] = i;
-            w[a] = f - i as f64;
         }
-        let _ = nz;
-        let at = |i: usize, j: usize, k: usize| self.table[(k * py + j) * px + i];
-        let [i, j, k] = idx;
-        let lerp = |a: f64, b: f64, t: f64| a + t * (b - a);
-        let c00 = lerp(at(i, j, k), at(i + 1, j, k), w[0]);
-        let c10 = lerp(at(i, j + 1, k), at(i + 1, j + 1, k), w[0]);
-        let c01 = lerp(at(i, j, k + 1), at(i + 1, j, k + 1), w[0]);
-        let c11 = lerp(at(i, j + 1, k + 1), at(i + 1, j + 1, k + 1), w[0]);
-        lerp(lerp(c00, c10, w[1]), lerp(c01, c11, w[1]), w[2])
-    }
-
-    /// Integral (in voxel volumes) over the box `[lo, hi]` in voxel
-    /// coordinates; the part outside the volume counts as zero.
-    #[inline(always)]
-    pub fn box_sum(&self, lo: [f32; 3], hi: [f32; 3]) -> f64 {
-        let c = |x: bool, y: bool, z: bool| {
-            self.corner([
-                if x { hi[0] } else { lo[0] },
-                if y { hi[1] } else { lo[1] },
-                if z { hi[2] } else { lo[2] },
-            ])
+        let value = |(i, f): (usize, f64), lane: usize| {
+            let lo = prefix[i * w + lane];
+            lo + f * (prefix[(i + 1) * w + lane] - lo)
         };
-        c(true, true, true) - c(false, true, true) - c(true, false, true) - c(true, true, false)
-            + c(false, false, true)
-            + c(false, true, false)
-            + c(true, false, false)
-            - c(false, false, false)
-    }
+        for (m, &(lo, hi)) in ends.iter().enumerate() {
+            // SAFETY: task (o, c) alone writes lanes [l0, l1) of block o.
+            let out =
+                unsafe { std::slice::from_raw_parts_mut(ptr.0.add(base + m * inner + l0), w) };
+            for (lane, o) in out.iter_mut().enumerate() {
+                *o = (value(hi, lane) - value(lo, lane)) as f32;
+            }
+        }
+    });
 }
 
-struct SyncPtr(*mut f64);
-// SAFETY: used only for disjoint writes (see Sat3::new).
+struct SyncPtr(*mut f32);
+// SAFETY: used only for disjoint writes (see filter_axis).
 unsafe impl Sync for SyncPtr {}
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    #[test]
-    fn integer_boxes_are_brute_force_sums() {
-        let dims = [7, 5, 6];
-        let v: Vec<f32> = (0..7 * 5 * 6).map(|i| ((i * 37) % 11) as f32).collect();
-        let s = Sat3::new(&v, dims);
-        let brute = |lo: [usize; 3], hi: [usize; 3]| {
-            let mut t = 0.0f64;
-            for k in lo[2]..hi[2] {
-                for j in lo[1]..hi[1] {
-                    for i in lo[0]..hi[0] {
-                        t += v[(k * 5 + j) * 7 + i] as f64;
-                    }
+    /// Brute force: overlap of each voxel cell with the box, summed.
+    fn brute(v: &[f32], dims: [usize; 3], c: [usize; 3], h: [f32; 3]) -> f64 {
+        let w = |i: usize, a: usize| {
+            let (lo, hi) = (c[a] as f32 - h[a], c[a] as f32 + h[a]);
+            ((i as f32 + 0.5).min(hi) - (i as f32 - 0.5).max(lo)).max(0.0) as f64
+        };
+        let mut t = 0.0;
+        for k in 0..dims[2] {
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    t += v[(k * dims[1] + j) * dims[0] + i] as f64 * w(i, 0) * w(j, 1) * w(k, 2);
                 }
             }
-            t
-        };
-        for (lo, hi) in [
-            ([0, 0, 0], [7, 5, 6]),
-            ([2, 1, 3], [5, 4, 6]),
-            ([3, 3, 3], [4, 4, 4]),
-        ] {
-            let f = |a: [usize; 3]| a.map(|x| x as f32 - 0.5);
-            let got = s.box_sum(f(lo), f(hi));
-            assert!((got - brute(lo, hi)).abs() < 1e-9, "{lo:?} {hi:?}");
         }
-        // Half a voxel of a unit field.
-        let one = Sat3::new(&[1.0; 8], [2, 2, 2]);
-        assert!((one.box_sum([-0.5, -0.5, -0.5], [0.0, 1.5, 1.5]) - 2.0).abs() < 1e-12);
-        // Outside counts as zero.
-        assert!((one.box_sum([-9.0; 3], [9.0; 3]) - 8.0).abs() < 1e-12);
+        t
+    }
+
+    #[test]
+    fn box_averages_equal_brute_force_sums() {
+        let dims = [9, 7, 11];
+        let v: Vec<f32> = (0..9 * 7 * 11)
+            .map(|i| ((i * 37) % 11) as f32 * 0.25)
+            .collect();
+        for h in [
+            [0.5, 0.5, 0.5],
+            [1.3, 2.0, 0.8],
+            [3.7, 3.7, 3.7],
+            [20.0, 1.0, 1.0],
+        ] {
+            let avg = box_average(&v, dims, h, &Cancel::new()).unwrap();
+            let vol = 8.0 * (h[0] * h[1] * h[2]) as f64;
+            for c in [[0, 0, 0], [4, 3, 5], [8, 6, 10], [2, 5, 9]] {
+                let got = avg[(c[2] * 7 + c[1]) * 9 + c[0]] as f64;
+                let want = brute(&v, dims, c, h) / vol;
+                assert!(
+                    (got - want).abs() < 1e-5 * want.abs().max(1.0),
+                    "{h:?} {c:?}: {got} {want}"
+                );
+            }
+        }
     }
 }

@@ -238,6 +238,16 @@ impl AmbientTable {
         let forward = (0..a.n_tau)
             .map(|j| (values[j * a.n_theta] / p0).min(1.0))
             .collect();
+        // θ-major, pre-multiplied by 4π (see the module docs of `illum`): a
+        // ray sees one angle per directional light and varying τ, so its
+        // look-ups walk along a row.
+        let mut by_angle = vec![0.0f32; values.len()];
+        for j in 0..a.n_tau {
+            for i in 0..a.n_theta {
+                by_angle[i * a.n_tau + j] = 4.0 * PI * values[j * a.n_theta + i];
+            }
+        }
+        let values = by_angle;
         PhaseSlice {
             n_theta: a.n_theta,
             n_tau: a.n_tau,
@@ -257,55 +267,73 @@ pub struct PhaseSlice {
     tau_scale: f32,
     /// The anisotropy the slice was interpolated at (g clamped to the table).
     pub g: f32,
+    /// `4π L̄o`, `[θ][τ]`.
     values: Vec<f32>,
     /// `min(1, L̄o(0, τ) / P_HG(1))`, the factor a front keeps per tube step.
     forward: Vec<f32>,
 }
 
 impl PhaseSlice {
+    /// Index and fraction of `x` on an axis of `n` entries (`x` in entries,
+    /// clamped; NaN-safe: `max`/`min` return the number).
     #[inline(always)]
-    fn tau_index(&self, tau: f32) -> (usize, f32) {
-        let f = (tau * self.tau_scale).clamp(0.0, (self.n_tau - 1) as f32);
-        let j = (f as usize).min(self.n_tau - 2);
-        (j, f - j as f32)
+    #[allow(clippy::manual_clamp)]
+    fn axis(x: f32, n: usize) -> (usize, f32) {
+        let f = x.max(0.0).min((n - 1) as f32);
+        // SAFETY: f is finite and in [0, n − 1].
+        let i = unsafe { f.to_int_unchecked::<u32>() }.min(n as u32 - 2) as usize;
+        (i, f - i as f32)
     }
 
-    /// `L̄o` at `cos θ` and optical radius `τ = r σ̄t` (bilinear).
+    /// `4π L̄o` at `cos θ` and optical radius `τ = r σ̄t` (bilinear).
     #[inline(always)]
     pub fn lookup(&self, cos_theta: f32, tau: f32) -> f32 {
-        let (j, wj) = self.tau_index(tau);
-        let f = (fast_acos(cos_theta) * (1.0 / PI) * (self.n_theta - 1) as f32)
-            .clamp(0.0, (self.n_theta - 1) as f32);
-        let i = (f as usize).min(self.n_theta - 2);
-        let wi = f - i as f32;
-        let row0 = &self.values[j * self.n_theta + i..][..2];
-        let row1 = &self.values[(j + 1) * self.n_theta + i..][..2];
-        let a = row0[0] + wi * (row0[1] - row0[0]);
-        let b = row1[0] + wi * (row1[1] - row1[0]);
-        a + wj * (b - a)
+        self.lookup_at(self.angle(cos_theta), tau)
+    }
+
+    /// The angle's place on the table (a directional light's angle to a
+    /// ray is the same at every sample: locate it once per ray).
+    #[inline(always)]
+    pub fn angle(&self, cos_theta: f32) -> (usize, f32) {
+        let theta = fast_acos(cos_theta) * ((self.n_theta - 1) as f32 / PI);
+        Self::axis(theta, self.n_theta)
+    }
+
+    /// [`Self::lookup`] at an angle located by [`Self::angle`].
+    #[inline(always)]
+    pub fn lookup_at(&self, (i, wi): (usize, f32), tau: f32) -> f32 {
+        let (j, wj) = Self::axis(tau * self.tau_scale, self.n_tau);
+        let at = |k: usize| {
+            debug_assert!(k + 1 < self.values.len());
+            // SAFETY: i ≤ n_theta − 2 and j ≤ n_tau − 2, so k + 1 is in the table.
+            unsafe {
+                (
+                    *self.values.get_unchecked(k),
+                    *self.values.get_unchecked(k + 1),
+                )
+            }
+        };
+        let (a0, a1) = at(i * self.n_tau + j);
+        let (b0, b1) = at((i + 1) * self.n_tau + j);
+        let a = a0 + wj * (a1 - a0);
+        let b = b0 + wj * (b1 - b0);
+        a + wi * (b - a)
     }
 
     /// Fraction of a front kept across one tube step of optical radius τ.
     #[inline(always)]
     pub fn forward(&self, tau: f32) -> f32 {
-        let (j, w) = self.tau_index(tau);
+        let (j, w) = Self::axis(tau * self.tau_scale, self.n_tau);
         self.forward[j] + w * (self.forward[j + 1] - self.forward[j])
     }
 }
 
-/// `acos` to about 1e-4 rad without a libm call (Abramowitz & Stegun 4.4.46).
+/// `acos` to 7e-5 rad without a libm call (Abramowitz & Stegun 4.4.45),
+/// well below the table's angular spacing.
 #[inline(always)]
 pub fn fast_acos(x: f32) -> f32 {
     let a = x.abs().min(1.0);
-    let p = ((((((-0.001_262_491_1 * a + 0.006_670_09) * a - 0.017_088_126) * a + 0.030_891_88)
-        * a
-        - 0.050_174_303)
-        * a
-        + 0.088_978_99)
-        * a
-        - 0.214_598_8)
-        * a
-        + std::f32::consts::FRAC_PI_2;
+    let p = ((-0.018_729_3 * a + 0.074_261_0) * a - 0.212_114_4) * a + std::f32::consts::FRAC_PI_2;
     let r = p * (1.0 - a).sqrt();
     if x < 0.0 {
         PI - r
@@ -322,7 +350,11 @@ mod tests {
     fn fast_acos_is_accurate() {
         for i in 0..=2000 {
             let x = -1.0 + i as f32 / 1000.0;
-            assert!((fast_acos(x) - x.acos()).abs() < 2e-4, "{x}");
+            assert!(
+                (fast_acos(x) - x.acos()).abs() < 1.5e-4,
+                "{x}: {}",
+                fast_acos(x) - x.acos()
+            );
         }
     }
 
@@ -346,5 +378,18 @@ mod tests {
         }
         let s = t.slice(0.0);
         assert!((s.forward(0.0) - 1.0).abs() < 1e-5);
+        // The render-side look-up: 4π L̄o, at the table's angles exactly and
+        // linear in τ between its two rows.
+        let s = t.slice(0.6);
+        for i in 0..9 {
+            let cos = axes.theta(i).cos();
+            let want = 4.0 * PI * phase::hg(cos, 0.6);
+            assert!((s.lookup(cos, 0.0) - want).abs() < 2e-3 * want, "{i}");
+            let mid = 0.5 * (t.data()[2 * 18 + i] + t.data()[2 * 18 + 9 + i]) * 4.0 * PI;
+            assert!(
+                (s.lookup(cos, 0.5) - mid).abs() < 2e-3 * mid.max(1e-3),
+                "{i}"
+            );
+        }
     }
 }
