@@ -218,10 +218,11 @@ impl<T: Scalar> Scene<'_, T> {
                         let e8 = unsafe {
                             crate::simd::classify8(g, &ray_v, t_base, dt, k, self.step_lut)
                         };
-                        for l in 0..8 {
-                            if e8[3][l] > 0.0 {
+                        let [r8, g8, b8, a8] = e8;
+                        for (l, &a) in a8.iter().enumerate() {
+                            if a > 0.0 {
                                 let ta = t_base + (k + l as i64) as f32 * dt;
-                                let e = [e8[0][l], e8[1][l], e8[2][l], e8[3][l]];
+                                let e = [r8[l], g8[l], b8[l], a];
                                 if !self.sample(
                                     &mut st,
                                     &ray,
