@@ -14,6 +14,7 @@ Every renderer runs in its own process; fieldray and VTK alternate over
 rounds so a slow spell of the shared machine hits both.
 
     python benchmarks/illumination.py [--n 256] [--size 512] [--frames 6] [--rounds 2]
+                                      [--vtk-frames 2]
 """
 
 from __future__ import annotations
@@ -69,8 +70,8 @@ def run_fieldray(args):
     pts = np.array(tf_a.points)
     pts[:, 4] *= 0.8
     tf_b = fr.TransferFunction.from_points(pts.tolist())
-    out = {}
     cams = cameras(vol, args.frames)
+    out, renderers = {}, {}
     for model in MODELS:
         r = fr.Renderer(vol, tf_a, model=model, g=G, radius=RADIUS, lights=lights(0))
         r.render(cams[0], (args.size, args.size))  # builds every cache
@@ -94,16 +95,18 @@ def run_fieldray(args):
 
             row["light_ms"] = 1e3 * median_of(light_change, 3)
         r.render(cams[0], (args.size, args.size))
-        times = []
-        for cam in cams:
+        row["frame_s"] = []
+        out[model], renderers[model] = row, r
+    # Frames interleaved over the models, so machine noise hits all alike.
+    for cam in cams:
+        for model, r in renderers.items():
             t0 = time.perf_counter()
             img = r.render(cam, (args.size, args.size))
-            times.append(time.perf_counter() - t0)
+            out[model]["frame_s"].append(time.perf_counter() - t0)
             if cam is cams[0]:
                 fr.save_image(img, os.path.join(args.out, f"illum_{args.dataset}_{model}.png"))
-        row["frame_s"] = times
-        row["stats"] = r.stats
-        out[model] = row
+    for model, r in renderers.items():
+        out[model]["stats"] = r.stats
     return out
 
 
@@ -148,7 +151,7 @@ def run_vtk(args):
     win.SetOffScreenRendering(1)
     win.AddRenderer(ren)
     win.SetSize(args.size, args.size)
-    cams = cameras(vol, args.frames)
+    cams = cameras(vol, args.frames)[:args.vtk_frames]
 
     def place(cam):
         c = ren.GetActiveCamera()
@@ -186,6 +189,7 @@ def main():
     p.add_argument("--size", type=int, default=512)
     p.add_argument("--frames", type=int, default=6)
     p.add_argument("--rounds", type=int, default=2)
+    p.add_argument("--vtk-frames", type=int, default=2, help="VTK frames per round (slow)")
     p.add_argument("--datasets", default=",".join(DATASETS))
     p.add_argument("--out", default=os.path.join(os.path.dirname(__file__), "out"))
     p.add_argument("--worker", choices=["fieldray", "vtk"])
@@ -209,7 +213,7 @@ def main():
             for name in ("fieldray", "vtk"):
                 cmd = [sys.executable, __file__, "--worker", name, "--dataset", ds, "--n",
                        str(args.n), "--size", str(args.size), "--frames", str(args.frames),
-                       "--out", args.out]
+                       "--vtk-frames", str(args.vtk_frames), "--out", args.out]
                 got = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True,
                                                 env=env).stdout.strip().splitlines()[-1])
                 for model, row in got.items():

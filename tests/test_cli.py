@@ -33,6 +33,42 @@ def test_render_file_with_tf_json(tmp_path):
     assert (tmp_path / "ml.exr").stat().st_size > 0
 
 
+def test_render_with_illumination_models(tmp_path):
+    outs = {}
+    for model in ("shadow", "ao", "ambient"):
+        out = tmp_path / f"{model}.png"
+        assert main(["render", "dataset:turbulent_shell:32", "-o", str(out), "--size", "32x32",
+                     "--tf", "fire", "--model", model, "--light", "point:center:2",
+                     "--light", "dir:1,0,-1:0.5,0.5,1", "--g", "0.6", "--radius", "4",
+                     "--shading", "-q"]) == 0
+        outs[model] = np.asarray(Image.open(out)).astype(float)
+        assert outs[model][..., :3].max() > 40
+    assert np.abs(outs["shadow"] - outs["ambient"]).mean() > 1
+
+
+def test_light_specs_are_checked(tmp_path, capsys):
+    for spec in ("point:1,2", "spot:0,0,0", "dir:a,b,c", "point:1,2,3:x"):
+        assert main(["render", "dataset:hydrogen:8", "-o", str(tmp_path / "x.png"),
+                     "--model", "shadow", "--light", spec]) == 2
+        assert "--light" in capsys.readouterr().err
+    assert main(["render", "dataset:hydrogen:8", "-o", str(tmp_path / "x.png"),
+                 "--model", "ambient", "--g", "1.5"]) == 2
+    assert "g:" in capsys.readouterr().err
+
+
+def test_precompute_ambient_writes_a_table(tmp_path):
+    out = tmp_path / "t.npz"
+    assert main(["precompute-ambient", "--albedo", "0.5", "--theta", "8", "--tau", "4",
+                 "--g-count", "3", "--paths", "16", "-o", str(out), "-q"]) == 0
+    t = fr.ambient.AmbientTable.load(out)
+    assert t.values.shape == (3, 4, 8) and t.albedo == 0.5 and t.paths == 16
+    assert main(["precompute-ambient", "--albedo", "0.2,0.3", "--theta", "4", "--tau", "2",
+                 "--g-count", "1", "--g-max", "0", "--paths", "4", "-o", str(tmp_path / "d"),
+                 "-q"]) == 0
+    assert sorted(p.name for p in (tmp_path / "d").iterdir()) == [
+        "ambient_albedo0.20.npz", "ambient_albedo0.30.npz"]
+
+
 def test_info_prints_the_facts(tmp_path, capsys):
     a = np.arange(2 * 3 * 4, dtype=np.uint16).reshape(2, 3, 4)
     a.tofile(tmp_path / "v_4x3x2_uint16.raw")
@@ -68,7 +104,8 @@ def test_demo_writes_images_and_index(tmp_path):
         assert np.asarray(Image.open(tmp_path / p))[..., :3].max() > 40, p
 
 
-@pytest.mark.parametrize("cmd", [[], ["render"], ["info"], ["demo"], ["presets"]])
+@pytest.mark.parametrize("cmd", [[], ["render"], ["info"], ["demo"], ["presets"],
+                                 ["precompute-ambient"]])
 def test_every_subcommand_has_help(cmd):
     r = subprocess.run([sys.executable, "-m", "fieldray.cli", *cmd, "--help"],
                        capture_output=True, text=True)

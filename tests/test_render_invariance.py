@@ -88,16 +88,26 @@ def test_thread_count_does_not_change_the_image(scene, smooth_tf):
     assert np.array_equal(one, two)
 
 
+def dvr_stats(r):
+    """The emission-absorption caches' build counts (the illumination
+    models' caches must stay unbuilt)."""
+    s = dict(r.stats)
+    assert all(s.pop(k) == 0 for k in ("extinction_builds", "ambient_extinction_builds",
+                                       "occlusion_builds", "transmittance_builds",
+                                       "radiance_builds"))
+    return s
+
+
 def test_caches_rebuild_only_what_changed(scene):
     vol, cam = scene
     r = fr.Renderer(vol, "fire", preintegrated=True)
     r.render(cam, SIZE)
     r.render(fr.Camera.orbit(vol, azimuth=100), SIZE)
-    assert r.stats == {"minmax_builds": 1, "classification_builds": 1,
+    assert dvr_stats(r) == {"minmax_builds": 1, "classification_builds": 1,
                        "preintegration_builds": 1, "normal_builds": 0}
     r.set_transfer_function("bands")
     img = r.render(cam, SIZE)
-    assert r.stats == {"minmax_builds": 1, "classification_builds": 2,
+    assert dvr_stats(r) == {"minmax_builds": 1, "classification_builds": 2,
                        "preintegration_builds": 2, "normal_builds": 0}
     np.testing.assert_allclose(img, fr.render(vol, "bands", cam, SIZE, preintegrated=True))
     r.render(cam, SIZE, step=0.25)  # a new step needs a new table, not a new classification
@@ -120,8 +130,13 @@ def test_portable_and_simd_paths_agree(tmp_path):
         "import sys, numpy as np, fieldray as fr\n"
         "v = fr.datasets.bucky_ball(40, dtype=np.uint16)\n"
         "out = []\n"
+        "lights = [fr.PointLight((5.0, 30.0, 45.0), (1.0, 0.7, 0.5)),\n"
+        "          fr.DirectionalLight((1, -1, -1), 0.6)]\n"
         "for opts in ({}, {'shading': True}, {'shading': True, 'jitter': True},\n"
-        "             {'preintegrated': True}):\n"
+        "             {'preintegrated': True},\n"
+        "             {'model': 'ambient', 'lights': lights, 'g': 0.5, 'radius': 4},\n"
+        "             {'model': 'ambient', 'lights': lights, 'shading': True, 'ao_fill': 0.5},\n"
+        "             {'model': 'shadow', 'lights': lights}, {'model': 'ao', 'jitter': True}):\n"
         "    out.append(fr.render(v, 'cool-warm', fr.Camera.orbit(v, zoom=1.5), (40, 32),"
         " **opts))\n"
         "np.save(sys.argv[1], np.stack(out))\n"

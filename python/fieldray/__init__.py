@@ -11,7 +11,7 @@ import os as _os
 if "FIELDRAY_THREADS" in _os.environ and "RAYON_NUM_THREADS" not in _os.environ:
     _os.environ["RAYON_NUM_THREADS"] = _os.environ["FIELDRAY_THREADS"]
 
-from . import datasets  # noqa: E402
+from . import ambient, datasets  # noqa: E402
 from ._native import __version__  # noqa: E402
 from .camera import Camera  # noqa: E402
 from .image import save_animation, save_image, to_srgb8  # noqa: E402
@@ -30,6 +30,7 @@ __all__ = [
     "TransferFunction",
     "Volume",
     "__version__",
+    "ambient",
     "datasets",
     "load",
     "render",

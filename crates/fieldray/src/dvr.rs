@@ -334,6 +334,13 @@ impl Renderer {
                 prep: &prep,
                 avx2: avx2_available() && grid.data().len() < crate::simd::MAX_SAMPLES,
                 lights: il.lights.iter().map(SceneLight::new).collect(),
+                simd_ambient: il.model == crate::illum::Model::Ambient
+                    && il.albedo > 0.0
+                    && il.ao_fill == 0.0
+                    && opts.shading.is_none()
+                    && prep
+                        .lit
+                        .is_some_and(|f| f.data.len() < crate::simd::MAX_SAMPLES),
             };
             return scene.render(cancel);
         }

@@ -64,6 +64,13 @@ pub unsafe fn cells(dims: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
     }
 }
 
+/// `data[idx]` per lane; every index must be in bounds.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn gather_f32(data: &[f32], idx: __m256i) -> F8 {
+    _mm256_i32gather_ps::<4>(data.as_ptr(), idx)
+}
+
 /// The samples at `base + offset` in each lane.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
@@ -82,7 +89,7 @@ unsafe fn gather<T: Scalar>(data: &[T], base: __m256i, offset: usize) -> F8 {
 
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn lerp(a: F8, b: F8, w: F8) -> F8 {
+pub unsafe fn lerp(a: F8, b: F8, w: F8) -> F8 {
     _mm256_fmadd_ps(w, _mm256_sub_ps(b, a), a)
 }
 

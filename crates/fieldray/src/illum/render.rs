@@ -32,6 +32,9 @@ pub(crate) struct Scene<'a, T: Scalar> {
     pub(crate) avx2: bool,
     /// The illumination's lights, prepared for the per-sample loop.
     pub(crate) lights: Vec<SceneLight>,
+    /// The ambient model without highlights or fill light: its light
+    /// gathering runs in AVX2 lanes.
+    pub(crate) simd_ambient: bool,
 }
 
 /// A light as the ray caster reads it.
@@ -170,7 +173,6 @@ impl<T: Scalar> Scene<'_, T> {
                 (t_base + (k + 1) as f32 * dt).min(t1),
             )
         };
-        let stop_at = 1.0 - o.early_termination;
         let view = -ray.dir;
         // A directional light's angle to the ray, located on the table once.
         let mut angles = [(0usize, 0.0f32); super::MAX_LIGHTS];
@@ -200,7 +202,7 @@ impl<T: Scalar> Scene<'_, T> {
                         tb - ta,
                         dt,
                     );
-                    e[3] <= 0.0 || self.sample(st, &ray, &ray_v, view, angles, ta, tb, e, stop_at)
+                    e[3] <= 0.0 || self.sample(st, &ray, &ray_v, view, angles, ta, tb, e)
                 };
                 let mut k = k_from;
                 #[cfg(target_arch = "x86_64")]
@@ -219,21 +221,37 @@ impl<T: Scalar> Scene<'_, T> {
                             crate::simd::classify8(g, &ray_v, t_base, dt, k, self.step_lut)
                         };
                         let [r8, g8, b8, a8] = e8;
+                        if self.simd_ambient && a8.iter().any(|&a| a > 0.0) {
+                            // Algorithm 4.1's light gathering in eight lanes,
+                            // compositing per sample.
+                            // SAFETY: as above.
+                            let s8 = unsafe { self.ambient8(&ray, view, angles, t_base, k) };
+                            for (l, &a) in a8.iter().enumerate() {
+                                if a > 0.0 {
+                                    let ta = t_base + (k + l as i64) as f32 * dt;
+                                    let t_out = st.history.at(ta - self.prep.radius_world);
+                                    if !self.composite(
+                                        &mut st,
+                                        ta,
+                                        ta + dt,
+                                        [r8[l], g8[l], b8[l], a],
+                                        [s8[0][l], s8[1][l], s8[2][l]],
+                                        [0.0; 3],
+                                        t_out,
+                                    ) {
+                                        return false;
+                                    }
+                                }
+                            }
+                            k += 8;
+                            continue;
+                        }
                         for (l, &a) in a8.iter().enumerate() {
                             if a > 0.0 {
                                 let ta = t_base + (k + l as i64) as f32 * dt;
                                 let e = [r8[l], g8[l], b8[l], a];
-                                if !self.sample(
-                                    &mut st,
-                                    &ray,
-                                    &ray_v,
-                                    view,
-                                    angles,
-                                    ta,
-                                    ta + dt,
-                                    e,
-                                    stop_at,
-                                ) {
+                                if !self.sample(&mut st, &ray, &ray_v, view, angles, ta, ta + dt, e)
+                                {
                                     return false;
                                 }
                             }
@@ -272,7 +290,6 @@ impl<T: Scalar> Scene<'_, T> {
         ta: f32,
         tb: f32,
         e: [f32; 4],
-        stop_at: f32,
     ) -> bool {
         let prep = self.prep;
         let il = prep.illum;
@@ -354,13 +371,38 @@ impl<T: Scalar> Scene<'_, T> {
                 }
             }
         }
+        for ch in 0..3 {
+            own[ch] += spec[ch];
+        }
+        self.composite(st, ta, tb, e, scattered, own, t_out)
+    }
+
+    /// Add one segment's scattered light (attenuated by `t_out`), emission
+    /// and `own` (occlusion-shaded colour, highlights; attenuated by the
+    /// transmittance) and update the transmittance; false once the ray may stop.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn composite(
+        &self,
+        st: &mut RayState,
+        ta: f32,
+        tb: f32,
+        e: [f32; 4],
+        scattered: [f32; 3],
+        own: [f32; 3],
+        t_out: f32,
+    ) -> bool {
+        let il = self.prep.illum;
+        let radius = self.prep.radius_world;
+        let stop_at = 1.0 - self.opts.early_termination;
+        let scatter = il.albedo > 0.0;
         let emit = (1.0 - il.albedo) * il.emission;
         let trans = st.trans;
         for ch in 0..3 {
-            st.rgb[ch] += t_out * il.albedo * c[ch] * scattered[ch]
-                + trans * (emit * c[ch] + own[ch] + spec[ch]);
+            st.rgb[ch] +=
+                t_out * il.albedo * e[ch] * scattered[ch] + trans * (emit * e[ch] + own[ch]);
         }
-        st.trans *= 1.0 - a;
+        st.trans *= 1.0 - e[3];
         if il.model == Model::Ambient && scatter {
             st.history.push(ta, trans, tb, st.trans);
             // Stop when the transmittance later samples read (r behind
@@ -370,6 +412,140 @@ impl<T: Scalar> Scene<'_, T> {
             st.trans > stop_at
         }
     }
+}
+
+impl<T: Scalar> Scene<'_, T> {
+    /// In-scattered radiance toward the viewer, `Σ_j C_j L̄_d,j 4π L̄o(θ_j,
+    /// r σ̄_t)` (RGB), at the eight samples `t_base + (k + lane)·dt`: the
+    /// light cache and the table through hardware gathers.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn ambient8(
+        &self,
+        ray: &Ray,
+        view: V3,
+        angles: &[(usize, f32); super::MAX_LIGHTS],
+        t_base: f32,
+        k: i64,
+    ) -> [[f32; 8]; 3] {
+        use crate::simd::{cells, gather_f32, lerp, splat, to_array, F8};
+        use std::arch::x86_64::*;
+        let lit = self.prep.lit.expect("prepared");
+        let slice = self.prep.slice.expect("prepared");
+        let (values, n_theta, n_tau, tau_scale) = slice.raw();
+        let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
+        let t = _mm256_fmadd_ps(
+            _mm256_add_ps(splat(k as f32), lanes),
+            splat(self.dt),
+            splat(t_base),
+        );
+        let (o, d) = (ray.origin, ray.dir);
+        let p = [
+            _mm256_fmadd_ps(t, splat(d.x), splat(o.x)),
+            _mm256_fmadd_ps(t, splat(d.y), splat(o.y)),
+            _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
+        ];
+        // The light cache: interleaved [τ, L̄_d per light].
+        let ch = lit.channels;
+        let inv = [
+            1.0 / lit.spacing[0],
+            1.0 / lit.spacing[1],
+            1.0 / lit.spacing[2],
+        ];
+        let u = |a: usize| _mm256_mul_ps(_mm256_sub_ps(p[a], splat(lit.origin[a])), splat(inv[a]));
+        let c = cells(lit.dims, u(0), u(1), u(2));
+        let [nx, ny, _] = lit.dims;
+        let base = _mm256_mullo_epi32(c.base, _mm256_set1_epi32(ch as i32));
+        let (sy, sz) = (nx * ch, nx * ny * ch);
+        let channel = |n: usize| {
+            let g = |off: usize| {
+                gather_f32(
+                    &lit.data,
+                    _mm256_add_epi32(base, _mm256_set1_epi32((off + n) as i32)),
+                )
+            };
+            let c00 = lerp(g(0), g(ch), c.ax);
+            let c10 = lerp(g(sy), g(sy + ch), c.ax);
+            let c01 = lerp(g(sz), g(sz + ch), c.ax);
+            let c11 = lerp(g(sz + sy), g(sz + sy + ch), c.ax);
+            lerp(lerp(c00, c10, c.ay), lerp(c01, c11, c.ay), c.az)
+        };
+        // τ on the table's axis (NaN-safe clamps: the bound wins).
+        let clamp = |x: F8, n: usize| {
+            _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), splat((n - 1) as f32))
+        };
+        let ft = clamp(_mm256_mul_ps(channel(0), splat(tau_scale)), n_tau);
+        let jt = _mm256_min_epi32(_mm256_cvttps_epi32(ft), _mm256_set1_epi32(n_tau as i32 - 2));
+        let wt = _mm256_sub_ps(ft, _mm256_cvtepi32_ps(jt));
+        let mut out = [_mm256_setzero_ps(); 3];
+        for (j, l) in self.lights.iter().enumerate() {
+            let (ia, wa) = match l.point {
+                None => (_mm256_set1_epi32(angles[j].0 as i32), splat(angles[j].1)),
+                Some(q) => {
+                    // θ per lane: acos(dir · view), dir = (p − q) / |p − q|.
+                    let dx = [
+                        _mm256_sub_ps(p[0], splat(q.x)),
+                        _mm256_sub_ps(p[1], splat(q.y)),
+                        _mm256_sub_ps(p[2], splat(q.z)),
+                    ];
+                    let len2 = _mm256_fmadd_ps(
+                        dx[2],
+                        dx[2],
+                        _mm256_fmadd_ps(dx[1], dx[1], _mm256_mul_ps(dx[0], dx[0])),
+                    );
+                    let dot = _mm256_fmadd_ps(
+                        dx[2],
+                        splat(view.z),
+                        _mm256_fmadd_ps(dx[1], splat(view.y), _mm256_mul_ps(dx[0], splat(view.x))),
+                    );
+                    let cos = _mm256_div_ps(dot, _mm256_sqrt_ps(_mm256_max_ps(len2, splat(1e-30))));
+                    let fa = clamp(
+                        _mm256_mul_ps(
+                            acos8(cos),
+                            splat((n_theta - 1) as f32 / std::f32::consts::PI),
+                        ),
+                        n_theta,
+                    );
+                    let ia = _mm256_min_epi32(
+                        _mm256_cvttps_epi32(fa),
+                        _mm256_set1_epi32(n_theta as i32 - 2),
+                    );
+                    (ia, _mm256_sub_ps(fa, _mm256_cvtepi32_ps(ia)))
+                }
+            };
+            // values[i][j], θ-major: index i·n_tau + j.
+            let k0 = _mm256_add_epi32(_mm256_mullo_epi32(ia, _mm256_set1_epi32(n_tau as i32)), jt);
+            let at = |off: i32| gather_f32(values, _mm256_add_epi32(k0, _mm256_set1_epi32(off)));
+            let a = lerp(at(0), at(1), wt);
+            let b = lerp(at(n_tau as i32), at(n_tau as i32 + 1), wt);
+            let lo = _mm256_mul_ps(lerp(a, b, wa), channel(1 + j));
+            for (o, col) in out.iter_mut().zip(l.color) {
+                *o = _mm256_fmadd_ps(lo, splat(col), *o);
+            }
+        }
+        out.map(|v| to_array(v))
+    }
+}
+
+/// `acos` in eight lanes (the polynomial of [`super::table::fast_acos`]).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn acos8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
+    use crate::simd::splat;
+    use std::arch::x86_64::*;
+    let a = _mm256_min_ps(_mm256_andnot_ps(splat(-0.0), x), splat(1.0));
+    let p = _mm256_fmadd_ps(
+        _mm256_fmadd_ps(
+            _mm256_fmadd_ps(splat(-0.018_729_3), a, splat(0.074_261_0)),
+            a,
+            splat(-0.212_114_4),
+        ),
+        a,
+        splat(std::f32::consts::FRAC_PI_2),
+    );
+    let r = _mm256_mul_ps(p, _mm256_sqrt_ps(_mm256_sub_ps(splat(1.0), a)));
+    let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_setzero_ps());
+    _mm256_blendv_ps(r, _mm256_sub_ps(splat(PI), r), neg)
 }
 
 /// The accumulating state of one ray.

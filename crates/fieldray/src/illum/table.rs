@@ -299,6 +299,11 @@ impl PhaseSlice {
         Self::axis(theta, self.n_theta)
     }
 
+    /// `(values [θ][τ], n_theta, n_tau, τ entries per unit)` for SIMD look-ups.
+    pub fn raw(&self) -> (&[f32], usize, usize, f32) {
+        (&self.values, self.n_theta, self.n_tau, self.tau_scale)
+    }
+
     /// [`Self::lookup`] at an angle located by [`Self::angle`].
     #[inline(always)]
     pub fn lookup_at(&self, (i, wi): (usize, f32), tau: f32) -> f32 {
