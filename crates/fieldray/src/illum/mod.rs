@@ -14,11 +14,24 @@
 //!
 //! | cache | depends on |
 //! |---|---|
-//! | extinction σ_t per voxel, its SAT | transfer function |
-//! | ambient extinction σ̄_t (Eq. 4.8) | transfer function, radius |
+//! | extinction σ_t per voxel | transfer function |
+//! | ambient extinction σ̄_t (Eq. 4.8, summed-area tables) | transfer function, radius |
 //! | occlusion (AO model) | transfer function, radius, cache scale |
 //! | transmittance per light (shadow model) | transfer function, lights, cache scale |
 //! | radiance L̄_d per light (Eqs. 4.10–4.12) | transfer function, radius, g, lights, cache scale |
+//!
+//! The ambient model's light caches (σ̄_t for tube marching, L̄_d, and the
+//! per-sample look-up `[r σ̄_t, L̄_d(x − r ω_j)…]`) use a lattice of at most
+//! `cache_scale` of the volume's resolution and no finer than r/2 voxels:
+//! σ̄_t is an average over a cube of about r voxels and light moves in steps
+//! of 2r, so a finer lattice adds cost, not detail.
+//!
+//! One deviation from the letter of Eq. 4.11: the table's forward entry
+//! `L̄o(0, τ, g)` is, by the boundary condition of Eq. 4.6, `P_HG(1; g)` in
+//! vacuum (0.08 for g = 0, 15 for g = 0.9), so feeding it back unnormalized
+//! would dim or amplify a front in empty space at every step. Tube marching
+//! uses `min(1, L̄o(0, τ, g) / P_HG(1; g))`, which transmits vacuum unchanged
+//! and never gains energy.
 
 pub mod phase;
 pub mod render;
