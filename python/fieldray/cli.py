@@ -259,7 +259,7 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
 
     vol = datasets.turbulent_shell(n)
     lo, hi = vol.bounds
-    light = PointLight(tuple((a + b) / 2 for a, b in zip(lo, hi)), 2.0)
+    light = PointLight(tuple((a + b) / 2 for a, b in zip(lo, hi)), 1.0)
     r = Renderer(vol, "fire", background=(0.02, 0.02, 0.03, 1.0), lights=[light])
     cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
     tiles = []

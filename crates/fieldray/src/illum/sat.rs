@@ -28,19 +28,15 @@ pub fn box_average(
 ) -> Result<Vec<f32>> {
     let [nx, ny, nz] = dims;
     assert_eq!(values.len(), nx * ny * nz, "box_average: values and dims");
-    let mut a = values.to_vec();
-    let mut b = vec![0.0f32; a.len()];
-    // (lines, length, lanes): the field seen as [outer][n][inner].
-    for (axis, (outer, n, inner)) in [(ny * nz, nx, 1), (nz, ny, nx), (1, nz, nx * ny)]
-        .into_iter()
-        .enumerate()
-    {
-        cancel.check()?;
-        filter_axis(&a, &mut b, outer, n, inner, half[axis]);
-        std::mem::swap(&mut a, &mut b);
-    }
+    let mut a = vec![0.0f32; values.len()];
+    let mut b = vec![0.0f32; values.len()];
     let vol = 8.0 * half[0] * half[1] * half[2];
-    a.par_iter_mut().for_each(|v| *v /= vol);
+    // (lines, length, lanes): the field seen as [outer][n][inner].
+    filter_axis(values, &mut a, ny * nz, nx, 1, half[0], 1.0);
+    cancel.check()?;
+    filter_axis(&a, &mut b, nz, ny, nx, half[1], 1.0);
+    cancel.check()?;
+    filter_axis(&b, &mut a, 1, nz, nx * ny, half[2], 1.0 / vol as f64);
     Ok(a)
 }
 
@@ -56,7 +52,17 @@ fn at(u: f32, n: usize) -> (usize, f64) {
 /// One axis: for every line, the integral over `[i − h, i + h]` (voxel
 /// coordinates) from the line's prefix sums; `inner` neighbouring lines are
 /// processed together so the inner loop runs over contiguous lanes.
-fn filter_axis(src: &[f32], dst: &mut [f32], outer: usize, n: usize, inner: usize, h: f32) {
+/// Outputs are multiplied by `scale`.
+fn filter_axis(
+    src: &[f32],
+    dst: &mut [f32],
+    outer: usize,
+    n: usize,
+    inner: usize,
+    h: f32,
+    scale: f64,
+) {
+    // Lanes per task (512 measured faster than 64 at 256³).
     const LANES: usize = 512;
     let block = n * inner;
     // Box ends for output i: prefix coordinates i + ½ ± h, the same weights
@@ -91,7 +97,7 @@ fn filter_axis(src: &[f32], dst: &mut [f32], outer: usize, n: usize, inner: usiz
             let out =
                 unsafe { std::slice::from_raw_parts_mut(ptr.0.add(base + m * inner + l0), w) };
             for (lane, o) in out.iter_mut().enumerate() {
-                *o = (value(hi, lane) - value(lo, lane)) as f32;
+                *o = ((value(hi, lane) - value(lo, lane)) * scale) as f32;
             }
         }
     });
