@@ -1,10 +1,14 @@
 import os
 import sys
+import tempfile
 
 import numpy as np
 import pytest
 
 sys.path.insert(0, os.path.dirname(__file__))
+
+# Generated ambient tables go to a scratch cache, never the user's.
+os.environ["FIELDRAY_CACHE"] = tempfile.mkdtemp(prefix="fieldray-cache-")
 
 import fieldray as fr  # noqa: E402
 

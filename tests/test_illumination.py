@@ -64,7 +64,28 @@ def mc_lo(theta, tau, g, albedo, n, seed=1):
 
 @pytest.fixture(scope="module")
 def table() -> AmbientTable:
-    return ambient_table(0.9)
+    """The shipped table (not a user-cache one)."""
+    from importlib import resources
+
+    with resources.as_file(resources.files("fieldray") / "data" / "ambient_albedo0.90.npz") as p:
+        return AmbientTable.load(p)
+
+
+def test_tables_come_from_the_user_cache_then_the_package(tmp_path, monkeypatch, table):
+    import fieldray.ambient as A
+
+    monkeypatch.setenv("FIELDRAY_CACHE", str(tmp_path))
+    monkeypatch.setattr(A, "_loaded", {})
+    assert ambient_table(0.9).paths == table.paths  # shipped
+    mine = precompute_ambient(0.9, n_theta=4, n_tau=3, n_g=2, paths=4)
+    mine.save(tmp_path / "ambient_albedo0.90.npz")
+    monkeypatch.setattr(A, "_loaded", {})
+    assert ambient_table(0.9).values.shape == (2, 3, 4)
+    # An albedo with no table is computed (small) once, with a warning, and cached.
+    monkeypatch.setattr(A, "precompute_ambient", lambda a, **kw: mine)
+    with pytest.warns(UserWarning, match="precompute-ambient --albedo 0.97"):
+        ambient_table(0.97)
+    assert (tmp_path / "ambient_albedo0.97.npz").is_file()
 
 
 # --- the pre-integrated table -------------------------------------------------------------
@@ -339,3 +360,14 @@ def test_bad_illumination_input():
         fr.render(vol, model="ambient", preintegrated=True)
     with pytest.raises(ValueError, match="lights.direction"):
         fr.render(vol, model="shadow", lights=[fr.DirectionalLight((0, 0, 0))])
+
+
+def test_point_light_in_emission_absorption_shades_from_its_direction():
+    vol = fr.datasets.bucky_ball(24)
+    lo, hi = vol.bounds
+    c = np.add(lo, hi) / 2
+    pos = c + np.array([30.0, -20.0, 10.0])
+    a = fr.render(vol, "cool-warm", size=(24, 24), shading=True, lights=[fr.PointLight(pos)])
+    b = fr.render(vol, "cool-warm", size=(24, 24), shading=True,
+                  lights=[fr.DirectionalLight(tuple(c - pos))])
+    np.testing.assert_allclose(a, b, atol=1e-6)

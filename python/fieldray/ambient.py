@@ -155,19 +155,20 @@ _loaded: dict = {}
 
 
 def ambient_table(albedo: float = 0.9) -> AmbientTable:
-    """The table for ``albedo``: shipped with the package, else from the user
-    cache, else computed once at reduced resolution (64 × 64 × 19, a few
-    seconds; a warning names the command for a full one) and cached."""
+    """The table for ``albedo``: from the user cache (where
+    ``fieldray precompute-ambient`` writes), else shipped with the package,
+    else computed once at reduced resolution (64 × 64 × 19, a few seconds; a
+    warning names the command for a full one) and cached."""
     albedo = round(number(albedo, "albedo", 0.0, 1.0), 2)
     if albedo in _loaded:
         return _loaded[albedo]
     ship = resources.files("fieldray").joinpath("data", _name(albedo))
     user = cache_dir() / _name(albedo)
-    if ship.is_file():
+    if user.is_file():
+        t = AmbientTable.load(user)
+    elif ship.is_file():
         with resources.as_file(ship) as p:
             t = AmbientTable.load(p)
-    elif user.is_file():
-        t = AmbientTable.load(user)
     else:
         warnings.warn(f"no ambient table for albedo {albedo:g}: computing a 64x64x19 one "
                       f"(run `fieldray precompute-ambient --albedo {albedo:g}` for the full "

@@ -407,8 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub.required = True
 
     r = sub.add_parser("render", help="render a volume to an image or an orbit GIF",
-                       description="Ray-cast a volume (emission–absorption) to PNG/EXR/JPEG, "
-                       "or an orbit animation to GIF with --frames.")
+                       description="Ray-cast a volume to PNG/EXR/JPEG, or an orbit "
+                       "animation to GIF with --frames: emission-absorption, or with --model "
+                       "shadows, ambient occlusion or ambient volume scattering.")
     _add_input(r)
     r.add_argument("-o", "--output", required=True, help="output image (.png .exr .jpg .tif) "
                    "or .gif with --frames")

@@ -332,7 +332,7 @@ pub fn ambient_table<'py>(
         })?;
         flat.extend_from_slice(t.data());
     }
-    Ok(PyArray1::from_vec(py, flat).reshape([g_values.len(), n_tau, n_theta])?)
+    PyArray1::from_vec(py, flat).reshape([g_values.len(), n_tau, n_theta])
 }
 
 /// `preintegrate(points, length, size)`: the pre-integration table as a flat
