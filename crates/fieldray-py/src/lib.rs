@@ -4,6 +4,7 @@
 mod dvr;
 mod kernel;
 mod poisson;
+mod tomo;
 
 use pyo3::prelude::*;
 
@@ -12,6 +13,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // Classes
     m.add_class::<dvr::PyRenderer>()?;
     m.add_class::<poisson::PyDomain>()?;
+    m.add_class::<tomo::PyProjector>()?;
     // Functions
     m.add_function(wrap_pyfunction!(dvr::preintegrate, m)?)?;
     m.add_function(wrap_pyfunction!(dvr::ambient_table, m)?)?;

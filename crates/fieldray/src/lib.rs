@@ -23,6 +23,7 @@ pub mod normals;
 pub mod poisson;
 pub mod rng;
 pub mod simd;
+pub mod tomo;
 pub mod transfer;
 
 pub use error::{Error, Result};

@@ -1,0 +1,125 @@
+"""Tomographic projectors (thesis ch. 7.5): exact adjoint, chord lengths,
+single-voxel footprints, view generators."""
+
+import numpy as np
+import pytest
+from scipy.ndimage import map_coordinates
+
+from fieldray import tomo
+
+
+def pixel_rays(proj, view):
+    """Ray origins (x, y, z voxel coordinates, on the plane through the
+    centre) and the unit direction of every pixel, row-major."""
+    d = np.asarray(view[0], float)
+    d /= np.linalg.norm(d)
+    right = np.cross(d, view[1])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, d)
+    nz, ny, nx = proj.volume_shape
+    c = np.array([nx - 1, ny - 1, nz - 1]) / 2
+    h, w = proj.image_shape
+    xs = (np.arange(w) - (w - 1) / 2) * proj.pixel_size
+    ys = ((h - 1) / 2 - np.arange(h)) * proj.pixel_size
+    o = c + xs[None, :, None] * right + ys[:, None, None] * up
+    return o.reshape(-1, 3), d
+
+
+def chords(o, d, hi):
+    """Exact length of each ray inside the box [0, hi]."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t0 = (0 - o) / d
+        t1 = (hi - o) / d
+    lo_t = np.where(d != 0, np.minimum(t0, t1), np.where((o >= 0) & (o <= hi), -np.inf, np.inf))
+    hi_t = np.where(d != 0, np.maximum(t0, t1), np.where((o >= 0) & (o <= hi), np.inf, -np.inf))
+    return np.clip(hi_t.min(1) - lo_t.max(1), 0, None)
+
+
+def test_adjoint_is_exact_for_random_views_and_odd_shapes():
+    rng = np.random.default_rng(0)
+    views = tomo.spherical_views(7, seed=3) + tomo.circular_views(2, axis="x") + [
+        ((1e-7, 1.0, 0.0), (0.0, 0.0, 1.0)), ((3e-3, 0.0, 1.0), (0.0, 1.0, 0.0))]
+    p = tomo.Projector((9, 12, 7), views, (11, 13), pixel_size=0.9)
+    x = rng.random((9, 12, 7)).astype(np.float32)
+    y = rng.random((11, 11, 13)).astype(np.float32)
+    mx = p.forward(x)
+    mty = p.adjoint(y)
+    lhs = float(np.dot(mx.ravel().astype(np.float64), y.ravel()))
+    rhs = float(np.dot(x.ravel().astype(np.float64), mty.ravel()))
+    assert lhs > 1
+    assert abs(lhs - rhs) <= 2e-6 * abs(lhs)
+
+
+def test_constant_volume_projects_to_chord_lengths():
+    shape = (10, 14, 12)
+    views = tomo.spherical_views(5, seed=1) + [((0.0, 0.0, 1.0), (0.0, 1.0, 0.0))]
+    p = tomo.Projector(shape, views, (19, 23), pixel_size=0.8)
+    img = p.forward(np.full(shape, 2.5, np.float32))
+    hi = np.array([shape[2] - 1, shape[1] - 1, shape[0] - 1], float)
+    for k, v in enumerate(views):
+        o, d = pixel_rays(p, v)
+        want = 2.5 * chords(o, np.broadcast_to(d, o.shape), hi)
+        assert want.max() > 5
+        np.testing.assert_allclose(img[k].ravel(), want, atol=2e-4 * want.max())
+
+
+def test_single_voxel_has_the_footprint_of_its_trilinear_basis():
+    shape = (9, 9, 9)
+    x = np.zeros(shape, np.float32)
+    x[4, 4, 4] = 1.0
+    # Along z: the integral of the hat in z is 1, leaving hat(x) hat(y).
+    along_z = ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0))
+    p = tomo.Projector(shape, [along_z], (17, 17), pixel_size=0.25)
+    img = p.forward(x)[0]
+    o, _ = pixel_rays(p, along_z)
+    hat = lambda s: np.clip(1 - np.abs(s), 0, None)  # noqa: E731
+    want = (hat(o[:, 0] - 4) * hat(o[:, 1] - 4)).reshape(17, 17)
+    np.testing.assert_allclose(img, want, atol=1e-6)
+    # Oblique: against fine quadrature of the trilinear interpolant.
+    view = tomo.spherical_views(2, seed=5)[1]
+    p = tomo.Projector(shape, [view], (15, 15), pixel_size=0.3)
+    img = p.forward(x)[0].ravel()
+    o, d = pixel_rays(p, view)
+    ts = np.linspace(-8, 8, 8001)
+    pts = o[:, None, :] + ts[None, :, None] * d
+    vals = map_coordinates(x.astype(np.float64), pts[..., ::-1].reshape(-1, 3).T, order=1,
+                           mode="constant").reshape(len(o), -1)
+    want = vals.sum(1) * (ts[1] - ts[0])
+    assert want.max() > 0.3
+    np.testing.assert_allclose(img, want, atol=2e-4)
+
+
+def test_linear_operator_and_views():
+    p = tomo.Projector((6, 6, 6), tomo.circular_views(4), (7, 7))
+    a = p.as_linear_operator()
+    assert a.shape == (4 * 49, 216)
+    v = np.random.default_rng(1).random(216).astype(np.float32)
+    np.testing.assert_allclose(a @ v, p.forward(v.reshape(6, 6, 6)).ravel())
+    ax = tomo.axial_views(9, axis_angle=30.0, seed=2)
+    assert len(ax) == 9 and ax[0][0] == (0.0, 1.0, 0.0)
+    axis = np.array([np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))])
+    axis = np.cross(np.array(ax[0][0]), ax[0][1]) * np.sin(np.radians(30)) + \
+        np.array(ax[0][1]) * np.cos(np.radians(30))
+    for d, u in ax:
+        assert abs(np.dot(d, axis)) < 1e-9  # un-jittered: all views perpendicular to the axis
+        assert abs(np.linalg.norm(d) - 1) < 1e-9 and abs(np.dot(d, u)) < 1e-9
+    jit = tomo.axial_views(9, axis_angle=30.0, jitter=5.0, seed=2)
+    assert max(abs(np.dot(d, axis)) for d, _ in jit) > 1e-3
+    s = tomo.spherical_views(50, seed=0)
+    assert s == tomo.spherical_views(50, seed=0) and s != tomo.spherical_views(50, seed=1)
+
+
+def test_bad_projector_input():
+    with pytest.raises(ValueError, match="volume_shape"):
+        tomo.Projector((1, 4, 4), tomo.circular_views(2), (4, 4))
+    with pytest.raises(ValueError, match="up vector"):
+        tomo.Projector((4, 4, 4), [((0, 0, 1), (0, 0, 2))], (4, 4))
+    with pytest.raises(ValueError, match="views"):
+        tomo.Projector((4, 4, 4), [], (4, 4))
+    p = tomo.Projector((4, 4, 4), tomo.circular_views(2), (5, 5))
+    with pytest.raises(ValueError, match="x: expected shape"):
+        p.forward(np.zeros((4, 4, 5)))
+    with pytest.raises(ValueError, match="finite"):
+        p.forward(np.full((4, 4, 4), np.nan))
+    with pytest.raises(ValueError, match="b: expected shape"):
+        p.adjoint(np.zeros((3, 5, 5)))
