@@ -6,10 +6,12 @@
 //! integrates it along its ray: cells are found by Amanatides–Woo traversal
 //! and each cell's contribution is the exact integral of Eq. 7.5, a cubic in
 //! the ray parameter, for each of the cell's eight corner weights
-//! (one output pixel per task: no write collisions). The adjoint gathers,
-//! per voxel, over the pixels whose rays cross the voxel's 2 × 2 × 2-cell
-//! support (its bounding box projected into each view) with the same
-//! integral, so `⟨M x, y⟩ = ⟨x, Mᵀ y⟩` holds to rounding.
+//! (one output pixel per task: no write collisions). The adjoint walks the
+//! same rays with the same per-cell integrals, each task adding only into
+//! the voxels of its own slab of z planes (again no write collisions), so
+//! `⟨M x, y⟩ = ⟨x, Mᵀ y⟩` holds to rounding. (The thesis gathers per voxel
+//! over its 2 × 2 × 2-cell support, which integrates every ray–cell pair
+//! eight times; measured 7–9× the forward's cost here.)
 //!
 //! Views are a unit ray direction and an in-image up vector; the image is
 //! centred on the volume's centre, `pixel` voxels per pixel. Everything works
@@ -142,24 +144,6 @@ fn inverse(d: V3) -> [f32; 3] {
     [1.0 / d.x, 1.0 / d.y, 1.0 / d.z]
 }
 
-/// One corner's weight of [`cell_weights`] (`n = cx + 2 cy + 4 cz`).
-#[inline(always)]
-pub fn corner_weight(e: [f32; 3], d: [f32; 3], l: f32, n: usize) -> f32 {
-    let f = |a: usize, c: usize| {
-        if c == 0 {
-            (1.0 - e[a], -d[a])
-        } else {
-            (e[a], d[a])
-        }
-    };
-    let ((px, qx), (py, qy), (pz, qz)) = (f(0, n & 1), f(1, (n >> 1) & 1), f(2, n >> 2));
-    let (l2, l3, l4) = (l * l / 2.0, l * l * l / 3.0, l * l * l * l / 4.0);
-    px * py * pz * l
-        + (qx * py * pz + px * qy * pz + px * py * qz) * l2
-        + (px * qy * qz + qx * py * qz + qx * qy * pz) * l3
-        + qx * qy * qz * l4
-}
-
 impl Projector {
     pub fn new(dims: [usize; 3], views: &[View], image: [usize; 2], pixel: f32) -> Result<Self> {
         ensure_shape!(
@@ -287,6 +271,13 @@ impl Projector {
     }
 
     /// `Mᵀ b` summed over the views: one value per voxel, x-fastest.
+    ///
+    /// Each task owns a slab of z planes and walks the rays that cross the
+    /// cells touching it, adding each cell's weights (the same [`segment`]
+    /// and [`cell_weights`] as the forward projection) into its own voxels
+    /// only: no write collisions, and every ray–cell pair is integrated once
+    /// (twice on slab borders) instead of once per corner as in a per-voxel
+    /// gather.
     pub fn adjoint(&self, b: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
         let [h, w] = self.image;
         ensure_shape!(
@@ -300,129 +291,85 @@ impl Projector {
             b.len()
         );
         let [nx, ny, nz] = self.dims;
-        let mut out = vec![0.0f32; nx * ny * nz];
+        let plane = nx * ny;
+        let cells = [nx - 1, ny - 1, nz - 1];
         let c = self.centre();
-        let inv = 1.0 / self.pixel;
-        out.par_chunks_mut(nx)
+        let inv_px = 1.0 / self.pixel;
+        const SLAB: usize = 8;
+        let mut out = vec![0.0f32; nx * ny * nz];
+        out.par_chunks_mut(plane * SLAB)
             .enumerate()
-            .try_for_each(|(line, row)| {
+            .try_for_each(|(slab, owned)| {
                 cancel.check()?;
-                let (j, k) = (line % ny, line / ny);
-                for (i, o) in row.iter_mut().enumerate() {
-                    let voxel = [i, j, k];
-                    // The voxel's support: its 2 × 2 × 2 cells, within the box.
-                    let lo = voxel.map(|x| x.saturating_sub(1));
-                    let hi = [0, 1, 2].map(|a| (voxel[a] + 1).min(self.dims[a] - 1));
-                    let support = Aabb {
-                        lo: V3::new(lo[0] as f32, lo[1] as f32, lo[2] as f32),
-                        hi: V3::new(hi[0] as f32, hi[1] as f32, hi[2] as f32),
-                    };
-                    let mut sum = 0.0f32;
-                    for (vi, f) in self.frames.iter().enumerate() {
-                        // Pixels whose centres fall in the support's projection.
-                        let (mut x0, mut x1, mut y0, mut y1) =
-                            (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
-                        for n in 0..8 {
-                            let p = V3::new(
-                                if n & 1 == 0 {
-                                    support.lo.x
-                                } else {
-                                    support.hi.x
-                                },
-                                if n & 2 == 0 {
-                                    support.lo.y
-                                } else {
-                                    support.hi.y
-                                },
-                                if n & 4 == 0 {
-                                    support.lo.z
-                                } else {
-                                    support.hi.z
-                                },
-                            ) - c;
-                            let (x, y) = (p.dot(f.right) * inv, p.dot(f.up) * inv);
-                            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
-                        }
-                        let col0 = ((x0 + (w as f32 - 1.0) / 2.0).ceil().max(0.0)) as usize;
-                        let col1 = (x1 + (w as f32 - 1.0) / 2.0).floor();
-                        let row0 = (((h as f32 - 1.0) / 2.0 - y1).ceil().max(0.0)) as usize;
-                        let row1 = ((h as f32 - 1.0) / 2.0 - y0).floor();
-                        if col1 < 0.0 || row1 < 0.0 {
-                            continue;
-                        }
-                        let (col1, row1) = ((col1 as usize).min(w - 1), (row1 as usize).min(h - 1));
-                        let img = &b[vi * h * w..][..h * w];
-                        for r in row0..=row1 {
-                            for col in col0..=col1 {
-                                let px = img[r * w + col];
-                                if px == 0.0 {
+                let z0 = slab * SLAB;
+                let z1 = (z0 + SLAB).min(nz);
+                // Cells with a corner in planes z0 .. z1 − 1.
+                let (k0, k1) = (z0.saturating_sub(1), (z1 - 1).min(nz - 2));
+                let region = Aabb {
+                    lo: V3::new(0.0, 0.0, k0 as f32),
+                    hi: V3::new((nx - 1) as f32, (ny - 1) as f32, (k1 + 1) as f32),
+                };
+                for (vi, f) in self.frames.iter().enumerate() {
+                    let img = &b[vi * h * w..][..h * w];
+                    // Pixels whose rays can cross the region.
+                    let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+                    for n in 0..8 {
+                        let p = V3::new(
+                            if n & 1 == 0 { region.lo.x } else { region.hi.x },
+                            if n & 2 == 0 { region.lo.y } else { region.hi.y },
+                            if n & 4 == 0 { region.lo.z } else { region.hi.z },
+                        ) - c;
+                        let (x, y) = (p.dot(f.right) * inv_px, p.dot(f.up) * inv_px);
+                        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+                    }
+                    let half_w = (w as f32 - 1.0) / 2.0;
+                    let half_h = (h as f32 - 1.0) / 2.0;
+                    let col1 = (x1 + half_w).floor();
+                    let row1 = (half_h - y0).floor();
+                    if col1 < 0.0 || row1 < 0.0 {
+                        continue;
+                    }
+                    let col0 = (x0 + half_w).ceil().max(0.0) as usize;
+                    let row0 = (half_h - y1).ceil().max(0.0) as usize;
+                    let (col1, row1) = ((col1 as usize).min(w - 1), (row1 as usize).min(h - 1));
+                    for r in row0..=row1 {
+                        for col in col0..=col1 {
+                            let px = img[r * w + col];
+                            if px == 0.0 {
+                                continue;
+                            }
+                            let ray = self.ray(f, r, col);
+                            let Some((t0, t1)) = Self::span(&ray, &region) else {
+                                continue;
+                            };
+                            let inv = inverse(ray.dir);
+                            for s in Dda::new(&ray, cells, t0, t1) {
+                                let [i, j, k] = s.cell;
+                                if k < k0 || k > k1 {
                                     continue;
                                 }
-                                let ray = self.ray(f, r, col);
-                                sum += px * self.voxel_weight(&ray, voxel, lo, hi);
+                                let Some((e, l)) = segment(&ray, inv, s.cell, cells) else {
+                                    continue;
+                                };
+                                let wts = cell_weights(e, ray.dir.to_array(), l);
+                                for (cz, zz) in [k, k + 1].into_iter().enumerate() {
+                                    if zz < z0 || zz >= z1 {
+                                        continue;
+                                    }
+                                    let base = (zz - z0) * plane + j * nx + i;
+                                    let wz = &wts[4 * cz..4 * cz + 4];
+                                    owned[base] += px * wz[0];
+                                    owned[base + 1] += px * wz[1];
+                                    owned[base + nx] += px * wz[2];
+                                    owned[base + nx + 1] += px * wz[3];
+                                }
                             }
                         }
                     }
-                    *o = sum;
                 }
                 Ok(())
             })?;
         Ok(out)
-    }
-
-    /// The matrix entry of `ray` for `voxel`: its corner weight summed over
-    /// the cells `lo ..= hi − 1` of its support the ray crosses. The ray's
-    /// piece in the support is cut at the voxel's three planes; each piece
-    /// lies in one cell, found from its midpoint with the traversal's rule
-    /// for rays in a face (the cell above, the last cell keeps its top).
-    #[inline(always)]
-    fn voxel_weight(&self, ray: &Ray, voxel: [usize; 3], lo: [usize; 3], hi: [usize; 3]) -> f32 {
-        let support = Aabb {
-            lo: V3::new(lo[0] as f32, lo[1] as f32, lo[2] as f32),
-            hi: V3::new(hi[0] as f32, hi[1] as f32, hi[2] as f32),
-        };
-        let Some((s0, s1)) = Self::span(ray, &support) else {
-            return 0.0;
-        };
-        if s1 <= s0 {
-            return 0.0;
-        }
-        let (o, d) = (ray.origin.to_array(), ray.dir.to_array());
-        let mut cuts = [s0, s1, s1, s1, s1];
-        let mut n = 2;
-        for a in 0..3 {
-            if d[a] != 0.0 {
-                let t = (voxel[a] as f32 - o[a]) / d[a];
-                if t > s0 && t < s1 {
-                    cuts[n] = t;
-                    n += 1;
-                }
-            }
-        }
-        let cuts = &mut cuts[..n];
-        cuts.sort_unstable_by(|x, y| x.total_cmp(y));
-        let mut sum = 0.0;
-        for w in cuts.windows(2) {
-            let (ta, tb) = (w[0], w[1]);
-            if tb <= ta {
-                continue;
-            }
-            let tm = 0.5 * (ta + tb);
-            let mut cell = [0usize; 3];
-            let mut inside = true;
-            for a in 0..3 {
-                let c = ((o[a] + d[a] * tm).floor().max(0.0) as usize).min(self.dims[a] - 2);
-                inside &= c >= lo[a] && c < hi[a];
-                cell[a] = c;
-            }
-            if !inside {
-                continue;
-            }
-            let e = [0, 1, 2].map(|a| (o[a] - cell[a] as f32 + d[a] * ta).clamp(0.0, 1.0));
-            let k = (voxel[0] - cell[0]) + 2 * (voxel[1] - cell[1]) + 4 * (voxel[2] - cell[2]);
-            sum += corner_weight(e, d, tb - ta, k);
-        }
-        sum
     }
 }
 
@@ -450,7 +397,6 @@ mod tests {
                 q += v * l as f64 / steps as f64;
             }
             assert!((wn as f64 - q).abs() < 1e-6, "{n}: {wn} vs {q}");
-            assert_eq!(wn, corner_weight(e, d, l, n));
         }
     }
 }
