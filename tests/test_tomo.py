@@ -123,3 +123,68 @@ def test_bad_projector_input():
         p.forward(np.full((4, 4, 4), np.nan))
     with pytest.raises(ValueError, match="b: expected shape"):
         p.adjoint(np.zeros((3, 5, 5)))
+
+
+def test_fista_reconstructs_marschner_lobb_from_64_views():
+    """Fig. 7.11's behaviour: from 64 views about the up axis, the relative
+    squared error drops below 1e-2 within 100 iterations and keeps falling."""
+    import fieldray as fr
+
+    v = fr.datasets.marschner_lobb(64).array.astype(np.float32)
+    p = tomo.Projector(v.shape, tomo.circular_views(64, axis="z"), (64, 64))
+    b = p.forward(v)
+    errs = []
+
+    def track(i, x, info):
+        errs.append(float(np.sum((x - v) ** 2) / np.sum(v ** 2)))
+        return not (errs[-1] < 1e-2 and i >= 25)
+
+    x, info = tomo.reconstruct(b, p, iterations=100, callback=track)
+    assert info.reason == "callback" and errs[-1] < 1e-2
+    assert np.all(np.diff(errs[5:]) <= 0)
+    assert np.all(np.diff(info.objective[5:]) <= 1e-6 * info.objective[5])
+    assert x.min() >= 0
+
+
+def bipolar_nebula(n):
+    """Two lobes along z (an axially symmetric 'bipolar' nebula) and a waist ring."""
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
+    lobes = np.exp(-((x ** 2 + y ** 2) / 0.08 + (np.abs(z) - 0.45) ** 2 / 0.05))
+    ring = np.exp(-((np.sqrt(x ** 2 + y ** 2) - 0.35) ** 2 / 0.01 + z ** 2 / 0.01))
+    return (lobes + 0.7 * ring).astype(np.float32)
+
+
+def test_front_constraint_reproduces_the_earth_view():
+    n = 32
+    truth = bipolar_nebula(n)
+    # The Earth view looks along +y; the symmetry axis (z) is the image's up.
+    views = tomo.axial_views(12, axis_angle=0.0)
+    assert np.allclose(views[0][0], (0, 1, 0)) and np.allclose(views[0][1], (0, 0, 1))
+    p = tomo.Projector(truth.shape, views, (n, n))
+    image = p.forward(truth)[0]       # the one observed image
+    free, info_free = tomo.reconstruct(image, p, iterations=30)
+    con, info = tomo.reconstruct(image, p, iterations=30, constrain_view=0, inner=4,
+                                 gamma=tomo.radial_gamma(truth.shape, 0.5))
+    assert info.earth_residual[-1] < 0.01
+    assert info.earth_residual[-1] < 0.1 * info_free.earth_residual[-1]
+    # The object is axially symmetric, so the one image determines it.
+    assert np.sum((con - truth) ** 2) / np.sum(truth ** 2) < 0.01
+    assert con.min() >= 0
+
+
+def test_reconstruct_rejects_bad_input():
+    p = tomo.Projector((8, 8, 8), tomo.circular_views(4), (8, 8))
+    with pytest.raises(ValueError, match="all pixels are zero"):
+        tomo.reconstruct(np.zeros((8, 8)), p, iterations=1)
+    bad = np.ones((8, 8))
+    bad[2, 3] = np.nan
+    with pytest.raises(ValueError, match="finite"):
+        tomo.reconstruct(bad, p, iterations=1)
+    with pytest.raises(ValueError, match="images: expected shape"):
+        tomo.reconstruct(np.ones((3, 8, 8)), p, iterations=1)
+    with pytest.raises(ValueError, match="gamma"):
+        tomo.reconstruct(np.ones((8, 8)), p, gamma=-1.0, iterations=1)
+    with pytest.raises(ValueError, match="constrain_view"):
+        tomo.reconstruct(np.ones((8, 8)), p, constrain_view=9, iterations=1)
+    with pytest.raises(TypeError, match="projector"):
+        tomo.reconstruct(np.ones((8, 8)), "p")

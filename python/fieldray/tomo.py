@@ -14,12 +14,16 @@ and the in-image up vector.
 
 from __future__ import annotations
 
+import time
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from . import _native
 from ._checks import number
 
-__all__ = ["Projector", "axial_views", "circular_views", "spherical_views"]
+__all__ = ["Projector", "ReconstructionInfo", "axial_views", "circular_views",
+           "lipschitz_constant", "radial_gamma", "reconstruct", "spherical_views"]
 
 
 def _unit(v, name):
@@ -169,3 +173,159 @@ class Projector:
             matvec=lambda v: self.forward(np.reshape(v, self.volume_shape)).ravel(),
             rmatvec=lambda b: self.adjoint(np.reshape(b, (self.n_views, *self.image_shape)))
             .ravel())
+
+
+# --- reconstruction (Algorithm 7.1) -------------------------------------------------------
+
+@dataclass
+class ReconstructionInfo:
+    """Per-iteration records of :func:`reconstruct` (index 0 = the start)."""
+
+    iterations: int = 0
+    lipschitz: float = 0.0
+    objective: list = field(default_factory=list)      # ||Ax - b||^2 + sum(gamma |x|)
+    residual: list = field(default_factory=list)       # ||Ax - b|| / ||b||
+    earth_residual: list = field(default_factory=list)  # the constrained (or first) view
+    change: list = field(default_factory=list)         # ||x_i - x_{i-1}|| / ||x_i||
+    seconds: float = 0.0
+    reason: str = ""
+
+
+def lipschitz_constant(projector: Projector, iterations: int = 10) -> float:
+    """``2 λ_max(AᵀA)`` by power iteration from the constant volume (the
+    dominant direction of a projector), with 1 % margin; never above the
+    bound ``2 max(A1) max(Aᵀ1)``."""
+    x = np.ones(projector.volume_shape, np.float32)
+    a1 = projector.forward(x)
+    bound = 2.0 * float(a1.max()) * float(projector.adjoint(np.ones_like(a1)).max())
+    lam = 0.0
+    for _ in range(int(iterations)):
+        y = projector.adjoint(projector.forward(x))
+        lam = float(np.linalg.norm(y) / max(np.linalg.norm(x), 1e-30))
+        x = (y / max(float(np.abs(y).max()), 1e-30)).astype(np.float32)
+    return min(2.0 * 1.01 * lam, bound) if lam > 0 else bound
+
+
+def radial_gamma(shape, k: float, center=None) -> np.ndarray:
+    """A per-voxel ℓ1 weight growing linearly with the distance from
+    ``center`` (default: the volume's centre) from 0 to ``k`` at the farthest
+    corner (Fig. 7.10's prior: emission far out is unlikely)."""
+    nz, ny, nx = shape
+    c = np.array([(nx - 1) / 2, (ny - 1) / 2, (nz - 1) / 2]) if center is None else \
+        np.asarray(center, float)
+    z, y, x = np.meshgrid(np.arange(nz), np.arange(ny), np.arange(nx), indexing="ij")
+    r = np.sqrt((x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2)
+    return (number(k, "k", 0.0) * r / max(r.max(), 1e-30)).astype(np.float32)
+
+
+def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
+                constrain_view: int | None = None, inner: int = 0, callback=None,
+                tol: float | None = None, x0=None, lipschitz: float | None = None):
+    """Algorithm 7.1: FISTA on ``‖Ax − b‖² + Σ γ|x|`` with ``x ≥ 0``.
+
+    ``images`` has one image per view (``(n_views, h, w)``), or one ``(h, w)``
+    image used for every view (the nebula case). ``gamma`` is a number or a
+    per-voxel array (see :func:`radial_gamma`). ``constrain_view`` = k
+    enforces ``M_k x = b_k`` by ``inner`` alternating projections per
+    iteration (onto the view's constraint, with its rows normalized, and onto
+    ``x ≥ 0``). Stops after ``iterations``, when the relative change drops
+    below ``tol``, or when ``callback(i, x, info)`` returns False. Returns
+    ``(x, ReconstructionInfo)``.
+
+    The step is the standard proximal one, ``x = max(y − ∇f(y)/L − γ/L, 0)``
+    with ``∇f = 2Aᵀ(Ay − b)`` and ``L = 2λ_max(AᵀA)``; ``Ay`` comes from the
+    cached ``Ax`` by linearity, so each iteration costs one forward and one
+    backward projection.
+    """
+    t_start = time.perf_counter()
+    if not isinstance(projector, Projector):
+        raise TypeError(f"projector: expected a fieldray.tomo.Projector, got "
+                        f"{type(projector).__name__}")
+    b = np.asarray(images, dtype=np.float32)
+    want = (projector.n_views, *projector.image_shape)
+    if b.shape == projector.image_shape:
+        b = np.broadcast_to(b, want)
+    if b.shape != want:
+        raise ValueError(f"images: expected shape {want} or {projector.image_shape}, "
+                         f"got {b.shape}")
+    if not np.all(np.isfinite(b)):
+        raise ValueError("images: expected finite pixel values (NaN or inf found)")
+    b = np.ascontiguousarray(b)
+    norm_b = float(np.linalg.norm(b))
+    if norm_b == 0:
+        raise ValueError("images: all pixels are zero; there is nothing to reconstruct")
+    iterations = int(number(iterations, "iterations", 0))
+    inner = int(number(inner, "inner", 0))
+    g = np.asarray(gamma, dtype=np.float32)
+    if g.ndim and g.shape != projector.volume_shape:
+        raise ValueError(f"gamma: expected a number or shape {projector.volume_shape}, "
+                         f"got {g.shape}")
+    if not np.all(np.isfinite(g)) or g.min() < 0:
+        raise ValueError("gamma: expected finite values >= 0")
+    sub = None
+    if constrain_view is not None:
+        k = int(constrain_view)
+        if not 0 <= k < projector.n_views:
+            raise ValueError(f"constrain_view: expected a view index in [0, "
+                             f"{projector.n_views}), got {constrain_view}")
+        sub = Projector(projector.volume_shape, [projector.views[k]], projector.image_shape,
+                        projector.pixel_size)
+        c = b[k:k + 1]
+        rows = sub.forward(sub.adjoint(np.ones_like(c)))
+        rows = np.where(rows > 1e-12 * max(float(rows.max()), 1e-30), rows, np.inf)
+    earth = sub or Projector(projector.volume_shape, [projector.views[0]],
+                             projector.image_shape, projector.pixel_size)
+    c_earth = b[(constrain_view or 0):(constrain_view or 0) + 1]
+    lip = lipschitz_constant(projector) if lipschitz is None else \
+        number(lipschitz, "lipschitz", 0.0, lo_open=True)
+    info = ReconstructionInfo(lipschitz=lip)
+
+    def project(x):
+        for _ in range(inner):
+            x = np.maximum(x + sub.adjoint((c - sub.forward(x)) / rows), 0)
+        return x
+
+    def record(x, ax, change):
+        r = ax - b
+        info.objective.append(float(np.sum(r.astype(np.float64) ** 2)
+                                    + np.sum(g * np.abs(x), dtype=np.float64)))
+        info.residual.append(float(np.linalg.norm(r)) / norm_b)
+        e = earth.forward(x) - c_earth
+        info.earth_residual.append(float(np.linalg.norm(e) / max(np.linalg.norm(c_earth),
+                                                                 1e-30)))
+        info.change.append(change)
+
+    if x0 is None:
+        x = np.maximum((projector.adjoint(b) - g) / lip, 0).astype(np.float32)
+    else:
+        x = np.asarray(x0, np.float32)
+        if x.shape != projector.volume_shape:
+            raise ValueError(f"x0: expected shape {projector.volume_shape}, got {x.shape}")
+    if sub is not None:
+        x = project(x)
+    ax = projector.forward(x)
+    record(x, ax, float("nan"))
+    y, ay, t = x, ax, 1.0
+    info.reason = "iterations"
+    for i in range(1, iterations + 1):
+        grad = projector.adjoint(ay - b)
+        x_new = np.maximum(y - (2.0 / lip) * grad - g / lip, 0).astype(np.float32)
+        if sub is not None:
+            x_new = project(x_new)
+        ax_new = projector.forward(x_new)
+        t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
+        beta = (t - 1) / t_new
+        y = (x_new + beta * (x_new - x)).astype(np.float32)
+        ay = (ax_new + beta * (ax_new - ax)).astype(np.float32)
+        change = float(np.linalg.norm(x_new - x) / max(np.linalg.norm(x_new), 1e-30))
+        x, ax, t = x_new, ax_new, t_new
+        record(x, ax, change)
+        info.iterations = i
+        if callback is not None and callback(i, x, info) is False:
+            info.reason = "callback"
+            break
+        if tol is not None and change < tol:
+            info.reason = "tolerance"
+            break
+    info.seconds = time.perf_counter() - t_start
+    return x, info
