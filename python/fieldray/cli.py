@@ -1,5 +1,5 @@
 """The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``,
-``precompute-ambient``, ``poisson``, ``flow``."""
+``nebula``, ``precompute-ambient``, ``poisson``, ``flow``."""
 
 from __future__ import annotations
 
@@ -273,6 +273,79 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
     return np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32)
 
 
+def cmd_nebula(args) -> int:
+    from tqdm import tqdm
+
+    from . import nebula as N
+    from .image import save_animation
+
+    image, header = N.load_image(args.image)
+    background = None if args.background == "none" else (
+        "auto" if args.background == "auto" else float(args.background))
+    image = N.prepare_image(image, background=background, star_mask=args.star_mask)
+    gamma = args.gamma if str(args.gamma).startswith("radial:") else float(args.gamma)
+    channels = 1 if image.ndim == 2 else image.shape[2]
+    ckpt = args.output + ".checkpoint.npz"
+    x0, done = None, [0] * channels
+    if args.resume:
+        if not os.path.exists(ckpt):
+            raise FileNotFoundError(f"--resume: no checkpoint {ckpt!r}")
+        with np.load(ckpt) as z:
+            x0, done = z["x"], [int(d) for d in z["done"]]
+    todo = [max(args.iterations - d, 0) for d in done]
+    latest = {c: (None, done[c]) for c in range(channels)}
+    bar = tqdm(total=sum(todo), desc="nebula", unit="it", disable=args.quiet or None)
+
+    def progress(c, i, x, info):
+        latest[c] = (x, done[c] + i)
+        bar.update()
+        bar.set_postfix(residual=f"{info.residual[-1]:.2e}", refresh=False)
+
+    t0 = time.perf_counter()
+    try:
+        vol, infos = N.reconstruct_nebula(
+            image, args.symmetry, views=args.views, size=args.size, gamma=gamma,
+            constrain_front=args.constrain_front, inner=args.inner, iterations=todo,
+            axis_angle=args.axis_angle, jitter=args.jitter, seed=args.seed, callback=progress,
+            x0=x0)
+    except KeyboardInterrupt:
+        bar.close()
+        size = args.size or max(image.shape[:2])
+        shape = (size,) * 3 + ((channels,) if channels > 1 else ())
+        xs = np.zeros(shape, np.float32) if x0 is None else np.array(x0, np.float32)
+        for c, (x, n) in latest.items():
+            if x is not None:
+                if channels > 1:
+                    xs[..., c] = x
+                else:
+                    xs[...] = x
+            done[c] = n
+        np.savez_compressed(ckpt, x=xs, done=np.array(done))
+        print(f"interrupted: checkpoint {ckpt} (iterations done: {done}); continue with "
+              f"--resume", file=sys.stderr)
+        return 130
+    bar.close()
+    N.save_model(vol, args.output, header=header)
+    if os.path.exists(ckpt):
+        os.remove(ckpt)
+    written = [args.output]
+    if args.log:
+        N.write_log(infos, args.log)
+        written += [args.log, os.path.splitext(args.log)[0] + ".png"]
+    if args.preview:
+        frames = N.orbit_images(vol, frames=args.preview_frames)
+        rgb = [np.repeat(f[..., None], 3, -1) if f.ndim == 2 else f for f in frames]
+        save_animation([np.concatenate([f, np.ones_like(f[..., :1])], -1) for f in rgb],
+                       args.preview, fps=12)
+        written.append(args.preview)
+    if not args.quiet:
+        r = [f"{i.residual[-1]:.2e}" for i in infos]
+        e = [f"{i.earth_residual[-1]:.2e}" for i in infos]
+        print(f"reconstructed {vol.shape} in {time.perf_counter() - t0:.1f} s; residual {r}, "
+              f"Earth view {e}; wrote {', '.join(written)}")
+    return 0
+
+
 def _sizes(spec: str) -> list[int]:
     try:
         sizes = [int(v) for v in str(spec).split(",")]
@@ -462,6 +535,42 @@ def build_parser() -> argparse.ArgumentParser:
 
     ps = sub.add_parser("presets", help="list the shipped transfer-function presets")
     ps.set_defaults(func=cmd_presets)
+    ne = sub.add_parser("nebula", help="reconstruct a 3D nebula from one telescope image "
+                        "(thesis ch. 7)", description="Tomographic reconstruction of an "
+                        "emission-only object with spherical or axial symmetry from a single "
+                        "image (FITS, PNG, JPEG, TIFF; RGB per channel): FISTA with x >= 0 and "
+                        "an l1 prior, optionally reproducing the observed (Earth) view. Ctrl-C "
+                        "writes a checkpoint that --resume continues.")
+    ne.add_argument("image", metavar="IMAGE", help="telescope image (.fits .png .jpg .tif)")
+    ne.add_argument("-o", "--output", required=True, help="model volume (.nrrd .nii .fits "
+                    ".npy; RGB: .npy or .fits)")
+    ne.add_argument("--symmetry", choices=("spherical", "axial"), default="axial",
+                    help="assumed symmetry [axial]")
+    ne.add_argument("--axis-angle", type=float, default=0.0, help="axial: the symmetry axis "
+                    "in degrees from the image's up [0]")
+    ne.add_argument("--jitter", type=float, default=0.0, help="axial: random tilt of the axis "
+                    "per view, degrees [0]")
+    ne.add_argument("--views", type=int, default=64, help="virtual cameras [64]")
+    ne.add_argument("--size", type=int, default=None, help="volume side in voxels [image size]")
+    ne.add_argument("--gamma", default="0", help="l1 weight: a number or radial:K (growing "
+                    "with the distance from the centre) [0]")
+    ne.add_argument("--constrain-front", action="store_true", help="reproduce the observed "
+                    "view exactly (alternating projections)")
+    ne.add_argument("--inner", type=int, default=4, help="projections per iteration for "
+                    "--constrain-front [4]")
+    ne.add_argument("--iterations", type=int, default=100, help="FISTA iterations [100]")
+    ne.add_argument("--background", default="auto", help="auto (border median), none, or a "
+                    "value to subtract [auto]")
+    ne.add_argument("--star-mask", type=float, default=None, help="replace pixels brighter "
+                    "than this times the smoothed image's 99th percentile (stars) [off]")
+    ne.add_argument("--preview", help="orbit animation of the model (.gif)")
+    ne.add_argument("--preview-frames", type=int, default=36, help="frames of --preview [36]")
+    ne.add_argument("--log", help="convergence log (.csv, with a .png plot)")
+    ne.add_argument("--resume", action="store_true", help="continue from the checkpoint of "
+                    "an interrupted run")
+    ne.add_argument("--seed", type=int, default=0, help="random views / jitter seed [0]")
+    ne.add_argument("-q", "--quiet", action="store_true")
+    ne.set_defaults(func=cmd_nebula)
     pa = sub.add_parser("precompute-ambient", help="path-trace the pre-integrated table of "
                         "ambient volume scattering (thesis Section 4.4.1)",
                         description="Monte-Carlo path tracing of the light leaving a "

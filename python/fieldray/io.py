@@ -1,7 +1,8 @@
 """Volume files, read and written through the field's own libraries:
 NRRD (pynrrd; ``.nrrd`` and ``.nhdr`` with detached data, raw or gzip),
-NIfTI (nibabel; ``.nii``, ``.nii.gz``), NumPy (``.npy``; ``.npz`` with spacing
-and origin) and headerless raw (``.raw`` with hints). Spacing and origin are
+NIfTI (nibabel; ``.nii``, ``.nii.gz``), FITS cubes (astropy; ``.fits``,
+``.fit``, ``.fits.gz``), NumPy (``.npy``; ``.npz`` with spacing and origin) and
+headerless raw (``.raw`` with hints). Spacing and origin are
 carried through; a file that fails to parse is never half-loaded, and a file
 is written completely or not at all."""
 
@@ -22,7 +23,8 @@ class FormatError(OSError, ValueError):
     """A file exists but cannot be read as the format its extension names."""
 
 
-_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", ".npy", ".npz", ".raw")
+_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", ".fits", ".fit", ".fits.gz", ".npy",
+               ".npz", ".raw")
 
 
 def _kind(path: str) -> str:
@@ -46,7 +48,8 @@ def load(path, **hints) -> Volume:
     path = os.fspath(path)
     kind = _kind(path)
     reader = {".nrrd": _load_nrrd, ".nhdr": _load_nrrd, ".nii": _load_nifti,
-              ".nii.gz": _load_nifti, ".npy": _load_npy, ".npz": _load_npz,
+              ".nii.gz": _load_nifti, ".fits": _load_fits, ".fit": _load_fits,
+              ".fits.gz": _load_fits, ".npy": _load_npy, ".npz": _load_npz,
               ".raw": _load_raw}[kind]
     allowed = {"spacing", "origin"} | ({"shape", "dtype", "byteorder", "offset"}
                                        if kind == ".raw" else set())
@@ -61,13 +64,15 @@ def load(path, **hints) -> Volume:
 
 def save(volume, path, **options) -> None:
     """Write ``volume`` (a :class:`Volume` or array) in the format of the
-    extension. NRRD takes ``encoding='raw'|'gzip'`` (default gzip)."""
+    extension. NRRD takes ``encoding='raw'|'gzip'`` (default gzip); FITS takes
+    ``header=`` (an astropy Header, e.g. the observation's WCS, kept as is)."""
     if not isinstance(volume, Volume):
         volume = Volume(volume)
     path = os.fspath(path)
     kind = _kind(path)
     writer = {".nrrd": _save_nrrd, ".nhdr": _save_nrrd, ".nii": _save_nifti,
-              ".nii.gz": _save_nifti, ".npy": _save_npy, ".npz": _save_npz,
+              ".nii.gz": _save_nifti, ".fits": _save_fits, ".fit": _save_fits,
+              ".fits.gz": _save_fits, ".npy": _save_npy, ".npz": _save_npz,
               ".raw": _save_raw}[kind]
     target_dir = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(target_dir):
@@ -189,6 +194,36 @@ def _save_npy(volume: Volume, path: str) -> None:
                       "keep them", stacklevel=3)
     with open(path, "wb") as f:
         np.save(f, volume.array)
+
+
+# -- FITS -------------------------------------------------------------------
+
+def _load_fits(path: str, **hints) -> Volume:
+    from astropy.io import fits
+
+    try:
+        with fits.open(path) as hdul:
+            hdu = next((h for h in hdul if h.data is not None and h.data.ndim == 3), None)
+            if hdu is None:
+                raise FormatError(f"{path}: no 3-D data cube in the FITS file")
+            data = np.array(hdu.data, dtype=np.float32)
+            head = hdu.header
+    except FormatError:
+        raise
+    except Exception as e:
+        raise FormatError(f"{path}: not a readable FITS file ({type(e).__name__}: {e})") from e
+    spacing = tuple(abs(float(head.get(f"CDELT{i}", 1.0))) or 1.0 for i in (1, 2, 3))
+    return _volume(data, path, spacing, (0.0, 0.0, 0.0), hints)
+
+
+def _save_fits(volume: Volume, path: str, header=None) -> None:
+    from astropy.io import fits
+
+    head = fits.Header() if header is None else header.copy()
+    hdu = fits.PrimaryHDU(np.asarray(volume.array), header=head)
+    for i, s in enumerate(volume.spacing, start=1):
+        hdu.header.setdefault(f"CDELT{i}", float(s))
+    hdu.writeto(path)
 
 
 def _load_npz(path: str, **hints) -> Volume:
