@@ -188,3 +188,20 @@ def test_reconstruct_rejects_bad_input():
         tomo.reconstruct(np.ones((8, 8)), p, constrain_view=9, iterations=1)
     with pytest.raises(TypeError, match="projector"):
         tomo.reconstruct(np.ones((8, 8)), "p")
+
+
+def test_spherical_shell_is_recovered_with_its_radial_profile():
+    """Spherical symmetry from one image (the image repeated for random views)."""
+    n = 32
+    z, y, x = np.meshgrid(*(np.arange(n) - (n - 1) / 2,) * 3, indexing="ij")
+    r = np.sqrt(x ** 2 + y ** 2 + z ** 2)
+    truth = np.exp(-((r - 9.0) / 2.0) ** 2).astype(np.float32)
+    p = tomo.Projector(truth.shape, tomo.spherical_views(24, seed=1), (n, n))
+    image = p.forward(truth)[0]
+    rec, info = tomo.reconstruct(image, p, iterations=40)
+    bins = np.arange(15)
+    profile = lambda v: np.array([v[(r >= b) & (r < b + 1)].mean() for b in bins])  # noqa: E731
+    pt, pr = profile(truth), profile(rec)
+    assert np.argmax(pr) == np.argmax(pt) == 8
+    assert np.corrcoef(pt, pr)[0, 1] > 0.995
+    np.testing.assert_allclose(pr, pt, atol=0.05)
