@@ -230,7 +230,8 @@ def cmd_demo(args) -> int:
         f.write(f"""<!doctype html><meta charset="utf-8"><title>fieldray demo</title>
 <style>body{{font-family:sans-serif;background:#111;color:#ddd}}figure{{display:inline-block;
 margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
-<p>Ray casting of the built-in data sets: emission–absorption (thesis ch. 2.2.4, 2.3.2) and the illumination models of ch. 4 (illumination.png).</p>
+<p>Ray casting of the built-in data sets: emission–absorption (thesis ch. 2.2.4,
+2.3.2) and the illumination models of ch. 4 (illumination.png).</p>
 {items}
 """)
     if not args.quiet:
