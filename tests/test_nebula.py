@@ -104,9 +104,10 @@ def test_ctrl_c_writes_a_checkpoint_that_resume_continues(tmp_path, observed):
     Image.fromarray((img / img.max() * 65535).astype(np.uint16)).save(tmp_path / "o.png")
     out = tmp_path / "m.npy"
     cmd = [sys.executable, "-m", "fieldray.cli", "nebula", str(tmp_path / "o.png"), "-o",
-           str(out), "--views", "48", "--size", "48", "--iterations", "100000", "-q"]
+           str(out), "--views", "16", "--size", "32", "--iterations", "100000", "-q"]
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(8.0)
+    # Imports, the Lipschitz estimate and a few iterations take a few seconds.
+    time.sleep(12.0)
     p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 130, err
@@ -114,7 +115,7 @@ def test_ctrl_c_writes_a_checkpoint_that_resume_continues(tmp_path, observed):
     assert ckpt.exists() and "--resume" in err and not out.exists()
     done = int(np.load(ckpt)["done"][0])
     assert done >= 1
-    assert main(["nebula", str(tmp_path / "o.png"), "-o", str(out), "--views", "48", "--size",
-                 "48", "--iterations", str(done + 2), "--resume", "-q"]) == 0
+    assert main(["nebula", str(tmp_path / "o.png"), "-o", str(out), "--views", "16", "--size",
+                 "32", "--iterations", str(done + 2), "--resume", "-q"]) == 0
     assert out.exists() and not ckpt.exists()
     assert np.load(out).max() > 0
