@@ -18,7 +18,7 @@ use crate::camera::Camera;
 use crate::cancel::Cancel;
 use crate::geometry::{Dda, Ray, V3};
 use crate::grid::{Grid, Scalar};
-use crate::illum::render::{Scene, SceneLight};
+use crate::illum::render::Scene;
 use crate::illum::table::AmbientTable;
 use crate::illum::{Caches, IllumStats, Illumination};
 use crate::macrocell::MinMaxGrid;
@@ -333,7 +333,6 @@ impl Renderer {
                 },
                 prep: &prep,
                 avx2: avx2_available() && grid.data().len() < crate::simd::MAX_SAMPLES,
-                lights: il.lights.iter().map(SceneLight::new).collect(),
                 simd_ambient: il.model == crate::illum::Model::Ambient
                     && il.albedo > 0.0
                     && il.ao_fill == 0.0
@@ -504,6 +503,79 @@ pub fn march(
     }
 }
 
+/// A pixel's ray, written once for every optical model: world and voxel
+/// forms, its parameter range inside the volume, and the origin of its
+/// sample lattice (offset by a per-pixel random fraction of a step with
+/// `jitter`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PixelRay {
+    pub ray: Ray,
+    pub ray_v: Ray,
+    pub t0: f32,
+    pub t1: f32,
+    pub t_base: f32,
+}
+
+impl PixelRay {
+    /// The ray through the centre of pixel `(x, y)`; `None` if it misses the
+    /// volume.
+    #[inline(always)]
+    pub(crate) fn new<T: Scalar>(
+        camera: &Camera,
+        g: &Grid<T>,
+        o: &RenderOptions,
+        dt: f32,
+        x: usize,
+        y: usize,
+    ) -> Option<Self> {
+        let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
+        let (t0, t1) = g.bounds().intersect(&ray)?;
+        let t_base = if o.jitter {
+            t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
+        } else {
+            t0
+        };
+        let ray_v = Ray {
+            origin: g.to_voxel(ray.origin),
+            dir: ray.dir.div_elem(g.spacing()),
+        };
+        Some(Self {
+            ray,
+            ray_v,
+            t0,
+            t1,
+            t_base,
+        })
+    }
+
+    /// Segment `k` of the lattice, clipped to the volume.
+    #[inline(always)]
+    pub(crate) fn segment(&self, k: i64, dt: f32) -> (f32, f32) {
+        (
+            (self.t_base + k as f32 * dt).max(self.t0),
+            (self.t_base + (k + 1) as f32 * dt).min(self.t1),
+        )
+    }
+}
+
+/// The background, straight RGBA → premultiplied.
+#[inline(always)]
+pub(crate) fn premultiplied(bg: [f32; 4]) -> [f32; 4] {
+    [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]]
+}
+
+/// Accumulated premultiplied colour `rgb` with transmittance `trans` over a
+/// premultiplied background.
+#[inline(always)]
+pub(crate) fn over_background(rgb: [f32; 3], trans: f32, bg_pm: [f32; 4]) -> [f32; 4] {
+    [
+        rgb[0] + trans * bg_pm[0],
+        rgb[1] + trans * bg_pm[1],
+        rgb[2] + trans * bg_pm[2],
+        (1.0 - trans) + trans * bg_pm[3],
+    ]
+}
+
 struct Context<'a, T: Scalar> {
     grid: &'a Grid<'a, T>,
     camera: &'a Camera,
@@ -569,34 +641,23 @@ impl<T: Scalar> Context<'_, T> {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
-        let bg = o.background;
-        let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
-        let ray = self
-            .camera
-            .ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
-        let Some((t0, t1)) = g.bounds().intersect(&ray) else {
+        let bg_pm = premultiplied(o.background);
+        let Some(pr) = PixelRay::new(self.camera, g, o, dt, x, y) else {
             return bg_pm;
         };
-        let t_base = if o.jitter {
-            t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
-        } else {
-            t0
-        };
-        let ray_v = Ray {
-            origin: g.to_voxel(ray.origin),
-            dir: ray.dir.div_elem(g.spacing()),
-        };
+        let PixelRay {
+            ray,
+            ray_v,
+            t0,
+            t1,
+            t_base,
+        } = pr;
         let view = -ray.dir;
         let stop_at = 1.0 - o.early_termination;
         let mut acc = ([0.0f32; 3], 1.0f32);
         // Pre-integration carries the back sample of segment k to k + 1.
         let mut carried: Option<(i64, f32)> = None;
-        let seg = |k: i64| {
-            (
-                (t_base + k as f32 * dt).max(t0),
-                (t_base + (k + 1) as f32 * dt).min(t1),
-            )
-        };
+        let seg = |k: i64| pr.segment(k, dt);
         // Cache hint for the cell of segment k: memory latency, not arithmetic,
         // bounds large volumes.
         let prefetch = |k: i64| {
@@ -715,13 +776,7 @@ impl<T: Scalar> Context<'_, T> {
                 true
             },
         );
-        let (rgb, trans) = acc;
-        [
-            rgb[0] + trans * bg_pm[0],
-            rgb[1] + trans * bg_pm[1],
-            rgb[2] + trans * bg_pm[2],
-            (1.0 - trans) + trans * bg_pm[3],
-        ]
+        over_background(acc.0, acc.1, bg_pm)
     }
 
     /// Full segments `k .. k + n` (n ≤ 8) of one ray in AVX2 lanes: positions,

@@ -169,19 +169,8 @@ impl<'a, T: Scalar> Grid<'a, T> {
 
     #[inline(always)]
     fn interpolate(&self, b: usize, a: [f32; 3]) -> f32 {
-        let [nx, ny, _] = self.dims;
-        let (sy, sz) = (nx, nx * ny);
-        // i <= nx-2, j <= ny-2, k <= nz-2 (see `cell`), so the farthest corner
-        // b + sz + sy + 1 <= nx*ny*nz - 1: every read is in bounds.
-        debug_assert!(b + sz + sy + 1 < self.data.len());
-        let at = |o: usize| unsafe { self.data.get_unchecked(b + o).to_f32() };
-        let c00 = at(0) + a[0] * (at(1) - at(0));
-        let c10 = at(sy) + a[0] * (at(sy + 1) - at(sy));
-        let c01 = at(sz) + a[0] * (at(sz + 1) - at(sz));
-        let c11 = at(sz + sy) + a[0] * (at(sz + sy + 1) - at(sz + sy));
-        let c0 = c00 + a[1] * (c10 - c00);
-        let c1 = c01 + a[1] * (c11 - c01);
-        c0 + a[2] * (c1 - c0)
+        // SAFETY: `Grid::new` checked data.len() against dims; `b` is from `cell`.
+        unsafe { interpolate_cell(self.data, self.dims, b, a) }
     }
 
     /// Smallest and largest sample value.
@@ -211,6 +200,33 @@ pub fn prefetch_cell<E>(data: &[E], b: usize, dims: [usize; 3]) {
     }
     #[cfg(not(target_arch = "x86_64"))]
     let _ = (data, b, dims);
+}
+
+/// Trilinear interpolation in the cell located by [`cell_at`] (first corner
+/// `data[b]`, fractions `a`) of samples `data` on a grid of `dims`.
+///
+/// # Safety
+/// `data` holds `dims[0] · dims[1] · dims[2]` samples and `b` comes from
+/// [`cell_at`] for the same `dims`: then i ≤ nx − 2, j ≤ ny − 2, k ≤ nz − 2,
+/// so the farthest corner `b + nx·ny + nx + 1` is in bounds.
+#[inline(always)]
+pub(crate) unsafe fn interpolate_cell<E: Scalar>(
+    data: &[E],
+    dims: [usize; 3],
+    b: usize,
+    a: [f32; 3],
+) -> f32 {
+    let [nx, ny, _] = dims;
+    let (sy, sz) = (nx, nx * ny);
+    debug_assert!(b + sz + sy + 1 < data.len());
+    let at = |o: usize| data.get_unchecked(b + o).to_f32();
+    let c00 = at(0) + a[0] * (at(1) - at(0));
+    let c10 = at(sy) + a[0] * (at(sy + 1) - at(sy));
+    let c01 = at(sz) + a[0] * (at(sz + 1) - at(sz));
+    let c11 = at(sz + sy) + a[0] * (at(sz + sy + 1) - at(sz + sy));
+    let c0 = c00 + a[1] * (c10 - c00);
+    let c1 = c01 + a[1] * (c11 - c01);
+    c0 + a[2] * (c1 - c0)
 }
 
 /// For continuous voxel coordinates, clamped to a grid of `dims` samples:

@@ -40,7 +40,7 @@ pub mod table;
 
 use crate::cancel::Cancel;
 use crate::geometry::{Aabb, Ray, V3};
-use crate::grid::{cell_at, Grid, Scalar};
+use crate::grid::{cell_at, interpolate_cell, Grid, Scalar};
 use crate::transfer::Lut;
 use crate::{ensure_value, Result};
 use rayon::prelude::*;
@@ -59,27 +59,47 @@ pub enum Light {
     },
 }
 
-impl Light {
-    pub fn color(&self) -> [f32; 3] {
-        match *self {
-            Light::Point { color, .. } | Light::Directional { color, .. } => color,
+/// A light as the caches and the ray caster read it: a directional light's
+/// direction normalized once, not per sample.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct SceneLight {
+    /// Position of a point light.
+    pub(crate) point: Option<V3>,
+    /// Unit direction of travel of a directional light.
+    pub(crate) dir: V3,
+    pub(crate) color: [f32; 3],
+}
+
+impl SceneLight {
+    pub(crate) fn new(l: &Light) -> Self {
+        match *l {
+            Light::Point { position, color } => Self {
+                point: Some(V3::from_array(position)),
+                dir: V3::new(0.0, 0.0, -1.0),
+                color,
+            },
+            Light::Directional { direction, color } => Self {
+                point: None,
+                dir: V3::from_array(direction).normalized(),
+                color,
+            },
         }
     }
 
     /// Direction of travel of this light's rays at `p`.
     #[inline(always)]
-    pub fn travel(&self, p: V3) -> V3 {
-        match *self {
-            Light::Point { position, .. } => {
-                let d = p - V3::from_array(position);
-                let l = d.length();
-                if l > 0.0 {
-                    d * (1.0 / l)
+    pub(crate) fn travel(&self, p: V3) -> V3 {
+        match self.point {
+            None => self.dir,
+            Some(q) => {
+                let d = p - q;
+                let l2 = d.dot(d);
+                if l2 > 0.0 {
+                    d * (1.0 / l2.sqrt())
                 } else {
-                    V3::new(0.0, 0.0, -1.0)
+                    self.dir
                 }
             }
-            Light::Directional { direction, .. } => V3::from_array(direction).normalized(),
         }
     }
 
@@ -94,12 +114,9 @@ impl Light {
             })
             .map(|(_, t1)| t1)
             .unwrap_or(0.0);
-        match *self {
-            Light::Point { position, .. } => {
-                let dist = (V3::from_array(position) - p).length();
-                p + back * exit.min(dist)
-            }
-            Light::Directional { .. } => p + back * exit,
+        match self.point {
+            Some(q) => p + back * exit.min((q - p).length()),
+            None => p + back * exit,
         }
     }
 }
@@ -240,8 +257,7 @@ impl Field {
     /// A lattice of about `scale` times the volume's resolution spanning
     /// the same box (corners on corners).
     fn over<T: Scalar>(grid: &Grid<T>, scale: f32, channels: usize) -> Self {
-        let d = grid.dims();
-        let dims = d.map(|n| (((n as f32) * scale).round() as usize).clamp(2, n));
+        let dims = Self::lattice(grid.dims(), scale);
         let b = grid.bounds();
         let ext = (b.hi - b.lo).to_array();
         let spacing = [0, 1, 2].map(|a| ext[a] / (dims[a] - 1) as f32);
@@ -253,6 +269,11 @@ impl Field {
             channels,
             inv_spacing: V3::new(1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]),
         }
+    }
+
+    /// Lattice points per axis at `scale` of a volume of `dims` samples.
+    fn lattice(dims: [usize; 3], scale: f32) -> [usize; 3] {
+        dims.map(|n| (((n as f32) * scale).round() as usize).clamp(2, n))
     }
 
     /// Channel `c` as its own array (x fastest).
@@ -369,18 +390,9 @@ impl Field {
         debug_assert_eq!(self.channels, 1);
         let u = (p - V3::from_array(self.origin)).mul_elem(self.inv_spacing);
         let (b, a) = cell_at(self.dims, u.x, u.y, u.z);
-        let [nx, ny, _] = self.dims;
-        let (sy, sz) = (nx, nx * ny);
-        debug_assert!(b + sz + sy + 1 < self.data.len());
-        // SAFETY: `cell_at` keeps the cell's far corner in bounds.
-        let at = |o: usize| unsafe { *self.data.get_unchecked(b + o) };
-        let c00 = at(0) + a[0] * (at(1) - at(0));
-        let c10 = at(sy) + a[0] * (at(sy + 1) - at(sy));
-        let c01 = at(sz) + a[0] * (at(sz + 1) - at(sz));
-        let c11 = at(sz + sy) + a[0] * (at(sz + sy + 1) - at(sz + sy));
-        let c0 = c00 + a[1] * (c10 - c00);
-        let c1 = c01 + a[1] * (c11 - c01);
-        c0 + a[2] * (c1 - c0)
+        // SAFETY: one channel: data holds one value per lattice point (built
+        // by `over`), and `b` is from `cell_at` for these dims.
+        unsafe { interpolate_cell(&self.data, self.dims, b, a) }
     }
 }
 
@@ -430,6 +442,8 @@ struct LightKey {
 /// The cache views one render needs.
 pub struct Prepared<'a> {
     pub illum: &'a Illumination,
+    /// `illum.lights`, prepared.
+    pub(crate) lights: Vec<SceneLight>,
     pub occlusion: Option<&'a Field>,
     /// Transmittance per light (shadow model).
     pub transmittance: Option<&'a Field>,
@@ -488,6 +502,7 @@ impl Caches {
         let radius_world = illum.radius * grid.min_spacing();
         let scale = illum.cache_scale;
         let nl = illum.lights.len();
+        let lights: Vec<SceneLight> = illum.lights.iter().map(SceneLight::new).collect();
         // σ̄_t is an average over a cube of about r voxels and the light is
         // distributed in steps of 2r, so the ambient model's light caches
         // need no finer lattice than r/2 voxels (at most `cache_scale`).
@@ -516,7 +531,7 @@ impl Caches {
         let half_voxels = |h: f32| (V3::new(h, h, h).div_elem(grid.spacing())).to_array();
         if needs_ambient
             && !matches!(&self.ambient, Some((v, r, _, c)) if *v == tf_version
-                && *r == illum.radius && c.dims == Field::over(grid, light_scale, 0).dims)
+                && *r == illum.radius && c.dims == Field::lattice(grid.dims(), light_scale))
         {
             let mut f = Field::over(grid, 1.0, 1);
             f.data = sat::box_average(&ext.data, ext.dims, half_voxels(half), cancel)?;
@@ -575,7 +590,7 @@ impl Caches {
             let h = illum.shadow_step * grid.min_spacing();
             let mut f = Field::over(grid, scale, nl);
             f.fill(cancel, |p, out| {
-                for (o, light) in out.iter_mut().zip(&illum.lights) {
+                for (o, light) in out.iter_mut().zip(&lights) {
                     *o = transmittance(ext, light.start(p, &bounds), p, h);
                 }
             })?;
@@ -605,7 +620,7 @@ impl Caches {
                 let step = 2.0 * radius_world;
                 let mut f = Field::over(grid, light_scale, nl);
                 f.fill(cancel, |p, out| {
-                    for (o, light) in out.iter_mut().zip(&illum.lights) {
+                    for (o, light) in out.iter_mut().zip(&lights) {
                         *o =
                             tube_march(amb, &slice, light.start(p, &bounds), p, step, radius_world);
                     }
@@ -617,7 +632,7 @@ impl Caches {
                     out[0] = radius_world * amb.sample(p);
                     // (p is a lattice point of amb: this is a copy, not a blur)
                     let mut all = [0.0f32; MAX_LIGHTS];
-                    for (j, light) in illum.lights.iter().enumerate() {
+                    for (j, light) in lights.iter().enumerate() {
                         f.sample_into(p - light.travel(p) * radius_world, &mut all);
                         out[1 + j] = all[j];
                     }
@@ -629,6 +644,7 @@ impl Caches {
         }
         Ok(Prepared {
             illum,
+            lights,
             occlusion: if needs_ao {
                 self.occlusion.as_ref().map(|o| &o.3)
             } else {

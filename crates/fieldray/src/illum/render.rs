@@ -7,13 +7,15 @@
 use super::{phase, Model, Prepared};
 use crate::camera::Camera;
 use crate::cancel::Cancel;
-use crate::dvr::{march, render_tiles, Lighting, RenderOptions};
+use crate::dvr::{
+    march, over_background, premultiplied, render_tiles, Lighting, PixelRay, RenderOptions,
+};
 use crate::geometry::{Ray, V3};
 use crate::grid::{Grid, Scalar};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
 use crate::transfer::{rescale_segment, StepLut};
-use crate::{rng, Result};
+use crate::Result;
 use std::f32::consts::PI;
 
 /// Everything one illuminated render reads.
@@ -30,55 +32,9 @@ pub(crate) struct Scene<'a, T: Scalar> {
     pub(crate) prep: &'a Prepared<'a>,
     /// Classify with the AVX2 + FMA kernels (checked at run time).
     pub(crate) avx2: bool,
-    /// The illumination's lights, prepared for the per-sample loop.
-    pub(crate) lights: Vec<SceneLight>,
     /// The ambient model without highlights or fill light: its light
     /// gathering runs in AVX2 lanes.
     pub(crate) simd_ambient: bool,
-}
-
-/// A light as the ray caster reads it.
-#[derive(Debug, Clone, Copy)]
-pub(crate) struct SceneLight {
-    /// Position of a point light.
-    point: Option<V3>,
-    /// Unit direction of travel of a directional light.
-    dir: V3,
-    color: [f32; 3],
-}
-
-impl SceneLight {
-    pub(crate) fn new(l: &super::Light) -> Self {
-        match *l {
-            super::Light::Point { position, color } => Self {
-                point: Some(V3::from_array(position)),
-                dir: V3::new(0.0, 0.0, -1.0),
-                color,
-            },
-            super::Light::Directional { direction, color } => Self {
-                point: None,
-                dir: V3::from_array(direction).normalized(),
-                color,
-            },
-        }
-    }
-
-    /// Direction of travel at `p`.
-    #[inline(always)]
-    fn travel(&self, p: V3) -> V3 {
-        match self.point {
-            None => self.dir,
-            Some(q) => {
-                let d = p - q;
-                let l2 = d.dot(d);
-                if l2 > 0.0 {
-                    d * (1.0 / l2.sqrt())
-                } else {
-                    self.dir
-                }
-            }
-        }
-    }
 }
 
 /// Transmittance along the ray as a function of t: the points where it
@@ -144,40 +100,29 @@ impl<T: Scalar> Scene<'_, T> {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
-        let bg = o.background;
-        let bg_pm = [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]];
-        let ray = self
-            .camera
-            .ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
-        let Some((t0, t1)) = g.bounds().intersect(&ray) else {
+        let bg_pm = premultiplied(o.background);
+        let Some(pr) = PixelRay::new(self.camera, g, o, dt, x, y) else {
             return bg_pm;
         };
-        let t_base = if o.jitter {
-            t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
-        } else {
-            t0
-        };
-        let ray_v = Ray {
-            origin: g.to_voxel(ray.origin),
-            dir: ray.dir.div_elem(g.spacing()),
-        };
+        let PixelRay {
+            ray,
+            ray_v,
+            t0,
+            t1,
+            t_base,
+        } = pr;
         history.restart(t0);
         let mut st = RayState {
             rgb: [0.0; 3],
             trans: 1.0,
             history,
         };
-        let seg = |k: i64| {
-            (
-                (t_base + k as f32 * dt).max(t0),
-                (t_base + (k + 1) as f32 * dt).min(t1),
-            )
-        };
+        let seg = |k: i64| pr.segment(k, dt);
         let view = -ray.dir;
         // A directional light's angle to the ray, located on the table once.
         let mut angles = [(0usize, 0.0f32); super::MAX_LIGHTS];
         if let Some(slice) = self.prep.slice {
-            for (a, l) in angles.iter_mut().zip(&self.lights) {
+            for (a, l) in angles.iter_mut().zip(&self.prep.lights) {
                 *a = slice.angle(l.dir.dot(view));
             }
         }
@@ -267,13 +212,7 @@ impl<T: Scalar> Scene<'_, T> {
                 true
             },
         );
-        let (rgb, trans) = (st.rgb, st.trans);
-        [
-            rgb[0] + trans * bg_pm[0],
-            rgb[1] + trans * bg_pm[1],
-            rgb[2] + trans * bg_pm[2],
-            (1.0 - trans) + trans * bg_pm[3],
-        ]
+        over_background(st.rgb, st.trans, bg_pm)
     }
 
     /// Light and composite one visible segment `[ta, tb]` with premultiplied
@@ -330,7 +269,7 @@ impl<T: Scalar> Scene<'_, T> {
                 prep.transmittance
                     .expect("prepared")
                     .sample_into(p, &mut cached);
-                for (l, &vis) in self.lights.iter().zip(&cached[..nl]) {
+                for (l, &vis) in self.prep.lights.iter().zip(&cached[..nl]) {
                     let (dir, color) = (l.travel(p), l.color);
                     if scatter {
                         let ph = 4.0 * PI * phase::hg(dir.dot(view), il.g) * vis;
@@ -351,7 +290,7 @@ impl<T: Scalar> Scene<'_, T> {
                 let slice = prep.slice.expect("prepared");
                 prep.lit.expect("prepared").sample_into(p, &mut cached);
                 let tau = cached[0];
-                for ((l, &ld), &angle) in self.lights.iter().zip(&cached[1..=nl]).zip(angles) {
+                for ((l, &ld), &angle) in self.prep.lights.iter().zip(&cached[1..=nl]).zip(angles) {
                     let (dir, color) = (l.travel(p), l.color);
                     if scatter {
                         let lo = match l.point {
@@ -478,7 +417,7 @@ impl<T: Scalar> Scene<'_, T> {
         let jt = _mm256_min_epi32(_mm256_cvttps_epi32(ft), _mm256_set1_epi32(n_tau as i32 - 2));
         let wt = _mm256_sub_ps(ft, _mm256_cvtepi32_ps(jt));
         let mut out = [_mm256_setzero_ps(); 3];
-        for (j, l) in self.lights.iter().enumerate() {
+        for (j, l) in self.prep.lights.iter().enumerate() {
             let (ia, wa) = match l.point {
                 None => (_mm256_set1_epi32(angles[j].0 as i32), splat(angles[j].1)),
                 Some(q) => {
