@@ -75,20 +75,6 @@ class AmbientTable:
                           f"[g, tau, theta] array")
         return t
 
-    def lookup(self, theta, tau, g) -> np.ndarray:
-        """Trilinear interpolation of the table (NumPy; for plots and tests)."""
-        from scipy.interpolate import RegularGridInterpolator
-
-        axes = (self.gs, self.taus, self.thetas) if self.values.shape[0] > 1 else \
-            (self.taus, self.thetas)
-        vals = self.values if self.values.shape[0] > 1 else self.values[0]
-        f = RegularGridInterpolator(axes, vals, bounds_error=False, fill_value=None)
-        theta, tau, g = np.broadcast_arrays(theta, np.clip(tau, 0, self.tau_max),
-                                            np.clip(g, *self.g_range))
-        pts = np.stack([g, tau, theta], -1) if self.values.shape[0] > 1 else \
-            np.stack([tau, theta], -1)
-        return f(pts)
-
 
 def precompute_ambient(albedo: float = 0.9, *, n_theta: int = 256, n_tau: int = 256,
                        n_g: int = 19, tau_max: float = 20.0, g_range=(-0.9, 0.9),

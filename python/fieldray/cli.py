@@ -255,7 +255,7 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
     from PIL import Image, ImageDraw
 
     from .camera import Camera
-    from .image import to_srgb8
+    from .image import srgb_to_linear, to_srgb8
     from .render import PointLight, Renderer
 
     vol = datasets.turbulent_shell(n)
@@ -270,7 +270,7 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
         tiles.append(np.asarray(img).astype(np.float32) / 255.0)
     # Back to linear (opaque), so save_image's sRGB encoding restores these pixels.
     srgb = np.concatenate(tiles, axis=1)
-    rgb = np.where(srgb <= 0.04045, srgb / 12.92, ((srgb + 0.055) / 1.055) ** 2.4)
+    rgb = srgb_to_linear(srgb)
     return np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32)
 
 

@@ -18,6 +18,12 @@ def _check_image(img, name: str = "img") -> np.ndarray:
     return a
 
 
+def srgb_to_linear(x) -> np.ndarray:
+    """sRGB-encoded values in [0, 1] → linear."""
+    x = np.asarray(x)
+    return np.where(x <= 0.04045, x / 12.92, ((x + 0.055) / 1.055) ** 2.4)
+
+
 def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     x = np.clip(x, 0.0, 1.0)
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
@@ -98,7 +104,7 @@ def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0)) -> Non
         a = _check_image(f, f"frames[{n}]")
         rgb = a[..., :3]
         if a.shape[2] == 4:
-            bg_lin = np.where(bg <= 0.04045, bg / 12.92, ((bg + 0.055) / 1.055) ** 2.4)
+            bg_lin = srgb_to_linear(bg)
             rgb = rgb + (1 - a[..., 3:4]) * bg_lin
         px = np.round(linear_to_srgb(rgb) * 255).astype(np.uint8)
         images.append(Image.fromarray(px).quantize(colors=255, method=Image.Quantize.MEDIANCUT))

@@ -18,8 +18,16 @@ import numpy as np
 from . import _native
 from ._checks import number, size2, vec3
 from .camera import Camera
+from .image import srgb_to_linear
 from .transfer import TransferFunction
 from .volume import as_volume
+
+
+def _light_color(color) -> tuple:
+    c = vec3(color, "lights.color")
+    if min(c) < 0:
+        raise ValueError(f"lights.color: expected non-negative values, got {color}")
+    return c
 
 
 @dataclass(frozen=True)
@@ -34,10 +42,7 @@ class DirectionalLight:
         d = vec3(self.direction, "lights.direction")
         if d == (0.0, 0.0, 0.0):
             raise ValueError("lights.direction: expected a non-zero vector")
-        c = vec3(self.color, "lights.color")
-        if min(c) < 0:
-            raise ValueError(f"lights.color: expected non-negative values, got {self.color}")
-        return d, c
+        return d, _light_color(self.color)
 
 
 @dataclass(frozen=True)
@@ -52,11 +57,7 @@ class PointLight:
     color: tuple | float = 1.0
 
     def _native(self):
-        p = vec3(self.position, "lights.position")
-        c = vec3(self.color, "lights.color")
-        if min(c) < 0:
-            raise ValueError(f"lights.color: expected non-negative values, got {self.color}")
-        return p, c
+        return vec3(self.position, "lights.position"), _light_color(self.color)
 
 
 #: The light the illumination models use when none is given: from the
@@ -110,9 +111,7 @@ def _background(bg) -> tuple:
             rgb = ImageColor.getrgb(bg)
         except ValueError:
             raise ValueError(f"background: unknown colour {bg!r}") from None
-        # sRGB name -> linear
-        lin = [((c / 255 + 0.055) / 1.055) ** 2.4 if c / 255 > 0.04045 else c / 255 / 12.92
-               for c in rgb[:3]]
+        lin = [float(c) for c in srgb_to_linear(np.asarray(rgb[:3]) / 255)]
         return (*lin, rgb[3] / 255 if len(rgb) == 4 else 1.0)
     try:
         b = [float(v) for v in bg]

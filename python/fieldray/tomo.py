@@ -273,9 +273,9 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         c = b[k:k + 1]
         rows = sub.forward(sub.adjoint(np.ones_like(c)))
         rows = np.where(rows > 1e-12 * max(float(rows.max()), 1e-30), rows, np.inf)
-    earth = sub or Projector(projector.volume_shape, [projector.views[0]],
-                             projector.image_shape, projector.pixel_size)
-    c_earth = b[(constrain_view or 0):(constrain_view or 0) + 1]
+    # The Earth-view residual is read from the cached A x (view k of it).
+    k_earth = 0 if constrain_view is None else int(constrain_view)
+    norm_earth = max(float(np.linalg.norm(b[k_earth])), 1e-30)
     lip = lipschitz_constant(projector) if lipschitz is None else \
         number(lipschitz, "lipschitz", 0.0, lo_open=True)
     info = ReconstructionInfo(lipschitz=lip)
@@ -290,9 +290,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         info.objective.append(float(np.sum(r.astype(np.float64) ** 2)
                                     + np.sum(g * np.abs(x), dtype=np.float64)))
         info.residual.append(float(np.linalg.norm(r)) / norm_b)
-        e = earth.forward(x) - c_earth
-        info.earth_residual.append(float(np.linalg.norm(e) / max(np.linalg.norm(c_earth),
-                                                                 1e-30)))
+        info.earth_residual.append(float(np.linalg.norm(r[k_earth])) / norm_earth)
         info.change.append(change)
 
     if x0 is None:
