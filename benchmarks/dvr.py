@@ -22,6 +22,7 @@ import sys
 import time
 
 import numpy as np
+from vtk_scene import cameras, capture, image_data, offscreen, place
 
 # Control points in VTK's convention: (scalar, r, g, b, opacity per unit distance).
 # Dense enough that interpolating opacity (VTK) or extinction (fieldray)
@@ -59,13 +60,6 @@ def vtk_points():
 SHADING = dict(ambient=0.1, diffuse=0.7, specular=0.2, shininess=10.0)
 
 
-def cameras(vol, frames):
-    import fieldray as fr
-
-    return [fr.Camera.orbit(vol, azimuth=30 + 360 * i / frames, elevation=25)
-            for i in range(frames)]
-
-
 def run_fieldray(args, shading):
     import fieldray as fr
 
@@ -88,17 +82,11 @@ def run_fieldray(args, shading):
 
 def run_vtk(args, shading):
     import vtk
-    from vtk.util import numpy_support
 
     import fieldray as fr
 
     vol = fr.datasets.marschner_lobb(args.n)
-    n = args.n
-    img = vtk.vtkImageData()
-    img.SetDimensions(n, n, n)
-    img.SetSpacing(vol.spacing)
-    img.SetOrigin(vol.origin)
-    img.GetPointData().SetScalars(numpy_support.numpy_to_vtk(vol.array.ravel(), deep=True))
+    img = image_data(vol)
     mapper = vtk.vtkFixedPointVolumeRayCastMapper()
     mapper.SetInputData(img)
     mapper.AutoAdjustSampleDistancesOff()
@@ -122,39 +110,20 @@ def run_vtk(args, shading):
     actor = vtk.vtkVolume()
     actor.SetMapper(mapper)
     actor.SetProperty(prop)
-    ren = vtk.vtkRenderer()
-    ren.AddVolume(actor)
-    ren.SetBackground(0, 0, 0)
-    win = vtk.vtkRenderWindow()
-    win.SetOffScreenRendering(1)
-    win.AddRenderer(ren)
-    win.SetSize(args.size, args.size)
+    ren, win = offscreen(actor, args.size)
     cams = cameras(vol, args.frames)
 
-    def place(cam):
-        c = ren.GetActiveCamera()
-        c.SetPosition(cam.eye)
-        c.SetFocalPoint(cam.target)
-        c.SetViewUp(cam.up)
-        c.SetViewAngle(cam.fov)
-        ren.ResetCameraClippingRange()
-
-    place(cams[0])
+    place(ren, cams[0])
     win.Render()  # warm-up
     times, cpu, first = [], [], None
     for cam in cams:
-        place(cam)
+        place(ren, cam)
         c0, t0 = time.process_time(), time.perf_counter()
         win.Render()
         times.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
         if first is None:
-            w2i = vtk.vtkWindowToImageFilter()
-            w2i.SetInput(win)
-            w2i.ReadFrontBufferOff()
-            w2i.Update()
-            px = numpy_support.vtk_to_numpy(w2i.GetOutput().GetPointData().GetScalars())
-            first = px.reshape(args.size, args.size, -1)[::-1, :, :3].astype(np.float32) / 255
+            first = capture(win, args.size).astype(np.float32) / 255
     return times, cpu, first
 
 

@@ -27,6 +27,7 @@ import sys
 import time
 
 import numpy as np
+from vtk_scene import cameras, capture, image_data, offscreen, place
 
 DATASETS = {"marschner_lobb": "bands", "turbulent_shell": "fire"}
 MODELS = ("ea", "ao", "shadow", "ambient")
@@ -38,13 +39,6 @@ def volume(name, n):
     import fieldray as fr
 
     return getattr(fr.datasets, name)(n)
-
-
-def cameras(vol, frames):
-    import fieldray as fr
-
-    return [fr.Camera.orbit(vol, azimuth=30 + 360 * i / frames, elevation=25)
-            for i in range(frames)]
 
 
 def lights(i):
@@ -112,18 +106,12 @@ def run_fieldray(args):
 
 def run_vtk(args):
     import vtk
-    from vtk.util import numpy_support
 
     import fieldray as fr
 
     vol = volume(args.dataset, args.n)
     tf = fr.TransferFunction.preset(DATASETS[args.dataset]).resolve(vol)
-    img = vtk.vtkImageData()
-    img.SetDimensions(vol.shape[2], vol.shape[1], vol.shape[0])
-    img.SetSpacing(vol.spacing)
-    img.SetOrigin(vol.origin)
-    img.GetPointData().SetScalars(numpy_support.numpy_to_vtk(
-        np.ascontiguousarray(vol.array, np.float32).ravel(), deep=True))
+    img = image_data(vol)
     mapper = vtk.vtkGPUVolumeRayCastMapper()
     mapper.SetInputData(img)
     mapper.AutoAdjustSampleDistancesOff()
@@ -145,40 +133,21 @@ def run_vtk(args):
     actor = vtk.vtkVolume()
     actor.SetMapper(mapper)
     actor.SetProperty(prop)
-    ren = vtk.vtkRenderer()
-    ren.AddVolume(actor)
-    win = vtk.vtkRenderWindow()
-    win.SetOffScreenRendering(1)
-    win.AddRenderer(ren)
-    win.SetSize(args.size, args.size)
+    ren, win = offscreen(actor, args.size)
     cams = cameras(vol, args.frames)[:args.vtk_frames]
 
-    def place(cam):
-        c = ren.GetActiveCamera()
-        c.SetPosition(cam.eye)
-        c.SetFocalPoint(cam.target)
-        c.SetViewUp(cam.up)
-        c.SetViewAngle(cam.fov)
-        ren.ResetCameraClippingRange()
-
-    place(cams[0])
+    place(ren, cams[0])
     win.Render()
     times = []
     for cam in cams:
-        place(cam)
+        place(ren, cam)
         t0 = time.perf_counter()
         win.Render()
         times.append(time.perf_counter() - t0)
         if cam is cams[0]:
-            w2i = vtk.vtkWindowToImageFilter()
-            w2i.SetInput(win)
-            w2i.ReadFrontBufferOff()
-            w2i.Update()
-            px = numpy_support.vtk_to_numpy(w2i.GetOutput().GetPointData().GetScalars())
-            rgb = px.reshape(args.size, args.size, -1)[::-1, :, :3]
             from PIL import Image
 
-            Image.fromarray(np.ascontiguousarray(rgb)).save(
+            Image.fromarray(capture(win, args.size)).save(
                 os.path.join(args.out, f"illum_{args.dataset}_vtk.png"))
     return {"vtk_scattering": {"frame_s": times, "renderer": win.GetClassName()}}
 
