@@ -68,8 +68,7 @@ def parse_light(spec: str, vol: Volume):
                          f"dir:DX,DY,DZ[:I], got {spec!r}")
     try:
         if kind == "point" and parts[1].lower() == "center":
-            lo, hi = vol.bounds
-            v = tuple((a + b) / 2 for a, b in zip(lo, hi))
+            v = vol.center
         else:
             v = tuple(float(x) for x in parts[1].split(","))
         color = 1.0
@@ -259,8 +258,7 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
     from .render import PointLight, Renderer
 
     vol = datasets.turbulent_shell(n)
-    lo, hi = vol.bounds
-    light = PointLight(tuple((a + b) / 2 for a, b in zip(lo, hi)), 1.0)
+    light = PointLight(vol.center, 1.0)
     r = Renderer(vol, "fire", background=(0.02, 0.02, 0.03, 1.0), lights=[light])
     cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
     tiles = []

@@ -305,8 +305,7 @@ class Renderer:
         if isinstance(light, DirectionalLight):
             return light._native()
         p, c = light._native()
-        lo, hi = self.volume.bounds
-        d = np.add(lo, hi) / 2 - np.asarray(p)
+        d = np.subtract(self.volume.center, p)
         if not np.any(d):
             d = np.array([0.0, 0.0, -1.0])
         return tuple(float(v) for v in d), c
