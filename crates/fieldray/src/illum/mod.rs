@@ -271,6 +271,21 @@ impl Field {
         }
     }
 
+    /// A one-channel field on the volume's own samples holding `values`.
+    fn voxels<T: Scalar>(grid: &Grid<T>, values: Vec<f32>) -> Self {
+        let f = Self {
+            data: values,
+            channels: 1,
+            ..Self::over(grid, 1.0, 0)
+        };
+        assert_eq!(
+            f.data.len(),
+            f.dims.iter().product::<usize>(),
+            "Field::voxels"
+        );
+        f
+    }
+
     /// Lattice points per axis at `scale` of a volume of `dims` samples.
     fn lattice(dims: [usize; 3], scale: f32) -> [usize; 3] {
         dims.map(|n| (((n as f32) * scale).round() as usize).clamp(2, n))
@@ -533,8 +548,10 @@ impl Caches {
             && !matches!(&self.ambient, Some((v, r, _, c)) if *v == tf_version
                 && *r == illum.radius && c.dims == Field::lattice(grid.dims(), light_scale))
         {
-            let mut f = Field::over(grid, 1.0, 1);
-            f.data = sat::box_average(&ext.data, ext.dims, half_voxels(half), cancel)?;
+            let f = Field::voxels(
+                grid,
+                sat::box_average(&ext.data, ext.dims, half_voxels(half), cancel)?,
+            );
             // The light distribution reads a copy at its own resolution.
             let mut coarse = Field::over(grid, light_scale, 1);
             coarse.fill(cancel, |p, out| out[0] = f.sample(p))?;
@@ -567,10 +584,7 @@ impl Caches {
                     });
                 (inner_mean, inner_vol) = (mean, vol);
             }
-            let full = Field {
-                data: depth.iter().map(|d| (-d).exp()).collect(),
-                ..Field::over(grid, 1.0, 1)
-            };
+            let full = Field::voxels(grid, depth.iter().map(|d| (-d).exp()).collect());
             let mut f = Field::over(grid, scale, 1);
             f.fill(cancel, |p, out| out[0] = full.sample(p))?;
             self.occlusion = Some((tf_version, illum.radius, scale, f));
