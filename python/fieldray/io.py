@@ -23,8 +23,8 @@ class FormatError(OSError, ValueError):
     """A file exists but cannot be read as the format its extension names."""
 
 
-_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", ".fits", ".fit", ".fits.gz", ".npy",
-               ".npz", ".raw")
+FITS_EXTENSIONS = (".fits", ".fit", ".fits.gz")
+_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", *FITS_EXTENSIONS, ".npy", ".npz", ".raw")
 
 
 def _kind(path: str) -> str:
@@ -198,20 +198,25 @@ def _save_npy(volume: Volume, path: str) -> None:
 
 # -- FITS -------------------------------------------------------------------
 
-def _load_fits(path: str, **hints) -> Volume:
+def read_fits(path: str, ndims: tuple, what: str):
+    """``(data as float32, header)`` of the first HDU whose data has one of
+    ``ndims`` dimensions (``what`` names it in the error)."""
     from astropy.io import fits
 
     try:
         with fits.open(path) as hdul:
-            hdu = next((h for h in hdul if h.data is not None and h.data.ndim == 3), None)
+            hdu = next((h for h in hdul if h.data is not None and h.data.ndim in ndims), None)
             if hdu is None:
-                raise FormatError(f"{path}: no 3-D data cube in the FITS file")
-            data = np.array(hdu.data, dtype=np.float32)
-            head = hdu.header
+                raise FormatError(f"{path}: no {what} in the FITS file")
+            return np.array(hdu.data, dtype=np.float32), hdu.header.copy()
     except FormatError:
         raise
     except Exception as e:
         raise FormatError(f"{path}: not a readable FITS file ({type(e).__name__}: {e})") from e
+
+
+def _load_fits(path: str, **hints) -> Volume:
+    data, head = read_fits(path, (3,), "3-D data cube")
     spacing = tuple(abs(float(head.get(f"CDELT{i}", 1.0))) or 1.0 for i in (1, 2, 3))
     return _volume(data, path, spacing, (0.0, 0.0, 0.0), hints)
 

@@ -17,8 +17,9 @@ import numpy as np
 
 from . import tomo
 from ._checks import number
+from .io import FITS_EXTENSIONS, FormatError, read_fits
 
-IMAGE_EXTENSIONS = (".fits", ".fit", ".fits.gz", ".png", ".jpg", ".jpeg", ".tif", ".tiff")
+IMAGE_EXTENSIONS = (*FITS_EXTENSIONS, ".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
 def load_image(path):
@@ -32,23 +33,8 @@ def load_image(path):
                          f"{os.path.basename(path)!r}")
     if not os.path.exists(path):
         raise FileNotFoundError(f"IMAGE: no such file {path!r}")
-    from .io import FormatError
-
-    if low.endswith((".fits", ".fit", ".fits.gz")):
-        from astropy.io import fits
-
-        try:
-            with fits.open(path) as hdul:
-                hdu = next((h for h in hdul if h.data is not None and h.data.ndim in (2, 3)),
-                           None)
-                if hdu is None:
-                    raise FormatError(f"{path}: no image in the FITS file")
-                data = np.array(hdu.data, dtype=np.float32)
-                header = hdu.header.copy()
-        except FormatError:
-            raise
-        except Exception as e:
-            raise FormatError(f"{path}: not a readable FITS file ({e})") from e
+    if low.endswith(FITS_EXTENSIONS):
+        data, header = read_fits(path, (2, 3), "image")
         if data.ndim == 3:  # (channels, h, w) in FITS order
             if data.shape[0] != 3:
                 raise FormatError(f"{path}: expected a 2-D image or 3 colour planes, got "
@@ -203,14 +189,14 @@ def save_model(volume, path, header=None) -> None:
     vol = np.asarray(volume, np.float32)
     low = os.fspath(path).lower()
     if vol.ndim == 3:
-        save(Volume(vol), path, **({"header": header} if low.endswith(
-            (".fits", ".fit", ".fits.gz")) and header is not None else {}))
+        save(Volume(vol), path, **({"header": header} if low.endswith(FITS_EXTENSIONS)
+                                   and header is not None else {}))
         return
     tmp = os.fspath(path) + ".part"
     if low.endswith(".npy"):
         with open(tmp, "wb") as f:
             np.save(f, vol)
-    elif low.endswith((".fits", ".fit", ".fits.gz")):
+    elif low.endswith(FITS_EXTENSIONS):
         from astropy.io import fits
 
         fits.PrimaryHDU(np.moveaxis(vol, -1, 0), header=header).writeto(tmp, overwrite=True)
