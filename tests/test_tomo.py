@@ -205,3 +205,38 @@ def test_spherical_shell_is_recovered_with_its_radial_profile():
     assert np.argmax(pr) == np.argmax(pt) == 8
     assert np.corrcoef(pt, pr)[0, 1] > 0.995
     np.testing.assert_allclose(pr, pt, atol=0.05)
+
+
+def test_portable_and_simd_projectors_agree(tmp_path):
+    """The AVX2 kernels (chosen at run time) and the portable ones give the
+    same projections, and each is its own exact adjoint; several adjoint
+    slabs and rays lying in cell faces included."""
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, numpy as np\n"
+        "from fieldray import tomo\n"
+        "views = tomo.spherical_views(6, seed=4) + tomo.circular_views(3) + "
+        "[((0.0, 0.0, 1.0), (0.0, 1.0, 0.0))]\n"
+        "p = tomo.Projector((21, 10, 13), views, (24, 17), pixel_size=1.0)\n"
+        "rng = np.random.default_rng(0)\n"
+        "x = rng.random((21, 10, 13)).astype(np.float32)\n"
+        "y = rng.random((10, 24, 17)).astype(np.float32)\n"
+        "np.savez(sys.argv[1], fx=p.forward(x), ay=p.adjoint(y), x=x, y=y)\n"
+    )
+    out = {}
+    for mode in ("baseline", "auto"):
+        path = tmp_path / f"{mode}.npz"
+        subprocess.run([sys.executable, "-c", script, str(path)], check=True,
+                       env=dict(os.environ, FIELDRAY_SIMD=mode))
+        out[mode] = dict(np.load(path))
+        r = out[mode]
+        lhs = float(np.dot(r["fx"].ravel().astype(np.float64), r["y"].ravel()))
+        rhs = float(np.dot(r["x"].ravel().astype(np.float64), r["ay"].ravel()))
+        assert abs(lhs - rhs) <= 2e-6 * abs(lhs), mode
+    for key in ("fx", "ay"):
+        a, b = out["auto"][key], out["baseline"][key]
+        assert a.max() > 1
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * float(b.max()))

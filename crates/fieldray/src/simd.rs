@@ -87,6 +87,98 @@ unsafe fn gather<T: Scalar>(data: &[T], base: __m256i, offset: usize) -> F8 {
     }
 }
 
+/// The eight corners of the cell whose first voxel is `data[b]` (row
+/// stride `sy`, plane stride `sz`), lane `cx + 2 cy + 4 cz`: four pairs of
+/// neighbours, which four 64-bit loads fetch faster than a gather. All
+/// eight must be in bounds.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn corners8(data: &[f32], b: usize, sy: usize, sz: usize) -> F8 {
+    let p = data.as_ptr().add(b);
+    let pair = |o: usize| _mm_castpd_ps(_mm_load_sd(p.add(o) as *const f64));
+    let lo = _mm_movelh_ps(pair(0), pair(sy));
+    let hi = _mm_movelh_ps(pair(sz), pair(sz + sy));
+    _mm256_set_m128(hi, lo)
+}
+
+/// Add `w` to the eight corners of [`corners8`]'s cell.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn add_corners8(data: &mut [f32], b: usize, sy: usize, sz: usize, w: F8) {
+    let p = data.as_mut_ptr().add(b);
+    let add = |o: usize, v: __m128| {
+        let q = p.add(o) as *mut f64;
+        let sum = _mm_add_ps(_mm_castpd_ps(_mm_load_sd(q)), v);
+        _mm_store_sd(q, _mm_castps_pd(sum));
+    };
+    let (lo, hi) = (_mm256_castps256_ps128(w), _mm256_extractf128_ps::<1>(w));
+    add(0, lo);
+    add(sy, _mm_movehl_ps(lo, lo));
+    add(sz, hi);
+    add(sz + sy, _mm_movehl_ps(hi, hi));
+}
+
+/// The sum of the eight lanes.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn sum8(v: F8) -> f32 {
+    let s = _mm_add_ps(_mm256_castps256_ps128(v), _mm256_extractf128_ps::<1>(v));
+    let s = _mm_add_ps(s, _mm_movehl_ps(s, s));
+    _mm_cvtss_f32(_mm_add_ss(s, _mm_shuffle_ps::<1>(s, s)))
+}
+
+/// `tomo::cell_weights` in eight lanes (lane `cx + 2 cy + 4 cz`): per axis
+/// the corner factor is `o + s (e + d t)` with `s = ±1`, `o = 1 or 0`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn cell_weights8(e: [f32; 3], d: [f32; 3], l: f32) -> F8 {
+    let sign = |a: i32| {
+        let bit = _mm256_and_si256(
+            _mm256_srlv_epi32(
+                _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+                _mm256_set1_epi32(a),
+            ),
+            _mm256_set1_epi32(1),
+        );
+        // 1 → +1, 0 → −1
+        _mm256_cvtepi32_ps(_mm256_sub_epi32(
+            _mm256_add_epi32(bit, bit),
+            _mm256_set1_epi32(1),
+        ))
+    };
+    let (sx, sy, sz) = (sign(0), sign(1), sign(2));
+    let one = splat(1.0);
+    // o = (1 − s) / 2: 1 for the low corner, 0 for the high one.
+    let p = |s: F8, e: f32| {
+        _mm256_fmadd_ps(
+            s,
+            splat(e),
+            _mm256_mul_ps(_mm256_sub_ps(one, s), splat(0.5)),
+        )
+    };
+    let (px, py, pz) = (p(sx, e[0]), p(sy, e[1]), p(sz, e[2]));
+    let (qx, qy, qz) = (
+        _mm256_mul_ps(sx, splat(d[0])),
+        _mm256_mul_ps(sy, splat(d[1])),
+        _mm256_mul_ps(sz, splat(d[2])),
+    );
+    let pxy = _mm256_mul_ps(px, py);
+    let qxy = _mm256_mul_ps(qx, qy);
+    let mixed = _mm256_fmadd_ps(qx, py, _mm256_mul_ps(px, qy));
+    let c0 = _mm256_mul_ps(pxy, pz);
+    let c1 = _mm256_fmadd_ps(mixed, pz, _mm256_mul_ps(pxy, qz));
+    let c2 = _mm256_fmadd_ps(mixed, qz, _mm256_mul_ps(qxy, pz));
+    let c3 = _mm256_mul_ps(qxy, qz);
+    let l8 = splat(l);
+    let h = _mm256_fmadd_ps(
+        l8,
+        _mm256_mul_ps(c3, splat(0.25)),
+        _mm256_mul_ps(c2, splat(1.0 / 3.0)),
+    );
+    let h = _mm256_fmadd_ps(l8, h, _mm256_mul_ps(c1, splat(0.5)));
+    _mm256_mul_ps(l8, _mm256_fmadd_ps(l8, h, c0))
+}
+
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 pub unsafe fn lerp(a: F8, b: F8, w: F8) -> F8 {

@@ -19,7 +19,10 @@
 //! can split both.
 
 use crate::cancel::Cancel;
-use crate::geometry::{Aabb, Dda, Ray, V3};
+use crate::geometry::{Aabb, Ray, V3};
+#[cfg(target_arch = "x86_64")]
+use crate::simd;
+use crate::simd::avx2_available;
 use crate::{ensure_shape, ensure_value, Result};
 use rayon::prelude::*;
 
@@ -51,7 +54,7 @@ impl Frame {
             format!("{v:?}")
         );
         // Components at rounding level (cos 90° = 6e-17) are zero: the ray is
-        // parallel to that axis, which the face rule of `segment` handles;
+        // parallel to that axis, which the face rule of `walk` handles;
         // a tiny non-zero slope would put the cut between two cells at the
         // image plane, where the traversal does not look for it.
         let d = d
@@ -90,58 +93,129 @@ pub struct Projector {
 /// The eight corner weights of a trilinear cell integrated along a segment
 /// from local point `e` (in `[0, 1]³`) in direction `d` over length `l`
 /// (Eq. 7.5 for every corner): index `cx + 2 cy + 4 cz`.
+///
+/// Per axis a corner's factor is linear in the ray parameter, `p + q t`
+/// (`1 − e − d t` for corner 0, `e + d t` for corner 1); the product of three
+/// is a cubic whose integral is evaluated by Horner's rule. Written over
+/// eight lanes so that it vectorizes.
 #[inline(always)]
 pub fn cell_weights(e: [f32; 3], d: [f32; 3], l: f32) -> [f32; 8] {
-    // Per axis the two linear factors p + q t: corner 0 is 1 − s, corner 1 is s.
-    let f = |a: usize| [(1.0 - e[a], -d[a]), (e[a], d[a])];
-    let (fx, fy, fz) = (f(0), f(1), f(2));
-    let (l2, l3, l4) = (l * l / 2.0, l * l * l / 3.0, l * l * l * l / 4.0);
+    // Lane n takes corner bit (n >> a) & 1 on axis a. Plain loops: they
+    // inline into the AVX2 kernels, `array::from_fn` does not.
+    let (mut p, mut q) = ([[0.0f32; 8]; 3], [[0.0f32; 8]; 3]);
+    for a in 0..3 {
+        for n in 0..8 {
+            let hi = (n >> a) & 1 == 1;
+            p[a][n] = if hi { e[a] } else { 1.0 - e[a] };
+            q[a][n] = if hi { d[a] } else { -d[a] };
+        }
+    }
+    let [px, py, pz] = p;
+    let [qx, qy, qz] = q;
     let mut w = [0.0f32; 8];
-    for (n, o) in w.iter_mut().enumerate() {
-        let ((px, qx), (py, qy), (pz, qz)) = (fx[n & 1], fy[(n >> 1) & 1], fz[n >> 2]);
-        *o = px * py * pz * l
-            + (qx * py * pz + px * qy * pz + px * py * qz) * l2
-            + (px * qy * qz + qx * py * qz + qx * qy * pz) * l3
-            + qx * qy * qz * l4;
+    for n in 0..8 {
+        let (pxy, qxy) = (px[n] * py[n], qx[n] * qy[n]);
+        let mixed = qx[n] * py[n] + px[n] * qy[n];
+        let c0 = pxy * pz[n];
+        let c1 = mixed * pz[n] + pxy * qz[n];
+        let c2 = mixed * qz[n] + qxy * pz[n];
+        let c3 = qxy * qz[n];
+        w[n] = l * (c0 + l * (c1 * 0.5 + l * (c2 * (1.0 / 3.0) + l * (c3 * 0.25))));
     }
     w
 }
 
-/// The segment of `ray` inside the unit cell at `cell`: its entry point in
-/// cell-local coordinates and its length. Forward and adjoint both use this
-/// one function, so their matrix entries are bitwise identical. A ray lying
-/// in a cell face (parallel to an axis, on an integer coordinate) belongs to
-/// the cell above it only (the last cell keeps its top face), as in the
-/// traversal, so no face is counted twice.
+/// Visit the cells of `ray` from the one containing `ray(t_start)` while
+/// their z index stays in `k` (inclusive), Amanatides–Woo order:
+/// `visit(first voxel index, entry point in cell coordinates, length)`.
+///
+/// A cell's entry and exit are the latest and earliest of its faces'
+/// crossings, each computed from the face's integer coordinate (not by
+/// accumulation), so a cell's segment depends only on the ray and the cell:
+/// forward and adjoint, which start walking at different places, see the
+/// same matrix entries bit for bit. A ray lying in a cell face (parallel to
+/// an axis, on an integer coordinate) belongs to the cell above it (the last
+/// cell keeps its top face), so no face is counted twice.
 #[inline(always)]
-fn segment(
+fn walk(
     ray: &Ray,
-    inv: [f32; 3],
-    cell: [usize; 3],
-    cells: [usize; 3],
-) -> Option<([f32; 3], f32)> {
-    let p = (ray.origin - V3::new(cell[0] as f32, cell[1] as f32, cell[2] as f32)).to_array();
+    dims: [usize; 3],
+    (t_start, t_end): (f32, f32),
+    k: (usize, usize),
+    mut visit: impl FnMut(usize, [f32; 3], f32),
+) {
+    let o = ray.origin.to_array();
     let d = ray.dir.to_array();
-    let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+    let cells = [dims[0] - 1, dims[1] - 1, dims[2] - 1];
+    let stride = [1isize, dims[0] as isize, (dims[0] * dims[1]) as isize];
+    // Cell index range per axis (z limited to k).
+    let first = [0, 0, k.0 as isize];
+    let last = [
+        cells[0] as isize - 1,
+        cells[1] as isize - 1,
+        k.1.min(cells[2] - 1) as isize,
+    ];
+    let probe = t_start + 0.5 * (t_end - t_start).min(1e-3);
+    let (mut cell, mut step) = ([0isize; 3], [0isize; 3]);
+    let (mut lo, mut hi) = ([f32::NEG_INFINITY; 3], [f32::INFINITY; 3]);
+    let mut inv = [0.0f32; 3];
+    let face = |c: isize, a: usize, inv: f32| (c as f32 - o[a]) * inv;
+    let near_far = |c: isize, s: isize| if s > 0 { (c, c + 1) } else { (c + 1, c) };
     for a in 0..3 {
+        let p = o[a] + if d[a] == 0.0 { 0.0 } else { d[a] * probe };
+        cell[a] = (p.floor() as isize).clamp(first[a], last[a]);
         if d[a] != 0.0 {
-            let (ta, tb) = (-p[a] * inv[a], (1.0 - p[a]) * inv[a]);
-            t0 = t0.max(ta.min(tb));
-            t1 = t1.min(ta.max(tb));
-        } else if p[a] < 0.0 || p[a] > 1.0 || (p[a] == 1.0 && cell[a] + 1 < cells[a]) {
-            return None;
+            inv[a] = 1.0 / d[a];
+            step[a] = if d[a] > 0.0 { 1 } else { -1 };
+            let (near, far) = near_far(cell[a], step[a]);
+            (lo[a], hi[a]) = (face(near, a, inv[a]), face(far, a, inv[a]));
         }
     }
-    if t1 <= t0 {
-        return None;
+    // The probe may lie past tiny first cells: back up to the cell that
+    // contains t_start, so that every walk sees the same cells.
+    for _ in 0..3 {
+        if lo[0].max(lo[1]).max(lo[2]) <= t_start {
+            break;
+        }
+        let a = if lo[0] >= lo[1] && lo[0] >= lo[2] {
+            0
+        } else if lo[1] >= lo[2] {
+            1
+        } else {
+            2
+        };
+        let c = cell[a] - step[a];
+        if c < first[a] || c > last[a] {
+            break;
+        }
+        cell[a] = c;
+        hi[a] = lo[a];
+        lo[a] = face(near_far(c, step[a]).0, a, inv[a]);
     }
-    let e = [0, 1, 2].map(|a| (p[a] + d[a] * t0).clamp(0.0, 1.0));
-    Some((e, t1 - t0))
-}
-
-#[inline(always)]
-fn inverse(d: V3) -> [f32; 3] {
-    [1.0 / d.x, 1.0 / d.y, 1.0 / d.z]
+    let mut index = cell[0] + cell[1] * stride[1] + cell[2] * stride[2];
+    loop {
+        let t_in = lo[0].max(lo[1]).max(lo[2]);
+        let t_out = hi[0].min(hi[1]).min(hi[2]);
+        if t_out > t_in {
+            let e = [0, 1, 2].map(|a| (o[a] + d[a] * t_in - cell[a] as f32).clamp(0.0, 1.0));
+            visit(index as usize, e, t_out - t_in);
+        }
+        // Step across the nearest face (ties: lowest axis first).
+        let a = if hi[0] <= hi[1] && hi[0] <= hi[2] {
+            0
+        } else if hi[1] <= hi[2] {
+            1
+        } else {
+            2
+        };
+        cell[a] += step[a];
+        if step[a] == 0 || cell[a] < first[a] || cell[a] > last[a] {
+            return;
+        }
+        index += step[a] * stride[a];
+        lo[a] = hi[a];
+        hi[a] = face(near_far(cell[a], step[a]).1, a, inv[a]);
+    }
 }
 
 impl Projector {
@@ -213,12 +287,21 @@ impl Projector {
     /// `t` range of a ray inside the box `b` (both signs allowed).
     #[inline(always)]
     fn span(ray: &Ray, b: &Aabb) -> Option<(f32, f32)> {
-        let far = 4.0 * (b.hi - b.lo).length() + 4.0;
-        let back = Ray {
-            origin: ray.origin - ray.dir * far,
-            dir: ray.dir,
-        };
-        b.intersect(&back).map(|(t0, t1)| (t0 - far, t1 - far))
+        let (o, d) = (ray.origin.to_array(), ray.dir.to_array());
+        let (lo, hi) = (b.lo.to_array(), b.hi.to_array());
+        let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+        for a in 0..3 {
+            if d[a] == 0.0 {
+                if o[a] < lo[a] || o[a] > hi[a] {
+                    return None;
+                }
+            } else {
+                let (ta, tb) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+                t0 = t0.max(ta.min(tb));
+                t1 = t1.min(ta.max(tb));
+            }
+        }
+        (t1 > t0).then_some((t0, t1))
     }
 
     fn check_volume(&self, len: usize) -> Result<()> {
@@ -236,44 +319,87 @@ impl Projector {
     pub fn forward(&self, v: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
         self.check_volume(v.len())?;
         let [h, w] = self.image;
-        let [nx, ny, nz] = self.dims;
-        let cells = [nx - 1, ny - 1, nz - 1];
-        let bounds = self.bounds();
+        let wide = avx2_available();
         let mut out = vec![0.0f32; self.frames.len() * h * w];
         out.par_chunks_mut(w).enumerate().try_for_each(|(r, row)| {
             cancel.check()?;
             let f = &self.frames[r / h];
-            for (col, o) in row.iter_mut().enumerate() {
-                let ray = self.ray(f, r % h, col);
-                let Some((t0, t1)) = Self::span(&ray, &bounds) else {
-                    continue;
-                };
-                let mut sum = 0.0f32;
-                let inv = inverse(ray.dir);
-                for s in Dda::new(&ray, cells, t0, t1) {
-                    let [i, j, k] = s.cell;
-                    let Some((e, l)) = segment(&ray, inv, s.cell, cells) else {
-                        continue;
-                    };
-                    let wts = cell_weights(e, ray.dir.to_array(), l);
-                    let b = (k * ny + j) * nx + i;
-                    let corner = [b, b + 1, b + nx, b + nx + 1];
-                    let plane = nx * ny;
-                    for (n, &c) in corner.iter().enumerate() {
-                        sum += wts[n] * v[c] + wts[n + 4] * v[c + plane];
-                    }
-                }
-                *o = sum;
+            #[cfg(target_arch = "x86_64")]
+            if wide {
+                // SAFETY: the CPU has AVX2 and FMA (checked at run time).
+                unsafe { self.forward_row_avx2(f, r % h, v, row) };
+                return Ok(());
             }
+            let _ = wide;
+            self.forward_row(f, r % h, v, row);
             Ok(())
         })?;
         Ok(out)
     }
 
+    /// Walk the cells of `ray` inside `region`, with cell z in `k`.
+    #[inline(always)]
+    fn walk(
+        &self,
+        ray: &Ray,
+        region: &Aabb,
+        k: (usize, usize),
+        visit: impl FnMut(usize, [f32; 3], f32),
+    ) {
+        if let Some(span) = Self::span(ray, region) {
+            walk(ray, self.dims, span, k, visit);
+        }
+    }
+
+    /// Offsets of a cell's eight corners from its first, lane `cx + 2 cy + 4 cz`.
+    fn corners(&self) -> [usize; 8] {
+        let [nx, ny, _] = self.dims;
+        let pl = nx * ny;
+        [0, 1, nx, nx + 1, pl, pl + 1, pl + nx, pl + nx + 1]
+    }
+
+    /// One image row of the forward projection (portable).
+    fn forward_row(&self, f: &Frame, r: usize, v: &[f32], row: &mut [f32]) {
+        let all = (self.bounds(), (0, usize::MAX));
+        let off = self.corners();
+        for (col, o) in row.iter_mut().enumerate() {
+            let ray = self.ray(f, r, col);
+            let d = ray.dir.to_array();
+            let mut sum = 0.0f32;
+            self.walk(&ray, &all.0, all.1, |b, e, l| {
+                let w = cell_weights(e, d, l);
+                for n in 0..8 {
+                    sum += w[n] * v[b + off[n]];
+                }
+            });
+            *o = sum;
+        }
+    }
+
+    /// [`Self::forward_row`] with the weights and corner loads in eight lanes.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn forward_row_avx2(&self, f: &Frame, r: usize, v: &[f32], row: &mut [f32]) {
+        use std::arch::x86_64::*;
+        let all = (self.bounds(), (0, usize::MAX));
+        let [nx, ny, _] = self.dims;
+        for (col, o) in row.iter_mut().enumerate() {
+            let ray = self.ray(f, r, col);
+            let d = ray.dir.to_array();
+            let mut acc = _mm256_setzero_ps();
+            self.walk(&ray, &all.0, all.1, |b, e, l| {
+                let w = simd::cell_weights8(e, d, l);
+                // SAFETY: b is the first corner of an in-bounds cell.
+                acc = _mm256_fmadd_ps(w, simd::corners8(v, b, nx, nx * ny), acc);
+            });
+            *o = simd::sum8(acc);
+        }
+    }
+
     /// `Mᵀ b` summed over the views: one value per voxel, x-fastest.
     ///
     /// Each task owns a slab of z planes and walks the rays that cross the
-    /// cells touching it, adding each cell's weights (the same [`segment`]
+    /// cells touching it, adding each cell's weights (the same [`walk`]
     /// and [`cell_weights`] as the forward projection) into its own voxels
     /// only: no write collisions, and every ray–cell pair is integrated once
     /// (twice on slab borders) instead of once per corner as in a per-voxel
@@ -291,87 +417,140 @@ impl Projector {
             b.len()
         );
         let [nx, ny, nz] = self.dims;
-        let plane = nx * ny;
-        let cells = [nx - 1, ny - 1, nz - 1];
-        let c = self.centre();
-        let inv_px = 1.0 / self.pixel;
-        const SLAB: usize = 8;
+        let wide = avx2_available();
         let mut out = vec![0.0f32; nx * ny * nz];
-        out.par_chunks_mut(plane * SLAB)
+        out.par_chunks_mut(nx * ny * SLAB)
             .enumerate()
             .try_for_each(|(slab, owned)| {
                 cancel.check()?;
-                let z0 = slab * SLAB;
-                let z1 = (z0 + SLAB).min(nz);
-                // Cells with a corner in planes z0 .. z1 − 1.
-                let (k0, k1) = (z0.saturating_sub(1), (z1 - 1).min(nz - 2));
-                let region = Aabb {
-                    lo: V3::new(0.0, 0.0, k0 as f32),
-                    hi: V3::new((nx - 1) as f32, (ny - 1) as f32, (k1 + 1) as f32),
-                };
-                for (vi, f) in self.frames.iter().enumerate() {
-                    let img = &b[vi * h * w..][..h * w];
-                    // Pixels whose rays can cross the region.
-                    let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
-                    for n in 0..8 {
-                        let p = V3::new(
-                            if n & 1 == 0 { region.lo.x } else { region.hi.x },
-                            if n & 2 == 0 { region.lo.y } else { region.hi.y },
-                            if n & 4 == 0 { region.lo.z } else { region.hi.z },
-                        ) - c;
-                        let (x, y) = (p.dot(f.right) * inv_px, p.dot(f.up) * inv_px);
-                        (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
-                    }
-                    let half_w = (w as f32 - 1.0) / 2.0;
-                    let half_h = (h as f32 - 1.0) / 2.0;
-                    let col1 = (x1 + half_w).floor();
-                    let row1 = (half_h - y0).floor();
-                    if col1 < 0.0 || row1 < 0.0 {
-                        continue;
-                    }
-                    let col0 = (x0 + half_w).ceil().max(0.0) as usize;
-                    let row0 = (half_h - y1).ceil().max(0.0) as usize;
-                    let (col1, row1) = ((col1 as usize).min(w - 1), (row1 as usize).min(h - 1));
-                    for r in row0..=row1 {
-                        for col in col0..=col1 {
-                            let px = img[r * w + col];
-                            if px == 0.0 {
-                                continue;
-                            }
-                            let ray = self.ray(f, r, col);
-                            let Some((t0, t1)) = Self::span(&ray, &region) else {
-                                continue;
-                            };
-                            let inv = inverse(ray.dir);
-                            for s in Dda::new(&ray, cells, t0, t1) {
-                                let [i, j, k] = s.cell;
-                                if k < k0 || k > k1 {
-                                    continue;
-                                }
-                                let Some((e, l)) = segment(&ray, inv, s.cell, cells) else {
-                                    continue;
-                                };
-                                let wts = cell_weights(e, ray.dir.to_array(), l);
-                                for (cz, zz) in [k, k + 1].into_iter().enumerate() {
-                                    if zz < z0 || zz >= z1 {
-                                        continue;
-                                    }
-                                    let base = (zz - z0) * plane + j * nx + i;
-                                    let wz = &wts[4 * cz..4 * cz + 4];
-                                    owned[base] += px * wz[0];
-                                    owned[base + 1] += px * wz[1];
-                                    owned[base + nx] += px * wz[2];
-                                    owned[base + nx + 1] += px * wz[3];
-                                }
-                            }
-                        }
-                    }
+                #[cfg(target_arch = "x86_64")]
+                if wide {
+                    // SAFETY: the CPU has AVX2 and FMA (checked at run time).
+                    unsafe { self.adjoint_slab_avx2(slab * SLAB, b, owned) };
+                    return Ok(());
                 }
+                let _ = wide;
+                self.adjoint_slab(slab * SLAB, b, owned);
                 Ok(())
             })?;
         Ok(out)
     }
+
+    /// The pixels `(row, col, value)` of image `img` of view `f` whose rays
+    /// can cross `region` (the bounding rectangle of its corners' images),
+    /// skipping zeros.
+    fn pixels_over<'a>(
+        &'a self,
+        f: &'a Frame,
+        img: &'a [f32],
+        region: &Aabb,
+    ) -> impl Iterator<Item = (usize, usize, f32)> + 'a {
+        let [h, w] = self.image;
+        let c = self.centre();
+        let inv_px = 1.0 / self.pixel;
+        let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+        for n in 0..8 {
+            let p = V3::new(
+                if n & 1 == 0 { region.lo.x } else { region.hi.x },
+                if n & 2 == 0 { region.lo.y } else { region.hi.y },
+                if n & 4 == 0 { region.lo.z } else { region.hi.z },
+            ) - c;
+            let (x, y) = (p.dot(f.right) * inv_px, p.dot(f.up) * inv_px);
+            (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
+        }
+        let half_w = (w as f32 - 1.0) / 2.0;
+        let half_h = (h as f32 - 1.0) / 2.0;
+        let (col1, row1) = ((x1 + half_w).floor(), (half_h - y0).floor());
+        let empty = col1 < 0.0 || row1 < 0.0;
+        let col0 = (x0 + half_w).ceil().max(0.0) as usize;
+        let row0 = (half_h - y1).ceil().max(0.0) as usize;
+        let (col1, row1) = if empty {
+            (0, 0)
+        } else {
+            (
+                (col1 as usize).min(w - 1) + 1,
+                (row1 as usize).min(h - 1) + 1,
+            )
+        };
+        (row0..row1)
+            .flat_map(move |r| (col0..col1).map(move |col| (r, col, img[r * w + col])))
+            .filter(|p| p.2 != 0.0)
+    }
+
+    /// The cells with a corner in planes `z0 .. z0 + SLAB`: their box, their
+    /// z range, and the slab's end plane.
+    fn slab_region(&self, z0: usize) -> (Aabb, (usize, usize), usize) {
+        let [nx, ny, nz] = self.dims;
+        let z1 = (z0 + SLAB).min(nz);
+        let (k0, k1) = (z0.saturating_sub(1), (z1 - 1).min(nz - 2));
+        let region = Aabb {
+            lo: V3::new(0.0, 0.0, k0 as f32),
+            hi: V3::new((nx - 1) as f32, (ny - 1) as f32, (k1 + 1) as f32),
+        };
+        (region, (k0, k1), z1)
+    }
+
+    /// The adjoint's values of planes `z0 .. z0 + SLAB` (`owned`), portable.
+    fn adjoint_slab(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
+        let (region, k, z1) = self.slab_region(z0);
+        let [h, w] = self.image;
+        let off = self.corners();
+        let lo = z0 * self.dims[0] * self.dims[1];
+        let hi = z1 * self.dims[0] * self.dims[1];
+        for (vi, f) in self.frames.iter().enumerate() {
+            for (r, col, px) in self.pixels_over(f, &b[vi * h * w..][..h * w], &region) {
+                let ray = self.ray(f, r, col);
+                let d = ray.dir.to_array();
+                self.walk(&ray, &region, k, |base, e, l| {
+                    let wts = cell_weights(e, d, l);
+                    for n in 0..8 {
+                        let at = base + off[n];
+                        if (lo..hi).contains(&at) {
+                            owned[at - lo] += px * wts[n];
+                        }
+                    }
+                });
+            }
+        }
+    }
+
+    /// [`Self::adjoint_slab`] with the weights in eight lanes.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn adjoint_slab_avx2(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
+        use std::arch::x86_64::*;
+        let (region, k, z1) = self.slab_region(z0);
+        let [h, w] = self.image;
+        let off = self.corners();
+        let [nx, ny, _] = self.dims;
+        let (lo, hi) = (z0 * nx * ny, z1 * nx * ny);
+        for (vi, f) in self.frames.iter().enumerate() {
+            for (r, col, px) in self.pixels_over(f, &b[vi * h * w..][..h * w], &region) {
+                let ray = self.ray(f, r, col);
+                let d = ray.dir.to_array();
+                let pv = _mm256_set1_ps(px);
+                self.walk(&ray, &region, k, |base, e, l| {
+                    let wts = _mm256_mul_ps(pv, simd::cell_weights8(e, d, l));
+                    if base >= lo && base + off[7] < hi {
+                        // SAFETY: all eight corners lie in the owned planes.
+                        simd::add_corners8(owned, base - lo, nx, nx * ny, wts);
+                        return;
+                    }
+                    let wts = simd::to_array(wts);
+                    for n in 0..8 {
+                        let at = base + off[n];
+                        if (lo..hi).contains(&at) {
+                            owned[at - lo] += wts[n];
+                        }
+                    }
+                });
+            }
+        }
+    }
 }
+
+/// z planes per adjoint task.
+const SLAB: usize = 8;
 
 #[cfg(test)]
 mod tests {
@@ -397,6 +576,20 @@ mod tests {
                 q += v * l as f64 / steps as f64;
             }
             assert!((wn as f64 - q).abs() < 1e-6, "{n}: {wn} vs {q}");
+        }
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn eight_lane_weights_equal_the_portable_ones() {
+        if !crate::simd::avx2_available() {
+            return;
+        }
+        let (e, d, l) = ([0.3f32, 0.05, 0.9], [-0.36f32, 0.48, -0.8], 0.7f32);
+        // SAFETY: AVX2 and FMA checked above.
+        let w8 = unsafe { crate::simd::to_array(crate::simd::cell_weights8(e, d, l)) };
+        for (a, b) in w8.iter().zip(cell_weights(e, d, l)) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
         }
     }
 }
