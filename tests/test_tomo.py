@@ -240,3 +240,48 @@ def test_portable_and_simd_projectors_agree(tmp_path):
         a, b = out["auto"][key], out["baseline"][key]
         assert a.max() > 1
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * float(b.max()))
+
+
+@pytest.mark.parametrize("views, image", [
+    (tomo.axial_views(10), (36, 30)),                    # rows on z slices, 2 rows outside
+    (tomo.axial_views(9, axis_angle=90.0), (29, 31)),    # columns on x slices
+    (tomo.circular_views(8, axis="y"), (31, 33)),
+])
+def test_slice_fast_path_equals_the_3d_path(views, image):
+    """Views exactly around a volume axis: the block-diagonal slice operator
+    is the 3D projector (same images, exact adjoint), and reconstruct gives
+    the same volume and records through it."""
+    rng = np.random.default_rng(2)
+    shape = (32, 27, 29)
+    p = tomo.Projector(shape, views, image)
+    op = p._slices()
+    assert p.slice_axis is not None and op is not None
+    x = rng.random(shape).astype(np.float32)
+    want = op.images_in(p.forward(x))
+    got = op.forward(op.volume_in(x))
+    assert want.max() > 5
+    np.testing.assert_allclose(got, want, atol=2e-6 * want.max())
+    y = rng.random(got.shape).astype(np.float32)
+    lhs = float(np.dot(got.ravel().astype(np.float64), y.ravel()))
+    rhs = float(np.dot(op.volume_in(x).ravel().astype(np.float64), op.adjoint(y).ravel()))
+    assert abs(lhs - rhs) <= 2e-6 * abs(lhs)
+    # The observed image everywhere, with light on lines outside the volume.
+    img = p.forward(x)[0] + 0.01
+    kw = dict(iterations=15, constrain_view=0, inner=2, gamma=tomo.radial_gamma(shape, 0.2))
+    a, ia = tomo.reconstruct(img, p, slices=True, **kw)
+    b, ib = tomo.reconstruct(img, p, slices=False, **kw)
+    assert a.flags.c_contiguous and a.shape == shape
+    np.testing.assert_allclose(a, b, atol=2e-4 * float(b.max()))
+    for key in ("objective", "residual", "earth_residual"):
+        np.testing.assert_allclose(getattr(ia, key), getattr(ib, key), rtol=2e-4)
+
+
+def test_slice_fast_path_needs_views_around_a_volume_axis():
+    jittered = tomo.Projector((16, 16, 16), tomo.axial_views(8, jitter=3.0), (16, 16))
+    assert jittered.slice_axis is None
+    with pytest.raises(ValueError, match="slices"):
+        tomo.reconstruct(np.ones((16, 16)), jittered, iterations=1, slices=True)
+    # Rows between two sample planes (odd image height, even volume) do not separate.
+    between = tomo.Projector((16, 16, 16), tomo.axial_views(8), (15, 16))
+    assert between.slice_axis is None
+    assert tomo.Projector((16, 16, 16), tomo.axial_views(8), (18, 16)).slice_axis == "z"

@@ -163,6 +163,23 @@ class Projector:
             raise ValueError("b: expected finite values")
         return self._native.adjoint(b)
 
+    @property
+    def slice_axis(self) -> str | None:
+        """The volume axis (``'x'``, ``'y'``, ``'z'``) the views are exactly
+        around, with the image rows (or columns) on its sample planes; then
+        the problem separates into independent 2D slices, which
+        :func:`reconstruct` solves all at once as one block-diagonal system
+        (far less work, the same result). ``None`` otherwise (e.g. jittered
+        axes)."""
+        op = self._slices()
+        return None if op is None else "xyz"[op.native.axis]
+
+    def _slices(self):
+        if not hasattr(self, "_slice_op"):
+            native = self._native.slices()
+            self._slice_op = None if native is None else _SliceOperator(self, native)
+        return self._slice_op
+
     def as_linear_operator(self):
         """The projector as a ``scipy.sparse.linalg.LinearOperator`` on
         flattened float32 arrays."""
@@ -173,6 +190,72 @@ class Projector:
             matvec=lambda v: self.forward(np.reshape(v, self.volume_shape)).ravel(),
             rmatvec=lambda b: self.adjoint(np.reshape(b, (self.n_views, *self.image_shape)))
             .ravel())
+
+
+class _VolumeOperator:
+    """The 3D projector in the user's layout (``[z, y, x]`` volumes,
+    ``(n_views, h, w)`` images)."""
+
+    def __init__(self, projector):
+        self.forward, self.adjoint = projector.forward, projector.adjoint
+        self.volume_shape = projector.volume_shape
+
+    def volume_in(self, x):
+        return np.ascontiguousarray(x, dtype=np.float32)
+
+    def volume_out(self, x):
+        return x
+
+    def images_in(self, b):
+        return b
+
+
+class _SliceOperator:
+    """The slice fast path: the projector as one 2D projector applied to
+    every slice, arrays with the slice axis last (see ``_native.SliceProjector``)."""
+
+    def __init__(self, projector, native):
+        self.native = native
+        self.forward, self.adjoint = native.forward, native.adjoint
+        self.axis = 2 - native.axis          # the slices' axis in [z, y, x]
+        self.volume_shape = tuple(np.delete(projector.volume_shape, self.axis)) + \
+            (projector.volume_shape[self.axis],)
+        lines = native.lines
+        self.line = np.array([i for i, s in enumerate(lines) if s is not None], np.intp)
+        self.slice = np.array([s for s in lines if s is not None], np.intp)
+        h, w = projector.image_shape
+        self.image_shape = (projector.n_views, w if native.along_rows else h,
+                            projector.volume_shape[self.axis])
+
+    def volume_in(self, x):
+        return np.ascontiguousarray(np.moveaxis(np.asarray(x, np.float32), self.axis, -1))
+
+    def volume_out(self, x):
+        """A view of ``x`` in ``[z, y, x]`` order (no copy)."""
+        return np.moveaxis(x, -1, self.axis)
+
+    def images_in(self, b):
+        """``(n_views, h, w)`` images in slice layout; pixels on lines outside
+        the volume (which the projector never reaches) are dropped."""
+        out = np.zeros(self.image_shape, np.float32)
+        if self.native.along_rows:
+            out[:, :, self.slice] = np.transpose(b[:, self.line, :], (0, 2, 1))
+        else:
+            out[:, :, self.slice] = b[:, :, self.line]
+        return out
+
+
+def _operator(projector, slices):
+    """The operator :func:`reconstruct` iterates with: the slice fast path
+    where ``slices`` allows and the views permit it, else the 3D one."""
+    if slices is None or slices:
+        op = projector._slices()
+        if op is not None:
+            return op
+        if slices:
+            raise ValueError("slices: the views are not exactly around a volume axis with the "
+                             "image rows (or columns) on its sample planes")
+    return _VolumeOperator(projector)
 
 
 # --- reconstruction (Algorithm 7.1) -------------------------------------------------------
@@ -195,12 +278,16 @@ def lipschitz_constant(projector: Projector, iterations: int = 10) -> float:
     """``2 λ_max(AᵀA)`` by power iteration from the constant volume (the
     dominant direction of a projector), with 1 % margin; never above the
     bound ``2 max(A1) max(Aᵀ1)``."""
-    x = np.ones(projector.volume_shape, np.float32)
-    a1 = projector.forward(x)
-    bound = 2.0 * float(a1.max()) * float(projector.adjoint(np.ones_like(a1)).max())
+    return _lipschitz(_operator(projector, None), iterations)
+
+
+def _lipschitz(op, iterations: int = 10) -> float:
+    x = np.ones(op.volume_shape, np.float32)
+    a1 = op.forward(x)
+    bound = 2.0 * float(a1.max()) * float(op.adjoint(np.ones_like(a1)).max())
     lam = 0.0
     for _ in range(int(iterations)):
-        y = projector.adjoint(projector.forward(x))
+        y = op.adjoint(op.forward(x))
         lam = float(np.linalg.norm(y) / max(np.linalg.norm(x), 1e-30))
         x = (y / max(float(np.abs(y).max()), 1e-30)).astype(np.float32)
     return min(2.0 * 1.01 * lam, bound) if lam > 0 else bound
@@ -220,7 +307,8 @@ def radial_gamma(shape, k: float, center=None) -> np.ndarray:
 
 def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                 constrain_view: int | None = None, inner: int = 0, callback=None,
-                tol: float | None = None, x0=None, lipschitz: float | None = None):
+                tol: float | None = None, x0=None, lipschitz: float | None = None,
+                slices: bool | None = None):
     """Algorithm 7.1: FISTA on ``‖Ax − b‖² + Σ γ|x|`` with ``x ≥ 0``.
 
     ``images`` has one image per view (``(n_views, h, w)``), or one ``(h, w)``
@@ -236,6 +324,11 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     with ``∇f = 2Aᵀ(Ay − b)`` and ``L = 2λ_max(AᵀA)``; ``Ay`` comes from the
     cached ``Ax`` by linearity, so each iteration costs one forward and one
     backward projection.
+
+    Where the views are exactly around a volume axis (``projector.slice_axis``)
+    the system is block-diagonal by slices and is iterated in that form
+    (``slices=None``: automatically; ``True``: required; ``False``: never):
+    the same iterates, far less work.
     """
     t_start = time.perf_counter()
     if not isinstance(projector, Projector):
@@ -250,7 +343,6 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                          f"got {b.shape}")
     if not np.all(np.isfinite(b)):
         raise ValueError("images: expected finite pixel values (NaN or inf found)")
-    b = np.ascontiguousarray(b)
     norm_b = float(np.linalg.norm(b))
     if norm_b == 0:
         raise ValueError("images: all pixels are zero; there is nothing to reconstruct")
@@ -262,21 +354,34 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                          f"got {g.shape}")
     if not np.all(np.isfinite(g)) or g.min() < 0:
         raise ValueError("gamma: expected finite values >= 0")
+    if constrain_view is not None and not 0 <= int(constrain_view) < projector.n_views:
+        raise ValueError(f"constrain_view: expected a view index in [0, "
+                         f"{projector.n_views}), got {constrain_view}")
+    if x0 is not None and np.shape(x0) != projector.volume_shape:
+        raise ValueError(f"x0: expected shape {projector.volume_shape}, got {np.shape(x0)}")
+    op = _operator(projector, slices)
+    # Everything below is in the operator's layout; pixels it cannot reach
+    # (image lines outside the volume) add a constant to the residual.
+    bn = op.images_in(np.ascontiguousarray(b))
+    lost = np.maximum(np.sum(b.astype(np.float64) ** 2, axis=(1, 2))
+                      - np.sum(bn.astype(np.float64) ** 2, axis=tuple(range(1, bn.ndim))), 0)
+    if g.ndim:
+        g = op.volume_in(g)
     sub = None
     if constrain_view is not None:
         k = int(constrain_view)
-        if not 0 <= k < projector.n_views:
-            raise ValueError(f"constrain_view: expected a view index in [0, "
-                             f"{projector.n_views}), got {constrain_view}")
-        sub = Projector(projector.volume_shape, [projector.views[k]], projector.image_shape,
+        one = Projector(projector.volume_shape, [projector.views[k]], projector.image_shape,
                         projector.pixel_size)
-        c = b[k:k + 1]
+        sub = _VolumeOperator(one)
+        if isinstance(op, _SliceOperator):  # the same slice form as op
+            sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows))
+        c = bn[k:k + 1]
         rows = sub.forward(sub.adjoint(np.ones_like(c)))
         rows = np.where(rows > 1e-12 * max(float(rows.max()), 1e-30), rows, np.inf)
     # The Earth-view residual is read from the cached A x (view k of it).
     k_earth = 0 if constrain_view is None else int(constrain_view)
     norm_earth = max(float(np.linalg.norm(b[k_earth])), 1e-30)
-    lip = lipschitz_constant(projector) if lipschitz is None else \
+    lip = _lipschitz(op) if lipschitz is None else \
         number(lipschitz, "lipschitz", 0.0, lo_open=True)
     info = ReconstructionInfo(lipschitz=lip)
 
@@ -286,31 +391,29 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         return x
 
     def record(x, ax, change):
-        r = ax - b
-        info.objective.append(float(np.sum(r.astype(np.float64) ** 2)
-                                    + np.sum(g * np.abs(x), dtype=np.float64)))
-        info.residual.append(float(np.linalg.norm(r)) / norm_b)
-        info.earth_residual.append(float(np.linalg.norm(r[k_earth])) / norm_earth)
+        r = ax - bn
+        per_view = np.sum(r.astype(np.float64) ** 2, axis=tuple(range(1, r.ndim))) + lost
+        info.objective.append(float(per_view.sum() + np.sum(g * np.abs(x), dtype=np.float64)))
+        info.residual.append(float(np.sqrt(per_view.sum())) / norm_b)
+        info.earth_residual.append(float(np.sqrt(per_view[k_earth])) / norm_earth)
         info.change.append(change)
 
     if x0 is None:
-        x = np.maximum((projector.adjoint(b) - g) / lip, 0).astype(np.float32)
+        x = np.maximum((op.adjoint(bn) - g) / lip, 0).astype(np.float32)
     else:
-        x = np.asarray(x0, np.float32)
-        if x.shape != projector.volume_shape:
-            raise ValueError(f"x0: expected shape {projector.volume_shape}, got {x.shape}")
+        x = op.volume_in(x0)
     if sub is not None:
         x = project(x)
-    ax = projector.forward(x)
+    ax = op.forward(x)
     record(x, ax, float("nan"))
     y, ay, t = x, ax, 1.0
     info.reason = "iterations"
     for i in range(1, iterations + 1):
-        grad = projector.adjoint(ay - b)
+        grad = op.adjoint(ay - bn)
         x_new = np.maximum(y - (2.0 / lip) * grad - g / lip, 0).astype(np.float32)
         if sub is not None:
             x_new = project(x_new)
-        ax_new = projector.forward(x_new)
+        ax_new = op.forward(x_new)
         t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
         beta = (t - 1) / t_new
         y = (x_new + beta * (x_new - x)).astype(np.float32)
@@ -319,11 +422,11 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         x, ax, t = x_new, ax_new, t_new
         record(x, ax, change)
         info.iterations = i
-        if callback is not None and callback(i, x, info) is False:
+        if callback is not None and callback(i, op.volume_out(x), info) is False:
             info.reason = "callback"
             break
         if tol is not None and change < tol:
             info.reason = "tolerance"
             break
     info.seconds = time.perf_counter() - t_start
-    return x, info
+    return np.ascontiguousarray(op.volume_out(x)), info

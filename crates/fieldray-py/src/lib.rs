@@ -14,6 +14,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<dvr::PyRenderer>()?;
     m.add_class::<poisson::PyDomain>()?;
     m.add_class::<tomo::PyProjector>()?;
+    m.add_class::<tomo::PySliceProjector>()?;
     // Functions
     m.add_function(wrap_pyfunction!(dvr::preintegrate, m)?)?;
     m.add_function(wrap_pyfunction!(dvr::ambient_table, m)?)?;

@@ -26,6 +26,9 @@ use crate::simd::avx2_available;
 use crate::{ensure_shape, ensure_value, Result};
 use rayon::prelude::*;
 
+mod slices;
+pub use slices::SliceProjector;
+
 /// One parallel-beam view.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct View {
@@ -57,11 +60,15 @@ impl Frame {
         // parallel to that axis, which the face rule of `walk` handles;
         // a tiny non-zero slope would put the cut between two cells at the
         // image plane, where the traversal does not look for it.
-        let d = d
+        let snap = |v: V3, eps: f32| {
+            V3::from_array(
+                v.normalized()
+                    .to_array()
+                    .map(|c| if c.abs() < eps { 0.0 } else { c }),
+            )
             .normalized()
-            .to_array()
-            .map(|c| if c.abs() < 1e-4 { 0.0 } else { c });
-        let d = V3::from_array(d).normalized();
+        };
+        let d = snap(d, 1e-4);
         let right = d.cross(u);
         ensure_value!(
             right.length() > 1e-6 * u.length().max(f32::MIN_POSITIVE),
@@ -69,11 +76,14 @@ impl Frame {
             "an up vector not parallel to the direction",
             format!("{v:?}")
         );
-        let right = right.normalized();
+        // The image axes get the same treatment at rounding level, so that
+        // rows and columns meant to lie on a sample plane (a view about a
+        // volume axis) do so exactly instead of 1e-7 outside the box.
+        let right = snap(right, 1e-6);
         Ok(Self {
             d,
             right,
-            up: right.cross(d),
+            up: snap(right.cross(d), 1e-6),
         })
     }
 }
@@ -246,6 +256,12 @@ impl Projector {
             image,
             pixel,
         })
+    }
+
+    /// The slice fast path for these views, where they are exactly around
+    /// a volume axis (see [`SliceProjector`]).
+    pub fn slices(&self) -> Option<SliceProjector> {
+        SliceProjector::new(self)
     }
 
     pub fn n_views(&self) -> usize {
