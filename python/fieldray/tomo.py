@@ -197,8 +197,14 @@ class _VolumeOperator:
     ``(n_views, h, w)`` images)."""
 
     def __init__(self, projector):
-        self.forward, self.adjoint = projector.forward, projector.adjoint
+        self.projector = projector
         self.volume_shape = projector.volume_shape
+
+    def forward(self, x, out=None):
+        return self.projector.forward(x)
+
+    def adjoint(self, b, out=None):
+        return self.projector.adjoint(b)
 
     def volume_in(self, x):
         return np.ascontiguousarray(x, dtype=np.float32)
@@ -216,7 +222,7 @@ class _SliceOperator:
 
     def __init__(self, projector, native):
         self.native = native
-        self.forward, self.adjoint = native.forward, native.adjoint
+        self.forward, self.adjoint = native.forward, native.adjoint  # (array, out=None)
         self.axis = 2 - native.axis          # the slices' axis in [z, y, x]
         self.volume_shape = tuple(np.delete(projector.volume_shape, self.axis)) + \
             (projector.volume_shape[self.axis],)
@@ -243,6 +249,13 @@ class _SliceOperator:
         else:
             out[:, :, self.slice] = b[:, :, self.line]
         return out
+
+
+def _read_only(x):
+    """A read-only view: the solver reuses the buffer two iterations later."""
+    v = x.view()
+    v.flags.writeable = False
+    return v
 
 
 def _operator(projector, slices):
@@ -282,6 +295,9 @@ def lipschitz_constant(projector: Projector, iterations: int = 10) -> float:
 
 
 def _lipschitz(op, iterations: int = 10) -> float:
+    if isinstance(op, _SliceOperator):  # the same on one slice's block
+        lam, bound = op.native.normal_estimate(int(iterations))
+        return min(2.0 * 1.01 * lam, 2.0 * bound) if lam > 0 else 2.0 * bound
     x = np.ones(op.volume_shape, np.float32)
     a1 = op.forward(x)
     bound = 2.0 * float(a1.max()) * float(op.adjoint(np.ones_like(a1)).max())
@@ -317,7 +333,8 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     enforces ``M_k x = b_k`` by ``inner`` alternating projections per
     iteration (onto the view's constraint, with its rows normalized, and onto
     ``x ≥ 0``). Stops after ``iterations``, when the relative change drops
-    below ``tol``, or when ``callback(i, x, info)`` returns False. Returns
+    below ``tol``, or when ``callback(i, x, info)`` returns False (``x`` is a
+    read-only view of the solver's buffer: copy it to keep it). Returns
     ``(x, ReconstructionInfo)``.
 
     The step is the standard proximal one, ``x = max(y − ∇f(y)/L − γ/L, 0)``
@@ -390,39 +407,50 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
             x = np.maximum(x + sub.adjoint((c - sub.forward(x)) / rows), 0)
         return x
 
+    g_arg = g if g.ndim else float(g)
+
     def record(x, ax, change):
-        r = ax - bn
-        per_view = np.sum(r.astype(np.float64) ** 2, axis=tuple(range(1, r.ndim))) + lost
-        info.objective.append(float(per_view.sum() + np.sum(g * np.abs(x), dtype=np.float64)))
+        per_view = _native.squared_distances(ax, bn) + lost
+        # x >= 0, so the l1 term is a dot product (or a sum).
+        l1 = float(np.dot(g.ravel(), x.ravel())) if g.ndim else \
+            (g_arg * float(x.sum()) if g_arg else 0.0)
+        info.objective.append(float(per_view.sum()) + l1)
         info.residual.append(float(np.sqrt(per_view.sum())) / norm_b)
         info.earth_residual.append(float(np.sqrt(per_view[k_earth])) / norm_earth)
         info.change.append(change)
 
     if x0 is None:
-        x = np.maximum((op.adjoint(bn) - g) / lip, 0).astype(np.float32)
+        x = op.adjoint(bn)
+        _native.fista_prox(x, np.zeros_like(x), g_arg, -1.0 / lip, 1.0 / lip)
     else:
         x = op.volume_in(x0)
     if sub is not None:
         x = project(x)
     ax = op.forward(x)
     record(x, ax, float("nan"))
-    y, ay, t = x, ax, 1.0
+    # One iteration: one adjoint, one forward and three fused passes (the
+    # proximal step and the two momentum steps); A y comes from A x. The
+    # buffers of the previous x and A x take the next ones.
+    y, ay, t = x.copy(), ax.copy(), 1.0
+    residual = np.empty_like(bn)
+    spare_x, spare_ax = np.empty_like(x), np.empty_like(ax)
     info.reason = "iterations"
     for i in range(1, iterations + 1):
-        grad = op.adjoint(ay - bn)
-        x_new = np.maximum(y - (2.0 / lip) * grad - g / lip, 0).astype(np.float32)
+        np.subtract(ay, bn, out=residual)
+        x_new = op.adjoint(residual, out=spare_x)
+        _native.fista_prox(x_new, y, g_arg, 2.0 / lip, 1.0 / lip)
         if sub is not None:
-            x_new = project(x_new)
-        ax_new = op.forward(x_new)
+            x_new = np.ascontiguousarray(project(x_new), dtype=np.float32)
+        ax_new = op.forward(x_new, out=spare_ax)
         t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
         beta = (t - 1) / t_new
-        y = (x_new + beta * (x_new - x)).astype(np.float32)
-        ay = (ax_new + beta * (ax_new - ax)).astype(np.float32)
-        change = float(np.linalg.norm(x_new - x) / max(np.linalg.norm(x_new), 1e-30))
-        x, ax, t = x_new, ax_new, t_new
+        dd, nn = _native.fista_momentum(y, x_new, x, beta)
+        _native.fista_momentum(ay, ax_new, ax, beta)
+        change = float(np.sqrt(dd) / max(np.sqrt(nn), 1e-30))
+        x, ax, t, spare_x, spare_ax = x_new, ax_new, t_new, x, ax
         record(x, ax, change)
         info.iterations = i
-        if callback is not None and callback(i, op.volume_out(x), info) is False:
+        if callback is not None and callback(i, _read_only(op.volume_out(x)), info) is False:
             info.reason = "callback"
             break
         if tol is not None and change < tol:

@@ -18,6 +18,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // Functions
     m.add_function(wrap_pyfunction!(dvr::preintegrate, m)?)?;
     m.add_function(wrap_pyfunction!(dvr::ambient_table, m)?)?;
+    m.add_function(wrap_pyfunction!(tomo::fista_prox, m)?)?;
+    m.add_function(wrap_pyfunction!(tomo::fista_momentum, m)?)?;
+    m.add_function(wrap_pyfunction!(tomo::squared_distances, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -1,8 +1,12 @@
 //! Bindings of `fieldray::tomo`: the parallel-beam projector.
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
+use fieldray::tomo::fista::{self, Gamma};
 use fieldray::tomo::{Projector, SliceProjector, View};
-use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
+use numpy::{
+    PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyReadonlyArrayDyn, PyReadwriteArrayDyn,
+    PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
@@ -179,27 +183,163 @@ impl PySliceProjector {
         self.inner.entries()
     }
 
-    /// `M x` for `x` of shape `(nq, np, n)`: float32 `(n_views, w or h, n)`.
+    /// `(λ, bound)`: a power-iteration estimate of `λ_max(AᵀA)` and the
+    /// bound `max(A1) max(Aᵀ1)`, from one slice's block (all share it).
+    fn normal_estimate(&self, py: Python<'_>, iterations: usize) -> PyResult<(f64, f64)> {
+        run_kernel(py, self.pool.as_ref(), |c| {
+            self.inner.normal_estimate(iterations, c)
+        })
+    }
+
+    /// `M x` for `x` of shape `(nq, np, n)`: float32 `(n_views, w or h, n)`,
+    /// written into `out` where given.
+    #[pyo3(signature = (x, out=None))]
     fn forward<'py>(
         &self,
         py: Python<'py>,
         x: PyReadonlyArray3<'py, f32>,
+        out: Option<Bound<'py, PyArray3<f32>>>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         check_shape("x", x.shape(), self.volume)?;
         let v = contiguous(&x, "x")?;
-        let out = run_kernel(py, self.pool.as_ref(), |c| self.inner.forward(v, c))?;
-        PyArray1::from_vec(py, out).reshape(self.images)
+        let out = output(py, out, self.images)?;
+        {
+            let mut w = out.readwrite();
+            let o = w.as_slice_mut().map_err(|_| not_contiguous("out"))?;
+            run_kernel(py, self.pool.as_ref(), |c| self.inner.forward_into(v, o, c))?;
+        }
+        Ok(out)
     }
 
-    /// `Mᵀ b` for `b` of shape `(n_views, w or h, n)`: float32 `(nq, np, n)`.
+    /// `Mᵀ b` for `b` of shape `(n_views, w or h, n)`: float32 `(nq, np, n)`,
+    /// written into `out` where given.
+    #[pyo3(signature = (b, out=None))]
     fn adjoint<'py>(
         &self,
         py: Python<'py>,
         b: PyReadonlyArray3<'py, f32>,
+        out: Option<Bound<'py, PyArray3<f32>>>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         check_shape("b", b.shape(), self.images)?;
         let v = contiguous(&b, "b")?;
-        let out = run_kernel(py, self.pool.as_ref(), |c| self.inner.adjoint(v, c))?;
-        PyArray1::from_vec(py, out).reshape(self.volume)
+        let out = output(py, out, self.volume)?;
+        {
+            let mut w = out.readwrite();
+            let o = w.as_slice_mut().map_err(|_| not_contiguous("out"))?;
+            run_kernel(py, self.pool.as_ref(), |c| self.inner.adjoint_into(v, o, c))?;
+        }
+        Ok(out)
     }
+}
+
+fn not_contiguous(name: &str) -> PyErr {
+    PyValueError::new_err(format!("{name}: expected a C-contiguous float32 array"))
+}
+
+/// `out` checked for `shape`, or a new array of it.
+fn output<'py>(
+    py: Python<'py>,
+    out: Option<Bound<'py, PyArray3<f32>>>,
+    shape: [usize; 3],
+) -> PyResult<Bound<'py, PyArray3<f32>>> {
+    match out {
+        Some(o) => {
+            check_shape("out", o.shape(), shape)?;
+            Ok(o)
+        }
+        // SAFETY: uninitialised, but the kernels overwrite every element
+        // before Python can see the array.
+        None => Ok(unsafe { PyArray3::new(py, shape, false) }),
+    }
+}
+
+fn same_size(name: &str, n: usize, want: usize) -> PyResult<()> {
+    if n != want {
+        return Err(PyValueError::new_err(format!(
+            "{name}: expected {want} values, got {n}"
+        )));
+    }
+    Ok(())
+}
+
+/// `grad ← max(y − step·grad − scale·gamma, 0)` in place (`gamma` a number
+/// or an array like `y`): the proximal step of FISTA, one pass.
+#[pyfunction]
+pub fn fista_prox(
+    py: Python<'_>,
+    mut grad: PyReadwriteArrayDyn<'_, f32>,
+    y: PyReadonlyArrayDyn<'_, f32>,
+    gamma: &Bound<'_, PyAny>,
+    step: f32,
+    scale: f32,
+) -> PyResult<()> {
+    let y = y
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("y: expected a C-contiguous float32 array"))?;
+    let g = grad
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err("grad: expected a C-contiguous float32 array"))?;
+    same_size("y", y.len(), g.len())?;
+    if let Ok(w) = gamma.extract::<f32>() {
+        py.detach(|| fista::prox_step(g, y, Gamma::Scalar(w), step, scale));
+    } else {
+        let m: PyReadonlyArrayDyn<'_, f32> = gamma.extract()?;
+        let m = m
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("gamma: expected a C-contiguous float32 array"))?;
+        same_size("gamma", m.len(), g.len())?;
+        py.detach(|| fista::prox_step(g, y, Gamma::Map(m), step, scale));
+    }
+    Ok(())
+}
+
+/// `y ← new + beta (new − old)` in place; returns `(Σ(new − old)², Σ new²)`.
+#[pyfunction]
+pub fn fista_momentum(
+    py: Python<'_>,
+    mut y: PyReadwriteArrayDyn<'_, f32>,
+    new: PyReadonlyArrayDyn<'_, f32>,
+    old: PyReadonlyArrayDyn<'_, f32>,
+    beta: f32,
+) -> PyResult<(f64, f64)> {
+    let err =
+        |n: &str| PyValueError::new_err(format!("{n}: expected a C-contiguous float32 array"));
+    let (n, o) = (
+        new.as_slice().map_err(|_| err("new"))?,
+        old.as_slice().map_err(|_| err("old"))?,
+    );
+    let y = y.as_slice_mut().map_err(|_| err("y"))?;
+    same_size("new", n.len(), y.len())?;
+    same_size("old", o.len(), y.len())?;
+    Ok(py.detach(|| fista::momentum(y, n, o, beta)))
+}
+
+/// `Σ (a − b)²` per leading index (per view), as float64.
+#[pyfunction]
+pub fn squared_distances<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArrayDyn<'py, f32>,
+    b: PyReadonlyArrayDyn<'py, f32>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
+    if a.shape() != b.shape() || a.shape().is_empty() || a.shape()[0] == 0 {
+        return Err(PyValueError::new_err(format!(
+            "b: expected the shape of a, {:?}, got {:?}",
+            a.shape(),
+            b.shape()
+        )));
+    }
+    let err =
+        |n: &str| PyValueError::new_err(format!("{n}: expected a C-contiguous float32 array"));
+    let (x, y) = (
+        a.as_slice().map_err(|_| err("a"))?,
+        b.as_slice().map_err(|_| err("b"))?,
+    );
+    let block = x.len() / a.shape()[0];
+    if block == 0 {
+        return Ok(PyArray1::from_vec(py, vec![0.0; a.shape()[0]]));
+    }
+    Ok(PyArray1::from_vec(
+        py,
+        py.detach(|| fista::squared_distances(x, y, block)),
+    ))
 }

@@ -26,6 +26,7 @@ use crate::simd::avx2_available;
 use crate::{ensure_shape, ensure_value, Result};
 use rayon::prelude::*;
 
+pub mod fista;
 mod slices;
 pub use slices::SliceProjector;
 

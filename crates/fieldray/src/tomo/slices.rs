@@ -55,51 +55,148 @@ impl Csr {
 
     /// `out[r] = Σ w · x[index]` where every row of `x` and `out` is a dense
     /// vector of `n` values (the slices).
+    ///
+    /// Tasks take blocks of [`BLOCK`] slices, so that the part of `x` a
+    /// task reads (every voxel's block, 1 MiB for a 128² plane) stays in the
+    /// core's cache while the matrix streams past; unblocked, every entry
+    /// would fetch a whole `n`-value row from the shared cache.
     fn product(&self, x: &[f32], n: usize, out: &mut [f32], cancel: &Cancel) -> Result<()> {
-        out.par_chunks_mut(n * 64)
-            .enumerate()
-            .try_for_each(|(chunk, rows)| {
-                cancel.check()?;
-                for (k, o) in rows.chunks_mut(n).enumerate() {
-                    let r = chunk * 64 + k;
-                    let (i, w) = (
-                        &self.index[self.ptr[r]..self.ptr[r + 1]],
-                        &self.weight[self.ptr[r]..self.ptr[r + 1]],
-                    );
-                    row_product(i, w, x, n, o);
+        let rows = self.ptr.len() - 1;
+        let blocks: Vec<(usize, usize)> = (0..n)
+            .step_by(BLOCK)
+            .map(|s0| (s0, (s0 + BLOCK).min(n)))
+            .collect();
+        // Each task writes its own block (columns s0 .. s1) of every row.
+        let dst = SharedOut(out.as_mut_ptr(), out.len());
+        blocks.par_iter().try_for_each(|&(s0, s1)| {
+            cancel.check()?;
+            SCRATCH.with_borrow_mut(|(packed, part)| {
+                // The block of every voxel, packed: rows of x are n apart,
+                // which for n a power of two would map the block's lines
+                // to a few cache sets only.
+                let width = s1 - s0;
+                packed.clear();
+                for row in x.chunks_exact(n) {
+                    packed.extend_from_slice(&row[s0..s1]);
                 }
-                Ok(())
-            })
+                part.clear();
+                part.resize(rows * width, 0.0);
+                block_product(self, packed, width, part);
+                for (r, p) in part.chunks_exact(width).enumerate() {
+                    // SAFETY: r·n + s0 + width ≤ out.len(), and no other
+                    // task writes columns s0 .. s1.
+                    unsafe { dst.write(r * n + s0, p) };
+                }
+            });
+            Ok(())
+        })
     }
 }
 
-/// One row of [`Csr::product`], compiled for AVX2 + FMA where the CPU has
-/// them (the axpy loop then runs eight lanes wide; Rust does not fuse
-/// multiply–adds, so the results are the baseline build's bit for bit).
-#[inline(always)]
-fn row_product(index: &[u32], weight: &[f32], x: &[f32], n: usize, out: &mut [f32]) {
+thread_local! {
+    /// Per-thread buffers of [`Csr::product`] (packed block, result block),
+    /// kept between calls: fresh ones would cost page faults every call.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const {
+        std::cell::RefCell::new((Vec::new(), Vec::new()))
+    };
+}
+
+/// The output of [`Csr::product`], shared by tasks that write disjoint parts.
+struct SharedOut(*mut f32, usize);
+
+// SAFETY: tasks write disjoint ranges only (see `Csr::product`).
+unsafe impl Sync for SharedOut {}
+
+impl SharedOut {
+    /// Copy `values` to `at ..`. Safety: in bounds, and no other thread
+    /// touches that range meanwhile.
+    unsafe fn write(&self, at: usize, values: &[f32]) {
+        assert!(at + values.len() <= self.1);
+        std::ptr::copy_nonoverlapping(values.as_ptr(), self.0.add(at), values.len());
+    }
+}
+
+/// Slices per task of [`Csr::product`].
+const BLOCK: usize = 16;
+
+/// One block of [`Csr::product`]: `x` and `part` have rows of `width`
+/// values. With AVX2 + FMA, where the CPU has them, full blocks run in
+/// eight-lane multiply–adds (equal to the portable path up to rounding).
+fn block_product(m: &Csr, x: &[f32], width: usize, part: &mut [f32]) {
     #[inline(always)]
-    fn plain(index: &[u32], weight: &[f32], x: &[f32], n: usize, out: &mut [f32]) {
-        out.fill(0.0);
-        for (&c, &w) in index.iter().zip(weight) {
-            let src = &x[c as usize * n..][..n];
-            for (o, &s) in out.iter_mut().zip(src) {
-                *o += w * s;
+    fn plain(m: &Csr, x: &[f32], width: usize, part: &mut [f32]) {
+        if width == BLOCK {
+            // Fixed width: the accumulator lives in registers.
+            for (r, o) in part.chunks_exact_mut(BLOCK).enumerate() {
+                let mut acc = [0.0f32; BLOCK];
+                for e in m.ptr[r]..m.ptr[r + 1] {
+                    let w = m.weight[e];
+                    let src = &x[m.index[e] as usize * BLOCK..][..BLOCK];
+                    for k in 0..BLOCK {
+                        acc[k] += w * src[k];
+                    }
+                }
+                o.copy_from_slice(&acc);
+            }
+        } else {
+            for (r, o) in part.chunks_exact_mut(width).enumerate() {
+                for e in m.ptr[r]..m.ptr[r + 1] {
+                    let w = m.weight[e];
+                    let src = &x[m.index[e] as usize * width..][..width];
+                    for (a, &v) in o.iter_mut().zip(src) {
+                        *a += w * v;
+                    }
+                }
             }
         }
     }
     #[cfg(target_arch = "x86_64")]
     {
         #[target_feature(enable = "avx2,fma")]
-        unsafe fn wide(index: &[u32], weight: &[f32], x: &[f32], n: usize, out: &mut [f32]) {
-            plain(index, weight, x, n, out)
+        unsafe fn wide(m: &Csr, x: &[f32], width: usize, part: &mut [f32]) {
+            use std::arch::x86_64::*;
+            if width != BLOCK {
+                return plain(m, x, width, part);
+            }
+            const L: usize = BLOCK / 8;
+            for (r, o) in part.chunks_exact_mut(BLOCK).enumerate() {
+                // Two accumulator sets, even and odd entries: one set alone
+                // would wait on the multiply–add latency every entry.
+                let (mut a, mut b) = ([_mm256_setzero_ps(); L], [_mm256_setzero_ps(); L]);
+                let (e0, e1) = (m.ptr[r], m.ptr[r + 1]);
+                let at = |e: usize| {
+                    let w = _mm256_set1_ps(*m.weight.get_unchecked(e));
+                    (
+                        w,
+                        x.as_ptr().add(*m.index.get_unchecked(e) as usize * BLOCK),
+                    )
+                };
+                let mut e = e0;
+                while e + 1 < e1 {
+                    let ((wa, pa), (wb, pb)) = (at(e), at(e + 1));
+                    for (k, (a, b)) in a.iter_mut().zip(&mut b).enumerate() {
+                        *a = _mm256_fmadd_ps(wa, _mm256_loadu_ps(pa.add(8 * k)), *a);
+                        *b = _mm256_fmadd_ps(wb, _mm256_loadu_ps(pb.add(8 * k)), *b);
+                    }
+                    e += 2;
+                }
+                if e < e1 {
+                    let (wa, pa) = at(e);
+                    for (k, a) in a.iter_mut().enumerate() {
+                        *a = _mm256_fmadd_ps(wa, _mm256_loadu_ps(pa.add(8 * k)), *a);
+                    }
+                }
+                for (k, (a, b)) in a.iter().zip(&b).enumerate() {
+                    _mm256_storeu_ps(o.as_mut_ptr().add(8 * k), _mm256_add_ps(*a, *b));
+                }
+            }
         }
         if crate::simd::avx2_available() {
             // SAFETY: the CPU has AVX2 and FMA (checked at run time).
-            return unsafe { wide(index, weight, x, n, out) };
+            return unsafe { wide(m, x, width, part) };
         }
     }
-    plain(index, weight, x, n, out)
+    plain(m, x, width, part)
 }
 
 /// The projector of a set of views exactly around one volume axis, as one
@@ -271,26 +368,63 @@ impl SliceProjector {
         self.by_ray.index.len()
     }
 
+    /// `(λ, bound)` for the 2D block of one slice, which every observed
+    /// slice shares (so they hold for the whole operator): `λ` estimates
+    /// `λ_max(AᵀA)` by `iterations` power iterations from the constant
+    /// slice, `bound = max(A1) · max(Aᵀ1) ≥ λ_max(AᵀA)`.
+    pub fn normal_estimate(&self, iterations: usize, cancel: &Cancel) -> Result<(f64, f64)> {
+        let ones = vec![1.0f32; self.plane[0] * self.plane[1]];
+        let mut image = vec![0.0f32; self.views * self.columns];
+        self.by_ray.product(&ones, 1, &mut image, cancel)?;
+        let a1 = image.iter().fold(0.0f32, |m, &v| m.max(v));
+        let mut back = vec![0.0f32; ones.len()];
+        self.by_voxel
+            .product(&vec![1.0f32; image.len()], 1, &mut back, cancel)?;
+        let at1 = back.iter().fold(0.0f32, |m, &v| m.max(v));
+        let norm = |v: &[f32]| {
+            v.iter()
+                .map(|&a| (a as f64) * (a as f64))
+                .sum::<f64>()
+                .sqrt()
+        };
+        let (mut x, mut lam) = (ones, 0.0f64);
+        for _ in 0..iterations {
+            self.by_ray.product(&x, 1, &mut image, cancel)?;
+            self.by_voxel.product(&image, 1, &mut back, cancel)?;
+            lam = norm(&back) / norm(&x).max(1e-30);
+            let top = back.iter().fold(0.0f32, |m, &v| m.max(v.abs())).max(1e-30);
+            for (a, &b) in x.iter_mut().zip(&back) {
+                *a = b / top;
+            }
+        }
+        Ok((lam, a1 as f64 * at1 as f64))
+    }
+
     /// `M v` with `v` in slice layout (plane voxel-major, the slice fastest:
     /// `[q][p][s]`) and the result `[view][detector pixel][slice]`, the
     /// detector pixels being the image columns (or rows); slices that no
     /// image line sees are zero.
     pub fn forward(&self, v: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
+        let mut out = vec![0.0f32; self.views * self.columns * self.slices];
+        self.forward_into(v, &mut out, cancel)?;
+        Ok(out)
+    }
+
+    /// [`Self::forward`] into `out` (every value is overwritten).
+    pub fn forward_into(&self, v: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
         let n = self.slices;
         let want = self.plane[0] * self.plane[1] * n;
         ensure_shape!(v.len() == want, "x", format!("{want} values"), v.len());
-        let mut out = vec![0.0f32; self.views * self.columns * n];
-        self.by_ray.product(v, n, &mut out, cancel)?;
-        if self.observed.iter().any(|&o| !o) {
-            for row in out.chunks_mut(n) {
-                for (o, &seen) in row.iter_mut().zip(&self.observed) {
-                    if !seen {
-                        *o = 0.0;
-                    }
-                }
-            }
-        }
-        Ok(out)
+        let want = self.views * self.columns * n;
+        ensure_shape!(
+            out.len() == want,
+            "out",
+            format!("{want} values"),
+            out.len()
+        );
+        self.by_ray.product(v, n, out, cancel)?;
+        self.mask(out);
+        Ok(())
     }
 
     /// `Mᵀ b` with `b` as [`Self::forward`] returns it; the result in slice
@@ -298,21 +432,40 @@ impl SliceProjector {
     /// block-diagonal by slice, so zeroing them in the result is the
     /// transpose of zeroing them in the forward's).
     pub fn adjoint(&self, b: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
+        let mut out = vec![0.0f32; self.plane[0] * self.plane[1] * self.slices];
+        self.adjoint_into(b, &mut out, cancel)?;
+        Ok(out)
+    }
+
+    /// [`Self::adjoint`] into `out` (every value is overwritten).
+    pub fn adjoint_into(&self, b: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
         let n = self.slices;
         let want = self.views * self.columns * n;
         ensure_shape!(b.len() == want, "b", format!("{want} values"), b.len());
-        let mut out = vec![0.0f32; self.plane[0] * self.plane[1] * n];
-        self.by_voxel.product(b, n, &mut out, cancel)?;
-        if self.observed.iter().any(|&o| !o) {
-            for row in out.chunks_mut(n) {
-                for (o, &seen) in row.iter_mut().zip(&self.observed) {
-                    if !seen {
-                        *o = 0.0;
-                    }
+        let want = self.plane[0] * self.plane[1] * n;
+        ensure_shape!(
+            out.len() == want,
+            "out",
+            format!("{want} values"),
+            out.len()
+        );
+        self.by_voxel.product(b, n, out, cancel)?;
+        self.mask(out);
+        Ok(())
+    }
+
+    /// Zero the unobserved slices of every row.
+    fn mask(&self, rows: &mut [f32]) {
+        if self.observed.iter().all(|&o| o) {
+            return;
+        }
+        for row in rows.chunks_mut(self.slices) {
+            for (o, &seen) in row.iter_mut().zip(&self.observed) {
+                if !seen {
+                    *o = 0.0;
                 }
             }
         }
-        Ok(out)
     }
 }
 
