@@ -10,7 +10,8 @@ from fieldray import tomo
 
 def pixel_rays(proj, view):
     """Ray origins (x, y, z voxel coordinates, on the plane through the
-    centre) and the unit direction of every pixel, row-major."""
+    centre) and the unit direction of every pixel (one for parallel beams,
+    one per pixel for a perspective projector), row-major."""
     d = np.asarray(view[0], float)
     d /= np.linalg.norm(d)
     right = np.cross(d, view[1])
@@ -21,8 +22,11 @@ def pixel_rays(proj, view):
     h, w = proj.image_shape
     xs = (np.arange(w) - (w - 1) / 2) * proj.pixel_size
     ys = ((h - 1) / 2 - np.arange(h)) * proj.pixel_size
-    o = c + xs[None, :, None] * right + ys[:, None, None] * up
-    return o.reshape(-1, 3), d
+    o = (c + xs[None, :, None] * right + ys[:, None, None] * up).reshape(-1, 3)
+    if proj.distance is not None:
+        eye = c - proj.distance * d
+        d = (o - eye) / np.linalg.norm(o - eye, axis=1, keepdims=True)
+    return o, d
 
 
 def chords(o, d, hi):
@@ -224,7 +228,10 @@ def test_portable_and_simd_projectors_agree(tmp_path):
         "rng = np.random.default_rng(0)\n"
         "x = rng.random((21, 10, 13)).astype(np.float32)\n"
         "y = rng.random((10, 24, 17)).astype(np.float32)\n"
-        "np.savez(sys.argv[1], fx=p.forward(x), ay=p.adjoint(y), x=x, y=y)\n"
+        "s = tomo.Projector((40, 10, 13), tomo.axial_views(5), (40, 13))._slices()\n"
+        "xs = rng.random(s.volume_shape).astype(np.float32)\n"
+        "np.savez(sys.argv[1], fx=p.forward(x), ay=p.adjoint(y), x=x, y=y,\n"
+        "         sf=s.forward(xs), sa=s.adjoint(s.forward(xs)))\n"
     )
     out = {}
     for mode in ("baseline", "auto"):
@@ -236,7 +243,7 @@ def test_portable_and_simd_projectors_agree(tmp_path):
         lhs = float(np.dot(r["fx"].ravel().astype(np.float64), r["y"].ravel()))
         rhs = float(np.dot(r["x"].ravel().astype(np.float64), r["ay"].ravel()))
         assert abs(lhs - rhs) <= 2e-6 * abs(lhs), mode
-    for key in ("fx", "ay"):
+    for key in ("fx", "ay", "sf", "sa"):
         a, b = out["auto"][key], out["baseline"][key]
         assert a.max() > 1
         np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5 * float(b.max()))
@@ -285,3 +292,32 @@ def test_slice_fast_path_needs_views_around_a_volume_axis():
     between = tomo.Projector((16, 16, 16), tomo.axial_views(8), (15, 16))
     assert between.slice_axis is None
     assert tomo.Projector((16, 16, 16), tomo.axial_views(8), (18, 16)).slice_axis == "z"
+
+
+def test_perspective_projector_integrates_along_rays_from_the_eye():
+    shape = (12, 10, 14)
+    views = tomo.spherical_views(4, seed=6) + [((0.0, 0.0, 1.0), (0.0, 1.0, 0.0))]
+    p = tomo.Projector(shape, views, (21, 23), pixel_size=0.9, distance=25.0)
+    assert p.slice_axis is None
+    img = p.forward(np.full(shape, 1.5, np.float32))
+    hi = np.array([shape[2] - 1, shape[1] - 1, shape[0] - 1], float)
+    for k, v in enumerate(views):
+        o, d = pixel_rays(p, v)
+        want = 1.5 * chords(o, d, hi)
+        assert want.max() > 5
+        np.testing.assert_allclose(img[k].ravel(), want, atol=2e-4 * want.max())
+    # Exact adjoint, and parallel beams in the limit of a far eye.
+    rng = np.random.default_rng(1)
+    x = rng.random(shape).astype(np.float32)
+    y = rng.random((5, 21, 23)).astype(np.float32)
+    lhs = float(np.dot(p.forward(x).ravel().astype(np.float64), y.ravel()))
+    rhs = float(np.dot(x.ravel().astype(np.float64), p.adjoint(y).ravel()))
+    assert abs(lhs - rhs) <= 2e-6 * abs(lhs)
+    # (pixel 0.87: no ray lies in a boundary face, where a slope of 1e-5
+    # would put half of it outside)
+    par = tomo.Projector(shape, views, (21, 23), pixel_size=0.87).forward(x)
+    far = tomo.Projector(shape, views, (21, 23), pixel_size=0.87, distance=1e5).forward(x)
+    near = tomo.Projector(shape, views, (21, 23), pixel_size=0.87, distance=25.0).forward(x)
+    assert np.abs(far - par).max() < 1e-3 * par.max() < np.abs(near - par).max()
+    with pytest.raises(ValueError, match="distance"):
+        tomo.Projector(shape, views, (21, 23), distance=5.0)

@@ -109,12 +109,16 @@ def _rotate(v, axis, angle):
 
 
 class Projector:
-    """``Projector(volume_shape, views, image_shape, pixel_size=1.0)``:
-    ``volume_shape`` is ``(nz, ny, nx)``, ``views`` a list of ``(direction,
-    up)``, ``image_shape`` ``(h, w)``."""
+    """``Projector(volume_shape, views, image_shape, pixel_size=1.0,
+    distance=None)``: ``volume_shape`` is ``(nz, ny, nx)``, ``views`` a list
+    of ``(direction, up)``, ``image_shape`` ``(h, w)``. Parallel beams by
+    default (astronomical distances); ``distance`` (voxels from the volume's
+    centre to the eye, beyond the volume) gives perspective rays from the eye
+    through the pixels of the image plane through the centre (``pixel_size``
+    is measured on that plane)."""
 
     def __init__(self, volume_shape, views, image_shape, pixel_size: float = 1.0, *,
-                 threads: int | None = None):
+                 distance: float | None = None, threads: int | None = None):
         try:
             self.volume_shape = tuple(int(n) for n in volume_shape)
             self.image_shape = tuple(int(n) for n in image_shape)
@@ -132,8 +136,10 @@ class Projector:
             raise TypeError("views: expected a list of (direction, up) pairs of 3-vectors") \
                 from None
         self.pixel_size = number(pixel_size, "pixel_size", 0.0, lo_open=True)
+        self.distance = None if distance is None else number(distance, "distance", 0.0,
+                                                             lo_open=True)
         self._native = _native.Projector(self.volume_shape, self.views, self.image_shape,
-                                         self.pixel_size, threads)
+                                         self.pixel_size, threads, self.distance)
 
     @property
     def n_views(self) -> int:
@@ -388,7 +394,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     if constrain_view is not None:
         k = int(constrain_view)
         one = Projector(projector.volume_shape, [projector.views[k]], projector.image_shape,
-                        projector.pixel_size)
+                        projector.pixel_size, distance=projector.distance)
         sub = _VolumeOperator(one)
         if isinstance(op, _SliceOperator):  # the same slice form as op
             sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows))

@@ -10,8 +10,9 @@ use numpy::{
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
-/// `fieldray._native.Projector(volume_shape, views, image_shape, pixel_size, threads=None)`:
-/// `volume_shape` is `(nz, ny, nx)`, a view is `(direction, up)`.
+/// `fieldray._native.Projector(volume_shape, views, image_shape, pixel_size, threads=None,
+/// distance=None)`: `volume_shape` is `(nz, ny, nx)`, a view is `(direction, up)`;
+/// `distance` (voxels from the centre to the eye) makes the rays perspective.
 #[pyclass(name = "Projector", module = "fieldray._native")]
 pub struct PyProjector {
     inner: Projector,
@@ -30,20 +31,24 @@ fn contiguous<'a>(a: &'a PyReadonlyArray3<'_, f32>, name: &str) -> PyResult<&'a 
 #[pymethods]
 impl PyProjector {
     #[new]
-    #[pyo3(signature = (volume_shape, views, image_shape, pixel_size=1.0, threads=None))]
+    #[pyo3(signature = (volume_shape, views, image_shape, pixel_size=1.0, threads=None, distance=None))]
     fn new(
         volume_shape: [usize; 3],
         views: Vec<([f32; 3], [f32; 3])>,
         image_shape: [usize; 2],
         pixel_size: f32,
         threads: Option<usize>,
+        distance: Option<f32>,
     ) -> PyResult<Self> {
         let dims = [volume_shape[2], volume_shape[1], volume_shape[0]];
         let views: Vec<View> = views
             .into_iter()
             .map(|(direction, up)| View { direction, up })
             .collect();
-        let inner = Projector::new(dims, &views, image_shape, pixel_size).map_err(to_pyerr)?;
+        let mut inner = Projector::new(dims, &views, image_shape, pixel_size).map_err(to_pyerr)?;
+        if let Some(d) = distance {
+            inner = inner.with_distance(d).map_err(to_pyerr)?;
+        }
         Ok(Self {
             inner,
             dims,

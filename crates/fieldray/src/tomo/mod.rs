@@ -97,8 +97,11 @@ pub struct Projector {
     frames: Vec<Frame>,
     /// Image height and width in pixels.
     image: [usize; 2],
-    /// Pixel size in voxels.
+    /// Pixel size in voxels (on the plane through the volume's centre).
     pixel: f32,
+    /// Perspective: the eye's distance from the volume's centre, in voxels
+    /// (`None`: parallel beams).
+    distance: Option<f32>,
 }
 
 /// The eight corner weights of a trilinear cell integrated along a segment
@@ -256,7 +259,27 @@ impl Projector {
             frames,
             image,
             pixel,
+            distance: None,
         })
+    }
+
+    /// Perspective projection instead of parallel beams: every view's eye
+    /// sits `distance` voxels before the volume's centre (against the view
+    /// direction) and its rays pass through the pixels of the image plane
+    /// through the centre. The eye must be outside the volume.
+    pub fn with_distance(mut self, distance: f32) -> Result<Self> {
+        let reach = self.bounds().hi.length() / 2.0;
+        ensure_value!(
+            distance.is_finite() && distance > reach + 1.0,
+            "distance",
+            format!(
+                "an eye distance beyond the volume (> {:.1} voxels)",
+                reach + 1.0
+            ),
+            distance
+        );
+        self.distance = Some(distance);
+        Ok(self)
     }
 
     /// The slice fast path for these views, where they are exactly around
@@ -295,9 +318,29 @@ impl Projector {
         let [h, w] = self.image;
         let x = (col as f32 - (w as f32 - 1.0) / 2.0) * self.pixel;
         let y = ((h as f32 - 1.0) / 2.0 - row as f32) * self.pixel;
+        let across = f.right * x + f.up * y;
         Ray {
-            origin: self.centre() + f.right * x + f.up * y,
-            dir: f.d,
+            origin: self.centre() + across,
+            dir: match self.distance {
+                None => f.d,
+                Some(dist) => (across + f.d * dist).normalized(),
+            },
+        }
+    }
+
+    /// Image-plane coordinates (voxels, right and up from the centre) of
+    /// point `p` in view `f`: orthogonal, or central from the eye.
+    #[inline(always)]
+    fn image_point(&self, f: &Frame, p: V3) -> (f32, f32) {
+        let v = p - self.centre();
+        let (x, y) = (v.dot(f.right), v.dot(f.up));
+        match self.distance {
+            None => (x, y),
+            // Depth from the eye > 0: the eye is outside the volume.
+            Some(dist) => {
+                let s = dist / (v.dot(f.d) + dist);
+                (x * s, y * s)
+            }
         }
     }
 
@@ -463,7 +506,6 @@ impl Projector {
         region: &Aabb,
     ) -> impl Iterator<Item = (usize, usize, f32)> + 'a {
         let [h, w] = self.image;
-        let c = self.centre();
         let inv_px = 1.0 / self.pixel;
         let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
         for n in 0..8 {
@@ -471,8 +513,9 @@ impl Projector {
                 if n & 1 == 0 { region.lo.x } else { region.hi.x },
                 if n & 2 == 0 { region.lo.y } else { region.hi.y },
                 if n & 4 == 0 { region.lo.z } else { region.hi.z },
-            ) - c;
-            let (x, y) = (p.dot(f.right) * inv_px, p.dot(f.up) * inv_px);
+            );
+            let (x, y) = self.image_point(f, p);
+            let (x, y) = (x * inv_px, y * inv_px);
             (x0, x1, y0, y1) = (x0.min(x), x1.max(x), y0.min(y), y1.max(y));
         }
         let half_w = (w as f32 - 1.0) / 2.0;

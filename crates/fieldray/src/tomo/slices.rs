@@ -233,6 +233,9 @@ impl SliceProjector {
     /// The slice form about volume axis `a` (0 = x, 1 = y, 2 = z), with
     /// the image rows (`along_rows`) or columns on its slices, or either.
     pub fn about(p: &Projector, a: usize, along_rows: Option<bool>) -> Option<Self> {
+        if p.distance.is_some() {
+            return None; // perspective rays leave the planes
+        }
         // The image axis along the volume axis: up (rows lie on slices) or
         // right (columns do).
         for along_rows in along_rows.map_or(vec![true, false], |r| vec![r]) {
