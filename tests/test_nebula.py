@@ -119,3 +119,35 @@ def test_ctrl_c_writes_a_checkpoint_that_resume_continues(tmp_path, observed):
                  "32", "--iterations", str(done + 2), "--resume", "-q"]) == 0
     assert out.exists() and not ckpt.exists()
     assert np.load(out).max() > 0
+
+
+def test_tilted_axis_is_solved_on_an_aligned_grid():
+    """An axis at 30° (no jitter) goes through the slice fast path on a grid
+    turned with it; the model's Earth view still matches the observed image,
+    like the (80x slower) 3D solution does."""
+    from fieldray import nebula as N
+    from fieldray import tomo
+
+    n = 32
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
+    a = np.radians(30.0)
+    # Lobes along the axis tilted by 30° from +z towards +x (the image's right).
+    u = np.cos(a) * z + np.sin(a) * x
+    v2 = (x * np.cos(a) - z * np.sin(a)) ** 2 + y ** 2
+    truth = np.exp(-(v2 / 0.05 + (np.abs(u) - 0.4) ** 2 / 0.04)).astype(np.float32)
+    earth = tomo.Projector(truth.shape, [((0.0, 1.0, 0.0), (0.0, 0.0, 1.0))], (n, n))
+    image = earth.forward(truth)[0]
+    vol, infos = N.reconstruct_nebula(image, "axial", views=16, axis_angle=30.0,
+                                      iterations=30, constrain_front=True, inner=2)
+    got = earth.forward(vol)[0]
+    inside = np.hypot(*np.meshgrid(np.arange(n) - 15.5, np.arange(n) - 15.5)) < 13
+    err = np.linalg.norm((got - image)[inside]) / np.linalg.norm(image[inside])
+    assert err < 0.06, err
+    # The un-turned 3D reconstruction of the same input, for comparison.
+    proj3 = tomo.Projector(truth.shape, tomo.axial_views(16, axis_angle=30.0), (n, n))
+    assert proj3.slice_axis is None
+    x3, _ = tomo.reconstruct(image, proj3, iterations=30, constrain_view=0, inner=2)
+    err3 = np.linalg.norm((earth.forward(x3)[0] - image)[inside]) / np.linalg.norm(image[inside])
+    assert err < 0.06 and err3 < 0.06
+    # And the model is symmetric about the tilted axis, as the views assumed.
+    assert np.corrcoef(vol.ravel(), truth.ravel())[0, 1] > 0.9

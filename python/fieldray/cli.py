@@ -546,9 +546,10 @@ def build_parser() -> argparse.ArgumentParser:
     ne.add_argument("--symmetry", choices=("spherical", "axial"), default="axial",
                     help="assumed symmetry [axial]")
     ne.add_argument("--axis-angle", type=float, default=0.0, help="axial: the symmetry axis "
-                    "in degrees from the image's up [0]")
+                    "in degrees from the image's up, towards the right [0]; without jitter "
+                    "the problem separates into slices along the axis (fast)")
     ne.add_argument("--jitter", type=float, default=0.0, help="axial: random tilt of the axis "
-                    "per view, degrees [0]")
+                    "per view, degrees [0]; needs the full 3D solver (much slower)")
     ne.add_argument("--views", type=int, default=64, help="virtual cameras [64]")
     ne.add_argument("--size", type=int, default=None, help="volume side in voxels [image size]")
     ne.add_argument("--gamma", default="0", help="l1 weight: a number or radial:K (growing "

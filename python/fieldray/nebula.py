@@ -131,18 +131,37 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
     ``"radial:K"`` for :func:`fieldray.tomo.radial_gamma`. ``callback(channel,
     iteration, x, info)`` may return False to stop; ``x0`` (a volume) and
     ``iterations`` (a number, or one per channel) let a run continue. Returns
-    ``(volume, [ReconstructionInfo per channel])``."""
+    ``(volume, [ReconstructionInfo per channel])``.
+
+    An axial symmetry axis at an angle (``axis_angle`` not a multiple of 90°,
+    no ``jitter``) is solved on a grid aligned with it, so that the slice fast
+    path applies: the image is turned to make the axis vertical and the
+    model turned back (bilinear resampling; the image corners outside the
+    inscribed circle are lost). ``x0`` and the ``x`` the callback sees are in
+    that aligned frame."""
     img = np.asarray(image, dtype=np.float32)
     size = int(size or max(img.shape[:2]))
     if size < 4:
         raise ValueError(f"size: expected at least 4 voxels, got {size}")
     img = resample(img, size)
-    proj = tomo.Projector((size, size, size), views_for(symmetry, views, axis_angle, jitter,
-                                                          seed), (size, size))
+    # A tilted axis (no jitter): turn the image so that the axis is vertical,
+    # solve on the axis-aligned grid (the slice fast path), turn the model
+    # back. Corners of the image outside the inscribed circle are lost.
+    turn = symmetry == "axial" and not jitter and float(axis_angle) % 90 != 0
+    if turn:
+        from scipy import ndimage
+
+        img = np.clip(ndimage.rotate(img, float(axis_angle), reshape=False, order=1), 0, None)
+    proj = tomo.Projector((size, size, size),
+                          views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed),
+                          (size, size))
     if isinstance(gamma, str):
         if not gamma.startswith("radial:"):
             raise ValueError(f"gamma: expected a number or 'radial:K', got {gamma!r}")
         gamma = tomo.radial_gamma(proj.volume_shape, float(gamma.split(":", 1)[1]))
+    elif turn and np.ndim(gamma) == 3:
+        gamma = np.clip(ndimage.rotate(np.asarray(gamma, np.float32), -float(axis_angle),
+                                       axes=(0, 2), reshape=False, order=1), 0, None)
     planes = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
     starts = [None] * len(planes) if x0 is None else \
         ([x0] if np.ndim(x0) == 3 else [x0[..., c] for c in range(x0.shape[-1])])
@@ -155,6 +174,9 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
                                    constrain_view=0 if constrain_front else None,
                                    inner=inner if constrain_front else 0, callback=cb,
                                    x0=start, lipschitz=lip)
+        if turn:
+            x = np.clip(ndimage.rotate(x, float(axis_angle), axes=(0, 2), reshape=False,
+                                       order=1), 0, None).astype(np.float32)
         vols.append(x)
         infos.append(info)
     vol = vols[0] if len(vols) == 1 else np.stack(vols, -1)
