@@ -321,3 +321,41 @@ def test_perspective_projector_integrates_along_rays_from_the_eye():
     assert np.abs(far - par).max() < 1e-3 * par.max() < np.abs(near - par).max()
     with pytest.raises(ValueError, match="distance"):
         tomo.Projector(shape, views, (21, 23), distance=5.0)
+
+
+@pytest.mark.parametrize("axis", [0, 2])
+def test_subvolumes_add_up_to_the_whole(axis):
+    """Two boxes sharing a sample plane: their projections sum to the whole
+    volume's (rays lying in the shared plane included, counted once), their
+    adjoints are the whole adjoint's parts."""
+    rng = np.random.default_rng(3)
+    shape = (20, 13, 17)
+    views = tomo.spherical_views(4, seed=2) + tomo.circular_views(3, axis="z") + \
+        tomo.circular_views(2, axis="x")
+    image, cut = (22, 21), 10
+    whole = tomo.Projector(shape, views, image)
+    x = rng.random(shape).astype(np.float32)
+    lo = [slice(None)] * 3
+    hi = [slice(None)] * 3
+    lo[axis], hi[axis] = slice(0, cut + 1), slice(cut, None)
+    offset_hi = [0, 0, 0]
+    offset_hi[axis] = cut
+    parts = []
+    for sl, off in ((lo, (0, 0, 0)), (hi, tuple(offset_hi))):
+        sub = np.ascontiguousarray(x[tuple(sl)])
+        parts.append(tomo.Projector(sub.shape, views, image, subvolume=(off, shape)))
+    want = whole.forward(x)
+    got = parts[0].forward(np.ascontiguousarray(x[tuple(lo)])) + \
+        parts[1].forward(np.ascontiguousarray(x[tuple(hi)]))
+    assert want.max() > 5
+    np.testing.assert_allclose(got, want, atol=2e-5 * want.max())
+    y = rng.random(want.shape).astype(np.float32)
+    back = whole.adjoint(y)
+    a, b = parts[0].adjoint(y), parts[1].adjoint(y)
+    joined = np.zeros_like(back)
+    joined[tuple(lo)] += a
+    joined[tuple(hi)] += b
+    np.testing.assert_allclose(joined, back, atol=2e-5 * back.max())
+    assert whole.slice_axis is None or parts[0].slice_axis is None
+    with pytest.raises(ValueError, match="subvolume"):
+        tomo.Projector((12, 13, 17), views, image, subvolume=((10, 0, 0), shape))

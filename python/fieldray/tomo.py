@@ -115,10 +115,17 @@ class Projector:
     default (astronomical distances); ``distance`` (voxels from the volume's
     centre to the eye, beyond the volume) gives perspective rays from the eye
     through the pixels of the image plane through the centre (``pixel_size``
-    is measured on that plane)."""
+    is measured on that plane).
+
+    ``subvolume=(offset, whole_shape)`` makes this the projector of one box of
+    a larger volume (``offset``: the box's first sample in it, ``(z, y, x)``),
+    in the whole volume's geometry: boxes that share their boundary sample
+    planes have projections that add up to the whole volume's, and adjoints
+    that are its parts (summed on the shared planes) — the split a
+    distributed solver makes."""
 
     def __init__(self, volume_shape, views, image_shape, pixel_size: float = 1.0, *,
-                 distance: float | None = None, threads: int | None = None):
+                 distance: float | None = None, subvolume=None, threads: int | None = None):
         try:
             self.volume_shape = tuple(int(n) for n in volume_shape)
             self.image_shape = tuple(int(n) for n in image_shape)
@@ -138,8 +145,18 @@ class Projector:
         self.pixel_size = number(pixel_size, "pixel_size", 0.0, lo_open=True)
         self.distance = None if distance is None else number(distance, "distance", 0.0,
                                                              lo_open=True)
+        self.subvolume = None
+        if subvolume is not None:
+            try:
+                offset, whole = (tuple(int(v) for v in t) for t in subvolume)
+                assert len(offset) == len(whole) == 3
+            except (TypeError, ValueError, AssertionError):
+                raise ValueError("subvolume: expected (offset, whole_shape), each (z, y, x), "
+                                 f"got {subvolume!r}") from None
+            self.subvolume = (offset, whole)
         self._native = _native.Projector(self.volume_shape, self.views, self.image_shape,
-                                         self.pixel_size, threads, self.distance)
+                                         self.pixel_size, threads, self.distance,
+                                         self.subvolume)
 
     @property
     def n_views(self) -> int:
@@ -394,7 +411,8 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     if constrain_view is not None:
         k = int(constrain_view)
         one = Projector(projector.volume_shape, [projector.views[k]], projector.image_shape,
-                        projector.pixel_size, distance=projector.distance)
+                        projector.pixel_size, distance=projector.distance,
+                        subvolume=projector.subvolume)
         sub = _VolumeOperator(one)
         if isinstance(op, _SliceOperator):  # the same slice form as op
             sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows))

@@ -12,7 +12,9 @@ use pyo3::prelude::*;
 
 /// `fieldray._native.Projector(volume_shape, views, image_shape, pixel_size, threads=None,
 /// distance=None)`: `volume_shape` is `(nz, ny, nx)`, a view is `(direction, up)`;
-/// `distance` (voxels from the centre to the eye) makes the rays perspective.
+/// `distance` (voxels from the centre to the eye) makes the rays perspective;
+/// `subvolume = (offset, whole_shape)` (both `(z, y, x)`) projects one box of a
+/// larger volume in that volume's geometry.
 #[pyclass(name = "Projector", module = "fieldray._native")]
 pub struct PyProjector {
     inner: Projector,
@@ -31,7 +33,9 @@ fn contiguous<'a>(a: &'a PyReadonlyArray3<'_, f32>, name: &str) -> PyResult<&'a 
 #[pymethods]
 impl PyProjector {
     #[new]
-    #[pyo3(signature = (volume_shape, views, image_shape, pixel_size=1.0, threads=None, distance=None))]
+    #[pyo3(signature = (volume_shape, views, image_shape, pixel_size=1.0, threads=None,
+                        distance=None, subvolume=None))]
+    #[allow(clippy::too_many_arguments)]
     fn new(
         volume_shape: [usize; 3],
         views: Vec<([f32; 3], [f32; 3])>,
@@ -39,6 +43,7 @@ impl PyProjector {
         pixel_size: f32,
         threads: Option<usize>,
         distance: Option<f32>,
+        subvolume: Option<([usize; 3], [usize; 3])>,
     ) -> PyResult<Self> {
         let dims = [volume_shape[2], volume_shape[1], volume_shape[0]];
         let views: Vec<View> = views
@@ -46,6 +51,14 @@ impl PyProjector {
             .map(|(direction, up)| View { direction, up })
             .collect();
         let mut inner = Projector::new(dims, &views, image_shape, pixel_size).map_err(to_pyerr)?;
+        if let Some((offset, whole)) = subvolume {
+            // (z, y, x) from Python, (x, y, z) in the core.
+            let (o, w) = (
+                [offset[2], offset[1], offset[0]],
+                [whole[2], whole[1], whole[0]],
+            );
+            inner = inner.with_subvolume(w, o).map_err(to_pyerr)?;
+        }
         if let Some(d) = distance {
             inner = inner.with_distance(d).map_err(to_pyerr)?;
         }

@@ -102,6 +102,10 @@ pub struct Projector {
     /// Perspective: the eye's distance from the volume's centre, in voxels
     /// (`None`: parallel beams).
     distance: Option<f32>,
+    /// A sub-volume: its first sample's index in the whole volume, and the
+    /// whole volume's samples (on which the images are centred).
+    offset: [usize; 3],
+    whole: [usize; 3],
 }
 
 /// The eight corner weights of a trilinear cell integrated along a segment
@@ -149,11 +153,13 @@ pub fn cell_weights(e: [f32; 3], d: [f32; 3], l: f32) -> [f32; 8] {
 /// forward and adjoint, which start walking at different places, see the
 /// same matrix entries bit for bit. A ray lying in a cell face (parallel to
 /// an axis, on an integer coordinate) belongs to the cell above it (the last
-/// cell keeps its top face), so no face is counted twice.
+/// cell keeps its top face, unless `open_top` says that the grid is a
+/// sub-volume continued above along that axis), so no face is counted twice.
 #[inline(always)]
 fn walk(
     ray: &Ray,
     dims: [usize; 3],
+    open_top: [bool; 3],
     (t_start, t_end): (f32, f32),
     k: (usize, usize),
     mut visit: impl FnMut(usize, [f32; 3], f32),
@@ -177,6 +183,9 @@ fn walk(
     let near_far = |c: isize, s: isize| if s > 0 { (c, c + 1) } else { (c + 1, c) };
     for a in 0..3 {
         let p = o[a] + if d[a] == 0.0 { 0.0 } else { d[a] * probe };
+        if d[a] == 0.0 && open_top[a] && p >= cells[a] as f32 {
+            return; // in the top face, which the sub-volume above owns
+        }
         cell[a] = (p.floor() as isize).clamp(first[a], last[a]);
         if d[a] != 0.0 {
             inv[a] = 1.0 / d[a];
@@ -260,7 +269,32 @@ impl Projector {
             image,
             pixel,
             distance: None,
+            offset: [0; 3],
+            whole: dims,
         })
+    }
+
+    /// Project only a sub-volume of a whole volume of `whole` samples (x, y,
+    /// z), the one whose first sample has index `offset`: images keep the
+    /// whole volume's geometry, so the projections of sub-volumes that share
+    /// their boundary sample planes add up to the whole volume's, and their
+    /// adjoints are the whole adjoint's parts (the shared planes summed).
+    /// This is what a distributed solver splits.
+    pub fn with_subvolume(mut self, whole: [usize; 3], offset: [usize; 3]) -> Result<Self> {
+        ensure_shape!(
+            (0..3).all(|a| offset[a] + self.dims[a] <= whole[a]),
+            "subvolume",
+            format!("a box inside the whole volume {whole:?}"),
+            format!("offset {offset:?} + shape {:?}", self.dims)
+        );
+        self.offset = offset;
+        self.whole = whole;
+        Ok(self)
+    }
+
+    /// Whether the grid continues above each axis's top plane.
+    fn open_top(&self) -> [bool; 3] {
+        [0, 1, 2].map(|a| self.offset[a] + self.dims[a] < self.whole[a])
     }
 
     /// Perspective projection instead of parallel beams: every view's eye
@@ -268,7 +302,8 @@ impl Projector {
     /// direction) and its rays pass through the pixels of the image plane
     /// through the centre. The eye must be outside the volume.
     pub fn with_distance(mut self, distance: f32) -> Result<Self> {
-        let reach = self.bounds().hi.length() / 2.0;
+        let w = self.whole.map(|n| (n - 1) as f32);
+        let reach = V3::new(w[0], w[1], w[2]).length() / 2.0;
         ensure_value!(
             distance.is_finite() && distance > reach + 1.0,
             "distance",
@@ -292,12 +327,10 @@ impl Projector {
         self.frames.len()
     }
 
+    /// The whole volume's centre, in this (sub-)volume's voxel coordinates.
     fn centre(&self) -> V3 {
-        V3::new(
-            (self.dims[0] - 1) as f32 / 2.0,
-            (self.dims[1] - 1) as f32 / 2.0,
-            (self.dims[2] - 1) as f32 / 2.0,
-        )
+        let c = |a: usize| (self.whole[a] - 1) as f32 / 2.0 - self.offset[a] as f32;
+        V3::new(c(0), c(1), c(2))
     }
 
     fn bounds(&self) -> Aabb {
@@ -407,7 +440,7 @@ impl Projector {
         visit: impl FnMut(usize, [f32; 3], f32),
     ) {
         if let Some(span) = Self::span(ray, region) {
-            walk(ray, self.dims, span, k, visit);
+            walk(ray, self.dims, self.open_top(), span, k, visit);
         }
     }
 

@@ -233,8 +233,8 @@ impl SliceProjector {
     /// The slice form about volume axis `a` (0 = x, 1 = y, 2 = z), with
     /// the image rows (`along_rows`) or columns on its slices, or either.
     pub fn about(p: &Projector, a: usize, along_rows: Option<bool>) -> Option<Self> {
-        if p.distance.is_some() {
-            return None; // perspective rays leave the planes
+        if p.distance.is_some() || p.dims != p.whole {
+            return None; // perspective rays leave the planes; sub-volumes: not here
         }
         // The image axis along the volume axis: up (rows lie on slices) or
         // right (columns do).
@@ -313,7 +313,7 @@ impl SliceProjector {
                         hi: V3::new((plane[0] - 1) as f32, (plane[1] - 1) as f32, 1.0),
                     };
                     if let Some(span) = Projector::span(&ray, &box2) {
-                        walk(&ray, grid, span, (0, 0), |b, e, l| {
+                        walk(&ray, grid, [false; 3], span, (0, 0), |b, e, l| {
                             let wts = cell_weights(e, d.to_array(), l);
                             let corner = [b, b + 1, b + plane[0], b + plane[0] + 1];
                             for (n, &c) in corner.iter().enumerate() {
