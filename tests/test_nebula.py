@@ -72,6 +72,21 @@ def test_cli_reconstructs_writes_log_preview_and_keeps_the_fits_header(tmp_path,
     assert rows[0].startswith("channel,iteration,objective") and len(rows) == 27
     assert (tmp_path / "log.png").stat().st_size > 0
     assert Image.open(tmp_path / "orbit.gif").n_frames == 8
+    # The same records as JSON.
+    import csv
+    import json
+
+    from fieldray.nebula import write_log
+    from fieldray.tomo import ReconstructionInfo
+
+    info = ReconstructionInfo(iterations=2, objective=[3.0, 2.0, 1.0], residual=[0.3, 0.2, 0.1],
+                              earth_residual=[0.5, 0.4, 0.3], change=[float("nan"), 0.1, 0.05])
+    write_log([info], tmp_path / "log.json")
+    doc = json.loads((tmp_path / "log.json").read_text())
+    assert doc[0]["residual"] == [0.3, 0.2, 0.1] and doc[0]["change"][0] is None
+    write_log([info], tmp_path / "again.csv")
+    rows = list(csv.reader((tmp_path / "again.csv").open()))
+    assert rows[2] == ["0", "1", "2.0", "0.2", "0.4", "0.1"]
 
 
 def test_cli_rgb_image_gives_an_rgb_volume(tmp_path, observed):

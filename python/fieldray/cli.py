@@ -565,7 +565,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "than this times the smoothed image's 99th percentile (stars) [off]")
     ne.add_argument("--preview", help="orbit animation of the model (.gif)")
     ne.add_argument("--preview-frames", type=int, default=36, help="frames of --preview [36]")
-    ne.add_argument("--log", help="convergence log (.csv, with a .png plot)")
+    ne.add_argument("--log", help="convergence log (.csv or .json, with a .png plot)")
     ne.add_argument("--resume", action="store_true", help="continue from the checkpoint of "
                     "an interrupted run")
     ne.add_argument("--seed", type=int, default=0, help="random views / jitter seed [0]")

@@ -228,17 +228,28 @@ def save_model(volume, path, header=None) -> None:
 
 
 def write_log(infos, path) -> None:
-    """The convergence records as CSV (one row per channel and iteration), and
-    a plot next to it (``.png``)."""
+    """The convergence records as CSV (one row per channel and iteration) or,
+    for a ``.json`` path, JSON (one object per channel with a list per
+    record), and a plot next to it (``.png``)."""
     import csv
+    import json
 
-    with open(path, "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(["channel", "iteration", "objective", "residual", "earth_residual", "change"])
-        for c, info in enumerate(infos):
-            for i, row in enumerate(zip(info.objective, info.residual, info.earth_residual,
-                                        info.change)):
-                w.writerow([c, i, *row])
+    keys = ("objective", "residual", "earth_residual", "change")
+    if str(path).lower().endswith(".json"):
+        doc = [{"channel": c, "iterations": info.iterations, "lipschitz": info.lipschitz,
+                "seconds": info.seconds, "stopped_by": info.reason,
+                # NaN (no change before the first step) is not JSON: null.
+                **{k: [None if v != v else v for v in getattr(info, k)] for k in keys}}
+               for c, info in enumerate(infos)]
+        with open(path, "w") as f:
+            json.dump(doc, f, indent=1)
+    else:
+        with open(path, "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(["channel", "iteration", *keys])
+            for c, info in enumerate(infos):
+                for i, row in enumerate(zip(*(getattr(info, k) for k in keys))):
+                    w.writerow([c, i, *row])
     import matplotlib
 
     matplotlib.use("Agg")
