@@ -18,6 +18,7 @@ pub mod error;
 pub mod geometry;
 pub mod grid;
 pub mod illum;
+pub mod interval;
 pub mod macrocell;
 pub mod normals;
 pub mod poisson;
