@@ -8,6 +8,7 @@
 //! renderer build on them.
 
 pub mod cubic;
+pub mod preint;
 
 use crate::{ensure_value, Result};
 
