@@ -64,7 +64,8 @@ class PointLight:
 #: upper left of the default view.
 DEFAULT_LIGHT = DirectionalLight((0.35, 0.61, -0.71), 1.0)
 
-MODELS = ("ea", "shadow", "ao", "ambient")
+MODELS = ("ea", "shadow", "ao", "ambient", "interval")
+RECONSTRUCTIONS = ("none", "explicit", "cubic")
 
 
 @dataclass(frozen=True)
@@ -101,6 +102,8 @@ class _Options:
     ao_fill: float = 0.0
     cache_scale: float = 0.5
     shadow_step: float = 1.0
+    reconstruction: str = "cubic"
+    interval_table: int = 128
 
 
 def _background(bg) -> tuple:
@@ -151,6 +154,14 @@ class Renderer:
       multiple scattering in spheres of ``radius`` voxels, soft shadows by
       tube marching, ``g`` anisotropy; ``shading`` adds specular highlights,
       ``ao_fill`` an ambient-occlusion fill light.
+
+    - ``"interval"``: direct interval volume rendering (ch. 5): the transfer
+      function's interval volumes and isosurfaces (``add_interval``,
+      ``add_isosurface``) with scale-invariant opacity, DVR elsewhere; cells
+      traversed exactly with ``reconstruction`` ``"cubic"`` (Newton form, the
+      default), ``"explicit"`` (from the 8 corners) or ``"none"`` (linear
+      between faces: cracks); ``interval_table`` is the pre-integration
+      table's size (``n × n × 32``); ``shading`` shades the isosurfaces.
 
     ``lights`` takes :class:`PointLight` and :class:`DirectionalLight`
     (default: :data:`DEFAULT_LIGHT`); ``albedo`` (0.9) splits σ_t into
@@ -219,6 +230,10 @@ class Renderer:
         o.ao_fill = number(o.ao_fill, "ao_fill", 0.0)
         o.cache_scale = number(o.cache_scale, "cache_scale", 0.0, 1.0, lo_open=True)
         o.shadow_step = number(o.shadow_step, "shadow_step", 0.0, lo_open=True)
+        if o.reconstruction not in RECONSTRUCTIONS:
+            raise ValueError(f"reconstruction: expected one of {', '.join(RECONSTRUCTIONS)}, "
+                             f"got {o.reconstruction!r}")
+        o.interval_table = int(number(o.interval_table, "interval_table", 2, 1024))
         if o.preintegrated and o.model != "ea":
             raise ValueError(f"preintegrated: expected False with model={o.model!r} "
                              f"(pre-integration is emission-absorption only)")
@@ -236,8 +251,11 @@ class Renderer:
         w, h = size2(size)
         o = self._merged(overrides)
         sh = o.shading or Shading()
-        illumination = None
-        if o.model == "ea":
+        illumination = interval = None
+        if o.model == "interval":
+            interval = ([(a, b, (r, g, bl), op) for a, b, r, g, bl, op in self._resolved.intervals],
+                        o.reconstruction, o.interval_table)
+        if o.model in ("ea", "interval"):
             head = o.head_light if o.head_light is not None else not o.lights
             shading_lights = [self._as_directional(light) for light in o.lights]
         else:
@@ -257,7 +275,7 @@ class Renderer:
             w, h, o.step, o.shading is not None, *sh._validated(), bool(head),
             shading_lights, bool(o.preintegrated),
             o.early_termination, bool(o.empty_space_skipping), o.background,
-            bool(o.jitter), o.seed, illumination)
+            bool(o.jitter), o.seed, illumination, interval)
         return flat.reshape(h, w, 4)
 
     # Illumination parameters: each setter changes the defaults of later

@@ -1,7 +1,11 @@
 """Transfer functions: piecewise-linear colour and extinction over the scalar
 range (thesis ch. 2.3.2). Extinction is sigma_t per world unit; per-sample
 opacity is derived from it and the actual step, so images do not change with
-the sampling rate."""
+the sampling rate.
+
+A transfer function may also hold interval volumes and isosurfaces (thesis
+ch. 5) for the ``interval`` model: their opacity lives in normalized interval
+space, independent of how thick they are in the volume."""
 
 from __future__ import annotations
 
@@ -23,12 +27,67 @@ class TransferFunction:
     (its largest side); :meth:`resolve` turns it into data units for a volume.
     """
 
-    def __init__(self, points, *, normalized: bool = False, name: str | None = None):
+    def __init__(self, points, *, normalized: bool = False, name: str | None = None,
+                 intervals=()):
         pts = _as_points(points)
         self._points = pts
         self._points.flags.writeable = False
         self.normalized = bool(normalized)
         self.name = name
+        self._intervals = []
+        for lo, hi, r, g, b, opacity in intervals:  # as the intervals property gives them
+            self._add(lo, hi, (r, g, b), opacity)
+
+    # --- interval volumes and isosurfaces (ch. 5) -----------------------------------------
+    def add_interval(self, lo: float, hi: float, color, extinction: float) -> TransferFunction:
+        """An interval volume ``[lo, hi]`` with linear RGB ``color`` and
+        extinction ``σ_t,n`` in normalized interval space: a ray that crosses
+        the whole range gets opacity ``1 − exp(−extinction)`` however thick
+        the interval is in the volume (Eq. 5.10); a partial traversal over the
+        fraction ``d_n`` of the range gets ``d_n`` of it (Eq. 5.14). DVR is off
+        inside. Returns ``self``."""
+        from ._checks import number
+
+        lo, hi = number(lo, "lo"), number(hi, "hi")
+        if not lo < hi:
+            raise ValueError(f"hi: expected a value above lo = {lo}, got {hi} "
+                             f"(use add_isosurface for a single value)")
+        ext = number(extinction, "extinction", 0.0)
+        return self._add(lo, hi, color, 1.0 - math.exp(-ext))
+
+    def add_isosurface(self, value: float, color, opacity: float) -> TransferFunction:
+        """A sharp isosurface at ``value`` with linear RGB ``color`` and
+        ``opacity`` (in ``[0, 1]``), the same wherever and however steeply a
+        ray crosses it. Returns ``self``."""
+        from ._checks import number
+
+        v = number(value, "value")
+        return self._add(v, v, color, number(opacity, "opacity", 0.0, 1.0))
+
+    def _add(self, lo, hi, color, opacity) -> TransferFunction:
+        try:
+            rgb = tuple(float(c) for c in color)
+        except TypeError:
+            raise TypeError(f"color: expected (r, g, b), got {color!r}") from None
+        if len(rgb) != 3 or not all(math.isfinite(c) and c >= 0 for c in rgb):
+            raise ValueError(f"color: expected three finite values >= 0, got {color!r}")
+        lo, hi, opacity = float(lo), float(hi), float(opacity)
+        if not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi and 0 <= opacity <= 1):
+            raise ValueError(f"interval: expected finite lo <= hi and opacity in [0, 1], "
+                             f"got ({lo}, {hi}, {opacity})")
+        for a, b, *_ in self._intervals:
+            if not (hi < a or lo > b):
+                raise ValueError(f"interval: [{lo}, {hi}] overlaps [{a}, {b}]; intervals and "
+                                 f"isosurfaces must be disjoint")
+        self._intervals.append((lo, hi, *rgb, opacity))
+        self._intervals.sort()
+        return self
+
+    @property
+    def intervals(self) -> list:
+        """``[(lo, hi, r, g, b, opacity), ...]``: interval volumes, and
+        isosurfaces where ``lo == hi``; ``opacity`` is a full traversal's."""
+        return list(self._intervals)
 
     @classmethod
     def from_points(cls, points, *, normalized: bool = False, name: str | None = None):
@@ -68,7 +127,8 @@ class TransferFunction:
         pts = self._points.copy()
         pts[:, 0] = lo + pts[:, 0] * (hi - lo)
         pts[:, 4] = pts[:, 4] / volume.extent
-        return TransferFunction(pts, name=self.name)
+        ivs = [(lo + a * (hi - lo), lo + b * (hi - lo), *rest) for a, b, *rest in self._intervals]
+        return TransferFunction(pts, name=self.name, intervals=ivs)
 
     def evaluate(self, s):
         """``(rgb, sigma_t)`` at scalar(s) ``s``; constant beyond the ends."""
@@ -81,6 +141,14 @@ class TransferFunction:
         d = {"normalized": self.normalized, "points": self._points.tolist()}
         if self.name:
             d["name"] = self.name
+        ivs = [{"lo": a, "hi": b, "color": [r, g, bl], "opacity": o}
+               for a, b, r, g, bl, o in self._intervals if a < b]
+        isos = [{"value": a, "color": [r, g, bl], "opacity": o}
+                for a, b, r, g, bl, o in self._intervals if a == b]
+        if ivs:
+            d["intervals"] = ivs
+        if isos:
+            d["isosurfaces"] = isos
         return d
 
     def save(self, path) -> None:
@@ -97,11 +165,22 @@ class TransferFunction:
         normalized = bool(d.get("normalized", False))
         kind = d.get("extinction", "sigma_t")
         if kind == "sigma_t":
-            return cls(d["points"], normalized=normalized, name=d.get("name"))
-        if kind == "opacity":
-            return cls.from_opacity_points(d["points"], unit_length=float(d.get("unit_length", 1)),
-                                           normalized=normalized, name=d.get("name"))
-        raise ValueError(f"{source}: 'extinction' must be 'sigma_t' or 'opacity', got {kind!r}")
+            tf = cls(d["points"], normalized=normalized, name=d.get("name"))
+        elif kind == "opacity":
+            tf = cls.from_opacity_points(d["points"], unit_length=float(d.get("unit_length", 1)),
+                                         normalized=normalized, name=d.get("name"))
+        else:
+            raise ValueError(f"{source}: 'extinction' must be 'sigma_t' or 'opacity', "
+                             f"got {kind!r}")
+        try:
+            for iv in d.get("intervals", []):
+                tf._add(iv["lo"], iv["hi"], iv["color"], iv["opacity"])
+            for iso in d.get("isosurfaces", []):
+                tf._add(iso["value"], iso["value"], iso["color"], iso["opacity"])
+        except (KeyError, TypeError) as e:
+            raise ValueError(f"{source}: intervals need lo, hi, color, opacity and isosurfaces "
+                             f"value, color, opacity ({e})") from None
+        return tf
 
     @classmethod
     def load(cls, path) -> TransferFunction:
@@ -145,7 +224,8 @@ class TransferFunction:
 
     def __eq__(self, other) -> bool:
         return (isinstance(other, TransferFunction) and self.normalized == other.normalized
-                and np.array_equal(self._points, other._points))
+                and np.array_equal(self._points, other._points)
+                and self._intervals == other._intervals)
 
     def __repr__(self) -> str:
         label = f"{self.name!r}, " if self.name else ""

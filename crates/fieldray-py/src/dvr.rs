@@ -2,10 +2,12 @@
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::camera::{Camera, Projection};
-use fieldray::dvr::{DirectionalLight, RenderOptions, Renderer, Shading};
+use fieldray::dvr::{DirectionalLight, IntervalOptions, RenderOptions, Renderer, Shading};
 use fieldray::grid::{Grid, Scalar};
 use fieldray::illum::table::{AmbientTable, Axes};
 use fieldray::illum::{Illumination, Light, Model};
+use fieldray::interval::render::Reconstruction;
+use fieldray::interval::Interval;
 use fieldray::transfer::{ControlPoint, PreintTable, TransferFunction};
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
 use pyo3::exceptions::{PyTypeError, PyValueError};
@@ -176,7 +178,7 @@ impl PyRenderer {
     #[pyo3(signature = (
         eye, target, up, fov, ortho_height, width, height, step, shading, ambient, diffuse,
         specular, shininess, head_light, lights, preintegrated, early_termination,
-        empty_space_skipping, background, jitter, seed, illumination=None
+        empty_space_skipping, background, jitter, seed, illumination=None, interval=None
     ))]
     #[allow(clippy::too_many_arguments)]
     fn render<'py>(
@@ -204,6 +206,7 @@ impl PyRenderer {
         jitter: bool,
         seed: u64,
         illumination: Option<IllumArg>,
+        interval: Option<IntervalArg>,
     ) -> PyResult<Bound<'py, PyArray1<f32>>> {
         let projection = match ortho_height {
             Some(height) => Projection::Orthographic { height },
@@ -232,6 +235,7 @@ impl PyRenderer {
             jitter,
             seed,
             illumination: illumination.map(illumination_from).transpose()?,
+            interval: interval.map(interval_from).transpose()?,
         };
         let volume = self.volume.bind(py).clone();
         let arg = extract_volume(&volume)?;
@@ -244,6 +248,38 @@ impl PyRenderer {
         });
         Ok(PyArray1::from_vec(py, img))
     }
+}
+
+/// `(intervals, reconstruction, table)`: an interval is `(lo, hi, [r, g,
+/// b], opacity)` (an isosurface where `lo == hi`); reconstruction is
+/// "none", "explicit" or "cubic".
+type IntervalArg = (Vec<(f32, f32, [f32; 3], f32)>, String, usize);
+
+fn interval_from(a: IntervalArg) -> PyResult<IntervalOptions> {
+    let (list, rec, table) = a;
+    let reconstruction = match rec.as_str() {
+        "none" => Reconstruction::None,
+        "explicit" => Reconstruction::Explicit,
+        "cubic" => Reconstruction::Cubic,
+        r => {
+            return Err(PyValueError::new_err(format!(
+                "reconstruction: expected 'none', 'explicit' or 'cubic', got {r:?}"
+            )))
+        }
+    };
+    Ok(IntervalOptions {
+        intervals: list
+            .into_iter()
+            .map(|(lo, hi, color, alpha)| Interval {
+                lo,
+                hi,
+                color,
+                alpha,
+            })
+            .collect(),
+        reconstruction,
+        table,
+    })
 }
 
 /// `(model, lights, g, radius, albedo, emission, ao_fill, cache_scale,

@@ -21,6 +21,9 @@ use crate::grid::{Grid, Scalar};
 use crate::illum::render::Scene;
 use crate::illum::table::AmbientTable;
 use crate::illum::{Caches, IllumStats, Illumination};
+use crate::interval::preint::IntervalTable;
+use crate::interval::render::Reconstruction;
+use crate::interval::{Interval, Intervals};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
 use crate::transfer::{rescale_segment, Lut, PreintTable, StepLut, TransferFunction};
@@ -80,6 +83,18 @@ pub struct RenderOptions {
     /// `shading`, its lights add specular highlights (ambient occlusion:
     /// full Blinn–Phong).
     pub illumination: Option<Illumination>,
+    /// The interval model (ch. 5) instead of emission–absorption.
+    pub interval: Option<IntervalOptions>,
+}
+
+/// The interval model's options: the transfer function's intervals and
+/// isosurfaces (`lo == hi`), the signal reconstruction, and the resolution
+/// of the pre-integration table (`table × table × 32`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IntervalOptions {
+    pub intervals: Vec<Interval>,
+    pub reconstruction: Reconstruction,
+    pub table: usize,
 }
 
 impl Default for RenderOptions {
@@ -96,6 +111,7 @@ impl Default for RenderOptions {
             jitter: false,
             seed: 0,
             illumination: None,
+            interval: None,
         }
     }
 }
@@ -133,6 +149,14 @@ impl RenderOptions {
                 "preintegrated",
                 "False with an illumination model (it is emission-absorption only)",
                 "True"
+            );
+        }
+        if self.interval.is_some() {
+            ensure_value!(
+                self.illumination.is_none() && !self.preintegrated,
+                "model",
+                "the interval model alone (no illumination model, no preintegrated)",
+                "interval with another model"
             );
         }
         if let Some(s) = &self.shading {
@@ -192,7 +216,13 @@ pub struct Renderer {
     illum: Caches,
     /// The pre-integrated table of ambient volume scattering.
     table: Option<Arc<AmbientTable>>,
+    /// The interval model's classification and table, with what they were
+    /// built from: (transfer-function version, intervals, longest piece, size).
+    interval: Option<IntervalCache>,
 }
+
+type IntervalKey = (u64, Vec<Interval>, f32, usize);
+type IntervalCache = (IntervalKey, Arc<(Intervals, IntervalTable)>);
 
 impl Renderer {
     pub fn new<T: Scalar>(grid: &Grid<T>, tf: TransferFunction) -> Self {
@@ -213,7 +243,41 @@ impl Renderer {
             },
             illum: Caches::new(),
             table: None,
+            interval: None,
         }
+    }
+
+    /// The interval classification and pre-integration table for `opts`,
+    /// rebuilt only when the transfer function, the intervals, the longest
+    /// piece or the size changed.
+    fn interval_tables(
+        &mut self,
+        opts: &IntervalOptions,
+        d_max: f32,
+    ) -> Result<Arc<(Intervals, IntervalTable)>> {
+        let key = (self.tf_version, opts.intervals.clone(), d_max, opts.table);
+        if let Some((k, t)) = &self.interval {
+            if *k == key {
+                return Ok(t.clone());
+            }
+        }
+        // The table spans the data, the transfer function and the intervals.
+        let (mut lo, mut hi) = self.tf.domain();
+        for r in &self.minmax.ranges {
+            (lo, hi) = (lo.min(r[0]), hi.max(r[1]));
+        }
+        for i in &opts.intervals {
+            (lo, hi) = (lo.min(i.lo), hi.max(i.hi));
+        }
+        if hi <= lo {
+            hi = lo + 1.0;
+        }
+        let ivs = Intervals::new(opts.intervals.clone(), (lo, hi), 1024)?;
+        let table = IntervalTable::new(&self.tf, &ivs, (lo, hi), d_max, opts.table, 32)?;
+        self.stats.preintegration_builds += 1;
+        let t = Arc::new((ivs, table));
+        self.interval = Some((key, t.clone()));
+        Ok(t)
     }
 
     /// The table the ambient model looks up (its g range and albedo fix
@@ -294,6 +358,9 @@ impl Renderer {
             format!("{:?}", grid.dims())
         );
         let dt = opts.step * grid.min_spacing();
+        if let Some(iv) = &opts.interval {
+            return self.render_interval(grid, camera, opts, iv, cancel);
+        }
         if opts.empty_space_skipping {
             self.occupancy();
         }
@@ -367,6 +434,55 @@ impl Renderer {
         render_tiles(opts.width, opts.height, cancel, |x0, y0, x1, y1| {
             ctx.tile(x0, y0, x1, y1)
         })
+    }
+}
+
+impl Renderer {
+    fn render_interval<T: Scalar>(
+        &mut self,
+        grid: &Grid<T>,
+        camera: &Camera,
+        opts: &RenderOptions,
+        iv: &IntervalOptions,
+        cancel: &Cancel,
+    ) -> Result<Vec<f32>> {
+        let sp = grid.spacing();
+        let d_max = 3f32.sqrt() * sp.x.max(sp.y).max(sp.z);
+        let tables = self.interval_tables(iv, d_max)?;
+        let (ivs, table) = (&tables.0, &tables.1);
+        if opts.shading.is_some() && self.normals.is_none() {
+            self.normals = Some(NormalVolume::new(grid));
+            self.stats.normal_builds += 1;
+        }
+        // A block can show something if the DVR part is visible in its
+        // range or an interval or isosurface overlaps it.
+        let occupied: Vec<bool> = self
+            .minmax
+            .ranges
+            .iter()
+            .map(|r| {
+                self.lut.any_visible(r[0], r[1])
+                    || ivs.list().iter().any(|i| i.lo <= r[1] && i.hi >= r[0])
+            })
+            .collect();
+        let lighting = opts.shading.as_ref().map(Lighting::new);
+        let scene = crate::interval::render::Scene {
+            grid,
+            camera,
+            opts,
+            reconstruction: iv.reconstruction,
+            intervals: ivs,
+            table,
+            normals: self.normals.as_ref(),
+            lighting: lighting.as_ref(),
+            lut: &self.lut,
+            occupied: opts.empty_space_skipping.then_some((
+                occupied.as_slice(),
+                self.minmax.dims,
+                self.minmax.block,
+            )),
+        };
+        scene.render(cancel)
     }
 }
 

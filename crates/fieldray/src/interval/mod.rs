@@ -9,6 +9,7 @@
 
 pub mod cubic;
 pub mod preint;
+pub mod render;
 
 use crate::{ensure_value, Result};
 

@@ -1,0 +1,354 @@
+//! Ray casting with the interval model: Algorithm 5.1 per pixel, with the
+//! monotonic interval traversal of Algorithm 5.2.
+//!
+//! Rays walk the grid cell by cell (Amanatides–Woo). Per cell the signal is
+//! reconstructed (`None`: linear between the face samples, the thesis's
+//! crack-prone reference; `Explicit`: the exact cubic from the eight corners;
+//! `Cubic`: Newton form from four samples, three new per cell) and split at
+//! its extrema into monotonic pieces. Each piece is classified against the
+//! intervals (Eq. 5.25) and cut at the boundaries of the intervals it starts
+//! or ends in. Parts inside an interval contribute only beyond the furthest
+//! value the current traversal of that interval reached, in its direction
+//! (the min–max distance of Eqs. 5.12–5.15; Algorithm 5.2's `mono` and
+//! `s_thres`), with opacity `α d_n` compensated for what the traversal
+//! contributed before (Eq. 5.28), so that the pieces compose to the
+//! single-segment opacity (Eq. 5.29). Parts outside are cut at the
+//! isosurfaces and whole intervals they cross (those get their full
+//! opacity; isosurfaces are shaded with the gradient where they are crossed,
+//! if shading is on) and the DVR pieces between come from the
+//! pre-integration table.
+
+use super::cubic::Cubic;
+use super::preint::IntervalTable;
+use super::{Crossing, Intervals};
+use crate::camera::Camera;
+use crate::cancel::Cancel;
+use crate::dvr::{over_background, premultiplied, render_tiles, Lighting, PixelRay, RenderOptions};
+use crate::geometry::{Dda, V3};
+use crate::grid::{Grid, Scalar};
+use crate::normals::NormalVolume;
+use crate::transfer::Lut;
+use crate::Result;
+
+/// How the signal inside a cell is reconstructed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reconstruction {
+    /// Linear between the samples where the ray enters and leaves the cell.
+    None,
+    /// The exact cubic from the cell's eight corners (Marchesin and de
+    /// Verdière).
+    Explicit,
+    /// The cubic in Newton form from four equidistant samples (Eqs. 5.16–5.24).
+    Cubic,
+}
+
+/// Everything one interval render reads.
+pub(crate) struct Scene<'a, T: Scalar> {
+    pub(crate) grid: &'a Grid<'a, T>,
+    pub(crate) camera: &'a Camera,
+    pub(crate) opts: &'a RenderOptions,
+    pub(crate) reconstruction: Reconstruction,
+    pub(crate) intervals: &'a Intervals,
+    pub(crate) table: &'a IntervalTable,
+    pub(crate) normals: Option<&'a NormalVolume>,
+    pub(crate) lighting: Option<&'a Lighting>,
+    /// The DVR part's look-up table: pieces where it is transparent and no
+    /// interval or isosurface lies are skipped.
+    pub(crate) lut: &'a Lut,
+    /// Per block of `block` cells: whether anything there can be visible.
+    pub(crate) occupied: Option<(&'a [bool], [usize; 3], usize)>,
+}
+
+/// The monotonic traversal of one interval (Algorithm 5.2's `mono` and
+/// `s_thres`): which interval, its direction, the furthest value reached.
+#[derive(Debug, Clone, Copy)]
+struct Traversal {
+    interval: usize,
+    up: bool,
+    /// Where the traversal entered (normally the interval's boundary).
+    start: f32,
+    reached: f32,
+}
+
+struct RayState {
+    rgb: [f32; 3],
+    trans: f32,
+    open: Option<Traversal>,
+}
+
+impl RayState {
+    #[inline]
+    fn add(&mut self, e: [f32; 4]) {
+        for (acc, &c) in self.rgb.iter_mut().zip(&e[..3]) {
+            *acc += self.trans * c;
+        }
+        self.trans *= 1.0 - e[3];
+    }
+}
+
+impl<T: Scalar> Scene<'_, T> {
+    pub(crate) fn render(&self, cancel: &Cancel) -> Result<Vec<f32>> {
+        let o = self.opts;
+        render_tiles(o.width, o.height, cancel, |x0, y0, x1, y1| {
+            let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
+            for y in y0..y1 {
+                for x in x0..x1 {
+                    out.push(self.pixel(x, y));
+                }
+            }
+            out
+        })
+    }
+
+    fn pixel(&self, x: usize, y: usize) -> [f32; 4] {
+        let o = self.opts;
+        let g = self.grid;
+        let bg_pm = premultiplied(o.background);
+        let Some(pr) = PixelRay::new(self.camera, g, o, 1.0, x, y) else {
+            return bg_pm;
+        };
+        let [nx, ny, nz] = g.dims();
+        let cells = [nx - 1, ny - 1, nz - 1];
+        let mut st = RayState {
+            rgb: [0.0; 3],
+            trans: 1.0,
+            open: None,
+        };
+        let stop = 1.0 - o.early_termination;
+        let view = -pr.ray.dir;
+        let at = |t: f32| g.trilinear(pr.ray_v.origin + pr.ray_v.dir * t);
+        // The back sample of the previous cell (Algorithm 5.1, line 6).
+        let mut carried: Option<f32> = None;
+        for span in Dda::new(&pr.ray_v, cells, pr.t0, pr.t1) {
+            if st.trans <= stop {
+                break;
+            }
+            let (ta, tb) = (span.t_in, span.t_out);
+            if tb <= ta {
+                continue;
+            }
+            if let Some((occ, bdims, block)) = self.occupied {
+                let [i, j, k] = span.cell.map(|c| c / block);
+                if !occ[(k * bdims[1] + j) * bdims[0] + i] {
+                    carried = None;
+                    st.open = None;
+                    continue;
+                }
+            }
+            let len = tb - ta;
+            let s0 = carried.unwrap_or_else(|| at(ta));
+            let cubic = match self.reconstruction {
+                Reconstruction::None => {
+                    let s3 = at(tb);
+                    Cubic {
+                        c: [s0, s3 - s0, 0.0, 0.0],
+                    }
+                }
+                Reconstruction::Cubic => {
+                    Cubic::newton([s0, at(ta + len / 3.0), at(ta + len * (2.0 / 3.0)), at(tb)])
+                }
+                Reconstruction::Explicit => {
+                    let [i, j, k] = span.cell;
+                    let v: [f32; 8] = std::array::from_fn(|n| {
+                        g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2))
+                    });
+                    let c = V3::new(i as f32, j as f32, k as f32);
+                    let e = pr.ray_v.origin + pr.ray_v.dir * ta - c;
+                    let x = pr.ray_v.origin + pr.ray_v.dir * tb - c;
+                    let e = e.to_array().map(|u| u.clamp(0.0, 1.0));
+                    let x = x.to_array().map(|u| u.clamp(0.0, 1.0));
+                    Cubic::explicit(v, e, [x[0] - e[0], x[1] - e[1], x[2] - e[2]])
+                }
+            };
+            let (bounds, count) = if self.reconstruction == Reconstruction::None {
+                ([0.0, 1.0, 1.0, 1.0], 2)
+            } else {
+                cubic.pieces()
+            };
+            let mut sa = cubic.eval(0.0);
+            for p in 0..count - 1 {
+                let (la, lb) = (bounds[p], bounds[p + 1]);
+                let sb = cubic.eval(lb);
+                self.piece(&mut st, sa, sb, len * (lb - la), ta + len * la, &pr, view);
+                sa = sb;
+            }
+            carried = Some(sa);
+        }
+        over_background(st.rgb, st.trans, bg_pm)
+    }
+
+    /// One monotonic piece `sa → sb` of physical length `d` starting at ray
+    /// parameter `t` (Algorithm 5.1, lines 15–20, with Algorithm 5.2).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn piece(&self, st: &mut RayState, sa: f32, sb: f32, d: f32, t: f32, pr: &PixelRay, view: V3) {
+        // Cut at the boundaries of the intervals the piece starts or ends
+        // in: parts (from, to, interval or free), in traversal order.
+        let ivs = self.intervals;
+        let mut parts = [(sa, sb, None::<usize>); 3];
+        let n = match ivs.crossing(sa, sb) {
+            Crossing::Outside => 1,
+            Crossing::Inside => {
+                parts[0].2 = ivs.containing(sa);
+                1
+            }
+            Crossing::Boundary(x) => match ivs.containing(sa) {
+                Some(i) => {
+                    parts[0] = (sa, x, Some(i));
+                    parts[1] = (x, sb, None);
+                    2
+                }
+                None => {
+                    parts[0] = (sa, x, None);
+                    parts[1] = (x, sb, ivs.containing(sb));
+                    2
+                }
+            },
+            Crossing::Between(x, y) => {
+                parts[0] = (sa, x, ivs.containing(sa));
+                parts[1] = (x, y, None);
+                parts[2] = (y, sb, ivs.containing(sb));
+                3
+            }
+        };
+        let span = sb - sa;
+        let length = |u: f32, v: f32| {
+            if span != 0.0 {
+                d * ((v - u) / span).abs()
+            } else {
+                d
+            }
+        };
+        let param = |u: f32| {
+            if span != 0.0 {
+                t + d * ((u - sa) / span).abs()
+            } else {
+                t
+            }
+        };
+        for &(u, v, inside) in &parts[..n] {
+            match inside {
+                Some(i) => self.interval_part(st, i, u, v),
+                None => {
+                    st.open = None;
+                    self.free_part(st, u, v, length(u, v), param(u), pr, view);
+                }
+            }
+            if st.trans <= 1.0 - self.opts.early_termination {
+                return;
+            }
+        }
+    }
+
+    /// A part inside interval `i`: it counts only beyond what the current
+    /// traversal of `i` reached, in its direction.
+    #[inline]
+    fn interval_part(&self, st: &mut RayState, i: usize, u: f32, v: f32) {
+        if u == v {
+            return;
+        }
+        let tr = match st.open {
+            Some(tr) if tr.interval == i => tr,
+            _ => Traversal {
+                interval: i,
+                up: v > u,
+                start: u,
+                reached: u,
+            },
+        };
+        let (a, b) = if tr.up {
+            (u.max(tr.reached), v)
+        } else {
+            (u.min(tr.reached), v)
+        };
+        let ahead = if tr.up { b > a } else { b < a };
+        if ahead {
+            // Inside an interval there is no DVR: the table's entry is the
+            // closed form, taken directly (no interpolation): opacity
+            // α |b − a| / (hi − lo), compensated by what this traversal has
+            // contributed before (Eq. 5.28).
+            let iv = &self.intervals.list()[i];
+            let width = iv.hi - iv.lo;
+            let before = iv.alpha * (a - tr.start).abs() / width;
+            let part = iv.alpha * (b - a).abs() / width;
+            let a_hat = if before < 1.0 {
+                (part / (1.0 - before)).min(1.0)
+            } else {
+                0.0
+            };
+            st.add([
+                iv.color[0] * a_hat,
+                iv.color[1] * a_hat,
+                iv.color[2] * a_hat,
+                a_hat,
+            ]);
+            st.open = Some(Traversal { reached: b, ..tr });
+        } else {
+            st.open = Some(tr);
+        }
+    }
+
+    /// A part outside the end intervals: the DVR table between the
+    /// isosurfaces and the intervals the part crosses whole, those composited
+    /// in closed form (an interval crossed whole has its full opacity).
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn free_part(
+        &self,
+        st: &mut RayState,
+        u: f32,
+        v: f32,
+        d: f32,
+        t: f32,
+        pr: &PixelRay,
+        view: V3,
+    ) {
+        let (lo, hi) = (u.min(v), u.max(v));
+        let list = self.intervals.list();
+        if !self.lut.any_visible(lo, hi) && !list.iter().any(|i| i.lo <= hi && i.hi >= lo) {
+            return; // nothing visible in this data range
+        }
+        let span = v - u;
+        let length = |a: f32, b: f32| {
+            if span != 0.0 {
+                d * ((b - a) / span).abs()
+            } else {
+                d
+            }
+        };
+        let (mut from, mut t_from) = (u, t);
+        // The intervals and isosurfaces inside (lo, hi), in traversal order
+        // (the list is ascending: forwards going up, backwards going down).
+        let n = list.len();
+        for k in 0..n {
+            let iv = &list[if v >= u { k } else { n - 1 - k }];
+            let (near, far) = if v >= u {
+                (iv.lo, iv.hi)
+            } else {
+                (iv.hi, iv.lo)
+            };
+            let inside = if iv.lo == iv.hi {
+                iv.lo >= lo && iv.lo < hi && iv.lo != u
+            } else {
+                iv.lo > lo && iv.hi < hi
+            };
+            if !inside {
+                continue;
+            }
+            let dd = length(from, near);
+            st.add(self.table.lookup(from, near, dd));
+            let t_near = t_from + dd;
+            let mut c = iv.color.map(|x| x * iv.alpha);
+            if iv.lo == iv.hi {
+                if let (Some(l), Some(nv)) = (self.lighting, self.normals) {
+                    let dir = nv.sample(pr.ray_v.origin + pr.ray_v.dir * t_near);
+                    c = l.shade(c, iv.alpha, dir, view);
+                }
+            }
+            st.add([c[0], c[1], c[2], iv.alpha]);
+            from = far;
+            t_from = t_near + length(near, far);
+        }
+        st.add(self.table.lookup(from, v, length(from, v)));
+    }
+}
