@@ -134,3 +134,15 @@ def test_transfer_function_intervals_round_trip_and_bad_input(tmp_path):
         tf.add_isosurface(0.9, (1, 1, 1), 1.5)
     with pytest.raises(ValueError, match="reconstruction"):
         fr.render(radial(8), tf, size=(8, 8), model="interval", reconstruction="quartic")
+
+
+def test_cli_interval_model(tmp_path, capsys):
+    from fieldray.cli import main
+
+    out = tmp_path / "iv.png"
+    assert main(["render", "dataset:hydrogen:24", "-o", str(out), "--iso", "0.3:0.6",
+                 "--interval", "0.5:0.7:2:0.2,0.5,1", "--size", "32x32", "--shading", "-q"]) == 0
+    assert out.stat().st_size > 0
+    capsys.readouterr()
+    assert main(["render", "dataset:hydrogen:24", "-o", str(out), "--iso", "a:b", "-q"]) == 2
+    assert "--iso" in capsys.readouterr().err

@@ -90,12 +90,23 @@ def cmd_render(args) -> int:
 
     vol = _open_input(args.input, args)
     tf = TransferFunction.coerce(args.tf)
+    if args.iso or args.interval:
+        # Added to a copy, in the transfer function's own units.
+        tf = TransferFunction(tf.points, normalized=tf.normalized, name=tf.name,
+                              intervals=tf.intervals)
+        for spec in args.iso or []:
+            tf.add_isosurface(*_interval_spec(spec, "--iso", 1))
+        for spec in args.interval or []:
+            tf.add_interval(*_interval_spec(spec, "--interval", 2))
+        if args.model == "ea":
+            args.model = "interval"
     w, h = size2(args.size)
     lights = [parse_light(s, vol) for s in args.light or []]
     r = Renderer(vol, tf, step=args.step, shading=args.shading, preintegrated=args.preintegrated,
                  jitter=args.jitter, background=args.background, threads=args.threads,
                  model=args.model, lights=lights, g=args.g, radius=args.radius,
-                 albedo=args.albedo, emission=args.emission, ao_fill=args.ao_fill)
+                 albedo=args.albedo, emission=args.emission, ao_fill=args.ao_fill,
+                 reconstruction=args.reconstruction)
 
     def cam(az):
         return Camera.orbit(vol, azimuth=az, elevation=args.elevation, zoom=args.zoom,
@@ -117,6 +128,24 @@ def cmd_render(args) -> int:
         print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
               f"{time.perf_counter() - t0:.2f} s)")
     return 0
+
+
+def _interval_spec(spec: str, flag: str, values: int):
+    """``V[:OPACITY][:R,G,B]`` (values=1) or ``LO:HI[:EXTINCTION][:R,G,B]``."""
+    parts = spec.split(":")
+    try:
+        nums = [float(p) for p in parts[:values]]
+        strength = float(parts[values]) if len(parts) > values else (0.5 if values == 1 else 1.0)
+        rgb = tuple(float(c) for c in parts[values + 1].split(",")) if len(parts) > values + 1 \
+            else (1.0, 0.55, 0.15)
+    except ValueError:
+        raise ValueError(f"{flag}: expected numbers in {spec!r}") from None
+    if len(nums) != values or len(rgb) != 3 or len(parts) > values + 2:
+        form = "V[:OPACITY][:R,G,B]" if values == 1 else "LO:HI[:EXTINCTION][:R,G,B]"
+        raise ValueError(f"{flag}: expected {form}, got {spec!r}")
+    if values == 1:
+        return nums[0], rgb, strength
+    return nums[0], nums[1], rgb, strength
 
 
 def cmd_info(args) -> int:
@@ -499,10 +528,21 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
     r.add_argument("--background", default="black", help="colour name or #rrggbb [black]; "
                    "'transparent' for alpha")
-    il = r.add_argument_group("illumination (thesis ch. 4)")
-    il.add_argument("--model", choices=("ea", "shadow", "ao", "ambient"), default="ea",
+    il = r.add_argument_group("optical models (thesis ch. 4 and 5)")
+    il.add_argument("--model", choices=("ea", "shadow", "ao", "ambient", "interval"),
+                    default="ea",
                     help="optical model: emission-absorption, single scattering with shadows, "
-                    "ambient occlusion, ambient volume scattering [ea]")
+                    "ambient occlusion, ambient volume scattering, interval volumes [ea; "
+                    "interval when --iso or --interval is given]")
+    il.add_argument("--iso", action="append", metavar="V[:OPACITY][:R,G,B]",
+                    help="interval model: an isosurface at V (the transfer function's units: "
+                    "0..1 for presets) with scale-invariant opacity [0.5]; repeatable")
+    il.add_argument("--interval", action="append", metavar="LO:HI[:EXT][:R,G,B]",
+                    help="interval model: an interval volume with extinction EXT in "
+                    "normalized interval space (full traversal: 1 - exp(-EXT)) [1]; repeatable")
+    il.add_argument("--reconstruction", choices=("none", "explicit", "cubic"), default="cubic",
+                    help="interval model: signal in a cell: linear between faces (cracks), "
+                    "exact from 8 corners, Newton cubic from 4 samples [cubic]")
     il.add_argument("--light", action="append", metavar="SPEC",
                     help="point:X,Y,Z[:I], point:center[:I] or dir:DX,DY,DZ[:I] (I: intensity "
                     "or R,G,B); repeat for several lights [one directional light]")
