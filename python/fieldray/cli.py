@@ -250,6 +250,18 @@ def cmd_demo(args) -> int:
                  "emission–absorption | ambient occlusion | single scattering (g = 0.6) | "
                  "ambient volume scattering (g = 0.6, r = 8, highlights)", "fire",
                  time.perf_counter() - t0))
+    # Figs. 5.10 and 5.8: scale-invariant isosurfaces and interval volumes.
+    t0 = time.perf_counter()
+    fig510, fig58 = interval_strips(w, h)
+    save_image(fig510, os.path.join(out, "interval.png"))
+    save_image(fig58, os.path.join(out, "cells.png"))
+    dt = (time.perf_counter() - t0) / 2
+    rows.append(("interval.png", "Bucky ball (96³), one isosurface: a DVR peak (opacity "
+                 "varies with the viewing angle) | a thin interval volume | a sharp isosurface "
+                 "(scale-invariant opacity)", "custom", dt))
+    rows.append(("cells.png", "Two cells with isosurfaces and an interval: no reconstruction "
+                 "(cracks) | cubic reconstruction, DVR interval (too opaque) | interval "
+                 "model", "custom", dt))
     items = "\n".join(
         f'<figure><img src="{html.escape(f)}" width="{w}" height="{h}">'
         f"<figcaption>{html.escape(t)} — preset <code>{html.escape(p)}</code>, "
@@ -259,7 +271,8 @@ def cmd_demo(args) -> int:
 <style>body{{font-family:sans-serif;background:#111;color:#ddd}}figure{{display:inline-block;
 margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
 <p>Ray casting of the built-in data sets: emission–absorption (thesis ch. 2.2.4,
-2.3.2) and the illumination models of ch. 4 (illumination.png).</p>
+2.3.2), the illumination models of ch. 4 (illumination.png) and the interval
+volumes of ch. 5 (interval.png, cells.png).</p>
 {items}
 """)
     if not args.quiet:
@@ -277,28 +290,93 @@ ILLUMINATION = [
 ]
 
 
+def labelled_strip(tiles) -> np.ndarray:
+    """``[(rgba image, label), ...]`` side by side, each labelled in its
+    corner: an opaque linear RGBA array (for :func:`fieldray.save_image`)."""
+    from PIL import Image, ImageDraw
+
+    from .image import srgb_to_linear, to_srgb8
+
+    out = []
+    for img, label in tiles:
+        im = Image.fromarray(to_srgb8(img)).convert("RGB")
+        ImageDraw.Draw(im).text((8, 8), label, fill=(230, 230, 230))
+        out.append(np.asarray(im).astype(np.float32) / 255.0)
+    # Back to linear (opaque), so save_image's sRGB encoding restores these pixels.
+    rgb = srgb_to_linear(np.concatenate(out, axis=1))
+    return np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32)
+
+
 def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
     """The four optical models side by side (thesis Fig. 4.1) on the turbulent
     shell, lit by a point light at its centre; a labelled RGBA array."""
-    from PIL import Image, ImageDraw
-
     from .camera import Camera
-    from .image import srgb_to_linear, to_srgb8
     from .render import PointLight, Renderer
 
     vol = datasets.turbulent_shell(n)
     light = PointLight(vol.center, 1.0)
     r = Renderer(vol, "fire", background=(0.02, 0.02, 0.03, 1.0), lights=[light])
     cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
-    tiles = []
-    for label, opts in ILLUMINATION:
-        img = Image.fromarray(to_srgb8(r.render(cam, (w, h), **opts))).convert("RGB")
-        ImageDraw.Draw(img).text((8, 8), label, fill=(230, 230, 230))
-        tiles.append(np.asarray(img).astype(np.float32) / 255.0)
-    # Back to linear (opaque), so save_image's sRGB encoding restores these pixels.
-    srgb = np.concatenate(tiles, axis=1)
-    rgb = srgb_to_linear(srgb)
-    return np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32)
+    return labelled_strip([(r.render(cam, (w, h), **opts), label)
+                           for label, opts in ILLUMINATION])
+
+
+def interval_strips(w: int, h: int, n: int = 96) -> tuple:
+    """Fig. 5.10 (the bucky ball's isosurface as a DVR peak, a thin interval
+    volume, a sharp isosurface) and Fig. 5.8 (two cells: no reconstruction,
+    cubic reconstruction with the green interval as DVR, the interval model);
+    two labelled RGBA arrays."""
+    from .camera import Camera
+    from .render import Renderer
+    from .transfer import TransferFunction
+
+    bg = (0.02, 0.02, 0.03, 1.0)
+    vol = datasets.bucky_ball(n)
+    orange, s0 = (1.0, 0.45, 0.1), 0.35
+
+    def clear():
+        return TransferFunction.from_points([(0, 0, 0, 0, 0), (1, 0, 0, 0, 0)], normalized=True)
+
+    peak = TransferFunction.from_points(
+        [(0, 0, 0, 0, 0), (s0 - 0.02, *orange, 0), (s0, *orange, 60.0), (s0 + 0.02, *orange, 0),
+         (1, 0, 0, 0, 0)], normalized=True)
+    cam = Camera.orbit(vol, azimuth=30, elevation=20, zoom=1.6)
+    fig510 = labelled_strip([
+        (Renderer(vol, peak, background=bg, shading=True).render(cam, (w, h)),
+         "standard DVR (peak)"),
+        (Renderer(vol, clear().add_interval(s0 - 0.01, s0 + 0.01, orange, 0.7), background=bg,
+                  model="interval").render(cam, (w, h)), "thin interval volume"),
+        (Renderer(vol, clear().add_isosurface(s0, orange, 0.5), background=bg,
+                  model="interval", shading=True).render(cam, (w, h)), "sharp isosurface"),
+    ])
+    # Two cells, signal extrema inside them.
+    v = np.zeros((2, 2, 3), np.float32)
+    v[0] = [[0.0, 1.0, 0.0], [1.0, 0.0, 1.0]]
+    v[1] = [[1.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
+    cells = Volume(v)
+    red, blue, green = (1.0, 0.25, 0.2), (0.25, 0.45, 1.0), (0.3, 1.0, 0.4)
+
+    def two(dvr_green: bool):
+        pts = [(0, 0, 0, 0, 0), (1, 0, 0, 0, 0)]
+        if dvr_green:
+            pts = [(0, 0, 0, 0, 0), (0.44, *green, 0), (0.45, *green, 6), (0.55, *green, 6),
+                   (0.56, *green, 0), (1, 0, 0, 0, 0)]
+        tf = TransferFunction.from_points(pts).add_isosurface(0.3, blue, 0.6)
+        tf.add_isosurface(0.7, red, 0.6)
+        return tf if dvr_green else tf.add_interval(0.45, 0.55, green, 1.0)
+
+    cam2 = Camera((1.0, 0.5, 0.5) + np.array([3.0, -5.0, 4.0]), (1.0, 0.5, 0.5),
+                  orthographic=True, ortho_height=2.4)
+    kw = dict(background=bg, model="interval", shading=True)
+    fig58 = labelled_strip([
+        (Renderer(cells, two(True), reconstruction="none", **kw).render(cam2, (w, h)),
+         "DVR, no reconstruction"),
+        (Renderer(cells, two(True), reconstruction="cubic", **kw).render(cam2, (w, h)),
+         "DVR, cubic reconstruction"),
+        (Renderer(cells, two(False), reconstruction="cubic", **kw).render(cam2, (w, h)),
+         "interval volume, cubic"),
+    ])
+    return fig510, fig58
 
 
 def cmd_nebula(args) -> int:

@@ -59,6 +59,15 @@ pub(crate) struct Scene<'a, T: Scalar> {
     pub(crate) occupied: Option<(&'a [bool], [usize; 3], usize)>,
 }
 
+/// Trilinear interpolation of a cell's corners `v` (lane `cx + 2 cy + 4 cz`)
+/// at local point `p`.
+#[inline(always)]
+fn trilinear(v: &[f32; 8], p: [f32; 3]) -> f32 {
+    let l = |a: f32, b: f32, w: f32| a + (b - a) * w;
+    let x = [l(v[0], v[1], p[0]), l(v[2], v[3], p[0]), l(v[4], v[5], p[0]), l(v[6], v[7], p[0])];
+    l(l(x[0], x[1], p[1]), l(x[2], x[3], p[1]), p[2])
+}
+
 /// The monotonic traversal of one interval (Algorithm 5.2's `mono` and
 /// `s_thres`): which interval, its direction, the furthest value reached.
 #[derive(Debug, Clone, Copy)]
@@ -137,6 +146,18 @@ impl<T: Scalar> Scene<'_, T> {
             }
             let len = tb - ta;
             let s0 = carried.unwrap_or_else(|| at(ta));
+            // The cell's corners and the segment in cell coordinates.
+            let corners = || {
+                let [i, j, k] = span.cell;
+                let v: [f32; 8] =
+                    std::array::from_fn(|n| g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2)));
+                let c = V3::new(i as f32, j as f32, k as f32);
+                let e = (pr.ray_v.origin + pr.ray_v.dir * ta - c).to_array();
+                let x = (pr.ray_v.origin + pr.ray_v.dir * tb - c).to_array();
+                let e = e.map(|u| u.clamp(0.0, 1.0));
+                let x = x.map(|u| u.clamp(0.0, 1.0));
+                (v, e, [x[0] - e[0], x[1] - e[1], x[2] - e[2]])
+            };
             let cubic = match self.reconstruction {
                 Reconstruction::None => {
                     let s3 = at(tb);
@@ -145,19 +166,15 @@ impl<T: Scalar> Scene<'_, T> {
                     }
                 }
                 Reconstruction::Cubic => {
-                    Cubic::newton([s0, at(ta + len / 3.0), at(ta + len * (2.0 / 3.0)), at(tb)])
+                    // Three new samples, all in this cell: interpolated from
+                    // its eight corners, loaded once.
+                    let (v, e, d) = corners();
+                    let s = |l: f32| trilinear(&v, [0, 1, 2].map(|a| e[a] + d[a] * l));
+                    Cubic::newton([s0, s(1.0 / 3.0), s(2.0 / 3.0), s(1.0)])
                 }
                 Reconstruction::Explicit => {
-                    let [i, j, k] = span.cell;
-                    let v: [f32; 8] = std::array::from_fn(|n| {
-                        g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2))
-                    });
-                    let c = V3::new(i as f32, j as f32, k as f32);
-                    let e = pr.ray_v.origin + pr.ray_v.dir * ta - c;
-                    let x = pr.ray_v.origin + pr.ray_v.dir * tb - c;
-                    let e = e.to_array().map(|u| u.clamp(0.0, 1.0));
-                    let x = x.to_array().map(|u| u.clamp(0.0, 1.0));
-                    Cubic::explicit(v, e, [x[0] - e[0], x[1] - e[1], x[2] - e[2]])
+                    let (v, e, d) = corners();
+                    Cubic::explicit(v, e, d)
                 }
             };
             let (bounds, count) = if self.reconstruction == Reconstruction::None {
