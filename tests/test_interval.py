@@ -146,3 +146,27 @@ def test_cli_interval_model(tmp_path, capsys):
     capsys.readouterr()
     assert main(["render", "dataset:hydrogen:24", "-o", str(out), "--iso", "a:b", "-q"]) == 2
     assert "--iso" in capsys.readouterr().err
+
+
+def test_portable_and_avx2_interval_renders_agree(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, numpy as np, fieldray as fr\n"
+        "v = fr.datasets.bucky_ball(32)\n"
+        "tf = fr.TransferFunction(fr.TransferFunction.preset('bands').points, normalized=True)\n"
+        "tf.add_interval(0.55, 0.65, (0.3, 0.6, 1.0), 1.5).add_isosurface(0.3, (1, .5, .1), .5)\n"
+        "imgs = [fr.render(v, tf, fr.Camera.orbit(v, zoom=1.4), (40, 32), model='interval',\n"
+        "                  reconstruction=r, shading=True) for r in ('none', 'explicit', 'cubic')]\n"
+        "np.save(sys.argv[1], np.stack(imgs))\n"
+    )
+    out = {}
+    for mode in ("baseline", "auto"):
+        path = tmp_path / f"{mode}.npy"
+        subprocess.run([sys.executable, "-c", script, str(path)], check=True,
+                       env=dict(os.environ, FIELDRAY_SIMD=mode))
+        out[mode] = np.load(path)
+    assert out["auto"][..., 3].max() > 0.3
+    np.testing.assert_allclose(out["auto"], out["baseline"], atol=2e-4)

@@ -18,7 +18,7 @@ pub struct Cubic {
 impl Cubic {
     /// From samples at `λ = 0, 1/3, 2/3, 1` by Newton's divided differences
     /// (Eqs. 5.21–5.24), expanded to monomial form.
-    #[inline]
+    #[inline(always)]
     pub fn newton(s: [f32; 4]) -> Self {
         let d01 = 3.0 * (s[1] - s[0]);
         let d12 = 3.0 * (s[2] - s[1]);
@@ -36,7 +36,7 @@ impl Cubic {
     /// Exactly, from the eight corner values `v` of a cell (index
     /// `cx + 2 cy + 4 cz`) and a segment from local point `e` to `e + d`
     /// (both in `[0, 1]³`).
-    #[inline]
+    #[inline(always)]
     pub fn explicit(v: [f32; 8], e: [f32; 3], d: [f32; 3]) -> Self {
         // Along x: four edges, each linear in λ: v0 + (v1 − v0)(ex + dx λ).
         let edge = |i: usize| {
@@ -65,14 +65,14 @@ impl Cubic {
     }
 
     /// The value at `λ` (Horner's scheme).
-    #[inline]
+    #[inline(always)]
     pub fn eval(&self, l: f32) -> f32 {
         ((self.c[3] * l + self.c[2]) * l + self.c[1]) * l + self.c[0]
     }
 
     /// The parameters of the local extrema in `(0, 1)`, ascending: the roots
     /// of the quadratic derivative; the count is 0, 1 or 2.
-    #[inline]
+    #[inline(always)]
     pub fn extrema(&self) -> ([f32; 2], usize) {
         let (a, b, c) = (3.0 * self.c[3], 2.0 * self.c[2], self.c[1]);
         let mut out = [0.0f32; 2];
@@ -110,7 +110,7 @@ impl Cubic {
 
     /// The boundaries of the monotonic pieces: `[0, extrema..., 1]`, the
     /// number of pieces being `count − 1` (1 to 3).
-    #[inline]
+    #[inline(always)]
     pub fn pieces(&self) -> ([f32; 4], usize) {
         let (x, n) = self.extrema();
         let mut b = [0.0, 1.0, 1.0, 1.0];

@@ -145,7 +145,7 @@ impl Intervals {
 
     /// The finite interval containing `s`: the class table, or exactly
     /// where a boundary falls in `s`'s bin.
-    #[inline]
+    #[inline(always)]
     pub fn containing(&self, s: f32) -> Option<usize> {
         let b = ((s - self.t_lo) * self.t_scale) as isize;
         match self.bins.get(b.max(0) as usize).copied() {
@@ -156,7 +156,7 @@ impl Intervals {
     }
 
     /// Eq. 5.25 for the data segment `s_f → s_b`.
-    #[inline]
+    #[inline(always)]
     pub fn crossing(&self, sf: f32, sb: f32) -> Crossing {
         let up = sb > sf;
         match (self.containing(sf), self.containing(sb)) {

@@ -85,7 +85,7 @@ impl IntervalTable {
     }
 
     /// Trilinear look-up (lengths below the axis clamp to its first entry).
-    #[inline]
+    #[inline(always)]
     pub fn lookup(&self, sf: f32, sb: f32, d: f32) -> [f32; 4] {
         let scale = (self.n - 1) as f32 / (self.hi - self.lo);
         let pos = |s: f32, n: usize| {

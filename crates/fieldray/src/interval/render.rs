@@ -64,7 +64,12 @@ pub(crate) struct Scene<'a, T: Scalar> {
 #[inline(always)]
 fn trilinear(v: &[f32; 8], p: [f32; 3]) -> f32 {
     let l = |a: f32, b: f32, w: f32| a + (b - a) * w;
-    let x = [l(v[0], v[1], p[0]), l(v[2], v[3], p[0]), l(v[4], v[5], p[0]), l(v[6], v[7], p[0])];
+    let x = [
+        l(v[0], v[1], p[0]),
+        l(v[2], v[3], p[0]),
+        l(v[4], v[5], p[0]),
+        l(v[6], v[7], p[0]),
+    ];
     l(l(x[0], x[1], p[1]), l(x[2], x[3], p[1]), p[2])
 }
 
@@ -100,8 +105,16 @@ impl<T: Scalar> Scene<'_, T> {
         let o = self.opts;
         render_tiles(o.width, o.height, cancel, |x0, y0, x1, y1| {
             let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
+            let wide = crate::simd::avx2_available();
             for y in y0..y1 {
                 for x in x0..x1 {
+                    #[cfg(target_arch = "x86_64")]
+                    if wide {
+                        // SAFETY: the CPU has AVX2 and FMA (checked at run time).
+                        out.push(unsafe { self.pixel_avx2(x, y) });
+                        continue;
+                    }
+                    let _ = wide;
                     out.push(self.pixel(x, y));
                 }
             }
@@ -109,6 +122,15 @@ impl<T: Scalar> Scene<'_, T> {
         })
     }
 
+    /// [`Self::pixel`] compiled for AVX2 + FMA (rounding in one instruction,
+    /// wider arithmetic; the same results up to rounding).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn pixel_avx2(&self, x: usize, y: usize) -> [f32; 4] {
+        self.pixel(x, y)
+    }
+
+    #[inline(always)]
     fn pixel(&self, x: usize, y: usize) -> [f32; 4] {
         let o = self.opts;
         let g = self.grid;
@@ -125,7 +147,6 @@ impl<T: Scalar> Scene<'_, T> {
         };
         let stop = 1.0 - o.early_termination;
         let view = -pr.ray.dir;
-        let at = |t: f32| g.trilinear(pr.ray_v.origin + pr.ray_v.dir * t);
         // The back sample of the previous cell (Algorithm 5.1, line 6).
         let mut carried: Option<f32> = None;
         for span in Dda::new(&pr.ray_v, cells, pr.t0, pr.t1) {
@@ -145,37 +166,38 @@ impl<T: Scalar> Scene<'_, T> {
                 }
             }
             let len = tb - ta;
-            let s0 = carried.unwrap_or_else(|| at(ta));
             // The cell's corners and the segment in cell coordinates.
-            let corners = || {
-                let [i, j, k] = span.cell;
-                let v: [f32; 8] =
-                    std::array::from_fn(|n| g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2)));
-                let c = V3::new(i as f32, j as f32, k as f32);
-                let e = (pr.ray_v.origin + pr.ray_v.dir * ta - c).to_array();
-                let x = (pr.ray_v.origin + pr.ray_v.dir * tb - c).to_array();
-                let e = e.map(|u| u.clamp(0.0, 1.0));
-                let x = x.map(|u| u.clamp(0.0, 1.0));
-                (v, e, [x[0] - e[0], x[1] - e[1], x[2] - e[2]])
-            };
+            let [i, j, k] = span.cell;
+            let v: [f32; 8] =
+                std::array::from_fn(|n| g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2)));
+            // The trilinear signal stays within its corners' range: a cell
+            // where nothing is visible in that range is skipped whole.
+            let (lo, hi) = v
+                .iter()
+                .fold((f32::MAX, f32::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+            if !self.visible(lo, hi) {
+                carried = None;
+                st.open = None;
+                continue;
+            }
+            let c = V3::new(i as f32, j as f32, k as f32);
+            let e = (pr.ray_v.origin + pr.ray_v.dir * ta - c).to_array();
+            let x = (pr.ray_v.origin + pr.ray_v.dir * tb - c).to_array();
+            let e = e.map(|u| u.clamp(0.0, 1.0));
+            let x = x.map(|u| u.clamp(0.0, 1.0));
+            let d = [x[0] - e[0], x[1] - e[1], x[2] - e[2]];
+            let s = |l: f32| trilinear(&v, [0, 1, 2].map(|a| e[a] + d[a] * l));
+            let s0 = carried.unwrap_or_else(|| s(0.0));
             let cubic = match self.reconstruction {
                 Reconstruction::None => {
-                    let s3 = at(tb);
+                    let s3 = s(1.0);
                     Cubic {
                         c: [s0, s3 - s0, 0.0, 0.0],
                     }
                 }
-                Reconstruction::Cubic => {
-                    // Three new samples, all in this cell: interpolated from
-                    // its eight corners, loaded once.
-                    let (v, e, d) = corners();
-                    let s = |l: f32| trilinear(&v, [0, 1, 2].map(|a| e[a] + d[a] * l));
-                    Cubic::newton([s0, s(1.0 / 3.0), s(2.0 / 3.0), s(1.0)])
-                }
-                Reconstruction::Explicit => {
-                    let (v, e, d) = corners();
-                    Cubic::explicit(v, e, d)
-                }
+                // Three new samples, all in this cell (Eqs. 5.17–5.20).
+                Reconstruction::Cubic => Cubic::newton([s0, s(1.0 / 3.0), s(2.0 / 3.0), s(1.0)]),
+                Reconstruction::Explicit => Cubic::explicit(v, e, d),
             };
             let (bounds, count) = if self.reconstruction == Reconstruction::None {
                 ([0.0, 1.0, 1.0, 1.0], 2)
@@ -194,10 +216,22 @@ impl<T: Scalar> Scene<'_, T> {
         over_background(st.rgb, st.trans, bg_pm)
     }
 
+    /// Whether anything can be seen in the data range `[lo, hi]`: the DVR
+    /// part, an interval or an isosurface.
+    #[inline(always)]
+    fn visible(&self, lo: f32, hi: f32) -> bool {
+        self.lut.any_visible(lo, hi)
+            || self
+                .intervals
+                .list()
+                .iter()
+                .any(|i| i.lo <= hi && i.hi >= lo)
+    }
+
     /// One monotonic piece `sa → sb` of physical length `d` starting at ray
     /// parameter `t` (Algorithm 5.1, lines 15–20, with Algorithm 5.2).
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     fn piece(&self, st: &mut RayState, sa: f32, sb: f32, d: f32, t: f32, pr: &PixelRay, view: V3) {
         // Cut at the boundaries of the intervals the piece starts or ends
         // in: parts (from, to, interval or free), in traversal order.
@@ -259,7 +293,7 @@ impl<T: Scalar> Scene<'_, T> {
 
     /// A part inside interval `i`: it counts only beyond what the current
     /// traversal of `i` reached, in its direction.
-    #[inline]
+    #[inline(always)]
     fn interval_part(&self, st: &mut RayState, i: usize, u: f32, v: f32) {
         if u == v {
             return;
@@ -309,7 +343,7 @@ impl<T: Scalar> Scene<'_, T> {
     /// isosurfaces and the intervals the part crosses whole, those composited
     /// in closed form (an interval crossed whole has its full opacity).
     #[allow(clippy::too_many_arguments)]
-    #[inline]
+    #[inline(always)]
     fn free_part(
         &self,
         st: &mut RayState,
@@ -322,7 +356,7 @@ impl<T: Scalar> Scene<'_, T> {
     ) {
         let (lo, hi) = (u.min(v), u.max(v));
         let list = self.intervals.list();
-        if !self.lut.any_visible(lo, hi) && !list.iter().any(|i| i.lo <= hi && i.hi >= lo) {
+        if !self.visible(lo, hi) {
             return; // nothing visible in this data range
         }
         let span = v - u;
