@@ -158,8 +158,9 @@ def test_portable_and_avx2_interval_renders_agree(tmp_path):
         "v = fr.datasets.bucky_ball(32)\n"
         "tf = fr.TransferFunction(fr.TransferFunction.preset('bands').points, normalized=True)\n"
         "tf.add_interval(0.55, 0.65, (0.3, 0.6, 1.0), 1.5).add_isosurface(0.3, (1, .5, .1), .5)\n"
-        "imgs = [fr.render(v, tf, fr.Camera.orbit(v, zoom=1.4), (40, 32), model='interval',\n"
-        "                  reconstruction=r, shading=True) for r in ('none', 'explicit', 'cubic')]\n"
+        "cam = fr.Camera.orbit(v, zoom=1.4)\n"
+        "imgs = [fr.render(v, tf, cam, (40, 32), model='interval', reconstruction=r,\n"
+        "                  shading=True) for r in ('none', 'explicit', 'cubic')]\n"
         "np.save(sys.argv[1], np.stack(imgs))\n"
     )
     out = {}
