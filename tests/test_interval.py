@@ -171,3 +171,18 @@ def test_portable_and_avx2_interval_renders_agree(tmp_path):
         out[mode] = np.load(path)
     assert out["auto"][..., 3].max() > 0.3
     np.testing.assert_allclose(out["auto"], out["baseline"], atol=2e-4)
+
+
+def test_an_interval_split_over_many_cells_composes_to_its_single_segment_opacity():
+    """Eq. 5.29: the same shell sampled twice as finely is crossed in twice
+    as many pieces; the compensated pieces compose to the same opacity."""
+    ext, full = 1.2, 1 - np.exp(-1.2)
+    alphas = []
+    for n in (21, 41, 81):
+        r = radial(n)
+        scale = (n - 1) / 20.0
+        tf = transparent(0, 40 * scale).add_interval(5 * scale, 8 * scale, (1, 1, 1), ext)
+        img, _ = ortho_render(r, tf, size=40)
+        alphas.append(img[..., 3][impact(40, n) < 4 * scale])
+    for a in alphas:
+        np.testing.assert_allclose(a, 1 - (1 - full) ** 2, atol=3e-3)
