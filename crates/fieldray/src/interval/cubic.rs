@@ -5,7 +5,7 @@
 //! reconstructed either from four equidistant samples in Newton form
 //! (Eqs. 5.16–5.24: three new samples per cell, the back sample forwarded) or
 //! explicitly from the cell's eight corner values and the segment's end
-//! points (Marchesin and de Verdière [204]). Its at most two extrema in
+//! points (Marchesin and de Verdière, thesis ref. 204). Its at most two extrema in
 //! `(0, 1)` split it into at most three monotonic pieces, which the renderer
 //! integrates as linear sub-segments (Fig. 5.4).
 

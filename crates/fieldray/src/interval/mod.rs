@@ -1,11 +1,11 @@
 //! Direct interval volume rendering (thesis ch. 5): scale-invariant
 //! isosurfaces and interval volumes.
 //!
-//! This module holds the parts that do not depend on the renderer: the
-//! cell-exact signal reconstruction ([`cubic`]) and the interval
-//! classification of ray segments (Eq. 5.25). The interval pre-integration,
-//! the monotonic traversal of Algorithm 5.2 and the `interval` model of the
-//! renderer build on them.
+//! [`cubic`]: the cell-exact signal reconstruction (Newton form, explicit,
+//! extrema). This file: intervals and isosurfaces and the classification of
+//! data segments (Eq. 5.25). [`preint`]: the DVR pre-integration table.
+//! [`render`]: Algorithms 5.1 and 5.2, the `interval` model of
+//! [`crate::dvr::Renderer`].
 
 pub mod cubic;
 pub mod preint;

@@ -492,7 +492,7 @@ impl Projector {
     /// `Mᵀ b` summed over the views: one value per voxel, x-fastest.
     ///
     /// Each task owns a slab of z planes and walks the rays that cross the
-    /// cells touching it, adding each cell's weights (the same [`walk`]
+    /// cells touching it, adding each cell's weights (the same `walk`
     /// and [`cell_weights`] as the forward projection) into its own voxels
     /// only: no write collisions, and every ray–cell pair is integrated once
     /// (twice on slab borders) instead of once per corner as in a per-voxel
