@@ -476,11 +476,14 @@ impl Renderer {
             normals: self.normals.as_ref(),
             lighting: lighting.as_ref(),
             lut: &self.lut,
-            occupied: opts.empty_space_skipping.then_some((
-                occupied.as_slice(),
-                self.minmax.dims,
-                self.minmax.block,
-            )),
+            // (Blocks are a power of two wide: a shift finds a cell's block.)
+            occupied: (opts.empty_space_skipping && self.minmax.block.is_power_of_two()).then_some(
+                (
+                    occupied.as_slice(),
+                    self.minmax.dims,
+                    self.minmax.block.trailing_zeros(),
+                ),
+            ),
         };
         scene.render(cancel)
     }

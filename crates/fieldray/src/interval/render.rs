@@ -55,8 +55,8 @@ pub(crate) struct Scene<'a, T: Scalar> {
     /// The DVR part's look-up table: pieces where it is transparent and no
     /// interval or isosurface lies are skipped.
     pub(crate) lut: &'a Lut,
-    /// Per block of `block` cells: whether anything there can be visible.
-    pub(crate) occupied: Option<(&'a [bool], [usize; 3], usize)>,
+    /// Per block of `2^shift` cells: whether anything there can be visible.
+    pub(crate) occupied: Option<(&'a [bool], [usize; 3], u32)>,
 }
 
 /// Trilinear interpolation of a cell's corners `v` (lane `cx + 2 cy + 4 cz`)
@@ -157,8 +157,8 @@ impl<T: Scalar> Scene<'_, T> {
             if tb <= ta {
                 continue;
             }
-            if let Some((occ, bdims, block)) = self.occupied {
-                let [i, j, k] = span.cell.map(|c| c / block);
+            if let Some((occ, bdims, shift)) = self.occupied {
+                let [i, j, k] = span.cell.map(|c| c >> shift);
                 if !occ[(k * bdims[1] + j) * bdims[0] + i] {
                     carried = None;
                     st.open = None;
