@@ -24,7 +24,7 @@ use super::{Crossing, Intervals};
 use crate::camera::Camera;
 use crate::cancel::Cancel;
 use crate::dvr::{over_background, premultiplied, render_tiles, Lighting, PixelRay, RenderOptions};
-use crate::geometry::{Dda, V3};
+use crate::geometry::{CellSpan, Dda, Ray, V3};
 use crate::grid::{Grid, Scalar};
 use crate::normals::NormalVolume;
 use crate::transfer::Lut;
@@ -149,71 +149,107 @@ impl<T: Scalar> Scene<'_, T> {
         let view = -pr.ray.dir;
         // The back sample of the previous cell (Algorithm 5.1, line 6).
         let mut carried: Option<f32> = None;
-        for span in Dda::new(&pr.ray_v, cells, pr.t0, pr.t1) {
-            if st.trans <= stop {
-                break;
-            }
-            let (ta, tb) = (span.t_in, span.t_out);
-            if tb <= ta {
-                continue;
-            }
-            if let Some((occ, bdims, shift)) = self.occupied {
-                let [i, j, k] = span.cell.map(|c| c >> shift);
-                if !occ[(k * bdims[1] + j) * bdims[0] + i] {
-                    carried = None;
-                    st.open = None;
-                    continue;
+        match self.occupied {
+            None => {
+                for span in Dda::new(&pr.ray_v, cells, pr.t0, pr.t1) {
+                    if st.trans <= stop {
+                        break;
+                    }
+                    self.cell(&mut st, span, &mut carried, &pr, view);
                 }
             }
-            let len = tb - ta;
-            // The cell's corners and the segment in cell coordinates.
-            let [i, j, k] = span.cell;
-            let v: [f32; 8] =
-                std::array::from_fn(|n| g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2)));
-            // The trilinear signal stays within its corners' range: a cell
-            // where nothing is visible in that range is skipped whole.
-            let (lo, hi) = v
-                .iter()
-                .fold((f32::MAX, f32::MIN), |(a, b), &x| (a.min(x), b.max(x)));
-            if !self.visible(lo, hi) {
-                carried = None;
-                st.open = None;
-                continue;
-            }
-            let c = V3::new(i as f32, j as f32, k as f32);
-            let e = (pr.ray_v.origin + pr.ray_v.dir * ta - c).to_array();
-            let x = (pr.ray_v.origin + pr.ray_v.dir * tb - c).to_array();
-            let e = e.map(|u| u.clamp(0.0, 1.0));
-            let x = x.map(|u| u.clamp(0.0, 1.0));
-            let d = [x[0] - e[0], x[1] - e[1], x[2] - e[2]];
-            let s = |l: f32| trilinear(&v, [0, 1, 2].map(|a| e[a] + d[a] * l));
-            let s0 = carried.unwrap_or_else(|| s(0.0));
-            let cubic = match self.reconstruction {
-                Reconstruction::None => {
-                    let s3 = s(1.0);
-                    Cubic {
-                        c: [s0, s3 - s0, 0.0, 0.0],
+            // Two levels, as in the thesis: blocks, then the cells of the
+            // blocks where something can be visible.
+            Some((occ, bdims, shift)) => {
+                let inv = 1.0 / (1u32 << shift) as f32;
+                let ray_b = Ray {
+                    origin: pr.ray_v.origin * inv,
+                    dir: pr.ray_v.dir * inv,
+                };
+                for blk in Dda::new(&ray_b, bdims, pr.t0, pr.t1) {
+                    if st.trans <= stop {
+                        break;
+                    }
+                    let [i, j, k] = blk.cell;
+                    if blk.t_out <= blk.t_in || !occ[(k * bdims[1] + j) * bdims[0] + i] {
+                        carried = None;
+                        st.open = None;
+                        continue;
+                    }
+                    for span in Dda::new(&pr.ray_v, cells, blk.t_in, blk.t_out) {
+                        if st.trans <= stop {
+                            break;
+                        }
+                        self.cell(&mut st, span, &mut carried, &pr, view);
                     }
                 }
-                // Three new samples, all in this cell (Eqs. 5.17–5.20).
-                Reconstruction::Cubic => Cubic::newton([s0, s(1.0 / 3.0), s(2.0 / 3.0), s(1.0)]),
-                Reconstruction::Explicit => Cubic::explicit(v, e, d),
-            };
-            let (bounds, count) = if self.reconstruction == Reconstruction::None {
-                ([0.0, 1.0, 1.0, 1.0], 2)
-            } else {
-                cubic.pieces()
-            };
-            let mut sa = cubic.eval(0.0);
-            for p in 0..count - 1 {
-                let (la, lb) = (bounds[p], bounds[p + 1]);
-                let sb = cubic.eval(lb);
-                self.piece(&mut st, sa, sb, len * (lb - la), ta + len * la, &pr, view);
-                sa = sb;
             }
-            carried = Some(sa);
         }
         over_background(st.rgb, st.trans, bg_pm)
+    }
+
+    /// One cell of Algorithm 5.1: reconstruction, pieces, compositing.
+    #[inline(always)]
+    fn cell(
+        &self,
+        st: &mut RayState,
+        span: CellSpan,
+        carried: &mut Option<f32>,
+        pr: &PixelRay,
+        view: V3,
+    ) {
+        let g = self.grid;
+        let (ta, tb) = (span.t_in, span.t_out);
+        if tb <= ta {
+            return;
+        }
+        let len = tb - ta;
+        // The cell's corners and the segment in cell coordinates.
+        let [i, j, k] = span.cell;
+        let v: [f32; 8] =
+            std::array::from_fn(|n| g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2)));
+        // The trilinear signal stays within its corners' range: a cell
+        // where nothing is visible in that range is skipped whole.
+        let (lo, hi) = v
+            .iter()
+            .fold((f32::MAX, f32::MIN), |(a, b), &x| (a.min(x), b.max(x)));
+        if !self.visible(lo, hi) {
+            *carried = None;
+            st.open = None;
+            return;
+        }
+        let c = V3::new(i as f32, j as f32, k as f32);
+        let e = (pr.ray_v.origin + pr.ray_v.dir * ta - c).to_array();
+        let x = (pr.ray_v.origin + pr.ray_v.dir * tb - c).to_array();
+        let e = e.map(|u| u.clamp(0.0, 1.0));
+        let x = x.map(|u| u.clamp(0.0, 1.0));
+        let d = [x[0] - e[0], x[1] - e[1], x[2] - e[2]];
+        let s = |l: f32| trilinear(&v, [0, 1, 2].map(|a| e[a] + d[a] * l));
+        let s0 = carried.unwrap_or_else(|| s(0.0));
+        let cubic = match self.reconstruction {
+            Reconstruction::None => {
+                let s3 = s(1.0);
+                Cubic {
+                    c: [s0, s3 - s0, 0.0, 0.0],
+                }
+            }
+            // Three new samples, all in this cell (Eqs. 5.17–5.20).
+            Reconstruction::Cubic => Cubic::newton([s0, s(1.0 / 3.0), s(2.0 / 3.0), s(1.0)]),
+            Reconstruction::Explicit => Cubic::explicit(v, e, d),
+        };
+        let (bounds, count) = if self.reconstruction == Reconstruction::None {
+            ([0.0, 1.0, 1.0, 1.0], 2)
+        } else {
+            cubic.pieces()
+        };
+        let mut sa = cubic.eval(0.0);
+        for p in 0..count - 1 {
+            let (la, lb) = (bounds[p], bounds[p + 1]);
+            let sb = cubic.eval(lb);
+            self.piece(st, sa, sb, len * (lb - la), ta + len * la, pr, view);
+            sa = sb;
+        }
+        *carried = Some(sa);
     }
 
     /// Whether anything can be seen in the data range `[lo, hi]`: the DVR
