@@ -180,7 +180,11 @@ impl<T: Scalar> Scene<'_, T> {
                         if st.trans <= stop {
                             break;
                         }
-                        self.cell(&mut st, span, &mut carried, &pr, view);
+                        // A cell of the neighbouring block (rounding at the
+                        // block's face) is that block's to visit.
+                        if span.cell.map(|c| c >> shift) == blk.cell {
+                            self.cell(&mut st, span, &mut carried, &pr, view);
+                        }
                     }
                 }
             }
