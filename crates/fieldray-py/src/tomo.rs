@@ -1,6 +1,7 @@
 //! Bindings of `fieldray::tomo`: the parallel-beam projector.
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
+use fieldray::cancel::Cancel;
 use fieldray::tomo::fista::{self, Gamma};
 use fieldray::tomo::{Projector, SliceProjector, View};
 use numpy::{
@@ -218,15 +219,8 @@ impl PySliceProjector {
         x: PyReadonlyArray3<'py, f32>,
         out: Option<Bound<'py, PyArray3<f32>>>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-        check_shape("x", x.shape(), self.volume)?;
-        let v = contiguous(&x, "x")?;
-        let out = output(py, out, self.images)?;
-        {
-            let mut w = out.readwrite();
-            let o = w.as_slice_mut().map_err(|_| not_contiguous("out"))?;
-            run_kernel(py, self.pool.as_ref(), |c| self.inner.forward_into(v, o, c))?;
-        }
-        Ok(out)
+        let shapes = (self.volume, self.images);
+        self.apply(py, ("x", x), out, shapes, SliceProjector::forward_into)
     }
 
     /// `Mᵀ b` for `b` of shape `(n_views, w or h, n)`: float32 `(nq, np, n)`,
@@ -238,13 +232,31 @@ impl PySliceProjector {
         b: PyReadonlyArray3<'py, f32>,
         out: Option<Bound<'py, PyArray3<f32>>>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-        check_shape("b", b.shape(), self.images)?;
-        let v = contiguous(&b, "b")?;
-        let out = output(py, out, self.volume)?;
+        let shapes = (self.images, self.volume);
+        self.apply(py, ("b", b), out, shapes, SliceProjector::adjoint_into)
+    }
+}
+
+type SliceProduct = fn(&SliceProjector, &[f32], &mut [f32], &Cancel) -> fieldray::Result<()>;
+
+impl PySliceProjector {
+    /// Check `input` against the first shape, `out` against the second (or
+    /// make it), and run `product` into it.
+    fn apply<'py>(
+        &self,
+        py: Python<'py>,
+        (name, input): (&str, PyReadonlyArray3<'py, f32>),
+        out: Option<Bound<'py, PyArray3<f32>>>,
+        (shape_in, shape_out): ([usize; 3], [usize; 3]),
+        product: SliceProduct,
+    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        check_shape(name, input.shape(), shape_in)?;
+        let v = contiguous(&input, name)?;
+        let out = output(py, out, shape_out)?;
         {
             let mut w = out.readwrite();
             let o = w.as_slice_mut().map_err(|_| not_contiguous("out"))?;
-            run_kernel(py, self.pool.as_ref(), |c| self.inner.adjoint_into(v, o, c))?;
+            run_kernel(py, self.pool.as_ref(), |c| product(&self.inner, v, o, c))?;
         }
         Ok(out)
     }

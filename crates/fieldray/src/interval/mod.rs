@@ -158,8 +158,14 @@ impl Intervals {
     /// Eq. 5.25 for the data segment `s_f → s_b`.
     #[inline(always)]
     pub fn crossing(&self, sf: f32, sb: f32) -> Crossing {
-        let up = sb > sf;
-        match (self.containing(sf), self.containing(sb)) {
+        self.crossing_of(self.containing(sf), self.containing(sb), sb > sf)
+    }
+
+    /// Eq. 5.25 from the intervals containing the two ends (see
+    /// [`Self::containing`]) and the direction, for callers that have them.
+    #[inline(always)]
+    pub fn crossing_of(&self, f: Option<usize>, b: Option<usize>, up: bool) -> Crossing {
+        match (f, b) {
             (None, None) => Crossing::Outside,
             (Some(f), Some(b)) if f == b => Crossing::Inside,
             (Some(f), None) => {

@@ -276,29 +276,23 @@ impl<T: Scalar> Scene<'_, T> {
         // Cut at the boundaries of the intervals the piece starts or ends
         // in: parts (from, to, interval or free), in traversal order.
         let ivs = self.intervals;
+        let (fi, bi) = (ivs.containing(sa), ivs.containing(sb));
         let mut parts = [(sa, sb, None::<usize>); 3];
-        let n = match ivs.crossing(sa, sb) {
+        let n = match ivs.crossing_of(fi, bi, sb > sa) {
             Crossing::Outside => 1,
             Crossing::Inside => {
-                parts[0].2 = ivs.containing(sa);
+                parts[0].2 = fi;
                 1
             }
-            Crossing::Boundary(x) => match ivs.containing(sa) {
-                Some(i) => {
-                    parts[0] = (sa, x, Some(i));
-                    parts[1] = (x, sb, None);
-                    2
-                }
-                None => {
-                    parts[0] = (sa, x, None);
-                    parts[1] = (x, sb, ivs.containing(sb));
-                    2
-                }
-            },
+            Crossing::Boundary(x) => {
+                parts[0] = (sa, x, fi);
+                parts[1] = (x, sb, bi);
+                2
+            }
             Crossing::Between(x, y) => {
-                parts[0] = (sa, x, ivs.containing(sa));
+                parts[0] = (sa, x, fi);
                 parts[1] = (x, y, None);
-                parts[2] = (y, sb, ivs.containing(sb));
+                parts[2] = (y, sb, bi);
                 3
             }
         };

@@ -583,62 +583,72 @@ impl Projector {
         (region, (k0, k1), z1)
     }
 
-    /// The adjoint's values of planes `z0 .. z0 + SLAB` (`owned`), portable.
-    fn adjoint_slab(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
-        let (region, k, z1) = self.slab_region(z0);
+    /// Every cell of every ray that crosses the slab of planes
+    /// `z0 .. z0 + SLAB`: `cell(pixel value, ray direction, first voxel
+    /// index, entry point, length)`; returns the slab's voxel index range.
+    #[inline(always)]
+    fn slab_cells(
+        &self,
+        z0: usize,
+        b: &[f32],
+        mut cell: impl FnMut(f32, [f32; 3], usize, [f32; 3], f32),
+    ) {
+        let (region, k, _) = self.slab_region(z0);
         let [h, w] = self.image;
-        let off = self.corners();
-        let lo = z0 * self.dims[0] * self.dims[1];
-        let hi = z1 * self.dims[0] * self.dims[1];
         for (vi, f) in self.frames.iter().enumerate() {
             for (r, col, px) in self.pixels_over(f, &b[vi * h * w..][..h * w], &region) {
                 let ray = self.ray(f, r, col);
                 let d = ray.dir.to_array();
-                self.walk(&ray, &region, k, |base, e, l| {
-                    let wts = cell_weights(e, d, l);
-                    for n in 0..8 {
-                        let at = base + off[n];
-                        if (lo..hi).contains(&at) {
-                            owned[at - lo] += px * wts[n];
-                        }
-                    }
-                });
+                self.walk(&ray, &region, k, |base, e, l| cell(px, d, base, e, l));
             }
         }
     }
 
-    /// [`Self::adjoint_slab`] with the weights in eight lanes.
+    /// The voxel index range of the slab starting at plane `z0`.
+    fn slab_voxels(&self, z0: usize) -> (usize, usize) {
+        let plane = self.dims[0] * self.dims[1];
+        (z0 * plane, self.slab_region(z0).2 * plane)
+    }
+
+    /// The adjoint's values of planes `z0 .. z0 + SLAB` (`owned`), portable.
+    fn adjoint_slab(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
+        let off = self.corners();
+        let (lo, hi) = self.slab_voxels(z0);
+        self.slab_cells(z0, b, |px, d, base, e, l| {
+            let wts = cell_weights(e, d, l);
+            for n in 0..8 {
+                let at = base + off[n];
+                if (lo..hi).contains(&at) {
+                    owned[at - lo] += px * wts[n];
+                }
+            }
+        });
+    }
+
+    /// [`Self::adjoint_slab`] with the weights in eight lanes and, for cells
+    /// inside the slab, the corners added as four pairs.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn adjoint_slab_avx2(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
         use std::arch::x86_64::*;
-        let (region, k, z1) = self.slab_region(z0);
-        let [h, w] = self.image;
         let off = self.corners();
         let [nx, ny, _] = self.dims;
-        let (lo, hi) = (z0 * nx * ny, z1 * nx * ny);
-        for (vi, f) in self.frames.iter().enumerate() {
-            for (r, col, px) in self.pixels_over(f, &b[vi * h * w..][..h * w], &region) {
-                let ray = self.ray(f, r, col);
-                let d = ray.dir.to_array();
-                let pv = _mm256_set1_ps(px);
-                self.walk(&ray, &region, k, |base, e, l| {
-                    let wts = _mm256_mul_ps(pv, simd::cell_weights8(e, d, l));
-                    if base >= lo && base + off[7] < hi {
-                        // SAFETY: all eight corners lie in the owned planes.
-                        simd::add_corners8(owned, base - lo, nx, nx * ny, wts);
-                        return;
-                    }
-                    let wts = simd::to_array(wts);
-                    for n in 0..8 {
-                        let at = base + off[n];
-                        if (lo..hi).contains(&at) {
-                            owned[at - lo] += wts[n];
-                        }
-                    }
-                });
+        let (lo, hi) = self.slab_voxels(z0);
+        self.slab_cells(z0, b, |px, d, base, e, l| {
+            let wts = _mm256_mul_ps(_mm256_set1_ps(px), simd::cell_weights8(e, d, l));
+            if base >= lo && base + off[7] < hi {
+                // SAFETY: all eight corners lie in the owned planes.
+                simd::add_corners8(owned, base - lo, nx, nx * ny, wts);
+                return;
             }
-        }
+            let wts = simd::to_array(wts);
+            for n in 0..8 {
+                let at = base + off[n];
+                if (lo..hi).contains(&at) {
+                    owned[at - lo] += wts[n];
+                }
+            }
+        });
     }
 }
 

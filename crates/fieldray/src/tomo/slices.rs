@@ -26,12 +26,15 @@ struct Csr {
     ptr: Vec<usize>,
     index: Vec<u32>,
     weight: Vec<f32>,
+    /// Number of columns (the range of `index`).
+    columns: usize,
 }
 
 impl Csr {
-    /// The transpose with `columns` rows (counting sort: stable, so each
-    /// row's entries stay in ascending index order).
-    fn transpose(&self, columns: usize) -> Csr {
+    /// The transpose (counting sort: stable, so each row's entries stay in
+    /// ascending index order).
+    fn transpose(&self) -> Csr {
+        let columns = self.columns;
         let mut ptr = vec![0usize; columns + 1];
         for &c in &self.index {
             ptr[c as usize + 1] += 1;
@@ -50,7 +53,12 @@ impl Csr {
                 fill[c] += 1;
             }
         }
-        Csr { ptr, index, weight }
+        Csr {
+            ptr,
+            index,
+            weight,
+            columns: self.ptr.len() - 1,
+        }
     }
 
     /// `out[r] = Σ w · x[index]` where every row of `x` and `out` is a dense
@@ -334,8 +342,9 @@ impl SliceProjector {
             ptr,
             index: rays.iter().flatten().map(|e| e.0).collect(),
             weight: rays.iter().flatten().map(|e| e.1).collect(),
+            columns: plane[0] * plane[1],
         };
-        let by_voxel = by_ray.transpose(plane[0] * plane[1]);
+        let by_voxel = by_ray.transpose();
         Some(Self {
             axis: a,
             slices: n_a,
@@ -403,56 +412,45 @@ impl SliceProjector {
         Ok((lam, a1 as f64 * at1 as f64))
     }
 
-    /// `M v` with `v` in slice layout (plane voxel-major, the slice fastest:
-    /// `[q][p][s]`) and the result `[view][detector pixel][slice]`, the
-    /// detector pixels being the image columns (or rows); slices that no
-    /// image line sees are zero.
-    pub fn forward(&self, v: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
-        let mut out = vec![0.0f32; self.views * self.columns * self.slices];
-        self.forward_into(v, &mut out, cancel)?;
-        Ok(out)
-    }
-
-    /// [`Self::forward`] into `out` (every value is overwritten).
+    /// `M v` into `out`, with `v` in slice layout (plane voxel-major, the
+    /// slice fastest: `[q][p][s]`) and `out` as `[view][detector
+    /// pixel][slice]`, the detector pixels being the image columns (or
+    /// rows); every value is written, slices that no image line sees are zero.
     pub fn forward_into(&self, v: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
-        let n = self.slices;
-        let want = self.plane[0] * self.plane[1] * n;
-        ensure_shape!(v.len() == want, "x", format!("{want} values"), v.len());
-        let want = self.views * self.columns * n;
-        ensure_shape!(
-            out.len() == want,
-            "out",
-            format!("{want} values"),
-            out.len()
-        );
-        self.by_ray.product(v, n, out, cancel)?;
-        self.mask(out);
-        Ok(())
+        self.apply(&self.by_ray, ("x", v), out, cancel)
     }
 
-    /// `Mᵀ b` with `b` as [`Self::forward`] returns it; the result in slice
-    /// layout. Unobserved slices of `b` are ignored (the operator is
-    /// block-diagonal by slice, so zeroing them in the result is the
-    /// transpose of zeroing them in the forward's).
-    pub fn adjoint(&self, b: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
-        let mut out = vec![0.0f32; self.plane[0] * self.plane[1] * self.slices];
-        self.adjoint_into(b, &mut out, cancel)?;
-        Ok(out)
-    }
-
-    /// [`Self::adjoint`] into `out` (every value is overwritten).
+    /// `Mᵀ b` into `out`, with `b` laid out as [`Self::forward_into`]'s
+    /// result and `out` in slice layout. Unobserved slices of `b` are ignored
+    /// (the operator is block-diagonal by slice, so zeroing them in the
+    /// result is the transpose of zeroing them in the forward's).
     pub fn adjoint_into(&self, b: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
+        self.apply(&self.by_voxel, ("b", b), out, cancel)
+    }
+
+    /// `out = m · input` over all slices, unobserved slices zeroed.
+    fn apply(
+        &self,
+        m: &Csr,
+        (name, input): (&'static str, &[f32]),
+        out: &mut [f32],
+        cancel: &Cancel,
+    ) -> Result<()> {
         let n = self.slices;
-        let want = self.views * self.columns * n;
-        ensure_shape!(b.len() == want, "b", format!("{want} values"), b.len());
-        let want = self.plane[0] * self.plane[1] * n;
+        let (rows, cols) = (m.ptr.len() - 1, m.columns);
         ensure_shape!(
-            out.len() == want,
+            input.len() == cols * n,
+            name,
+            format!("{} values", cols * n),
+            input.len()
+        );
+        ensure_shape!(
+            out.len() == rows * n,
             "out",
-            format!("{want} values"),
+            format!("{} values", rows * n),
             out.len()
         );
-        self.by_voxel.product(b, n, out, cancel)?;
+        m.product(input, n, out, cancel)?;
         self.mask(out);
         Ok(())
     }
