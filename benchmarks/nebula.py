@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import functools
 import os
 import time
 
@@ -161,6 +162,7 @@ def bipolar(shape_px):
     return density, img[::-1].astype(np.float32)  # row 0 at the top (+z)
 
 
+@functools.lru_cache(maxsize=1)  # the axial and ASTRA parts share it
 def axial_problem():
     """The 512² image, averaged to 512 × 128 pixels of 4 × 1 px (a voxel of
     the 128 × 512 × 128 model is 4 px wide and 1 px tall): image in voxel

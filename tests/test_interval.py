@@ -149,9 +149,7 @@ def test_cli_interval_model(tmp_path, capsys):
 
 
 def test_portable_and_avx2_interval_renders_agree(tmp_path):
-    import os
-    import subprocess
-    import sys
+    from simd_modes import run_both
 
     script = (
         "import sys, numpy as np, fieldray as fr\n"
@@ -163,12 +161,7 @@ def test_portable_and_avx2_interval_renders_agree(tmp_path):
         "                  shading=True) for r in ('none', 'explicit', 'cubic')]\n"
         "np.save(sys.argv[1], np.stack(imgs))\n"
     )
-    out = {}
-    for mode in ("baseline", "auto"):
-        path = tmp_path / f"{mode}.npy"
-        subprocess.run([sys.executable, "-c", script, str(path)], check=True,
-                       env=dict(os.environ, FIELDRAY_SIMD=mode))
-        out[mode] = np.load(path)
+    out = run_both(script, tmp_path)
     assert out["auto"][..., 3].max() > 0.3
     np.testing.assert_allclose(out["auto"], out["baseline"], atol=2e-4)
 

@@ -122,9 +122,7 @@ def test_portable_and_simd_paths_agree(tmp_path):
     """The AVX2 path (chosen at run time where the CPU has it) and the
     portable path give the same image; FIELDRAY_SIMD=baseline forces the
     latter in a fresh process."""
-    import os
-    import subprocess
-    import sys
+    from simd_modes import run_both
 
     script = (
         "import sys, numpy as np, fieldray as fr\n"
@@ -141,11 +139,6 @@ def test_portable_and_simd_paths_agree(tmp_path):
         " **opts))\n"
         "np.save(sys.argv[1], np.stack(out))\n"
     )
-    imgs = {}
-    for mode in ("baseline", "auto"):
-        env = dict(os.environ, FIELDRAY_SIMD=mode)
-        path = tmp_path / f"{mode}.npy"
-        subprocess.run([sys.executable, "-c", script, str(path)], check=True, env=env)
-        imgs[mode] = np.load(path)
+    imgs = run_both(script, tmp_path)
     assert imgs["auto"][..., 3].max() > 0.3
     np.testing.assert_allclose(imgs["auto"], imgs["baseline"], atol=2e-5)

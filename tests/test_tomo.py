@@ -215,9 +215,7 @@ def test_portable_and_simd_projectors_agree(tmp_path):
     """The AVX2 kernels (chosen at run time) and the portable ones give the
     same projections, and each is its own exact adjoint; several adjoint
     slabs and rays lying in cell faces included."""
-    import os
-    import subprocess
-    import sys
+    from simd_modes import run_both
 
     script = (
         "import sys, numpy as np\n"
@@ -233,13 +231,8 @@ def test_portable_and_simd_projectors_agree(tmp_path):
         "np.savez(sys.argv[1], fx=p.forward(x), ay=p.adjoint(y), x=x, y=y,\n"
         "         sf=s.forward(xs), sa=s.adjoint(s.forward(xs)))\n"
     )
-    out = {}
-    for mode in ("baseline", "auto"):
-        path = tmp_path / f"{mode}.npz"
-        subprocess.run([sys.executable, "-c", script, str(path)], check=True,
-                       env=dict(os.environ, FIELDRAY_SIMD=mode))
-        out[mode] = dict(np.load(path))
-        r = out[mode]
+    out = run_both(script, tmp_path, ".npz")
+    for mode, r in out.items():
         lhs = float(np.dot(r["fx"].ravel().astype(np.float64), r["y"].ravel()))
         rhs = float(np.dot(r["x"].ravel().astype(np.float64), r["ay"].ravel()))
         assert abs(lhs - rhs) <= 2e-6 * abs(lhs), mode

@@ -16,6 +16,8 @@ from importlib import resources
 
 import numpy as np
 
+from ._checks import number
+
 _PRESET_PACKAGE = "fieldray.presets"
 
 
@@ -46,8 +48,6 @@ class TransferFunction:
         the interval is in the volume (Eq. 5.10); a partial traversal over the
         fraction ``d_n`` of the range gets ``d_n`` of it (Eq. 5.14). DVR is off
         inside. Returns ``self``."""
-        from ._checks import number
-
         lo, hi = number(lo, "lo"), number(hi, "hi")
         if not lo < hi:
             raise ValueError(f"hi: expected a value above lo = {lo}, got {hi} "
@@ -59,8 +59,6 @@ class TransferFunction:
         """A sharp isosurface at ``value`` with linear RGB ``color`` and
         ``opacity`` (in ``[0, 1]``), the same wherever and however steeply a
         ray crosses it. Returns ``self``."""
-        from ._checks import number
-
         v = number(value, "value")
         return self._add(v, v, color, number(opacity, "opacity", 0.0, 1.0))
 
