@@ -714,6 +714,8 @@ use crate::simd::avx2_available;
 
 /// How many segments ahead the ray caster prefetches the volume.
 const PREFETCH_AHEAD: i64 = 8;
+/// The same for the eight-lane path, which hints every lane's cell.
+const AHEAD: i64 = 32;
 
 impl<T: Scalar> Context<'_, T> {
     /// Render pixels `[x0, x1) × [y0, y1)`, row-major, with the widest
@@ -857,10 +859,10 @@ impl<T: Scalar> Context<'_, T> {
                         if n == 0 {
                             break;
                         }
-                        prefetch(k + 4 * PREFETCH_AHEAD);
                         // SAFETY: AVX is true only inside `tile_avx2`.
                         if !unsafe {
-                            self.batch8(&mut acc, &ray_v, view, t_base, k, n, lut, stop_at)
+                            let e = self.classify8(&ray_v, t_base, k, n, lut);
+                            self.composite8(&mut acc, e, view, stop_at)
                         } {
                             return false;
                         }
@@ -898,23 +900,20 @@ impl<T: Scalar> Context<'_, T> {
         over_background(acc.0, acc.1, bg_pm)
     }
 
-    /// Full segments `k .. k + n` (n ≤ 8) of one ray in AVX2 lanes: positions,
-    /// trilinear gathers, the step table, normals and lighting; then
-    /// front-to-back compositing. False once the ray is opaque enough.
+    /// Positions, trilinear gathers and the step table for full segments
+    /// `k .. k + n` (n ≤ 8): each lane's cell and premultiplied colour and
+    /// opacity (zero past `n`). Also hints the cells a few batches ahead.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn batch8(
+    #[inline]
+    unsafe fn classify8(
         &self,
-        acc: &mut ([f32; 3], f32),
         ray_v: &Ray,
-        view: V3,
         t_base: f32,
         k: i64,
         n: i64,
         lut: &StepLut,
-        stop_at: f32,
-    ) -> bool {
+    ) -> (crate::simd::Cells, [crate::simd::F8; 4]) {
         use crate::simd::{self, splat};
         use std::arch::x86_64::*;
         let g = self.grid;
@@ -931,16 +930,45 @@ impl<T: Scalar> Context<'_, T> {
             _mm256_fmadd_ps(t, splat(d.y), splat(o.y)),
             _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
         );
+        {
+            // The cells the batch `AHEAD` segments on will read: a ray's
+            // first pass through a region misses the cache at every step,
+            // and these hints keep many of those misses in flight at once.
+            let ta = _mm256_add_ps(t, splat(AHEAD as f32 * self.dt));
+            let ahead = simd::cells(
+                g.dims(),
+                _mm256_fmadd_ps(ta, splat(d.x), splat(o.x)),
+                _mm256_fmadd_ps(ta, splat(d.y), splat(o.y)),
+                _mm256_fmadd_ps(ta, splat(d.z), splat(o.z)),
+            );
+            let [nx, ny, _] = g.dims();
+            simd::prefetch_cells(g.data(), ahead.base, nx, nx * ny);
+            if let (Some(_), Some(nv)) = (&self.lighting, self.normals) {
+                simd::prefetch_cells(nv.raw(), ahead.base, nx, nx * ny);
+            }
+        }
         let (lo, scale, entries) = lut.raw();
-        let [r, gr, b, a] = simd::table(entries, lo, scale, simd::trilinear(g, &cells));
+        let rgba = simd::table(entries, lo, scale, simd::trilinear(g, &cells));
         // Lanes past the `n` requested contribute nothing.
         let live = _mm256_cmp_ps::<_CMP_LT_OQ>(lanes, splat(n as f32));
-        let (mut r, mut gr, mut b, a) = (
-            _mm256_and_ps(r, live),
-            _mm256_and_ps(gr, live),
-            _mm256_and_ps(b, live),
-            _mm256_and_ps(a, live),
-        );
+        (cells, rgba.map(|v| _mm256_and_ps(v, live)))
+    }
+
+    /// Lighting (with shading on) and front-to-back compositing of one
+    /// [`Self::classify8`] result. False once the ray is opaque enough.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn composite8(
+        &self,
+        acc: &mut ([f32; 3], f32),
+        (cells, [mut r, mut gr, mut b, a]): (crate::simd::Cells, [crate::simd::F8; 4]),
+        view: V3,
+        stop_at: f32,
+    ) -> bool {
+        use crate::simd::{self, splat};
+        use std::arch::x86_64::*;
+        let g = self.grid;
         if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(a, _mm256_setzero_ps())) == 0 {
             return true;
         }

@@ -64,6 +64,25 @@ pub unsafe fn cells(dims: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
     }
 }
 
+/// Hint the cache lines of the cells in the even lanes of `base` (first
+/// corners of cells of a grid with row stride `sy`, plane stride `sz`): their
+/// two rows in each of their two planes. Samples half a voxel apart share
+/// cells, so every other lane covers a ray's lines.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn prefetch_cells<E>(data: &[E], base: __m256i, sy: usize, sz: usize) {
+    let mut ix = [0i32; 8];
+    _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, base);
+    let p = data.as_ptr();
+    for i in [ix[0], ix[2], ix[4], ix[6]] {
+        for o in [0, sy, sz, sz + sy] {
+            // A prefetch never faults; `wrapping_add` keeps the address
+            // computation defined for any index.
+            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(i as usize + o) as *const i8);
+        }
+    }
+}
+
 /// `data[idx]` per lane; every index must be in bounds.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
