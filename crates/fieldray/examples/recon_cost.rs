@@ -12,20 +12,9 @@
 #![allow(clippy::print_stdout)] // a benchmark reports on stdout
 
 use fieldray::interval::cubic::Cubic;
+use fieldray::interval::render::trilinear;
 use std::hint::black_box;
 use std::time::Instant;
-
-/// Trilinear interpolation of corners `v` (lane `cx + 2 cy + 4 cz`) at `p`.
-fn trilinear(v: &[f32; 8], p: [f32; 3]) -> f32 {
-    let l = |a: f32, b: f32, w: f32| a + (b - a) * w;
-    let x = [
-        l(v[0], v[1], p[0]),
-        l(v[2], v[3], p[0]),
-        l(v[4], v[5], p[0]),
-        l(v[6], v[7], p[0]),
-    ];
-    l(l(x[0], x[1], p[1]), l(x[2], x[3], p[1]), p[2])
-}
 
 /// Cells: corners, entry point, and exit − entry (bottom face to top face).
 type Cell = ([f32; 8], [f32; 3], [f32; 3]);

@@ -941,10 +941,9 @@ impl<T: Scalar> Context<'_, T> {
                 _mm256_fmadd_ps(ta, splat(d.y), splat(o.y)),
                 _mm256_fmadd_ps(ta, splat(d.z), splat(o.z)),
             );
-            let [nx, ny, _] = g.dims();
-            simd::prefetch_cells(g.data(), ahead.base, nx, nx * ny);
+            simd::prefetch_cells(g.data(), ahead.base, g.dims());
             if let (Some(_), Some(nv)) = (&self.lighting, self.normals) {
-                simd::prefetch_cells(nv.raw(), ahead.base, nx, nx * ny);
+                simd::prefetch_cells(nv.raw(), ahead.base, g.dims());
             }
         }
         let (lo, scale, entries) = lut.raw();

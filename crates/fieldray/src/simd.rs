@@ -64,23 +64,26 @@ pub unsafe fn cells(dims: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
     }
 }
 
-/// Hint the cache lines of the cells in the even lanes of `base` (first
-/// corners of cells of a grid with row stride `sy`, plane stride `sz`): their
-/// two rows in each of their two planes. Samples half a voxel apart share
-/// cells, so every other lane covers a ray's lines.
+/// [`grid::prefetch_cell`](crate::grid::prefetch_cell) for the cells in the
+/// even lanes of `base` (first corners, from [`cells`] on a grid of `dims`).
+/// Samples half a voxel apart share cells, so every other lane covers a
+/// ray's lines.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-pub unsafe fn prefetch_cells<E>(data: &[E], base: __m256i, sy: usize, sz: usize) {
-    let mut ix = [0i32; 8];
-    _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, base);
-    let p = data.as_ptr();
+pub unsafe fn prefetch_cells<E>(data: &[E], base: __m256i, dims: [usize; 3]) {
+    let ix = to_array_i32(base);
     for i in [ix[0], ix[2], ix[4], ix[6]] {
-        for o in [0, sy, sz, sz + sy] {
-            // A prefetch never faults; `wrapping_add` keeps the address
-            // computation defined for any index.
-            _mm_prefetch::<_MM_HINT_T0>(p.wrapping_add(i as usize + o) as *const i8);
-        }
+        crate::grid::prefetch_cell(data, i as usize, dims);
     }
+}
+
+/// The eight lanes of `v`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn to_array_i32(v: __m256i) -> [i32; 8] {
+    let mut out = [0i32; 8];
+    _mm256_storeu_si256(out.as_mut_ptr() as *mut __m256i, v);
+    out
 }
 
 /// `data[idx]` per lane; every index must be in bounds.
@@ -99,9 +102,7 @@ unsafe fn gather<T: Scalar>(data: &[T], base: __m256i, offset: usize) -> F8 {
         // SAFETY: T is f32; every index is a corner of an in-bounds cell.
         _mm256_i32gather_ps::<4>(data.as_ptr() as *const f32, idx)
     } else {
-        let mut ix = [0i32; 8];
-        _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, idx);
-        let v = ix.map(|i| data.get_unchecked(i as usize).to_f32());
+        let v = to_array_i32(idx).map(|i| data.get_unchecked(i as usize).to_f32());
         _mm256_loadu_ps(v.as_ptr())
     }
 }
@@ -232,8 +233,7 @@ pub unsafe fn table(entries: &[[f32; 4]], lo: f32, scale: f32, s: F8) -> [F8; 4]
     let f = _mm256_min_ps(_mm256_max_ps(f, _mm256_setzero_ps()), splat((n - 1) as f32));
     let i = _mm256_min_epi32(_mm256_cvttps_epi32(f), _mm256_set1_epi32(n as i32 - 2));
     let w = to_array(_mm256_sub_ps(f, _mm256_cvtepi32_ps(i)));
-    let mut ix = [0i32; 8];
-    _mm256_storeu_si256(ix.as_mut_ptr() as *mut __m256i, i);
+    let ix = to_array_i32(i);
     let p = entries.as_ptr() as *const f32;
     let mut e = [_mm_setzero_ps(); 8];
     for l in 0..8 {

@@ -62,7 +62,7 @@ pub(crate) struct Scene<'a, T: Scalar> {
 /// Trilinear interpolation of a cell's corners `v` (lane `cx + 2 cy + 4 cz`)
 /// at local point `p`.
 #[inline(always)]
-fn trilinear(v: &[f32; 8], p: [f32; 3]) -> f32 {
+pub fn trilinear(v: &[f32; 8], p: [f32; 3]) -> f32 {
     let l = |a: f32, b: f32, w: f32| a + (b - a) * w;
     let x = [
         l(v[0], v[1], p[0]),
