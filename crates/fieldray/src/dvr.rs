@@ -31,6 +31,9 @@ use crate::{ensure_shape, ensure_value, rng, Result};
 use rayon::prelude::*;
 use std::sync::Arc;
 
+#[cfg(target_arch = "x86_64")]
+mod packet;
+
 /// A directional light: `direction` is where the light travels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct DirectionalLight {
@@ -724,6 +727,11 @@ impl<T: Scalar> Context<'_, T> {
     /// benchmarks/RESULTS.md).
     fn tile(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
         #[cfg(target_arch = "x86_64")]
+        if self.avx2 && self.preint.is_none() && std::env::var("FR_NOPACKET").is_err() {
+            // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
+            return unsafe { self.tile_packets(x0, y0, x1, y1) };
+        }
+        #[cfg(target_arch = "x86_64")]
         if self.avx2 {
             // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
             return unsafe { self.tile_avx2(x0, y0, x1, y1) };
@@ -973,44 +981,8 @@ impl<T: Scalar> Context<'_, T> {
         }
         if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
             let n = simd::normals(nv.raw(), g.dims(), &cells);
-            let len = _mm256_sqrt_ps(_mm256_fmadd_ps(
-                n[2],
-                n[2],
-                _mm256_fmadd_ps(n[1], n[1], _mm256_mul_ps(n[0], n[0])),
-            ));
-            let flat = _mm256_cmp_ps::<_CMP_LT_OQ>(len, splat(1e-3));
-            let inv = _mm256_div_ps(splat(1.0), _mm256_max_ps(len, splat(1e-3)));
-            let n = [
-                _mm256_mul_ps(n[0], inv),
-                _mm256_mul_ps(n[1], inv),
-                _mm256_mul_ps(n[2], inv),
-            ];
-            let mut dif = [splat(light.ambient); 3];
-            let mut spec = [_mm256_setzero_ps(); 3];
-            let kd = splat(light.diffuse);
-            let ks = splat(light.specular);
-            if light.head_light {
-                let nv_ = simd::abs_dot(&n, view.to_array());
-                let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, nv_));
-                for ch in 0..3 {
-                    dif[ch] = _mm256_fmadd_ps(kd, nv_, dif[ch]);
-                    spec[ch] = _mm256_add_ps(spec[ch], sp);
-                }
-            }
-            for &(l, color) in &light.lights {
-                let dl = _mm256_mul_ps(kd, simd::abs_dot(&n, l.to_array()));
-                let h = (l + view).normalized().to_array();
-                let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, simd::abs_dot(&n, h)));
-                for ch in 0..3 {
-                    dif[ch] = _mm256_fmadd_ps(dl, splat(color[ch]), dif[ch]);
-                    spec[ch] = _mm256_fmadd_ps(sp, splat(color[ch]), spec[ch]);
-                }
-            }
-            let shade = |c: __m256, ch: usize| {
-                let lit = _mm256_fmadd_ps(c, dif[ch], _mm256_mul_ps(a, spec[ch]));
-                _mm256_blendv_ps(lit, c, flat)
-            };
-            (r, gr, b) = (shade(r, 0), shade(gr, 1), shade(b, 2));
+            let view = view.to_array().map(|v| splat(v));
+            [r, gr, b] = shade8(light, n, view, [r, gr, b], a);
         }
         let (r, gr, b, a) = (
             simd::to_array(r),
@@ -1032,6 +1004,63 @@ impl<T: Scalar> Context<'_, T> {
         }
         true
     }
+}
+
+/// Two-sided Blinn–Phong ([`Lighting::shade`]) in eight lanes: premultiplied
+/// `rgb` of opacity `a`, interpolated gradient directions `n`, unit vectors
+/// `view` towards the eye.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn shade8(
+    light: &Lighting,
+    n: [crate::simd::F8; 3],
+    view: [crate::simd::F8; 3],
+    rgb: [crate::simd::F8; 3],
+    a: crate::simd::F8,
+) -> [crate::simd::F8; 3] {
+    use crate::simd::{self, splat};
+    use std::arch::x86_64::*;
+    let len = _mm256_sqrt_ps(_mm256_fmadd_ps(
+        n[2],
+        n[2],
+        _mm256_fmadd_ps(n[1], n[1], _mm256_mul_ps(n[0], n[0])),
+    ));
+    let flat = _mm256_cmp_ps::<_CMP_LT_OQ>(len, splat(1e-3));
+    let inv = _mm256_div_ps(splat(1.0), _mm256_max_ps(len, splat(1e-3)));
+    let n = [
+        _mm256_mul_ps(n[0], inv),
+        _mm256_mul_ps(n[1], inv),
+        _mm256_mul_ps(n[2], inv),
+    ];
+    let mut dif = [splat(light.ambient); 3];
+    let mut spec = [_mm256_setzero_ps(); 3];
+    let kd = splat(light.diffuse);
+    let ks = splat(light.specular);
+    if light.head_light {
+        let nv_ = simd::abs_dot8(&n, &view);
+        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, nv_));
+        for ch in 0..3 {
+            dif[ch] = _mm256_fmadd_ps(kd, nv_, dif[ch]);
+            spec[ch] = _mm256_add_ps(spec[ch], sp);
+        }
+    }
+    for &(l, color) in &light.lights {
+        let dl = _mm256_mul_ps(kd, simd::abs_dot(&n, l.to_array()));
+        // Half vector per lane: the views differ between rays.
+        let l3 = l.to_array();
+        let h = simd::normalize([0, 1, 2].map(|i| _mm256_add_ps(view[i], splat(l3[i]))));
+        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, simd::abs_dot8(&n, &h)));
+        for ch in 0..3 {
+            dif[ch] = _mm256_fmadd_ps(dl, splat(color[ch]), dif[ch]);
+            spec[ch] = _mm256_fmadd_ps(sp, splat(color[ch]), spec[ch]);
+        }
+    }
+    let shade = |c: __m256, ch: usize| {
+        let lit = _mm256_fmadd_ps(c, dif[ch], _mm256_mul_ps(a, spec[ch]));
+        _mm256_blendv_ps(lit, c, flat)
+    };
+    [0, 1, 2].map(|ch| shade(rgb[ch], ch))
 }
 
 /// Shading prepared once per render: light directions toward the lights,

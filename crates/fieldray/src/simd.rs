@@ -15,9 +15,11 @@ pub type F8 = __m256;
 /// Largest number of samples whose indices fit the gathers' `i32` offsets.
 pub const MAX_SAMPLES: usize = i32::MAX as usize;
 
-/// Index of each lane's cell and its fractions (see `grid::cell_at`).
+/// Index of each lane's cell, its integer coordinates and its fractions
+/// (see `grid::cell_at`).
 pub struct Cells {
     pub base: __m256i,
+    pub ijk: [__m256i; 3],
     pub ax: F8,
     pub ay: F8,
     pub az: F8,
@@ -58,6 +60,7 @@ pub unsafe fn cells(dims: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
     );
     Cells {
         base,
+        ijk: [i, j, k],
         ax: _mm256_sub_ps(fx, _mm256_cvtepi32_ps(i)),
         ay: _mm256_sub_ps(fy, _mm256_cvtepi32_ps(j)),
         az: _mm256_sub_ps(fz, _mm256_cvtepi32_ps(k)),
@@ -74,6 +77,65 @@ pub unsafe fn prefetch_cells<E>(data: &[E], base: __m256i, dims: [usize; 3]) {
     let ix = to_array_i32(base);
     for i in [ix[0], ix[2], ix[4], ix[6]] {
         crate::grid::prefetch_cell(data, i as usize, dims);
+    }
+}
+
+/// [`grid::prefetch_cell`](crate::grid::prefetch_cell) for the cells in the
+/// given lanes of `base`.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn prefetch_lanes<E, const N: usize>(
+    data: &[E],
+    base: __m256i,
+    dims: [usize; 3],
+    lanes: [usize; N],
+) {
+    let ix = to_array_i32(base);
+    for l in lanes {
+        crate::grid::prefetch_cell(data, ix[l] as usize, dims);
+    }
+}
+
+/// The macro-cell blocks (of `block³` cells, `mdims` of them) holding the
+/// cells `c`: coordinates as floats and row-major indices.
+pub struct Blocks {
+    pub coord: [F8; 3],
+    pub index: __m256i,
+}
+
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn blocks(c: &Cells, block: usize, mdims: [usize; 3]) -> Blocks {
+    // floor((i + ½) / block) is exact in f32 for any cell index and block
+    // size below 2^16, unlike i · (1 / block) at multiples of the block.
+    let inv = splat(1.0 / block as f32);
+    let coord = c.ijk.map(|i| {
+        _mm256_floor_ps(_mm256_mul_ps(
+            _mm256_add_ps(_mm256_cvtepi32_ps(i), splat(0.5)),
+            inv,
+        ))
+    });
+    let [bx, by, bz] = coord.map(|v| _mm256_cvttps_epi32(v));
+    let index = _mm256_add_epi32(
+        _mm256_mullo_epi32(
+            _mm256_add_epi32(
+                _mm256_mullo_epi32(bz, _mm256_set1_epi32(mdims[1] as i32)),
+                by,
+            ),
+            _mm256_set1_epi32(mdims[0] as i32),
+        ),
+        bx,
+    );
+    Blocks { coord, index }
+}
+
+impl Blocks {
+    /// `f(index)` per lane, as `f32`.
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn map_index(&self, f: impl Fn(usize) -> u8) -> F8 {
+        let v = to_array_i32(self.index).map(|i| f(i as usize) as f32);
+        _mm256_loadu_ps(v.as_ptr())
     }
 }
 
@@ -316,6 +378,37 @@ pub unsafe fn abs_dot(a: &[F8; 3], b: [f32; 3]) -> F8 {
         _mm256_fmadd_ps(a[1], splat(b[1]), _mm256_mul_ps(a[0], splat(b[0]))),
     );
     _mm256_andnot_ps(splat(-0.0), d)
+}
+
+/// `|a · b|` for eight pairs of 3-vectors.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn abs_dot8(a: &[F8; 3], b: &[F8; 3]) -> F8 {
+    let d = _mm256_fmadd_ps(
+        a[2],
+        b[2],
+        _mm256_fmadd_ps(a[1], b[1], _mm256_mul_ps(a[0], b[0])),
+    );
+    _mm256_andnot_ps(splat(-0.0), d)
+}
+
+/// Eight 3-vectors scaled to unit length; zero vectors stay zero (as
+/// `V3::normalized`).
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn normalize(v: [F8; 3]) -> [F8; 3] {
+    let len2 = _mm256_fmadd_ps(
+        v[2],
+        v[2],
+        _mm256_fmadd_ps(v[1], v[1], _mm256_mul_ps(v[0], v[0])),
+    );
+    let inv = _mm256_div_ps(splat(1.0), _mm256_sqrt_ps(len2));
+    let inv = _mm256_blendv_ps(
+        splat(1.0),
+        inv,
+        _mm256_cmp_ps::<_CMP_GT_OQ>(len2, _mm256_setzero_ps()),
+    );
+    v.map(|c| _mm256_mul_ps(c, inv))
 }
 
 /// Linear look-up in a table of `x^p` sampled on `[0, 1]`.

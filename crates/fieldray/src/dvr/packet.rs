@@ -1,0 +1,277 @@
+//! Ray packets for the AVX2 + FMA ray caster: the eight rays of a 4 × 2
+//! block of pixels in the eight lanes, one segment of every ray per step.
+//!
+//! Why: at the same step neighbouring rays read the same cache lines, so a
+//! line fetched for one lane serves the others at once; and compositing is
+//! four vector operations per step rather than a serial loop over samples.
+//!
+//! The samples are those of the per-ray path: lane `l` takes segment `k` of
+//! its own lattice `t_base + k·dt`, clipped to its `[t0, t1]`, sampled at the
+//! segment's front, with the partial segments at the ray's ends rescaled to
+//! their length, and stops once its transmittance falls to
+//! `1 − early_termination`. Empty space is skipped for the packet as a
+//! whole: when every live ray is in a block of the occupancy grid that the
+//! transfer function leaves invisible, the packet leaps to the first segment
+//! at which one of them may leave the empty cube around its block (the L∞
+//! distance the occupancy holds). Samples in invisible blocks contribute
+//! exactly nothing (see `StepLut::any_visible`), so the leap never changes
+//! the image.
+
+use super::{over_background, premultiplied, Context, PixelRay};
+use crate::grid::Scalar;
+use crate::simd::{self, splat, F8};
+use crate::transfer::rescale_segment;
+use std::arch::x86_64::*;
+
+/// Packet width and height in pixels (W · H = 8 lanes).
+const W: usize = 4;
+const H: usize = 2;
+/// How many steps ahead a packet hints the cells it will read.
+const AHEAD: f32 = 6.0;
+
+/// The per-lane ray data of a packet.
+struct Lanes {
+    origin: [F8; 3],
+    dir: [F8; 3],
+    /// `1 / dir`, and whether `dir` is zero, per axis.
+    inv_dir: [F8; 3],
+    flat: [F8; 3],
+    t0: F8,
+    t1: F8,
+    t_base: F8,
+    /// Towards the eye (world), for shading.
+    view: [F8; 3],
+    /// Lanes with a ray that meets the volume.
+    hit: F8,
+}
+
+impl<T: Scalar> Context<'_, T> {
+    /// [`Context::tile`] through packets: pixels `[x0, x1) × [y0, y1)`,
+    /// row-major.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn tile_packets(
+        &self,
+        x0: usize,
+        y0: usize,
+        x1: usize,
+        y1: usize,
+    ) -> Vec<[f32; 4]> {
+        let w = x1 - x0;
+        let mut out = vec![[0.0f32; 4]; w * (y1 - y0)];
+        for py in (y0..y1).step_by(H) {
+            for px in (x0..x1).step_by(W) {
+                let mut pixels = [None; 8];
+                for (l, p) in pixels.iter_mut().enumerate() {
+                    let (x, y) = (px + l % W, py + l / W);
+                    if x < x1 && y < y1 {
+                        *p = Some((x, y));
+                    }
+                }
+                let colours = self.packet(&pixels);
+                for (p, c) in pixels.iter().zip(colours) {
+                    if let Some((x, y)) = *p {
+                        out[(y - y0) * w + (x - x0)] = c;
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    /// The rays through `pixels` (a lane without one stays empty), each as
+    /// premultiplied RGBA over the background.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn packet(&self, pixels: &[Option<(usize, usize)>; 8]) -> [[f32; 4]; 8] {
+        let o = self.opts;
+        let g = self.grid;
+        let dt = self.dt;
+        let bg_pm = premultiplied(o.background);
+        let Some(lanes) = self.lanes(pixels) else {
+            return [bg_pm; 8];
+        };
+        let lut = self.step_lut.expect("built in render");
+        let (lo, scale, entries) = lut.raw();
+        let dims = g.dims();
+        let (dt8, inv_dt) = (splat(dt), splat(1.0 / dt));
+        let stop = splat(1.0 - o.early_termination);
+        let zero = _mm256_setzero_ps();
+        let one = splat(1.0);
+        let mut rgb = [zero; 3];
+        let mut trans = one;
+        // Lanes still marching: a ray, and not yet opaque enough.
+        let mut running = lanes.hit;
+        // Steps up to the last lane's last segment.
+        let k_end = {
+            let k = _mm256_floor_ps(_mm256_mul_ps(_mm256_sub_ps(lanes.t1, lanes.t_base), inv_dt));
+            let k = simd::to_array(_mm256_blendv_ps(zero, k, lanes.hit));
+            k.iter().fold(0.0f32, |m, &v| m.max(v)) as i64 + 1
+        };
+        let at = |t: F8, axis: usize| _mm256_fmadd_ps(t, lanes.dir[axis], lanes.origin[axis]);
+        let mut k = 0i64;
+        while k < k_end {
+            let ts = _mm256_fmadd_ps(splat(k as f32), dt8, lanes.t_base);
+            let ta = _mm256_max_ps(ts, lanes.t0);
+            let tb = _mm256_min_ps(_mm256_add_ps(ts, dt8), lanes.t1);
+            let live = _mm256_and_ps(running, _mm256_cmp_ps::<_CMP_GT_OQ>(tb, ta));
+            if _mm256_movemask_ps(live) == 0 {
+                if _mm256_movemask_ps(running) == 0 {
+                    break;
+                }
+                k += 1;
+                continue;
+            }
+            let cells = simd::cells(dims, at(ta, 0), at(ta, 1), at(ta, 2));
+            if let Some(next) = self.leap(&lanes, &cells, live, ta, inv_dt) {
+                k = next.max(k + 1);
+                continue;
+            }
+            {
+                // Hint the cells of two opposite corner rays a few steps on.
+                let t = _mm256_add_ps(ta, splat(AHEAD * dt));
+                let ahead = simd::cells(dims, at(t, 0), at(t, 1), at(t, 2));
+                simd::prefetch_lanes(g.data(), ahead.base, dims, [0, 7]);
+                if let (Some(_), Some(nv)) = (&self.lighting, self.normals) {
+                    simd::prefetch_lanes(nv.raw(), ahead.base, dims, [0, 7]);
+                }
+            }
+            let [mut r, mut gr, mut b, mut a] =
+                simd::table(entries, lo, scale, simd::trilinear(g, &cells))
+                    .map(|v| _mm256_and_ps(v, live));
+            // Segments cut short by the volume's faces (at most the first
+            // and last of a ray): opacity for their length.
+            let short = _mm256_and_ps(
+                live,
+                _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_sub_ps(tb, ta), splat(dt * 0.9999)),
+            );
+            if _mm256_movemask_ps(short) != 0 {
+                [r, gr, b, a] = rescale_lanes([r, gr, b, a], _mm256_sub_ps(tb, ta), dt, short);
+            }
+            if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
+                let n = simd::normals(nv.raw(), dims, &cells);
+                [r, gr, b] = super::shade8(light, n, lanes.view, [r, gr, b], a);
+            }
+            rgb[0] = _mm256_fmadd_ps(trans, r, rgb[0]);
+            rgb[1] = _mm256_fmadd_ps(trans, gr, rgb[1]);
+            rgb[2] = _mm256_fmadd_ps(trans, b, rgb[2]);
+            trans = _mm256_mul_ps(trans, _mm256_sub_ps(one, a));
+            running = _mm256_and_ps(running, _mm256_cmp_ps::<_CMP_GT_OQ>(trans, stop));
+            k += 1;
+        }
+        let (r, gr, b, tr) = (
+            simd::to_array(rgb[0]),
+            simd::to_array(rgb[1]),
+            simd::to_array(rgb[2]),
+            simd::to_array(trans),
+        );
+        let mut out = [bg_pm; 8];
+        for l in 0..8 {
+            out[l] = over_background([r[l], gr[l], b[l]], tr[l], bg_pm);
+        }
+        out
+    }
+
+    /// The packet's rays in lanes; `None` if none meets the volume.
+    #[target_feature(enable = "avx2,fma")]
+    unsafe fn lanes(&self, pixels: &[Option<(usize, usize)>; 8]) -> Option<Lanes> {
+        let mut v = [[0.0f32; 8]; 13];
+        let mut hit = [0.0f32; 8];
+        for (l, p) in pixels.iter().enumerate() {
+            let Some((x, y)) = *p else { continue };
+            let Some(pr) = PixelRay::new(self.camera, self.grid, self.opts, self.dt, x, y) else {
+                continue;
+            };
+            let (ro, rd, d) = (pr.ray_v.origin, pr.ray_v.dir, pr.ray.dir);
+            let vals = [
+                ro.x, ro.y, ro.z, rd.x, rd.y, rd.z, pr.t0, pr.t1, pr.t_base, -d.x, -d.y, -d.z, 0.0,
+            ];
+            for (row, val) in v.iter_mut().zip(vals) {
+                row[l] = val;
+            }
+            hit[l] = f32::from_bits(u32::MAX);
+        }
+        let hit = _mm256_loadu_ps(hit.as_ptr());
+        if _mm256_movemask_ps(hit) == 0 {
+            return None;
+        }
+        let f = |i: usize| _mm256_loadu_ps(v[i].as_ptr());
+        let dir = [f(3), f(4), f(5)];
+        let zero = _mm256_setzero_ps();
+        Some(Lanes {
+            origin: [f(0), f(1), f(2)],
+            dir,
+            inv_dir: dir.map(|d| _mm256_div_ps(splat(1.0), d)),
+            flat: dir.map(|d| _mm256_cmp_ps::<_CMP_EQ_OQ>(d, zero)),
+            t0: f(6),
+            t1: f(7),
+            t_base: f(8),
+            view: [f(9), f(10), f(11)],
+            hit,
+        })
+    }
+
+    /// If every `live` lane is in an invisible block: the first step at
+    /// which one of them may be visible again (or past the end).
+    #[target_feature(enable = "avx2,fma")]
+    #[inline]
+    unsafe fn leap(
+        &self,
+        lanes: &Lanes,
+        cells: &simd::Cells,
+        live: F8,
+        ta: F8,
+        inv_dt: F8,
+    ) -> Option<i64> {
+        let occ = self.occupancy?;
+        let m = self.minmax;
+        let bs = m.block as f32;
+        let blocks = simd::blocks(cells, m.block, m.dims);
+        let dist = blocks.map_index(|i| occ[i]);
+        let empty = _mm256_cmp_ps::<_CMP_GT_OQ>(dist, _mm256_setzero_ps());
+        if _mm256_movemask_ps(_mm256_andnot_ps(empty, live)) != 0 {
+            return None;
+        }
+        // The L∞ ball of `dist − 1` blocks around each lane's block is
+        // invisible: the ray stays in it until it crosses one of its faces.
+        let mut t_exit = splat(f32::INFINITY);
+        for axis in 0..3 {
+            let b = blocks.coord[axis];
+            let d = lanes.dir[axis];
+            let up = _mm256_cmp_ps::<_CMP_GT_OQ>(d, _mm256_setzero_ps());
+            let face = _mm256_blendv_ps(
+                _mm256_sub_ps(_mm256_add_ps(b, splat(1.0)), dist),
+                _mm256_add_ps(b, dist),
+                up,
+            );
+            let t = _mm256_mul_ps(
+                _mm256_sub_ps(_mm256_mul_ps(face, splat(bs)), lanes.origin[axis]),
+                lanes.inv_dir[axis],
+            );
+            let t = _mm256_blendv_ps(t, splat(f32::INFINITY), lanes.flat[axis]);
+            t_exit = _mm256_min_ps(t_exit, t);
+        }
+        // The segment holding each lane's exit; the earliest live one.
+        let t_exit = _mm256_max_ps(t_exit, ta);
+        let k = _mm256_floor_ps(_mm256_mul_ps(_mm256_sub_ps(t_exit, lanes.t_base), inv_dt));
+        let k = simd::to_array(_mm256_blendv_ps(splat(f32::INFINITY), k, live));
+        let first = k.iter().fold(f32::INFINITY, |m, &v| m.min(v));
+        // Finite: some lane is live; bounded by the ray's step count.
+        Some(first.min(i32::MAX as f32) as i64)
+    }
+}
+
+/// [`rescale_segment`] for the `short` lanes of premultiplied `[r, g, b, α]`
+/// (segment length `len`, full step `dt`).
+#[target_feature(enable = "avx2,fma")]
+unsafe fn rescale_lanes(e: [F8; 4], len: F8, dt: f32, short: F8) -> [F8; 4] {
+    let mut ch = e.map(|v| simd::to_array(v));
+    let (len, short) = (simd::to_array(len), _mm256_movemask_ps(short));
+    for l in 0..8 {
+        if short & (1 << l) != 0 {
+            let s = rescale_segment([ch[0][l], ch[1][l], ch[2][l], ch[3][l]], len[l], dt);
+            for c in 0..4 {
+                ch[c][l] = s[c];
+            }
+        }
+    }
+    ch.map(|v| _mm256_loadu_ps(v.as_ptr()))
+}
