@@ -108,6 +108,8 @@ impl<T: Scalar> Context<'_, T> {
         };
         let at = |t: F8, axis: usize| _mm256_fmadd_ps(t, lanes.dir[axis], lanes.origin[axis]);
         let mut k = 0i64;
+        // Until this step some live ray is known to be in a visible block.
+        let mut check_at = 0i64;
         while k < k_end {
             let ts = _mm256_fmadd_ps(splat(k as f32), dt8, lanes.t_base);
             let ta = _mm256_max_ps(ts, lanes.t0);
@@ -121,9 +123,14 @@ impl<T: Scalar> Context<'_, T> {
                 continue;
             }
             let cells = simd::cells(dims, at(ta, 0), at(ta, 1), at(ta, 2));
-            if let Some(next) = self.leap(&lanes, &cells, live, ta, inv_dt) {
-                k = next.max(k + 1);
-                continue;
+            if k >= check_at {
+                match self.occupancy_at(&lanes, &cells, live, ta, inv_dt) {
+                    Occupancy::Invisible { next } => {
+                        k = next.max(k + 1);
+                        continue;
+                    }
+                    Occupancy::Visible { until } => check_at = until,
+                }
             }
             {
                 // Hint the cells of two opposite corner rays a few steps on.
@@ -209,38 +216,39 @@ impl<T: Scalar> Context<'_, T> {
         })
     }
 
-    /// If every `live` lane is in an invisible block: the first step at
-    /// which one of them may be visible again (or past the end).
+    /// Where the `live` lanes are against the occupancy grid (always
+    /// visible without empty-space skipping).
     #[target_feature(enable = "avx2,fma")]
     #[inline]
-    unsafe fn leap(
+    unsafe fn occupancy_at(
         &self,
         lanes: &Lanes,
         cells: &simd::Cells,
         live: F8,
         ta: F8,
         inv_dt: F8,
-    ) -> Option<i64> {
-        let occ = self.occupancy?;
+    ) -> Occupancy {
+        let Some(occ) = self.occupancy else {
+            return Occupancy::Visible { until: i64::MAX };
+        };
         let m = self.minmax;
         let bs = m.block as f32;
         let blocks = simd::blocks(cells, m.block, m.dims);
         let dist = blocks.map_index(|i| occ[i]);
-        let empty = _mm256_cmp_ps::<_CMP_GT_OQ>(dist, _mm256_setzero_ps());
-        if _mm256_movemask_ps(_mm256_andnot_ps(empty, live)) != 0 {
-            return None;
-        }
-        // The L∞ ball of `dist − 1` blocks around each lane's block is
-        // invisible: the ray stays in it until it crosses one of its faces.
+        let zero = _mm256_setzero_ps();
+        let visible = _mm256_and_ps(live, _mm256_cmp_ps::<_CMP_EQ_OQ>(dist, zero));
+        // The L∞ ball of `dist − 1` blocks around an invisible block is
+        // invisible, and a visible block is visible throughout: a ray stays
+        // in either until it crosses one of the cube's faces.
+        let reach = _mm256_max_ps(dist, splat(1.0));
         let mut t_exit = splat(f32::INFINITY);
         for axis in 0..3 {
             let b = blocks.coord[axis];
             let d = lanes.dir[axis];
-            let up = _mm256_cmp_ps::<_CMP_GT_OQ>(d, _mm256_setzero_ps());
             let face = _mm256_blendv_ps(
-                _mm256_sub_ps(_mm256_add_ps(b, splat(1.0)), dist),
-                _mm256_add_ps(b, dist),
-                up,
+                _mm256_sub_ps(_mm256_add_ps(b, splat(1.0)), reach),
+                _mm256_add_ps(b, reach),
+                _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero),
             );
             let t = _mm256_mul_ps(
                 _mm256_sub_ps(_mm256_mul_ps(face, splat(bs)), lanes.origin[axis]),
@@ -249,14 +257,33 @@ impl<T: Scalar> Context<'_, T> {
             let t = _mm256_blendv_ps(t, splat(f32::INFINITY), lanes.flat[axis]);
             t_exit = _mm256_min_ps(t_exit, t);
         }
-        // The segment holding each lane's exit; the earliest live one.
+        // The segment holding each lane's exit.
         let t_exit = _mm256_max_ps(t_exit, ta);
         let k = _mm256_floor_ps(_mm256_mul_ps(_mm256_sub_ps(t_exit, lanes.t_base), inv_dt));
-        let k = simd::to_array(_mm256_blendv_ps(splat(f32::INFINITY), k, live));
-        let first = k.iter().fold(f32::INFINITY, |m, &v| m.min(v));
-        // Finite: some lane is live; bounded by the ray's step count.
-        Some(first.min(i32::MAX as f32) as i64)
+        // Bounded by the rays' step counts where finite.
+        let step = |v: f32| v.min(i32::MAX as f32) as i64;
+        if _mm256_movemask_ps(visible) == 0 {
+            // Every live ray is in invisible space: on to the first exit.
+            let k = simd::to_array(_mm256_blendv_ps(splat(f32::INFINITY), k, live));
+            Occupancy::Invisible {
+                next: step(k.iter().fold(f32::INFINITY, |m, &v| m.min(v))),
+            }
+        } else {
+            // Visible for as long as the last visible ray stays in its block.
+            let k = simd::to_array(_mm256_blendv_ps(splat(f32::NEG_INFINITY), k, visible));
+            Occupancy::Visible {
+                until: step(k.iter().fold(f32::NEG_INFINITY, |m, &v| m.max(v))),
+            }
+        }
     }
+}
+
+/// What [`Context::occupancy_at`] found for a packet's step.
+enum Occupancy {
+    /// Every live ray is in invisible space until step `next`.
+    Invisible { next: i64 },
+    /// Some live ray is in a visible block up to step `until`.
+    Visible { until: i64 },
 }
 
 /// [`rescale_segment`] for the `short` lanes of premultiplied `[r, g, b, α]`
