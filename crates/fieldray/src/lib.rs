@@ -20,6 +20,7 @@ pub mod grid;
 pub mod illum;
 pub mod interval;
 pub mod macrocell;
+pub mod memory;
 pub mod normals;
 pub mod poisson;
 pub mod rng;

@@ -26,7 +26,7 @@ impl NormalVolume {
             let (a, b) = (i.saturating_sub(1), (i + 1).min(n - 1));
             (f(b) - f(a)) / (b - a) as f32
         };
-        let mut data = vec![[0i8; 4]; nx * ny * nz];
+        let mut data: Vec<[i8; 4]> = crate::memory::zeroed(nx * ny * nz);
         data.par_chunks_mut(nx * ny)
             .enumerate()
             .for_each(|(k, plane)| {

@@ -153,6 +153,11 @@ impl<T: Scalar> Context<'_, T> {
             if _mm256_movemask_ps(short) != 0 {
                 [r, gr, b, a] = rescale_lanes([r, gr, b, a], _mm256_sub_ps(tb, ta), dt, short);
             }
+            if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(a, zero)) == 0 {
+                // Transparent everywhere: nothing to shade or composite.
+                k += 1;
+                continue;
+            }
             if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
                 let n = simd::normals(nv.raw(), dims, &cells);
                 [r, gr, b] = super::shade8(light, n, lanes.view, [r, gr, b], a);
