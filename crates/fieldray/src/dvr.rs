@@ -10,9 +10,11 @@
 //! per segment (from a per-step table, no `exp` per sample), optionally
 //! pre-integrated and Blinn–Phong shaded with precomputed per-voxel normals.
 //!
-//! Speed: tiles of 8 × 8 pixels in parallel (rayon); on CPUs with AVX2 + FMA
-//! (checked at run time) eight samples of a ray are processed per step with
-//! hardware gathers ([`crate::simd`]); elsewhere a portable four-lane path.
+//! Speed: tiles of 8 × 8 pixels in parallel (rayon). On CPUs with AVX2 +
+//! FMA (checked at run time) the eight rays of each 4 × 2 block of pixels
+//! march together in vector lanes with hardware gathers ([`packet`]; same
+//! samples as [`march`], with the packet leaping over invisible blocks as a
+//! whole); elsewhere, and with pre-integration, a portable per-ray path.
 
 use crate::camera::Camera;
 use crate::cancel::Cancel;
@@ -413,6 +415,21 @@ impl Renderer {
             };
             return scene.render(cancel);
         }
+        let simd = avx2_available() && grid.data().len() < crate::simd::MAX_SAMPLES;
+        self.render_ea(grid, camera, opts, simd, cancel)
+    }
+
+    /// Emission–absorption with the caches built: through the ray packets
+    /// if `simd` (the CPU has AVX2 + FMA), else the portable path.
+    fn render_ea<T: Scalar>(
+        &self,
+        grid: &Grid<T>,
+        camera: &Camera,
+        opts: &RenderOptions,
+        simd: bool,
+        cancel: &Cancel,
+    ) -> Result<Vec<f32>> {
+        let dt = opts.step * grid.min_spacing();
         let ctx = Context {
             grid,
             camera,
@@ -432,7 +449,7 @@ impl Renderer {
             } else {
                 None
             },
-            avx2: avx2_available() && grid.data().len() < crate::simd::MAX_SAMPLES,
+            avx2: simd,
         };
         render_tiles(opts.width, opts.height, cancel, |x0, y0, x1, y1| {
             ctx.tile(x0, y0, x1, y1)
@@ -715,50 +732,25 @@ struct Context<'a, T: Scalar> {
 
 use crate::simd::avx2_available;
 
-/// How many segments ahead the ray caster prefetches the volume.
+/// How many segments ahead the portable ray caster prefetches the volume.
 const PREFETCH_AHEAD: i64 = 8;
-/// The same for the eight-lane path, which hints every lane's cell.
-const AHEAD: i64 = 32;
 
 impl<T: Scalar> Context<'_, T> {
     /// Render pixels `[x0, x1) × [y0, y1)`, row-major, with the widest
     /// instruction set this CPU has (run-time dispatch: a plain build targets
-    /// baseline x86-64; the AVX2 + FMA path is 2–3× faster, see
-    /// benchmarks/RESULTS.md).
+    /// baseline x86-64). With AVX2 + FMA, emission–absorption without
+    /// pre-integration goes through ray packets ([`packet`]), several times
+    /// faster than the portable path (see benchmarks/RESULTS.md).
     fn tile(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
         #[cfg(target_arch = "x86_64")]
-        if self.avx2 && self.preint.is_none() && std::env::var("FR_NOPACKET").is_err() {
+        if self.avx2 && self.preint.is_none() {
             // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
             return unsafe { self.tile_packets(x0, y0, x1, y1) };
         }
-        #[cfg(target_arch = "x86_64")]
-        if self.avx2 {
-            // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
-            return unsafe { self.tile_avx2(x0, y0, x1, y1) };
-        }
-        self.tile_generic::<false>(x0, y0, x1, y1)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn tile_avx2(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<[f32; 4]> {
-        self.tile_generic::<true>(x0, y0, x1, y1)
-    }
-
-    /// `AVX`: compiled inside [`Self::tile_avx2`], so the eight-lane kernels
-    /// of [`crate::simd`] may be called.
-    #[inline(always)]
-    fn tile_generic<const AVX: bool>(
-        &self,
-        x0: usize,
-        y0: usize,
-        x1: usize,
-        y1: usize,
-    ) -> Vec<[f32; 4]> {
         let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
         for y in y0..y1 {
             for x in x0..x1 {
-                out.push(self.pixel::<AVX>(x, y));
+                out.push(self.pixel(x, y));
             }
         }
         out
@@ -766,7 +758,7 @@ impl<T: Scalar> Context<'_, T> {
 
     /// One pixel: its ray composited front to back over the background.
     #[inline(always)]
-    fn pixel<const AVX: bool>(&self, x: usize, y: usize) -> [f32; 4] {
+    fn pixel(&self, x: usize, y: usize) -> [f32; 4] {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
@@ -847,37 +839,7 @@ impl<T: Scalar> Context<'_, T> {
                     composite(acc, e, ta, tb)
                 };
                 let mut k = k_from;
-                #[cfg(target_arch = "x86_64")]
-                if let (true, None, Some(lut)) = (AVX, self.preint, self.step_lut) {
-                    // Eight full segments at a time; the partial ones at the
-                    // ray's ends go through `one`.
-                    while k < k_to && t_base + k as f32 * dt < t0 {
-                        if !one(&mut acc, k) {
-                            return false;
-                        }
-                        k += 1;
-                    }
-                    // Up to eight full segments per call; a run's last few are
-                    // masked lanes, so only a partial last segment is left.
-                    loop {
-                        let mut n = (k_to - k).min(8);
-                        while n > 0 && t_base + (k + n) as f32 * dt > t1 {
-                            n -= 1;
-                        }
-                        if n == 0 {
-                            break;
-                        }
-                        // SAFETY: AVX is true only inside `tile_avx2`.
-                        if !unsafe {
-                            let e = self.classify8(&ray_v, t_base, k, n, lut);
-                            self.composite8(&mut acc, e, view, stop_at)
-                        } {
-                            return false;
-                        }
-                        k += n;
-                    }
-                }
-                if let (false, None, Some(lut)) = (AVX, self.preint, self.step_lut) {
+                if let (None, Some(lut)) = (self.preint, self.step_lut) {
                     // Four samples at a time (the portable path): interpolation and
                     // look-up in SIMD lanes.
                     while k + 4 <= k_to {
@@ -907,160 +869,6 @@ impl<T: Scalar> Context<'_, T> {
         );
         over_background(acc.0, acc.1, bg_pm)
     }
-
-    /// Positions, trilinear gathers and the step table for full segments
-    /// `k .. k + n` (n ≤ 8): each lane's cell and premultiplied colour and
-    /// opacity (zero past `n`). Also hints the cells a few batches ahead.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    unsafe fn classify8(
-        &self,
-        ray_v: &Ray,
-        t_base: f32,
-        k: i64,
-        n: i64,
-        lut: &StepLut,
-    ) -> (crate::simd::Cells, [crate::simd::F8; 4]) {
-        use crate::simd::{self, splat};
-        use std::arch::x86_64::*;
-        let g = self.grid;
-        let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-        let t = _mm256_fmadd_ps(
-            _mm256_add_ps(splat(k as f32), lanes),
-            splat(self.dt),
-            splat(t_base),
-        );
-        let (o, d) = (ray_v.origin, ray_v.dir);
-        let cells = simd::cells(
-            g.dims(),
-            _mm256_fmadd_ps(t, splat(d.x), splat(o.x)),
-            _mm256_fmadd_ps(t, splat(d.y), splat(o.y)),
-            _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
-        );
-        {
-            // The cells the batch `AHEAD` segments on will read: a ray's
-            // first pass through a region misses the cache at every step,
-            // and these hints keep many of those misses in flight at once.
-            let ta = _mm256_add_ps(t, splat(AHEAD as f32 * self.dt));
-            let ahead = simd::cells(
-                g.dims(),
-                _mm256_fmadd_ps(ta, splat(d.x), splat(o.x)),
-                _mm256_fmadd_ps(ta, splat(d.y), splat(o.y)),
-                _mm256_fmadd_ps(ta, splat(d.z), splat(o.z)),
-            );
-            simd::prefetch_cells(g.data(), ahead.base, g.dims());
-            if let (Some(_), Some(nv)) = (&self.lighting, self.normals) {
-                simd::prefetch_cells(nv.raw(), ahead.base, g.dims());
-            }
-        }
-        let (lo, scale, entries) = lut.raw();
-        let rgba = simd::table(entries, lo, scale, simd::trilinear(g, &cells));
-        // Lanes past the `n` requested contribute nothing.
-        let live = _mm256_cmp_ps::<_CMP_LT_OQ>(lanes, splat(n as f32));
-        (cells, rgba.map(|v| _mm256_and_ps(v, live)))
-    }
-
-    /// Lighting (with shading on) and front-to-back compositing of one
-    /// [`Self::classify8`] result. False once the ray is opaque enough.
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx2,fma")]
-    #[inline]
-    unsafe fn composite8(
-        &self,
-        acc: &mut ([f32; 3], f32),
-        (cells, [mut r, mut gr, mut b, a]): (crate::simd::Cells, [crate::simd::F8; 4]),
-        view: V3,
-        stop_at: f32,
-    ) -> bool {
-        use crate::simd::{self, splat};
-        use std::arch::x86_64::*;
-        let g = self.grid;
-        if _mm256_movemask_ps(_mm256_cmp_ps::<_CMP_GT_OQ>(a, _mm256_setzero_ps())) == 0 {
-            return true;
-        }
-        if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
-            let n = simd::normals(nv.raw(), g.dims(), &cells);
-            let view = view.to_array().map(|v| splat(v));
-            [r, gr, b] = shade8(light, n, view, [r, gr, b], a);
-        }
-        let (r, gr, b, a) = (
-            simd::to_array(r),
-            simd::to_array(gr),
-            simd::to_array(b),
-            simd::to_array(a),
-        );
-        let (rgb, trans) = acc;
-        // Branch-free: a transparent sample has zero (premultiplied) colour
-        // and leaves the transmittance as it is.
-        for l in 0..8 {
-            rgb[0] += *trans * r[l];
-            rgb[1] += *trans * gr[l];
-            rgb[2] += *trans * b[l];
-            *trans *= 1.0 - a[l];
-            if *trans <= stop_at {
-                return false;
-            }
-        }
-        true
-    }
-}
-
-/// Two-sided Blinn–Phong ([`Lighting::shade`]) in eight lanes: premultiplied
-/// `rgb` of opacity `a`, interpolated gradient directions `n`, unit vectors
-/// `view` towards the eye.
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-#[inline]
-unsafe fn shade8(
-    light: &Lighting,
-    n: [crate::simd::F8; 3],
-    view: [crate::simd::F8; 3],
-    rgb: [crate::simd::F8; 3],
-    a: crate::simd::F8,
-) -> [crate::simd::F8; 3] {
-    use crate::simd::{self, splat};
-    use std::arch::x86_64::*;
-    let len = _mm256_sqrt_ps(_mm256_fmadd_ps(
-        n[2],
-        n[2],
-        _mm256_fmadd_ps(n[1], n[1], _mm256_mul_ps(n[0], n[0])),
-    ));
-    let flat = _mm256_cmp_ps::<_CMP_LT_OQ>(len, splat(1e-3));
-    let inv = _mm256_div_ps(splat(1.0), _mm256_max_ps(len, splat(1e-3)));
-    let n = [
-        _mm256_mul_ps(n[0], inv),
-        _mm256_mul_ps(n[1], inv),
-        _mm256_mul_ps(n[2], inv),
-    ];
-    let mut dif = [splat(light.ambient); 3];
-    let mut spec = [_mm256_setzero_ps(); 3];
-    let kd = splat(light.diffuse);
-    let ks = splat(light.specular);
-    if light.head_light {
-        let nv_ = simd::abs_dot8(&n, &view);
-        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, nv_));
-        for ch in 0..3 {
-            dif[ch] = _mm256_fmadd_ps(kd, nv_, dif[ch]);
-            spec[ch] = _mm256_add_ps(spec[ch], sp);
-        }
-    }
-    for &(l, color) in &light.lights {
-        let dl = _mm256_mul_ps(kd, simd::abs_dot(&n, l.to_array()));
-        // Half vector per lane: the views differ between rays.
-        let l3 = l.to_array();
-        let h = simd::normalize([0, 1, 2].map(|i| _mm256_add_ps(view[i], splat(l3[i]))));
-        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, simd::abs_dot8(&n, &h)));
-        for ch in 0..3 {
-            dif[ch] = _mm256_fmadd_ps(dl, splat(color[ch]), dif[ch]);
-            spec[ch] = _mm256_fmadd_ps(sp, splat(color[ch]), spec[ch]);
-        }
-    }
-    let shade = |c: __m256, ch: usize| {
-        let lit = _mm256_fmadd_ps(c, dif[ch], _mm256_mul_ps(a, spec[ch]));
-        _mm256_blendv_ps(lit, c, flat)
-    };
-    [0, 1, 2].map(|ch| shade(rgb[ch], ch))
 }
 
 /// Shading prepared once per render: light directions toward the lights,
@@ -1288,6 +1096,103 @@ mod tests {
             assert!(a.iter().any(|&v| v > 0.05));
             assert!(max_diff(&a, &b) < 1e-5, "{}", max_diff(&a, &b));
         }
+    }
+
+    /// The ray packets against the portable per-ray path (itself checked
+    /// against the NumPy reference): partial packets and tiles, jitter,
+    /// shading with directional lights, early termination, no skipping, an
+    /// orthographic camera, an eye inside the volume, anisotropic spacing.
+    #[test]
+    fn ray_packets_match_the_portable_path() {
+        if !avx2_available() {
+            return;
+        }
+        let n = 20;
+        let data = sphere(n);
+        let bytes: Vec<u8> = data.iter().map(|v| (v * 255.0) as u8).collect();
+        let spacing = [1.0, 0.7, 1.3];
+        let c = (n - 1) as f32 / 2.0;
+        let inside = Camera::new(
+            [c, c - 3.0, c + 1.0],
+            [c, c + 5.0, c],
+            [0.0, 0.0, 1.0],
+            Projection::Perspective { fov_deg: 80.0 },
+        )
+        .unwrap();
+        let ortho = Camera::new(
+            [c + 30.0, c - 20.0, c + 25.0],
+            [c, c, c],
+            [0.0, 0.0, 1.0],
+            Projection::Orthographic { height: 30.0 },
+        )
+        .unwrap();
+        let lights = Shading {
+            lights: vec![
+                DirectionalLight {
+                    direction: [1.0, -1.0, -1.0],
+                    color: [1.0, 0.8, 0.6],
+                },
+                DirectionalLight {
+                    direction: [0.0, 1.0, 0.0],
+                    color: [0.3, 0.3, 0.9],
+                },
+            ],
+            ..Default::default()
+        };
+        let base = RenderOptions {
+            width: 13,
+            height: 11,
+            ..Default::default()
+        };
+        let cases = [
+            base.clone(),
+            RenderOptions {
+                jitter: true,
+                step: 0.37,
+                ..base.clone()
+            },
+            RenderOptions {
+                shading: Some(lights.clone()),
+                background: [0.1, 0.2, 0.3, 1.0],
+                ..base.clone()
+            },
+            RenderOptions {
+                shading: Some(Shading {
+                    head_light: false,
+                    ..lights
+                }),
+                early_termination: 0.5,
+                ..base.clone()
+            },
+            RenderOptions {
+                empty_space_skipping: false,
+                step: 1.3,
+                ..base.clone()
+            },
+        ];
+        for (f32_data, spacing) in [(true, [1.0; 3]), (false, spacing)] {
+            for cam in [camera(n), inside, ortho] {
+                for opts in &cases {
+                    let (packets, portable) = if f32_data {
+                        let g = Grid::new(&data, [n, n, n], spacing, [0.0; 3]).unwrap();
+                        both_paths(&g, &cam, opts)
+                    } else {
+                        let g = Grid::new(&bytes, [n, n, n], spacing, [0.0; 3]).unwrap();
+                        both_paths(&g, &cam, opts)
+                    };
+                    assert!(packets.iter().skip(3).step_by(4).any(|&a| a > 0.1));
+                    let d = max_diff(&packets, &portable);
+                    assert!(d < 2e-5, "{d} for {opts:?}");
+                }
+            }
+        }
+    }
+
+    fn both_paths<T: Scalar>(g: &Grid<T>, cam: &Camera, o: &RenderOptions) -> (Vec<f32>, Vec<f32>) {
+        let mut r = Renderer::new(g, tf());
+        r.render(g, cam, o, &Cancel::new()).unwrap();
+        let run = |simd| r.render_ea(g, cam, o, simd, &Cancel::new()).unwrap();
+        (run(true), run(false))
     }
 
     #[test]

@@ -68,19 +68,6 @@ pub unsafe fn cells(dims: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
 }
 
 /// [`grid::prefetch_cell`](crate::grid::prefetch_cell) for the cells in the
-/// even lanes of `base` (first corners, from [`cells`] on a grid of `dims`).
-/// Samples half a voxel apart share cells, so every other lane covers a
-/// ray's lines.
-#[inline]
-#[target_feature(enable = "avx2,fma")]
-pub unsafe fn prefetch_cells<E>(data: &[E], base: __m256i, dims: [usize; 3]) {
-    let ix = to_array_i32(base);
-    for i in [ix[0], ix[2], ix[4], ix[6]] {
-        crate::grid::prefetch_cell(data, i as usize, dims);
-    }
-}
-
-/// [`grid::prefetch_cell`](crate::grid::prefetch_cell) for the cells in the
 /// given lanes of `base`.
 #[inline]
 #[target_feature(enable = "avx2,fma")]

@@ -17,7 +17,7 @@
 //! exactly nothing (see `StepLut::any_visible`), so the leap never changes
 //! the image.
 
-use super::{over_background, premultiplied, Context, PixelRay};
+use super::{over_background, premultiplied, Context, Lighting, PixelRay};
 use crate::grid::Scalar;
 use crate::simd::{self, splat, F8};
 use crate::transfer::rescale_segment;
@@ -160,7 +160,7 @@ impl<T: Scalar> Context<'_, T> {
             }
             if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
                 let n = simd::normals(nv.raw(), dims, &cells);
-                [r, gr, b] = super::shade8(light, n, lanes.view, [r, gr, b], a);
+                [r, gr, b] = shade8(light, n, lanes.view, [r, gr, b], a);
             }
             rgb[0] = _mm256_fmadd_ps(trans, r, rgb[0]);
             rgb[1] = _mm256_fmadd_ps(trans, gr, rgb[1]);
@@ -306,4 +306,52 @@ unsafe fn rescale_lanes(e: [F8; 4], len: F8, dt: f32, short: F8) -> [F8; 4] {
         }
     }
     ch.map(|v| _mm256_loadu_ps(v.as_ptr()))
+}
+
+/// Two-sided Blinn–Phong ([`Lighting::shade`]) in eight lanes: premultiplied
+/// `rgb` of opacity `a`, interpolated gradient directions `n`, unit vectors
+/// `view` towards the eye.
+#[target_feature(enable = "avx2,fma")]
+#[inline]
+unsafe fn shade8(light: &Lighting, n: [F8; 3], view: [F8; 3], rgb: [F8; 3], a: F8) -> [F8; 3] {
+    let len = _mm256_sqrt_ps(_mm256_fmadd_ps(
+        n[2],
+        n[2],
+        _mm256_fmadd_ps(n[1], n[1], _mm256_mul_ps(n[0], n[0])),
+    ));
+    let flat = _mm256_cmp_ps::<_CMP_LT_OQ>(len, splat(1e-3));
+    let inv = _mm256_div_ps(splat(1.0), _mm256_max_ps(len, splat(1e-3)));
+    let n = [
+        _mm256_mul_ps(n[0], inv),
+        _mm256_mul_ps(n[1], inv),
+        _mm256_mul_ps(n[2], inv),
+    ];
+    let mut dif = [splat(light.ambient); 3];
+    let mut spec = [_mm256_setzero_ps(); 3];
+    let kd = splat(light.diffuse);
+    let ks = splat(light.specular);
+    if light.head_light {
+        let nv_ = simd::abs_dot8(&n, &view);
+        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, nv_));
+        for ch in 0..3 {
+            dif[ch] = _mm256_fmadd_ps(kd, nv_, dif[ch]);
+            spec[ch] = _mm256_add_ps(spec[ch], sp);
+        }
+    }
+    for &(l, color) in &light.lights {
+        let dl = _mm256_mul_ps(kd, simd::abs_dot(&n, l.to_array()));
+        // Half vector per lane: the views differ between rays.
+        let l3 = l.to_array();
+        let h = simd::normalize([0, 1, 2].map(|i| _mm256_add_ps(view[i], splat(l3[i]))));
+        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, simd::abs_dot8(&n, &h)));
+        for ch in 0..3 {
+            dif[ch] = _mm256_fmadd_ps(dl, splat(color[ch]), dif[ch]);
+            spec[ch] = _mm256_fmadd_ps(sp, splat(color[ch]), spec[ch]);
+        }
+    }
+    let shade = |c: __m256, ch: usize| {
+        let lit = _mm256_fmadd_ps(c, dif[ch], _mm256_mul_ps(a, spec[ch]));
+        _mm256_blendv_ps(lit, c, flat)
+    };
+    [0, 1, 2].map(|ch| shade(rgb[ch], ch))
 }
