@@ -1170,26 +1170,51 @@ mod tests {
                 ..base.clone()
             },
         ];
-        for (f32_data, spacing) in [(true, [1.0; 3]), (false, spacing)] {
+        let words: Vec<u16> = data.iter().map(|v| (v * 65535.0) as u16).collect();
+        // Per data type the transfer function's scalars are the type's own.
+        for (kind, spacing) in [(32, [1.0; 3]), (8, spacing), (16, spacing)] {
             for cam in [camera(n), inside, ortho] {
                 for opts in &cases {
-                    let (packets, portable) = if f32_data {
-                        let g = Grid::new(&data, [n, n, n], spacing, [0.0; 3]).unwrap();
-                        both_paths(&g, &cam, opts)
-                    } else {
-                        let g = Grid::new(&bytes, [n, n, n], spacing, [0.0; 3]).unwrap();
-                        both_paths(&g, &cam, opts)
+                    let (packets, portable) = match kind {
+                        32 => both_paths(
+                            &Grid::new(&data, [n; 3], spacing, [0.0; 3]).unwrap(),
+                            &cam,
+                            opts,
+                            1.0,
+                        ),
+                        8 => both_paths(
+                            &Grid::new(&bytes, [n; 3], spacing, [0.0; 3]).unwrap(),
+                            &cam,
+                            opts,
+                            255.0,
+                        ),
+                        _ => both_paths(
+                            &Grid::new(&words, [n; 3], spacing, [0.0; 3]).unwrap(),
+                            &cam,
+                            opts,
+                            65535.0,
+                        ),
                     };
                     assert!(packets.iter().skip(3).step_by(4).any(|&a| a > 0.1));
                     let d = max_diff(&packets, &portable);
-                    assert!(d < 2e-5, "{d} for {opts:?}");
+                    assert!(d < 2e-5, "{d} for {kind}-bit data, {opts:?}");
                 }
             }
         }
     }
 
-    fn both_paths<T: Scalar>(g: &Grid<T>, cam: &Camera, o: &RenderOptions) -> (Vec<f32>, Vec<f32>) {
-        let mut r = Renderer::new(g, tf());
+    /// Packets and portable path with [`tf`]'s scalars times `scale`.
+    fn both_paths<T: Scalar>(
+        g: &Grid<T>,
+        cam: &Camera,
+        o: &RenderOptions,
+        scale: f32,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let mut pts = tf().points().to_vec();
+        for p in &mut pts {
+            p.s *= scale;
+        }
+        let mut r = Renderer::new(g, TransferFunction::new(pts).unwrap());
         r.render(g, cam, o, &Cancel::new()).unwrap();
         let run = |simd| r.render_ea(g, cam, o, simd, &Cancel::new()).unwrap();
         (run(true), run(false))

@@ -10,13 +10,14 @@ use crate::{ensure_shape, ensure_value, Result};
 /// Element types a volume may hold without conversion.
 pub trait Scalar: Copy + Send + Sync + 'static {
     const NAME: &'static str;
-    /// True for `f32`, whose samples SIMD code may gather directly.
-    const IS_F32: bool = false;
+    /// Bits per sample (8, 16 or 32 for `f32`): how SIMD code gathers them.
+    const BITS: u32;
     fn to_f32(self) -> f32;
 }
 
 impl Scalar for u8 {
     const NAME: &'static str = "uint8";
+    const BITS: u32 = 8;
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self as f32
@@ -24,6 +25,7 @@ impl Scalar for u8 {
 }
 impl Scalar for u16 {
     const NAME: &'static str = "uint16";
+    const BITS: u32 = 16;
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self as f32
@@ -31,7 +33,7 @@ impl Scalar for u16 {
 }
 impl Scalar for f32 {
     const NAME: &'static str = "float32";
-    const IS_F32: bool = true;
+    const BITS: u32 = 32;
     #[inline(always)]
     fn to_f32(self) -> f32 {
         self

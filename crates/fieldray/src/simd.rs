@@ -142,17 +142,42 @@ pub unsafe fn gather_f32(data: &[f32], idx: __m256i) -> F8 {
     _mm256_i32gather_ps::<4>(data.as_ptr(), idx)
 }
 
-/// The samples at `base + offset` in each lane.
+/// The samples at `base + offset` and at the next index (the cell's two
+/// corners along x) in each lane. Both must be in bounds.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn gather<T: Scalar>(data: &[T], base: __m256i, offset: usize) -> F8 {
+unsafe fn gather_pair<T: Scalar>(data: &[T], base: __m256i, offset: usize) -> (F8, F8) {
     let idx = _mm256_add_epi32(base, _mm256_set1_epi32(offset as i32));
-    if T::IS_F32 {
-        // SAFETY: T is f32; every index is a corner of an in-bounds cell.
-        _mm256_i32gather_ps::<4>(data.as_ptr() as *const f32, idx)
-    } else {
-        let v = to_array_i32(idx).map(|i| data.get_unchecked(i as usize).to_f32());
-        _mm256_loadu_ps(v.as_ptr())
+    let p = data.as_ptr();
+    match T::BITS {
+        32 => {
+            // SAFETY: T is f32 and both indices are corners of a cell.
+            let g = |i| _mm256_i32gather_ps::<4>(p as *const f32, i);
+            (g(idx), g(_mm256_add_epi32(idx, _mm256_set1_epi32(1))))
+        }
+        16 => {
+            // One 32-bit load holds both neighbours (little endian), and
+            // reads nothing past the second.
+            let v = _mm256_i32gather_epi32::<2>(p as *const i32, idx);
+            let lo = _mm256_and_si256(v, _mm256_set1_epi32(0xFFFF));
+            (
+                _mm256_cvtepi32_ps(lo),
+                _mm256_cvtepi32_ps(_mm256_srli_epi32::<16>(v)),
+            )
+        }
+        _ => {
+            // The 32 bits ending with the second neighbour (from index 0 at
+            // the very start, then shifted): never past the second, and in
+            // bounds because a grid has at least 8 samples.
+            let back = _mm256_min_epi32(idx, _mm256_set1_epi32(2));
+            let v = _mm256_i32gather_epi32::<1>(p as *const i32, _mm256_sub_epi32(idx, back));
+            let v = _mm256_srlv_epi32(v, _mm256_slli_epi32::<3>(back));
+            let byte = _mm256_set1_epi32(0xFF);
+            (
+                _mm256_cvtepi32_ps(_mm256_and_si256(v, byte)),
+                _mm256_cvtepi32_ps(_mm256_and_si256(_mm256_srli_epi32::<8>(v), byte)),
+            )
+        }
     }
 }
 
@@ -262,11 +287,11 @@ pub unsafe fn trilinear<T: Scalar>(grid: &Grid<T>, c: &Cells) -> F8 {
     let [nx, ny, _] = grid.dims();
     let (sy, sz) = (nx, nx * ny);
     let d = grid.data();
-    let g = |o: usize| gather(d, c.base, o);
-    let c00 = lerp(g(0), g(1), c.ax);
-    let c10 = lerp(g(sy), g(sy + 1), c.ax);
-    let c01 = lerp(g(sz), g(sz + 1), c.ax);
-    let c11 = lerp(g(sz + sy), g(sz + sy + 1), c.ax);
+    let row = |o: usize| {
+        let (a, b) = gather_pair(d, c.base, o);
+        lerp(a, b, c.ax)
+    };
+    let (c00, c10, c01, c11) = (row(0), row(sy), row(sz), row(sz + sy));
     lerp(lerp(c00, c10, c.ay), lerp(c01, c11, c.ay), c.az)
 }
 
@@ -458,4 +483,63 @@ pub unsafe fn classify8<T: Scalar>(
     );
     let (lo, scale, entries) = lut.raw();
     table(entries, lo, scale, trilinear(grid, &c)).map(|v| to_array(v))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Eight-lane trilinear interpolation equals the scalar one for every
+    /// sample type, at the first and last cells (where the 8- and 16-bit
+    /// loads come closest to the ends of the data) and in between.
+    #[test]
+    fn trilinear_matches_the_scalar_path_for_every_type() {
+        if !avx2_available() {
+            return;
+        }
+        let dims = [5, 3, 4];
+        let n = dims[0] * dims[1] * dims[2];
+        let values: Vec<f32> = (0..n).map(|i| ((i * 37) % 251) as f32).collect();
+        let points = [
+            [0.0, 0.0, 0.0],
+            [0.3, 0.0, 0.0],
+            [1.7, 0.2, 0.1],
+            [4.0, 2.0, 3.0],
+            [3.9, 1.99, 2.5],
+            [2.5, 1.5, 1.5],
+            [3.2, 0.4, 2.9],
+            [0.1, 1.9, 3.0],
+        ];
+        fn check<T: Scalar>(data: &[T], dims: [usize; 3], points: &[[f32; 3]; 8]) {
+            let g = Grid::new(data, dims, [1.0; 3], [0.0; 3]).unwrap();
+            let lane = |a: usize| {
+                let v = points.map(|p| p[a]);
+                // SAFETY: checked for AVX2 above.
+                unsafe { _mm256_loadu_ps(v.as_ptr()) }
+            };
+            let got = unsafe { to_array(trilinear(&g, &cells(dims, lane(0), lane(1), lane(2)))) };
+            for (p, v) in points.iter().zip(got) {
+                let want = g.trilinear(crate::geometry::V3::new(p[0], p[1], p[2]));
+                assert!(
+                    (v - want).abs() <= 1e-3 * want.abs().max(1.0),
+                    "{} at {p:?}: {v} vs {want}",
+                    T::NAME
+                );
+            }
+        }
+        check(&values, dims, &points);
+        check(
+            &values.iter().map(|&v| v as u8).collect::<Vec<_>>(),
+            dims,
+            &points,
+        );
+        check(
+            &values
+                .iter()
+                .map(|&v| (v * 250.0) as u16)
+                .collect::<Vec<_>>(),
+            dims,
+            &points,
+        );
+    }
 }
