@@ -15,7 +15,9 @@
 //! at which one of them may leave the empty cube around its block (the L∞
 //! distance the occupancy holds). Samples in invisible blocks contribute
 //! exactly nothing (see `StepLut::any_visible`), so the leap never changes
-//! the image.
+//! the image. The grid is tested again only once the last visible ray of
+//! the packet may have left its block, and a step transparent in every
+//! lane skips shading and compositing.
 
 use super::{over_background, premultiplied, Context, Lighting, PixelRay};
 use crate::grid::Scalar;
@@ -185,8 +187,10 @@ impl<T: Scalar> Context<'_, T> {
     /// The packet's rays in lanes; `None` if none meets the volume.
     #[target_feature(enable = "avx2,fma")]
     unsafe fn lanes(&self, pixels: &[Option<(usize, usize)>; 8]) -> Option<Lanes> {
+        // Per lane: origin, direction (voxels), t0, t1, t_base, view, and a
+        // mask of the lanes with a ray; zeros in the others.
         let mut v = [[0.0f32; 8]; 13];
-        let mut hit = [0.0f32; 8];
+        let all = f32::from_bits(u32::MAX);
         for (l, p) in pixels.iter().enumerate() {
             let Some((x, y)) = *p else { continue };
             let Some(pr) = PixelRay::new(self.camera, self.grid, self.opts, self.dt, x, y) else {
@@ -194,18 +198,17 @@ impl<T: Scalar> Context<'_, T> {
             };
             let (ro, rd, d) = (pr.ray_v.origin, pr.ray_v.dir, pr.ray.dir);
             let vals = [
-                ro.x, ro.y, ro.z, rd.x, rd.y, rd.z, pr.t0, pr.t1, pr.t_base, -d.x, -d.y, -d.z, 0.0,
+                ro.x, ro.y, ro.z, rd.x, rd.y, rd.z, pr.t0, pr.t1, pr.t_base, -d.x, -d.y, -d.z, all,
             ];
             for (row, val) in v.iter_mut().zip(vals) {
                 row[l] = val;
             }
-            hit[l] = f32::from_bits(u32::MAX);
         }
-        let hit = _mm256_loadu_ps(hit.as_ptr());
+        let f = |i: usize| _mm256_loadu_ps(v[i].as_ptr());
+        let hit = f(12);
         if _mm256_movemask_ps(hit) == 0 {
             return None;
         }
-        let f = |i: usize| _mm256_loadu_ps(v[i].as_ptr());
         let dir = [f(3), f(4), f(5)];
         let zero = _mm256_setzero_ps();
         Some(Lanes {
