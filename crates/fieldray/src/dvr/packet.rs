@@ -109,6 +109,9 @@ impl<T: Scalar> Context<'_, T> {
             k.iter().fold(0.0f32, |m, &v| m.max(v)) as i64 + 1
         };
         let at = |t: F8, axis: usize| _mm256_fmadd_ps(t, lanes.dir[axis], lanes.origin[axis]);
+        // With steps of half a voxel or less, hints every other step cover
+        // the lines (3-5 % faster than every step in A/B runs).
+        let hint_every = if o.step <= 0.5 { 2 } else { 1 };
         let mut k = 0i64;
         // Until this step some live ray is known to be in a visible block.
         let mut check_at = 0i64;
@@ -134,10 +137,8 @@ impl<T: Scalar> Context<'_, T> {
                     Occupancy::Visible { until } => check_at = until,
                 }
             }
-            if k % 2 == 0 {
-                // Hint the cells of two opposite corner rays a few steps on;
-                // steps are half a voxel, so every other one covers the
-                // lines (3-5 % faster than every step in A/B runs).
+            if k % hint_every == 0 {
+                // Hint the cells of two opposite corner rays a few steps on.
                 let t = _mm256_add_ps(ta, splat(AHEAD * dt));
                 let ahead = simd::cells(dims, at(t, 0), at(t, 1), at(t, 2));
                 simd::prefetch_lanes(g.data(), ahead.base, dims, [0, 7]);
