@@ -1,6 +1,7 @@
-//! AVX2 + FMA kernels for the ray caster: eight consecutive samples of one
-//! ray per call, with the corner loads as hardware gathers. Used only after
-//! a run-time feature check (see `dvr`); results equal the scalar path's up
+//! AVX2 + FMA kernels for the renderers: eight samples per call (eight rays
+//! of a packet in `dvr::packet`, eight consecutive samples of one ray in the
+//! illumination models), with the corner loads as hardware gathers. Used
+//! only after a run-time feature check; results equal the scalar path's up
 //! to rounding (FMA).
 
 #![cfg(target_arch = "x86_64")]

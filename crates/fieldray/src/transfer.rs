@@ -232,11 +232,15 @@ fn table_lerp(entries: &[[f32; 4]], lo: f32, scale: f32, s: f32) -> [f32; 4] {
     ]
 }
 
+/// Segments at least this fraction of a full step count as full (rounding
+/// of the clipped ends leaves them as they are).
+pub const FULL_STEP: f32 = 0.9999;
+
 /// Premultiplied colour and opacity `e` of a segment of length `full`,
 /// rescaled to a segment of length `len`: `α' = 1 − (1 − α)^(len/full)`.
 #[inline(always)]
 pub fn rescale_segment(e: [f32; 4], len: f32, full: f32) -> [f32; 4] {
-    if len >= full * 0.9999 || e[3] <= 0.0 {
+    if len >= full * FULL_STEP || e[3] <= 0.0 {
         return e;
     }
     let a2 = 1.0 - (1.0 - e[3].min(0.999_999)).powf(len / full);

@@ -22,7 +22,7 @@
 use super::{over_background, premultiplied, Context, Lighting, PixelRay};
 use crate::grid::Scalar;
 use crate::simd::{self, splat, F8};
-use crate::transfer::rescale_segment;
+use crate::transfer::{rescale_segment, FULL_STEP};
 use std::arch::x86_64::*;
 
 /// Packet width and height in pixels (W · H = 8 lanes).
@@ -60,6 +60,7 @@ impl<T: Scalar> Context<'_, T> {
     ) -> Vec<[f32; 4]> {
         let w = x1 - x0;
         let mut out = vec![[0.0f32; 4]; w * (y1 - y0)];
+        let mut halves = Vec::new();
         for py in (y0..y1).step_by(H) {
             for px in (x0..x1).step_by(W) {
                 let mut pixels = [None; 8];
@@ -69,7 +70,7 @@ impl<T: Scalar> Context<'_, T> {
                         *p = Some((x, y));
                     }
                 }
-                let colours = self.packet(&pixels);
+                let colours = self.packet(&pixels, &mut halves);
                 for (p, c) in pixels.iter().zip(colours) {
                     if let Some((x, y)) = *p {
                         out[(y - y0) * w + (x - x0)] = c;
@@ -81,9 +82,14 @@ impl<T: Scalar> Context<'_, T> {
     }
 
     /// The rays through `pixels` (a lane without one stays empty), each as
-    /// premultiplied RGBA over the background.
+    /// premultiplied RGBA over the background. `halves` is scratch space for
+    /// the lights' half vectors.
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn packet(&self, pixels: &[Option<(usize, usize)>; 8]) -> [[f32; 4]; 8] {
+    unsafe fn packet(
+        &self,
+        pixels: &[Option<(usize, usize)>; 8],
+        halves: &mut Vec<[F8; 3]>,
+    ) -> [[f32; 4]; 8] {
         let o = self.opts;
         let g = self.grid;
         let dt = self.dt;
@@ -91,6 +97,17 @@ impl<T: Scalar> Context<'_, T> {
         let Some(lanes) = self.lanes(pixels) else {
             return [bg_pm; 8];
         };
+        if let Some(light) = &self.lighting {
+            // The half vectors differ between rays, not between steps.
+            halves.clear();
+            for (l, _) in &light.lights {
+                let l = l.to_array();
+                let v = lanes.view;
+                halves.push(simd::normalize(
+                    [0, 1, 2].map(|i| _mm256_add_ps(v[i], splat(l[i]))),
+                ));
+            }
+        }
         let lut = self.step_lut.expect("built in render");
         let (lo, scale, entries) = lut.raw();
         let dims = g.dims();
@@ -153,7 +170,7 @@ impl<T: Scalar> Context<'_, T> {
             // and last of a ray): opacity for their length.
             let short = _mm256_and_ps(
                 live,
-                _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_sub_ps(tb, ta), splat(dt * 0.9999)),
+                _mm256_cmp_ps::<_CMP_LT_OQ>(_mm256_sub_ps(tb, ta), splat(dt * FULL_STEP)),
             );
             if _mm256_movemask_ps(short) != 0 {
                 [r, gr, b, a] = rescale_lanes([r, gr, b, a], _mm256_sub_ps(tb, ta), dt, short);
@@ -165,7 +182,7 @@ impl<T: Scalar> Context<'_, T> {
             }
             if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
                 let n = simd::normals(nv.raw(), dims, &cells);
-                [r, gr, b] = shade8(light, n, lanes.view, [r, gr, b], a);
+                [r, gr, b] = shade8(light, n, lanes.view, halves, [r, gr, b], a);
             }
             rgb[0] = _mm256_fmadd_ps(trans, r, rgb[0]);
             rgb[1] = _mm256_fmadd_ps(trans, gr, rgb[1]);
@@ -316,10 +333,18 @@ unsafe fn rescale_lanes(e: [F8; 4], len: F8, dt: f32, short: F8) -> [F8; 4] {
 
 /// Two-sided Blinn–Phong ([`Lighting::shade`]) in eight lanes: premultiplied
 /// `rgb` of opacity `a`, interpolated gradient directions `n`, unit vectors
-/// `view` towards the eye.
+/// `view` towards the eye, and the half vectors of `light`'s directional
+/// lights for these views.
 #[target_feature(enable = "avx2,fma")]
 #[inline]
-unsafe fn shade8(light: &Lighting, n: [F8; 3], view: [F8; 3], rgb: [F8; 3], a: F8) -> [F8; 3] {
+unsafe fn shade8(
+    light: &Lighting,
+    n: [F8; 3],
+    view: [F8; 3],
+    halves: &[[F8; 3]],
+    rgb: [F8; 3],
+    a: F8,
+) -> [F8; 3] {
     let len = _mm256_sqrt_ps(_mm256_fmadd_ps(
         n[2],
         n[2],
@@ -344,12 +369,9 @@ unsafe fn shade8(light: &Lighting, n: [F8; 3], view: [F8; 3], rgb: [F8; 3], a: F
             spec[ch] = _mm256_add_ps(spec[ch], sp);
         }
     }
-    for &(l, color) in &light.lights {
+    for (&(l, color), h) in light.lights.iter().zip(halves) {
         let dl = _mm256_mul_ps(kd, simd::abs_dot(&n, l.to_array()));
-        // Half vector per lane: the views differ between rays.
-        let l3 = l.to_array();
-        let h = simd::normalize([0, 1, 2].map(|i| _mm256_add_ps(view[i], splat(l3[i]))));
-        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, simd::abs_dot8(&n, &h)));
+        let sp = _mm256_mul_ps(ks, simd::pow_table(&light.pow, simd::abs_dot8(&n, h)));
         for ch in 0..3 {
             dif[ch] = _mm256_fmadd_ps(dl, splat(color[ch]), dif[ch]);
             spec[ch] = _mm256_fmadd_ps(sp, splat(color[ch]), spec[ch]);
