@@ -63,6 +63,70 @@ mod tests {
         }
     }
 
+    /// χ² goodness of fit of `sample_cos` against the density `hg`: 50 bins
+    /// of cos θ with (almost) equal expected probability, their edges and
+    /// expected probabilities taken from a fine midpoint-rule CDF of `hg`
+    /// itself (not from the inverse that `sample_cos` uses), and 10⁶ draws
+    /// from a fixed PCG32 stream per g. Under the null hypothesis χ² follows
+    /// a χ² law with 49 degrees of freedom; the threshold 94.6 is its upper
+    /// 10⁻⁴ quantile, so a correct sampler fails with probability about
+    /// 4·10⁻⁴ over the four g (and, the stream being fixed, the outcome is
+    /// the same on every run).
+    #[test]
+    fn hg_sampling_passes_a_chi_square_test_against_the_density() {
+        const BINS: usize = 50;
+        const CELLS: usize = 400_000;
+        const N: usize = 1_000_000;
+        const CHI2_49_UPPER_1E4: f64 = 94.597;
+        for (seed, g) in [-0.7f32, 0.0, 0.3, 0.9].into_iter().enumerate() {
+            // CDF of cos θ on a fine lattice: 2π ∫ P_HG(μ) dμ from -1.
+            let h = 2.0 / CELLS as f64;
+            let mut cdf = Vec::with_capacity(CELLS + 1);
+            cdf.push(0.0f64);
+            for i in 0..CELLS {
+                let mu = -1.0 + (i as f64 + 0.5) * h;
+                let p = hg(mu as f32, g) as f64 * 2.0 * std::f64::consts::PI * h;
+                cdf.push(cdf[i] + p);
+            }
+            let total = cdf[CELLS];
+            assert!((total - 1.0).abs() < 1e-4, "g={g}: ∫ P_HG dω = {total}");
+            // Edges: the first lattice node where the CDF reaches k/BINS.
+            let mut edges = vec![-1.0f64];
+            let mut expect = Vec::with_capacity(BINS);
+            let mut last = 0usize;
+            for k in 1..BINS {
+                let target = total * k as f64 / BINS as f64;
+                let node = last + cdf[last..].partition_point(|&c| c < target);
+                expect.push((cdf[node] - cdf[last]) / total);
+                edges.push(-1.0 + node as f64 * h);
+                last = node;
+            }
+            expect.push((total - cdf[last]) / total);
+            edges.push(1.0);
+            let mut counts = [0u64; BINS];
+            let mut rng = crate::rng::Stream::new(11, seed as u64);
+            for _ in 0..N {
+                let mu = sample_cos(g, rng.next_f32()) as f64;
+                assert!((-1.0..=1.0).contains(&mu), "g={g}: cos {mu}");
+                let b = edges[1..BINS].partition_point(|&e| e <= mu);
+                counts[b] += 1;
+            }
+            let chi2: f64 = counts
+                .iter()
+                .zip(&expect)
+                .map(|(&o, &p)| {
+                    let e = p * N as f64;
+                    assert!(e > 1000.0, "g={g}: a bin expects only {e}");
+                    (o as f64 - e).powi(2) / e
+                })
+                .sum();
+            assert!(
+                chi2 < CHI2_49_UPPER_1E4,
+                "g={g}: χ² = {chi2:.1} over 49 dof (counts {counts:?})"
+            );
+        }
+    }
+
     #[test]
     fn rotate_keeps_the_angle() {
         for d in [
