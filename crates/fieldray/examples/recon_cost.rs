@@ -12,7 +12,7 @@
 #![allow(clippy::print_stdout)] // a benchmark reports on stdout
 
 use fieldray::interval::cubic::Cubic;
-use fieldray::interval::render::trilinear;
+use fieldray::interval::trilinear;
 use std::hint::black_box;
 use std::time::Instant;
 

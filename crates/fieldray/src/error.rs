@@ -23,6 +23,16 @@ pub enum Error {
     Interrupted,
 }
 
+impl Error {
+    /// The argument the error is about (`None` for an interruption).
+    pub fn arg(&self) -> Option<&'static str> {
+        match self {
+            Error::Shape { arg, .. } | Error::Value { arg, .. } => Some(arg),
+            Error::Interrupted => None,
+        }
+    }
+}
+
 pub type Result<T> = std::result::Result<T, Error>;
 
 /// Return `Error::Value` unless `cond` holds.

@@ -7,13 +7,18 @@
 //! Modules follow the parts of the thesis: [`grid`] (the data model),
 //! [`geometry`] (rays, boxes, DDA traversal), [`camera`], [`transfer`]
 //! (transfer functions and pre-integration), [`macrocell`] (empty-space
-//! skipping), [`dvr`] (emission–absorption ray casting, ch. 2.2.4/2.3.2),
-//! [`illum`] (shadows, ambient occlusion, ambient volume scattering, ch. 4)
-//! and [`poisson`] (the PCG Poisson solver, ch. 8).
+//! skipping), [`cpu`] (the one place that picks CPU code paths), [`render`]
+//! (the render core: one ray marcher and film, with the optical models of
+//! ch. 2.2.4/2.3.2, ch. 4 and ch. 5 as one closed [`render::Model`]), the
+//! models' data and caches in [`illum`] (shadows, ambient occlusion, ambient
+//! volume scattering, ch. 4) and [`interval`] (interval volumes, ch. 5),
+//! [`tomo`] (nebula tomography, ch. 7) and [`poisson`] (the PCG Poisson
+//! solver, ch. 8).
 
+pub mod cache;
 pub mod camera;
 pub mod cancel;
-pub mod dvr;
+pub mod cpu;
 pub mod error;
 pub mod geometry;
 pub mod grid;
@@ -23,6 +28,7 @@ pub mod macrocell;
 pub mod memory;
 pub mod normals;
 pub mod poisson;
+pub mod render;
 pub mod rng;
 pub mod simd;
 pub mod tomo;

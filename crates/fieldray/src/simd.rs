@@ -1,10 +1,10 @@
 //! AVX2 + FMA kernels for the renderers: eight samples per call (eight rays
-//! of a packet in `dvr::packet`, eight consecutive samples of one ray in the
+//! of a packet in `render::packet`, eight consecutive samples of one ray in the
 //! illumination models), with the corner loads as hardware gathers. Used
 //! only after a run-time feature check; results equal the scalar path's up
 //! to rounding (FMA).
 
-#![cfg(target_arch = "x86_64")]
+#![cfg(fieldray_x86)]
 #![allow(clippy::missing_safety_doc)]
 
 use crate::grid::{Grid, Scalar};
@@ -440,22 +440,6 @@ pub unsafe fn pow_table(table: &[f32], x: F8) -> F8 {
     lerp(a, b, w)
 }
 
-/// Whether this CPU runs the AVX2 + FMA paths; `FIELDRAY_SIMD=baseline` turns
-/// them off (to compare or test the portable paths).
-pub fn avx2_available() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-        *AVAILABLE.get_or_init(|| {
-            std::env::var("FIELDRAY_SIMD").map_or(true, |v| v != "baseline")
-                && std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma")
-        })
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    false
-}
-
 /// Premultiplied `[r, g, b, α]` (from the step table `lut`) of the eight
 /// full segments `k .. k + 8` of the lattice `t_base + k·dt` along `ray_v`
 /// (voxel coordinates): the classification part of the ray caster, for the
@@ -494,10 +478,8 @@ mod tests {
     /// sample type, at the first and last cells (where the 8- and 16-bit
     /// loads come closest to the ends of the data) and in between.
     #[test]
+    #[cfg_attr(not(fieldray_host_avx2), ignore = "this CPU has no AVX2 + FMA")]
     fn trilinear_matches_the_scalar_path_for_every_type() {
-        if !avx2_available() {
-            return;
-        }
         let dims = [5, 3, 4];
         let n = dims[0] * dims[1] * dims[2];
         let values: Vec<f32> = (0..n).map(|i| ((i * 37) % 251) as f32).collect();
@@ -515,7 +497,7 @@ mod tests {
             let g = Grid::new(data, dims, [1.0; 3], [0.0; 3]).unwrap();
             let lane = |a: usize| {
                 let v = points.map(|p| p[a]);
-                // SAFETY: checked for AVX2 above.
+                // SAFETY: the test runs only where the CPU has AVX2 (see build.rs).
                 unsafe { _mm256_loadu_ps(v.as_ptr()) }
             };
             let got = unsafe { to_array(trilinear(&g, &cells(dims, lane(0), lane(1), lane(2)))) };

@@ -32,9 +32,12 @@
 //! would dim or amplify a front in empty space at every step. Tube marching
 //! uses `min(1, L̄o(0, τ, g) / P_HG(1; g))`, which transmits vacuum unchanged
 //! and never gains energy.
+//!
+//! The ray casting of these models is [`crate::render`]'s (its files
+//! `illuminated.rs`, `shadow.rs`, `ao.rs`, `ambient.rs`); this module holds
+//! their data and caches and does not depend on the renderer.
 
 pub mod phase;
-pub mod render;
 pub mod sat;
 pub mod table;
 
@@ -121,9 +124,9 @@ impl SceneLight {
     }
 }
 
-/// The optical models beyond emission–absorption.
+/// Which illumination model (the optical models beyond emission–absorption).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Model {
+pub enum Kind {
     Shadow,
     Ao,
     Ambient,
@@ -132,7 +135,7 @@ pub enum Model {
 /// Parameters of the illumination models.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Illumination {
-    pub model: Model,
+    pub kind: Kind,
     pub lights: Vec<Light>,
     /// Henyey–Greenstein anisotropy.
     pub g: f32,
@@ -153,7 +156,7 @@ pub struct Illumination {
 impl Default for Illumination {
     fn default() -> Self {
         Self {
-            model: Model::Ambient,
+            kind: Kind::Ambient,
             lights: vec![Light::Directional {
                 direction: [0.35, 0.61, -0.71],
                 color: [1.0; 3],
@@ -211,7 +214,7 @@ impl Illumination {
             self.lights.len()
         );
         ensure_value!(
-            self.model == Model::Ao || !self.lights.is_empty(),
+            self.kind == Kind::Ao || !self.lights.is_empty(),
             "lights",
             "at least one light for the shadow and ambient models",
             "none"
@@ -541,7 +544,7 @@ impl Caches {
             self.stats.extinction_builds += 1;
         }
         let ext = &self.extinction.as_ref().expect("built above").1;
-        let needs_ambient = illum.model == Model::Ambient;
+        let needs_ambient = illum.kind == Kind::Ambient;
         let half = radius_world * cube_half_side();
         let half_voxels = |h: f32| (V3::new(h, h, h).div_elem(grid.spacing())).to_array();
         if needs_ambient
@@ -558,7 +561,7 @@ impl Caches {
             self.ambient = Some((tf_version, illum.radius, f, coarse));
             self.stats.ambient_extinction_builds += 1;
         }
-        let needs_ao = illum.model == Model::Ao || (needs_ambient && illum.ao_fill > 0.0);
+        let needs_ao = illum.kind == Kind::Ao || (needs_ambient && illum.ao_fill > 0.0);
         if needs_ao
             && !matches!(&self.occlusion, Some((v, r, s, _))
                 if *v == tf_version && *r == illum.radius && *s == scale)
@@ -599,8 +602,7 @@ impl Caches {
             g: 0.0,
             radius: 0.0,
         };
-        if illum.model == Model::Shadow && !matches!(&self.transmittance, Some((k, _)) if *k == key)
-        {
+        if illum.kind == Kind::Shadow && !matches!(&self.transmittance, Some((k, _)) if *k == key) {
             let h = illum.shadow_step * grid.min_spacing();
             let mut f = Field::over(grid, scale, nl);
             f.fill(cancel, |p, out| {
@@ -664,12 +666,12 @@ impl Caches {
             } else {
                 None
             },
-            transmittance: match (&self.transmittance, illum.model) {
-                (Some(t), Model::Shadow) => Some(&t.1),
+            transmittance: match (&self.transmittance, illum.kind) {
+                (Some(t), Kind::Shadow) => Some(&t.1),
                 _ => None,
             },
-            lit: match (&self.lit, illum.model) {
-                (Some(r), Model::Ambient) => Some(&r.1),
+            lit: match (&self.lit, illum.kind) {
+                (Some(r), Kind::Ambient) => Some(&r.1),
                 _ => None,
             },
             slice: if needs_ambient {

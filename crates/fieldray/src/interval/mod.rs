@@ -4,12 +4,38 @@
 //! [`cubic`]: the cell-exact signal reconstruction (Newton form, explicit,
 //! extrema). This file: intervals and isosurfaces and the classification of
 //! data segments (Eq. 5.25). [`preint`]: the DVR pre-integration table.
-//! [`render`]: Algorithms 5.1 and 5.2, the `interval` model of
-//! [`crate::dvr::Renderer`].
+//! The ray casting (Algorithms 5.1 and 5.2) is the `interval` model of
+//! [`crate::render`] (`render/interval.rs`); this module does not depend on
+//! the renderer.
 
 pub mod cubic;
 pub mod preint;
-pub mod render;
+
+/// How the signal inside a cell is reconstructed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reconstruction {
+    /// Linear between the samples where the ray enters and leaves the cell.
+    None,
+    /// The exact cubic from the cell's eight corners (Marchesin and de
+    /// Verdière).
+    Explicit,
+    /// The cubic in Newton form from four equidistant samples (Eqs. 5.16–5.24).
+    Cubic,
+}
+
+/// Trilinear interpolation of a cell's corners `v` (lane `cx + 2 cy + 4 cz`)
+/// at local point `p`.
+#[inline(always)]
+pub fn trilinear(v: &[f32; 8], p: [f32; 3]) -> f32 {
+    let l = |a: f32, b: f32, w: f32| a + (b - a) * w;
+    let x = [
+        l(v[0], v[1], p[0]),
+        l(v[2], v[3], p[0]),
+        l(v[4], v[5], p[0]),
+        l(v[6], v[7], p[0]),
+    ];
+    l(l(x[0], x[1], p[1]), l(x[2], x[3], p[1]), p[2])
+}
 
 use crate::{ensure_value, Result};
 

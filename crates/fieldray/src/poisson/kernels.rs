@@ -365,14 +365,14 @@ macro_rules! best_of {
         #[inline(always)]
         #[allow(clippy::too_many_arguments)]
         fn $best<$($g: Real),*>($($a: $t),*) -> $r {
-            #[cfg(target_arch = "x86_64")]
+            #[cfg(fieldray_x86)]
             {
                 #[target_feature(enable = "avx2,fma")]
                 #[allow(clippy::too_many_arguments)]
                 unsafe fn wide<$($g: Real),*>($($a: $t),*) -> $r {
                     $plain($($a),*)
                 }
-                if crate::simd::avx2_available() {
+                if crate::cpu::avx2() {
                     // SAFETY: the CPU has AVX2 and FMA (checked at run time).
                     return unsafe { wide($($a),*) };
                 }

@@ -20,9 +20,8 @@
 
 use crate::cancel::Cancel;
 use crate::geometry::{Aabb, Ray, V3};
-#[cfg(target_arch = "x86_64")]
+#[cfg(fieldray_x86)]
 use crate::simd;
-use crate::simd::avx2_available;
 use crate::{ensure_shape, ensure_value, Result};
 use rayon::prelude::*;
 
@@ -412,12 +411,12 @@ impl Projector {
     pub fn forward(&self, v: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
         self.check_volume(v.len())?;
         let [h, w] = self.image;
-        let wide = avx2_available();
+        let wide = crate::cpu::avx2();
         let mut out = vec![0.0f32; self.frames.len() * h * w];
         out.par_chunks_mut(w).enumerate().try_for_each(|(r, row)| {
             cancel.check()?;
             let f = &self.frames[r / h];
-            #[cfg(target_arch = "x86_64")]
+            #[cfg(fieldray_x86)]
             if wide {
                 // SAFETY: the CPU has AVX2 and FMA (checked at run time).
                 unsafe { self.forward_row_avx2(f, r % h, v, row) };
@@ -470,7 +469,7 @@ impl Projector {
     }
 
     /// [`Self::forward_row`] with the weights and corner loads in eight lanes.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn forward_row_avx2(&self, f: &Frame, r: usize, v: &[f32], row: &mut [f32]) {
         use std::arch::x86_64::*;
@@ -510,13 +509,13 @@ impl Projector {
             b.len()
         );
         let [nx, ny, nz] = self.dims;
-        let wide = avx2_available();
+        let wide = crate::cpu::avx2();
         let mut out = vec![0.0f32; nx * ny * nz];
         out.par_chunks_mut(nx * ny * SLAB)
             .enumerate()
             .try_for_each(|(slab, owned)| {
                 cancel.check()?;
-                #[cfg(target_arch = "x86_64")]
+                #[cfg(fieldray_x86)]
                 if wide {
                     // SAFETY: the CPU has AVX2 and FMA (checked at run time).
                     unsafe { self.adjoint_slab_avx2(slab * SLAB, b, owned) };
@@ -627,7 +626,7 @@ impl Projector {
 
     /// [`Self::adjoint_slab`] with the weights in eight lanes and, for cells
     /// inside the slab, the corners added as four pairs.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn adjoint_slab_avx2(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
         use std::arch::x86_64::*;
@@ -682,14 +681,12 @@ mod tests {
         }
     }
 
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(fieldray_x86)]
     #[test]
+    #[cfg_attr(not(fieldray_host_avx2), ignore = "this CPU has no AVX2 + FMA")]
     fn eight_lane_weights_equal_the_portable_ones() {
-        if !crate::simd::avx2_available() {
-            return;
-        }
         let (e, d, l) = ([0.3f32, 0.05, 0.9], [-0.36f32, 0.48, -0.8], 0.7f32);
-        // SAFETY: AVX2 and FMA checked above.
+        // SAFETY: the test runs only where the CPU has AVX2 + FMA (build.rs).
         let w8 = unsafe { crate::simd::to_array(crate::simd::cell_weights8(e, d, l)) };
         for (a, b) in w8.iter().zip(cell_weights(e, d, l)) {
             assert!((a - b).abs() < 1e-6, "{a} vs {b}");

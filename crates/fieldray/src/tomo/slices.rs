@@ -124,15 +124,6 @@ impl SharedOut {
     }
 }
 
-/// Whether the CPU has AVX-512F (and `FIELDRAY_SIMD` allows vector paths).
-#[cfg(target_arch = "x86_64")]
-fn avx512_available() -> bool {
-    static AVAILABLE: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
-    *AVAILABLE.get_or_init(|| {
-        crate::simd::avx2_available() && std::arch::is_x86_feature_detected!("avx512f")
-    })
-}
-
 /// Slices per task of [`Csr::product`].
 const BLOCK: usize = 16;
 
@@ -169,7 +160,7 @@ fn block_product(m: &Csr, x: &[f32], width: usize, part: &mut [f32]) {
             }
         }
     }
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(fieldray_x86)]
     {
         #[target_feature(enable = "avx2,fma")]
         unsafe fn wide(m: &Csr, x: &[f32], width: usize, part: &mut [f32]) {
@@ -235,11 +226,11 @@ fn block_product(m: &Csr, x: &[f32], width: usize, part: &mut [f32]) {
                 _mm512_storeu_ps(o.as_mut_ptr(), _mm512_add_ps(a, b));
             }
         }
-        if width == BLOCK && BLOCK == 16 && avx512_available() {
+        if width == BLOCK && BLOCK == 16 && crate::cpu::avx512f() {
             // SAFETY: the CPU has AVX-512F (checked at run time).
             return unsafe { wide16(m, x, part) };
         }
-        if crate::simd::avx2_available() {
+        if crate::cpu::avx2() {
             // SAFETY: the CPU has AVX2 and FMA (checked at run time).
             return unsafe { wide(m, x, width, part) };
         }

@@ -19,10 +19,14 @@
 //! the packet may have left its block, and a step transparent in every
 //! lane skips shading and compositing.
 
-use super::{over_background, premultiplied, Context, Lighting, PixelRay};
+use super::ea::Ea;
+use super::film::count_samples;
+use super::options::Region;
+use super::ray::{over_background, premultiplied, PixelRay};
+use super::shading::Lighting;
 use crate::grid::Scalar;
 use crate::simd::{self, splat, F8};
-use crate::transfer::{rescale_segment, FULL_STEP};
+use crate::transfer::{rescale_segment, StepLut, FULL_STEP};
 use std::arch::x86_64::*;
 
 /// Packet width and height in pixels (W · H = 8 lanes).
@@ -47,33 +51,29 @@ struct Lanes {
     hit: F8,
 }
 
-impl<T: Scalar> Context<'_, T> {
-    /// [`Context::tile`] through packets: pixels `[x0, x1) × [y0, y1)`,
-    /// row-major.
+impl<T: Scalar> Ea<'_, T> {
+    /// The pixels of tile `t`, row-major, through packets. Packets sit on
+    /// the full image's 4 × 2 grid, lanes outside `t` stay empty, and a
+    /// lane's result never depends on its neighbours', so a pixel is the
+    /// same whichever region it is rendered in.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn tile_packets(
-        &self,
-        x0: usize,
-        y0: usize,
-        x1: usize,
-        y1: usize,
-    ) -> Vec<[f32; 4]> {
-        let w = x1 - x0;
-        let mut out = vec![[0.0f32; 4]; w * (y1 - y0)];
+    pub(super) unsafe fn tile_packets(&self, t: Region, lut: &StepLut) -> Vec<[f32; 4]> {
+        let w = t.width();
+        let mut out = vec![[0.0f32; 4]; w * t.height()];
         let mut halves = Vec::new();
-        for py in (y0..y1).step_by(H) {
-            for px in (x0..x1).step_by(W) {
+        for py in (t.y0 - t.y0 % H..t.y1).step_by(H) {
+            for px in (t.x0 - t.x0 % W..t.x1).step_by(W) {
                 let mut pixels = [None; 8];
                 for (l, p) in pixels.iter_mut().enumerate() {
                     let (x, y) = (px + l % W, py + l / W);
-                    if x < x1 && y < y1 {
+                    if (t.x0..t.x1).contains(&x) && (t.y0..t.y1).contains(&y) {
                         *p = Some((x, y));
                     }
                 }
-                let colours = self.packet(&pixels, &mut halves);
+                let colours = self.packet(&pixels, lut, &mut halves);
                 for (p, c) in pixels.iter().zip(colours) {
                     if let Some((x, y)) = *p {
-                        out[(y - y0) * w + (x - x0)] = c;
+                        out[(y - t.y0) * w + (x - t.x0)] = c;
                     }
                 }
             }
@@ -88,6 +88,7 @@ impl<T: Scalar> Context<'_, T> {
     unsafe fn packet(
         &self,
         pixels: &[Option<(usize, usize)>; 8],
+        lut: &StepLut,
         halves: &mut Vec<[F8; 3]>,
     ) -> [[f32; 4]; 8] {
         let o = self.opts;
@@ -108,7 +109,6 @@ impl<T: Scalar> Context<'_, T> {
                 ));
             }
         }
-        let lut = self.step_lut.expect("built in render");
         let (lo, scale, entries) = lut.raw();
         let dims = g.dims();
         let (dt8, inv_dt) = (splat(dt), splat(1.0 / dt));
@@ -130,6 +130,7 @@ impl<T: Scalar> Context<'_, T> {
         // the lines (3-5 % faster than every step in A/B runs).
         let hint_every = if o.step <= 0.5 { 2 } else { 1 };
         let mut k = 0i64;
+        let mut taken = 0u64;
         // Until this step some live ray is known to be in a visible block.
         let mut check_at = 0i64;
         while k < k_end {
@@ -154,6 +155,7 @@ impl<T: Scalar> Context<'_, T> {
                     Occupancy::Visible { until } => check_at = until,
                 }
             }
+            taken += _mm256_movemask_ps(live).count_ones() as u64;
             if k % hint_every == 0 {
                 // Hint the cells of two opposite corner rays a few steps on.
                 let t = _mm256_add_ps(ta, splat(AHEAD * dt));
@@ -191,6 +193,7 @@ impl<T: Scalar> Context<'_, T> {
             running = _mm256_and_ps(running, _mm256_cmp_ps::<_CMP_GT_OQ>(trans, stop));
             k += 1;
         }
+        count_samples(taken);
         let (r, gr, b, tr) = (
             simd::to_array(rgb[0]),
             simd::to_array(rgb[1]),
@@ -306,7 +309,7 @@ impl<T: Scalar> Context<'_, T> {
     }
 }
 
-/// What [`Context::occupancy_at`] found for a packet's step.
+/// What [`Ea::occupancy_at`] found for a packet's step.
 enum Occupancy {
     /// Every live ray is in invisible space until step `next`.
     Invisible { next: i64 },

@@ -18,32 +18,23 @@
 //! if shading is on) and the DVR pieces between come from the
 //! pre-integration table.
 
-use super::cubic::Cubic;
-use super::preint::IntervalTable;
-use super::{Crossing, Intervals};
+use super::film::{count_samples, render_tiles, Image};
+use super::options::{Region, RenderOptions};
+use super::ray::{over_background, premultiplied, PixelRay};
+use super::shading::Lighting;
 use crate::camera::Camera;
 use crate::cancel::Cancel;
-use crate::dvr::{over_background, premultiplied, render_tiles, Lighting, PixelRay, RenderOptions};
 use crate::geometry::{CellSpan, Dda, Ray, V3};
 use crate::grid::{Grid, Scalar};
+use crate::interval::cubic::Cubic;
+use crate::interval::preint::IntervalTable;
+use crate::interval::{trilinear, Crossing, Intervals, Reconstruction};
 use crate::normals::NormalVolume;
 use crate::transfer::Lut;
 use crate::Result;
 
-/// How the signal inside a cell is reconstructed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Reconstruction {
-    /// Linear between the samples where the ray enters and leaves the cell.
-    None,
-    /// The exact cubic from the cell's eight corners (Marchesin and de
-    /// Verdière).
-    Explicit,
-    /// The cubic in Newton form from four equidistant samples (Eqs. 5.16–5.24).
-    Cubic,
-}
-
 /// Everything one interval render reads.
-pub(crate) struct Scene<'a, T: Scalar> {
+pub(crate) struct IntervalScene<'a, T: Scalar> {
     pub(crate) grid: &'a Grid<'a, T>,
     pub(crate) camera: &'a Camera,
     pub(crate) opts: &'a RenderOptions,
@@ -57,20 +48,6 @@ pub(crate) struct Scene<'a, T: Scalar> {
     pub(crate) lut: &'a Lut,
     /// Per block of `2^shift` cells: whether anything there can be visible.
     pub(crate) occupied: Option<(&'a [bool], [usize; 3], u32)>,
-}
-
-/// Trilinear interpolation of a cell's corners `v` (lane `cx + 2 cy + 4 cz`)
-/// at local point `p`.
-#[inline(always)]
-pub fn trilinear(v: &[f32; 8], p: [f32; 3]) -> f32 {
-    let l = |a: f32, b: f32, w: f32| a + (b - a) * w;
-    let x = [
-        l(v[0], v[1], p[0]),
-        l(v[2], v[3], p[0]),
-        l(v[4], v[5], p[0]),
-        l(v[6], v[7], p[0]),
-    ];
-    l(l(x[0], x[1], p[1]), l(x[2], x[3], p[1]), p[2])
 }
 
 /// The monotonic traversal of one interval (Algorithm 5.2's `mono` and
@@ -100,15 +77,15 @@ impl RayState {
     }
 }
 
-impl<T: Scalar> Scene<'_, T> {
-    pub(crate) fn render(&self, cancel: &Cancel) -> Result<Vec<f32>> {
-        let o = self.opts;
-        render_tiles(o.width, o.height, cancel, |x0, y0, x1, y1| {
+impl<T: Scalar> IntervalScene<'_, T> {
+    pub(crate) fn render(&self, region: Region, cancel: &Cancel) -> Result<Image> {
+        render_tiles(region, cancel, |t| {
+            let (x0, y0, x1, y1) = (t.x0, t.y0, t.x1, t.y1);
             let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
-            let wide = crate::simd::avx2_available();
+            let wide = crate::cpu::avx2();
             for y in y0..y1 {
                 for x in x0..x1 {
-                    #[cfg(target_arch = "x86_64")]
+                    #[cfg(fieldray_x86)]
                     if wide {
                         // SAFETY: the CPU has AVX2 and FMA (checked at run time).
                         out.push(unsafe { self.pixel_avx2(x, y) });
@@ -124,7 +101,7 @@ impl<T: Scalar> Scene<'_, T> {
 
     /// [`Self::pixel`] compiled for AVX2 + FMA (rounding in one instruction,
     /// wider arithmetic; the same results up to rounding).
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn pixel_avx2(&self, x: usize, y: usize) -> [f32; 4] {
         self.pixel(x, y)
@@ -149,6 +126,7 @@ impl<T: Scalar> Scene<'_, T> {
         let view = -pr.ray.dir;
         // The back sample of the previous cell (Algorithm 5.1, line 6).
         let mut carried: Option<f32> = None;
+        let mut taken = 0u64;
         match self.occupied {
             None => {
                 for span in Dda::new(&pr.ray_v, cells, pr.t0, pr.t1) {
@@ -156,6 +134,7 @@ impl<T: Scalar> Scene<'_, T> {
                         break;
                     }
                     self.cell(&mut st, span, &mut carried, &pr, view);
+                    taken += 1;
                 }
             }
             // Two levels, as in the thesis: blocks, then the cells of the
@@ -184,11 +163,13 @@ impl<T: Scalar> Scene<'_, T> {
                         // block's face) is that block's to visit.
                         if span.cell.map(|c| c >> shift) == blk.cell {
                             self.cell(&mut st, span, &mut carried, &pr, view);
+                            taken += 1;
                         }
                     }
                 }
             }
         }
+        count_samples(taken);
         over_background(st.rgb, st.trans, bg_pm)
     }
 

@@ -2,16 +2,18 @@
 //! scattering, with the emission term of Eq. 4.14), single scattering from
 //! the transmittance caches, and ambient occlusion. The sample lattice, the
 //! empty-space skipping and the early termination are the emission–absorption
-//! renderer's ([`crate::dvr::march`]).
+//! model's ([`super::march`]); the models' caches are [`crate::illum`]'s.
 
-use super::{phase, Model, Prepared};
+use super::film::{count_samples, render_tiles, Image};
+use super::march::march;
+use super::options::{Region, RenderOptions};
+use super::ray::{over_background, premultiplied, PixelRay};
+use super::shading::Lighting;
 use crate::camera::Camera;
 use crate::cancel::Cancel;
-use crate::dvr::{
-    march, over_background, premultiplied, render_tiles, Lighting, PixelRay, RenderOptions,
-};
 use crate::geometry::{Ray, V3};
 use crate::grid::{Grid, Scalar};
+use crate::illum::{phase, Kind, Prepared, MAX_LIGHTS};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
 use crate::transfer::{rescale_segment, StepLut};
@@ -19,7 +21,7 @@ use crate::Result;
 use std::f32::consts::PI;
 
 /// Everything one illuminated render reads.
-pub(crate) struct Scene<'a, T: Scalar> {
+pub(crate) struct Illuminated<'a, T: Scalar> {
     pub(crate) grid: &'a Grid<'a, T>,
     pub(crate) camera: &'a Camera,
     pub(crate) opts: &'a RenderOptions,
@@ -30,10 +32,13 @@ pub(crate) struct Scene<'a, T: Scalar> {
     pub(crate) minmax: &'a MinMaxGrid,
     pub(crate) occupancy: Option<&'a [u8]>,
     pub(crate) prep: &'a Prepared<'a>,
-    /// Classify with the AVX2 + FMA kernels (checked at run time).
-    pub(crate) avx2: bool,
+    /// Classify eight samples at a time with the AVX2 + FMA kernels
+    /// (checked at run time).
+    #[cfg_attr(not(fieldray_x86), allow(dead_code))]
+    pub(crate) classify8: bool,
     /// The ambient model without highlights or fill light: its light
     /// gathering runs in AVX2 lanes.
+    #[cfg_attr(not(fieldray_x86), allow(dead_code))]
     pub(crate) simd_ambient: bool,
 }
 
@@ -78,10 +83,10 @@ impl History {
     }
 }
 
-impl<T: Scalar> Scene<'_, T> {
-    pub(crate) fn render(&self, cancel: &Cancel) -> Result<Vec<f32>> {
-        let o = self.opts;
-        render_tiles(o.width, o.height, cancel, |x0, y0, x1, y1| {
+impl<T: Scalar> Illuminated<'_, T> {
+    pub(crate) fn render(&self, region: Region, cancel: &Cancel) -> Result<Image> {
+        render_tiles(region, cancel, |t| {
+            let (x0, y0, x1, y1) = (t.x0, t.y0, t.x1, t.y1);
             let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
             let mut history = History {
                 points: Vec::with_capacity(256),
@@ -119,8 +124,9 @@ impl<T: Scalar> Scene<'_, T> {
         };
         let seg = |k: i64| pr.segment(k, dt);
         let view = -ray.dir;
+        let taken = std::cell::Cell::new(0u64);
         // A directional light's angle to the ray, located on the table once.
-        let mut angles = [(0usize, 0.0f32); super::MAX_LIGHTS];
+        let mut angles = [(0usize, 0.0f32); MAX_LIGHTS];
         if let Some(slice) = self.prep.slice {
             for (a, l) in angles.iter_mut().zip(&self.prep.lights) {
                 *a = slice.angle(l.dir.dot(view));
@@ -138,6 +144,7 @@ impl<T: Scalar> Scene<'_, T> {
             |k_from, k_to| {
                 // A segment through the portable path (the ray's partial ends).
                 let one = |st: &mut RayState, k: i64| -> bool {
+                    taken.set(taken.get() + 1);
                     let (ta, tb) = seg(k);
                     if tb <= ta {
                         return true;
@@ -149,9 +156,10 @@ impl<T: Scalar> Scene<'_, T> {
                     );
                     e[3] <= 0.0 || self.sample(st, &ray, &ray_v, view, angles, ta, tb, e)
                 };
+                #[cfg_attr(not(fieldray_x86), allow(unused_mut))]
                 let mut k = k_from;
-                #[cfg(target_arch = "x86_64")]
-                if self.avx2 {
+                #[cfg(fieldray_x86)]
+                if self.classify8 {
                     while k < k_to && t_base + k as f32 * dt < t0 {
                         if !one(&mut st, k) {
                             return false;
@@ -161,6 +169,7 @@ impl<T: Scalar> Scene<'_, T> {
                     // Eight full segments classified at once; only visible
                     // samples are lit.
                     while k + 8 <= k_to && t_base + (k + 8) as f32 * dt <= t1 {
+                        taken.set(taken.get() + 8);
                         // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
                         let e8 = unsafe {
                             crate::simd::classify8(g, &ray_v, t_base, dt, k, self.step_lut)
@@ -212,6 +221,7 @@ impl<T: Scalar> Scene<'_, T> {
                 true
             },
         );
+        count_samples(taken.get());
         over_background(st.rgb, st.trans, bg_pm)
     }
 
@@ -225,7 +235,7 @@ impl<T: Scalar> Scene<'_, T> {
         ray: &Ray,
         ray_v: &Ray,
         view: V3,
-        angles: &[(usize, f32); super::MAX_LIGHTS],
+        angles: &[(usize, f32); MAX_LIGHTS],
         ta: f32,
         tb: f32,
         e: [f32; 4],
@@ -242,7 +252,7 @@ impl<T: Scalar> Scene<'_, T> {
             .lighting
             .and(self.normals)
             .map(|nv| nv.sample(ray_v.at(ta)));
-        let mut cached = [0.0f32; super::MAX_LIGHTS + 1];
+        let mut cached = [0.0f32; MAX_LIGHTS + 1];
         // Light scattered toward the viewer (RGB), the transmittance it is
         // attenuated with on the way out, and the sample's own emission.
         let mut scattered = [0.0f32; 3];
@@ -257,15 +267,15 @@ impl<T: Scalar> Scene<'_, T> {
                 }
             }
         };
-        match il.model {
-            Model::Ao => {
+        match il.kind {
+            Kind::Ao => {
                 let occ = prep.occlusion.expect("prepared").sample(p);
                 own = [c[0] * occ, c[1] * occ, c[2] * occ];
                 if let (Some(li), Some(n)) = (self.lighting, normal) {
                     own = li.shade(own, a, n, view);
                 }
             }
-            Model::Shadow => {
+            Kind::Shadow => {
                 prep.transmittance
                     .expect("prepared")
                     .sample_into(p, &mut cached);
@@ -280,7 +290,7 @@ impl<T: Scalar> Scene<'_, T> {
                     add_spec(dir, color, vis);
                 }
             }
-            Model::Ambient => {
+            Kind::Ambient => {
                 // Algorithm 4.1: attenuation from x_o = x' + r·view, the
                 // sphere's exit toward the eye; the table at the optical
                 // radius r σ̄_t and the angle to each light.
@@ -342,7 +352,7 @@ impl<T: Scalar> Scene<'_, T> {
                 t_out * il.albedo * e[ch] * scattered[ch] + trans * (emit * e[ch] + own[ch]);
         }
         st.trans *= 1.0 - e[3];
-        if il.model == Model::Ambient && scatter {
+        if il.kind == Kind::Ambient && scatter {
             st.history.push(ta, trans, tb, st.trans);
             // Stop when the transmittance later samples read (r behind
             // them) is negligible.
@@ -353,17 +363,17 @@ impl<T: Scalar> Scene<'_, T> {
     }
 }
 
-impl<T: Scalar> Scene<'_, T> {
+impl<T: Scalar> Illuminated<'_, T> {
     /// In-scattered radiance toward the viewer, `Σ_j C_j L̄_d,j 4π L̄o(θ_j,
     /// r σ̄_t)` (RGB), at the eight samples `t_base + (k + lane)·dt`: the
     /// light cache and the table through hardware gathers.
-    #[cfg(target_arch = "x86_64")]
+    #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn ambient8(
         &self,
         ray: &Ray,
         view: V3,
-        angles: &[(usize, f32); super::MAX_LIGHTS],
+        angles: &[(usize, f32); MAX_LIGHTS],
         t_base: f32,
         k: i64,
     ) -> [[f32; 8]; 3] {
@@ -466,8 +476,8 @@ impl<T: Scalar> Scene<'_, T> {
     }
 }
 
-/// `acos` in eight lanes (the polynomial of [`super::table::fast_acos`]).
-#[cfg(target_arch = "x86_64")]
+/// `acos` in eight lanes (the polynomial of [`crate::illum::table::fast_acos`]).
+#[cfg(fieldray_x86)]
 #[target_feature(enable = "avx2,fma")]
 unsafe fn acos8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
     use crate::simd::splat;

@@ -1,0 +1,201 @@
+//! The frame description: image size and region, sampling, shading, and
+//! the optical model as one closed [`Model`]. [`RenderOptions::validate`]
+//! is the one validator of a frame; its errors name the Python argument.
+
+use super::shading::Shading;
+use crate::geometry::V3;
+use crate::illum::Illumination;
+use crate::interval::{Interval, Reconstruction};
+use crate::{ensure_value, Result};
+
+/// The optical model of a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Model {
+    /// Emission–absorption (ch. 2.2.4): per-sample classification, or
+    /// pre-integrated segments (ch. 2.3.2) with `preintegrated`.
+    Ea { preintegrated: bool },
+    /// The illumination models of ch. 4 (shadow, ambient occlusion,
+    /// ambient volume scattering: `Illumination::kind`); with `shading`,
+    /// their lights add specular highlights (ambient occlusion: full
+    /// Blinn–Phong).
+    Illumination(Illumination),
+    /// Direct interval volume rendering (ch. 5).
+    Interval(IntervalOptions),
+}
+
+impl Default for Model {
+    fn default() -> Self {
+        Model::Ea {
+            preintegrated: false,
+        }
+    }
+}
+
+/// The interval model's options: the transfer function's intervals and
+/// isosurfaces (`lo == hi`), the signal reconstruction, and the resolution
+/// of the pre-integration table (`table × table × 32`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IntervalOptions {
+    pub intervals: Vec<Interval>,
+    pub reconstruction: Reconstruction,
+    pub table: usize,
+}
+
+/// A rectangle of pixels `[x0, x1) × [y0, y1)` of the full image (row 0 at
+/// the top).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Region {
+    pub x0: usize,
+    pub y0: usize,
+    pub x1: usize,
+    pub y1: usize,
+}
+
+impl Region {
+    /// The whole `width × height` image.
+    pub fn full(width: usize, height: usize) -> Self {
+        Self {
+            x0: 0,
+            y0: 0,
+            x1: width,
+            y1: height,
+        }
+    }
+
+    pub fn width(&self) -> usize {
+        self.x1 - self.x0
+    }
+
+    pub fn height(&self) -> usize {
+        self.y1 - self.y0
+    }
+}
+
+/// Largest image edge in pixels.
+pub const MAX_SIZE: usize = 32768;
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct RenderOptions {
+    /// The full image's size in pixels.
+    pub width: usize,
+    pub height: usize,
+    /// The part of the image to render (`None`: all of it); the pixels are
+    /// exactly those of the full image.
+    pub region: Option<Region>,
+    /// Distance between samples in voxels (of the smallest spacing).
+    pub step: f32,
+    pub shading: Option<Shading>,
+    /// Stop a ray once its opacity reaches this (≥ 1 disables).
+    pub early_termination: f32,
+    pub empty_space_skipping: bool,
+    /// Straight (not premultiplied) RGBA behind the volume.
+    pub background: [f32; 4],
+    /// Offset each ray's samples by a per-pixel random fraction of a step.
+    pub jitter: bool,
+    pub seed: u64,
+    pub model: Model,
+}
+
+impl Default for RenderOptions {
+    fn default() -> Self {
+        Self {
+            width: 512,
+            height: 512,
+            region: None,
+            step: 0.5,
+            shading: None,
+            early_termination: 0.98,
+            empty_space_skipping: true,
+            background: [0.0; 4],
+            jitter: false,
+            seed: 0,
+            model: Model::default(),
+        }
+    }
+}
+
+impl RenderOptions {
+    /// The region rendered: `region`, or the whole image.
+    pub fn region(&self) -> Region {
+        self.region
+            .unwrap_or_else(|| Region::full(self.width, self.height))
+    }
+
+    /// Check every option; errors name the argument as the Python API
+    /// spells it.
+    pub fn validate(&self) -> Result<()> {
+        ensure_value!(
+            self.width > 0 && self.height > 0 && self.width <= MAX_SIZE && self.height <= MAX_SIZE,
+            "size",
+            format!("width and height in 1..={MAX_SIZE}"),
+            format!("{}x{}", self.width, self.height)
+        );
+        if let Some(r) = self.region {
+            ensure_value!(
+                r.x0 < r.x1 && r.y0 < r.y1 && r.x1 <= self.width && r.y1 <= self.height,
+                "region",
+                format!(
+                    "(x0, y0, x1, y1) with 0 <= x0 < x1 <= {} and 0 <= y0 < y1 <= {}",
+                    self.width, self.height
+                ),
+                format!("({}, {}, {}, {})", r.x0, r.y0, r.x1, r.y1)
+            );
+        }
+        ensure_value!(
+            self.step.is_finite() && self.step > 0.0,
+            "step",
+            "a positive number of voxels",
+            self.step
+        );
+        ensure_value!(
+            self.early_termination.is_finite() && self.early_termination > 0.0,
+            "early_termination",
+            "an opacity in (0, 1] (values above 1 disable it)",
+            self.early_termination
+        );
+        ensure_value!(
+            self.background.iter().all(|c| c.is_finite() && *c >= 0.0) && self.background[3] <= 1.0,
+            "background",
+            "RGBA with finite non-negative components and alpha <= 1",
+            format!("{:?}", self.background)
+        );
+        match &self.model {
+            Model::Ea { .. } => {}
+            Model::Illumination(il) => il.validate()?,
+            Model::Interval(iv) => {
+                ensure_value!(
+                    (2..=1024).contains(&iv.table),
+                    "interval_table",
+                    "a table size in 2..=1024",
+                    iv.table
+                );
+            }
+        }
+        if let Some(s) = &self.shading {
+            for (v, name) in [
+                (s.ambient, "shading.ambient"),
+                (s.diffuse, "shading.diffuse"),
+                (s.specular, "shading.specular"),
+                (s.shininess, "shading.shininess"),
+            ] {
+                ensure_value!(v.is_finite() && v >= 0.0, name, "a finite value >= 0", v);
+            }
+            for l in &s.lights {
+                let d = V3::from_array(l.direction);
+                ensure_value!(
+                    d.is_finite() && d.length() > 0.0,
+                    "lights.direction",
+                    "a non-zero finite vector",
+                    format!("{:?}", l.direction)
+                );
+                ensure_value!(
+                    l.color.iter().all(|c| c.is_finite() && *c >= 0.0),
+                    "lights.color",
+                    "finite non-negative values",
+                    format!("{:?}", l.color)
+                );
+            }
+        }
+        Ok(())
+    }
+}

@@ -1,0 +1,81 @@
+//! A pixel's ray and the compositing over the background, shared by every
+//! optical model.
+
+use super::options::RenderOptions;
+use crate::camera::Camera;
+use crate::geometry::Ray;
+use crate::grid::{Grid, Scalar};
+use crate::rng;
+
+/// A pixel's ray, written once for every optical model: world and voxel
+/// forms, its parameter range inside the volume, and the origin of its
+/// sample lattice (offset by a per-pixel random fraction of a step with
+/// `jitter`).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct PixelRay {
+    pub ray: Ray,
+    pub ray_v: Ray,
+    pub t0: f32,
+    pub t1: f32,
+    pub t_base: f32,
+}
+
+impl PixelRay {
+    /// The ray through the centre of pixel `(x, y)`; `None` if it misses the
+    /// volume.
+    #[inline(always)]
+    pub(crate) fn new<T: Scalar>(
+        camera: &Camera,
+        g: &Grid<T>,
+        o: &RenderOptions,
+        dt: f32,
+        x: usize,
+        y: usize,
+    ) -> Option<Self> {
+        let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
+        let (t0, t1) = g.bounds().intersect(&ray)?;
+        let t_base = if o.jitter {
+            t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
+        } else {
+            t0
+        };
+        let ray_v = Ray {
+            origin: g.to_voxel(ray.origin),
+            dir: ray.dir.div_elem(g.spacing()),
+        };
+        Some(Self {
+            ray,
+            ray_v,
+            t0,
+            t1,
+            t_base,
+        })
+    }
+
+    /// Segment `k` of the lattice, clipped to the volume.
+    #[inline(always)]
+    pub(crate) fn segment(&self, k: i64, dt: f32) -> (f32, f32) {
+        (
+            (self.t_base + k as f32 * dt).max(self.t0),
+            (self.t_base + (k + 1) as f32 * dt).min(self.t1),
+        )
+    }
+}
+
+/// The background, straight RGBA → premultiplied.
+#[inline(always)]
+pub(crate) fn premultiplied(bg: [f32; 4]) -> [f32; 4] {
+    [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]]
+}
+
+/// Accumulated premultiplied colour `rgb` with transmittance `trans` over a
+/// premultiplied background.
+#[inline(always)]
+pub(crate) fn over_background(rgb: [f32; 3], trans: f32, bg_pm: [f32; 4]) -> [f32; 4] {
+    [
+        rgb[0] + trans * bg_pm[0],
+        rgb[1] + trans * bg_pm[1],
+        rgb[2] + trans * bg_pm[2],
+        (1.0 - trans) + trans * bg_pm[3],
+    ]
+}

@@ -1,0 +1,907 @@
+//! The renderer of one volume: the caches derived from it, from the
+//! transfer function and from the frame's model, each keyed by what it was
+//! built from, and the dispatch of a frame to its optical model.
+
+use super::ea::{Classify, Ea};
+use super::film::Image;
+use super::illuminated::Illuminated;
+use super::interval::IntervalScene;
+use super::options::{IntervalOptions, Model, Region, RenderOptions};
+use super::shading::Lighting;
+use crate::cache::Keyed;
+use crate::camera::Camera;
+use crate::cancel::Cancel;
+use crate::grid::{Grid, Scalar};
+use crate::illum::table::AmbientTable;
+use crate::illum::{Caches, IllumStats, Illumination, Kind};
+use crate::interval::preint::IntervalTable;
+use crate::interval::{Interval, Intervals};
+use crate::macrocell::MinMaxGrid;
+use crate::normals::NormalVolume;
+use crate::transfer::{Lut, PreintTable, StepLut, TransferFunction};
+use crate::{ensure_shape, Result};
+use std::sync::Arc;
+
+/// How often each cache was built: lets callers (and tests) see that a
+/// change rebuilt only what depends on it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CacheStats {
+    pub minmax_builds: u64,
+    pub classification_builds: u64,
+    pub preintegration_builds: u64,
+    pub normal_builds: u64,
+}
+
+/// What the interval model's tables are built from: the transfer function
+/// (version), the intervals, the longest piece and the table size.
+type IntervalKey = (u64, Vec<Interval>, f32, usize);
+
+/// A renderer for one volume, keeping the caches derived from it and from the
+/// transfer function, each keyed by what it was built from.
+#[derive(Debug)]
+pub struct Renderer {
+    dims: [usize; 3],
+    tf: TransferFunction,
+    tf_version: u64,
+    lut: Lut,
+    minmax: MinMaxGrid,
+    /// L∞ distance to the nearest visible block, per block (key: TF version).
+    occupancy: Keyed<u64, Vec<u8>>,
+    /// Per block, whether the interval model may see anything there.
+    interval_occupancy: Keyed<(u64, Vec<Interval>), Vec<bool>>,
+    /// Key: (TF version, segment length).
+    preint: Keyed<(u64, f32), PreintTable>,
+    step_lut: Keyed<(u64, f32), StepLut>,
+    /// Gradient directions: depend on the volume only.
+    normals: Keyed<(), NormalVolume>,
+    /// Caches of the illumination models.
+    illum: Caches,
+    /// The pre-integrated table of ambient volume scattering.
+    table: Option<Arc<AmbientTable>>,
+    interval: Keyed<IntervalKey, (Intervals, IntervalTable)>,
+}
+
+impl Renderer {
+    pub fn new<T: Scalar>(grid: &Grid<T>, tf: TransferFunction) -> Self {
+        Self {
+            dims: grid.dims(),
+            lut: Lut::new(&tf, Lut::DEFAULT_SIZE),
+            tf,
+            tf_version: 0,
+            minmax: MinMaxGrid::new(grid, MinMaxGrid::DEFAULT_BLOCK),
+            occupancy: Keyed::default(),
+            interval_occupancy: Keyed::default(),
+            preint: Keyed::default(),
+            step_lut: Keyed::default(),
+            normals: Keyed::default(),
+            illum: Caches::new(),
+            table: None,
+            interval: Keyed::default(),
+        }
+    }
+
+    /// The table the ambient model looks up (its g range and albedo fix
+    /// what the model can render).
+    pub fn set_ambient_table(&mut self, table: Arc<AmbientTable>) {
+        self.table = Some(table);
+    }
+
+    pub fn illum_stats(&self) -> IllumStats {
+        self.illum.stats
+    }
+
+    /// The illumination caches (for inspection and tests).
+    pub fn illum_caches(&self) -> &Caches {
+        &self.illum
+    }
+
+    pub fn transfer_function(&self) -> &TransferFunction {
+        &self.tf
+    }
+
+    /// Replace the transfer function; the caches that depend on it are rebuilt
+    /// lazily on the next render (the min/max grid is kept).
+    pub fn set_transfer_function(&mut self, tf: TransferFunction) {
+        if tf != self.tf {
+            self.lut = Lut::new(&tf, Lut::DEFAULT_SIZE);
+            self.tf = tf;
+            self.tf_version += 1;
+        }
+    }
+
+    pub fn stats(&self) -> CacheStats {
+        CacheStats {
+            minmax_builds: 1,
+            classification_builds: self.occupancy.builds() + self.interval_occupancy.builds(),
+            preintegration_builds: self.preint.builds() + self.interval.builds(),
+            normal_builds: self.normals.builds(),
+        }
+    }
+
+    /// Render `opts.region()` of the image (the whole image by default):
+    /// `height × width × 4` linear, premultiplied RGBA of the region, row 0
+    /// at the top, bitwise the pixels of the full image. `grid` must be the
+    /// volume the renderer was made for.
+    pub fn render<T: Scalar>(
+        &mut self,
+        grid: &Grid<T>,
+        camera: &Camera,
+        opts: &RenderOptions,
+        cancel: &Cancel,
+    ) -> Result<Image> {
+        opts.validate()?;
+        ensure_shape!(
+            grid.dims() == self.dims,
+            "volume",
+            format!("the renderer's volume dims {:?}", self.dims),
+            format!("{:?}", grid.dims())
+        );
+        let region = opts.region();
+        match &opts.model {
+            Model::Ea { preintegrated } => {
+                self.render_ea(grid, camera, opts, *preintegrated, None, region, cancel)
+            }
+            Model::Illumination(il) => {
+                self.render_illuminated(grid, camera, opts, il, region, cancel)
+            }
+            Model::Interval(iv) => self.render_interval(grid, camera, opts, iv, region, cancel),
+        }
+    }
+
+    /// Emission–absorption; `packets` forces the packet (`Some(true)`) or
+    /// the portable path (`Some(false)`), else [`crate::cpu`] decides.
+    #[allow(clippy::too_many_arguments)]
+    fn render_ea<T: Scalar>(
+        &mut self,
+        grid: &Grid<T>,
+        camera: &Camera,
+        opts: &RenderOptions,
+        preintegrated: bool,
+        packets: Option<bool>,
+        region: Region,
+        cancel: &Cancel,
+    ) -> Result<Image> {
+        let dt = opts.step * grid.min_spacing();
+        let (tf_version, lut, tf) = (self.tf_version, &self.lut, &self.tf);
+        let classify = if preintegrated {
+            Classify::Preintegrated(self.preint.get_or_build((tf_version, dt), || {
+                PreintTable::new(tf, dt, PreintTable::DEFAULT_SIZE)
+            })?)
+        } else {
+            Classify::Steps(
+                self.step_lut
+                    .get_or_build((tf_version, dt), || Ok(StepLut::new(lut, dt)))?,
+            )
+        };
+        let minmax = &self.minmax;
+        let occupancy = if opts.empty_space_skipping {
+            Some(
+                self.occupancy
+                    .get_or_build(tf_version, || Ok(minmax.classify(lut)))?
+                    .as_slice(),
+            )
+        } else {
+            None
+        };
+        let normals = match opts.shading {
+            Some(_) => Some(
+                self.normals
+                    .get_or_build((), || Ok(NormalVolume::new(grid)))?,
+            ),
+            None => None,
+        };
+        let ea = Ea {
+            grid,
+            camera,
+            opts,
+            dt,
+            classify,
+            normals,
+            lighting: opts.shading.as_ref().map(Lighting::new),
+            minmax,
+            occupancy,
+            packets: packets.unwrap_or_else(|| simd_fits(grid.data().len())),
+        };
+        ea.render(region, cancel)
+    }
+
+    fn render_illuminated<T: Scalar>(
+        &mut self,
+        grid: &Grid<T>,
+        camera: &Camera,
+        opts: &RenderOptions,
+        il: &Illumination,
+        region: Region,
+        cancel: &Cancel,
+    ) -> Result<Image> {
+        let dt = opts.step * grid.min_spacing();
+        let (tf_version, lut) = (self.tf_version, &self.lut);
+        let step_lut = self
+            .step_lut
+            .get_or_build((tf_version, dt), || Ok(StepLut::new(lut, dt)))?;
+        let minmax = &self.minmax;
+        let occupancy = if opts.empty_space_skipping {
+            Some(
+                self.occupancy
+                    .get_or_build(tf_version, || Ok(minmax.classify(lut)))?
+                    .as_slice(),
+            )
+        } else {
+            None
+        };
+        let normals = match opts.shading {
+            Some(_) => Some(
+                self.normals
+                    .get_or_build((), || Ok(NormalVolume::new(grid)))?,
+            ),
+            None => None,
+        };
+        let prep = self
+            .illum
+            .prepare(grid, lut, tf_version, il, self.table.as_deref(), cancel)?;
+        let lighting = opts.shading.as_ref().map(Lighting::new);
+        let scene = Illuminated {
+            grid,
+            camera,
+            opts,
+            dt,
+            step_lut,
+            normals,
+            lighting: lighting.as_ref(),
+            minmax,
+            occupancy,
+            classify8: simd_fits(grid.data().len()),
+            simd_ambient: crate::cpu::avx2()
+                && il.kind == Kind::Ambient
+                && il.albedo > 0.0
+                && il.ao_fill == 0.0
+                && opts.shading.is_none()
+                && prep.lit.is_some_and(|f| simd_fits(f.data.len())),
+            prep: &prep,
+        };
+        scene.render(region, cancel)
+    }
+
+    fn render_interval<T: Scalar>(
+        &mut self,
+        grid: &Grid<T>,
+        camera: &Camera,
+        opts: &RenderOptions,
+        iv: &IntervalOptions,
+        region: Region,
+        cancel: &Cancel,
+    ) -> Result<Image> {
+        let sp = grid.spacing();
+        let d_max = 3f32.sqrt() * sp.x.max(sp.y).max(sp.z);
+        let (tf_version, lut, tf, minmax) = (self.tf_version, &self.lut, &self.tf, &self.minmax);
+        let key = (tf_version, iv.intervals.clone(), d_max, iv.table);
+        let (ivs, table) = self.interval.get_or_build(key, || {
+            // The table spans the data, the transfer function and the intervals.
+            let (mut lo, mut hi) = tf.domain();
+            for r in &minmax.ranges {
+                (lo, hi) = (lo.min(r[0]), hi.max(r[1]));
+            }
+            for i in &iv.intervals {
+                (lo, hi) = (lo.min(i.lo), hi.max(i.hi));
+            }
+            if hi <= lo {
+                hi = lo + 1.0;
+            }
+            let ivs = Intervals::new(iv.intervals.clone(), (lo, hi), 1024)?;
+            let table = IntervalTable::new(tf, &ivs, (lo, hi), d_max, iv.table, 32)?;
+            Ok((ivs, table))
+        })?;
+        let normals = match opts.shading {
+            Some(_) => Some(
+                self.normals
+                    .get_or_build((), || Ok(NormalVolume::new(grid)))?,
+            ),
+            None => None,
+        };
+        // A block can show something if the DVR part is visible in its
+        // range or an interval or isosurface overlaps it. (Blocks are a
+        // power of two wide: a shift finds a cell's block.)
+        let occupied = if opts.empty_space_skipping && minmax.block.is_power_of_two() {
+            let occ =
+                self.interval_occupancy
+                    .get_or_build((tf_version, iv.intervals.clone()), || {
+                        Ok(minmax
+                            .ranges
+                            .iter()
+                            .map(|r| {
+                                lut.any_visible(r[0], r[1])
+                                    || ivs.list().iter().any(|i| i.lo <= r[1] && i.hi >= r[0])
+                            })
+                            .collect())
+                    })?;
+            Some((occ.as_slice(), minmax.dims, minmax.block.trailing_zeros()))
+        } else {
+            None
+        };
+        let lighting = opts.shading.as_ref().map(Lighting::new);
+        let scene = IntervalScene {
+            grid,
+            camera,
+            opts,
+            reconstruction: iv.reconstruction,
+            intervals: ivs,
+            table,
+            normals,
+            lighting: lighting.as_ref(),
+            lut,
+            occupied,
+        };
+        scene.render(region, cancel)
+    }
+}
+
+/// Whether the AVX2 kernels run on data of `len` samples (their gathers
+/// take `i32` offsets).
+fn simd_fits(len: usize) -> bool {
+    #[cfg(fieldray_x86)]
+    {
+        crate::cpu::avx2() && len < crate::simd::MAX_SAMPLES
+    }
+    #[cfg(not(fieldray_x86))]
+    {
+        let _ = len;
+        false
+    }
+}
+
+/// Render with fresh caches (the one-shot form of [`Renderer`]).
+pub fn render<T: Scalar>(
+    grid: &Grid<T>,
+    tf: TransferFunction,
+    camera: &Camera,
+    opts: &RenderOptions,
+    cancel: &Cancel,
+) -> Result<Image> {
+    Renderer::new(grid, tf).render(grid, camera, opts, cancel)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::camera::Projection;
+    use crate::render::{DirectionalLight, Shading};
+    use crate::transfer::ControlPoint;
+
+    fn sphere(n: usize) -> Vec<f32> {
+        let c = (n - 1) as f32 / 2.0;
+        let mut v = Vec::with_capacity(n * n * n);
+        for k in 0..n {
+            for j in 0..n {
+                for i in 0..n {
+                    let r =
+                        ((i as f32 - c).powi(2) + (j as f32 - c).powi(2) + (k as f32 - c).powi(2))
+                            .sqrt();
+                    v.push((1.0 - r / c).max(0.0));
+                }
+            }
+        }
+        v
+    }
+
+    fn tf() -> TransferFunction {
+        TransferFunction::new(vec![
+            ControlPoint {
+                s: 0.0,
+                rgb: [1.0, 0.5, 0.2],
+                sigma_t: 0.0,
+            },
+            ControlPoint {
+                s: 0.2,
+                rgb: [1.0, 0.5, 0.2],
+                sigma_t: 0.0,
+            },
+            ControlPoint {
+                s: 1.0,
+                rgb: [0.2, 0.5, 1.0],
+                sigma_t: 0.4,
+            },
+        ])
+        .unwrap()
+    }
+
+    fn camera(n: usize) -> Camera {
+        let c = (n - 1) as f32 / 2.0;
+        Camera::new(
+            [c, -3.0 * n as f32, c + 5.0],
+            [c, c, c],
+            [0.0, 0.0, 1.0],
+            Projection::Perspective { fov_deg: 30.0 },
+        )
+        .unwrap()
+    }
+
+    fn max_diff(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn single_ray_through_homogeneous_slab_is_closed_form() {
+        // Constant field with σ_t = 0.1 per world unit along a 9-unit chord.
+        let data = vec![0.5f32; 10 * 10 * 10];
+        let g = Grid::new(&data, [10, 10, 10], [1.0; 3], [0.0; 3]).unwrap();
+        let tf = TransferFunction::new(vec![ControlPoint {
+            s: 0.0,
+            rgb: [1.0, 1.0, 1.0],
+            sigma_t: 0.1,
+        }])
+        .unwrap();
+        let cam = Camera::new(
+            [4.5, 4.5, -10.0],
+            [4.5, 4.5, 0.0],
+            [0.0, 1.0, 0.0],
+            Projection::Orthographic { height: 1.0 },
+        )
+        .unwrap();
+        let opts = RenderOptions {
+            width: 1,
+            height: 1,
+            step: 0.37,
+            early_termination: 2.0,
+            ..Default::default()
+        };
+        for preintegrated in [false, true] {
+            let img = render(
+                &g,
+                tf.clone(),
+                &cam,
+                &RenderOptions {
+                    model: Model::Ea { preintegrated },
+                    ..opts.clone()
+                },
+                &Cancel::new(),
+            )
+            .unwrap()
+            .pixels;
+            let alpha = 1.0 - (-0.9f32).exp();
+            assert!((img[3] - alpha).abs() < 1e-4, "{} vs {alpha}", img[3]);
+            assert!((img[0] - alpha).abs() < 1e-4);
+        }
+    }
+
+    #[test]
+    fn empty_space_skipping_does_not_change_the_image() {
+        let n = 24;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        for preintegrated in [false, true] {
+            let base = RenderOptions {
+                width: 40,
+                height: 32,
+                model: Model::Ea { preintegrated },
+                early_termination: 2.0,
+                ..Default::default()
+            };
+            let a = render(&g, tf(), &camera(n), &base, &Cancel::new())
+                .unwrap()
+                .pixels;
+            let b = render(
+                &g,
+                tf(),
+                &camera(n),
+                &RenderOptions {
+                    empty_space_skipping: false,
+                    ..base
+                },
+                &Cancel::new(),
+            )
+            .unwrap()
+            .pixels;
+            assert!(a.iter().any(|&v| v > 0.05));
+            assert!(max_diff(&a, &b) < 1e-5, "{}", max_diff(&a, &b));
+        }
+    }
+
+    /// The ray packets against the portable per-ray path (itself checked
+    /// against the NumPy reference): partial packets and tiles, jitter,
+    /// shading with directional lights, early termination, no skipping, an
+    /// orthographic camera, an eye inside the volume, anisotropic spacing.
+    #[cfg(fieldray_x86)]
+    #[test]
+    #[cfg_attr(not(fieldray_host_avx2), ignore = "this CPU has no AVX2 + FMA")]
+    fn ray_packets_match_the_portable_path() {
+        let n = 20;
+        let data = sphere(n);
+        let bytes: Vec<u8> = data.iter().map(|v| (v * 255.0) as u8).collect();
+        let spacing = [1.0, 0.7, 1.3];
+        let c = (n - 1) as f32 / 2.0;
+        let inside = Camera::new(
+            [c, c - 3.0, c + 1.0],
+            [c, c + 5.0, c],
+            [0.0, 0.0, 1.0],
+            Projection::Perspective { fov_deg: 80.0 },
+        )
+        .unwrap();
+        let ortho = Camera::new(
+            [c + 30.0, c - 20.0, c + 25.0],
+            [c, c, c],
+            [0.0, 0.0, 1.0],
+            Projection::Orthographic { height: 30.0 },
+        )
+        .unwrap();
+        let lights = Shading {
+            lights: vec![
+                DirectionalLight {
+                    direction: [1.0, -1.0, -1.0],
+                    color: [1.0, 0.8, 0.6],
+                },
+                DirectionalLight {
+                    direction: [0.0, 1.0, 0.0],
+                    color: [0.3, 0.3, 0.9],
+                },
+            ],
+            ..Default::default()
+        };
+        let base = RenderOptions {
+            width: 13,
+            height: 11,
+            ..Default::default()
+        };
+        let cases = [
+            base.clone(),
+            RenderOptions {
+                jitter: true,
+                step: 0.37,
+                ..base.clone()
+            },
+            RenderOptions {
+                shading: Some(lights.clone()),
+                background: [0.1, 0.2, 0.3, 1.0],
+                ..base.clone()
+            },
+            RenderOptions {
+                shading: Some(Shading {
+                    head_light: false,
+                    ..lights
+                }),
+                early_termination: 0.5,
+                ..base.clone()
+            },
+            RenderOptions {
+                empty_space_skipping: false,
+                step: 1.3,
+                ..base.clone()
+            },
+        ];
+        let words: Vec<u16> = data.iter().map(|v| (v * 65535.0) as u16).collect();
+        // Per data type the transfer function's scalars are the type's own.
+        for (kind, spacing) in [(32, [1.0; 3]), (8, spacing), (16, spacing)] {
+            for cam in [camera(n), inside, ortho] {
+                for opts in &cases {
+                    let (packets, portable) = match kind {
+                        32 => both_paths(
+                            &Grid::new(&data, [n; 3], spacing, [0.0; 3]).unwrap(),
+                            &cam,
+                            opts,
+                            1.0,
+                        ),
+                        8 => both_paths(
+                            &Grid::new(&bytes, [n; 3], spacing, [0.0; 3]).unwrap(),
+                            &cam,
+                            opts,
+                            255.0,
+                        ),
+                        _ => both_paths(
+                            &Grid::new(&words, [n; 3], spacing, [0.0; 3]).unwrap(),
+                            &cam,
+                            opts,
+                            65535.0,
+                        ),
+                    };
+                    assert!(packets.iter().skip(3).step_by(4).any(|&a| a > 0.1));
+                    let d = max_diff(&packets, &portable);
+                    assert!(d < 2e-5, "{d} for {kind}-bit data, {opts:?}");
+                }
+            }
+        }
+    }
+
+    /// Packets and portable path with [`tf`]'s scalars times `scale`.
+    #[cfg(fieldray_x86)]
+    fn both_paths<T: Scalar>(
+        g: &Grid<T>,
+        cam: &Camera,
+        o: &RenderOptions,
+        scale: f32,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let mut pts = tf().points().to_vec();
+        for p in &mut pts {
+            p.s *= scale;
+        }
+        let mut r = Renderer::new(g, TransferFunction::new(pts).unwrap());
+        let mut run = |packets| {
+            r.render_ea(g, cam, o, false, Some(packets), o.region(), &Cancel::new())
+                .unwrap()
+                .pixels
+        };
+        (run(true), run(false))
+    }
+
+    #[test]
+    fn cache_rebuilds_follow_their_inputs() {
+        let n = 12;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        let mut r = Renderer::new(&g, tf());
+        let opts = RenderOptions {
+            width: 8,
+            height: 8,
+            model: Model::Ea {
+                preintegrated: true,
+            },
+            ..Default::default()
+        };
+        r.render(&g, &camera(n), &opts, &Cancel::new()).unwrap();
+        r.render(&g, &camera(n), &opts, &Cancel::new()).unwrap();
+        assert_eq!(
+            r.stats(),
+            CacheStats {
+                minmax_builds: 1,
+                classification_builds: 1,
+                preintegration_builds: 1,
+                normal_builds: 0,
+            }
+        );
+        r.render(
+            &g,
+            &camera(n),
+            &RenderOptions {
+                step: 0.25,
+                ..opts.clone()
+            },
+            &Cancel::new(),
+        )
+        .unwrap();
+        assert_eq!(r.stats().preintegration_builds, 2);
+        assert_eq!(r.stats().classification_builds, 1);
+        let mut pts = tf().points().to_vec();
+        pts[2].sigma_t = 0.8;
+        r.set_transfer_function(TransferFunction::new(pts).unwrap());
+        r.render(&g, &camera(n), &opts, &Cancel::new()).unwrap();
+        assert_eq!(
+            r.stats(),
+            CacheStats {
+                minmax_builds: 1,
+                classification_builds: 2,
+                preintegration_builds: 3,
+                normal_builds: 0,
+            }
+        );
+        let shaded = RenderOptions {
+            shading: Some(Shading::default()),
+            ..opts.clone()
+        };
+        r.render(&g, &camera(n), &shaded, &Cancel::new()).unwrap();
+        r.set_transfer_function(tf());
+        r.render(&g, &camera(n), &shaded, &Cancel::new()).unwrap();
+        assert_eq!(
+            r.stats().normal_builds,
+            1,
+            "normals depend on the volume only"
+        );
+    }
+
+    #[test]
+    fn cancelled_render_returns_interrupted() {
+        let n = 12;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        let c = Cancel::new();
+        c.cancel();
+        let r = render(&g, tf(), &camera(n), &RenderOptions::default(), &c);
+        assert_eq!(r.unwrap_err(), crate::Error::Interrupted);
+    }
+
+    #[test]
+    fn bad_options_are_errors_naming_the_argument() {
+        let n = 4;
+        let data = vec![0u8; n * n * n];
+        let g = Grid::new(&data, [n, n, n], [1.0; 3], [0.0; 3]).unwrap();
+        let region = |x0, y0, x1, y1| Some(Region { x0, y0, x1, y1 });
+        for (o, arg) in [
+            (
+                RenderOptions {
+                    step: 0.0,
+                    ..Default::default()
+                },
+                "step",
+            ),
+            (
+                RenderOptions {
+                    width: 0,
+                    ..Default::default()
+                },
+                "size",
+            ),
+            (
+                RenderOptions {
+                    step: f32::NAN,
+                    ..Default::default()
+                },
+                "step",
+            ),
+            (
+                RenderOptions {
+                    background: [0.0, 0.0, 0.0, 2.0],
+                    ..Default::default()
+                },
+                "background",
+            ),
+            (
+                RenderOptions {
+                    region: region(4, 0, 4, 8),
+                    ..Default::default()
+                },
+                "region",
+            ),
+            (
+                RenderOptions {
+                    region: region(0, 0, 8, 513),
+                    ..Default::default()
+                },
+                "region",
+            ),
+            (
+                RenderOptions {
+                    early_termination: -1.0,
+                    ..Default::default()
+                },
+                "early_termination",
+            ),
+            (
+                RenderOptions {
+                    shading: Some(Shading {
+                        lights: vec![DirectionalLight {
+                            direction: [0.0; 3],
+                            color: [1.0; 3],
+                        }],
+                        ..Default::default()
+                    }),
+                    ..Default::default()
+                },
+                "lights.direction",
+            ),
+            (
+                RenderOptions {
+                    model: Model::Illumination(Illumination {
+                        g: 1.0,
+                        ..Default::default()
+                    }),
+                    ..Default::default()
+                },
+                "g",
+            ),
+        ] {
+            let e = render(&g, tf(), &camera(n), &o, &Cancel::new()).unwrap_err();
+            assert_eq!(e.arg(), Some(arg), "{e}");
+        }
+    }
+
+    /// Every model and reconstruction, jittered and shaded: a region is
+    /// bitwise the crop of the full image, its tiles cover it, and the
+    /// tiles that see the volume report samples.
+    #[test]
+    fn a_region_is_bitwise_the_crop_of_the_full_image_for_every_model() {
+        let n = 16;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n; 3], [1.0, 0.9, 1.1], [0.0; 3]).unwrap();
+        let axes = crate::illum::table::Axes {
+            n_theta: 8,
+            n_tau: 8,
+            n_g: 1,
+            tau_max: 20.0,
+            g_min: 0.0,
+            g_max: 0.0,
+        };
+        let table = AmbientTable::compute(axes, 0.9, 16, 1, &Cancel::new()).unwrap();
+        let illum = |kind| {
+            Model::Illumination(Illumination {
+                kind,
+                radius: 2.0,
+                ..Default::default()
+            })
+        };
+        let interval = |reconstruction| {
+            Model::Interval(IntervalOptions {
+                intervals: vec![
+                    Interval {
+                        lo: 0.5,
+                        hi: 0.6,
+                        color: [0.2, 0.9, 0.3],
+                        alpha: 0.5,
+                    },
+                    Interval {
+                        lo: 0.3,
+                        hi: 0.3,
+                        color: [0.9, 0.9, 0.9],
+                        alpha: 0.4,
+                    },
+                ],
+                reconstruction,
+                table: 16,
+            })
+        };
+        use crate::interval::Reconstruction as R;
+        let models = [
+            Model::Ea {
+                preintegrated: false,
+            },
+            Model::Ea {
+                preintegrated: true,
+            },
+            illum(Kind::Shadow),
+            illum(Kind::Ao),
+            illum(Kind::Ambient),
+            interval(R::None),
+            interval(R::Explicit),
+            interval(R::Cubic),
+        ];
+        let mut r = Renderer::new(&g, tf());
+        r.set_ambient_table(Arc::new(table));
+        for model in models {
+            for shading in [None, Some(Shading::default())] {
+                let full = RenderOptions {
+                    width: 29,
+                    height: 23,
+                    jitter: true,
+                    seed: 7,
+                    shading,
+                    model: model.clone(),
+                    ..Default::default()
+                };
+                let whole = r.render(&g, &camera(n), &full, &Cancel::new()).unwrap();
+                assert!(whole.pixels.iter().skip(3).step_by(4).any(|&a| a > 0.05));
+                for reg in [
+                    Region {
+                        x0: 3,
+                        y0: 5,
+                        x1: 22,
+                        y1: 18,
+                    },
+                    Region {
+                        x0: 13,
+                        y0: 11,
+                        x1: 14,
+                        y1: 12,
+                    },
+                    Region {
+                        x0: 0,
+                        y0: 0,
+                        x1: 29,
+                        y1: 23,
+                    },
+                ] {
+                    let o = RenderOptions {
+                        region: Some(reg),
+                        ..full.clone()
+                    };
+                    let part = r.render(&g, &camera(n), &o, &Cancel::new()).unwrap();
+                    assert_eq!(part.pixels.len(), reg.width() * reg.height() * 4);
+                    for y in 0..reg.height() {
+                        let a = &part.pixels[y * reg.width() * 4..][..reg.width() * 4];
+                        let b =
+                            &whole.pixels[((y + reg.y0) * 29 + reg.x0) * 4..][..reg.width() * 4];
+                        assert!(
+                            a.iter().zip(b).all(|(p, q)| p.to_bits() == q.to_bits()),
+                            "row {y} of {reg:?}, {model:?}"
+                        );
+                    }
+                    let area: usize = part
+                        .tiles
+                        .iter()
+                        .map(|t| t.region.width() * t.region.height())
+                        .sum();
+                    assert_eq!(area, reg.width() * reg.height());
+                }
+                assert!(whole.tiles.iter().any(|t| t.samples > 0));
+            }
+        }
+    }
+}
