@@ -333,22 +333,61 @@ def test_changing_only_what_changed_rebuilds_only_its_caches():
     assert r.stats["transmittance_builds"] == t0 + 1
 
 
-def test_models_render_finite_images_with_several_lights():
+def test_several_lights_superpose_and_the_image_stays_finite():
+    """Every model is linear in the lights' colours: single scattering and
+    highlights add up per light (one transmittance or radiance channel each),
+    and the parts that do not depend on the lights (the AO model, its shading
+    coefficient, the ambient model's occlusion fill) are the same in every
+    image. So with three lights, image = sum of the one-light images minus
+    twice the image under a black light; the opacity never depends on them."""
     vol = fr.datasets.hydrogen(32)
     lights = [fr.PointLight((0.0, 0.0, 40.0), (1.0, 0.8, 0.6)),
               fr.DirectionalLight((1, 1, -1), 0.5), fr.DirectionalLight((-1, 0, 0), 0.3)]
+    black = fr.DirectionalLight((0, 0, -1), 0.0)
+    ea = fr.render(vol, "fire", size=(24, 20))
     for model in ("shadow", "ao", "ambient"):
-        img = fr.render(vol, "fire", size=(24, 20), model=model, lights=lights, shading=True,
-                        ao_fill=0.3)
+        kw = dict(size=(24, 20), model=model, shading=True, ao_fill=0.3)
+        img = fr.render(vol, "fire", lights=lights, **kw)
         assert img.shape == (20, 24, 4) and np.all(np.isfinite(img)) and img.min() >= 0
         assert img[..., :3].max() > 0.01
+        ones = [fr.render(vol, "fire", lights=[light], **kw) for light in lights]
+        dark = fr.render(vol, "fire", lights=[black], **kw)
+        want = sum(o[..., :3] for o in ones) - 2 * dark[..., :3]
+        np.testing.assert_allclose(img[..., :3], want, rtol=0, atol=1e-5 * img[..., :3].max(),
+                                   err_msg=model)
+        for o in ones + [dark]:
+            np.testing.assert_array_equal(o[..., 3], img[..., 3], err_msg=model)
+        if model != "ao":
+            # Each light adds light of its own (so the sum is not trivially one image).
+            for o in ones:
+                assert (o - dark)[..., :3].max() > 0.05 * img[..., :3].max(), model
+    # Occlusion only darkens: the unshaded AO image is at most the
+    # emission-absorption one, with its opacity, and darker where it is occluded.
+    ao = fr.render(vol, "fire", size=(24, 20), model="ao")
+    np.testing.assert_allclose(ao[..., 3], ea[..., 3], atol=1e-6)
+    assert np.all(ao[..., :3] <= ea[..., :3] + 1e-6)
+    assert (ea - ao)[..., :3].max() > 0.05 * ea[..., :3].max()
+
+
+@pytest.mark.xfail(strict=True, reason="bug: the AO model's shading ignores its lights (the "
+                   "Python layer passes no shading lights and no head light for the ch. 4 "
+                   "models), so shading=True only scales the AO image by k_a, although "
+                   "render/options.rs documents full Blinn-Phong with the lights for AO")
+def test_ambient_occlusion_with_shading_is_lit_by_its_lights():
+    vol = fr.datasets.hydrogen(32)
+    kw = dict(size=(24, 20), model="ao", shading=True)
+    a = fr.render(vol, "fire", lights=[fr.DirectionalLight((1, 1, -1))], **kw)
+    b = fr.render(vol, "fire", lights=[fr.DirectionalLight((-1, 0, 0))], **kw)
+    plain = fr.render(vol, "fire", size=(24, 20), model="ao")
+    # Diffuse light |n·l| differs between the two light directions.
+    assert np.abs(a - b)[..., :3].max() > 0.01 * plain[..., :3].max()
 
 
 def test_bad_illumination_input():
     vol = fr.datasets.marschner_lobb(8)
     with pytest.raises(ValueError, match="model"):
         fr.render(vol, model="phong")
-    with pytest.raises(ValueError, match="g"):
+    with pytest.raises(ValueError, match="^g: "):
         fr.render(vol, model="shadow", g=1.0)
     with pytest.raises(ValueError, match="radius"):
         fr.render(vol, model="ambient", radius=0.0)
@@ -363,11 +402,116 @@ def test_bad_illumination_input():
 
 
 def test_point_light_in_emission_absorption_shades_from_its_direction():
-    vol = fr.datasets.bucky_ball(24)
-    lo, hi = vol.bounds
-    c = np.add(lo, hi) / 2
-    pos = c + np.array([30.0, -20.0, 10.0])
-    a = fr.render(vol, "cool-warm", size=(24, 24), shading=True, lights=[fr.PointLight(pos)])
-    b = fr.render(vol, "cool-warm", size=(24, 24), shading=True,
-                  lights=[fr.DirectionalLight(tuple(c - pos))])
-    np.testing.assert_allclose(a, b, atol=1e-6)
+    """A linear field has one gradient everywhere, so under a constant transfer
+    function every sample shares one normal n and Blinn-Phong shading is one
+    factor per channel: shaded = unshaded · (k_a + k_d |n·l| c) + alpha · k_s
+    |n·h|^s c, with l the unit vector from the volume's centre to the light
+    (the documented convention for point lights in emission-absorption
+    shading), h = (l + v)/|l + v| and v toward the (orthographic) eye."""
+    from reference import quantized_normals
+
+    n = 33
+    z, y, x = np.meshgrid(*(np.arange(n, dtype=float),) * 3, indexing="ij")
+    arr = (0.2 + 0.6 * (x + 2 * y + 2 * z) / (5 * (n - 1))).astype(np.float32)
+    vol = fr.Volume(arr)
+    tf = fr.TransferFunction.from_points([(0.0, 0.9, 0.6, 0.3, 0.08), (1.0, 0.9, 0.6, 0.3, 0.08)])
+    c = np.array(vol.center)
+    view = np.array([0.2, -0.5, 0.8]) / np.linalg.norm([0.2, -0.5, 0.8])
+    cam = fr.Camera(tuple(c + 80 * view), tuple(c), up=(0, 0, 1), orthographic=True,
+                    ortho_height=20.0)
+    sh = fr.Shading(ambient=0.2, diffuse=0.6, specular=0.5, shininess=8.0)
+    color = np.array([1.0, 0.6, 0.3])
+    plain = fr.render(vol, tf, cam, size=(16, 16))
+    assert plain[..., 3].min() > 0.5
+    # The stored normal: the gradient direction quantized to int8 x 127.
+    q = quantized_normals(arr, np.asarray(vol.spacing, float))
+    assert np.all(q == q[0, 0, 0])
+    nrm = q[0, 0, 0] / np.linalg.norm(q[0, 0, 0])
+    for offset in ([-10.0, 30.0, 20.0], [30.0, -20.0, 10.0], [0.0, -25.0, -40.0]):
+        pos = c + np.array(offset)
+        img = fr.render(vol, tf, cam, size=(16, 16), shading=sh,
+                        lights=[fr.PointLight(tuple(pos), tuple(color))])
+        to_light = (pos - c) / np.linalg.norm(pos - c)
+        half = (to_light + view) / np.linalg.norm(to_light + view)
+        diffuse = sh.ambient + sh.diffuse * abs(nrm @ to_light) * color
+        spec = sh.specular * abs(nrm @ half) ** sh.shininess * color
+        want = plain[..., :3] * diffuse + plain[..., 3:] * spec
+        # (float32 compositing; the x^s table is exact to ~1e-6 here)
+        np.testing.assert_allclose(img[..., :3], want, rtol=1e-5, atol=1e-6, err_msg=str(offset))
+        np.testing.assert_array_equal(img[..., 3], plain[..., 3])
+
+
+def slab_single_scattering(sigma, depth, albedo, mu_light, mu_view, camera_on_light_side,
+                           phase):
+    """Closed form of single scattering in a homogeneous slab of thickness
+    ``depth`` lit by a unit directional light at cos(angle to the normal)
+    ``mu_light``, seen along a straight ray at ``mu_view``: with d the depth
+    below the lit face, T_light = exp(-sigma d / mu_light), T_view = exp(-sigma
+    d / mu_view) from the lit side or exp(-sigma (depth - d) / mu_view) from
+    the far side, dt = dd / mu_view, and
+
+        L / C = albedo · phase · ∫_0^depth sigma T_view T_light dd / mu_view."""
+    a, b = 1 / mu_view, 1 / mu_light
+    if camera_on_light_side:
+        f = a / (a + b) * (1 - np.exp(-sigma * depth * (a + b)))
+    elif abs(a - b) > 1e-12:
+        f = a * (np.exp(-sigma * depth * b) - np.exp(-sigma * depth * a)) / (a - b)
+    else:
+        f = sigma * depth * a * np.exp(-sigma * depth * a)
+    return albedo * phase * f
+
+
+@pytest.mark.parametrize("light_deg, view_deg, lit_side, g, emission", [
+    (30, 0, True, 0.0, 0.0),      # reflection, isotropic
+    (30, 40, True, 0.5, 0.0),     # reflection at an angle (back scattering)
+    (20, 35, True, -0.7, 0.6),    # backward-peaked phase, with emission
+    (0, 0, False, 0.3, 0.0),      # looking up along the light through the slab
+    (30, -25, False, 0.9, 0.0),   # transmission near the forward peak
+])
+def test_single_scattering_in_a_homogeneous_slab_has_its_closed_form(light_deg, view_deg,
+                                                                     lit_side, g, emission):
+    """A slab (constant sigma_t, albedo, colour C) under a directional light,
+    seen by an orthographic camera: the pixels against the integral of
+    slab_single_scattering, with the conventions of illum/mod.rs (sigma_s = C
+    sigma_t albedo, the phase function applied as 4 pi P_HG, the light's colour
+    multiplying, L_e = emission C emitted by the absorbing part (1 - albedo)
+    sigma_t), and the opacity against 1 - exp(-sigma D / mu_view).
+
+    Tolerance 4e-3: the marcher reads the light's transmittance at the front
+    of each step (a left Riemann sum of an exponential along the ray: relative
+    error <= sigma (mu_view / mu_light) step / 2 = 1.7e-3 here at step 0.05),
+    and the cache interpolates exp(-sigma d / mu_light) linearly between
+    voxels (<= (sigma / mu_light)^2 / 8 = 6e-4); the transmittance cache
+    itself is exact for a constant medium (checked to 1e-5). At step 0.5 the
+    first term is 1.4-1.7 %, well outside."""
+    nx, nz = 97, 25
+    depth = nz - 1.0
+    sigma, albedo = 0.06, 0.8
+    color = np.array([0.9, 0.5, 0.7])
+    light_rgb = np.array([1.0, 0.7, 0.4])
+    vol = fr.Volume(np.full((nz, nx, nx), 0.5, np.float32))
+    tf = fr.TransferFunction.from_points([(0.0, *color, sigma), (1.0, *color, sigma)])
+    c = np.array(vol.center)
+    al, be = np.radians(light_deg), np.radians(view_deg)
+    travel = np.array([np.sin(al), 0.0, -np.cos(al)])  # enters through the top face z = D
+    view = np.array([np.sin(be), 0.0, np.cos(be) if lit_side else -np.cos(be)])  # to the eye
+    # A 6-voxel-wide view of the middle: every ray and every light path
+    # crosses the top and bottom faces, none a side face.
+    cam = fr.Camera(tuple(c + 100 * view), tuple(c), up=(0, 1, 0), orthographic=True,
+                    ortho_height=6.0)
+    r = fr.Renderer(vol, tf, model="shadow", lights=[fr.DirectionalLight(tuple(travel),
+                                                                         tuple(light_rgb))],
+                    g=g, albedo=albedo, emission=emission, cache_scale=1.0, shadow_step=0.25,
+                    step=0.05, early_termination=1.0)
+    img = r.render(cam, size=(8, 8))
+    mu_l, mu_v = np.cos(al), np.cos(be)
+    phase = 4 * np.pi * hg(travel @ view, g)
+    want = color * light_rgb * slab_single_scattering(sigma, depth, albedo, mu_l, mu_v,
+                                                      lit_side, phase)
+    opacity = 1 - np.exp(-sigma * depth / mu_v)
+    want = want + (1 - albedo) * emission * color * opacity
+    np.testing.assert_allclose(img[..., :3], np.broadcast_to(want, (8, 8, 3)), rtol=4e-3)
+    np.testing.assert_allclose(img[..., 3], opacity, rtol=1e-5)
+    # The transmittance cache on the lattice: exp(-sigma (D - z) / mu_light).
+    t = r.cache("transmittance").array[:, nx // 2, nx // 2]
+    np.testing.assert_allclose(t, np.exp(-sigma * (depth - np.arange(nz)) / mu_l), rtol=1e-5)
