@@ -26,11 +26,25 @@ def test_render_png_and_gif(tmp_path):
 
 
 def test_render_file_with_tf_json(tmp_path):
-    fr.save(fr.datasets.marschner_lobb(20), tmp_path / "ml.nrrd")
-    fr.TransferFunction.preset("bands").save(tmp_path / "tf.json")
+    """The EXR the CLI writes holds the linear float image the API renders for
+    the same volume, transfer function and camera (no sRGB encoding, no
+    8-bit rounding: NRRD, JSON and ZIP-compressed float EXR are lossless)."""
+    import OpenEXR
+
+    vol = fr.datasets.marschner_lobb(20)
+    tf = fr.TransferFunction.preset("bands")
+    fr.save(vol, tmp_path / "ml.nrrd")
+    tf.save(tmp_path / "tf.json")
     assert main(["render", str(tmp_path / "ml.nrrd"), "-o", str(tmp_path / "ml.exr"),
-                 "--tf", str(tmp_path / "tf.json"), "--size", "16x16", "-q"]) == 0
-    assert (tmp_path / "ml.exr").stat().st_size > 0
+                 "--tf", str(tmp_path / "tf.json"), "--size", "16x12", "--azimuth", "50",
+                 "--elevation", "10", "--zoom", "1.3", "--background", "#203040", "-q"]) == 0
+    want = fr.render(vol, tf, fr.Camera.orbit(vol, azimuth=50, elevation=10, zoom=1.3),
+                     size=(16, 12), background="#203040")
+    assert np.ptp(want[..., 0]) > 0.1  # volume and background both in view
+    with OpenEXR.File(str(tmp_path / "ml.exr")) as f:
+        got = f.channels()["RGBA"].pixels
+    assert got.shape == (12, 16, 4) and got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-6)
 
 
 def test_render_with_illumination_models(tmp_path):
