@@ -101,12 +101,23 @@ def test_linear_operator_and_views():
     np.testing.assert_allclose(a @ v, p.forward(v.reshape(6, 6, 6)).ravel())
     ax = tomo.axial_views(9, axis_angle=30.0, seed=2)
     assert len(ax) == 9 and ax[0][0] == (0.0, 1.0, 0.0)
-    axis = np.array([np.sin(np.radians(30)), 0.0, np.cos(np.radians(30))])
-    axis = np.cross(np.array(ax[0][0]), ax[0][1]) * np.sin(np.radians(30)) + \
-        np.array(ax[0][1]) * np.cos(np.radians(30))
+    # The symmetry axis lies in the Earth view's image plane, 30 degrees from
+    # its up toward its right (right = direction x up, the image's x): for the
+    # Earth view along +y with +z up, (sin 30, 0, cos 30).
+    s30, c30 = np.sin(np.radians(30)), np.cos(np.radians(30))
+    axis = np.array([s30, 0.0, c30])
+    d0, u0 = np.array(ax[0][0]), np.array(ax[0][1])
+    np.testing.assert_allclose(np.cross(d0, u0) * s30 + u0 * c30, axis, atol=1e-12)
+    angles = []
     for d, u in ax:
         assert abs(np.dot(d, axis)) < 1e-9  # un-jittered: all views perpendicular to the axis
         assert abs(np.linalg.norm(d) - 1) < 1e-9 and abs(np.dot(d, u)) < 1e-9
+        # Rotations about the axis keep the up vector's angle to it.
+        assert abs(np.dot(u, axis) - c30) < 1e-9
+        angles.append(np.degrees(np.arctan2(np.dot(np.cross(d0, d), axis), np.dot(d0, d))))
+    # ... over the front hemisphere: distinct angles in [-90, 90] degrees.
+    assert angles[0] == 0 and max(np.abs(angles)) <= 90 + 1e-9
+    assert len(np.unique(np.round(angles, 6))) == len(ax)
     jit = tomo.axial_views(9, axis_angle=30.0, jitter=5.0, seed=2)
     assert max(abs(np.dot(d, axis)) for d, _ in jit) > 1e-3
     s = tomo.spherical_views(50, seed=0)
