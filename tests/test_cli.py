@@ -8,7 +8,7 @@ import pytest
 from PIL import Image
 
 import fieldray as fr
-from fieldray.cli import main
+from fieldray.cli import main, subcommands
 
 
 def test_render_png_and_gif(tmp_path):
@@ -118,12 +118,51 @@ def test_demo_writes_images_and_index(tmp_path):
         assert np.asarray(Image.open(tmp_path / p))[..., :3].max() > 40, p
 
 
-@pytest.mark.parametrize("cmd", [[], ["render"], ["info"], ["demo"], ["presets"],
-                                 ["precompute-ambient"]])
-def test_every_subcommand_has_help(cmd):
-    r = subprocess.run([sys.executable, "-m", "fieldray.cli", *cmd, "--help"],
-                       capture_output=True, text=True)
-    assert r.returncode == 0 and "usage: fieldray" in r.stdout
+# Enumerated from the parser itself, so a new subcommand is covered without
+# touching this list.
+SUBCOMMANDS = sorted(subcommands())
+
+
+def test_the_parser_lists_the_subcommands():
+    assert {"render", "info", "demo", "presets", "nebula", "precompute-ambient", "poisson",
+            "flow"} <= set(SUBCOMMANDS)
+
+
+@pytest.mark.parametrize("name", SUBCOMMANDS)
+def test_every_subcommand_has_help_naming_its_options(name, capsys):
+    assert main([name, "--help"]) == 0
+    out = capsys.readouterr().out
+    assert out.startswith(f"usage: fieldray {name}")
+    parser = subcommands()[name]
+    for action in parser._actions:
+        for flag in action.option_strings:
+            assert flag in out, f"fieldray {name} --help does not name {flag}"
+        if not action.option_strings:  # positionals by their metavar
+            assert (action.metavar or action.dest) in out
+        if action.help and action.option_strings != ["-h", "--help"]:
+            # The help text itself is shown (its first word at least).
+            assert action.help.split()[0] in out
+
+
+def test_top_level_help_and_the_module_entry_point():
+    r = subprocess.run([sys.executable, "-m", "fieldray.cli", "--help"], capture_output=True,
+                       text=True)
+    assert r.returncode == 0 and r.stdout.startswith("usage: fieldray")
+    for name in SUBCOMMANDS:
+        assert name in r.stdout
+    assert main(["--version"]) == 0
+    assert main(["render"]) == 2  # missing INPUT and -o: a usage error, not a traceback
+
+
+def test_render_transparent_background_has_alpha(tmp_path):
+    out = tmp_path / "t.png"
+    assert main(["render", "dataset:hydrogen:16", "-o", str(out), "--size", "24",
+                 "--background", "transparent", "-q"]) == 0
+    a = np.asarray(Image.open(out))
+    assert a.shape == (24, 24, 4) and a[0, 0, 3] == 0 and a[..., 3].max() > 0
+    assert main(["render", "dataset:hydrogen:16", "-o", str(out), "--size", "24",
+                 "--background", "white", "-q"]) == 0
+    assert np.asarray(Image.open(out)).shape == (24, 24, 3)
 
 
 def test_ctrl_c_interrupts_a_long_render():

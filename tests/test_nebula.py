@@ -46,9 +46,9 @@ def test_background_and_star_mask():
     out = nebula.prepare_image(img, star_mask=3.0)
     assert out[20, 20] == pytest.approx(1.0, abs=0.05)
     assert out[5, 35] < 0.1 and out[0, 0] < 0.05
-    with pytest.raises(ValueError, match="NaN"):
+    with pytest.raises(ValueError, match="^image: NaN"):
         nebula.prepare_image(np.full((8, 8), np.nan))
-    with pytest.raises(ValueError, match="nothing left"):
+    with pytest.raises(ValueError, match="^image: nothing left"):
         nebula.prepare_image(np.ones((8, 8)))
 
 
@@ -166,3 +166,155 @@ def test_tilted_axis_is_solved_on_an_aligned_grid():
     assert err < 0.06 and err3 < 0.06
     # And the model is symmetric about the tilted axis, as the views assumed.
     assert np.corrcoef(vol.ravel(), truth.ravel())[0, 1] > 0.9
+
+
+def test_transparent_background_means_a_zero_sky(tmp_path, observed):
+    """`--background transparent` (once a TypeError): the sky is already
+    zero, nothing is subtracted, and a PNG's alpha is the coverage, so a
+    nebula cut out on a transparent sky (white underneath) is reconstructed
+    as the same nebula on black."""
+    _, img = observed
+    g8 = np.round(img / img.max() * 255).astype(np.uint8)
+    Image.fromarray(g8).save(tmp_path / "gray.png")
+    rgba = np.dstack([np.full_like(g8, 255)] * 3 + [g8])  # white, alpha = coverage
+    Image.fromarray(rgba, "RGBA").save(tmp_path / "cut.png")
+    common = ["--views", "6", "--iterations", "5", "--size", "16", "-q"]
+    assert main(["nebula", str(tmp_path / "gray.png"), "-o", str(tmp_path / "none.npy"),
+                 "--background", "none", *common]) == 0
+    assert main(["nebula", str(tmp_path / "cut.png"), "-o", str(tmp_path / "t.npy"),
+                 "--background", "transparent", *common]) == 0
+    assert main(["nebula", str(tmp_path / "gray.png"), "-o", str(tmp_path / "auto.npy"),
+                 "--background", "auto", *common]) == 0
+    none, cut = np.load(tmp_path / "none.npy"), np.load(tmp_path / "t.npy")
+    assert none.max() > 0 and np.array_equal(none, cut)
+    # A sky of 0.2 everywhere: transparent keeps it, a value subtracts it.
+    sky = nebula.load_image(tmp_path / "gray.png")[0] + 0.2
+    kept = nebula.prepare_image(sky, background="transparent")
+    np.testing.assert_allclose(kept, sky)
+    np.testing.assert_allclose(nebula.prepare_image(sky, background=0.2),
+                               np.maximum(sky - 0.2, 0), atol=1e-6)
+
+
+def test_bad_background_and_gamma_are_usage_errors(tmp_path, capsys):
+    Image.fromarray(np.zeros((8, 8), np.uint8)).save(tmp_path / "x.png")
+    assert main(["nebula", str(tmp_path / "x.png"), "-o", str(tmp_path / "m.npy"),
+                 "--background", "sky"]) == 2
+    assert "--background" in capsys.readouterr().err
+    assert main(["nebula", str(tmp_path / "x.png"), "-o", str(tmp_path / "m.npy"),
+                 "--gamma", "radial:x"]) == 2
+    assert "--gamma" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="background"):
+        nebula.prepare_image(np.ones((8, 8)), background="sky")
+
+
+def _interrupt_at(stop_channel, stop_iteration):
+    def callback(c, i, x, info):
+        if (c, i) == (stop_channel, stop_iteration):
+            raise KeyboardInterrupt
+    return callback
+
+
+@pytest.mark.parametrize("rgb", [False, True])
+def test_api_checkpoint_and_resume_give_the_uninterrupted_result(tmp_path, observed, rgb):
+    """A run interrupted (Ctrl-C in the progress callback) writes a
+    checkpoint; resuming it with the same function gives exactly the
+    uninterrupted run's model and records. An RGB run is stopped in its
+    second channel."""
+    _, img = observed
+    image = np.stack([img, 0.5 * img, 0.25 * img], -1) if rgb else img
+    kw = dict(views=8, size=16, iterations=12, gamma="radial:0.3", constrain_front=True,
+              inner=2)
+    full, full_infos = nebula.reconstruct_nebula(image, **kw)
+    ckpt = tmp_path / "run.npz"
+    stop = (1, 4) if rgb else (0, 5)
+    with pytest.raises(KeyboardInterrupt):
+        nebula.reconstruct_nebula(image, **kw, checkpoint=ckpt, callback=_interrupt_at(*stop))
+    assert nebula.checkpoint_done(ckpt) == ([12, 4, 0] if rgb else [5])
+    seen = []
+    vol, infos = nebula.reconstruct_nebula(image, **kw, checkpoint=ckpt, resume=True,
+                                           callback=lambda c, i, x, info: seen.append((c, i)))
+    assert seen[0] == ((1, 5) if rgb else (0, 6)) and seen[-1] == ((2, 12) if rgb else (0, 12))
+    assert np.array_equal(vol, full)
+    for a, b in zip(infos, full_infos):
+        assert a.iterations == b.iterations == 12
+        assert a.residual == b.residual and a.objective == b.objective
+    # Resuming from the final checkpoint returns at once, the same model.
+    again, _ = nebula.reconstruct_nebula(image, **kw, checkpoint=ckpt, resume=True,
+                                         callback=lambda *a: pytest.fail("iterated again"))
+    assert np.array_equal(again, full)
+    # Only the full state continues exactly: restarting FISTA from the
+    # interrupted model (x0) does not give the same iterates.
+    if not rgb:
+        st = nebula.read_checkpoint(ckpt)[0]
+        part, _ = nebula.reconstruct_nebula(image, **{**kw, "iterations": 5})
+        naive, _ = nebula.reconstruct_nebula(image, **{**kw, "iterations": 7}, x0=part)
+        assert st.iteration == 12 and not np.array_equal(naive, full)
+
+
+def test_resume_refuses_another_problem_and_missing_files(tmp_path, observed):
+    _, img = observed
+    ckpt = tmp_path / "run.npz"
+    with pytest.raises(KeyboardInterrupt):
+        nebula.reconstruct_nebula(img, views=8, size=16, iterations=6, checkpoint=ckpt,
+                                  callback=_interrupt_at(0, 2))
+    with pytest.raises(ValueError, match="another problem"):
+        nebula.reconstruct_nebula(img, views=9, size=16, iterations=6, checkpoint=ckpt,
+                                  resume=True)
+    with pytest.raises(ValueError, match="channel"):
+        nebula.reconstruct_nebula(np.stack([img] * 3, -1), views=8, size=16, iterations=6,
+                                  checkpoint=ckpt, resume=True)
+    with pytest.raises(FileNotFoundError, match="checkpoint"):
+        nebula.reconstruct_nebula(img, views=8, size=16, checkpoint=tmp_path / "no.npz",
+                                  resume=True)
+    np.savez(tmp_path / "old.npz", x=np.zeros((16, 16, 16)), done=np.array([3]))
+    with pytest.raises(fr.FormatError, match="not a fieldray nebula checkpoint"):
+        nebula.reconstruct_nebula(img, views=8, size=16, checkpoint=tmp_path / "old.npz",
+                                  resume=True)
+
+
+def test_tomo_reconstruct_checkpoints_to_a_file_and_resumes(tmp_path, observed):
+    truth, img = observed
+    p = tomo.Projector(truth.shape, tomo.spherical_views(6), (32, 32))
+    full, info = tomo.reconstruct(img, p, iterations=9, constrain_view=0, inner=2)
+    ckpt = tmp_path / "t.npz"
+    with pytest.raises(KeyboardInterrupt):
+        tomo.reconstruct(img, p, iterations=9, constrain_view=0, inner=2, checkpoint=ckpt,
+                         checkpoint_every=2,
+                         callback=lambda i, x, info: (_ for _ in ()).throw(KeyboardInterrupt)
+                         if i == 7 else None)
+    state = tomo.FistaState.load(ckpt)
+    assert state.iteration == 7 and state.info.reason == "interrupted"
+    x, info2 = tomo.reconstruct(img, p, iterations=9, constrain_view=0, inner=2, resume=ckpt)
+    assert np.array_equal(x, full) and info2.residual == info.residual
+    # Every checkpoint_every iterations too: a crash (no Python handler) keeps iteration 4.
+    saved = []
+    tomo.reconstruct(img, p, iterations=5, checkpoint=saved.append, checkpoint_every=2)
+    assert [s.iteration for s in saved] == [2, 4, 5]
+
+
+def test_ctrl_c_inside_an_iteration_checkpoints_the_last_complete_one(tmp_path, observed,
+                                                                       monkeypatch):
+    """Ctrl-C lands anywhere, e.g. in a kernel halfway through an iteration
+    (here: right after its first momentum pass, when the new iterate is
+    already written): the checkpoint holds the last completed iteration,
+    intact, and resuming it still gives the uninterrupted result."""
+    truth, img = observed
+    p = tomo.Projector(truth.shape, tomo.axial_views(8), (32, 32))
+    full, _ = tomo.reconstruct(img, p, iterations=8, gamma=0.01)
+    real, calls = tomo._native.fista_momentum, [0]
+
+    def momentum(*a):
+        out = real(*a)
+        calls[0] += 1
+        if calls[0] == 2 * 5 + 1:  # the first of iteration 6's two passes
+            raise KeyboardInterrupt
+        return out
+
+    monkeypatch.setattr(tomo._native, "fista_momentum", momentum)
+    saved = []
+    with pytest.raises(KeyboardInterrupt):
+        tomo.reconstruct(img, p, iterations=8, gamma=0.01, checkpoint=saved.append)
+    monkeypatch.setattr(tomo._native, "fista_momentum", real)
+    assert [s.iteration for s in saved] == [5] and len(saved[0].info.residual) == 6
+    x, _ = tomo.reconstruct(img, p, iterations=8, gamma=0.01, resume=saved[0])
+    assert np.array_equal(x, full)

@@ -53,13 +53,12 @@ class AmbientTable:
     def save(self, path) -> None:
         """Compressed ``.npz``; values as float16 (3 significant digits, well
         below the Monte-Carlo noise)."""
-        path = Path(path)
-        tmp = path.with_name(path.name + ".part")
-        with open(tmp, "wb") as f:
+        from .io import atomic_output
+
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
             np.savez_compressed(f, values=self.values.astype(np.float16),
                                 tau_max=self.tau_max, g_range=np.asarray(self.g_range),
                                 albedo=self.albedo, paths=self.paths, seed=self.seed)
-        os.replace(tmp, path)
 
     @classmethod
     def load(cls, path) -> AmbientTable:

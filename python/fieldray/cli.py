@@ -1,10 +1,15 @@
 """The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``,
-``nebula``, ``precompute-ambient``, ``poisson``, ``flow``."""
+``nebula``, ``precompute-ambient``, ``poisson``, ``flow``.
+
+Each subcommand parses its options and calls the API (figure building,
+checkpoints and file writing live there: :mod:`fieldray.demo`,
+:func:`fieldray.nebula.reconstruct_nebula`, :func:`fieldray.flow.animate` …);
+options that several subcommands share are defined once, by the ``_add_*``
+helpers below."""
 
 from __future__ import annotations
 
 import argparse
-import html
 import os
 import sys
 import time
@@ -82,6 +87,67 @@ def parse_light(spec: str, vol: Volume):
     return PointLight(v, color) if kind == "point" else DirectionalLight(v, color)
 
 
+# -- options shared by several subcommands ---------------------------------------------
+
+def _add_output(p, help: str, default: str | None = None, required: bool | None = None) -> None:
+    p.add_argument("-o", "--output", required=default is None if required is None else required,
+                   default=default, help=help)
+
+
+def _add_quiet(p) -> None:
+    p.add_argument("-q", "--quiet", action="store_true", help="no progress bar or summary")
+
+
+def _add_threads(p) -> None:
+    p.add_argument("--threads", type=int, default=None,
+                   help="worker threads [FIELDRAY_THREADS or all cores]")
+
+
+def _add_seed(p, what: str = "random") -> None:
+    p.add_argument("--seed", type=int, default=0, help=f"{what} seed [0]")
+
+
+def _add_size(p, default: str = "512x512", what: str = "image") -> None:
+    p.add_argument("--size", default=default, help=f"{what} WIDTHxHEIGHT [{default}]")
+
+
+def _add_fps(p, default: float, what: str = "animation") -> None:
+    p.add_argument("--fps", type=float, default=default, help=f"{what} frame rate [{default:g}]")
+
+
+def _add_camera(p) -> None:
+    g = p.add_argument_group("camera (an orbit about the volume's centre)")
+    g.add_argument("--azimuth", type=float, default=30.0, help="degrees about +z [30]")
+    g.add_argument("--elevation", type=float, default=20.0, help="degrees above x-y [20]")
+    g.add_argument("--zoom", type=float, default=1.0, help=">1 moves closer [1]")
+    g.add_argument("--fov", type=float, default=30.0, help="vertical field of view [30]")
+    g.add_argument("--orthographic", action="store_true", help="parallel projection")
+
+
+def _render_background(spec: str):
+    """A colour name or #rrggbb for the renderer, or 'transparent' (alpha 0)."""
+    return (0.0, 0.0, 0.0, 0.0) if spec.lower() == "transparent" else spec
+
+
+def _add_sampling(p) -> None:
+    g = p.add_argument_group("sampling and classification")
+    g.add_argument("--tf", default="bands", help="preset name (see 'fieldray presets') or a "
+                   "transfer-function JSON file [bands]")
+    g.add_argument("--step", type=float, default=0.5, help="sample distance in voxels [0.5]")
+    g.add_argument("--shading", action="store_true", help="gradient Blinn-Phong shading")
+    g.add_argument("--preintegrated", action="store_true", help="pre-integrated classification")
+    g.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
+    g.add_argument("--background", type=_render_background, default="black",
+                   help="colour name or #rrggbb [black]; 'transparent' for alpha")
+
+
+def _bar(args, **kw):
+    """A tqdm progress bar: off with -q, and when stderr is not a terminal."""
+    from tqdm import tqdm
+
+    return tqdm(disable=True if getattr(args, "quiet", False) else None, **kw)
+
+
 def cmd_render(args) -> int:
     from .camera import Camera
     from .image import save_animation, save_image
@@ -100,7 +166,7 @@ def cmd_render(args) -> int:
             tf.add_interval(*_interval_spec(spec, "--interval", 2))
         if args.model == "ea":
             args.model = "interval"
-    w, h = size2(args.size)
+    w, h = size2(args.size, "--size")
     lights = [parse_light(s, vol) for s in args.light or []]
     r = Renderer(vol, tf, step=args.step, shading=args.shading, preintegrated=args.preintegrated,
                  jitter=args.jitter, background=args.background, threads=args.threads,
@@ -116,11 +182,11 @@ def cmd_render(args) -> int:
     if args.frames > 1:
         if not args.output.lower().endswith(".gif"):
             raise ValueError("-o: an orbit (--frames > 1) is written as a .gif")
-        from tqdm import tqdm
-
-        frames = [r.render(cam(args.azimuth + 360.0 * i / args.frames), (w, h))
-                  for i in tqdm(range(args.frames), desc="rendering", unit="frame",
-                                disable=args.quiet)]
+        with _bar(args, total=args.frames, desc="rendering", unit="frame") as bar:
+            frames = []
+            for i in range(args.frames):
+                frames.append(r.render(cam(args.azimuth + 360.0 * i / args.frames), (w, h)))
+                bar.update()
         save_animation(frames, args.output, fps=args.fps)
     else:
         save_image(r.render(cam(args.azimuth), (w, h)), args.output)
@@ -208,232 +274,85 @@ def cmd_precompute_ambient(args) -> int:
     return 0
 
 
-DEMO = [
-    # (file, title, dataset, n, preset, azimuth, elevation, zoom, options)
-    ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5, shaded, pre-integrated",
-     "marschner_lobb", 128, "isosurface", 30, 30, 1.15, {"shading": True, "preintegrated": True}),
-    ("marschner_lobb_bands.png", "Marschner–Lobb (64³), three bands, shaded", "marschner_lobb",
-     64, "bands", 30, 30, 1.0, {"shading": True}),
-    ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, 2.2, {}),
-    ("bucky_ball.png", "C60 electron density (64³), shaded", "bucky_ball", 64, "cool-warm", 35,
-     25, 1.6, {"shading": True}),
-    ("turbulent_shell.png", "Turbulent shell (128³), shaded", "turbulent_shell", 128, "fire",
-     40, 20, 1.7, {"shading": True, "jitter": True}),
-]
-
-
 def cmd_demo(args) -> int:
-    from tqdm import tqdm
+    from . import demo
 
-    from .camera import Camera
-    from .image import save_image
-    from .render import Renderer
+    t0 = time.perf_counter()
+    with _bar(args, desc="demo", unit="figure") as bar:
+        def progress(done, total, name):
+            bar.total = total
+            bar.update()
 
-    out = args.output
-    os.makedirs(out, exist_ok=True)
-    w, h = size2(args.size)
-    rows = []
-    t_all = time.perf_counter()
-    for fname, title, ds, n, preset, az, el, zoom, opts in tqdm(DEMO, desc="demo", unit="image",
-                                                           disable=args.quiet):
-        t0 = time.perf_counter()
-        vol = datasets.BUILTIN[ds](n)
-        r = Renderer(vol, preset, background=(0.02, 0.02, 0.03, 1.0), **opts)
-        img = r.render(Camera.orbit(vol, azimuth=az, elevation=el, zoom=zoom), (w, h))
-        save_image(img, os.path.join(out, fname))
-        rows.append((fname, title, preset, time.perf_counter() - t0))
-    # Fig. 4.1: the same field under the four optical models.
-    t0 = time.perf_counter()
-    strip = illumination_strip(w, h)
-    save_image(strip, os.path.join(out, "illumination.png"))
-    rows.append(("illumination.png", "Turbulent shell (128³) with a point light at the centre: "
-                 "emission–absorption | ambient occlusion | single scattering (g = 0.6) | "
-                 "ambient volume scattering (g = 0.6, r = 8, highlights)", "fire",
-                 time.perf_counter() - t0))
-    # Figs. 5.10 and 5.8: scale-invariant isosurfaces and interval volumes.
-    t0 = time.perf_counter()
-    fig510, fig58 = interval_strips(w, h)
-    save_image(fig510, os.path.join(out, "interval.png"))
-    save_image(fig58, os.path.join(out, "cells.png"))
-    dt = (time.perf_counter() - t0) / 2
-    rows.append(("interval.png", "Bucky ball (96³), one isosurface: a DVR peak (opacity "
-                 "varies with the viewing angle) | a thin interval volume | a sharp isosurface "
-                 "(scale-invariant opacity)", "custom", dt))
-    rows.append(("cells.png", "Two cells with isosurfaces and an interval: no reconstruction "
-                 "(cracks) | cubic reconstruction, DVR interval (too opaque) | interval "
-                 "model", "custom", dt))
-    items = "\n".join(
-        f'<figure><img src="{html.escape(f)}" width="{w}" height="{h}">'
-        f"<figcaption>{html.escape(t)} — preset <code>{html.escape(p)}</code>, "
-        f"{s:.2f} s</figcaption></figure>" for f, t, p, s in rows)
-    with open(os.path.join(out, "index.html"), "w") as f:
-        f.write(f"""<!doctype html><meta charset="utf-8"><title>fieldray demo</title>
-<style>body{{font-family:sans-serif;background:#111;color:#ddd}}figure{{display:inline-block;
-margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
-<p>Ray casting of the built-in data sets: emission–absorption (thesis ch. 2.2.4,
-2.3.2), the illumination models of ch. 4 (illumination.png) and the interval
-volumes of ch. 5 (interval.png, cells.png).</p>
-{items}
-""")
+        paths = demo.build(args.output, size2(args.size, "--size"), progress=progress)
     if not args.quiet:
-        print(f"wrote {len(rows)} images and index.html to {out} "
-              f"in {time.perf_counter() - t_all:.1f} s")
+        print(f"wrote {len(paths) - 1} images and index.html to {args.output} "
+              f"in {time.perf_counter() - t0:.1f} s")
     return 0
 
 
-ILLUMINATION = [
-    # (label, options) of the Fig. 4.1 strip
-    ("emission-absorption", {"model": "ea"}),
-    ("ambient occlusion", {"model": "ao", "radius": 8, "shading": True}),
-    ("single scattering", {"model": "shadow", "g": 0.6}),
-    ("ambient scattering", {"model": "ambient", "g": 0.6, "radius": 8, "shading": True}),
-]
+def _sky_background(spec: str):
+    """nebula --background: 'auto', 'none' / 'transparent', or a number."""
+    s = spec.strip().lower()
+    if s in ("auto", "none", "transparent"):
+        return s
+    try:
+        return float(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected auto, none, transparent or a number, got "
+                                         f"{spec!r}") from None
 
 
-def labelled_strip(tiles) -> np.ndarray:
-    """``[(rgba image, label), ...]`` side by side, each labelled in its
-    corner: an opaque linear RGBA array (for :func:`fieldray.save_image`)."""
-    from PIL import Image, ImageDraw
-
-    from .image import srgb_to_linear, to_srgb8
-
-    out = []
-    for img, label in tiles:
-        im = Image.fromarray(to_srgb8(img)).convert("RGB")
-        ImageDraw.Draw(im).text((8, 8), label, fill=(230, 230, 230))
-        out.append(np.asarray(im).astype(np.float32) / 255.0)
-    # Back to linear (opaque), so save_image's sRGB encoding restores these pixels.
-    rgb = srgb_to_linear(np.concatenate(out, axis=1))
-    return np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32)
-
-
-def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
-    """The four optical models side by side (thesis Fig. 4.1) on the turbulent
-    shell, lit by a point light at its centre; a labelled RGBA array."""
-    from .camera import Camera
-    from .render import PointLight, Renderer
-
-    vol = datasets.turbulent_shell(n)
-    light = PointLight(vol.center, 1.0)
-    r = Renderer(vol, "fire", background=(0.02, 0.02, 0.03, 1.0), lights=[light])
-    cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
-    return labelled_strip([(r.render(cam, (w, h), **opts), label)
-                           for label, opts in ILLUMINATION])
-
-
-def interval_strips(w: int, h: int, n: int = 96) -> tuple:
-    """Fig. 5.10 (the bucky ball's isosurface as a DVR peak, a thin interval
-    volume, a sharp isosurface) and Fig. 5.8 (two cells: no reconstruction,
-    cubic reconstruction with the green interval as DVR, the interval model);
-    two labelled RGBA arrays."""
-    from .camera import Camera
-    from .render import Renderer
-    from .transfer import TransferFunction
-
-    bg = (0.02, 0.02, 0.03, 1.0)
-    vol = datasets.bucky_ball(n)
-    orange, s0 = (1.0, 0.45, 0.1), 0.35
-
-    def clear():
-        return TransferFunction.from_points([(0, 0, 0, 0, 0), (1, 0, 0, 0, 0)], normalized=True)
-
-    peak = TransferFunction.from_points(
-        [(0, 0, 0, 0, 0), (s0 - 0.02, *orange, 0), (s0, *orange, 60.0), (s0 + 0.02, *orange, 0),
-         (1, 0, 0, 0, 0)], normalized=True)
-    cam = Camera.orbit(vol, azimuth=30, elevation=20, zoom=1.6)
-    fig510 = labelled_strip([
-        (Renderer(vol, peak, background=bg, shading=True).render(cam, (w, h)),
-         "standard DVR (peak)"),
-        (Renderer(vol, clear().add_interval(s0 - 0.01, s0 + 0.01, orange, 0.7), background=bg,
-                  model="interval").render(cam, (w, h)), "thin interval volume"),
-        (Renderer(vol, clear().add_isosurface(s0, orange, 0.5), background=bg,
-                  model="interval", shading=True).render(cam, (w, h)), "sharp isosurface"),
-    ])
-    # Two cells, signal extrema inside them.
-    v = np.zeros((2, 2, 3), np.float32)
-    v[0] = [[0.0, 1.0, 0.0], [1.0, 0.0, 1.0]]
-    v[1] = [[1.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
-    cells = Volume(v)
-    red, blue, green = (1.0, 0.25, 0.2), (0.25, 0.45, 1.0), (0.3, 1.0, 0.4)
-
-    def two(dvr_green: bool):
-        pts = [(0, 0, 0, 0, 0), (1, 0, 0, 0, 0)]
-        if dvr_green:
-            pts = [(0, 0, 0, 0, 0), (0.44, *green, 0), (0.45, *green, 6), (0.55, *green, 6),
-                   (0.56, *green, 0), (1, 0, 0, 0, 0)]
-        tf = TransferFunction.from_points(pts).add_isosurface(0.3, blue, 0.6)
-        tf.add_isosurface(0.7, red, 0.6)
-        return tf if dvr_green else tf.add_interval(0.45, 0.55, green, 1.0)
-
-    cam2 = Camera((1.0, 0.5, 0.5) + np.array([3.0, -5.0, 4.0]), (1.0, 0.5, 0.5),
-                  orthographic=True, ortho_height=2.4)
-    kw = dict(background=bg, model="interval", shading=True)
-    fig58 = labelled_strip([
-        (Renderer(cells, two(True), reconstruction="none", **kw).render(cam2, (w, h)),
-         "DVR, no reconstruction"),
-        (Renderer(cells, two(True), reconstruction="cubic", **kw).render(cam2, (w, h)),
-         "DVR, cubic reconstruction"),
-        (Renderer(cells, two(False), reconstruction="cubic", **kw).render(cam2, (w, h)),
-         "interval volume, cubic"),
-    ])
-    return fig510, fig58
+def _gamma(spec: str):
+    if spec.startswith("radial:"):
+        try:
+            float(spec.split(":", 1)[1])
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected radial:K with a number K, got "
+                                             f"{spec!r}") from None
+        return spec
+    try:
+        return float(spec)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number or radial:K, got {spec!r}") \
+            from None
 
 
 def cmd_nebula(args) -> int:
-    from tqdm import tqdm
-
     from . import nebula as N
     from .image import save_animation
 
     image, header = N.load_image(args.image)
-    background = None if args.background == "none" else (
-        "auto" if args.background == "auto" else float(args.background))
-    image = N.prepare_image(image, background=background, star_mask=args.star_mask)
-    gamma = args.gamma if str(args.gamma).startswith("radial:") else float(args.gamma)
+    image = N.prepare_image(image, background=args.background, star_mask=args.star_mask)
     channels = 1 if image.ndim == 2 else image.shape[2]
     ckpt = args.output + ".checkpoint.npz"
-    x0, done = None, [0] * channels
-    if args.resume:
-        if not os.path.exists(ckpt):
-            raise FileNotFoundError(f"--resume: no checkpoint {ckpt!r}")
-        with np.load(ckpt) as z:
-            x0, done = z["x"], [int(d) for d in z["done"]]
-    todo = [max(args.iterations - d, 0) for d in done]
-    latest = {c: (None, done[c]) for c in range(channels)}
-    bar = tqdm(total=sum(todo), desc="nebula", unit="it", disable=args.quiet or None)
+    if args.resume and not os.path.exists(ckpt):
+        raise FileNotFoundError(f"--resume: no checkpoint {ckpt!r}")
+    done = N.checkpoint_done(ckpt) if args.resume else [0] * channels
+    bar = _bar(args, total=sum(max(args.iterations - d, 0) for d in done), desc="nebula",
+               unit="it")
 
     def progress(c, i, x, info):
-        latest[c] = (x, done[c] + i)
         bar.update()
         bar.set_postfix(residual=f"{info.residual[-1]:.2e}", refresh=False)
 
     t0 = time.perf_counter()
     try:
         vol, infos = N.reconstruct_nebula(
-            image, args.symmetry, views=args.views, size=args.size, gamma=gamma,
-            constrain_front=args.constrain_front, inner=args.inner, iterations=todo,
+            image, args.symmetry, views=args.views, size=args.size, gamma=args.gamma,
+            constrain_front=args.constrain_front, inner=args.inner, iterations=args.iterations,
             axis_angle=args.axis_angle, jitter=args.jitter, seed=args.seed, callback=progress,
-            x0=x0)
+            checkpoint=ckpt, resume=args.resume, checkpoint_every=args.checkpoint_every)
     except KeyboardInterrupt:
         bar.close()
-        size = args.size or max(image.shape[:2])
-        shape = (size,) * 3 + ((channels,) if channels > 1 else ())
-        xs = np.zeros(shape, np.float32) if x0 is None else np.array(x0, np.float32)
-        for c, (x, n) in latest.items():
-            if x is not None:
-                if channels > 1:
-                    xs[..., c] = x
-                else:
-                    xs[...] = x
-            done[c] = n
-        np.savez_compressed(ckpt, x=xs, done=np.array(done))
-        print(f"interrupted: checkpoint {ckpt} (iterations done: {done}); continue with "
-              f"--resume", file=sys.stderr)
+        if os.path.exists(ckpt):
+            print(f"interrupted: checkpoint {ckpt} (iterations done: "
+                  f"{N.checkpoint_done(ckpt)}); continue with --resume", file=sys.stderr)
+        else:
+            print("interrupted before the first iteration: no checkpoint", file=sys.stderr)
         return 130
     bar.close()
     N.save_model(vol, args.output, header=header)
-    if os.path.exists(ckpt):
-        os.remove(ckpt)
+    os.remove(ckpt)
     written = [args.output]
     if args.log:
         N.write_log(infos, args.log)
@@ -463,8 +382,6 @@ def _sizes(spec: str) -> list[int]:
 
 
 def cmd_poisson(args) -> int:
-    from tqdm import tqdm
-
     from . import poisson as P
 
     sizes = _sizes(args.size)
@@ -478,29 +395,17 @@ def cmd_poisson(args) -> int:
         print(f"{'size':>10} {'precond':>10} {'iters':>6} {'setup':>9} {'total':>9} "
               f"{'per iter':>9} {'rel. residual':>13}  result")
     for n in sizes:
-        dom = P.Domain.box((n,) * args.dim)
-        if args.rhs == "random":
-            b = np.random.default_rng(args.seed).standard_normal(dom.shape)
-        else:
-            b = np.ones(dom.shape)
         studies[n] = {}
         for name in names:
-            bar = None if args.quiet else tqdm(desc=f"{n}^{args.dim} {name}", unit="it",
-                                               leave=False, disable=None)
-            stamps = []
-            t0 = time.perf_counter()
-
-            def progress(k, r, bar=bar, stamps=stamps, t0=t0):
-                stamps.append(time.perf_counter() - t0)
-                if bar is not None:
+            with _bar(args, desc=f"{n}^{args.dim} {name}", unit="it", leave=False) as bar:
+                def progress(name, k, r, bar=bar):
                     bar.update(1)
                     bar.set_postfix(residual=f"{r:.2e}", refresh=False)
 
-            _, info = P.solve(b, dom, precond=name, rtol=args.rtol, dtype=args.dtype,
-                              maxiter=args.maxiter, callback=progress, threads=args.threads)
-            if bar is not None:
-                bar.close()
-            info.times = np.concatenate([[0.0], stamps])
+                info = P.convergence_study(n, [name], rhs=args.rhs, rtol=args.rtol,
+                                           dtype=args.dtype, seed=args.seed, ndim=args.dim,
+                                           maxiter=args.maxiter, progress=progress,
+                                           threads=args.threads)[name]
             studies[n][name] = info
             if not args.quiet:
                 per = (info.seconds - info.setup_seconds) / max(info.iterations, 1)
@@ -516,64 +421,26 @@ def cmd_poisson(args) -> int:
 
 
 def cmd_flow(args) -> int:
-    import imageio.v2 as imageio
-    from PIL import Image
-    from tqdm import tqdm
-
     from . import flow
 
-    out = args.output
-    ext = os.path.splitext(out)[1].lower()
-    if ext not in (".mp4", ".gif"):
-        raise ValueError(f"--output: expected a .mp4 or .gif file, got {out!r}")
     w, h = size2(args.size, "--size")
-    if args.steps < 1 or args.every < 1:
-        raise ValueError("--steps and --every: expected positive integers")
     if args.ftle and not 1 <= args.ftle_steps <= args.steps:
         raise ValueError(f"--ftle-steps: expected 1 to --steps ({args.steps}), "
                          f"got {args.ftle_steps}")
+    ext = os.path.splitext(args.output)[1].lower()
+    if ext not in (".mp4", ".gif"):
+        raise ValueError(f"--output: expected a .mp4 or .gif file, got {args.output!r}")
     scene = flow.FlowScene() if (w, h) == (410, 256) else flow.FlowScene.scaled(w, h)
     sim = flow.FlowSimulation(scene, dt=args.dt, viscosity=args.viscosity,
                               particles=args.particles, seed=args.seed,
                               record=args.ftle_steps if args.ftle else 0)
-    stem = os.path.splitext(out)[0]
-    frames_dir = stem + "_frames"
-    os.makedirs(frames_dir, exist_ok=True)
-    kw = {"fps": args.fps, "macro_block_size": 1} if ext == ".mp4" else {"duration": 1 / args.fps,
-                                                                        "loop": 0}
-    t0 = time.perf_counter()
-    solve_s = 0.0
-    writer = imageio.get_writer(out + ".part" + ext, format="FFMPEG" if ext == ".mp4"
-                                else "GIF", **kw)
-    try:
-        for k in tqdm(range(args.steps), desc="flow", unit="step", disable=None if not
-                      args.quiet else True):
-            info = sim.step()
-            solve_s += info.seconds
-            if k % args.every == 0 or k == args.steps - 1:
-                img = flow.render_field(sim, scale=args.scale)
-                Image.fromarray(img).save(os.path.join(frames_dir, f"frame_{k:05d}.png"))
-                writer.append_data(img)
-    finally:
-        writer.close()
-    os.replace(out + ".part" + ext, out)
-    written = [out, frames_dir + os.sep]
-    if args.ftle:
-        fields = sim.history
-        fwd = flow.ftle(fields, sim.dt, sim.h, "forward")
-        bwd = flow.ftle(fields, sim.dt, sim.h, "backward")
-        for name, val in (("forward", fwd), ("backward", bwd)):
-            path = f"{stem}_ftle_{name}.png"
-            Image.fromarray(flow.render_field(sim, f"ftle-{name}", val, scale=args.scale)).save(
-                path)
-            written.append(path)
-        np.savez_compressed(f"{stem}_ftle.npz", forward=fwd, backward=bwd,
-                            steps=len(fields), dt=sim.dt)
-        written.append(f"{stem}_ftle.npz")
+    with _bar(args, total=args.steps, desc="flow", unit="step") as bar:
+        run = flow.animate(sim, args.output, steps=args.steps, every=args.every, fps=args.fps,
+                           ftle_steps=args.ftle_steps if args.ftle else None, scale=args.scale,
+                           progress=lambda k, info: bar.update())
     if not args.quiet:
-        total = time.perf_counter() - t0
-        print(f"{args.steps} steps of {w}x{h} in {total:.1f} s ({solve_s:.1f} s in the "
-              f"pressure solve); wrote {', '.join(written)}")
+        print(f"{args.steps} steps of {w}x{h} in {run.seconds:.1f} s ({run.solve_seconds:.1f} s "
+              f"in the pressure solve); wrote {', '.join(run.written)}")
     return 0
 
 
@@ -590,22 +457,10 @@ def build_parser() -> argparse.ArgumentParser:
                        "animation to GIF with --frames: emission-absorption, or with --model "
                        "shadows, ambient occlusion or ambient volume scattering.")
     _add_input(r)
-    r.add_argument("-o", "--output", required=True, help="output image (.png .exr .jpg .tif) "
-                   "or .gif with --frames")
-    r.add_argument("--tf", default="bands", help="preset name (see 'fieldray presets') or a "
-                   "transfer-function JSON file [bands]")
-    r.add_argument("--size", default="512x512", help="WIDTHxHEIGHT [512x512]")
-    r.add_argument("--azimuth", type=float, default=30.0, help="degrees about +z [30]")
-    r.add_argument("--elevation", type=float, default=20.0, help="degrees above x-y [20]")
-    r.add_argument("--zoom", type=float, default=1.0, help=">1 moves closer [1]")
-    r.add_argument("--fov", type=float, default=30.0, help="vertical field of view [30]")
-    r.add_argument("--orthographic", action="store_true", help="parallel projection")
-    r.add_argument("--step", type=float, default=0.5, help="sample distance in voxels [0.5]")
-    r.add_argument("--shading", action="store_true", help="gradient Blinn-Phong shading")
-    r.add_argument("--preintegrated", action="store_true", help="pre-integrated classification")
-    r.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
-    r.add_argument("--background", default="black", help="colour name or #rrggbb [black]; "
-                   "'transparent' for alpha")
+    _add_output(r, "output image (.png .exr .jpg .tif) or .gif with --frames")
+    _add_size(r)
+    _add_camera(r)
+    _add_sampling(r)
     il = r.add_argument_group("optical models (thesis ch. 4 and 5)")
     il.add_argument("--model", choices=("ea", "shadow", "ao", "ambient", "interval"),
                     default="ea",
@@ -633,9 +488,9 @@ def build_parser() -> argparse.ArgumentParser:
     il.add_argument("--ao-fill", type=float, default=0.0, help="ambient-occlusion fill light "
                     "for --model ambient [0]")
     r.add_argument("--frames", type=int, default=1, help="orbit frames (writes a GIF) [1]")
-    r.add_argument("--fps", type=float, default=15.0, help="GIF frame rate [15]")
-    r.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
-    r.add_argument("-q", "--quiet", action="store_true")
+    _add_fps(r, 15.0, "GIF")
+    _add_threads(r)
+    _add_quiet(r)
     r.set_defaults(func=cmd_render)
 
     i = sub.add_parser("info", help="print shape, dtype, spacing, value range and histogram")
@@ -644,23 +499,27 @@ def build_parser() -> argparse.ArgumentParser:
     i.set_defaults(func=cmd_info)
 
     d = sub.add_parser("demo", help="render the built-in data sets to a folder with an "
-                       "index page")
-    d.add_argument("-o", "--output", default="fieldray-demo", help="folder [fieldray-demo]")
-    d.add_argument("--size", default="512x512", help="WIDTHxHEIGHT [512x512]")
-    d.add_argument("-q", "--quiet", action="store_true")
+                       "index page", description="Render the built-in data sets and the "
+                       "thesis figures of ch. 4 and 5 (fieldray.demo.build) to a folder, with "
+                       "an index.html showing them.")
+    _add_output(d, "folder [fieldray-demo]", default="fieldray-demo")
+    _add_size(d, what="each image's (or strip tile's)")
+    _add_quiet(d)
     d.set_defaults(func=cmd_demo)
 
     ps = sub.add_parser("presets", help="list the shipped transfer-function presets")
     ps.set_defaults(func=cmd_presets)
+
     ne = sub.add_parser("nebula", help="reconstruct a 3D nebula from one telescope image "
                         "(thesis ch. 7)", description="Tomographic reconstruction of an "
                         "emission-only object with spherical or axial symmetry from a single "
                         "image (FITS, PNG, JPEG, TIFF; RGB per channel): FISTA with x >= 0 and "
                         "an l1 prior, optionally reproducing the observed (Earth) view. Ctrl-C "
-                        "writes a checkpoint that --resume continues.")
-    ne.add_argument("image", metavar="IMAGE", help="telescope image (.fits .png .jpg .tif)")
-    ne.add_argument("-o", "--output", required=True, help="model volume (.nrrd .nii .fits "
-                    ".npy; RGB: .npy or .fits)")
+                        "writes a checkpoint (OUTPUT.checkpoint.npz) that --resume continues "
+                        "exactly.")
+    ne.add_argument("image", metavar="IMAGE", help="telescope image (.fits .png .jpg .tif; "
+                    "an alpha channel counts as coverage)")
+    _add_output(ne, "model volume (.nrrd .nii .fits .npy; RGB: .npy or .fits)")
     ne.add_argument("--symmetry", choices=("spherical", "axial"), default="axial",
                     help="assumed symmetry [axial]")
     ne.add_argument("--axis-angle", type=float, default=0.0, help="axial: the symmetry axis "
@@ -670,15 +529,17 @@ def build_parser() -> argparse.ArgumentParser:
                     "per view, degrees [0]; needs the full 3D solver (much slower)")
     ne.add_argument("--views", type=int, default=64, help="virtual cameras [64]")
     ne.add_argument("--size", type=int, default=None, help="volume side in voxels [image size]")
-    ne.add_argument("--gamma", default="0", help="l1 weight: a number or radial:K (growing "
-                    "with the distance from the centre) [0]")
+    ne.add_argument("--gamma", type=_gamma, default=0.0, help="l1 weight: a number or radial:K "
+                    "(growing with the distance from the centre) [0]")
     ne.add_argument("--constrain-front", action="store_true", help="reproduce the observed "
                     "view exactly (alternating projections)")
     ne.add_argument("--inner", type=int, default=4, help="projections per iteration for "
                     "--constrain-front [4]")
-    ne.add_argument("--iterations", type=int, default=100, help="FISTA iterations [100]")
-    ne.add_argument("--background", default="auto", help="auto (border median), none, or a "
-                    "value to subtract [auto]")
+    ne.add_argument("--iterations", type=int, default=100, help="FISTA iterations, counted "
+                    "from the start of the run also with --resume [100]")
+    ne.add_argument("--background", type=_sky_background, default="auto", help="sky level to "
+                    "subtract: auto (border median), a value, or none / transparent (the sky "
+                    "is already zero, e.g. transparent pixels of a PNG) [auto]")
     ne.add_argument("--star-mask", type=float, default=None, help="replace pixels brighter "
                     "than this times the smoothed image's 99th percentile (stars) [off]")
     ne.add_argument("--preview", help="orbit animation of the model (.gif)")
@@ -686,9 +547,13 @@ def build_parser() -> argparse.ArgumentParser:
     ne.add_argument("--log", help="convergence log (.csv or .json, with a .png plot)")
     ne.add_argument("--resume", action="store_true", help="continue from the checkpoint of "
                     "an interrupted run")
-    ne.add_argument("--seed", type=int, default=0, help="random views / jitter seed [0]")
-    ne.add_argument("-q", "--quiet", action="store_true")
+    ne.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+                    help="also write the checkpoint every N iterations (against crashes) "
+                    "[only on Ctrl-C]")
+    _add_seed(ne, "random views / jitter")
+    _add_quiet(ne)
     ne.set_defaults(func=cmd_nebula)
+
     pa = sub.add_parser("precompute-ambient", help="path-trace the pre-integrated table of "
                         "ambient volume scattering (thesis Section 4.4.1)",
                         description="Monte-Carlo path tracing of the light leaving a "
@@ -697,17 +562,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "fieldray; generated ones go to the user cache, where rendering finds "
                         "them.")
     pa.add_argument("--albedo", default="0.9", help="albedo, or a comma-separated list [0.9]")
-    pa.add_argument("-o", "--output", help="output .npz (one albedo) or folder [user cache: "
-                    "$FIELDRAY_CACHE or ~/.cache/fieldray]")
+    _add_output(pa, "output .npz (one albedo) or folder [user cache: $FIELDRAY_CACHE or "
+                "~/.cache/fieldray]", required=False)
     pa.add_argument("--paths", type=int, default=1024, help="paths per entry [1024]")
     pa.add_argument("--theta", type=int, default=256, help="angles over [0, pi] [256]")
     pa.add_argument("--tau", type=int, default=256, help="extinctions over [0, tau-max] [256]")
     pa.add_argument("--tau-max", type=float, default=20.0, help="largest r*sigma [20]")
     pa.add_argument("--g-count", type=int, default=19, help="anisotropies [19]")
     pa.add_argument("--g-max", type=float, default=0.9, help="anisotropy range +-g-max [0.9]")
-    pa.add_argument("--seed", type=int, default=0, help="random seed [0]")
-    pa.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
-    pa.add_argument("-q", "--quiet", action="store_true")
+    _add_seed(pa)
+    _add_threads(pa)
+    _add_quiet(pa)
     pa.set_defaults(func=cmd_precompute_ambient)
 
     po = sub.add_parser("poisson", help="solve the Dirichlet Poisson box problem and compare "
@@ -724,13 +589,14 @@ def build_parser() -> argparse.ArgumentParser:
                     "side [ones]")
     po.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance on the true "
                     "residual [1e-6]")
-    po.add_argument("--dtype", choices=("float64", "float32"), default="float64")
+    po.add_argument("--dtype", choices=("float64", "float32"), default="float64",
+                    help="solver precision [float64]")
     po.add_argument("--maxiter", type=int, default=None, help="iteration limit "
                     "[10 N + 100]")
-    po.add_argument("--seed", type=int, default=0, help="seed of the random right-hand side")
+    _add_seed(po, "random right-hand side")
     po.add_argument("--plot", default=None, help="write a convergence plot (.png/.pdf/.svg)")
-    po.add_argument("--threads", type=int, default=None, help="worker threads [all cores]")
-    po.add_argument("-q", "--quiet", action="store_true")
+    _add_threads(po)
+    _add_quiet(po)
     po.set_defaults(func=cmd_poisson)
 
     fl = sub.add_parser("flow", help="2D Navier-Stokes flow around an obstacle (thesis "
@@ -740,33 +606,42 @@ def build_parser() -> argparse.ArgumentParser:
                         "PCG pressure projection; write colour-mapped pressure with tracer "
                         "particles as PNG frames (OUTPUT_frames/) and an animation, and with "
                         "--ftle the forward (red) and backward (blue) FTLE of the last "
-                        "--ftle-steps steps.")
-    fl.add_argument("-o", "--output", default="flow.mp4", help="animation, .mp4 or .gif "
-                    "[flow.mp4]")
+                        "--ftle-steps steps (fieldray.flow.animate).")
+    _add_output(fl, "animation, .mp4 or .gif [flow.mp4]", default="flow.mp4")
     fl.add_argument("--steps", type=int, default=240, help="time steps [240]")
     fl.add_argument("--every", type=int, default=2, help="write a frame every N steps [2]")
-    fl.add_argument("--fps", type=float, default=30.0, help="animation frame rate [30]")
+    _add_fps(fl, 30.0)
     fl.add_argument("--ftle", action="store_true", help="also write FTLE images")
     fl.add_argument("--ftle-steps", type=int, default=80, help="FTLE integration window in "
                     "steps [80]")
-    fl.add_argument("--size", default="410x256", help="box WIDTHxHEIGHT in cells, the "
-                    "geometry scaled [410x256]")
+    _add_size(fl, "410x256", "box in cells (the geometry scales with it),")
     fl.add_argument("--dt", type=float, default=0.5, help="time step (cells per unit "
                     "inflow speed) [0.5]")
     fl.add_argument("--viscosity", type=float, default=0.02, help="kinematic viscosity "
                     "[0.02]")
     fl.add_argument("--particles", type=int, default=20000, help="tracer particles [20000]")
     fl.add_argument("--scale", type=int, default=2, help="pixels per cell [2]")
-    fl.add_argument("--seed", type=int, default=0)
-    fl.add_argument("-q", "--quiet", action="store_true")
+    _add_seed(fl, "tracer")
+    _add_quiet(fl)
     fl.set_defaults(func=cmd_flow)
     return p
 
 
+def subcommands(parser: argparse.ArgumentParser | None = None) -> dict:
+    """``{name: subparser}`` of the command line (for documentation and tests)."""
+    parser = parser or build_parser()
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            return dict(action.choices)
+    return {}
+
+
 def main(argv=None) -> int:
-    args = build_parser().parse_args(argv)
-    if getattr(args, "background", None) == "transparent":
-        args.background = (0.0, 0.0, 0.0, 0.0)
+    parser = build_parser()
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help, --version (0) and usage errors (2): a return code
+        return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     try:
         return args.func(args)
     except KeyboardInterrupt:

@@ -18,13 +18,15 @@ the dominant cost, runs in the Rust core.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from . import poisson
 
-__all__ = ["FlowScene", "FlowSimulation", "ftle", "render_field", "fig_8_3_scene"]
+__all__ = ["FlowRun", "FlowScene", "FlowSimulation", "animate", "ftle", "render_field",
+           "fig_8_3_scene"]
 
 
 @dataclass
@@ -371,3 +373,88 @@ def render_field(sim: FlowSimulation, kind: str = "pressure", values=None, scale
         py = np.clip((sim.particles[:, 1] / sim.h * scale).astype(int), 0, img.shape[0] - 1)
         img[py, px] = 0.0
     return (np.clip(img[::-1], 0, 1) * 255 + 0.5).astype(np.uint8)
+
+
+@dataclass
+class FlowRun:
+    """What :func:`animate` did: the paths written, the wall time and the
+    part of it spent in the pressure solve."""
+
+    written: list
+    steps: int
+    seconds: float
+    solve_seconds: float
+
+
+def animate(sim: FlowSimulation, output, steps: int = 240, every: int = 2, fps: float = 30.0,
+            ftle_steps: int | None = None, scale: int = 2, progress=None) -> FlowRun:
+    """Run ``sim`` for ``steps`` steps and write what ``fieldray flow``
+    writes: a colour-mapped pressure image with the tracers every ``every``
+    steps (and at the last one) as ``STEM_frames/frame_NNNNN.png``, the same
+    frames as an animation ``output`` (``.mp4`` or ``.gif``, ``fps``), and with
+    ``ftle_steps`` (the simulation must record that many fields:
+    ``FlowSimulation(record=ftle_steps)``) the forward and backward FTLE of
+    the last steps as ``STEM_ftle_forward.png``, ``STEM_ftle_backward.png``
+    and ``STEM_ftle.npz``. ``progress(step, info)`` is called after each step.
+    Every file is written atomically (an interrupted run leaves complete
+    frames and no partial animation)."""
+    import time
+
+    import imageio.v2 as imageio
+    from PIL import Image
+
+    from .io import atomic_output
+
+    out = os.fspath(output)
+    stem, ext = os.path.splitext(out)
+    ext = ext.lower()
+    if ext not in (".mp4", ".gif"):
+        raise ValueError(f"output: expected a .mp4 or .gif file, got {out!r}")
+    steps, every = int(steps), int(every)
+    if steps < 1 or every < 1:
+        raise ValueError(f"steps, every: expected positive integers, got {steps}, {every}")
+    if ftle_steps is not None:
+        if not 1 <= int(ftle_steps) <= steps:
+            raise ValueError(f"ftle_steps: expected 1 to steps ({steps}), got {ftle_steps}")
+        if sim.record < int(ftle_steps):
+            raise ValueError(f"ftle_steps: the simulation records {sim.record} fields; make it "
+                             f"with record={int(ftle_steps)}")
+    frames_dir = stem + "_frames"
+    os.makedirs(frames_dir, exist_ok=True)
+
+    def save_png(img, path):
+        with atomic_output(path) as tmp:
+            Image.fromarray(img).save(tmp, format="PNG")
+
+    kw = {"fps": fps, "macro_block_size": 1} if ext == ".mp4" else {"duration": 1 / fps,
+                                                                   "loop": 0}
+    t0 = time.perf_counter()
+    solve_s = 0.0
+    with atomic_output(out) as tmp:
+        writer = imageio.get_writer(tmp, format="FFMPEG" if ext == ".mp4" else "GIF", **kw)
+        try:
+            for k in range(steps):
+                info = sim.step()
+                solve_s += info.seconds
+                if k % every == 0 or k == steps - 1:
+                    img = render_field(sim, scale=scale)
+                    save_png(img, os.path.join(frames_dir, f"frame_{k:05d}.png"))
+                    writer.append_data(img)
+                if progress is not None:
+                    progress(k, info)
+        finally:
+            writer.close()
+    written = [out, frames_dir + os.sep]
+    if ftle_steps is not None:
+        fields = sim.history[-int(ftle_steps):]
+        fwd = ftle(fields, sim.dt, sim.h, "forward")
+        bwd = ftle(fields, sim.dt, sim.h, "backward")
+        for name, val in (("forward", fwd), ("backward", bwd)):
+            path = f"{stem}_ftle_{name}.png"
+            save_png(render_field(sim, f"ftle-{name}", val, scale=scale), path)
+            written.append(path)
+        path = f"{stem}_ftle.npz"
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
+            np.savez_compressed(f, forward=fwd, backward=bwd, steps=len(fields), dt=sim.dt)
+        written.append(path)
+    return FlowRun(written, steps, time.perf_counter() - t0, solve_s)

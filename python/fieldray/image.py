@@ -4,9 +4,10 @@ are written as sRGB-encoded 8-bit, EXR stays linear float (DESIGN.md)."""
 from __future__ import annotations
 
 import os
-import tempfile
 
 import numpy as np
+
+from .io import atomic_output
 
 
 def _check_image(img, name: str = "img") -> np.ndarray:
@@ -43,23 +44,16 @@ def to_srgb8(img) -> np.ndarray:
     return np.concatenate([rgb, np.round(alpha * 255).astype(np.uint8)], axis=2)
 
 
-def _atomic_path(path: str) -> str:
-    d = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(d):
-        raise FileNotFoundError(f"path: directory {d!r} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=d, prefix=".fieldray-", suffix=os.path.splitext(path)[1])
-    os.close(fd)
-    return tmp
-
-
 def save_image(img, path) -> None:
     """Write a render: ``.png``, ``.jpg``/``.jpeg``, ``.tif``/``.tiff`` (sRGB
     8-bit) or ``.exr`` (linear float, premultiplied). Written atomically."""
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     a = _check_image(img)
-    tmp = _atomic_path(path)
-    try:
+    if ext not in (".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff"):
+        raise ValueError(f"path: unknown image extension {ext!r}; expected .png, .jpg, "
+                         f".tif or .exr")
+    with atomic_output(path) as tmp:
         if ext == ".exr":
             import OpenEXR
 
@@ -68,7 +62,7 @@ def save_image(img, path) -> None:
             header = {"compression": OpenEXR.ZIP_COMPRESSION, "type": OpenEXR.scanlineimage}
             with OpenEXR.File(header, {"RGBA": np.ascontiguousarray(a)}) as f:
                 f.write(tmp)
-        elif ext in (".png", ".jpg", ".jpeg", ".tif", ".tiff"):
+        else:
             from PIL import Image
 
             px = to_srgb8(a)
@@ -78,13 +72,6 @@ def save_image(img, path) -> None:
             Image.fromarray(px).save(tmp, format={".png": "PNG", ".jpg": "JPEG",
                                                   ".jpeg": "JPEG", ".tif": "TIFF",
                                                   ".tiff": "TIFF"}[ext])
-        else:
-            raise ValueError(f"path: unknown image extension {ext!r}; expected .png, .jpg, "
-                             f".tif or .exr")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
 
 
 def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0)) -> None:
@@ -108,11 +95,6 @@ def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0)) -> Non
             rgb = rgb + (1 - a[..., 3:4]) * bg_lin
         px = np.round(linear_to_srgb(rgb) * 255).astype(np.uint8)
         images.append(Image.fromarray(px).quantize(colors=255, method=Image.Quantize.MEDIANCUT))
-    tmp = _atomic_path(path)
-    try:
+    with atomic_output(path) as tmp:
         images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
                        duration=max(int(round(1000 / fps)), 20), loop=0)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)

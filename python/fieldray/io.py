@@ -4,10 +4,12 @@ NIfTI (nibabel; ``.nii``, ``.nii.gz``), FITS cubes (astropy; ``.fits``,
 ``.fit``, ``.fits.gz``), NumPy (``.npy``; ``.npz`` with spacing and origin) and
 headerless raw (``.raw`` with hints). Spacing and origin are
 carried through; a file that fails to parse is never half-loaded, and a file
-is written completely or not at all."""
+is written completely or not at all (:func:`atomic_output`, which every writer
+of the package goes through)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import shutil
@@ -74,16 +76,31 @@ def save(volume, path, **options) -> None:
               ".nii.gz": _save_nifti, ".fits": _save_fits, ".fit": _save_fits,
               ".fits.gz": _save_fits, ".npy": _save_npy, ".npz": _save_npz,
               ".raw": _save_raw}[kind]
+    with atomic_output(path) as tmp:
+        writer(volume, tmp, **options)
+
+
+@contextlib.contextmanager
+def atomic_output(path):
+    """Write ``path`` completely or not at all: ``with atomic_output(path) as
+    tmp:`` yields a path of the same name in a fresh scratch folder beside
+    ``path`` (same file system; libraries that pick the format by extension,
+    or write detached parts next to it, work unchanged). When the block ends
+    normally every file written there is moved into place with
+    :func:`os.replace`, the named file last (so an ``.nhdr`` header never
+    names data that is not there yet); when it raises (an error, Ctrl-C),
+    everything written is removed and an existing file under the final name
+    is left as it was. Readers never see a half-written file."""
+    path = os.fspath(path)
     target_dir = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(target_dir):
         raise FileNotFoundError(f"path: directory {target_dir!r} does not exist")
-    # Write everything (header and detached data) into a scratch folder beside
-    # the target, then move it into place: never a half-written file.
+    name = os.path.basename(path)
     scratch = tempfile.mkdtemp(dir=target_dir, prefix=".fieldray-")
     try:
-        writer(volume, os.path.join(scratch, os.path.basename(path)), **options)
-        for name in os.listdir(scratch):
-            os.replace(os.path.join(scratch, name), os.path.join(target_dir, name))
+        yield os.path.join(scratch, name)
+        for part in sorted(os.listdir(scratch), key=lambda n: n == name):
+            os.replace(os.path.join(scratch, part), os.path.join(target_dir, part))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
 

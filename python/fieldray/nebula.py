@@ -25,7 +25,9 @@ IMAGE_EXTENSIONS = (*FITS_EXTENSIONS, ".png", ".jpg", ".jpeg", ".tif", ".tiff")
 def load_image(path):
     """``(image, header)``: a float32 ``(h, w)`` or ``(h, w, 3)`` image (row 0
     at the top) and the FITS header (``None`` for other formats). FITS data
-    are taken as they are (linear); 8/16-bit images as their pixel values."""
+    are taken as they are (linear); 8/16-bit images as their pixel values. An
+    alpha channel (a PNG with a transparent sky) is coverage: the colour is
+    multiplied by it, so transparent pixels are empty sky (zero)."""
     path = os.fspath(path)
     low = path.lower()
     if not low.endswith(IMAGE_EXTENSIONS):
@@ -49,6 +51,12 @@ def load_image(path):
             im.load()
             if im.mode in ("I;16", "I;16B", "I", "F"):
                 data = np.asarray(im, dtype=np.float32)
+            elif "A" in im.getbands() or "transparency" in im.info:
+                rgba = np.asarray(im.convert("RGBA"), dtype=np.float32) / 255.0
+                data = rgba[..., :3] * rgba[..., 3:]
+                if np.allclose(data[..., 0], data[..., 1]) and \
+                        np.allclose(data[..., 1], data[..., 2]):
+                    data = data[..., 0]
             else:
                 data = np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0
                 if np.allclose(data[..., 0], data[..., 1]) and \
@@ -61,12 +69,19 @@ def load_image(path):
 
 def prepare_image(image, background="auto", star_mask: float | None = None,
                   dilate: int = 2) -> np.ndarray:
-    """Subtract the background (``"auto"``: the median of the image's border,
-    a number, or ``None``) and optionally remove stars: pixels brighter than
+    """Subtract the background (``"auto"``: the median of the image's border;
+    a number; ``None``, ``"none"`` or ``"transparent"``: the sky is already
+    zero, as where a PNG's alpha is 0, and nothing is subtracted) and
+    optionally remove stars: pixels brighter than
     ``star_mask`` times the 99th percentile of a 5 × 5 median-filtered copy,
     dilated by ``dilate`` pixels, are replaced by that median. Clipped at 0."""
     from scipy import ndimage
 
+    if isinstance(background, str) and background.lower() in ("none", "transparent"):
+        background = None
+    elif isinstance(background, str) and background != "auto":
+        raise ValueError(f"background: expected 'auto', 'none', 'transparent' or a number, "
+                         f"got {background!r}")
     img = np.asarray(image, dtype=np.float32)
     if img.ndim not in (2, 3) or min(img.shape[:2]) < 2:
         raise ValueError(f"image: expected (h, w) or (h, w, 3) with h, w >= 2, got {img.shape}")
@@ -125,13 +140,24 @@ def resample(image, size: int) -> np.ndarray:
 def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: int | None = None,
                        gamma=0.0, constrain_front: bool = False, inner: int = 4,
                        iterations: int = 100, axis_angle: float = 0.0, jitter: float = 0.0,
-                       seed: int = 0, callback=None, x0=None):
+                       seed: int = 0, callback=None, x0=None, checkpoint=None,
+                       resume: bool = False, checkpoint_every: int | None = None):
     """Reconstruct a volume ``[z, y, x]`` (``[z, y, x, 3]`` for an RGB image)
     from one prepared image. ``gamma``: a number, a per-voxel array, or
     ``"radial:K"`` for :func:`fieldray.tomo.radial_gamma`. ``callback(channel,
-    iteration, x, info)`` may return False to stop; ``x0`` (a volume) and
-    ``iterations`` (a number, or one per channel) let a run continue. Returns
+    iteration, x, info)`` may return False to stop; ``x0`` (a volume) starts
+    from a guess; ``iterations`` is a number, or one per channel. Returns
     ``(volume, [ReconstructionInfo per channel])``.
+
+    Long runs: with ``checkpoint`` (a path, ``.npz``) the state of every
+    channel is written there, atomically, when the run is interrupted
+    (Ctrl-C or an error, re-raised), every ``checkpoint_every`` iterations
+    and when a channel ends; ``resume=True`` continues from that file, with
+    ``iterations`` counted from the start, and gives the result of the
+    uninterrupted run. The file is left in place at the end (a rerun with
+    ``resume=True`` returns at once): delete it once the model is saved.
+    ``fieldray nebula`` writes ``OUTPUT.checkpoint.npz`` this way and
+    ``--resume`` continues it.
 
     An axial symmetry axis at an angle (``axis_angle`` not a multiple of 90°,
     no ``jitter``) is solved on a grid aligned with it, so that the slice fast
@@ -163,17 +189,34 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         gamma = np.clip(ndimage.rotate(np.asarray(gamma, np.float32), -float(axis_angle),
                                        axes=(0, 2), reshape=False, order=1), 0, None)
     planes = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
+    if resume and checkpoint is None:
+        raise ValueError("resume: needs checkpoint= (the file to continue from)")
+    if resume and x0 is not None:
+        raise ValueError("x0, resume: give one start, not both")
+    states = read_checkpoint(checkpoint, len(planes)) if resume else {}
     starts = [None] * len(planes) if x0 is None else \
         ([x0] if np.ndim(x0) == 3 else [x0[..., c] for c in range(x0.shape[-1])])
     its = list(iterations) if np.ndim(iterations) else [int(iterations)] * len(planes)
-    lip = tomo.lipschitz_constant(proj)
+    if len(its) != len(planes):
+        raise ValueError(f"iterations: expected a number or {len(planes)} (one per channel), "
+                         f"got {len(its)}")
+    # The same constant for every channel, and on resume the one the run used.
+    lip = states[min(states)].info.lipschitz if states else tomo.lipschitz_constant(proj)
+
+    def save(c, state):
+        states[c] = state
+        write_checkpoint(checkpoint, states, len(planes))
+
     vols, infos = [], []
     for c, (p, start, n_it) in enumerate(zip(planes, starts, its)):
         cb = None if callback is None else (lambda i, x, info, c=c: callback(c, i, x, info))
         x, info = tomo.reconstruct(p, proj, gamma=gamma, iterations=n_it,
                                    constrain_view=0 if constrain_front else None,
                                    inner=inner if constrain_front else 0, callback=cb,
-                                   x0=start, lipschitz=lip)
+                                   x0=start, lipschitz=lip, resume=states.get(c),
+                                   checkpoint=None if checkpoint is None else
+                                   (lambda state, c=c: save(c, state)),
+                                   checkpoint_every=checkpoint_every)
         if turn:
             x = np.clip(ndimage.rotate(x, float(axis_angle), axes=(0, 2), reshape=False,
                                        order=1), 0, None).astype(np.float32)
@@ -181,6 +224,59 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         infos.append(info)
     vol = vols[0] if len(vols) == 1 else np.stack(vols, -1)
     return vol, infos
+
+
+_CHECKPOINT_FORMAT = "fieldray-nebula-checkpoint/1"
+
+
+def write_checkpoint(path, states: dict, channels: int) -> None:
+    """Write the :class:`fieldray.tomo.FistaState` of each started channel
+    (``{channel: state}``) to ``path`` (``.npz``), atomically: an interrupted
+    write leaves the previous checkpoint as it was."""
+    from .io import atomic_output
+
+    arrays = {"format": np.asarray(_CHECKPOINT_FORMAT), "channels": np.asarray(channels),
+              "done": np.asarray(checkpoint_done(states, channels))}
+    for c, state in states.items():
+        arrays.update(state.to_arrays(f"c{c}_"))
+    with atomic_output(path) as tmp, open(tmp, "wb") as f:
+        np.savez(f, **arrays)
+
+
+def read_checkpoint(path, channels: int | None = None) -> dict:
+    """``{channel: FistaState}`` from a file of :func:`write_checkpoint`;
+    ``channels``, if given, is checked against the file's."""
+    path = os.fspath(path)
+    if not os.path.exists(path):
+        raise FileNotFoundError(f"resume: no checkpoint {path!r}")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            if "format" not in z or str(z["format"]) != _CHECKPOINT_FORMAT:
+                raise FormatError(f"{path}: not a fieldray nebula checkpoint (or one of an "
+                                  f"older version); start again without resuming")
+            n = int(z["channels"])
+            if channels is not None and n != channels:
+                raise ValueError(f"resume: the checkpoint {path!r} has {n} channel(s), the "
+                                 f"image {channels}")
+            return {c: tomo.FistaState.from_arrays(z, f"c{c}_", source=path)
+                    for c in range(n) if f"c{c}_iteration" in z}
+    except (FormatError, ValueError):
+        raise
+    except Exception as e:  # a broken zip
+        raise FormatError(f"{path}: not a readable checkpoint ({type(e).__name__}: {e})") \
+            from e
+
+
+def checkpoint_done(states, channels: int | None = None) -> list:
+    """Iterations done per channel: of ``states`` (``{channel: state}``) or
+    of the checkpoint file at ``states`` (a path), without loading volumes."""
+    if isinstance(states, (str, os.PathLike)):
+        with np.load(os.fspath(states), allow_pickle=False) as z:
+            if "done" not in z:
+                raise FormatError(f"{os.fspath(states)}: not a fieldray nebula checkpoint")
+            return [int(d) for d in z["done"]]
+    n = channels if channels is not None else max(states, default=-1) + 1
+    return [states[c].iteration if c in states else 0 for c in range(n)]
 
 
 def orbit_images(volume, frames: int = 36, axis: str = "z") -> list:
@@ -214,17 +310,18 @@ def save_model(volume, path, header=None) -> None:
         save(Volume(vol), path, **({"header": header} if low.endswith(FITS_EXTENSIONS)
                                    and header is not None else {}))
         return
-    tmp = os.fspath(path) + ".part"
-    if low.endswith(".npy"):
-        with open(tmp, "wb") as f:
-            np.save(f, vol)
-    elif low.endswith(FITS_EXTENSIONS):
-        from astropy.io import fits
-
-        fits.PrimaryHDU(np.moveaxis(vol, -1, 0), header=header).writeto(tmp, overwrite=True)
-    else:
+    if not low.endswith((".npy", *FITS_EXTENSIONS)):
         raise ValueError(f"-o: an RGB model is written as .npy or .fits, got {path!r}")
-    os.replace(tmp, path)
+    from .io import atomic_output
+
+    with atomic_output(path) as tmp:
+        if low.endswith(".npy"):
+            with open(tmp, "wb") as f:
+                np.save(f, vol)
+        else:
+            from astropy.io import fits
+
+            fits.PrimaryHDU(np.moveaxis(vol, -1, 0), header=header).writeto(tmp)
 
 
 def write_log(infos, path) -> None:
@@ -234,17 +331,20 @@ def write_log(infos, path) -> None:
     import csv
     import json
 
+    from .io import atomic_output
+
+    path = os.fspath(path)
     keys = ("objective", "residual", "earth_residual", "change")
-    if str(path).lower().endswith(".json"):
+    if path.lower().endswith(".json"):
         doc = [{"channel": c, "iterations": info.iterations, "lipschitz": info.lipschitz,
                 "seconds": info.seconds, "stopped_by": info.reason,
                 # NaN (no change before the first step) is not JSON: null.
                 **{k: [None if v != v else v for v in getattr(info, k)] for k in keys}}
                for c, info in enumerate(infos)]
-        with open(path, "w") as f:
+        with atomic_output(path) as tmp, open(tmp, "w") as f:
             json.dump(doc, f, indent=1)
     else:
-        with open(path, "w", newline="") as f:
+        with atomic_output(path) as tmp, open(tmp, "w", newline="") as f:
             w = csv.writer(f)
             w.writerow(["channel", "iteration", *keys])
             for c, info in enumerate(infos):
@@ -265,5 +365,8 @@ def write_log(infos, path) -> None:
     ax.grid(True, which="both", alpha=0.3)
     ax.legend()
     fig.tight_layout()
-    fig.savefig(os.path.splitext(path)[0] + ".png", dpi=120)
-    plt.close(fig)
+    try:
+        with atomic_output(os.path.splitext(path)[0] + ".png") as tmp:
+            fig.savefig(tmp, dpi=120)
+    finally:
+        plt.close(fig)

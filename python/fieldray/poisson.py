@@ -331,10 +331,12 @@ def condition_number(domain: Domain, precond: str = "none", **params):
 
 def convergence_study(size: int, preconds=PRECONDITIONERS, rhs: str = "random", rtol=1e-6,
                       dtype=np.float64, seed: int = 0, ndim: int = 3, maxiter=None,
-                      **params) -> dict[str, SolveInfo]:
+                      progress=None, **params) -> dict[str, SolveInfo]:
     """Solve the Dirichlet box problem of ``size``³ (or ``size``² for
     ``ndim=2``) with each preconditioner; returns ``{name: info}`` with
-    ``info.times`` the wall time at each iteration."""
+    ``info.times`` the wall time at each iteration. ``progress(name,
+    iteration, residual)``, if given, is called after every iteration; other
+    keywords go to :func:`solve`."""
     import time
 
     dom = Domain.box((size,) * ndim)
@@ -348,9 +350,14 @@ def convergence_study(size: int, preconds=PRECONDITIONERS, rhs: str = "random", 
     for name in preconds:
         stamps = []
         t0 = time.perf_counter()
+
+        def callback(k, r, name=name, stamps=stamps, t0=t0):
+            stamps.append(time.perf_counter() - t0)
+            if progress is not None:
+                progress(name, k, r)
+
         _, info = solve(b, dom, precond=name, rtol=rtol, dtype=dtype, maxiter=maxiter,
-                        callback=lambda k, r, s=stamps, t0=t0: s.append(time.perf_counter() - t0),
-                        **params)
+                        callback=callback, **params)
         info.times = np.concatenate([[0.0], np.asarray(stamps)])
         out[name] = info
     return out
@@ -382,6 +389,11 @@ def plot_convergence(studies: dict[int, dict[str, SolveInfo]], path):
             axes[row, col].grid(True, which="both", alpha=0.3)
     axes[0, 0].legend()
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    from .io import atomic_output
+
+    try:
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=110)
+    finally:
+        plt.close(fig)
     return path

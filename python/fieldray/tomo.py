@@ -14,6 +14,8 @@ and the in-image up vector.
 
 from __future__ import annotations
 
+import hashlib
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -22,7 +24,7 @@ import numpy as np
 from . import _native
 from ._checks import number
 
-__all__ = ["Projector", "ReconstructionInfo", "axial_views", "circular_views",
+__all__ = ["FistaState", "Projector", "ReconstructionInfo", "axial_views", "circular_views",
            "lipschitz_constant", "radial_gamma", "reconstruct", "spherical_views"]
 
 
@@ -310,6 +312,93 @@ class ReconstructionInfo:
     reason: str = ""
 
 
+_RECORDS = ("objective", "residual", "earth_residual", "change")
+
+
+@dataclass
+class FistaState:
+    """Where a :func:`reconstruct` run stands after ``iteration`` iterations:
+    enough to continue it exactly as if it had not stopped. ``x`` and
+    ``x_prev`` are the last two iterates (``[z, y, x]``), ``t`` FISTA's
+    step-size sequence and ``beta`` the last momentum weight (the momentum
+    point is ``x + beta (x − x_prev)``); ``info`` holds the records so far,
+    ``key`` identifies the problem (images, views, gamma, constraint), so a
+    state is never continued on another one.
+
+    :func:`reconstruct` hands states to its ``checkpoint``; :meth:`save` and
+    :meth:`load` keep one in an ``.npz`` file (written atomically)."""
+
+    iteration: int
+    x: np.ndarray
+    x_prev: np.ndarray
+    t: float
+    beta: float
+    key: str
+    info: ReconstructionInfo
+
+    def to_arrays(self, prefix: str = "") -> dict:
+        """The state as named arrays (for ``np.savez``), names prefixed."""
+        i = self.info
+        d = {"iteration": self.iteration, "x": self.x, "x_prev": self.x_prev, "t": self.t,
+             "beta": self.beta, "key": self.key, "lipschitz": i.lipschitz,
+             "seconds": i.seconds, "reason": i.reason,
+             **{k: np.asarray(getattr(i, k), np.float64) for k in _RECORDS}}
+        return {prefix + k: np.asarray(v) for k, v in d.items()}
+
+    @classmethod
+    def from_arrays(cls, z, prefix: str = "", source: str = "state") -> FistaState:
+        """The inverse of :meth:`to_arrays` (``z``: a mapping such as an open
+        ``np.load``); ``source`` names the file in errors."""
+        from .io import FormatError
+
+        try:
+            it = int(z[prefix + "iteration"])
+            info = ReconstructionInfo(
+                iterations=it, lipschitz=float(z[prefix + "lipschitz"]),
+                seconds=float(z[prefix + "seconds"]), reason=str(z[prefix + "reason"]),
+                **{k: [float(v) for v in z[prefix + k]] for k in _RECORDS})
+            x = np.ascontiguousarray(z[prefix + "x"], np.float32)
+            x_prev = np.ascontiguousarray(z[prefix + "x_prev"], np.float32)
+            state = cls(it, x, x_prev, float(z[prefix + "t"]), float(z[prefix + "beta"]),
+                        str(z[prefix + "key"]), info)
+        except (KeyError, ValueError, TypeError) as e:
+            raise FormatError(f"{source}: not a fieldray reconstruction checkpoint "
+                              f"({type(e).__name__}: {e})") from None
+        if x.ndim != 3 or x.shape != x_prev.shape or len(info.residual) != it + 1 or it < 0:
+            raise FormatError(f"{source}: inconsistent reconstruction checkpoint")
+        return state
+
+    def save(self, path) -> None:
+        """Write the state to an ``.npz`` file, atomically."""
+        from .io import atomic_output
+
+        with atomic_output(path) as tmp, open(tmp, "wb") as f:
+            np.savez(f, **self.to_arrays())
+
+    @classmethod
+    def load(cls, path) -> FistaState:
+        path = os.fspath(path)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"resume: no checkpoint {path!r}")
+        with np.load(path, allow_pickle=False) as z:
+            return cls.from_arrays(z, source=path)
+
+
+def _problem_key(images, projector, gamma, constrain_view, inner, slice_path: bool) -> str:
+    """A digest of everything that defines a reconstruction problem (not the
+    iteration count, the tolerance or the start)."""
+    h = hashlib.sha256()
+    for a in (images, gamma):
+        a = np.ascontiguousarray(a, np.float32)
+        h.update(repr(a.shape).encode())
+        h.update(a.tobytes())
+    h.update(repr((projector.volume_shape, projector.image_shape, projector.pixel_size,
+                   projector.distance, projector.subvolume,
+                   np.asarray(projector.views, np.float64).round(12).tolist(),
+                   constrain_view, inner, slice_path)).encode())
+    return h.hexdigest()[:32]
+
+
 def lipschitz_constant(projector: Projector, iterations: int = 10) -> float:
     """``2 λ_max(AᵀA)`` by power iteration from the constant volume (the
     dominant direction of a projector), with 1 % margin; never above the
@@ -347,7 +436,8 @@ def radial_gamma(shape, k: float, center=None) -> np.ndarray:
 def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                 constrain_view: int | None = None, inner: int = 0, callback=None,
                 tol: float | None = None, x0=None, lipschitz: float | None = None,
-                slices: bool | None = None):
+                slices: bool | None = None, resume=None, checkpoint=None,
+                checkpoint_every: int | None = None):
     """Algorithm 7.1: FISTA on ``‖Ax − b‖² + Σ γ|x|`` with ``x ≥ 0``.
 
     ``images`` has one image per view (``(n_views, h, w)``), or one ``(h, w)``
@@ -369,6 +459,16 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     the system is block-diagonal by slices and is iterated in that form
     (``slices=None``: automatically; ``True``: required; ``False``: never):
     the same iterates, far less work.
+
+    Long runs (checkpoint and resume): ``checkpoint`` is a path (``.npz``) or
+    a callable ``checkpoint(state)`` taking a :class:`FistaState`; it gets the
+    state of the last completed iteration when the run is interrupted (Ctrl-C
+    or any other exception, which is then re-raised), every
+    ``checkpoint_every`` iterations, and when the run ends. ``resume`` (a
+    :class:`FistaState` or such a path) continues a run: ``iterations``
+    counts from the run's start, and the result and records are those of the
+    uninterrupted run. A state of another problem (images, views, gamma,
+    constraint) is refused with a ``ValueError``.
     """
     t_start = time.perf_counter()
     if not isinstance(projector, Projector):
@@ -399,7 +499,32 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                          f"{projector.n_views}), got {constrain_view}")
     if x0 is not None and np.shape(x0) != projector.volume_shape:
         raise ValueError(f"x0: expected shape {projector.volume_shape}, got {np.shape(x0)}")
+    if resume is not None and x0 is not None:
+        raise ValueError("x0, resume: give one start, not both")
+    if isinstance(resume, (str, os.PathLike)):
+        resume = FistaState.load(resume)
+    if resume is not None and not isinstance(resume, FistaState):
+        raise TypeError(f"resume: expected a FistaState or a checkpoint path, got "
+                        f"{type(resume).__name__}")
+    if isinstance(checkpoint, (str, os.PathLike)):
+        checkpoint = _save_to(os.fspath(checkpoint))
+    if checkpoint is not None and not callable(checkpoint):
+        raise TypeError(f"checkpoint: expected a path or a callable, got "
+                        f"{type(checkpoint).__name__}")
+    if checkpoint_every is not None:
+        checkpoint_every = int(number(checkpoint_every, "checkpoint_every", 1))
     op = _operator(projector, slices)
+    key = None
+    if resume is not None or checkpoint is not None:
+        key = _problem_key(images, projector, g, constrain_view, inner,
+                           isinstance(op, _SliceOperator))
+    if resume is not None:
+        if resume.key != key:
+            raise ValueError("resume: the checkpoint belongs to another problem (different "
+                             "images, views, gamma or constraint)")
+        if resume.x.shape != projector.volume_shape:
+            raise ValueError(f"resume: expected a state of shape {projector.volume_shape}, "
+                             f"got {resume.x.shape}")
     # Everything below is in the operator's layout; pixels it cannot reach
     # (image lines outside the volume) add a constant to the residual.
     bn = op.images_in(np.ascontiguousarray(b))
@@ -422,8 +547,11 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     # The Earth-view residual is read from the cached A x (view k of it).
     k_earth = 0 if constrain_view is None else int(constrain_view)
     norm_earth = max(float(np.linalg.norm(b[k_earth])), 1e-30)
-    lip = _lipschitz(op) if lipschitz is None else \
-        number(lipschitz, "lipschitz", 0.0, lo_open=True)
+    if resume is not None:
+        lip = resume.info.lipschitz
+    else:
+        lip = _lipschitz(op) if lipschitz is None else \
+            number(lipschitz, "lipschitz", 0.0, lo_open=True)
     info = ReconstructionInfo(lipschitz=lip)
 
     def project(x):
@@ -443,42 +571,93 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         info.earth_residual.append(float(np.sqrt(per_view[k_earth])) / norm_earth)
         info.change.append(change)
 
-    if x0 is None:
-        x = op.adjoint(bn)
-        _native.fista_prox(x, np.zeros_like(x), g_arg, -1.0 / lip, 1.0 / lip)
+    if resume is None:
+        if x0 is None:
+            x = op.adjoint(bn)
+            _native.fista_prox(x, np.zeros_like(x), g_arg, -1.0 / lip, 1.0 / lip)
+        else:
+            x = op.volume_in(x0)
+        if sub is not None:
+            x = project(x)
+        ax = op.forward(x)
+        record(x, ax, float("nan"))
+        # The start: x_prev = x, so the momentum point y is x itself.
+        start, x_prev, t, beta, seconds = 0, x, 1.0, 0.0, 0.0
+        y, ay = x.copy(), ax.copy()
     else:
-        x = op.volume_in(x0)
-    if sub is not None:
-        x = project(x)
-    ax = op.forward(x)
-    record(x, ax, float("nan"))
+        start, t, beta, seconds = resume.iteration, resume.t, resume.beta, resume.info.seconds
+        for k in _RECORDS:
+            setattr(info, k, list(getattr(resume.info, k)))
+        info.iterations = start
+        x, x_prev = op.volume_in(resume.x), op.volume_in(resume.x_prev)
+        # A x is always the forward projection of x; y and A y are the same
+        # momentum step of the two iterates as in the uninterrupted run.
+        ax, ax_prev = op.forward(x), op.forward(x_prev)
+        y, ay = np.empty_like(x), np.empty_like(ax)
+        _native.fista_momentum(y, x, x_prev, beta)
+        _native.fista_momentum(ay, ax, ax_prev, beta)
+        del ax_prev
     # One iteration: one adjoint, one forward and three fused passes (the
     # proximal step and the two momentum steps); A y comes from A x. The
-    # buffers of the previous x and A x take the next ones.
-    y, ay, t = x.copy(), ax.copy(), 1.0
+    # buffers of the previous x and A x take the next ones; with a
+    # checkpoint, x_prev keeps its own buffer (a third one) so that the last
+    # completed iteration (`done`) stays intact while the next one runs.
     residual = np.empty_like(bn)
     spare_x, spare_ax = np.empty_like(x), np.empty_like(ax)
+    third = np.empty_like(x) if checkpoint is not None else None
+    done = (start, x, x_prev, t, beta, len(info.residual))
     info.reason = "iterations"
-    for i in range(1, iterations + 1):
-        np.subtract(ay, bn, out=residual)
-        x_new = op.adjoint(residual, out=spare_x)
-        _native.fista_prox(x_new, y, g_arg, 2.0 / lip, 1.0 / lip)
-        if sub is not None:
-            x_new = np.ascontiguousarray(project(x_new), dtype=np.float32)
-        ax_new = op.forward(x_new, out=spare_ax)
-        t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
-        beta = (t - 1) / t_new
-        dd, nn = _native.fista_momentum(y, x_new, x, beta)
-        _native.fista_momentum(ay, ax_new, ax, beta)
-        change = float(np.sqrt(dd) / max(np.sqrt(nn), 1e-30))
-        x, ax, t, spare_x, spare_ax = x_new, ax_new, t_new, x, ax
-        record(x, ax, change)
-        info.iterations = i
-        if callback is not None and callback(i, _read_only(op.volume_out(x)), info) is False:
-            info.reason = "callback"
-            break
-        if tol is not None and change < tol:
-            info.reason = "tolerance"
-            break
-    info.seconds = time.perf_counter() - t_start
+
+    def state(reason):
+        i, xs, xp, ts, bs, n = done
+        rec = ReconstructionInfo(iterations=i, lipschitz=lip, reason=reason,
+                                 seconds=seconds + time.perf_counter() - t_start,
+                                 **{k: getattr(info, k)[:n] for k in _RECORDS})
+        return FistaState(i, np.array(op.volume_out(xs)), np.array(op.volume_out(xp)), ts, bs,
+                          key, rec)
+
+    try:
+        for i in range(start + 1, iterations + 1):
+            np.subtract(ay, bn, out=residual)
+            x_new = op.adjoint(residual, out=spare_x)
+            _native.fista_prox(x_new, y, g_arg, 2.0 / lip, 1.0 / lip)
+            if sub is not None:
+                x_new = np.ascontiguousarray(project(x_new), dtype=np.float32)
+            ax_new = op.forward(x_new, out=spare_ax)
+            t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
+            beta = (t - 1) / t_new
+            dd, nn = _native.fista_momentum(y, x_new, x, beta)
+            _native.fista_momentum(ay, ax_new, ax, beta)
+            change = float(np.sqrt(dd) / max(np.sqrt(nn), 1e-30))
+            if third is None:
+                spare_x = x
+            else:
+                spare_x = third if x_prev is x else x_prev
+            x_prev, x, ax, t, spare_ax = x, x_new, ax_new, t_new, ax
+            record(x, ax, change)
+            info.iterations = i
+            done = (i, x, x_prev, t, beta, len(info.residual))
+            if checkpoint_every is not None and checkpoint is not None and \
+                    i % checkpoint_every == 0 and i < iterations:
+                checkpoint(state("checkpoint"))
+            if callback is not None and callback(i, _read_only(op.volume_out(x)), info) is False:
+                info.reason = "callback"
+                break
+            if tol is not None and change < tol:
+                info.reason = "tolerance"
+                break
+    except BaseException:
+        if checkpoint is not None:
+            checkpoint(state("interrupted"))
+        raise
+    if checkpoint is not None:
+        checkpoint(state(info.reason))
+    info.seconds = seconds + time.perf_counter() - t_start
     return np.ascontiguousarray(op.volume_out(x)), info
+
+
+def _save_to(path: str):
+    def save(state: FistaState) -> None:
+        state.save(path)
+    return save
+

@@ -151,10 +151,10 @@ class TransferFunction:
 
     def save(self, path) -> None:
         """Write as JSON (``{"normalized": bool, "points": [[s, r, g, b, sigma_t], ...]}``)."""
-        tmp = f"{os.fspath(path)}.tmp{os.getpid()}"
-        with open(tmp, "w") as f:
+        from .io import atomic_output
+
+        with atomic_output(path) as tmp, open(tmp, "w") as f:
             json.dump(self.to_dict(), f, indent=1)
-        os.replace(tmp, path)
 
     @classmethod
     def from_dict(cls, d: dict, source: str = "transfer function") -> TransferFunction:

@@ -1,0 +1,205 @@
+"""The demo gallery (``fieldray demo``): the built-in data sets rendered to a
+folder with an index page, and the thesis figures it includes (Fig. 4.1: the
+illumination models; Figs. 5.10 and 5.8: interval volumes). A script calls
+:func:`build`; the strip functions return the figures as arrays."""
+
+from __future__ import annotations
+
+import html
+import os
+import time
+
+import numpy as np
+
+from . import datasets
+from ._checks import size2
+from .volume import Volume
+
+BACKGROUND = (0.02, 0.02, 0.03, 1.0)
+
+DEMO = [
+    # (file, title, dataset, n, preset, azimuth, elevation, zoom, options)
+    ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5, shaded, pre-integrated",
+     "marschner_lobb", 128, "isosurface", 30, 30, 1.15, {"shading": True, "preintegrated": True}),
+    ("marschner_lobb_bands.png", "Marschner–Lobb (64³), three bands, shaded", "marschner_lobb",
+     64, "bands", 30, 30, 1.0, {"shading": True}),
+    ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, 2.2, {}),
+    ("bucky_ball.png", "C60 electron density (64³), shaded", "bucky_ball", 64, "cool-warm", 35,
+     25, 1.6, {"shading": True}),
+    ("turbulent_shell.png", "Turbulent shell (128³), shaded", "turbulent_shell", 128, "fire",
+     40, 20, 1.7, {"shading": True, "jitter": True}),
+]
+
+
+
+def build(outdir="fieldray-demo", size=(512, 512), progress=None) -> list:
+    """Render the gallery into ``outdir`` (created if needed): the images of
+    :data:`DEMO`, ``illumination.png`` (Fig. 4.1), ``interval.png`` (Fig.
+    5.10), ``cells.png`` (Fig. 5.8) and ``index.html`` showing them with
+    captions and timings. ``size`` is each image's (or strip tile's)
+    ``(width, height)`` or ``'WxH'``. ``progress(done, total, name)``, if
+    given, is called after each figure. Every file is written atomically.
+    Returns the paths written (``index.html`` last)."""
+    from .camera import Camera
+    from .image import save_image
+    from .io import atomic_output
+    from .render import Renderer
+
+    w, h = size2(size, "size")
+    outdir = os.fspath(outdir)
+    os.makedirs(outdir, exist_ok=True)
+    total = len(DEMO) + 2
+    rows, written = [], []
+
+    def wrote(img, fname, title, preset, seconds):
+        path = os.path.join(outdir, fname)
+        save_image(img, path)
+        written.append(path)
+        rows.append((fname, title, preset, seconds))
+
+    done = [0]
+
+    def step(name):
+        done[0] += 1
+        if progress is not None:
+            progress(done[0], total, name)
+
+    for fname, title, ds, n, preset, az, el, zoom, opts in DEMO:
+        t0 = time.perf_counter()
+        vol = datasets.BUILTIN[ds](n)
+        r = Renderer(vol, preset, background=BACKGROUND, **opts)
+        img = r.render(Camera.orbit(vol, azimuth=az, elevation=el, zoom=zoom), (w, h))
+        wrote(img, fname, title, preset, time.perf_counter() - t0)
+        step(fname)
+    # Fig. 4.1: the same field under the four optical models.
+    t0 = time.perf_counter()
+    wrote(illumination_strip(w, h), "illumination.png", "Turbulent shell (128³) with a point "
+          "light at the centre: emission–absorption | ambient occlusion | single scattering "
+          "(g = 0.6) | ambient volume scattering (g = 0.6, r = 8, highlights)", "fire",
+          time.perf_counter() - t0)
+    step("illumination.png")
+    # Figs. 5.10 and 5.8: scale-invariant isosurfaces and interval volumes.
+    t0 = time.perf_counter()
+    fig510, fig58 = interval_strips(w, h)
+    dt = (time.perf_counter() - t0) / 2
+    wrote(fig510, "interval.png", "Bucky ball (96³), one isosurface: a DVR peak (opacity "
+          "varies with the viewing angle) | a thin interval volume | a sharp isosurface "
+          "(scale-invariant opacity)", "custom", dt)
+    wrote(fig58, "cells.png", "Two cells with isosurfaces and an interval: no reconstruction "
+          "(cracks) | cubic reconstruction, DVR interval (too opaque) | interval model",
+          "custom", dt)
+    step("interval.png, cells.png")
+    items = "\n".join(
+        f'<figure><img src="{html.escape(f)}" width="{w}" height="{h}">'
+        f"<figcaption>{html.escape(t)} — preset <code>{html.escape(p)}</code>, "
+        f"{s:.2f} s</figcaption></figure>" for f, t, p, s in rows)
+    index = os.path.join(outdir, "index.html")
+    with atomic_output(index) as tmp, open(tmp, "w", encoding="utf-8") as f:
+        f.write(f"""<!doctype html><meta charset="utf-8"><title>fieldray demo</title>
+<style>body{{font-family:sans-serif;background:#111;color:#ddd}}figure{{display:inline-block;
+margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
+<p>Ray casting of the built-in data sets: emission–absorption (thesis ch. 2.2.4,
+2.3.2), the illumination models of ch. 4 (illumination.png) and the interval
+volumes of ch. 5 (interval.png, cells.png).</p>
+{items}
+""")
+    written.append(index)
+    return written
+
+
+ILLUMINATION = [
+    # (label, options) of the Fig. 4.1 strip
+    ("emission-absorption", {"model": "ea"}),
+    ("ambient occlusion", {"model": "ao", "radius": 8, "shading": True}),
+    ("single scattering", {"model": "shadow", "g": 0.6}),
+    ("ambient scattering", {"model": "ambient", "g": 0.6, "radius": 8, "shading": True}),
+]
+
+
+def labelled_strip(tiles) -> np.ndarray:
+    """``[(rgba image, label), ...]`` side by side, each labelled in its
+    corner: an opaque linear RGBA array (for :func:`fieldray.save_image`)."""
+    from PIL import Image, ImageDraw
+
+    from .image import srgb_to_linear, to_srgb8
+
+    out = []
+    for img, label in tiles:
+        im = Image.fromarray(to_srgb8(img)).convert("RGB")
+        ImageDraw.Draw(im).text((8, 8), label, fill=(230, 230, 230))
+        out.append(np.asarray(im).astype(np.float32) / 255.0)
+    # Back to linear (opaque), so save_image's sRGB encoding restores these pixels.
+    rgb = srgb_to_linear(np.concatenate(out, axis=1))
+    return np.concatenate([rgb, np.ones_like(rgb[..., :1])], -1).astype(np.float32)
+
+
+def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
+    """The four optical models side by side (thesis Fig. 4.1) on the turbulent
+    shell, lit by a point light at its centre; a labelled RGBA array."""
+    from .camera import Camera
+    from .render import PointLight, Renderer
+
+    vol = datasets.turbulent_shell(n)
+    light = PointLight(vol.center, 1.0)
+    r = Renderer(vol, "fire", background=BACKGROUND, lights=[light])
+    cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
+    return labelled_strip([(r.render(cam, (w, h), **opts), label)
+                           for label, opts in ILLUMINATION])
+
+
+def interval_strips(w: int, h: int, n: int = 96) -> tuple:
+    """Fig. 5.10 (the bucky ball's isosurface as a DVR peak, a thin interval
+    volume, a sharp isosurface) and Fig. 5.8 (two cells: no reconstruction,
+    cubic reconstruction with the green interval as DVR, the interval model);
+    two labelled RGBA arrays."""
+    from .camera import Camera
+    from .render import Renderer
+    from .transfer import TransferFunction
+
+    bg = BACKGROUND
+    vol = datasets.bucky_ball(n)
+    orange, s0 = (1.0, 0.45, 0.1), 0.35
+
+    def clear():
+        return TransferFunction.from_points([(0, 0, 0, 0, 0), (1, 0, 0, 0, 0)], normalized=True)
+
+    peak = TransferFunction.from_points(
+        [(0, 0, 0, 0, 0), (s0 - 0.02, *orange, 0), (s0, *orange, 60.0), (s0 + 0.02, *orange, 0),
+         (1, 0, 0, 0, 0)], normalized=True)
+    cam = Camera.orbit(vol, azimuth=30, elevation=20, zoom=1.6)
+    fig510 = labelled_strip([
+        (Renderer(vol, peak, background=bg, shading=True).render(cam, (w, h)),
+         "standard DVR (peak)"),
+        (Renderer(vol, clear().add_interval(s0 - 0.01, s0 + 0.01, orange, 0.7), background=bg,
+                  model="interval").render(cam, (w, h)), "thin interval volume"),
+        (Renderer(vol, clear().add_isosurface(s0, orange, 0.5), background=bg,
+                  model="interval", shading=True).render(cam, (w, h)), "sharp isosurface"),
+    ])
+    # Two cells, signal extrema inside them.
+    v = np.zeros((2, 2, 3), np.float32)
+    v[0] = [[0.0, 1.0, 0.0], [1.0, 0.0, 1.0]]
+    v[1] = [[1.0, 0.0, 1.0], [0.0, 1.0, 0.0]]
+    cells = Volume(v)
+    red, blue, green = (1.0, 0.25, 0.2), (0.25, 0.45, 1.0), (0.3, 1.0, 0.4)
+
+    def two(dvr_green: bool):
+        pts = [(0, 0, 0, 0, 0), (1, 0, 0, 0, 0)]
+        if dvr_green:
+            pts = [(0, 0, 0, 0, 0), (0.44, *green, 0), (0.45, *green, 6), (0.55, *green, 6),
+                   (0.56, *green, 0), (1, 0, 0, 0, 0)]
+        tf = TransferFunction.from_points(pts).add_isosurface(0.3, blue, 0.6)
+        tf.add_isosurface(0.7, red, 0.6)
+        return tf if dvr_green else tf.add_interval(0.45, 0.55, green, 1.0)
+
+    cam2 = Camera((1.0, 0.5, 0.5) + np.array([3.0, -5.0, 4.0]), (1.0, 0.5, 0.5),
+                  orthographic=True, ortho_height=2.4)
+    kw = dict(background=bg, model="interval", shading=True)
+    fig58 = labelled_strip([
+        (Renderer(cells, two(True), reconstruction="none", **kw).render(cam2, (w, h)),
+         "DVR, no reconstruction"),
+        (Renderer(cells, two(True), reconstruction="cubic", **kw).render(cam2, (w, h)),
+         "DVR, cubic reconstruction"),
+        (Renderer(cells, two(False), reconstruction="cubic", **kw).render(cam2, (w, h)),
+         "interval volume, cubic"),
+    ])
+    return fig510, fig58
