@@ -133,7 +133,10 @@ def test_ctrl_c_writes_a_checkpoint_that_resume_continues(tmp_path, observed):
     assert main(["nebula", str(tmp_path / "o.png"), "-o", str(out), "--views", "16", "--size",
                  "32", "--iterations", str(done + 2), "--resume", "-q"]) == 0
     assert out.exists() and not ckpt.exists()
-    assert np.load(out).max() > 0
+    # Interrupted wherever SIGINT landed and resumed: the uninterrupted model.
+    assert main(["nebula", str(tmp_path / "o.png"), "-o", str(tmp_path / "u.npy"), "--views",
+                 "16", "--size", "32", "--iterations", str(done + 2), "-q"]) == 0
+    assert np.load(out).max() > 0 and np.array_equal(np.load(out), np.load(tmp_path / "u.npy"))
 
 
 def test_tilted_axis_is_solved_on_an_aligned_grid():
