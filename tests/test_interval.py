@@ -126,9 +126,9 @@ def test_transfer_function_intervals_round_trip_and_bad_input(tmp_path):
     assert back.intervals[0][5] == pytest.approx(1 - np.exp(-2.0))
     res = back.resolve(fr.Volume(np.linspace(10, 20, 27, dtype=np.float32).reshape(3, 3, 3)))
     assert res.intervals[0][:2] == pytest.approx((12.0, 13.0))
-    with pytest.raises(ValueError, match="overlaps"):
+    with pytest.raises(ValueError, match="^interval: .* overlaps"):
         tf.add_interval(0.25, 0.4, (1, 1, 1), 1.0)
-    with pytest.raises(ValueError, match="hi"):
+    with pytest.raises(ValueError, match="^hi: expected a value above lo"):
         tf.add_interval(0.5, 0.5, (1, 1, 1), 1.0)
     with pytest.raises(ValueError, match="opacity"):
         tf.add_isosurface(0.9, (1, 1, 1), 1.5)

@@ -149,13 +149,13 @@ def test_truncated_and_corrupt_files_raise_clear_errors(tmp_path):
 
 
 def test_missing_files_and_unknown_extensions(tmp_path):
-    with pytest.raises(FileNotFoundError):
+    with pytest.raises(FileNotFoundError, match="^path: no such file .*nope.nrrd"):
         fr.load(tmp_path / "nope.nrrd")
-    with pytest.raises(ValueError, match="unknown volume extension"):
+    with pytest.raises(ValueError, match="^path: unknown volume extension"):
         fr.load(tmp_path / "a.vtk")
     with pytest.raises(TypeError, match="unknown hint"):
         fr.load(tmp_path / "a.nrrd", shape=(1, 2, 3))
-    with pytest.raises(FileNotFoundError, match="directory"):
+    with pytest.raises(FileNotFoundError, match="^path: directory .* does not exist"):
         fr.save(fr.Volume(sample(np.uint8)), tmp_path / "no" / "dir.nrrd")
 
 

@@ -212,7 +212,7 @@ def test_bad_input():
         P.solve(np.ones((6, 5)), dom)
     with pytest.raises(ValueError, match="x0: expected an array"):
         P.solve(good, dom, x0=np.ones(3))
-    with pytest.raises(ValueError, match="at least one FLUID"):
+    with pytest.raises(ValueError, match="^cell_types: expected at least one FLUID"):
         P.Domain(np.full((4, 4), P.SOLID))
     with pytest.raises(ValueError, match="cell_types: expected only FLUID"):
         P.Domain(np.full((4, 4), 7))

@@ -127,14 +127,14 @@ def test_linear_operator_and_views():
 def test_bad_projector_input():
     with pytest.raises(ValueError, match="volume_shape"):
         tomo.Projector((1, 4, 4), tomo.circular_views(2), (4, 4))
-    with pytest.raises(ValueError, match="up vector"):
+    with pytest.raises(ValueError, match="^views: expected an up vector"):
         tomo.Projector((4, 4, 4), [((0, 0, 1), (0, 0, 2))], (4, 4))
     with pytest.raises(ValueError, match="views"):
         tomo.Projector((4, 4, 4), [], (4, 4))
     p = tomo.Projector((4, 4, 4), tomo.circular_views(2), (5, 5))
     with pytest.raises(ValueError, match="x: expected shape"):
         p.forward(np.zeros((4, 4, 5)))
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="^x: expected finite"):
         p.forward(np.full((4, 4, 4), np.nan))
     with pytest.raises(ValueError, match="b: expected shape"):
         p.adjoint(np.zeros((3, 5, 5)))
@@ -189,11 +189,11 @@ def test_front_constraint_reproduces_the_earth_view():
 
 def test_reconstruct_rejects_bad_input():
     p = tomo.Projector((8, 8, 8), tomo.circular_views(4), (8, 8))
-    with pytest.raises(ValueError, match="all pixels are zero"):
+    with pytest.raises(ValueError, match="^images: all pixels are zero"):
         tomo.reconstruct(np.zeros((8, 8)), p, iterations=1)
     bad = np.ones((8, 8))
     bad[2, 3] = np.nan
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="^images: expected finite"):
         tomo.reconstruct(bad, p, iterations=1)
     with pytest.raises(ValueError, match="images: expected shape"):
         tomo.reconstruct(np.ones((3, 8, 8)), p, iterations=1)
