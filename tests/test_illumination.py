@@ -369,10 +369,6 @@ def test_several_lights_superpose_and_the_image_stays_finite():
     assert (ea - ao)[..., :3].max() > 0.05 * ea[..., :3].max()
 
 
-@pytest.mark.xfail(strict=True, reason="bug: the AO model's shading ignores its lights (the "
-                   "Python layer passes no shading lights and no head light for the ch. 4 "
-                   "models), so shading=True only scales the AO image by k_a, although "
-                   "render/options.rs documents full Blinn-Phong with the lights for AO")
 def test_ambient_occlusion_with_shading_is_lit_by_its_lights():
     vol = fr.datasets.hydrogen(32)
     kw = dict(size=(24, 20), model="ao", shading=True)
@@ -398,7 +394,7 @@ def test_bad_illumination_input():
     with pytest.raises(ValueError, match="preintegrated"):
         fr.render(vol, model="ambient", preintegrated=True)
     with pytest.raises(ValueError, match="lights.direction"):
-        fr.render(vol, model="shadow", lights=[fr.DirectionalLight((0, 0, 0))])
+        fr.DirectionalLight((0, 0, 0))
 
 
 def test_point_light_in_emission_absorption_shades_from_its_direction():

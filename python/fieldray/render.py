@@ -38,11 +38,14 @@ class DirectionalLight:
     direction: tuple = (0.0, 0.0, -1.0)
     color: tuple | float = 1.0
 
-    def _native(self):
-        d = vec3(self.direction, "lights.direction")
-        if d == (0.0, 0.0, 0.0):
+    def __post_init__(self):
+        # A light is checked where it is made, whichever model it ends up in.
+        if vec3(self.direction, "lights.direction") == (0.0, 0.0, 0.0):
             raise ValueError("lights.direction: expected a non-zero vector")
-        return d, _light_color(self.color)
+        _light_color(self.color)
+
+    def _native(self):
+        return vec3(self.direction, "lights.direction"), _light_color(self.color)
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,10 @@ class PointLight:
     position: tuple = (0.0, 0.0, 0.0)
     color: tuple | float = 1.0
 
+    def __post_init__(self):
+        vec3(self.position, "lights.position")
+        _light_color(self.color)
+
     def _native(self):
         return vec3(self.position, "lights.position"), _light_color(self.color)
 
@@ -65,6 +72,9 @@ class PointLight:
 DEFAULT_LIGHT = DirectionalLight((0.35, 0.61, -0.71), 1.0)
 
 MODELS = ("ea", "shadow", "ao", "ambient", "interval")
+#: The fields of :attr:`Renderer.tile_costs`.
+TILE_COST_DTYPE = np.dtype([("x0", np.int64), ("y0", np.int64), ("x1", np.int64),
+                            ("y1", np.int64), ("samples", np.int64), ("seconds", np.float64)])
 RECONSTRUCTIONS = ("none", "explicit", "cubic")
 
 
@@ -76,10 +86,6 @@ class Shading:
     diffuse: float = 0.7
     specular: float = 0.25
     shininess: float = 32.0
-
-    def _validated(self):
-        return tuple(number(getattr(self, k), f"shading.{k}", 0.0)
-                     for k in ("ambient", "diffuse", "specular", "shininess"))
 
 
 @dataclass
@@ -181,6 +187,7 @@ class Renderer:
         self._options = self._merged(options)
         self._native = _native.Renderer(self.volume.array, self.volume.spacing,
                                         self.volume.origin, self._resolved.points, threads)
+        self._tile_costs = None
 
     @property
     def transfer_function(self) -> TransferFunction:
@@ -198,15 +205,26 @@ class Renderer:
         """How many times each cache was built."""
         return dict(self._native.stats())
 
+    @property
+    def tile_costs(self) -> np.ndarray | None:
+        """The cost of each tile of the last render, a structured array with
+        fields ``x0, y0, x1, y1`` (the tile's pixels in the full image),
+        ``samples`` (ray samples its rays took) and ``seconds``; ``None``
+        before the first render."""
+        return self._tile_costs
+
     def _merged(self, overrides: dict) -> _Options:
+        """The options with ``overrides`` applied, converted to the types the
+        core takes; their values are checked by the core, once."""
         o = _Options(**{k: getattr(self._options, k) for k in _Options.__dataclass_fields__})
         for k, v in overrides.items():
             if k not in _Options.__dataclass_fields__:
                 known = ", ".join(sorted(_Options.__dataclass_fields__))
                 raise TypeError(f"unknown render option {k!r}; expected one of {known}")
             setattr(o, k, v)
-        o.step = number(o.step, "step", 0.0, lo_open=True)
-        o.early_termination = number(o.early_termination, "early_termination", 0.0, lo_open=True)
+        for k in ("step", "early_termination", "g", "radius", "albedo", "emission", "ao_fill",
+                  "cache_scale", "shadow_step"):
+            setattr(o, k, number(getattr(o, k), k))
         if o.shading is True:
             o.shading = Shading()
         elif o.shading in (False, None):
@@ -223,60 +241,93 @@ class Renderer:
             raise TypeError("lights: expected a list of fieldray.PointLight / DirectionalLight")
         if o.model not in MODELS:
             raise ValueError(f"model: expected one of {', '.join(MODELS)}, got {o.model!r}")
-        o.g = number(o.g, "g", -1.0, 1.0, lo_open=True, hi_open=True)
-        o.radius = number(o.radius, "radius", 0.5, 1024.0)
-        o.albedo = number(o.albedo, "albedo", 0.0, 1.0)
-        o.emission = number(o.emission, "emission", 0.0)
-        o.ao_fill = number(o.ao_fill, "ao_fill", 0.0)
-        o.cache_scale = number(o.cache_scale, "cache_scale", 0.0, 1.0, lo_open=True)
-        o.shadow_step = number(o.shadow_step, "shadow_step", 0.0, lo_open=True)
         if o.reconstruction not in RECONSTRUCTIONS:
             raise ValueError(f"reconstruction: expected one of {', '.join(RECONSTRUCTIONS)}, "
                              f"got {o.reconstruction!r}")
-        o.interval_table = int(number(o.interval_table, "interval_table", 2, 1024))
-        if o.preintegrated and o.model != "ea":
-            raise ValueError(f"preintegrated: expected False with model={o.model!r} "
-                             f"(pre-integration is emission-absorption only)")
+        o.interval_table = int(number(o.interval_table, "interval_table"))
         o.background = _background(o.background)
         o.seed = int(o.seed)
         return o
 
-    def render(self, camera: Camera | None = None, size=(512, 512), **overrides) -> np.ndarray:
+    def _frame(self, size, region, o: _Options) -> dict:
+        """The frame as the core's typed options (keys = argument names)."""
+        frame = {
+            "size": size, "region": region, "step": o.step,
+            "preintegrated": bool(o.preintegrated), "early_termination": o.early_termination,
+            "empty_space_skipping": bool(o.empty_space_skipping), "background": o.background,
+            "jitter": bool(o.jitter), "seed": o.seed, "model": o.model,
+            "shading": None, "illumination": None, "interval": None,
+        }
+        if o.model in ("ea", "interval"):
+            head = o.head_light if o.head_light is not None else not o.lights
+            shading_lights = [self._as_directional(light) for light in o.lights]
+        else:
+            lights = o.lights or [DEFAULT_LIGHT]
+            # Ambient occlusion shades with its lights (full Blinn-Phong);
+            # the other models add highlights from their lights themselves.
+            head = bool(o.head_light)
+            shading_lights = ([self._as_directional(light) for light in lights]
+                              if o.model == "ao" else [])
+            if o.model == "ambient":
+                self._ensure_table(o.albedo)
+            frame["illumination"] = {
+                "lights": [("point", *light._native()) if isinstance(light, PointLight)
+                           else ("directional", *light._native()) for light in lights],
+                "g": o.g, "radius": o.radius, "albedo": o.albedo, "emission": o.emission,
+                "ao_fill": o.ao_fill, "cache_scale": o.cache_scale,
+                "shadow_step": o.shadow_step,
+            }
+        if o.shading is not None:
+            sh = o.shading
+            frame["shading"] = {
+                "ambient": number(sh.ambient, "shading.ambient"),
+                "diffuse": number(sh.diffuse, "shading.diffuse"),
+                "specular": number(sh.specular, "shading.specular"),
+                "shininess": number(sh.shininess, "shading.shininess"),
+                "head_light": bool(head), "lights": shading_lights,
+            }
+        if o.model == "interval":
+            frame["interval"] = {
+                "intervals": [(a, b, (r, g, bl), op)
+                              for a, b, r, g, bl, op in self._resolved.intervals],
+                "reconstruction": o.reconstruction, "interval_table": o.interval_table,
+            }
+        return frame
+
+    def render(self, camera: Camera | None = None, size=(512, 512), region=None,
+               **overrides) -> np.ndarray:
         """Render to a ``(height, width, 4)`` float32 array: linear RGB,
-        premultiplied alpha, row 0 at the top."""
+        premultiplied alpha, row 0 at the top.
+
+        ``region=(x0, y0, x1, y1)`` renders only those pixels of the
+        ``size`` image and returns the ``(y1 - y0, x1 - x0, 4)`` crop, bitwise
+        equal to the same pixels of the full image (jitter included);
+        :attr:`tile_costs` then says what each tile of it cost."""
         if camera is None:
             camera = Camera.orbit(self.volume)
         if not isinstance(camera, Camera):
             raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
         w, h = size2(size)
-        o = self._merged(overrides)
-        sh = o.shading or Shading()
-        illumination = interval = None
-        if o.model == "interval":
-            interval = ([(a, b, (r, g, bl), op) for a, b, r, g, bl, op in self._resolved.intervals],
-                        o.reconstruction, o.interval_table)
-        if o.model in ("ea", "interval"):
-            head = o.head_light if o.head_light is not None else not o.lights
-            shading_lights = [self._as_directional(light) for light in o.lights]
-        else:
-            head = False
-            shading_lights = []
-            lights = o.lights or [DEFAULT_LIGHT]
-            if o.model == "ambient":
-                self._ensure_table(o.albedo)
-            illumination = (
-                o.model,
-                [("point", *light._native()) if isinstance(light, PointLight)
-                 else ("directional", *light._native()) for light in lights],
-                o.g, o.radius, o.albedo, o.emission, o.ao_fill, o.cache_scale, o.shadow_step)
-        flat = self._native.render(
-            camera.eye, camera.target, camera.up, camera.fov,
-            camera.ortho_height if camera.orthographic else None,
-            w, h, o.step, o.shading is not None, *sh._validated(), bool(head),
-            shading_lights, bool(o.preintegrated),
-            o.early_termination, bool(o.empty_space_skipping), o.background,
-            bool(o.jitter), o.seed, illumination, interval)
-        return flat.reshape(h, w, 4)
+        if region is not None:
+            try:
+                region = tuple(int(v) for v in region)
+            except (TypeError, ValueError):
+                raise TypeError(f"region: expected (x0, y0, x1, y1), got {region!r}") from None
+            if len(region) != 4 or min(region) < 0:
+                raise ValueError(f"region: expected (x0, y0, x1, y1) of non-negative "
+                                 f"integers, got {region!r}")
+        frame = self._frame((w, h), region, self._merged(overrides))
+        pixels, costs = self._native.render(self.volume.array, camera, frame)
+        self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
+        return pixels
+
+    def render_pixel(self, camera: Camera | None, size, x: int, y: int,
+                     **overrides) -> np.ndarray:
+        """Re-render pixel ``(x, y)`` (column, row from the top) of the
+        ``size`` image alone: its linear premultiplied RGBA, exactly as in the
+        full image (for debugging one ray)."""
+        x, y = int(x), int(y)
+        return self.render(camera, size, region=(x, y, x + 1, y + 1), **overrides)[0, 0]
 
     # Illumination parameters: each setter changes the defaults of later
     # renders; the caches that depend on the value are rebuilt on the next one.
@@ -329,9 +380,44 @@ class Renderer:
         return tuple(float(v) for v in d), c
 
 
-def render(volume, tf=None, camera: Camera | None = None, size=(512, 512),
+class _OneShot:
+    """The renderer of the last :func:`render` call, kept for the next one:
+    reused when the next call's volume has the same samples (a hash of its
+    contents), shape, type, spacing and origin, so a loop of one-shot calls
+    pays for the volume's caches once. Between calls it holds no reference to
+    the volume, so a volume the caller drops is freed."""
+
+    renderer: Renderer | None = None
+    key: tuple | None = None
+
+    @classmethod
+    def renderer_for(cls, volume, tf, threads) -> Renderer:
+        vol = as_volume(volume)
+        a = vol.array
+        key = (_native.fingerprint(a), a.shape, a.dtype.str, vol.spacing, vol.origin, threads)
+        r = cls.renderer
+        if r is None or cls.key != key:
+            cls.renderer = cls.key = None  # free the old caches first
+            r = Renderer(vol, tf, threads=threads)
+            cls.key = key
+        else:
+            r.volume = vol
+            r.set_transfer_function(tf)
+        cls.renderer = r
+        return r
+
+
+def render(volume, tf=None, camera: Camera | None = None, size=(512, 512), region=None,
            **options) -> np.ndarray:
-    """One-shot rendering: ``Renderer(volume, tf, **options).render(camera, size)``.
-    ``tf`` may be a :class:`TransferFunction`, a preset name or a JSON path."""
+    """One-shot rendering: ``Renderer(volume, tf, **options).render(camera, size,
+    region)``, reusing the caches of the last call when the volume is the same
+    (by contents). ``tf`` may be a :class:`TransferFunction`, a preset name or
+    a JSON path."""
     threads = options.pop("threads", None)
-    return Renderer(volume, tf, threads=threads, **options).render(camera, size)
+    if threads is not None:
+        threads = int(number(threads, "threads", 1))
+    r = _OneShot.renderer_for(volume, tf, threads)
+    try:
+        return r.render(camera, size, region=region, **options)
+    finally:
+        r.volume = None

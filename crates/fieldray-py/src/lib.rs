@@ -1,9 +1,9 @@
 //! PyO3 bindings of the fieldray core, imported as `fieldray._native`.
 //! Only conversion and dispatch live here; every algorithm is in the core.
 
-mod dvr;
 mod kernel;
 mod poisson;
+mod render;
 mod tomo;
 
 use pyo3::prelude::*;
@@ -11,13 +11,15 @@ use pyo3::prelude::*;
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // Classes
-    m.add_class::<dvr::PyRenderer>()?;
+    m.add_class::<render::PyRenderer>()?;
     m.add_class::<poisson::PyDomain>()?;
     m.add_class::<tomo::PyProjector>()?;
     m.add_class::<tomo::PySliceProjector>()?;
     // Functions
-    m.add_function(wrap_pyfunction!(dvr::preintegrate, m)?)?;
-    m.add_function(wrap_pyfunction!(dvr::ambient_table, m)?)?;
+    m.add_function(wrap_pyfunction!(render::preintegrate, m)?)?;
+    m.add_function(wrap_pyfunction!(render::ambient_table, m)?)?;
+    m.add_function(wrap_pyfunction!(render::fingerprint, m)?)?;
+    m.add_function(wrap_pyfunction!(render::cpu_paths, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::fista_prox, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::fista_momentum, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::squared_distances, m)?)?;

@@ -93,6 +93,22 @@ impl<'a, T: Scalar> Grid<'a, T> {
         })
     }
 
+    /// A 64-bit hash of the samples' bytes, for cache keys that must notice
+    /// any change of the contents (the one-shot render cache): chunks of
+    /// 1 MiB hashed in parallel, four independent multiply–xorshift lanes
+    /// each, combined in order. Runs at memory speed.
+    pub fn fingerprint(&self) -> u64 {
+        // SAFETY: `Scalar` is implemented only for u8, u16 and f32, plain
+        // data without padding, so the samples may be read as bytes.
+        let bytes = unsafe {
+            std::slice::from_raw_parts(
+                self.data.as_ptr() as *const u8,
+                std::mem::size_of_val(self.data),
+            )
+        };
+        fingerprint(bytes)
+    }
+
     pub fn data(&self) -> &'a [T] {
         self.data
     }
@@ -256,6 +272,33 @@ pub fn cell_at(dims: [usize; 3], ux: f32, uy: f32, uz: f32) -> (usize, [f32; 3])
     (b, [fx - i as f32, fy - j as f32, fz - k as f32])
 }
 
+/// See [`Grid::fingerprint`].
+pub fn fingerprint(bytes: &[u8]) -> u64 {
+    use rayon::prelude::*;
+    const K: u64 = 0x9E37_79B9_7F4A_7C15;
+    let mix = |h: u64, w: u64| (h ^ w).wrapping_mul(K).rotate_left(29);
+    let chunk = |c: &[u8]| -> u64 {
+        let mut lanes = [1u64, 2, 3, 4];
+        let mut words = c.chunks_exact(32);
+        for block in &mut words {
+            for (l, w) in lanes.iter_mut().zip(block.chunks_exact(8)) {
+                *l = mix(*l, u64::from_le_bytes(w.try_into().unwrap_or([0; 8])));
+            }
+        }
+        let mut h = lanes.iter().fold(c.len() as u64, |h, &l| mix(h, l));
+        for &b in words.remainder() {
+            h = mix(h, b as u64);
+        }
+        h
+    };
+    bytes
+        .par_chunks(1 << 20)
+        .map(chunk)
+        .collect::<Vec<u64>>()
+        .into_iter()
+        .fold(bytes.len() as u64, mix)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -318,5 +361,22 @@ mod tests {
         let g = Grid::new(&data, [2, 2, 2], [1.0, 2.0, 3.0], [1.0, 0.0, 0.0]).unwrap();
         let b = g.bounds();
         assert_eq!(b.hi.to_array(), [2.0, 2.0, 3.0]);
+    }
+
+    #[test]
+    fn the_fingerprint_follows_every_byte() {
+        let data: Vec<u8> = (0..3_000_017u32).map(|i| (i * 7919 % 251) as u8).collect();
+        let base = fingerprint(&data);
+        assert_eq!(base, fingerprint(&data.clone()));
+        for at in [0, 31, 32, 1 << 20, (1 << 20) + 5, data.len() - 1] {
+            let mut d = data.clone();
+            d[at] ^= 1;
+            assert_ne!(fingerprint(&d), base, "byte {at}");
+        }
+        // Swapping two words is a change too (the hash is not a sum).
+        let mut d = data.clone();
+        d.swap(0, 8);
+        assert_ne!(fingerprint(&d), base);
+        assert_ne!(fingerprint(&data[..data.len() - 1]), base);
     }
 }

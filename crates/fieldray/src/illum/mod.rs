@@ -220,23 +220,32 @@ impl Illumination {
             "none"
         );
         for l in &self.lights {
-            let ok = match *l {
+            let color = match *l {
                 Light::Point { position, color } => {
-                    V3::from_array(position).is_finite()
-                        && color.iter().all(|c| c.is_finite() && *c >= 0.0)
+                    ensure_value!(
+                        V3::from_array(position).is_finite(),
+                        "lights.position",
+                        "a finite point",
+                        format!("{position:?}")
+                    );
+                    color
                 }
                 Light::Directional { direction, color } => {
                     let d = V3::from_array(direction);
-                    d.is_finite()
-                        && d.length() > 0.0
-                        && color.iter().all(|c| c.is_finite() && *c >= 0.0)
+                    ensure_value!(
+                        d.is_finite() && d.length() > 0.0,
+                        "lights.direction",
+                        "a non-zero finite vector",
+                        format!("{direction:?}")
+                    );
+                    color
                 }
             };
             ensure_value!(
-                ok,
-                "lights",
-                "finite positions, non-zero directions and non-negative colours",
-                format!("{l:?}")
+                color.iter().all(|c| c.is_finite() && *c >= 0.0),
+                "lights.color",
+                "finite non-negative values",
+                format!("{color:?}")
             );
         }
         Ok(())

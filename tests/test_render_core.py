@@ -1,0 +1,133 @@
+"""The render core's interface: regions, single pixels, per-tile cost, and the
+one-shot cache of :func:`fieldray.render`."""
+
+from __future__ import annotations
+
+import gc
+import importlib
+import weakref
+
+import numpy as np
+import pytest
+
+import fieldray as fr
+
+# The module (the package's ``render`` attribute is the function).
+render_module = importlib.import_module("fieldray.render")
+
+MODELS = [
+    dict(model="ea"),
+    dict(model="ea", preintegrated=True),
+    dict(model="ea", shading=True, lights=[fr.DirectionalLight((1, -1, -1), (1, 0.8, 0.6))]),
+    dict(model="shadow", cache_scale=1.0),
+    dict(model="ao", radius=3.0, shading=True),
+    dict(model="ambient", radius=3.0),
+    dict(model="interval", reconstruction="none"),
+    dict(model="interval", reconstruction="explicit", shading=True),
+    dict(model="interval", reconstruction="cubic"),
+]
+
+
+@pytest.fixture(scope="module")
+def scene():
+    vol = fr.datasets.hydrogen(24)
+    tf = fr.TransferFunction.preset("fire").add_interval(0.35, 0.45, (0.2, 0.9, 0.3), 2.0) \
+        .add_isosurface(0.6, (0.9, 0.9, 0.9), 0.5)
+    cam = fr.Camera.orbit(vol, azimuth=40, elevation=25)
+    return vol, tf, cam
+
+
+@pytest.mark.parametrize("opts", MODELS, ids=lambda o: "-".join(f"{k}={v}" for k, v in o.items()
+                                                                 if k != "lights"))
+def test_a_region_is_bitwise_the_crop_of_the_full_image(scene, opts):
+    vol, tf, cam = scene
+    r = fr.Renderer(vol, tf, jitter=True, seed=3, **opts)
+    size = (37, 29)
+    full = r.render(cam, size)
+    assert full[..., 3].max() > 0.05
+    for x0, y0, x1, y1 in [(5, 3, 30, 22), (17, 14, 18, 15), (0, 0, 37, 29), (36, 0, 37, 29)]:
+        part = r.render(cam, size, region=(x0, y0, x1, y1))
+        assert part.shape == (y1 - y0, x1 - x0, 4)
+        assert np.array_equal(part.view(np.uint32), full[y0:y1, x0:x1].view(np.uint32))
+    x, y = 19, 12
+    assert np.array_equal(r.render_pixel(cam, size, x, y), full[y, x])
+
+
+def test_tile_costs_cover_the_region_and_count_samples(scene):
+    vol, tf, cam = scene
+    r = fr.Renderer(vol, tf)
+    assert r.tile_costs is None
+    img = r.render(cam, (40, 30), region=(3, 2, 35, 27))
+    c = r.tile_costs
+    assert set(c.dtype.names) == {"x0", "y0", "x1", "y1", "samples", "seconds"}
+    area = ((c["x1"] - c["x0"]) * (c["y1"] - c["y0"])).sum()
+    assert area == 32 * 25
+    assert c["x0"].min() == 3 and c["x1"].max() == 35 and c["y0"].min() == 2
+    assert np.all(c["seconds"] >= 0)
+    # Tiles whose pixels show the volume took samples; a tile of pure
+    # background (rays missing the volume) took none.
+    for t in c:
+        seen = img[t["y0"] - 2:t["y1"] - 2, t["x0"] - 3:t["x1"] - 3, 3].max()
+        if seen > 0:
+            assert t["samples"] > 0
+    # Halving the step doubles the samples (within the rays' partial ends).
+    r.render(cam, (40, 30), step=0.25)
+    fine = r.tile_costs["samples"].sum()
+    r.render(cam, (40, 30), step=0.5)
+    coarse = r.tile_costs["samples"].sum()
+    assert 1.8 < fine / coarse < 2.2
+
+
+@pytest.mark.parametrize("region, match", [
+    ((5, 5, 5, 9), "region"),
+    ((0, 0, 41, 10), "region"),
+    ((0, 0, 10), "region"),
+    ((-1, 0, 3, 3), "region"),
+    ("all", "region"),
+])
+def test_bad_regions_name_the_argument(scene, region, match):
+    vol, tf, cam = scene
+    with pytest.raises((ValueError, TypeError), match=f"^{match}"):
+        fr.Renderer(vol, tf).render(cam, (40, 30), region=region)
+
+
+def test_one_shot_calls_reuse_the_last_volumes_caches(scene):
+    vol, tf, cam = scene
+    a = fr.render(vol, tf, cam, (24, 20), shading=True)
+    cached = render_module._OneShot.renderer
+    builds = dict(cached.stats)
+    b = fr.render(vol, tf, cam, (24, 20), shading=True)
+    assert render_module._OneShot.renderer is cached
+    assert cached.stats == builds  # nothing rebuilt: normals, min/max, tables
+    assert np.array_equal(a, b)
+    # The same samples in another object are the same volume.
+    copy = fr.Volume(vol.array.copy(), spacing=vol.spacing, origin=vol.origin)
+    fr.render(copy, tf, cam, (24, 20), shading=True)
+    assert render_module._OneShot.renderer is cached
+
+
+def test_one_shot_cache_sees_changed_contents_and_geometry():
+    arr = np.zeros((16, 16, 16), np.float32)
+    arr[4:12, 4:12, 4:12] = 1.0
+    cam = fr.Camera((7.5, -40, 7.5), (7.5, 7.5, 7.5), up=(0, 0, 1), fov=30)
+    tf = fr.TransferFunction.from_points([(0, 1, 1, 1, 0), (1, 1, 1, 1, 2)])
+    first = fr.render(arr, tf, cam, (16, 16))
+    assert first[8, 8, 3] > 0.5
+    # Changing the array in place must not reuse the stale empty-space grid.
+    arr[:] = 0.0
+    arr[0:3, 0:3, 0:3] = 1.0
+    changed = fr.render(arr, tf, cam, (16, 16))
+    fresh = fr.Renderer(fr.Volume(arr.copy()), tf).render(cam, (16, 16))
+    assert np.array_equal(changed, fresh)
+    assert changed[8, 8, 3] == 0.0
+    shifted = fr.render(fr.Volume(arr, spacing=(2, 1, 1)), tf, cam, (16, 16))
+    assert not np.array_equal(shifted, changed)
+
+
+def test_one_shot_cache_keeps_no_volume_alive():
+    vol = fr.Volume(np.random.default_rng(1).random((12, 12, 12), dtype=np.float32))
+    ref = weakref.ref(vol)
+    fr.render(vol, "fire", None, (8, 8))
+    del vol
+    gc.collect()
+    assert ref() is None
