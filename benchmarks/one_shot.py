@@ -54,7 +54,8 @@ def main() -> None:
         best = {k: min(best[k], spent[k]) for k in best}
     for k, v in best.items():
         print(f"{k:16s} {a.frames / v:6.2f} fps")
-    print(f"one-shot / Renderer frame time: {best['fieldray.render'] / best['Renderer.render']:.3f}")
+    ratio = best["fieldray.render"] / best["Renderer.render"]
+    print(f"one-shot / Renderer frame time: {ratio:.3f}")
 
 
 if __name__ == "__main__":
