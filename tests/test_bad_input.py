@@ -13,14 +13,14 @@ def vol():
 
 
 @pytest.mark.parametrize("array, exc, match", [
-    (np.zeros((4, 4)), ValueError, "3-D"),
-    (np.zeros((2, 3, 4, 5)), ValueError, "3-D"),
-    (np.zeros((0, 4, 4)), ValueError, "at least 2"),
-    (np.zeros((1, 4, 4)), ValueError, "at least 2"),
-    (np.array([[["a", "b"], ["c", "d"]]] * 2), TypeError, "numeric"),
-    (np.zeros((3, 3, 3), bool), TypeError, "numeric"),
-    (np.full((3, 3, 3), np.inf, np.float32), ValueError, "finite"),
-    (np.full((3, 3, 3), 1e300), ValueError, "overflow"),
+    (np.zeros((4, 4)), ValueError, "^array: expected a 3-D"),
+    (np.zeros((2, 3, 4, 5)), ValueError, "^array: expected a 3-D"),
+    (np.zeros((0, 4, 4)), ValueError, "^array: expected at least 2"),
+    (np.zeros((1, 4, 4)), ValueError, "^array: expected at least 2"),
+    (np.array([[["a", "b"], ["c", "d"]]] * 2), TypeError, "^array: expected a numeric"),
+    (np.zeros((3, 3, 3), bool), TypeError, "^array: expected a numeric"),
+    (np.full((3, 3, 3), np.inf, np.float32), ValueError, "^array: expected finite"),
+    (np.full((3, 3, 3), 1e300), ValueError, "^array: values overflow"),
 ])
 def test_bad_arrays(array, exc, match):
     with pytest.raises(exc, match=match):
@@ -51,13 +51,13 @@ def test_non_native_dtypes_are_converted_once_and_native_ones_are_not_copied():
 
 
 @pytest.mark.parametrize("points, match", [
-    ([], "points"),
-    ([(0, 1, 1, 1)], "points"),
-    ([(0, 1, 1, 1, -1)], "sigma_t >= 0"),
-    ([(1, 1, 1, 1, 1), (0, 1, 1, 1, 1)], "non-decreasing"),
-    ([(0, 1, np.nan, 1, 1)], "finite"),
-    ([(0, -1, 1, 1, 1)], "colours"),
-    ("nonsense", "points"),
+    ([], "^points: expected a sequence"),
+    ([(0, 1, 1, 1)], "^points: expected a sequence"),
+    ([(0, 1, 1, 1, -1)], "^points: expected sigma_t >= 0"),
+    ([(1, 1, 1, 1, 1), (0, 1, 1, 1, 1)], "^points: .*non-decreasing"),
+    ([(0, 1, np.nan, 1, 1)], "^points: expected finite"),
+    ([(0, -1, 1, 1, 1)], "^points: expected colours >= 0"),
+    ("nonsense", "^points: expected a sequence"),
 ])
 def test_bad_transfer_functions(points, match):
     with pytest.raises(ValueError, match=match):
@@ -65,17 +65,17 @@ def test_bad_transfer_functions(points, match):
 
 
 def test_unknown_preset_lists_the_known_ones():
-    with pytest.raises(ValueError, match="unknown name 'nope'.*bands"):
+    with pytest.raises(ValueError, match="^preset: unknown name 'nope'.*bands"):
         fr.TransferFunction.preset("nope")
 
 
 def test_bad_json_transfer_function(tmp_path):
     p = tmp_path / "tf.json"
     p.write_text("{not json")
-    with pytest.raises(ValueError, match="not valid JSON"):
+    with pytest.raises(ValueError, match="tf.json: not valid JSON"):
         fr.TransferFunction.load(p)
     p.write_text('{"colors": []}')
-    with pytest.raises(ValueError, match="'points'"):
+    with pytest.raises(ValueError, match="tf.json: .*'points'"):
         fr.TransferFunction.load(p)
 
 
@@ -125,11 +125,11 @@ def test_bad_camera_and_volume_arguments(vol):
 
 
 def test_bad_images(tmp_path):
-    with pytest.raises(ValueError, match="img"):
+    with pytest.raises(ValueError, match="^img: expected an .height, width"):
         fr.save_image(np.zeros((4, 4)), tmp_path / "a.png")
-    with pytest.raises(ValueError, match="finite"):
+    with pytest.raises(ValueError, match="^img: expected finite"):
         fr.save_image(np.full((4, 4, 4), np.nan), tmp_path / "a.png")
-    with pytest.raises(ValueError, match="extension"):
+    with pytest.raises(ValueError, match="^path: unknown image extension"):
         fr.save_image(np.zeros((4, 4, 4)), tmp_path / "a.bmpx")
     assert list(tmp_path.iterdir()) == []  # nothing half-written
 
@@ -138,11 +138,11 @@ def test_native_layer_rejects_bad_arrays_without_crashing():
     from fieldray import _native
 
     pts = [[0, 1, 1, 1, 1.0]]
-    with pytest.raises(TypeError, match="uint8, uint16 or float32"):
+    with pytest.raises(TypeError, match="^volume: .*uint8, uint16 or float32"):
         _native.Renderer(np.zeros((3, 3, 3), np.float64), (1, 1, 1), (0, 0, 0), pts)
-    with pytest.raises(ValueError, match="C-contiguous"):
+    with pytest.raises(ValueError, match="^volume: expected a C-contiguous"):
         _native.Renderer(np.zeros((4, 4, 4), np.uint8)[::2], (1, 1, 1), (0, 0, 0), pts)
     with pytest.raises(ValueError, match="spacing"):
         _native.Renderer(np.zeros((3, 3, 3), np.uint8), (1, 0, 1), (0, 0, 0), pts)
-    with pytest.raises(ValueError, match="at least 2"):
+    with pytest.raises(ValueError, match="^volume: expected at least 2"):
         _native.Renderer(np.zeros((1, 3, 3), np.uint8), (1, 1, 1), (0, 0, 0), pts)
