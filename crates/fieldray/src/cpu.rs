@@ -5,7 +5,8 @@
 //! feature, see `build.rs`); on every other target, or with the feature
 //! off, the portable paths are complete on their own. `FIELDRAY_SIMD=baseline`
 //! turns the vector paths off at run time (to compare or test the portable
-//! paths).
+//! paths). Where a choice depends on more than the instruction set (whether
+//! gathers are fast), it is measured once at start-up.
 
 use std::sync::OnceLock;
 
@@ -16,6 +17,9 @@ pub struct Features {
     pub avx2: bool,
     /// AVX-512F (with AVX2): the sixteen-lane slice product of `tomo`.
     pub avx512f: bool,
+    /// Hardware gathers beat one load per lane for the ray packets' cell
+    /// corners (measured at start-up, [`crate::simd::gathers_win`]).
+    pub fast_gathers: bool,
 }
 
 impl Features {
@@ -25,15 +29,23 @@ impl Features {
         {
             let avx2 = std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma");
+            let fast_gathers = match std::env::var("FIELDRAY_GATHER").as_deref() {
+                Ok("on") => true,
+                Ok("off") => false,
+                // SAFETY: the CPU has AVX2 and FMA.
+                _ => avx2 && unsafe { crate::simd::gathers_win() },
+            };
             Self {
                 avx2,
                 avx512f: avx2 && std::arch::is_x86_feature_detected!("avx512f"),
+                fast_gathers,
             }
         }
         #[cfg(not(fieldray_x86))]
         Self {
             avx2: false,
             avx512f: false,
+            fast_gathers: false,
         }
     }
 }
@@ -48,6 +60,7 @@ pub fn features() -> Features {
             Features {
                 avx2: false,
                 avx512f: false,
+                fast_gathers: false,
             }
         } else {
             Features::detect()
@@ -60,6 +73,12 @@ pub fn avx2() -> bool {
     features().avx2
 }
 
+/// Whether the ray packets load cell corners with hardware gathers
+/// (`FIELDRAY_GATHER=on|off` overrides the measurement).
+pub fn fast_gathers() -> bool {
+    features().fast_gathers
+}
+
 /// Whether the AVX-512F paths run.
 pub fn avx512f() -> bool {
     features().avx512f
@@ -68,11 +87,11 @@ pub fn avx512f() -> bool {
 /// A short name of the paths in use, for reports and benchmarks.
 pub fn describe() -> &'static str {
     let f = features();
-    if f.avx512f {
-        "avx512f+avx2"
-    } else if f.avx2 {
-        "avx2"
-    } else {
-        "portable"
+    match (f.avx512f, f.avx2, f.fast_gathers) {
+        (true, _, true) => "avx512f+avx2, gathers",
+        (true, _, false) => "avx512f+avx2, row loads",
+        (false, true, true) => "avx2, gathers",
+        (false, true, false) => "avx2, row loads",
+        _ => "portable",
     }
 }

@@ -365,7 +365,7 @@ mod tests {
 
     #[test]
     fn the_fingerprint_follows_every_byte() {
-        let data: Vec<u8> = (0..3_000_017u32).map(|i| (i * 7919 % 251) as u8).collect();
+        let data: Vec<u8> = (0..3_000_017u64).map(|i| (i * 7919 % 251) as u8).collect();
         let base = fingerprint(&data);
         assert_eq!(base, fingerprint(&data.clone()));
         for at in [0, 31, 32, 1 << 20, (1 << 20) + 5, data.len() - 1] {

@@ -143,6 +143,23 @@ pub unsafe fn gather_f32(data: &[f32], idx: __m256i) -> F8 {
     _mm256_i32gather_ps::<4>(data.as_ptr(), idx)
 }
 
+/// The 32-bit values at `p[i + o]` and `p[i + o + 1]` for each lane's index
+/// `i` in `ix`: one 64-bit load per lane and two shuffles, instead of two
+/// gathers (faster where gathers are slow, see [`crate::cpu`]). Both must be
+/// in bounds.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn pairs64(p: *const i32, ix: &[i32; 8], o: usize) -> (__m256i, __m256i) {
+    let q = |l: usize| (p.add(ix[l] as usize + o) as *const i64).read_unaligned();
+    // Lanes 0, 1 | 4, 5 and 2, 3 | 6, 7, so the in-lane shuffles keep the order.
+    let a = _mm256_castsi256_ps(_mm256_set_epi64x(q(5), q(4), q(1), q(0)));
+    let b = _mm256_castsi256_ps(_mm256_set_epi64x(q(7), q(6), q(3), q(2)));
+    (
+        _mm256_castps_si256(_mm256_shuffle_ps::<0b10_00_10_00>(a, b)),
+        _mm256_castps_si256(_mm256_shuffle_ps::<0b11_01_11_01>(a, b)),
+    )
+}
+
 /// The samples at `base + offset` and at the next index (the cell's two
 /// corners along x) in each lane. Both must be in bounds.
 #[inline]
@@ -281,13 +298,25 @@ pub unsafe fn lerp(a: F8, b: F8, w: F8) -> F8 {
 }
 
 /// Trilinear interpolation in eight lanes. The grid must hold fewer than
-/// [`MAX_SAMPLES`] samples.
+/// [`MAX_SAMPLES`] samples. `GATHER`: the corners of float data through
+/// hardware gathers, else one 64-bit load per lane and row ([`pairs64`]);
+/// the results are bitwise the same.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-pub unsafe fn trilinear<T: Scalar>(grid: &Grid<T>, c: &Cells) -> F8 {
+pub unsafe fn trilinear<T: Scalar, const GATHER: bool>(grid: &Grid<T>, c: &Cells) -> F8 {
     let [nx, ny, _] = grid.dims();
     let (sy, sz) = (nx, nx * ny);
     let d = grid.data();
+    if T::BITS == 32 && !GATHER {
+        let ix = to_array_i32(c.base);
+        let p = d.as_ptr() as *const i32;
+        let row = |o: usize| {
+            let (a, b) = pairs64(p, &ix, o);
+            lerp(_mm256_castsi256_ps(a), _mm256_castsi256_ps(b), c.ax)
+        };
+        let (c00, c10, c01, c11) = (row(0), row(sy), row(sz), row(sz + sy));
+        return lerp(lerp(c00, c10, c.ay), lerp(c01, c11, c.ay), c.az);
+    }
     let row = |o: usize| {
         let (a, b) = gather_pair(d, c.base, o);
         lerp(a, b, c.ax)
@@ -340,9 +369,14 @@ unsafe fn transpose4(a: __m128, b: __m128, c: __m128, d: __m128) -> [__m128; 4] 
 
 /// Trilinearly interpolated packed normals (`[x, y, z, 0]` as `i8`, one
 /// `i32` per voxel) for the cells `c` of a grid of `dims`; divided by 127.
+/// `GATHER` as in [`trilinear`].
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-pub unsafe fn normals(packed: &[[i8; 4]], dims: [usize; 3], c: &Cells) -> [F8; 3] {
+pub unsafe fn normals<const GATHER: bool>(
+    packed: &[[i8; 4]],
+    dims: [usize; 3],
+    c: &Cells,
+) -> [F8; 3] {
     let (sy, sz) = (dims[0], dims[0] * dims[1]);
     let p = packed.as_ptr() as *const i32;
     let (bx, by, bz) = (
@@ -350,21 +384,10 @@ pub unsafe fn normals(packed: &[[i8; 4]], dims: [usize; 3], c: &Cells) -> [F8; 3
         _mm256_sub_ps(splat(1.0), c.ay),
         _mm256_sub_ps(splat(1.0), c.az),
     );
-    let corners = [
-        (0, bx, by, bz),
-        (1, c.ax, by, bz),
-        (sy, bx, c.ay, bz),
-        (sy + 1, c.ax, c.ay, bz),
-        (sz, bx, by, c.az),
-        (sz + 1, c.ax, by, c.az),
-        (sz + sy, bx, c.ay, c.az),
-        (sz + sy + 1, c.ax, c.ay, c.az),
-    ];
+    let rows = [(0, by, bz), (sy, c.ay, bz), (sz, by, c.az), (sz + sy, c.ay, c.az)];
+    let ix = if GATHER { [0; 8] } else { to_array_i32(c.base) };
     let mut out = [_mm256_setzero_ps(); 3];
-    for (o, wx, wy, wz) in corners {
-        let v =
-            _mm256_i32gather_epi32::<4>(p, _mm256_add_epi32(c.base, _mm256_set1_epi32(o as i32)));
-        let w = _mm256_mul_ps(_mm256_mul_ps(wx, wy), wz);
+    let mut add = |v: __m256i, w: F8| {
         // Sign-extend byte 0, 1, 2 of each lane (little endian: x, y, z).
         let x = _mm256_srai_epi32::<24>(_mm256_slli_epi32::<24>(v));
         let y = _mm256_srai_epi32::<24>(_mm256_slli_epi32::<16>(v));
@@ -372,6 +395,19 @@ pub unsafe fn normals(packed: &[[i8; 4]], dims: [usize; 3], c: &Cells) -> [F8; 3
         out[0] = _mm256_fmadd_ps(w, _mm256_cvtepi32_ps(x), out[0]);
         out[1] = _mm256_fmadd_ps(w, _mm256_cvtepi32_ps(y), out[1]);
         out[2] = _mm256_fmadd_ps(w, _mm256_cvtepi32_ps(z), out[2]);
+    };
+    for (o, wy, wz) in rows {
+        let (v0, v1) = if GATHER {
+            let g = |o: usize| {
+                _mm256_i32gather_epi32::<4>(p, _mm256_add_epi32(c.base, _mm256_set1_epi32(o as i32)))
+            };
+            (g(o), g(o + 1))
+        } else {
+            pairs64(p, &ix, o)
+        };
+        let w = _mm256_mul_ps(wy, wz);
+        add(v0, _mm256_mul_ps(bx, w));
+        add(v1, _mm256_mul_ps(c.ax, w));
     }
     let s = splat(1.0 / 127.0);
     [
@@ -467,7 +503,66 @@ pub unsafe fn classify8<T: Scalar>(
         _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
     );
     let (lo, scale, entries) = lut.raw();
-    table(entries, lo, scale, trilinear(grid, &c)).map(|v| to_array(v))
+    let s = if crate::cpu::fast_gathers() {
+        trilinear::<T, true>(grid, &c)
+    } else {
+        trilinear::<T, false>(grid, &c)
+    };
+    table(entries, lo, scale, s).map(|v| to_array(v))
+}
+
+/// The measured rule behind [`crate::cpu::fast_gathers`]: time the ray
+/// packets' two ways of loading cell corners (hardware gathers, or one
+/// 64-bit load per lane and row) on a float volume and its normals that fit
+/// the L2 cache, best of several rounds, and say whether gathers won.
+/// Gathers are fast on recent Intel cores and slow on AMD's before Zen 4; a
+/// measurement decides, not the vendor. Takes about a millisecond. The CPU
+/// must have AVX2 and FMA.
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn gathers_win() -> bool {
+    use std::time::Instant;
+    let n = 40;
+    let data: Vec<f32> = (0..n * n * n).map(|i| ((i * 7919) % 1021) as f32).collect();
+    let packed: Vec<[i8; 4]> = (0..n * n * n)
+        .map(|i| [(i % 251) as i8, (i % 113) as i8, (i % 61) as i8, 0])
+        .collect();
+    let g = match Grid::new(&data, [n; 3], [1.0; 3], [0.0; 3]) {
+        Ok(g) => g,
+        Err(_) => return true,
+    };
+    // Eight nearby rays marching through the block, as in a packet.
+    let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 0.5, 1.5, 2.5, 3.5);
+    let steps: Vec<Cells> = (0..512)
+        .map(|k| {
+            let t = splat(k as f32 * 0.07);
+            cells(
+                [n; 3],
+                _mm256_add_ps(_mm256_add_ps(lanes, splat(3.0)), t),
+                _mm256_add_ps(splat(5.0 + (k % 29) as f32), _mm256_mul_ps(t, splat(0.5))),
+                _mm256_add_ps(splat(4.0 + (k % 31) as f32), _mm256_mul_ps(lanes, splat(0.3))),
+            )
+        })
+        .collect();
+    let time = |gather: bool| {
+        let mut best = f64::INFINITY;
+        let mut sink = _mm256_setzero_ps();
+        for _ in 0..7 {
+            let start = Instant::now();
+            for c in &steps {
+                let (v, nv) = if gather {
+                    (trilinear::<f32, true>(&g, c), normals::<true>(&packed, [n; 3], c))
+                } else {
+                    (trilinear::<f32, false>(&g, c), normals::<false>(&packed, [n; 3], c))
+                };
+                sink = _mm256_add_ps(sink, _mm256_add_ps(v, nv[0]));
+            }
+            best = best.min(start.elapsed().as_secs_f64());
+        }
+        std::hint::black_box(sink);
+        best
+    };
+    let (gathers, rows) = (time(true), time(false));
+    gathers < rows
 }
 
 #[cfg(test)]
@@ -500,7 +595,10 @@ mod tests {
                 // SAFETY: the test runs only where the CPU has AVX2 (see build.rs).
                 unsafe { _mm256_loadu_ps(v.as_ptr()) }
             };
-            let got = unsafe { to_array(trilinear(&g, &cells(dims, lane(0), lane(1), lane(2)))) };
+            let c = unsafe { cells(dims, lane(0), lane(1), lane(2)) };
+            let got = unsafe { to_array(trilinear::<T, true>(&g, &c)) };
+            let rows = unsafe { to_array(trilinear::<T, false>(&g, &c)) };
+            assert_eq!(got.map(f32::to_bits), rows.map(f32::to_bits), "{}", T::NAME);
             for (p, v) in points.iter().zip(got) {
                 let want = g.trilinear(crate::geometry::V3::new(p[0], p[1], p[2]));
                 assert!(

@@ -61,6 +61,7 @@ impl<T: Scalar> Ea<'_, T> {
         let w = t.width();
         let mut out = vec![[0.0f32; 4]; w * t.height()];
         let mut halves = Vec::new();
+        let gather = crate::cpu::fast_gathers();
         for py in (t.y0 - t.y0 % H..t.y1).step_by(H) {
             for px in (t.x0 - t.x0 % W..t.x1).step_by(W) {
                 let mut pixels = [None; 8];
@@ -70,7 +71,11 @@ impl<T: Scalar> Ea<'_, T> {
                         *p = Some((x, y));
                     }
                 }
-                let colours = self.packet(&pixels, lut, &mut halves);
+                let colours = if gather {
+                    self.packet::<true>(&pixels, lut, &mut halves)
+                } else {
+                    self.packet::<false>(&pixels, lut, &mut halves)
+                };
                 for (p, c) in pixels.iter().zip(colours) {
                     if let Some((x, y)) = *p {
                         out[(y - t.y0) * w + (x - t.x0)] = c;
@@ -85,7 +90,7 @@ impl<T: Scalar> Ea<'_, T> {
     /// premultiplied RGBA over the background. `halves` is scratch space for
     /// the lights' half vectors.
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn packet(
+    unsafe fn packet<const GATHER: bool>(
         &self,
         pixels: &[Option<(usize, usize)>; 8],
         lut: &StepLut,
@@ -166,7 +171,7 @@ impl<T: Scalar> Ea<'_, T> {
                 }
             }
             let [mut r, mut gr, mut b, mut a] =
-                simd::table(entries, lo, scale, simd::trilinear(g, &cells))
+                simd::table(entries, lo, scale, simd::trilinear::<T, GATHER>(g, &cells))
                     .map(|v| _mm256_and_ps(v, live));
             // Segments cut short by the volume's faces (at most the first
             // and last of a ray): opacity for their length.
@@ -183,7 +188,7 @@ impl<T: Scalar> Ea<'_, T> {
                 continue;
             }
             if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
-                let n = simd::normals(nv.raw(), dims, &cells);
+                let n = simd::normals::<GATHER>(nv.raw(), dims, &cells);
                 [r, gr, b] = shade8(light, n, lanes.view, halves, [r, gr, b], a);
             }
             rgb[0] = _mm256_fmadd_ps(trans, r, rgb[0]);
