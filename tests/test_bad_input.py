@@ -88,7 +88,6 @@ def test_bad_json_transfer_function(tmp_path):
     ({"background": "no-such-colour"}, "background"),
     ({"shading": "yes"}, "shading"),
     ({"lights": [(0, 0, 1)]}, "lights"),
-    ({"lights": [fr.DirectionalLight((0, 0, 0))]}, "lights.direction"),
     ({"shading": fr.Shading(ambient=float("nan"))}, "shading.ambient"),
     ({"size": (0, 10)}, "size"),
     ({"size": "12xq"}, "size"),
@@ -146,3 +145,12 @@ def test_native_layer_rejects_bad_arrays_without_crashing():
         _native.Renderer(np.zeros((3, 3, 3), np.uint8), (1, 0, 1), (0, 0, 0), pts)
     with pytest.raises(ValueError, match="^volume: expected at least 2"):
         _native.Renderer(np.zeros((1, 3, 3), np.uint8), (1, 1, 1), (0, 0, 0), pts)
+
+
+def test_a_light_is_checked_where_it_is_made():
+    with pytest.raises(ValueError, match="lights.direction"):
+        fr.DirectionalLight((0, 0, 0))
+    with pytest.raises(ValueError, match="lights.color"):
+        fr.PointLight((1, 2, 3), (1, -1, 0))
+    with pytest.raises(TypeError, match="lights.position"):
+        fr.PointLight("here")
