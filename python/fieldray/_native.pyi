@@ -1,0 +1,282 @@
+# Type stubs for the PyO3 extension `fieldray._native` (crates/fieldray-py/src).
+# Checked against the built module by tests/test_stubs.py (mypy.stubtest).
+#
+# Conventions of the bindings, as the stub states them:
+# - arrays are [z, y, x] and must already have the named dtype (no converting
+#   copy) and be C-contiguous; anything else raises TypeError / ValueError;
+# - fixed-size vectors ([f32; N] in Rust) accept any sequence of N numbers,
+#   numpy arrays included, and come back as lists;
+# - pairs and records (Rust tuples) must be real Python tuples;
+# - `threads=None` uses the global pool (FIELDRAY_THREADS), an int a pool of
+#   its own (0 is a ValueError).
+
+from collections.abc import Callable, Sequence
+from typing import Any, Literal, Protocol, TypedDict, TypeVar, final
+
+import numpy as np
+from typing_extensions import Self, TypeAlias
+
+_S = TypeVar("_S", bound=np.generic)
+
+_Array1: TypeAlias = np.ndarray[tuple[int], np.dtype[_S]]
+_Array3: TypeAlias = np.ndarray[tuple[int, int, int], np.dtype[_S]]
+_ArrayN: TypeAlias = np.ndarray[tuple[Any, ...], np.dtype[_S]]
+
+# A volume [z, y, x] of one of the element types the kernels read directly.
+_Volume: TypeAlias = _Array3[np.uint8] | _Array3[np.uint16] | _Array3[np.float32]
+
+_Vec3: TypeAlias = Sequence[float]  # three numbers
+_Shape3: TypeAlias = Sequence[int]  # (z, y, x)
+# A transfer-function control point: (s, r, g, b, sigma_t).
+_ControlPoint: TypeAlias = Sequence[float]
+
+_Model: TypeAlias = Literal["ea", "shadow", "ao", "ambient", "interval"]
+_Reconstruction: TypeAlias = Literal["none", "explicit", "cubic"]
+_Precond: TypeAlias = Literal["none", "jacobi", "ssor", "block-ssor", "ip", "mg"]
+
+class _Camera(Protocol):
+    """What `Renderer.render` reads from its camera (a `fieldray.Camera`):
+    attributes, not items."""
+
+    @property
+    def eye(self) -> _Vec3: ...
+    @property
+    def target(self) -> _Vec3: ...
+    @property
+    def up(self) -> _Vec3: ...
+    @property
+    def fov(self) -> float: ...
+    @property
+    def orthographic(self) -> bool: ...
+    @property
+    def ortho_height(self) -> float: ...
+
+class _Shading(TypedDict):
+    ambient: float
+    diffuse: float
+    specular: float
+    shininess: float
+    head_light: bool
+    # (direction, colour) of each directional light.
+    lights: Sequence[tuple[_Vec3, _Vec3]]
+
+class _Illumination(TypedDict):
+    # (kind, vector, colour): vector is the position of a "point" light, the
+    # direction of travel of a "directional" one.
+    lights: Sequence[tuple[Literal["point", "directional"], _Vec3, _Vec3]]
+    g: float
+    radius: float
+    albedo: float
+    emission: float
+    ao_fill: float
+    cache_scale: float
+    shadow_step: float
+
+class _Interval(TypedDict):
+    # (lo, hi, (r, g, b), opacity); lo == hi is an isosurface.
+    intervals: Sequence[tuple[float, float, _Vec3, float]]
+    reconstruction: _Reconstruction
+    interval_table: int
+
+class _Frame(TypedDict):
+    """One frame's options (`fieldray.Renderer._frame`): every key is
+    required; the optional parts are None."""
+
+    size: tuple[int, int]  # (width, height)
+    region: tuple[int, int, int, int] | None  # (x0, y0, x1, y1)
+    step: float
+    shading: _Shading | None
+    preintegrated: bool
+    early_termination: float
+    empty_space_skipping: bool
+    background: Sequence[float]  # (r, g, b, a)
+    jitter: bool
+    seed: int
+    model: _Model
+    illumination: _Illumination | None  # required by shadow, ao, ambient
+    interval: _Interval | None  # required by interval
+
+# A tile's cost: (x0, y0, x1, y1, samples, seconds).
+_TileCost: TypeAlias = tuple[int, int, int, int, int, float]
+
+class _SolveInfo(TypedDict):
+    iterations: int
+    residuals: list[float]
+    true_residual: float
+    b_norm: float
+    tolerance: float
+    converged: bool
+    reason: str
+    restarts: int
+    projected: float
+    setup_seconds: float
+    seconds: float
+
+__all__ = [
+    "Renderer",
+    "PoissonDomain",
+    "Projector",
+    "SliceProjector",
+    "preintegrate",
+    "ambient_table",
+    "fingerprint",
+    "cpu_paths",
+    "fista_prox",
+    "fista_momentum",
+    "squared_distances",
+    "__version__",
+]
+
+__version__: str
+
+@final
+class Renderer:
+    # The caches of one volume; the volume is passed again to every render
+    # (the renderer keeps no reference to it) and must keep its shape.
+    def __new__(
+        cls,
+        volume: _Volume,
+        spacing: _Vec3,
+        origin: _Vec3,
+        points: Sequence[_ControlPoint],
+        threads: int | None = None,
+    ) -> Self: ...
+    def set_transfer_function(self, points: Sequence[_ControlPoint]) -> None: ...
+    # Build counts of the caches, by name ("minmax_builds", ...).
+    def stats(self) -> dict[str, int]: ...
+    # data is [g][tau][theta].
+    def set_ambient_table(
+        self, data: _Array3[np.float32], tau_max: float, g_min: float, g_max: float,
+        albedo: float,
+    ) -> None: ...
+    # (array [z, y, x], spacing, origin), or None if not built (or no such name:
+    # extinction, ambient_extinction, occlusion, transmittance, radiance).
+    def cache(
+        self, name: str, light: int
+    ) -> tuple[_Array3[np.float32], list[float], list[float]] | None: ...
+    # The region's pixels, float32 (h, w, 4), and the cost of each tile.
+    def render(
+        self, volume: _Volume, camera: _Camera, frame: _Frame
+    ) -> tuple[_Array3[np.float32], list[_TileCost]]: ...
+
+@final
+class PoissonDomain:
+    # cell_types is [z, y, x]; spacing is (sx, sy, sz).
+    def __new__(
+        cls,
+        cell_types: _Array3[np.int8],
+        planar: bool,
+        spacing: _Vec3,
+        outside: Literal["solid", "air"],
+    ) -> Self: ...
+    @property
+    def n_fluid(self) -> int: ...
+    @property
+    def n_floating(self) -> int: ...
+    # Vectors are float64, one value per cell.
+    def rhs(self, b: _Array1[np.float64]) -> _Array1[np.float64]: ...
+    def apply(self, x: _Array1[np.float64]) -> _Array1[np.float64]: ...
+    def precondition(
+        self,
+        r: _Array1[np.float64],
+        precond: _Precond,
+        omega: float = 1.0,
+        block: int = 128,
+        sweeps: int = 2,
+    ) -> _Array1[np.float64]: ...
+    # callback(k, residual) is called every iteration; returning False stops.
+    def solve(
+        self,
+        b: _Array1[np.float64],
+        x0: _Array1[np.float64] | None,
+        precond: _Precond,
+        rtol: float,
+        atol: float,
+        maxiter: int,
+        dtype: Literal["float32", "float64"],
+        omega: float,
+        block: int,
+        sweeps: int,
+        callback: Callable[[int, float], object] | None,
+        threads: int | None,
+    ) -> tuple[_Array1[np.float64] | _Array1[np.float32], _SolveInfo]: ...
+
+@final
+class Projector:
+    # A view is (direction, up); distance (voxels from the centre to the eye)
+    # makes the rays perspective; subvolume = (offset, whole_shape) projects
+    # one box of a larger volume in that volume's geometry.
+    def __new__(
+        cls,
+        volume_shape: _Shape3,
+        views: Sequence[tuple[_Vec3, _Vec3]],
+        image_shape: Sequence[int],  # (h, w)
+        pixel_size: float = 1.0,
+        threads: int | None = None,
+        distance: float | None = None,
+        subvolume: tuple[_Shape3, _Shape3] | None = None,
+    ) -> Self: ...
+    # axis: 0 = x, 1 = y, 2 = z.
+    def slices(
+        self, axis: int | None = None, along_rows: bool | None = None
+    ) -> SliceProjector | None: ...
+    # x (nz, ny, nx) -> (n_views, h, w).
+    def forward(self, x: _Array3[np.float32]) -> _Array3[np.float32]: ...
+    # b (n_views, h, w) -> (nz, ny, nx).
+    def adjoint(self, b: _Array3[np.float32]) -> _Array3[np.float32]: ...
+
+@final
+class SliceProjector:
+    # Made only by Projector.slices(); arrays in slice layout, the slice axis last.
+    @property
+    def axis(self) -> int: ...
+    @property
+    def along_rows(self) -> bool: ...
+    @property
+    def lines(self) -> list[int | None]: ...
+    @property
+    def entries(self) -> int: ...
+    # (lambda_max estimate, bound).
+    def normal_estimate(self, iterations: int) -> tuple[float, float]: ...
+    def forward(
+        self, x: _Array3[np.float32], out: _Array3[np.float32] | None = None
+    ) -> _Array3[np.float32]: ...
+    def adjoint(
+        self, b: _Array3[np.float32], out: _Array3[np.float32] | None = None
+    ) -> _Array3[np.float32]: ...
+
+# The flat size * size * 4 table (row = front scalar, column = back).
+def preintegrate(
+    points: Sequence[_ControlPoint], length: float, size: int = 256
+) -> _Array1[np.float32]: ...
+
+# [g][tau][theta].
+def ambient_table(
+    n_theta: int,
+    n_tau: int,
+    g_values: Sequence[float],
+    tau_max: float = 20.0,
+    albedo: float = 0.9,
+    paths: int = 256,
+    seed: int = 0,
+    threads: int | None = None,
+) -> _Array3[np.float32]: ...
+def fingerprint(volume: _Volume) -> int: ...
+def cpu_paths() -> str: ...
+
+# In place: grad <- max(y - step * grad - scale * gamma, 0).
+def fista_prox(
+    grad: _ArrayN[np.float32],
+    y: _ArrayN[np.float32],
+    gamma: float | _ArrayN[np.float32],
+    step: float,
+    scale: float,
+) -> None: ...
+
+# In place: y <- new + beta (new - old); returns (sum (new - old)^2, sum new^2).
+def fista_momentum(
+    y: _ArrayN[np.float32], new: _ArrayN[np.float32], old: _ArrayN[np.float32], beta: float
+) -> tuple[float, float]: ...
+
+# sum (a - b)^2 per leading index, as float64.
+def squared_distances(a: _ArrayN[np.float32], b: _ArrayN[np.float32]) -> _Array1[np.float64]: ...
