@@ -54,7 +54,7 @@ def vtk_points():
         wsum += w
     rgb = np.where(wsum[:, None] > 1e-6, rgb / np.maximum(wsum, 1e-6)[:, None], 1.0)
     op = np.where(op < 2e-3, 0.0, np.minimum(op, 0.95))  # transparent between the peaks
-    return [(float(a), *map(float, c), float(o)) for a, c, o in zip(s, rgb, op)]
+    return [(float(a), *map(float, c), float(o)) for a, c, o in zip(s, rgb, op, strict=False)]
 
 
 SHADING = dict(ambient=0.1, diffuse=0.7, specular=0.2, shininess=10.0)

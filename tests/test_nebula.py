@@ -238,7 +238,7 @@ def test_api_checkpoint_and_resume_give_the_uninterrupted_result(tmp_path, obser
                                            callback=lambda c, i, x, info: seen.append((c, i)))
     assert seen[0] == ((1, 5) if rgb else (0, 6)) and seen[-1] == ((2, 12) if rgb else (0, 12))
     assert np.array_equal(vol, full)
-    for a, b in zip(infos, full_infos):
+    for a, b in zip(infos, full_infos, strict=False):
         assert a.iterations == b.iterations == 12
         assert a.residual == b.residual and a.objective == b.objective
     # Resuming from the final checkpoint returns at once, the same model.

@@ -11,10 +11,10 @@
 #   its own (0 is a ValueError).
 
 from collections.abc import Callable, Sequence
-from typing import Any, Literal, Protocol, TypedDict, TypeVar, final
+from typing import Any, Literal, Protocol, TypeAlias, TypedDict, TypeVar, final
 
 import numpy as np
-from typing_extensions import Self, TypeAlias
+from typing_extensions import Self
 
 _S = TypeVar("_S", bound=np.generic)
 

@@ -227,12 +227,13 @@ def cmd_info(args) -> int:
     vmin, vmax = vol.range
     print(f"range    {vmin:.6g} .. {vmax:.6g}   mean {float(a.mean()):.6g}  "
           f"std {float(a.std()):.6g}")
-    q = np.percentile(a, [1, 5, 25, 50, 75, 95, 99])
-    print("percent  " + "  ".join(f"p{p}={v:.4g}" for p, v in zip((1, 5, 25, 50, 75, 95, 99), q)))
+    pcts = (1, 5, 25, 50, 75, 95, 99)
+    q = np.percentile(a, pcts)
+    print("percent  " + "  ".join(f"p{p}={v:.4g}" for p, v in zip(pcts, q, strict=True)))
     counts, edges = np.histogram(a, bins=args.bins, range=(vmin, vmax if vmax > vmin else vmin + 1))
     print("histogram (log-scaled bars)")
     top = np.log1p(counts).max() or 1.0
-    for c, e0, e1 in zip(counts, edges[:-1], edges[1:]):
+    for c, e0, e1 in zip(counts, edges[:-1], edges[1:], strict=False):
         bar = "#" * int(round(40 * np.log1p(c) / top))
         print(f"  {e0:>11.4g} .. {e1:<11.4g} {c:>10d} {bar}")
     return 0
@@ -261,7 +262,7 @@ def cmd_precompute_ambient(args) -> int:
         paths = [os.path.join(out, _name(a)) for a in albedos]
     else:
         paths = [out]
-    for a, path in zip(albedos, paths):
+    for a, path in zip(albedos, paths, strict=False):
         t0 = time.perf_counter()
         t = precompute_ambient(a, n_theta=args.theta, n_tau=args.tau, n_g=args.g_count,
                                tau_max=args.tau_max, g_range=(-args.g_max, args.g_max),

@@ -70,7 +70,7 @@ def c60_atoms() -> np.ndarray:
         for shift in range(3):  # even (cyclic) permutations
             p = b[shift:] + b[:shift]
             for signs in itertools.product((1, -1), repeat=3):
-                pts.add(tuple(round(s * c, 9) for s, c in zip(signs, p)))
+                pts.add(tuple(round(s * c, 9) for s, c in zip(signs, p, strict=False)))
     a = np.array(sorted(pts))
     assert len(a) == 60
     return a * (3.55 / np.linalg.norm(a[0]))

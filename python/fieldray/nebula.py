@@ -208,7 +208,7 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         write_checkpoint(checkpoint, states, len(planes))
 
     vols, infos = [], []
-    for c, (p, start, n_it) in enumerate(zip(planes, starts, its)):
+    for c, (p, start, n_it) in enumerate(zip(planes, starts, its, strict=False)):
         cb = None if callback is None else (lambda i, x, info, c=c: callback(c, i, x, info))
         x, info = tomo.reconstruct(p, proj, gamma=gamma, iterations=n_it,
                                    constrain_view=0 if constrain_front else None,
@@ -348,7 +348,7 @@ def write_log(infos, path) -> None:
             w = csv.writer(f)
             w.writerow(["channel", "iteration", *keys])
             for c, info in enumerate(infos):
-                for i, row in enumerate(zip(*(getattr(info, k) for k in keys))):
+                for i, row in enumerate(zip(*(getattr(info, k) for k in keys), strict=False)):
                     w.writerow([c, i, *row])
     import matplotlib
 

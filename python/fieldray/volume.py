@@ -84,18 +84,18 @@ class Volume:
         lo = self._origin
         ext = ((nx - 1) * self._spacing[0], (ny - 1) * self._spacing[1],
                (nz - 1) * self._spacing[2])
-        return lo, tuple(o + e for o, e in zip(lo, ext))
+        return lo, tuple(o + e for o, e in zip(lo, ext, strict=False))
 
     @property
     def center(self) -> tuple[float, float, float]:
         lo, hi = self.bounds
-        return tuple(0.5 * (a + b) for a, b in zip(lo, hi))
+        return tuple(0.5 * (a + b) for a, b in zip(lo, hi, strict=False))
 
     @property
     def extent(self) -> float:
         """Largest side of the bounding box, world units."""
         lo, hi = self.bounds
-        return max(b - a for a, b in zip(lo, hi))
+        return max(b - a for a, b in zip(lo, hi, strict=False))
 
     @property
     def range(self) -> tuple[float, float]:
