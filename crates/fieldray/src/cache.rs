@@ -36,6 +36,11 @@ impl<K: PartialEq, V> Keyed<K, V> {
         }
     }
 
+    /// The last value built, whatever its key (for inspection).
+    pub fn peek(&self) -> Option<&V> {
+        self.entry.as_ref().map(|(_, v)| v)
+    }
+
     /// How many times a value was built.
     pub fn builds(&self) -> u64 {
         self.builds

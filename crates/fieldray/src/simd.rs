@@ -384,7 +384,12 @@ pub unsafe fn normals<const GATHER: bool>(
         _mm256_sub_ps(splat(1.0), c.ay),
         _mm256_sub_ps(splat(1.0), c.az),
     );
-    let rows = [(0, by, bz), (sy, c.ay, bz), (sz, by, c.az), (sz + sy, c.ay, c.az)];
+    let rows = [
+        (0, by, bz),
+        (sy, c.ay, bz),
+        (sz, by, c.az),
+        (sz + sy, c.ay, c.az),
+    ];
     let ix = if GATHER { [0; 8] } else { to_array_i32(c.base) };
     let mut out = [_mm256_setzero_ps(); 3];
     let mut add = |v: __m256i, w: F8| {
@@ -399,7 +404,10 @@ pub unsafe fn normals<const GATHER: bool>(
     for (o, wy, wz) in rows {
         let (v0, v1) = if GATHER {
             let g = |o: usize| {
-                _mm256_i32gather_epi32::<4>(p, _mm256_add_epi32(c.base, _mm256_set1_epi32(o as i32)))
+                _mm256_i32gather_epi32::<4>(
+                    p,
+                    _mm256_add_epi32(c.base, _mm256_set1_epi32(o as i32)),
+                )
             };
             (g(o), g(o + 1))
         } else {
@@ -539,7 +547,10 @@ pub unsafe fn gathers_win() -> bool {
                 [n; 3],
                 _mm256_add_ps(_mm256_add_ps(lanes, splat(3.0)), t),
                 _mm256_add_ps(splat(5.0 + (k % 29) as f32), _mm256_mul_ps(t, splat(0.5))),
-                _mm256_add_ps(splat(4.0 + (k % 31) as f32), _mm256_mul_ps(lanes, splat(0.3))),
+                _mm256_add_ps(
+                    splat(4.0 + (k % 31) as f32),
+                    _mm256_mul_ps(lanes, splat(0.3)),
+                ),
             )
         })
         .collect();
@@ -550,9 +561,15 @@ pub unsafe fn gathers_win() -> bool {
             let start = Instant::now();
             for c in &steps {
                 let (v, nv) = if gather {
-                    (trilinear::<f32, true>(&g, c), normals::<true>(&packed, [n; 3], c))
+                    (
+                        trilinear::<f32, true>(&g, c),
+                        normals::<true>(&packed, [n; 3], c),
+                    )
                 } else {
-                    (trilinear::<f32, false>(&g, c), normals::<false>(&packed, [n; 3], c))
+                    (
+                        trilinear::<f32, false>(&g, c),
+                        normals::<false>(&packed, [n; 3], c),
+                    )
                 };
                 sink = _mm256_add_ps(sink, _mm256_add_ps(v, nv[0]));
             }

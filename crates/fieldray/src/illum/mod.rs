@@ -41,6 +41,7 @@ pub mod phase;
 pub mod sat;
 pub mod table;
 
+use crate::cache::Keyed;
 use crate::cancel::Cancel;
 use crate::geometry::{Aabb, Ray, V3};
 use crate::grid::{cell_at, interpolate_cell, Grid, Scalar};
@@ -433,25 +434,25 @@ pub struct IllumStats {
     pub radiance_builds: u64,
 }
 
-/// The caches of the illumination models (see the module docs).
+/// The caches of the illumination models (see the module docs), each keyed
+/// by what it was built from.
 #[derive(Debug, Default)]
 pub struct Caches {
-    /// (TF version, σ_t per voxel)
-    extinction: Option<(u64, Field)>,
-    /// (TF version, radius, σ̄_t per voxel, σ̄_t at the cache resolution)
-    ambient: Option<(u64, f32, Field, Field)>,
-    /// (TF version, radius, scale, occlusion factor)
-    occlusion: Option<(u64, f32, f32, Field)>,
+    /// σ_t per voxel. Key: TF version.
+    extinction: Keyed<u64, Field>,
+    /// σ̄_t per voxel and at the light caches' lattice. Key: TF version,
+    /// radius, lattice.
+    ambient: Keyed<(u64, f32, [usize; 3]), (Field, Field)>,
+    /// Occlusion factor. Key: TF version, radius, cache scale.
+    occlusion: Keyed<(u64, f32, f32), Field>,
     /// Transmittance, one channel per light.
-    transmittance: Option<(LightKey, Field)>,
-    /// Distributed radiance L̄_d, one channel per light.
-    radiance: Option<(LightKey, Field)>,
-    /// What the ambient ray caster reads per sample, in one look-up:
+    transmittance: Keyed<LightKey, Field>,
+    /// Distributed radiance L̄_d, one channel per light, and what the
+    /// ambient ray caster reads per sample, in one look-up:
     /// `[r σ̄_t(x), L̄_d,1(x − r ω_1), …]` (Algorithm 4.1, lines 9 and 16).
-    lit: Option<(LightKey, Field)>,
-    /// (g, table slice)
-    slice: Option<(f32, Arc<PhaseSlice>)>,
-    pub stats: IllumStats,
+    radiance: Keyed<LightKey, (Field, Field)>,
+    /// The table's slice at the phase function's g.
+    slice: Keyed<f32, Arc<PhaseSlice>>,
 }
 
 /// What a per-light cache was built from (`g` and `radius` only matter to
@@ -466,17 +467,31 @@ struct LightKey {
     radius: f32,
 }
 
+/// The caches one model reads.
+#[derive(Debug, Clone, Copy)]
+pub enum ModelCaches<'a> {
+    Shadow {
+        /// Transmittance per light.
+        transmittance: &'a Field,
+    },
+    Ao {
+        occlusion: &'a Field,
+    },
+    Ambient {
+        /// `[r σ̄_t, L̄_d per light]`.
+        lit: &'a Field,
+        slice: &'a PhaseSlice,
+        /// The ambient-occlusion fill light's occlusion, if it is on.
+        occlusion: Option<&'a Field>,
+    },
+}
+
 /// The cache views one render needs.
 pub struct Prepared<'a> {
     pub illum: &'a Illumination,
     /// `illum.lights`, prepared.
     pub(crate) lights: Vec<SceneLight>,
-    pub occlusion: Option<&'a Field>,
-    /// Transmittance per light (shadow model).
-    pub transmittance: Option<&'a Field>,
-    /// `[r σ̄_t, L̄_d per light]` (ambient model).
-    pub lit: Option<&'a Field>,
-    pub slice: Option<&'a PhaseSlice>,
+    pub caches: ModelCaches<'a>,
     /// Ambient radius in world units.
     pub radius_world: f32,
 }
@@ -495,23 +510,29 @@ impl Caches {
         Self::default()
     }
 
+    /// How often each cache was built.
+    pub fn stats(&self) -> IllumStats {
+        IllumStats {
+            extinction_builds: self.extinction.builds(),
+            ambient_extinction_builds: self.ambient.builds(),
+            occlusion_builds: self.occlusion.builds(),
+            transmittance_builds: self.transmittance.builds(),
+            radiance_builds: self.radiance.builds(),
+        }
+    }
+
     /// A built cache by name (`extinction`, `ambient_extinction`,
     /// `occlusion`, `transmittance`, `radiance`; the last two per light).
     pub fn field(&self, name: &str, light: usize) -> Option<(Vec<f32>, &Field)> {
-        fn one(f: &Field) -> Option<(Vec<f32>, &Field)> {
-            Some((f.channel(0), f))
-        }
-        fn nth(f: &Field, c: usize) -> Option<(Vec<f32>, &Field)> {
-            (c < f.channels).then(|| (f.channel(c), f))
-        }
-        match name {
-            "extinction" => self.extinction.as_ref().and_then(|c| one(&c.1)),
-            "ambient_extinction" => self.ambient.as_ref().and_then(|c| one(&c.2)),
-            "occlusion" => self.occlusion.as_ref().and_then(|c| one(&c.3)),
-            "transmittance" => self.transmittance.as_ref().and_then(|c| nth(&c.1, light)),
-            "radiance" => self.radiance.as_ref().and_then(|c| nth(&c.1, light)),
+        let f = match name {
+            "extinction" => self.extinction.peek(),
+            "ambient_extinction" => self.ambient.peek().map(|a| &a.0),
+            "occlusion" => self.occlusion.peek(),
+            "transmittance" => self.transmittance.peek(),
+            "radiance" => self.radiance.peek().map(|r| &r.0),
             _ => None,
-        }
+        }?;
+        (light < f.channels).then(|| (f.channel(light), f))
     }
 
     /// Build what `illum` needs for the current transfer function
@@ -535,7 +556,7 @@ impl Caches {
         // need no finer lattice than r/2 voxels (at most `cache_scale`).
         let light_scale = scale.min(2.0 / illum.radius);
         // σ_t per voxel (pre-classified).
-        if !matches!(&self.extinction, Some((v, _)) if *v == tf_version) {
+        let ext = self.extinction.get_or_build(tf_version, || {
             let mut f = Field::over(grid, 1.0, 1);
             let [nx, ny, _] = f.dims;
             f.data
@@ -549,145 +570,139 @@ impl Caches {
                     }
                 });
             cancel.check()?;
-            self.extinction = Some((tf_version, f));
-            self.stats.extinction_builds += 1;
-        }
-        let ext = &self.extinction.as_ref().expect("built above").1;
-        let needs_ambient = illum.kind == Kind::Ambient;
+            Ok(f)
+        })?;
         let half = radius_world * cube_half_side();
         let half_voxels = |h: f32| (V3::new(h, h, h).div_elem(grid.spacing())).to_array();
-        if needs_ambient
-            && !matches!(&self.ambient, Some((v, r, _, c)) if *v == tf_version
-                && *r == illum.radius && c.dims == Field::lattice(grid.dims(), light_scale))
-        {
-            let f = Field::voxels(
-                grid,
-                sat::box_average(&ext.data, ext.dims, half_voxels(half), cancel)?,
-            );
-            // The light distribution reads a copy at its own resolution.
-            let mut coarse = Field::over(grid, light_scale, 1);
-            coarse.fill(cancel, |p, out| out[0] = f.sample(p))?;
-            self.ambient = Some((tf_version, illum.radius, f, coarse));
-            self.stats.ambient_extinction_builds += 1;
-        }
-        let needs_ao = illum.kind == Kind::Ao || (needs_ambient && illum.ao_fill > 0.0);
-        if needs_ao
-            && !matches!(&self.occlusion, Some((v, r, s, _))
-                if *v == tf_version && *r == illum.radius && *s == scale)
-        {
-            // Schlegel et al.: optical depth through nested cubic shells,
-            // each with its mean extinction (three SAT evaluations).
-            const SHELLS: usize = 3;
-            let mut depth = vec![0.0f32; ext.data.len()];
-            let (mut inner_mean, mut inner_vol) = (vec![0.0f32; depth.len()], 0.0f32);
-            for s in 1..=SHELLS {
-                let h = half * s as f32 / SHELLS as f32;
-                let mean = sat::box_average(&ext.data, ext.dims, half_voxels(h), cancel)?;
-                let vol = h * h * h;
-                let thick = radius_world / SHELLS as f32;
-                depth
-                    .par_iter_mut()
-                    .zip(&mean)
-                    .zip(&inner_mean)
-                    .for_each(|((d, m), im)| {
-                        // Shell mean from the two box means.
-                        let shell = (m * vol - im * inner_vol) / (vol - inner_vol);
-                        *d += shell * thick;
-                    });
-                (inner_mean, inner_vol) = (mean, vol);
-            }
-            let full = Field::voxels(grid, depth.iter().map(|d| (-d).exp()).collect());
-            let mut f = Field::over(grid, scale, 1);
-            f.fill(cancel, |p, out| out[0] = full.sample(p))?;
-            self.occlusion = Some((tf_version, illum.radius, scale, f));
-            self.stats.occlusion_builds += 1;
-        }
-        let bounds = grid.bounds();
-        let key = LightKey {
-            tf_version,
-            lights: illum.lights.clone(),
-            scale,
-            step: illum.shadow_step,
-            g: 0.0,
-            radius: 0.0,
-        };
-        if illum.kind == Kind::Shadow && !matches!(&self.transmittance, Some((k, _)) if *k == key) {
-            let h = illum.shadow_step * grid.min_spacing();
-            let mut f = Field::over(grid, scale, nl);
-            f.fill(cancel, |p, out| {
-                for (o, light) in out.iter_mut().zip(&lights) {
-                    *o = transmittance(ext, light.start(p, &bounds), p, h);
-                }
-            })?;
-            self.transmittance = Some((key, f));
-            self.stats.transmittance_builds += 1;
-        }
-        if needs_ambient {
-            let table = table.ok_or_else(|| crate::Error::Value {
-                arg: "table",
-                expected: "a pre-integrated ambient table for the ambient model".into(),
-                got: "none".into(),
-            })?;
-            if !matches!(&self.slice, Some((g, _)) if *g == illum.g) {
-                self.slice = Some((illum.g, Arc::new(table.slice(illum.g))));
-            }
-            let slice = self.slice.as_ref().expect("built above").1.clone();
-            let key = LightKey {
-                tf_version,
-                lights: illum.lights.clone(),
-                scale,
-                step: 0.0,
-                g: illum.g,
-                radius: illum.radius,
+        let occlusion =
+            |cache: &'a mut Keyed<(u64, f32, f32), Field>| {
+                cache.get_or_build((tf_version, illum.radius, scale), || {
+                    // Schlegel et al.: optical depth through nested cubic shells,
+                    // each with its mean extinction (three SAT evaluations).
+                    const SHELLS: usize = 3;
+                    let mut depth = vec![0.0f32; ext.data.len()];
+                    let (mut inner_mean, mut inner_vol) = (vec![0.0f32; depth.len()], 0.0f32);
+                    for s in 1..=SHELLS {
+                        let h = half * s as f32 / SHELLS as f32;
+                        let mean = sat::box_average(&ext.data, ext.dims, half_voxels(h), cancel)?;
+                        let vol = h * h * h;
+                        let thick = radius_world / SHELLS as f32;
+                        depth.par_iter_mut().zip(&mean).zip(&inner_mean).for_each(
+                            |((d, m), im)| {
+                                // Shell mean from the two box means.
+                                let shell = (m * vol - im * inner_vol) / (vol - inner_vol);
+                                *d += shell * thick;
+                            },
+                        );
+                        (inner_mean, inner_vol) = (mean, vol);
+                    }
+                    let full = Field::voxels(grid, depth.iter().map(|d| (-d).exp()).collect());
+                    let mut f = Field::over(grid, scale, 1);
+                    f.fill(cancel, |p, out| out[0] = full.sample(p))?;
+                    Ok(f)
+                })
             };
-            if !matches!(&self.radiance, Some((k, _)) if *k == key) {
-                let amb = &self.ambient.as_ref().expect("built above").3;
-                let step = 2.0 * radius_world;
-                let mut f = Field::over(grid, light_scale, nl);
-                f.fill(cancel, |p, out| {
-                    for (o, light) in out.iter_mut().zip(&lights) {
-                        *o =
-                            tube_march(amb, &slice, light.start(p, &bounds), p, step, radius_world);
-                    }
+        let bounds = grid.bounds();
+        let caches = match illum.kind {
+            Kind::Ao => ModelCaches::Ao {
+                occlusion: occlusion(&mut self.occlusion)?,
+            },
+            Kind::Shadow => {
+                let key = LightKey {
+                    tf_version,
+                    lights: illum.lights.clone(),
+                    scale,
+                    step: illum.shadow_step,
+                    g: 0.0,
+                    radius: 0.0,
+                };
+                let transmittance = self.transmittance.get_or_build(key, || {
+                    let h = illum.shadow_step * grid.min_spacing();
+                    let mut f = Field::over(grid, scale, nl);
+                    f.fill(cancel, |p, out| {
+                        for (o, light) in out.iter_mut().zip(&lights) {
+                            *o = transmittance(ext, light.start(p, &bounds), p, h);
+                        }
+                    })?;
+                    Ok(f)
                 })?;
-                // The per-sample view: optical radius and the radiance where
-                // each light's ray enters the sphere around the sample.
-                let mut lit = Field::over(grid, light_scale, nl + 1);
-                lit.fill(cancel, |p, out| {
-                    out[0] = radius_world * amb.sample(p);
-                    // (p is a lattice point of amb: this is a copy, not a blur)
-                    let mut all = [0.0f32; MAX_LIGHTS];
-                    for (j, light) in lights.iter().enumerate() {
-                        f.sample_into(p - light.travel(p) * radius_world, &mut all);
-                        out[1 + j] = all[j];
-                    }
-                })?;
-                self.radiance = Some((key.clone(), f));
-                self.lit = Some((key, lit));
-                self.stats.radiance_builds += 1;
+                ModelCaches::Shadow { transmittance }
             }
-        }
+            Kind::Ambient => {
+                let table = table.ok_or_else(|| crate::Error::Value {
+                    arg: "table",
+                    expected: "a pre-integrated ambient table for the ambient model".into(),
+                    got: "none".into(),
+                })?;
+                let lattice = Field::lattice(grid.dims(), light_scale);
+                let (_, amb) =
+                    self.ambient
+                        .get_or_build((tf_version, illum.radius, lattice), || {
+                            let f = Field::voxels(
+                                grid,
+                                sat::box_average(&ext.data, ext.dims, half_voxels(half), cancel)?,
+                            );
+                            // The light distribution reads a copy at its own resolution.
+                            let mut coarse = Field::over(grid, light_scale, 1);
+                            coarse.fill(cancel, |p, out| out[0] = f.sample(p))?;
+                            Ok((f, coarse))
+                        })?;
+                let slice = self
+                    .slice
+                    .get_or_build(illum.g, || Ok(Arc::new(table.slice(illum.g))))?;
+                let key = LightKey {
+                    tf_version,
+                    lights: illum.lights.clone(),
+                    scale,
+                    step: 0.0,
+                    g: illum.g,
+                    radius: illum.radius,
+                };
+                let (_, lit) = self.radiance.get_or_build(key, || {
+                    let step = 2.0 * radius_world;
+                    let mut f = Field::over(grid, light_scale, nl);
+                    f.fill(cancel, |p, out| {
+                        for (o, light) in out.iter_mut().zip(&lights) {
+                            *o = tube_march(
+                                amb,
+                                slice,
+                                light.start(p, &bounds),
+                                p,
+                                step,
+                                radius_world,
+                            );
+                        }
+                    })?;
+                    // The per-sample view: optical radius and the radiance where
+                    // each light's ray enters the sphere around the sample.
+                    let mut lit = Field::over(grid, light_scale, nl + 1);
+                    lit.fill(cancel, |p, out| {
+                        out[0] = radius_world * amb.sample(p);
+                        // (p is a lattice point of amb: this is a copy, not a blur)
+                        let mut all = [0.0f32; MAX_LIGHTS];
+                        for (j, light) in lights.iter().enumerate() {
+                            f.sample_into(p - light.travel(p) * radius_world, &mut all);
+                            out[1 + j] = all[j];
+                        }
+                    })?;
+                    Ok((f, lit))
+                })?;
+                let occlusion = if illum.ao_fill > 0.0 {
+                    Some(occlusion(&mut self.occlusion)?)
+                } else {
+                    None
+                };
+                ModelCaches::Ambient {
+                    lit,
+                    slice,
+                    occlusion,
+                }
+            }
+        };
         Ok(Prepared {
             illum,
             lights,
-            occlusion: if needs_ao {
-                self.occlusion.as_ref().map(|o| &o.3)
-            } else {
-                None
-            },
-            transmittance: match (&self.transmittance, illum.kind) {
-                (Some(t), Kind::Shadow) => Some(&t.1),
-                _ => None,
-            },
-            lit: match (&self.lit, illum.kind) {
-                (Some(r), Kind::Ambient) => Some(&r.1),
-                _ => None,
-            },
-            slice: if needs_ambient {
-                self.slice.as_ref().map(|s| &*s.1)
-            } else {
-                None
-            },
+            caches,
             radius_world,
         })
     }

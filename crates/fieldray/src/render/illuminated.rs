@@ -13,12 +13,11 @@ use crate::camera::Camera;
 use crate::cancel::Cancel;
 use crate::geometry::{Ray, V3};
 use crate::grid::{Grid, Scalar};
-use crate::illum::{phase, Kind, Prepared, MAX_LIGHTS};
+use crate::illum::{Kind, ModelCaches, Prepared, MAX_LIGHTS};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
 use crate::transfer::{rescale_segment, StepLut};
 use crate::Result;
-use std::f32::consts::PI;
 
 /// Everything one illuminated render reads.
 pub(crate) struct Illuminated<'a, T: Scalar> {
@@ -44,7 +43,7 @@ pub(crate) struct Illuminated<'a, T: Scalar> {
 
 /// Transmittance along the ray as a function of t: the points where it
 /// changed, so the ambient model can read it `r` behind the current sample.
-struct History {
+pub(super) struct History {
     points: Vec<(f32, f32)>,
     cursor: usize,
 }
@@ -67,7 +66,7 @@ impl History {
 
     /// `T` at `t` (queries must not decrease): constant before the first
     /// point, linear between points.
-    fn at(&mut self, t: f32) -> f32 {
+    pub(super) fn at(&mut self, t: f32) -> f32 {
         let p = &self.points;
         if t <= p[0].0 {
             return 1.0;
@@ -127,7 +126,7 @@ impl<T: Scalar> Illuminated<'_, T> {
         let taken = std::cell::Cell::new(0u64);
         // A directional light's angle to the ray, located on the table once.
         let mut angles = [(0usize, 0.0f32); MAX_LIGHTS];
-        if let Some(slice) = self.prep.slice {
+        if let ModelCaches::Ambient { slice, .. } = self.prep.caches {
             for (a, l) in angles.iter_mut().zip(&self.prep.lights) {
                 *a = slice.angle(l.dir.dot(view));
             }
@@ -175,11 +174,22 @@ impl<T: Scalar> Illuminated<'_, T> {
                             crate::simd::classify8(g, &ray_v, t_base, dt, k, self.step_lut)
                         };
                         let [r8, g8, b8, a8] = e8;
-                        if self.simd_ambient && a8.iter().any(|&a| a > 0.0) {
+                        let ambient8 = match self.prep.caches {
+                            ModelCaches::Ambient { lit, slice, .. } if self.simd_ambient => {
+                                Some((lit, slice))
+                            }
+                            _ => None,
+                        };
+                        if let (Some((lit, slice)), true) = (ambient8, a8.iter().any(|&a| a > 0.0))
+                        {
                             // Algorithm 4.1's light gathering in eight lanes,
                             // compositing per sample.
                             // SAFETY: as above.
-                            let s8 = unsafe { self.ambient8(&ray, view, angles, t_base, k) };
+                            let s8 = unsafe {
+                                super::ambient::gather8(
+                                    self, lit, slice, &ray, view, angles, t_base, k,
+                                )
+                            };
                             for (l, &a) in a8.iter().enumerate() {
                                 if a > 0.0 {
                                     let ta = t_base + (k + l as i64) as f32 * dt;
@@ -240,90 +250,47 @@ impl<T: Scalar> Illuminated<'_, T> {
         tb: f32,
         e: [f32; 4],
     ) -> bool {
-        let prep = self.prep;
-        let il = prep.illum;
-        let nl = il.lights.len();
-        let radius = prep.radius_world;
-        let scatter = il.albedo > 0.0;
-        let a = e[3];
-        let c = [e[0], e[1], e[2]];
-        let p = ray.at(ta);
-        let normal = self
-            .lighting
-            .and(self.normals)
-            .map(|nv| nv.sample(ray_v.at(ta)));
-        let mut cached = [0.0f32; MAX_LIGHTS + 1];
-        // Light scattered toward the viewer (RGB), the transmittance it is
-        // attenuated with on the way out, and the sample's own emission.
-        let mut scattered = [0.0f32; 3];
-        let mut t_out = st.trans;
-        let mut own = [0.0f32; 3];
-        let mut spec = [0.0f32; 3];
-        let mut add_spec = |dir: V3, color: [f32; 3], vis: f32| {
-            if let (Some(li), Some(n)) = (self.lighting, normal) {
-                let s = li.highlight(n, -dir, view) * vis * a;
-                for ch in 0..3 {
-                    spec[ch] += s * color[ch];
-                }
-            }
+        let s = Sample {
+            p: ray.at(ta),
+            ta,
+            view,
+            normal: self
+                .lighting
+                .and(self.normals)
+                .map(|nv| nv.sample(ray_v.at(ta))),
+            c: [e[0], e[1], e[2]],
+            a: e[3],
         };
-        match il.kind {
-            Kind::Ao => {
-                let occ = prep.occlusion.expect("prepared").sample(p);
-                own = [c[0] * occ, c[1] * occ, c[2] * occ];
-                if let (Some(li), Some(n)) = (self.lighting, normal) {
-                    own = li.shade(own, a, n, view);
-                }
-            }
-            Kind::Shadow => {
-                prep.transmittance
-                    .expect("prepared")
-                    .sample_into(p, &mut cached);
-                for (l, &vis) in self.prep.lights.iter().zip(&cached[..nl]) {
-                    let (dir, color) = (l.travel(p), l.color);
-                    if scatter {
-                        let ph = 4.0 * PI * phase::hg(dir.dot(view), il.g) * vis;
-                        for ch in 0..3 {
-                            scattered[ch] += ph * color[ch];
-                        }
-                    }
-                    add_spec(dir, color, vis);
-                }
-            }
-            Kind::Ambient => {
-                // Algorithm 4.1: attenuation from x_o = x' + r·view, the
-                // sphere's exit toward the eye; the table at the optical
-                // radius r σ̄_t and the angle to each light.
-                if scatter {
-                    t_out = st.history.at(ta - radius);
-                }
-                let slice = prep.slice.expect("prepared");
-                prep.lit.expect("prepared").sample_into(p, &mut cached);
-                let tau = cached[0];
-                for ((l, &ld), &angle) in self.prep.lights.iter().zip(&cached[1..=nl]).zip(angles) {
-                    let (dir, color) = (l.travel(p), l.color);
-                    if scatter {
-                        let lo = match l.point {
-                            None => slice.lookup_at(angle, tau),
-                            Some(_) => slice.lookup(dir.dot(view), tau),
-                        };
-                        let lo = lo * ld;
-                        for ch in 0..3 {
-                            scattered[ch] += lo * color[ch];
-                        }
-                    }
-                    add_spec(dir, color, ld);
-                }
-                if il.ao_fill > 0.0 {
-                    let occ = il.ao_fill * prep.occlusion.expect("prepared").sample(p);
-                    own = [c[0] * occ, c[1] * occ, c[2] * occ];
-                }
+        let lit = match self.prep.caches {
+            ModelCaches::Shadow { transmittance } => super::shadow::light(self, transmittance, &s),
+            ModelCaches::Ao { occlusion } => super::ao::light(self, occlusion, &s),
+            ModelCaches::Ambient {
+                lit,
+                slice,
+                occlusion,
+            } => super::ambient::light(self, lit, slice, occlusion, &s, st.history, angles),
+        };
+        let t_out = lit.t_out.unwrap_or(st.trans);
+        self.composite(st, ta, tb, e, lit.scattered, lit.own, t_out)
+    }
+
+    /// Add the Blinn–Phong highlight of a light travelling along `dir` with
+    /// `color`, seen through visibility `vis`, to `spec` (with shading on).
+    #[inline(always)]
+    pub(super) fn highlight(
+        &self,
+        s: &Sample,
+        dir: V3,
+        color: [f32; 3],
+        vis: f32,
+        spec: &mut [f32; 3],
+    ) {
+        if let (Some(li), Some(n)) = (self.lighting, s.normal) {
+            let h = li.highlight(n, -dir, s.view) * vis * s.a;
+            for ch in 0..3 {
+                spec[ch] += h * color[ch];
             }
         }
-        for ch in 0..3 {
-            own[ch] += spec[ch];
-        }
-        self.composite(st, ta, tb, e, scattered, own, t_out)
     }
 
     /// Add one segment's scattered light (attenuated by `t_out`), emission
@@ -363,138 +330,26 @@ impl<T: Scalar> Illuminated<'_, T> {
     }
 }
 
-impl<T: Scalar> Illuminated<'_, T> {
-    /// In-scattered radiance toward the viewer, `Σ_j C_j L̄_d,j 4π L̄o(θ_j,
-    /// r σ̄_t)` (RGB), at the eight samples `t_base + (k + lane)·dt`: the
-    /// light cache and the table through hardware gathers.
-    #[cfg(fieldray_x86)]
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn ambient8(
-        &self,
-        ray: &Ray,
-        view: V3,
-        angles: &[(usize, f32); MAX_LIGHTS],
-        t_base: f32,
-        k: i64,
-    ) -> [[f32; 8]; 3] {
-        use crate::simd::{cells, gather_f32, lerp, splat, to_array, F8};
-        use std::arch::x86_64::*;
-        let lit = self.prep.lit.expect("prepared");
-        let slice = self.prep.slice.expect("prepared");
-        let (values, n_theta, n_tau, tau_scale) = slice.raw();
-        let lanes = _mm256_setr_ps(0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0);
-        let t = _mm256_fmadd_ps(
-            _mm256_add_ps(splat(k as f32), lanes),
-            splat(self.dt),
-            splat(t_base),
-        );
-        let (o, d) = (ray.origin, ray.dir);
-        let p = [
-            _mm256_fmadd_ps(t, splat(d.x), splat(o.x)),
-            _mm256_fmadd_ps(t, splat(d.y), splat(o.y)),
-            _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
-        ];
-        // The light cache: interleaved [τ, L̄_d per light].
-        let ch = lit.channels;
-        let inv = [
-            1.0 / lit.spacing[0],
-            1.0 / lit.spacing[1],
-            1.0 / lit.spacing[2],
-        ];
-        let u = |a: usize| _mm256_mul_ps(_mm256_sub_ps(p[a], splat(lit.origin[a])), splat(inv[a]));
-        let c = cells(lit.dims, u(0), u(1), u(2));
-        let [nx, ny, _] = lit.dims;
-        let base = _mm256_mullo_epi32(c.base, _mm256_set1_epi32(ch as i32));
-        let (sy, sz) = (nx * ch, nx * ny * ch);
-        let channel = |n: usize| {
-            let g = |off: usize| {
-                gather_f32(
-                    &lit.data,
-                    _mm256_add_epi32(base, _mm256_set1_epi32((off + n) as i32)),
-                )
-            };
-            let c00 = lerp(g(0), g(ch), c.ax);
-            let c10 = lerp(g(sy), g(sy + ch), c.ax);
-            let c01 = lerp(g(sz), g(sz + ch), c.ax);
-            let c11 = lerp(g(sz + sy), g(sz + sy + ch), c.ax);
-            lerp(lerp(c00, c10, c.ay), lerp(c01, c11, c.ay), c.az)
-        };
-        // τ on the table's axis (NaN-safe clamps: the bound wins).
-        let clamp = |x: F8, n: usize| {
-            _mm256_min_ps(_mm256_max_ps(x, _mm256_setzero_ps()), splat((n - 1) as f32))
-        };
-        let ft = clamp(_mm256_mul_ps(channel(0), splat(tau_scale)), n_tau);
-        let jt = _mm256_min_epi32(_mm256_cvttps_epi32(ft), _mm256_set1_epi32(n_tau as i32 - 2));
-        let wt = _mm256_sub_ps(ft, _mm256_cvtepi32_ps(jt));
-        let mut out = [_mm256_setzero_ps(); 3];
-        for (j, l) in self.prep.lights.iter().enumerate() {
-            let (ia, wa) = match l.point {
-                None => (_mm256_set1_epi32(angles[j].0 as i32), splat(angles[j].1)),
-                Some(q) => {
-                    // θ per lane: acos(dir · view), dir = (p − q) / |p − q|.
-                    let dx = [
-                        _mm256_sub_ps(p[0], splat(q.x)),
-                        _mm256_sub_ps(p[1], splat(q.y)),
-                        _mm256_sub_ps(p[2], splat(q.z)),
-                    ];
-                    let len2 = _mm256_fmadd_ps(
-                        dx[2],
-                        dx[2],
-                        _mm256_fmadd_ps(dx[1], dx[1], _mm256_mul_ps(dx[0], dx[0])),
-                    );
-                    let dot = _mm256_fmadd_ps(
-                        dx[2],
-                        splat(view.z),
-                        _mm256_fmadd_ps(dx[1], splat(view.y), _mm256_mul_ps(dx[0], splat(view.x))),
-                    );
-                    let cos = _mm256_div_ps(dot, _mm256_sqrt_ps(_mm256_max_ps(len2, splat(1e-30))));
-                    let fa = clamp(
-                        _mm256_mul_ps(
-                            acos8(cos),
-                            splat((n_theta - 1) as f32 / std::f32::consts::PI),
-                        ),
-                        n_theta,
-                    );
-                    let ia = _mm256_min_epi32(
-                        _mm256_cvttps_epi32(fa),
-                        _mm256_set1_epi32(n_theta as i32 - 2),
-                    );
-                    (ia, _mm256_sub_ps(fa, _mm256_cvtepi32_ps(ia)))
-                }
-            };
-            // values[i][j], θ-major: index i·n_tau + j.
-            let k0 = _mm256_add_epi32(_mm256_mullo_epi32(ia, _mm256_set1_epi32(n_tau as i32)), jt);
-            let at = |off: i32| gather_f32(values, _mm256_add_epi32(k0, _mm256_set1_epi32(off)));
-            let a = lerp(at(0), at(1), wt);
-            let b = lerp(at(n_tau as i32), at(n_tau as i32 + 1), wt);
-            let lo = _mm256_mul_ps(lerp(a, b, wa), channel(1 + j));
-            for (o, col) in out.iter_mut().zip(l.color) {
-                *o = _mm256_fmadd_ps(lo, splat(col), *o);
-            }
-        }
-        out.map(|v| to_array(v))
-    }
+/// One visible sample as the models see it: world position and parameter,
+/// the direction to the eye, the shading normal (with shading on), and its
+/// premultiplied colour and opacity.
+pub(super) struct Sample {
+    pub(super) p: V3,
+    pub(super) ta: f32,
+    pub(super) view: V3,
+    pub(super) normal: Option<V3>,
+    pub(super) c: [f32; 3],
+    pub(super) a: f32,
 }
 
-/// `acos` in eight lanes (the polynomial of [`crate::illum::table::fast_acos`]).
-#[cfg(fieldray_x86)]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn acos8(x: std::arch::x86_64::__m256) -> std::arch::x86_64::__m256 {
-    use crate::simd::splat;
-    use std::arch::x86_64::*;
-    let a = _mm256_min_ps(_mm256_andnot_ps(splat(-0.0), x), splat(1.0));
-    let p = _mm256_fmadd_ps(
-        _mm256_fmadd_ps(
-            _mm256_fmadd_ps(splat(-0.018_729_3), a, splat(0.074_261_0)),
-            a,
-            splat(-0.212_114_4),
-        ),
-        a,
-        splat(std::f32::consts::FRAC_PI_2),
-    );
-    let r = _mm256_mul_ps(p, _mm256_sqrt_ps(_mm256_sub_ps(splat(1.0), a)));
-    let neg = _mm256_cmp_ps::<_CMP_LT_OQ>(x, _mm256_setzero_ps());
-    _mm256_blendv_ps(r, _mm256_sub_ps(splat(PI), r), neg)
+/// What a sample adds: light scattered toward the viewer, the transmittance
+/// that light leaves the volume with (`None`: the ray's own, at the sample),
+/// and the sample's own colour (occlusion-shaded, highlights), which the
+/// ray's transmittance attenuates.
+pub(super) struct Light {
+    pub(super) scattered: [f32; 3],
+    pub(super) t_out: Option<f32>,
+    pub(super) own: [f32; 3],
 }
 
 /// The accumulating state of one ray.

@@ -9,13 +9,16 @@
 //! | `shading.rs` | Blinn–Phong, directional lights, the per-frame lighting tables |
 //! | `renderer.rs` | [`Renderer`]: the caches of one volume keyed by their inputs ([`crate::cache::Keyed`]), and the dispatch per model |
 //! | `ea.rs`, `packet.rs` | emission–absorption (ch. 2.2.4, 2.3.2), and its AVX2 ray packets |
-//! | `illuminated.rs` | the illumination models of ch. 4 (shadow, AO, ambient: Algorithm 4.1) |
+//! | `illuminated.rs` | the illumination models' ray loop (ch. 4): classification, the ray's transmittance history, compositing of scattered and own light |
+//! | `shadow.rs`, `ao.rs`, `ambient.rs` | what one sample adds under single scattering with shadows, ambient occlusion, and ambient volume scattering (Algorithm 4.1, with its eight-lane light gathering) |
 //! | `interval.rs` | interval volumes (ch. 5, Algorithms 5.1 and 5.2) over the exact cell walk |
 //!
 //! Dependencies point down: the models' data and caches live in
 //! [`crate::illum`] and [`crate::interval`], which never import this
 //! module; CPU code paths are chosen in [`crate::cpu`] only.
 
+mod ambient;
+mod ao;
 mod ea;
 mod film;
 mod illuminated;
@@ -27,6 +30,7 @@ mod packet;
 mod ray;
 mod renderer;
 mod shading;
+mod shadow;
 
 pub use film::{Image, TileCost, TILE};
 pub use march::march;

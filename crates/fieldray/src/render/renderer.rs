@@ -13,7 +13,7 @@ use crate::camera::Camera;
 use crate::cancel::Cancel;
 use crate::grid::{Grid, Scalar};
 use crate::illum::table::AmbientTable;
-use crate::illum::{Caches, IllumStats, Illumination, Kind};
+use crate::illum::{Caches, IllumStats, Illumination, Kind, ModelCaches};
 use crate::interval::preint::IntervalTable;
 use crate::interval::{Interval, Intervals};
 use crate::macrocell::MinMaxGrid;
@@ -87,7 +87,7 @@ impl Renderer {
     }
 
     pub fn illum_stats(&self) -> IllumStats {
-        self.illum.stats
+        self.illum.stats()
     }
 
     /// The illumination caches (for inspection and tests).
@@ -256,7 +256,7 @@ impl Renderer {
                 && il.albedo > 0.0
                 && il.ao_fill == 0.0
                 && opts.shading.is_none()
-                && prep.lit.is_some_and(|f| simd_fits(f.data.len())),
+                && matches!(prep.caches, ModelCaches::Ambient { lit, .. } if simd_fits(lit.data.len())),
             prep: &prep,
         };
         scene.render(region, cancel)
