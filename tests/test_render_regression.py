@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from render_scenes import render_all
 
 REFERENCE = Path(__file__).parent / "data" / "render_regression.npz"
