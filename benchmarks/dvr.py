@@ -22,6 +22,7 @@ import sys
 import time
 
 import numpy as np
+from machine import describe
 from vtk_scene import cameras, capture, image_data, offscreen, place
 
 # Control points in VTK's convention: (scalar, r, g, b, opacity per unit distance).
@@ -203,8 +204,8 @@ def main():
         rows.append((("shaded" if shading else "unshaded"), "ratio fieldray / VTK (fps)", ratio,
                      None, None, None))
     print(f"marschner_lobb({args.n}), {args.size}x{args.size}, {args.frames} orbit frames x "
-          f"{args.rounds} alternating rounds, step 0.5 voxel, transfer function '{args.tf}', "
-          f"{os.cpu_count()} cores")
+          f"{args.rounds} alternating rounds, step 0.5 voxel, transfer function '{args.tf}'")
+    print(f"Machine: {describe()}")
     print("| mode | renderer | frames/s (median) | CPU s/frame | peak RSS MB | RMSE vs fine ref |")
     print("|---|---|---|---|---|---|")
     for mode, name, fps, cpu, mem, rmse in rows:

@@ -14,7 +14,6 @@ emission–absorption ray caster (``model="ea"``, step 0.5) on the same views.
 from __future__ import annotations
 
 import argparse
-import os
 import time
 
 import numpy as np
@@ -30,8 +29,11 @@ def main():
     cases = [("marschner_lobb", 128), ("hydrogen", 128), ("bucky_ball", 128),
              ("turbulent_shell", 256)]
     size = (args.size, args.size)
-    print(f"{os.cpu_count()} cores, {args.size}² pixels, median of {args.frames} frames "
-          f"(orbit views), {time.strftime('%Y-%m-%d')}")
+    from machine import describe
+
+    print(f"{args.size}² pixels, median of {args.frames} frames (orbit views), "
+          f"{time.strftime('%Y-%m-%d')}")
+    print(f"Machine: {describe()}")
     print("\n| data set | model | none [fps] | explicit [fps] | cubic [fps] | cubic / explicit |"
           " EA ray caster [fps] |")
     print("|---|---|---|---|---|---|---|")

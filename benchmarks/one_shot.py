@@ -7,21 +7,11 @@
 from __future__ import annotations
 
 import argparse
-import platform
 import time
 
+from machine import describe
+
 import fieldray as fr
-
-
-def cpu() -> str:
-    try:
-        with open("/proc/cpuinfo") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def main() -> None:
@@ -35,8 +25,8 @@ def main() -> None:
     size = (a.size, a.size)
     cams = [fr.Camera.orbit(vol, azimuth=30 + 360 * i / a.frames) for i in range(a.frames)]
     opts = dict(shading=True)
-    print(f"CPU: {cpu()}; marschner_lobb({a.n}), {a.size}^2, shaded, {a.frames} frames x "
-          f"{a.rounds} rounds, kernels: {fr._native.cpu_paths()}")
+    print(f"marschner_lobb({a.n}), {a.size}^2, shaded, {a.frames} frames x {a.rounds} rounds")
+    print(f"Machine: {describe()}")
     r = fr.Renderer(vol, "bands", **opts)
     r.render(cams[0], size)
     fr.render(vol, "bands", cams[0], size, **opts)  # warm the one-shot cache too

@@ -21,6 +21,9 @@ pub struct Camera {
     pub right: V3,
     pub up: V3,
     pub projection: Projection,
+    /// Half the image plane's height at unit distance (perspective) or in
+    /// world units (orthographic): computed once, not per ray.
+    half_height: f32,
 }
 
 impl Camera {
@@ -71,12 +74,17 @@ impl Camera {
             ),
         }
         let right = r.normalized();
+        let half_height = match projection {
+            Projection::Perspective { fov_deg } => (0.5 * fov_deg.to_radians()).tan(),
+            Projection::Orthographic { height } => 0.5 * height,
+        };
         Ok(Self {
             eye,
             forward,
             right,
             up: right.cross(forward),
             projection,
+            half_height,
         })
     }
 
@@ -88,16 +96,16 @@ impl Camera {
         let sx = 2.0 * px / w as f32 - 1.0;
         let sy = 1.0 - 2.0 * py / h as f32;
         match self.projection {
-            Projection::Perspective { fov_deg } => {
-                let t = (0.5 * fov_deg.to_radians()).tan();
+            Projection::Perspective { .. } => {
+                let t = self.half_height;
                 let d = self.forward + self.right * (sx * t * aspect) + self.up * (sy * t);
                 Ray {
                     origin: self.eye,
                     dir: d.normalized(),
                 }
             }
-            Projection::Orthographic { height } => {
-                let half = 0.5 * height;
+            Projection::Orthographic { .. } => {
+                let half = self.half_height;
                 Ray {
                     origin: self.eye + self.right * (sx * half * aspect) + self.up * (sy * half),
                     dir: self.forward,
