@@ -205,6 +205,37 @@ def test_reconstruct_rejects_bad_input():
         tomo.reconstruct(np.ones((8, 8)), "p")
 
 
+def test_fista_prox_is_the_projected_step_and_names_gamma():
+    """The native proximal step is ``max(y - step grad - scale gamma, 0)``
+    (a number or a float32 map); a gamma of another dtype is refused naming
+    ``gamma``. reconstruct converts any real gamma to float32 before it."""
+    from fieldray import _native
+
+    rng = np.random.default_rng(5)
+    grad0, y = rng.normal(size=(2, 3, 4, 5)).astype(np.float32)
+    gmap = rng.random((3, 4, 5)).astype(np.float32)
+    for gamma, gw in ((0.3, 0.3), (gmap, gmap)):
+        grad = grad0.copy()
+        _native.fista_prox(grad, y, gamma, 0.5, 0.25)
+        want = np.maximum(y - 0.5 * grad0 - 0.25 * gw, 0)
+        assert 0 < np.count_nonzero(want) < want.size
+        np.testing.assert_allclose(grad, want, atol=1e-6)
+    for bad, got in ((gmap.astype(np.float64), "float64"), (gmap.astype(np.int32), "int32"),
+                     ("0.1", "str")):
+        grad = grad0.copy()
+        with pytest.raises(TypeError, match=f"^gamma: expected a number or a float32 array.*{got}"):
+            _native.fista_prox(grad, y, bad, 0.5, 0.25)
+        np.testing.assert_array_equal(grad, grad0)  # untouched
+    # Through reconstruct, a float64 map gives the float32 map's result.
+    p = tomo.Projector((8, 8, 8), tomo.circular_views(4), (8, 8))
+    g32 = tomo.radial_gamma(p.volume_shape, 0.5)
+    img = np.ones((8, 8))
+    a, _ = tomo.reconstruct(img, p, gamma=g32, iterations=3)
+    b, _ = tomo.reconstruct(img, p, gamma=g32.astype(np.float64), iterations=3)
+    assert a.max() > 0
+    np.testing.assert_array_equal(a, b)
+
+
 def test_spherical_shell_is_recovered_with_its_radial_profile():
     """Spherical symmetry from one image (the image repeated for random views)."""
     n = 32
@@ -296,6 +327,22 @@ def test_slice_fast_path_needs_views_around_a_volume_axis():
     between = tomo.Projector((16, 16, 16), tomo.axial_views(8), (15, 16))
     assert between.slice_axis is None
     assert tomo.Projector((16, 16, 16), tomo.axial_views(8), (18, 16)).slice_axis == "z"
+
+
+def test_native_slices_refuses_an_axis_that_is_not_a_volume_axis():
+    """``slices(axis)`` is None where the views have no slice form about that
+    axis, and a ValueError naming ``axis`` where it is not 0, 1 or 2."""
+    native = tomo.Projector((16, 16, 16), tomo.axial_views(8), (18, 16))._native
+    assert native.slices(2).axis == 2
+    assert native.slices(2, True).along_rows
+    assert native.slices(2, False) is None
+    assert native.slices(0) is None
+    for axis in (3, 4, 2**40, -1):
+        with pytest.raises(ValueError, match=rf"^axis: expected 0 \(x\), 1 \(y\) or 2 \(z\), "
+                                             rf"got {axis}$"):
+            native.slices(axis)
+        with pytest.raises(ValueError, match="^axis"):
+            native.slices(axis=axis, along_rows=True)
 
 
 def test_perspective_projector_integrates_along_rays_from_the_eye():

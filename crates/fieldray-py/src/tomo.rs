@@ -8,7 +8,7 @@ use numpy::{
     PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyReadonlyArrayDyn, PyReadwriteArrayDyn,
     PyUntypedArrayMethods,
 };
-use pyo3::exceptions::PyValueError;
+use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
 
 /// `fieldray._native.Projector(volume_shape, views, image_shape, pixel_size, threads=None,
@@ -74,23 +74,34 @@ impl PyProjector {
 
     /// The slice fast path (`SliceProjector`), or None where the views are
     /// not exactly around a volume axis with the rows (or columns) on its
-    /// slices; `axis` (0 = x, 1 = y, 2 = z) and `along_rows` pin the form.
+    /// slices; `axis` (0 = x, 1 = y, 2 = z) and `along_rows` pin the form
+    /// (ValueError for another axis).
     #[pyo3(signature = (axis=None, along_rows=None))]
     fn slices(
         &self,
         py: Python<'_>,
-        axis: Option<usize>,
+        axis: Option<i64>,
         along_rows: Option<bool>,
     ) -> PyResult<Option<PySliceProjector>> {
+        // Signed, so that a negative axis is answered like any other bad one
+        // (not with an OverflowError that names nothing).
+        let axis = axis
+            .map(|a| {
+                usize::try_from(a).map_err(|_| {
+                    PyValueError::new_err(format!("axis: expected 0 (x), 1 (y) or 2 (z), got {a}"))
+                })
+            })
+            .transpose()?;
         let build = || match axis {
-            Some(a) if a < 3 => SliceProjector::about(&self.inner, a, along_rows),
-            Some(_) => None,
-            None => self.inner.slices(),
+            Some(a) => SliceProjector::about(&self.inner, a, along_rows),
+            None => Ok(self.inner.slices()),
         };
-        let inner = py.detach(|| match &self.pool {
-            Some(pool) => pool.install(build),
-            None => build(),
-        });
+        let inner = py
+            .detach(|| match &self.pool {
+                Some(pool) => pool.install(build),
+                None => build(),
+            })
+            .map_err(to_pyerr)?;
         let Some(inner) = inner else {
             return Ok(None);
         };
@@ -313,7 +324,19 @@ pub fn fista_prox(
     if let Ok(w) = gamma.extract::<f32>() {
         py.detach(|| fista::prox_step(g, y, Gamma::Scalar(w), step, scale));
     } else {
-        let m: PyReadonlyArrayDyn<'_, f32> = gamma.extract()?;
+        // Named here: gamma is extracted by hand, so PyO3 does not name it.
+        let m: PyReadonlyArrayDyn<'_, f32> = gamma.extract().map_err(|_| {
+            let got = match gamma.getattr("dtype") {
+                Ok(dt) => format!("an array of {dt}"),
+                Err(_) => gamma
+                    .get_type()
+                    .name()
+                    .map_or_else(|_| "another type".to_string(), |n| n.to_string()),
+            };
+            PyTypeError::new_err(format!(
+                "gamma: expected a number or a float32 array like y, got {got}"
+            ))
+        })?;
         let m = m
             .as_slice()
             .map_err(|_| PyValueError::new_err("gamma: expected a C-contiguous float32 array"))?;

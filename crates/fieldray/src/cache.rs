@@ -67,9 +67,11 @@ mod tests {
         }
         assert_eq!((calls, c.builds()), (3, 3));
         // A failed build leaves nothing behind and counts nothing.
-        assert!(c
-            .get_or_build((3, 0.0), || Err(crate::Error::Interrupted))
-            .is_err());
+        assert_eq!(
+            c.get_or_build((3, 0.0), || Err(crate::Error::Interrupted))
+                .err(),
+            Some(crate::Error::Interrupted)
+        );
         assert_eq!(c.builds(), 3);
         assert_eq!(c.get_or_build((3, 0.0), || Ok("x".into())).unwrap(), "x");
     }

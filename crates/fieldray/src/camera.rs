@@ -38,24 +38,27 @@ impl Camera {
             V3::from_array(target),
             V3::from_array(up),
         );
-        ensure_value!(
-            eye.is_finite() && target.is_finite() && up.is_finite(),
-            "camera",
-            "finite eye, target and up",
-            format!("eye {eye:?}, target {target:?}, up {up:?}")
-        );
+        // Named as the Python `Camera` names them.
+        for (arg, v) in [("eye", eye), ("target", target), ("up", up)] {
+            ensure_value!(
+                v.is_finite(),
+                arg,
+                "three finite numbers",
+                format!("{:?}", v.to_array())
+            );
+        }
         let f = target - eye;
         ensure_value!(
             f.length() > 0.0,
-            "camera",
-            "target different from eye",
-            format!("{target:?}")
+            "target",
+            "a point different from eye",
+            format!("{:?}", target.to_array())
         );
         let forward = f.normalized();
         let r = forward.cross(up);
         ensure_value!(
             r.length() > 1e-6 * up.length().max(1e-30),
-            "camera.up",
+            "up",
             "a vector not parallel to the view direction",
             format!("{:?}", up.to_array())
         );
@@ -157,14 +160,25 @@ mod tests {
     #[test]
     fn degenerate_cameras_are_errors() {
         let p = Projection::Perspective { fov_deg: 30.0 };
-        assert!(Camera::new([0.0; 3], [0.0; 3], [0.0, 0.0, 1.0], p).is_err());
-        assert!(Camera::new([0.0, 0.0, 5.0], [0.0; 3], [0.0, 0.0, 1.0], p).is_err());
-        assert!(Camera::new(
-            [0.0, 0.0, 5.0],
-            [0.0; 3],
-            [0.0, 1.0, 0.0],
-            Projection::Perspective { fov_deg: 190.0 }
-        )
-        .is_err());
+        let arg = |eye, target, up, p| Camera::new(eye, target, up, p).unwrap_err().arg();
+        let (z5, o, z) = ([0.0, 0.0, 5.0], [0.0; 3], [0.0, 0.0, 1.0]);
+        assert_eq!(arg([0.0, f32::NAN, 5.0], o, z, p), Some("eye"));
+        assert_eq!(arg(z5, [f32::INFINITY, 0.0, 0.0], z, p), Some("target"));
+        assert_eq!(arg(z5, o, [0.0, f32::NAN, 1.0], p), Some("up"));
+        assert_eq!(arg(o, o, z, p), Some("target"));
+        assert_eq!(arg(z5, o, z, p), Some("up"));
+        assert_eq!(arg(z5, o, [0.0, 0.0, -3.0], p), Some("up"));
+        let y = [0.0, 1.0, 0.0];
+        for fov_deg in [0.0, 180.0, 190.0, f32::NAN] {
+            let p = Projection::Perspective { fov_deg };
+            assert_eq!(arg(z5, o, y, p), Some("fov"), "{fov_deg}");
+        }
+        for height in [0.0, -1.0, f32::INFINITY] {
+            let p = Projection::Orthographic { height };
+            assert_eq!(arg(z5, o, y, p), Some("ortho_height"), "{height}");
+        }
+        // The valid neighbours of those cases are accepted.
+        assert!(Camera::new(z5, o, y, p).is_ok());
+        assert!(Camera::new(z5, o, y, Projection::Orthographic { height: 1.0 }).is_ok());
     }
 }

@@ -354,10 +354,20 @@ mod tests {
     #[test]
     fn bad_shapes_and_spacing_are_errors() {
         let data = vec![0u16; 8];
-        assert!(Grid::new(&data, [2, 2, 3], [1.0; 3], [0.0; 3]).is_err());
-        assert!(Grid::new(&data, [8, 1, 1], [1.0; 3], [0.0; 3]).is_err());
-        assert!(Grid::new(&data, [2, 2, 2], [1.0, 0.0, 1.0], [0.0; 3]).is_err());
-        assert!(Grid::new(&data, [2, 2, 2], [1.0, f32::NAN, 1.0], [0.0; 3]).is_err());
+        let arg =
+            |dims, spacing, origin| Grid::new(&data, dims, spacing, origin).unwrap_err().arg();
+        assert_eq!(arg([2, 2, 3], [1.0; 3], [0.0; 3]), Some("volume"));
+        assert_eq!(arg([8, 1, 1], [1.0; 3], [0.0; 3]), Some("volume"));
+        assert_eq!(arg([2, 2, 2], [1.0, 0.0, 1.0], [0.0; 3]), Some("spacing"));
+        assert_eq!(arg([2, 2, 2], [1.0, -1.0, 1.0], [0.0; 3]), Some("spacing"));
+        assert_eq!(
+            arg([2, 2, 2], [1.0, f32::NAN, 1.0], [0.0; 3]),
+            Some("spacing")
+        );
+        assert_eq!(
+            arg([2, 2, 2], [1.0; 3], [0.0, 0.0, f32::INFINITY]),
+            Some("origin")
+        );
         let g = Grid::new(&data, [2, 2, 2], [1.0, 2.0, 3.0], [1.0, 0.0, 0.0]).unwrap();
         let b = g.bounds();
         assert_eq!(b.hi.to_array(), [2.0, 2.0, 3.0]);

@@ -488,13 +488,23 @@ mod tests {
 
     #[test]
     fn bad_points_are_errors() {
-        assert!(TransferFunction::new(vec![]).is_err());
-        assert!(TransferFunction::new(vec![
-            cp(1.0, 0.0, 0.0, 0.0, 1.0),
-            cp(0.0, 0.0, 0.0, 0.0, 1.0)
-        ])
-        .is_err());
-        assert!(TransferFunction::new(vec![cp(f32::NAN, 0.0, 0.0, 0.0, 1.0)]).is_err());
-        assert!(TransferFunction::new(vec![cp(0.0, 0.0, 0.0, 0.0, -1.0)]).is_err());
+        // Every case names `points`; the message tells which check refused it.
+        let refused = |points: Vec<ControlPoint>, expected: &str| {
+            let e = TransferFunction::new(points).unwrap_err();
+            assert_eq!(e.arg(), Some("points"));
+            assert!(e.to_string().contains(expected), "{e}");
+        };
+        refused(vec![], "at least one control point");
+        refused(
+            vec![cp(1.0, 0.0, 0.0, 0.0, 1.0), cp(0.0, 0.0, 0.0, 0.0, 1.0)],
+            "non-decreasing order",
+        );
+        refused(vec![cp(f32::NAN, 0.0, 0.0, 0.0, 1.0)], "finite numbers");
+        refused(
+            vec![cp(0.0, 0.0, f32::INFINITY, 0.0, 1.0)],
+            "finite numbers",
+        );
+        refused(vec![cp(0.0, 0.0, 0.0, 0.0, -1.0)], "sigma_t >= 0");
+        refused(vec![cp(0.0, 0.0, -0.5, 0.0, 1.0)], "colours >= 0");
     }
 }

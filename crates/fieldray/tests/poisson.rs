@@ -132,12 +132,27 @@ fn results_do_not_depend_on_the_thread_count() {
 #[test]
 fn bad_domains_are_errors() {
     let one = [1.0; 3];
-    assert!(Domain::new(&[SOLID; 8], [2, 2, 2], false, one, Outside::Air).is_err());
-    assert!(Domain::new(&[AIR; 8], [2, 2, 2], false, one, Outside::Air).is_err());
-    assert!(Domain::new(&[FLUID; 8], [2, 2, 2], false, [1.0, 0.0, 1.0], Outside::Air).is_err());
-    assert!(Domain::new(&[5; 8], [2, 2, 2], false, one, Outside::Air).is_err());
-    assert!(Domain::new(&[FLUID; 7], [2, 2, 2], false, one, Outside::Air).is_err());
-    assert!(Domain::new(&[FLUID; 8], [2, 2, 2], true, one, Outside::Air).is_err());
+    // The argument named, and a piece of the message telling which check refused it.
+    let refused = |types: &[i8], planar: bool, spacing: [f64; 3], arg, expected| {
+        let e = Domain::new(types, [2, 2, 2], planar, spacing, Outside::Air).unwrap_err();
+        assert_eq!(e.arg(), Some(arg), "{e}");
+        assert!(e.to_string().contains(expected), "{e}");
+    };
+    refused(&[SOLID; 8], false, one, "cell_types", "at least one FLUID");
+    refused(&[AIR; 8], false, one, "cell_types", "at least one FLUID");
+    refused(&[FLUID; 8], false, [1.0, 0.0, 1.0], "spacing", "along y");
+    refused(
+        &[FLUID; 8],
+        false,
+        [1.0, 1.0, f64::NAN],
+        "spacing",
+        "along z",
+    );
+    refused(&[5; 8], false, one, "cell_types", "the value 5");
+    refused(&[-1; 8], false, one, "cell_types", "the value -1");
+    refused(&[FLUID; 7], false, one, "cell_types", "8 cells");
+    refused(&[FLUID; 8], true, one, "cell_types", "nz == 1");
+    assert!(Domain::new(&[FLUID; 8], [2, 2, 2], false, one, Outside::Air).is_ok());
 }
 
 #[test]

@@ -94,14 +94,14 @@ impl Intervals {
             );
             ensure_value!(
                 iv.alpha.is_finite() && (0.0..=1.0).contains(&iv.alpha),
-                "interval",
-                "an opacity in [0, 1]",
+                "opacity",
+                "an interval's opacity in [0, 1]",
                 iv.alpha
             );
             ensure_value!(
                 iv.color.iter().all(|c| c.is_finite() && *c >= 0.0),
-                "interval",
-                "a finite colour >= 0",
+                "color",
+                "an interval's colour, three finite values >= 0",
                 format!("{:?}", iv.color)
             );
         }
@@ -285,11 +285,44 @@ mod tests {
 
     #[test]
     fn overlapping_or_bad_intervals_are_refused() {
-        assert!(Intervals::new(vec![iv(0.1, 0.3), iv(0.2, 0.4)], (0.0, 1.0), 16).is_err());
-        assert!(Intervals::new(vec![iv(0.1, 0.3), iv(0.2, 0.2)], (0.0, 1.0), 16).is_err());
-        assert!(Intervals::new(vec![iv(0.3, 0.1)], (0.0, 1.0), 16).is_err());
+        let refused = |list: Vec<Interval>, domain: (f32, f32), bins: usize, arg, expected| {
+            let e = Intervals::new(list, domain, bins).unwrap_err();
+            assert_eq!(e.arg(), Some(arg), "{e}");
+            assert!(e.to_string().contains(expected), "{e}");
+        };
+        let (d, disjoint, bounds) = ((0.0, 1.0), "disjoint", "lo <= hi");
+        refused(
+            vec![iv(0.1, 0.3), iv(0.2, 0.4)],
+            d,
+            16,
+            "interval",
+            disjoint,
+        );
+        refused(
+            vec![iv(0.1, 0.3), iv(0.2, 0.2)],
+            d,
+            16,
+            "interval",
+            disjoint,
+        );
+        refused(
+            vec![iv(0.1, 0.3), iv(0.3, 0.5)],
+            d,
+            16,
+            "interval",
+            disjoint,
+        );
+        refused(vec![iv(0.3, 0.1)], d, 16, "interval", bounds);
+        refused(vec![iv(f32::NAN, 0.1)], d, 16, "interval", bounds);
         let mut bad = iv(0.1, 0.2);
         bad.alpha = 1.5;
-        assert!(Intervals::new(vec![bad], (0.0, 1.0), 16).is_err());
+        refused(vec![bad], d, 16, "opacity", "[0, 1]");
+        let mut bad = iv(0.1, 0.2);
+        bad.color[1] = -0.5;
+        refused(vec![bad], d, 16, "color", ">= 0");
+        refused(vec![iv(0.1, 0.2)], (1.0, 1.0), 16, "domain", "lo < hi");
+        refused(vec![iv(0.1, 0.2)], d, 1, "domain", "2 bins");
+        // Touching is overlapping; a gap, however small, is not.
+        assert!(Intervals::new(vec![iv(0.1, 0.3), iv(0.31, 0.5)], d, 16).is_ok());
     }
 }

@@ -16,7 +16,7 @@
 use super::{cell_weights, walk, Projector};
 use crate::cancel::Cancel;
 use crate::geometry::{Ray, V3};
-use crate::{ensure_shape, Result};
+use crate::{ensure_shape, ensure_value, Result};
 use rayon::prelude::*;
 
 /// A sparse matrix in compressed rows: row `r` holds `(index, weight)` at
@@ -266,12 +266,20 @@ impl SliceProjector {
     /// The slice form of `p`, or `None` where its views are not exactly
     /// around one volume axis with the image rows on the slices.
     pub fn new(p: &Projector) -> Option<Self> {
-        (0..3).find_map(|a| Self::about(p, a, None))
+        (0..3).find_map(|a| Self::around(p, a, None))
     }
 
     /// The slice form about volume axis `a` (0 = x, 1 = y, 2 = z), with
-    /// the image rows (`along_rows`) or columns on its slices, or either.
-    pub fn about(p: &Projector, a: usize, along_rows: Option<bool>) -> Option<Self> {
+    /// the image rows (`along_rows`) or columns on its slices, or either;
+    /// `Ok(None)` where the views do not have that form, an error naming
+    /// `axis` where `a` is not a volume axis.
+    pub fn about(p: &Projector, a: usize, along_rows: Option<bool>) -> Result<Option<Self>> {
+        ensure_value!(a < 3, "axis", "0 (x), 1 (y) or 2 (z)", a);
+        Ok(Self::around(p, a, along_rows))
+    }
+
+    /// [`about`](Self::about) for a valid axis `a < 3`.
+    fn around(p: &Projector, a: usize, along_rows: Option<bool>) -> Option<Self> {
         if p.distance.is_some() || p.dims != p.whole {
             return None; // perspective rays leave the planes; sub-volumes: not here
         }
@@ -512,4 +520,34 @@ fn merge(mut entries: Vec<(u32, f32)>) -> Vec<(u32, f32)> {
         }
     }
     out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tomo::View;
+
+    #[test]
+    fn about_names_an_axis_that_is_not_a_volume_axis() {
+        // Views around z with the image up along z: the rows lie on z slices.
+        let views: Vec<View> = (0..4)
+            .map(|k| {
+                let t = k as f32 * 0.7;
+                View {
+                    direction: [t.cos(), t.sin(), 0.0],
+                    up: [0.0, 0.0, 1.0],
+                }
+            })
+            .collect();
+        let p = Projector::new([8, 8, 8], &views, [8, 8], 1.0).unwrap();
+        let s = SliceProjector::about(&p, 2, None).unwrap().unwrap();
+        assert_eq!((s.axis(), s.along_rows()), (2, true));
+        assert!(SliceProjector::about(&p, 2, Some(false)).unwrap().is_none());
+        assert!(SliceProjector::about(&p, 0, None).unwrap().is_none());
+        for a in [3, 4, usize::MAX] {
+            let e = SliceProjector::about(&p, a, None).err().unwrap();
+            assert_eq!(e.arg(), Some("axis"), "{e}");
+            assert!(e.to_string().contains(&format!("got {a}")), "{e}");
+        }
+    }
 }
