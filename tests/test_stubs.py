@@ -50,8 +50,14 @@ def test_stubtest(tmp_path):
 
 def test_stub_and_its_usage_type_check(tmp_path):
     _need_mypy()
-    r = _run(["mypy", "--strict", str(PACKAGE / "_native.pyi"), str(HERE / "stub_usage.py")],
-             tmp_path)
+    # The source tree's stub (the installed one is the same file, see above):
+    # given a file inside site-packages, mypy would take site-packages for a
+    # source root and refuse the modules there that shadow its own. Only the
+    # two files are checked; the package's own modules are followed silently.
+    source = HERE.parent / "python" / "fieldray" / "_native.pyi"
+    stub = source if source.is_file() else PACKAGE / "_native.pyi"
+    r = _run(["mypy", "--strict", "--follow-imports=silent", str(stub),
+              str(HERE / "stub_usage.py")], tmp_path)
     assert r.returncode == 0, r.stdout + r.stderr
 
 
