@@ -3,7 +3,7 @@
 //! errors (and, defensively, panics) to Python exceptions.
 
 use fieldray::cancel::Cancel;
-use pyo3::exceptions::{PyKeyboardInterrupt, PyRuntimeError, PyValueError};
+use pyo3::exceptions::{PyFloatingPointError, PyKeyboardInterrupt, PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
 use std::time::Duration;
 
@@ -14,6 +14,7 @@ pub fn to_pyerr(e: fieldray::Error) -> PyErr {
             PyValueError::new_err(e.to_string())
         }
         fieldray::Error::Interrupted => PyKeyboardInterrupt::new_err("interrupted"),
+        fieldray::Error::NonFinite { .. } => PyFloatingPointError::new_err(e.to_string()),
     }
 }
 

@@ -21,6 +21,13 @@ pub enum Error {
     /// The caller asked the kernel to stop (Ctrl-C).
     #[error("interrupted")]
     Interrupted,
+    /// A rendered pixel came out NaN or infinite (a defect, never written
+    /// silently); the pixel is named so it can be re-rendered alone.
+    #[error(
+        "render: pixel (x={x}, y={y}) came out NaN or infinite; render it alone with \
+         Renderer.render_pixel(camera, size, {x}, {y}) to trace its ray, and please report it"
+    )]
+    NonFinite { x: usize, y: usize },
 }
 
 impl Error {
@@ -28,7 +35,7 @@ impl Error {
     pub fn arg(&self) -> Option<&'static str> {
         match self {
             Error::Shape { arg, .. } | Error::Value { arg, .. } => Some(arg),
-            Error::Interrupted => None,
+            Error::Interrupted | Error::NonFinite { .. } => None,
         }
     }
 }

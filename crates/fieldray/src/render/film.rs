@@ -84,6 +84,16 @@ where
         })
         .collect();
     cancel.check()?;
+    // No NaN is written silently: name the first bad pixel instead.
+    for (px, c) in &shaded {
+        if let Some(n) = px.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
+            let t = c.region;
+            return Err(crate::Error::NonFinite {
+                x: t.x0 + n % t.width(),
+                y: t.y0 + n / t.width(),
+            });
+        }
+    }
     let (w, h) = (region.width(), region.height());
     let mut pixels = vec![0.0f32; w * h * 4];
     let mut costs = Vec::with_capacity(shaded.len());
@@ -114,6 +124,30 @@ fn cost(region: Region, samples: u64, nanos: u64) -> TileCost {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_non_finite_pixel_is_an_error_naming_it() {
+        let shade = |t: Region| {
+            let mut v = Vec::new();
+            for y in t.y0..t.y1 {
+                for x in t.x0..t.x1 {
+                    let a = if (x, y) == (13, 6) { f32::NAN } else { 1.0 };
+                    v.push([0.5, 0.5, 0.5, a]);
+                }
+            }
+            v
+        };
+        let e = render_tiles(Region::full(20, 10), &Cancel::new(), shade).unwrap_err();
+        assert_eq!(e, crate::Error::NonFinite { x: 13, y: 6 });
+        assert!(e.to_string().contains("render_pixel(camera, size, 13, 6)"));
+        let fine = Region {
+            x0: 0,
+            y0: 0,
+            x1: 12,
+            y1: 10,
+        };
+        assert!(render_tiles(fine, &Cancel::new(), shade).is_ok());
+    }
 
     #[test]
     fn a_region_is_the_crop_of_the_full_image_and_its_tiles_cover_it() {
