@@ -174,22 +174,8 @@ impl Renderer {
             )
         };
         let minmax = &self.minmax;
-        let occupancy = if opts.empty_space_skipping {
-            Some(
-                self.occupancy
-                    .get_or_build(tf_version, || Ok(minmax.classify(lut)))?
-                    .as_slice(),
-            )
-        } else {
-            None
-        };
-        let normals = match opts.shading {
-            Some(_) => Some(
-                self.normals
-                    .get_or_build((), || Ok(NormalVolume::new(grid)))?,
-            ),
-            None => None,
-        };
+        let occupancy = occupancy(&mut self.occupancy, opts, tf_version, minmax, lut)?;
+        let normals = normals(&mut self.normals, opts, grid)?;
         let ea = Ea {
             grid,
             camera,
@@ -220,22 +206,8 @@ impl Renderer {
             .step_lut
             .get_or_build((tf_version, dt), || Ok(StepLut::new(lut, dt)))?;
         let minmax = &self.minmax;
-        let occupancy = if opts.empty_space_skipping {
-            Some(
-                self.occupancy
-                    .get_or_build(tf_version, || Ok(minmax.classify(lut)))?
-                    .as_slice(),
-            )
-        } else {
-            None
-        };
-        let normals = match opts.shading {
-            Some(_) => Some(
-                self.normals
-                    .get_or_build((), || Ok(NormalVolume::new(grid)))?,
-            ),
-            None => None,
-        };
+        let occupancy = occupancy(&mut self.occupancy, opts, tf_version, minmax, lut)?;
+        let normals = normals(&mut self.normals, opts, grid)?;
         let prep = self
             .illum
             .prepare(grid, lut, tf_version, il, self.table.as_deref(), cancel)?;
@@ -291,13 +263,7 @@ impl Renderer {
             let table = IntervalTable::new(tf, &ivs, (lo, hi), d_max, iv.table, 32)?;
             Ok((ivs, table))
         })?;
-        let normals = match opts.shading {
-            Some(_) => Some(
-                self.normals
-                    .get_or_build((), || Ok(NormalVolume::new(grid)))?,
-            ),
-            None => None,
-        };
+        let normals = normals(&mut self.normals, opts, grid)?;
         // A block can show something if the DVR part is visible in its
         // range or an interval or isosurface overlaps it. (Blocks are a
         // power of two wide: a shift finds a cell's block.)
@@ -332,6 +298,35 @@ impl Renderer {
             occupied,
         };
         scene.render(region, cancel)
+    }
+}
+
+/// The occupancy grid a frame skips empty space with, if it does.
+fn occupancy<'a>(
+    cache: &'a mut Keyed<u64, Vec<u8>>,
+    opts: &RenderOptions,
+    tf_version: u64,
+    minmax: &MinMaxGrid,
+    lut: &Lut,
+) -> Result<Option<&'a [u8]>> {
+    if !opts.empty_space_skipping {
+        return Ok(None);
+    }
+    let occ = cache.get_or_build(tf_version, || Ok(minmax.classify(lut)))?;
+    Ok(Some(occ.as_slice()))
+}
+
+/// The normal volume a shaded frame reads (it depends on the volume only).
+fn normals<'a, T: Scalar>(
+    cache: &'a mut Keyed<(), NormalVolume>,
+    opts: &RenderOptions,
+    grid: &Grid<T>,
+) -> Result<Option<&'a NormalVolume>> {
+    match opts.shading {
+        Some(_) => Ok(Some(
+            cache.get_or_build((), || Ok(NormalVolume::new(grid)))?,
+        )),
+        None => Ok(None),
     }
 }
 
