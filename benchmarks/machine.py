@@ -31,7 +31,7 @@ def describe() -> str:
     text = f"{model}, flags {' '.join(have) or 'unknown'}"
     if lacks:
         text += f" (no {', '.join(lacks)})"
-    return f"{text}; fieldray kernels: {fr._native.cpu_paths()}; {os.cpu_count()} cores"
+    return f"{text}; fieldray kernels: {fr.cpu_paths()}; {os.cpu_count()} cores"
 
 
 if __name__ == "__main__":

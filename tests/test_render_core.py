@@ -131,3 +131,63 @@ def test_one_shot_cache_keeps_no_volume_alive():
     del vol
     gc.collect()
     assert ref() is None
+
+
+def test_one_shot_cache_is_dropped_with_its_volume():
+    vol = fr.Volume(np.random.default_rng(2).random((10, 10, 10), dtype=np.float32))
+    fr.render(vol, "fire", None, (8, 8))
+    assert render_module._OneShot.renderer is not None
+    del vol
+    gc.collect()
+    assert render_module._OneShot.renderer is None
+
+
+def test_one_shot_calls_from_several_threads_get_their_own_images(scene):
+    import threading
+
+    vol, _, cam = scene
+    presets = ["fire", "bands", "cool-warm"]
+    want = {p: fr.Renderer(vol, p).render(cam, (16, 12)) for p in presets}
+    bad = []
+
+    def work(p):
+        for _ in range(15):
+            if not np.array_equal(fr.render(vol, p, cam, (16, 12)), want[p]):
+                bad.append(p)
+
+    threads = [threading.Thread(target=work, args=(p,)) for p in presets]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert bad == []
+
+
+def test_a_new_ambient_table_rebuilds_the_light_caches(scene):
+    vol, _, cam = scene
+    r = fr.Renderer(vol, "fire", model="ambient", radius=3.0)
+    r.render(cam, (16, 12), albedo=0.9)
+    again = r.render(cam, (16, 12), albedo=0.5)
+    fresh = fr.Renderer(vol, "fire", model="ambient", radius=3.0).render(cam, (16, 12),
+                                                                         albedo=0.5)
+    assert np.array_equal(again, fresh)
+    assert r.stats["radiance_builds"] == 2
+
+
+@pytest.mark.parametrize("kwargs, exc, match", [
+    ({"step": 1e-30}, ValueError, "^step: "),
+    ({"jitter": "no"}, TypeError, "^jitter: "),
+    ({"seed": -1}, ValueError, "^seed: "),
+    ({"seed": 2**70}, ValueError, "^seed: "),
+    ({"seed": 1.5}, TypeError, "^seed: "),
+    ({"interval_table": -1}, ValueError, "^interval_table: "),
+])
+def test_frame_options_are_checked_naming_the_argument(scene, kwargs, exc, match):
+    vol, tf, cam = scene
+    with pytest.raises(exc, match=match):
+        fr.Renderer(vol, tf, model="interval").render(cam, (8, 8), **kwargs)
+
+
+def test_cpu_paths_says_which_kernels_run():
+    paths = fr.cpu_paths()
+    assert paths == "portable" or paths.startswith(("avx2", "avx512f"))

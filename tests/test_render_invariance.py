@@ -94,7 +94,8 @@ def dvr_stats(r):
     s = dict(r.stats)
     assert all(s.pop(k) == 0 for k in ("extinction_builds", "ambient_extinction_builds",
                                        "occlusion_builds", "transmittance_builds",
-                                       "radiance_builds"))
+                                       "radiance_builds", "interval_table_builds",
+                                       "interval_classification_builds"))
     return s
 
 

@@ -12,7 +12,7 @@ if "FIELDRAY_THREADS" in _os.environ and "RAYON_NUM_THREADS" not in _os.environ:
     _os.environ["RAYON_NUM_THREADS"] = _os.environ["FIELDRAY_THREADS"]
 
 from . import ambient, datasets  # noqa: E402
-from ._native import __version__  # noqa: E402
+from ._native import __version__, cpu_paths  # noqa: E402
 from .camera import Camera  # noqa: E402
 from .image import save_animation, save_image, to_srgb8  # noqa: E402
 from .io import FormatError, load, save  # noqa: E402
@@ -30,6 +30,7 @@ __all__ = [
     "TransferFunction",
     "Volume",
     "__version__",
+    "cpu_paths",
     "ambient",
     "datasets",
     "load",

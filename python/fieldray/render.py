@@ -11,6 +11,8 @@ caches, and so on (``Renderer.stats`` counts the builds)."""
 
 from __future__ import annotations
 
+import threading
+import weakref
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -20,7 +22,7 @@ from ._checks import number, size2, vec3
 from .camera import Camera
 from .image import srgb_to_linear
 from .transfer import TransferFunction
-from .volume import as_volume
+from .volume import Volume, as_volume
 
 
 def _light_color(color) -> tuple:
@@ -112,6 +114,23 @@ class _Options:
     interval_table: int = 128
 
 
+def _flag(value, name: str) -> bool:
+    """A bool (numpy's too, or 0 / 1), not any object with a truth value:
+    ``jitter="no"`` is an error, not True."""
+    if isinstance(value, (bool, np.bool_)) or (isinstance(value, (int, np.integer))
+                                               and value in (0, 1)):
+        return bool(value)
+    raise TypeError(f"{name}: expected True or False, got {value!r}")
+
+
+def _integer(value, name: str, lo: int, hi: int) -> int:
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
+        raise TypeError(f"{name}: expected an integer, got {value!r}")
+    if not lo <= int(value) <= hi:
+        raise ValueError(f"{name}: expected an integer in [{lo}, {hi}], got {value}")
+    return int(value)
+
+
 def _background(bg) -> tuple:
     if isinstance(bg, str):
         from PIL import ImageColor
@@ -178,7 +197,7 @@ class Renderer:
     """
 
     def __init__(self, volume, tf=None, *, threads: int | None = None, **options):
-        self.volume = as_volume(volume)
+        self._volume = as_volume(volume)
         self._tf = TransferFunction.coerce(tf)
         self._resolved = self._tf.resolve(self.volume)
         if threads is not None:
@@ -188,6 +207,14 @@ class Renderer:
         self._native = _native.Renderer(self.volume.array, self.volume.spacing,
                                         self.volume.origin, self._resolved.points, threads)
         self._tile_costs = None
+
+    @property
+    def volume(self) -> Volume:
+        """The volume this renderer's caches were built from. A Renderer
+        assumes its samples stay as they are: after changing the array in
+        place, make a new Renderer (``fieldray.render`` notices by itself).
+        One Renderer serves one thread at a time; use one per thread."""
+        return self._volume
 
     @property
     def transfer_function(self) -> TransferFunction:
@@ -244,19 +271,24 @@ class Renderer:
         if o.reconstruction not in RECONSTRUCTIONS:
             raise ValueError(f"reconstruction: expected one of {', '.join(RECONSTRUCTIONS)}, "
                              f"got {o.reconstruction!r}")
-        o.interval_table = int(number(o.interval_table, "interval_table"))
+        o.interval_table = _integer(o.interval_table, "interval_table", 0, 2**63 - 1)
         o.background = _background(o.background)
-        o.seed = int(o.seed)
+        o.seed = _integer(o.seed, "seed", 0, 2**64 - 1)
+        for k in ("preintegrated", "empty_space_skipping", "jitter"):
+            setattr(o, k, _flag(getattr(o, k), k))
+        if o.head_light is not None:
+            o.head_light = _flag(o.head_light, "head_light")
         return o
 
     def _frame(self, size, region, o: _Options) -> dict:
+        # (The core checks every value; here they only get the core's types.)
         """The frame as the core's typed options (keys = argument names)."""
         frame = {
             "size": size, "region": region, "step": o.step,
-            "preintegrated": bool(o.preintegrated), "early_termination": o.early_termination,
-            "empty_space_skipping": bool(o.empty_space_skipping), "background": o.background,
-            "jitter": bool(o.jitter), "seed": o.seed, "model": o.model,
-            "shading": None, "illumination": None, "interval": None,
+            "preintegrated": o.preintegrated, "early_termination": o.early_termination,
+            "empty_space_skipping": o.empty_space_skipping, "background": o.background,
+            "jitter": o.jitter, "seed": o.seed, "model": o.model,
+            "shading": None, "illumination": None, "interval": None, "check_finite": True,
         }
         if o.model in ("ea", "interval"):
             head = o.head_light if o.head_light is not None else not o.lights
@@ -316,7 +348,11 @@ class Renderer:
             if len(region) != 4 or min(region) < 0:
                 raise ValueError(f"region: expected (x0, y0, x1, y1) of non-negative "
                                  f"integers, got {region!r}")
-        frame = self._frame((w, h), region, self._merged(overrides))
+        return self._render(camera, (w, h), region, overrides, check_finite=True)
+
+    def _render(self, camera, size, region, overrides, check_finite: bool) -> np.ndarray:
+        frame = self._frame(size, region, self._merged(overrides))
+        frame["check_finite"] = check_finite
         pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels
@@ -325,9 +361,15 @@ class Renderer:
                      **overrides) -> np.ndarray:
         """Re-render pixel ``(x, y)`` (column, row from the top) of the
         ``size`` image alone: its linear premultiplied RGBA, exactly as in the
-        full image (for debugging one ray)."""
-        x, y = int(x), int(y)
-        return self.render(camera, size, region=(x, y, x + 1, y + 1), **overrides)[0, 0]
+        full image, NaN included (for debugging one ray: a render that
+        produced a NaN names the pixel)."""
+        if camera is None:
+            camera = Camera.orbit(self.volume)
+        if not isinstance(camera, Camera):
+            raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
+        x, y = _integer(x, "x", 0, 2**31), _integer(y, "y", 0, 2**31)
+        return self._render(camera, size2(size), (x, y, x + 1, y + 1), overrides,
+                            check_finite=False)[0, 0]
 
     # Illumination parameters: each setter changes the defaults of later
     # renders; the caches that depend on the value are rebuilt on the next one.
@@ -348,8 +390,6 @@ class Renderer:
         """An illumination cache as a :class:`~fieldray.Volume` (``extinction``,
         ``ambient_extinction``, ``occlusion``, ``transmittance``, ``radiance``;
         the last two per light), or ``None`` if not built yet."""
-        from .volume import Volume
-
         got = self._native.cache(str(name), int(light))
         if got is None:
             return None
@@ -385,26 +425,46 @@ class _OneShot:
     reused when the next call's volume has the same samples (a hash of its
     contents), shape, type, spacing and origin, so a loop of one-shot calls
     pays for the volume's caches once. Between calls it holds no reference to
-    the volume, so a volume the caller drops is freed."""
+    the volume, and its caches go when the volume they came from is freed.
+    A call checks the renderer out while it renders, so calls from several
+    threads never share one (the others make their own)."""
 
+    lock = threading.Lock()
     renderer: Renderer | None = None
     key: tuple | None = None
 
     @classmethod
-    def renderer_for(cls, volume, tf, threads) -> Renderer:
+    def checkout(cls, volume, tf, threads) -> tuple[Renderer, tuple]:
         vol = as_volume(volume)
         a = vol.array
         key = (_native.fingerprint(a), a.shape, a.dtype.str, vol.spacing, vol.origin, threads)
-        r = cls.renderer
-        if r is None or cls.key != key:
-            cls.renderer = cls.key = None  # free the old caches first
+        with cls.lock:
+            r = cls.renderer if cls.key == key else None
+            if r is not None:
+                cls.renderer = cls.key = None
+        if r is None:
             r = Renderer(vol, tf, threads=threads)
-            cls.key = key
+            # The caches die with the volume they were made for.
+            try:
+                weakref.finalize(volume, cls.forget, key)
+            except TypeError:
+                pass  # an object without weak references: kept until replaced
         else:
-            r.volume = vol
+            r._volume = vol
             r.set_transfer_function(tf)
-        cls.renderer = r
-        return r
+        return r, key
+
+    @classmethod
+    def checkin(cls, r: Renderer, key: tuple) -> None:
+        r._volume = None
+        with cls.lock:
+            cls.renderer, cls.key = r, key
+
+    @classmethod
+    def forget(cls, key: tuple) -> None:
+        with cls.lock:
+            if cls.key == key:
+                cls.renderer = cls.key = None
 
 
 def render(volume, tf=None, camera: Camera | None = None, size=(512, 512), region=None,
@@ -416,8 +476,8 @@ def render(volume, tf=None, camera: Camera | None = None, size=(512, 512), regio
     threads = options.pop("threads", None)
     if threads is not None:
         threads = int(number(threads, "threads", 1))
-    r = _OneShot.renderer_for(volume, tf, threads)
+    r, key = _OneShot.checkout(volume, tf, threads)
     try:
         return r.render(camera, size, region=region, **options)
     finally:
-        r.volume = None
+        _OneShot.checkin(r, key)

@@ -169,6 +169,7 @@ struct FrameArg {
     model: String,
     illumination: Option<IllumArg>,
     interval: Option<IntervalArg>,
+    check_finite: bool,
 }
 
 impl FrameArg {
@@ -227,6 +228,7 @@ impl FrameArg {
             jitter: self.jitter,
             seed: self.seed,
             model,
+            check_finite: self.check_finite,
         })
     }
 }
@@ -339,6 +341,11 @@ impl PyRenderer {
         d.set_item("classification_builds", s.classification_builds)?;
         d.set_item("preintegration_builds", s.preintegration_builds)?;
         d.set_item("normal_builds", s.normal_builds)?;
+        d.set_item("interval_table_builds", s.interval_table_builds)?;
+        d.set_item(
+            "interval_classification_builds",
+            s.interval_classification_builds,
+        )?;
         let i = self.inner.illum_stats();
         d.set_item("extinction_builds", i.extinction_builds)?;
         d.set_item("ambient_extinction_builds", i.ambient_extinction_builds)?;
@@ -423,8 +430,10 @@ impl PyRenderer {
     }
 }
 
-/// `cpu_paths()`: the CPU code paths the kernels use ("portable", "avx2",
-/// "avx512f+avx2"), as chosen once per process.
+/// `cpu_paths()`: the CPU code paths the kernels use, as chosen once per
+/// process: "portable", or the vector instruction sets and how the ray
+/// packets load cell corners, e.g. "avx2, row loads" or "avx512f+avx2,
+/// gathers".
 #[pyfunction]
 pub fn cpu_paths() -> &'static str {
     fieldray::cpu::describe()

@@ -23,16 +23,17 @@ impl<K: PartialEq, V> Keyed<K, V> {
     /// The value for `key`, built by `build` unless the last one was built
     /// from an equal key.
     pub fn get_or_build(&mut self, key: K, build: impl FnOnce() -> Result<V>) -> Result<&V> {
-        let fresh = matches!(&self.entry, Some((k, _)) if *k == key);
-        if !fresh {
+        if !matches!(&self.entry, Some((k, _)) if *k == key) {
             // Drop the old value first: large caches are not held twice.
             self.entry = None;
-            self.entry = Some((key, build()?));
+            let value = build()?;
             self.builds += 1;
+            return Ok(&self.entry.insert((key, value)).1);
         }
         match &self.entry {
             Some((_, v)) => Ok(v),
-            None => unreachable!("the entry was set above"),
+            // (The key matched an entry above; NLL cannot see it there.)
+            None => unreachable!("an entry with an equal key"),
         }
     }
 

@@ -451,8 +451,8 @@ pub struct Caches {
     /// ambient ray caster reads per sample, in one look-up:
     /// `[r σ̄_t(x), L̄_d,1(x − r ω_1), …]` (Algorithm 4.1, lines 9 and 16).
     radiance: Keyed<LightKey, (Field, Field)>,
-    /// The table's slice at the phase function's g.
-    slice: Keyed<f32, Arc<PhaseSlice>>,
+    /// The table's slice at the phase function's g. Key: table version, g.
+    slice: Keyed<(u64, f32), Arc<PhaseSlice>>,
 }
 
 /// What a per-light cache was built from (`g` and `radius` only matter to
@@ -460,6 +460,8 @@ pub struct Caches {
 #[derive(Debug, Clone, PartialEq)]
 struct LightKey {
     tf_version: u64,
+    /// Which ambient table (radiance cache only; 0 otherwise).
+    table_version: u64,
     lights: Vec<Light>,
     scale: f32,
     step: f32,
@@ -536,14 +538,17 @@ impl Caches {
     }
 
     /// Build what `illum` needs for the current transfer function
-    /// (`tf_version`, classified by `lut`); reuse everything else.
+    /// (`tf_version`, classified by `lut`) and ambient table (`table`, with
+    /// a version that changes whenever the table does); reuse everything
+    /// else.
+    #[allow(clippy::too_many_arguments)]
     pub fn prepare<'a, T: Scalar>(
         &'a mut self,
         grid: &Grid<T>,
         lut: &Lut,
         tf_version: u64,
         illum: &'a Illumination,
-        table: Option<&AmbientTable>,
+        table: Option<(u64, &AmbientTable)>,
         cancel: &Cancel,
     ) -> Result<Prepared<'a>> {
         illum.validate()?;
@@ -610,6 +615,7 @@ impl Caches {
             Kind::Shadow => {
                 let key = LightKey {
                     tf_version,
+                    table_version: 0,
                     lights: illum.lights.clone(),
                     scale,
                     step: illum.shadow_step,
@@ -629,7 +635,7 @@ impl Caches {
                 ModelCaches::Shadow { transmittance }
             }
             Kind::Ambient => {
-                let table = table.ok_or_else(|| crate::Error::Value {
+                let (table_version, table) = table.ok_or_else(|| crate::Error::Value {
                     arg: "table",
                     expected: "a pre-integrated ambient table for the ambient model".into(),
                     got: "none".into(),
@@ -647,11 +653,12 @@ impl Caches {
                             coarse.fill(cancel, |p, out| out[0] = f.sample(p))?;
                             Ok((f, coarse))
                         })?;
-                let slice = self
-                    .slice
-                    .get_or_build(illum.g, || Ok(Arc::new(table.slice(illum.g))))?;
+                let slice = self.slice.get_or_build((table_version, illum.g), || {
+                    Ok(Arc::new(table.slice(illum.g)))
+                })?;
                 let key = LightKey {
                     tf_version,
+                    table_version,
                     lights: illum.lights.clone(),
                     scale,
                     step: 0.0,

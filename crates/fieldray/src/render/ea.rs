@@ -9,10 +9,10 @@
 //! the same samples, the packet leaping over invisible blocks as a whole);
 //! otherwise, and with pre-integration, the portable per-ray path below.
 
-use super::film::{count_samples, render_tiles, Image};
+use super::film::{count_samples, each_pixel, render_tiles, Image};
 use super::march::march;
 use super::options::{Region, RenderOptions};
-use super::ray::{over_background, premultiplied, PixelRay};
+use super::ray::{premultiplied, Accum, PixelRay};
 use super::shading::Lighting;
 use crate::camera::Camera;
 use crate::cancel::Cancel;
@@ -64,13 +64,7 @@ impl<T: Scalar> Ea<'_, T> {
             // SAFETY: `packets` is set only when the CPU has AVX2 and FMA.
             return unsafe { self.tile_packets(t, lut) };
         }
-        let mut out = Vec::with_capacity(t.width() * t.height());
-        for y in t.y0..t.y1 {
-            for x in t.x0..t.x1 {
-                out.push(self.pixel(x, y));
-            }
-        }
-        out
+        each_pixel(t, |x, y| self.pixel(x, y))
     }
 
     /// One pixel: its ray composited front to back over the background.
@@ -92,7 +86,7 @@ impl<T: Scalar> Ea<'_, T> {
         } = pr;
         let view = -ray.dir;
         let stop_at = 1.0 - o.early_termination;
-        let mut acc = ([0.0f32; 3], 1.0f32);
+        let mut acc = Accum::EMPTY;
         // Pre-integration carries the back sample of segment k to k + 1.
         let mut carried: Option<(i64, f32)> = None;
         let taken = Cell::new(0u64);
@@ -108,7 +102,7 @@ impl<T: Scalar> Ea<'_, T> {
         };
         // Composite one segment's premultiplied colour and opacity `e` (for a
         // full step) over `[ta, tb]`; false once the ray is opaque enough.
-        let composite = |acc: &mut ([f32; 3], f32), e: [f32; 4], ta: f32, tb: f32| -> bool {
+        let composite = |acc: &mut Accum, e: [f32; 4], ta: f32, tb: f32| -> bool {
             if e[3] <= 0.0 || tb <= ta {
                 return true;
             }
@@ -117,12 +111,8 @@ impl<T: Scalar> Ea<'_, T> {
             if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
                 c = light.shade(c, alpha, nv.sample(ray_v.at(ta)), view);
             }
-            let (rgb, trans) = acc;
-            for ch in 0..3 {
-                rgb[ch] += *trans * c[ch];
-            }
-            *trans *= 1.0 - alpha;
-            *trans > stop_at
+            acc.add([c[0], c[1], c[2], alpha]);
+            acc.trans > stop_at
         };
         march(
             &ray_v,
@@ -134,7 +124,7 @@ impl<T: Scalar> Ea<'_, T> {
             self.occupancy,
             |k_from, k_to| {
                 // One segment through the portable path (any model).
-                let mut one = |acc: &mut ([f32; 3], f32), k: i64| -> bool {
+                let mut one = |acc: &mut Accum, k: i64| -> bool {
                     let (ta, tb) = seg(k);
                     if tb <= ta {
                         return true;
@@ -185,6 +175,6 @@ impl<T: Scalar> Ea<'_, T> {
             },
         );
         count_samples(taken.get());
-        over_background(acc.0, acc.1, bg_pm)
+        acc.over(bg_pm)
     }
 }

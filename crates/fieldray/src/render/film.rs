@@ -47,6 +47,19 @@ pub fn count_samples(n: u64) {
     SAMPLES.with(|c| c.set(c.get() + n));
 }
 
+/// The pixels of tile `t` in row-major order, one `pixel(x, y)` each (the
+/// models' per-tile loop, written once).
+#[inline(always)]
+pub fn each_pixel(t: Region, mut pixel: impl FnMut(usize, usize) -> [f32; 4]) -> Vec<[f32; 4]> {
+    let mut out = Vec::with_capacity(t.width() * t.height());
+    for y in t.y0..t.y1 {
+        for x in t.x0..t.x1 {
+            out.push(pixel(x, y));
+        }
+    }
+    out
+}
+
 /// Render `region` tile by tile in parallel: `shade(tile)` returns the
 /// tile's pixels in row-major order (and counts its samples with
 /// [`count_samples`]).
@@ -84,16 +97,6 @@ where
         })
         .collect();
     cancel.check()?;
-    // No NaN is written silently: name the first bad pixel instead.
-    for (px, c) in &shaded {
-        if let Some(n) = px.iter().position(|p| p.iter().any(|v| !v.is_finite())) {
-            let t = c.region;
-            return Err(crate::Error::NonFinite {
-                x: t.x0 + n % t.width(),
-                y: t.y0 + n / t.width(),
-            });
-        }
-    }
     let (w, h) = (region.width(), region.height());
     let mut pixels = vec![0.0f32; w * h * 4];
     let mut costs = Vec::with_capacity(shaded.len());
@@ -111,6 +114,25 @@ where
         pixels,
         tiles: costs,
     })
+}
+
+impl Image {
+    /// No NaN is written silently: `Err` naming the first pixel (in the full
+    /// image's coordinates) with a NaN or infinite component.
+    pub fn check_finite(&self) -> crate::Result<()> {
+        let w = self.region.width();
+        match self
+            .pixels
+            .chunks_exact(4)
+            .position(|p| p.iter().any(|v| !v.is_finite()))
+        {
+            None => Ok(()),
+            Some(n) => Err(crate::Error::NonFinite {
+                x: self.region.x0 + n % w,
+                y: self.region.y0 + n / w,
+            }),
+        }
+    }
 }
 
 fn cost(region: Region, samples: u64, nanos: u64) -> TileCost {
@@ -137,16 +159,29 @@ mod tests {
             }
             v
         };
-        let e = render_tiles(Region::full(20, 10), &Cancel::new(), shade).unwrap_err();
+        let img = render_tiles(Region::full(20, 10), &Cancel::new(), shade).unwrap();
+        let e = img.check_finite().unwrap_err();
         assert_eq!(e, crate::Error::NonFinite { x: 13, y: 6 });
         assert!(e.to_string().contains("render_pixel(camera, size, 13, 6)"));
+        let part = Region {
+            x0: 11,
+            y0: 5,
+            x1: 16,
+            y1: 9,
+        };
+        let img = render_tiles(part, &Cancel::new(), shade).unwrap();
+        assert_eq!(
+            img.check_finite(),
+            Err(crate::Error::NonFinite { x: 13, y: 6 })
+        );
         let fine = Region {
             x0: 0,
             y0: 0,
             x1: 12,
             y1: 10,
         };
-        assert!(render_tiles(fine, &Cancel::new(), shade).is_ok());
+        let img = render_tiles(fine, &Cancel::new(), shade).unwrap();
+        assert!(img.check_finite().is_ok());
     }
 
     #[test]

@@ -4,10 +4,10 @@
 //! empty-space skipping and the early termination are the emission–absorption
 //! model's ([`super::march`]); the models' caches are [`crate::illum`]'s.
 
-use super::film::{count_samples, render_tiles, Image};
+use super::film::{count_samples, each_pixel, render_tiles, Image};
 use super::march::march;
 use super::options::{Region, RenderOptions};
-use super::ray::{over_background, premultiplied, PixelRay};
+use super::ray::{premultiplied, Accum, PixelRay};
 use super::shading::Lighting;
 use crate::camera::Camera;
 use crate::cancel::Cancel;
@@ -85,18 +85,11 @@ impl History {
 impl<T: Scalar> Illuminated<'_, T> {
     pub(crate) fn render(&self, region: Region, cancel: &Cancel) -> Result<Image> {
         render_tiles(region, cancel, |t| {
-            let (x0, y0, x1, y1) = (t.x0, t.y0, t.x1, t.y1);
-            let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
             let mut history = History {
                 points: Vec::with_capacity(256),
                 cursor: 0,
             };
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    out.push(self.pixel(x, y, &mut history));
-                }
-            }
-            out
+            each_pixel(t, |x, y| self.pixel(x, y, &mut history))
         })
     }
 
@@ -117,8 +110,7 @@ impl<T: Scalar> Illuminated<'_, T> {
         } = pr;
         history.restart(t0);
         let mut st = RayState {
-            rgb: [0.0; 3],
-            trans: 1.0,
+            acc: Accum::EMPTY,
             history,
         };
         let seg = |k: i64| pr.segment(k, dt);
@@ -232,7 +224,7 @@ impl<T: Scalar> Illuminated<'_, T> {
             },
         );
         count_samples(taken.get());
-        over_background(st.rgb, st.trans, bg_pm)
+        st.acc.over(bg_pm)
     }
 
     /// Light and composite one visible segment `[ta, tb]` with premultiplied
@@ -270,7 +262,7 @@ impl<T: Scalar> Illuminated<'_, T> {
                 occlusion,
             } => super::ambient::light(self, lit, slice, occlusion, &s, st.history, angles),
         };
-        let t_out = lit.t_out.unwrap_or(st.trans);
+        let t_out = lit.t_out.unwrap_or(st.acc.trans);
         self.composite(st, ta, tb, e, lit.scattered, lit.own, t_out)
     }
 
@@ -313,19 +305,19 @@ impl<T: Scalar> Illuminated<'_, T> {
         let stop_at = 1.0 - self.opts.early_termination;
         let scatter = il.albedo > 0.0;
         let emit = (1.0 - il.albedo) * il.emission;
-        let trans = st.trans;
+        let trans = st.acc.trans;
         for ch in 0..3 {
-            st.rgb[ch] +=
+            st.acc.rgb[ch] +=
                 t_out * il.albedo * e[ch] * scattered[ch] + trans * (emit * e[ch] + own[ch]);
         }
-        st.trans *= 1.0 - e[3];
+        st.acc.trans *= 1.0 - e[3];
         if il.kind == Kind::Ambient && scatter {
-            st.history.push(ta, trans, tb, st.trans);
+            st.history.push(ta, trans, tb, st.acc.trans);
             // Stop when the transmittance later samples read (r behind
             // them) is negligible.
             st.history.at(tb - radius) > stop_at
         } else {
-            st.trans > stop_at
+            st.acc.trans > stop_at
         }
     }
 }
@@ -352,9 +344,9 @@ pub(super) struct Light {
     pub(super) own: [f32; 3],
 }
 
-/// The accumulating state of one ray.
+/// The accumulating state of one ray: what it gathered, and the history of
+/// its transmittance (read by the ambient model).
 struct RayState<'h> {
-    rgb: [f32; 3],
-    trans: f32,
+    acc: Accum,
     history: &'h mut History,
 }

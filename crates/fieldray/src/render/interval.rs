@@ -18,9 +18,9 @@
 //! if shading is on) and the DVR pieces between come from the
 //! pre-integration table.
 
-use super::film::{count_samples, render_tiles, Image};
+use super::film::{count_samples, each_pixel, render_tiles, Image};
 use super::options::{Region, RenderOptions};
-use super::ray::{over_background, premultiplied, PixelRay};
+use super::ray::{premultiplied, Accum, PixelRay};
 use super::shading::Lighting;
 use crate::camera::Camera;
 use crate::cancel::Cancel;
@@ -61,41 +61,25 @@ struct Traversal {
     reached: f32,
 }
 
-struct RayState {
-    rgb: [f32; 3],
-    trans: f32,
+/// A ray's accumulation and the interval traversal it is in.
+struct Walk {
+    acc: Accum,
     open: Option<Traversal>,
-}
-
-impl RayState {
-    #[inline]
-    fn add(&mut self, e: [f32; 4]) {
-        for (acc, &c) in self.rgb.iter_mut().zip(&e[..3]) {
-            *acc += self.trans * c;
-        }
-        self.trans *= 1.0 - e[3];
-    }
 }
 
 impl<T: Scalar> IntervalScene<'_, T> {
     pub(crate) fn render(&self, region: Region, cancel: &Cancel) -> Result<Image> {
+        let wide = crate::cpu::avx2();
         render_tiles(region, cancel, |t| {
-            let (x0, y0, x1, y1) = (t.x0, t.y0, t.x1, t.y1);
-            let mut out = Vec::with_capacity((x1 - x0) * (y1 - y0));
-            let wide = crate::cpu::avx2();
-            for y in y0..y1 {
-                for x in x0..x1 {
-                    #[cfg(fieldray_x86)]
-                    if wide {
-                        // SAFETY: the CPU has AVX2 and FMA (checked at run time).
-                        out.push(unsafe { self.pixel_avx2(x, y) });
-                        continue;
-                    }
-                    let _ = wide;
-                    out.push(self.pixel(x, y));
+            each_pixel(t, |x, y| {
+                #[cfg(fieldray_x86)]
+                if wide {
+                    // SAFETY: the CPU has AVX2 and FMA (checked at run time).
+                    return unsafe { self.pixel_avx2(x, y) };
                 }
-            }
-            out
+                let _ = wide;
+                self.pixel(x, y)
+            })
         })
     }
 
@@ -117,9 +101,8 @@ impl<T: Scalar> IntervalScene<'_, T> {
         };
         let [nx, ny, nz] = g.dims();
         let cells = [nx - 1, ny - 1, nz - 1];
-        let mut st = RayState {
-            rgb: [0.0; 3],
-            trans: 1.0,
+        let mut st = Walk {
+            acc: Accum::EMPTY,
             open: None,
         };
         let stop = 1.0 - o.early_termination;
@@ -130,7 +113,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
         match self.occupied {
             None => {
                 for span in Dda::new(&pr.ray_v, cells, pr.t0, pr.t1) {
-                    if st.trans <= stop {
+                    if st.acc.trans <= stop {
                         break;
                     }
                     self.cell(&mut st, span, &mut carried, &pr, view);
@@ -146,7 +129,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
                     dir: pr.ray_v.dir * inv,
                 };
                 for blk in Dda::new(&ray_b, bdims, pr.t0, pr.t1) {
-                    if st.trans <= stop {
+                    if st.acc.trans <= stop {
                         break;
                     }
                     let [i, j, k] = blk.cell;
@@ -156,7 +139,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
                         continue;
                     }
                     for span in Dda::new(&pr.ray_v, cells, blk.t_in, blk.t_out) {
-                        if st.trans <= stop {
+                        if st.acc.trans <= stop {
                             break;
                         }
                         // A cell of the neighbouring block (rounding at the
@@ -170,14 +153,14 @@ impl<T: Scalar> IntervalScene<'_, T> {
             }
         }
         count_samples(taken);
-        over_background(st.rgb, st.trans, bg_pm)
+        st.acc.over(bg_pm)
     }
 
     /// One cell of Algorithm 5.1: reconstruction, pieces, compositing.
     #[inline(always)]
     fn cell(
         &self,
-        st: &mut RayState,
+        st: &mut Walk,
         span: CellSpan,
         carried: &mut Option<f32>,
         pr: &PixelRay,
@@ -253,7 +236,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
     /// parameter `t` (Algorithm 5.1, lines 15–20, with Algorithm 5.2).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn piece(&self, st: &mut RayState, sa: f32, sb: f32, d: f32, t: f32, pr: &PixelRay, view: V3) {
+    fn piece(&self, st: &mut Walk, sa: f32, sb: f32, d: f32, t: f32, pr: &PixelRay, view: V3) {
         // Cut at the boundaries of the intervals the piece starts or ends
         // in: parts (from, to, interval or free), in traversal order.
         let ivs = self.intervals;
@@ -300,7 +283,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
                     self.free_part(st, u, v, length(u, v), param(u), pr, view);
                 }
             }
-            if st.trans <= 1.0 - self.opts.early_termination {
+            if st.acc.trans <= 1.0 - self.opts.early_termination {
                 return;
             }
         }
@@ -309,7 +292,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
     /// A part inside interval `i`: it counts only beyond what the current
     /// traversal of `i` reached, in its direction.
     #[inline(always)]
-    fn interval_part(&self, st: &mut RayState, i: usize, u: f32, v: f32) {
+    fn interval_part(&self, st: &mut Walk, i: usize, u: f32, v: f32) {
         if u == v {
             return;
         }
@@ -342,7 +325,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
             } else {
                 0.0
             };
-            st.add([
+            st.acc.add([
                 iv.color[0] * a_hat,
                 iv.color[1] * a_hat,
                 iv.color[2] * a_hat,
@@ -359,16 +342,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
     /// in closed form (an interval crossed whole has its full opacity).
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
-    fn free_part(
-        &self,
-        st: &mut RayState,
-        u: f32,
-        v: f32,
-        d: f32,
-        t: f32,
-        pr: &PixelRay,
-        view: V3,
-    ) {
+    fn free_part(&self, st: &mut Walk, u: f32, v: f32, d: f32, t: f32, pr: &PixelRay, view: V3) {
         let (lo, hi) = (u.min(v), u.max(v));
         let list = self.intervals.list();
         if !self.visible(lo, hi) {
@@ -402,7 +376,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
                 continue;
             }
             let dd = length(from, near);
-            st.add(self.table.lookup(from, near, dd));
+            st.acc.add(self.table.lookup(from, near, dd));
             let t_near = t_from + dd;
             let mut c = iv.color.map(|x| x * iv.alpha);
             if iv.lo == iv.hi {
@@ -411,10 +385,10 @@ impl<T: Scalar> IntervalScene<'_, T> {
                     c = l.shade(c, iv.alpha, dir, view);
                 }
             }
-            st.add([c[0], c[1], c[2], iv.alpha]);
+            st.acc.add([c[0], c[1], c[2], iv.alpha]);
             from = far;
             t_from = t_near + length(near, far);
         }
-        st.add(self.table.lookup(from, v, length(from, v)));
+        st.acc.add(self.table.lookup(from, v, length(from, v)));
     }
 }

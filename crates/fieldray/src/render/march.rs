@@ -30,9 +30,9 @@ pub fn march(
     mut visit: impl FnMut(i64, i64) -> bool,
 ) {
     let inv_dt = 1.0 / dt;
-    // Index of the segment containing t; t is finite and |index| ≪ 2^62, so
-    // the unchecked conversion is exact (and saves the saturation checks).
-    let first = |t: f32| unsafe { ((t - t_base) * inv_dt).floor().to_int_unchecked::<i64>() };
+    // Index of the segment containing t (a saturating conversion: the
+    // frame's validation bounds the step, not every ray's length).
+    let first = |t: f32| ((t - t_base) * inv_dt).floor() as i64;
     let (k_lo, k_hi) = (first(t0).max(0), first(t1) + 1);
     if k_hi <= k_lo || t1 <= t0 {
         return;

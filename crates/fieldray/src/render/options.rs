@@ -74,6 +74,10 @@ impl Region {
 /// Largest image edge in pixels.
 pub const MAX_SIZE: usize = 32768;
 
+/// Smallest sample distance in voxels: a thousand samples per voxel is
+/// finer than any reference rendering needs.
+pub const MIN_STEP: f32 = 1e-3;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct RenderOptions {
     /// The full image's size in pixels.
@@ -94,6 +98,9 @@ pub struct RenderOptions {
     pub jitter: bool,
     pub seed: u64,
     pub model: Model,
+    /// Refuse a frame with a NaN or infinite pixel (on by default; off to
+    /// look at such a pixel, as `render_pixel` does).
+    pub check_finite: bool,
 }
 
 impl Default for RenderOptions {
@@ -110,6 +117,7 @@ impl Default for RenderOptions {
             jitter: false,
             seed: 0,
             model: Model::default(),
+            check_finite: true,
         }
     }
 }
@@ -142,9 +150,9 @@ impl RenderOptions {
             );
         }
         ensure_value!(
-            self.step.is_finite() && self.step > 0.0,
+            self.step.is_finite() && self.step >= MIN_STEP,
             "step",
-            "a positive number of voxels",
+            format!("a number of voxels >= {MIN_STEP}"),
             self.step
         );
         ensure_value!(

@@ -68,6 +68,36 @@ pub(crate) fn premultiplied(bg: [f32; 4]) -> [f32; 4] {
     [bg[0] * bg[3], bg[1] * bg[3], bg[2] * bg[3], bg[3]]
 }
 
+/// A ray's front-to-back accumulation, written once for every model:
+/// premultiplied colour so far and the transmittance left.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Accum {
+    pub rgb: [f32; 3],
+    pub trans: f32,
+}
+
+impl Accum {
+    pub(crate) const EMPTY: Self = Self {
+        rgb: [0.0; 3],
+        trans: 1.0,
+    };
+
+    /// Composite premultiplied colour and opacity `e` behind what is there.
+    #[inline(always)]
+    pub(crate) fn add(&mut self, e: [f32; 4]) {
+        for (acc, &c) in self.rgb.iter_mut().zip(&e[..3]) {
+            *acc += self.trans * c;
+        }
+        self.trans *= 1.0 - e[3];
+    }
+
+    /// The result over the premultiplied background `bg_pm`.
+    #[inline(always)]
+    pub(crate) fn over(self, bg_pm: [f32; 4]) -> [f32; 4] {
+        over_background(self.rgb, self.trans, bg_pm)
+    }
+}
+
 /// Accumulated premultiplied colour `rgb` with transmittance `trans` over a
 /// premultiplied background.
 #[inline(always)]

@@ -26,10 +26,17 @@ use std::sync::Arc;
 /// change rebuilt only what depends on it.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct CacheStats {
+    /// Built once, with the renderer.
     pub minmax_builds: u64,
+    /// The occupancy of emission–absorption and the illumination models.
     pub classification_builds: u64,
+    /// The emission–absorption pre-integration table.
     pub preintegration_builds: u64,
     pub normal_builds: u64,
+    /// The interval model's classification and pre-integration table.
+    pub interval_table_builds: u64,
+    /// The interval model's block occupancy.
+    pub interval_classification_builds: u64,
 }
 
 /// What the interval model's tables are built from: the transfer function
@@ -56,8 +63,12 @@ pub struct Renderer {
     normals: Keyed<(), NormalVolume>,
     /// Caches of the illumination models.
     illum: Caches,
-    /// The pre-integrated table of ambient volume scattering.
-    table: Option<Arc<AmbientTable>>,
+    /// The pre-integrated table of ambient volume scattering, with a
+    /// version that every new table bumps (the light caches depend on it).
+    table: Option<(u64, Arc<AmbientTable>)>,
+    table_version: u64,
+    /// The element type of the volume the caches were built from.
+    scalar: &'static str,
     interval: Keyed<IntervalKey, (Intervals, IntervalTable)>,
 }
 
@@ -76,6 +87,8 @@ impl Renderer {
             normals: Keyed::default(),
             illum: Caches::new(),
             table: None,
+            table_version: 0,
+            scalar: T::NAME,
             interval: Keyed::default(),
         }
     }
@@ -83,7 +96,8 @@ impl Renderer {
     /// The table the ambient model looks up (its g range and albedo fix
     /// what the model can render).
     pub fn set_ambient_table(&mut self, table: Arc<AmbientTable>) {
-        self.table = Some(table);
+        self.table_version += 1;
+        self.table = Some((self.table_version, table));
     }
 
     pub fn illum_stats(&self) -> IllumStats {
@@ -112,9 +126,11 @@ impl Renderer {
     pub fn stats(&self) -> CacheStats {
         CacheStats {
             minmax_builds: 1,
-            classification_builds: self.occupancy.builds() + self.interval_occupancy.builds(),
-            preintegration_builds: self.preint.builds() + self.interval.builds(),
+            classification_builds: self.occupancy.builds(),
+            preintegration_builds: self.preint.builds(),
             normal_builds: self.normals.builds(),
+            interval_table_builds: self.interval.builds(),
+            interval_classification_builds: self.interval_occupancy.builds(),
         }
     }
 
@@ -131,10 +147,13 @@ impl Renderer {
     ) -> Result<Image> {
         opts.validate()?;
         ensure_shape!(
-            grid.dims() == self.dims,
+            grid.dims() == self.dims && T::NAME == self.scalar,
             "volume",
-            format!("the renderer's volume dims {:?}", self.dims),
-            format!("{:?}", grid.dims())
+            format!(
+                "the renderer's volume: {} of dims {:?}",
+                self.scalar, self.dims
+            ),
+            format!("{} of dims {:?}", T::NAME, grid.dims())
         );
         let region = opts.region();
         match &opts.model {
@@ -208,9 +227,14 @@ impl Renderer {
         let minmax = &self.minmax;
         let occupancy = occupancy(&mut self.occupancy, opts, tf_version, minmax, lut)?;
         let normals = normals(&mut self.normals, opts, grid)?;
-        let prep = self
-            .illum
-            .prepare(grid, lut, tf_version, il, self.table.as_deref(), cancel)?;
+        let prep = self.illum.prepare(
+            grid,
+            lut,
+            tf_version,
+            il,
+            self.table.as_ref().map(|(v, t)| (*v, &**t)),
+            cancel,
+        )?;
         let lighting = opts.shading.as_ref().map(Lighting::new);
         let scene = Illuminated {
             grid,
@@ -641,7 +665,7 @@ mod tests {
                 minmax_builds: 1,
                 classification_builds: 1,
                 preintegration_builds: 1,
-                normal_builds: 0,
+                ..Default::default()
             }
         );
         r.render(
@@ -666,7 +690,7 @@ mod tests {
                 minmax_builds: 1,
                 classification_builds: 2,
                 preintegration_builds: 3,
-                normal_builds: 0,
+                ..Default::default()
             }
         );
         let shaded = RenderOptions {
@@ -692,6 +716,31 @@ mod tests {
         c.cancel();
         let r = render(&g, tf(), &camera(n), &RenderOptions::default(), &c);
         assert_eq!(r.unwrap_err(), crate::Error::Interrupted);
+    }
+
+    #[test]
+    fn a_volume_of_another_type_or_shape_is_refused() {
+        let n = 6;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n; 3], [1.0; 3], [0.0; 3]).unwrap();
+        let mut r = Renderer::new(&g, tf());
+        let bytes = vec![0u8; n * n * n];
+        let other = Grid::new(&bytes, [n; 3], [1.0; 3], [0.0; 3]).unwrap();
+        let o = RenderOptions {
+            width: 4,
+            height: 4,
+            ..Default::default()
+        };
+        let e = r
+            .render(&other, &camera(n), &o, &Cancel::new())
+            .unwrap_err();
+        assert_eq!(e.arg(), Some("volume"), "{e}");
+        let small = Grid::new(&data[..5 * 6 * 6], [6, 6, 5], [1.0; 3], [0.0; 3]).unwrap();
+        let e = r
+            .render(&small, &camera(n), &o, &Cancel::new())
+            .unwrap_err();
+        assert_eq!(e.arg(), Some("volume"), "{e}");
+        assert!(r.render(&g, &camera(n), &o, &Cancel::new()).is_ok());
     }
 
     #[test]
