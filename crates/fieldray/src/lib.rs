@@ -7,7 +7,8 @@
 //! Modules follow the parts of the thesis: [`grid`] (the data model),
 //! [`geometry`] (rays, boxes, DDA traversal), [`camera`], [`transfer`]
 //! (transfer functions and pre-integration), [`macrocell`] (empty-space
-//! skipping), [`cpu`] (the one place that picks CPU code paths), [`render`]
+//! skipping), [`cache`] (derived values keyed by their inputs), [`cpu`] (the
+//! one place that picks CPU code paths), [`render`]
 //! (the render core: one ray marcher and film, with the optical models of
 //! ch. 2.2.4/2.3.2, ch. 4 and ch. 5 as one closed [`render::Model`]), the
 //! models' data and caches in [`illum`] (shadows, ambient occlusion, ambient

@@ -4,7 +4,7 @@
 //! |---|---|
 //! | `options.rs` | the frame: size, [`Region`], sampling, shading, and the closed [`Model`] (emission–absorption with or without pre-integration, shadow, ambient occlusion, ambient scattering, interval); its one validator |
 //! | `film.rs` | tiles over a region on the full image's grid, in parallel, with cancel and per-tile cost ([`TileCost`]: samples, time) |
-//! | `ray.rs` | a pixel's ray (jittered lattice origin) and compositing over the background |
+//! | `ray.rs` | a pixel's ray (jittered lattice origin), front-to-back accumulation, compositing over the background |
 //! | `march.rs` | the marcher: a ray's sample lattice over the occupancy grid, leaping over invisible blocks, driving a model's callback |
 //! | `shading.rs` | Blinn–Phong, directional lights, the per-frame lighting tables |
 //! | `renderer.rs` | [`Renderer`]: the caches of one volume keyed by their inputs ([`crate::cache::Keyed`]), and the dispatch per model |
@@ -34,6 +34,6 @@ mod shadow;
 
 pub use film::{Image, TileCost, TILE};
 pub use march::march;
-pub use options::{IntervalOptions, Model, Region, RenderOptions, MAX_SIZE};
+pub use options::{IntervalOptions, Model, Region, RenderOptions, MAX_SIZE, MIN_STEP};
 pub use renderer::{render, CacheStats, Renderer};
 pub use shading::{DirectionalLight, Shading};
