@@ -299,7 +299,7 @@ pub unsafe fn lerp(a: F8, b: F8, w: F8) -> F8 {
 
 /// Trilinear interpolation in eight lanes. The grid must hold fewer than
 /// [`MAX_SAMPLES`] samples. `GATHER`: the corners of float data through
-/// hardware gathers, else one 64-bit load per lane and row ([`pairs64`]);
+/// hardware gathers, else one 64-bit load per lane and row (`pairs64`);
 /// the results are bitwise the same. (8- and 16-bit data always gather both
 /// x-neighbours with one 32-bit load per lane: per-lane loads measured no
 /// faster for them on the AMD EPYC where they win for floats.)
