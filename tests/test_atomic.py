@@ -143,3 +143,24 @@ def test_interrupted_nebula_run_keeps_the_previous_checkpoint(tmp_path, monkeypa
     vol, infos = nebula.reconstruct_nebula(image, views=4, iterations=10, checkpoint=ckpt,
                                            resume=True)
     assert infos[0].iterations == 10
+
+
+@pytest.mark.parametrize("umask", [0o022, 0o077])
+def test_written_files_get_the_umask_mode(tmp_path, umask):
+    """A file written through atomic_output gets ``0o666 & ~umask``, as other
+    tools give a new file, even when the writer created it ``0o600`` (as
+    ``mkstemp`` does) or the scratch folder is private."""
+    old = os.umask(umask)
+    try:
+        target = tmp_path / "private.bin"
+        with atomic_output(target) as tmp:
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+            os.write(fd, b"data")
+            os.close(fd)
+        fr.save(vol, tmp_path / "v.nhdr")
+        fr.save_image(img, tmp_path / "i.png")
+        for name in ("private.bin", "v.nhdr", "v.raw.gz", "i.png"):
+            mode = os.stat(tmp_path / name).st_mode & 0o777
+            assert mode == 0o666 & ~umask, (name, oct(mode))
+    finally:
+        os.umask(old)

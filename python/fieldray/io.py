@@ -90,7 +90,11 @@ def atomic_output(path):
     :func:`os.replace`, the named file last (so an ``.nhdr`` header never
     names data that is not there yet); when it raises (an error, Ctrl-C),
     everything written is removed and an existing file under the final name
-    is left as it was. Readers never see a half-written file."""
+    is left as it was. Readers never see a half-written file.
+
+    Files moved into place get the mode other tools give a new file,
+    ``0o666 & ~umask`` (folders ``0o777 & ~umask``), whatever the library
+    that wrote them chose (``mkstemp`` and some writers create ``0o600``)."""
     path = os.fspath(path)
     target_dir = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(target_dir):
@@ -99,10 +103,29 @@ def atomic_output(path):
     scratch = tempfile.mkdtemp(dir=target_dir, prefix=".fieldray-")
     try:
         yield os.path.join(scratch, name)
+        file_mode, dir_mode = 0o666 & ~_umask(), 0o777 & ~_umask()
         for part in sorted(os.listdir(scratch), key=lambda n: n == name):
+            src = os.path.join(scratch, part)
+            if not os.path.islink(src):
+                os.chmod(src, dir_mode if os.path.isdir(src) else file_mode)
             os.replace(os.path.join(scratch, part), os.path.join(target_dir, part))
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _umask() -> int:
+    """The process umask, read without changing it where the system allows
+    (``os.umask`` can only be read by setting it, which races with threads)."""
+    try:
+        with open("/proc/self/status") as f:
+            for line in f:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def _volume(array, path: str, spacing, origin, hints: dict) -> Volume:
