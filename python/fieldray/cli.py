@@ -51,8 +51,10 @@ def _open_input(spec: str, args) -> Volume:
 
 
 def _add_input(p: argparse.ArgumentParser) -> None:
+    from .io import _EXTENSIONS  # the formats fieldray.load reads: one list, no drift
+
     p.add_argument("input", metavar="INPUT",
-                   help="volume file (.nrrd .nhdr .nii .nii.gz .npy .npz .raw) or "
+                   help="volume file (" + " ".join(_EXTENSIONS) + ") or "
                         "dataset:NAME[:N] (" + ", ".join(datasets.BUILTIN) + ")")
     g = p.add_argument_group("hints for files without a header (.raw, .npy)")
     g.add_argument("--shape", help="NXxNYxNZ samples (raw)")
