@@ -116,6 +116,18 @@ ILLUMINATION = [
 ]
 
 
+def label_font(height: int):
+    """Pillow's scalable default font at about 1/20 of the tile height (at
+    least 12 px), so labels stay legible and keep their spaces at any demo
+    size; the fixed bitmap font where Pillow has no FreeType."""
+    from PIL import ImageFont
+
+    try:
+        return ImageFont.load_default(size=max(12, round(height / 20)))
+    except (TypeError, ValueError, OSError):
+        return ImageFont.load_default()
+
+
 def labelled_strip(tiles) -> np.ndarray:
     """``[(rgba image, label), ...]`` side by side, each labelled in its
     corner: an opaque linear RGBA array (for :func:`fieldray.save_image`)."""
@@ -126,7 +138,9 @@ def labelled_strip(tiles) -> np.ndarray:
     out = []
     for img, label in tiles:
         im = Image.fromarray(to_srgb8(img)).convert("RGB")
-        ImageDraw.Draw(im).text((8, 8), label, fill=(230, 230, 230))
+        font = label_font(im.height)
+        pad = max(8, im.height // 60)
+        ImageDraw.Draw(im).text((pad, pad), label, font=font, fill=(230, 230, 230))
         out.append(np.asarray(im).astype(np.float32) / 255.0)
     # Back to linear (opaque), so save_image's sRGB encoding restores these pixels.
     rgb = srgb_to_linear(np.concatenate(out, axis=1))
