@@ -1,6 +1,10 @@
 """The command line with real data as users bring it (issue 15): help that
 lists every readable format, a closed pipe, 2-D images, out-of-range options."""
 
+import os
+import subprocess
+import sys
+
 import pytest
 
 from fieldray import io
@@ -14,3 +18,45 @@ def test_help_lists_every_format_load_reads(command, capsys):
     assert ".fits" in out
     for ext in io._EXTENSIONS:
         assert ext in out, ext
+
+
+def _fieldray(*args):
+    return [sys.executable, "-c", "import sys; from fieldray.cli import main; "
+            "sys.exit(main(sys.argv[1:]))", *args]
+
+
+def test_closed_pipe_is_a_quiet_exit():
+    """``fieldray info X | head -1``: the reader goes after the first line of a
+    long listing (more than a pipe buffer, so the writer is still writing)."""
+    p = subprocess.Popen(_fieldray("info", "dataset:hydrogen:16", "--bins", "5000"),
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert p.stdout.readline().startswith(b"shape")
+    p.stdout.close()
+    err = p.stderr.read().decode()
+    assert p.wait(timeout=60) == 141
+    assert err == ""
+
+
+def test_pipe_closed_before_the_first_line():
+    r, w = os.pipe()
+    os.close(r)  # no reader at all: the first write fails
+    try:
+        p = subprocess.run(_fieldray("info", "dataset:hydrogen:8"), stdout=w,
+                           stderr=subprocess.PIPE, timeout=60)
+    finally:
+        os.close(w)
+    assert p.returncode == 141
+    assert p.stderr.decode() == ""
+
+
+def test_other_broken_pipes_are_still_errors(monkeypatch, capsys):
+    """Only stdout's reader going away is quiet: a broken pipe elsewhere (a dead
+    ffmpeg) is reported."""
+    import fieldray.cli as cli
+
+    def boom(args):
+        raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr(cli, "cmd_presets", boom)
+    assert main(["presets"]) == 2
+    assert "Broken pipe" in capsys.readouterr().err

@@ -639,20 +639,75 @@ def subcommands(parser: argparse.ArgumentParser | None = None) -> dict:
     return {}
 
 
+class _StdoutClosed(Exception):
+    """Standard output's reader went away (``fieldray info X | head -1``)."""
+
+
+class _GuardedStdout:
+    """``sys.stdout`` during a command: a broken pipe on it (and only on it: a
+    dead ffmpeg pipe or socket is still an error) becomes :class:`_StdoutClosed`."""
+
+    def __init__(self, stream):
+        self._stream = stream
+
+    def write(self, s):
+        try:
+            return self._stream.write(s)
+        except BrokenPipeError:
+            raise _StdoutClosed from None
+
+    def flush(self):
+        try:
+            self._stream.flush()
+        except BrokenPipeError:
+            raise _StdoutClosed from None
+
+    def __getattr__(self, name):
+        return getattr(self._stream, name)
+
+
+#: Exit status after the reader of stdout went away: what a shell reports for a
+#: Unix tool ended by SIGPIPE (128 + 13), without Python's traceback or message.
+EXIT_PIPE = 141
+
+
+def _drop_stdout(stream) -> None:
+    """Point ``stream``'s file descriptor at /dev/null, so the interpreter's
+    final flush of what is still buffered does not report the pipe again."""
+    try:
+        fd = stream.fileno()
+        null = os.open(os.devnull, os.O_WRONLY)
+    except (AttributeError, OSError, ValueError):  # not a real file (captured output)
+        return
+    try:
+        os.dup2(null, fd)
+    finally:
+        os.close(null)
+
+
 def main(argv=None) -> int:
     parser = build_parser()
     try:
         args = parser.parse_args(argv)
     except SystemExit as e:  # --help, --version (0) and usage errors (2): a return code
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
+    stdout = sys.stdout
+    sys.stdout = _GuardedStdout(stdout)
     try:
-        return args.func(args)
+        rc = args.func(args)
+        sys.stdout.flush()  # a closed reader shows here, not at interpreter exit
+        return rc
+    except _StdoutClosed:  # as Unix tools do on SIGPIPE: stop, quietly
+        _drop_stdout(stdout)
+        return EXIT_PIPE
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
     except (ValueError, TypeError, OSError) as e:
         print(f"fieldray {args.command}: error: {e}", file=sys.stderr)
         return 2
+    finally:
+        sys.stdout = stdout
 
 
 if __name__ == "__main__":
