@@ -60,3 +60,33 @@ def test_other_broken_pipes_are_still_errors(monkeypatch, capsys):
     monkeypatch.setattr(cli, "cmd_presets", boom)
     assert main(["presets"]) == 2
     assert "Broken pipe" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("name", ["img.npy", "img.png", "img.fits", "missing.nrrd"])
+def test_2d_image_as_input_names_input(tmp_path, capsys, name):
+    """A 2-D picture or array given as INPUT: the error names INPUT (the
+    argument the user typed, not load's 'path') and asks for a 3-D volume."""
+    import numpy as np
+    from PIL import Image
+
+    path = tmp_path / name
+    img = np.linspace(0, 1, 20 * 30, dtype=np.float32).reshape(20, 30)
+    if name.endswith(".npy"):
+        np.save(path, img)
+    elif name.endswith(".png"):
+        Image.fromarray((img * 255).astype(np.uint8)).save(path)
+    elif name.endswith(".fits"):
+        from astropy.io import fits
+
+        fits.writeto(path, img)
+    for command in ("render", "info"):
+        extra = ["-o", str(tmp_path / "out.png")] if command == "render" else []
+        assert main([command, str(path), *extra]) == 2
+        err = capsys.readouterr().err
+        assert f"fieldray {command}: error: INPUT {str(path)!r}: " in err, err
+        assert "path:" not in err
+        if name != "missing.nrrd":
+            assert "3-D volume" in err and "fieldray nebula" in err, err
+        else:
+            assert "no such file" in err
+    assert not (tmp_path / "out.png").exists()

@@ -47,7 +47,35 @@ def _open_input(spec: str, args) -> Volume:
         hints["dtype"] = args.dtype
     if getattr(args, "big_endian", False):
         hints["byteorder"] = "big"
-    return load(spec, **hints)
+    low = spec.lower()
+    if low.endswith(_IMAGE_EXTENSIONS):
+        raise ValueError(f"INPUT {spec!r}: a 2-D image; {_needs_volume(args)}")
+    try:
+        return load(spec, **hints)
+    except (ValueError, OSError) as e:
+        # load names its own argument ('path') or the file; here that is INPUT.
+        msg = str(e)
+        for prefix in ("path: ", f"{spec}: ", "array: "):
+            msg = msg.removeprefix(prefix)
+        if "3-D" in msg:
+            msg += f"; {_needs_volume(args)}"
+        try:
+            err = type(e)(f"INPUT {spec!r}: {msg}")
+        except TypeError:  # an exception type that takes other arguments
+            err = ValueError(f"INPUT {spec!r}: {msg}")
+        raise err from None
+
+
+#: Picture formats: 2-D, never a volume (the input of ``fieldray nebula``).
+_IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".gif", ".bmp", ".webp")
+
+
+def _needs_volume(args) -> str:
+    from .io import _EXTENSIONS
+
+    return (f"fieldray {getattr(args, 'command', 'render')} expects a 3-D volume "
+            f"({' '.join(_EXTENSIONS)}); to reconstruct one from a single 2-D image use "
+            f"'fieldray nebula'")
 
 
 def _add_input(p: argparse.ArgumentParser) -> None:
