@@ -165,3 +165,134 @@ def test_files_with_nan_are_refused(tmp_path):
     np.save(tmp_path / "n.npy", a)
     with pytest.raises(ValueError, match=r"NaN.*\(1, 2, 3\)"):
         fr.load(tmp_path / "n.npy")
+
+
+# -- orientation: permuted/flipped affines are loaded oriented ---------------
+
+def _stored(shape=(4, 5, 6)):
+    """Distinct values, in a file's own [i, j, k] order (x fastest)."""
+    return np.arange(np.prod(shape), dtype=np.float32).reshape(shape)
+
+
+def _affine(lin, origin):
+    a = np.eye(4)
+    a[:3, :3] = lin
+    a[:3, 3] = origin
+    return a
+
+
+def _assert_world(v, stored, affine):
+    """Every stored voxel (i, j, k) lands, in the loaded Volume, at the world
+    position affine @ (i, j, k) (index -> world: origin + index * spacing)."""
+    ijk = np.indices(stored.shape).reshape(3, -1)
+    world = (affine @ np.vstack([ijk, np.ones(ijk.shape[1])]))[:3]
+    idx = (world - np.asarray(v.origin)[:, None]) / np.asarray(v.spacing)[:, None]
+    np.testing.assert_allclose(idx, np.round(idx), atol=1e-6)
+    x, y, z = np.round(idx).astype(int)
+    np.testing.assert_array_equal(v.array[z, y, x], stored[tuple(ijk)])
+
+
+LAS = _affine(np.diag([-2.0, 3.0, 4.0]), [30.0, -20.0, 5.0])
+RAS = _affine(np.diag([2.0, 3.0, 4.0]), [-30.0, -20.0, 5.0])
+# Coronal-like: file axis i -> +x, j -> +z (superior), k -> -y (posterior).
+CORONAL = _affine([[2.0, 0, 0], [0, 0, -4.0], [0, 3.0, 0]], [-3.0, 25.0, -7.0])
+
+
+@pytest.mark.parametrize("name, affine, expected", [
+    ("las", LAS, lambda s: s[::-1, :, :]),
+    ("ras", RAS, lambda s: s),
+    ("coronal", CORONAL, lambda s: s.transpose(0, 2, 1)[:, ::-1, :]),
+])
+def test_nifti_affine_flips_and_permutations_are_loaded_oriented(tmp_path, name, affine,
+                                                                 expected):
+    import warnings
+    stored = _stored()
+    path = tmp_path / f"{name}.nii.gz"
+    nib.save(nib.Nifti1Image(stored, affine), str(path))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no warning for a permutation or flip
+        v = fr.load(path)
+    np.testing.assert_array_equal(v.array, expected(stored).T)  # [z, y, x] of RAS axes
+    assert all(s > 0 for s in v.spacing)
+    _assert_world(v, stored, affine)
+    np.testing.assert_array_equal(v.source_affine, affine)
+    assert v.source_space == "RAS"
+    assert v.source_axes == nib.aff2axcodes(affine)
+    assert v.reoriented == (name != "ras") and not v.oblique
+    assert "stored " + "".join(nib.aff2axcodes(affine)) in v.orientation_summary()
+    # Saved back: the file has the original layout and voxel-to-world mapping.
+    for out in ("back.nii", "back.nii.gz"):
+        fr.save(v, tmp_path / out)
+        img = nib.load(str(tmp_path / out))
+        np.testing.assert_allclose(img.affine, affine, atol=1e-5)
+        np.testing.assert_array_equal(np.asarray(img.dataobj), stored)
+    again = fr.load(tmp_path / "back.nii")
+    np.testing.assert_array_equal(again.array, v.array)
+    assert again.origin == pytest.approx(v.origin) and again.spacing == pytest.approx(v.spacing)
+
+
+def test_las_nifti_lands_left_and_right_where_the_affine_puts_them(tmp_path):
+    """RAS+: +x runs from the patient's left to the right. An LAS file
+    stores its first voxel on the right (largest x)."""
+    stored = np.zeros((4, 5, 6), np.float32)
+    stored[0, 2, 3] = 1.0  # the first sample along i: world x = 30 (right)
+    nib.save(nib.Nifti1Image(stored, LAS), str(tmp_path / "las.nii"))
+    v = fr.load(tmp_path / "las.nii")
+    z, y, x = np.argwhere(v.array == 1.0)[0]
+    assert v.origin[0] + x * v.spacing[0] == pytest.approx(30.0)
+    assert v.bounds == (pytest.approx((24.0, -20.0, 5.0)), pytest.approx((30.0, -8.0, 25.0)))
+
+
+def test_oblique_nifti_warns_once_and_keeps_the_grid(tmp_path):
+    import warnings
+    c, s = np.cos(np.radians(30)), np.sin(np.radians(30))
+    affine = _affine(np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ np.diag([2.0, 3.0, 4.0]),
+                     [1.0, 2.0, 3.0])
+    stored = _stored()
+    path = tmp_path / "oblique.nii"
+    nib.save(nib.Nifti1Image(stored, affine), str(path))
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        v = fr.load(path)
+    assert [w.category for w in caught] == [fr.io.ObliqueAffineWarning]
+    message = str(caught[0].message)
+    assert str(path) in message and "oblique" in message
+    assert caught[0].lineno == 0  # no source line printed under it
+    np.testing.assert_array_equal(v.array, stored.T)  # not resampled, as before
+    np.testing.assert_allclose(v.spacing, (2.0, 3.0, 4.0))
+    np.testing.assert_allclose(v.origin, (1.0, 2.0, 3.0))
+    assert v.oblique and "oblique" in v.orientation_summary()
+    fr.save(v, tmp_path / "back.nii")
+    img = nib.load(str(tmp_path / "back.nii"))
+    np.testing.assert_allclose(img.affine, affine, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(img.dataobj), stored)
+
+
+def test_nrrd_negative_space_directions_are_loaded_oriented(tmp_path):
+    import warnings
+    stored = _stored()
+    dirs = np.array([[-0.5, 0, 0], [0, -0.75, 0], [0, 0, 2.0]])  # rows: file axes
+    origin = np.array([10.0, 20.0, -5.0])
+    header = {"space": "left-posterior-superior", "space directions": dirs,
+              "space origin": origin}
+    nrrd.write(str(tmp_path / "lps.nrrd"), stored, header)  # stored is [i, j, k]
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        v = fr.load(tmp_path / "lps.nrrd")
+    np.testing.assert_array_equal(v.array, stored[::-1, ::-1, :].T)
+    np.testing.assert_allclose(v.spacing, (0.5, 0.75, 2.0))
+    np.testing.assert_allclose(v.origin, (10.0 - 3 * 0.5, 20.0 - 4 * 0.75, -5.0))
+    affine = _affine(dirs.T, origin)
+    _assert_world(v, stored, affine)
+    assert v.source_space == "LPS"
+    fr.save(v, tmp_path / "back.nhdr")
+    data, back = nrrd.read(str(tmp_path / "back.nhdr"))
+    np.testing.assert_array_equal(data, stored)
+    np.testing.assert_allclose(back["space directions"], dirs)
+    np.testing.assert_allclose(back["space origin"], origin)
+    assert back["space"] == "left-posterior-superior"
+    # To NIfTI (a RAS+ world): the LPS mapping converted, not relabelled.
+    fr.save(v, tmp_path / "lps.nii")
+    img = nib.load(str(tmp_path / "lps.nii"))
+    np.testing.assert_allclose(img.affine, np.diag([-1.0, -1, 1, 1]) @ affine, atol=1e-5)
+    np.testing.assert_array_equal(np.asarray(img.dataobj), stored)

@@ -1,6 +1,7 @@
 """Volume files, read and written through the field's own libraries:
 NRRD (pynrrd; ``.nrrd`` and ``.nhdr`` with detached data, raw or gzip),
-NIfTI (nibabel; ``.nii``, ``.nii.gz``), FITS cubes (astropy; ``.fits``,
+NIfTI (nibabel; ``.nii``, ``.nii.gz``; both oriented on load, the source
+affine kept for ``save``: see :func:`load`), FITS cubes (astropy; ``.fits``,
 ``.fit``, ``.fits.gz``), NumPy (``.npy``; ``.npz`` with spacing and origin) and
 headerless raw (``.raw`` with hints). Spacing and origin are
 carried through; a file that fails to parse is never half-loaded, and a file
@@ -25,6 +26,88 @@ class FormatError(OSError, ValueError):
     """A file exists but cannot be read as the format its extension names."""
 
 
+class ObliqueAffineWarning(UserWarning):
+    """A NIfTI affine or NRRD ``space directions`` rotate the grid (not a
+    permutation or flip of axes): the samples are kept on an axis-aligned grid
+    (voxel size and translation), not resampled."""
+
+
+def _warn_oblique(path: str) -> None:
+    # Reported as "fieldray.load:0" (the message names the data file): one
+    # clear line, with no source line of fieldray or of the caller under it
+    # (and linecache never reads the data file looking for one).
+    warnings.warn_explicit(
+        f"{path}: oblique affine (rotated, not a permutation or flip of axes); "
+        "not resampled: kept on an axis-aligned grid with the voxel size and translation",
+        ObliqueAffineWarning, "fieldray.load", 0, module="fieldray.io")
+
+
+#: Labels (negative end, positive end) of the world axes of a file's space.
+_SPACE_LABELS = {
+    "RAS": (("L", "R"), ("P", "A"), ("I", "S")),
+    "LPS": (("R", "L"), ("A", "P"), ("I", "S")),
+    "LAS": (("R", "L"), ("P", "A"), ("I", "S")),
+}
+_NRRD_SPACES = {"right-anterior-superior": "RAS", "ras": "RAS",
+                "left-posterior-superior": "LPS", "lps": "LPS",
+                "left-anterior-superior": "LAS", "las": "LAS"}
+_NRRD_SPACE_NAMES = {"RAS": "right-anterior-superior", "LPS": "left-posterior-superior",
+                     "LAS": "left-anterior-superior"}
+
+
+def _is_oblique(lin: np.ndarray) -> bool:
+    """True unless every column of ``lin`` points along one world axis."""
+    cols = lin / np.linalg.norm(lin, axis=0)
+    return bool(np.any(np.abs(cols).max(axis=0) < 1 - 1e-6))
+
+
+def _orient(data_ijk: np.ndarray, affine: np.ndarray, path: str, space, hints: dict) -> Volume:
+    """A Volume from samples ``data_ijk`` in the file's axis order (x
+    fastest, indexed ``[i, j, k]``) with voxel-to-world ``affine``: permuted
+    and flipped (losslessly) so that the grid axes run along +x, +y, +z of the
+    file's world with positive spacing; an oblique affine is not resampled."""
+    import nibabel.orientations as nio
+
+    affine = np.asarray(affine, dtype=np.float64)
+    lin = affine[:3, :3]
+    norms = np.linalg.norm(lin, axis=0)
+    if not np.all(np.isfinite(affine)) or np.any(norms == 0):
+        raise FormatError(f"{path}: degenerate voxel-to-world affine {affine[:3].tolist()}")
+    labels = _SPACE_LABELS.get(space)
+    axes = nio.aff2axcodes(affine, labels) if labels else None
+    if _is_oblique(lin):
+        _warn_oblique(path)
+        vol = _volume(data_ijk.T, path, tuple(float(n) for n in norms),
+                      tuple(float(v) for v in affine[:3, 3]), hints)
+        return vol._with_source(affine, [[0, 1], [1, 1], [2, 1]], space, axes, oblique=True)
+    ornt = nio.io_orientation(affine)
+    data = nio.apply_orientation(data_ijk, ornt)
+    grid = affine @ nio.inv_ornt_aff(ornt, data_ijk.shape)
+    vol = _volume(np.ascontiguousarray(data.T), path, tuple(float(v) for v in np.diag(grid)[:3]),
+                  tuple(float(v) for v in grid[:3, 3]), hints)
+    return vol._with_source(affine, ornt, space, axes)
+
+
+def _source_layout(volume: Volume):
+    """``(samples [i, j, k] in the source file's layout, source affine)`` when
+    ``volume`` still is the grid loaded from that file, else None."""
+    import nibabel.orientations as nio
+
+    src = volume.source_affine
+    if src is None:
+        return None
+    ornt = volume.orientation
+    back = nio.ornt_transform([[0, 1], [1, 1], [2, 1]], ornt)
+    data = nio.apply_orientation(np.asarray(volume.array).T, back)
+    grid = src @ nio.inv_ornt_aff(ornt, data.shape)
+    if volume.oblique:
+        ok = np.allclose(np.linalg.norm(src[:3, :3], axis=0), volume.spacing) \
+            and np.allclose(src[:3, 3], volume.origin)
+    else:
+        ok = np.allclose(grid, volume.affine, rtol=1e-6, atol=1e-9)
+    return (data, src) if ok else None
+
+
 FITS_EXTENSIONS = (".fits", ".fit", ".fits.gz")
 _EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", *FITS_EXTENSIONS, ".npy", ".npz", ".raw")
 
@@ -46,6 +129,16 @@ def load(path, **hints) -> Volume:
     and for ``.raw`` files ``shape=(nz, ny, nx)``, ``dtype``, ``byteorder``
     (``'little'``/``'big'``) and ``offset`` (header bytes to skip). Raw files
     named like ``name_256x256x128_uint8.raw`` (x × y × z) need no hints.
+
+    NIfTI affines and NRRD ``space directions`` that permute or flip the
+    axes are applied losslessly: the samples are transposed and flipped so
+    that the grid runs along +x, +y, +z of the file's world (NIfTI: RAS+, +x
+    from the patient's left to right; NRRD: its ``space``, e.g. LPS) with
+    positive spacing and the origin at the first sample. The file's affine
+    and the transform stay on the Volume (``source_affine``,
+    ``orientation``) and :func:`save` to NIfTI/NRRD writes them back. An
+    oblique (rotating) affine is not resampled: one
+    :class:`ObliqueAffineWarning`, and the voxel size and translation only.
     """
     path = os.fspath(path)
     kind = _kind(path)
@@ -149,21 +242,23 @@ def _load_nrrd(path: str, **hints) -> Volume:
     if data.ndim != 3:
         raise FormatError(f"{path}: expected a 3-D scalar NRRD, got dimension {data.ndim}")
     spacing, origin = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
+    if "space origin" in header:
+        origin = tuple(float(v) for v in header["space origin"])
     dirs = header.get("space directions")
     if dirs is not None:
         dirs = np.asarray(dirs, dtype=np.float64)
         rows = [r for r in dirs if np.all(np.isfinite(r))]
-        if len(rows) == 3:
-            m = np.asarray(rows)
-            spacing = tuple(float(v) for v in np.linalg.norm(m, axis=1))
-            off_diagonal = np.abs(m - np.diag(np.diag(m))).max() > 1e-6 * max(spacing)
-            if off_diagonal or np.any(np.diag(m) < 0):
-                warnings.warn(f"{path}: oblique or flipped space directions; fieldray keeps "
-                              "only the spacing (axis-aligned grid)", stacklevel=3)
+        if len(rows) == 3 and len(rows[0]) == 3:
+            # Row n of "space directions" is the world step of file axis n
+            # (x fastest); the file's samples in [i, j, k] order are data.T.
+            affine = np.eye(4)
+            affine[:3, :3] = np.asarray(rows).T
+            affine[:3, 3] = origin
+            space = header.get("space")
+            space = _NRRD_SPACES.get(str(space).lower()) if space is not None else None
+            return _orient(data.T, affine, path, space, hints)
     elif "spacings" in header:
         spacing = tuple(float(v) for v in header["spacings"])
-    if "space origin" in header:
-        origin = tuple(float(v) for v in header["space origin"])
     return _volume(data, path, spacing, origin, hints)
 
 
@@ -172,14 +267,24 @@ def _save_nrrd(volume: Volume, path: str, encoding: str = "gzip") -> None:
 
     if encoding not in ("raw", "gzip"):
         raise ValueError(f"encoding: expected 'raw' or 'gzip', got {encoding!r}")
+    source = _source_layout(volume)
+    if source is not None:
+        # Back in the source's layout, with its space directions and origin.
+        data, affine = source
+        data = np.ascontiguousarray(data.T)
+    else:
+        data, affine = np.asarray(volume.array), volume.affine
     header = {
         "space dimension": 3,
-        "space directions": np.diag(volume.spacing),
-        "space origin": np.asarray(volume.origin),
+        "space directions": affine[:3, :3].T.copy(),
+        "space origin": affine[:3, 3].copy(),
         "encoding": encoding,
         "kinds": ["domain", "domain", "domain"],
     }
-    nrrd.write(path, np.asarray(volume.array), header, index_order="C",
+    if volume.source_space in _NRRD_SPACE_NAMES:
+        del header["space dimension"]
+        header["space"] = _NRRD_SPACE_NAMES[volume.source_space]
+    nrrd.write(path, data, header, index_order="C",
                detached_header=path.lower().endswith(".nhdr"))
 
 
@@ -197,23 +302,25 @@ def _load_nifti(path: str, **hints) -> Volume:
         data = data[..., 0]
     if data.ndim != 3:
         raise FormatError(f"{path}: expected a 3-D scalar image, got shape {data.shape}")
-    zooms = img.header.get_zooms()[:3]
-    affine = img.affine
-    lin = affine[:3, :3]
-    if np.abs(lin - np.diag(np.diag(lin))).max() > 1e-6 * max(zooms) or np.any(np.diag(lin) < 0):
-        warnings.warn(f"{path}: rotated or flipped affine; fieldray keeps only the voxel size "
-                      "and translation (axis-aligned grid)", stacklevel=3)
-    # NIfTI stores x fastest, so the transpose is the C-ordered [z, y, x] view.
-    return _volume(data.T, path, tuple(float(z) for z in zooms),
-                   tuple(float(v) for v in affine[:3, 3]), hints)
+    # NIfTI's world is RAS+ (+x towards the patient's right); data is [i, j, k].
+    return _orient(data, img.affine, path, "RAS", hints)
+
+
+_TO_RAS = {"RAS": np.eye(4), "LPS": np.diag([-1.0, -1.0, 1.0, 1.0]),
+           "LAS": np.diag([-1.0, 1.0, 1.0, 1.0])}
 
 
 def _save_nifti(volume: Volume, path: str) -> None:
     import nibabel as nib
 
-    affine = np.diag([*volume.spacing, 1.0])
-    affine[:3, 3] = volume.origin
-    img = nib.Nifti1Image(np.asarray(volume.array).T, affine)
+    source = _source_layout(volume)
+    if source is not None:
+        data, affine = source  # the source's layout and voxel-to-world mapping
+    else:
+        data, affine = np.asarray(volume.array).T, volume.affine
+    if volume.source_space in _TO_RAS:  # NIfTI's world is RAS+
+        affine = _TO_RAS[volume.source_space] @ affine
+    img = nib.Nifti1Image(data, affine)
     img.header.set_xyzt_units("mm")
     nib.save(img, path)
 

@@ -52,6 +52,97 @@ class Volume:
         self._spacing = vec3(spacing, "spacing", positive=True)
         self._origin = vec3(origin, "origin")
         self._range: tuple[float, float] | None = None
+        self._source: dict | None = None
+
+    # -- where the grid came from (set by fieldray.load) --------------------
+
+    def _with_source(self, affine, orientation, space=None, axes=None, oblique=False):
+        """Record the file's voxel-to-world affine (file axis order, x
+        fastest), the nibabel orientation ``ornt`` applied to reach this grid,
+        the file's world frame (``'RAS'``, ``'LPS'``, ... or None) and its
+        axis codes. Returns ``self``."""
+        self._source = {"affine": np.array(affine, dtype=np.float64),
+                        "orientation": np.array(orientation, dtype=np.float64),
+                        "space": space, "axes": None if axes is None else tuple(axes),
+                        "oblique": bool(oblique)}
+        for v in self._source.values():
+            if isinstance(v, np.ndarray):
+                v.flags.writeable = False
+        return self
+
+    @property
+    def affine(self) -> np.ndarray:
+        """This grid's voxel ``(i, j, k)`` to world 4x4 matrix: ``diag(spacing)``
+        and ``origin`` (axis-aligned, positive spacing)."""
+        a = np.diag([*self._spacing, 1.0])
+        a[:3, 3] = self._origin
+        return a
+
+    @property
+    def source_affine(self) -> np.ndarray | None:
+        """The voxel-to-world affine of the file this volume was loaded from
+        (voxel indices in the file's own axis order), or None. ``save`` to
+        NIfTI/NRRD writes it back, with the samples in the file's layout."""
+        return None if self._source is None else self._source["affine"]
+
+    @property
+    def orientation(self) -> np.ndarray | None:
+        """The axis permutation and flips applied on load, as a nibabel
+        ``ornt`` array (row ``n``: file axis ``n`` became axis ``ornt[n, 0]``
+        (0 = x, 1 = y, 2 = z) of this grid, flipped where ``ornt[n, 1] == -1``),
+        or None when the volume did not come from an oriented file."""
+        return None if self._source is None else self._source["orientation"]
+
+    @property
+    def source_space(self) -> str | None:
+        """World frame of the source file: ``'RAS'`` (NIfTI; NRRD
+        ``right-anterior-superior``), ``'LPS'`` (NRRD ``left-posterior-superior``),
+        ..., or None when the file does not say."""
+        return None if self._source is None else self._source["space"]
+
+    @property
+    def source_axes(self) -> tuple[str, ...] | None:
+        """Where the file's voxel axes point, e.g. ``('L', 'A', 'S')`` for an
+        LAS-stored NIfTI (None when unknown)."""
+        return None if self._source is None else self._source["axes"]
+
+    @property
+    def oblique(self) -> bool:
+        """True when the source affine rotates the grid (not a permutation
+        or flip of axes): the samples were kept on an axis-aligned grid with
+        the voxel size and translation only, not resampled."""
+        return self._source is not None and self._source["oblique"]
+
+    @property
+    def reoriented(self) -> bool:
+        """True when the samples were permuted or flipped on load."""
+        o = self.orientation
+        return o is not None and not np.array_equal(o, [[0, 1], [1, 1], [2, 1]])
+
+    def orientation_summary(self) -> str | None:
+        """One line on the source orientation and what loading did, e.g.
+        ``'stored LAS (RAS world): flipped x to RAS'``; None without a source
+        affine."""
+        if self._source is None:
+            return None
+        space = self.source_space or "file"
+        stored = "".join(c or "?" for c in self.source_axes) if self.source_axes else "?"
+        if self.oblique:
+            return (f"stored {stored} ({space} world), oblique affine: not resampled, "
+                    "kept on an axis-aligned grid (voxel size and translation only)")
+        if not self.reoriented:
+            return f"stored {stored} ({space} world): as stored"
+        ornt = self.orientation
+        names = "xyz"
+        flips = [names[int(t)] for t, f in ornt if f < 0]
+        perm = [int(t) for t, _ in ornt]
+        parts = []
+        if perm != [0, 1, 2]:
+            parts.append("file axes (i, j, k) -> (" + ", ".join(names[p] for p in perm) + ")")
+        if flips:
+            parts.append("flipped " + ", ".join(flips))
+        target = space if space in ("RAS", "LPS") else "+x, +y, +z"
+        return f"stored {stored} ({space} world): {'; '.join(parts)} to {target}"
 
     @property
     def array(self) -> np.ndarray:
