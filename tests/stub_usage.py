@@ -54,6 +54,7 @@ def renderer() -> None:
             "cache_scale": 1.0, "shadow_step": 1.0,
         },
         "interval": None,
+        "exposure": 1.0,
         "check_finite": True,
     })
     assert_type(pixels, F32)
@@ -71,6 +72,7 @@ def renderer() -> None:
         "shading": None, "illumination": None,
         "interval": {"intervals": [(0.5, 0.5, (1.0, 0.0, 0.0), 0.8)],
                      "reconstruction": "none", "interval_table": 64},
+        "exposure": 2.0,
         "check_finite": False,
     })
     _array(pixels, np.float32, 3)

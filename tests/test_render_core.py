@@ -191,3 +191,47 @@ def test_frame_options_are_checked_naming_the_argument(scene, kwargs, exc, match
 def test_cpu_paths_says_which_kernels_run():
     paths = fr.cpu_paths()
     assert paths == "portable" or paths.startswith(("avx2", "avx512f"))
+
+
+def test_tone_curves_roll_highlights_off_and_clip_is_unchanged(tmp_path):
+    from fieldray.image import linear_to_srgb, tone_map
+
+    x = np.array([0.0, 0.18, 0.5, 1.0, 2.0, 4.0, 16.0], np.float32)
+    np.testing.assert_allclose(tone_map(x, "reinhard"), x / (1 + x), rtol=1e-6)
+    film = tone_map(x, "filmic")
+    np.testing.assert_allclose(film[3], 2.54 / 3.16, rtol=1e-5)  # the ACES fit at 1
+    for t in ("reinhard", "filmic"):
+        y = tone_map(x, t)
+        assert np.all(np.diff(y) > 0) and y[0] == 0  # monotone, black stays black
+        assert y[5] < 1.0  # 4x over white is not clipped
+    # The default keeps today's encoding: clip at 1.
+    img = np.concatenate([np.full((2, 3, 3), 0.7), np.ones((2, 3, 1))], -1).astype(np.float32)
+    img[0, 0, :3] = 3.0
+    px = fr.to_srgb8(img)
+    assert px[0, 0, 0] == 255 and px[1, 1, 0] == round(float(linear_to_srgb(0.7)) * 255)
+    assert fr.to_srgb8(img, "filmic")[0, 0, 0] < 255
+    with pytest.raises(ValueError, match="^tone: "):
+        fr.save_image(img, tmp_path / "x.png", tone="aces")
+    assert not (tmp_path / "x.png").exists()
+
+
+def test_exposure_and_a_tone_curve_stop_the_ambient_model_clipping():
+    """The illumination models can exceed white; exposure scales the light
+    and a tone curve rolls it off (the share of clipped pixels, measured)."""
+    vol = fr.datasets.turbulent_shell(48)
+    light = fr.PointLight(vol.center, 2.0)
+    cam = fr.Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
+    r = fr.Renderer(vol, "fire", model="ambient", lights=[light], radius=4, background="black")
+    bright = r.render(cam, (48, 48))
+    half = r.render(cam, (48, 48), exposure=0.5)
+    lit = bright[..., 3] > 0.5
+    np.testing.assert_allclose(half[..., :3], 0.5 * bright[..., :3], rtol=1e-5, atol=1e-7)
+
+    def clipped(img, tone):
+        return float((fr.to_srgb8(img, tone)[..., :3] == 255).any(-1)[lit].mean())
+
+    assert clipped(bright, "clip") > 0.05  # this scene saturates as it is
+    assert clipped(bright, "filmic") < clipped(bright, "clip")
+    assert clipped(half, "filmic") == 0.0
+    with pytest.raises(ValueError, match="^exposure: "):
+        r.render(cam, (8, 8), exposure=0.0)

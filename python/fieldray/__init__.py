@@ -14,7 +14,7 @@ if "FIELDRAY_THREADS" in _os.environ and "RAYON_NUM_THREADS" not in _os.environ:
 from . import ambient, datasets  # noqa: E402
 from ._native import __version__, cpu_paths  # noqa: E402
 from .camera import Camera  # noqa: E402
-from .image import save_animation, save_image, to_srgb8  # noqa: E402
+from .image import save_animation, save_image, to_srgb8, tone_map  # noqa: E402
 from .io import FormatError, load, save  # noqa: E402
 from .render import DirectionalLight, PointLight, Renderer, Shading, render  # noqa: E402
 from .transfer import TransferFunction  # noqa: E402
@@ -39,4 +39,5 @@ __all__ = [
     "save_animation",
     "save_image",
     "to_srgb8",
+    "tone_map",
 ]

@@ -95,6 +95,7 @@ class _Frame(TypedDict):
     model: _Model
     illumination: _Illumination | None  # required by shadow, ao, ambient
     interval: _Interval | None  # required by interval
+    exposure: float  # scales the volume's light (not opacity, not background)
     check_finite: bool  # refuse a frame with a NaN or infinite pixel
 
 # A tile's cost: (x0, y0, x1, y1, samples, seconds).

@@ -30,26 +30,49 @@ def linear_to_srgb(x: np.ndarray) -> np.ndarray:
     return np.where(x <= 0.0031308, 12.92 * x, 1.055 * np.power(x, 1 / 2.4) - 0.055)
 
 
-def to_srgb8(img) -> np.ndarray:
+#: Tone curves for 8-bit output, from linear light to [0, 1]: ``clip``
+#: (none: values above 1 saturate), ``reinhard`` (x / (1 + x)) and ``filmic``
+#: (Narkowicz's fit of the ACES film curve: a toe, a linear middle and a
+#: shoulder that rolls highlights off instead of clipping them).
+TONES = ("clip", "reinhard", "filmic")
+
+
+def tone_map(x, tone: str = "clip") -> np.ndarray:
+    """Linear values → display values in [0, 1] through a tone curve
+    (:data:`TONES`)."""
+    x = np.maximum(np.asarray(x, dtype=np.float32), 0.0)
+    if tone == "clip":
+        return np.minimum(x, 1.0)
+    if tone == "reinhard":
+        return x / (1.0 + x)
+    if tone == "filmic":
+        return np.clip(x * (2.51 * x + 0.03) / (x * (2.43 * x + 0.59) + 0.14), 0.0, 1.0)
+    raise ValueError(f"tone: expected one of {', '.join(TONES)}, got {tone!r}")
+
+
+def to_srgb8(img, tone: str = "clip") -> np.ndarray:
     """Linear premultiplied RGBA → sRGB 8-bit straight-alpha RGBA (or RGB if
-    the image is opaque everywhere)."""
+    the image is opaque everywhere), the colour through the tone curve
+    ``tone`` (:data:`TONES`; the default clips at 1)."""
     a = _check_image(img)
     if a.shape[2] == 3:
-        return np.round(linear_to_srgb(a) * 255).astype(np.uint8)
+        return np.round(linear_to_srgb(tone_map(a, tone)) * 255).astype(np.uint8)
     alpha = np.clip(a[..., 3:4], 0.0, 1.0)
     straight = np.where(alpha > 0, a[..., :3] / np.maximum(alpha, 1e-12), 0.0)
-    rgb = np.round(linear_to_srgb(straight) * 255).astype(np.uint8)
+    rgb = np.round(linear_to_srgb(tone_map(straight, tone)) * 255).astype(np.uint8)
     if np.all(alpha >= 1 - 1 / 512):
         return rgb
     return np.concatenate([rgb, np.round(alpha * 255).astype(np.uint8)], axis=2)
 
 
-def save_image(img, path) -> None:
+def save_image(img, path, tone: str = "clip") -> None:
     """Write a render: ``.png``, ``.jpg``/``.jpeg``, ``.tif``/``.tiff`` (sRGB
-    8-bit) or ``.exr`` (linear float, premultiplied). Written atomically."""
+    8-bit, through the tone curve ``tone``, :data:`TONES`) or ``.exr``
+    (linear float, premultiplied, no tone curve). Written atomically."""
     path = os.fspath(path)
     ext = os.path.splitext(path)[1].lower()
     a = _check_image(img)
+    tone_map(0.0, tone)  # an unknown curve is an error before anything is written
     if ext not in (".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff"):
         raise ValueError(f"path: unknown image extension {ext!r}; expected .png, .jpg, "
                          f".tif or .exr")
@@ -65,23 +88,26 @@ def save_image(img, path) -> None:
         else:
             from PIL import Image
 
-            px = to_srgb8(a)
+            px = to_srgb8(a, tone)
             if ext in (".jpg", ".jpeg") and px.shape[2] == 4:
                 # JPEG has no alpha: composite over black (premultiplied already is).
-                px = np.round(linear_to_srgb(np.clip(a[..., :3], 0, 1)) * 255).astype(np.uint8)
+                px = np.round(linear_to_srgb(tone_map(a[..., :3], tone)) * 255).astype(np.uint8)
             Image.fromarray(px).save(tmp, format={".png": "PNG", ".jpg": "JPEG",
                                                   ".jpeg": "JPEG", ".tif": "TIFF",
                                                   ".tiff": "TIFF"}[ext])
 
 
-def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0)) -> None:
+def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0),
+                   tone: str = "clip") -> None:
     """Write frames (linear premultiplied RGBA) as an animated ``.gif``,
-    composited over ``background`` (sRGB 0–255)."""
+    composited over ``background`` (sRGB 0–255), through the tone curve
+    ``tone`` (:data:`TONES`)."""
     from PIL import Image
 
     path = os.fspath(path)
     if not path.lower().endswith(".gif"):
         raise ValueError(f"path: expected a .gif file, got {path!r}")
+    tone_map(0.0, tone)
     frames = list(frames)
     if not frames:
         raise ValueError("frames: expected at least one frame")
@@ -93,7 +119,7 @@ def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0)) -> Non
         if a.shape[2] == 4:
             bg_lin = srgb_to_linear(bg)
             rgb = rgb + (1 - a[..., 3:4]) * bg_lin
-        px = np.round(linear_to_srgb(rgb) * 255).astype(np.uint8)
+        px = np.round(linear_to_srgb(tone_map(rgb, tone)) * 255).astype(np.uint8)
         images.append(Image.fromarray(px).quantize(colors=255, method=Image.Quantize.MEDIANCUT))
     with atomic_output(path) as tmp:
         images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],

@@ -112,6 +112,7 @@ class _Options:
     shadow_step: float = 1.0
     reconstruction: str = "cubic"
     interval_table: int = 128
+    exposure: float = 1.0
 
 
 def _flag(value, name: str) -> bool:
@@ -166,6 +167,8 @@ class Renderer:
     - ``empty_space_skipping`` (on), ``background`` (linear RGBA or a colour
       name; transparent), ``jitter`` and ``seed`` (random ray offsets against
       wood-grain artifacts);
+    - ``exposure``: scales the light the volume sends to the eye (2: one
+      stop brighter), not its opacity or the background (1);
     - ``threads``: worker threads (default: ``FIELDRAY_THREADS`` or all cores).
 
     Illumination (thesis ch. 4), selected with ``model``:
@@ -250,7 +253,7 @@ class Renderer:
                 raise TypeError(f"unknown render option {k!r}; expected one of {known}")
             setattr(o, k, v)
         for k in ("step", "early_termination", "g", "radius", "albedo", "emission", "ao_fill",
-                  "cache_scale", "shadow_step"):
+                  "cache_scale", "shadow_step", "exposure"):
             setattr(o, k, number(getattr(o, k), k))
         if o.shading is True:
             o.shading = Shading()
@@ -288,7 +291,8 @@ class Renderer:
             "preintegrated": o.preintegrated, "early_termination": o.early_termination,
             "empty_space_skipping": o.empty_space_skipping, "background": o.background,
             "jitter": o.jitter, "seed": o.seed, "model": o.model,
-            "shading": None, "illumination": None, "interval": None, "check_finite": True,
+            "shading": None, "illumination": None, "interval": None, "exposure": o.exposure,
+            "check_finite": True,
         }
         if o.model in ("ea", "interval"):
             head = o.head_light if o.head_light is not None else not o.lights

@@ -169,6 +169,7 @@ struct FrameArg {
     model: String,
     illumination: Option<IllumArg>,
     interval: Option<IntervalArg>,
+    exposure: f32,
     check_finite: bool,
 }
 
@@ -228,6 +229,7 @@ impl FrameArg {
             jitter: self.jitter,
             seed: self.seed,
             model,
+            exposure: self.exposure,
             check_finite: self.check_finite,
         })
     }

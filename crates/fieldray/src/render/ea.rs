@@ -175,6 +175,6 @@ impl<T: Scalar> Ea<'_, T> {
             },
         );
         count_samples(taken.get());
-        acc.over(bg_pm)
+        acc.over(o.exposure, bg_pm)
     }
 }

@@ -224,7 +224,7 @@ impl<T: Scalar> Illuminated<'_, T> {
             },
         );
         count_samples(taken.get());
-        st.acc.over(bg_pm)
+        st.acc.over(o.exposure, bg_pm)
     }
 
     /// Light and composite one visible segment `[ta, tb]` with premultiplied

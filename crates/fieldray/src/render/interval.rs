@@ -153,7 +153,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
             }
         }
         count_samples(taken);
-        st.acc.over(bg_pm)
+        st.acc.over(o.exposure, bg_pm)
     }
 
     /// One cell of Algorithm 5.1: reconstruction, pieces, compositing.

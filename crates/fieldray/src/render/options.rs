@@ -98,6 +98,9 @@ pub struct RenderOptions {
     pub jitter: bool,
     pub seed: u64,
     pub model: Model,
+    /// Scales the light the volume sends to the eye (not its opacity, not
+    /// the background): 2 is one photographic stop brighter.
+    pub exposure: f32,
     /// Refuse a frame with a NaN or infinite pixel (on by default; off to
     /// look at such a pixel, as `render_pixel` does).
     pub check_finite: bool,
@@ -117,6 +120,7 @@ impl Default for RenderOptions {
             jitter: false,
             seed: 0,
             model: Model::default(),
+            exposure: 1.0,
             check_finite: true,
         }
     }
@@ -166,6 +170,12 @@ impl RenderOptions {
             "background",
             "RGBA with finite non-negative components and alpha <= 1",
             format!("{:?}", self.background)
+        );
+        ensure_value!(
+            self.exposure.is_finite() && self.exposure > 0.0,
+            "exposure",
+            "a positive finite factor",
+            self.exposure
         );
         match &self.model {
             Model::Ea { .. } => {}

@@ -207,7 +207,8 @@ impl<T: Scalar> Ea<'_, T> {
         );
         let mut out = [bg_pm; 8];
         for l in 0..8 {
-            out[l] = over_background([r[l], gr[l], b[l]], tr[l], bg_pm);
+            let rgb = [r[l], gr[l], b[l]].map(|c| c * o.exposure);
+            out[l] = over_background(rgb, tr[l], bg_pm);
         }
         out
     }

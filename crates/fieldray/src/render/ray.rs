@@ -91,10 +91,11 @@ impl Accum {
         self.trans *= 1.0 - e[3];
     }
 
-    /// The result over the premultiplied background `bg_pm`.
+    /// The result, its light scaled by `exposure`, over the premultiplied
+    /// background `bg_pm`.
     #[inline(always)]
-    pub(crate) fn over(self, bg_pm: [f32; 4]) -> [f32; 4] {
-        over_background(self.rgb, self.trans, bg_pm)
+    pub(crate) fn over(self, exposure: f32, bg_pm: [f32; 4]) -> [f32; 4] {
+        over_background(self.rgb.map(|c| c * exposure), self.trans, bg_pm)
     }
 }
 

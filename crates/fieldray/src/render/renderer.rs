@@ -718,6 +718,67 @@ mod tests {
         assert_eq!(r.unwrap_err(), crate::Error::Interrupted);
     }
 
+    /// Exposure scales the volume's light only: with a background, the
+    /// result is `exposure · L + T · background`, the opacity unchanged.
+    #[test]
+    fn exposure_scales_the_light_not_the_opacity_or_the_background() {
+        let n = 12;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n; 3], [1.0; 3], [0.0; 3]).unwrap();
+        let iv = Model::Interval(IntervalOptions {
+            intervals: vec![Interval {
+                lo: 0.4,
+                hi: 0.5,
+                color: [0.2, 0.9, 0.3],
+                alpha: 0.6,
+            }],
+            reconstruction: crate::interval::Reconstruction::Cubic,
+            table: 16,
+        });
+        let shadow = Model::Illumination(Illumination {
+            kind: Kind::Shadow,
+            ..Default::default()
+        });
+        for model in [Model::default(), shadow, iv] {
+            for shading in [None, Some(Shading::default())] {
+                let base = RenderOptions {
+                    width: 9,
+                    height: 7,
+                    shading,
+                    model: model.clone(),
+                    background: [0.2, 0.3, 0.4, 1.0],
+                    ..Default::default()
+                };
+                let mut r = Renderer::new(&g, tf());
+                let mut at = |exposure: f32, background| {
+                    let o = RenderOptions {
+                        exposure,
+                        background,
+                        ..base.clone()
+                    };
+                    r.render(&g, &camera(n), &o, &Cancel::new()).unwrap().pixels
+                };
+                let (one, two) = (at(1.0, [0.0; 4]), at(2.0, [0.0; 4]));
+                let lit = at(2.0, base.background);
+                assert!(one.iter().skip(3).step_by(4).any(|&a| a > 0.05));
+                for ((p, q), b) in one.chunks(4).zip(two.chunks(4)).zip(lit.chunks(4)) {
+                    assert_eq!(p[3], q[3]);
+                    for c in 0..3 {
+                        assert_eq!(2.0 * p[c], q[c]);
+                        let want = q[c] + (1.0 - p[3]) * base.background[c];
+                        assert!((b[c] - want).abs() < 1e-6, "{} vs {want}", b[c]);
+                    }
+                }
+            }
+        }
+        let bad = RenderOptions {
+            exposure: 0.0,
+            ..Default::default()
+        };
+        let e = render(&g, tf(), &camera(n), &bad, &Cancel::new()).unwrap_err();
+        assert_eq!(e.arg(), Some("exposure"));
+    }
+
     #[test]
     fn a_volume_of_another_type_or_shape_is_refused() {
         let n = 6;
