@@ -90,3 +90,41 @@ def test_2d_image_as_input_names_input(tmp_path, capsys, name):
         else:
             assert "no such file" in err
     assert not (tmp_path / "out.png").exists()
+
+
+_BAD_OPTIONS = [
+    ("nebula", "--iterations", "-1"), ("nebula", "--iterations", "0"),
+    ("nebula", "--views", "0"), ("nebula", "--size", "-8"), ("nebula", "--inner", "0"),
+    ("nebula", "--preview-frames", "0"), ("nebula", "--checkpoint-every", "0"),
+    ("nebula", "--jitter", "-2"), ("nebula", "--star-mask", "0"),
+    ("nebula", "--axis-angle", "nan"), ("nebula", "--seed", "-1"),
+    ("render", "--frames", "0"), ("render", "--frames", "-3"), ("render", "--fps", "0"),
+    ("render", "--fps", "inf"), ("render", "--step", "0"), ("render", "--zoom", "-1"),
+    ("render", "--fov", "0"), ("render", "--fov", "180"), ("render", "--elevation", "91"),
+    ("render", "--azimuth", "nan"), ("render", "--threads", "0"), ("render", "--g", "1"),
+    ("render", "--radius", "0"), ("render", "--albedo", "1.5"), ("render", "--emission", "-1"),
+    ("render", "--ao-fill", "-0.5"),
+    ("info", "--bins", "0"),
+]
+
+
+@pytest.mark.parametrize(("command", "flag", "value"), _BAD_OPTIONS)
+def test_out_of_range_numbers_are_refused_by_name(tmp_path, capsys, command, flag, value):
+    """A non-positive count or an out-of-range number is a usage error naming
+    the option, before any input is read or output written (was: --iterations
+    -1 wrote a 0-iteration model, --frames 0 a still image)."""
+    out = tmp_path / ("model.nrrd" if command == "nebula" else "out.png")
+    target = {"nebula": str(tmp_path / "missing.png"), "render": "dataset:hydrogen:8",
+              "info": "dataset:hydrogen:8"}[command]
+    argv = [command, target, f"{flag}={value}"] + (["-o", str(out)] if command != "info" else [])
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert f"argument {flag}: expected" in err, err
+    assert not out.exists()
+
+
+def test_in_range_numbers_still_work(tmp_path):
+    assert main(["render", "dataset:hydrogen:8", "-o", str(tmp_path / "a.png"), "--size", "8",
+                 "--frames", "1", "--fov", "179.9", "--elevation", "-90", "--g", "-0.99",
+                 "--albedo", "1", "--step", "0.001", "--threads", "1", "-q"]) == 0
+    assert (tmp_path / "a.png").exists()

@@ -10,6 +10,7 @@ helpers below."""
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 import time
@@ -19,6 +20,46 @@ import numpy as np
 from . import datasets
 from ._checks import size2
 from .volume import Volume
+
+
+def _int(lo: int = 1):
+    """An argparse type: an integer >= ``lo`` (argparse names the option)."""
+    def parse(spec: str) -> int:
+        try:
+            v = int(spec)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected an integer, got {spec!r}") from None
+        if v < lo:
+            raise argparse.ArgumentTypeError(f"expected an integer >= {lo}, got {v}")
+        return v
+    return parse
+
+
+def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = False,
+           hi_open: bool = False):
+    """An argparse type: a finite number in ``[lo, hi]`` (open ends with
+    ``lo_open`` / ``hi_open``); the same ranges the API checks, refused before
+    any input is read."""
+    def parse(spec: str) -> float:
+        try:
+            v = float(spec)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected a number, got {spec!r}") from None
+        if not math.isfinite(v):
+            raise argparse.ArgumentTypeError(f"expected a finite number, got {spec!r}")
+        if (lo is not None and (v < lo or lo_open and v == lo)) or \
+                (hi is not None and (v > hi or hi_open and v == hi)):
+            left = "any" if lo is None else ("(" if lo_open else "[") + f"{lo:g}"
+            right = "any" if hi is None else f"{hi:g}" + (")" if hi_open else "]")
+            if lo is not None and hi is None:
+                want = f"a number {'>' if lo_open else '>='} {lo:g}"
+            elif hi is not None and lo is None:
+                want = f"a number {'<' if hi_open else '<='} {hi:g}"
+            else:
+                want = f"a number in {left}, {right}"
+            raise argparse.ArgumentTypeError(f"expected {want}, got {spec}")
+        return v
+    return parse
 
 
 def _open_input(spec: str, args) -> Volume:
@@ -129,12 +170,12 @@ def _add_quiet(p) -> None:
 
 
 def _add_threads(p) -> None:
-    p.add_argument("--threads", type=int, default=None,
+    p.add_argument("--threads", type=_int(1), default=None,
                    help="worker threads [FIELDRAY_THREADS or all cores]")
 
 
 def _add_seed(p, what: str = "random") -> None:
-    p.add_argument("--seed", type=int, default=0, help=f"{what} seed [0]")
+    p.add_argument("--seed", type=_int(0), default=0, help=f"{what} seed [0]")
 
 
 def _add_size(p, default: str = "512x512", what: str = "image") -> None:
@@ -142,15 +183,19 @@ def _add_size(p, default: str = "512x512", what: str = "image") -> None:
 
 
 def _add_fps(p, default: float, what: str = "animation") -> None:
-    p.add_argument("--fps", type=float, default=default, help=f"{what} frame rate [{default:g}]")
+    p.add_argument("--fps", type=_float(0.0, lo_open=True), default=default,
+                   help=f"{what} frame rate [{default:g}]")
 
 
 def _add_camera(p) -> None:
     g = p.add_argument_group("camera (an orbit about the volume's centre)")
-    g.add_argument("--azimuth", type=float, default=30.0, help="degrees about +z [30]")
-    g.add_argument("--elevation", type=float, default=20.0, help="degrees above x-y [20]")
-    g.add_argument("--zoom", type=float, default=1.0, help=">1 moves closer [1]")
-    g.add_argument("--fov", type=float, default=30.0, help="vertical field of view [30]")
+    g.add_argument("--azimuth", type=_float(), default=30.0, help="degrees about +z [30]")
+    g.add_argument("--elevation", type=_float(-90.0, 90.0), default=20.0,
+                   help="degrees above x-y [20]")
+    g.add_argument("--zoom", type=_float(0.0, lo_open=True), default=1.0,
+                   help=">1 moves closer [1]")
+    g.add_argument("--fov", type=_float(0.0, 179.9, lo_open=True), default=30.0,
+                   help="vertical field of view [30]")
     g.add_argument("--orthographic", action="store_true", help="parallel projection")
 
 
@@ -163,7 +208,7 @@ def _add_sampling(p) -> None:
     g = p.add_argument_group("sampling and classification")
     g.add_argument("--tf", default="bands", help="preset name (see 'fieldray presets') or a "
                    "transfer-function JSON file [bands]")
-    g.add_argument("--step", type=float, default=0.5, help="sample distance in voxels [0.5]")
+    g.add_argument("--step", type=_float(1e-3), default=0.5, help="sample distance in voxels [0.5]")
     g.add_argument("--shading", action="store_true", help="gradient Blinn-Phong shading")
     g.add_argument("--preintegrated", action="store_true", help="pre-integrated classification")
     g.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
@@ -510,15 +555,16 @@ def build_parser() -> argparse.ArgumentParser:
     il.add_argument("--light", action="append", metavar="SPEC",
                     help="point:X,Y,Z[:I], point:center[:I] or dir:DX,DY,DZ[:I] (I: intensity "
                     "or R,G,B); repeat for several lights [one directional light]")
-    il.add_argument("--g", type=float, default=0.0, help="Henyey-Greenstein anisotropy, "
-                    "-1 < g < 1 [0]")
-    il.add_argument("--radius", type=float, default=8.0, help="ambient radius in voxels [8]")
-    il.add_argument("--albedo", type=float, default=0.9, help="scattering albedo [0.9]")
-    il.add_argument("--emission", type=float, default=0.0, help="emission of the absorbing "
+    il.add_argument("--g", type=_float(-1.0, 1.0, True, True), default=0.0,
+                    help="Henyey-Greenstein anisotropy, -1 < g < 1 [0]")
+    il.add_argument("--radius", type=_float(0.5, 1024.0), default=8.0,
+                    help="ambient radius in voxels, 0.5 to 1024 [8]")
+    il.add_argument("--albedo", type=_float(0.0, 1.0), default=0.9, help="scattering albedo [0.9]")
+    il.add_argument("--emission", type=_float(0.0), default=0.0, help="emission of the absorbing "
                     "part, times the colour [0]")
-    il.add_argument("--ao-fill", type=float, default=0.0, help="ambient-occlusion fill light "
+    il.add_argument("--ao-fill", type=_float(0.0), default=0.0, help="ambient-occlusion fill light "
                     "for --model ambient [0]")
-    r.add_argument("--frames", type=int, default=1, help="orbit frames (writes a GIF) [1]")
+    r.add_argument("--frames", type=_int(1), default=1, help="orbit frames (writes a GIF) [1]")
     _add_fps(r, 15.0, "GIF")
     _add_threads(r)
     _add_quiet(r)
@@ -526,7 +572,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     i = sub.add_parser("info", help="print shape, dtype, spacing, value range and histogram")
     _add_input(i)
-    i.add_argument("--bins", type=int, default=16, help="histogram bins [16]")
+    i.add_argument("--bins", type=_int(1), default=16, help="histogram bins [16]")
     i.set_defaults(func=cmd_info)
 
     d = sub.add_parser("demo", help="render the built-in data sets to a folder with an "
@@ -553,32 +599,33 @@ def build_parser() -> argparse.ArgumentParser:
     _add_output(ne, "model volume (.nrrd .nii .fits .npy; RGB: .npy or .fits)")
     ne.add_argument("--symmetry", choices=("spherical", "axial"), default="axial",
                     help="assumed symmetry [axial]")
-    ne.add_argument("--axis-angle", type=float, default=0.0, help="axial: the symmetry axis "
+    ne.add_argument("--axis-angle", type=_float(), default=0.0, help="axial: the symmetry axis "
                     "in degrees from the image's up, towards the right [0]; without jitter "
                     "the problem separates into slices along the axis (fast)")
-    ne.add_argument("--jitter", type=float, default=0.0, help="axial: random tilt of the axis "
-                    "per view, degrees [0]; needs the full 3D solver (much slower)")
-    ne.add_argument("--views", type=int, default=64, help="virtual cameras [64]")
-    ne.add_argument("--size", type=int, default=None, help="volume side in voxels [image size]")
+    ne.add_argument("--jitter", type=_float(0.0), default=0.0, help="axial: random tilt of the "
+                    "axis per view, degrees [0]; needs the full 3D solver (much slower)")
+    ne.add_argument("--views", type=_int(1), default=64, help="virtual cameras [64]")
+    ne.add_argument("--size", type=_int(4), default=None, help="volume side in voxels [image size]")
     ne.add_argument("--gamma", type=_gamma, default=0.0, help="l1 weight: a number or radial:K "
                     "(growing with the distance from the centre) [0]")
     ne.add_argument("--constrain-front", action="store_true", help="reproduce the observed "
                     "view exactly (alternating projections)")
-    ne.add_argument("--inner", type=int, default=4, help="projections per iteration for "
+    ne.add_argument("--inner", type=_int(1), default=4, help="projections per iteration for "
                     "--constrain-front [4]")
-    ne.add_argument("--iterations", type=int, default=100, help="FISTA iterations, counted "
+    ne.add_argument("--iterations", type=_int(1), default=100, help="FISTA iterations, counted "
                     "from the start of the run also with --resume [100]")
     ne.add_argument("--background", type=_sky_background, default="auto", help="sky level to "
                     "subtract: auto (border median), a value, or none / transparent (the sky "
                     "is already zero, e.g. transparent pixels of a PNG) [auto]")
-    ne.add_argument("--star-mask", type=float, default=None, help="replace pixels brighter "
-                    "than this times the smoothed image's 99th percentile (stars) [off]")
+    ne.add_argument("--star-mask", type=_float(0.0, lo_open=True), default=None,
+                    help="replace pixels brighter than this "
+                    "times the smoothed image's 99th percentile (stars) [off]")
     ne.add_argument("--preview", help="orbit animation of the model (.gif)")
-    ne.add_argument("--preview-frames", type=int, default=36, help="frames of --preview [36]")
+    ne.add_argument("--preview-frames", type=_int(1), default=36, help="frames of --preview [36]")
     ne.add_argument("--log", help="convergence log (.csv or .json, with a .png plot)")
     ne.add_argument("--resume", action="store_true", help="continue from the checkpoint of "
                     "an interrupted run")
-    ne.add_argument("--checkpoint-every", type=int, default=None, metavar="N",
+    ne.add_argument("--checkpoint-every", type=_int(1), default=None, metavar="N",
                     help="also write the checkpoint every N iterations (against crashes) "
                     "[only on Ctrl-C]")
     _add_seed(ne, "random views / jitter")
