@@ -128,3 +128,36 @@ def test_in_range_numbers_still_work(tmp_path):
                  "--frames", "1", "--fov", "179.9", "--elevation", "-90", "--g", "-0.99",
                  "--albedo", "1", "--step", "0.001", "--threads", "1", "-q"]) == 0
     assert (tmp_path / "a.png").exists()
+
+
+def test_iso_and_interval_outside_the_value_range_are_errors(tmp_path, capsys):
+    """An isosurface or interval wholly outside the volume's values is never
+    crossed: an error naming the option and the range (in the transfer
+    function's units, with the data value translated for a normalized preset);
+    one that overlaps the range in part still renders."""
+    import numpy as np
+
+    import fieldray as fr
+
+    vol = fr.Volume((np.arange(16 ** 3).reshape(16, 16, 16) % 256).astype(np.uint8))
+    fr.save(vol, tmp_path / "u8.nrrd")
+    fr.TransferFunction([[0, 1, 1, 1, 0], [255, 1, 1, 1, 1]]).save(tmp_path / "tf.json")
+    out = tmp_path / "out.png"
+    base = ["render", str(tmp_path / "u8.nrrd"), "-o", str(out), "--size", "8", "-q"]
+    bad = [(["--iso", "100"], "--iso: 100", "0 .. 1", "0 .. 255", "0.3922"),
+           (["--iso=-0.1"], "--iso: -0.1", "0 .. 1", "0 .. 255"),
+           (["--interval", "300:400"], "--interval: 300:400", "0 .. 1", "0 .. 255"),
+           (["--tf", str(tmp_path / "tf.json"), "--iso", "300"], "--iso: 300", "0 .. 255"),
+           (["--tf", str(tmp_path / "tf.json"), "--interval=-5:-1"], "--interval: -5:-1",
+            "0 .. 255")]
+    for extra, *wants in bad:
+        assert main(base + extra) == 2
+        err = capsys.readouterr().err
+        for want in wants:
+            assert want in err, (extra, err)
+        assert not out.exists()
+    for extra in (["--iso", "0.5"], ["--iso", "1"], ["--interval", "0.8:2"],
+                  ["--tf", str(tmp_path / "tf.json"), "--iso", "100"],
+                  ["--tf", str(tmp_path / "tf.json"), "--interval", "200:1000"]):
+        assert main(base + extra) == 0, (extra, capsys.readouterr().err)
+        out.unlink()

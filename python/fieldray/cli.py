@@ -236,9 +236,13 @@ def cmd_render(args) -> int:
         tf = TransferFunction(tf.points, normalized=tf.normalized, name=tf.name,
                               intervals=tf.intervals)
         for spec in args.iso or []:
-            tf.add_isosurface(*_interval_spec(spec, "--iso", 1))
+            v, *rest = _interval_spec(spec, "--iso", 1)
+            _check_in_range(v, v, vol, tf, "--iso")
+            tf.add_isosurface(v, *rest)
         for spec in args.interval or []:
-            tf.add_interval(*_interval_spec(spec, "--interval", 2))
+            lo, hi, *rest = _interval_spec(spec, "--interval", 2)
+            _check_in_range(lo, hi, vol, tf, "--interval")
+            tf.add_interval(lo, hi, *rest)
         if args.model == "ea":
             args.model = "interval"
     w, h = size2(args.size, "--size")
@@ -269,6 +273,32 @@ def cmd_render(args) -> int:
         print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
               f"{time.perf_counter() - t0:.2f} s)")
     return 0
+
+
+def _check_in_range(lo: float, hi: float, vol: Volume, tf, flag: str) -> None:
+    """An error, not a warning, for an isosurface (lo = hi) or interval that
+    lies wholly outside the volume's values: no ray ever crosses it, so it
+    adds nothing to the image and is always a mistake (most often data units
+    given with a normalized preset, whose axis is 0..1 over the data range).
+    An interval that overlaps the range only in part is legitimate ("all
+    above 0.8": 0.8:2) and passes."""
+    dlo, dhi = vol.range
+    vlo, vhi = (0.0, 1.0 if dhi > dlo else 0.0) if tf.normalized else (dlo, dhi)
+    overlap = min(hi, vhi) - max(lo, vlo)
+    if overlap > 0 or (overlap == 0 and (lo == hi or vlo == vhi)):
+        return
+    what = f"{lo:g}" if lo == hi else f"{lo:g}:{hi:g}"
+    if not tf.normalized:
+        raise ValueError(f"{flag}: {what} lies outside the volume's value range "
+                         f"{dlo:g} .. {dhi:g}, so no ray crosses it")
+    name = f" {tf.name!r}" if tf.name else ""
+    msg = (f"{flag}: {what} lies outside 0 .. 1, the volume's value range for the normalized "
+           f"transfer function{name} (0..1 spans the data range {dlo:g} .. {dhi:g}")
+    if dhi > dlo and dlo <= lo <= dhi and dlo <= hi <= dhi:
+        n = [f"{(x - dlo) / (dhi - dlo):.4g}" for x in ((lo,) if lo == hi else (lo, hi))]
+        msg += f"; data {what} is {':'.join(n)} there"
+    msg += "), so no ray crosses it"
+    raise ValueError(msg)
 
 
 def _interval_spec(spec: str, flag: str, values: int):
