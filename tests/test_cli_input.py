@@ -161,3 +161,22 @@ def test_iso_and_interval_outside_the_value_range_are_errors(tmp_path, capsys):
                   ["--tf", str(tmp_path / "tf.json"), "--interval", "200:1000"]):
         assert main(base + extra) == 0, (extra, capsys.readouterr().err)
         out.unlink()
+
+
+@pytest.mark.parametrize(("name", "frames", "wants"), [
+    ("orbit.gif", [], ("a .gif is an orbit animation", "--frames N")),
+    ("still.png", ["--frames", "3"], ("written as a .gif",)),
+    ("still.bmp", [], ("unknown image extension '.bmp'", ".gif with --frames N")),
+    ("still", [], ("unknown image extension '(none)'",)),
+])
+def test_render_output_and_frames_agree(tmp_path, capsys, name, frames, wants):
+    """A .gif without --frames (was: "unknown image extension '.gif'", after
+    the whole render) says it needs --frames; checked before any rendering."""
+    out = tmp_path / name
+    # INPUT does not exist: the -o check comes first, before it is read.
+    assert main(["render", str(tmp_path / "missing.nrrd"), "-o", str(out), *frames]) == 2
+    err = capsys.readouterr().err
+    assert "-o/--output: " in err, err
+    for want in wants:
+        assert want in err, err
+    assert not out.exists()

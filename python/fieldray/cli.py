@@ -229,6 +229,7 @@ def cmd_render(args) -> int:
     from .render import Renderer
     from .transfer import TransferFunction
 
+    _check_render_output(args.output, args.frames)
     vol = _open_input(args.input, args)
     tf = TransferFunction.coerce(args.tf)
     if args.iso or args.interval:
@@ -259,8 +260,6 @@ def cmd_render(args) -> int:
 
     t0 = time.perf_counter()
     if args.frames > 1:
-        if not args.output.lower().endswith(".gif"):
-            raise ValueError("-o: an orbit (--frames > 1) is written as a .gif")
         with _bar(args, total=args.frames, desc="rendering", unit="frame") as bar:
             frames = []
             for i in range(args.frames):
@@ -299,6 +298,26 @@ def _check_in_range(lo: float, hi: float, vol: Volume, tf, flag: str) -> None:
         msg += f"; data {what} is {':'.join(n)} there"
     msg += "), so no ray crosses it"
     raise ValueError(msg)
+
+
+def _check_render_output(path: str, frames: int) -> None:
+    """-o against --frames, before the input is read or anything rendered. A
+    .gif without --frames is an error, not a default orbit: how many frames
+    (and so how long the render takes) is the user's choice."""
+    from .image import IMAGE_EXTENSIONS
+
+    ext = os.path.splitext(path)[1].lower()
+    stills = " ".join(IMAGE_EXTENSIONS)
+    if frames > 1 and ext != ".gif":
+        raise ValueError(f"-o/--output: an orbit (--frames {frames}) is written as a .gif, "
+                         f"got {path!r}")
+    if frames == 1 and ext == ".gif":
+        raise ValueError(f"-o/--output: a .gif is an orbit animation: give --frames N (e.g. "
+                         f"--frames 36, 10 degrees apart), or write a still image "
+                         f"({stills}); got {path!r}")
+    if frames == 1 and ext not in IMAGE_EXTENSIONS:
+        raise ValueError(f"-o/--output: unknown image extension {ext or '(none)'!r} in "
+                         f"{path!r}; expected {stills}, or .gif with --frames N")
 
 
 def _interval_spec(spec: str, flag: str, values: int):

@@ -65,6 +65,10 @@ def to_srgb8(img, tone: str = "clip") -> np.ndarray:
     return np.concatenate([rgb, np.round(alpha * 255).astype(np.uint8)], axis=2)
 
 
+#: The still formats :func:`save_image` writes (animations: :func:`save_animation`).
+IMAGE_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr")
+
+
 def save_image(img, path, tone: str = "clip") -> None:
     """Write a render: ``.png``, ``.jpg``/``.jpeg``, ``.tif``/``.tiff`` (sRGB
     8-bit, through the tone curve ``tone``, :data:`TONES`) or ``.exr``
@@ -73,7 +77,7 @@ def save_image(img, path, tone: str = "clip") -> None:
     ext = os.path.splitext(path)[1].lower()
     a = _check_image(img)
     tone_map(0.0, tone)  # an unknown curve is an error before anything is written
-    if ext not in (".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff"):
+    if ext not in IMAGE_EXTENSIONS:
         raise ValueError(f"path: unknown image extension {ext!r}; expected .png, .jpg, "
                          f".tif or .exr")
     with atomic_output(path) as tmp:
