@@ -191,3 +191,20 @@ def test_ctrl_c_interrupts_a_long_render():
         raise AssertionError("the render did not stop on SIGINT") from None
     assert "finished" not in out
     assert "KeyboardInterrupt" in err and p.returncode != 0
+
+
+def test_render_exposure_and_tone_reach_the_png(tmp_path):
+    out = tmp_path / "lit.png"
+    args = ["render", "dataset:turbulent_shell:32", "-o", str(out), "--size", "24x20",
+            "--tf", "fire", "--model", "ambient", "--light", "point:center:2", "--radius", "4",
+            "--exposure", "0.5", "--tone", "filmic", "-q"]
+    assert main(args) == 0
+    vol = fr.datasets.turbulent_shell(32)
+    img = fr.render(vol, "fire", fr.Camera.orbit(vol), size=(24, 20), model="ambient",
+                    lights=[fr.PointLight(vol.center, 2.0)], radius=4, exposure=0.5,
+                    background="black")
+    want = fr.to_srgb8(img, "filmic")
+    got = np.asarray(Image.open(out))
+    assert got.shape == want.shape and np.abs(got.astype(int) - want).max() <= 1
+    assert not np.array_equal(want, fr.to_srgb8(img))  # the curve made a difference
+    assert main(args[:-5] + ["--tone", "aces", "-q"]) == 2  # a usage error

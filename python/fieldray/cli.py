@@ -214,6 +214,12 @@ def _add_sampling(p) -> None:
     g.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
     g.add_argument("--background", type=_render_background, default="black",
                    help="colour name or #rrggbb [black]; 'transparent' for alpha")
+    g.add_argument("--exposure", type=_float(0.0, lo_open=True), default=1.0,
+                   help="scale the volume's light, not its opacity or the background "
+                   "(2: one stop brighter) [1]")
+    g.add_argument("--tone", choices=("clip", "reinhard", "filmic"), default="clip",
+                   help="tone curve for 8-bit output: clip at white, or roll highlights "
+                   "off (reinhard, filmic) [clip]")
 
 
 def _bar(args, **kw):
@@ -252,7 +258,7 @@ def cmd_render(args) -> int:
                  jitter=args.jitter, background=args.background, threads=args.threads,
                  model=args.model, lights=lights, g=args.g, radius=args.radius,
                  albedo=args.albedo, emission=args.emission, ao_fill=args.ao_fill,
-                 reconstruction=args.reconstruction)
+                 reconstruction=args.reconstruction, exposure=args.exposure)
 
     def cam(az):
         return Camera.orbit(vol, azimuth=az, elevation=args.elevation, zoom=args.zoom,
@@ -265,9 +271,9 @@ def cmd_render(args) -> int:
             for i in range(args.frames):
                 frames.append(r.render(cam(args.azimuth + 360.0 * i / args.frames), (w, h)))
                 bar.update()
-        save_animation(frames, args.output, fps=args.fps)
+        save_animation(frames, args.output, fps=args.fps, tone=args.tone)
     else:
-        save_image(r.render(cam(args.azimuth), (w, h)), args.output)
+        save_image(r.render(cam(args.azimuth), (w, h)), args.output, tone=args.tone)
     if not args.quiet:
         print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
               f"{time.perf_counter() - t0:.2f} s)")
