@@ -208,3 +208,18 @@ def test_render_exposure_and_tone_reach_the_png(tmp_path):
     assert got.shape == want.shape and np.abs(got.astype(int) - want).max() <= 1
     assert not np.array_equal(want, fr.to_srgb8(img))  # the curve made a difference
     assert main(args[:-5] + ["--tone", "aces", "-q"]) == 2  # a usage error
+
+
+def test_info_says_how_a_flipped_nifti_was_oriented(tmp_path, capsys):
+    import nibabel as nib
+
+    las = np.diag([-2.0, 1.5, 1.0, 1.0])
+    las[:3, 3] = (20.0, -5.0, 3.0)
+    data = np.arange(4 * 5 * 6, dtype=np.float32).reshape(4, 5, 6)  # nibabel: [i, j, k]
+    nib.save(nib.Nifti1Image(data, las), str(tmp_path / "las.nii"))
+    assert main(["info", str(tmp_path / "las.nii")]) == 0
+    out = capsys.readouterr().out
+    line = next(x for x in out.splitlines() if x.startswith("orientation"))
+    assert "LAS" in line and "flipped x" in line
+    assert main(["info", "dataset:hydrogen:8"]) == 0
+    assert "orientation" not in capsys.readouterr().out  # nothing to say without an affine

@@ -354,6 +354,9 @@ def cmd_info(args) -> int:
     print(f"spacing  {vol.spacing}")
     print(f"origin   {vol.origin}")
     print(f"bounds   {tuple(round(v, 6) for v in lo)} .. {tuple(round(v, 6) for v in hi)}")
+    summary = vol.orientation_summary()
+    if summary is not None:
+        print(f"orientation  {summary}")
     vmin, vmax = vol.range
     print(f"range    {vmin:.6g} .. {vmax:.6g}   mean {float(a.mean()):.6g}  "
           f"std {float(a.std()):.6g}")
