@@ -223,3 +223,50 @@ def test_info_says_how_a_flipped_nifti_was_oriented(tmp_path, capsys):
     assert "LAS" in line and "flipped x" in line
     assert main(["info", "dataset:hydrogen:8"]) == 0
     assert "orientation" not in capsys.readouterr().out  # nothing to say without an affine
+
+
+def _marked_volume():
+    """A cube of faint density with a bright blob at the patient's right
+    (+x in RAS), front (+y) and top (+z) corner regions apart."""
+    a = np.full((24, 24, 24), 0.05, np.float32)
+    a[8:16, 8:16, 18:23] = 1.0  # [z, y, x]: x high = right (RAS)
+    return a
+
+
+@pytest.mark.parametrize("space, right_is_plus_x", [("RAS", True), ("LPS", False)])
+def test_medical_views_follow_the_files_anatomical_axes(tmp_path, space, right_is_plus_x):
+    import nrrd
+
+    a = _marked_volume()
+    if not right_is_plus_x:
+        a = a[:, :, ::-1].copy()  # LPS: +x is left, so the blob sits at low x
+    names = {"RAS": "right-anterior-superior", "LPS": "left-posterior-superior"}
+    header = {"space": names[space], "space directions": np.eye(3),
+              "space origin": np.zeros(3)}
+    nrrd.write(str(tmp_path / "v.nrrd"), a.transpose(2, 1, 0).copy(), header)  # pynrrd: x first
+    vol = fr.load(tmp_path / "v.nrrd")
+    assert vol.source_space == space
+    tf = fr.TransferFunction.from_points([(0, 1, 1, 1, 0), (0.5, 1, 1, 1, 0), (1, 1, 1, 1, 2)])
+    for view, right_on_image_left in [("anterior", True), ("posterior", False),
+                                     ("inferior", True), ("superior", False)]:
+        img = fr.render(vol, tf, fr.Camera.view(vol, view), size=(32, 32))
+        cols = img[..., 3].sum(axis=0)
+        left, right = cols[:16].sum(), cols[16:].sum()
+        assert (left > right) == right_on_image_left, (space, view, left, right)
+    out = tmp_path / "ant.png"
+    assert main(["render", str(tmp_path / "v.nrrd"), "-o", str(out), "--view", "anterior",
+                 "--size", "32x32", "-q"]) == 0
+    assert main(["render", str(tmp_path / "v.nrrd"), "-o", str(tmp_path / "a.gif"),
+                 "--view", "left", "--frames", "3", "-q"]) == 2
+
+
+def test_info_names_the_world_axes(tmp_path, capsys):
+    import nrrd
+
+    header = {"space": "left-posterior-superior", "space directions": np.eye(3),
+              "space origin": np.zeros(3)}
+    nrrd.write(str(tmp_path / "v.nrrd"), np.zeros((3, 3, 3), np.float32), header)
+    assert main(["info", str(tmp_path / "v.nrrd")]) == 0
+    assert "+x left, +y posterior, +z superior" in capsys.readouterr().out
+    assert main(["info", "dataset:hydrogen:8"]) == 0
+    assert "+x right, +y anterior, +z superior (assumed" in capsys.readouterr().out

@@ -9,6 +9,31 @@ import numpy as np
 
 from ._checks import number, vec3
 
+#: Anatomical views: (the side the camera looks from, the side at the image's
+#: top), as patient directions R/L, A/P, S/I.
+VIEWS = {
+    "anterior": ("A", "S"), "posterior": ("P", "S"),
+    "left": ("L", "S"), "right": ("R", "S"),
+    "superior": ("S", "A"), "inferior": ("I", "A"),
+}
+
+_OPPOSITE = {"R": "L", "L": "R", "A": "P", "P": "A", "S": "I", "I": "S"}
+
+
+def anatomical_axes(volume) -> dict:
+    """``{patient direction: world unit vector}`` for R, L, A, P, S, I, from
+    the volume's source space (``'RAS'``: +x = right, +y = anterior, +z =
+    superior; ``'LPS'``: +x = left, +y = posterior; RAS when unknown)."""
+    space = getattr(volume, "source_space", None) or "RAS"
+    if len(space) != 3 or any(c not in _OPPOSITE for c in space):
+        space = "RAS"
+    out = {}
+    for i, c in enumerate(space):
+        e = np.zeros(3)
+        e[i] = 1.0
+        out[c], out[_OPPOSITE[c]] = e, -e
+    return out
+
 
 class Camera:
     """``Camera(eye, target, up=(0, 0, 1), fov=30)``; ``orthographic=True``
@@ -44,6 +69,29 @@ class Camera:
         moves closer."""
         az = math.radians(number(azimuth, "azimuth"))
         el = math.radians(number(elevation, "elevation", -90.0, 90.0))
+        d = np.array([math.cos(el) * math.sin(az), -math.cos(el) * math.cos(az), math.sin(el)])
+        return cls._from(volume, d, up, distance, zoom, fov, orthographic)
+
+    @classmethod
+    def view(cls, volume, name: str, *, zoom: float = 1.0, fov: float = 30.0,
+             orthographic: bool = False) -> Camera:
+        """A medical view of ``volume`` by its anatomical name, in the
+        radiological conventions: ``anterior`` / ``posterior`` (coronal, head
+        up), ``left`` / ``right`` (sagittal, head up), ``superior`` /
+        ``inferior`` (axial, anterior up; ``inferior`` looks from the feet, so
+        the patient's right is on the image's left, as radiologists read axial
+        slices). The world's anatomical axes come from the file
+        (:func:`anatomical_axes`: RAS for NIfTI, the NRRD's space, RAS when
+        the file says nothing)."""
+        if name not in VIEWS:
+            raise ValueError(f"view: expected one of {', '.join(VIEWS)}, got {name!r}")
+        axis = anatomical_axes(volume)
+        eye_side, up_side = VIEWS[name]
+        return cls._from(volume, axis[eye_side], axis[up_side], None, zoom, fov, orthographic)
+
+    @classmethod
+    def _from(cls, volume, d, up, distance, zoom, fov, orthographic) -> Camera:
+        """Looking at the centre of ``volume`` from direction ``d`` (unit)."""
         zoom = number(zoom, "zoom", 0.0, lo_open=True)
         lo, hi = volume.bounds
         center = np.add(lo, hi) / 2
@@ -52,8 +100,7 @@ class Camera:
         if distance is None:
             distance = 1.02 * radius / math.sin(math.radians(fov) / 2)
         distance = number(distance, "distance", 0.0, lo_open=True) / zoom
-        d = np.array([math.cos(el) * math.sin(az), -math.cos(el) * math.cos(az), math.sin(el)])
-        eye = center + distance * d
+        eye = center + distance * np.asarray(d, dtype=float)
         up_v = np.asarray(vec3(up, "up"))
         if np.linalg.norm(np.cross(d, up_v)) < 1e-6:
             # Looking straight down or up: use +y as the image's up.

@@ -19,6 +19,7 @@ import numpy as np
 
 from . import datasets
 from ._checks import size2
+from .camera import VIEWS, anatomical_axes
 from .volume import Volume
 
 
@@ -192,6 +193,11 @@ def _add_camera(p) -> None:
     g.add_argument("--azimuth", type=_float(), default=30.0, help="degrees about +z [30]")
     g.add_argument("--elevation", type=_float(-90.0, 90.0), default=20.0,
                    help="degrees above x-y [20]")
+    g.add_argument("--view", choices=tuple(VIEWS),
+                   help="a medical view instead of the orbit, in radiological conventions "
+                   "(inferior: axial from the feet, anterior up; anterior: coronal from the "
+                   "front; left/right: sagittal); the anatomical axes come from the file "
+                   "(RAS for NIfTI, the NRRD's space; RAS otherwise, see 'fieldray info')")
     g.add_argument("--zoom", type=_float(0.0, lo_open=True), default=1.0,
                    help=">1 moves closer [1]")
     g.add_argument("--fov", type=_float(0.0, 179.9, lo_open=True), default=30.0,
@@ -236,6 +242,9 @@ def cmd_render(args) -> int:
     from .transfer import TransferFunction
 
     _check_render_output(args.output, args.frames)
+    if args.view and args.frames > 1:
+        raise ValueError("--view: gives one still view; drop --frames (or orbit with "
+                         "--azimuth/--elevation)")
     vol = _open_input(args.input, args)
     tf = TransferFunction.coerce(args.tf)
     if args.iso or args.interval:
@@ -261,6 +270,9 @@ def cmd_render(args) -> int:
                  reconstruction=args.reconstruction, exposure=args.exposure)
 
     def cam(az):
+        if args.view:
+            return Camera.view(vol, args.view, zoom=args.zoom, fov=args.fov,
+                               orthographic=args.orthographic)
         return Camera.orbit(vol, azimuth=az, elevation=args.elevation, zoom=args.zoom,
                             fov=args.fov, orthographic=args.orthographic)
 
@@ -357,6 +369,12 @@ def cmd_info(args) -> int:
     summary = vol.orientation_summary()
     if summary is not None:
         print(f"orientation  {summary}")
+    axes = anatomical_axes(vol)
+    names = {"R": "right", "L": "left", "A": "anterior", "P": "posterior", "S": "superior",
+             "I": "inferior"}
+    toward = [next(names[k] for k, e in axes.items() if e[i] > 0) for i in range(3)]
+    known = "" if vol.source_space else " (assumed: the file does not say)"
+    print(f"axes     +x {toward[0]}, +y {toward[1]}, +z {toward[2]}{known}")
     vmin, vmax = vol.range
     print(f"range    {vmin:.6g} .. {vmax:.6g}   mean {float(a.mean()):.6g}  "
           f"std {float(a.std()):.6g}")
