@@ -156,7 +156,7 @@ impl Renderer {
             format!("{} of dims {:?}", T::NAME, grid.dims())
         );
         let region = opts.region();
-        match &opts.model {
+        let image = match &opts.model {
             Model::Ea { preintegrated } => {
                 self.render_ea(grid, camera, opts, *preintegrated, None, region, cancel)
             }
@@ -164,7 +164,11 @@ impl Renderer {
                 self.render_illuminated(grid, camera, opts, il, region, cancel)
             }
             Model::Interval(iv) => self.render_interval(grid, camera, opts, iv, region, cancel),
+        }?;
+        if opts.check_finite {
+            image.check_finite()?;
         }
+        Ok(image)
     }
 
     /// Emission–absorption; `packets` forces the packet (`Some(true)`) or
@@ -777,6 +781,46 @@ mod tests {
         };
         let e = render(&g, tf(), &camera(n), &bad, &Cancel::new()).unwrap_err();
         assert_eq!(e.arg(), Some("exposure"));
+    }
+
+    /// A pixel that overflows to infinity is refused, naming it, unless the
+    /// frame asks to look at it (as `render_pixel` does).
+    #[test]
+    fn a_non_finite_pixel_is_refused_unless_asked_for() {
+        let n = 12;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n; 3], [1.0; 3], [0.0; 3]).unwrap();
+        let blinding = RenderOptions {
+            width: 9,
+            height: 7,
+            model: Model::Illumination(Illumination {
+                kind: Kind::Shadow,
+                albedo: 0.0,
+                emission: 3e38,
+                ..Default::default()
+            }),
+            exposure: 10.0,
+            ..Default::default()
+        };
+        let mut r = Renderer::new(&g, tf());
+        let e = r
+            .render(&g, &camera(n), &blinding, &Cancel::new())
+            .unwrap_err();
+        let crate::Error::NonFinite { x, y } = e else {
+            panic!("{e}")
+        };
+        let one = RenderOptions {
+            region: Some(Region {
+                x0: x,
+                y0: y,
+                x1: x + 1,
+                y1: y + 1,
+            }),
+            check_finite: false,
+            ..blinding
+        };
+        let px = r.render(&g, &camera(n), &one, &Cancel::new()).unwrap();
+        assert!(px.pixels.iter().any(|v| !v.is_finite()));
     }
 
     #[test]
