@@ -6,7 +6,7 @@
 //! off, the portable paths are complete on their own. `FIELDRAY_SIMD=baseline`
 //! turns the vector paths off at run time (to compare or test the portable
 //! paths). Where a choice depends on more than the instruction set (whether
-//! gathers are fast), it is measured once at start-up.
+//! gathers are fast), it is measured once, when first needed.
 
 use std::sync::OnceLock;
 
@@ -17,9 +17,6 @@ pub struct Features {
     pub avx2: bool,
     /// AVX-512F (with AVX2): the sixteen-lane slice product of `tomo`.
     pub avx512f: bool,
-    /// Hardware gathers beat one load per lane for the ray packets' cell
-    /// corners (measured at start-up, [`crate::simd::gathers_win`]).
-    pub fast_gathers: bool,
 }
 
 impl Features {
@@ -29,23 +26,15 @@ impl Features {
         {
             let avx2 = std::arch::is_x86_feature_detected!("avx2")
                 && std::arch::is_x86_feature_detected!("fma");
-            let fast_gathers = match std::env::var("FIELDRAY_GATHER").as_deref() {
-                Ok("on") => true,
-                Ok("off") => false,
-                // SAFETY: the CPU has AVX2 and FMA.
-                _ => avx2 && unsafe { crate::simd::gathers_win() },
-            };
             Self {
                 avx2,
                 avx512f: avx2 && std::arch::is_x86_feature_detected!("avx512f"),
-                fast_gathers,
             }
         }
         #[cfg(not(fieldray_x86))]
         Self {
             avx2: false,
             avx512f: false,
-            fast_gathers: false,
         }
     }
 }
@@ -60,7 +49,6 @@ pub fn features() -> Features {
             Features {
                 avx2: false,
                 avx512f: false,
-                fast_gathers: false,
             }
         } else {
             Features::detect()
@@ -73,10 +61,21 @@ pub fn avx2() -> bool {
     features().avx2
 }
 
-/// Whether the ray packets load cell corners with hardware gathers
-/// (`FIELDRAY_GATHER=on|off` overrides the measurement).
+/// Whether the ray packets load cell corners with hardware gathers rather
+/// than one load per lane: measured the first time a packet asks
+/// ([`crate::simd::gathers_win`], about a millisecond, so processes that
+/// render nothing never pay it); `FIELDRAY_GATHER=on|off` overrides.
 pub fn fast_gathers() -> bool {
-    features().fast_gathers
+    static CHOSEN: OnceLock<bool> = OnceLock::new();
+    *CHOSEN.get_or_init(|| match std::env::var("FIELDRAY_GATHER").as_deref() {
+        Ok("on") => true,
+        Ok("off") => false,
+        #[cfg(fieldray_x86)]
+        // SAFETY: the CPU has AVX2 and FMA (checked first).
+        _ => avx2() && unsafe { crate::simd::gathers_win() },
+        #[cfg(not(fieldray_x86))]
+        _ => false,
+    })
 }
 
 /// Whether the AVX-512F paths run.
@@ -87,7 +86,7 @@ pub fn avx512f() -> bool {
 /// A short name of the paths in use, for reports and benchmarks.
 pub fn describe() -> &'static str {
     let f = features();
-    match (f.avx512f, f.avx2, f.fast_gathers) {
+    match (f.avx512f, f.avx2, f.avx2 && fast_gathers()) {
         (true, _, true) => "avx512f+avx2, gathers",
         (true, _, false) => "avx512f+avx2, row loads",
         (false, true, true) => "avx2, gathers",

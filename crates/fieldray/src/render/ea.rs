@@ -46,6 +46,10 @@ pub(crate) struct Ea<'a, T: Scalar> {
     /// Use the AVX2 + FMA ray packets (CPU support checked, grid small enough).
     #[cfg_attr(not(fieldray_x86), allow(dead_code))]
     pub(crate) packets: bool,
+    /// The packets load cell corners by hardware gathers (else one load per
+    /// lane and row), as measured for this CPU (chosen before the tiles run).
+    #[cfg_attr(not(fieldray_x86), allow(dead_code))]
+    pub(crate) gather: bool,
 }
 
 /// How many segments ahead the portable ray caster prefetches the volume.

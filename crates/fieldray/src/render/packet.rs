@@ -61,7 +61,6 @@ impl<T: Scalar> Ea<'_, T> {
         let w = t.width();
         let mut out = vec![[0.0f32; 4]; w * t.height()];
         let mut halves = Vec::new();
-        let gather = crate::cpu::fast_gathers();
         for py in (t.y0 - t.y0 % H..t.y1).step_by(H) {
             for px in (t.x0 - t.x0 % W..t.x1).step_by(W) {
                 let mut pixels = [None; 8];
@@ -71,7 +70,7 @@ impl<T: Scalar> Ea<'_, T> {
                         *p = Some((x, y));
                     }
                 }
-                let colours = if gather {
+                let colours = if self.gather {
                     self.packet::<true>(&pixels, lut, &mut halves)
                 } else {
                     self.packet::<false>(&pixels, lut, &mut halves)

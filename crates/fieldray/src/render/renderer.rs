@@ -199,6 +199,7 @@ impl Renderer {
         let minmax = &self.minmax;
         let occupancy = occupancy(&mut self.occupancy, opts, tf_version, minmax, lut)?;
         let normals = normals(&mut self.normals, opts, grid)?;
+        let packets = packets.unwrap_or_else(|| simd_fits(grid.data().len()));
         let ea = Ea {
             grid,
             camera,
@@ -209,7 +210,8 @@ impl Renderer {
             lighting: opts.shading.as_ref().map(Lighting::new),
             minmax,
             occupancy,
-            packets: packets.unwrap_or_else(|| simd_fits(grid.data().len())),
+            packets,
+            gather: packets && crate::cpu::fast_gathers(),
         };
         ea.render(region, cancel)
     }
