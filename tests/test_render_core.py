@@ -235,3 +235,13 @@ def test_exposure_and_a_tone_curve_stop_the_ambient_model_clipping():
     assert clipped(half, "filmic") == 0.0
     with pytest.raises(ValueError, match="^exposure: "):
         r.render(cam, (8, 8), exposure=0.0)
+
+
+def test_a_non_finite_pixel_is_named_and_render_pixel_shows_it(scene):
+    vol, _, cam = scene
+    r = fr.Renderer(vol, "fire", model="shadow", albedo=0.0, emission=3e38, exposure=10.0)
+    with pytest.raises(FloatingPointError, match=r"render_pixel\(camera, size, \d+, \d+\)") as e:
+        r.render(cam, (20, 16))
+    x, y = (int(v) for v in str(e.value).split("render_pixel(camera, size, ")[1]
+            .split(")")[0].split(", "))
+    assert not np.all(np.isfinite(r.render_pixel(cam, (20, 16), x, y)))

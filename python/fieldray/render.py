@@ -283,16 +283,16 @@ class Renderer:
             o.head_light = _flag(o.head_light, "head_light")
         return o
 
-    def _frame(self, size, region, o: _Options) -> dict:
-        # (The core checks every value; here they only get the core's types.)
+    def _frame(self, size, region, o: _Options, check_finite: bool) -> dict:
         """The frame as the core's typed options (keys = argument names)."""
+        # (The core checks every value; here they only get the core's types.)
         frame = {
             "size": size, "region": region, "step": o.step,
             "preintegrated": o.preintegrated, "early_termination": o.early_termination,
             "empty_space_skipping": o.empty_space_skipping, "background": o.background,
             "jitter": o.jitter, "seed": o.seed, "model": o.model,
             "shading": None, "illumination": None, "interval": None, "exposure": o.exposure,
-            "check_finite": True,
+            "check_finite": check_finite,
         }
         if o.model in ("ea", "interval"):
             head = o.head_light if o.head_light is not None else not o.lights
@@ -339,11 +339,6 @@ class Renderer:
         ``size`` image and returns the ``(y1 - y0, x1 - x0, 4)`` crop, bitwise
         equal to the same pixels of the full image (jitter included);
         :attr:`tile_costs` then says what each tile of it cost."""
-        if camera is None:
-            camera = Camera.orbit(self.volume)
-        if not isinstance(camera, Camera):
-            raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
-        w, h = size2(size)
         if region is not None:
             try:
                 region = tuple(int(v) for v in region)
@@ -352,11 +347,14 @@ class Renderer:
             if len(region) != 4 or min(region) < 0:
                 raise ValueError(f"region: expected (x0, y0, x1, y1) of non-negative "
                                  f"integers, got {region!r}")
-        return self._render(camera, (w, h), region, overrides, check_finite=True)
+        return self._render(camera, size, region, overrides, check_finite=True)
 
     def _render(self, camera, size, region, overrides, check_finite: bool) -> np.ndarray:
-        frame = self._frame(size, region, self._merged(overrides))
-        frame["check_finite"] = check_finite
+        if camera is None:
+            camera = Camera.orbit(self.volume)
+        if not isinstance(camera, Camera):
+            raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
+        frame = self._frame(size2(size), region, self._merged(overrides), check_finite)
         pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels
@@ -367,12 +365,8 @@ class Renderer:
         ``size`` image alone: its linear premultiplied RGBA, exactly as in the
         full image, NaN included (for debugging one ray: a render that
         produced a NaN names the pixel)."""
-        if camera is None:
-            camera = Camera.orbit(self.volume)
-        if not isinstance(camera, Camera):
-            raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
         x, y = _integer(x, "x", 0, 2**31), _integer(y, "y", 0, 2**31)
-        return self._render(camera, size2(size), (x, y, x + 1, y + 1), overrides,
+        return self._render(camera, size, (x, y, x + 1, y + 1), overrides,
                             check_finite=False)[0, 0]
 
     # Illumination parameters: each setter changes the defaults of later
