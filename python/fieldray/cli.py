@@ -20,6 +20,7 @@ import numpy as np
 from . import datasets
 from ._checks import size2
 from .camera import VIEWS, anatomical_axes
+from .resources import check_memory
 from .volume import Volume
 
 
@@ -76,7 +77,10 @@ def _open_input(spec: str, args) -> Volume:
         if len(parts) > 2 and not parts[2].isdigit():
             raise ValueError(f"INPUT: expected dataset:NAME[:N] with an integer N, got {spec!r}")
         kw = {"n": int(parts[2])} if len(parts) > 2 else {}
-        return datasets.BUILTIN[name](**kw)
+        try:
+            return datasets.BUILTIN[name](**kw)
+        except ValueError as e:
+            raise type(e)(f"INPUT {spec!r}: {str(e).removeprefix('n: ')}") from None
     hints = {}
     try:
         if getattr(args, "shape", None):
@@ -229,10 +233,10 @@ def _add_sampling(p) -> None:
 
 
 def _bar(args, **kw):
-    """A tqdm progress bar: off with -q, and when stderr is not a terminal."""
-    from tqdm import tqdm
+    """Progress on stderr (:func:`fieldray.progress.bar`): off with -q."""
+    from .progress import bar
 
-    return tqdm(disable=True if getattr(args, "quiet", False) else None, **kw)
+    return bar(quiet=getattr(args, "quiet", False), **kw)
 
 
 def cmd_render(args) -> int:
@@ -245,6 +249,10 @@ def cmd_render(args) -> int:
     if args.view and args.frames > 1:
         raise ValueError("--view: gives one still view; drop --frames (or orbit with "
                          "--azimuth/--elevation)")
+    w, h = size2(args.size, "--size")
+    # All frames are kept for the GIF, then 8-bit copies are made.
+    check_memory(float(w) * h * (16 * args.frames + 24), "--size",
+                 f"{args.frames} frame(s) of {w}x{h} pixels")
     vol = _open_input(args.input, args)
     tf = TransferFunction.coerce(args.tf)
     if args.iso or args.interval:
@@ -261,7 +269,6 @@ def cmd_render(args) -> int:
             tf.add_interval(lo, hi, *rest)
         if args.model == "ea":
             args.model = "interval"
-    w, h = size2(args.size, "--size")
     lights = [parse_light(s, vol) for s in args.light or []]
     r = Renderer(vol, tf, step=args.step, shading=args.shading, preintegrated=args.preintegrated,
                  jitter=args.jitter, background=args.background, threads=args.threads,
@@ -277,6 +284,12 @@ def cmd_render(args) -> int:
                             fov=args.fov, orthographic=args.orthographic)
 
     t0 = time.perf_counter()
+    seconds = _render_seconds(vol, w, h, args) * args.frames
+    if seconds > 20:
+        from .progress import duration, note
+
+        note(f"fieldray render: a long render, about {duration(seconds)} here (--size, --step "
+             f"and --model set the work)", args.quiet)
     if args.frames > 1:
         with _bar(args, total=args.frames, desc="rendering", unit="frame") as bar:
             frames = []
@@ -284,12 +297,36 @@ def cmd_render(args) -> int:
                 frames.append(r.render(cam(args.azimuth + 360.0 * i / args.frames), (w, h)))
                 bar.update()
         save_animation(frames, args.output, fps=args.fps, tone=args.tone)
+    elif seconds > 5:
+        # In bands of rows (each exactly that crop of the image), to show progress.
+        img = np.empty((h, w, 4), np.float32)
+        band = 64
+        with _bar(args, total=h, desc="rendering", unit="row") as bar:
+            for y0 in range(0, h, band):
+                y1 = min(y0 + band, h)
+                img[y0:y1] = r.render(cam(args.azimuth), (w, h), region=(0, y0, w, y1))
+                bar.update(y1 - y0)
+        save_image(img, args.output, tone=args.tone)
     else:
         save_image(r.render(cam(args.azimuth), (w, h)), args.output, tone=args.tone)
     if not args.quiet:
         print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
               f"{time.perf_counter() - t0:.2f} s)")
     return 0
+
+
+#: Rough core-nanoseconds per sample, per model (this 2-core AVX2 machine's
+#: benchmarks), for the up-front estimate of a render's time only.
+_NS_PER_SAMPLE = {"ea": 3.0, "interval": 30.0, "shadow": 12.0, "ao": 25.0, "ambient": 25.0}
+
+
+def _render_seconds(vol: Volume, w: int, h: int, args) -> float:
+    """An upper estimate of one frame's time: every ray through the whole
+    diagonal (empty space skipping and early termination only make it less)."""
+    samples = float(w) * h * float(np.linalg.norm(vol.shape)) / args.step
+    threads = args.threads or os.cpu_count() or 1
+    ns = _NS_PER_SAMPLE.get(args.model, 25.0) * (1.5 if args.shading else 1.0)
+    return samples * ns * 1e-9 / threads
 
 
 def _check_in_range(lo: float, hi: float, vol: Volume, tf, flag: str) -> None:
@@ -454,6 +491,13 @@ def _sky_background(spec: str):
                                          f"{spec!r}") from None
 
 
+def _star_mask(spec: str):
+    s = spec.strip().lower()
+    if s in ("auto", "off"):
+        return None if s == "off" else s
+    return _float(0.0, lo_open=True)(spec)
+
+
 def _gamma(spec: str):
     if spec.startswith("radial:"):
         try:
@@ -472,14 +516,32 @@ def _gamma(spec: str):
 def cmd_nebula(args) -> int:
     from . import nebula as N
     from .image import save_animation
+    from .progress import note
 
-    image, header = N.load_image(args.image)
-    image = N.prepare_image(image, background=args.background, star_mask=args.star_mask)
+    if args.inclination and args.symmetry != "axial":
+        raise ValueError("--inclination: tilts the symmetry axis: needs --symmetry axial")
+    encoding = N.image_encoding(args.image) if args.encoding == "auto" else args.encoding
+    image, header = N.load_image(args.image, encoding=encoding)
     channels = 1 if image.ndim == 2 else image.shape[2]
+    N.check_outputs(args.output, channels, args.preview, args.log)
+    star_mask = args.star_mask
+    if star_mask == "auto":  # display images carry stars; FITS users decide
+        star_mask = 5.0 if encoding == "srgb" else None
+    image = N.prepare_image(image, background=args.background, star_mask=star_mask)
     ckpt = args.output + ".checkpoint.npz"
     if args.resume and not os.path.exists(ckpt):
         raise FileNotFoundError(f"--resume: no checkpoint {ckpt!r}")
     done = N.checkpoint_done(ckpt) if args.resume else [0] * channels
+    plan = N.plan(image.shape, args.symmetry, views=args.views, iterations=args.iterations,
+                  size=args.size, budget=args.time_budget, axis_angle=args.axis_angle,
+                  jitter=args.jitter, inclination=args.inclination,
+                  constrain_front=args.constrain_front, inner=args.inner, seed=args.seed)
+    check_memory(plan.memory, "--size", f"a {plan.size}^3 reconstruction with {args.views} "
+                 f"views")
+    stars = "off" if star_mask is None else f"on ({star_mask:g} sigma; --star-mask off keeps " \
+        f"stars)" if args.star_mask == "auto" else f"on ({star_mask:g} sigma)"
+    note(f"fieldray nebula: {plan.describe(args.views, args.iterations, channels)}; pixels "
+         f"read as {encoding}; star mask {stars}", args.quiet)
     bar = _bar(args, total=sum(max(args.iterations - d, 0) for d in done), desc="nebula",
                unit="it")
 
@@ -490,10 +552,11 @@ def cmd_nebula(args) -> int:
     t0 = time.perf_counter()
     try:
         vol, infos = N.reconstruct_nebula(
-            image, args.symmetry, views=args.views, size=args.size, gamma=args.gamma,
+            image, args.symmetry, views=args.views, size=plan.size, gamma=args.gamma,
             constrain_front=args.constrain_front, inner=args.inner, iterations=args.iterations,
             axis_angle=args.axis_angle, jitter=args.jitter, seed=args.seed, callback=progress,
-            checkpoint=ckpt, resume=args.resume, checkpoint_every=args.checkpoint_every)
+            checkpoint=ckpt, resume=args.resume, checkpoint_every=args.checkpoint_every,
+            inclination=args.inclination)
     except KeyboardInterrupt:
         bar.close()
         if os.path.exists(ckpt):
@@ -510,7 +573,8 @@ def cmd_nebula(args) -> int:
         N.write_log(infos, args.log)
         written += [args.log, os.path.splitext(args.log)[0] + ".png"]
     if args.preview:
-        frames = N.orbit_images(vol, frames=args.preview_frames)
+        frames = N.orbit_images(vol, frames=args.preview_frames,
+                                axis=N.preview_axis(args.symmetry, args.axis_angle))
         rgb = [np.repeat(f[..., None], 3, -1) if f.ndim == 2 else f for f in frames]
         save_animation([np.concatenate([f, np.ones_like(f[..., :1])], -1) for f in rgb],
                        args.preview, fps=12)
@@ -680,8 +744,20 @@ def build_parser() -> argparse.ArgumentParser:
                     "the problem separates into slices along the axis (fast)")
     ne.add_argument("--jitter", type=_float(0.0), default=0.0, help="axial: random tilt of the "
                     "axis per view, degrees [0]; needs the full 3D solver (much slower)")
+    ne.add_argument("--inclination", type=_float(-89.0, 89.0), default=0.0,
+                    help="axial: the tilt of the axis out of the image plane towards the "
+                    "observer, degrees (ring nebulae seen almost face-on) [0]; non-zero needs "
+                    "the 3D solver (slower)")
     ne.add_argument("--views", type=_int(1), default=64, help="virtual cameras [64]")
-    ne.add_argument("--size", type=_int(4), default=None, help="volume side in voxels [image size]")
+    ne.add_argument("--size", type=_int(4), default=None, help="volume side in voxels [auto: "
+                    "the image's larger side, or less if the estimate exceeds --time-budget; "
+                    "the estimate is printed before the run]")
+    ne.add_argument("--time-budget", type=_float(0.0, lo_open=True), default=300.0,
+                    metavar="SECONDS", help="what the automatic --size aims to finish in "
+                    "[300: 5 minutes]")
+    ne.add_argument("--encoding", choices=("auto", "srgb", "linear"), default="auto",
+                    help="how pixel values encode light [auto: sRGB for 8-bit images and "
+                    "16-bit PNG, linear for FITS and 16-bit/float TIFF]")
     ne.add_argument("--gamma", type=_gamma, default=0.0, help="l1 weight: a number or radial:K "
                     "(growing with the distance from the centre) [0]")
     ne.add_argument("--constrain-front", action="store_true", help="reproduce the observed "
@@ -693,9 +769,10 @@ def build_parser() -> argparse.ArgumentParser:
     ne.add_argument("--background", type=_sky_background, default="auto", help="sky level to "
                     "subtract: auto (border median), a value, or none / transparent (the sky "
                     "is already zero, e.g. transparent pixels of a PNG) [auto]")
-    ne.add_argument("--star-mask", type=_float(0.0, lo_open=True), default=None,
-                    help="replace pixels brighter than this "
-                    "times the smoothed image's 99th percentile (stars) [off]")
+    ne.add_argument("--star-mask", type=_star_mask, default="auto", metavar="SIGMA|off|auto",
+                    help="remove stars: pixels more than SIGMA noise deviations above their "
+                    "5x5 median and at least twice it [auto: 5 for sRGB images, which carry "
+                    "stars, off for FITS]")
     ne.add_argument("--preview", help="orbit animation of the model (.gif)")
     ne.add_argument("--preview-frames", type=_int(1), default=36, help="frames of --preview [36]")
     ne.add_argument("--log", help="convergence log (.csv or .json, with a .png plot)")

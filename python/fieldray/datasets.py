@@ -8,12 +8,16 @@ import math
 
 import numpy as np
 
+from .resources import check_memory
 from .volume import Volume
 
 
-def _check_n(n, name="n", lo=4):
+def _check_n(n, name="n", lo=4, per_voxel: int = 48):
+    """``n`` checked, and the generator's peak memory (``per_voxel`` bytes
+    of float64 temporaries per voxel) against what the machine has."""
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < lo:
         raise ValueError(f"{name}: expected an integer >= {lo}, got {n!r}")
+    check_memory(float(n) ** 3 * per_voxel, name, f"a {n}^3 volume")
     return int(n)
 
 
@@ -129,7 +133,7 @@ def turbulent_shell(n: int = 128, seed: int = 0, dtype=np.float32) -> Volume:
     """A simulation-like field: a thin, turbulent spherical shell (like a
     supernova remnant) on ``[-1, 1]³`` — its radius and brightness perturbed by
     Kolmogorov-spectrum (k^(−11/3)) random fields; values in [0, 1]."""
-    n = _check_n(n)
+    n = _check_n(n, per_voxel=112)
     a, b = _gaussian_random_fields(n, -11 / 3, seed)
     z, y, x = _axes(n, -1.0, 1.0)
     r = np.sqrt(x * x + y * y + z * z)

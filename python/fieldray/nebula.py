@@ -12,6 +12,7 @@ and image rows are z (row 0 at the top); the volume is ``[z, y, x]`` of
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -22,12 +23,34 @@ from .io import FITS_EXTENSIONS, FormatError, read_fits
 IMAGE_EXTENSIONS = (*FITS_EXTENSIONS, ".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
-def load_image(path):
-    """``(image, header)``: a float32 ``(h, w)`` or ``(h, w, 3)`` image (row 0
-    at the top) and the FITS header (``None`` for other formats). FITS data
-    are taken as they are (linear); 8/16-bit images as their pixel values. An
-    alpha channel (a PNG with a transparent sky) is coverage: the colour is
-    multiplied by it, so transparent pixels are empty sky (zero)."""
+def image_encoding(path) -> str:
+    """How :func:`load_image` reads ``path``'s pixel values: ``"srgb"`` for
+    8-bit images (PNG, JPEG, TIFF: display-encoded, decoded to linear light
+    on input) and 16-bit PNG, ``"linear"`` for FITS and for 16-bit or
+    floating-point TIFF (the outputs of astronomical pipelines)."""
+    path = os.fspath(path)
+    low = path.lower()
+    if low.endswith(FITS_EXTENSIONS):
+        return "linear"
+    from PIL import Image
+
+    try:
+        with Image.open(path) as im:
+            deep = im.mode in ("I;16", "I;16B", "I;16L", "I", "F")
+    except OSError as e:
+        raise FormatError(f"{path}: not a readable image ({e})") from e
+    return "linear" if deep and low.endswith((".tif", ".tiff")) else "srgb"
+
+
+def load_image(path, encoding: str = "auto"):
+    """``(image, header)``: a float32 ``(h, w)`` or ``(h, w, 3)`` image of
+    linear intensities (row 0 at the top) and the FITS header (``None`` for
+    other formats). ``encoding``: ``"auto"`` (:func:`image_encoding`),
+    ``"srgb"`` (decode the sRGB curve) or ``"linear"`` (values as they are).
+    An alpha channel (a PNG with a transparent sky) is coverage: the colour
+    is multiplied by it, so transparent pixels are empty sky (zero)."""
+    if encoding not in ("auto", "srgb", "linear"):
+        raise ValueError(f"encoding: expected 'auto', 'srgb' or 'linear', got {encoding!r}")
     path = os.fspath(path)
     low = path.lower()
     if not low.endswith(IMAGE_EXTENSIONS):
@@ -46,25 +69,32 @@ def load_image(path):
         return np.ascontiguousarray(data[::-1]), header
     from PIL import Image
 
+    from .image import srgb_to_linear
+
+    srgb = (image_encoding(path) if encoding == "auto" else encoding) == "srgb"
     try:
         with Image.open(path) as im:
             im.load()
-            if im.mode in ("I;16", "I;16B", "I", "F"):
+            alpha = None
+            if im.mode in ("I;16", "I;16B", "I;16L", "I", "F"):
                 data = np.asarray(im, dtype=np.float32)
+                if srgb:  # 16-bit display-encoded: 0..65535
+                    data = data / 65535.0
             elif "A" in im.getbands() or "transparency" in im.info:
                 rgba = np.asarray(im.convert("RGBA"), dtype=np.float32) / 255.0
-                data = rgba[..., :3] * rgba[..., 3:]
-                if np.allclose(data[..., 0], data[..., 1]) and \
-                        np.allclose(data[..., 1], data[..., 2]):
-                    data = data[..., 0]
+                data, alpha = rgba[..., :3], rgba[..., 3:]
             else:
                 data = np.asarray(im.convert("RGB"), dtype=np.float32) / 255.0
-                if np.allclose(data[..., 0], data[..., 1]) and \
-                        np.allclose(data[..., 1], data[..., 2]):
-                    data = data[..., 0]
     except OSError as e:
         raise FormatError(f"{path}: not a readable image ({e})") from e
-    return np.ascontiguousarray(data), None
+    if srgb:
+        data = srgb_to_linear(np.clip(data, 0, 1)).astype(np.float32)
+    if alpha is not None:  # coverage multiplies linear light
+        data = data * alpha
+    if data.ndim == 3 and np.allclose(data[..., 0], data[..., 1]) and \
+            np.allclose(data[..., 1], data[..., 2]):
+        data = data[..., 0]
+    return np.ascontiguousarray(data, dtype=np.float32), None
 
 
 def prepare_image(image, background="auto", star_mask: float | None = None,
@@ -72,10 +102,15 @@ def prepare_image(image, background="auto", star_mask: float | None = None,
     """Subtract the background (``"auto"``: the median of the image's border;
     a number; ``None``, ``"none"`` or ``"transparent"``: the sky is already
     zero, as where a PNG's alpha is 0, and nothing is subtracted) and
-    optionally remove stars: pixels brighter than
-    ``star_mask`` times the 99th percentile of a 5 × 5 median-filtered copy,
-    dilated by ``dilate`` pixels, are replaced by that median. Clipped at 0."""
-    from scipy import ndimage
+    optionally remove stars (point sources, which no symmetric volume
+    explains: they become streaks and rings in the other views). A star is a
+    pixel that stands out of its 5 × 5 median by more than ``star_mask``
+    robust standard deviations of that difference (the noise) and by more
+    than the median itself (it at least doubles the local brightness, which
+    the nebula's own filaments, wider than a few pixels, do not); the stars,
+    dilated by ``dilate`` pixels, are replaced by the mean of the pixels
+    around them that are not stars. ``star_mask=None`` keeps every pixel.
+    Clipped at 0."""
 
     if isinstance(background, str) and background.lower() in ("none", "transparent"):
         background = None
@@ -96,12 +131,7 @@ def prepare_image(image, background="auto", star_mask: float | None = None,
         elif background is not None:
             p = p - number(background, "background")
         if star_mask is not None:
-            smooth = ndimage.median_filter(p, size=5)
-            limit = number(star_mask, "star_mask", 0.0, lo_open=True) * \
-                max(float(np.percentile(smooth, 99)), 1e-12)
-            mask = ndimage.binary_dilation(p > limit, iterations=max(int(dilate), 0)) \
-                if dilate > 0 else p > limit
-            p = np.where(mask, smooth, p)
+            p = fill_masked(p, star_pixels(p, star_mask, dilate))
         out.append(np.maximum(p, 0).astype(np.float32))
     res = out[0] if img.ndim == 2 else np.stack(out, -1)
     if not np.any(res > 0):
@@ -109,14 +139,143 @@ def prepare_image(image, background="auto", star_mask: float | None = None,
     return res
 
 
+def star_pixels(p, k: float = 5.0, dilate: int = 2) -> np.ndarray:
+    """The boolean mask of stars in one plane (see :func:`prepare_image`)."""
+    from scipy import ndimage
+
+    k = number(k, "star_mask", 0.0, lo_open=True)
+    local = ndimage.median_filter(p, size=5, mode="nearest")
+    d = p - local
+    noise = 1.4826 * float(np.median(np.abs(d - np.median(d))))
+    stars = (d > k * max(noise, 1e-12 * max(float(np.abs(p).max()), 1e-30))) & \
+        (d > np.maximum(local, 0))
+    if dilate > 0 and stars.any():
+        stars = ndimage.binary_dilation(stars, iterations=int(dilate))
+    return stars
+
+
+def fill_masked(p, mask) -> np.ndarray:
+    """``p`` with the pixels under ``mask`` replaced by the mean of the
+    unmasked pixels in a 9 × 9 window (normalized convolution), the window
+    doubled where a masked area is wider than that."""
+    from scipy import ndimage
+
+    if not mask.any():
+        return p
+    keep = (~mask).astype(np.float64)
+    out = p.astype(np.float64).copy()
+    todo = mask.copy()
+    size = 9
+    while todo.any() and size <= 2 * max(p.shape):
+        num = ndimage.uniform_filter(np.where(mask, 0.0, out), size, mode="nearest")
+        den = ndimage.uniform_filter(keep, size, mode="nearest")
+        ok = todo & (den > 1e-6)
+        out[ok] = num[ok] / den[ok]
+        todo &= ~ok
+        size *= 2
+    return out.astype(np.float32)
+
+
 def views_for(symmetry: str, n: int, axis_angle: float = 0.0, jitter: float = 0.0,
-              seed: int = 0) -> list:
+              seed: int = 0, inclination: float = 0.0) -> list:
     """The virtual cameras of Section 7.3 (view 0 = the Earth view)."""
     if symmetry == "spherical":
         return tomo.spherical_views(n, seed=seed)
     if symmetry == "axial":
-        return tomo.axial_views(n, axis_angle=axis_angle, jitter=jitter, seed=seed)
+        return tomo.axial_views(n, axis_angle=axis_angle, jitter=jitter, seed=seed,
+                                inclination=inclination)
     raise ValueError(f"symmetry: expected 'spherical' or 'axial', got {symmetry!r}")
+
+
+def _turned(symmetry: str, axis_angle: float, jitter: float, inclination: float) -> bool:
+    """Whether the solve runs on a grid turned to a tilted in-plane axis."""
+    return symmetry == "axial" and not jitter and not inclination and float(axis_angle) % 90 != 0
+
+
+@dataclass
+class Plan:
+    """What a reconstruction will cost (see :func:`plan`)."""
+
+    size: int
+    seconds: float
+    solver: str          # "slices" (the fast path) or "3D"
+    pass_seconds: float  # one forward + adjoint projection at ``size``
+    memory: float        # bytes, about
+    auto: bool           # size chosen from the time budget
+    side: int            # the image's larger side
+
+    def describe(self, views: int, iterations: int, channels: int) -> str:
+        from .progress import duration
+
+        how = ""
+        if self.auto:
+            how = " (the image's side" if self.size == self.side else \
+                " (less than the image's side, to fit the time budget"
+            how += "; --size to choose)"
+        per = f" x {channels} channels" if channels > 1 else ""
+        return (f"{self.size}^3 voxels{how}, {views} views, {iterations} iterations{per}, "
+                f"{self.solver} projector: about {duration(self.seconds)}")
+
+
+def _memory(size: int, views: int) -> float:
+    # FISTA's volumes (x, x_prev, y, the gradient and two temporaries) and
+    # its image stacks (A x, A y, the data and a residual), float32.
+    return 4.0 * (6 * float(size) ** 3 + 4 * float(views) * size * size)
+
+
+def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int = 100,
+         size: int | None = None, budget: float = 300.0, axis_angle: float = 0.0,
+         jitter: float = 0.0, inclination: float = 0.0, constrain_front: bool = False,
+         inner: int = 4, seed: int = 0) -> Plan:
+    """The cost of :func:`reconstruct_nebula` on an image of ``image_shape``
+    (``(h, w)`` or ``(h, w, 3)``): one projection pass is timed on a small
+    grid (a fraction of a second) and scaled with the voxels and views (the
+    work of both projectors grows as size³ × views), times the passes of the
+    Lipschitz estimate and of every iteration and channel. With ``size=None``
+    the size is chosen: the image's side, or the largest side whose estimate
+    fits ``budget`` seconds (at least 16). An estimate, not a promise: it is
+    printed so that a run that will take long says so at once."""
+    import time
+
+    shape = tuple(int(v) for v in image_shape)
+    if len(shape) not in (2, 3) or min(shape[:2]) < 2:
+        raise ValueError(f"image_shape: expected (h, w) or (h, w, 3), got {image_shape!r}")
+    channels = 1 if len(shape) == 2 else shape[2]
+    side = max(shape[:2])
+    budget = number(budget, "budget", 0.0, lo_open=True)
+    turn = _turned(symmetry, axis_angle, jitter, inclination)
+    cal_views = views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed,
+                          inclination)
+    solver = "slices" if tomo.Projector((8,) * 3, cal_views, (8, 8)).slice_axis else "3D"
+    # Timed where the fixed costs no longer dominate: 128^3 for the slices,
+    # 64^3 and 8 views for the 3D projector (whose work is per view).
+    s0 = min(side if size is None else int(size), 128 if solver == "slices" else 64)
+    if solver == "3D":
+        cal_views = cal_views[:8]
+    op = tomo._operator(tomo.Projector((s0,) * 3, cal_views, (s0, s0)), None)
+    x = op.volume_in(np.ones((s0,) * 3, np.float32))
+    best = np.inf
+    for _ in range(2):
+        t = time.perf_counter()
+        op.adjoint(op.forward(x))
+        best = min(best, time.perf_counter() - t)
+    per_voxel_view = best / (s0 ** 3 * len(cal_views))
+    passes = 11 + channels * int(iterations) * (1.0 + (0.15 * inner if constrain_front else 0))
+
+    def seconds(n):
+        return per_voxel_view * float(n) ** 3 * views * passes
+
+    auto = size is None
+    if auto:
+        n = side
+        if seconds(n) > budget:
+            n = max(min(16, side), int((budget / seconds(1)) ** (1 / 3)))
+        size = min(n, side)
+    size = int(size)
+    return Plan(size=size, seconds=seconds(size), solver=solver,
+                pass_seconds=per_voxel_view * size ** 3 * views,
+                memory=_memory(size, views) * (1 if channels == 1 else 2), auto=auto,
+                side=side)
 
 
 def resample(image, size: int) -> np.ndarray:
@@ -141,7 +300,8 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
                        gamma=0.0, constrain_front: bool = False, inner: int = 4,
                        iterations: int = 100, axis_angle: float = 0.0, jitter: float = 0.0,
                        seed: int = 0, callback=None, x0=None, checkpoint=None,
-                       resume: bool = False, checkpoint_every: int | None = None):
+                       resume: bool = False, checkpoint_every: int | None = None,
+                       inclination: float = 0.0):
     """Reconstruct a volume ``[z, y, x]`` (``[z, y, x, 3]`` for an RGB image)
     from one prepared image. ``gamma``: a number, a per-voxel array, or
     ``"radial:K"`` for :func:`fieldray.tomo.radial_gamma`. ``callback(channel,
@@ -164,22 +324,31 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
     path applies: the image is turned to make the axis vertical and the
     model turned back (bilinear resampling; the image corners outside the
     inscribed circle are lost). ``x0`` and the ``x`` the callback sees are in
-    that aligned frame."""
+    that aligned frame. ``inclination`` tilts the axis towards the observer
+    (see :func:`fieldray.tomo.axial_views`; the 3D projector, slower).
+
+    ``size=None`` is the image's larger side; :func:`plan` estimates the
+    time of a run beforehand and chooses a size within a time budget."""
     img = np.asarray(image, dtype=np.float32)
     size = int(size or max(img.shape[:2]))
     if size < 4:
         raise ValueError(f"size: expected at least 4 voxels, got {size}")
+    from .resources import check_memory
+
+    check_memory(_memory(size, views) * (1 if img.ndim == 2 else 2), "size",
+                 f"a {size}^3 reconstruction with {views} views")
     img = resample(img, size)
     # A tilted axis (no jitter): turn the image so that the axis is vertical,
     # solve on the axis-aligned grid (the slice fast path), turn the model
     # back. Corners of the image outside the inscribed circle are lost.
-    turn = symmetry == "axial" and not jitter and float(axis_angle) % 90 != 0
+    turn = _turned(symmetry, axis_angle, jitter, inclination)
     if turn:
         from scipy import ndimage
 
         img = np.clip(ndimage.rotate(img, float(axis_angle), reshape=False, order=1), 0, None)
     proj = tomo.Projector((size, size, size),
-                          views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed),
+                          views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed,
+                                    inclination),
                           (size, size))
     if isinstance(gamma, str):
         if not gamma.startswith("radial:"):
@@ -279,17 +448,31 @@ def checkpoint_done(states, channels: int | None = None) -> list:
     return [states[c].iteration if c in states else 0 for c in range(n)]
 
 
-def orbit_images(volume, frames: int = 36, axis: str = "z") -> list:
+def preview_axis(symmetry: str, axis_angle: float = 0.0):
+    """The axis a preview orbits about: for axial symmetry the in-plane
+    direction perpendicular to the symmetry axis (an orbit about the axis
+    itself shows the same picture in every frame), else the image's up."""
+    if symmetry != "axial":
+        return (0.0, 0.0, 1.0)
+    a = np.radians(float(axis_angle))
+    return (float(np.cos(a)), 0.0, float(-np.sin(a)))
+
+
+def orbit_images(volume, frames: int = 36, axis=(0.0, 0.0, 1.0)) -> list:
     """Emission-only renders (exact line integrals, the model's own image
-    formation) of ``volume`` from ``frames`` directions about ``axis``,
-    starting at the Earth view; each normalized to the first frame's peak."""
+    formation) of ``volume`` from ``frames`` directions about ``axis`` (a
+    world direction; x = image right, z = image up, y = the Earth view's
+    line of sight), starting at the Earth view; each normalized to the first
+    frame's peak."""
     vol = np.asarray(volume, np.float32)
     planes = [vol] if vol.ndim == 3 else [vol[..., c] for c in range(vol.shape[-1])]
     n = vol.shape[0]
+    ax = tomo._unit(axis, "axis")
+    d0, up0 = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
     views = []
     for k in range(frames):
         phi = 2 * np.pi * k / frames
-        views.append(((np.sin(phi), np.cos(phi), 0.0), (0.0, 0.0, 1.0)))
+        views.append((tuple(tomo._rotate(d0, ax, phi)), tuple(tomo._rotate(up0, ax, phi))))
     proj = tomo.Projector(vol.shape[:3], views, (n, n))
     imgs = [proj.forward(p) for p in planes]
     stack = imgs[0] if len(imgs) == 1 else np.stack(imgs, -1)
@@ -297,21 +480,102 @@ def orbit_images(volume, frames: int = 36, axis: str = "z") -> list:
     return [np.clip(s / peak, 0, 1) for s in stack]
 
 
+#: Model formats: scalar models through :func:`fieldray.save`, RGB ones as
+#: .npy or a FITS cube with a colour axis.
+MODEL_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", *FITS_EXTENSIONS, ".npy", ".npz")
+RGB_MODEL_EXTENSIONS = (".npy", *FITS_EXTENSIONS)
+
+
+def check_outputs(output, channels: int, preview=None, log=None) -> None:
+    """Everything about the files a run will write, checked before it starts
+    (so that a wrong extension or folder does not surface after the solve):
+    ``-o`` by the model's channels, ``--preview`` (.gif) and ``--log``
+    (.csv or .json), and that their folders exist and are writable."""
+    from .image import IMAGE_EXTENSIONS
+
+    def folder_ok(path, flag):
+        d = os.path.dirname(os.path.abspath(os.fspath(path)))
+        if not os.path.isdir(d):
+            raise FileNotFoundError(f"{flag}: no such folder {d!r}")
+        if not os.access(d, os.W_OK):
+            raise PermissionError(f"{flag}: the folder {d!r} is not writable")
+
+    low = os.fspath(output).lower()
+    exts = MODEL_EXTENSIONS if channels == 1 else RGB_MODEL_EXTENSIONS
+    if not low.endswith(exts):
+        what = "a model" if channels == 1 else f"an RGB model ({channels} channels)"
+        raise ValueError(f"-o/--output: {what} is written as {' '.join(exts)}; got {output!r}")
+    folder_ok(output, "-o/--output")
+    if preview is not None:
+        if not os.fspath(preview).lower().endswith(".gif"):
+            raise ValueError(f"--preview: the orbit animation is a .gif, got {preview!r} "
+                             f"(stills: render the model with 'fieldray render', "
+                             f"{' '.join(IMAGE_EXTENSIONS)})")
+        folder_ok(preview, "--preview")
+    if log is not None:
+        if not os.fspath(log).lower().endswith((".csv", ".json")):
+            raise ValueError(f"--log: expected a .csv or .json path, got {log!r}")
+        folder_ok(log, "--log")
+
+
+def model_header(header, shape):
+    """A FITS header for a model of ``shape`` (``[z, y, x]`` or ``[z, y, x,
+    3]``) from the 2-D image's: its descriptive cards (object, telescope,
+    date, units…) without the sky coordinates, which do not apply to a
+    cube whose third axis is depth, and a linear 3-D WCS in voxels (the
+    spacing fieldray reads back: 1): axis 1 x (image right), 2 y (depth,
+    the Earth view's line of sight), 3 z (image up), 4 the colour."""
+    from astropy.io import fits
+
+    out = fits.Header()
+    if header is not None:
+        try:
+            from astropy.wcs import WCS
+
+            wcs_keys = set(WCS(header).to_header(relax=True).keys())
+        except Exception:  # an unreadable WCS: drop what looks like one
+            wcs_keys = set()
+        wcs_prefixes = ("CTYPE", "CRPIX", "CRVAL", "CDELT", "CUNIT", "CROTA", "CD1_", "CD2_",
+                        "PC1_", "PC2_", "PV", "WCSAXES", "LONPOLE", "LATPOLE", "RADESYS",
+                        "EQUINOX", "A_", "B_", "AP_", "BP_", "NAXIS", "SIMPLE", "BITPIX",
+                        "EXTEND", "BSCALE", "BZERO", "DATAMIN", "DATAMAX")
+        for card in header.cards:
+            k = card.keyword
+            if not k or k in wcs_keys or k.startswith(wcs_prefixes) or k in ("COMMENT", ""):
+                continue
+            if k == "HISTORY":
+                out.add_history(card.value)
+            else:
+                out[k] = (card.value, card.comment)
+    names = ("X", "Y", "Z", "RGB")
+    comments = ("image right, voxels", "depth (line of sight), voxels", "image up, voxels",
+                "colour channel")
+    for i in range(1, len(shape) + 1):
+        out[f"CTYPE{i}"] = (names[i - 1], comments[i - 1])
+        out[f"CDELT{i}"] = 1.0
+        out[f"CRPIX{i}"] = 1.0
+        out[f"CRVAL{i}"] = 0.0
+    out.add_history("fieldray nebula: a 3-D model from one 2-D image (thesis ch. 7); the "
+                    "image's sky WCS was dropped")
+    return out
+
+
 def save_model(volume, path, header=None) -> None:
     """Write a reconstructed volume: scalar ones through :func:`fieldray.save`
-    (NRRD, NIfTI, FITS with the image's header, .npy/.npz), RGB ones
-    (``[z, y, x, 3]``) as .npy or a FITS cube with a colour axis."""
+    (NRRD, NIfTI, FITS, .npy/.npz), RGB ones (``[z, y, x, 3]``) as .npy or a
+    FITS cube with a colour axis. FITS gets :func:`model_header` of the
+    image's ``header``."""
     from .io import save
     from .volume import Volume
 
     vol = np.asarray(volume, np.float32)
     low = os.fspath(path).lower()
+    check_outputs(path, 1 if vol.ndim == 3 else vol.shape[-1])
+    fits_out = low.endswith(FITS_EXTENSIONS)
     if vol.ndim == 3:
-        save(Volume(vol), path, **({"header": header} if low.endswith(FITS_EXTENSIONS)
-                                   and header is not None else {}))
+        save(Volume(vol), path, **({"header": model_header(header, vol.shape)}
+                                   if fits_out else {}))
         return
-    if not low.endswith((".npy", *FITS_EXTENSIONS)):
-        raise ValueError(f"-o: an RGB model is written as .npy or .fits, got {path!r}")
     from .io import atomic_output
 
     with atomic_output(path) as tmp:
@@ -321,7 +585,8 @@ def save_model(volume, path, header=None) -> None:
         else:
             from astropy.io import fits
 
-            fits.PrimaryHDU(np.moveaxis(vol, -1, 0), header=header).writeto(tmp)
+            fits.PrimaryHDU(np.moveaxis(vol, -1, 0),
+                            header=model_header(header, vol.shape)).writeto(tmp)
 
 
 def write_log(infos, path) -> None:

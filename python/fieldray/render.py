@@ -21,6 +21,7 @@ from . import _native
 from ._checks import number, size2, vec3
 from .camera import Camera
 from .image import srgb_to_linear
+from .resources import check_memory
 from .transfer import TransferFunction
 from .volume import Volume, as_volume
 
@@ -354,7 +355,13 @@ class Renderer:
             camera = Camera.orbit(self.volume)
         if not isinstance(camera, Camera):
             raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
-        frame = self._frame(size2(size), region, self._merged(overrides), check_finite)
+        size = size2(size)
+        # The core allocates the frame at once: refuse what cannot fit here
+        # rather than let the allocation abort the process.
+        w, h = (region[2] - region[0], region[3] - region[1]) if region else size
+        check_memory(2.0 * 16 * max(w, 0) * max(h, 0), "region" if region else "size",
+                     f"a {w}x{h} RGBA float32 frame")
+        frame = self._frame(size, region, self._merged(overrides), check_finite)
         pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels

@@ -78,23 +78,30 @@ def spherical_views(n: int, seed: int = 0, earth=(0.0, 1.0, 0.0)) -> list:
 
 
 def axial_views(n: int, axis_angle: float = 0.0, jitter: float = 0.0, seed: int = 0,
-                earth=(0.0, 1.0, 0.0)) -> list:
-    """Axial symmetry (Section 7.3): the object is symmetric about an axis in
-    the image plane of the Earth view, at ``axis_angle`` degrees from the
-    image's up; view 0 is the Earth view and the others rotate it about the
-    axis over the front hemisphere (−90°…90°). ``jitter`` (degrees) tilts the
-    axis randomly per view (seeded)."""
+                earth=(0.0, 1.0, 0.0), inclination: float = 0.0) -> list:
+    """Axial symmetry (Section 7.3): the object is symmetric about an axis at
+    ``axis_angle`` degrees from the Earth view's image up (towards its
+    right), tilted ``inclination`` degrees out of the image plane towards
+    the observer (negative: away; ±90° would be the line of sight itself,
+    about which every view is the Earth view: refused). View 0 is the Earth
+    view and the others rotate it about the axis: over the front hemisphere
+    (−90°…90°) for an axis in the image plane (the back views are their
+    mirror images), over the whole turn for an inclined one. ``jitter``
+    (degrees) tilts the axis randomly per view (seeded)."""
     n = int(number(n, "n", 1))
     jitter = number(jitter, "jitter", 0.0)
+    inc = number(inclination, "inclination", -89.0, 89.0)
     d0 = _unit(earth, "earth")
     up0 = _up_for(d0)
     right0 = np.cross(d0, up0)
     ang = np.radians(number(axis_angle, "axis_angle"))
     axis = np.cos(ang) * up0 + np.sin(ang) * right0
+    axis = np.cos(np.radians(inc)) * axis - np.sin(np.radians(inc)) * d0
+    turn = np.pi if inc == 0 else 2 * np.pi
     rng = np.random.default_rng(seed)
     out = [(tuple(d0), tuple(up0))]
     for k in range(1, n):
-        phi = -np.pi / 2 + np.pi * k / n
+        phi = -turn / 2 + turn * k / n
         ax = axis
         if jitter > 0:
             tilt = np.radians(jitter) * rng.standard_normal(2)
