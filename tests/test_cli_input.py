@@ -4,9 +4,12 @@ lists every readable format, a closed pipe, 2-D images, out-of-range options."""
 import os
 import subprocess
 import sys
+import time
 
+import numpy as np
 import pytest
 
+import fieldray as fr
 from fieldray import io
 from fieldray.cli import main
 
@@ -180,3 +183,63 @@ def test_render_output_and_frames_agree(tmp_path, capsys, name, frames, wants):
     for want in wants:
         assert want in err, err
     assert not out.exists()
+
+
+# -- absurd sizes: refused at once, naming the option and the estimate (issue 15) ----------
+
+@pytest.mark.parametrize("argv, flag", [
+    (["render", "dataset:hydrogen:16", "-o", "{d}/x.png", "--size", "32768x32768"], "--size: "),
+    (["render", "dataset:hydrogen:16", "-o", "{d}/x.gif", "--size", "30000x30000", "--frames",
+      "2"], "--size: 2 frame(s) of 30000x30000 pixels needs about"),
+    (["info", "dataset:hydrogen:100000"], "INPUT 'dataset:hydrogen:100000': a 100000^3 volume"),
+    (["render", "dataset:turbulent_shell:4000", "-o", "{d}/x.png"], "INPUT"),
+    (["nebula", "{d}/n.png", "-o", "{d}/m.npy", "--size", "100000"], "--size: a 100000^3"),
+])
+def test_requests_beyond_the_memory_are_refused_in_one_line(tmp_path, monkeypatch, capfd, argv,
+                                                            flag):
+    from PIL import Image
+
+    px = np.zeros((32, 32), np.uint8)
+    px[8:24, 8:24] = 128
+    Image.fromarray(px).save(tmp_path / "n.png")
+    monkeypatch.setenv("FIELDRAY_MEMORY_LIMIT", "4GiB")  # the same on every machine
+    t0 = time.perf_counter()
+    assert main([a.format(d=tmp_path) for a in argv]) == 2
+    err = capfd.readouterr().err.strip()
+    assert flag in err and "more than the 4.0 GiB of memory available" in err, err
+    assert len(err.splitlines()) == 1
+    assert time.perf_counter() - t0 < 30  # refused before any work (a sanity bound)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["n.png"]
+
+
+def test_api_frames_beyond_the_memory_raise_before_the_core_allocates(monkeypatch):
+    from fieldray.resources import ResourceError
+
+    monkeypatch.setenv("FIELDRAY_MEMORY_LIMIT", "1GiB")
+    r = fr.Renderer(fr.datasets.hydrogen(8))
+    with pytest.raises(ResourceError, match=r"^size: a 30000x30000 RGBA float32 frame needs"):
+        r.render(size=(30000, 30000))
+    with pytest.raises(ResourceError, match=r"^region: a 20000x20000"):
+        r.render(size=(30000, 30000), region=(0, 0, 20000, 20000))
+    assert r.render(size=(30000, 30000), region=(0, 0, 8, 8)).shape == (8, 8, 4)
+
+
+def test_a_long_render_warns_and_shows_progress_by_rows(tmp_path):
+    env = {**os.environ, "FIELDRAY_PROGRESS_EVERY": "0"}
+    out = tmp_path / "x.png"
+    r = subprocess.run([sys.executable, "-m", "fieldray.cli", "render", "dataset:hydrogen:32",
+                        "-o", str(out), "--size", "512", "--step", "0.001", "--threads", "2"],
+                       capture_output=True, text=True, env=env, timeout=600)
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    assert lines[0].startswith("fieldray render: a long render, up to about"), lines
+    rows = [x for x in lines if x.startswith("rendering: ")]
+    assert rows and rows[-1].startswith("rendering: 512/512 row (100%)")
+    # The banded image is the image (each band is that crop, bitwise).
+    from PIL import Image
+
+    vol = fr.datasets.hydrogen(32)
+    ref = fr.render(vol, "bands", fr.Camera.orbit(vol), size=(512, 512), step=0.001,
+                    background="black")
+    want = fr.image.to_srgb8(ref)
+    np.testing.assert_array_equal(np.asarray(Image.open(out)), want)

@@ -15,6 +15,7 @@ from test_tomo import bipolar_nebula
 import fieldray as fr
 from fieldray import nebula, tomo
 from fieldray.cli import main
+from fieldray.image import linear_to_srgb, srgb_to_linear
 
 
 @pytest.fixture(scope="module")
@@ -27,15 +28,37 @@ def observed():
 
 def test_png_and_fits_images_load_the_same_way(tmp_path, observed):
     _, img = observed
-    Image.fromarray((img / img.max() * 255).astype(np.uint8)).save(tmp_path / "a.png")
+    # A display image: the sRGB curve encodes linear light in 8 bits.
+    Image.fromarray(np.round(linear_to_srgb(img / img.max()) * 255).astype(np.uint8)).save(
+        tmp_path / "a.png")
     h = fits.Header()
     h["OBJECT"] = "bipolar"
     fits.PrimaryHDU(img[::-1], header=h).writeto(tmp_path / "a.fits")  # FITS rows bottom-up
     png, none = nebula.load_image(tmp_path / "a.png")
     fit, head = nebula.load_image(tmp_path / "a.fits")
     assert none is None and head["OBJECT"] == "bipolar"
-    np.testing.assert_allclose(png, img / img.max(), atol=1 / 255)
+    np.testing.assert_allclose(png, img / img.max(), atol=0.01)  # 8-bit steps near white
     np.testing.assert_allclose(fit, img, rtol=1e-6)
+
+
+def test_8bit_pixels_are_decoded_from_srgb_and_the_preview_encodes_once(tmp_path):
+    # sRGB 94/255 is linear 0.1119 (IEC 61966-2-1); read as linear it would be 0.369.
+    px = np.zeros((16, 16, 3), np.uint8)
+    px[4:12, 4:12] = 94
+    Image.fromarray(px).save(tmp_path / "k.png")
+    assert nebula.image_encoding(tmp_path / "k.png") == "srgb"
+    img, _ = nebula.load_image(tmp_path / "k.png")
+    assert img.ndim == 2 and img[8, 8] == pytest.approx(0.1119, abs=2e-4)
+    raw, _ = nebula.load_image(tmp_path / "k.png", encoding="linear")
+    assert raw[8, 8] == pytest.approx(94 / 255, abs=1e-6)
+    # 16-bit TIFF (a pipeline's output) is linear; 16-bit PNG is display-encoded.
+    Image.fromarray(np.full((8, 8), 30000, np.uint16)).save(tmp_path / "d.tif")
+    assert nebula.image_encoding(tmp_path / "d.tif") == "linear"
+    assert nebula.load_image(tmp_path / "d.tif")[0][0, 0] == 30000
+    # Through the pipeline: the preview shows the interior at the sRGB value it had.
+    frames = nebula.orbit_images(np.pad(np.ones((4, 4, 4), np.float32), 6), frames=1)
+    lin = frames[0] * img[8, 8] / frames[0].max()
+    assert np.round(linear_to_srgb(lin.max()) * 255) == 94
 
 
 def test_background_and_star_mask():
@@ -181,7 +204,8 @@ def test_transparent_background_means_a_zero_sky(tmp_path, observed):
     Image.fromarray(g8).save(tmp_path / "gray.png")
     rgba = np.dstack([np.full_like(g8, 255)] * 3 + [g8])  # white, alpha = coverage
     Image.fromarray(rgba, "RGBA").save(tmp_path / "cut.png")
-    common = ["--views", "6", "--iterations", "5", "--size", "16", "-q"]
+    # Pixel values as linear light (alpha is linear coverage either way).
+    common = ["--views", "6", "--iterations", "5", "--size", "16", "--encoding", "linear", "-q"]
     assert main(["nebula", str(tmp_path / "gray.png"), "-o", str(tmp_path / "none.npy"),
                  "--background", "none", *common]) == 0
     assert main(["nebula", str(tmp_path / "cut.png"), "-o", str(tmp_path / "t.npy"),
@@ -191,7 +215,7 @@ def test_transparent_background_means_a_zero_sky(tmp_path, observed):
     none, cut = np.load(tmp_path / "none.npy"), np.load(tmp_path / "t.npy")
     assert none.max() > 0 and np.array_equal(none, cut)
     # A sky of 0.2 everywhere: transparent keeps it, a value subtracts it.
-    sky = nebula.load_image(tmp_path / "gray.png")[0] + 0.2
+    sky = nebula.load_image(tmp_path / "gray.png", encoding="linear")[0] + 0.2
     kept = nebula.prepare_image(sky, background="transparent")
     np.testing.assert_allclose(kept, sky)
     np.testing.assert_allclose(nebula.prepare_image(sky, background=0.2),
@@ -321,3 +345,163 @@ def test_ctrl_c_inside_an_iteration_checkpoints_the_last_complete_one(tmp_path, 
     assert [s.iteration for s in saved] == [5] and len(saved[0].info.residual) == 6
     x, _ = tomo.reconstruct(img, p, iterations=8, gamma=0.01, resume=saved[0])
     assert np.array_equal(x, full)
+
+
+# -- real pictures as users bring them (issue 15) ------------------------------------------
+
+def test_star_mask_removes_point_sources_and_keeps_the_nebula():
+    from nebula_image import nebula_picture
+
+    px, lin, stars = nebula_picture(128, stars=25)
+    img = srgb_to_linear(px / 255.0).astype(np.float32)
+    out = nebula.prepare_image(img, star_mask=5.0)
+    for y, x in stars:
+        # Each star is gone: what is left is the nebula (and sky) around it.
+        assert np.all(out[y, x] <= lin[y, x] + 0.05), (y, x, out[y, x], lin[y, x])
+    # The nebula itself is kept: its total light within 3 %.
+    keep = np.ones(lin.shape[:2], bool)
+    for y, x in stars:
+        keep[max(y - 3, 0):y + 4, max(x - 3, 0):x + 4] = False
+    got, want = out[keep].sum(), lin[keep].sum()
+    assert abs(got - want) / want < 0.03
+    # Without the mask the stars stay.
+    plain = nebula.prepare_image(img)
+    assert max(plain[y, x].max() - lin[y, x].max() for y, x in stars) > 0.3
+
+
+def test_cli_defaults_mask_stars_on_png_not_on_fits(tmp_path, capfd):
+    from nebula_image import write_nebula_picture
+
+    write_nebula_picture(tmp_path / "n.png", 48, stars=6)
+    common = ["--views", "4", "--iterations", "2", "--size", "16"]
+    assert main(["nebula", str(tmp_path / "n.png"), "-o", str(tmp_path / "m.npy"), *common]) == 0
+    err = capfd.readouterr().err
+    assert "read as srgb" in err and "star mask on (5 sigma; --star-mask off" in err
+    assert main(["nebula", str(tmp_path / "n.png"), "-o", str(tmp_path / "m.npy"),
+                 "--star-mask", "off", *common]) == 0
+    assert "star mask off" in capfd.readouterr().err
+    fits.PrimaryHDU(np.ones((16, 16), np.float32)).writeto(tmp_path / "n.fits")
+    assert main(["nebula", str(tmp_path / "n.fits"), "-o", str(tmp_path / "f.npy"),
+                 "--background", "none", *common]) == 0
+    assert "read as linear; star mask off" in capfd.readouterr().err
+
+
+@pytest.mark.parametrize("extra, flag", [
+    (["-o", "{d}/model.nrrd"], "-o/--output: an RGB model"),
+    (["-o", "{d}/m.npy", "--preview", "{d}/p.png"], "--preview: the orbit animation is a .gif"),
+    (["-o", "{d}/m.npy", "--log", "{d}/log.txt"], "--log: expected a .csv or .json"),
+    (["-o", "{d}/no/such/m.npy"], "-o/--output: no such folder"),
+])
+def test_outputs_are_checked_before_the_first_iteration(tmp_path, capfd, extra, flag):
+    from nebula_image import write_nebula_picture
+
+    write_nebula_picture(tmp_path / "rgb.png", 32, stars=2)
+    args = [a.format(d=tmp_path) for a in extra]
+    t0 = time.perf_counter()
+    # 10^4 iterations would take minutes: the error must come first.
+    assert main(["nebula", str(tmp_path / "rgb.png"), *args, "--iterations", "10000"]) == 2
+    assert flag in capfd.readouterr().err
+    assert time.perf_counter() - t0 < 60  # (a sanity bound, not a speed test)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rgb.png"]  # nothing written
+
+
+def test_plan_chooses_a_size_within_the_budget_and_says_so():
+    big = nebula.plan((256, 256, 3), "spherical", views=64, iterations=100, budget=300)
+    assert big.solver == "3D" and big.auto and 16 <= big.size < 256
+    assert big.seconds <= 300 * 1.001
+    small = nebula.plan((256, 256, 3), "spherical", views=64, iterations=100, budget=30)
+    assert small.size < big.size and small.seconds <= 30 * 1.001
+    # The estimate grows as size^3 x views x passes.
+    fixed = nebula.plan((256, 256), "spherical", views=64, iterations=100, size=big.size)
+    assert not fixed.auto and fixed.seconds == pytest.approx(
+        big.seconds * (11 + 100) / (11 + 300), rel=0.5)
+    axial = nebula.plan((64, 64, 3), "axial", budget=300)
+    assert axial.solver == "slices" and axial.size == 64  # fast path: the image's side
+    assert "64^3 voxels (the image's side" in axial.describe(64, 100, 3)
+
+
+def test_cli_prints_the_estimate_and_progress_lines_when_not_a_terminal(tmp_path):
+    from nebula_image import write_nebula_picture
+
+    write_nebula_picture(tmp_path / "n.png", 32, stars=0)
+    env = {**__import__("os").environ, "FIELDRAY_PROGRESS_EVERY": "0"}
+    r = subprocess.run([sys.executable, "-m", "fieldray.cli", "nebula", str(tmp_path / "n.png"),
+                        "-o", str(tmp_path / "m.npy"), "--views", "8", "--iterations", "4"],
+                       capture_output=True, text=True, env=env, timeout=300)
+    assert r.returncode == 0, r.stderr
+    lines = r.stderr.splitlines()
+    assert lines[0].startswith("fieldray nebula: 32^3 voxels") and "about" in lines[0]
+    prog = [x for x in lines if x.startswith("nebula: ")]
+    assert len(prog) >= 4 and "12/12 it (100%)" in prog[-1]
+    assert any("left" in x for x in prog[:-1])
+
+
+def test_inclined_axis_views_rotate_about_the_tilted_axis():
+    inc, ang = 35.0, 20.0
+    views = tomo.axial_views(12, axis_angle=ang, inclination=inc)
+    a = np.radians(ang)
+    axis = np.cos(np.radians(inc)) * np.array([np.sin(a), 0, np.cos(a)]) - \
+        np.sin(np.radians(inc)) * np.array([0.0, 1.0, 0.0])
+    dots = [np.dot(d, axis) for d, _ in views]
+    np.testing.assert_allclose(dots, dots[0], atol=1e-9)  # a cone about the axis
+    dirs = np.array([d for d, _ in views])
+    assert len({tuple(np.round(d, 6)) for d in dirs}) == 12  # a full turn, none repeated
+    with pytest.raises(ValueError, match="^inclination: expected a number <= 89"):
+        tomo.axial_views(4, inclination=90)
+
+
+def test_inclined_reconstruction_explains_a_tilted_nebula():
+    # A nebula whose axis leans 40 degrees towards the observer: the views of
+    # an in-plane axis cannot explain it, the inclined ones can.
+    n = 24
+    inc = 40.0
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, n),) * 3, indexing="ij")
+    c, s = np.cos(np.radians(inc)), np.sin(np.radians(inc))
+    # Axis direction (x, y, z) = (0, -s, c): coordinates along and across it.
+    along = -s * y + c * z
+    across2 = x ** 2 + (c * y + s * z) ** 2
+    truth = (np.exp(-(across2 / 0.05 + (np.abs(along) - 0.45) ** 2 / 0.04))).astype(np.float32)
+    earth = tomo.Projector(truth.shape, tomo.axial_views(1), (n, n))
+    image = earth.forward(truth)[0]
+    tilted, _ = nebula.reconstruct_nebula(image, "axial", views=16, iterations=40,
+                                          inclination=inc)
+    flat, _ = nebula.reconstruct_nebula(image, "axial", views=16, iterations=40)
+
+    def err(v):
+        return np.sum((v - truth) ** 2) / np.sum(truth ** 2)
+
+    assert err(tilted) < 0.5 * err(flat), (err(tilted), err(flat))
+    assert np.corrcoef(tilted.ravel(), truth.ravel())[0, 1] > 0.85
+
+
+def test_preview_of_an_axial_model_orbits_across_its_axis(observed):
+    truth, _ = observed
+    about_axis = nebula.orbit_images(truth, frames=4, axis=(0, 0, 1))
+    across = nebula.orbit_images(truth, frames=4, axis=nebula.preview_axis("axial", 0.0))
+    # About the symmetry axis every frame is the Earth view; across it they differ.
+    assert max(np.abs(f - about_axis[0]).max() for f in about_axis) < 0.05
+    assert np.abs(across[1] - across[0]).max() > 0.2
+
+
+def test_fits_model_has_a_3d_wcs_in_voxels_and_keeps_the_description(tmp_path, observed):
+    truth, img = observed
+    h = fits.Header()
+    h["OBJECT"] = "bipolar"
+    h["TELESCOP"] = "HST"
+    for k, v in {"CTYPE1": "RA---TAN", "CTYPE2": "DEC--TAN", "CDELT1": -0.000278,
+                 "CDELT2": 0.000278, "CRPIX1": 16, "CRPIX2": 16, "CRVAL1": 83.8,
+                 "CRVAL2": -5.4}.items():
+        h[k] = v
+    nebula.save_model(truth, tmp_path / "m.fits", header=h)
+    back = fr.load(tmp_path / "m.fits")
+    assert back.spacing == (1.0, 1.0, 1.0) and back.shape == truth.shape
+    head = fits.getheader(tmp_path / "m.fits")
+    assert head["OBJECT"] == "bipolar" and head["TELESCOP"] == "HST"
+    assert [head[f"CTYPE{i}"] for i in (1, 2, 3)] == ["X", "Y", "Z"]
+    assert "RA---TAN" not in repr(head) and "CRVAL1" in head and head["CRVAL1"] == 0
+    from astropy.wcs import WCS
+
+    assert WCS(head).naxis == 3
+    rgb = np.stack([truth] * 3, -1)
+    nebula.save_model(rgb, tmp_path / "c.fits", header=h)
+    assert fits.getheader(tmp_path / "c.fits")["CTYPE4"] == "RGB"

@@ -288,8 +288,8 @@ def cmd_render(args) -> int:
     if seconds > 20:
         from .progress import duration, note
 
-        note(f"fieldray render: a long render, about {duration(seconds)} here (--size, --step "
-             f"and --model set the work)", args.quiet)
+        note(f"fieldray render: a long render, up to about {duration(seconds)} here (--size, "
+             f"--step and --model set the work)", args.quiet)
     if args.frames > 1:
         with _bar(args, total=args.frames, desc="rendering", unit="frame") as bar:
             frames = []
@@ -771,7 +771,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "is already zero, e.g. transparent pixels of a PNG) [auto]")
     ne.add_argument("--star-mask", type=_star_mask, default="auto", metavar="SIGMA|off|auto",
                     help="remove stars: pixels more than SIGMA noise deviations above their "
-                    "5x5 median and at least twice it [auto: 5 for sRGB images, which carry "
+                    "5x5 median and by half of it [auto: 5 for sRGB images, which carry "
                     "stars, off for FITS]")
     ne.add_argument("--preview", help="orbit animation of the model (.gif)")
     ne.add_argument("--preview-frames", type=_int(1), default=36, help="frames of --preview [36]")

@@ -104,10 +104,11 @@ def prepare_image(image, background="auto", star_mask: float | None = None,
     zero, as where a PNG's alpha is 0, and nothing is subtracted) and
     optionally remove stars (point sources, which no symmetric volume
     explains: they become streaks and rings in the other views). A star is a
-    pixel that stands out of its 5 × 5 median by more than ``star_mask``
-    robust standard deviations of that difference (the noise) and by more
-    than the median itself (it at least doubles the local brightness, which
-    the nebula's own filaments, wider than a few pixels, do not); the stars,
+    pixel whose brightness (the sum of the channels) stands out of its
+    5 × 5 median by more than ``star_mask`` robust standard deviations of
+    that difference (the noise) and by more than half the median itself (a
+    peak the nebula's own filaments, wider than a few pixels, do not make);
+    the stars,
     dilated by ``dilate`` pixels, are replaced by the mean of the pixels
     around them that are not stars. ``star_mask=None`` keeps every pixel.
     Clipped at 0."""
@@ -130,9 +131,11 @@ def prepare_image(image, background="auto", star_mask: float | None = None,
             p = p - float(np.median(border))
         elif background is not None:
             p = p - number(background, "background")
-        if star_mask is not None:
-            p = fill_masked(p, star_pixels(p, star_mask, dilate))
-        out.append(np.maximum(p, 0).astype(np.float32))
+        out.append(p)
+    if star_mask is not None:  # found in the sum of the channels: stars are white-ish
+        stars = star_pixels(np.sum(out, axis=0), star_mask, dilate)
+        out = [fill_masked(p, stars) for p in out]
+    out = [np.maximum(p, 0).astype(np.float32) for p in out]
     res = out[0] if img.ndim == 2 else np.stack(out, -1)
     if not np.any(res > 0):
         raise ValueError("image: nothing left above the background (all pixels zero)")
@@ -148,7 +151,7 @@ def star_pixels(p, k: float = 5.0, dilate: int = 2) -> np.ndarray:
     d = p - local
     noise = 1.4826 * float(np.median(np.abs(d - np.median(d))))
     stars = (d > k * max(noise, 1e-12 * max(float(np.abs(p).max()), 1e-30))) & \
-        (d > np.maximum(local, 0))
+        (d > 0.5 * np.maximum(local, 0))
     if dilate > 0 and stars.any():
         stars = ndimage.binary_dilation(stars, iterations=int(dilate))
     return stars
@@ -529,10 +532,14 @@ def model_header(header, shape):
 
     out = fits.Header()
     if header is not None:
+        import warnings
+
         try:
             from astropy.wcs import WCS
 
-            wcs_keys = set(WCS(header).to_header(relax=True).keys())
+            with warnings.catch_warnings():  # astropy's notes on partial WCS: moot here
+                warnings.simplefilter("ignore")
+                wcs_keys = set(WCS(header).to_header(relax=True).keys())
         except Exception:  # an unreadable WCS: drop what looks like one
             wcs_keys = set()
         wcs_prefixes = ("CTYPE", "CRPIX", "CRVAL", "CDELT", "CUNIT", "CROTA", "CD1_", "CD2_",

@@ -84,8 +84,8 @@ def axial_views(n: int, axis_angle: float = 0.0, jitter: float = 0.0, seed: int 
     right), tilted ``inclination`` degrees out of the image plane towards
     the observer (negative: away; ±90° would be the line of sight itself,
     about which every view is the Earth view: refused). View 0 is the Earth
-    view and the others rotate it about the axis: over the front hemisphere
-    (−90°…90°) for an axis in the image plane (the back views are their
+    view and the others rotate it about the axis, evenly: over the front
+    hemisphere (−90°…90°) for an axis in the image plane (the back views are their
     mirror images), over the whole turn for an inclined one. ``jitter``
     (degrees) tilts the axis randomly per view (seeded)."""
     n = int(number(n, "n", 1))
@@ -101,7 +101,9 @@ def axial_views(n: int, axis_angle: float = 0.0, jitter: float = 0.0, seed: int 
     rng = np.random.default_rng(seed)
     out = [(tuple(d0), tuple(up0))]
     for k in range(1, n):
-        phi = -turn / 2 + turn * k / n
+        # Evenly spaced after the Earth view (phi = 0), none repeating it.
+        phi = turn * k / n
+        phi = phi - turn if phi > turn / 2 else phi
         ax = axis
         if jitter > 0:
             tilt = np.radians(jitter) * rng.standard_normal(2)
