@@ -132,3 +132,32 @@ def test_datasets_are_deterministic_and_correct():
     assert fr.datasets.hydrogen(16, dtype=np.uint8).dtype == np.uint8
     with pytest.raises(ValueError, match="n:"):
         fr.datasets.hydrogen(2)
+
+
+def test_presets_span_a_robust_window_when_asked():
+    rng = np.random.default_rng(1)
+    a = rng.random((32, 32, 32)).astype(np.float32)
+    a[0, 0, :5] = 1000.0  # a few outlying voxels (fewer than 0.1 %)
+    vol = fr.Volume(a)
+    lo, hi = vol.robust_range
+    assert lo == pytest.approx(np.percentile(a, 0.1)) and hi == pytest.approx(
+        np.percentile(a, 99.9))
+    assert hi < 2  # the outliers are outside the window
+    tf = fr.TransferFunction.preset("fire")
+    full = tf.resolve(vol).points[:, 0]
+    robust = tf.with_window("robust").resolve(vol).points[:, 0]
+    np.testing.assert_allclose(full[[0, -1]], vol.range)
+    np.testing.assert_allclose(robust[[0, -1]], (lo, hi))
+    fixed = tf.with_window((0.0, 0.5)).resolve(vol).points[:, 0]
+    np.testing.assert_allclose(fixed[[0, -1]], (0.0, 0.5))
+    back = fr.TransferFunction.from_dict(tf.with_window("robust").to_dict())
+    assert back.window == "robust" and back == tf.with_window("robust") and back != tf
+    with pytest.raises(ValueError, match="^window: expected 'full', 'robust' or"):
+        tf.with_window("percentile")
+    with pytest.raises(ValueError, match="^window: expected lo < hi"):
+        tf.with_window((1, 1))
+    # The picture: with the full range the data sit in the preset's first 0.1 %.
+    cam = fr.Camera.orbit(vol)
+    dark = fr.render(vol, tf, cam, size=(32, 32), background="black")
+    bright = fr.render(vol, tf.with_window("robust"), cam, size=(32, 32), background="black")
+    assert bright[..., :3].mean() > 5 * dark[..., :3].mean()

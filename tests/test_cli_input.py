@@ -243,3 +243,27 @@ def test_a_long_render_warns_and_shows_progress_by_rows(tmp_path):
                     background="black")
     want = fr.image.to_srgb8(ref)
     np.testing.assert_array_equal(np.asarray(Image.open(out)), want)
+
+
+def test_render_spans_presets_over_the_robust_window_by_default(tmp_path, capsys):
+    from PIL import Image
+
+    # A reconstructed-model-like field: a soft blob and a few very bright voxels.
+    z, y, x = np.meshgrid(*(np.linspace(-1, 1, 32),) * 3, indexing="ij")
+    a = np.exp(-(x * x + y * y + z * z) / 0.2).astype(np.float32)
+    a[16, 16, 14:18] = 200.0
+    np.save(tmp_path / "m.npy", a)
+    for rng in ("robust", "full"):
+        assert main(["render", str(tmp_path / "m.npy"), "-o", str(tmp_path / f"{rng}.png"),
+                     "--tf", "fire", "--size", "64", "--range", rng, "-q"]) == 0
+    assert main(["render", str(tmp_path / "m.npy"), "-o", str(tmp_path / "default.png"),
+                 "--tf", "fire", "--size", "64", "-q"]) == 0
+    px = {k: np.asarray(Image.open(tmp_path / f"{k}.png").convert("RGB")).astype(float)
+          for k in ("robust", "full", "default")}
+    assert px["full"].mean() < 2  # all but black: the outliers set the range
+    assert px["robust"].mean() > 10 * max(px["full"].mean(), 0.1)
+    np.testing.assert_array_equal(px["default"], px["robust"])
+    assert main(["info", str(tmp_path / "m.npy")]) == 0
+    assert "window   " in capsys.readouterr().out
+    assert main(["render", str(tmp_path / "m.npy"), "-o", str(tmp_path / "x.png"),
+                 "--range", "2:1"]) == 2

@@ -505,3 +505,38 @@ def test_fits_model_has_a_3d_wcs_in_voxels_and_keeps_the_description(tmp_path, o
     rgb = np.stack([truth] * 3, -1)
     nebula.save_model(rgb, tmp_path / "c.fits", header=h)
     assert fits.getheader(tmp_path / "c.fits")["CTYPE4"] == "RGB"
+
+
+def test_emission_image_is_the_exact_line_integral_and_upright():
+    cube = np.zeros((20, 20, 20), np.float32)
+    cube[5:15, 5:15, 5:15] = 2.0
+    img = nebula.emission_image(cube, (0, 1, 0), size=(64, 64))
+    # Through the middle: 10 voxels of value 2 (the integral in voxel units).
+    assert img[32, 32] == pytest.approx(20.0, rel=0.02)
+    # A blob at high z and low x is at the top left, as the renderer shows it.
+    v = np.zeros((32, 32, 32), np.float32)
+    v[24:28, 14:18, 4:8] = 1
+    e = nebula.emission_image(v, (0, 1, 0), size=(64, 64))
+    ys, xs = np.nonzero(e > 0.5 * e.max())
+    r = fr.render(fr.Volume(v), "bands", fr.Camera.orbit(fr.Volume(v), azimuth=0, elevation=0,
+                                                         orthographic=True), size=(64, 64))
+    ry, rx = np.nonzero(r[..., 3] > 0.5 * r[..., 3].max())
+    assert ys.mean() < 32 and xs.mean() < 32
+    assert abs(ys.mean() - ry.mean()) < 2 and abs(xs.mean() - rx.mean()) < 2
+
+
+def test_cli_renders_an_rgb_model_as_an_emission_volume(tmp_path):
+    truth = np.stack([bipolar_nebula(24) * c for c in (1.0, 0.5, 0.25)], -1)
+    np.save(tmp_path / "m.npy", truth)
+    nebula.save_model(truth, tmp_path / "m.fits")
+    for name in ("m.npy", "m.fits"):
+        out = tmp_path / f"{name}.png"
+        assert main(["render", str(tmp_path / name), "-o", str(out), "--size", "48",
+                     "--azimuth", "0", "--elevation", "0", "-q"]) == 0
+        px = np.asarray(Image.open(out).convert("RGB")).astype(float)
+        # The colour ratio of the model survives (red brightest, blue least) ...
+        assert px[..., 0].mean() > px[..., 1].mean() > px[..., 2].mean() > 0
+        # ... and it is well exposed: the brightest pixels near white, not clipped wide.
+        assert 200 <= px[..., 0].max() <= 255 and (px[..., 0] >= 255).mean() < 0.01
+    assert main(["render", str(tmp_path / "m.npy"), "-o", str(tmp_path / "x.png"),
+                 "--model", "ao", "-q"]) == 2

@@ -216,6 +216,10 @@ def _render_background(spec: str):
 
 def _add_sampling(p) -> None:
     g = p.add_argument_group("sampling and classification")
+    g.add_argument("--range", type=_value_window, default="robust", metavar="robust|full|LO:HI",
+                   help="the values a preset's 0..1 spans: robust (0.1th to 99.9th "
+                   "percentile, so a few outlying voxels do not darken the picture), full (min "
+                   "to max) or LO:HI in data units [robust]")
     g.add_argument("--tf", default="bands", help="preset name (see 'fieldray presets') or a "
                    "transfer-function JSON file [bands]")
     g.add_argument("--step", type=_float(1e-3), default=0.5, help="sample distance in voxels [0.5]")
@@ -230,6 +234,20 @@ def _add_sampling(p) -> None:
     g.add_argument("--tone", choices=("clip", "reinhard", "filmic"), default="clip",
                    help="tone curve for 8-bit output: clip at white, or roll highlights "
                    "off (reinhard, filmic) [clip]")
+
+
+def _value_window(spec: str):
+    s = spec.strip().lower()
+    if s in ("robust", "full"):
+        return s
+    try:
+        lo, hi = (float(v) for v in s.split(":"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected robust, full or LO:HI, got {spec!r}") \
+            from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise argparse.ArgumentTypeError(f"expected finite LO < HI, got {spec!r}")
+    return (lo, hi)
 
 
 def _bar(args, **kw):
@@ -250,15 +268,19 @@ def cmd_render(args) -> int:
         raise ValueError("--view: gives one still view; drop --frames (or orbit with "
                          "--azimuth/--elevation)")
     w, h = size2(args.size, "--size")
+    from .nebula import load_model
+
+    rgb = load_model(args.input) if not args.input.startswith("dataset:") else None
+    if rgb is not None:
+        return _render_emission(args, rgb, w, h)
     # All frames are kept for the GIF, then 8-bit copies are made.
     check_memory(float(w) * h * (16 * args.frames + 24), "--size",
                  f"{args.frames} frame(s) of {w}x{h} pixels")
     vol = _open_input(args.input, args)
     tf = TransferFunction.coerce(args.tf)
+    if tf.normalized:
+        tf = tf.with_window(args.range)  # a copy: intervals are added in its own units
     if args.iso or args.interval:
-        # Added to a copy, in the transfer function's own units.
-        tf = TransferFunction(tf.points, normalized=tf.normalized, name=tf.name,
-                              intervals=tf.intervals)
         for spec in args.iso or []:
             v, *rest = _interval_spec(spec, "--iso", 1)
             _check_in_range(v, v, vol, tf, "--iso")
@@ -315,6 +337,48 @@ def cmd_render(args) -> int:
     return 0
 
 
+def _render_emission(args, model, w: int, h: int) -> int:
+    """An RGB model (``fieldray nebula`` of a colour image) as the emission
+    volume it is: exact line integrals per channel along the orbit's view
+    (parallel rays), scaled so that the 99.9th percentile of the first
+    frame's pixels is white at --exposure 1."""
+    from .camera import Camera
+    from .image import save_animation, save_image
+    from .nebula import emission_image
+
+    if args.model != "ea" or args.iso or args.interval or args.view:
+        raise ValueError("INPUT: an RGB model [z, y, x, 3] renders as an emission volume "
+                         "(exact line integrals per channel): --model, --iso, --interval and "
+                         "--view do not apply")
+    check_memory(float(w) * h * (16 * args.frames + 24), "--size",
+                 f"{args.frames} frame(s) of {w}x{h} pixels")
+    vol = Volume(model[..., 0])  # its geometry, for the orbit's directions
+
+    def frame(az):
+        cam = Camera.orbit(vol, azimuth=az, elevation=args.elevation)
+        d = np.subtract(cam.target, cam.eye)
+        return emission_image(model, d, cam.up, (w, h), args.zoom)
+
+    t0 = time.perf_counter()
+    frames, scale = [], None
+    with _bar(args, total=args.frames, desc="rendering", unit="frame") as bar:
+        for i in range(args.frames):
+            img = frame(args.azimuth + 360.0 * i / args.frames)
+            if scale is None:
+                scale = args.exposure / max(float(np.percentile(img, 99.9)), 1e-30)
+            rgba = np.concatenate([img * scale, np.ones_like(img[..., :1])], -1)
+            frames.append(rgba.astype(np.float32))
+            bar.update()
+    if args.frames > 1:
+        save_animation(frames, args.output, fps=args.fps, tone=args.tone)
+    else:
+        save_image(frames[0], args.output, tone=args.tone)
+    if not args.quiet:
+        print(f"wrote {args.output} ({w}x{h}, {args.frames} frame(s) of the emission model, "
+              f"{time.perf_counter() - t0:.2f} s)")
+    return 0
+
+
 #: Rough core-nanoseconds per sample, per model (this 2-core AVX2 machine's
 #: benchmarks), for the up-front estimate of a render's time only.
 _NS_PER_SAMPLE = {"ea": 3.0, "interval": 30.0, "shadow": 12.0, "ao": 25.0, "ambient": 25.0}
@@ -336,7 +400,7 @@ def _check_in_range(lo: float, hi: float, vol: Volume, tf, flag: str) -> None:
     given with a normalized preset, whose axis is 0..1 over the data range).
     An interval that overlaps the range only in part is legitimate ("all
     above 0.8": 0.8:2) and passes."""
-    dlo, dhi = vol.range
+    dlo, dhi = tf.window_of(vol)
     vlo, vhi = (0.0, 1.0 if dhi > dlo else 0.0) if tf.normalized else (dlo, dhi)
     overlap = min(hi, vhi) - max(lo, vlo)
     if overlap > 0 or (overlap == 0 and (lo == hi or vlo == vhi)):
@@ -415,6 +479,9 @@ def cmd_info(args) -> int:
     vmin, vmax = vol.range
     print(f"range    {vmin:.6g} .. {vmax:.6g}   mean {float(a.mean()):.6g}  "
           f"std {float(a.std()):.6g}")
+    rlo, rhi = vol.robust_range
+    print(f"window   {rlo:.6g} .. {rhi:.6g}   (p0.1 .. p99.9: what presets span in "
+          f"'fieldray render', --range robust)")
     pcts = (1, 5, 25, 50, 75, 95, 99)
     q = np.percentile(a, pcts)
     print("percent  " + "  ".join(f"p{p}={v:.4g}" for p, v in zip(pcts, q, strict=True)))

@@ -642,3 +642,49 @@ def write_log(infos, path) -> None:
             fig.savefig(tmp, dpi=120)
     finally:
         plt.close(fig)
+
+
+def load_model(path) -> np.ndarray | None:
+    """An RGB model (``[z, y, x, 3]`` float32) written by :func:`save_model`
+    (.npy, or a FITS cube with a colour axis), or ``None`` if ``path`` holds
+    something else (a scalar volume, which :func:`fieldray.load` reads)."""
+    low = os.fspath(path).lower()
+    if low.endswith(".npy"):
+        try:
+            a = np.load(os.fspath(path), mmap_mode="r", allow_pickle=False)
+        except (OSError, ValueError):
+            return None
+        return np.asarray(a, np.float32) if a.ndim == 4 and a.shape[-1] == 3 else None
+    if low.endswith(FITS_EXTENSIONS):
+        from astropy.io import fits
+
+        try:
+            with fits.open(os.fspath(path)) as hdul:
+                for hdu in hdul:
+                    if hdu.data is not None and hdu.data.ndim == 4 and hdu.data.shape[0] == 3:
+                        return np.ascontiguousarray(np.moveaxis(
+                            np.asarray(hdu.data, np.float32), 0, -1))
+        except OSError:
+            return None
+    return None
+
+
+def emission_image(volume, direction, up=(0.0, 0.0, 1.0), size=(512, 512),
+                   zoom: float = 1.0) -> np.ndarray:
+    """An emission-only picture of a model (``[z, y, x]`` or ``[z, y, x,
+    3]``): the exact line integrals along ``direction`` (x, y, z; parallel
+    rays, the model's own image formation, as the telescope saw it), the
+    volume's diagonal filling the smaller side at ``zoom`` 1. Linear light,
+    ``(h, w)`` or ``(h, w, 3)``, in the model's units times voxels."""
+    from ._checks import size2
+
+    vol = np.asarray(volume, np.float32)
+    w, h = size2(size)
+    d = tomo._unit(direction, "direction")
+    u = tomo._up_for(d, up)
+    diag = float(np.linalg.norm(vol.shape[:3]))
+    pix = diag / min(w, h) / number(zoom, "zoom", 0.0, lo_open=True)
+    proj = tomo.Projector(vol.shape[:3], [(tuple(d), tuple(u))], (h, w), pixel_size=pix)
+    planes = [vol] if vol.ndim == 3 else [vol[..., c] for c in range(vol.shape[-1])]
+    imgs = [proj.forward(p)[0] for p in planes]
+    return imgs[0] if len(imgs) == 1 else np.stack(imgs, -1)

@@ -68,7 +68,8 @@ class _Lines:
     def close(self) -> None:
         if not self.closed:
             self.closed = True
-            if self.n:
+            # The last line only for work long enough to have had lines.
+            if self.n and time.monotonic() - self.t0 >= self.every:
                 self._emit()
 
     def __enter__(self):

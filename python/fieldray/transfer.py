@@ -25,17 +25,23 @@ class TransferFunction:
     """Control points ``(scalar, r, g, b, sigma_t)`` in linear RGB.
 
     With ``normalized=True`` (all presets) the scalar axis is ``[0, 1]`` over a
-    volume's value range and ``sigma_t`` is optical depth per volume extent
-    (its largest side); :meth:`resolve` turns it into data units for a volume.
+    window of a volume's values and ``sigma_t`` is optical depth per volume
+    extent (its largest side); :meth:`resolve` turns it into data units for a
+    volume. The ``window``: ``"full"`` (the default: minimum to maximum),
+    ``"robust"`` (:attr:`fieldray.Volume.robust_range`, the 0.1th to 99.9th
+    percentile, so that a few outlying voxels, as in reconstructed models or
+    scans with metal, do not squeeze the data into a corner of the preset;
+    ``fieldray render`` uses it) or ``(lo, hi)`` in data units.
     """
 
     def __init__(self, points, *, normalized: bool = False, name: str | None = None,
-                 intervals=()):
+                 intervals=(), window="full"):
         pts = _as_points(points)
         self._points = pts
         self._points.flags.writeable = False
         self.normalized = bool(normalized)
         self.name = name
+        self.window = _window(window)
         self._intervals = []
         for lo, hi, r, g, b, opacity in intervals:  # as the intervals property gives them
             self._add(lo, hi, (r, g, b), opacity)
@@ -115,11 +121,24 @@ class TransferFunction:
     def domain(self) -> tuple[float, float]:
         return float(self._points[0, 0]), float(self._points[-1, 0])
 
+    def with_window(self, window) -> TransferFunction:
+        """A copy spanning ``window`` (see the class) of the volume's values."""
+        return TransferFunction(self._points, normalized=self.normalized, name=self.name,
+                                intervals=self._intervals, window=window)
+
+    def window_of(self, volume) -> tuple[float, float]:
+        """The data values that 0 and 1 of the normalized axis stand for."""
+        if self.window == "full":
+            return volume.range
+        if self.window == "robust":
+            return volume.robust_range
+        return self.window
+
     def resolve(self, volume) -> TransferFunction:
         """This transfer function in the data units of ``volume``."""
         if not self.normalized:
             return self
-        lo, hi = volume.range
+        lo, hi = self.window_of(volume)
         if hi <= lo:
             hi = lo + 1.0
         pts = self._points.copy()
@@ -137,6 +156,8 @@ class TransferFunction:
 
     def to_dict(self) -> dict:
         d = {"normalized": self.normalized, "points": self._points.tolist()}
+        if self.window != "full":
+            d["window"] = self.window if isinstance(self.window, str) else list(self.window)
         if self.name:
             d["name"] = self.name
         ivs = [{"lo": a, "hi": b, "color": [r, g, bl], "opacity": o}
@@ -170,6 +191,8 @@ class TransferFunction:
         else:
             raise ValueError(f"{source}: 'extinction' must be 'sigma_t' or 'opacity', "
                              f"got {kind!r}")
+        if "window" in d:
+            tf.window = _window(d["window"], f"{source}: window")
         try:
             for iv in d.get("intervals", []):
                 tf._add(iv["lo"], iv["hi"], iv["color"], iv["opacity"])
@@ -222,13 +245,28 @@ class TransferFunction:
 
     def __eq__(self, other) -> bool:
         return (isinstance(other, TransferFunction) and self.normalized == other.normalized
-                and np.array_equal(self._points, other._points)
+                and self.window == other.window and np.array_equal(self._points, other._points)
                 and self._intervals == other._intervals)
 
     def __repr__(self) -> str:
         label = f"{self.name!r}, " if self.name else ""
         return (f"TransferFunction({label}{len(self._points)} points, domain={self.domain}, "
                 f"normalized={self.normalized})")
+
+
+def _window(window, name: str = "window"):
+    if isinstance(window, str):
+        if window not in ("full", "robust"):
+            raise ValueError(f"{name}: expected 'full', 'robust' or (lo, hi), got {window!r}")
+        return window
+    try:
+        lo, hi = (number(v, name) for v in window)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected 'full', 'robust' or (lo, hi), got {window!r}") \
+            from None
+    if not lo < hi:
+        raise ValueError(f"{name}: expected lo < hi, got ({lo}, {hi})")
+    return (lo, hi)
 
 
 def _as_points(points, what: str = "sigma_t") -> np.ndarray:

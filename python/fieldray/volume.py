@@ -52,6 +52,7 @@ class Volume:
         self._spacing = vec3(spacing, "spacing", positive=True)
         self._origin = vec3(origin, "origin")
         self._range: tuple[float, float] | None = None
+        self._robust: tuple[float, float] | None = None
         self._source: dict | None = None
 
     # -- where the grid came from (set by fieldray.load) --------------------
@@ -194,6 +195,19 @@ class Volume:
         if self._range is None:
             self._range = (float(self._array.min()), float(self._array.max()))
         return self._range
+
+    @property
+    def robust_range(self) -> tuple[float, float]:
+        """The 0.1th and 99.9th percentiles of the samples (of an even
+        subsample of at most ~2 million for large volumes): the value window
+        that ignores a few outliers; the full :attr:`range` where those
+        coincide (a volume of two values)."""
+        if self._robust is None:
+            a = self._array.ravel()
+            step = max(1, a.size // 2_000_000)
+            lo, hi = (float(v) for v in np.percentile(a[::step], (0.1, 99.9)))
+            self._robust = (lo, hi) if hi > lo else self.range
+        return self._robust
 
     def __repr__(self) -> str:
         return (f"Volume(shape={self.shape}, dtype={self.dtype}, spacing={self.spacing}, "
