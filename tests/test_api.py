@@ -36,7 +36,7 @@ def test_opacity_points_follow_the_vtk_convention():
 
 def test_presets_are_normalized_and_resolve_to_the_volume_range():
     names = fr.TransferFunction.presets()
-    assert {"bands", "fire", "grayscale", "bone", "isosurface"} <= set(names)
+    assert {"bands", "fire", "grayscale", "bone", "isosurface", "peak"} <= set(names)
     vol = fr.Volume(np.linspace(100, 300, 27, dtype=np.float32).reshape(3, 3, 3),
                     spacing=(2, 2, 2))
     for name in names:
@@ -161,3 +161,40 @@ def test_presets_span_a_robust_window_when_asked():
     dark = fr.render(vol, tf, cam, size=(32, 32), background="black")
     bright = fr.render(vol, tf.with_window("robust"), cam, size=(32, 32), background="black")
     assert bright[..., :3].mean() > 5 * dark[..., :3].mean()
+
+
+def test_isosurface_preset_is_opaque_where_a_dvr_peak_leaves_pinholes():
+    """Issue 15: the old `isosurface` preset (now `peak`, a DVR peak) renders
+    a see-through lace on MRI-like data even pre-integrated; the preset is
+    now the interval model's scale-invariant isosurface (ch. 5), chosen by
+    model='auto'."""
+    from scipy import ndimage
+
+    vol = fr.datasets.head(96, stripped=True)
+    cam = fr.Camera.view(vol, "left")
+
+    def see_through(tf, **opts):
+        a = fr.render(vol, tf, cam, size=(160, 160), shading=True, **opts)[..., 3]
+        inside = ndimage.binary_erosion(ndimage.binary_fill_holes(a > 0.5), iterations=3)
+        return float((a[inside] < 0.95).mean())
+
+    assert see_through("isosurface") == 0.0
+    assert see_through("peak", preintegrated=True) > 0.01
+    assert see_through("peak") > 0.01
+    # 'auto' follows the transfer function of each frame.
+    r = fr.Renderer(vol, "isosurface")
+    assert r.render(cam, (8, 8)).shape == (8, 8, 4)
+    r.set_transfer_function("peak")
+    r.render(cam, (8, 8), preintegrated=True)  # EA again: pre-integration allowed
+    with pytest.raises(ValueError, match="^preintegrated: expected False with model=.interval"):
+        r.render(cam, (8, 8), preintegrated=True, model="interval")
+
+
+def test_head_phantom_faces_anterior_with_a_left_lesion():
+    vol = fr.datasets.head(64)
+    a = vol.array  # [z, y, x], RAS: x to the right, y anterior
+    nose_y = np.argmax(a[:, :, 32].max(axis=0) > 0.5 * a.max())
+    assert a[:, 40:, 32].max() > 0.5 and nose_y < 40  # tissue reaches further anterior
+    zz, yy, xx = np.unravel_index(np.argmax(a), a.shape)
+    assert xx < 32 and a.max() == 1.0  # the brightest spot, the lesion, is on the left
+    assert fr.datasets.head(64, stripped=True).array[:, 60:, :].max() < 0.1  # no nose

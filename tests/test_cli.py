@@ -38,7 +38,9 @@ def test_render_file_with_tf_json(tmp_path):
     assert main(["render", str(tmp_path / "ml.nrrd"), "-o", str(tmp_path / "ml.exr"),
                  "--tf", str(tmp_path / "tf.json"), "--size", "16x12", "--azimuth", "50",
                  "--elevation", "10", "--zoom", "1.3", "--background", "#203040", "-q"]) == 0
-    want = fr.render(vol, tf, fr.Camera.orbit(vol, azimuth=50, elevation=10, zoom=1.3),
+    # The CLI spans presets over the robust value window (--range robust).
+    want = fr.render(vol, tf.with_window("robust"),
+                     fr.Camera.orbit(vol, azimuth=50, elevation=10, zoom=1.3),
                      size=(16, 12), background="#203040")
     assert np.ptp(want[..., 0]) > 0.1  # volume and background both in view
     with OpenEXR.File(str(tmp_path / "ml.exr")) as f:
@@ -200,7 +202,8 @@ def test_render_exposure_and_tone_reach_the_png(tmp_path):
             "--exposure", "0.5", "--tone", "filmic", "-q"]
     assert main(args) == 0
     vol = fr.datasets.turbulent_shell(32)
-    img = fr.render(vol, "fire", fr.Camera.orbit(vol), size=(24, 20), model="ambient",
+    fire = fr.TransferFunction.preset("fire").with_window("robust")  # the CLI's --range
+    img = fr.render(vol, fire, fr.Camera.orbit(vol), size=(24, 20), model="ambient",
                     lights=[fr.PointLight(vol.center, 2.0)], radius=4, exposure=0.5,
                     background="black")
     want = fr.to_srgb8(img, "filmic")
@@ -270,3 +273,24 @@ def test_info_names_the_world_axes(tmp_path, capsys):
     assert "+x left, +y posterior, +z superior" in capsys.readouterr().out
     assert main(["info", "dataset:hydrogen:8"]) == 0
     assert "+x right, +y anterior, +z superior (assumed" in capsys.readouterr().out
+
+
+def test_scattering_models_do_not_clip_by_default(tmp_path):
+    """Issue 15: ambient scattering with a bone preset on a skull-stripped
+    MRI clipped much of the brain to white. --tone auto (the default) rolls
+    the highlights off for the scattering models (benchmarks/exposure.py
+    measures the shares on the demo scenes)."""
+    fr.save(fr.datasets.head(64, stripped=True), tmp_path / "brain.nii.gz")
+
+    def white_share(*extra):
+        out = tmp_path / "b.png"
+        assert main(["render", str(tmp_path / "brain.nii.gz"), "-o", str(out), "--model",
+                     "ambient", "--tf", "bone", "--shading", "--view", "left", "--size", "96",
+                     "--background", "black", *extra, "-q"]) == 0
+        px = np.asarray(Image.open(out).convert("RGB"))
+        covered = px.max(-1) > 8
+        return float((px[covered] >= 255).any(-1).mean())
+
+    clipped = white_share("--tone", "clip")
+    assert clipped > 0.03  # what users met (with the robust window already)
+    assert white_share() == 0.0 < clipped

@@ -239,7 +239,8 @@ def test_a_long_render_warns_and_shows_progress_by_rows(tmp_path):
     from PIL import Image
 
     vol = fr.datasets.hydrogen(32)
-    ref = fr.render(vol, "bands", fr.Camera.orbit(vol), size=(512, 512), step=0.001,
+    bands = fr.TransferFunction.preset("bands").with_window("robust")  # the CLI's --range
+    ref = fr.render(vol, bands, fr.Camera.orbit(vol), size=(512, 512), step=0.001,
                     background="black")
     want = fr.image.to_srgb8(ref)
     np.testing.assert_array_equal(np.asarray(Image.open(out)), want)

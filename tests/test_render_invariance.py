@@ -59,7 +59,7 @@ def test_empty_space_skipping_is_exact(scene, options):
 def test_preintegration_approaches_fine_reference_better_than_sampling(step):
     vol = fr.datasets.hydrogen(40)
     cam = fr.Camera.orbit(vol, azimuth=30, elevation=30)
-    tf = fr.TransferFunction.preset("isosurface")  # a narrow, high-frequency peak
+    tf = fr.TransferFunction.preset("peak")  # a narrow, high-frequency peak
     fine = fr.render(vol, tf, cam, SIZE, step=0.02, early_termination=2.0)
     plain = fr.render(vol, tf, cam, SIZE, step=step, early_termination=2.0)
     pre = fr.render(vol, tf, cam, SIZE, step=step, preintegrated=True, early_termination=2.0)

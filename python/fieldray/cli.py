@@ -231,9 +231,18 @@ def _add_sampling(p) -> None:
     g.add_argument("--exposure", type=_float(0.0, lo_open=True), default=1.0,
                    help="scale the volume's light, not its opacity or the background "
                    "(2: one stop brighter) [1]")
-    g.add_argument("--tone", choices=("clip", "reinhard", "filmic"), default="clip",
-                   help="tone curve for 8-bit output: clip at white, or roll highlights "
-                   "off (reinhard, filmic) [clip]")
+    g.add_argument("--tone", choices=("auto", "clip", "reinhard", "filmic"), default="auto",
+                   help="tone curve for 8-bit output: clip at white, or roll highlights off "
+                   "(reinhard, filmic) [auto: filmic for the scattering models shadow and "
+                   "ambient, whose scattered light adds up past white on dense data; clip "
+                   "otherwise, which keeps a transfer function's colours exact]")
+
+
+def _tone(args) -> str:
+    """--tone auto: see its help (measured in benchmarks/exposure.py)."""
+    if args.tone != "auto":
+        return args.tone
+    return "filmic" if args.model in ("shadow", "ambient") else "clip"
 
 
 def _value_window(spec: str):
@@ -289,7 +298,7 @@ def cmd_render(args) -> int:
             lo, hi, *rest = _interval_spec(spec, "--interval", 2)
             _check_in_range(lo, hi, vol, tf, "--interval")
             tf.add_interval(lo, hi, *rest)
-        if args.model == "ea":
+        if args.model in ("auto", "ea"):
             args.model = "interval"
     lights = [parse_light(s, vol) for s in args.light or []]
     r = Renderer(vol, tf, step=args.step, shading=args.shading, preintegrated=args.preintegrated,
@@ -306,7 +315,8 @@ def cmd_render(args) -> int:
                             fov=args.fov, orthographic=args.orthographic)
 
     t0 = time.perf_counter()
-    seconds = _render_seconds(vol, w, h, args) * args.frames
+    model = ("interval" if tf.intervals else "ea") if args.model == "auto" else args.model
+    seconds = _render_seconds(vol, w, h, args, model) * args.frames
     if seconds > 20:
         from .progress import duration, note
 
@@ -318,7 +328,7 @@ def cmd_render(args) -> int:
             for i in range(args.frames):
                 frames.append(r.render(cam(args.azimuth + 360.0 * i / args.frames), (w, h)))
                 bar.update()
-        save_animation(frames, args.output, fps=args.fps, tone=args.tone)
+        save_animation(frames, args.output, fps=args.fps, tone=_tone(args))
     elif seconds > 5:
         # In bands of rows (each exactly that crop of the image), to show progress.
         img = np.empty((h, w, 4), np.float32)
@@ -328,9 +338,9 @@ def cmd_render(args) -> int:
                 y1 = min(y0 + band, h)
                 img[y0:y1] = r.render(cam(args.azimuth), (w, h), region=(0, y0, w, y1))
                 bar.update(y1 - y0)
-        save_image(img, args.output, tone=args.tone)
+        save_image(img, args.output, tone=_tone(args))
     else:
-        save_image(r.render(cam(args.azimuth), (w, h)), args.output, tone=args.tone)
+        save_image(r.render(cam(args.azimuth), (w, h)), args.output, tone=_tone(args))
     if not args.quiet:
         print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
               f"{time.perf_counter() - t0:.2f} s)")
@@ -346,7 +356,7 @@ def _render_emission(args, model, w: int, h: int) -> int:
     from .image import save_animation, save_image
     from .nebula import emission_image
 
-    if args.model != "ea" or args.iso or args.interval or args.view:
+    if args.model not in ("auto", "ea") or args.iso or args.interval or args.view:
         raise ValueError("INPUT: an RGB model [z, y, x, 3] renders as an emission volume "
                          "(exact line integrals per channel): --model, --iso, --interval and "
                          "--view do not apply")
@@ -370,9 +380,9 @@ def _render_emission(args, model, w: int, h: int) -> int:
             frames.append(rgba.astype(np.float32))
             bar.update()
     if args.frames > 1:
-        save_animation(frames, args.output, fps=args.fps, tone=args.tone)
+        save_animation(frames, args.output, fps=args.fps, tone=_tone(args))
     else:
-        save_image(frames[0], args.output, tone=args.tone)
+        save_image(frames[0], args.output, tone=_tone(args))
     if not args.quiet:
         print(f"wrote {args.output} ({w}x{h}, {args.frames} frame(s) of the emission model, "
               f"{time.perf_counter() - t0:.2f} s)")
@@ -384,12 +394,12 @@ def _render_emission(args, model, w: int, h: int) -> int:
 _NS_PER_SAMPLE = {"ea": 3.0, "interval": 30.0, "shadow": 12.0, "ao": 25.0, "ambient": 25.0}
 
 
-def _render_seconds(vol: Volume, w: int, h: int, args) -> float:
+def _render_seconds(vol: Volume, w: int, h: int, args, model: str) -> float:
     """An upper estimate of one frame's time: every ray through the whole
     diagonal (empty space skipping and early termination only make it less)."""
     samples = float(w) * h * float(np.linalg.norm(vol.shape)) / args.step
     threads = args.threads or os.cpu_count() or 1
-    ns = _NS_PER_SAMPLE.get(args.model, 25.0) * (1.5 if args.shading else 1.0)
+    ns = _NS_PER_SAMPLE[model] * (1.5 if args.shading else 1.0)
     return samples * ns * 1e-9 / threads
 
 
@@ -498,7 +508,8 @@ def cmd_presets(args) -> int:
     from .transfer import TransferFunction
 
     for name in TransferFunction.presets():
-        print(name)
+        about = TransferFunction.preset_description(name)
+        print(f"{name:<12} {about}" if about else name)
     return 0
 
 
@@ -745,11 +756,12 @@ def build_parser() -> argparse.ArgumentParser:
     _add_camera(r)
     _add_sampling(r)
     il = r.add_argument_group("optical models (thesis ch. 4 and 5)")
-    il.add_argument("--model", choices=("ea", "shadow", "ao", "ambient", "interval"),
-                    default="ea",
+    il.add_argument("--model", choices=("auto", "ea", "shadow", "ao", "ambient", "interval"),
+                    default="auto",
                     help="optical model: emission-absorption, single scattering with shadows, "
-                    "ambient occlusion, ambient volume scattering, interval volumes [ea; "
-                    "interval when --iso or --interval is given]")
+                    "ambient occlusion, ambient volume scattering, interval volumes [auto: "
+                    "interval when the transfer function has isosurfaces or intervals (the "
+                    "isosurface preset, --iso, --interval), else ea]")
     il.add_argument("--iso", action="append", metavar="V[:OPACITY][:R,G,B]",
                     help="interval model: an isosurface at V (the transfer function's units: "
                     "0..1 for presets) with scale-invariant opacity [0.5]; repeatable")

@@ -145,10 +145,51 @@ def turbulent_shell(n: int = 128, seed: int = 0, dtype=np.float32) -> Volume:
     return _cube(v / v.max(), n, -1.0, 1.0, dtype)
 
 
+def head(n: int = 128, seed: int = 0, stripped: bool = False, dtype=np.float32) -> Volume:
+    """An MRI-like T1-weighted head (a phantom, not a scan) in RAS millimetres
+    on ``[-100, 100]³``: bright scalp fat, a dark skull and CSF, folded grey
+    matter over brighter white matter, two dark ventricles, a nose (anterior,
+    +y) and a bright lesion in the left hemisphere (−x), so that a picture
+    shows which way it faces. ``stripped``: the brain alone (skull-stripped,
+    as many MRI pipelines deliver it). Values in [0, 1], a little noise."""
+    n = _check_n(n, per_voxel=112)
+    a, b = _gaussian_random_fields(n, -3.5, seed)
+    z, y, x = _axes(n, -100.0, 100.0)
+
+    def shell(ax, ay, az, cz=0.0):  # ellipsoidal "radius": 1 on the surface
+        return np.sqrt((x / ax) ** 2 + (y / ay) ** 2 + ((z - cz) / az) ** 2)
+
+    def soft(r, edge, width=0.012):  # 1 inside r < edge, smooth step
+        return 0.5 * (1 - np.tanh((r - edge) / width))
+
+    r_head = shell(72, 90, 82, -5)
+    v = 0.85 * soft(r_head, 1.0)                      # scalp fat
+    v = v - 0.75 * soft(r_head, 0.94)                  # skull (dark)
+    if stripped:
+        v = np.zeros_like(r_head)
+    r_brain = shell(64, 82, 72, 0)
+    folds = 0.035 * np.sin(5.0 * a)                    # gyri: winding folds
+    v = v + 0.45 * soft(r_brain + folds, 0.97)         # grey matter
+    v = v + 0.3 * soft(r_brain + 1.5 * folds, 0.82)    # white matter
+    for cx in (-9.0, 9.0):                             # ventricles
+        rv = np.sqrt(((x - cx) / 6) ** 2 + ((y - 5) / 24) ** 2 + ((z - 8) / 12) ** 2)
+        v = v - 0.6 * soft(rv, 1.0, 0.08)
+    if not stripped:
+        nose = np.sqrt((x / 12) ** 2 + ((y - 90) / 14) ** 2 + ((z + 25) / 22) ** 2)
+        v = np.maximum(v, 0.8 * soft(nose, 1.0, 0.05))
+    lesion = np.sqrt((x + 35) ** 2 + (y - 20) ** 2 + (z - 30) ** 2) / 9
+    v = np.maximum(v, 0.98 * soft(lesion, 1.0, 0.08))
+    # Smooth inhomogeneity (the bias field of a coil) and a little white noise.
+    noise = np.random.default_rng(seed + 1).standard_normal(v.shape)
+    v = np.clip(v * (1 + 0.04 * b) + 0.006 * noise, 0, None)
+    return _cube(v / v.max(), n, -100.0, 100.0, dtype)
+
+
 #: Name → constructor, for the CLI (``dataset:NAME[:N]``) and the demo.
 BUILTIN = {
     "marschner_lobb": marschner_lobb,
     "hydrogen": hydrogen,
     "bucky_ball": bucky_ball,
     "turbulent_shell": turbulent_shell,
+    "head": head,
 }

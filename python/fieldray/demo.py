@@ -18,16 +18,22 @@ from .volume import Volume
 BACKGROUND = (0.02, 0.02, 0.03, 1.0)
 
 DEMO = [
-    # (file, title, dataset, n, preset, azimuth, elevation, zoom, options)
-    ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5, shaded, pre-integrated",
-     "marschner_lobb", 128, "isosurface", 30, 30, 1.15, {"shading": True, "preintegrated": True}),
+    # (file, title, dataset, n, preset, value window (TransferFunction.window), azimuth,
+    #  elevation, zoom, options)
+    ("marschner_lobb.png", "Marschner–Lobb (128³), isosurface 0.5 (the interval model's, "
+     "ch. 5), shaded", "marschner_lobb", 128, "isosurface", "full", 30, 30, 1.15,
+     {"shading": True}),
     ("marschner_lobb_bands.png", "Marschner–Lobb (64³), three bands, shaded", "marschner_lobb",
-     64, "bands", 30, 30, 1.0, {"shading": True}),
-    ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", 20, 15, 2.2, {}),
-    ("bucky_ball.png", "C60 electron density (64³), shaded", "bucky_ball", 64, "cool-warm", 35,
-     25, 1.6, {"shading": True}),
+     64, "bands", "full", 30, 30, 1.0, {"shading": True}),
+    ("hydrogen.png", "Hydrogen 3d orbital (128³)", "hydrogen", 128, "fire", "full", 20, 15, 2.2,
+     {}),
+    # The density is mostly low (bonds) with peaks at the atoms: the window
+    # 0 .. 0.45 puts the bonds in the cool half and the atoms in the warm one
+    # (over the full range, nearly all of it is the map's grey middle).
+    ("bucky_ball.png", "C60 electron density (64³), shaded, values 0 .. 0.45", "bucky_ball", 64,
+     "cool-warm", (0.0, 0.45), 35, 25, 1.6, {"shading": True}),
     ("turbulent_shell.png", "Turbulent shell (128³), shaded", "turbulent_shell", 128, "fire",
-     40, 20, 1.7, {"shading": True, "jitter": True}),
+     "full", 40, 20, 1.7, {"shading": True, "jitter": True}),
 ]
 
 
@@ -44,6 +50,7 @@ def build(outdir="fieldray-demo", size=(512, 512), progress=None) -> list:
     from .image import save_image
     from .io import atomic_output
     from .render import Renderer
+    from .transfer import TransferFunction
 
     w, h = size2(size, "size")
     outdir = os.fspath(outdir)
@@ -64,10 +71,11 @@ def build(outdir="fieldray-demo", size=(512, 512), progress=None) -> list:
         if progress is not None:
             progress(done[0], total, name)
 
-    for fname, title, ds, n, preset, az, el, zoom, opts in DEMO:
+    for fname, title, ds, n, preset, window, az, el, zoom, opts in DEMO:
         t0 = time.perf_counter()
         vol = datasets.BUILTIN[ds](n)
-        r = Renderer(vol, preset, background=BACKGROUND, **opts)
+        tf = TransferFunction.preset(preset).with_window(window)
+        r = Renderer(vol, tf, background=BACKGROUND, **opts)
         img = r.render(Camera.orbit(vol, azimuth=az, elevation=el, zoom=zoom), (w, h))
         wrote(img, fname, title, preset, time.perf_counter() - t0)
         step(fname)
@@ -151,14 +159,20 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
     """The four optical models side by side (thesis Fig. 4.1) on the turbulent
     shell, lit by a point light at its centre; a labelled RGBA array."""
     from .camera import Camera
+    from .image import tone_map
     from .render import PointLight, Renderer
 
     vol = datasets.turbulent_shell(n)
     light = PointLight(vol.center, 1.0)
     r = Renderer(vol, "fire", background=BACKGROUND, lights=[light])
     cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
-    return labelled_strip([(r.render(cam, (w, h), **opts), label)
-                           for label, opts in ILLUMINATION])
+    tiles = []
+    for label, opts in ILLUMINATION:
+        img = r.render(cam, (w, h), **opts)
+        if opts["model"] in ("shadow", "ambient"):  # as `fieldray render --tone auto`
+            img[..., :3] = tone_map(img[..., :3], "filmic")  # (opaque: alpha is 1)
+        tiles.append((img, label))
+    return labelled_strip(tiles)
 
 
 def interval_strips(w: int, h: int, n: int = 96) -> tuple:

@@ -103,7 +103,7 @@ class _Options:
     background: tuple = (0.0, 0.0, 0.0, 0.0)
     jitter: bool = False
     seed: int = 0
-    model: str = "ea"
+    model: str = "auto"
     g: float = 0.0
     radius: float = 8.0
     albedo: float = 0.9
@@ -174,7 +174,9 @@ class Renderer:
 
     Illumination (thesis ch. 4), selected with ``model``:
 
-    - ``"ea"``: emission–absorption (default);
+    - ``"auto"`` (default): ``"interval"`` if the transfer function has
+      isosurfaces or interval volumes (the ``isosurface`` preset), else ``"ea"``;
+    - ``"ea"``: emission–absorption;
     - ``"shadow"``: single scattering with a transmittance cache per light and
       the Henyey–Greenstein phase function of anisotropy ``g``;
     - ``"ao"``: SAT-based volumetric ambient occlusion (Schlegel et al.) over
@@ -270,8 +272,9 @@ class Renderer:
         o.lights = list(o.lights)
         if not all(isinstance(light, (DirectionalLight, PointLight)) for light in o.lights):
             raise TypeError("lights: expected a list of fieldray.PointLight / DirectionalLight")
-        if o.model not in MODELS:
-            raise ValueError(f"model: expected one of {', '.join(MODELS)}, got {o.model!r}")
+        if o.model != "auto" and o.model not in MODELS:
+            raise ValueError(f"model: expected 'auto' or one of {', '.join(MODELS)}, got "
+                             f"{o.model!r}")
         if o.reconstruction not in RECONSTRUCTIONS:
             raise ValueError(f"reconstruction: expected one of {', '.join(RECONSTRUCTIONS)}, "
                              f"got {o.reconstruction!r}")
@@ -361,7 +364,10 @@ class Renderer:
         w, h = (region[2] - region[0], region[3] - region[1]) if region else size
         check_memory(2.0 * 16 * max(w, 0) * max(h, 0), "region" if region else "size",
                      f"a {w}x{h} RGBA float32 frame")
-        frame = self._frame(size, region, self._merged(overrides), check_finite)
+        o = self._merged(overrides)
+        if o.model == "auto":  # chosen per frame: the transfer function may change
+            o.model = "interval" if self._resolved.intervals else "ea"
+        frame = self._frame(size, region, o, check_finite)
         pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels

@@ -219,6 +219,12 @@ class TransferFunction:
         files = resources.files(_PRESET_PACKAGE).iterdir()
         return sorted(f.name[:-5] for f in files if f.name.endswith(".json"))
 
+    @staticmethod
+    def preset_description(name: str) -> str:
+        """The one-line description a preset file carries ('' if none)."""
+        text = resources.files(_PRESET_PACKAGE).joinpath(f"{name}.json").read_text()
+        return str(json.loads(text).get("description", ""))
+
     @classmethod
     def preset(cls, name: str) -> TransferFunction:
         """A shipped preset (normalized: scaled to a volume's range on use)."""
