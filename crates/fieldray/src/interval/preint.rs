@@ -26,10 +26,11 @@ pub struct IntervalTable {
     n: usize,
     n_d: usize,
     lo: f32,
-    hi: f32,
     /// Lengths from `d_min` to `d_max`, logarithmically.
     d_min: f32,
     log_ratio: f32,
+    /// Entries per scalar unit along `s_f` and `s_b`.
+    scale: f32,
     entries: Vec<[f32; 4]>,
 }
 
@@ -77,9 +78,9 @@ impl IntervalTable {
             n,
             n_d,
             lo,
-            hi,
             d_min,
             log_ratio,
+            scale: (n - 1) as f32 / (hi - lo),
             entries,
         })
     }
@@ -87,7 +88,7 @@ impl IntervalTable {
     /// Trilinear look-up (lengths below the axis clamp to its first entry).
     #[inline(always)]
     pub fn lookup(&self, sf: f32, sb: f32, d: f32) -> [f32; 4] {
-        let scale = (self.n - 1) as f32 / (self.hi - self.lo);
+        let scale = self.scale;
         let pos = |s: f32, n: usize| {
             let x = ((s - self.lo) * scale).clamp(0.0, (n - 1) as f32);
             let i = (x as usize).min(n - 2);
@@ -99,16 +100,21 @@ impl IntervalTable {
             .clamp(0.0, (self.n_d - 1) as f32);
         let di = (x as usize).min(self.n_d - 2);
         let dw = x - di as f32;
-        let at = |f: usize, b: usize, k: usize| &self.entries[(f * self.n + b) * self.n_d + k];
+        // The two lengths of one (s_f, s_b) pair are adjacent: four pairs,
+        // added in the order f, b, d (the weights `wf · wb · wk` as ever).
+        let base = (fi * self.n + bi) * self.n_d + di;
         let mut out = [0.0f32; 4];
-        for (f, wf) in [(fi, 1.0 - fw), (fi + 1, fw)] {
-            for (b, wb) in [(bi, 1.0 - bw), (bi + 1, bw)] {
-                for (k, wk) in [(di, 1.0 - dw), (di + 1, dw)] {
-                    let w = wf * wb * wk;
-                    let e = at(f, b, k);
-                    for c in 0..4 {
-                        out[c] += w * e[c];
-                    }
+        for (o, wf, wb) in [
+            (0, 1.0 - fw, 1.0 - bw),
+            (self.n_d, 1.0 - fw, bw),
+            (self.n * self.n_d, fw, 1.0 - bw),
+            ((self.n + 1) * self.n_d, fw, bw),
+        ] {
+            let pair = &self.entries[base + o..base + o + 2];
+            for (e, wk) in pair.iter().zip([1.0 - dw, dw]) {
+                let w = wf * wb * wk;
+                for c in 0..4 {
+                    out[c] += w * e[c];
                 }
             }
         }

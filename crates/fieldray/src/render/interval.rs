@@ -29,9 +29,11 @@ use crate::grid::{Grid, Scalar};
 use crate::interval::cubic::Cubic;
 use crate::interval::preint::IntervalTable;
 use crate::interval::{trilinear, Crossing, Intervals, Reconstruction};
+use crate::macrocell::{chebyshev_distance, MinMaxGrid};
 use crate::normals::NormalVolume;
 use crate::transfer::Lut;
 use crate::Result;
+use rayon::prelude::*;
 
 /// Everything one interval render reads.
 pub(crate) struct IntervalScene<'a, T: Scalar> {
@@ -46,8 +48,131 @@ pub(crate) struct IntervalScene<'a, T: Scalar> {
     /// The DVR part's look-up table: pieces where it is transparent and no
     /// interval or isosurface lies are skipped.
     pub(crate) lut: &'a Lut,
-    /// Per block of `2^shift` cells: whether anything there can be visible.
-    pub(crate) occupied: Option<(&'a [bool], [usize; 3], u32)>,
+    /// Per block of `2^shift` cells and per cell: whether anything there
+    /// can be visible.
+    pub(crate) occupied: Option<&'a Occupancy>,
+}
+
+/// The interval model's empty-space skipping, for one transfer function and
+/// set of intervals: per block whether anything there can be visible, and
+/// per cell (one bit) whether anything can be visible in its corners'
+/// range. The per-cell bit is the same test the cell would make from its
+/// eight corners, so a cell found empty here costs one bit, not eight loads.
+#[derive(Debug)]
+pub(crate) struct Occupancy {
+    /// Per block, the L∞ distance (in blocks) to the nearest block where
+    /// something can be visible (0 there).
+    distance: Vec<u8>,
+    /// Blocks along (x, y, z) and `log2` of the block width in cells.
+    bdims: [usize; 3],
+    shift: u32,
+    /// One row of cells (fixed y, z) per `row_words` words, bit `i % 64`
+    /// of word `i / 64` for cell `i` (rows padded, so rows fill in parallel).
+    cells: Vec<u64>,
+    row_words: usize,
+    cdims: [usize; 3],
+}
+
+impl Occupancy {
+    /// `None` where the blocks are not a power of two wide.
+    pub(crate) fn new<T: Scalar>(
+        grid: &Grid<T>,
+        minmax: &MinMaxGrid,
+        lut: &Lut,
+        ivs: &Intervals,
+    ) -> Option<Self> {
+        if !minmax.block.is_power_of_two() {
+            return None;
+        }
+        let blocks: Vec<bool> = minmax
+            .ranges
+            .iter()
+            .map(|r| visible_range(lut, ivs, r[0], r[1]))
+            .collect();
+        let shift = minmax.block.trailing_zeros();
+        let bdims = minmax.dims;
+        let [nx, ny, nz] = grid.dims();
+        let cdims = [nx - 1, ny - 1, nz - 1];
+        let row_words = cdims[0].div_ceil(64);
+        let mut cells = vec![0u64; row_words * cdims[1] * cdims[2]];
+        cells
+            .par_chunks_mut(row_words)
+            .enumerate()
+            .for_each(|(row, words)| {
+                let (j, k) = (row % cdims[1], row / cdims[1]);
+                let brow = ((k >> shift) * bdims[1] + (j >> shift)) * bdims[0];
+                for i in 0..cdims[0] {
+                    // Cells of empty blocks are never visited.
+                    if blocks[brow + (i >> shift)] {
+                        let (lo, hi) = corner_range(&corners(grid, i, j, k));
+                        if visible_range(lut, ivs, lo, hi) {
+                            words[i >> 6] |= 1 << (i & 63);
+                        }
+                    }
+                }
+            });
+        Some(Self {
+            distance: chebyshev_distance(&blocks, bdims),
+            bdims,
+            shift,
+            cells,
+            row_words,
+            cdims,
+        })
+    }
+
+    #[inline(always)]
+    fn distance(&self, [i, j, k]: [usize; 3]) -> u8 {
+        self.distance[(k * self.bdims[1] + j) * self.bdims[0] + i]
+    }
+
+    #[inline(always)]
+    fn cell(&self, [i, j, k]: [usize; 3]) -> bool {
+        let w = self.cells[(k * self.cdims[1] + j) * self.row_words + (i >> 6)];
+        (w >> (i & 63)) & 1 != 0
+    }
+}
+
+/// The eight corners of cell `(i, j, k)`, lane `cx + 2 cy + 4 cz`.
+#[inline(always)]
+fn corners<T: Scalar>(g: &Grid<T>, i: usize, j: usize, k: usize) -> [f32; 8] {
+    let [nx, ny, _] = g.dims();
+    let (d, base, plane) = (g.data(), (k * ny + j) * nx + i, nx * ny);
+    // Two samples per row: x and x + 1 of the rows (y, z) .. (y + 1, z + 1).
+    let row = |o: usize| {
+        let r = &d[base + o..base + o + 2];
+        [r[0].to_f32(), r[1].to_f32()]
+    };
+    let (r00, r10, r01, r11) = (row(0), row(nx), row(plane), row(plane + nx));
+    [
+        r00[0], r00[1], r10[0], r10[1], r01[0], r01[1], r11[0], r11[1],
+    ]
+}
+
+/// The range of a cell's corners (the trilinear signal stays within it).
+#[inline(always)]
+fn corner_range(v: &[f32; 8]) -> (f32, f32) {
+    v.iter()
+        .fold((f32::MAX, f32::MIN), |(a, b), &x| (a.min(x), b.max(x)))
+}
+
+/// `d · |span / span|`, the length the general path gives a part that is
+/// the whole piece: `d`, or NaN where `span` is infinite or NaN (`0 / 0`
+/// is not computed: a piece with `span == 0` has length `d`).
+#[inline(always)]
+fn whole(d: f32, span: f32) -> f32 {
+    if span == 0.0 || span.is_finite() {
+        d
+    } else {
+        f32::NAN
+    }
+}
+
+/// Whether anything can be seen in the data range `[lo, hi]`: the DVR
+/// part, an interval or an isosurface.
+#[inline(always)]
+fn visible_range(lut: &Lut, ivs: &Intervals, lo: f32, hi: f32) -> bool {
+    lut.any_visible(lo, hi) || ivs.list().iter().any(|i| i.lo <= hi && i.hi >= lo)
 }
 
 /// The monotonic traversal of one interval (Algorithm 5.2's `mono` and
@@ -116,26 +241,35 @@ impl<T: Scalar> IntervalScene<'_, T> {
                     if st.acc.trans <= stop {
                         break;
                     }
-                    self.cell(&mut st, span, &mut carried, &pr, view);
+                    self.cell(&mut st, span, &mut carried, &pr, view, None);
                     taken += 1;
                 }
             }
             // Two levels, as in the thesis: blocks, then the cells of the
             // blocks where something can be visible.
-            Some((occ, bdims, shift)) => {
+            Some(occ) => {
+                let (bdims, shift) = (occ.bdims, occ.shift);
                 let inv = 1.0 / (1u32 << shift) as f32;
                 let ray_b = Ray {
                     origin: pr.ray_v.origin * inv,
                     dir: pr.ray_v.dir * inv,
                 };
-                for blk in Dda::new(&ray_b, bdims, pr.t0, pr.t1) {
+                let mut blocks = Dda::new(&ray_b, bdims, pr.t0, pr.t1);
+                while let Some(blk) = blocks.next() {
                     if st.acc.trans <= stop {
                         break;
                     }
-                    let [i, j, k] = blk.cell;
-                    if blk.t_out <= blk.t_in || !occ[(k * bdims[1] + j) * bdims[0] + i] {
+                    let dist = occ.distance(blk.cell);
+                    if blk.t_out <= blk.t_in || dist > 0 {
                         carried = None;
                         st.open = None;
+                        // The blocks within `dist − 1` of this one are
+                        // empty too: pass them (the walk has stepped once
+                        // already), with the block walk's parameters as
+                        // exact as one step at a time.
+                        if dist > 2 {
+                            blocks.leap(dist as u32 - 2);
+                        }
                         continue;
                     }
                     for span in Dda::new(&pr.ray_v, cells, blk.t_in, blk.t_out) {
@@ -145,7 +279,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
                         // A cell of the neighbouring block (rounding at the
                         // block's face) is that block's to visit.
                         if span.cell.map(|c| c >> shift) == blk.cell {
-                            self.cell(&mut st, span, &mut carried, &pr, view);
+                            self.cell(&mut st, span, &mut carried, &pr, view, Some(occ));
                             taken += 1;
                         }
                     }
@@ -156,7 +290,8 @@ impl<T: Scalar> IntervalScene<'_, T> {
         st.acc.over(o.exposure, bg_pm)
     }
 
-    /// One cell of Algorithm 5.1: reconstruction, pieces, compositing.
+    /// One cell of Algorithm 5.1: reconstruction, pieces, compositing
+    /// (`occ`: the per-cell visibility, where empty space is skipped).
     #[inline(always)]
     fn cell(
         &self,
@@ -165,6 +300,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
         carried: &mut Option<f32>,
         pr: &PixelRay,
         view: V3,
+        occ: Option<&Occupancy>,
     ) {
         let g = self.grid;
         let (ta, tb) = (span.t_in, span.t_out);
@@ -174,18 +310,21 @@ impl<T: Scalar> IntervalScene<'_, T> {
         let len = tb - ta;
         // The cell's corners and the segment in cell coordinates.
         let [i, j, k] = span.cell;
-        let v: [f32; 8] =
-            std::array::from_fn(|n| g.at(i + (n & 1), j + ((n >> 1) & 1), k + (n >> 2)));
         // The trilinear signal stays within its corners' range: a cell
         // where nothing is visible in that range is skipped whole.
-        let (lo, hi) = v
-            .iter()
-            .fold((f32::MAX, f32::MIN), |(a, b), &x| (a.min(x), b.max(x)));
-        if !self.visible(lo, hi) {
+        let visible = match occ {
+            Some(o) => o.cell(span.cell),
+            None => {
+                let (lo, hi) = corner_range(&corners(g, i, j, k));
+                self.visible(lo, hi)
+            }
+        };
+        if !visible {
             *carried = None;
             st.open = None;
             return;
         }
+        let v = corners(g, i, j, k);
         let c = V3::new(i as f32, j as f32, k as f32);
         let e = (pr.ray_v.origin + pr.ray_v.dir * ta - c).to_array();
         let x = (pr.ray_v.origin + pr.ray_v.dir * tb - c).to_array();
@@ -224,12 +363,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
     /// part, an interval or an isosurface.
     #[inline(always)]
     fn visible(&self, lo: f32, hi: f32) -> bool {
-        self.lut.any_visible(lo, hi)
-            || self
-                .intervals
-                .list()
-                .iter()
-                .any(|i| i.lo <= hi && i.hi >= lo)
+        visible_range(self.lut, self.intervals, lo, hi)
     }
 
     /// One monotonic piece `sa → sb` of physical length `d` starting at ray
@@ -237,6 +371,16 @@ impl<T: Scalar> IntervalScene<'_, T> {
     #[allow(clippy::too_many_arguments)]
     #[inline(always)]
     fn piece(&self, st: &mut Walk, sa: f32, sb: f32, d: f32, t: f32, pr: &PixelRay, view: V3) {
+        if self.intervals.list().is_empty() {
+            // DVR only: the piece is one free part, its table entry the
+            // whole contribution (what the general path below computes,
+            // without classifying and rescaling the part).
+            st.open = None;
+            if self.lut.any_visible(sa.min(sb), sa.max(sb)) {
+                st.acc.add(self.table.lookup(sa, sb, whole(d, sb - sa)));
+            }
+            return;
+        }
         // Cut at the boundaries of the intervals the piece starts or ends
         // in: parts (from, to, interval or free), in traversal order.
         let ivs = self.intervals;

@@ -5,7 +5,7 @@
 use super::ea::{Classify, Ea};
 use super::film::Image;
 use super::illuminated::Illuminated;
-use super::interval::IntervalScene;
+use super::interval::{IntervalScene, Occupancy};
 use super::options::{IntervalOptions, Model, Region, RenderOptions};
 use super::shading::Lighting;
 use crate::cache::Keyed;
@@ -54,8 +54,9 @@ pub struct Renderer {
     minmax: MinMaxGrid,
     /// L∞ distance to the nearest visible block, per block (key: TF version).
     occupancy: Keyed<u64, Vec<u8>>,
-    /// Per block, whether the interval model may see anything there.
-    interval_occupancy: Keyed<(u64, Vec<Interval>), Vec<bool>>,
+    /// Per block and per cell, whether the interval model may see anything
+    /// there (`None`: blocks not a power of two wide).
+    interval_occupancy: Keyed<(u64, Vec<Interval>), Option<Occupancy>>,
     /// Key: (TF version, segment length).
     preint: Keyed<(u64, f32), PreintTable>,
     step_lut: Keyed<(u64, f32), StepLut>,
@@ -294,23 +295,15 @@ impl Renderer {
             Ok((ivs, table))
         })?;
         let normals = normals(&mut self.normals, opts, grid)?;
-        // A block can show something if the DVR part is visible in its
-        // range or an interval or isosurface overlaps it. (Blocks are a
+        // A block or cell can show something if the DVR part is visible in
+        // its range or an interval or isosurface overlaps it. (Blocks are a
         // power of two wide: a shift finds a cell's block.)
         let occupied = if opts.empty_space_skipping && minmax.block.is_power_of_two() {
-            let occ =
-                self.interval_occupancy
-                    .get_or_build((tf_version, iv.intervals.clone()), || {
-                        Ok(minmax
-                            .ranges
-                            .iter()
-                            .map(|r| {
-                                lut.any_visible(r[0], r[1])
-                                    || ivs.list().iter().any(|i| i.lo <= r[1] && i.hi >= r[0])
-                            })
-                            .collect())
-                    })?;
-            Some((occ.as_slice(), minmax.dims, minmax.block.trailing_zeros()))
+            self.interval_occupancy
+                .get_or_build((tf_version, iv.intervals.clone()), || {
+                    Ok(Occupancy::new(grid, minmax, lut, ivs))
+                })?
+                .as_ref()
         } else {
             None
         };
