@@ -296,3 +296,38 @@ def test_nrrd_negative_space_directions_are_loaded_oriented(tmp_path):
     img = nib.load(str(tmp_path / "lps.nii"))
     np.testing.assert_allclose(img.affine, np.diag([-1.0, -1, 1, 1]) @ affine, atol=1e-5)
     np.testing.assert_array_equal(np.asarray(img.dataobj), stored)
+
+
+def test_mri_like_head_stored_las_renders_like_the_ras_file(tmp_path):
+    """The issue's end-to-end case: an MRI-like head written with a flipped
+    (LAS) affine, as many templates are, renders through the command line
+    exactly as the same head stored RAS, facing where its anatomy says."""
+    from PIL import Image
+
+    from fieldray.cli import main
+
+    head = fr.datasets.head(48)
+    ras = head.array.T  # the file's own [i, j, k] order, RAS
+    h = head.spacing[0]
+    origin = np.asarray(head.origin)
+    nib.save(nib.Nifti1Image(ras, _affine(np.diag([h, h, h]), origin)),
+             str(tmp_path / "ras.nii.gz"))
+    right = origin[0] + (ras.shape[0] - 1) * h
+    nib.save(nib.Nifti1Image(np.ascontiguousarray(ras[::-1]),
+                             _affine(np.diag([-h, h, h]), [right, origin[1], origin[2]])),
+             str(tmp_path / "las.nii.gz"))
+    px = {}
+    for name in ("ras", "las"):
+        for view in ("anterior", "left"):
+            out = tmp_path / f"{name}_{view}.png"
+            assert main(["render", str(tmp_path / f"{name}.nii.gz"), "-o", str(out), "--tf",
+                         "isosurface", "--shading", "--view", view, "--size", "64",
+                         "--background", "black", "-q"]) == 0
+            px[name, view] = np.asarray(Image.open(out).convert("L")).astype(float)
+    for view in ("anterior", "left"):
+        np.testing.assert_array_equal(px["las", view], px["ras", view])
+    # A head in view, well exposed: neither a speck nor blown out.
+    face = px["ras", "anterior"]
+    covered = face > 20
+    assert 0.08 < covered.mean() < 0.9
+    assert (face[covered] >= 255).mean() < 0.05

@@ -408,9 +408,9 @@ def test_outputs_are_checked_before_the_first_iteration(tmp_path, capfd, extra, 
 def test_plan_chooses_a_size_within_the_budget_and_says_so():
     big = nebula.plan((256, 256, 3), "spherical", views=64, iterations=100, budget=300)
     assert big.solver == "3D" and big.auto and 16 <= big.size < 256
-    assert big.seconds <= 300 * 1.001
+    assert big.seconds <= 0.8 * 300 * 1.001
     small = nebula.plan((256, 256, 3), "spherical", views=64, iterations=100, budget=30)
-    assert small.size < big.size and small.seconds <= 30 * 1.001
+    assert small.size < big.size and small.seconds <= 0.8 * 30 * 1.001
     # The estimate grows as size^3 x views x passes.
     fixed = nebula.plan((256, 256), "spherical", views=64, iterations=100, size=big.size)
     assert not fixed.auto and fixed.seconds == pytest.approx(

@@ -168,9 +168,16 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
     cam = Camera.orbit(vol, azimuth=40, elevation=20, zoom=1.7)
     tiles = []
     for label, opts in ILLUMINATION:
-        img = r.render(cam, (w, h), **opts)
         if opts["model"] in ("shadow", "ambient"):  # as `fieldray render --tone auto`
-            img[..., :3] = tone_map(img[..., :3], "filmic")  # (opaque: alpha is 1)
+            # The curve on the volume's light, then over the background as
+            # it is (the same background in every tile).
+            img = r.render(cam, (w, h), background=(0, 0, 0, 0), **opts)
+            a = img[..., 3:4]
+            lit = tone_map(img[..., :3] / np.maximum(a, 1e-12), "filmic") * a
+            img = np.concatenate([lit + (1 - a) * np.asarray(BACKGROUND[:3]),
+                                  np.ones_like(a)], -1).astype(np.float32)
+        else:
+            img = r.render(cam, (w, h), **opts)
         tiles.append((img, label))
     return labelled_strip(tiles)
 

@@ -236,7 +236,7 @@ def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int 
     work of both projectors grows as size³ × views), times the passes of the
     Lipschitz estimate and of every iteration and channel. With ``size=None``
     the size is chosen: the image's side, or the largest side whose estimate
-    fits ``budget`` seconds (at least 16). An estimate, not a promise: it is
+    fits 80 % of ``budget`` seconds (at least 16). An estimate, not a promise: it is
     printed so that a run that will take long says so at once."""
     import time
 
@@ -270,9 +270,12 @@ def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int 
 
     auto = size is None
     if auto:
+        # 80 % of the budget: the estimate leaves out set-up, the vector
+        # passes and the preview, and runs measured 10-20 % over it.
+        aim = 0.8 * budget
         n = side
-        if seconds(n) > budget:
-            n = max(min(16, side), int((budget / seconds(1)) ** (1 / 3)))
+        if seconds(n) > aim:
+            n = max(min(16, side), int((aim / seconds(1)) ** (1 / 3)))
         size = min(n, side)
     size = int(size)
     return Plan(size=size, seconds=seconds(size), solver=solver,
