@@ -665,6 +665,18 @@ def cmd_nebula(args) -> int:
     return 0
 
 
+def cmd_view(args) -> int:
+    from .viewer.app import Viewer
+
+    vol = _open_input(args.input, args)
+    if args.host not in ("127.0.0.1", "localhost", "::1"):
+        print(f"fieldray view: serving on {args.host}: anyone who can reach it and has the "
+              f"URL's token can use the viewer", file=sys.stderr)
+    Viewer(vol, args.tf).serve(port=args.port, host=args.host,
+                               open_browser=not args.no_browser)
+    return 0
+
+
 def _sizes(spec: str) -> list[int]:
     try:
         sizes = [int(v) for v in str(spec).split(",")]
@@ -802,6 +814,21 @@ def build_parser() -> argparse.ArgumentParser:
     _add_size(d, what="each image's (or strip tile's)")
     _add_quiet(d)
     d.set_defaults(func=cmd_demo)
+
+    vw = sub.add_parser("view", help="explore a volume in the browser (a local web app)",
+                        description="Serve an interactive view of INPUT: the server renders "
+                        "with fieldray and streams frames to a web page (drag to orbit, "
+                        "shift-drag or right-drag to pan, wheel to zoom). Bound to 127.0.0.1 "
+                        "with a random token in the URL, printed on standard output; Ctrl-C "
+                        "stops it.")
+    _add_input(vw)
+    vw.add_argument("--tf", default="bands", help="preset name or a transfer-function JSON "
+                    "[bands]")
+    vw.add_argument("--port", type=_int(0), default=0, help="port [0: any free one]")
+    vw.add_argument("--host", default="127.0.0.1", help="interface to bind [127.0.0.1: this "
+                    "machine only]")
+    vw.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    vw.set_defaults(func=cmd_view)
 
     ps = sub.add_parser("presets", help="list the shipped transfer-function presets")
     ps.set_defaults(func=cmd_presets)

@@ -1,0 +1,143 @@
+"""What the viewer shows: one volume, its renderer and the view state
+(camera, transfer function, model and its options), turned by pointer
+events into frames. It is trame-rca's "remote controlled area" (its
+``RemoteControlledAreaProtocol``) with :class:`~fieldray.viewer.stream.FrameStream`
+as its scheduler."""
+
+from __future__ import annotations
+
+import json
+import threading
+
+import numpy as np
+
+from ..image import to_srgb8
+from ..render import MODELS, Renderer
+from ..transfer import TransferFunction
+from .orbit import Orbit
+
+#: Options of the page that go to Renderer.render as they are.
+RENDER_OPTIONS = ("model", "shading", "step", "exposure", "g", "radius", "albedo")
+BACKGROUND = (0.02, 0.02, 0.03, 1.0)
+
+
+class ViewArea:
+    def __init__(self, volume, tf="bands", **options):
+        self.volume = volume
+        self.lock = threading.Lock()  # the state, between the loop and the render thread
+        self.render_lock = threading.Lock()  # a Renderer serves one thread at a time
+        self.orbit = Orbit()
+        self.tf = TransferFunction.coerce(tf).with_window("robust")
+        self.options = {"model": "auto", "shading": False, "step": 0.5, "exposure": 1.0,
+                        "g": 0.0, "radius": 8.0, "albedo": 0.9, **options}
+        self.renderer = Renderer(volume, self.tf, background=BACKGROUND)
+        self.size = (512, 512)
+        self._drag = None  # (kind, x, y) of the button held
+        self.error = None
+        self.on_change = None  # called (no arguments) when the state changed
+
+    # -- the area protocol of trame-rca ---------------------------------------------------
+    @property
+    def img_cols_rows(self):
+        rgb = self.frame(1.0)
+        return rgb, rgb.shape[1], rgb.shape[0]
+
+    def process_resize_event(self, width: int, height: int) -> None:
+        with self.lock:
+            self.size = (max(int(width), 8), max(int(height), 8))
+
+    def process_interaction_event(self, event: dict) -> None:
+        kind = event.get("type", "")
+        x, y = float(event.get("x", 0)), float(event.get("y", 0))
+        with self.lock:
+            if kind.endswith("ButtonPress"):
+                pan = kind.startswith(("Middle", "Right")) or bool(event.get("shiftKey"))
+                self._drag = ("pan" if pan else "rotate", x, y)
+            elif kind.endswith("ButtonRelease"):
+                self._drag = None
+            elif kind == "MouseMove" and self._drag is not None:
+                mode, x0, y0 = self._drag
+                if mode == "rotate":
+                    self.orbit.rotate(x - x0, y - y0)
+                else:
+                    self.orbit.translate(x - x0, y - y0, self.size[1])
+                self._drag = (mode, x, y)
+            elif kind == "MouseWheel":
+                spin = event.get("spinY", event.get("deltaY", 0)) or 0
+                self.orbit.dolly(-float(spin))
+            else:
+                return
+        self.changed()
+
+    # -- state ----------------------------------------------------------------------------
+    def changed(self) -> None:
+        if self.on_change is not None:
+            self.on_change()
+
+    def set_options(self, **options) -> None:
+        unknown = set(options) - set(RENDER_OPTIONS)
+        if unknown:
+            raise ValueError(f"unknown view option(s) {', '.join(sorted(unknown))}")
+        if "model" in options and options["model"] not in ("auto", *MODELS):
+            raise ValueError(f"model: expected auto or one of {', '.join(MODELS)}")
+        with self.lock:
+            self.options.update(options)
+        self.changed()
+
+    def set_transfer_function(self, tf) -> None:
+        tf = TransferFunction.coerce(tf)
+        if tf.normalized and tf.window == "full":
+            tf = tf.with_window("robust")
+        with self.lock, self.render_lock:
+            self.tf = tf
+            self.renderer.set_transfer_function(tf)
+        self.changed()
+
+    def state(self) -> dict:
+        """The whole view as JSON-ready data (camera, transfer function,
+        options, frame size): what `save` writes and `restore` reads."""
+        with self.lock:
+            return {"format": "fieldray-view/1", "camera": self.orbit.to_dict(),
+                    "tf": self.tf.to_dict(), "options": dict(self.options),
+                    "size": list(self.size)}
+
+    def restore(self, state) -> None:
+        """The view from :meth:`state`'s data (or its JSON text). Checked
+        whole before anything changes."""
+        if isinstance(state, (str, bytes)):
+            try:
+                state = json.loads(state)
+            except ValueError as e:
+                raise ValueError(f"state: not JSON ({e})") from None
+        if not isinstance(state, dict) or state.get("format") != "fieldray-view/1":
+            raise ValueError("state: expected a fieldray view state (format fieldray-view/1)")
+        orbit = Orbit.from_dict(state.get("camera", {}))
+        tf = TransferFunction.from_dict(state["tf"], "state: tf") if "tf" in state else None
+        opts = state.get("options", {})
+        if not isinstance(opts, dict) or set(opts) - set(RENDER_OPTIONS):
+            raise ValueError(f"state: options must be a subset of {', '.join(RENDER_OPTIONS)}")
+        with self.lock:
+            self.orbit = orbit
+        if tf is not None:
+            self.set_transfer_function(tf)
+        self.set_options(**opts)
+
+    # -- frames ---------------------------------------------------------------------------
+    def render(self, size) -> np.ndarray:
+        """Linear premultiplied RGBA of the current view at ``size``."""
+        with self.lock:
+            camera = self.orbit.camera(self.volume)
+            opts = dict(self.options)
+        with self.render_lock:
+            return self.renderer.render(camera, size, **opts)
+
+    def frame(self, scale: float = 1.0) -> np.ndarray:
+        """8-bit sRGB RGB at ``scale`` of the display size."""
+        w, h = self.size
+        size = (max(int(w * scale), 8), max(int(h * scale), 8))
+        tone = "filmic" if self.options["model"] in ("shadow", "ambient") else "clip"
+        return to_srgb8(self.render(size), tone)[..., :3]
+
+    def report_error(self, e: Exception) -> None:
+        self.error = f"{type(e).__name__}: {e}"
+        self.changed()

@@ -1,0 +1,164 @@
+"""`fieldray view` (issue 16): the server, its token, its routes, and the page
+in a real headless browser (Debian's Chromium driven by Playwright)."""
+
+import json
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.error
+import urllib.request
+
+import numpy as np
+import pytest
+
+import fieldray as fr
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.fixture(scope="module")
+def server():
+    p = subprocess.Popen([sys.executable, "-m", "fieldray.cli", "view",
+                          "dataset:marschner_lobb:48", "--no-browser", "--port", "0"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    url = p.stdout.readline().strip()
+    if not url.startswith("http://127.0.0.1:"):
+        p.kill()
+        raise AssertionError(f"no URL printed: {url!r} {p.stderr.read()[-2000:]}")
+    token = url.split("token=", 1)[1]
+    port = int(url.split(":")[2].split("/")[0])
+    yield {"url": url, "token": token, "port": port, "base": f"http://127.0.0.1:{port}",
+           "proc": p}
+    p.terminate()
+    p.wait(timeout=20)
+
+
+def get(url):
+    try:
+        with urllib.request.urlopen(url, timeout=30) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def post(url, body: bytes):
+    req = urllib.request.Request(url, data=body, method="POST",
+                                 headers={"Content-Type": "application/json"})
+    return get(req)
+
+
+def test_requests_without_the_token_are_refused(server):
+    base, tok = server["base"], server["token"]
+    for path in ("/", "/index.html", "/fieldray/state", "/fieldray/screenshot"):
+        assert get(base + path)[0] == 403, path
+        assert get(f"{base}{path}?token=wrong")[0] == 403, path
+    assert get(f"{base}/fieldray/state?token={tok}")[0] == 200
+    # The WebSocket's opening request too.
+    import asyncio
+
+    import aiohttp
+
+    async def ws(url):
+        async with aiohttp.ClientSession() as s:
+            try:
+                async with s.ws_connect(url):
+                    return 101
+            except aiohttp.WSServerHandshakeError as e:
+                return e.status
+
+    assert asyncio.run(ws(f"ws://127.0.0.1:{server['port']}/ws")) == 403
+
+
+def test_binds_to_this_machine_only(server):
+    addrs = {a[4][0] for a in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET)}
+    others = [a for a in addrs if not a.startswith("127.")]
+    if not others:
+        pytest.skip("this machine has no interface besides the loopback to try")
+    with pytest.raises(OSError):
+        socket.create_connection((others[0], server["port"]), timeout=2).close()
+
+
+def test_bad_state_messages_get_an_error_and_the_server_lives_on(server):
+    base, tok = server["base"], server["token"]
+    url = f"{base}/fieldray/state?token={tok}"
+    code, body = post(url, b"{not json")
+    assert code == 400 and "not JSON" in json.loads(body)["error"]
+    code, body = post(url, json.dumps({"format": "fieldray-view/1",
+                                       "options": {"model": "nope"}}).encode())
+    assert code == 400 and "model" in json.loads(body)["error"]
+    code, body = post(url, json.dumps({"format": "fieldray-view/1",
+                                       "tf": "/etc/passwd"}).encode())
+    assert code == 400  # a path from the page is never opened
+    assert post(url, b"x" * (2 << 20))[0] == 413
+    assert get(url)[0] == 200  # still serving
+
+
+def test_screenshot_is_the_api_image_of_the_same_state(server):
+    base, tok = server["base"], server["token"]
+    state = {"format": "fieldray-view/1",
+             "camera": {"azimuth": 70.0, "elevation": 10.0, "zoom": 1.3, "pan": [0.0, 0.0]},
+             "options": {"model": "ea", "shading": True, "step": 0.5, "exposure": 1.0}}
+    assert post(f"{base}/fieldray/state?token={tok}", json.dumps(state).encode())[0] == 200
+    code, png = get(f"{base}/fieldray/screenshot?token={tok}&w=80&h=60")
+    assert code == 200
+    from io import BytesIO
+
+    from PIL import Image
+
+    from fieldray.viewer.area import BACKGROUND
+
+    got = np.asarray(Image.open(BytesIO(png)).convert("RGB"))
+    vol = fr.datasets.marschner_lobb(48)
+    tf = fr.TransferFunction.preset("bands").with_window("robust")
+    want = fr.render(vol, tf, fr.Camera.orbit(vol, azimuth=70, elevation=10, zoom=1.3),
+                     size=(80, 60), shading=True, background=BACKGROUND)
+    np.testing.assert_array_equal(got, fr.image.to_srgb8(want)[..., :3])
+
+
+def _browser():
+    if CHROMIUM is None:
+        pytest.skip("no chromium on this machine (apt-get install -y chromium)")
+    try:
+        from playwright.sync_api import sync_playwright
+    except ImportError:
+        pytest.skip("playwright is not installed (pip install playwright)")
+    return sync_playwright, CHROMIUM
+
+
+def test_page_shows_frames_and_a_drag_turns_the_camera(server):
+    sync_playwright, chromium = _browser()
+    base, tok = server["base"], server["token"]
+
+    def state():
+        return json.loads(get(f"{base}/fieldray/state?token={tok}")[1])
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+        page = b.new_page(viewport={"width": 900, "height": 600})
+        page.goto(server["url"])
+        page.wait_for_function("window.fieldray && window.fieldray.frames > 0", timeout=60000)
+        view = page.locator("#view")
+        time.sleep(1.0)  # the still frame
+        before = view.screenshot()
+        cam0 = state()["camera"]
+        box = view.bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        page.mouse.move(cx, cy)
+        page.mouse.down()
+        for i in range(1, 11):
+            page.mouse.move(cx + 12 * i, cy + 2 * i)
+            time.sleep(0.03)
+        page.mouse.up()
+        n = page.evaluate("window.fieldray.frames")
+        page.wait_for_function(f"window.fieldray.frames > {n}", timeout=30000)
+        time.sleep(1.0)
+        after = view.screenshot()
+        cam1 = state()["camera"]
+        frames = page.evaluate("window.fieldray.frames")
+        b.close()
+    assert cam1["azimuth"] != cam0["azimuth"]
+    assert before != after
+    assert frames >= 2
+    assert state()["frame"]["kind"] == "still"  # the lossless frame after the drag
