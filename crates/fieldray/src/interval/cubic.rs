@@ -113,9 +113,12 @@ impl Cubic {
     #[inline(always)]
     pub fn pieces(&self) -> ([f32; 4], usize) {
         let (x, n) = self.extrema();
-        let mut b = [0.0, 1.0, 1.0, 1.0];
-        b[1..=n].copy_from_slice(&x[..n]);
-        b[n + 1] = 1.0;
+        // (Spelled out: a copy of variable length was a call per cell.)
+        let b = match n {
+            0 => [0.0, 1.0, 1.0, 1.0],
+            1 => [0.0, x[0], 1.0, 1.0],
+            _ => [0.0, x[0], x[1], 1.0],
+        };
         (b, n + 2)
     }
 }

@@ -133,6 +133,113 @@ impl Occupancy {
     }
 }
 
+/// [`Dda`] for the cells of one block: the same spans, bit for bit, with
+/// the state in named scalars. (`Dda` indexes its arrays by the axis it
+/// steps, which keeps them in memory: a chain of stores and loads per cell,
+/// 27 % of a bucky-ball frame.)
+struct CellWalk {
+    cell: [i64; 3],
+    step: [i64; 3],
+    t_max: [f32; 3],
+    t_delta: [f32; 3],
+    dims: [i64; 3],
+    t: f32,
+    t_end: f32,
+}
+
+impl CellWalk {
+    /// As [`Dda::new`].
+    #[inline(always)]
+    fn new(ray: &Ray, dims: [usize; 3], t_start: f32, t_end: f32) -> Self {
+        let o = ray.origin.to_array();
+        let d = ray.dir.to_array();
+        let dims_i = [dims[0] as i64, dims[1] as i64, dims[2] as i64];
+        let probe = t_start + (t_end - t_start).min(1e-4) * 0.5;
+        let mut cell = [0i64; 3];
+        let mut step = [0i64; 3];
+        let mut t_max = [f32::INFINITY; 3];
+        let mut t_delta = [f32::INFINITY; 3];
+        for a in 0..3 {
+            let p = o[a] + d[a] * probe;
+            cell[a] = (p.floor() as i64).clamp(0, dims_i[a] - 1);
+            if d[a] > 0.0 {
+                step[a] = 1;
+                t_delta[a] = 1.0 / d[a];
+                t_max[a] = ((cell[a] + 1) as f32 - o[a]) / d[a];
+            } else if d[a] < 0.0 {
+                step[a] = -1;
+                t_delta[a] = -1.0 / d[a];
+                t_max[a] = (cell[a] as f32 - o[a]) / d[a];
+            }
+        }
+        Self {
+            cell,
+            step,
+            t_max,
+            t_delta,
+            dims: dims_i,
+            t: t_start,
+            t_end,
+        }
+    }
+
+    /// As `Dda::next`, the axis chosen by the same comparisons.
+    #[inline(always)]
+    fn advance(&mut self) -> Option<CellSpan> {
+        if self.t >= self.t_end {
+            return None;
+        }
+        let [i, j, k] = self.cell;
+        let [nx, ny, nz] = self.dims;
+        if i < 0 || i >= nx || j < 0 || j >= ny || k < 0 || k >= nz {
+            return None;
+        }
+        let [x, y, z] = self.t_max;
+        let x_before_y = x < y;
+        let on_x = x_before_y && x < z;
+        let on_y = !x_before_y && y < z;
+        let mut t_out = if on_x {
+            x
+        } else if on_y {
+            y
+        } else {
+            z
+        };
+        if t_out > self.t_end {
+            t_out = self.t_end;
+        }
+        if t_out < self.t {
+            t_out = self.t;
+        }
+        let span = CellSpan {
+            cell: [i as usize, j as usize, k as usize],
+            t_in: self.t,
+            t_out,
+        };
+        self.t = t_out;
+        if on_x {
+            self.cell[0] += self.step[0];
+            self.t_max[0] = x + self.t_delta[0];
+        } else if on_y {
+            self.cell[1] += self.step[1];
+            self.t_max[1] = y + self.t_delta[1];
+        } else {
+            self.cell[2] += self.step[2];
+            self.t_max[2] = z + self.t_delta[2];
+        }
+        Some(span)
+    }
+}
+
+impl Iterator for CellWalk {
+    type Item = CellSpan;
+
+    #[inline(always)]
+    fn next(&mut self) -> Option<CellSpan> {
+        self.advance()
+    }
+}
+
 /// The eight corners of cell `(i, j, k)`, lane `cx + 2 cy + 4 cz`.
 #[inline(always)]
 fn corners<T: Scalar>(g: &Grid<T>, i: usize, j: usize, k: usize) -> [f32; 8] {
@@ -272,13 +379,16 @@ impl<T: Scalar> IntervalScene<'_, T> {
                         }
                         continue;
                     }
-                    for span in Dda::new(&pr.ray_v, cells, blk.t_in, blk.t_out) {
+                    for span in CellWalk::new(&pr.ray_v, cells, blk.t_in, blk.t_out) {
                         if st.acc.trans <= stop {
                             break;
                         }
                         // A cell of the neighbouring block (rounding at the
                         // block's face) is that block's to visit.
-                        if span.cell.map(|c| c >> shift) == blk.cell {
+                        // (Per axis: an array `==` here cost 8 % of the frame.)
+                        let [ci, cj, ck] = span.cell;
+                        let [bi, bj, bk] = blk.cell;
+                        if ci >> shift == bi && cj >> shift == bj && ck >> shift == bk {
                             self.cell(&mut st, span, &mut carried, &pr, view, Some(occ));
                             taken += 1;
                         }
@@ -534,5 +644,32 @@ impl<T: Scalar> IntervalScene<'_, T> {
             t_from = t_near + length(near, far);
         }
         st.acc.add(self.table.lookup(from, v, length(from, v)));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Stream;
+
+    #[test]
+    fn the_cell_walk_is_the_dda_bit_for_bit() {
+        let mut rng = Stream::new(17, 3);
+        for n in 0..5000 {
+            let mut u = |s: f32| (rng.next_f32() * 2.0 - 1.0) * s;
+            let origin = V3::new(u(20.0) + 8.0, u(20.0) + 8.0, u(20.0) + 8.0);
+            // Some rays along an axis or a diagonal: ties between axes.
+            let dir = match n % 4 {
+                0 => V3::new(u(1.0), 0.0, u(1.0)),
+                1 => V3::new(0.5, 0.5, -0.5),
+                _ => V3::new(u(1.0), u(1.0), u(1.0)),
+            };
+            let ray = Ray { origin, dir };
+            let (t0, t1) = (u(5.0), 5.0 + u(40.0).abs());
+            let dims = [16, 9, 13];
+            let a: Vec<CellSpan> = Dda::new(&ray, dims, t0, t1).collect();
+            let b: Vec<CellSpan> = CellWalk::new(&ray, dims, t0, t1).collect();
+            assert_eq!(a, b, "{ray:?} {t0} {t1}");
+        }
     }
 }
