@@ -162,3 +162,101 @@ def test_page_shows_frames_and_a_drag_turns_the_camera(server):
     assert before != after
     assert frames >= 2
     assert state()["frame"]["kind"] == "still"  # the lossless frame after the drag
+
+
+def _open(pw, chromium, url):
+    b = pw.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+    page = b.new_page(viewport={"width": 1000, "height": 700})
+    page.goto(url)
+    page.wait_for_function("window.fieldray && window.fieldray.frames > 0", timeout=60000)
+    return b, page
+
+
+def _settle(page, server, kind="still", timeout=30.0):
+    """Wait until the server's last frame is a still one after any change."""
+    t0 = time.time()
+    base, tok = server["base"], server["token"]
+    while time.time() - t0 < timeout:
+        last = json.loads(get(f"{base}/fieldray/state?token={tok}")[1])["frame"]
+        if last.get("kind") == kind:
+            time.sleep(0.7)
+            again = json.loads(get(f"{base}/fieldray/state?token={tok}")[1])["frame"]
+            if again.get("frames") == last.get("frames"):
+                return again
+        time.sleep(0.2)
+    raise AssertionError("no still frame")
+
+
+def test_editing_a_transfer_function_point_changes_the_image_as_the_api_does(server):
+    """Drag an opacity node of the editor down: the server's transfer
+    function changes, the frame changes, and the view's screenshot is what
+    Renderer.render gives for that transfer function."""
+    sync_playwright, chromium = _browser()
+    from io import BytesIO
+
+    from PIL import Image
+
+    from fieldray.viewer.area import BACKGROUND
+
+    base, tok = server["base"], server["token"]
+    reset = {"format": "fieldray-view/1", "tf": fr.TransferFunction.preset("bands").to_dict(),
+             "camera": {"azimuth": 30.0, "elevation": 20.0, "zoom": 1.0, "pan": [0, 0]},
+             "options": {"model": "ea", "shading": False, "step": 0.5, "exposure": 1.0}}
+    assert post(f"{base}/fieldray/state?token={tok}", json.dumps(reset).encode())[0] == 200
+    with sync_playwright() as pw:
+        b, page = _open(pw, chromium, server["url"])
+        _settle(page, server)
+        before = page.locator("#view").screenshot()
+        tf0 = json.loads(get(f"{base}/fieldray/state?token={tok}")[1])["tf"]
+        # The opacity curve's handles are drawn on a canvas (8 px padding):
+        # drag the highest one most of the way down.
+        nodes = page.evaluate("trame.state.get('opacity_nodes')")
+        value, height = max(nodes, key=lambda n: n[1])
+        box = page.locator("#tf-editor .color-opacity-editor-opacity-container").bounding_box()
+        pad = 8
+        x = box["x"] + pad + value * (box["width"] - 2 * pad)
+        y = box["y"] + box["height"] - pad - height * (box["height"] - 2 * pad)
+        page.mouse.move(x, y)
+        page.mouse.down()
+        page.mouse.move(x, y + 10, steps=3)
+        page.mouse.move(x, y + 0.7 * height * (box["height"] - 2 * pad), steps=5)
+        page.mouse.up()
+        time.sleep(0.5)
+        _settle(page, server)
+        after = page.locator("#view").screenshot()
+        doc = json.loads(get(f"{base}/fieldray/state?token={tok}")[1])
+        b.close()
+    tf1 = fr.TransferFunction.from_dict(doc["tf"])
+    assert doc["tf"]["points"] != tf0["points"]
+    assert max(p[4] for p in doc["tf"]["points"]) < max(p[4] for p in tf0["points"])
+    assert before != after
+    vol = fr.datasets.marschner_lobb(48)
+    code, png = get(f"{base}/fieldray/screenshot?token={tok}&w=96&h=72")
+    got = np.asarray(Image.open(BytesIO(png)).convert("RGB"))
+    cam = doc["camera"]
+    want = fr.Renderer(vol, tf1, background=BACKGROUND).render(
+        fr.Camera.orbit(vol, azimuth=cam["azimuth"], elevation=cam["elevation"],
+                        zoom=cam["zoom"]), (96, 72), model="ea", step=0.5)
+    np.testing.assert_array_equal(got, fr.image.to_srgb8(want)[..., :3])
+
+
+def test_model_switch_and_slice_click_from_the_page(server):
+    sync_playwright, chromium = _browser()
+    base, tok = server["base"], server["token"]
+    with sync_playwright() as pw:
+        b, page = _open(pw, chromium, server["url"])
+        _settle(page, server)
+        before = page.locator("#view").screenshot()
+        page.locator(".v-select", has_text="model").first.click()
+        page.locator(".v-overlay .v-list-item", has_text="shadow").click()
+        _settle(page, server)
+        after = page.locator("#view").screenshot()
+        doc = json.loads(get(f"{base}/fieldray/state?token={tok}")[1])
+        p0 = page.evaluate("trame.state.get('slice_point')")
+        page.locator("#slice-axial").click(position={"x": 5, "y": 5})
+        page.wait_for_function(f"trame.state.get('slice_point')[0] != {p0[0]}", timeout=10000)
+        p1 = page.evaluate("trame.state.get('slice_point')")
+        b.close()
+    assert doc["options"]["model"] == "shadow"
+    assert before != after
+    assert p1[0] < p0[0] and p1[1] > p0[1]  # top left of the axial slice: -x, +y

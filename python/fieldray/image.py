@@ -103,14 +103,16 @@ def save_image(img, path, tone: str = "clip") -> None:
 
 def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0),
                    tone: str = "clip") -> None:
-    """Write frames (linear premultiplied RGBA) as an animated ``.gif``,
-    composited over ``background`` (sRGB 0–255), through the tone curve
-    ``tone`` (:data:`TONES`)."""
+    """Write frames (linear premultiplied RGBA) as an animated ``.gif`` or
+    an ``.mp4`` video (H.264 through imageio's ffmpeg), composited over
+    ``background`` (sRGB 0–255), through the tone curve ``tone``
+    (:data:`TONES`)."""
     from PIL import Image
 
     path = os.fspath(path)
-    if not path.lower().endswith(".gif"):
-        raise ValueError(f"path: expected a .gif file, got {path!r}")
+    video = path.lower().endswith(".mp4")
+    if not (video or path.lower().endswith(".gif")):
+        raise ValueError(f"path: expected a .gif or .mp4 file, got {path!r}")
     tone_map(0.0, tone)
     frames = list(frames)
     if not frames:
@@ -124,7 +126,20 @@ def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0),
             bg_lin = srgb_to_linear(bg)
             rgb = rgb + (1 - a[..., 3:4]) * bg_lin
         px = np.round(linear_to_srgb(tone_map(rgb, tone)) * 255).astype(np.uint8)
-        images.append(Image.fromarray(px).quantize(colors=255, method=Image.Quantize.MEDIANCUT))
+        images.append(px if video else
+                      Image.fromarray(px).quantize(colors=255, method=Image.Quantize.MEDIANCUT))
+    if video:
+        import imageio.v2 as imageio
+
+        with atomic_output(path) as tmp:
+            # Even sides for the common yuv420p; the last row/column repeats.
+            h, w = images[0].shape[:2]
+            pad = ((0, h % 2), (0, w % 2), (0, 0))
+            with imageio.get_writer(tmp, format="FFMPEG", fps=fps, macro_block_size=1,
+                                    codec="libx264", pixelformat="yuv420p") as writer:
+                for px in images:
+                    writer.append_data(np.pad(px, pad, mode="edge"))
+        return
     with atomic_output(path) as tmp:
         images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],
                        duration=max(int(round(1000 / fps)), 20), loop=0)

@@ -32,6 +32,7 @@ class ViewArea:
                         "g": 0.0, "radius": 8.0, "albedo": 0.9, **options}
         self.renderer = Renderer(volume, self.tf, background=BACKGROUND)
         self.size = (512, 512)
+        self.light = None  # towards the light in view space (x right, y up, z to the eye)
         self._drag = None  # (kind, x, y) of the button held
         self.error = None
         self.on_change = None  # called (no arguments) when the state changed
@@ -84,6 +85,26 @@ class ViewArea:
             self.options.update(options)
         self.changed()
 
+    def set_light(self, towards) -> None:
+        """One directional light, ``towards`` it in view space (x right, y
+        up, z towards the viewer), as the page's light sphere gives it;
+        ``None``: the model's default lights again."""
+        if towards is None:
+            with self.lock:
+                self.light = None
+            self.changed()
+            return
+        t = np.asarray([float(c) for c in towards], np.float64)
+        if t.shape != (3,) or not np.isfinite(t).all() or not t.any():
+            raise ValueError(f"light: expected a non-zero (x, y, z), got {towards!r:.80}")
+        with self.lock:
+            self.light = tuple(t / np.linalg.norm(t))
+        self.changed()
+
+    def tone(self) -> str:
+        """The tone curve of `fieldray render --tone auto`."""
+        return "filmic" if self.options["model"] in ("shadow", "ambient") else "clip"
+
     def set_transfer_function(self, tf) -> None:
         tf = TransferFunction.coerce(tf)
         if tf.normalized and tf.window == "full":
@@ -123,20 +144,58 @@ class ViewArea:
         self.set_options(**opts)
 
     # -- frames ---------------------------------------------------------------------------
-    def render(self, size) -> np.ndarray:
-        """Linear premultiplied RGBA of the current view at ``size``."""
+    def render(self, size, orbit: Orbit | None = None) -> np.ndarray:
+        """Linear premultiplied RGBA of the current view (or of ``orbit``'s)
+        at ``size``."""
         with self.lock:
-            camera = self.orbit.camera(self.volume)
+            camera = (orbit or self.orbit).camera(self.volume)
             opts = dict(self.options)
+            if self.light is not None:
+                opts["lights"] = [self._world_light(camera)]
         with self.render_lock:
             return self.renderer.render(camera, size, **opts)
+
+    def _world_light(self, camera):
+        from ..render import DirectionalLight
+
+        f = np.subtract(camera.target, camera.eye)
+        f /= np.linalg.norm(f)
+        right = np.cross(f, camera.up)
+        right /= np.linalg.norm(right)
+        up = np.cross(right, f)
+        x, y, z = self.light
+        towards = x * right + y * up - z * f
+        return DirectionalLight(tuple(-towards), 1.0)
+
+    def record(self, size, frames: int = 36, fmt: str = "gif") -> bytes:
+        """An orbit about the current view's azimuth, ``frames`` frames, as
+        GIF or MP4 bytes."""
+        import os
+        import tempfile
+
+        from ..image import save_animation
+        from ..resources import check_memory
+
+        check_memory(float(size[0]) * size[1] * (16 * frames + 24), "size",
+                     f"{frames} frames of {size[0]}x{size[1]}")
+        with self.lock:
+            base = Orbit.from_dict(self.orbit.to_dict())
+        imgs = []
+        for k in range(frames):
+            o = Orbit.from_dict(base.to_dict())
+            o.azimuth = (base.azimuth + 360.0 * k / frames) % 360.0
+            imgs.append(self.render(size, o))
+        with tempfile.TemporaryDirectory() as d:
+            path = os.path.join(d, f"orbit.{fmt}")
+            save_animation(imgs, path, fps=15, tone=self.tone())
+            with open(path, "rb") as f:
+                return f.read()
 
     def frame(self, scale: float = 1.0) -> np.ndarray:
         """8-bit sRGB RGB at ``scale`` of the display size."""
         w, h = self.size
         size = (max(int(w * scale), 8), max(int(h * scale), 8))
-        tone = "filmic" if self.options["model"] in ("shadow", "ambient") else "clip"
-        return to_srgb8(self.render(size), tone)[..., :3]
+        return to_srgb8(self.render(size), self.tone())[..., :3]
 
     def report_error(self, e: Exception) -> None:
         self.error = f"{type(e).__name__}: {e}"
