@@ -260,3 +260,43 @@ def test_model_switch_and_slice_click_from_the_page(server):
     assert doc["options"]["model"] == "shadow"
     assert before != after
     assert p1[0] < p0[0] and p1[1] > p0[1]  # top left of the axial slice: -x, +y
+
+
+def test_coarse_level_shows_the_same_picture_at_half_resolution():
+    from fieldray.viewer.area import ViewArea
+
+    area = ViewArea(fr.datasets.marschner_lobb(64), "bands")
+    area.size = (96, 96)
+    full = area.frame(1.0).astype(float)
+    coarse = area.frame(1.0, coarse=True).astype(float)
+    assert area.coarse_renderer().volume.shape == (32, 32, 32)
+    np.testing.assert_allclose(area.coarse_renderer().volume.bounds, area.volume.bounds,
+                               atol=0.05)
+    assert np.abs(full - coarse).mean() < 12  # the same picture, less detail
+    assert not np.array_equal(full, coarse)
+    area.set_transfer_function("fire")  # follows the transfer function
+    f2 = area.frame(1.0, coarse=True).astype(float)
+    assert np.abs(f2 - area.frame(1.0).astype(float)).mean() < 12
+
+
+def test_stream_drops_to_the_coarse_level_when_a_quarter_resolution_is_too_slow():
+    from fieldray.viewer.stream import MIN_SCALE, FrameStream
+
+    class Slow:
+        def report_error(self, e):
+            raise e
+
+    import asyncio
+
+    async def go():
+        s = FrameStream(Slow(), target_ms=50)
+        s.scale = MIN_SCALE
+        s._adapt(1.0)  # 1 s at a quarter of the pixels: far too slow
+        coarse_after_slow = s.coarse
+        s._adapt(0.001)  # then very fast: back to the full level
+        s._adapt(0.001)
+        await s.close()
+        return coarse_after_slow, s.coarse
+
+    slow, fast = asyncio.run(go())
+    assert slow and not fast

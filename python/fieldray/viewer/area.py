@@ -33,6 +33,8 @@ class ViewArea:
         self.renderer = Renderer(volume, self.tf, background=BACKGROUND)
         self.size = (512, 512)
         self.light = None  # towards the light in view space (x right, y up, z to the eye)
+        self._coarse = None
+        self._coarse_tf = None
         self._drag = None  # (kind, x, y) of the button held
         self.error = None
         self.on_change = None  # called (no arguments) when the state changed
@@ -144,16 +146,54 @@ class ViewArea:
         self.set_options(**opts)
 
     # -- frames ---------------------------------------------------------------------------
-    def render(self, size, orbit: Orbit | None = None) -> np.ndarray:
+    def render(self, size, orbit: Orbit | None = None, coarse: bool = False) -> np.ndarray:
         """Linear premultiplied RGBA of the current view (or of ``orbit``'s)
-        at ``size``."""
+        at ``size``; ``coarse``: from the half-resolution level (see
+        :meth:`coarse_renderer`)."""
         with self.lock:
             camera = (orbit or self.orbit).camera(self.volume)
             opts = dict(self.options)
             if self.light is not None:
                 opts["lights"] = [self._world_light(camera)]
+            tf = self.tf
         with self.render_lock:
+            if coarse:
+                r = self.coarse_renderer()
+                if self._coarse_tf is not tf:
+                    r.set_transfer_function(self._fixed_window(tf))
+                    self._coarse_tf = tf
+                # The step is in voxels: half as many of the coarse ones.
+                opts["step"] = max(opts["step"] / 2, 1e-3)
+                return r.render(camera, size, **opts)
             return self.renderer.render(camera, size, **opts)
+
+    def coarse_renderer(self) -> Renderer:
+        """A renderer of the volume at half resolution (2 × 2 × 2 means,
+        spacing doubled, the same bounds), built on first use and kept:
+        what a drag shows of a volume too large to hold the frame rate."""
+        if self._coarse is None:
+            from ..volume import Volume
+
+            a = np.asarray(self.volume.array, np.float32)
+            nz, ny, nx = (max(n // 2, 1) for n in a.shape)
+            c = a[:2 * nz, :2 * ny, :2 * nx].reshape(nz, 2, ny, 2, nx, 2).mean((1, 3, 5)) \
+                if min(a.shape) >= 4 else a
+            sp = tuple(s * 2 for s in self.volume.spacing) if c is not a else \
+                self.volume.spacing
+            org = tuple(o + (s2 - s) / 2 for o, s, s2 in zip(self.volume.origin,
+                                                               self.volume.spacing, sp,
+                                                               strict=True))
+            vol = Volume(c.astype(np.float32), spacing=sp, origin=org)
+            self._coarse = Renderer(vol, self._fixed_window(self.tf), background=BACKGROUND)
+            self._coarse_tf = self.tf
+        return self._coarse
+
+    def _fixed_window(self, tf: TransferFunction) -> TransferFunction:
+        """``tf`` over the full volume's values (the coarse level's range
+        and percentiles differ a little): the same colours on both."""
+        if tf.normalized and isinstance(tf.window, str):
+            return tf.with_window(tf.window_of(self.volume))
+        return tf
 
     def _world_light(self, camera):
         from ..render import DirectionalLight
@@ -191,11 +231,12 @@ class ViewArea:
             with open(path, "rb") as f:
                 return f.read()
 
-    def frame(self, scale: float = 1.0) -> np.ndarray:
-        """8-bit sRGB RGB at ``scale`` of the display size."""
+    def frame(self, scale: float = 1.0, coarse: bool = False) -> np.ndarray:
+        """8-bit sRGB RGB at ``scale`` of the display size (from the coarse
+        level with ``coarse``)."""
         w, h = self.size
         size = (max(int(w * scale), 8), max(int(h * scale), 8))
-        return to_srgb8(self.render(size), self.tone())[..., :3]
+        return to_srgb8(self.render(size, coarse=coarse), self.tone())[..., :3]
 
     def report_error(self, e: Exception) -> None:
         self.error = f"{type(e).__name__}: {e}"

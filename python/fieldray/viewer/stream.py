@@ -18,6 +18,8 @@ import numpy as np
 
 #: Longest wait (seconds) after the last change before the still frame.
 STILL_DELAY = 0.5
+#: The smallest share of the display's width and height an interactive frame gets.
+MIN_SCALE = 0.25
 
 
 def encode(rgb: np.ndarray, lossless: bool, quality: int = 80) -> tuple[bytes, str]:
@@ -42,6 +44,7 @@ class FrameStream:
         self.target_ms = float(target_ms)
         self.still_delay = float(still_delay)
         self.scale = 1.0  # of the interactive frames; adapted to the frame time
+        self.coarse = False  # interactive frames from the coarse level
         self._pending = asyncio.Event()
         self._closing = False
         self._pool = ThreadPoolExecutor(1, thread_name_prefix="fieldray-render")
@@ -79,10 +82,10 @@ class FrameStream:
         self._pool.shutdown(wait=False)
 
     # -- the loop -------------------------------------------------------------------------
-    async def _frame(self, scale: float, lossless: bool):
+    async def _frame(self, scale: float, lossless: bool, coarse: bool = False):
         loop = asyncio.get_running_loop()
         t0 = time.perf_counter()
-        rgb = await loop.run_in_executor(self._pool, self._area.frame, scale)
+        rgb = await loop.run_in_executor(self._pool, self._area.frame, scale, coarse)
         seconds = time.perf_counter() - t0
         data, mime = await loop.run_in_executor(self._pool, encode, rgb, lossless)
         h, w = rgb.shape[:2]
@@ -90,24 +93,32 @@ class FrameStream:
                 "key": "key", "quality": 100 if lossless else 80}
         self.frames += 1
         self.last = {"kind": "still" if lossless else "interactive", "seconds": seconds,
-                     "size": [w, h], "frames": self.frames}
+                     "size": [w, h], "frames": self.frames, "coarse": coarse}
         if self._push is not None:
             self._push(data, meta)
         return seconds
 
     def _adapt(self, seconds: float) -> None:
-        """Pixels cost about linearly: aim the next frame at the target time."""
+        """Pixels cost about linearly: aim the next frame at the target time;
+        where a quarter of the resolution is still too slow, drag on the
+        volume's coarse level (and back once it is fast enough)."""
         want = self.target_ms / 1000.0
-        if seconds > 0:
-            ratio = (want / seconds) ** 0.5
-            self.scale = float(np.clip(self.scale * np.clip(ratio, 0.5, 1.5), 0.25, 1.0))
+        if seconds <= 0:
+            return
+        ratio = (want / seconds) ** 0.5
+        scale = self.scale * float(np.clip(ratio, 0.5, 1.5))
+        if scale < MIN_SCALE and not self.coarse:
+            self.coarse, scale = True, 2 * MIN_SCALE
+        elif scale > 1.0 and self.coarse:
+            self.coarse, scale = False, 0.5
+        self.scale = float(np.clip(scale, MIN_SCALE, 1.0))
 
     async def _run(self) -> None:
         while not self._closing:
             await self._pending.wait()
             self._pending.clear()
             try:
-                self._adapt(await self._frame(self.scale, lossless=False))
+                self._adapt(await self._frame(self.scale, False, self.coarse))
                 # The still frame, unless something changes first.
                 try:
                     await asyncio.wait_for(self._pending.wait(), self.still_delay)
