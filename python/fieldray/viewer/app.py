@@ -71,6 +71,7 @@ class Viewer:
         self.stream = None
         self.url = None
         self._open_browser = False
+        self._slice_request = None
         self._build()
 
     # -- state of the page ----------------------------------------------------------------
@@ -84,14 +85,34 @@ class Viewer:
         window = self.area.tf.window_of(self.area.volume)
         s.histogram = tf_editor.histogram(self.area.volume, window, log=bool(s.hist_log))
 
+    def _slice_images(self, point, tf) -> dict:
+        scale = max(1, 192 // max(self.area.volume.shape))
+        return {f"slice_{view}": slices.data_url(
+            slices.slice_rgb(self.area.volume, tf, point, view), scale)
+            for view in slices.VIEWS}
+
     def _slices(self) -> None:
+        """The slice images, made on a worker thread once the loop is free
+        (after the frame a change asked for has been started), so that they
+        never delay it; the newest request wins."""
         s = self.server.state
-        shape = self.area.volume.shape
-        point = [float(v) for v in s.slice_point]
-        scale = max(1, 192 // max(shape))
-        for view in slices.VIEWS:
-            s[f"slice_{view}"] = slices.data_url(
-                slices.slice_rgb(self.area.volume, self.area.tf, point, view), scale)
+        point, tf = [float(v) for v in s.slice_point], self.area.tf
+        if not self.server.running:  # while the page is built: at once
+            s.update(self._slice_images(point, tf))
+            return
+        self._slice_request = (point, tf)
+
+        async def make():
+            await asyncio.sleep(0)
+            if self._slice_request != (point, tf):
+                return  # a newer one follows
+            images = await asyncio.get_running_loop().run_in_executor(
+                None, self._slice_images, point, tf)
+            if self._slice_request == (point, tf):
+                with s:
+                    s.update(images)
+
+        asyncio.get_running_loop().create_task(make())
 
     def _edited_tf(self) -> None:
         """The transfer function from the editor's nodes and the intervals."""
