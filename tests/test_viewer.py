@@ -300,3 +300,57 @@ def test_stream_drops_to_the_coarse_level_when_a_quarter_resolution_is_too_slow(
 
     slow, fast = asyncio.run(go())
     assert slow and not fast
+
+
+def test_clip_box_and_the_view_in_the_url(server):
+    base, tok = server["base"], server["token"]
+    url = f"{base}/fieldray/state?token={tok}"
+    view = {"format": "fieldray-view/1", "tf": fr.TransferFunction.preset("bands").to_dict(),
+            "camera": {"azimuth": 45.0, "elevation": 25.0, "zoom": 1.0, "pan": [0, 0]},
+            "options": {"model": "ea", "shading": False, "step": 0.5, "exposure": 1.0},
+            "clip": None}
+    assert post(url, json.dumps(view).encode())[0] == 200
+    whole = get(f"{base}/fieldray/screenshot?token={tok}&w=64&h=64")[1]
+    clipped = dict(view, clip=[[0.0, 0.5], [0.0, 1.0], [0.0, 1.0]])
+    assert post(url, json.dumps(clipped).encode())[0] == 200
+    half = get(f"{base}/fieldray/screenshot?token={tok}&w=64&h=64")[1]
+    assert half != whole
+    # The API's image of the half volume, seen from the same camera.
+    from io import BytesIO
+
+    from PIL import Image
+
+    from fieldray.viewer.area import BACKGROUND
+
+    vol = fr.datasets.marschner_lobb(48)
+    sub = fr.Volume(np.ascontiguousarray(vol.array[:, :, :25]), spacing=vol.spacing,
+                    origin=vol.origin)
+    tf = fr.TransferFunction.preset("bands").with_window(vol.robust_range)
+    want = fr.render(sub, tf, fr.Camera.orbit(vol, azimuth=45, elevation=25), size=(64, 64),
+                     background=BACKGROUND, model="ea")
+    got = np.asarray(Image.open(BytesIO(half)).convert("RGB"))
+    np.testing.assert_array_equal(got, fr.image.to_srgb8(want)[..., :3])
+    # A bad box changes nothing.
+    bad = dict(view, clip=[[0.6, 0.5], [0, 1], [0, 1]], camera={"azimuth": 1.0})
+    assert post(url, json.dumps(bad).encode())[0] == 400
+    doc = json.loads(get(url)[1])
+    assert doc["clip"] == [[0.0, 0.5], [0.0, 1.0], [0.0, 1.0]]
+    assert doc["camera"]["azimuth"] == 45.0
+    # The link carries the whole view: restored from the URL alone.
+    req = urllib.request.Request(f"{base}/fieldray/link?token={tok}")
+
+    class NoRedirect(urllib.request.HTTPRedirectHandler):
+        def redirect_request(self, *a, **k):
+            return None
+
+    opener = urllib.request.build_opener(NoRedirect)
+    try:
+        opener.open(req, timeout=30)
+        raise AssertionError("expected a redirect")
+    except urllib.error.HTTPError as e:
+        assert e.code == 302
+        link = e.headers["Location"]
+    assert link.startswith(f"/?token={tok}&view=")
+    assert post(url, json.dumps(view).encode())[0] == 200  # elsewhere meanwhile
+    assert get(base + link)[0] == 200
+    assert json.loads(get(url)[1])["clip"] == [[0.0, 0.5], [0.0, 1.0], [0.0, 1.0]]

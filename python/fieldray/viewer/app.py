@@ -7,8 +7,10 @@ token."""
 from __future__ import annotations
 
 import asyncio
+import base64
 import json
 import sys
+import zlib
 
 import numpy as np
 from aiohttp import web
@@ -137,6 +139,7 @@ class Viewer:
             "models": ["auto", *MODELS], "error": "", "hist_log": True,
             "slice_point": [(shape[2] - 1) / 2, (shape[1] - 1) / 2, (shape[0] - 1) / 2],
             "light": None, "token": self.token,  # None: the model's default lights
+            "clip_x": [0.0, 1.0], "clip_y": [0.0, 1.0], "clip_z": [0.0, 1.0],
             **{k: opts[k] for k in ("model", "shading", "step", "exposure", "g", "radius",
                                     "albedo")},
             **self._tf_state(self.area.tf)})
@@ -153,6 +156,10 @@ class Viewer:
         @state.change("light")
         def _light(light, **_):
             self._apply(lambda: self.area.set_light(light))
+
+        @state.change("clip_x", "clip_y", "clip_z")
+        def _clip(clip_x, clip_y, clip_z, **_):
+            self._apply(lambda: self.area.set_clip((clip_x, clip_y, clip_z)))
 
         @state.change("preset")
         def _preset(preset, **_):
@@ -231,6 +238,8 @@ class Viewer:
                        href=("`/fieldray/screenshot?token=${token}`",), target="_blank")
                 v.VBtn("record orbit", variant="text", id="record",
                        href=("`/fieldray/record?token=${token}&frames=36`",), target="_blank")
+                v.VBtn("link", variant="text", id="link",
+                       href=("`/fieldray/link?token=${token}`",), target="_blank")
                 v.VBtn("save view", variant="text", id="save-state",
                        href=("`/fieldray/state?token=${token}&download=1`",), target="_blank")
                 with v.VBtn("load view", variant="text", tag="label"):
@@ -311,6 +320,11 @@ class Viewer:
                                             "border-radius:50%;background:#fc0;left:"
                                             "${43 + 43 * (light || [0.4, 0.6])[0]}px;top:"
                                             "${43 - 43 * (light || [0.4, 0.6])[1]}px`",))
+                    html.Div("clipping box", classes="text-caption mt-2")
+                    for axis in "xyz":
+                        v.VRangeSlider(v_model=(f"clip_{axis}",), min=0, max=1, step=0.01,
+                                       label=axis, density="compact", hide_details=True,
+                                       id=f"clip-{axis}")
                     html.Div("{{ error }}", v_show="error", style="color:#f66", id="error")
             with layout.content:
                 with html.Div(style="display:flex;width:100%;height:100%"):
@@ -340,10 +354,13 @@ class Viewer:
 
     def _sync_page(self) -> None:
         s, o = self.server.state, self.area.options
+        clip = self.area.clip or ((0.0, 1.0),) * 3
         with s:
             for k in ("model", "shading", "step", "exposure", "g", "radius", "albedo"):
                 s[k] = o[k]
             s.update(self._tf_state(self.area.tf))
+            s.clip_x, s.clip_y, s.clip_z = (list(c) for c in clip)
+            s.light = list(self.area.light) if self.area.light else None
 
     # -- server hooks ---------------------------------------------------------------------
     def _bind(self, wslink_server) -> None:
@@ -354,6 +371,8 @@ class Viewer:
         app.router.add_get("/fieldray/tf", self._get_tf)
         app.router.add_get("/fieldray/screenshot", self._screenshot)
         app.router.add_get("/fieldray/record", self._record)
+        app.router.add_get("/fieldray/link", self._link)
+        app.middlewares.append(self._view_param)
 
     def _ready(self, **_) -> None:
         from trame_rca.view_adapter import RcaViewAdapter
@@ -397,6 +416,30 @@ class Viewer:
             return web.json_response({"error": str(e)}, status=400)
         self._sync_page()
         return web.json_response(self.area.state())
+
+    async def _link(self, request):
+        """The page's URL with the whole view in it (``&view=``, base64url
+        JSON), to bookmark or share with the token's holders."""
+        doc = json.dumps(self.area.state(), separators=(",", ":")).encode()
+        code = base64.urlsafe_b64encode(zlib.compress(doc, 9)).decode().rstrip("=")
+        raise web.HTTPFound(f"/?token={self.token}&view={code}")
+
+    @web.middleware
+    async def _view_param(self, request, handler):
+        """``/?view=...`` (from :meth:`_link`): the page opens on that view."""
+        code = request.query.get("view") if request.path == "/" else None
+        if code:
+            try:
+                z = zlib.decompressobj()
+                doc = z.decompress(base64.urlsafe_b64decode(code + "=" * (-len(code) % 4)),
+                                   MAX_DOCUMENT + 1)  # never more than the limit held
+                if len(doc) > MAX_DOCUMENT or z.unconsumed_tail:
+                    raise ValueError(f"larger than {MAX_DOCUMENT} bytes")
+                self.area.restore(doc.decode("utf-8", errors="replace"))
+                self._sync_page()
+            except (ValueError, TypeError, KeyError, zlib.error) as e:
+                self.server.state.error = f"view (from the URL): {e}"
+        return await handler(request)
 
     def _size(self, request) -> tuple[int, int]:
         w = int(request.query.get("w", self.area.size[0]))

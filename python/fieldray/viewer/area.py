@@ -21,6 +21,29 @@ RENDER_OPTIONS = ("model", "shading", "step", "exposure", "g", "radius", "albedo
 BACKGROUND = (0.02, 0.02, 0.03, 1.0)
 
 
+def clip_box(box) -> tuple:
+    """``((x0, x1), (y0, y1), (z0, z1))`` checked (``None``: the unit box)."""
+    try:
+        b = tuple((float(lo), float(hi)) for lo, hi in (box or ((0.0, 1.0),) * 3))
+    except (TypeError, ValueError):
+        raise ValueError(f"clip: expected ((x0, x1), (y0, y1), (z0, z1)), got {box!r:.80}") \
+            from None
+    if len(b) != 3 or not all(0 <= lo < hi <= 1 for lo, hi in b):
+        raise ValueError(f"clip: expected 0 <= lo < hi <= 1 per axis, got {box!r:.80}")
+    return b
+
+
+def light_vector(towards) -> tuple:
+    """A unit direction from ``(x, y, z)``, checked."""
+    try:
+        t = np.asarray([float(c) for c in towards], np.float64)
+    except (TypeError, ValueError):
+        t = np.zeros(0)
+    if t.shape != (3,) or not np.isfinite(t).all() or not t.any():
+        raise ValueError(f"light: expected a non-zero (x, y, z), got {towards!r:.80}")
+    return tuple(t / np.linalg.norm(t))
+
+
 class ViewArea:
     def __init__(self, volume, tf="bands", **options):
         self.volume = volume
@@ -35,6 +58,9 @@ class ViewArea:
         self.light = None  # towards the light in view space (x right, y up, z to the eye)
         self._coarse = None
         self._coarse_tf = None
+        self.clip = None  # ((x0, x1), (y0, y1), (z0, z1)) fractions, or None
+        self._clipped = None  # the renderer of the part inside the clip box
+        self._clipped_tf = None
         self._drag = None  # (kind, x, y) of the button held
         self.error = None
         self.on_change = None  # called (no arguments) when the state changed
@@ -96,11 +122,33 @@ class ViewArea:
                 self.light = None
             self.changed()
             return
-        t = np.asarray([float(c) for c in towards], np.float64)
-        if t.shape != (3,) or not np.isfinite(t).all() or not t.any():
-            raise ValueError(f"light: expected a non-zero (x, y, z), got {towards!r:.80}")
+        t = light_vector(towards)
         with self.lock:
-            self.light = tuple(t / np.linalg.norm(t))
+            self.light = t
+        self.changed()
+
+    def set_clip(self, box) -> None:
+        """Show only the part of the volume inside ``box`` = ``((x0, x1),
+        (y0, y1), (z0, z1))``, fractions of each axis (``None`` or the unit
+        box: all of it). The view does not move."""
+        b = clip_box(box)
+        full = ((0.0, 1.0),) * 3
+        renderer = None
+        if b != full:
+            from ..volume import Volume
+
+            a, sp, org = self.volume.array, self.volume.spacing, self.volume.origin
+            n = a.shape[::-1]  # x, y, z
+            lo = [int(np.floor(f0 * (k - 1))) for (f0, _), k in zip(b, n, strict=True)]
+            hi = [max(int(np.ceil(f1 * (k - 1))), i + 1) + 1
+                  for (_, f1), k, i in zip(b, n, lo, strict=True)]
+            sub = np.ascontiguousarray(a[lo[2]:hi[2], lo[1]:hi[1], lo[0]:hi[0]])
+            vol = Volume(sub, spacing=sp, origin=tuple(o + i * s for o, i, s in
+                                                       zip(org, lo, sp, strict=True)))
+            renderer = Renderer(vol, self._fixed_window(self.tf), background=BACKGROUND)
+        with self.lock, self.render_lock:
+            self.clip, self._clipped, self._clipped_tf = (None if b == full else b), renderer, \
+                self.tf
         self.changed()
 
     def tone(self) -> str:
@@ -122,6 +170,8 @@ class ViewArea:
         with self.lock:
             return {"format": "fieldray-view/1", "camera": self.orbit.to_dict(),
                     "tf": self.tf.to_dict(), "options": dict(self.options),
+                    "clip": [list(c) for c in self.clip] if self.clip else None,
+                    "light": list(self.light) if self.light else None,
                     "size": list(self.size)}
 
     def restore(self, state) -> None:
@@ -139,10 +189,19 @@ class ViewArea:
         opts = state.get("options", {})
         if not isinstance(opts, dict) or set(opts) - set(RENDER_OPTIONS):
             raise ValueError(f"state: options must be a subset of {', '.join(RENDER_OPTIONS)}")
+        light = state.get("light")
+        light = None if light is None else light_vector(light)
+        clip = clip_box(state.get("clip"))
+        model = opts.get("model", self.options["model"])
+        if model not in ("auto", *MODELS):
+            raise ValueError(f"model: expected auto or one of {', '.join(MODELS)}")
+        # Everything checked: now the view changes.
         with self.lock:
             self.orbit = orbit
+            self.light = light
         if tf is not None:
             self.set_transfer_function(tf)
+        self.set_clip(clip)
         self.set_options(**opts)
 
     # -- frames ---------------------------------------------------------------------------
@@ -157,6 +216,11 @@ class ViewArea:
                 opts["lights"] = [self._world_light(camera)]
             tf = self.tf
         with self.render_lock:
+            if self._clipped is not None:  # (no coarse level of a clipped part)
+                if self._clipped_tf is not tf:
+                    self._clipped.set_transfer_function(self._fixed_window(tf))
+                    self._clipped_tf = tf
+                return self._clipped.render(camera, size, **opts)
             if coarse:
                 r = self.coarse_renderer()
                 if self._coarse_tf is not tf:
