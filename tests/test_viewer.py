@@ -354,3 +354,21 @@ def test_clip_box_and_the_view_in_the_url(server):
     assert post(url, json.dumps(view).encode())[0] == 200  # elsewhere meanwhile
     assert get(base + link)[0] == 200
     assert json.loads(get(url)[1])["clip"] == [[0.0, 0.5], [0.0, 1.0], [0.0, 1.0]]
+
+
+def test_notebook_form_serves_from_a_background_thread():
+    from fieldray.viewer.app import Viewer
+
+    v = Viewer(fr.datasets.hydrogen(16))
+    url = v.start_in_background()
+    assert url.startswith("http://127.0.0.1:") and f"token={v.token}" in url
+    base = url.split("/?")[0]
+    assert get(url)[0] == 200 and get(base + "/")[0] == 403
+    doc = json.loads(get(f"{base}/fieldray/state?token={v.token}")[1])
+    assert doc["format"] == "fieldray-view/1"
+    try:
+        import IPython.display  # noqa: F401
+    except ImportError:
+        pytest.skip("IPython is not installed: the inline IFrame form is not tried")
+    frame = fr.view(fr.datasets.hydrogen(16), inline=True)
+    assert frame.src.startswith("http://127.0.0.1:") and get(frame.src)[0] == 200

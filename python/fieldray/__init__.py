@@ -20,6 +20,15 @@ from .render import DirectionalLight, PointLight, Renderer, Shading, render  # n
 from .transfer import TransferFunction  # noqa: E402
 from .volume import Volume  # noqa: E402
 
+
+def view(volume, tf="bands", **kwargs):
+    """Explore ``volume`` in the browser (``fieldray view``); in a notebook,
+    inline. See :func:`fieldray.viewer.view`."""
+    from .viewer import view as _view
+
+    return _view(volume, tf, **kwargs)
+
+
 __all__ = [
     "Camera",
     "DirectionalLight",
@@ -40,4 +49,5 @@ __all__ = [
     "save_image",
     "to_srgb8",
     "tone_map",
+    "view",
 ]

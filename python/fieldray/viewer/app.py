@@ -477,6 +477,34 @@ class Viewer:
             "Content-Disposition": f"attachment; filename=fieldray-orbit.{fmt}"})
 
     # -- running --------------------------------------------------------------------------
+    def start_in_background(self, port: int = 0, host: str = "127.0.0.1",
+                            timeout: float = 60.0) -> str:
+        """Serve from a background thread (a notebook's kernel keeps running)
+        and return the page's URL once the server is up."""
+        import threading
+
+        ready = threading.Event()
+        self.server.controller.on_server_ready.add(lambda **_: ready.set())
+        self._open_browser = False
+
+        def run():
+            loop = asyncio.new_event_loop()
+            asyncio.set_event_loop(loop)
+            argv, sys.argv = sys.argv, sys.argv[:1]
+            try:
+                task = self.server.start(port=int(port), host=host, open_browser=False,
+                                         show_connection_info=False, timeout=0,
+                                         disable_logging=True, thread=True,
+                                         exec_mode="coroutine")
+            finally:
+                sys.argv = argv
+            loop.run_until_complete(task)
+
+        threading.Thread(target=run, name="fieldray-viewer", daemon=True).start()
+        if not ready.wait(timeout):
+            raise RuntimeError(f"the viewer did not start within {timeout:g} s")
+        return self.url
+
     def serve(self, port: int = 0, host: str = "127.0.0.1", open_browser: bool = True) -> None:
         """Serve until interrupted; prints the page's URL (with its token)."""
         self._open_browser = bool(open_browser)
