@@ -9,7 +9,6 @@ from __future__ import annotations
 import asyncio
 import base64
 import json
-import sys
 import zlib
 
 import numpy as np
@@ -17,33 +16,15 @@ from aiohttp import web
 
 from ..render import MODELS
 from ..transfer import TransferFunction
-from . import security, slices, tf_editor
+from . import slices, tf_editor
 from .area import ViewArea
-from .stream import FrameStream, encode
+from .server import FRAME_COUNTER, WebApp
+from .stream import encode
 
 #: Largest document (state, transfer function) the page may send, bytes.
 MAX_DOCUMENT = 1 << 20
 #: Largest screenshot or recording side, pixels.
 MAX_SIDE = 8192
-
-# Counts the frames the page has shown (window.fieldray.frames): every new
-# image the frame area displays is one.
-FRAME_COUNTER = """
-window.fieldray = window.fieldray || {frames: 0};
-(function watch() {
-  const root = document.getElementById('view');
-  if (!root) { setTimeout(watch, 50); return; }
-  const seen = new WeakSet();
-  const hook = (img) => {
-    if (seen.has(img)) return;
-    seen.add(img);
-    img.addEventListener('load', () => { window.fieldray.frames += 1; });
-  };
-  root.querySelectorAll('img').forEach(hook);
-  new MutationObserver(() => root.querySelectorAll('img').forEach(hook))
-    .observe(root, {childList: true, subtree: true});
-})();
-"""
 
 # Reading a file the user picks, in the page: its text goes to the server,
 # never its path.
@@ -60,19 +41,11 @@ LIGHT_SPHERE = """
 """
 
 
-class Viewer:
+class Viewer(WebApp):
     """One volume served to a browser: ``Viewer(volume).serve(port=8080)``."""
 
     def __init__(self, volume, tf="bands", token: str | None = None, **options):
-        from trame.app import get_server
-
-        self.area = ViewArea(volume, tf, **options)
-        self.token = token or security.new_token()
-        self.server = get_server(f"fieldray-{id(self)}", client_type="vue3")
-        self.server.cli.set_defaults(authKey=self.token)
-        self.stream = None
-        self.url = None
-        self._open_browser = False
+        super().__init__(ViewArea(volume, tf, **options), token)
         self._slice_request = None
         self._build()
 
@@ -226,9 +199,6 @@ class Viewer:
             p[2 - rows] = (1 - float(np.clip(fy, 0, 1))) * (n[rows] - 1)
             state.slice_point = p
 
-        ctrl.on_server_bind.add(self._bind)
-        ctrl.on_server_ready.add(self._ready)
-
         with SinglePageWithDrawerLayout(server) as layout:
             layout.title.set_text("fieldray")
             client.Script(FRAME_COUNTER)
@@ -362,34 +332,18 @@ class Viewer:
             s.clip_x, s.clip_y, s.clip_z = (list(c) for c in clip)
             s.light = list(self.area.light) if self.area.light else None
 
-    # -- server hooks ---------------------------------------------------------------------
-    def _bind(self, wslink_server) -> None:
-        app = wslink_server.app
-        app.middlewares.insert(0, security.middleware(self.token, lambda: self.server.port))
-        app.router.add_get("/fieldray/state", self._get_state)
-        app.router.add_post("/fieldray/state", self._post_state)
-        app.router.add_get("/fieldray/tf", self._get_tf)
-        app.router.add_get("/fieldray/screenshot", self._screenshot)
-        app.router.add_get("/fieldray/record", self._record)
-        app.router.add_get("/fieldray/link", self._link)
-        app.middlewares.append(self._view_param)
-
-    def _ready(self, **_) -> None:
-        from trame_rca.view_adapter import RcaViewAdapter
-
-        self.stream = FrameStream(self.area)
-        adapter = RcaViewAdapter(self.area, "view", scheduler=self.stream)
-        self.view.add_view_handler(adapter)
-        self.area.on_change = self.stream.schedule_render
-        host = self.server.server_options.host
-        self.url = f"http://{host}:{self.server.port}/?token={self.token}"
-        print(self.url, flush=True)
-        if self._open_browser:
-            import webbrowser
-
-            webbrowser.open(self.url)
-
     # -- routes ---------------------------------------------------------------------------
+    def routes(self) -> list:
+        return [("GET", "/fieldray/state", self._get_state),
+                ("POST", "/fieldray/state", self._post_state),
+                ("GET", "/fieldray/tf", self._get_tf),
+                ("GET", "/fieldray/screenshot", self._screenshot),
+                ("GET", "/fieldray/record", self._record),
+                ("GET", "/fieldray/link", self._link)]
+
+    def middlewares(self) -> list:
+        return [self._view_param]
+
     async def _get_state(self, request):
         doc = {**self.area.state(), "frame": self.stream.last if self.stream else {}}
         headers = {"Content-Disposition": "attachment; filename=fieldray-view.json"} \
@@ -475,42 +429,3 @@ class Viewer:
         mime = "image/gif" if fmt == "gif" else "video/mp4"
         return web.Response(body=data, content_type=mime, headers={
             "Content-Disposition": f"attachment; filename=fieldray-orbit.{fmt}"})
-
-    # -- running --------------------------------------------------------------------------
-    def start_in_background(self, port: int = 0, host: str = "127.0.0.1",
-                            timeout: float = 60.0) -> str:
-        """Serve from a background thread (a notebook's kernel keeps running)
-        and return the page's URL once the server is up."""
-        import threading
-
-        ready = threading.Event()
-        self.server.controller.on_server_ready.add(lambda **_: ready.set())
-        self._open_browser = False
-
-        def run():
-            loop = asyncio.new_event_loop()
-            asyncio.set_event_loop(loop)
-            argv, sys.argv = sys.argv, sys.argv[:1]
-            try:
-                task = self.server.start(port=int(port), host=host, open_browser=False,
-                                         show_connection_info=False, timeout=0,
-                                         disable_logging=True, thread=True,
-                                         exec_mode="coroutine")
-            finally:
-                sys.argv = argv
-            loop.run_until_complete(task)
-
-        threading.Thread(target=run, name="fieldray-viewer", daemon=True).start()
-        if not ready.wait(timeout):
-            raise RuntimeError(f"the viewer did not start within {timeout:g} s")
-        return self.url
-
-    def serve(self, port: int = 0, host: str = "127.0.0.1", open_browser: bool = True) -> None:
-        """Serve until interrupted; prints the page's URL (with its token)."""
-        self._open_browser = bool(open_browser)
-        argv, sys.argv = sys.argv, sys.argv[:1]  # trame reads its options from argv
-        try:
-            self.server.start(port=int(port), host=host, open_browser=False,
-                              show_connection_info=False, timeout=0, disable_logging=True)
-        finally:
-            sys.argv = argv
