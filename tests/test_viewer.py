@@ -372,3 +372,76 @@ def test_notebook_form_serves_from_a_background_thread():
         pytest.skip("IPython is not installed: the inline IFrame form is not tried")
     frame = fr.view(fr.datasets.hydrogen(16), inline=True)
     assert frame.src.startswith("http://127.0.0.1:") and get(frame.src)[0] == 200
+
+
+@pytest.fixture(scope="module")
+def flow_server():
+    p = subprocess.Popen([sys.executable, "-m", "fieldray.cli", "view", "--flow",
+                          "--flow-size", "205x128", "--no-browser", "--port", "0"],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    url = p.stdout.readline().strip()
+    if not url.startswith("http://127.0.0.1:"):
+        p.kill()
+        raise AssertionError(f"no URL printed: {url!r} {p.stderr.read()[-2000:]}")
+    yield {"url": url, "token": url.split("token=", 1)[1], "base": url.split("/?")[0]}
+    p.terminate()
+    p.wait(timeout=20)
+
+
+def test_flow_page_steers_the_running_simulation(flow_server):
+    sync_playwright, chromium = _browser()
+    base, tok = flow_server["base"], flow_server["token"]
+
+    def status():
+        return json.loads(get(f"{base}/fieldray/flow/state?token={tok}")[1])
+
+    assert get(f"{base}/fieldray/flow/state")[0] == 403
+    with sync_playwright() as pw:
+        b, page = _open(pw, chromium, flow_server["url"])
+        s0 = status()
+        time.sleep(1.0)
+        assert status()["steps"] > s0["steps"]  # it runs
+        box = page.locator("#view").bounding_box()
+
+        def at(cx, cy):  # cell -> page position (cells: y up)
+            return box["x"] + cx / 205 * box["width"], box["y"] + (1 - cy / 128) * box["height"]
+
+        # Drag the square obstacle (centre (70, 64) of 205 x 128) up and to the right.
+        x, y = at(70, 64)
+        page.mouse.move(x, y)
+        page.mouse.down()
+        for i in range(1, 9):
+            page.mouse.move(x + 4 * i, y - 2 * i)
+            time.sleep(0.03)
+        page.mouse.up()
+        time.sleep(0.5)
+        s1 = status()
+        assert s1["cell_types_hash"] != s0["cell_types_hash"]
+        assert s1["solid_cells"] == s0["solid_cells"]  # moved, not drawn
+        # Draw a new obstacle on the fluid far from it.
+        x, y = at(160, 30)
+        page.mouse.move(x, y)
+        page.mouse.down()
+        page.mouse.move(x + 20, y, steps=5)
+        page.mouse.up()
+        time.sleep(0.5)
+        s2 = status()
+        assert s2["solid_cells"] > s1["solid_cells"]
+        # Close an outlet from the page; pause; one step.
+        page.locator("#view")  # (still there)
+        page.get_by_label("right", exact=False).first.click()
+        page.wait_for_function("!trame.state.get('outlets')[1]", timeout=10000)
+        time.sleep(0.5)
+        s3 = status()
+        assert s3["outlets"] == [True, False, True] and s3["solid_cells"] > s2["solid_cells"]
+        page.locator("#play").click()
+        time.sleep(0.5)
+        n = status()["steps"]
+        time.sleep(0.5)
+        assert status()["steps"] == n and not status()["playing"]
+        page.locator("#step").click()
+        time.sleep(1.0)
+        assert status()["steps"] == n + 1
+        b.close()
+    code, mp4 = get(f"{base}/fieldray/flow/record?token={tok}")
+    assert code == 200 and mp4[4:8] == b"ftyp"

@@ -124,10 +124,10 @@ def _needs_volume(args) -> str:
             f"'fieldray nebula'")
 
 
-def _add_input(p: argparse.ArgumentParser) -> None:
+def _add_input(p: argparse.ArgumentParser, optional: bool = False) -> None:
     from .io import _EXTENSIONS  # the formats fieldray.load reads: one list, no drift
 
-    p.add_argument("input", metavar="INPUT",
+    p.add_argument("input", metavar="INPUT", nargs="?" if optional else None,
                    help="volume file (" + " ".join(_EXTENSIONS) + ") or "
                         "dataset:NAME[:N] (" + ", ".join(datasets.BUILTIN) + ")")
     g = p.add_argument_group("hints for files without a header (.raw, .npy)")
@@ -666,14 +666,24 @@ def cmd_nebula(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from .viewer.app import Viewer
-
-    vol = _open_input(args.input, args)
     if args.host not in ("127.0.0.1", "localhost", "::1"):
         print(f"fieldray view: serving on {args.host}: anyone who can reach it and has the "
               f"URL's token can use the viewer", file=sys.stderr)
-    Viewer(vol, args.tf).serve(port=args.port, host=args.host,
-                               open_browser=not args.no_browser)
+    if args.flow:
+        from .flow import FlowScene
+        from .viewer.flow_app import FlowViewer
+
+        if args.input is not None:
+            raise ValueError("INPUT: --flow runs the flow simulation; give no volume")
+        w, h = size2(args.flow_size, "--flow-size")
+        app = FlowViewer(FlowScene.scaled(w, h))
+    else:
+        from .viewer.app import Viewer
+
+        if args.input is None:
+            raise ValueError("INPUT: expected a volume (a file or dataset:NAME[:N]), or --flow")
+        app = Viewer(_open_input(args.input, args), args.tf)
+    app.serve(port=args.port, host=args.host, open_browser=not args.no_browser)
     return 0
 
 
@@ -821,7 +831,11 @@ def build_parser() -> argparse.ArgumentParser:
                         "shift-drag or right-drag to pan, wheel to zoom). Bound to 127.0.0.1 "
                         "with a random token in the URL, printed on standard output; Ctrl-C "
                         "stops it.")
-    _add_input(vw)
+    _add_input(vw, optional=True)
+    vw.add_argument("--flow", action="store_true", help="instead of a volume: steer the 2-D "
+                    "flow simulation of 'fieldray flow' live (thesis Section 8.7)")
+    vw.add_argument("--flow-size", default="410x256", metavar="WxH",
+                    help="--flow: the simulation's cells [410x256]")
     vw.add_argument("--tf", default="bands", help="preset name or a transfer-function JSON "
                     "[bands]")
     vw.add_argument("--port", type=_int(0), default=0, help="port [0: any free one]")
