@@ -120,3 +120,48 @@ def test_cli_poisson_prints_and_plots(tmp_path, capsys):
     assert "converged" in text and "16^3" in text and plot.stat().st_size > 0
     assert main(["poisson", "--precond", "ilu"]) == 2
     assert "precond: expected one of" in capsys.readouterr().err
+
+
+# -- the core's advection against its NumPy form ---------------------------------------------
+
+def _advect_numpy(ug, vg, h, dt):
+    out = []
+    for f, (ox, oy) in ((ug, (0.0, 0.5)), (vg, (0.5, 0.0))):
+        jj, ii = np.mgrid[0:f.shape[0], 0:f.shape[1]].astype(float)
+        x, y = (ii + ox) * h, (jj + oy) * h
+        ax, ay = flow.sample_velocity(ug, vg, x, y, h)
+        mx, my = x - 0.5 * dt * ax, y - 0.5 * dt * ay
+        bx, by = flow.sample_velocity(ug, vg, mx, my, h)
+        out.append(flow._bilinear(f, (x - dt * bx) / h - ox, (y - dt * by) / h - oy))
+    return out
+
+
+def _advect_points_numpy(pts, u, v, dt, h):
+    ux, uy = flow.sample_velocity(u, v, pts[:, 0], pts[:, 1], h)
+    mid = pts + 0.5 * dt * np.column_stack([ux, uy])
+    mx, my = flow.sample_velocity(u, v, mid[:, 0], mid[:, 1], h)
+    return pts + dt * np.column_stack([mx, my])
+
+
+def test_core_advection_matches_its_numpy_form(sim):
+    from fieldray import _native
+
+    for _ in range(3):
+        sim.step()  # a developed, non-trivial field
+    ug, vg = sim._ghosted(sim.u, sim.v)
+    for h, dt in ((1.0, 0.5), (0.7, -0.3)):
+        got = _native.advect_mac(ug, vg, h, dt)
+        want = _advect_numpy(ug, vg, h, dt)
+        for g, w in zip(got, want, strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12)
+        rng = np.random.default_rng(1)
+        pts = rng.uniform(-2, 60, size=(500, 2))  # some outside: clamped
+        np.testing.assert_allclose(flow.advect_points(pts, ug, vg, dt, h),
+                                   _advect_points_numpy(pts, ug, vg, dt, h),
+                                   rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="^u, v: expected a MAC grid"):
+        _native.advect_mac(ug, ug, 1.0, 0.5)
+    with pytest.raises(ValueError, match="^points: expected an \\(n, 2\\) array"):
+        _native.advect_points(np.zeros((3, 3)), ug, vg, 0.5, 1.0)
+    with pytest.raises(ValueError, match="^h, dt: expected h > 0"):
+        _native.advect_mac(ug, vg, 0.0, 0.5)

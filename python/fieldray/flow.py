@@ -12,8 +12,9 @@ boundary conditions and projects onto the divergence-free fields with
 :func:`fieldray.poisson.solve` (warm-started, multigrid-preconditioned by
 default). Boundary conditions may be changed between steps.
 
-The hot loops are vectorized NumPy over the whole grid; the pressure solve,
-the dominant cost, runs in the Rust core.
+The advection of the velocity and of points (tracers, FTLE seeds) and the
+pressure solve run in the Rust core; the boundary handling and viscosity are
+vectorized NumPy over the whole grid.
 """
 
 from __future__ import annotations
@@ -23,7 +24,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import poisson
+from . import _native, poisson
 
 __all__ = ["FlowRun", "FlowScene", "FlowSimulation", "animate", "ftle", "render_field",
            "fig_8_3_scene"]
@@ -227,17 +228,10 @@ class FlowSimulation:
         return info
 
     def _advect(self):
-        h, dt = self.h, self.dt
+        # Semi-Lagrangian (RK2 back-trace, bilinear) in the core: the NumPy
+        # form it matches is in tests/test_flow.py.
         ug, vg = self._ghosted(self.u, self.v)
-        out = []
-        for f, (ox, oy) in ((ug, (0.0, 0.5)), (vg, (0.5, 0.0))):
-            jj, ii = np.mgrid[0:f.shape[0], 0:f.shape[1]].astype(float)
-            x, y = (ii + ox) * h, (jj + oy) * h
-            ax, ay = sample_velocity(ug, vg, x, y, h)
-            mx, my = x - 0.5 * dt * ax, y - 0.5 * dt * ay
-            bx, by = sample_velocity(ug, vg, mx, my, h)
-            out.append(_bilinear(f, (x - dt * bx) / h - ox, (y - dt * by) / h - oy))
-        self.u, self.v = out
+        self.u, self.v = _native.advect_mac(ug, vg, self.h, self.dt)
 
     def _diffuse(self):
         if self.viscosity == 0:
@@ -296,11 +290,11 @@ class FlowSimulation:
 
 
 def advect_points(pts: np.ndarray, u, v, dt: float, h: float = 1.0) -> np.ndarray:
-    """One RK2 (midpoint) step of points ``(n, 2)`` through a MAC field."""
-    ux, uy = sample_velocity(u, v, pts[:, 0], pts[:, 1], h)
-    mid = pts + 0.5 * dt * np.column_stack([ux, uy])
-    mx, my = sample_velocity(u, v, mid[:, 0], mid[:, 1], h)
-    return pts + dt * np.column_stack([mx, my])
+    """One RK2 (midpoint) step of points ``(n, 2)`` through a MAC field (in
+    the core; the NumPy form it matches is in tests/test_flow.py)."""
+    pts = np.ascontiguousarray(pts, dtype=np.float64).reshape(-1, 2)
+    return _native.advect_points(pts, np.ascontiguousarray(u, dtype=np.float64),
+                                 np.ascontiguousarray(v, dtype=np.float64), float(dt), float(h))
 
 
 def ftle(fields, dt: float, h: float = 1.0, direction: str = "forward", seeds=None):

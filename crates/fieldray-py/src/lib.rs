@@ -1,6 +1,7 @@
 //! PyO3 bindings of the fieldray core, imported as `fieldray._native`.
 //! Only conversion and dispatch live here; every algorithm is in the core.
 
+mod flow;
 mod kernel;
 mod poisson;
 mod render;
@@ -23,6 +24,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tomo::fista_prox, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::fista_momentum, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::squared_distances, m)?)?;
+    m.add_function(wrap_pyfunction!(flow::advect_mac, m)?)?;
+    m.add_function(wrap_pyfunction!(flow::advect_points, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -21,6 +21,7 @@ pub mod camera;
 pub mod cancel;
 pub mod cpu;
 pub mod error;
+pub mod flow;
 pub mod geometry;
 pub mod grid;
 pub mod illum;
