@@ -137,6 +137,7 @@ impl Occupancy {
 /// the state in named scalars. (`Dda` indexes its arrays by the axis it
 /// steps, which keeps them in memory: a chain of stores and loads per cell,
 /// 27 % of a bucky-ball frame.)
+#[derive(Debug, Clone)]
 struct CellWalk {
     cell: [i64; 3],
     step: [i64; 3],
@@ -180,6 +181,42 @@ impl CellWalk {
             dims: dims_i,
             t: t_start,
             t_end,
+        }
+    }
+
+    /// Take every face crossing that comes before the `(m + 1)`-th next
+    /// crossing of the axis that reaches it first, so that each axis
+    /// advances at most `m` cells: the traversal is left exactly where `m`
+    /// or fewer calls of `next` would have left it (the same cell, the same
+    /// sums of crossing parameters, added in the same order, and the same
+    /// position), without visiting the cells in between, all of which lie
+    /// within `m` cells (L∞) of the current one. For callers that know that
+    /// neighbourhood to be empty and need the traversal's parameters
+    /// bitwise as a cell-by-cell walk gives them.
+    #[inline(always)]
+    pub fn leap(&mut self, m: u32) {
+        let mut far = self.t_max;
+        for (f, &dt) in far.iter_mut().zip(&self.t_delta) {
+            for _ in 0..m {
+                *f += dt;
+            }
+        }
+        let limit = far[0].min(far[1]).min(far[2]);
+        // The crossings `next` takes come in ascending order, each moving
+        // `t` to its parameter (clamped as `next` clamps it).
+        let mut last = f32::NEG_INFINITY;
+        for a in 0..3 {
+            while self.t_max[a] < limit {
+                last = last.max(self.t_max[a]);
+                self.cell[a] += self.step[a];
+                self.t_max[a] += self.t_delta[a];
+            }
+        }
+        if last > f32::NEG_INFINITY {
+            let t_out = if last > self.t_end { self.t_end } else { last };
+            if t_out > self.t {
+                self.t = t_out;
+            }
         }
     }
 
@@ -361,7 +398,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
                     origin: pr.ray_v.origin * inv,
                     dir: pr.ray_v.dir * inv,
                 };
-                let mut blocks = Dda::new(&ray_b, bdims, pr.t0, pr.t1);
+                let mut blocks = CellWalk::new(&ray_b, bdims, pr.t0, pr.t1);
                 while let Some(blk) = blocks.next() {
                     if st.acc.trans <= stop {
                         break;
@@ -651,6 +688,49 @@ impl<T: Scalar> IntervalScene<'_, T> {
 mod tests {
     use super::*;
     use crate::rng::Stream;
+
+    #[test]
+    fn a_leap_ends_where_the_cell_by_cell_walk_does() {
+        let mut rng = Stream::new(5, 9);
+        let mut leaps = 0;
+        for _ in 0..3000 {
+            let u = |rng: &mut Stream, s: f32| (rng.next_f32() * 2.0 - 1.0) * s;
+            let ray = Ray {
+                origin: V3::new(
+                    u(&mut rng, 12.0) + 8.0,
+                    u(&mut rng, 12.0) + 8.0,
+                    u(&mut rng, 12.0) + 8.0,
+                ),
+                dir: V3::new(u(&mut rng, 1.0), u(&mut rng, 1.0), u(&mut rng, 1.0)),
+            };
+            let (t0, t1) = (rng.next_f32() * 5.0, 5.0 + rng.next_f32() * 40.0);
+            let dims = [16, 9, 13];
+            let m = 1 + (rng.next_f32() * 6.0) as u32;
+            let mut a = CellWalk::new(&ray, dims, t0, t1);
+            let mut b = a.clone();
+            let start = a.next();
+            b.next();
+            b.leap(m);
+            // The walk takes the same crossings, one by one, then goes on
+            // as the leaping one does.
+            let mut spans = 0;
+            let mut walked: Vec<CellSpan> = a.clone().collect();
+            let rest: Vec<CellSpan> = b.clone().collect();
+            while walked.len() > rest.len() {
+                let s = walked.remove(0);
+                if let Some(c) = start {
+                    for k in 0..3 {
+                        let d = s.cell[k] as i64 - c.cell[k] as i64;
+                        assert!(d.abs() <= m as i64 + 1, "{s:?} from {c:?}, m {m}");
+                    }
+                }
+                spans += 1;
+            }
+            assert_eq!(walked, rest, "{ray:?} {t0} {t1} m {m}");
+            leaps += (spans > 0) as usize;
+        }
+        assert!(leaps > 1000, "{leaps}");
+    }
 
     #[test]
     fn the_cell_walk_is_the_dda_bit_for_bit() {
