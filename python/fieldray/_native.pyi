@@ -19,6 +19,7 @@ from typing_extensions import Self
 _S = TypeVar("_S", bound=np.generic)
 
 _Array1: TypeAlias = np.ndarray[tuple[int], np.dtype[_S]]
+_Array2: TypeAlias = np.ndarray[tuple[int, int], np.dtype[_S]]
 _Array3: TypeAlias = np.ndarray[tuple[int, int, int], np.dtype[_S]]
 _ArrayN: TypeAlias = np.ndarray[tuple[Any, ...], np.dtype[_S]]
 
@@ -126,6 +127,8 @@ __all__ = [
     "fista_prox",
     "fista_momentum",
     "squared_distances",
+    "advect_mac",
+    "advect_points",
     "__version__",
 ]
 
@@ -282,3 +285,12 @@ def fista_momentum(
 
 # sum (a - b)^2 per leading index, as float64.
 def squared_distances(a: _ArrayN[np.float32], b: _ArrayN[np.float32]) -> _Array1[np.float64]: ...
+# One semi-Lagrangian (RK2, bilinear) step of a MAC field (u, v) through itself.
+def advect_mac(
+    u: _Array2[np.float64], v: _Array2[np.float64], h: float, dt: float
+) -> tuple[_Array2[np.float64], _Array2[np.float64]]: ...
+# One RK2 step of points (n, 2) through a MAC field.
+def advect_points(
+    points: _Array2[np.float64], u: _Array2[np.float64], v: _Array2[np.float64], dt: float,
+    h: float
+) -> _Array2[np.float64]: ...

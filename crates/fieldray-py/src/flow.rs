@@ -31,13 +31,16 @@ fn mac<'a>(
 }
 
 fn check_steps(h: f64, dt: f64) -> PyResult<()> {
-    if !(h.is_finite() && h > 0.0) || !dt.is_finite() {
+    if !(h.is_finite() && h > 0.0 && dt.is_finite()) {
         return Err(PyValueError::new_err(format!(
             "h, dt: expected h > 0 and a finite dt, got h={h}, dt={dt}"
         )));
     }
     Ok(())
 }
+
+/// The advected `(u, v)` as NumPy arrays.
+type MacArrays<'py> = (Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>);
 
 /// One semi-Lagrangian step of the MAC field `(u, v)` through itself (RK2
 /// back-trace, bilinear): the advected `(u, v)`.
@@ -48,7 +51,7 @@ pub fn advect_mac<'py>(
     v: PyReadonlyArray2<'py, f64>,
     h: f64,
     dt: f64,
-) -> PyResult<(Bound<'py, PyArray2<f64>>, Bound<'py, PyArray2<f64>>)> {
+) -> PyResult<MacArrays<'py>> {
     check_steps(h, dt)?;
     let (us, vs) = mac(&u, &v)?;
     let mut uo = vec![0.0; us.data.len()];
