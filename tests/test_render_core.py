@@ -245,3 +245,28 @@ def test_a_non_finite_pixel_is_named_and_render_pixel_shows_it(scene):
     x, y = (int(v) for v in str(e.value).split("render_pixel(camera, size, ")[1]
             .split(")")[0].split(", "))
     assert not np.all(np.isfinite(r.render_pixel(cam, (20, 16), x, y)))
+
+
+def test_core_srgb8_is_to_srgb8():
+    """The viewer's frames are converted in the core: the same bytes as
+    fieldray.image.to_srgb8 (at most one level apart where float32 powers
+    round differently), for every tone curve, premultiplied alpha included."""
+    from fieldray import _native
+
+    rng = np.random.default_rng(3)
+    img = rng.uniform(0, 3, (37, 53, 4)).astype(np.float32)
+    img[..., 3] = rng.uniform(0, 1, (37, 53))
+    img[0, :5, 3] = 0  # transparent: black
+    img[..., :3] *= img[..., 3:]  # premultiplied
+    vol = fr.datasets.hydrogen(24)
+    render = fr.render(vol, "fire", size=(40, 30), background="black")
+    for tone in ("clip", "reinhard", "filmic"):
+        for im in (img, render):
+            got = _native.srgb8(im, tone).astype(int)
+            want = fr.to_srgb8(im, tone)[..., :3].astype(int)
+            assert np.abs(got - want).max() <= 1
+            assert (got == want).mean() > 0.999
+    with pytest.raises(ValueError, match="^tone: expected clip, reinhard or filmic"):
+        _native.srgb8(img, "aces")
+    with pytest.raises(ValueError, match="^image: expected an \\(h, w, 4\\)"):
+        _native.srgb8(img[..., :3].copy(), "clip")

@@ -124,6 +124,7 @@ __all__ = [
     "ambient_table",
     "fingerprint",
     "cpu_paths",
+    "srgb8",
     "fista_prox",
     "fista_momentum",
     "squared_distances",
@@ -294,3 +295,5 @@ def advect_points(
     points: _Array2[np.float64], u: _Array2[np.float64], v: _Array2[np.float64], dt: float,
     h: float
 ) -> _Array2[np.float64]: ...
+# Linear premultiplied RGBA (h, w, 4) to straight sRGB 8-bit RGB (h, w, 3).
+def srgb8(image: _Array3[np.float32], tone: str) -> _Array3[np.uint8]: ...

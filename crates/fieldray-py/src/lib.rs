@@ -21,6 +21,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(render::ambient_table, m)?)?;
     m.add_function(wrap_pyfunction!(render::fingerprint, m)?)?;
     m.add_function(wrap_pyfunction!(render::cpu_paths, m)?)?;
+    m.add_function(wrap_pyfunction!(render::srgb8, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::fista_prox, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::fista_momentum, m)?)?;
     m.add_function(wrap_pyfunction!(tomo::squared_distances, m)?)?;

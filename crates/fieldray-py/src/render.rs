@@ -509,3 +509,32 @@ pub fn preintegrate<'py>(
     }
     Ok(PyArray1::from_vec(py, flat))
 }
+
+/// Linear premultiplied RGBA `(h, w, 4)` float32 to straight sRGB 8-bit RGB
+/// `(h, w, 3)` through the tone curve `tone` (clip, reinhard, filmic): what
+/// `fieldray.image.to_srgb8` computes, in the core.
+#[pyfunction]
+pub fn srgb8<'py>(
+    py: Python<'py>,
+    image: PyReadonlyArray3<'py, f32>,
+    tone: &str,
+) -> PyResult<Bound<'py, numpy::PyArray3<u8>>> {
+    let tone = fieldray::display::Tone::parse(tone).ok_or_else(|| {
+        PyValueError::new_err(format!(
+            "tone: expected clip, reinhard or filmic, got {tone:?}"
+        ))
+    })?;
+    let [h, w, c] = [image.shape()[0], image.shape()[1], image.shape()[2]];
+    if c != 4 {
+        return Err(PyValueError::new_err(format!(
+            "image: expected an (h, w, 4) RGBA array, got {:?}",
+            image.shape()
+        )));
+    }
+    let px = image
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("image: expected a C-contiguous float32 array"))?;
+    let mut out = vec![0u8; h * w * 3];
+    py.detach(|| fieldray::display::to_srgb8(px, tone, &mut out));
+    PyArray1::from_vec(py, out).reshape([h, w, 3])
+}

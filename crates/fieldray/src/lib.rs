@@ -20,6 +20,7 @@ pub mod cache;
 pub mod camera;
 pub mod cancel;
 pub mod cpu;
+pub mod display;
 pub mod error;
 pub mod flow;
 pub mod geometry;

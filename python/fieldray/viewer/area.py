@@ -11,7 +11,7 @@ import threading
 
 import numpy as np
 
-from ..image import to_srgb8
+from .. import _native
 from ..render import MODELS, Renderer
 from ..transfer import TransferFunction
 from .orbit import Orbit
@@ -300,7 +300,8 @@ class ViewArea:
         level with ``coarse``)."""
         w, h = self.size
         size = (max(int(w * scale), 8), max(int(h * scale), 8))
-        return to_srgb8(self.render(size, coarse=coarse), self.tone())[..., :3]
+        # The conversion is the core's (fieldray.image.to_srgb8's arithmetic).
+        return _native.srgb8(self.render(size, coarse=coarse), self.tone())
 
     def report_error(self, e: Exception) -> None:
         self.error = f"{type(e).__name__}: {e}"
