@@ -165,3 +165,58 @@ def test_core_advection_matches_its_numpy_form(sim):
         _native.advect_points(np.zeros((3, 3)), ug, vg, 0.5, 1.0)
     with pytest.raises(ValueError, match="^h, dt: expected h > 0"):
         _native.advect_mac(ug, vg, 0.0, 0.5)
+
+
+def _ghosted_numpy(sim, u, v):
+    u, v = u.copy(), v.copy()
+    for f, free, axis in ((u, sim._u_free | sim._inflow, 0), (v, sim._v_free, 1)):
+        shifted = []
+        for s in (1, -1):
+            vals = np.roll(f, s, axis=axis)
+            ok = np.roll(free, s, axis=axis)
+            edge = [slice(None)] * 2
+            edge[axis] = 0 if s == 1 else -1
+            ok[tuple(edge)] = False
+            shifted.append((np.where(ok, vals, 0.0), ok))
+        count = shifted[0][1].astype(float) + shifted[1][1]
+        mirror = -(shifted[0][0] + shifted[1][0]) / np.maximum(count, 1)
+        ghost = (sim._u_inside if axis == 0 else sim._v_inside) & (count > 0)
+        f[ghost] = mirror[ghost]
+    air = sim.cell_types == P.AIR
+    v[-1][air[-1]] = v[-2][air[-1]]
+    v[0][air[0]] = v[1][air[0]]
+    u[:, -1][air[:, -1]] = u[:, -2][air[:, -1]]
+    u[:, 0][air[:, 0]] = u[:, 1][air[:, 0]]
+    return u, v
+
+
+def _diffuse_numpy(sim, u, v, k, sub):
+    u, v = u.copy(), v.copy()
+    for _ in range(sub):
+        ug, vg = _ghosted_numpy(sim, u, v)
+        for f, g in ((u, ug), (v, vg)):
+            p = np.pad(g, 1, mode="edge")
+            lap = p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:] - 4 * g
+            f += (k / sub) * lap
+    return u, v
+
+
+def test_core_ghosts_and_viscosity_match_their_numpy_form(sim):
+    from fieldray import _native
+
+    for _ in range(3):
+        sim.step()
+    rng = np.random.default_rng(2)
+    u = sim.u + 0.1 * rng.standard_normal(sim.u.shape)  # nonzero inside walls too
+    v = sim.v + 0.1 * rng.standard_normal(sim.v.shape)
+    for g, w in zip(sim._ghosted(u, v), _ghosted_numpy(sim, u, v), strict=True):
+        np.testing.assert_allclose(g, w, rtol=1e-13, atol=1e-13)
+    for k, sub in ((0.01, 1), (0.5, 3)):
+        uu, vv = u.copy(), v.copy()
+        _native.flow_diffuse(uu, vv, *sim._walls(), k, sub)
+        for g, w in zip((uu, vv), _diffuse_numpy(sim, u, v, k, sub), strict=True):
+            np.testing.assert_allclose(g, w, rtol=1e-12, atol=1e-12)
+    with pytest.raises(ValueError, match="^u_moves, u_inside, v_moves, v_inside, air"):
+        _native.flow_ghost(u, v, *sim._walls()[:4], np.zeros((3, 3), bool))
+    with pytest.raises(ValueError, match="^k, substeps"):
+        _native.flow_diffuse(u, v, *sim._walls(), -1.0, 1)

@@ -130,6 +130,8 @@ __all__ = [
     "squared_distances",
     "advect_mac",
     "advect_points",
+    "flow_ghost",
+    "flow_diffuse",
     "__version__",
 ]
 
@@ -297,3 +299,15 @@ def advect_points(
 ) -> _Array2[np.float64]: ...
 # Linear premultiplied RGBA (h, w, 4) to straight sRGB 8-bit RGB (h, w, 3).
 def srgb8(image: _Array3[np.float32], tone: str) -> _Array3[np.uint8]: ...
+# The MAC velocity with its ghost values (no-slip mirrors, outlet copies).
+def flow_ghost(
+    u: _Array2[np.float64], v: _Array2[np.float64], u_moves: _Array2[np.bool_],
+    u_inside: _Array2[np.bool_], v_moves: _Array2[np.bool_], v_inside: _Array2[np.bool_],
+    air: _Array2[np.bool_]
+) -> tuple[_Array2[np.float64], _Array2[np.float64]]: ...
+# Explicit viscosity in place: substeps steps of k / substeps on the ghosted field.
+def flow_diffuse(
+    u: _Array2[np.float64], v: _Array2[np.float64], u_moves: _Array2[np.bool_],
+    u_inside: _Array2[np.bool_], v_moves: _Array2[np.bool_], v_inside: _Array2[np.bool_],
+    air: _Array2[np.bool_], k: float, substeps: int
+) -> None: ...

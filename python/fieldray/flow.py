@@ -12,9 +12,8 @@ boundary conditions and projects onto the divergence-free fields with
 :func:`fieldray.poisson.solve` (warm-started, multigrid-preconditioned by
 default). Boundary conditions may be changed between steps.
 
-The advection of the velocity and of points (tracers, FTLE seeds) and the
-pressure solve run in the Rust core; the boundary handling and viscosity are
-vectorized NumPy over the whole grid.
+The advection of the velocity and of points (tracers, FTLE seeds), the wall
+ghosts, the viscosity and the pressure solve run in the Rust core.
 """
 
 from __future__ import annotations
@@ -178,33 +177,19 @@ class FlowSimulation:
         v[~self._v_free] = 0.0
         u[self._inflow] = self.inflow_speed
 
+    def _walls(self):
+        """The masks the core's ghost and viscosity passes read."""
+        return (self._u_free | self._inflow, self._u_inside, self._v_free, self._v_inside,
+                self._types == poisson.AIR)
+
     def _ghosted(self, u, v):
         """Copies with no-slip ghost values: a tangential face inside a wall
-        takes minus its fluid neighbour's value, so the interpolated velocity
-        vanishes on the wall; faces beyond outlets copy the free face."""
-        u, v = u.copy(), v.copy()
-        for f, free, axis in ((u, self._u_free | self._inflow, 0), (v, self._v_free, 1)):
-            shifted = []
-            for s in (1, -1):
-                vals = np.roll(f, s, axis=axis)
-                ok = np.roll(free, s, axis=axis)
-                edge = [slice(None)] * 2
-                edge[axis] = 0 if s == 1 else -1
-                ok[tuple(edge)] = False
-                shifted.append((np.where(ok, vals, 0.0), ok))
-            count = shifted[0][1].astype(float) + shifted[1][1]
-            mirror = -(shifted[0][0] + shifted[1][0]) / np.maximum(count, 1)
-            ghost = self._u_inside if axis == 0 else self._v_inside
-            ghost = ghost & (count > 0)
-            f[ghost] = mirror[ghost]
-        # Outflow: faces beyond an outlet copy the face on its inner side.
-        t = self._types
-        air = t == poisson.AIR
-        v[-1][air[-1]] = v[-2][air[-1]]
-        v[0][air[0]] = v[1][air[0]]
-        u[:, -1][air[:, -1]] = u[:, -2][air[:, -1]]
-        u[:, 0][air[:, 0]] = u[:, 1][air[:, 0]]
-        return u, v
+        takes minus the mean of its moving neighbours across it, so the
+        interpolated velocity vanishes on the wall; faces beyond outlets
+        copy the face on their inner side (in the core; the NumPy form it
+        matches is in tests/test_flow.py)."""
+        return _native.flow_ghost(np.ascontiguousarray(u), np.ascontiguousarray(v),
+                                  *self._walls())
 
     # -- one step ---------------------------------------------------------------------
     def divergence(self, u=None, v=None) -> np.ndarray:
@@ -234,16 +219,14 @@ class FlowSimulation:
         self.u, self.v = _native.advect_mac(ug, vg, self.h, self.dt)
 
     def _diffuse(self):
+        """Explicit viscosity, sub-stepped for stability (k / substep <= 0.2),
+        on the ghosted field, in the core."""
         if self.viscosity == 0:
             return
         k = self.viscosity * self.dt / self.h**2
         sub = max(1, int(np.ceil(k / 0.2)))
-        for _ in range(sub):
-            ug, vg = self._ghosted(self.u, self.v)
-            for f, g in ((self.u, ug), (self.v, vg)):
-                p = np.pad(g, 1, mode="edge")
-                lap = p[:-2, 1:-1] + p[2:, 1:-1] + p[1:-1, :-2] + p[1:-1, 2:] - 4 * g
-                f += (k / sub) * lap
+        self.u, self.v = np.ascontiguousarray(self.u), np.ascontiguousarray(self.v)
+        _native.flow_diffuse(self.u, self.v, *self._walls(), k, sub)
 
     def step(self) -> poisson.SolveInfo:
         """Advance one time step; returns the pressure solve's info."""

@@ -27,6 +27,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(tomo::squared_distances, m)?)?;
     m.add_function(wrap_pyfunction!(flow::advect_mac, m)?)?;
     m.add_function(wrap_pyfunction!(flow::advect_points, m)?)?;
+    m.add_function(wrap_pyfunction!(flow::flow_ghost, m)?)?;
+    m.add_function(wrap_pyfunction!(flow::flow_diffuse, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -89,6 +89,129 @@ pub fn advect_points(points: &mut [f64], u: &Samples, v: &Samples, dt: f64, h: f
     });
 }
 
+/// Where a MAC grid's walls are: per `u` face (`ny × (nx + 1)`) whether it
+/// moves (free or inflow) and whether it lies inside a wall (both sides
+/// solid), the same per `v` face (`(ny + 1) × nx`), and per cell whether it
+/// is an outlet (AIR).
+pub struct Walls<'a> {
+    pub ny: usize,
+    pub nx: usize,
+    pub u_moves: &'a [bool],
+    pub u_inside: &'a [bool],
+    pub v_moves: &'a [bool],
+    pub v_inside: &'a [bool],
+    pub air: &'a [bool],
+}
+
+impl Walls<'_> {
+    /// Whether every mask has its grid's size.
+    pub fn fits(&self) -> bool {
+        let (ny, nx) = (self.ny, self.nx);
+        let (nu, nv) = (ny * (nx + 1), (ny + 1) * nx);
+        self.u_moves.len() == nu
+            && self.u_inside.len() == nu
+            && self.v_moves.len() == nv
+            && self.v_inside.len() == nv
+            && self.air.len() == ny * nx
+    }
+}
+
+/// The mirror ghosts of one face array (`rows × cols`): a face inside a wall
+/// takes minus the mean of its moving neighbours along the rows (`u`) or
+/// the columns (`v`) — across the wall's tangent — so the interpolated
+/// velocity vanishes on the wall. Reads `f`, writes `out` (a copy of `f`).
+fn mirror(
+    f: &[f64],
+    moves: &[bool],
+    inside: &[bool],
+    (rows, cols): (usize, usize),
+    along_rows: bool,
+    out: &mut [f64],
+) {
+    out.par_chunks_mut(cols).enumerate().for_each(|(j, row)| {
+        for (i, o) in row.iter_mut().enumerate() {
+            let k = j * cols + i;
+            if !inside[k] {
+                continue;
+            }
+            // The neighbours before and after (np.roll by +1 and -1 in the
+            // reference, without wrapping).
+            let (before, after) = if along_rows {
+                ((j > 0).then(|| k - cols), (j + 1 < rows).then(|| k + cols))
+            } else {
+                ((i > 0).then(|| k - 1), (i + 1 < cols).then(|| k + 1))
+            };
+            let take = |n: Option<usize>| match n {
+                Some(n) if moves[n] => (f[n], 1.0),
+                _ => (0.0, 0.0),
+            };
+            let ((a, ca), (b, cb)) = (take(before), take(after));
+            let count: f64 = ca + cb;
+            if count > 0.0 {
+                *o = -(a + b) / count.max(1.0);
+            }
+        }
+    });
+}
+
+/// The velocity with ghost values for interpolation (no-slip mirrors inside
+/// walls, outlet faces copying their inner neighbour): `u`, `v` into `ug`,
+/// `vg`.
+pub fn ghost(w: &Walls, u: &[f64], v: &[f64], ug: &mut [f64], vg: &mut [f64]) {
+    let (ny, nx) = (w.ny, w.nx);
+    ug.copy_from_slice(u);
+    vg.copy_from_slice(v);
+    mirror(u, w.u_moves, w.u_inside, (ny, nx + 1), true, ug);
+    mirror(v, w.v_moves, w.v_inside, (ny + 1, nx), false, vg);
+    // Outflow: the faces beyond an outlet copy the face on their inner side.
+    for i in 0..nx {
+        if w.air[(ny - 1) * nx + i] {
+            vg[ny * nx + i] = vg[(ny - 1) * nx + i];
+        }
+        if w.air[i] {
+            vg[i] = vg[nx + i];
+        }
+    }
+    let cu = nx + 1;
+    for j in 0..ny {
+        if w.air[j * nx + nx - 1] {
+            ug[j * cu + nx] = ug[j * cu + nx - 1];
+        }
+        if w.air[j * nx] {
+            ug[j * cu] = ug[j * cu + 1];
+        }
+    }
+}
+
+/// `f += scale · ∇²g` over a `rows × cols` array, `g` extended by its edge
+/// values (the five-point Laplacian, summed in the reference's order).
+fn add_laplacian(f: &mut [f64], g: &[f64], rows: usize, cols: usize, scale: f64) {
+    f.par_chunks_mut(cols).enumerate().for_each(|(j, row)| {
+        let (jm, jp) = (j.saturating_sub(1), (j + 1).min(rows - 1));
+        for (i, o) in row.iter_mut().enumerate() {
+            let (im, ip) = (i.saturating_sub(1), (i + 1).min(cols - 1));
+            let c = g[j * cols + i];
+            let lap =
+                g[jm * cols + i] + g[jp * cols + i] + g[j * cols + im] + g[j * cols + ip] - 4.0 * c;
+            *o += scale * lap;
+        }
+    });
+}
+
+/// Explicit viscosity, `substeps` steps of `k / substeps` (k = ν dt / h²),
+/// each on the ghosted field, in place.
+pub fn diffuse(w: &Walls, u: &mut [f64], v: &mut [f64], k: f64, substeps: usize) {
+    let (ny, nx) = (w.ny, w.nx);
+    let mut ug = vec![0.0; u.len()];
+    let mut vg = vec![0.0; v.len()];
+    let scale = k / substeps as f64;
+    for _ in 0..substeps {
+        ghost(w, u, v, &mut ug, &mut vg);
+        add_laplacian(u, &ug, ny, nx + 1, scale);
+        add_laplacian(v, &vg, ny + 1, nx, scale);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
