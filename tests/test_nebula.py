@@ -411,10 +411,13 @@ def test_plan_chooses_a_size_within_the_budget_and_says_so():
     assert big.seconds <= 0.8 * 300 * 1.001
     small = nebula.plan((256, 256, 3), "spherical", views=64, iterations=100, budget=30)
     assert small.size < big.size and small.seconds <= 0.8 * 30 * 1.001
-    # The estimate grows as size^3 x views x passes.
+    # The estimate is one timed pass times the passes: 11 for the Lipschitz
+    # constant, one per iteration and channel (timings themselves are not
+    # compared: they vary from run to run).
     fixed = nebula.plan((256, 256), "spherical", views=64, iterations=100, size=big.size)
-    assert not fixed.auto and fixed.seconds == pytest.approx(
-        big.seconds * (11 + 100) / (11 + 300), rel=0.5)
+    assert not fixed.auto and fixed.size == big.size
+    assert fixed.seconds == pytest.approx(fixed.pass_seconds * (11 + 100), rel=1e-9)
+    assert big.seconds == pytest.approx(big.pass_seconds * (11 + 300), rel=1e-9)
     axial = nebula.plan((64, 64, 3), "axial", budget=300)
     assert axial.solver == "slices" and axial.size == 64  # fast path: the image's side
     assert "64^3 voxels (the image's side" in axial.describe(64, 100, 3)
