@@ -55,7 +55,9 @@ def test_a_region_is_bitwise_the_crop_of_the_full_image(scene, opts):
 
 def test_tile_costs_cover_the_region_and_count_samples(scene):
     vol, tf, cam = scene
-    r = fr.Renderer(vol, tf)
+    # EA (its samples follow the step; tf's isosurfaces would pick the
+    # interval model, whose cell walk does not).
+    r = fr.Renderer(vol, tf, model="ea")
     assert r.tile_costs is None
     img = r.render(cam, (40, 30), region=(3, 2, 35, 27))
     c = r.tile_costs
