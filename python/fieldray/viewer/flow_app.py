@@ -16,7 +16,7 @@ from .server import FRAME_COUNTER, WebApp
 
 class FlowViewer(WebApp):
     def __init__(self, scene=None, token: str | None = None, **sim_options):
-        super().__init__(FlowArea(scene, **sim_options), token, target_ms=40.0)
+        super().__init__(FlowArea(scene, **sim_options), token, target_ms=80.0)
         self._sim_pool = ThreadPoolExecutor(1, thread_name_prefix="fieldray-flow")
         self._build()
 

@@ -211,12 +211,15 @@ class FlowArea:
         return field
 
     def frame(self, scale: float = 1.0, coarse: bool = False) -> np.ndarray:
-        """8-bit RGB of the current state (two pixels per cell)."""
+        """8-bit RGB of the current state, one pixel per cell while it runs
+        (the page scales it up; the CPU is the simulation's), two when it
+        stands still."""
         values = None if self.overlay == "pressure" else self._ftle_field()
         kind = self.overlay if values is not None else "pressure"
         with self.lock:
-            rgb = flow.render_field(self.sim, kind, values=values, scale=2)
-        self.recorded.append(rgb[::2, ::2].copy())
+            rgb = flow.render_field(self.sim, kind, values=values,
+                                    scale=1 if self.playing else 2)
+        self.recorded.append(rgb if self.playing else rgb[::2, ::2].copy())
         return rgb
 
     def report_error(self, e: Exception) -> None:

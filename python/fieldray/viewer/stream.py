@@ -118,7 +118,11 @@ class FrameStream:
             await self._pending.wait()
             self._pending.clear()
             try:
+                t0 = time.perf_counter()
                 self._adapt(await self._frame(self.scale, False, self.coarse))
+                # No faster than the target rate: the CPU left is the
+                # simulation's (flow page) or the next event's.
+                await asyncio.sleep(max(0.0, self.target_ms / 1000 - (time.perf_counter() - t0)))
                 # The still frame, unless something changes first.
                 try:
                     await asyncio.wait_for(self._pending.wait(), self.still_delay)
