@@ -2,6 +2,7 @@
 in a real headless browser (Debian's Chromium driven by Playwright)."""
 
 import json
+import os
 import shutil
 import socket
 import subprocess
@@ -72,12 +73,26 @@ def test_requests_without_the_token_are_refused(server):
 
 
 def test_binds_to_this_machine_only(server):
+    """The listening socket's address is the loopback (Linux's table of TCP
+    sockets), and another interface, where there is one, is refused."""
+    port = server["port"]
+    listening = []
+    for table in ("/proc/net/tcp", "/proc/net/tcp6"):
+        if not os.path.exists(table):
+            continue
+        with open(table) as f:
+            for line in f.readlines()[1:]:
+                local, state = line.split()[1], line.split()[3]
+                addr, p = local.rsplit(":", 1)
+                if int(p, 16) == port and state == "0A":  # LISTEN
+                    listening.append(addr)
+    if not listening:
+        pytest.skip("no /proc/net/tcp here to read the listening address from")
+    assert listening == ["0100007F"], listening  # 127.0.0.1, and nothing else
     addrs = {a[4][0] for a in socket.getaddrinfo(socket.gethostname(), None, socket.AF_INET)}
-    others = [a for a in addrs if not a.startswith("127.")]
-    if not others:
-        pytest.skip("this machine has no interface besides the loopback to try")
-    with pytest.raises(OSError):
-        socket.create_connection((others[0], server["port"]), timeout=2).close()
+    for other in (a for a in addrs if not a.startswith("127.")):
+        with pytest.raises(OSError):
+            socket.create_connection((other, port), timeout=2).close()
 
 
 def test_bad_state_messages_get_an_error_and_the_server_lives_on(server):
@@ -445,3 +460,49 @@ def test_flow_page_steers_the_running_simulation(flow_server):
         b.close()
     code, mp4 = get(f"{base}/fieldray/flow/record?token={tok}")
     assert code == 200 and mp4[4:8] == b"ftyp"
+
+
+def test_touch_gestures_zoom_and_pan():
+    from fieldray.viewer.area import ViewArea
+
+    area = ViewArea(fr.datasets.hydrogen(16))
+    z0 = area.orbit.zoom
+    area.process_interaction_event({"type": "StartPinch", "factor": 1.0})
+    area.process_interaction_event({"type": "Pinch", "factor": 2.0})
+    area.process_interaction_event({"type": "EndPinch"})
+    assert area.orbit.zoom == pytest.approx(2 * z0)
+    area.process_interaction_event({"type": "StartPan", "translation": [0, 0]})
+    area.process_interaction_event({"type": "Pan", "translation": [51.2, 0]})
+    area.process_interaction_event({"type": "EndPan"})
+    assert area.orbit.pan == pytest.approx((-51.2 / 512, 0.0))
+    # One finger drags as the mouse does.
+    a0 = area.orbit.azimuth
+    area.process_interaction_event({"type": "LeftButtonPress", "x": 10, "y": 10})
+    area.process_interaction_event({"type": "MouseMove", "x": 30, "y": 10})
+    area.process_interaction_event({"type": "LeftButtonRelease", "x": 30, "y": 10})
+    assert area.orbit.azimuth != a0
+
+
+def test_malformed_and_oversized_page_messages_get_an_error_and_the_page_lives_on(server):
+    sync_playwright, chromium = _browser()
+    with sync_playwright() as pw:
+        b, page = _open(pw, chromium, server["url"])
+        requests = []
+        page.on("request", lambda r: requests.append(r.url))
+        page.evaluate("trame.state.set('step', 'abc')")
+        page.wait_for_function("trame.state.get('error').includes('step')", timeout=10000)
+        assert page.locator("#error").is_visible()
+        page.evaluate("trame.state.set('opacity_nodes', Array.from({length: 100000}, "
+                      "(_, i) => [i / 100000, 0.5]))")
+        page.wait_for_function("trame.state.get('error').includes('at most')", timeout=20000)
+        n = page.evaluate("window.fieldray.frames")
+        page.evaluate("trame.state.set('step', 0.5); trame.state.set('preset', 'fire')")
+        page.wait_for_function(f"window.fieldray.frames > {n}", timeout=30000)
+        page.wait_for_function("trame.state.get('error') === ''", timeout=10000)
+        page.reload()
+        page.wait_for_function("window.fieldray && window.fieldray.frames > 0", timeout=60000)
+        b.close()
+    # Everything the page loads comes from the viewer itself (no CDN).
+    assert requests and all(u.startswith(server["base"]) or u.startswith(("data:", "blob:"))
+                            for u in requests), [u for u in requests
+                                                 if not u.startswith(server["base"])]

@@ -14,6 +14,7 @@ import zlib
 import numpy as np
 from aiohttp import web
 
+from .._checks import number
 from ..render import MODELS
 from ..transfer import TransferFunction
 from . import slices, tf_editor
@@ -121,10 +122,13 @@ class Viewer(WebApp):
 
         @state.change("model", "shading", "step", "exposure", "g", "radius", "albedo")
         def _options(**kw):
-            self._apply(lambda: self.area.set_options(
-                model=str(kw["model"]), shading=bool(kw["shading"]), step=float(kw["step"]),
-                exposure=float(kw["exposure"]), g=float(kw["g"]), radius=float(kw["radius"]),
-                albedo=float(kw["albedo"])))
+            def options():
+                nums = {k: number(kw[k], k) for k in ("step", "exposure", "g", "radius",
+                                                      "albedo")}
+                self.area.set_options(model=str(kw["model"]), shading=bool(kw["shading"]),
+                                      **nums)
+
+            self._apply(options)
 
         @state.change("light")
         def _light(light, **_):

@@ -62,6 +62,7 @@ class ViewArea:
         self._clipped = None  # the renderer of the part inside the clip box
         self._clipped_tf = None
         self._drag = None  # (kind, x, y) of the button held
+        self._gesture = None  # (zoom, pan) when a touch gesture started
         self.error = None
         self.on_change = None  # called (no arguments) when the state changed
 
@@ -94,6 +95,21 @@ class ViewArea:
             elif kind == "MouseWheel":
                 spin = event.get("spinY", event.get("deltaY", 0)) or 0
                 self.orbit.dolly(-float(spin))
+            # Two-finger touch gestures (one finger drags like the mouse):
+            # pinch to zoom, pan to move; factor and translation count from
+            # the gesture's start.
+            elif kind in ("StartPinch", "StartPan"):
+                self._gesture = (self.orbit.zoom, self.orbit.pan)
+            elif kind == "Pinch" and self._gesture is not None:
+                factor = float(event.get("factor", 1.0) or 1.0)
+                self.orbit.zoom = float(np.clip(self._gesture[0] * factor, 0.05, 50.0))
+            elif kind == "Pan" and self._gesture is not None:
+                tx, ty = (float(t) for t in (event.get("translation") or (0, 0))[:2])
+                p0 = self._gesture[1]
+                self.orbit.pan = (p0[0] - tx / self.size[1], p0[1] - ty / self.size[1])
+            elif kind in ("EndPinch", "EndPan"):
+                self._gesture = None
+                return
             else:
                 return
         self.changed()

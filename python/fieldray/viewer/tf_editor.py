@@ -24,7 +24,16 @@ def to_nodes(tf: TransferFunction) -> tuple[list, list, float]:
     return color, opacity, ext_max
 
 
+#: Most nodes of either kind the page may send.
+MAX_NODES = 4096
+
+
 def _nodes(nodes, width: int, name: str) -> np.ndarray:
+    try:
+        if len(nodes) > MAX_NODES:
+            raise ValueError(f"{name}: at most {MAX_NODES} nodes, got {len(nodes)}")
+    except TypeError:
+        raise ValueError(f"{name}: expected a list of nodes") from None
     try:
         rows = [[float(n[0]), *(float(c) for c in (n[1] if width == 3 else [n[1]]))]
                 for n in nodes]
