@@ -416,8 +416,10 @@ def test_plan_chooses_a_size_within_the_budget_and_says_so():
     # compared: they vary from run to run).
     fixed = nebula.plan((256, 256), "spherical", views=64, iterations=100, size=big.size)
     assert not fixed.auto and fixed.size == big.size
-    assert fixed.seconds == pytest.approx(fixed.pass_seconds * (11 + 100), rel=1e-9)
-    assert big.seconds == pytest.approx(big.pass_seconds * (11 + 300), rel=1e-9)
+    assert fixed.seconds == pytest.approx(
+        11 * fixed.pass_seconds + 100 * (fixed.pass_seconds + fixed.vector_seconds), rel=1e-9)
+    assert big.seconds == pytest.approx(
+        11 * big.pass_seconds + 300 * (big.pass_seconds + big.vector_seconds), rel=1e-9)
     axial = nebula.plan((64, 64, 3), "axial", budget=300)
     assert axial.solver == "slices" and axial.size == 64  # fast path: the image's side
     assert "64^3 voxels (the image's side" in axial.describe(64, 100, 3)

@@ -203,6 +203,7 @@ class Plan:
     seconds: float
     solver: str          # "slices" (the fast path) or "3D"
     pass_seconds: float  # one forward + adjoint projection at ``size``
+    vector_seconds: float  # FISTA's vector passes of one iteration at ``size``
     memory: float        # bytes, about
     auto: bool           # size chosen from the time budget
     side: int            # the image's larger side
@@ -237,7 +238,12 @@ def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int 
     Lipschitz estimate and of every iteration and channel. With ``size=None``
     the size is chosen: the image's side, or the largest side whose estimate
     fits 80 % of ``budget`` seconds (at least 16). An estimate, not a promise: it is
-    printed so that a run that will take long says so at once."""
+    printed so that a run that will take long says so at once.
+
+    The model: 11 projection passes for the Lipschitz constant, then per
+    iteration and channel one pass (more with ``constrain_front``) and
+    FISTA's vector passes over the volume and the images, each timed on the
+    small grid and scaled by its element count."""
     import time
 
     shape = tuple(int(v) for v in image_shape)
@@ -250,9 +256,10 @@ def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int 
     cal_views = views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed,
                           inclination)
     solver = "slices" if tomo.Projector((8,) * 3, cal_views, (8, 8)).slice_axis else "3D"
-    # Timed where the fixed costs no longer dominate: 128^3 for the slices,
+    # Timed where the fixed costs no longer dominate and the caches no longer
+    # hold the arrays: up to 256^3 for the slices (a fraction of a second),
     # 64^3 and 8 views for the 3D projector (whose work is per view).
-    s0 = min(side if size is None else int(size), 128 if solver == "slices" else 64)
+    s0 = min(side if size is None else int(size), 256 if solver == "slices" else 64)
     if solver == "3D":
         cal_views = cal_views[:8]
     op = tomo._operator(tomo.Projector((s0,) * 3, cal_views, (s0, s0)), None)
@@ -263,23 +270,39 @@ def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int 
         op.adjoint(op.forward(x))
         best = min(best, time.perf_counter() - t)
     per_voxel_view = best / (s0 ** 3 * len(cal_views))
-    passes = 11 + channels * int(iterations) * (1.0 + (0.15 * inner if constrain_front else 0))
+    # FISTA's vector passes per iteration: about three over the volume and
+    # three over the image stack (timed as the momentum kernel's per element).
+    from . import _native
+
+    a, b, c = (np.ones(s0 ** 3, np.float32) for _ in range(3))
+    t = time.perf_counter()
+    _native.fista_momentum(a, b, c, 0.5)
+    per_element = (time.perf_counter() - t) / s0 ** 3
+    iterations_done = channels * int(iterations)
+    factor = 1.0 + (0.15 * inner if constrain_front else 0)
+
+    def pass_seconds(n):
+        return per_voxel_view * float(n) ** 3 * views
+
+    def vector_seconds(n):
+        return per_element * 3 * (float(n) ** 3 + views * float(n) ** 2)
 
     def seconds(n):
-        return per_voxel_view * float(n) ** 3 * views * passes
+        return 11 * pass_seconds(n) + iterations_done * (factor * pass_seconds(n)
+                                                         + vector_seconds(n))
 
     auto = size is None
     if auto:
-        # 80 % of the budget: the estimate leaves out set-up, the vector
-        # passes and the preview, and runs measured 10-20 % over it.
+        # 80 % of the budget: the estimate leaves out set-up and the preview,
+        # and runs measured up to 20 % over it.
         aim = 0.8 * budget
         n = side
-        if seconds(n) > aim:
-            n = max(min(16, side), int((aim / seconds(1)) ** (1 / 3)))
+        while n > 16 and seconds(n) > aim:  # (about cubic: few steps)
+            n = max(16, min(n - 1, int(n * (aim / seconds(n)) ** (1 / 3))))
         size = min(n, side)
     size = int(size)
     return Plan(size=size, seconds=seconds(size), solver=solver,
-                pass_seconds=per_voxel_view * size ** 3 * views,
+                pass_seconds=pass_seconds(size), vector_seconds=vector_seconds(size),
                 memory=_memory(size, views) * (1 if channels == 1 else 2), auto=auto,
                 side=side)
 
