@@ -506,3 +506,30 @@ def test_malformed_and_oversized_page_messages_get_an_error_and_the_page_lives_o
     assert requests and all(u.startswith(server["base"]) or u.startswith(("data:", "blob:"))
                             for u in requests), [u for u in requests
                                                  if not u.startswith(server["base"])]
+
+
+def test_isosurface_line_drawn_over_the_histogram_drags_along_the_value_axis(server):
+    sync_playwright, chromium = _browser()
+    base, tok = server["base"], server["token"]
+    with sync_playwright() as pw:
+        b, page = _open(pw, chromium, server["url"])
+        page.evaluate("trame.state.set('intervals', [])")
+        page.get_by_text("+ isosurface").click()
+        page.wait_for_function("trame.state.get('intervals').length == 1", timeout=10000)
+        handle = page.locator("#band-0-0")
+        handle.wait_for(state="visible", timeout=10000)
+        hb = handle.bounding_box()
+        bands = page.locator("#bands").bounding_box()
+        x, y = hb["x"] + hb["width"] / 2, hb["y"] + hb["height"] / 2
+        target = bands["x"] + 8 + 0.8 * (bands["width"] - 16)
+        page.mouse.move(x, y)
+        page.mouse.down()
+        page.mouse.move(target, y, steps=6)
+        page.mouse.up()
+        page.wait_for_function("trame.state.get('intervals')[0][0] > 0.7", timeout=10000)
+        iv = page.evaluate("trame.state.get('intervals')[0]")
+        _settle(page, server)
+        doc = json.loads(get(f"{base}/fieldray/state?token={tok}")[1])
+        b.close()
+    assert iv[0] == iv[1] == pytest.approx(0.8, abs=0.02)  # a line: both ends move
+    assert doc["tf"]["isosurfaces"][0]["value"] == pytest.approx(iv[0])

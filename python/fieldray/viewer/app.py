@@ -42,6 +42,28 @@ LIGHT_SPHERE = """
 """
 
 
+# Over the editor's opacity area (the canvas's 8-pixel padding included).
+BANDS_STYLE = "position:absolute;left:0;right:0;top:0;height:113px;pointer-events:none"
+BAND_CSS = """
+.fieldray-band { position:absolute; top:8px; bottom:8px; background:rgba(255,140,40,0.28);
+  border-left:1px solid #f80; border-right:1px solid #f80; pointer-events:none; }
+.fieldray-handle { position:absolute; top:0; bottom:0; width:8px; cursor:ew-resize;
+  pointer-events:auto; background:linear-gradient(90deg, transparent 3px, #f80 3px,
+  #f80 5px, transparent 5px); }
+"""
+# Dragging one edge ({part}: 0 the low, 1 the high; an isosurface moves both)
+# of interval i while the pointer is held (captured by the handle); the
+# overlay is the handle's grandparent (templates cannot reach `document`).
+BAND_DRAG = (
+    "(e) => { if (!e.buttons) return; "
+    "const r = e.currentTarget.parentElement.parentElement.getBoundingClientRect(); "
+    "const v = Math.min(1, Math.max(0, (e.clientX - r.left - 8) / (r.width - 16))); "
+    "intervals = intervals.map((x, j) => { if (j != i) return x; "
+    "if (x[0] == x[1]) return [v, v, ...x.slice(2)]; "
+    "return {part} == 0 ? [Math.min(v, x[1] - 0.005), x[1], ...x.slice(2)] "
+    ": [x[0], Math.max(v, x[0] + 0.005), ...x.slice(2)]; }); }")
+
+
 class Viewer(WebApp):
     """One volume served to a browser: ``Viewer(volume).serve(port=8080)``."""
 
@@ -206,6 +228,7 @@ class Viewer(WebApp):
         with SinglePageWithDrawerLayout(server) as layout:
             layout.title.set_text("fieldray")
             client.Script(FRAME_COUNTER)
+            client.Style(BAND_CSS)
             with layout.toolbar:
                 v.VSpacer()
                 v.VBtn("screenshot", variant="text", id="screenshot",
@@ -224,13 +247,33 @@ class Viewer(WebApp):
                 with v.VContainer(classes="pa-2"):
                     v.VSelect(label="transfer function", v_model=("preset",),
                               items=("presets",), density="compact", hide_details=True)
-                    coe.ColorOpacityEditor(
-                        v_model_colorNodes=("color_nodes",),
-                        v_model_opacityNodes=("opacity_nodes",),
-                        histograms=("histogram",), show_histograms=True,
-                        background_shape="histograms", scalar_range=([0, 1],),
-                        histograms_range=([0, 1],), id="tf-editor",
-                        style="width:100%;height:150px;")
+                    with html.Div(style="position:relative"):
+                        coe.ColorOpacityEditor(
+                            v_model_colorNodes=("color_nodes",),
+                            v_model_opacityNodes=("opacity_nodes",),
+                            histograms=("histogram",), show_histograms=True,
+                            background_shape="histograms", scalar_range=([0, 1],),
+                            histograms_range=([0, 1],), id="tf-editor",
+                            style="width:100%;height:150px;")
+                        # The intervals (bands) and isosurfaces (lines) of ch. 5 drawn
+                        # over the histogram, their edges dragged along the value axis.
+                        with html.Div(id="bands", style=BANDS_STYLE):
+                            with html.Div(v_for="(iv, i) in intervals", key="i"):
+                                html.Div(v_if="iv[0] < iv[1]", classes="fieldray-band",
+                                         style=("`left:calc(8px + ${iv[0]} * (100% - 16px));"
+                                                "width:calc(${iv[1] - iv[0]} * (100% - 16px));`"
+                                                ,))
+                                for part in (0, 1):
+                                    html.Div(
+                                        classes="fieldray-handle", __events=[
+                                            "pointerdown", "pointermove"],
+                                        v_show=f"iv[0] < iv[1] || {part} == 0",
+                                        id=(f"`band-${{i}}-{part}`",),
+                                        style=(f"`left:calc(8px + ${{iv[{part}]}} * "
+                                               f"(100% - 16px) - 4px)`",),
+                                        pointerdown="(e) => e.target.setPointerCapture("
+                                        "e.pointerId)",
+                                        pointermove=BAND_DRAG.replace("{part}", str(part)))
                     with v.VRow(dense=True):
                         v.VSwitch(label="log counts", v_model=("hist_log",), density="compact",
                                   hide_details=True)
