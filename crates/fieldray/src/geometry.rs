@@ -156,13 +156,14 @@ pub struct CellSpan {
 /// coordinates (cell units); it visits the cells between `t_start` and `t_end`.
 #[derive(Debug, Clone)]
 pub struct Dda {
-    cell: [i64; 3],
-    step: [i64; 3],
-    t_max: [f32; 3],
-    t_delta: [f32; 3],
-    dims: [i64; 3],
-    t: f32,
-    t_end: f32,
+    // Crate-visible: the interval model's `CellWalk` starts from them.
+    pub(crate) cell: [i64; 3],
+    pub(crate) step: [i64; 3],
+    pub(crate) t_max: [f32; 3],
+    pub(crate) t_delta: [f32; 3],
+    pub(crate) dims: [i64; 3],
+    pub(crate) t: f32,
+    pub(crate) t_end: f32,
 }
 
 impl Dda {

@@ -149,37 +149,25 @@ struct CellWalk {
 }
 
 impl CellWalk {
-    /// As [`Dda::new`].
+    /// As [`Dda::new`]: its very start (the same cell and crossings).
     #[inline(always)]
     fn new(ray: &Ray, dims: [usize; 3], t_start: f32, t_end: f32) -> Self {
-        let o = ray.origin.to_array();
-        let d = ray.dir.to_array();
-        let dims_i = [dims[0] as i64, dims[1] as i64, dims[2] as i64];
-        let probe = t_start + (t_end - t_start).min(1e-4) * 0.5;
-        let mut cell = [0i64; 3];
-        let mut step = [0i64; 3];
-        let mut t_max = [f32::INFINITY; 3];
-        let mut t_delta = [f32::INFINITY; 3];
-        for a in 0..3 {
-            let p = o[a] + d[a] * probe;
-            cell[a] = (p.floor() as i64).clamp(0, dims_i[a] - 1);
-            if d[a] > 0.0 {
-                step[a] = 1;
-                t_delta[a] = 1.0 / d[a];
-                t_max[a] = ((cell[a] + 1) as f32 - o[a]) / d[a];
-            } else if d[a] < 0.0 {
-                step[a] = -1;
-                t_delta[a] = -1.0 / d[a];
-                t_max[a] = (cell[a] as f32 - o[a]) / d[a];
-            }
-        }
+        let Dda {
+            cell,
+            step,
+            t_max,
+            t_delta,
+            dims,
+            t,
+            t_end,
+        } = Dda::new(ray, dims, t_start, t_end);
         Self {
             cell,
             step,
             t_max,
             t_delta,
-            dims: dims_i,
-            t: t_start,
+            dims,
+            t,
             t_end,
         }
     }
