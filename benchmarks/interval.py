@@ -18,6 +18,25 @@ import time
 
 import numpy as np
 
+#: The data sets of Table 5.1's layout: (name, samples per side).
+CASES = [("marschner_lobb", 128), ("hydrogen", 128), ("bucky_ball", 128),
+         ("turbulent_shell", 256)]
+
+
+def scenes(frames: int):
+    """Per data set: ``(name, n, volume, the DVR-only transfer function, the
+    same with an interval volume and an isosurface, orbit cameras)``."""
+    import fieldray as fr
+
+    for name, n in CASES:
+        vol = fr.datasets.BUILTIN[name](n)
+        dvr = fr.TransferFunction.preset("bands")
+        both = fr.TransferFunction(dvr.points, normalized=True)
+        both.add_interval(0.55, 0.65, (0.3, 0.6, 1.0), 1.5).add_isosurface(0.3, (1, .5, .1), 0.5)
+        cams = [fr.Camera.orbit(vol, azimuth=30 + 40 * k, elevation=20, zoom=1.3)
+                for k in range(frames)]
+        yield name, n, vol, dvr, both, cams
+
 
 def main():
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
@@ -26,8 +45,6 @@ def main():
     args = p.parse_args()
     import fieldray as fr
 
-    cases = [("marschner_lobb", 128), ("hydrogen", 128), ("bucky_ball", 128),
-             ("turbulent_shell", 256)]
     size = (args.size, args.size)
     from machine import describe
 
@@ -37,13 +54,7 @@ def main():
     print("\n| data set | model | none [fps] | explicit [fps] | cubic [fps] | cubic / explicit |"
           " EA ray caster [fps] |")
     print("|---|---|---|---|---|---|---|")
-    for name, n in cases:
-        vol = fr.datasets.BUILTIN[name](n)
-        dvr = fr.TransferFunction.preset("bands")
-        both = fr.TransferFunction(dvr.points, normalized=True)
-        both.add_interval(0.55, 0.65, (0.3, 0.6, 1.0), 1.5).add_isosurface(0.3, (1, .5, .1), 0.5)
-        cams = [fr.Camera.orbit(vol, azimuth=30 + 40 * k, elevation=20, zoom=1.3)
-                for k in range(args.frames)]
+    for name, n, vol, dvr, both, cams in scenes(args.frames):
         ea = fr.Renderer(vol, dvr)
         ea.render(cams[0], (32, 32))
         t_ea = []

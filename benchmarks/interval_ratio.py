@@ -28,25 +28,18 @@ def main():
     p.add_argument("--frames", type=int, default=3)
     p.add_argument("--rounds", type=int, default=3)
     args = p.parse_args()
+    from interval import scenes  # the same data sets, transfer functions and views
     from machine import describe
 
     import fieldray as fr
 
-    cases = [("marschner_lobb", 128), ("hydrogen", 128), ("bucky_ball", 128),
-             ("turbulent_shell", 256)]
     size = (args.size, args.size)
     print(f"{args.size}² pixels, interval / EA frame time, median of {args.rounds} × "
           f"{args.frames} interleaved pairs (orbit views), {time.strftime('%Y-%m-%d')}")
     print(f"Machine: {describe()}")
     print("\n| data set | model | none / EA | explicit / EA | cubic / EA | EA [fps] |")
     print("|---|---|---|---|---|---|")
-    for name, n in cases:
-        vol = fr.datasets.BUILTIN[name](n)
-        dvr = fr.TransferFunction.preset("bands")
-        both = fr.TransferFunction(dvr.points, normalized=True)
-        both.add_interval(0.55, 0.65, (0.3, 0.6, 1.0), 1.5).add_isosurface(0.3, (1, .5, .1), 0.5)
-        cams = [fr.Camera.orbit(vol, azimuth=30 + 40 * k, elevation=20, zoom=1.3)
-                for k in range(args.frames)]
+    for name, n, vol, dvr, both, cams in scenes(args.frames):
         ea = fr.Renderer(vol, dvr)
         ea.render(cams[0], (32, 32))
         for label, tf in (("DVR only", dvr), ("DVR + IV", both)):
