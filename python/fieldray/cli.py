@@ -277,14 +277,14 @@ def cmd_render(args) -> int:
         raise ValueError("--view: gives one still view; drop --frames (or orbit with "
                          "--azimuth/--elevation)")
     w, h = size2(args.size, "--size")
+    # All frames are kept for the GIF, then 8-bit copies are made.
+    check_memory(float(w) * h * (16 * args.frames + 24), "--size",
+                 f"{args.frames} frame(s) of {w}x{h} pixels")
     from .nebula import load_model
 
     rgb = load_model(args.input) if not args.input.startswith("dataset:") else None
     if rgb is not None:
         return _render_emission(args, rgb, w, h)
-    # All frames are kept for the GIF, then 8-bit copies are made.
-    check_memory(float(w) * h * (16 * args.frames + 24), "--size",
-                 f"{args.frames} frame(s) of {w}x{h} pixels")
     vol = _open_input(args.input, args)
     tf = TransferFunction.coerce(args.tf)
     if tf.normalized:
@@ -360,8 +360,6 @@ def _render_emission(args, model, w: int, h: int) -> int:
         raise ValueError("INPUT: an RGB model [z, y, x, 3] renders as an emission volume "
                          "(exact line integrals per channel): --model, --iso, --interval and "
                          "--view do not apply")
-    check_memory(float(w) * h * (16 * args.frames + 24), "--size",
-                 f"{args.frames} frame(s) of {w}x{h} pixels")
     vol = Volume(model[..., 0])  # its geometry, for the orbit's directions
 
     def frame(az):

@@ -101,6 +101,20 @@ def save_image(img, path, tone: str = "clip") -> None:
                                                   ".tiff": "TIFF"}[ext])
 
 
+def write_video(frames, path, fps: float = 15.0) -> None:
+    """8-bit RGB frames ``(h, w, 3)`` as an H.264 ``.mp4`` at ``path``
+    (imageio's ffmpeg; odd sides padded by repeating the last row/column, as
+    the common yuv420p needs even ones). Not atomic: callers that write a
+    user's file wrap it in :func:`fieldray.io.atomic_output`."""
+    import imageio.v2 as imageio
+
+    with imageio.get_writer(path, format="FFMPEG", fps=fps, macro_block_size=1,
+                            codec="libx264", pixelformat="yuv420p") as writer:
+        for px in frames:
+            h, w = px.shape[:2]
+            writer.append_data(np.pad(px, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge"))
+
+
 def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0),
                    tone: str = "clip") -> None:
     """Write frames (linear premultiplied RGBA) as an animated ``.gif`` or
@@ -129,16 +143,8 @@ def save_animation(frames, path, fps: float = 15.0, background=(0, 0, 0),
         images.append(px if video else
                       Image.fromarray(px).quantize(colors=255, method=Image.Quantize.MEDIANCUT))
     if video:
-        import imageio.v2 as imageio
-
         with atomic_output(path) as tmp:
-            # Even sides for the common yuv420p; the last row/column repeats.
-            h, w = images[0].shape[:2]
-            pad = ((0, h % 2), (0, w % 2), (0, 0))
-            with imageio.get_writer(tmp, format="FFMPEG", fps=fps, macro_block_size=1,
-                                    codec="libx264", pixelformat="yuv420p") as writer:
-                for px in images:
-                    writer.append_data(np.pad(px, pad, mode="edge"))
+            write_video(images, tmp, fps)
         return
     with atomic_output(path) as tmp:
         images[0].save(tmp, format="GIF", save_all=True, append_images=images[1:],

@@ -362,13 +362,6 @@ class Viewer(WebApp):
                                      f"['{name}', (e.clientX - r.left) / r.width, "
                                      f"(e.clientY - r.top) / r.height]); }}")
 
-    def _apply(self, change) -> None:
-        try:
-            change()
-            self.server.state.error = ""
-        except (ValueError, TypeError, KeyError) as e:
-            self.server.state.error = str(e)
-
     def _sync_page(self) -> None:
         s, o = self.server.state, self.area.options
         clip = self.area.clip or ((0.0, 1.0),) * 3

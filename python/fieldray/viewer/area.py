@@ -21,6 +21,11 @@ RENDER_OPTIONS = ("model", "shading", "step", "exposure", "g", "radius", "albedo
 BACKGROUND = (0.02, 0.02, 0.03, 1.0)
 
 
+def _check_model(model) -> None:
+    if model not in ("auto", *MODELS):
+        raise ValueError(f"model: expected auto or one of {', '.join(MODELS)}")
+
+
 def clip_box(box) -> tuple:
     """``((x0, x1), (y0, y1), (z0, z1))`` checked (``None``: the unit box)."""
     try:
@@ -123,8 +128,8 @@ class ViewArea:
         unknown = set(options) - set(RENDER_OPTIONS)
         if unknown:
             raise ValueError(f"unknown view option(s) {', '.join(sorted(unknown))}")
-        if "model" in options and options["model"] not in ("auto", *MODELS):
-            raise ValueError(f"model: expected auto or one of {', '.join(MODELS)}")
+        if "model" in options:
+            _check_model(options["model"])
         with self.lock:
             self.options.update(options)
         self.changed()
@@ -208,9 +213,8 @@ class ViewArea:
         light = state.get("light")
         light = None if light is None else light_vector(light)
         clip = clip_box(state.get("clip"))
-        model = opts.get("model", self.options["model"])
-        if model not in ("auto", *MODELS):
-            raise ValueError(f"model: expected auto or one of {', '.join(MODELS)}")
+        if "model" in opts:
+            _check_model(opts["model"])
         # Everything checked: now the view changes.
         with self.lock:
             self.orbit = orbit

@@ -33,28 +33,21 @@ class FlowViewer(WebApp):
                       "token": self.token,
                       "outlet_names": [f"{side} {c}" for side, c, _ in area.scene.outlets]})
 
-        def apply(change):
-            try:
-                change()
-                state.error = ""
-            except (ValueError, TypeError) as e:
-                state.error = str(e)
-
         @state.change("playing")
         def _play(playing, **_):
             area.playing = bool(playing)
 
         @state.change("inflow")
         def _inflow(inflow, **_):
-            apply(lambda: area.set_inflow(inflow))
+            self._apply(lambda: area.set_inflow(inflow))
 
         @state.change("outlets")
         def _outlets(outlets, **_):
-            apply(lambda: area.set_outlets(outlets))
+            self._apply(lambda: area.set_outlets(outlets))
 
         @state.change("overlay")
         def _overlay(overlay, **_):
-            apply(lambda: area.set_overlay(overlay))
+            self._apply(lambda: area.set_overlay(overlay))
 
         @ctrl.trigger("step")
         def _step():

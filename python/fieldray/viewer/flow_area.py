@@ -232,17 +232,13 @@ class FlowArea:
         import os
         import tempfile
 
-        import imageio.v2 as imageio
+        from ..image import write_video
 
         frames = list(self.recorded)
         if not frames:
             raise ValueError("record: no frames shown yet")
         with tempfile.TemporaryDirectory() as d:
             path = os.path.join(d, "flow.mp4")
-            with imageio.get_writer(path, format="FFMPEG", fps=30, macro_block_size=1,
-                                    codec="libx264", pixelformat="yuv420p") as w:
-                for f in frames:
-                    h, wd = f.shape[:2]
-                    w.append_data(np.pad(f, ((0, h % 2), (0, wd % 2), (0, 0)), mode="edge"))
+            write_video(frames, path, fps=30)
             with open(path, "rb") as f:
                 return f.read()

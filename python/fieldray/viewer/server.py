@@ -51,6 +51,15 @@ class WebApp:
         self.server.controller.on_server_bind.add(self._bind)
         self.server.controller.on_server_ready.add(self._ready)
 
+    def _apply(self, change) -> None:
+        """Run a change the page asked for; a bad value is shown on the page
+        (state ``error``) instead of ending the handler."""
+        try:
+            change()
+            self.server.state.error = ""
+        except (ValueError, TypeError, KeyError) as e:
+            self.server.state.error = str(e)
+
     def routes(self) -> list:
         return []
 
