@@ -360,10 +360,13 @@ class Renderer:
             raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
         size = size2(size)
         # The core allocates the frame at once: refuse what cannot fit here
-        # rather than let the allocation abort the process.
+        # rather than let the allocation abort the process. (Frames under
+        # 64 MiB are not checked: reading the system's memory on every small
+        # frame would cost the viewer's frame loop for nothing.)
         w, h = (region[2] - region[0], region[3] - region[1]) if region else size
-        check_memory(2.0 * 16 * max(w, 0) * max(h, 0), "region" if region else "size",
-                     f"a {w}x{h} RGBA float32 frame")
+        need = 2.0 * 16 * max(w, 0) * max(h, 0)
+        if need > 64 << 20:
+            check_memory(need, "region" if region else "size", f"a {w}x{h} RGBA float32 frame")
         o = self._merged(overrides)
         if o.model == "auto":  # chosen per frame: the transfer function may change
             o.model = "interval" if self._resolved.intervals else "ea"
