@@ -287,11 +287,12 @@ class Renderer:
             o.head_light = _flag(o.head_light, "head_light")
         return o
 
-    def _frame(self, size, region, o: _Options, check_finite: bool) -> dict:
+    def _frame(self, size, region, o: _Options, check_finite: bool, domain=None) -> dict:
         """The frame as the core's typed options (keys = argument names)."""
         # (The core checks every value; here they only get the core's types.)
         frame = {
-            "size": size, "region": region, "step": o.step,
+            "size": size, "region": region, "domain": domain,
+            "step": o.step,
             "preintegrated": o.preintegrated, "early_termination": o.early_termination,
             "empty_space_skipping": o.empty_space_skipping, "background": o.background,
             "jitter": o.jitter, "seed": o.seed, "model": o.model,
@@ -335,14 +336,28 @@ class Renderer:
         return frame
 
     def render(self, camera: Camera | None = None, size=(512, 512), region=None,
-               **overrides) -> np.ndarray:
+               domain=None, **overrides) -> np.ndarray:
         """Render to a ``(height, width, 4)`` float32 array: linear RGB,
         premultiplied alpha, row 0 at the top.
 
         ``region=(x0, y0, x1, y1)`` renders only those pixels of the
         ``size`` image and returns the ``(y1 - y0, x1 - x0, 4)`` crop, bitwise
         equal to the same pixels of the full image (jitter included);
-        :attr:`tile_costs` then says what each tile of it cost."""
+        :attr:`tile_costs` then says what each tile of it cost.
+
+        ``domain=((x0, y0, z0), (x1, y1, z1))`` is the world box of the
+        whole volume when this renderer's volume is a window of it (one
+        rank's bricks under sort-first rendering): each ray keeps the whole
+        volume's sample lattice, so the window gives the whole volume's
+        pixels wherever it holds every sample they need."""
+        if domain is not None:
+            try:
+                lo, hi = (tuple(float(c) for c in v) for v in domain)
+                assert len(lo) == len(hi) == 3
+            except (TypeError, ValueError, AssertionError):
+                raise TypeError(f"domain: expected ((x0, y0, z0), (x1, y1, z1)), "
+                                f"got {domain!r:.80}") from None
+            domain = (lo, hi)
         if region is not None:
             try:
                 region = tuple(int(v) for v in region)
@@ -351,9 +366,10 @@ class Renderer:
             if len(region) != 4 or min(region) < 0:
                 raise ValueError(f"region: expected (x0, y0, x1, y1) of non-negative "
                                  f"integers, got {region!r}")
-        return self._render(camera, size, region, overrides, check_finite=True)
+        return self._render(camera, size, region, overrides, check_finite=True, domain=domain)
 
-    def _render(self, camera, size, region, overrides, check_finite: bool) -> np.ndarray:
+    def _render(self, camera, size, region, overrides, check_finite: bool,
+                domain=None) -> np.ndarray:
         if camera is None:
             camera = Camera.orbit(self.volume)
         if not isinstance(camera, Camera):
@@ -370,7 +386,7 @@ class Renderer:
         o = self._merged(overrides)
         if o.model == "auto":  # chosen per frame: the transfer function may change
             o.model = "interval" if self._resolved.intervals else "ea"
-        frame = self._frame(size, region, o, check_finite)
+        frame = self._frame(size, region, o, check_finite, domain)
         pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels

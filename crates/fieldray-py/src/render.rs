@@ -3,6 +3,7 @@
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::camera::{Camera, Projection};
+use fieldray::geometry::{Aabb, V3};
 use fieldray::grid::{Grid, Scalar};
 use fieldray::illum::table::{AmbientTable, Axes};
 use fieldray::illum::{Illumination, Kind, Light};
@@ -158,6 +159,7 @@ struct IntervalArg {
 struct FrameArg {
     size: (usize, usize),
     region: Option<(usize, usize, usize, usize)>,
+    domain: Option<([f32; 3], [f32; 3])>,
     step: f32,
     shading: Option<ShadingArg>,
     preintegrated: bool,
@@ -210,6 +212,10 @@ impl FrameArg {
             region: self
                 .region
                 .map(|(x0, y0, x1, y1)| Region { x0, y0, x1, y1 }),
+            domain: self.domain.map(|(lo, hi)| Aabb {
+                lo: V3::from_array(lo),
+                hi: V3::from_array(hi),
+            }),
             step: self.step,
             shading: self.shading.map(|s| Shading {
                 ambient: s.ambient,

@@ -104,7 +104,7 @@ impl Ray {
 }
 
 /// An axis-aligned box `[lo, hi]`.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Aabb {
     pub lo: V3,
     pub hi: V3,

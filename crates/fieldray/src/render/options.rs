@@ -3,7 +3,7 @@
 //! is the one validator of a frame; its errors name the Python argument.
 
 use super::shading::Shading;
-use crate::geometry::V3;
+use crate::geometry::{Aabb, V3};
 use crate::illum::Illumination;
 use crate::interval::{Interval, Reconstruction};
 use crate::{ensure_value, Result};
@@ -86,6 +86,12 @@ pub struct RenderOptions {
     /// The part of the image to render (`None`: all of it); the pixels are
     /// exactly those of the full image.
     pub region: Option<Region>,
+    /// The world box the rays' sample lattices start from (`None`: the
+    /// grid's bounds). Set to the whole volume's bounds when the grid is a
+    /// window of it (a rank's bricks under sort-first): rays are clipped to
+    /// both boxes but keep the whole volume's lattice, so the window renders
+    /// exactly the samples the whole volume would.
+    pub domain: Option<Aabb>,
     /// Distance between samples in voxels (of the smallest spacing).
     pub step: f32,
     pub shading: Option<Shading>,
@@ -112,6 +118,7 @@ impl Default for RenderOptions {
             width: 512,
             height: 512,
             region: None,
+            domain: None,
             step: 0.5,
             shading: None,
             early_termination: 0.98,
@@ -151,6 +158,18 @@ impl RenderOptions {
                     self.width, self.height
                 ),
                 format!("({}, {}, {}, {})", r.x0, r.y0, r.x1, r.y1)
+            );
+        }
+        if let Some(d) = self.domain {
+            ensure_value!(
+                d.lo.is_finite()
+                    && d.hi.is_finite()
+                    && d.lo.x < d.hi.x
+                    && d.lo.y < d.hi.y
+                    && d.lo.z < d.hi.z,
+                "domain",
+                "a world box ((x0, y0, z0), (x1, y1, z1)) with lo < hi",
+                format!("{:?}", (d.lo.to_array(), d.hi.to_array()))
             );
         }
         ensure_value!(

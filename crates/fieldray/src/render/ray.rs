@@ -33,11 +33,21 @@ impl PixelRay {
         y: usize,
     ) -> Option<Self> {
         let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
-        let (t0, t1) = g.bounds().intersect(&ray)?;
+        let (mut t0, mut t1) = g.bounds().intersect(&ray)?;
+        // The lattice starts where the ray enters the domain (the grid, or
+        // the whole volume the grid is a window of).
+        let mut start = t0;
+        if let Some(d) = o.domain {
+            let (d0, d1) = d.intersect(&ray)?;
+            (t0, t1, start) = (t0.max(d0), t1.min(d1), d0);
+            if t1 <= t0 {
+                return None;
+            }
+        }
         let t_base = if o.jitter {
-            t0 - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
+            start - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
         } else {
-            t0
+            start
         };
         let ray_v = Ray {
             origin: g.to_voxel(ray.origin),
