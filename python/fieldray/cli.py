@@ -1,5 +1,5 @@
-"""The ``fieldray`` command line: ``render``, ``info``, ``demo``, ``presets``,
-``nebula``, ``precompute-ambient``, ``poisson``, ``flow``.
+"""The ``fieldray`` command line: ``render``, ``info``, ``convert``, ``demo``,
+``presets``, ``nebula``, ``precompute-ambient``, ``poisson``, ``flow``.
 
 Each subcommand parses its options and calls the API (figure building,
 checkpoints and file writing live there: :mod:`fieldray.demo`,
@@ -64,23 +64,30 @@ def _float(lo: float | None = None, hi: float | None = None, lo_open: bool = Fal
     return parse
 
 
-def _open_input(spec: str, args) -> Volume:
-    """A file path, or ``dataset:NAME[:N]`` for a built-in field."""
-    from .io import load
+def _dataset_spec(spec: str):
+    """``(name, kwargs)`` of ``dataset:NAME[:N]``, or None for a file."""
+    if not spec.startswith("dataset:"):
+        return None
+    parts = spec.split(":")
+    name = parts[1]
+    if name not in datasets.BUILTIN:
+        raise ValueError(f"INPUT: unknown dataset {name!r}; expected one of "
+                         f"{', '.join(datasets.BUILTIN)}")
+    if len(parts) > 2 and not parts[2].isdigit():
+        raise ValueError(f"INPUT: expected dataset:NAME[:N] with an integer N, got {spec!r}")
+    return name, ({"n": int(parts[2])} if len(parts) > 2 else {})
 
-    if spec.startswith("dataset:"):
-        parts = spec.split(":")
-        name = parts[1]
-        if name not in datasets.BUILTIN:
-            raise ValueError(f"INPUT: unknown dataset {name!r}; expected one of "
-                             f"{', '.join(datasets.BUILTIN)}")
-        if len(parts) > 2 and not parts[2].isdigit():
-            raise ValueError(f"INPUT: expected dataset:NAME[:N] with an integer N, got {spec!r}")
-        kw = {"n": int(parts[2])} if len(parts) > 2 else {}
-        try:
-            return datasets.BUILTIN[name](**kw)
-        except ValueError as e:
-            raise type(e)(f"INPUT {spec!r}: {str(e).removeprefix('n: ')}") from None
+
+def _dataset(spec: str, table: dict, name: str, kw: dict):
+    """``table[name](**kw)`` with its errors named after INPUT."""
+    try:
+        return table[name](**kw)
+    except ValueError as e:
+        raise type(e)(f"INPUT {spec!r}: {str(e).removeprefix('n: ')}") from None
+
+
+def _input_hints(spec: str, args) -> dict:
+    """The load hints of the raw-input options (--shape, --spacing, ...)."""
     hints = {}
     try:
         if getattr(args, "shape", None):
@@ -93,23 +100,37 @@ def _open_input(spec: str, args) -> Volume:
         hints["dtype"] = args.dtype
     if getattr(args, "big_endian", False):
         hints["byteorder"] = "big"
-    low = spec.lower()
-    if low.endswith(_IMAGE_EXTENSIONS):
+    if spec.lower().endswith(_IMAGE_EXTENSIONS):
         raise ValueError(f"INPUT {spec!r}: a 2-D image; {_needs_volume(args)}")
+    return hints
+
+
+def _input_error(spec: str, e: Exception, args) -> Exception:
+    """``e`` from reading INPUT, renamed: load names its own argument
+    ('path') or the file; here that is INPUT."""
+    msg = str(e)
+    for prefix in ("path: ", f"{spec}: ", "array: ", "source: "):
+        msg = msg.removeprefix(prefix)
+    if "3-D" in msg:
+        msg += f"; {_needs_volume(args)}"
+    try:
+        return type(e)(f"INPUT {spec!r}: {msg}")
+    except TypeError:  # an exception type that takes other arguments
+        return ValueError(f"INPUT {spec!r}: {msg}")
+
+
+def _open_input(spec: str, args) -> Volume:
+    """A file path, or ``dataset:NAME[:N]`` for a built-in field."""
+    from .io import load
+
+    ds = _dataset_spec(spec)
+    if ds is not None:
+        return _dataset(spec, datasets.BUILTIN, *ds)
+    hints = _input_hints(spec, args)
     try:
         return load(spec, **hints)
     except (ValueError, OSError) as e:
-        # load names its own argument ('path') or the file; here that is INPUT.
-        msg = str(e)
-        for prefix in ("path: ", f"{spec}: ", "array: "):
-            msg = msg.removeprefix(prefix)
-        if "3-D" in msg:
-            msg += f"; {_needs_volume(args)}"
-        try:
-            err = type(e)(f"INPUT {spec!r}: {msg}")
-        except TypeError:  # an exception type that takes other arguments
-            err = ValueError(f"INPUT {spec!r}: {msg}")
-        raise err from None
+        raise _input_error(spec, e, args) from None
 
 
 #: Picture formats: 2-D, never a volume (the input of ``fieldray nebula``).
@@ -502,6 +523,52 @@ def cmd_info(args) -> int:
     return 0
 
 
+def _multiple_of_8(spec: str) -> int:
+    v = _int(8)(spec)
+    if v % 8:
+        raise argparse.ArgumentTypeError(f"expected a multiple of 8, got {v}")
+    return v
+
+
+def cmd_convert(args) -> int:
+    from .bricks import SlabSource, write_bricked
+    from .progress import duration
+    from .resources import format_bytes
+
+    if os.path.lexists(args.output) and not args.overwrite:
+        raise FileExistsError(f"OUTPUT: {args.output!r} exists; --overwrite replaces it")
+    ds = _dataset_spec(args.input)
+    if ds is not None:  # analytic fields in slabs (bounded memory), others whole
+        name, kw = ds
+        table = datasets.SLABS if name in datasets.SLABS else datasets.BUILTIN
+        source = _dataset(args.input, table, name, kw)
+    else:
+        hints = _input_hints(args.input, args)
+        try:
+            source = SlabSource.open(args.input, **hints)  # raw and .npy: memory-mapped
+        except (ValueError, TypeError, OSError) as e:
+            raise _input_error(args.input, e, args) from None
+    t0 = time.perf_counter()
+    with _bar(args, desc="converting", unit="layer") as bar:
+        def progress(done, total):
+            bar.total = total
+            bar.update(done - bar.n)
+
+        store = write_bricked(source, args.output, brick=args.brick, apron=args.apron,
+                              bins=args.bins, plain=not args.no_plain, progress=progress,
+                              overwrite=args.overwrite)
+    if not args.quiet:
+        nbz, nby, nbx = store.nbricks
+        mm = store.minmax
+        constant = int((mm[..., 0] == mm[..., 1]).sum())
+        print(f"wrote {args.output}: {nbz * nby * nbx} bricks ({nbx}x{nby}x{nbz} of "
+              f"{store.brick}^3 cells, apron {store.apron}), {constant} constant (a single "
+              f"value: culled by any transfer function transparent there), "
+              f"{format_bytes(store.nbytes_disk)} on disk, "
+              f"{duration(time.perf_counter() - t0)}")
+    return 0
+
+
 def cmd_presets(args) -> int:
     from .transfer import TransferFunction
 
@@ -813,6 +880,30 @@ def build_parser() -> argparse.ArgumentParser:
     _add_input(i)
     i.add_argument("--bins", type=_int(1), default=16, help="histogram bins [16]")
     i.set_defaults(func=cmd_info)
+
+    cv = sub.add_parser("convert", help="write a volume as a bricked, chunked Zarr store",
+                        description="Cut INPUT into bricks of --brick cells (thesis Section "
+                        "6.4.1) with a shared border voxel and an apron, each one compressed "
+                        "chunk of a Zarr v3 store, with per-brick min/max and a bit mask of "
+                        "the values trilinear interpolation reaches (to cull bricks a transfer "
+                        "function makes transparent), and the plain array with OME-Zarr "
+                        "metadata for other viewers. Read slab by slab: raw and .npy inputs "
+                        "are memory-mapped and dataset:marschner_lobb / dataset:hydrogen are "
+                        "generated in slabs, so any size converts in the memory of a few brick "
+                        "layers. Written completely or not at all.")
+    _add_input(cv)
+    cv.add_argument("output", metavar="OUTPUT", help="the store to write (a .zarr folder)")
+    cv.add_argument("--brick", type=_int(2), default=128, help="cells per brick side [128]")
+    cv.add_argument("--apron", type=int, choices=(1, 2), default=1,
+                    help="voxels around each brick: 1 for gradients, 2 also for "
+                    "pre-integration [1]")
+    cv.add_argument("--bins", type=_multiple_of_8, default=64,
+                    help="value bins of the per-brick masks, a multiple of 8 [64]")
+    cv.add_argument("--no-plain", action="store_true",
+                    help="do not write the plain OME-Zarr array beside the bricks")
+    cv.add_argument("--overwrite", action="store_true", help="replace an existing OUTPUT")
+    _add_quiet(cv)
+    cv.set_defaults(func=cmd_convert)
 
     d = sub.add_parser("demo", help="render the built-in data sets to a folder with an "
                        "index page", description="Render the built-in data sets and the "

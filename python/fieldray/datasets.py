@@ -1,10 +1,17 @@
 """Deterministic procedural fields for demos and tests, at any resolution.
-Each returns a :class:`~fieldray.Volume` with physical spacing and origin."""
+Each returns a :class:`~fieldray.Volume` with physical spacing and origin.
+The analytic ones also come in a slab form (:data:`SLABS`, e.g.
+:func:`marschner_lobb_slabs`): a :class:`SlabField` that computes any range
+of z rows on its own, so that a 1024³ field can be written (``fieldray
+convert``) in the memory of a few rows; the whole-volume function is that
+slab form over all rows, so both give the same samples."""
 
 from __future__ import annotations
 
 import itertools
 import math
+from collections.abc import Callable
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -26,15 +33,102 @@ def _axes(n: int, lo: float, hi: float):
     return c[:, None, None], c[None, :, None], c[None, None, :]  # z, y, x
 
 
+def _quantize(a: np.ndarray, dtype) -> np.ndarray:
+    """Values in [0, 1] as ``dtype`` (integers: the full range of the type)."""
+    if np.dtype(dtype) == np.uint8:
+        return np.round(np.clip(a, 0, 1) * 255).astype(np.uint8)
+    if np.dtype(dtype) == np.uint16:
+        return np.round(np.clip(a, 0, 1) * 65535).astype(np.uint16)
+    return a.astype(np.float32)
+
+
 def _cube(a: np.ndarray, n: int, lo: float, hi: float, dtype) -> Volume:
     h = (hi - lo) / (n - 1)
-    if np.dtype(dtype) == np.uint8:
-        a = np.round(np.clip(a, 0, 1) * 255).astype(np.uint8)
-    elif np.dtype(dtype) == np.uint16:
-        a = np.round(np.clip(a, 0, 1) * 65535).astype(np.uint16)
-    else:
-        a = a.astype(np.float32)
-    return Volume(a, spacing=(h, h, h), origin=(lo, lo, lo))
+    return Volume(_quantize(a, dtype), spacing=(h, h, h), origin=(lo, lo, lo))
+
+
+#: Voxels computed at once by a :class:`SlabField` (bounds its float64 temporaries).
+_ROWS_VOXELS = 1 << 22
+
+
+@dataclass(frozen=True)
+class SlabField:
+    """An n³ field on ``[lo, hi]³`` computed in z slabs: ``field(z0, z1)``
+    is rows ``z0 .. z1 - 1`` (``[z1 - z0, n, n]`` of :attr:`dtype`), the same
+    samples as those rows of :meth:`volume`. ``rows(c_z, c)`` is the formula
+    (float64, values in [0, 1] after dividing by ``scale()``) for the z
+    coordinates ``c_z`` over the grid coordinates ``c``. What
+    :func:`fieldray.bricks.write_bricked` takes as a slab generator."""
+
+    n: int
+    lo: float
+    hi: float
+    dtype: np.dtype
+    rows: Callable[[np.ndarray, np.ndarray], np.ndarray]
+    scale: Callable[[], float] = lambda: 1.0
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        return (self.n, self.n, self.n)
+
+    @property
+    def spacing(self) -> tuple[float, float, float]:
+        h = (self.hi - self.lo) / (self.n - 1)
+        return (h, h, h)
+
+    @property
+    def origin(self) -> tuple[float, float, float]:
+        return (self.lo, self.lo, self.lo)
+
+    def coordinates(self) -> np.ndarray:
+        return np.linspace(self.lo, self.hi, self.n, dtype=np.float64)
+
+    def raw(self, z0: int, z1: int) -> np.ndarray:
+        """Rows ``z0 .. z1 - 1`` of the formula, before scaling (float64)."""
+        c = self.coordinates()
+        return np.broadcast_to(self.rows(c[z0:z1, None, None], c), (z1 - z0, self.n, self.n))
+
+    def __call__(self, z0: int, z1: int) -> np.ndarray:
+        if not (isinstance(z0, (int, np.integer)) and isinstance(z1, (int, np.integer))
+                and 0 <= z0 < z1 <= self.n):
+            raise ValueError(f"z0, z1: expected 0 <= z0 < z1 <= {self.n}, got {z0}, {z1}")
+        out = np.empty((z1 - z0, self.n, self.n), np.dtype(self.dtype))
+        step = max(1, _ROWS_VOXELS // (self.n * self.n))
+        scale = self.scale()
+        for a in range(z0, z1, step):  # a few rows at a time: small temporaries
+            b = min(a + step, z1)
+            out[a - z0:b - z0] = _quantize(self.raw(a, b) / scale, self.dtype)
+        return out
+
+    def volume(self) -> Volume:
+        return Volume(self(0, self.n), spacing=self.spacing, origin=self.origin)
+
+
+def _max_of(field_rows, n: int, lo: float, hi: float) -> Callable[[], float]:
+    """The maximum of the formula over the whole grid, computed once, slab by
+    slab, when first asked (the normalization of a field scaled to max 1)."""
+    cache: list[float] = []
+
+    def scale() -> float:
+        if not cache:
+            f = SlabField(n, lo, hi, np.float32, field_rows)
+            step = max(1, _ROWS_VOXELS // (n * n))
+            cache.append(max(float(f.raw(a, min(a + step, n)).max()) for a in range(0, n, step)))
+        return cache[0]
+    return scale
+
+
+def marschner_lobb_slabs(n: int = 64, fm: float = 6.0, alpha: float = 0.25,
+                         dtype=np.float32) -> SlabField:
+    """:func:`marschner_lobb` in slabs (any ``n``: no memory check)."""
+    n = _check_n(n, per_voxel=0)
+
+    def rows(z, c):
+        y, x = c[None, :, None], c[None, None, :]
+        r = np.sqrt(x * x + y * y)
+        rho_r = np.cos(2 * np.pi * fm * np.cos(np.pi * r / 2))
+        return (1 - np.sin(np.pi * z / 2) + alpha * (1 + rho_r)) / (2 * (1 + alpha))
+    return SlabField(n, -1.0, 1.0, np.dtype(dtype), rows)
 
 
 def marschner_lobb(n: int = 64, fm: float = 6.0, alpha: float = 0.25,
@@ -43,11 +137,22 @@ def marschner_lobb(n: int = 64, fm: float = 6.0, alpha: float = 0.25,
     ``ρ = (1 − sin(πz/2) + α(1 + cos(2π f_M cos(π r/2)))) / (2(1 + α))``,
     ``r = √(x² + y²)``. A hard case for reconstruction filters."""
     n = _check_n(n)
-    z, y, x = _axes(n, -1.0, 1.0)
-    r = np.sqrt(x * x + y * y)
-    rho_r = np.cos(2 * np.pi * fm * np.cos(np.pi * r / 2))
-    v = (1 - np.sin(np.pi * z / 2) + alpha * (1 + rho_r)) / (2 * (1 + alpha))
-    return _cube(np.broadcast_to(v, (n, n, n)), n, -1.0, 1.0, dtype)
+    return marschner_lobb_slabs(n, fm, alpha, dtype).volume()
+
+
+def hydrogen_slabs(n: int = 128, dtype=np.float32) -> SlabField:
+    """:func:`hydrogen` in slabs (any ``n``; its normalization to a maximum
+    of 1 is one more pass over the slabs, done on first use)."""
+    n = _check_n(n, per_voxel=0)
+
+    def rows(z, c):
+        y, x = c[None, :, None], c[None, None, :]
+        r2 = x * x + y * y + z * z
+        r = np.sqrt(r2)
+        # ψ ∝ r² e^{−r/3} (3 cos²θ − 1) = e^{−r/3} (3 z² − r²)
+        psi = np.exp(-r / 3) * (3 * z * z - r2)
+        return psi * psi
+    return SlabField(n, -24.0, 24.0, np.dtype(dtype), rows, _max_of(rows, n, -24.0, 24.0))
 
 
 def hydrogen(n: int = 128, dtype=np.float32) -> Volume:
@@ -55,13 +160,7 @@ def hydrogen(n: int = 128, dtype=np.float32) -> Volume:
     radii on ``[-24, 24]³``, scaled to a maximum of 1: two lobes along z and a
     torus around them, like the classic H-atom data set."""
     n = _check_n(n)
-    z, y, x = _axes(n, -24.0, 24.0)
-    r2 = x * x + y * y + z * z
-    r = np.sqrt(r2)
-    # ψ ∝ r² e^{−r/3} (3 cos²θ − 1) = e^{−r/3} (3 z² − r²)
-    psi = np.exp(-r / 3) * (3 * z * z - r2)
-    d = psi * psi
-    return _cube(d / d.max(), n, -24.0, 24.0, dtype)
+    return hydrogen_slabs(n, dtype).volume()
 
 
 def c60_atoms() -> np.ndarray:
@@ -192,4 +291,10 @@ BUILTIN = {
     "bucky_ball": bucky_ball,
     "turbulent_shell": turbulent_shell,
     "head": head,
+}
+
+#: Name → slab form (:class:`SlabField`), for the fields that have one.
+SLABS = {
+    "marschner_lobb": marschner_lobb_slabs,
+    "hydrogen": hydrogen_slabs,
 }

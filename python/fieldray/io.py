@@ -2,8 +2,10 @@
 NRRD (pynrrd; ``.nrrd`` and ``.nhdr`` with detached data, raw or gzip),
 NIfTI (nibabel; ``.nii``, ``.nii.gz``; both oriented on load, the source
 affine kept for ``save``: see :func:`load`), FITS cubes (astropy; ``.fits``,
-``.fit``, ``.fits.gz``), NumPy (``.npy``; ``.npz`` with spacing and origin) and
-headerless raw (``.raw`` with hints). Spacing and origin are
+``.fit``, ``.fits.gz``), NumPy (``.npy``; ``.npz`` with spacing and origin),
+headerless raw (``.raw`` with hints) and Zarr (``.zarr``: fieldray's bricked
+stores, :mod:`fieldray.bricks`, read lazily; plain and OME-Zarr arrays of
+other tools, read whole). Spacing and origin are
 carried through; a file that fails to parse is never half-loaded, and a file
 is written completely or not at all (:func:`atomic_output`, which every writer
 of the package goes through)."""
@@ -109,11 +111,12 @@ def _source_layout(volume: Volume):
 
 
 FITS_EXTENSIONS = (".fits", ".fit", ".fits.gz")
-_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", *FITS_EXTENSIONS, ".npy", ".npz", ".raw")
+_EXTENSIONS = (".nrrd", ".nhdr", ".nii", ".nii.gz", *FITS_EXTENSIONS, ".npy", ".npz", ".raw",
+               ".zarr")
 
 
 def _kind(path: str) -> str:
-    low = path.lower()
+    low = path.lower().rstrip("/" + os.sep)  # a .zarr folder may be named with a slash
     for ext in sorted(_EXTENSIONS, key=len, reverse=True):
         if low.endswith(ext):
             return ext
@@ -139,13 +142,22 @@ def load(path, **hints) -> Volume:
     ``orientation``) and :func:`save` to NIfTI/NRRD writes them back. An
     oblique (rotating) affine is not resampled: one
     :class:`ObliqueAffineWarning`, and the voxel size and translation only.
+
+    A bricked ``.zarr`` store (:func:`fieldray.bricks.write_bricked`) loads
+    lazily: shape, spacing, origin, :attr:`~Volume.range` and
+    :attr:`~Volume.robust_range` come from its metadata, the samples are read
+    (from the bricks) when ``volume.array`` is first touched, and
+    ``volume.bricks`` is its :class:`~fieldray.bricks.BrickStore`. Other Zarr
+    arrays (a root array, or an OME-Zarr group: its first ``multiscales``
+    level, with spacing and origin from its ``scale`` and ``translation``)
+    are read whole.
     """
     path = os.fspath(path)
     kind = _kind(path)
     reader = {".nrrd": _load_nrrd, ".nhdr": _load_nrrd, ".nii": _load_nifti,
               ".nii.gz": _load_nifti, ".fits": _load_fits, ".fit": _load_fits,
               ".fits.gz": _load_fits, ".npy": _load_npy, ".npz": _load_npz,
-              ".raw": _load_raw}[kind]
+              ".raw": _load_raw, ".zarr": _load_zarr}[kind]
     allowed = {"spacing", "origin"} | ({"shape", "dtype", "byteorder", "offset"}
                                        if kind == ".raw" else set())
     unknown = set(hints) - allowed
@@ -160,11 +172,19 @@ def load(path, **hints) -> Volume:
 def save(volume, path, **options) -> None:
     """Write ``volume`` (a :class:`Volume` or array) in the format of the
     extension. NRRD takes ``encoding='raw'|'gzip'`` (default gzip); FITS takes
-    ``header=`` (an astropy Header, e.g. the observation's WCS, kept as is)."""
+    ``header=`` (an astropy Header, e.g. the observation's WCS, kept as is);
+    ``.zarr`` writes a bricked store (:func:`fieldray.bricks.write_bricked`,
+    brick 128, whose options it takes; an existing store is replaced, as
+    other formats replace a file)."""
     if not isinstance(volume, Volume):
         volume = Volume(volume)
     path = os.fspath(path)
     kind = _kind(path)
+    if kind == ".zarr":  # a folder, written atomically by write_bricked itself
+        from .bricks import write_bricked
+
+        write_bricked(volume, path, **{"overwrite": True, **options})
+        return
     writer = {".nrrd": _save_nrrd, ".nhdr": _save_nrrd, ".nii": _save_nifti,
               ".nii.gz": _save_nifti, ".fits": _save_fits, ".fit": _save_fits,
               ".fits.gz": _save_fits, ".npy": _save_npy, ".npz": _save_npz,
@@ -403,8 +423,12 @@ def _save_npz(volume: Volume, path: str) -> None:
 _RAW_NAME = re.compile(r"(\d+)x(\d+)x(\d+)_(u?int\d+|float\d+)", re.IGNORECASE)
 
 
-def _load_raw(path: str, shape=None, dtype=None, byteorder: str = "little", offset: int = 0,
-              **hints) -> Volume:
+def raw_layout(path: str, shape=None, dtype=None, byteorder: str = "little",
+               offset: int = 0):
+    """``(shape, dtype with its byte order, offset)`` of a headerless raw
+    file, from the hints or a name like ``name_256x256x128_uint8.raw``,
+    checked against the file's size (what :func:`load` and
+    :func:`fieldray.bricks.write_bricked`, through ``np.memmap``, read)."""
     if shape is None or dtype is None:
         m = _RAW_NAME.search(os.path.basename(path))
         if m is None:
@@ -431,6 +455,12 @@ def _load_raw(path: str, shape=None, dtype=None, byteorder: str = "little", offs
     if actual != expected:
         raise ValueError(f"{path}: size is {actual} bytes, but shape {shape} of {dt.name} "
                          f"with offset {offset} needs {expected} bytes")
+    return shape, dt, offset
+
+
+def _load_raw(path: str, shape=None, dtype=None, byteorder: str = "little", offset: int = 0,
+              **hints) -> Volume:
+    shape, dt, offset = raw_layout(path, shape, dtype, byteorder, offset)
     data = np.fromfile(path, dtype=dt, offset=offset).reshape(shape)
     if not dt.isnative:
         data = data.astype(dt.newbyteorder("="))
@@ -440,3 +470,96 @@ def _load_raw(path: str, shape=None, dtype=None, byteorder: str = "little", offs
 def _save_raw(volume: Volume, path: str) -> None:
     with open(path, "wb") as f:
         np.asarray(volume.array).astype(volume.dtype.newbyteorder("<"), copy=False).tofile(f)
+
+
+# -- Zarr -------------------------------------------------------------------
+
+def _load_zarr(path: str, **hints) -> Volume:
+    from .bricks import BrickStore, is_bricked
+    from .resources import check_memory
+
+    if is_bricked(path):
+        store = BrickStore(path)
+        if hints:  # the hints win, as for other formats (the store keeps its own)
+            return store.lazy_volume(hints.get("spacing"), hints.get("origin"))
+        return store.volume
+    arr, spacing, origin = open_zarr_array(path)
+    check_memory(float(np.prod(arr.shape)) * np.dtype(arr.dtype).itemsize, "path",
+                 f"the {arr.shape} array of {path}")
+    try:
+        data = np.asarray(arr[0:arr.shape[0]])
+    except Exception as e:
+        raise FormatError(f"{path}: not a readable Zarr array ({type(e).__name__}: {e})") from e
+    return _volume(data, path, spacing, origin, hints)
+
+
+class _Leading:
+    """A Zarr array with leading axes of size 1 (OME's t, c) seen as 3-D:
+    ``a[z0:z1]`` reads rows of the last three axes."""
+
+    def __init__(self, arr, lead: int):
+        self._arr, self._lead = arr, lead
+        self.shape, self.dtype = tuple(arr.shape[lead:]), arr.dtype
+
+    def __getitem__(self, rows):
+        return self._arr[(0,) * self._lead + (rows,)]
+
+
+def open_zarr_array(path: str):
+    """``(array, spacing, origin)`` of a Zarr store that is not a bricked
+    fieldray store: a root array (spacing 1, origin 0), or a group with OME
+    ``multiscales`` metadata (0.4 or 0.5: its first level, and the ``scale``
+    and ``translation`` of that level and of the multiscale) or an array
+    ``"0"``. ``array[z0:z1]`` reads rows; nothing else is read here."""
+    import zarr
+
+    try:
+        node = zarr.open(path, mode="r")
+    except Exception as e:
+        raise FormatError(f"{path}: not a readable Zarr store ({type(e).__name__}: {e})") \
+            from e
+    spacing, origin = (1.0, 1.0, 1.0), (0.0, 0.0, 0.0)
+    if isinstance(node, zarr.Array):
+        arr, axes = node, None
+    else:
+        attrs = dict(node.attrs)
+        ms = (attrs.get("ome") or {}).get("multiscales") or attrs.get("multiscales")
+        try:
+            if ms:
+                m = ms[0]
+                level = m["datasets"][0]
+                arr, axes = node[level["path"]], m.get("axes")
+                scale, shift = _ome_transform(level.get("coordinateTransformations", []),
+                                              m.get("coordinateTransformations", []),
+                                              arr.ndim)
+                spacing, origin = tuple(scale[-3:][::-1]), tuple(shift[-3:][::-1])
+            elif "0" in node:
+                arr, axes = node["0"], None
+            else:
+                raise KeyError("no array '0' and no OME multiscales metadata")
+        except (KeyError, TypeError, IndexError, ValueError) as e:
+            raise FormatError(f"{path}: not a readable OME-Zarr group "
+                              f"({type(e).__name__}: {e})") from None
+    lead = arr.ndim - 3
+    if lead < 0 or any(n != 1 for n in arr.shape[:lead]):
+        raise FormatError(f"{path}: expected a 3-D array [z, y, x] (leading axes of size 1 "
+                          f"allowed), got shape {arr.shape}")
+    if axes:
+        names = [a.get("name") if isinstance(a, dict) else a for a in axes][lead:]
+        if set(names) == {"x", "y", "z"} and names != ["z", "y", "x"]:
+            raise FormatError(f"{path}: expected the spatial axes in the order z, y, x, "
+                              f"got {names}")
+    return (arr if lead == 0 else _Leading(arr, lead)), spacing, origin
+
+
+def _ome_transform(level: list, multiscale: list, ndim: int):
+    """Per-axis ``(scale, translation)`` of an OME level: its own
+    transformations, then those of the multiscale."""
+    scale, shift = np.ones(ndim), np.zeros(ndim)
+    for t in list(level) + list(multiscale):
+        if t.get("type") == "scale":
+            s = np.asarray(t["scale"], dtype=np.float64)
+            scale, shift = scale * s, shift * s
+        elif t.get("type") == "translation":
+            shift = shift + np.asarray(t["translation"], dtype=np.float64)
+    return [float(v) for v in scale], [float(v) for v in shift]

@@ -48,12 +48,57 @@ class Volume:
                                  f"{tuple(int(i) for i in np.argwhere(bad)[0])})")
         view = a.view()
         view.flags.writeable = False
-        self._array = view
+        self._array: np.ndarray | None = view
+        self._load = None
+        self._shape: tuple[int, int, int] = a.shape
+        self._dtype = a.dtype
         self._spacing = vec3(spacing, "spacing", positive=True)
         self._origin = vec3(origin, "origin")
         self._range: tuple[float, float] | None = None
         self._robust: tuple[float, float] | None = None
         self._source: dict | None = None
+        self._bricks = None
+
+    @classmethod
+    def lazy(cls, load, shape, dtype, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), *,
+             value_range=None, robust_range=None, bricks=None) -> Volume:
+        """A volume whose samples ``load()`` returns when :attr:`array` is
+        first touched (then checked like any volume's, and kept); shape,
+        dtype, geometry and, when given, ``value_range`` (:attr:`range`) and
+        ``robust_range`` are known without reading them. ``bricks``: the
+        :class:`fieldray.bricks.BrickStore` the samples come from, kept as
+        :attr:`bricks` (what :func:`fieldray.load` of a bricked ``.zarr``
+        store returns)."""
+        try:
+            shape = tuple(int(n) for n in shape)
+        except (TypeError, ValueError):
+            raise TypeError(f"shape: expected (nz, ny, nx), got {shape!r}") from None
+        if len(shape) != 3 or min(shape) < 2:
+            raise ValueError(f"shape: expected three sizes >= 2 (nz, ny, nx), got {shape}")
+        dtype = np.dtype(dtype)
+        if dtype not in NATIVE_DTYPES:
+            raise TypeError(f"dtype: expected one of uint8, uint16, float32, got {dtype}")
+        v = cls.__new__(cls)
+        v._array, v._load = None, load
+        v._shape, v._dtype = shape, dtype
+        v._spacing = vec3(spacing, "spacing", positive=True)
+        v._origin = vec3(origin, "origin")
+        v._range = None if value_range is None else tuple(float(x) for x in value_range)
+        v._robust = None if robust_range is None else tuple(float(x) for x in robust_range)
+        v._source = None
+        v._bricks = bricks
+        return v
+
+    @property
+    def loaded(self) -> bool:
+        """False while the samples of a :meth:`lazy` volume are not read yet."""
+        return self._array is not None
+
+    @property
+    def bricks(self):
+        """The :class:`fieldray.bricks.BrickStore` this volume was loaded
+        from (``fieldray.load("x.zarr")`` of a bricked store), else None."""
+        return self._bricks
 
     # -- where the grid came from (set by fieldray.load) --------------------
 
@@ -147,7 +192,14 @@ class Volume:
 
     @property
     def array(self) -> np.ndarray:
-        """The samples, ``[z, y, x]``, read-only."""
+        """The samples, ``[z, y, x]``, read-only (read now if the volume is
+        :meth:`lazy` and they were not yet)."""
+        if self._array is None:
+            a = Volume(self._load()).array  # the checks of any volume
+            if a.shape != self._shape or a.dtype != self._dtype:
+                raise ValueError(f"array: the lazy volume's samples have shape {a.shape} and "
+                                 f"dtype {a.dtype}, expected {self._shape} and {self._dtype}")
+            self._array, self._load = a, None
         return self._array
 
     @property
@@ -163,11 +215,11 @@ class Volume:
     @property
     def shape(self) -> tuple[int, int, int]:
         """Array shape ``(nz, ny, nx)``."""
-        return self._array.shape
+        return self._shape
 
     @property
     def dtype(self) -> np.dtype:
-        return self._array.dtype
+        return self._dtype
 
     @property
     def bounds(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
@@ -193,7 +245,8 @@ class Volume:
     def range(self) -> tuple[float, float]:
         """``(min, max)`` of the samples."""
         if self._range is None:
-            self._range = (float(self._array.min()), float(self._array.max()))
+            a = self.array
+            self._range = (float(a.min()), float(a.max()))
         return self._range
 
     @property
@@ -203,7 +256,7 @@ class Volume:
         that ignores a few outliers; the full :attr:`range` where those
         coincide (a volume of two values)."""
         if self._robust is None:
-            a = self._array.ravel()
+            a = self.array.ravel()
             step = max(1, a.size // 2_000_000)
             lo, hi = (float(v) for v in np.percentile(a[::step], (0.1, 99.9)))
             self._robust = (lo, hi) if hi > lo else self.range
