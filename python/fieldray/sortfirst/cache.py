@@ -226,7 +226,8 @@ def recorded_path(bounds, frames: int = 120, seed: int = 0, *, fov: float = 30.0
     az0, el0 = rng.uniform(0, 360), rng.uniform(10, 30)
     az1 = az0 + rng.uniform(60, 100)
     el2, zoom = el0 + rng.uniform(-10, 10), rng.uniform(2.5, 3.5)
-    pan = rng.uniform(-0.35, 0.35, 2)
+    a = rng.uniform(0, 2 * math.pi)
+    pan = rng.uniform(0.25, 0.4) * np.array([math.cos(a), math.sin(a)])  # of the radius
     # (azimuth, elevation, zoom, pan right, pan up) at the phase boundaries.
     keys = np.array([
         [az0, el0, 1.0, 0.0, 0.0],

@@ -262,17 +262,21 @@ def ray_box_lengths(origins, dirs, lo, hi) -> np.ndarray:
         sl = slice(s, s + step)
         t0 = np.zeros((len(o[sl]), len(lo)))
         t1 = np.full_like(t0, np.inf)
+        ta, tb = np.empty_like(t0), np.empty_like(t0)
         for a in range(3):
             oa, ia = o[sl, a, None], inv[sl, a, None]
-            flat = d[sl, a] == 0
             with np.errstate(invalid="ignore"):
-                ta, tb = (lo[:, a] - oa) * ia, (hi[:, a] - oa) * ia
-            enter, leave = np.minimum(ta, tb), np.maximum(ta, tb)
-            # A ray parallel to the slab is inside it everywhere or nowhere.
-            inside = (lo[:, a] <= oa) & (oa <= hi[:, a])
-            enter = np.where(flat[:, None], np.where(inside, -np.inf, np.inf), enter)
-            leave = np.where(flat[:, None], np.where(inside, np.inf, -np.inf), leave)
-            np.maximum(t0, enter, out=t0)
-            np.minimum(t1, leave, out=t1)
-        out[sl] = np.maximum(t1 - t0, 0.0) * speed[sl, None]
+                np.multiply(lo[:, a] - oa, ia, out=ta)
+                np.multiply(hi[:, a] - oa, ia, out=tb)
+            flat = d[sl, a] == 0
+            if flat.any():
+                # A ray parallel to the slab is inside it everywhere or nowhere
+                # (nowhere: an exit at t = -1, before every ray starts).
+                inside = (lo[:, a] <= oa[flat]) & (oa[flat] <= hi[:, a])
+                ta[flat] = np.where(inside, -np.inf, -1.0)
+                tb[flat] = np.where(inside, np.inf, -1.0)
+            np.maximum(t0, np.minimum(ta, tb), out=t0)
+            np.minimum(t1, np.maximum(ta, tb), out=t1)
+        np.subtract(t1, t0, out=t1)
+        out[sl] = np.maximum(t1, 0.0) * speed[sl, None]
     return out
