@@ -65,7 +65,7 @@ def _basis(camera):
 
 def camera_rays(camera: Camera, px, py, width: int, height: int):
     """The rays of the core's ``Camera::ray`` through pixel ``(px, py)``
-    (column, row from the top; arrays of the same shape, fractional allowed)
+    (column, row from the top; arrays that broadcast, fractional allowed)
     of a ``width × height`` image: through the point ``(px + 0.5, py + 0.5)``,
     so integer ``px, py`` give the pixel centres the renderer samples.
     Returns ``(origins, dirs)``, float64 arrays ``(N, 3)`` (unit directions),
@@ -73,7 +73,7 @@ def camera_rays(camera: Camera, px, py, width: int, height: int):
     _check_camera(camera)
     w, h = _check_size(width, height)
     f32 = np.float32
-    px, py = np.broadcast_arrays(np.asarray(px, f32).ravel(), np.asarray(py, f32).ravel())
+    px, py = (a.ravel() for a in np.broadcast_arrays(np.asarray(px, f32), np.asarray(py, f32)))
     eye, forward, right, up, half = _basis(camera)
     aspect = f32(w) / f32(h)
     sx = (f32(2.0) * (px + f32(0.5)) / f32(w) - f32(1.0))[:, None]
