@@ -415,6 +415,42 @@ def test_slab_form_equals_the_whole_volume_function(name, dtype, monkeypatch, tm
         assert whole.array.max() == (1.0 if dtype == np.float32 else 255)
 
 
+def test_cli_converts_an_analytic_dataset_slab_by_slab(tmp_path, monkeypatch):
+    """dataset:marschner_lobb:N never builds the whole volume: the
+    whole-volume function is not called and the peak stays far below it."""
+    def refuse(*args, **kw):
+        raise AssertionError("the whole volume was generated")
+    monkeypatch.setitem(datasets.BUILTIN, "marschner_lobb", refuse)
+    monkeypatch.setattr(datasets, "marschner_lobb", refuse)
+    out = tmp_path / "ml.zarr"
+    tracemalloc.start()
+    try:
+        assert main(["convert", "dataset:marschner_lobb:320", str(out), "--brick", "32",
+                     "--no-plain", "-q"]) == 0
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    nbytes = 320 ** 3 * 4
+    assert peak < nbytes / 4, f"peak {peak} bytes for a {nbytes}-byte volume"
+    store = BrickStore(out)
+    assert store.shape == (320, 320, 320) and store.nbricks == (10, 10, 10)
+    field = datasets.marschner_lobb_slabs(320)
+    np.testing.assert_array_equal(store.read(3, 1, 4)[1:34, 1:34, 1:34],
+                                  field(96, 129)[:, 32:65, 128:161])
+
+
+def test_sides_that_are_whole_multiples_of_the_brick(tmp_path):
+    """n − 1 a multiple of B on every axis: the last voxel row is the shared
+    top border of the last brick, and in the plain array too."""
+    a = sample_array(np.uint8, shape=(17, 33, 25))
+    store = write_bricked(a, tmp_path / "m.zarr", brick=8)
+    assert store.nbricks == (2, 4, 3)
+    for index in np.ndindex(store.nbricks):
+        np.testing.assert_array_equal(store.read(*index), expected_brick(a, index, 8, 1))
+    np.testing.assert_array_equal(store.to_volume().array, a)
+    np.testing.assert_array_equal(zarr.open_group(store.path, mode="r")["0"][...], a)
+
+
 def test_slab_generator_callable(tmp_path):
     a = sample_array(np.float32)
     calls = []

@@ -298,9 +298,9 @@ def write_bricked(source, path, brick: int = 128, apron: int = 1, bins: int = 64
                           byteorder=byteorder, offset=offset)
     nb = tuple(-(-(n - 1) // brick) for n in src.shape)
     side = brick + 1 + 2 * apron
-    # A slab, its edge-padded copy, the layer of bricks and its read-back.
+    # A slab of rows (and its converted copy), plus a few rows of bricks.
     layer = float(side) * (nb[1] * brick + side) * (nb[2] * brick + side)
-    check_memory(4 * layer * src.dtype.itemsize + 3 * layer, "brick",
+    check_memory(2.5 * layer * max(src.dtype.itemsize, src.source_dtype.itemsize), "brick",
                  f"a layer of {nb[1]}x{nb[2]} bricks of {side}^3 voxels")
     with _atomic_folder(path) as tmp:
         _write(src, tmp, brick, apron, bins, plain, progress)
@@ -344,14 +344,18 @@ def _write(src: SlabSource, path: str, B: int, A: int, bins: int, plain: bool, p
         lo, hi = min(lo, float(own.min())), max(hi, float(own.max()))
         s0, s1 = -(-r0 * plane // step), -(-r1 * plane // step)
         sample[s0:s1] = own.ravel()[s0 * step - r0 * plane::step]
-        if level0 is not None:
-            level0[r0:r1] = own
-        padded = np.pad(slab, ((z0 - k0, k1 - z1), (A, nby * B + A - (ny - 1)),
-                               (A, nbx * B + A - (nx - 1))), mode="edge")
-        # Windows of S x S every B voxels in y and x: (S, nby, nbx, S, S), a view.
-        windows = np.lib.stride_tricks.sliding_window_view(padded, (S, S), axis=(1, 2))
-        bricks[bz] = windows[:, ::B, ::B].transpose(1, 2, 0, 3, 4)
-        del slab, padded, windows
+        kz = np.clip(np.arange(k0, k1 + 1), 0, nz - 1) - z0  # edge replication in z
+        for by in range(nby):
+            if level0 is not None:  # a row of chunks at a time: bounded buffers
+                y0, y1 = by * B, (ny if by == nby - 1 else (by + 1) * B)
+                level0[r0:r1, y0:y1] = own[:, y0:y1]
+            jy = np.clip(np.arange(by * B - A, by * B + B + A + 1), 0, ny - 1)
+            rows = np.pad(slab[np.ix_(kz, jy)], ((0, 0), (0, 0), (A, nbx * B + A - (nx - 1))),
+                          mode="edge")
+            # Windows of S voxels every B in x: (S, S, nbx, S), a view; as bricks.
+            windows = np.lib.stride_tricks.sliding_window_view(rows, S, axis=2)[:, :, ::B]
+            bricks[bz, by] = windows.transpose(2, 0, 1, 3)
+        del slab, own
         if progress is not None:
             progress(bz + 1, total)
     rlo, rhi = (float(v) for v in np.percentile(sample, (0.1, 99.9), overwrite_input=True))
@@ -364,10 +368,10 @@ def _write(src: SlabSource, path: str, B: int, A: int, bins: int, plain: bool, p
     minmax = np.empty((*nb, 2), np.float64)
     masks = np.empty((*nb, bins // 8), np.uint8)
     for bz in range(nbz):
-        layer = bricks[bz]
         for by in range(nby):
+            row = bricks[bz, by]
             for bx in range(nbx):
-                inner = _inner(layer[by, bx], (bz, by, bx), src.shape, B, A)
+                inner = _inner(row[bx], (bz, by, bx), src.shape, B, A)
                 minmax[bz, by, bx] = inner.min(), inner.max()
                 masks[bz, by, bx] = _mask(inner, to_bin, bins)
         if progress is not None:

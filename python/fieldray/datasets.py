@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -48,24 +46,26 @@ def _cube(a: np.ndarray, n: int, lo: float, hi: float, dtype) -> Volume:
 
 
 #: Voxels computed at once by a :class:`SlabField` (bounds its float64 temporaries).
-_ROWS_VOXELS = 1 << 22
+_ROWS_VOXELS = 1 << 18
 
 
-@dataclass(frozen=True)
 class SlabField:
     """An n³ field on ``[lo, hi]³`` computed in z slabs: ``field(z0, z1)``
     is rows ``z0 .. z1 - 1`` (``[z1 - z0, n, n]`` of :attr:`dtype`), the same
-    samples as those rows of :meth:`volume`. ``rows(c_z, c)`` is the formula
-    (float64, values in [0, 1] after dividing by ``scale()``) for the z
-    coordinates ``c_z`` over the grid coordinates ``c``. What
-    :func:`fieldray.bricks.write_bricked` takes as a slab generator."""
+    samples as those rows of :meth:`volume`; what
+    :func:`fieldray.bricks.write_bricked` takes as a slab generator. The
+    formula is ``rows(z, plane(y, x))`` (float64; ``z`` a column of z
+    coordinates, ``plane`` its part that does not depend on z, computed
+    once), divided by its maximum over the grid when ``normalize`` (one
+    more pass over the slabs, on first use), then stored as ``dtype``."""
 
-    n: int
-    lo: float
-    hi: float
-    dtype: np.dtype
-    rows: Callable[[np.ndarray, np.ndarray], np.ndarray]
-    scale: Callable[[], float] = lambda: 1.0
+    def __init__(self, n: int, lo: float, hi: float, dtype, plane, rows,
+                 normalize: bool = False):
+        self.n, self.lo, self.hi = int(n), float(lo), float(hi)
+        self.dtype = np.dtype(dtype)
+        self._plane_of, self._rows = plane, rows
+        self._plane = None
+        self._scale = None if normalize else 1.0
 
     @property
     def shape(self) -> tuple[int, int, int]:
@@ -80,42 +80,40 @@ class SlabField:
     def origin(self) -> tuple[float, float, float]:
         return (self.lo, self.lo, self.lo)
 
-    def coordinates(self) -> np.ndarray:
+    def _coordinates(self) -> np.ndarray:
         return np.linspace(self.lo, self.hi, self.n, dtype=np.float64)
 
     def raw(self, z0: int, z1: int) -> np.ndarray:
         """Rows ``z0 .. z1 - 1`` of the formula, before scaling (float64)."""
-        c = self.coordinates()
-        return np.broadcast_to(self.rows(c[z0:z1, None, None], c), (z1 - z0, self.n, self.n))
+        c = self._coordinates()
+        if self._plane is None:
+            self._plane = self._plane_of(c[None, :, None], c[None, None, :])
+        return np.broadcast_to(self._rows(c[z0:z1, None, None], self._plane),
+                               (z1 - z0, self.n, self.n))
+
+    def _steps(self, z0: int, z1: int):
+        step = max(1, _ROWS_VOXELS // (self.n * self.n))  # a few rows: small temporaries
+        return ((a, min(a + step, z1)) for a in range(z0, z1, step))
+
+    def scale(self) -> float:
+        """What the formula is divided by (its maximum if normalized, else 1)."""
+        if self._scale is None:
+            self._scale = max(float(self.raw(a, b).max()) for a, b in self._steps(0, self.n))
+        return self._scale
 
     def __call__(self, z0: int, z1: int) -> np.ndarray:
         if not (isinstance(z0, (int, np.integer)) and isinstance(z1, (int, np.integer))
                 and 0 <= z0 < z1 <= self.n):
             raise ValueError(f"z0, z1: expected 0 <= z0 < z1 <= {self.n}, got {z0}, {z1}")
-        out = np.empty((z1 - z0, self.n, self.n), np.dtype(self.dtype))
-        step = max(1, _ROWS_VOXELS // (self.n * self.n))
+        out = np.empty((z1 - z0, self.n, self.n), self.dtype)
         scale = self.scale()
-        for a in range(z0, z1, step):  # a few rows at a time: small temporaries
-            b = min(a + step, z1)
+        for a, b in self._steps(z0, z1):
             out[a - z0:b - z0] = _quantize(self.raw(a, b) / scale, self.dtype)
         return out
 
     def volume(self) -> Volume:
+        """All rows, as a :class:`Volume`."""
         return Volume(self(0, self.n), spacing=self.spacing, origin=self.origin)
-
-
-def _max_of(field_rows, n: int, lo: float, hi: float) -> Callable[[], float]:
-    """The maximum of the formula over the whole grid, computed once, slab by
-    slab, when first asked (the normalization of a field scaled to max 1)."""
-    cache: list[float] = []
-
-    def scale() -> float:
-        if not cache:
-            f = SlabField(n, lo, hi, np.float32, field_rows)
-            step = max(1, _ROWS_VOXELS // (n * n))
-            cache.append(max(float(f.raw(a, min(a + step, n)).max()) for a in range(0, n, step)))
-        return cache[0]
-    return scale
 
 
 def marschner_lobb_slabs(n: int = 64, fm: float = 6.0, alpha: float = 0.25,
@@ -123,12 +121,13 @@ def marschner_lobb_slabs(n: int = 64, fm: float = 6.0, alpha: float = 0.25,
     """:func:`marschner_lobb` in slabs (any ``n``: no memory check)."""
     n = _check_n(n, per_voxel=0)
 
-    def rows(z, c):
-        y, x = c[None, :, None], c[None, None, :]
+    def plane(y, x):
         r = np.sqrt(x * x + y * y)
-        rho_r = np.cos(2 * np.pi * fm * np.cos(np.pi * r / 2))
+        return np.cos(2 * np.pi * fm * np.cos(np.pi * r / 2))  # rho_r
+
+    def rows(z, rho_r):
         return (1 - np.sin(np.pi * z / 2) + alpha * (1 + rho_r)) / (2 * (1 + alpha))
-    return SlabField(n, -1.0, 1.0, np.dtype(dtype), rows)
+    return SlabField(n, -1.0, 1.0, dtype, plane, rows)
 
 
 def marschner_lobb(n: int = 64, fm: float = 6.0, alpha: float = 0.25,
@@ -145,14 +144,16 @@ def hydrogen_slabs(n: int = 128, dtype=np.float32) -> SlabField:
     of 1 is one more pass over the slabs, done on first use)."""
     n = _check_n(n, per_voxel=0)
 
-    def rows(z, c):
-        y, x = c[None, :, None], c[None, None, :]
-        r2 = x * x + y * y + z * z
+    def plane(y, x):
+        return x * x + y * y
+
+    def rows(z, xy2):
+        r2 = xy2 + z * z
         r = np.sqrt(r2)
         # ψ ∝ r² e^{−r/3} (3 cos²θ − 1) = e^{−r/3} (3 z² − r²)
         psi = np.exp(-r / 3) * (3 * z * z - r2)
         return psi * psi
-    return SlabField(n, -24.0, 24.0, np.dtype(dtype), rows, _max_of(rows, n, -24.0, 24.0))
+    return SlabField(n, -24.0, 24.0, dtype, plane, rows, normalize=True)
 
 
 def hydrogen(n: int = 128, dtype=np.float32) -> Volume:
