@@ -113,7 +113,8 @@ class SlabSource:
                        *geometry(source.spacing, source.origin), name=source.path)
         if isinstance(source, Volume):
             if not source.loaded and source.bricks is not None:  # not densified for this
-                return cls.open(source.bricks, spacing=source.spacing, origin=source.origin)
+                sp, org = geometry(source.spacing, source.origin)
+                return cls.open(source.bricks, spacing=sp, origin=org)
             return cls(_rows(source.array), source.shape, source.dtype,
                        *geometry(source.spacing, source.origin))
         if isinstance(source, (str, os.PathLike)):

@@ -57,7 +57,7 @@ class Volume:
         self._range: tuple[float, float] | None = None
         self._robust: tuple[float, float] | None = None
         self._source: dict | None = None
-        self._bricks = None
+        self._bricks = None  # (Volume.lazy sets these same fields)
 
     @classmethod
     def lazy(cls, load, shape, dtype, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), *,
