@@ -26,10 +26,13 @@ def test_window_with_domain_equals_whole_volume(model, extra):
     cam = fr.Camera(eye=(c[0] + 0.01, c[1] - 0.02, c[2] + 6), target=c, up=(0, 1, 0), fov=12)
     sub = _window(v, 12, 36, 6, 30)
     full = fr.Renderer(v, tf).render(cam, (96, 96), model=model, **extra)
-    win = fr.Renderer(sub, tf).render(cam, (96, 96), domain=v.bounds, model=model, **extra)
+    win = fr.Renderer(sub, tf).render(cam, (96, 96), domain=v, model=model, **extra)
     centre = (slice(36, 60), slice(36, 60))
     assert full[centre][..., 3].min() > 0.05  # the block sees the volume
-    assert np.abs(full[centre] - win[centre]).max() <= 1e-5
+    if model == "ea":  # the same numbers: bit for bit
+        assert np.array_equal(full[centre], win[centre])
+    else:  # the window's blocks (offset 12, 6) are not the whole grid's
+        assert np.abs(full[centre] - win[centre]).max() <= 1e-5
 
 
 def test_domain_keeps_the_lattice_of_the_whole_volume():
@@ -45,9 +48,9 @@ def test_domain_keeps_the_lattice_of_the_whole_volume():
     c = v.center
     cam = fr.Camera(eye=(c[0] + 0.01, c[1] - 0.02, c[2] + 6), target=c, up=(0, 1, 0), fov=12)
     full = fr.Renderer(v, tf).render(cam, (64, 64), step=0.7)
-    win = fr.Renderer(sub, tf).render(cam, (64, 64), step=0.7, domain=v.bounds)
+    win = fr.Renderer(sub, tf).render(cam, (64, 64), step=0.7, domain=v)
     off = fr.Renderer(sub, tf).render(cam, (64, 64), step=0.7)
-    assert np.abs(full - win).max() <= 1e-5
+    assert np.array_equal(full, win)
     assert np.abs(full - off).max() > 1e-3
 
 
@@ -56,5 +59,11 @@ def test_domain_is_checked():
     r = fr.Renderer(v)
     with pytest.raises(TypeError, match="domain"):
         r.render(size=(8, 8), domain=(1, 2))
-    with pytest.raises(ValueError, match="domain"):
-        r.render(size=(8, 8), domain=((0, 0, 0), (0, 1, 1)))
+    with pytest.raises(ValueError, match="domain"):  # not inside the whole volume
+        r.render(size=(8, 8), domain=((0, 0, 0), (8, 8, 8)))
+    with pytest.raises(ValueError, match="domain"):  # off the whole volume's grid
+        r.render(size=(8, 8), domain=((0.5, 0, 0), (32, 32, 32)))
+    big = fr.Volume(np.zeros((16, 16, 32), np.float32))
+    with pytest.raises(ValueError, match="illumination"):
+        fr.Renderer(fr.Volume(v.array[:, :, :8].copy())).render(
+            size=(8, 8), model="shadow", domain=big)

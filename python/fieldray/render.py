@@ -345,19 +345,23 @@ class Renderer:
         equal to the same pixels of the full image (jitter included);
         :attr:`tile_costs` then says what each tile of it cost.
 
-        ``domain=((x0, y0, z0), (x1, y1, z1))`` is the world box of the
-        whole volume when this renderer's volume is a window of it (one
-        rank's bricks under sort-first rendering): each ray keeps the whole
-        volume's sample lattice, so the window gives the whole volume's
-        pixels wherever it holds every sample they need."""
+        ``domain`` is the whole volume when this renderer's volume is a block
+        of it (one rank's bricks under sort-first rendering): a Volume (its
+        samples are not read) or ``(origin, shape)``. Rays then keep the
+        whole volume's sample lattice and voxel coordinates, so the block
+        gives the whole volume's pixels, bit for bit, wherever it holds every
+        sample they need."""
         if domain is not None:
             try:
-                lo, hi = (tuple(float(c) for c in v) for v in domain)
-                assert len(lo) == len(hi) == 3
+                origin, shape = ((domain.origin, domain.shape) if hasattr(domain, "shape")
+                                 else domain)
+                origin = tuple(float(c) for c in origin)
+                nz, ny, nx = (int(n) for n in shape)
+                assert len(origin) == 3
             except (TypeError, ValueError, AssertionError):
-                raise TypeError(f"domain: expected ((x0, y0, z0), (x1, y1, z1)), "
+                raise TypeError(f"domain: expected the whole Volume or (origin, shape), "
                                 f"got {domain!r:.80}") from None
-            domain = (lo, hi)
+            domain = (origin, (nx, ny, nz))
         if region is not None:
             try:
                 region = tuple(int(v) for v in region)

@@ -3,13 +3,13 @@
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::camera::{Camera, Projection};
-use fieldray::geometry::{Aabb, V3};
 use fieldray::grid::{Grid, Scalar};
 use fieldray::illum::table::{AmbientTable, Axes};
 use fieldray::illum::{Illumination, Kind, Light};
 use fieldray::interval::{Interval, Reconstruction};
 use fieldray::render::{
-    DirectionalLight, Image, IntervalOptions, Model, Region, RenderOptions, Renderer, Shading,
+    DirectionalLight, Domain, Image, IntervalOptions, Model, Region, RenderOptions, Renderer,
+    Shading,
 };
 use fieldray::transfer::{ControlPoint, PreintTable, TransferFunction};
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
@@ -159,7 +159,7 @@ struct IntervalArg {
 struct FrameArg {
     size: (usize, usize),
     region: Option<(usize, usize, usize, usize)>,
-    domain: Option<([f32; 3], [f32; 3])>,
+    domain: Option<([f32; 3], [usize; 3])>,
     step: f32,
     shading: Option<ShadingArg>,
     preintegrated: bool,
@@ -212,10 +212,7 @@ impl FrameArg {
             region: self
                 .region
                 .map(|(x0, y0, x1, y1)| Region { x0, y0, x1, y1 }),
-            domain: self.domain.map(|(lo, hi)| Aabb {
-                lo: V3::from_array(lo),
-                hi: V3::from_array(hi),
-            }),
+            domain: self.domain.map(|(origin, dims)| Domain { origin, dims }),
             step: self.step,
             shading: self.shading.map(|s| Shading {
                 ambient: s.ambient,

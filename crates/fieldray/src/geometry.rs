@@ -161,7 +161,9 @@ pub struct Dda {
     pub(crate) step: [i64; 3],
     pub(crate) t_max: [f32; 3],
     pub(crate) t_delta: [f32; 3],
-    pub(crate) dims: [i64; 3],
+    /// The cells walked: `lo ≤ cell < hi` (spans are numbered from `lo`).
+    pub(crate) lo: [i64; 3],
+    pub(crate) hi: [i64; 3],
     pub(crate) t: f32,
     pub(crate) t_end: f32,
 }
@@ -169,9 +171,18 @@ pub struct Dda {
 impl Dda {
     #[inline(always)]
     pub fn new(ray: &Ray, dims: [usize; 3], t_start: f32, t_end: f32) -> Self {
+        Self::within(ray, [0; 3], dims, t_start, t_end)
+    }
+
+    /// The traversal of the `dims` cells from cell `lo` of a larger grid,
+    /// the ray in that grid's coordinates: the same crossings as a walk of
+    /// the larger grid, the spans numbered from `lo`.
+    #[inline(always)]
+    pub fn within(ray: &Ray, lo: [usize; 3], dims: [usize; 3], t_start: f32, t_end: f32) -> Self {
         let o = ray.origin.to_array();
         let d = ray.dir.to_array();
-        let dims_i = [dims[0] as i64, dims[1] as i64, dims[2] as i64];
+        let lo = lo.map(|v| v as i64);
+        let hi = [0, 1, 2].map(|a| lo[a] + dims[a] as i64);
         // Start from the midpoint of the first tiny piece of the interval so that
         // a start exactly on a face selects the cell the ray enters.
         let probe = t_start + (t_end - t_start).min(1e-4) * 0.5;
@@ -181,7 +192,7 @@ impl Dda {
         let mut t_delta = [f32::INFINITY; 3];
         for a in 0..3 {
             let p = o[a] + d[a] * probe;
-            cell[a] = (p.floor() as i64).clamp(0, dims_i[a] - 1);
+            cell[a] = (p.floor() as i64).clamp(lo[a], hi[a] - 1);
             if d[a] > 0.0 {
                 step[a] = 1;
                 t_delta[a] = 1.0 / d[a];
@@ -197,7 +208,8 @@ impl Dda {
             step,
             t_max,
             t_delta,
-            dims: dims_i,
+            lo,
+            hi,
             t: t_start,
             t_end,
         }
@@ -213,7 +225,7 @@ impl Iterator for Dda {
             return None;
         }
         for a in 0..3 {
-            if self.cell[a] < 0 || self.cell[a] >= self.dims[a] {
+            if self.cell[a] < self.lo[a] || self.cell[a] >= self.hi[a] {
                 return None;
             }
         }
@@ -239,9 +251,9 @@ impl Iterator for Dda {
         }
         let span = CellSpan {
             cell: [
-                self.cell[0] as usize,
-                self.cell[1] as usize,
-                self.cell[2] as usize,
+                (self.cell[0] - self.lo[0]) as usize,
+                (self.cell[1] - self.lo[1]) as usize,
+                (self.cell[2] - self.lo[2]) as usize,
             ],
             t_in: self.t,
             t_out,
@@ -256,6 +268,36 @@ impl Iterator for Dda {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn dda_within_a_window_takes_the_whole_grids_crossings() {
+        let ray = Ray {
+            origin: V3::new(-3.1, 2.2, 40.5),
+            dir: V3::new(0.61, 0.23, -0.91),
+        };
+        let (lo, dims) = ([4usize, 3, 8], [9usize, 12, 30]);
+        let boxed = Aabb {
+            lo: V3::new(lo[0] as f32, lo[1] as f32, lo[2] as f32),
+            hi: V3::new(
+                (lo[0] + dims[0]) as f32,
+                (lo[1] + dims[1]) as f32,
+                (lo[2] + dims[2]) as f32,
+            ),
+        };
+        let (ta, tb) = boxed.intersect(&ray).unwrap();
+        // Over the window's stretch of the ray: the whole grid's spans,
+        // numbered from the window's corner.
+        let whole: Vec<CellSpan> = Dda::new(&ray, [20, 20, 50], ta, tb)
+            .filter(|s| (0..3).all(|a| s.cell[a] >= lo[a] && s.cell[a] < lo[a] + dims[a]))
+            .map(|s| CellSpan {
+                cell: [0, 1, 2].map(|a| s.cell[a] - lo[a]),
+                ..s
+            })
+            .collect();
+        let win: Vec<CellSpan> = Dda::within(&ray, lo, dims, ta, tb).collect();
+        assert!(win.len() > 5);
+        assert_eq!(win, whole);
+    }
 
     fn unit_box() -> Aabb {
         Aabb {

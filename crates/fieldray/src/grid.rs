@@ -41,6 +41,12 @@ impl Scalar for f32 {
 }
 
 /// A borrowed view of a volume: no copy of the samples.
+///
+/// A grid may be a *window* of a larger one ([`Grid::within`]: one rank's
+/// bricks under sort-first rendering): its voxel coordinates are then the
+/// whole grid's, and only the indexing subtracts the window's offset, so a
+/// sample at a position is computed from the same numbers, bit for bit, as
+/// in the whole grid.
 #[derive(Debug, Clone, Copy)]
 pub struct Grid<'a, T: Scalar> {
     data: &'a [T],
@@ -48,6 +54,11 @@ pub struct Grid<'a, T: Scalar> {
     dims: [usize; 3],
     spacing: V3,
     origin: V3,
+    /// The window's first sample in the whole grid (0 for a whole grid).
+    offset: [usize; 3],
+    /// The whole grid's origin (its voxel coordinates' frame) and samples.
+    frame: V3,
+    whole: [usize; 3],
 }
 
 impl<'a, T: Scalar> Grid<'a, T> {
@@ -90,7 +101,65 @@ impl<'a, T: Scalar> Grid<'a, T> {
             dims,
             spacing: V3::from_array(spacing),
             origin: V3::from_array(origin),
+            offset: [0; 3],
+            frame: V3::from_array(origin),
+            whole: dims,
         })
+    }
+
+    /// This grid as the window of a whole grid of `whole` samples at
+    /// `origin` (the same spacing) that it is a block of.
+    pub fn within(self, origin: [f32; 3], whole: [usize; 3]) -> Result<Self> {
+        let frame = V3::from_array(origin);
+        let off = (self.origin - frame).div_elem(self.spacing).to_array();
+        let mut offset = [0usize; 3];
+        for a in 0..3 {
+            let o = off[a].round();
+            ensure_value!(
+                frame.to_array()[a].is_finite()
+                    && o >= 0.0
+                    && (off[a] - o).abs() <= 1e-3
+                    && o as usize + self.dims[a] <= whole[a],
+                "domain",
+                "the whole volume this one is a block of (same spacing, this volume's \
+                 origin on its grid, this volume inside it)",
+                format!("origin {origin:?}, dims {whole:?} (x, y, z)")
+            );
+            offset[a] = o as usize;
+        }
+        Ok(Self {
+            offset,
+            frame,
+            whole,
+            ..self
+        })
+    }
+
+    /// The window's first sample in the whole grid (see [`Grid::within`]).
+    pub fn offset(&self) -> [usize; 3] {
+        self.offset
+    }
+
+    /// Whether this grid is a window of a larger one.
+    pub fn is_window(&self) -> bool {
+        self.whole != self.dims
+    }
+
+    /// The whole grid's world-space bounding box (this grid's, unless it is
+    /// a window).
+    pub fn whole_bounds(&self) -> Aabb {
+        let ext = self.whole.map(|n| (n - 1) as f32);
+        Aabb {
+            lo: self.frame,
+            hi: self.frame + V3::from_array(ext).mul_elem(self.spacing),
+        }
+    }
+
+    /// Voxel coordinates of the whole grid → this window's (approximate:
+    /// for traversals of its blocks, never for samples).
+    #[inline(always)]
+    pub fn local(&self, u: V3) -> V3 {
+        u - V3::from_array(self.offset.map(|o| o as f32))
     }
 
     /// A 64-bit hash of the samples' bytes, for cache keys that must notice
@@ -125,23 +194,29 @@ impl<'a, T: Scalar> Grid<'a, T> {
     pub fn min_spacing(&self) -> f32 {
         self.spacing.x.min(self.spacing.y).min(self.spacing.z)
     }
-    /// World-space bounding box of the samples.
+    /// World-space bounding box of the samples. (For a window, the box
+    /// computed from the whole grid's numbers, so its faces on the whole
+    /// grid's faces are those faces exactly.)
     pub fn bounds(&self) -> Aabb {
-        let ext = V3::new(
-            (self.dims[0] - 1) as f32,
-            (self.dims[1] - 1) as f32,
-            (self.dims[2] - 1) as f32,
-        );
+        let [i0, j0, k0] = self.offset.map(|o| o as f32);
+        let [nx, ny, nz] = self.dims.map(|n| (n - 1) as f32);
+        let sp = self.spacing;
+        if !self.is_window() {
+            return Aabb {
+                lo: self.origin,
+                hi: self.origin + V3::new(nx, ny, nz).mul_elem(sp),
+            };
+        }
         Aabb {
-            lo: self.origin,
-            hi: self.origin + ext.mul_elem(self.spacing),
+            lo: self.frame + V3::new(i0, j0, k0).mul_elem(sp),
+            hi: self.frame + V3::new(i0 + nx, j0 + ny, k0 + nz).mul_elem(sp),
         }
     }
 
     /// World position → continuous voxel coordinates.
     #[inline]
     pub fn to_voxel(&self, p: V3) -> V3 {
-        (p - self.origin).div_elem(self.spacing)
+        (p - self.frame).div_elem(self.spacing)
     }
 
     #[inline(always)]
@@ -182,7 +257,7 @@ impl<'a, T: Scalar> Grid<'a, T> {
 
     #[inline(always)]
     fn cell(&self, ux: f32, uy: f32, uz: f32) -> (usize, [f32; 3]) {
-        cell_at(self.dims, ux, uy, uz)
+        cell_in(self.dims, self.offset, ux, uy, uz)
     }
 
     #[inline(always)]
@@ -254,21 +329,32 @@ pub(crate) unsafe fn interpolate_cell<E: Scalar>(
 #[inline(always)]
 #[allow(clippy::manual_clamp)] // NaN-safe on purpose: max/min return the number
 pub fn cell_at(dims: [usize; 3], ux: f32, uy: f32, uz: f32) -> (usize, [f32; 3]) {
+    cell_in(dims, [0; 3], ux, uy, uz)
+}
+
+/// [`cell_at`] for a window of `dims` samples from `off` of a larger grid,
+/// at the larger grid's voxel coordinates: the cell and fractions are found
+/// there (the same numbers as in the whole grid), the index in the window.
+#[inline(always)]
+#[allow(clippy::manual_clamp)] // NaN-safe on purpose: max/min return the number
+pub fn cell_in(dims: [usize; 3], off: [usize; 3], ux: f32, uy: f32, uz: f32) -> (usize, [f32; 3]) {
     let [nx, ny, nz] = dims;
+    let [ox, oy, oz] = off;
     // NaN-safe clamp (`max`/`min` return the number), so the conversions
-    // below always see a finite value in [0, n − 1].
-    let fx = ux.max(0.0).min((nx - 1) as f32);
-    let fy = uy.max(0.0).min((ny - 1) as f32);
-    let fz = uz.max(0.0).min((nz - 1) as f32);
-    // SAFETY: finite and within [0, n − 1] < i32::MAX (dims fit in memory).
+    // below always see a finite value in [o, o + n − 1].
+    let fx = ux.max(ox as f32).min((ox + nx - 1) as f32);
+    let fy = uy.max(oy as f32).min((oy + ny - 1) as f32);
+    let fz = uz.max(oz as f32).min((oz + nz - 1) as f32);
+    // SAFETY: finite and within [0, o + n − 1] < i32::MAX (dims fit in memory).
     let (i, j, k) = unsafe {
         (
-            fx.to_int_unchecked::<i32>().min(nx as i32 - 2),
-            fy.to_int_unchecked::<i32>().min(ny as i32 - 2),
-            fz.to_int_unchecked::<i32>().min(nz as i32 - 2),
+            fx.to_int_unchecked::<i32>().min((ox + nx) as i32 - 2),
+            fy.to_int_unchecked::<i32>().min((oy + ny) as i32 - 2),
+            fz.to_int_unchecked::<i32>().min((oz + nz) as i32 - 2),
         )
     };
-    let b = (k as usize * ny + j as usize) * nx + i as usize;
+    let (li, lj, lk) = (i as usize - ox, j as usize - oy, k as usize - oz);
+    let b = (lk * ny + lj) * nx + li;
     (b, [fx - i as f32, fy - j as f32, fz - k as f32])
 }
 
@@ -302,6 +388,47 @@ pub fn fingerprint(bytes: &[u8]) -> u64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_window_samples_bit_for_bit_as_the_whole_grid() {
+        let dims = [13, 11, 9];
+        let data: Vec<f32> = (0..dims.iter().product::<usize>())
+            .map(|i| ((i * 7919) % 1013) as f32 * 0.37)
+            .collect();
+        let (sp, org) = ([0.7, 1.3, 0.9], [-2.0, 5.5, 1.25]);
+        let whole = Grid::new(&data, dims, sp, org).unwrap();
+        let (off, wd) = ([3, 2, 4], [7, 6, 4]);
+        let block: Vec<f32> = (0..wd[2])
+            .flat_map(|k| (0..wd[1]).flat_map(move |j| (0..wd[0]).map(move |i| (i, j, k))))
+            .map(|(i, j, k)| whole.at(off[0] + i, off[1] + j, off[2] + k))
+            .collect();
+        let wo = [0, 1, 2].map(|a| org[a] + off[a] as f32 * sp[a]);
+        let win = Grid::new(&block, wd, sp, wo)
+            .unwrap()
+            .within(org, dims)
+            .unwrap();
+        assert_eq!(win.offset(), off);
+        let mut rng = crate::rng::Stream::new(5, 1);
+        for _ in 0..2000 {
+            let u = V3::new(
+                off[0] as f32 + rng.next_f32() * (wd[0] - 1) as f32,
+                off[1] as f32 + rng.next_f32() * (wd[1] - 1) as f32,
+                off[2] as f32 + rng.next_f32() * (wd[2] - 1) as f32,
+            );
+            assert_eq!(
+                whole.trilinear(u).to_bits(),
+                win.trilinear(u).to_bits(),
+                "{u:?}"
+            );
+        }
+        let p = V3::new(1.0, 8.0, 3.0);
+        assert_eq!(whole.to_voxel(p), win.to_voxel(p));
+        // Not on the whole grid, or outside it: named errors.
+        let g = Grid::new(&block, wd, sp, [wo[0] + 0.3, wo[1], wo[2]]).unwrap();
+        assert!(g.within(org, dims).is_err());
+        let g = Grid::new(&block, wd, sp, wo).unwrap();
+        assert!(g.within(org, [8, 8, 8]).is_err());
+    }
 
     fn linear_field(dims: [usize; 3]) -> Vec<f32> {
         let mut v = Vec::new();

@@ -5,7 +5,7 @@
 //! trilinear look-ups per shaded sample.
 
 use crate::geometry::V3;
-use crate::grid::{cell_at, prefetch_cell, Grid, Scalar};
+use crate::grid::{cell_in, prefetch_cell, Grid, Scalar};
 use rayon::prelude::*;
 
 #[derive(Debug, Clone)]
@@ -54,16 +54,17 @@ impl NormalVolume {
 
     /// Cache hint for the corners around `u` (see [`Grid::prefetch`]).
     #[inline(always)]
-    pub fn prefetch(&self, u: V3) {
-        let (b, _) = cell_at(self.dims, u.x, u.y, u.z);
+    pub fn prefetch(&self, u: V3, off: [usize; 3]) {
+        let (b, _) = cell_in(self.dims, off, u.x, u.y, u.z);
         prefetch_cell(&self.data, b, self.dims);
     }
 
-    /// Interpolated (not renormalized) direction at voxel coordinates `u`;
+    /// Interpolated (not renormalized) direction at voxel coordinates `u`
+    /// (of the whole grid, for a window from `off`: see [`Grid::within`]);
     /// near zero where the field is flat.
     #[inline(always)]
-    pub fn sample(&self, u: V3) -> V3 {
-        let (b, [ax, ay, az]) = cell_at(self.dims, u.x, u.y, u.z);
+    pub fn sample(&self, u: V3, off: [usize; 3]) -> V3 {
+        let (b, [ax, ay, az]) = cell_in(self.dims, off, u.x, u.y, u.z);
         let (sy, sz) = (self.dims[0], self.dims[0] * self.dims[1]);
         // The cell's corners are in bounds (see `cell_at`); one check covers all.
         let d = &self.data[b..=b + sz + sy + 1];
@@ -118,7 +119,7 @@ mod tests {
         // World gradient = (1/2, 2/1, 0.5/0.25) = (0.5, 2, 2).
         let g = Grid::new(&data, dims, [2.0, 1.0, 0.25], [0.0; 3]).unwrap();
         let nv = NormalVolume::new(&g);
-        let n = nv.sample(V3::new(2.3, 0.0, 7.0)); // includes border voxels
+        let n = nv.sample(V3::new(2.3, 0.0, 7.0), [0; 3]); // includes border voxels
         let e = V3::new(0.5, 2.0, 2.0).normalized();
         assert!((n - e).length() < 0.02, "{n:?} vs {e:?}");
     }
@@ -129,7 +130,7 @@ mod tests {
         let g = Grid::new(&data, [3, 3, 3], [1.0; 3], [0.0; 3]).unwrap();
         assert_eq!(
             NormalVolume::new(&g)
-                .sample(V3::new(1.0, 1.0, 1.0))
+                .sample(V3::new(1.0, 1.0, 1.0), [0; 3])
                 .length(),
             0.0
         );

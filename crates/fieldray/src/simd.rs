@@ -44,24 +44,41 @@ pub unsafe fn to_array(v: F8) -> [f32; 8] {
 /// with the coordinate first return the bound for NaN lanes.
 #[inline]
 #[target_feature(enable = "avx2,fma")]
-pub unsafe fn cells(dims: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
+pub unsafe fn cells(dims: [usize; 3], off: [usize; 3], ux: F8, uy: F8, uz: F8) -> Cells {
     let [nx, ny, nz] = dims;
-    let zero = _mm256_setzero_ps();
-    let clamp = |u: F8, n: usize| _mm256_min_ps(_mm256_max_ps(u, zero), splat((n - 1) as f32));
-    let (fx, fy, fz) = (clamp(ux, nx), clamp(uy, ny), clamp(uz, nz));
-    let idx =
-        |f: F8, n: usize| _mm256_min_epi32(_mm256_cvttps_epi32(f), _mm256_set1_epi32(n as i32 - 2));
-    let (i, j, k) = (idx(fx, nx), idx(fy, ny), idx(fz, nz));
+    // As `grid::cell_in`: the cell and fractions at the whole grid's
+    // coordinates, the index (and `ijk`) in the window from `off`.
+    let clamp = |u: F8, o: usize, n: usize| {
+        _mm256_min_ps(_mm256_max_ps(u, splat(o as f32)), splat((o + n - 1) as f32))
+    };
+    let (fx, fy, fz) = (
+        clamp(ux, off[0], nx),
+        clamp(uy, off[1], ny),
+        clamp(uz, off[2], nz),
+    );
+    let idx = |f: F8, o: usize, n: usize| {
+        _mm256_min_epi32(
+            _mm256_cvttps_epi32(f),
+            _mm256_set1_epi32((o + n) as i32 - 2),
+        )
+    };
+    let (i, j, k) = (
+        idx(fx, off[0], nx),
+        idx(fy, off[1], ny),
+        idx(fz, off[2], nz),
+    );
+    let local = |v: __m256i, o: usize| _mm256_sub_epi32(v, _mm256_set1_epi32(o as i32));
+    let (li, lj, lk) = (local(i, off[0]), local(j, off[1]), local(k, off[2]));
     let base = _mm256_add_epi32(
         _mm256_mullo_epi32(
-            _mm256_add_epi32(_mm256_mullo_epi32(k, _mm256_set1_epi32(ny as i32)), j),
+            _mm256_add_epi32(_mm256_mullo_epi32(lk, _mm256_set1_epi32(ny as i32)), lj),
             _mm256_set1_epi32(nx as i32),
         ),
-        i,
+        li,
     );
     Cells {
         base,
-        ijk: [i, j, k],
+        ijk: [li, lj, lk],
         ax: _mm256_sub_ps(fx, _mm256_cvtepi32_ps(i)),
         ay: _mm256_sub_ps(fy, _mm256_cvtepi32_ps(j)),
         az: _mm256_sub_ps(fz, _mm256_cvtepi32_ps(k)),
@@ -508,6 +525,7 @@ pub unsafe fn classify8<T: Scalar>(
     let (o, d) = (ray_v.origin, ray_v.dir);
     let c = cells(
         grid.dims(),
+        grid.offset(),
         _mm256_fmadd_ps(t, splat(d.x), splat(o.x)),
         _mm256_fmadd_ps(t, splat(d.y), splat(o.y)),
         _mm256_fmadd_ps(t, splat(d.z), splat(o.z)),
@@ -547,6 +565,7 @@ pub unsafe fn gathers_win() -> bool {
             let t = splat(k as f32 * 0.07);
             cells(
                 [n; 3],
+                [0; 3],
                 _mm256_add_ps(_mm256_add_ps(lanes, splat(3.0)), t),
                 _mm256_add_ps(splat(5.0 + (k % 29) as f32), _mm256_mul_ps(t, splat(0.5))),
                 _mm256_add_ps(
@@ -614,7 +633,7 @@ mod tests {
                 // SAFETY: the test runs only where the CPU has AVX2 (see build.rs).
                 unsafe { _mm256_loadu_ps(v.as_ptr()) }
             };
-            let c = unsafe { cells(dims, lane(0), lane(1), lane(2)) };
+            let c = unsafe { cells(dims, [0; 3], lane(0), lane(1), lane(2)) };
             let got = unsafe { to_array(trilinear::<T, true>(&g, &c)) };
             let rows = unsafe { to_array(trilinear::<T, false>(&g, &c)) };
             assert_eq!(got.map(f32::to_bits), rows.map(f32::to_bits), "{}", T::NAME);

@@ -1,7 +1,8 @@
 """Building blocks of sort-first parallel volume rendering (thesis ch. 6):
 frustum culling of bricks (:mod:`.frustum`), pixel-cost load balancing with
 the two-level partition (:mod:`.partition`) and brick caching with LRU or
-proximity eviction (:mod:`.cache`). Nothing here imports mpi4py: the
+proximity eviction (:mod:`.cache`), and the renderer that drives them over MPI
+(:mod:`.render`, :class:`SortFirst`). Nothing here imports mpi4py: the
 distributed split takes the communicator it is given."""
 
 from .cache import BrickCache, FrameStats, frames_above, recorded_path
@@ -26,9 +27,11 @@ from .partition import (
     split_distributed,
     summed_area,
 )
+from .render import FrameReport, SortFirst, SortFirstError
 
 __all__ = [
-    "BrickCache", "Cone", "FrameStats", "boxes_in_frustum", "camera_rays", "cone",
+    "BrickCache", "Cone", "FrameReport", "FrameStats", "SortFirst", "SortFirstError",
+    "boxes_in_frustum", "camera_rays", "cone",
     "cone_distance", "frames_above", "imbalance", "imbalance_summary", "layout",
     "performance_split", "pixel_cost", "ray_box_lengths", "recorded_path", "region_planes",
     "scale_regions", "split", "split_distributed", "summed_area", "swept",

@@ -87,6 +87,7 @@ impl<T: Scalar> Ea<'_, T> {
             t0,
             t1,
             t_base,
+            ..
         } = pr;
         let view = -ray.dir;
         let stop_at = 1.0 - o.early_termination;
@@ -101,7 +102,7 @@ impl<T: Scalar> Ea<'_, T> {
             let p = ray_v.at(seg(k).0);
             g.prefetch(p);
             if let Some(nv) = self.normals.filter(|_| self.lighting.is_some()) {
-                nv.prefetch(p);
+                nv.prefetch(p, g.offset());
             }
         };
         // Composite one segment's premultiplied colour and opacity `e` (for a
@@ -113,13 +114,13 @@ impl<T: Scalar> Ea<'_, T> {
             let e = rescale_segment(e, tb - ta, dt);
             let (mut c, alpha) = ([e[0], e[1], e[2]], e[3]);
             if let (Some(light), Some(nv)) = (&self.lighting, self.normals) {
-                c = light.shade(c, alpha, nv.sample(ray_v.at(ta)), view);
+                c = light.shade(c, alpha, nv.sample(ray_v.at(ta), g.offset()), view);
             }
             acc.add([c[0], c[1], c[2], alpha]);
             acc.trans > stop_at
         };
         march(
-            &ray_v,
+            &pr.ray_l,
             t0,
             t1,
             t_base,

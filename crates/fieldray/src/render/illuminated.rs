@@ -107,6 +107,7 @@ impl<T: Scalar> Illuminated<'_, T> {
             t0,
             t1,
             t_base,
+            ..
         } = pr;
         history.restart(t0);
         let mut st = RayState {
@@ -125,7 +126,7 @@ impl<T: Scalar> Illuminated<'_, T> {
         }
         let angles = &angles;
         march(
-            &ray_v,
+            &pr.ray_l,
             t0,
             t1,
             t_base,
@@ -249,7 +250,7 @@ impl<T: Scalar> Illuminated<'_, T> {
             normal: self
                 .lighting
                 .and(self.normals)
-                .map(|nv| nv.sample(ray_v.at(ta))),
+                .map(|nv| nv.sample(ray_v.at(ta), [0; 3])),
             c: [e[0], e[1], e[2]],
             a: e[3],
         };

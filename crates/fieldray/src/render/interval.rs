@@ -143,30 +143,39 @@ struct CellWalk {
     step: [i64; 3],
     t_max: [f32; 3],
     t_delta: [f32; 3],
-    dims: [i64; 3],
+    lo: [i64; 3],
+    hi: [i64; 3],
     t: f32,
     t_end: f32,
 }
 
 impl CellWalk {
     /// As [`Dda::new`]: its very start (the same cell and crossings).
-    #[inline(always)]
+    #[cfg(test)]
     fn new(ray: &Ray, dims: [usize; 3], t_start: f32, t_end: f32) -> Self {
+        Self::within(ray, [0; 3], dims, t_start, t_end)
+    }
+
+    /// As [`Dda::within`].
+    #[inline(always)]
+    fn within(ray: &Ray, lo: [usize; 3], dims: [usize; 3], t_start: f32, t_end: f32) -> Self {
         let Dda {
             cell,
             step,
             t_max,
             t_delta,
-            dims,
+            lo,
+            hi,
             t,
             t_end,
-        } = Dda::new(ray, dims, t_start, t_end);
+        } = Dda::within(ray, lo, dims, t_start, t_end);
         Self {
             cell,
             step,
             t_max,
             t_delta,
-            dims,
+            lo,
+            hi,
             t,
             t_end,
         }
@@ -215,8 +224,8 @@ impl CellWalk {
             return None;
         }
         let [i, j, k] = self.cell;
-        let [nx, ny, nz] = self.dims;
-        if i < 0 || i >= nx || j < 0 || j >= ny || k < 0 || k >= nz {
+        let ([x0, y0, z0], [x1, y1, z1]) = (self.lo, self.hi);
+        if i < x0 || i >= x1 || j < y0 || j >= y1 || k < z0 || k >= z1 {
             return None;
         }
         let [x, y, z] = self.t_max;
@@ -237,7 +246,7 @@ impl CellWalk {
             t_out = self.t;
         }
         let span = CellSpan {
-            cell: [i as usize, j as usize, k as usize],
+            cell: [(i - x0) as usize, (j - y0) as usize, (k - z0) as usize],
             t_in: self.t,
             t_out,
         };
@@ -358,6 +367,9 @@ impl<T: Scalar> IntervalScene<'_, T> {
         };
         let [nx, ny, nz] = g.dims();
         let cells = [nx - 1, ny - 1, nz - 1];
+        // A window of a larger grid walks the larger grid's cells (the same
+        // crossings), numbered from its offset.
+        let off = g.offset();
         let mut st = Walk {
             acc: Accum::EMPTY,
             open: None,
@@ -369,7 +381,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
         let mut taken = 0u64;
         match self.occupied {
             None => {
-                for span in Dda::new(&pr.ray_v, cells, pr.t0, pr.t1) {
+                for span in Dda::within(&pr.ray_v, off, cells, pr.t0, pr.t1) {
                     if st.acc.trans <= stop {
                         break;
                     }
@@ -382,11 +394,27 @@ impl<T: Scalar> IntervalScene<'_, T> {
             Some(occ) => {
                 let (bdims, shift) = (occ.bdims, occ.shift);
                 let inv = 1.0 / (1u32 << shift) as f32;
-                let ray_b = Ray {
-                    origin: pr.ray_v.origin * inv,
-                    dir: pr.ray_v.dir * inv,
+                // Blocks of a window whose offset is a whole number of
+                // blocks are the larger grid's; others (not bitwise the
+                // larger grid's block walk) are walked in the window's
+                // coordinates.
+                let aligned = off.iter().all(|&o| o % (1 << shift) == 0);
+                let (ray_bv, blo) = if aligned {
+                    (pr.ray_v, off.map(|o| o >> shift))
+                } else {
+                    (
+                        Ray {
+                            origin: g.local(pr.ray_v.origin),
+                            dir: pr.ray_v.dir,
+                        },
+                        [0; 3],
+                    )
                 };
-                let mut blocks = CellWalk::new(&ray_b, bdims, pr.t0, pr.t1);
+                let ray_b = Ray {
+                    origin: ray_bv.origin * inv,
+                    dir: ray_bv.dir * inv,
+                };
+                let mut blocks = CellWalk::within(&ray_b, blo, bdims, pr.t0, pr.t1);
                 while let Some(blk) = blocks.next() {
                     if st.acc.trans <= stop {
                         break;
@@ -404,7 +432,7 @@ impl<T: Scalar> IntervalScene<'_, T> {
                         }
                         continue;
                     }
-                    for span in CellWalk::new(&pr.ray_v, cells, blk.t_in, blk.t_out) {
+                    for span in CellWalk::within(&pr.ray_v, off, cells, blk.t_in, blk.t_out) {
                         if st.acc.trans <= stop {
                             break;
                         }
@@ -460,7 +488,8 @@ impl<T: Scalar> IntervalScene<'_, T> {
             return;
         }
         let v = corners(g, i, j, k);
-        let c = V3::new(i as f32, j as f32, k as f32);
+        let [oi, oj, ok] = g.offset();
+        let c = V3::new((oi + i) as f32, (oj + j) as f32, (ok + k) as f32);
         let e = (pr.ray_v.origin + pr.ray_v.dir * ta - c).to_array();
         let x = (pr.ray_v.origin + pr.ray_v.dir * tb - c).to_array();
         let e = e.map(|u| u.clamp(0.0, 1.0));
@@ -660,7 +689,8 @@ impl<T: Scalar> IntervalScene<'_, T> {
             let mut c = iv.color.map(|x| x * iv.alpha);
             if iv.lo == iv.hi {
                 if let (Some(l), Some(nv)) = (self.lighting, self.normals) {
-                    let dir = nv.sample(pr.ray_v.origin + pr.ray_v.dir * t_near);
+                    let dir =
+                        nv.sample(pr.ray_v.origin + pr.ray_v.dir * t_near, self.grid.offset());
                     c = l.shade(c, iv.alpha, dir, view);
                 }
             }

@@ -34,6 +34,6 @@ mod shadow;
 
 pub use film::{Image, TileCost, TILE};
 pub use march::march;
-pub use options::{IntervalOptions, Model, Region, RenderOptions, MAX_SIZE, MIN_STEP};
+pub use options::{Domain, IntervalOptions, Model, Region, RenderOptions, MAX_SIZE, MIN_STEP};
 pub use renderer::{render, CacheStats, Renderer};
 pub use shading::{DirectionalLight, Shading};

@@ -3,7 +3,7 @@
 //! is the one validator of a frame; its errors name the Python argument.
 
 use super::shading::Shading;
-use crate::geometry::{Aabb, V3};
+use crate::geometry::V3;
 use crate::illum::Illumination;
 use crate::interval::{Interval, Reconstruction};
 use crate::{ensure_value, Result};
@@ -71,6 +71,14 @@ impl Region {
     }
 }
 
+/// The whole volume of a window: its origin and samples along (x, y, z)
+/// (the spacing is the window's).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Domain {
+    pub origin: [f32; 3],
+    pub dims: [usize; 3],
+}
+
 /// Largest image edge in pixels.
 pub const MAX_SIZE: usize = 32768;
 
@@ -86,12 +94,12 @@ pub struct RenderOptions {
     /// The part of the image to render (`None`: all of it); the pixels are
     /// exactly those of the full image.
     pub region: Option<Region>,
-    /// The world box the rays' sample lattices start from (`None`: the
-    /// grid's bounds). Set to the whole volume's bounds when the grid is a
-    /// window of it (a rank's bricks under sort-first): rays are clipped to
-    /// both boxes but keep the whole volume's lattice, so the window renders
-    /// exactly the samples the whole volume would.
-    pub domain: Option<Aabb>,
+    /// The whole volume the grid is a window of (`None`: the grid is the
+    /// whole volume), as one rank's bricks are under sort-first rendering:
+    /// rays keep the whole volume's lattice and voxel coordinates
+    /// ([`crate::grid::Grid::within`]), so the window's samples are the whole
+    /// volume's, bit for bit, wherever it holds them.
+    pub domain: Option<Domain>,
     /// Distance between samples in voxels (of the smallest spacing).
     pub step: f32,
     pub shading: Option<Shading>,
@@ -162,14 +170,10 @@ impl RenderOptions {
         }
         if let Some(d) = self.domain {
             ensure_value!(
-                d.lo.is_finite()
-                    && d.hi.is_finite()
-                    && d.lo.x < d.hi.x
-                    && d.lo.y < d.hi.y
-                    && d.lo.z < d.hi.z,
+                d.origin.iter().all(|v| v.is_finite()) && d.dims.iter().all(|&n| n >= 2),
                 "domain",
-                "a world box ((x0, y0, z0), (x1, y1, z1)) with lo < hi",
-                format!("{:?}", (d.lo.to_array(), d.hi.to_array()))
+                "the whole volume: a finite origin and at least 2 samples per axis",
+                format!("{d:?}")
             );
         }
         ensure_value!(

@@ -114,7 +114,7 @@ impl<T: Scalar> Ea<'_, T> {
             }
         }
         let (lo, scale, entries) = lut.raw();
-        let dims = g.dims();
+        let (dims, off) = (g.dims(), g.offset());
         let (dt8, inv_dt) = (splat(dt), splat(1.0 / dt));
         let stop = splat(1.0 - o.early_termination);
         let zero = _mm256_setzero_ps();
@@ -129,7 +129,12 @@ impl<T: Scalar> Ea<'_, T> {
             let k = simd::to_array(_mm256_blendv_ps(zero, k, lanes.hit));
             k.iter().fold(0.0f32, |m, &v| m.max(v)) as i64 + 1
         };
-        let at = |t: F8, axis: usize| _mm256_fmadd_ps(t, lanes.dir[axis], lanes.origin[axis]);
+        // Multiply, then add (as `Ray::at`), not fused: the sum of the two
+        // rounded terms is exact for the rays of most views, so a window of
+        // the volume (sort-first) samples exactly where the whole volume does.
+        let at = |t: F8, axis: usize| {
+            _mm256_add_ps(_mm256_mul_ps(t, lanes.dir[axis]), lanes.origin[axis])
+        };
         // With steps of half a voxel or less, hints every other step cover
         // the lines (3-5 % faster than every step in A/B runs).
         let hint_every = if o.step <= 0.5 { 2 } else { 1 };
@@ -149,7 +154,7 @@ impl<T: Scalar> Ea<'_, T> {
                 k += 1;
                 continue;
             }
-            let cells = simd::cells(dims, at(ta, 0), at(ta, 1), at(ta, 2));
+            let cells = simd::cells(dims, off, at(ta, 0), at(ta, 1), at(ta, 2));
             if k >= check_at {
                 match self.occupancy_at(&lanes, &cells, live, ta, inv_dt) {
                     Occupancy::Invisible { next } => {
@@ -163,7 +168,7 @@ impl<T: Scalar> Ea<'_, T> {
             if k % hint_every == 0 {
                 // Hint the cells of two opposite corner rays a few steps on.
                 let t = _mm256_add_ps(ta, splat(AHEAD * dt));
-                let ahead = simd::cells(dims, at(t, 0), at(t, 1), at(t, 2));
+                let ahead = simd::cells(dims, off, at(t, 0), at(t, 1), at(t, 2));
                 simd::prefetch_lanes(g.data(), ahead.base, dims, [0, 7]);
                 if let (Some(_), Some(nv)) = (&self.lighting, self.normals) {
                     simd::prefetch_lanes(nv.raw(), ahead.base, dims, [0, 7]);
@@ -269,6 +274,8 @@ impl<T: Scalar> Ea<'_, T> {
         };
         let m = self.minmax;
         let bs = m.block as f32;
+        // Blocks are the window's; the rays are in the whole grid's frame.
+        let off = self.grid.offset().map(|o| o as f32);
         let blocks = simd::blocks(cells, m.block, m.dims);
         let dist = blocks.map_index(|i| occ[i]);
         let zero = _mm256_setzero_ps();
@@ -278,7 +285,7 @@ impl<T: Scalar> Ea<'_, T> {
         // in either until it crosses one of the cube's faces.
         let reach = _mm256_max_ps(dist, splat(1.0));
         let mut t_exit = splat(f32::INFINITY);
-        for axis in 0..3 {
+        for (axis, &o) in off.iter().enumerate() {
             let b = blocks.coord[axis];
             let d = lanes.dir[axis];
             let face = _mm256_blendv_ps(
@@ -287,7 +294,10 @@ impl<T: Scalar> Ea<'_, T> {
                 _mm256_cmp_ps::<_CMP_GT_OQ>(d, zero),
             );
             let t = _mm256_mul_ps(
-                _mm256_sub_ps(_mm256_mul_ps(face, splat(bs)), lanes.origin[axis]),
+                _mm256_sub_ps(
+                    _mm256_add_ps(_mm256_mul_ps(face, splat(bs)), splat(o)),
+                    lanes.origin[axis],
+                ),
                 lanes.inv_dir[axis],
             );
             let t = _mm256_blendv_ps(t, splat(f32::INFINITY), lanes.flat[axis]);

@@ -14,7 +14,11 @@ use crate::rng;
 #[derive(Debug, Clone, Copy)]
 pub(crate) struct PixelRay {
     pub ray: Ray,
+    /// The ray in voxel coordinates (of the whole grid, for a window).
     pub ray_v: Ray,
+    /// The ray in the window's own voxel coordinates (approximate: for
+    /// walks over its blocks, never for samples).
+    pub ray_l: Ray,
     pub t0: f32,
     pub t1: f32,
     pub t_base: f32,
@@ -33,29 +37,37 @@ impl PixelRay {
         y: usize,
     ) -> Option<Self> {
         let ray = camera.ray(x as f32 + 0.5, y as f32 + 0.5, o.width, o.height);
-        let (mut t0, mut t1) = g.bounds().intersect(&ray)?;
-        // The lattice starts where the ray enters the domain (the grid, or
-        // the whole volume the grid is a window of).
-        let mut start = t0;
-        if let Some(d) = o.domain {
-            let (d0, d1) = d.intersect(&ray)?;
-            (t0, t1, start) = (t0.max(d0), t1.min(d1), d0);
-            if t1 <= t0 {
+        // The lattice starts where the ray enters the whole volume (for a
+        // window of it, see `Grid::within`); the window clips the ray.
+        let (d0, d1) = g.whole_bounds().intersect(&ray)?;
+        let (t0, t1) = if g.is_window() {
+            let (w0, w1) = g.bounds().intersect(&ray)?;
+            if w1.min(d1) <= w0.max(d0) {
                 return None;
             }
-        }
+            (w0.max(d0), w1.min(d1))
+        } else {
+            (d0, d1)
+        };
+        let start = d0;
+        let origin_v = g.to_voxel(ray.origin);
         let t_base = if o.jitter {
             start - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
         } else {
             start
         };
         let ray_v = Ray {
-            origin: g.to_voxel(ray.origin),
+            origin: origin_v,
             dir: ray.dir.div_elem(g.spacing()),
+        };
+        let ray_l = Ray {
+            origin: g.local(ray_v.origin),
+            dir: ray_v.dir,
         };
         Some(Self {
             ray,
             ray_v,
+            ray_l,
             t0,
             t1,
             t_base,

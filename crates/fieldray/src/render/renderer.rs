@@ -19,7 +19,7 @@ use crate::interval::{Interval, Intervals};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
 use crate::transfer::{Lut, PreintTable, StepLut, TransferFunction};
-use crate::{ensure_shape, Result};
+use crate::{ensure_shape, ensure_value, Result};
 use std::sync::Arc;
 
 /// How often each cache was built: lets callers (and tests) see that a
@@ -156,6 +156,23 @@ impl Renderer {
             ),
             format!("{} of dims {:?}", T::NAME, grid.dims())
         );
+        // A window of a larger volume (sort-first): its voxel frame.
+        let windowed;
+        let grid = match opts.domain {
+            Some(d) => {
+                windowed = grid.within(d.origin, d.dims)?;
+                // The light caches are the whole volume's, built from all of it.
+                ensure_value!(
+                    !windowed.is_window() || !matches!(opts.model, Model::Illumination(_)),
+                    "domain",
+                    "the whole volume for the illumination models (shadow, ao, ambient): \
+                     their light caches span the volume",
+                    format!("a window of {:?} samples in {:?}", grid.dims(), d.dims)
+                );
+                &windowed
+            }
+            None => grid,
+        };
         let region = opts.region();
         let image = match &opts.model {
             Model::Ea { preintegrated } => {

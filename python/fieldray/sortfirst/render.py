@@ -1,0 +1,376 @@
+"""Sort-first parallel volume rendering over MPI (thesis ch. 6).
+
+Each rank renders one region of the image. Per frame:
+
+1. the regions are balanced (:mod:`.partition`): by the pixel cost of the
+   current view (Moloney et al.: ray lengths through visible bricks, a SAT,
+   the two-level split with the staged communication of Fig. 6.6), or by
+   the previous frame's times;
+2. each rank finds the bricks its region's frustum meets (:mod:`.frustum`),
+   culls those its transfer function makes invisible (Section 6.4.1) and
+   makes the others resident in its brick cache (:mod:`.cache`, LRU or
+   proximity caching, Section 6.4.2) under its memory budget;
+3. it assembles a *window*, the box of the bricks its frustum meets, from
+   the resident bricks (culled ones filled with an invisible value), and
+   renders its region with the render core, each ray keeping the whole
+   volume's sample lattice (``domain=``): the pixels equal the one-rank
+   image's;
+4. the regions are gathered on rank 0 (the final gather).
+
+Why a window and not a brick list in the core: every optical model, its
+caches and its SIMD paths then work unchanged on bricks; the window of a
+region's frustum is a small part of the volume, and its bytes are reported
+with the cache's.
+
+The illumination models (shadow, ao, ambient) build volume-wide light
+caches, which every sample reads along light paths that leave any region's
+frustum: under sort-first each rank holds all visible bricks and renders its
+region from them (performance scaling, not data scaling), so their images
+equal the one-rank image too.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..camera import Camera
+from ..render import Renderer
+from ..transfer import TransferFunction
+from ..volume import Volume
+from . import cache as _cache
+from . import frustum as _frustum
+from . import partition as _partition
+
+#: The render core's empty-space block (`MinMaxGrid::DEFAULT_BLOCK`).
+_BLOCK = 8
+
+#: Models whose caches are volume-wide: each rank holds every visible brick.
+GLOBAL_MODELS = ("shadow", "ao", "ambient")
+
+
+class SortFirstError(RuntimeError):
+    """A rank failed during a frame; every rank raises it, naming the rank."""
+
+
+@dataclass
+class FrameReport:
+    """What one frame cost, per rank (lists indexed by rank)."""
+    regions: list
+    samples: list
+    seconds: list
+    misses: list
+    precached: list
+    resident_bytes: list
+    window_bytes: list
+    reads: list
+    balance_bytes: list
+    balance_seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+
+def _world_comm():
+    from mpi4py import MPI
+    return MPI.COMM_WORLD
+
+
+def parse_bytes(text) -> int:
+    """``"2GiB"``, ``"512MiB"``, ``"800MB"``, or a number of bytes."""
+    if isinstance(text, (int, np.integer)):
+        return int(text)
+    s = str(text).strip()
+    units = {"": 1, "b": 1, "kb": 1e3, "mb": 1e6, "gb": 1e9, "tb": 1e12,
+             "kib": 2**10, "mib": 2**20, "gib": 2**30, "tib": 2**40}
+    num = s.rstrip("abcdefghijklmnopqrstuvwxyzABCDEFGHIJKLMNOPQRSTUVWXYZ").strip()
+    unit = s[len(num):].strip().lower()
+    try:
+        value = float(num)
+    except ValueError:
+        value = -1.0
+    if unit not in units or not value > 0 or not math.isfinite(value):
+        raise ValueError(f"memory_budget: expected a size such as 2GiB or 512MiB, got {text!r}")
+    return int(value * units[unit])
+
+
+def _box(lo, hi) -> tuple:
+    """The slices of the inclusive index box ``lo .. hi`` (z, y, x)."""
+    return tuple(slice(int(a), int(b) + 1) for a, b in zip(lo, hi, strict=True))
+
+
+class SortFirst:
+    """Render a bricked volume with the ranks of ``comm`` (default: MPI's
+    world), each rank one region of the image.
+
+    ``source``: a :class:`fieldray.bricks.BrickStore`, a path to a bricked
+    Zarr store, or a volume (bricked in memory, ``brick`` voxels). Options:
+    ``memory_budget`` per rank (bytes or ``"2GiB"``; ``None``: the whole
+    bricks), ``cache`` ``"proximity"`` (default) or ``"lru"``, ``precache``
+    (bricks pre-loaded per frame by proximity caching), ``balance``
+    ``"cost"`` (default) or ``"performance"``, ``cost_scale`` (pixels per
+    cost sample), and every :class:`fieldray.Renderer` option.
+
+    :meth:`render` returns the image on rank 0 and ``None`` elsewhere;
+    :attr:`last` holds the frame's :class:`FrameReport` on every rank.
+    """
+
+    def __init__(self, source, tf=None, *, comm=None, memory_budget=None, cache="proximity",
+                 precache: int = 8, balance: str = "cost", cost_scale: int = 4,
+                 brick: int = 64, threads: int | None = None, **options):
+        from .. import bricks as _bricks
+
+        self.comm = comm if comm is not None else _world_comm()
+        self.rank, self.size = self.comm.Get_rank(), self.comm.Get_size()
+        self.store = _bricks.as_store(source, brick=brick)
+        s = self.store
+        if cache not in ("lru", "proximity"):
+            raise ValueError(f"cache: expected 'lru' or 'proximity', got {cache!r}")
+        if balance not in ("cost", "performance"):
+            raise ValueError(f"balance: expected 'cost' or 'performance', got {balance!r}")
+        self.balance = balance
+        self.cost_scale = int(cost_scale)
+        self.threads = threads
+        self.volume_info = s.volume  # shape, spacing, origin, range, bounds (no data)
+        self.tf = TransferFunction.coerce(tf).resolve(self.volume_info)
+        self.options = dict(options)
+        model = self.options.get("model", "auto")
+        if model == "auto":
+            model = "interval" if self.tf.intervals else "ea"
+        self.model = model
+        self.options["model"] = model
+        every_brick = int(np.prod(s.nbricks)) * s.nbytes_brick
+        budget = every_brick if memory_budget is None else parse_bytes(memory_budget)
+        self.budget = budget
+        self.visible = s.visible(self.tf)  # (nbz, nby, nbx)
+        self.lo, self.hi = s.brick_boxes()  # world cell boxes (nbz, nby, nbx, 3)
+        self.centres = (self.lo + self.hi) / 2
+        self._fill_value, self._unsafe = self._fills()
+        if self.model in GLOBAL_MODELS:  # every visible brick, every frame: nothing to predict
+            cache, precache = "lru", 0
+        self.cache = _cache.BrickCache(budget, self._load, policy=cache,
+                                       precache=int(precache), nbytes=s.nbytes_brick)
+        self.regions = None
+        self._times = None
+        self._renderer = None
+        self._window_key = None
+        self.last: FrameReport | None = None
+        self._check_same_everywhere()
+
+    # -- set-up --------------------------------------------------------------
+
+    def _check_same_everywhere(self) -> None:
+        """Every rank must render the same thing: compare what each was given."""
+        mine = (tuple(self.store.shape), str(self.store.dtype), self.store.brick,
+                repr(sorted((k, repr(v)) for k, v in self.options.items())),
+                self.tf.points.tobytes(), self.budget > 0)
+        everyone = self.comm.allgather(mine)
+        for r, theirs in enumerate(everyone):
+            if theirs != everyone[0]:
+                raise ValueError(f"sort-first: rank {r} was given a different volume or "
+                                 f"options than rank 0 (start every rank with the same "
+                                 f"arguments)")
+
+    def _fills(self):
+        """The value culled bricks are filled with inside a window, and the
+        culled bricks that must be read all the same.
+
+        A window's rays sample culled bricks (they contribute nothing), and
+        trilinear samples there mix a filled voxel with the true voxels a
+        neighbour's apron brings. Both lie in one interval the transfer
+        function makes invisible if the brick's reachable values do: filling
+        with a value of that interval keeps every such sample invisible. A
+        culled brick whose values span visible ones (values on both sides of
+        a visible band, never mixed inside one cell) is read when a window
+        needs it."""
+        s = self.store
+        vis_bins = s.visible_bins(self.tf)
+        edges = s.bin_edges()
+        lo = float(edges[0])
+        # The invisible intervals (runs of invisible bins).
+        runs, b = [], 0
+        while b < s.bins:
+            if vis_bins[b]:
+                b += 1
+                continue
+            e = b
+            while e < s.bins and not vis_bins[e]:
+                e += 1
+            runs.append((b, e))
+            b = e
+        masks = np.unpackbits(s.masks, axis=-1, bitorder="little")[..., :s.bins].astype(bool)
+        first = np.where(masks.any(-1), masks.argmax(-1), 0)
+        last = np.where(masks.any(-1), s.bins - 1 - masks[..., ::-1].argmax(-1), 0)
+        culled = ~self.visible
+        run_of = np.full(first.shape, -1)
+        for i, (a, e) in enumerate(runs):
+            run_of[(first >= a) & (last < e)] = i
+        if not runs or not culled.any():
+            return (lo, np.zeros_like(culled))
+        # The run that holds most culled bricks gives the fill; the others
+        # are read when a window needs them.
+        counts = np.bincount(run_of[culled & (run_of >= 0)], minlength=len(runs))
+        best = int(np.argmax(counts))
+        a, e = runs[best]
+        # The smallest value a culled brick of the run holds lies in the run
+        # (and is representable in the store's type).
+        fill = float(s.minmax[..., 0][culled & (run_of == best)].min())
+        unsafe = culled & (run_of != best)
+        return fill, unsafe
+
+    def _load(self, key):
+        return self.store.read(*key)
+
+    # -- one frame -------------------------------------------------------------
+
+    def _partition(self, camera: Camera, width: int, height: int):
+        """This frame's regions (the same on every rank) and the bytes this
+        rank sent to compute them."""
+        n = self.size
+        if self.regions is None or self._size != (width, height):
+            # First frame: equal areas in the two-level layout.
+            cw, ch = (math.ceil(width / self.cost_scale), math.ceil(height / self.cost_scale))
+            regions_c = _partition.split(np.ones((ch, cw)), n)
+            self.regions = _partition.scale_regions(regions_c, self.cost_scale, width, height)
+            self._size = (width, height)
+            self._times = None
+        if self.balance == "performance":
+            if self._times is not None:
+                self.regions = _partition.performance_split(self.regions, self._times,
+                                                            width, height)
+            return self.regions, 0
+        sc = self.cost_scale
+        x0, y0, x1, y1 = self.regions[self.rank]
+        mine_c = (x0 // sc, y0 // sc, math.ceil(x1 / sc), math.ceil(y1 / sc))
+        cw, ch = math.ceil(width / sc), math.ceil(height / sc)
+        weight = self.visible.astype(np.float64)
+        cost = _partition.pixel_cost(camera, width, height, (x0, y0, x1, y1),
+                                     self.lo, self.hi, weight, scale=sc,
+                                     voxel=min(self.store.spacing))
+        sat = _partition.summed_area(cost)
+        regions_c, sent = _partition.split_distributed(self.comm, mine_c, sat, (ch, cw), n)
+        self.regions = _partition.scale_regions(regions_c, sc, width, height)
+        return self.regions, sent
+
+    def _needed(self, camera: Camera, region, width: int, height: int):
+        """Bricks the region's frustum meets (bool over the brick grid)."""
+        if self.model in GLOBAL_MODELS:
+            return np.ones(self.visible.shape, dtype=bool)
+        planes = _frustum.region_planes(camera, region, width, height)
+        return _frustum.boxes_in_frustum(planes, self.lo, self.hi)
+
+    def _window(self, in_frustum: np.ndarray):
+        """The window over the bricks ``in_frustum`` meets: a Volume of the box
+        of those bricks plus the apron, visible bricks copied from the cache,
+        the rest filled. ``None`` if the frustum meets no visible brick."""
+        s = self.store
+        need = in_frustum & (self.visible | self._unsafe)
+        if not need.any():
+            return None, 0
+        idx = np.argwhere(in_frustum)
+        b_lo, b_hi = idx.min(0), idx.max(0)  # brick indices (z, y, x), inclusive
+        B, A = s.brick, s.apron
+        nz, ny, nx = s.shape
+        # Voxel range [v0, v1] per axis (z, y, x), the apron included, from
+        # a whole number of the core's 8-voxel blocks (so the interval
+        # model walks the whole volume's blocks, bit for bit).
+        v0 = np.maximum((b_lo * B - A) // _BLOCK * _BLOCK, 0)
+        v1 = np.minimum(b_hi * B + B + A, np.array([nz, ny, nx]) - 1)
+        key = (tuple(v0), tuple(v1), need.tobytes())
+        if key == self._window_key:
+            return self._renderer, self._window_bytes
+        win = np.full(tuple(v1 - v0 + 1), self._fill_value, dtype=s.dtype)
+        for bz, by, bx in np.argwhere(need):
+            data = self.cache.get((int(bz), int(by), int(bx)))
+            # The brick's voxels b·B − A … b·B + B + A, clipped to the window.
+            start = np.array([bz, by, bx]) * B - A
+            a0 = np.maximum(start, v0)
+            a1 = np.minimum(start + data.shape[0] - 1, v1)
+            win[_box(a0 - v0, a1 - v0)] = data[_box(a0 - start, a1 - start)]
+        sx, sy, sz = s.spacing
+        ox, oy, oz = s.origin
+        origin = (ox + v0[2] * sx, oy + v0[1] * sy, oz + v0[0] * sz)
+        volume = Volume(win, s.spacing, origin)
+        self._renderer = Renderer(volume, self.tf, threads=self.threads)
+        self._window_key = key
+        self._window_bytes = win.nbytes
+        return self._renderer, win.nbytes
+
+    def _local(self, camera: Camera, width: int, height: int):
+        """This rank's part: load, assemble, render. Returns (pixels, stats)."""
+        region = self.regions[self.rank]
+        t0 = time.perf_counter()
+        in_frustum = self._needed(camera, region, width, height)
+        need = in_frustum & (self.visible | self._unsafe)
+        keys = [tuple(int(v) for v in k) for k in np.argwhere(need)]
+        distances = None
+        if self.cache.policy == "proximity" and self.model not in GLOBAL_MODELS:
+            cone = _frustum.cone(camera, region, width, height)
+            d = _frustum.cone_distance(cone, self.centres.reshape(-1, 3))
+            flat = d.reshape(self.visible.shape)
+            # Only visible bricks are worth pre-caching.
+            distances = {(int(z), int(y), int(x)): float(flat[z, y, x])
+                         for z, y, x in np.argwhere(self.visible | self._unsafe)}
+        reads0 = self.store.reads
+        cstats = self.cache.frame(keys, distances)
+        renderer, wbytes = self._window(in_frustum)
+        x0, y0, x1, y1 = region
+        if renderer is None:
+            bg = np.asarray(self.options.get("background", (0, 0, 0, 0)), dtype=np.float32)
+            pm = np.array([*(bg[:3] * bg[3]), bg[3]], dtype=np.float32)
+            pixels = np.broadcast_to(pm, (y1 - y0, x1 - x0, 4)).copy()
+            samples = 0
+        else:
+            pixels = renderer.render(camera, (width, height), region=region,
+                                     domain=(self.store.origin, self.store.shape),
+                                     **self.options)
+            samples = int(renderer.tile_costs["samples"].sum())
+        local = dict(samples=samples, seconds=time.perf_counter() - t0,
+                     misses=cstats.misses, precached=cstats.precached,
+                     resident_bytes=cstats.resident_bytes, window_bytes=wbytes,
+                     reads=self.store.reads - reads0)
+        return pixels, local
+
+    def render(self, camera: Camera, size=(512, 512)) -> np.ndarray | None:
+        """Render one frame with every rank; the image on rank 0."""
+        from .._checks import size2
+
+        width, height = size2(size)
+        if not isinstance(camera, Camera):
+            raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
+        tb = time.perf_counter()
+        regions, sent = self._partition(camera, width, height)
+        balance_seconds = time.perf_counter() - tb
+        error = None
+        try:
+            pixels, local = self._local(camera, width, height)
+        except Exception as e:  # reported by every rank below, then raised
+            error, pixels, local = e, None, None
+        errors = self.comm.allgather(None if error is None else
+                                     f"{type(error).__name__}: {error}")
+        failed = [(r, m) for r, m in enumerate(errors) if m is not None]
+        if failed:
+            r, m = failed[0]
+            if error is not None and r == self.rank and isinstance(error, (ValueError, OSError,
+                                                                             MemoryError)):
+                raise error
+            raise SortFirstError(f"rank {r} failed: {m}")
+        everyone = self.comm.allgather(dict(local, balance_bytes=sent))
+        self._times = [e["seconds"] for e in everyone]
+        self.last = FrameReport(regions=list(regions), balance_seconds=balance_seconds,
+                               **{k: [e[k] for e in everyone] for k in
+                                  ("samples", "seconds", "misses", "precached",
+                                   "resident_bytes", "window_bytes", "reads",
+                                   "balance_bytes")})
+        return self._gather(pixels, regions, width, height)
+
+    def _gather(self, pixels, regions, width, height):
+        """The final gather: every region's pixels to rank 0."""
+        parts = self.comm.gather(pixels, root=0)
+        if self.rank != 0:
+            return None
+        image = np.empty((height, width, 4), dtype=np.float32)
+        for (x0, y0, x1, y1), p in zip(regions, parts, strict=True):
+            image[y0:y1, x0:x1] = p
+        return image
