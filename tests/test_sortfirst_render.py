@@ -128,3 +128,130 @@ def test_every_model_equals_the_one_rank_image(scene, n):
         if name == "shadow":
             assert {tuple(k) for k in stats[name][0]["reads"]} == \
                 {tuple(k) for k in np.argwhere(visible)}
+
+
+def _mpiexec(n, args, timeout=300):
+    cmd = [str(MPIEXEC), "-n", str(n), sys.executable, *args]
+    return subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=timeout)
+
+
+def _exr(path):
+    OpenEXR = pytest.importorskip("OpenEXR", reason="EXR output needs openexr")
+    with OpenEXR.File(str(path)) as f:
+        return f.channels()["RGBA"].pixels
+
+
+def test_cli_under_mpiexec_writes_the_one_process_image(scene):
+    v, store, cases, refs, tmp = scene
+    common = ["-m", "fieldray.cli", "render", str(store), "--size", "52x44", "--tf", "bands",
+              "--azimuth", "70", "--shading", "-q"]
+    one = subprocess.run([sys.executable, *common, "-o", str(tmp / "one.exr")], env=ENV,
+                         capture_output=True, text=True, timeout=300)
+    assert one.returncode == 0, one.stderr
+    p = _mpiexec(3, [*common, "-o", str(tmp / "three.exr"), "--memory-budget", "4MiB"])
+    assert p.returncode == 0, p.stderr
+    a, b = _exr(tmp / "one.exr"), _exr(tmp / "three.exr")
+    assert a[..., 3].max() > 0.2
+    assert np.array_equal(a, b)
+
+
+def test_budget_holds_and_a_zoomed_view_loads_a_small_part(tmp_path):
+    v = fr.datasets.marschner_lobb(64)
+    store = bricks.write_bricked(v, tmp_path / "ml.zarr", brick=8)
+    every = int(np.prod(store.nbricks)) * store.nbytes_brick
+    tf = fr.TransferFunction.preset("bands").resolve(v)
+    c = np.asarray(v.center)
+    # Zoomed in on a small part, nearly along y.
+    cam = fr.Camera(eye=c + (0.15, -3.0, 0.1), target=c + (0.2, 0, 0.12), fov=8)
+    budget = every // 5
+    cases = {"zoom": {"tf": tf.to_dict(), "options": {"model": "ea"}, "size": [40, 40],
+                      "budget": budget, "cameras": [_cam_dict(cam)] * 2}}
+    (tmp_path / "cases.json").write_text(json.dumps(cases))
+    images, stats = _run(4, store.path, tmp_path / "cases.json", tmp_path / "out.npz")
+    ref = fr.Renderer(v, tf, model="ea").render(cam, (40, 40))
+    assert np.array_equal(images["zoom/0"], ref) and np.array_equal(images["zoom/1"], ref)
+    for rank in stats["zoom"]:
+        assert rank["peak"] <= budget
+        # A small part of the bricks, and a window a small part of the volume.
+        assert rank["peak"] < 0.15 * every and rank["window"] < 0.25 * v.array.nbytes, rank
+
+
+def _store_with_a_visible_brick(tmp_path):
+    v = fr.datasets.marschner_lobb(32)
+    store = bricks.write_bricked(v, tmp_path / "s.zarr", brick=8)
+    visible = np.argwhere(store.visible(fr.TransferFunction.preset("bands")))
+    return store, tuple(int(k) for k in visible[len(visible) // 2])
+
+
+def _chunk_file(store, key):
+    files = [p for p in Path(store.path, "bricks").rglob("*")
+             if p.is_file() and p.parts[-6:] == (*map(str, key), "0", "0", "0")]
+    assert len(files) == 1, files
+    return files[0]
+
+
+@pytest.mark.parametrize("damage", ["missing", "corrupt"])
+def test_a_missing_or_corrupt_brick_is_named_by_rank_zero(tmp_path, damage):
+    store, key = _store_with_a_visible_brick(tmp_path)
+    chunk = _chunk_file(store, key)
+    if damage == "missing":
+        chunk.unlink()
+    else:
+        chunk.write_bytes(b"\x00garbage" * 7)
+    p = _mpiexec(2, ["-m", "fieldray.cli", "render", str(store.path), "-o",
+                     str(tmp_path / "x.png"), "--size", "32x32", "--tf", "bands"], timeout=120)
+    assert p.returncode != 0
+    assert p.stderr.count("fieldray render: error:") == 1, p.stderr  # once, by rank 0
+    assert str(key) in p.stderr and not (tmp_path / "x.png").exists()
+
+
+def test_a_budget_below_one_brick_and_too_many_ranks_are_clear_errors(tmp_path):
+    store, _ = _store_with_a_visible_brick(tmp_path)
+    base = ["-m", "fieldray.cli", "render", str(store.path), "-o", str(tmp_path / "x.png"),
+            "--tf", "bands"]
+    p = _mpiexec(2, [*base, "--size", "32x32", "--memory-budget", "1KiB"], timeout=120)
+    assert p.returncode != 0 and "--memory-budget" in p.stderr, p.stderr
+    p = _mpiexec(2, [*base, "--size", "32x32", "--memory-budget", "lots"], timeout=120)
+    assert p.returncode != 0 and "memory_budget" in p.stderr, p.stderr
+    # Four ranks cannot split a 4x1 image into two rows.
+    p = _mpiexec(4, [*base, "--size", "4x1"], timeout=120)
+    assert p.returncode != 0 and p.stderr.count("fieldray render: error:") == 1, p.stderr
+
+
+DIE = """
+import os, signal, sys
+from mpi4py import MPI
+import fieldray as fr
+from fieldray.sortfirst import SortFirst
+comm = MPI.COMM_WORLD
+sf = SortFirst(sys.argv[1], "bands", comm=comm)
+if comm.rank == 1:
+    how = sys.argv[2]
+    def read(*key):
+        if how == "raise":
+            raise RuntimeError("disk on fire")
+        os.kill(os.getpid(), signal.SIGTERM if how == "signal" else signal.SIGKILL)
+    sf.store.read = read
+try:
+    sf.render(fr.Camera.orbit(sf.store.volume), (32, 32))
+except Exception as e:
+    if comm.rank == 0:
+        print("rank 0 saw:", e, file=sys.stderr)
+    sys.exit(5)
+"""
+
+
+@pytest.mark.parametrize("how", ["raise", "signal", "kill"])
+def test_a_rank_failing_mid_frame_ends_every_rank(tmp_path, how):
+    store, _ = _store_with_a_visible_brick(tmp_path)
+    script = tmp_path / "die.py"
+    script.write_text(DIE)
+    p = _mpiexec(3, [str(script), str(store.path), how], timeout=120)  # no hang
+    assert p.returncode != 0
+    err = p.stdout + p.stderr
+    if how == "raise":  # every rank raises; rank 0 names the rank and the error
+        assert "rank 0 saw: rank 1 failed: RuntimeError: disk on fire" in err, err
+    elif how == "signal":  # the dying rank names itself
+        assert "rank 1 (pid" in err and "SIGTERM" in err, err
+    else:  # SIGKILL: nobody can speak for it but the launcher
+        assert "BAD TERMINATION" in err or "killed" in err.lower(), err

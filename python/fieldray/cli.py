@@ -288,7 +288,6 @@ def _bar(args, **kw):
 
 
 def cmd_render(args) -> int:
-    from .camera import Camera
     from .image import save_animation, save_image
     from .render import Renderer
     from .transfer import TransferFunction
@@ -322,18 +321,17 @@ def cmd_render(args) -> int:
         if args.model in ("auto", "ea"):
             args.model = "interval"
     lights = [parse_light(s, vol) for s in args.light or []]
-    r = Renderer(vol, tf, step=args.step, shading=args.shading, preintegrated=args.preintegrated,
-                 jitter=args.jitter, background=args.background, threads=args.threads,
-                 model=args.model, lights=lights, g=args.g, radius=args.radius,
-                 albedo=args.albedo, emission=args.emission, ao_fill=args.ao_fill,
-                 reconstruction=args.reconstruction, exposure=args.exposure)
+    options = dict(step=args.step, shading=args.shading, preintegrated=args.preintegrated,
+                   jitter=args.jitter, background=args.background, model=args.model,
+                   lights=lights, g=args.g, radius=args.radius, albedo=args.albedo,
+                   emission=args.emission, ao_fill=args.ao_fill,
+                   reconstruction=args.reconstruction, exposure=args.exposure)
+    from .sortfirst.render import launched_ranks
 
-    def cam(az):
-        if args.view:
-            return Camera.view(vol, args.view, zoom=args.zoom, fov=args.fov,
-                               orthographic=args.orthographic)
-        return Camera.orbit(vol, azimuth=az, elevation=args.elevation, zoom=args.zoom,
-                            fov=args.fov, orthographic=args.orthographic)
+    if launched_ranks() > 1 or args.memory_budget is not None:
+        return _render_sort_first(args, vol, tf, options, w, h)
+    r = Renderer(vol, tf, threads=args.threads, **options)
+    cam = _orbit_camera(args, vol)
 
     t0 = time.perf_counter()
     model = ("interval" if tf.intervals else "ea") if args.model == "auto" else args.model
@@ -365,6 +363,57 @@ def cmd_render(args) -> int:
     if not args.quiet:
         print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
               f"{time.perf_counter() - t0:.2f} s)")
+    return 0
+
+
+def _orbit_camera(args, vol):
+    """The camera of the orbit's frame at azimuth ``az`` (or ``--view``)."""
+    from .camera import Camera
+
+    def cam(az):
+        if args.view:
+            return Camera.view(vol, args.view, zoom=args.zoom, fov=args.fov,
+                               orthographic=args.orthographic)
+        return Camera.orbit(vol, azimuth=az, elevation=args.elevation, zoom=args.zoom,
+                            fov=args.fov, orthographic=args.orthographic)
+    return cam
+
+
+def _render_sort_first(args, vol, tf, options, w: int, h: int) -> int:
+    """``render`` under mpiexec (or with --memory-budget): sort-first over
+    the ranks (thesis ch. 6), the same image as one process; rank 0 writes."""
+    from .image import save_animation, save_image
+    from .progress import bar as progress_bar
+    from .progress import note
+    from .sortfirst import SortFirst, world_comm
+
+    comm = world_comm()
+    rank = comm.Get_rank()
+    quiet = args.quiet or rank != 0
+    if vol.bricks is None:
+        note(f"fieldray render: {args.input} is not bricked, so every rank reads all of it; "
+             f"'fieldray convert {args.input} OUT.zarr' once makes each rank read only the "
+             f"bricks its part of the image needs", quiet)
+    sf = SortFirst(vol, tf, comm=comm, memory_budget=args.memory_budget, cache=args.cache,
+                   balance=args.balance, brick=args.brick, threads=args.threads, **options)
+    cam = _orbit_camera(args, vol)
+    t0 = time.perf_counter()
+    frames = []
+    with progress_bar(quiet=quiet, total=args.frames, desc="rendering", unit="frame") as bar:
+        for i in range(args.frames):
+            frames.append(sf.render(cam(args.azimuth + 360.0 * i / args.frames), (w, h)))
+            bar.update()
+    if rank == 0:
+        if args.frames > 1:
+            save_animation(frames, args.output, fps=args.fps, tone=_tone(args))
+        else:
+            save_image(frames[0], args.output, tone=_tone(args))
+    if not quiet:
+        last = sf.last
+        print(f"wrote {args.output} ({w}x{h}, {max(args.frames, 1)} frame(s), "
+              f"{time.perf_counter() - t0:.2f} s, {comm.Get_size()} rank(s); last frame: "
+              f"{max(last.resident_bytes) / 2**20:.1f} MiB of bricks on the fullest rank, "
+              f"{sum(last.reads)} brick read(s))")
     return 0
 
 
@@ -872,6 +921,23 @@ def build_parser() -> argparse.ArgumentParser:
                     "for --model ambient [0]")
     r.add_argument("--frames", type=_int(1), default=1, help="orbit frames (writes a GIF) [1]")
     _add_fps(r, 15.0, "GIF")
+    sf = r.add_argument_group(
+        "parallel rendering (thesis ch. 6)",
+        "Under 'mpiexec -n N fieldray render ...' every rank renders one region of the image "
+        "(sort-first) from the bricks its view needs, and rank 0 writes the image, the same "
+        "image as one process. A bricked Zarr store ('fieldray convert') is read lazily; other "
+        "inputs are read whole by every rank.")
+    sf.add_argument("--memory-budget", metavar="SIZE", default=None,
+                    help="bricks each rank may hold, e.g. 2GiB or 800MB [all of them]; also "
+                    "renders a bricked store on one process within that budget")
+    sf.add_argument("--cache", choices=("proximity", "lru"), default="proximity",
+                    help="brick cache: pre-load the bricks nearest the view, or load on "
+                    "demand and evict the least recently used [proximity]")
+    sf.add_argument("--balance", choices=("cost", "performance"), default="cost",
+                    help="split the image by each pixel's estimated cost, or by the ranks' "
+                    "times in the last frame [cost]")
+    sf.add_argument("--brick", type=_int(2), default=64,
+                    help="brick size in voxels for inputs that are not bricked already [64]")
     _add_threads(r)
     _add_quiet(r)
     r.set_defaults(func=cmd_render)
@@ -1140,8 +1206,12 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except (ValueError, TypeError, OSError) as e:
-        print(f"fieldray {args.command}: error: {e}", file=sys.stderr)
+    except (ValueError, TypeError, OSError, MemoryError, RuntimeError) as e:
+        if isinstance(e, RuntimeError) and type(e).__name__ != "SortFirstError":
+            raise
+        # Under mpiexec every rank fails with the same error: rank 0 says it.
+        if os.environ.get("PMI_RANK", os.environ.get("OMPI_COMM_WORLD_RANK", "0")) == "0":
+            print(f"fieldray {args.command}: error: {e}", file=sys.stderr)
         return 2
     finally:
         sys.stdout = stdout

@@ -27,12 +27,13 @@ from .partition import (
     split_distributed,
     summed_area,
 )
-from .render import FrameReport, SortFirst, SortFirstError
+from .render import FrameReport, SortFirst, SortFirstError, launched_ranks, world_comm
 
 __all__ = [
     "BrickCache", "Cone", "FrameReport", "FrameStats", "SortFirst", "SortFirstError",
     "boxes_in_frustum", "camera_rays", "cone",
     "cone_distance", "frames_above", "imbalance", "imbalance_summary", "layout",
     "performance_split", "pixel_cost", "ray_box_lengths", "recorded_path", "region_planes",
-    "scale_regions", "split", "split_distributed", "summed_area", "swept",
+    "scale_regions", "split", "split_distributed", "summed_area", "swept", "launched_ranks",
+    "world_comm",
 ]

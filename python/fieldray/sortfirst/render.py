@@ -32,6 +32,7 @@ equal the one-rank image too.
 from __future__ import annotations
 
 import math
+import os
 import time
 from dataclasses import dataclass, field
 
@@ -40,10 +41,10 @@ import numpy as np
 from ..camera import Camera
 from ..render import Renderer
 from ..transfer import TransferFunction
-from ..volume import Volume
 from . import cache as _cache
 from . import frustum as _frustum
 from . import partition as _partition
+from . import window as _win
 
 #: The render core's empty-space block (`MinMaxGrid::DEFAULT_BLOCK`).
 _BLOCK = 8
@@ -72,8 +73,24 @@ class FrameReport:
     extra: dict = field(default_factory=dict)
 
 
-def _world_comm():
-    from mpi4py import MPI
+def launched_ranks() -> int:
+    """How many ranks ``mpiexec`` started this process among (1 when it was
+    not started by mpiexec): read from the launcher's environment, so that
+    a plain run never imports MPI."""
+    for key in ("PMI_SIZE", "OMPI_COMM_WORLD_SIZE", "PMIX_SIZE", "SLURM_NTASKS"):
+        value = os.environ.get(key, "")
+        if value.isdigit():
+            return int(value)
+    return 1
+
+
+def world_comm():
+    """MPI's world communicator, or a clear error without mpi4py."""
+    try:
+        from mpi4py import MPI
+    except ImportError:
+        raise ImportError("sort-first rendering needs mpi4py and an MPI library: "
+                          "pip install mpi4py mpich") from None
     return MPI.COMM_WORLD
 
 
@@ -95,9 +112,27 @@ def parse_bytes(text) -> int:
     return int(value * units[unit])
 
 
-def _box(lo, hi) -> tuple:
-    """The slices of the inclusive index box ``lo .. hi`` (z, y, x)."""
-    return tuple(slice(int(a), int(b) + 1) for a, b in zip(lo, hi, strict=True))
+def _report_death(rank: int) -> None:
+    """A rank stopped by a signal says which rank it was before the launcher
+    ends the others (which it does at once: they cannot report it). A rank
+    killed outright (SIGKILL) cannot say it; the launcher names its PID."""
+    import signal
+    import sys
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def died(signum, frame):
+        name = signal.Signals(signum).name
+        sys.stderr.write(f"fieldray: rank {rank} (pid {os.getpid()}) stopped by {name}; "
+                         f"mpiexec ends the other ranks\n")
+        sys.stderr.flush()
+        os._exit(128 + signum)
+
+    for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGABRT):
+        if signal.getsignal(s) in (signal.SIG_DFL, None):
+            signal.signal(s, died)
 
 
 class SortFirst:
@@ -121,7 +156,7 @@ class SortFirst:
                  brick: int = 64, threads: int | None = None, **options):
         from .. import bricks as _bricks
 
-        self.comm = comm if comm is not None else _world_comm()
+        self.comm = comm if comm is not None else world_comm()
         self.rank, self.size = self.comm.Get_rank(), self.comm.Get_size()
         self.store = _bricks.as_store(source, brick=brick)
         s = self.store
@@ -157,6 +192,7 @@ class SortFirst:
         self._window_key = None
         self.last: FrameReport | None = None
         self._check_same_everywhere()
+        _report_death(self.rank)
 
     # -- set-up --------------------------------------------------------------
 
@@ -174,50 +210,8 @@ class SortFirst:
 
     def _fills(self):
         """The value culled bricks are filled with inside a window, and the
-        culled bricks that must be read all the same.
-
-        A window's rays sample culled bricks (they contribute nothing), and
-        trilinear samples there mix a filled voxel with the true voxels a
-        neighbour's apron brings. Both lie in one interval the transfer
-        function makes invisible if the brick's reachable values do: filling
-        with a value of that interval keeps every such sample invisible. A
-        culled brick whose values span visible ones (values on both sides of
-        a visible band, never mixed inside one cell) is read when a window
-        needs it."""
-        s = self.store
-        vis_bins = s.visible_bins(self.tf)
-        edges = s.bin_edges()
-        lo = float(edges[0])
-        # The invisible intervals (runs of invisible bins).
-        runs, b = [], 0
-        while b < s.bins:
-            if vis_bins[b]:
-                b += 1
-                continue
-            e = b
-            while e < s.bins and not vis_bins[e]:
-                e += 1
-            runs.append((b, e))
-            b = e
-        masks = np.unpackbits(s.masks, axis=-1, bitorder="little")[..., :s.bins].astype(bool)
-        first = np.where(masks.any(-1), masks.argmax(-1), 0)
-        last = np.where(masks.any(-1), s.bins - 1 - masks[..., ::-1].argmax(-1), 0)
-        culled = ~self.visible
-        run_of = np.full(first.shape, -1)
-        for i, (a, e) in enumerate(runs):
-            run_of[(first >= a) & (last < e)] = i
-        if not runs or not culled.any():
-            return (lo, np.zeros_like(culled))
-        # The run that holds most culled bricks gives the fill; the others
-        # are read when a window needs them.
-        counts = np.bincount(run_of[culled & (run_of >= 0)], minlength=len(runs))
-        best = int(np.argmax(counts))
-        a, e = runs[best]
-        # The smallest value a culled brick of the run holds lies in the run
-        # (and is representable in the store's type).
-        fill = float(s.minmax[..., 0][culled & (run_of == best)].min())
-        unsafe = culled & (run_of != best)
-        return fill, unsafe
+        culled bricks that must be read all the same (:func:`.window.culled_fill`)."""
+        return _win.culled_fill(self.store, self.tf, self.visible)
 
     def _load(self, key):
         return self.store.read(*key)
@@ -280,22 +274,11 @@ class SortFirst:
         key = (tuple(v0), tuple(v1), need.tobytes())
         if key == self._window_key:
             return self._renderer, self._window_bytes
-        win = np.full(tuple(v1 - v0 + 1), self._fill_value, dtype=s.dtype)
-        for bz, by, bx in np.argwhere(need):
-            data = self.cache.get((int(bz), int(by), int(bx)))
-            # The brick's voxels b·B − A … b·B + B + A, clipped to the window.
-            start = np.array([bz, by, bx]) * B - A
-            a0 = np.maximum(start, v0)
-            a1 = np.minimum(start + data.shape[0] - 1, v1)
-            win[_box(a0 - v0, a1 - v0)] = data[_box(a0 - start, a1 - start)]
-        sx, sy, sz = s.spacing
-        ox, oy, oz = s.origin
-        origin = (ox + v0[2] * sx, oy + v0[1] * sy, oz + v0[0] * sz)
-        volume = Volume(win, s.spacing, origin)
+        volume = _win.assemble_window(s, self.cache.get, need, v0, v1, self._fill_value)
         self._renderer = Renderer(volume, self.tf, threads=self.threads)
         self._window_key = key
-        self._window_bytes = win.nbytes
-        return self._renderer, win.nbytes
+        self._window_bytes = volume.array.nbytes
+        return self._renderer, self._window_bytes
 
     def _local(self, camera: Camera, width: int, height: int):
         """This rank's part: load, assemble, render. Returns (pixels, stats)."""
@@ -347,15 +330,7 @@ class SortFirst:
             pixels, local = self._local(camera, width, height)
         except Exception as e:  # reported by every rank below, then raised
             error, pixels, local = e, None, None
-        errors = self.comm.allgather(None if error is None else
-                                     f"{type(error).__name__}: {error}")
-        failed = [(r, m) for r, m in enumerate(errors) if m is not None]
-        if failed:
-            r, m = failed[0]
-            if error is not None and r == self.rank and isinstance(error, (ValueError, OSError,
-                                                                             MemoryError)):
-                raise error
-            raise SortFirstError(f"rank {r} failed: {m}")
+        _win.raise_if_any_failed(self.comm, error, SortFirstError)
         everyone = self.comm.allgather(dict(local, balance_bytes=sent))
         self._times = [e["seconds"] for e in everyone]
         self.last = FrameReport(regions=list(regions), balance_seconds=balance_seconds,
