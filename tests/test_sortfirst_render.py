@@ -65,6 +65,7 @@ CASES = {
     "interval": {"model": "interval"},
     "shadow": {"model": "shadow"},
     "ao": {"model": "ao", "radius": 4.0},
+    "ambient": {"model": "ambient", "radius": 4.0},
 }
 
 
@@ -255,3 +256,26 @@ def test_a_rank_failing_mid_frame_ends_every_rank(tmp_path, how):
         assert "rank 1 (pid" in err and "SIGTERM" in err, err
     else:  # SIGKILL: nobody can speak for it but the launcher
         assert "BAD TERMINATION" in err or "killed" in err.lower(), err
+
+
+MISMATCH = """
+import sys
+from mpi4py import MPI
+from fieldray.sortfirst import SortFirst
+comm = MPI.COMM_WORLD
+try:
+    SortFirst(sys.argv[1], "bands" if comm.rank != 1 else "bone", comm=comm)
+except ValueError as e:
+    print(f"rank {comm.rank}: {e}", file=sys.stderr)
+    sys.exit(4)
+"""
+
+
+def test_ranks_given_different_arguments_all_refuse(tmp_path):
+    store, _ = _store_with_a_visible_brick(tmp_path)
+    script = tmp_path / "mismatch.py"
+    script.write_text(MISMATCH)
+    p = _mpiexec(3, [str(script), str(store.path)], timeout=120)
+    assert p.returncode != 0
+    for r in range(3):  # every rank refuses, naming the odd one out
+        assert f"rank {r}: sort-first: rank 1 was given a different" in p.stderr, p.stderr
