@@ -135,6 +135,34 @@ def _report_death(rank: int) -> None:
             signal.signal(s, died)
 
 
+def region_bricks(camera: Camera, region, width: int, height: int, lo, hi, wanted,
+                  centres=None):
+    """The bricks the frustum of ``region = (x0, y0, x1, y1)`` of a ``width ×
+    height`` image needs: what :class:`SortFirst` makes resident on a rank
+    each frame (and what Table 6.1 counts). Bricks are the boxes ``lo, hi``
+    ``(nbz, nby, nbx, 3)``; ``wanted`` (bool over the brick grid) marks the
+    bricks worth holding (the visible ones and the culled ones that are read
+    all the same, :func:`.window.culled_fill`).
+
+    Returns ``(in_frustum, keys, distances)``: the bricks the frustum meets
+    (bool over the grid), the ``(bz, by, bx)`` keys of those ``wanted``
+    marks, and, when ``centres`` ``(nbz, nby, nbx, 3)`` is given (proximity
+    caching), ``{key: distance of the brick's centre to the region's cone}``
+    over every ``wanted`` brick (only those are worth pre-caching), else
+    ``None``."""
+    planes = _frustum.region_planes(camera, region, width, height)
+    in_frustum = _frustum.boxes_in_frustum(planes, lo, hi)
+    keys = [tuple(int(v) for v in k) for k in np.argwhere(in_frustum & wanted)]
+    distances = None
+    if centres is not None:
+        c = _frustum.cone(camera, region, width, height)
+        d = _frustum.cone_distance(c, np.asarray(centres).reshape(-1, 3))
+        flat = d.reshape(wanted.shape)
+        distances = {(int(z), int(y), int(x)): float(flat[z, y, x])
+                     for z, y, x in np.argwhere(wanted)}
+    return in_frustum, keys, distances
+
+
 class SortFirst:
     """Render a bricked volume with the ranks of ``comm`` (default: MPI's
     world), each rank one region of the image.
@@ -248,11 +276,15 @@ class SortFirst:
         return self.regions, sent
 
     def _needed(self, camera: Camera, region, width: int, height: int):
-        """Bricks the region's frustum meets (bool over the brick grid)."""
+        """:func:`region_bricks` for this rank's region (every brick for the
+        models with volume-wide caches)."""
+        wanted = self.visible | self._unsafe
         if self.model in GLOBAL_MODELS:
-            return np.ones(self.visible.shape, dtype=bool)
-        planes = _frustum.region_planes(camera, region, width, height)
-        return _frustum.boxes_in_frustum(planes, self.lo, self.hi)
+            every = np.ones(self.visible.shape, dtype=bool)
+            return every, [tuple(int(v) for v in k) for k in np.argwhere(wanted)], None
+        proximity = self.cache.policy == "proximity"
+        return region_bricks(camera, region, width, height, self.lo, self.hi, wanted,
+                             self.centres if proximity else None)
 
     def _window(self, in_frustum: np.ndarray):
         """The window over the bricks ``in_frustum`` meets: a Volume of the box
@@ -284,17 +316,7 @@ class SortFirst:
         """This rank's part: load, assemble, render. Returns (pixels, stats)."""
         region = self.regions[self.rank]
         t0 = time.perf_counter()
-        in_frustum = self._needed(camera, region, width, height)
-        need = in_frustum & (self.visible | self._unsafe)
-        keys = [tuple(int(v) for v in k) for k in np.argwhere(need)]
-        distances = None
-        if self.cache.policy == "proximity" and self.model not in GLOBAL_MODELS:
-            cone = _frustum.cone(camera, region, width, height)
-            d = _frustum.cone_distance(cone, self.centres.reshape(-1, 3))
-            flat = d.reshape(self.visible.shape)
-            # Only visible bricks are worth pre-caching.
-            distances = {(int(z), int(y), int(x)): float(flat[z, y, x])
-                         for z, y, x in np.argwhere(self.visible | self._unsafe)}
+        in_frustum, keys, distances = self._needed(camera, region, width, height)
         reads0 = self.store.reads
         cstats = self.cache.frame(keys, distances)
         renderer, wbytes = self._window(in_frustum)
