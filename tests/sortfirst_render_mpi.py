@@ -31,6 +31,12 @@ for name, case in cases.items():
         img = sf.render(fr.Camera(**cam), tuple(case["size"]))
         if comm.rank == 0:
             results[f"{name}/{i}"] = img
+    if "then" in case:  # a new transfer function, and options for one frame
+        sf.set_transfer_function(fr.TransferFunction.from_dict(case["then"]["tf"]))
+        img = sf.render(fr.Camera(**case["cameras"][0]), tuple(case["size"]),
+                        **case["then"]["overrides"])
+        if comm.rank == 0:
+            results[f"{name}/then"] = img
     everyone = comm.gather({"reads": read_keys, "peak": max(sf.last.resident_bytes),
                             "window": max(sf.last.window_bytes),
                             "regions": sf.last.regions}, root=0)

@@ -21,7 +21,9 @@ if not MPIEXEC.exists():
                 allow_module_level=True)
 
 SCRIPT = Path(__file__).with_name("sortfirst_render_mpi.py")
-ENV = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", FIELDRAY_THREADS="1")
+# (MPICH's waiting ranks yield the 2 cores to the working ones.)
+ENV = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", FIELDRAY_THREADS="1",
+           MPIR_CVAR_ENABLE_HEAVY_YIELD="1", MPIR_CVAR_POLLS_BEFORE_YIELD="1")
 
 
 def _volume():
@@ -85,6 +87,12 @@ def scene(tmp_path_factory):
         r = fr.Renderer(v, tf, **opts)
         for i, c in enumerate(cams):
             refs[f"{name}/{i}"] = r.render(fr.Camera(**_cam_dict(c)), size)
+        if name == "ea":  # then another transfer function, shaded for one frame
+            tf2 = fr.TransferFunction.preset("bone").resolve(v)
+            cases[name]["then"] = {"tf": tf2.to_dict(), "overrides": {"shading": True}}
+            r.set_transfer_function(tf2)
+            refs[f"{name}/then"] = r.render(fr.Camera(**_cam_dict(cams[0])), size,
+                                            shading=True)
     path = tmp / "cases.json"
     path.write_text(json.dumps(cases))
     return v, store, path, refs, tmp

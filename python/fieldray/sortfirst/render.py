@@ -86,6 +86,11 @@ def launched_ranks() -> int:
 
 def world_comm():
     """MPI's world communicator, or a clear error without mpi4py."""
+    if launched_ranks() > (os.cpu_count() or 1):
+        # More ranks than cores (a laptop): MPICH's waiting ranks would spin
+        # on the cores the working ones need. (Read when MPI starts.)
+        os.environ.setdefault("MPIR_CVAR_ENABLE_HEAVY_YIELD", "1")
+        os.environ.setdefault("MPIR_CVAR_POLLS_BEFORE_YIELD", "1")
     try:
         from mpi4py import MPI
     except ImportError:
@@ -198,11 +203,7 @@ class SortFirst:
         self.volume_info = s.volume  # shape, spacing, origin, range, bounds (no data)
         self.tf = TransferFunction.coerce(tf).resolve(self.volume_info)
         self.options = dict(options)
-        model = self.options.get("model", "auto")
-        if model == "auto":
-            model = "interval" if self.tf.intervals else "ea"
-        self.model = model
-        self.options["model"] = model
+        self.model = self._model(self.options)
         every_brick = int(np.prod(s.nbricks)) * s.nbytes_brick
         budget = every_brick if memory_budget is None else parse_bytes(memory_budget)
         self.budget = budget
@@ -210,10 +211,10 @@ class SortFirst:
         self.lo, self.hi = s.brick_boxes()  # world cell boxes (nbz, nby, nbx, 3)
         self.centres = (self.lo + self.hi) / 2
         self._fill_value, self._unsafe = self._fills()
-        if self.model in GLOBAL_MODELS:  # every visible brick, every frame: nothing to predict
-            cache, precache = "lru", 0
+        # Pre-caching fills a budget: without one it would load every brick.
+        precache = int(precache) if memory_budget is not None else 0
         self.cache = _cache.BrickCache(budget, self._load, policy=cache,
-                                       precache=int(precache), nbytes=s.nbytes_brick)
+                                       precache=precache, nbytes=s.nbytes_brick)
         self.regions = None
         self._times = None
         self._renderer = None
@@ -235,6 +236,21 @@ class SortFirst:
                 raise ValueError(f"sort-first: rank {r} was given a different volume or "
                                  f"options than rank 0 (start every rank with the same "
                                  f"arguments)")
+
+    def _model(self, options: dict) -> str:
+        """The optical model ``options`` ask for (``auto``: as Renderer picks)."""
+        model = options.get("model", "auto")
+        if model == "auto":
+            model = "interval" if self.tf.intervals else "ea"
+        return model
+
+    def set_transfer_function(self, tf) -> None:
+        """A new transfer function for the next frames (on every rank): the
+        culling, the fill and the windows follow it; the bricks stay cached."""
+        self.tf = TransferFunction.coerce(tf).resolve(self.volume_info)
+        self.visible = self.store.visible(self.tf)
+        self._fill_value, self._unsafe = self._fills()
+        self._renderer, self._window_key = None, None
 
     def _fills(self):
         """The value culled bricks are filled with inside a window, and the
@@ -279,10 +295,11 @@ class SortFirst:
         """:func:`region_bricks` for this rank's region (every brick for the
         models with volume-wide caches)."""
         wanted = self.visible | self._unsafe
-        if self.model in GLOBAL_MODELS:
-            every = np.ones(self.visible.shape, dtype=bool)
-            return every, [tuple(int(v) for v in k) for k in np.argwhere(wanted)], None
         proximity = self.cache.policy == "proximity"
+        if self.model in GLOBAL_MODELS:  # every visible brick, every frame: nothing to predict
+            every = np.ones(self.visible.shape, dtype=bool)
+            keys = [tuple(int(v) for v in k) for k in np.argwhere(wanted)]
+            return every, keys, {k: 0.0 for k in keys} if proximity else None
         return region_bricks(camera, region, width, height, self.lo, self.hi, wanted,
                              self.centres if proximity else None)
 
@@ -294,7 +311,13 @@ class SortFirst:
         need = in_frustum & (self.visible | self._unsafe)
         if not need.any():
             return None, 0
-        idx = np.argwhere(in_frustum)
+        # The box of the bricks to draw, with their apron: rays enter it
+        # through culled bricks, whose samples (the apron's, and those a
+        # step or less outside it) are invisible in the whole volume too.
+        # A step longer than the apron could reach further: then the box of
+        # every brick the frustum meets.
+        step = float(self._frame_options.get("step", 0.5))
+        idx = np.argwhere(need if step <= s.apron else in_frustum)
         b_lo, b_hi = idx.min(0), idx.max(0)  # brick indices (z, y, x), inclusive
         B, A = s.brick, s.apron
         nz, ny, nx = s.shape
@@ -303,9 +326,13 @@ class SortFirst:
         # model walks the whole volume's blocks, bit for bit).
         v0 = np.maximum((b_lo * B - A) // _BLOCK * _BLOCK, 0)
         v1 = np.minimum(b_hi * B + B + A, np.array([nz, ny, nx]) - 1)
-        key = (tuple(v0), tuple(v1), need.tobytes())
-        if key == self._window_key:
-            return self._renderer, self._window_bytes
+        key = (v0, v1, need)
+        if self._window_key is not None:
+            # The last window serves while it holds this frustum's box and
+            # bricks (a camera moving a little, a partition shifting a row).
+            o0, o1, oneed = self._window_key
+            if (v0 >= o0).all() and (v1 <= o1).all() and not (need & ~oneed).any():
+                return self._renderer, self._window_bytes
         volume = _win.assemble_window(s, self.cache.get, need, v0, v1, self._fill_value)
         self._renderer = Renderer(volume, self.tf, threads=self.threads)
         self._window_key = key
@@ -322,14 +349,18 @@ class SortFirst:
         renderer, wbytes = self._window(in_frustum)
         x0, y0, x1, y1 = region
         if renderer is None:
-            bg = np.asarray(self.options.get("background", (0, 0, 0, 0)), dtype=np.float32)
+            # No visible brick in view: the background, premultiplied.
+            from ..render import _background
+
+            bg = np.asarray(_background(self._frame_options.get("background", (0, 0, 0, 0))),
+                            dtype=np.float32)
             pm = np.array([*(bg[:3] * bg[3]), bg[3]], dtype=np.float32)
             pixels = np.broadcast_to(pm, (y1 - y0, x1 - x0, 4)).copy()
             samples = 0
         else:
             pixels = renderer.render(camera, (width, height), region=region,
                                      domain=(self.store.origin, self.store.shape),
-                                     **self.options)
+                                     **self._frame_options)
             samples = int(renderer.tile_costs["samples"].sum())
         local = dict(samples=samples, seconds=time.perf_counter() - t0,
                      misses=cstats.misses, precached=cstats.precached,
@@ -337,13 +368,17 @@ class SortFirst:
                      reads=self.store.reads - reads0)
         return pixels, local
 
-    def render(self, camera: Camera, size=(512, 512)) -> np.ndarray | None:
-        """Render one frame with every rank; the image on rank 0."""
+    def render(self, camera: Camera, size=(512, 512), **overrides) -> np.ndarray | None:
+        """Render one frame with every rank (every rank calls it, with the same
+        arguments); the image on rank 0. ``overrides``: Renderer options for
+        this frame."""
         from .._checks import size2
 
         width, height = size2(size)
         if not isinstance(camera, Camera):
             raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
+        self._frame_options = {**self.options, **overrides}
+        self.model = self._model(self._frame_options)
         tb = time.perf_counter()
         regions, sent = self._partition(camera, width, height)
         balance_seconds = time.perf_counter() - tb
