@@ -502,6 +502,11 @@ class BrickStore:
         if self._bricks.dtype != self._dtype:
             raise FormatError(f"{self.path}: bricks are {self._bricks.dtype}, the metadata "
                               f"says {self._dtype}")
+        # The codecs write_bricked uses: such chunks are decoded directly.
+        codecs = [c.to_dict() for c in self._bricks.metadata.codecs]
+        self._direct = ([c.get("name") for c in codecs] == ["bytes", "zstd"]
+                        and codecs[0].get("configuration", {}).get("endian", "little")
+                        == "little")
         minmax.flags.writeable = False
         masks.flags.writeable = False
         self._minmax, self._masks = minmax, masks
@@ -644,7 +649,7 @@ class BrickStore:
             raise OSError(f"{self.path}: brick (bz, by, bx) = {index} is missing (no chunk "
                           f"file bricks/{key})") from None
         try:
-            data = np.asarray(self._bricks[index])
+            data = self._decode(file) if self._direct else np.asarray(self._bricks[index])
         except Exception as e:
             raise FormatError(f"{self.path}: brick (bz, by, bx) = {index} is corrupt: its chunk "
                               f"bricks/{key} does not decode ({type(e).__name__}: {e})") from None
@@ -654,6 +659,17 @@ class BrickStore:
         self.reads += 1
         self.bytes_read += size
         return data
+
+    def _decode(self, file: str) -> np.ndarray:
+        """A chunk of this store's own codecs (little-endian bytes, zstd) read
+        and decoded directly: zarr's per-chunk machinery costs more than the
+        decompression for bricks of this size."""
+        from numcodecs import Zstd
+
+        with open(file, "rb") as f:
+            raw = Zstd().decode(f.read())
+        return np.frombuffer(raw, dtype=self._dtype.newbyteorder("<")).reshape(
+            (self.side,) * 3).astype(self._dtype, copy=False)
 
     def _assemble(self, z0: int, z1: int) -> np.ndarray:
         """Rows ``z0 .. z1 - 1`` of the dense volume, from the bricks."""
