@@ -60,6 +60,21 @@ class Volume:
         self._bricks = None  # (Volume.lazy sets these same fields)
 
     @classmethod
+    def _of_checked(cls, array: np.ndarray, spacing, origin) -> Volume:
+        """A volume of C-contiguous samples of a native type that are known
+        to be finite (a block assembled from a checked store's bricks):
+        without a second pass over them."""
+        v = cls.__new__(cls)
+        view = array.view()
+        view.flags.writeable = False
+        v._array, v._load = view, None
+        v._shape, v._dtype = array.shape, array.dtype
+        v._spacing = vec3(spacing, "spacing", positive=True)
+        v._origin = vec3(origin, "origin")
+        v._range = v._robust = v._source = v._bricks = None
+        return v
+
+    @classmethod
     def lazy(cls, load, shape, dtype, spacing=(1.0, 1.0, 1.0), origin=(0.0, 0.0, 0.0), *,
              value_range=None, robust_range=None, bricks=None) -> Volume:
         """A volume whose samples ``load()`` returns when :attr:`array` is

@@ -87,6 +87,9 @@ def assemble_window(store, get, need: np.ndarray, v0, v1, fill: float) -> Volume
     sx, sy, sz = s.spacing
     ox, oy, oz = s.origin
     origin = (ox + v0[2] * sx, oy + v0[1] * sy, oz + v0[0] * sz)
+    if np.isfinite(s.minmax).all() and np.isfinite(fill):
+        # Finite bricks (their min and max say so): no second pass over them.
+        return Volume._of_checked(win, s.spacing, origin)
     return Volume(win, s.spacing, origin)
 
 
