@@ -31,22 +31,31 @@ impl MinMaxGrid {
             .par_chunks_mut(plane)
             .enumerate()
             .for_each(|(bz, out)| {
+                // Per row of blocks: the min and max of each x over the
+                // block's rows (element-wise over whole rows, which
+                // vectorizes), then over each block's x range.
+                let nx = nd[0];
+                let (mut lo, mut hi) = (vec![0.0f32; nx], vec![0.0f32; nx]);
                 let z1 = ((bz + 1) * block).min(nd[2] - 1);
-                for k in bz * block..=z1 {
-                    for by in 0..dims[1] {
-                        let y1 = ((by + 1) * block).min(nd[1] - 1);
+                for by in 0..dims[1] {
+                    lo.fill(f32::INFINITY);
+                    hi.fill(f32::NEG_INFINITY);
+                    let y1 = ((by + 1) * block).min(nd[1] - 1);
+                    for k in bz * block..=z1 {
                         for j in by * block..=y1 {
-                            let row = (k * nd[1] + j) * nd[0];
-                            for (bx, r) in
-                                out[by * dims[0]..(by + 1) * dims[0]].iter_mut().enumerate()
-                            {
-                                let x1 = ((bx + 1) * block).min(nd[0] - 1);
-                                for v in &grid.data()[row + bx * block..=row + x1] {
-                                    let v = v.to_f32();
-                                    r[0] = r[0].min(v);
-                                    r[1] = r[1].max(v);
-                                }
+                            let row = &grid.data()[(k * nd[1] + j) * nx..][..nx];
+                            for ((l, h), v) in lo.iter_mut().zip(hi.iter_mut()).zip(row) {
+                                let v = v.to_f32();
+                                *l = l.min(v);
+                                *h = h.max(v);
                             }
+                        }
+                    }
+                    for (bx, r) in out[by * dims[0]..(by + 1) * dims[0]].iter_mut().enumerate() {
+                        let x1 = ((bx + 1) * block).min(nx - 1);
+                        for x in bx * block..=x1 {
+                            r[0] = r[0].min(lo[x]);
+                            r[1] = r[1].max(hi[x]);
                         }
                     }
                 }
