@@ -244,10 +244,106 @@ def test_pixel_cost_closed_form_and_region_consistency():
     assert whole.shape == (10, 13) and part.shape == (8, 10)
     np.testing.assert_array_equal(part, whole[2:, 3:])
     assert (whole > 0).mean() > 0.3 and (whole == 0).any()
+    # Scale 16: the block rays run along the edges between bricks, and count once.
+    edges = pixel_cost(cam, 32, 32, (0, 0, 32, 32), lo, hi, np.ones(len(lo)), 16, voxel=0.5)
+    np.testing.assert_array_equal(edges, np.full((2, 2), 32.0 * 256))
     with pytest.raises(ValueError, match="scale"):
         pixel_cost(cam, w, h, (0, 0, w, h), lo, hi, weight, 0)
     with pytest.raises(ValueError, match="region"):
         pixel_cost(cam, w, h, (0, 0, w + 1, h), lo, hi, weight, 4)
+    with pytest.raises(ValueError, match="lo <= hi"):
+        pixel_cost(cam, w, h, (0, 0, w, h), hi, lo, weight, 4)
+
+
+def brute_pixel_cost(camera, width, height, region, lo, hi, weight, scale, voxel=1.0):
+    """The reference: every block ray against every brick (ray_box_lengths)."""
+    x0, y0, x1, y1 = region
+    s = scale
+    bx, by = np.arange(x0 // s * s, x1, s), np.arange(y0 // s * s, y1, s)
+    ax, bx_ = np.maximum(bx, x0), np.minimum(bx + s, x1)
+    ay, by_ = np.maximum(by, y0), np.minimum(by + s, y1)
+    cx, cy = np.meshgrid(0.5 * (ax + bx_) - 0.5, 0.5 * (ay + by_) - 0.5)
+    count = np.outer(by_ - ay, bx_ - ax)
+    weight = np.broadcast_to(weight, np.shape(lo)[:-1]).ravel()
+    lo, hi = np.reshape(lo, (-1, 3)), np.reshape(hi, (-1, 3))
+    lengths = ray_box_lengths(*camera_rays(camera, cx, cy, width, height), lo, hi)
+    return ((lengths * weight).sum(axis=1) / voxel).reshape(count.shape) * count
+
+
+def brick_boxes(shape=(37, 30, 45), brick=8, spacing=(0.3, 0.25, 0.4), origin=(-1, -2, 0.5)):
+    """BrickStore.brick_boxes() of a volume of ``shape`` (z, y, x) samples:
+    (nbz, nby, nbx, 3), the last bricks along each axis shorter."""
+    nb = [-(-(n - 1) // brick) for n in shape]
+    lo, hi = np.empty((*nb, 3)), np.empty((*nb, 3))
+    for axis, (m, n) in enumerate(zip(nb, shape, strict=True)):
+        i0 = np.arange(m) * brick
+        i1 = np.minimum(i0 + brick, n - 1)
+        xyz, view = 2 - axis, [None, None, None]
+        view[axis] = slice(None)
+        lo[..., xyz] = (origin[xyz] + i0 * spacing[xyz])[tuple(view)]
+        hi[..., xyz] = (origin[xyz] + i1 * spacing[xyz])[tuple(view)]
+    return lo, hi
+
+
+@pytest.mark.parametrize("orthographic", [False, True])
+def test_pixel_cost_matches_the_brute_force(orthographic):
+    rng = np.random.default_rng(20 + orthographic)
+    lo, hi = brick_boxes()
+    assert lo.shape == (5, 4, 6, 3) and (hi - lo)[-1, -1, -1].min() < (hi - lo)[0, 0, 0].min()
+    vlo, vhi = lo.reshape(-1, 3).min(axis=0), hi.reshape(-1, 3).max(axis=0)
+    centre = 0.5 * (vlo + vhi)
+    w, h = 61, 47
+    cams = []
+    for _ in range(6):
+        target = rng.uniform(vlo, vhi)
+        eye = target + rng.normal(size=3) * rng.uniform(3, 20)
+        cams.append(fr.Camera(eye, target, fov=rng.uniform(20, 90), orthographic=orthographic,
+                              ortho_height=rng.uniform(2, 12)))
+    # The eye (or the orthographic eye plane) inside the volume, and views
+    # along the axes (rays parallel to the faces).
+    cams.append(fr.Camera(rng.uniform(vlo, vhi), centre + rng.normal(size=3), fov=70,
+                          orthographic=orthographic, ortho_height=6))
+    cams.append(fr.Camera(centre + [0, 0, 15], centre, up=(0, 1, 0), fov=50,
+                          orthographic=orthographic, ortho_height=9))
+    cams.append(fr.Camera(centre - [12, 0, 0], centre, up=(0, 0, 1), fov=50,
+                          orthographic=orthographic, ortho_height=9))
+    hits = 0
+    for i, cam in enumerate(cams):
+        weight = rng.uniform(0, 3, lo.shape[:-1]) * (rng.random(lo.shape[:-1]) < 0.7)
+        s = int(rng.integers(1, 6))
+        x0, y0 = rng.integers(0, w - 1), rng.integers(0, h - 1)
+        region = (x0, y0, rng.integers(x0 + 1, w + 1), rng.integers(y0 + 1, h + 1))
+        if i >= len(cams) - 3:
+            region = (0, 0, w, h)
+        got = pixel_cost(cam, w, h, region, lo, hi, weight, s, voxel=0.25)
+        ref = brute_pixel_cost(cam, w, h, region, lo, hi, weight, s, voxel=0.25)
+        assert got.shape == ref.shape
+        np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-9 * ref.max(initial=1.0))
+        np.testing.assert_array_equal(got > 0, ref > 0)
+        hits += (got > 0).sum()
+        # The same blocks bit for bit from the whole image and an aligned region.
+        whole = pixel_cost(cam, w, h, (0, 0, w, h), lo, hi, weight, s, voxel=0.25)
+        a, b = x0 // s, y0 // s
+        part = pixel_cost(cam, w, h, (a * s, b * s, w, h), lo, hi, weight, s, voxel=0.25)
+        np.testing.assert_array_equal(part, whole[b:, a:])
+    assert hits > 500
+
+
+def test_pixel_cost_of_boxes_that_are_not_a_grid():
+    # Overlapping boxes of any sizes (one of zero thickness): their weights add up.
+    rng = np.random.default_rng(30)
+    lo = rng.uniform(-2, 1, (9, 3))
+    hi = lo + rng.uniform(0.2, 2.5, (9, 3))
+    hi[0, 1] = lo[0, 1]
+    weight = rng.uniform(0.5, 2, 9)
+    w, h = 40, 30
+    for cam in (fr.Camera((6, -5, 4), (0, 0, 0), fov=45), fr.Camera((-0.5, 0, 0), (1, 1, 1)),
+                fr.Camera((5, 5, 5), (0, 0, 0), orthographic=True, ortho_height=5)):
+        got = pixel_cost(cam, w, h, (0, 0, w, h), lo, hi, weight, 2)
+        ref = brute_pixel_cost(cam, w, h, (0, 0, w, h), lo, hi, weight, 2)
+        np.testing.assert_allclose(got, ref, rtol=1e-6, atol=1e-9 * ref.max())
+        assert (got > 0).mean() > 0.2
+    np.testing.assert_array_equal(pixel_cost(cam, w, h, (0, 0, w, h), lo, hi, 0.0, 2), 0)
 
 
 # --- the two-level split ------------------------------------------------------------------

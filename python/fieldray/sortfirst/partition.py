@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .frustum import _check_camera, _check_region, _check_size, camera_rays, ray_box_lengths
+from .frustum import _check_camera, _check_region, _check_size, camera_rays
 
 #: The unit costs are rounded to before they are summed.
 QUANTUM = 2.0 ** -16
@@ -35,7 +35,16 @@ def pixel_cost(camera, width: int, height: int, region, lo, hi, weight, scale: i
     ``(...)`` per brick (0 for culled bricks, 1 for
     visible ones). Returns float64 ``(rows, columns)`` of the blocks the
     region overlaps: ``(ceil((y1 - y0) / scale), ceil((x1 - x0) / scale))``
-    for a region starting on multiples of ``scale``."""
+    for a region starting on multiples of ``scale``.
+
+    The rays are walked through the grid of the boxes' faces (a 3-D DDA,
+    Amanatides & Woo, on the distinct face coordinates of each axis, so
+    uneven bricks such as a grid's shorter last ones are exact): a brick
+    grid is one cell per brick, overlapping boxes add their weights in the
+    cells they share. Each ray's value depends on that ray and the boxes
+    only, so a block gets the same cost bit for bit whatever the region (and
+    whichever bricks have weight 0). A ray lying exactly in a face between
+    two boxes counts once, in the box on the upper side."""
     _check_camera(camera)
     w, h = _check_size(width, height)
     x0, y0, x1, y1 = _check_region(region, w, h)
@@ -52,6 +61,10 @@ def pixel_cost(camera, width: int, height: int, region, lo, hi, weight, scale: i
         raise ValueError(f"weight: expected one value per brick, shape {lo.shape[:-1]}, got "
                          f"{np.shape(weight)}") from None
     lo, hi = lo.reshape(-1, 3), hi.reshape(-1, 3)
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ValueError("lo, hi: expected finite brick boxes")
+    if np.any(lo > hi):
+        raise ValueError("lo, hi: expected lo <= hi in every axis")
     if not np.all(np.isfinite(weight)) or np.any(weight < 0):
         raise ValueError("weight: expected finite values >= 0, one per brick")
     if not (math.isfinite(voxel) and voxel > 0):
@@ -63,12 +76,118 @@ def pixel_cost(camera, width: int, height: int, region, lo, hi, weight, scale: i
     ay, by_ = np.maximum(by, y0), np.minimum(by + s, y1)
     cx, cy = np.meshgrid(0.5 * (ax + bx_) - 0.5, 0.5 * (ay + by_) - 0.5)
     count = np.outer(by_ - ay, bx_ - ax)
-    keep = weight > 0
+    edges, cells = _cell_grid(lo, hi, weight)
+    if cells.size == 0 or not cells.any():
+        return np.zeros(count.shape)
     origins, dirs = camera_rays(camera, cx, cy, w, h)
-    lengths = ray_box_lengths(origins, dirs, lo[keep], hi[keep])
-    # A plain row sum, not BLAS: the same value for a block whatever the region.
-    per_ray = (lengths * weight[keep]).sum(axis=1) / voxel
+    per_ray = _weighted_lengths(origins, dirs, edges, cells) / voxel
     return per_ray.reshape(count.shape) * count
+
+
+#: Most cells :func:`_cell_grid` makes of boxes that are not a grid (a brick
+#: grid has one per brick).
+_MAX_CELLS = 1 << 22
+
+
+def _cell_grid(lo, hi, weight):
+    """The rectilinear grid of the faces of boxes ``lo, hi`` ``(n, 3)``: per
+    axis (x, y, z) the sorted distinct face coordinates, and ``cells``
+    ``(nx, ny, nz)``, the summed ``weight`` of the boxes covering each cell
+    (a box of zero thickness covers none)."""
+    edges = [np.unique(np.concatenate([lo[:, a], hi[:, a]])) for a in range(3)]
+    shape = tuple(max(len(e) - 1, 0) for e in edges)
+    if math.prod(shape) > max(_MAX_CELLS, 64 * len(lo)):
+        raise ValueError(f"lo, hi: the faces of these {len(lo)} boxes make a grid of "
+                         f"{'x'.join(map(str, shape))} cells, too many; expected the boxes "
+                         f"of a brick grid (BrickStore.brick_boxes())")
+    first = np.stack([np.searchsorted(edges[a], lo[:, a]) for a in range(3)], axis=1)
+    last = np.stack([np.searchsorted(edges[a], hi[:, a]) for a in range(3)], axis=1)
+    cells = np.zeros(shape)
+    span = last - first
+    one = np.all(span == 1, axis=1)  # a brick grid: every box is one cell
+    np.add.at(cells, tuple(first[one].T), weight[one])
+    for k in np.flatnonzero(~one & np.all(span > 0, axis=1)):
+        (a0, b0, c0), (a1, b1, c1) = first[k], last[k]
+        cells[a0:a1, b0:b1, c0:c1] += weight[k]
+    return edges, cells
+
+
+def _weighted_lengths(origins, dirs, edges, cells) -> np.ndarray:
+    """``Σ_cells cells · length inside the cell`` (world units) of each ray
+    ``origins + t · dirs, t >= 0`` ``(N, 3)`` through the grid of
+    :func:`_cell_grid`: a 3-D DDA of all rays at once, one step (the next
+    face crossed) per iteration, finished rays leaving the arrays. Every
+    value is computed per ray with correctly rounded operations, in the
+    same order whatever the other rays, so it is reproducible bit for bit."""
+    n = len(origins)
+    out = np.zeros(n)
+    o = [np.ascontiguousarray(origins[:, a]) for a in range(3)]
+    d = [np.ascontiguousarray(dirs[:, a]) for a in range(3)]
+    # The grid's box: t from the last entry to the first exit over the slabs.
+    t0, t1 = np.zeros(n), np.full(n, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for e, oa, da in zip(edges, o, d, strict=True):
+            ta, tb = (e[0] - oa) / da, (e[-1] - oa) / da
+            flat = da == 0
+            # A ray parallel to the slab is inside it everywhere or nowhere.
+            inside = (e[0] <= oa) & (oa <= e[-1])
+            near = np.where(flat, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb))
+            far = np.where(flat, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb))
+            np.maximum(t0, near, out=t0)
+            np.minimum(t1, far, out=t1)
+    ids = np.flatnonzero(t0 < t1)
+    if ids.size == 0:
+        return out
+    t, t_exit = t0[ids], t1[ids]
+    o = [oa[ids] for oa in o]
+    d = [da[ids] for da in d]
+    # Per axis: the cell at the entry point (the one the ray goes on into
+    # where it starts on a face), the step and the t of the next face.
+    cell, step, up, t_next = [], [], [], []
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for e, oa, da in zip(edges, o, d, strict=True):
+            p = oa + t * da
+            right = np.searchsorted(e, p, side="right") - 1
+            left = np.searchsorted(e, p, side="left") - 1
+            i = np.clip(np.where(da < 0, left, right), 0, len(e) - 2)
+            u = (da > 0).astype(np.intp)
+            cell.append(i)
+            step.append(np.sign(da).astype(np.intp))
+            up.append(u)
+            t_next.append(np.where(da == 0, np.inf, (e[i + u] - oa) / da))
+    nx, ny, nz = cells.shape
+    flat_cells = cells.ravel()
+    acc = np.zeros(ids.size)
+    for _ in range(nx + ny + nz + 1):
+        tn = np.minimum(np.minimum(t_next[0], t_next[1]), t_next[2])
+        end = np.minimum(tn, t_exit)
+        acc += flat_cells[(cell[0] * ny + cell[1]) * nz + cell[2]] * np.maximum(end - t, 0.0)
+        t = np.maximum(t, end)
+        # Step along the axis whose face comes first (x, then y, on ties).
+        sx = (t_next[0] <= t_next[1]) & (t_next[0] <= t_next[2])
+        sy = ~sx & (t_next[1] <= t_next[2])
+        gone = tn >= t_exit
+        for a, m in enumerate((sx, sy, ~(sx | sy))):
+            k = np.flatnonzero(m & ~gone)
+            i = cell[a][k] + step[a][k]
+            out_of_grid = (i < 0) | (i >= cells.shape[a])
+            gone[k[out_of_grid]] = True
+            k, i = k[~out_of_grid], i[~out_of_grid]
+            cell[a][k] = i
+            t_next[a][k] = (edges[a][i + up[a][k]] - o[a][k]) / d[a][k]
+        if gone.any():
+            out[ids[gone]] = acc[gone]
+            keep = ~gone
+            if not keep.any():
+                break
+            ids, t, t_exit, acc = ids[keep], t[keep], t_exit[keep], acc[keep]
+            o, d = [v[keep] for v in o], [v[keep] for v in d]
+            cell, step, up = [v[keep] for v in cell], [v[keep] for v in step], [v[keep] for v in up]
+            t_next = [v[keep] for v in t_next]
+    else:
+        raise AssertionError("pixel_cost: a ray did not leave the grid")  # pragma: no cover
+    speed = np.sqrt(dirs[:, 0] * dirs[:, 0] + dirs[:, 1] * dirs[:, 1] + dirs[:, 2] * dirs[:, 2])
+    return out * speed
 
 
 def _quantized(cost, name="cost") -> np.ndarray:
