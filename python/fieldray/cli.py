@@ -200,6 +200,22 @@ def _add_threads(p) -> None:
                    help="worker threads [FIELDRAY_THREADS or all cores]")
 
 
+def _add_sort_first(p, description: str, one_process: str) -> None:
+    """The options of sort-first rendering under mpiexec (render, view)."""
+    sf = p.add_argument_group("parallel rendering (thesis ch. 6)", description)
+    sf.add_argument("--memory-budget", metavar="SIZE", default=None,
+                    help="bricks each rank may hold, e.g. 2GiB or 800MB [all of them]; also "
+                    + one_process)
+    sf.add_argument("--cache", choices=("proximity", "lru"), default="proximity",
+                    help="brick cache: pre-load the bricks nearest the view, or load on "
+                    "demand and evict the least recently used [proximity]")
+    sf.add_argument("--balance", choices=("cost", "performance"), default="cost",
+                    help="split the image by each pixel's estimated cost, or by the ranks' "
+                    "times in the last frame [cost]")
+    sf.add_argument("--brick", type=_int(2), default=64,
+                    help="brick size in voxels for inputs that are not bricked already [64]")
+
+
 def _add_seed(p, what: str = "random") -> None:
     p.add_argument("--seed", type=_int(0), default=0, help=f"{what} seed [0]")
 
@@ -780,7 +796,11 @@ def cmd_nebula(args) -> int:
 
 
 def cmd_view(args) -> int:
-    if args.host not in ("127.0.0.1", "localhost", "::1"):
+    from .sortfirst.render import launched_ranks
+
+    ranks = launched_ranks()
+    rank0 = os.environ.get("PMI_RANK", os.environ.get("OMPI_COMM_WORLD_RANK", "0")) == "0"
+    if args.host not in ("127.0.0.1", "localhost", "::1") and rank0:
         print(f"fieldray view: serving on {args.host}: anyone who can reach it and has the "
               f"URL's token can use the viewer", file=sys.stderr)
     if args.flow:
@@ -789,6 +809,9 @@ def cmd_view(args) -> int:
 
         if args.input is not None:
             raise ValueError("INPUT: --flow runs the flow simulation; give no volume")
+        if ranks > 1:
+            raise ValueError("--flow: the flow page runs in one process; start it without "
+                             "mpiexec")
         w, h = size2(args.flow_size, "--flow-size")
         app = FlowViewer(FlowScene.scaled(w, h))
     else:
@@ -796,7 +819,22 @@ def cmd_view(args) -> int:
 
         if args.input is None:
             raise ValueError("INPUT: expected a volume (a file or dataset:NAME[:N]), or --flow")
-        app = Viewer(_open_input(args.input, args), args.tf)
+        vol = _open_input(args.input, args)
+        if ranks > 1 or args.memory_budget is not None:
+            # Every rank renders (sort-first); rank 0 serves the page.
+            from .progress import note
+            from .viewer import ranks as viewer_ranks
+
+            if vol.bricks is None:
+                note(f"fieldray view: {args.input} is not bricked, so every rank reads all of "
+                     f"it; 'fieldray convert {args.input} OUT.zarr' once makes each rank read "
+                     f"only the bricks its part of the image needs", not rank0)
+            viewer_ranks.view(vol, args.tf, port=args.port, host=args.host,
+                              open_browser=not args.no_browser,
+                              memory_budget=args.memory_budget, cache=args.cache,
+                              balance=args.balance, brick=args.brick)
+            return 0
+        app = Viewer(vol, args.tf)
     app.serve(port=args.port, host=args.host, open_browser=not args.no_browser)
     return 0
 
@@ -921,23 +959,12 @@ def build_parser() -> argparse.ArgumentParser:
                     "for --model ambient [0]")
     r.add_argument("--frames", type=_int(1), default=1, help="orbit frames (writes a GIF) [1]")
     _add_fps(r, 15.0, "GIF")
-    sf = r.add_argument_group(
-        "parallel rendering (thesis ch. 6)",
-        "Under 'mpiexec -n N fieldray render ...' every rank renders one region of the image "
-        "(sort-first) from the bricks its view needs, and rank 0 writes the image, the same "
-        "image as one process. A bricked Zarr store ('fieldray convert') is read lazily; other "
-        "inputs are read whole by every rank.")
-    sf.add_argument("--memory-budget", metavar="SIZE", default=None,
-                    help="bricks each rank may hold, e.g. 2GiB or 800MB [all of them]; also "
-                    "renders a bricked store on one process within that budget")
-    sf.add_argument("--cache", choices=("proximity", "lru"), default="proximity",
-                    help="brick cache: pre-load the bricks nearest the view, or load on "
-                    "demand and evict the least recently used [proximity]")
-    sf.add_argument("--balance", choices=("cost", "performance"), default="cost",
-                    help="split the image by each pixel's estimated cost, or by the ranks' "
-                    "times in the last frame [cost]")
-    sf.add_argument("--brick", type=_int(2), default=64,
-                    help="brick size in voxels for inputs that are not bricked already [64]")
+    _add_sort_first(r, "Under 'mpiexec -n N fieldray render ...' every rank renders one "
+                    "region of the image (sort-first) from the bricks its view needs, and "
+                    "rank 0 writes the image, the same image as one process. A bricked Zarr "
+                    "store ('fieldray convert') is read lazily; other inputs are read whole "
+                    "by every rank.", "renders a bricked store on one process within that "
+                    "budget")
     _add_threads(r)
     _add_quiet(r)
     r.set_defaults(func=cmd_render)
@@ -997,6 +1024,13 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--host", default="127.0.0.1", help="interface to bind [127.0.0.1: this "
                     "machine only]")
     vw.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    _add_sort_first(vw, "Under 'mpiexec -n N fieldray view ...' every rank renders one region "
+                    "of each frame (sort-first) and rank 0 serves the page; drags then use "
+                    "only the reduced resolution (no coarse level) and the clipping box is "
+                    "not available. A bricked Zarr store ('fieldray convert') is read lazily, "
+                    "also by the slices and the histogram; other inputs are read whole by "
+                    "every rank.", "renders a bricked store on one process within that "
+                    "budget (as under mpiexec: no coarse level, no clipping box)")
     vw.set_defaults(func=cmd_view)
 
     ps = sub.add_parser("presets", help="list the shipped transfer-function presets")

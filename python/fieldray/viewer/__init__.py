@@ -24,9 +24,20 @@ def view(volume, tf="bands", port: int = 0, open_browser: bool = True, inline=No
     ``width`` × ``height``, returned); elsewhere this serves until
     interrupted, printing the URL. Returns the :class:`Viewer` otherwise
     (``inline=False`` in a notebook: started in the background, URL on
-    ``viewer.url``)."""
+    ``viewer.url``).
+
+    Under ``mpiexec -n N`` (every rank runs the script) every rank renders
+    (sort-first, :mod:`fieldray.viewer.ranks`): rank 0 serves until
+    interrupted (``inline`` does not apply) and returns the Viewer; the
+    other ranks render its frames and return ``None`` once it stops."""
+    from ..sortfirst.render import launched_ranks
     from ..volume import as_volume
     from .app import Viewer
+
+    if launched_ranks() > 1:
+        from . import ranks
+
+        return ranks.view(volume, tf, port=port, open_browser=open_browser, **options)
 
     viewer = Viewer(as_volume(volume), tf, **options)
     notebook = _in_notebook() if inline is None else bool(inline)

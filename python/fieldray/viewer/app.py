@@ -16,6 +16,7 @@ from aiohttp import web
 
 from .._checks import number
 from ..render import MODELS
+from ..sortfirst.render import SortFirstError
 from ..transfer import TransferFunction
 from . import slices, tf_editor
 from .area import ViewArea
@@ -67,8 +68,9 @@ BAND_DRAG = (
 class Viewer(WebApp):
     """One volume served to a browser: ``Viewer(volume).serve(port=8080)``."""
 
-    def __init__(self, volume, tf="bands", token: str | None = None, **options):
-        super().__init__(ViewArea(volume, tf, **options), token)
+    def __init__(self, volume, tf="bands", token: str | None = None, renderer=None,
+                 **options):
+        super().__init__(ViewArea(volume, tf, renderer=renderer, **options), token)
         self._slice_request = None
         self._build()
 
@@ -337,11 +339,13 @@ class Viewer(WebApp):
                                             "border-radius:50%;background:#fc0;left:"
                                             "${43 + 43 * (light || [0.4, 0.6])[0]}px;top:"
                                             "${43 - 43 * (light || [0.4, 0.6])[1]}px`",))
-                    html.Div("clipping box", classes="text-caption mt-2")
+                    dense = self.area.dense  # (not while the ranks render: see set_clip)
+                    html.Div("clipping box" if dense else "clipping box (in one process "
+                             "only)", classes="text-caption mt-2")
                     for axis in "xyz":
                         v.VRangeSlider(v_model=(f"clip_{axis}",), min=0, max=1, step=0.01,
                                        label=axis, density="compact", hide_details=True,
-                                       id=f"clip-{axis}")
+                                       id=f"clip-{axis}", disabled=not dense)
                     html.Div("{{ error }}", v_show="error", style="color:#f66", id="error")
             with layout.content:
                 with html.Div(style="display:flex;width:100%;height:100%"):
@@ -385,7 +389,8 @@ class Viewer(WebApp):
         return [self._view_param]
 
     async def _get_state(self, request):
-        doc = {**self.area.state(), "frame": self.stream.last if self.stream else {}}
+        doc = {**self.area.state(), "frame": self.stream.last if self.stream else {},
+               "ranks": self.area.ranks}
         headers = {"Content-Disposition": "attachment; filename=fieldray-view.json"} \
             if request.query.get("download") else None
         return web.json_response(doc, headers=headers)
@@ -449,7 +454,7 @@ class Viewer(WebApp):
             size = self._size(request)
             img = await asyncio.get_running_loop().run_in_executor(None, self.area.render,
                                                                    size)
-        except (ValueError, TypeError) as e:
+        except (ValueError, TypeError, SortFirstError) as e:
             return web.json_response({"error": str(e)}, status=400)
         data, mime = encode(to_srgb8(img, self.area.tone())[..., :3], lossless=True)
         return web.Response(body=data, content_type=mime, headers={
@@ -464,7 +469,7 @@ class Viewer(WebApp):
                 raise ValueError("frames: 1..720; format: gif or mp4")
             data = await asyncio.get_running_loop().run_in_executor(
                 None, self.area.record, size, frames, fmt)
-        except (ValueError, TypeError) as e:
+        except (ValueError, TypeError, SortFirstError) as e:
             return web.json_response({"error": str(e)}, status=400)
         mime = "image/gif" if fmt == "gif" else "video/mp4"
         return web.Response(body=data, content_type=mime, headers={

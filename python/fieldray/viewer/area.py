@@ -50,7 +50,15 @@ def light_vector(towards) -> tuple:
 
 
 class ViewArea:
-    def __init__(self, volume, tf="bands", **options):
+    """``renderer``: what renders the frames instead of a
+    :class:`~fieldray.Renderer` of the whole volume (its ``render(camera,
+    size, **options)`` and ``set_transfer_function(tf)``; ``ranks``, how many
+    processes it renders with): the viewer under mpiexec
+    (:class:`~fieldray.viewer.ranks.RankRenderer`). The whole volume is then
+    never read here: drags use only the reduced resolution (no coarse
+    level) and the clipping box is refused (:meth:`set_clip`)."""
+
+    def __init__(self, volume, tf="bands", renderer=None, **options):
         self.volume = volume
         self.lock = threading.Lock()  # the state, between the loop and the render thread
         self.render_lock = threading.Lock()  # a Renderer serves one thread at a time
@@ -58,7 +66,14 @@ class ViewArea:
         self.tf = TransferFunction.coerce(tf).with_window("robust")
         self.options = {"model": "auto", "shading": False, "step": 0.5, "exposure": 1.0,
                         "g": 0.0, "radius": 8.0, "albedo": 0.9, **options}
-        self.renderer = Renderer(volume, self.tf, background=BACKGROUND)
+        #: False where ``renderer`` renders without the whole volume here.
+        self.dense = renderer is None
+        self.ranks = 1 if renderer is None else int(getattr(renderer, "ranks", 1))
+        if renderer is None:
+            self.renderer = Renderer(volume, self.tf, background=BACKGROUND)
+        else:
+            self.renderer = renderer
+            renderer.set_transfer_function(self.tf)
         self.size = (512, 512)
         self.light = None  # towards the light in view space (x right, y up, z to the eye)
         self._coarse = None
@@ -70,6 +85,12 @@ class ViewArea:
         self._gesture = None  # (zoom, pan) when a touch gesture started
         self.error = None
         self.on_change = None  # called (no arguments) when the state changed
+
+    @property
+    def coarse_available(self) -> bool:
+        """Whether drags may use the coarse level (:meth:`coarse_renderer`):
+        not where that would read the whole volume here."""
+        return self.dense
 
     # -- the area protocol of trame-rca ---------------------------------------------------
     @property
@@ -154,6 +175,7 @@ class ViewArea:
         box: all of it). The view does not move."""
         b = clip_box(box)
         full = ((0.0, 1.0),) * 3
+        self._check_clip(b)
         renderer = None
         if b != full:
             from ..volume import Volume
@@ -171,6 +193,14 @@ class ViewArea:
             self.clip, self._clipped, self._clipped_tf = (None if b == full else b), renderer, \
                 self.tf
         self.changed()
+
+    def _check_clip(self, b) -> None:
+        if b != ((0.0, 1.0),) * 3 and not self.dense:
+            raise ValueError(
+                f"clip: the clipping box is not available while {self.ranks} rank(s) render "
+                f"(mpiexec): it renders a dense cropped copy of the volume, which would read "
+                f"the whole volume on rank 0; view it in one process (without mpiexec) to "
+                f"clip")
 
     def tone(self) -> str:
         """The tone curve of `fieldray render --tone auto`."""
@@ -213,6 +243,7 @@ class ViewArea:
         light = state.get("light")
         light = None if light is None else light_vector(light)
         clip = clip_box(state.get("clip"))
+        self._check_clip(clip)
         if "model" in opts:
             _check_model(opts["model"])
         # Everything checked: now the view changes.
@@ -228,7 +259,7 @@ class ViewArea:
     def render(self, size, orbit: Orbit | None = None, coarse: bool = False) -> np.ndarray:
         """Linear premultiplied RGBA of the current view (or of ``orbit``'s)
         at ``size``; ``coarse``: from the half-resolution level (see
-        :meth:`coarse_renderer`)."""
+        :meth:`coarse_renderer`; ignored without one, :attr:`coarse_available`)."""
         with self.lock:
             camera = (orbit or self.orbit).camera(self.volume)
             opts = dict(self.options)
@@ -241,7 +272,7 @@ class ViewArea:
                     self._clipped.set_transfer_function(self._fixed_window(tf))
                     self._clipped_tf = tf
                 return self._clipped.render(camera, size, **opts)
-            if coarse:
+            if coarse and self.dense:
                 r = self.coarse_renderer()
                 if self._coarse_tf is not tf:
                     r.set_transfer_function(self._fixed_window(tf))
@@ -257,6 +288,10 @@ class ViewArea:
         what a drag shows of a volume too large to hold the frame rate."""
         if self._coarse is None:
             from ..volume import Volume
+
+            if not self.dense:
+                raise ValueError("coarse: no coarse level while the ranks render (it would "
+                                 "read the whole volume on rank 0)")
 
             a = np.asarray(self.volume.array, np.float32)
             nz, ny, nx = (max(n // 2, 1) for n in a.shape)

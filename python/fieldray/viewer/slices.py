@@ -10,6 +10,7 @@ import io
 import numpy as np
 
 from ..image import linear_to_srgb
+from . import lazy
 
 #: Name → (the array axis the slice is normal to, its rows axis, its columns axis).
 VIEWS = {"axial": (0, 1, 2), "coronal": (1, 0, 2), "sagittal": (2, 0, 1)}
@@ -21,17 +22,18 @@ def slice_rgb(volume, tf, point, view: str) -> np.ndarray:
     +z at the top), crosshair at the point."""
     if view not in VIEWS:
         raise ValueError(f"view: expected one of {', '.join(VIEWS)}, got {view!r}")
-    a = np.asarray(volume.array)
+    shape = volume.shape
     normal, _, _ = VIEWS[view]
-    zyx = [int(np.clip(round(point[2 - k]), 0, a.shape[k] - 1)) for k in range(3)]
-    sl = np.take(a, zyx[normal], axis=normal).astype(np.float64)
+    zyx = [int(np.clip(round(point[2 - k]), 0, shape[k] - 1)) for k in range(3)]
+    # (one plane: a lazy bricked volume is not read whole)
+    sl = lazy.plane(volume, normal, zyx[normal]).astype(np.float64)
     rgb, sigma = tf.resolve(volume).evaluate(sl)
     # Brightness from the extinction (the opacity of a slab 1/16 of the
     # volume thick): values the transfer function hides stay dark here too.
     lit = rgb * (1 - np.exp(-sigma * volume.extent / 16))[..., None]
     px = np.round(linear_to_srgb(np.clip(lit, 0, 1)) * 255).astype(np.uint8)[::-1]
     rows, cols = [k for k in range(3) if k != normal]
-    r = a.shape[rows] - 1 - zyx[rows]
+    r = shape[rows] - 1 - zyx[rows]
     c = zyx[cols]
     px[r, :] = (px[r, :] // 2) + np.array([127, 100, 0], np.uint8)
     px[:, c] = (px[:, c] // 2) + np.array([127, 100, 0], np.uint8)

@@ -101,13 +101,15 @@ class FrameStream:
     def _adapt(self, seconds: float) -> None:
         """Pixels cost about linearly: aim the next frame at the target time;
         where a quarter of the resolution is still too slow, drag on the
-        volume's coarse level (and back once it is fast enough)."""
+        volume's coarse level (and back once it is fast enough), where the
+        area has one (not while the ranks render: the quarter then)."""
         want = self.target_ms / 1000.0
         if seconds <= 0:
             return
         ratio = (want / seconds) ** 0.5
         scale = self.scale * float(np.clip(ratio, 0.5, 1.5))
-        if scale < MIN_SCALE and not self.coarse:
+        if scale < MIN_SCALE and not self.coarse and \
+                getattr(self._area, "coarse_available", True):
             self.coarse, scale = True, 2 * MIN_SCALE
         elif scale > 1.0 and self.coarse:
             self.coarse, scale = False, 0.5

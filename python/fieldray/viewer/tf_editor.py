@@ -69,9 +69,11 @@ def histogram(volume, window, bins: int = 128, log: bool = False) -> list:
     the normalized axis of ``window`` (lo, hi), counts or log(1 + counts),
     scaled to [0, 1]."""
     lo, hi = window
-    a = np.asarray(volume.array).ravel()
-    step = max(1, a.size // 4_000_000)  # an even subsample of a large volume
-    counts, edges = np.histogram(a[::step], bins=bins, range=(lo, hi if hi > lo else lo + 1))
+    from . import lazy
+
+    # An even subsample of a large volume (block by block from a lazy bricked one).
+    a = lazy.subsample(volume, 4_000_000)
+    counts, edges = np.histogram(a, bins=bins, range=(lo, hi if hi > lo else lo + 1))
     y = np.log1p(counts) if log else counts.astype(np.float64)
     y = y / max(float(y.max()), 1e-30)
     x = (edges[:-1] + edges[1:]) / 2
