@@ -85,6 +85,8 @@ class _Frame(TypedDict):
 
     size: tuple[int, int]  # (width, height)
     region: tuple[int, int, int, int] | None  # (x0, y0, x1, y1)
+    # The whole volume this one is a block of: origin (x, y, z), samples (x, y, z).
+    domain: tuple[tuple[float, float, float], tuple[int, int, int]] | None
     step: float
     shading: _Shading | None
     preintegrated: bool
