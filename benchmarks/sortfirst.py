@@ -344,14 +344,16 @@ def work_frames(spec, comm):
     from fieldray.sortfirst import SortFirst, recorded_path
 
     store = BrickStore(spec["store"])
-    sf = SortFirst(store, transfer(spec["tf"]), comm=comm, **RENDER)
+    sf = SortFirst(store, transfer(spec["tf"]), comm=comm, memory_budget=spec.get("budget"),
+                   cache=spec.get("cache", "proximity"), **RENDER)
     instrument(sf)
     cams = recorded_path(store.bounds, spec["path"], seed=spec["seed"])[:spec["frames"] + 1]
-    phases, walls, resident, window, samples = [], [], 0, 0, []
+    phases, walls, resident, window, samples, needed = [], [], 0, 0, [], 0
     for i, cam in enumerate(cams):
         d, wall = timed_frame(sf, comm, cam, spec["size"])
         resident = max(resident, sf.last.resident_bytes[sf.rank])
         window = max(window, sf.last.window_bytes[sf.rank])
+        needed = max(needed, sf.last.needed_bytes[sf.rank])
         if i:  # the first frame warms up (loads every brick it needs)
             phases.append(d)
             walls.append(wall)
@@ -366,7 +368,7 @@ def work_frames(spec, comm):
         again = (time.perf_counter() - t0, phases[-1].get("render core", 0.0)) if phases \
             else None
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
-    everyone = comm.allgather(dict(phases=phases, resident=resident, window=window,
+    everyone = comm.allgather(dict(phases=phases, resident=resident, window=window, needed=needed,
                                    peak_cache=PEAK["cache"], rss=rss, again=again))
     return dict(walls=walls, samples=samples, ranks=everyone, reads=store.reads)
 
@@ -588,6 +590,21 @@ def scaling(store, args):
           f"(the volume) | {fmt_bytes(dense['rss'])} | {np.prod(store.nbricks)} |")
     print(f"\n(bricks read: by rank 0's process; the volume has "
           f"{np.prod(store.nbricks)} bricks of {store.nbytes_brick / 2**10:.0f} KiB.)")
+
+    # Data scaling: with a budget each rank holds only what its view needs.
+    visible = int(store.visible(transfer(args.tf)).sum()) * store.nbytes_brick
+    scaled = {n: launch(dict(base, task="frames", budget=visible, cache="lru"), ranks=n,
+                        env={"FIELDRAY_THREADS": "1"}) for n in (1, 2, 4)}
+    print(f"\n#### Data scaling: the same frames with a budget (LRU, {visible / 2**20:.0f} MiB, "
+          f"the visible bricks), each rank holding what its region's view needs\n")
+    print("| N | frame s (median) | bricks needed per frame MiB | window MiB | peak RSS MiB |")
+    print("|---|---|---|---|---|")
+    for n, r in scaled.items():
+        rk = r["ranks"]
+        print(f"| {n} | {statistics.median(r['walls']):.3f} | "
+              f"{fmt_bytes(max(x['needed'] for x in rk))} | "
+              f"{fmt_bytes(max(x['window'] for x in rk))} | "
+              f"{fmt_bytes(max(x['rss'] for x in rk))} |")
 
     print(f"\n#### Where a SortFirst frame's time goes (ms per frame, mean over ranks and "
           f"the {args.frames} timed frames; share of the frame)\n")

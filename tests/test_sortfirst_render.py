@@ -76,13 +76,16 @@ def scene(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("sortfirst")
     v = _volume()
     store = tmp / "vol.zarr"
-    bricks.write_bricked(v, store, brick=8)
+    st = bricks.write_bricked(v, store, brick=8)
+    # A budget of every brick: each rank loads what its view needs (data
+    # scaling), not every visible brick (the default without a budget).
+    every = int(np.prod(st.nbricks)) * st.nbytes_brick
     size = (48, 40)
     cases, refs = {}, {}
     for name, opts in CASES.items():
         tf = _tf(v, iso=name == "interval")
         cams = _cameras(v)
-        cases[name] = {"tf": tf.to_dict(), "options": opts, "size": size,
+        cases[name] = {"tf": tf.to_dict(), "options": opts, "size": size, "budget": every,
                        "cameras": [_cam_dict(c) for c in cams]}
         r = fr.Renderer(v, tf, **opts)
         for i, c in enumerate(cams):
@@ -157,7 +160,8 @@ def test_cli_under_mpiexec_writes_the_one_process_image(scene):
     one = subprocess.run([sys.executable, *common, "-o", str(tmp / "one.exr")], env=ENV,
                          capture_output=True, text=True, timeout=300)
     assert one.returncode == 0, one.stderr
-    p = _mpiexec(3, [*common, "-o", str(tmp / "three.exr"), "--memory-budget", "4MiB"])
+    p = _mpiexec(3, [*common, "-o", str(tmp / "three.exr"), "--memory-budget", "4MiB",
+                     "--cache", "lru"])
     assert p.returncode == 0, p.stderr
     a, b = _exr(tmp / "one.exr"), _exr(tmp / "three.exr")
     assert a[..., 3].max() > 0.2

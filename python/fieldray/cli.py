@@ -204,8 +204,9 @@ def _add_sort_first(p, description: str, one_process: str) -> None:
     """The options of sort-first rendering under mpiexec (render, view)."""
     sf = p.add_argument_group("parallel rendering (thesis ch. 6)", description)
     sf.add_argument("--memory-budget", metavar="SIZE", default=None,
-                    help="bricks each rank may hold, e.g. 2GiB or 800MB [all of them]; also "
-                    + one_process)
+                    help="bricks each rank may hold, e.g. 2GiB or 800MB: each rank then loads "
+                    "only the bricks its part of the image needs [none: every rank holds every "
+                    "visible brick]; also " + one_process)
     sf.add_argument("--cache", choices=("proximity", "lru"), default="proximity",
                     help="brick cache: pre-load the bricks nearest the view, or load on "
                     "demand and evict the least recently used [proximity]")

@@ -67,6 +67,7 @@ class FrameReport:
     precached: list
     resident_bytes: list
     window_bytes: list
+    needed_bytes: list
     reads: list
     balance_bytes: list
     balance_seconds: float = 0.0
@@ -174,11 +175,14 @@ class SortFirst:
 
     ``source``: a :class:`fieldray.bricks.BrickStore`, a path to a bricked
     Zarr store, or a volume (bricked in memory, ``brick`` voxels). Options:
-    ``memory_budget`` per rank (bytes or ``"2GiB"``; ``None``: the whole
-    bricks), ``cache`` ``"proximity"`` (default) or ``"lru"``, ``precache``
-    (bricks pre-loaded per frame by proximity caching), ``balance``
-    ``"cost"`` (default) or ``"performance"``, ``cost_scale`` (pixels per
-    cost sample), and every :class:`fieldray.Renderer` option.
+    ``memory_budget`` per rank (bytes or ``"2GiB"``): each rank holds only
+    the bricks its region's view needs, within it (data scaling); ``None``
+    (default): each rank holds every visible brick, in one window that
+    serves every view (performance scaling, no redistribution);
+    ``cache`` ``"proximity"`` (default) or ``"lru"``; ``precache`` (bricks
+    pre-loaded per frame by proximity caching, under a budget); ``balance``
+    ``"cost"`` (default) or ``"performance"``; ``cost_scale`` (pixels per
+    cost sample); and every :class:`fieldray.Renderer` option.
 
     :meth:`render` returns the image on rank 0 and ``None`` elsewhere;
     :attr:`last` holds the frame's :class:`FrameReport` on every rank.
@@ -212,7 +216,8 @@ class SortFirst:
         self.centres = (self.lo + self.hi) / 2
         self._fill_value, self._unsafe = self._fills()
         # Pre-caching fills a budget: without one it would load every brick.
-        precache = int(precache) if memory_budget is not None else 0
+        self._unbounded = memory_budget is None
+        precache = int(precache) if memory_budget is not None and cache == "proximity" else 0
         self.cache = _cache.BrickCache(budget, self._load, policy=cache,
                                        precache=precache, nbytes=s.nbytes_brick)
         self.regions = None
@@ -296,7 +301,11 @@ class SortFirst:
         models with volume-wide caches)."""
         wanted = self.visible | self._unsafe
         proximity = self.cache.policy == "proximity"
-        if self.model in GLOBAL_MODELS:  # every visible brick, every frame: nothing to predict
+        # Every visible brick, every frame: for the models with volume-wide
+        # caches, and without a budget (each rank may hold all of them: one
+        # window serves every view, performance scaling without data
+        # scaling, the thesis's Fig. 6.2 path without redistribution).
+        if self.model in GLOBAL_MODELS or self._unbounded:
             every = np.ones(self.visible.shape, dtype=bool)
             keys = [tuple(int(v) for v in k) for k in np.argwhere(wanted)]
             return every, keys, {k: 0.0 for k in keys} if proximity else None
@@ -365,6 +374,7 @@ class SortFirst:
         local = dict(samples=samples, seconds=time.perf_counter() - t0,
                      misses=cstats.misses, precached=cstats.precached,
                      resident_bytes=cstats.resident_bytes, window_bytes=wbytes,
+                     needed_bytes=len(keys) * self.store.nbytes_brick,
                      reads=self.store.reads - reads0)
         return pixels, local
 
@@ -393,7 +403,7 @@ class SortFirst:
         self.last = FrameReport(regions=list(regions), balance_seconds=balance_seconds,
                                **{k: [e[k] for e in everyone] for k in
                                   ("samples", "seconds", "misses", "precached",
-                                   "resident_bytes", "window_bytes", "reads",
+                                   "resident_bytes", "window_bytes", "needed_bytes", "reads",
                                    "balance_bytes")})
         return self._gather(pixels, regions, width, height)
 
