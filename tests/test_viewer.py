@@ -533,3 +533,79 @@ def test_isosurface_line_drawn_over_the_histogram_drags_along_the_value_axis(ser
         b.close()
     assert iv[0] == iv[1] == pytest.approx(0.8, abs=0.02)  # a line: both ends move
     assert doc["tf"]["isosurfaces"][0]["value"] == pytest.approx(iv[0])
+
+
+def test_touch_pinch_and_drag_in_the_browser_zoom_and_turn_the_camera(server):
+    # Real touch events (Chrome DevTools' Input.dispatchTouchEvent) on the
+    # page: trame-rca turns them into the area's pinch and drag events.
+    sync_playwright, chromium = _browser()
+    base, tok = server["base"], server["token"]
+
+    def camera():
+        return json.loads(get(f"{base}/fieldray/state?token={tok}")[1])["camera"]
+
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=chromium, args=["--no-sandbox"])
+        ctx = b.new_context(viewport={"width": 900, "height": 600}, has_touch=True)
+        page = ctx.new_page()
+        page.goto(server["url"])
+        page.wait_for_function("window.fieldray && window.fieldray.frames > 0", timeout=60000)
+        box = page.locator("#view").bounding_box()
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2
+        cdp = ctx.new_cdp_session(page)
+
+        def touch(kind, points):
+            cdp.send("Input.dispatchTouchEvent", {
+                "type": kind, "touchPoints": [{"x": x, "y": y, "id": i}
+                                              for i, (x, y) in enumerate(points)]})
+            time.sleep(0.03)
+
+        c0 = camera()
+        touch("touchStart", [(cx - 20, cy), (cx + 20, cy)])
+        for i in range(1, 11):  # the fingers spread: zoom in
+            touch("touchMove", [(cx - 20 - 8 * i, cy), (cx + 20 + 8 * i, cy)])
+        touch("touchEnd", [])
+        _settle(page, server)
+        c1 = camera()
+        touch("touchStart", [(cx, cy)])
+        for i in range(1, 11):  # one finger drags: orbit
+            touch("touchMove", [(cx + 10 * i, cy)])
+        touch("touchEnd", [])
+        _settle(page, server)
+        c2 = camera()
+        b.close()
+    assert c1["zoom"] > 1.2 * c0["zoom"], (c0, c1)
+    assert c2["azimuth"] != c1["azimuth"], (c1, c2)
+
+
+def test_garbage_websocket_messages_leave_the_server_serving(server):
+    # Below the page: raw frames on the WebSocket (not msgpack, truncated
+    # msgpack, text, a megabyte of noise) must not stop the server.
+    import asyncio
+
+    import aiohttp
+
+    base, tok = server["base"], server["token"]
+    rng = np.random.default_rng(3)
+
+    async def send_garbage():
+        async with aiohttp.ClientSession() as s:
+            async with s.ws_connect(f"ws://127.0.0.1:{server['port']}/ws?token={tok}",
+                                    max_msg_size=0) as ws:
+                for msg in (b"\x00\x01\x02garbage", b"\x93\xa4wslink",  # msgpack, cut short
+                            b"\xdf\xff\xff\xff\xff", rng.bytes(1 << 20)):
+                    await ws.send_bytes(msg)
+                await ws.send_str("{not json")
+                await ws.send_str('{"wslink": "1.0", "id": "x", "method": "no.such", '
+                                  '"args": [1, 2]}')
+                try:
+                    await asyncio.wait_for(ws.receive(), timeout=2)
+                except asyncio.TimeoutError:
+                    pass
+
+    asyncio.run(send_garbage())
+    assert server["proc"].poll() is None  # still running
+    status, body = get(f"{base}/fieldray/state?token={tok}")
+    assert status == 200 and json.loads(body)["camera"]
+    status, png = get(f"{base}/fieldray/screenshot?token={tok}&w=64&h=48")
+    assert status == 200 and png[:8] == b"\x89PNG\r\n\x1a\n"

@@ -53,13 +53,19 @@ def tone_map(x, tone: str = "clip") -> np.ndarray:
 def to_srgb8(img, tone: str = "clip") -> np.ndarray:
     """Linear premultiplied RGBA → sRGB 8-bit straight-alpha RGBA (or RGB if
     the image is opaque everywhere), the colour through the tone curve
-    ``tone`` (:data:`TONES`; the default clips at 1)."""
+    ``tone`` (:data:`TONES`; the default clips at 1). The colour conversion
+    is the core's, the one the viewer streams its frames through."""
+    from . import _native
+
+    if tone not in TONES:
+        raise ValueError(f"tone: expected one of {', '.join(TONES)}, got {tone!r}")
     a = _check_image(img)
-    if a.shape[2] == 3:
-        return np.round(linear_to_srgb(tone_map(a, tone)) * 255).astype(np.uint8)
+    opaque = a.shape[2] == 3
+    rgba = np.concatenate([a, np.ones_like(a[..., :1])], axis=2) if opaque else a
+    rgb = _native.srgb8(np.ascontiguousarray(rgba, dtype=np.float32), tone)
+    if opaque:
+        return rgb
     alpha = np.clip(a[..., 3:4], 0.0, 1.0)
-    straight = np.where(alpha > 0, a[..., :3] / np.maximum(alpha, 1e-12), 0.0)
-    rgb = np.round(linear_to_srgb(tone_map(straight, tone)) * 255).astype(np.uint8)
     if np.all(alpha >= 1 - 1 / 512):
         return rgb
     return np.concatenate([rgb, np.round(alpha * 255).astype(np.uint8)], axis=2)
