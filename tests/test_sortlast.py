@@ -4,14 +4,11 @@ screen rectangles and visibility order in one process, and under
 composited image against the one-process image, with early ray termination
 off on both sides.
 
-Where rays cross from one rank's box into the next, the segment that
-straddles the face is evaluated by both ranks over their parts of it (the
-back part classified by its sample at the face), where one rank takes its
-front sample for the whole segment: the images differ by that quadrature
-difference, which is zero for a constant transfer function and grows with
-the opacity a segment can have. The tolerances below are the measured worst
-cases (over 2, 3 and 4 ranks, both compositing schemes, six cameras) with a
-margin; they are stated per case."""
+Each segment of the whole volume's sample lattice is the one rank's whose
+box holds its front sample, taken at its full length (``own=``): the
+composite equals the one-rank image to float rounding (measured 6.1e-7 over
+2, 3 and 4 ranks, both schemes, six cameras); the interval model walks
+cells exactly (3.6e-6)."""
 
 import json
 import os
@@ -129,23 +126,18 @@ def _cases(v):
     iso = fr.TransferFunction.preset("bands").resolve(v)
     iso.add_isosurface(lo + 0.55 * (hi - lo), (0.9, 0.8, 0.6), 0.7)
     return {
-        # Constant sigma and colour: splitting a segment changes nothing
-        # (measured 6e-7: float rounding).
         "const": (fr.TransferFunction([[0, 0.8, 0.5, 0.2, 0.3], [1, 0.8, 0.5, 0.2, 0.3]],
                                       normalized=True), {}, 1e-5),
-        # Low opacity ("cloud-like", Fig. 6.9's low-opacity case): measured
-        # 1.9e-3 on 4 ranks, 8e-4 on 2.
-        "cloud": (_scaled("viridis", 1 / 40), {}, 3e-3),
-        # Pre-integrated: the two parts of a straddling segment are each
-        # integrated between their own end samples; measured 8.5e-4.
-        "cloud_preint": (_scaled("viridis", 1 / 40), {"preintegrated": True}, 1.5e-3),
+        # Low opacity ("cloud-like", Fig. 6.9's low-opacity case), with and
+        # without empty-space skipping (rays enter a box's window after
+        # their lattice starts: leaps must not pass them).
+        "cloud": (_scaled("viridis", 1 / 40), {}, 1e-5),
+        "cloud_noess": (_scaled("viridis", 1 / 40), {"empty_space_skipping": False}, 1e-5),
+        "cloud_preint": (_scaled("viridis", 1 / 40), {"preintegrated": True}, 1e-5),
         "cloud_jitter": (_scaled("viridis", 1 / 40), {"jitter": True, "seed": 5,
-                                                      "step": 0.8}, 5e-3),
-        # High opacity with thin bands: a straddling segment can carry a
-        # whole band (differences up to ~0.2 where the rays cross a face), so
-        # this case checks the pixels whose rays stay in one box (see below),
-        # the culled bricks and the reads.
-        "bands": (fr.TransferFunction.preset("bands"), {}, None),
+                                                      "step": 0.8}, 1e-5),
+        # High opacity with thin bands (Fig. 6.9's high-opacity case).
+        "bands": (fr.TransferFunction.preset("bands"), {}, 1e-5),
         # The interval model walks cells exactly; the box faces are cell
         # faces: measured 3.6e-6.
         "interval": (iso, {"model": "interval"}, 2e-5),

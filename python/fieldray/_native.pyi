@@ -87,6 +87,7 @@ class _Frame(TypedDict):
     region: tuple[int, int, int, int] | None  # (x0, y0, x1, y1)
     # The whole volume this one is a block of: origin (x, y, z), samples (x, y, z).
     domain: tuple[tuple[float, float, float], tuple[int, int, int]] | None
+    own: tuple[tuple[float, float, float], tuple[float, float, float]] | None  # a world box
     step: float
     shading: _Shading | None
     preintegrated: bool

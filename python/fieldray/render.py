@@ -336,7 +336,7 @@ class Renderer:
         return frame
 
     def render(self, camera: Camera | None = None, size=(512, 512), region=None,
-               domain=None, **overrides) -> np.ndarray:
+               domain=None, own=None, **overrides) -> np.ndarray:
         """Render to a ``(height, width, 4)`` float32 array: linear RGB,
         premultiplied alpha, row 0 at the top.
 
@@ -350,7 +350,21 @@ class Renderer:
         samples are not read) or ``(origin, shape)``. Rays then keep the
         whole volume's sample lattice and voxel coordinates, so the block
         gives the whole volume's pixels, bit for bit, wherever it holds every
-        sample they need."""
+        sample they need.
+
+        ``own=((x0, y0, z0), (x1, y1, z1))`` (emission-absorption only): the
+        world box whose samples this frame takes, each lattice segment whose
+        front sample lies in it at its full length; the images of boxes
+        that tile the volume, composited front to back with early
+        termination off, are the whole image (sort-last rendering)."""
+        if own is not None:
+            try:
+                lo, hi = (tuple(float(c) for c in v) for v in own)
+                assert len(lo) == len(hi) == 3
+            except (TypeError, ValueError, AssertionError):
+                raise TypeError(f"own: expected ((x0, y0, z0), (x1, y1, z1)), "
+                                f"got {own!r:.80}") from None
+            own = (lo, hi)
         if domain is not None:
             try:
                 origin, shape = ((domain.origin, domain.shape) if hasattr(domain, "shape")
@@ -370,10 +384,11 @@ class Renderer:
             if len(region) != 4 or min(region) < 0:
                 raise ValueError(f"region: expected (x0, y0, x1, y1) of non-negative "
                                  f"integers, got {region!r}")
-        return self._render(camera, size, region, overrides, check_finite=True, domain=domain)
+        return self._render(camera, size, region, overrides, check_finite=True, domain=domain,
+                            own=own)
 
     def _render(self, camera, size, region, overrides, check_finite: bool,
-                domain=None) -> np.ndarray:
+                domain=None, own=None) -> np.ndarray:
         if camera is None:
             camera = Camera.orbit(self.volume)
         if not isinstance(camera, Camera):
@@ -391,6 +406,7 @@ class Renderer:
         if o.model == "auto":  # chosen per frame: the transfer function may change
             o.model = "interval" if self._resolved.intervals else "ea"
         frame = self._frame(size, region, o, check_finite, domain)
+        frame["own"] = own
         pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels

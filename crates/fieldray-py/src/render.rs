@@ -3,6 +3,7 @@
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::camera::{Camera, Projection};
+use fieldray::geometry::{Aabb, V3};
 use fieldray::grid::{Grid, Scalar};
 use fieldray::illum::table::{AmbientTable, Axes};
 use fieldray::illum::{Illumination, Kind, Light};
@@ -160,6 +161,7 @@ struct FrameArg {
     size: (usize, usize),
     region: Option<(usize, usize, usize, usize)>,
     domain: Option<([f32; 3], [usize; 3])>,
+    own: Option<([f32; 3], [f32; 3])>,
     step: f32,
     shading: Option<ShadingArg>,
     preintegrated: bool,
@@ -213,6 +215,10 @@ impl FrameArg {
                 .region
                 .map(|(x0, y0, x1, y1)| Region { x0, y0, x1, y1 }),
             domain: self.domain.map(|(origin, dims)| Domain { origin, dims }),
+            own: self.own.map(|(lo, hi)| Aabb {
+                lo: V3::from_array(lo),
+                hi: V3::from_array(hi),
+            }),
             step: self.step,
             shading: self.shading.map(|s| Shading {
                 ambient: s.ambient,

@@ -26,17 +26,13 @@ A static object-space distribution:
    region, again only the parts inside the senders' bounding rectangles);
 4. rank 0 gathers the composited pieces and puts the background behind.
 
-Exactness. The segment of the sample lattice that straddles the face
-where a ray crosses from one box into the next is evaluated by both ranks,
-each over its part (the core clips a segment to the window and scales it
-by its length; the back part is classified by its sample at the face),
-where the one-rank image classifies the whole segment by its front sample.
-Elsewhere every sample is the one-rank image's (``domain=``): the
-composite differs from it by that quadrature difference on the straddling
-segments only, zero for a constant transfer function and growing with the
-opacity one segment can have (``tests/test_sortlast.py`` states the
-measured cases: 2e-3 for a low-opacity one, up to 0.2 for thin opaque
-bands).
+Exactness: each rank's window is its box plus the bricks' apron, and the
+core takes exactly the lattice segments whose front sample lies in the box,
+each at its full length (``own=``), in the whole volume's lattice and voxel
+frame (``domain=``): every segment is one rank's, computed from the numbers
+the one-rank image uses, so the composite equals the one-rank image with
+early termination off to float rounding (measured 6e-7,
+``tests/test_sortlast.py``).
 
 Emission–absorption (per-sample or pre-integrated classification) and
 the interval model (its exact walk over cells splits at the box faces,
@@ -400,9 +396,12 @@ class SortLast:
             self.loaded.append(key)
             return s.read(*key)
 
+        # EA: the box plus the bricks' apron, the samples the box owns taken
+        # whole (`own`); the interval model walks exactly the box's cells.
         B = s.brick
-        v0 = b_lo * B
-        v1 = np.minimum(b_hi * B + B, np.array(s.shape) - 1)
+        A = s.apron if self.options["model"] == "ea" else 0
+        v0 = np.maximum(b_lo * B - A, 0)
+        v1 = np.minimum(b_hi * B + B + A, np.array(s.shape) - 1)
         volume = _win.assemble_window(s, read, need, v0, v1, self._fill_value)
         self.window_bytes = volume.array.nbytes
         self.renderer = Renderer(volume, self.tf, threads=self.threads, **self.options)
@@ -421,9 +420,11 @@ class SortLast:
         try:
             rect = screen_rect(camera, *self.world_box, width, height)
             if not _empty(rect) and self.loaded:
+                own = (tuple(self.world_box[0]), tuple(self.world_box[1])) \
+                    if self.options["model"] == "ea" else None
                 pixels = self.renderer.render(camera, (width, height), region=rect,
                                               domain=(self.store.origin, self.store.shape),
-                                              background=(0.0, 0.0, 0.0, 0.0))
+                                              own=own, background=(0.0, 0.0, 0.0, 0.0))
                 samples = int(self.renderer.tile_costs["samples"].sum())
             else:
                 rect = (0, 0, 0, 0)

@@ -108,7 +108,7 @@ impl<T: Scalar> Ea<'_, T> {
         // Composite one segment's premultiplied colour and opacity `e` (for a
         // full step) over `[ta, tb]`; false once the ray is opaque enough.
         let composite = |acc: &mut Accum, e: [f32; 4], ta: f32, tb: f32| -> bool {
-            if e[3] <= 0.0 || tb <= ta {
+            if e[3] <= 0.0 || tb <= ta || !pr.owns(ta) {
                 return true;
             }
             let e = rescale_segment(e, tb - ta, dt);

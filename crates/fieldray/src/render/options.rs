@@ -3,7 +3,7 @@
 //! is the one validator of a frame; its errors name the Python argument.
 
 use super::shading::Shading;
-use crate::geometry::V3;
+use crate::geometry::{Aabb, V3};
 use crate::illum::Illumination;
 use crate::interval::{Interval, Reconstruction};
 use crate::{ensure_value, Result};
@@ -100,6 +100,12 @@ pub struct RenderOptions {
     /// ([`crate::grid::Grid::within`]), so the window's samples are the whole
     /// volume's, bit for bit, wherever it holds them.
     pub domain: Option<Domain>,
+    /// The world box whose samples are this frame's (emission–absorption
+    /// only): a segment of the lattice is composited iff its front sample
+    /// lies in the box, at its full length, so the partial images of boxes
+    /// that tile the volume composite (in depth order, early termination
+    /// off) to the whole image: sort-last rendering.
+    pub own: Option<Aabb>,
     /// Distance between samples in voxels (of the smallest spacing).
     pub step: f32,
     pub shading: Option<Shading>,
@@ -127,6 +133,7 @@ impl Default for RenderOptions {
             height: 512,
             region: None,
             domain: None,
+            own: None,
             step: 0.5,
             shading: None,
             early_termination: 0.98,
@@ -174,6 +181,24 @@ impl RenderOptions {
                 "domain",
                 "the whole volume: a finite origin and at least 2 samples per axis",
                 format!("{d:?}")
+            );
+        }
+        if let Some(b) = self.own {
+            ensure_value!(
+                b.lo.is_finite()
+                    && b.hi.is_finite()
+                    && b.lo.x <= b.hi.x
+                    && b.lo.y <= b.hi.y
+                    && b.lo.z <= b.hi.z,
+                "own",
+                "a world box ((x0, y0, z0), (x1, y1, z1)) with lo <= hi",
+                format!("{:?}", (b.lo.to_array(), b.hi.to_array()))
+            );
+            ensure_value!(
+                matches!(self.model, Model::Ea { .. }),
+                "own",
+                "the emission-absorption model (the others composite along the whole ray)",
+                format!("{:?}", self.model)
             );
         }
         ensure_value!(

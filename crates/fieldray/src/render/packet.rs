@@ -49,6 +49,9 @@ struct Lanes {
     view: [F8; 3],
     /// Lanes with a ray that meets the volume.
     hit: F8,
+    /// The rays' stretches in the frame's own box (`PixelRay::own0`).
+    own0: F8,
+    own1: F8,
 }
 
 impl<T: Scalar> Ea<'_, T> {
@@ -158,12 +161,40 @@ impl<T: Scalar> Ea<'_, T> {
             if k >= check_at {
                 match self.occupancy_at(&lanes, &cells, live, ta, inv_dt) {
                     Occupancy::Invisible { next } => {
+                        // Rays that enter a window of the volume after their
+                        // lattice starts (sort-first, sort-last) are not live
+                        // yet: the leap stops at the first one's entry.
+                        let waiting = _mm256_andnot_ps(live, running);
+                        let mut next = next;
+                        if _mm256_movemask_ps(waiting) != 0 {
+                            let kin = _mm256_floor_ps(_mm256_mul_ps(
+                                _mm256_sub_ps(lanes.t0, lanes.t_base),
+                                inv_dt,
+                            ));
+                            for v in
+                                simd::to_array(_mm256_blendv_ps(splat(f32::INFINITY), kin, waiting))
+                            {
+                                if v > k as f32 && v < next as f32 {
+                                    next = v as i64;
+                                }
+                            }
+                        }
                         k = next.max(k + 1);
                         continue;
                     }
                     Occupancy::Visible { until } => check_at = until,
                 }
             }
+            // Segments whose front sample lies outside the frame's own box
+            // are another frame's (sort-last); the skipping above is for all
+            // the live rays, those that enter the box later included.
+            let live = _mm256_and_ps(
+                live,
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(ta, lanes.own0),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(ta, lanes.own1),
+                ),
+            );
             taken += _mm256_movemask_ps(live).count_ones() as u64;
             if k % hint_every == 0 {
                 // Hint the cells of two opposite corner rays a few steps on.
@@ -220,9 +251,10 @@ impl<T: Scalar> Ea<'_, T> {
     /// The packet's rays in lanes; `None` if none meets the volume.
     #[target_feature(enable = "avx2,fma")]
     unsafe fn lanes(&self, pixels: &[Option<(usize, usize)>; 8]) -> Option<Lanes> {
-        // Per lane: origin, direction (voxels), t0, t1, t_base, view, and a
-        // mask of the lanes with a ray; zeros in the others.
-        let mut v = [[0.0f32; 8]; 13];
+        // Per lane: origin, direction (voxels), t0, t1, t_base, view, a mask
+        // of the lanes with a ray, and the stretch in the own box; zeros in
+        // the lanes without a ray.
+        let mut v = [[0.0f32; 8]; 15];
         let all = f32::from_bits(u32::MAX);
         for (l, p) in pixels.iter().enumerate() {
             let Some((x, y)) = *p else { continue };
@@ -232,6 +264,7 @@ impl<T: Scalar> Ea<'_, T> {
             let (ro, rd, d) = (pr.ray_v.origin, pr.ray_v.dir, pr.ray.dir);
             let vals = [
                 ro.x, ro.y, ro.z, rd.x, rd.y, rd.z, pr.t0, pr.t1, pr.t_base, -d.x, -d.y, -d.z, all,
+                pr.own0, pr.own1,
             ];
             for (row, val) in v.iter_mut().zip(vals) {
                 row[l] = val;
@@ -254,6 +287,8 @@ impl<T: Scalar> Ea<'_, T> {
             t_base: f(8),
             view: [f(9), f(10), f(11)],
             hit,
+            own0: f(13),
+            own1: f(14),
         })
     }
 

@@ -22,6 +22,11 @@ pub(crate) struct PixelRay {
     pub t0: f32,
     pub t1: f32,
     pub t_base: f32,
+    /// The ray's stretch in the frame's own box (`RenderOptions::own`;
+    /// all of it without one): segments whose front sample lies in
+    /// `[own0, own1)` are the frame's.
+    pub own0: f32,
+    pub own1: f32,
 }
 
 impl PixelRay {
@@ -50,6 +55,20 @@ impl PixelRay {
             (d0, d1)
         };
         let start = d0;
+        let (own0, own1) = match o.own {
+            Some(b) => {
+                // A ray in the plane two boxes share is the upper box's
+                // (half-open boxes tile the volume; its far faces stay closed).
+                let whole = g.whole_bounds();
+                let (ro, rd) = (ray.origin.to_array(), ray.dir.to_array());
+                let (hi, top) = (b.hi.to_array(), whole.hi.to_array());
+                if (0..3).any(|a| rd[a] == 0.0 && ro[a] == hi[a] && hi[a] < top[a]) {
+                    return None;
+                }
+                b.intersect(&ray)?
+            }
+            None => (f32::NEG_INFINITY, f32::INFINITY),
+        };
         let origin_v = g.to_voxel(ray.origin);
         let t_base = if o.jitter {
             start - (1.0 - rng::uniform(o.seed, (y * o.width + x) as u64)) * dt
@@ -71,7 +90,15 @@ impl PixelRay {
             t0,
             t1,
             t_base,
+            own0,
+            own1,
         })
+    }
+
+    /// Whether the segment starting at `ta` is this frame's (see `own0`).
+    #[inline(always)]
+    pub(crate) fn owns(&self, ta: f32) -> bool {
+        ta >= self.own0 && ta < self.own1
     }
 
     /// Segment `k` of the lattice, clipped to the volume.
