@@ -46,18 +46,26 @@ class Volume:
                 raise ValueError(f"array: expected finite values, found {int(bad.sum())} "
                                  f"NaN or infinite samples (first at [z, y, x] = "
                                  f"{tuple(int(i) for i in np.argwhere(bad)[0])})")
-        view = a.view()
-        view.flags.writeable = False
+        self._fields(a, None, a.shape, a.dtype, spacing, origin)
+
+    def _fields(self, array, load, shape, dtype, spacing, origin) -> None:
+        """Every field, samples (read-only) or their ``load``er given: the
+        one place the constructors (``__init__``, :meth:`lazy`,
+        :meth:`_of_checked`) set them."""
+        view = None
+        if array is not None:
+            view = array.view()
+            view.flags.writeable = False
         self._array: np.ndarray | None = view
-        self._load = None
-        self._shape: tuple[int, int, int] = a.shape
-        self._dtype = a.dtype
+        self._load = load
+        self._shape: tuple[int, int, int] = shape
+        self._dtype = dtype
         self._spacing = vec3(spacing, "spacing", positive=True)
         self._origin = vec3(origin, "origin")
         self._range: tuple[float, float] | None = None
         self._robust: tuple[float, float] | None = None
         self._source: dict | None = None
-        self._bricks = None  # (Volume.lazy sets these same fields)
+        self._bricks = None
 
     @classmethod
     def _of_checked(cls, array: np.ndarray, spacing, origin) -> Volume:
@@ -65,13 +73,7 @@ class Volume:
         to be finite (a block assembled from a checked store's bricks):
         without a second pass over them."""
         v = cls.__new__(cls)
-        view = array.view()
-        view.flags.writeable = False
-        v._array, v._load = view, None
-        v._shape, v._dtype = array.shape, array.dtype
-        v._spacing = vec3(spacing, "spacing", positive=True)
-        v._origin = vec3(origin, "origin")
-        v._range = v._robust = v._source = v._bricks = None
+        v._fields(array, None, array.shape, array.dtype, spacing, origin)
         return v
 
     @classmethod
@@ -94,13 +96,9 @@ class Volume:
         if dtype not in NATIVE_DTYPES:
             raise TypeError(f"dtype: expected one of uint8, uint16, float32, got {dtype}")
         v = cls.__new__(cls)
-        v._array, v._load = None, load
-        v._shape, v._dtype = shape, dtype
-        v._spacing = vec3(spacing, "spacing", positive=True)
-        v._origin = vec3(origin, "origin")
+        v._fields(None, load, shape, dtype, spacing, origin)
         v._range = None if value_range is None else tuple(float(x) for x in value_range)
         v._robust = None if robust_range is None else tuple(float(x) for x in robust_range)
-        v._source = None
         v._bricks = bricks
         return v
 

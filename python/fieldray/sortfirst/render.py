@@ -235,12 +235,7 @@ class SortFirst:
         mine = (tuple(self.store.shape), str(self.store.dtype), self.store.brick,
                 repr(sorted((k, repr(v)) for k, v in self.options.items())),
                 self.tf.points.tobytes(), self.budget > 0)
-        everyone = self.comm.allgather(mine)
-        for r, theirs in enumerate(everyone):
-            if theirs != everyone[0]:
-                raise ValueError(f"sort-first: rank {r} was given a different volume or "
-                                 f"options than rank 0 (start every rank with the same "
-                                 f"arguments)")
+        _win.check_same_everywhere(self.comm, mine, "sort-first")
 
     def _model(self, options: dict) -> str:
         """The optical model ``options`` ask for (``auto``: as Renderer picks)."""

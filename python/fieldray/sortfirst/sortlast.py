@@ -376,12 +376,7 @@ class SortLast:
         mine = (tuple(self.store.shape), str(self.store.dtype), self.store.brick,
                 repr(sorted((k, repr(v)) for k, v in self.options.items())),
                 self.tf.points.tobytes(), self.background, self.compositing)
-        everyone = self.comm.allgather(mine)
-        for r, theirs in enumerate(everyone):
-            if theirs != everyone[0]:
-                raise ValueError(f"sort-last: rank {r} was given a different volume or "
-                                 f"options than rank 0 (start every rank with the same "
-                                 f"arguments)")
+        _win.check_same_everywhere(self.comm, mine, "sort-last")
 
     def _load(self) -> None:
         """Read this rank's bricks once and make its window: exactly the

@@ -93,6 +93,17 @@ def assemble_window(store, get, need: np.ndarray, v0, v1, fill: float) -> Volume
     return Volume(win, s.spacing, origin)
 
 
+def check_same_everywhere(comm, given, what: str) -> None:
+    """Every rank must render the same thing: ``given`` (what this rank was
+    given, comparable) against every other rank's; a ``ValueError`` on every
+    rank naming the first that differs from rank 0 (a collective)."""
+    everyone = comm.allgather(given)
+    for r, theirs in enumerate(everyone):
+        if theirs != everyone[0]:
+            raise ValueError(f"{what}: rank {r} was given a different volume or options "
+                             f"than rank 0 (start every rank with the same arguments)")
+
+
 def raise_if_any_failed(comm, error: BaseException | None, failure: type,
                         own=(ValueError, OSError, MemoryError)) -> None:
     """Every rank learns whether any rank failed (a collective: every rank
