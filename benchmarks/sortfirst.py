@@ -20,6 +20,12 @@ benchmarks/RESULTS.md:
   --sortlast  Sort-first vs sort-last (fieldray.sortfirst.sortlast.SortLast,
               if it exists): frame time and bytes sent on 2 and 4 ranks, high
               and low opacity, over an axial rotation.
+  --shadows   The shadow model on 1, 2 and 4 ranks: hybrid partitioning of
+              the light's image (Section 6.5.2) against every rank holding
+              every visible brick ("replicate"): bricks each rank needs, its
+              window, the first frame (loads, transmittance cache) and the
+              next frames of an axial rotation, and the largest difference
+              between the two images (early termination off in both).
 
 Data: a smooth procedural field with empty regions (Marschner-Lobb inside a
 sphere, 0 outside: the cube's corners are culled), uint8, n^3, bricked at
@@ -73,6 +79,8 @@ QUICK = dict(n=256, brick=32, size=256, frames61=60, frames62=21, ranks=4, frame
 #: What MPI ranks run with (see the module's notes).
 MPI_ENV = {"FIELDRAY_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
            "MPIR_CVAR_ENABLE_HEAVY_YIELD": "1", "MPIR_CVAR_POLLS_BEFORE_YIELD": "1"}
+
+SECTIONS = ("table61", "table62", "scaling", "sortlast", "shadows")
 
 #: Degrees per frame of the sort-first vs sort-last rotation.
 ROTATION = 4.0
@@ -446,6 +454,39 @@ def work_sortlast(spec, comm):
     return out
 
 
+def work_shadows(spec, comm):
+    import fieldray as fr
+    from fieldray.bricks import BrickStore
+    from fieldray.sortfirst import SortFirst
+
+    store = BrickStore(spec["store"])
+    size = (spec["size"],) * 2
+    tf = transfer(spec["tf"])
+    cams = [fr.Camera.orbit(store.volume, 30 + ROTATION * i, 15)
+            for i in range(spec["frames"] + 1)]
+    light = fr.DirectionalLight(tuple(spec["light"]))
+    out, last = {}, {}
+    for mode in ("replicate", "hybrid"):
+        sf = SortFirst(store, tf, comm=comm, shadows=mode, model="shadow", lights=[light],
+                       step=RENDER["step"], early_termination=1.0)
+        walls, needed, window, reads0 = [], 0, 0, store.reads
+        for cam in cams:
+            comm.Barrier()
+            t0 = time.perf_counter()
+            img = sf.render(cam, size)
+            walls.append(max(comm.allgather(time.perf_counter() - t0)))
+            needed = max(needed, sf.last.needed_bytes[sf.rank])
+            window = max(window, sf.last.window_bytes[sf.rank])
+        last[mode] = img
+        reads = comm.allgather(store.reads - reads0)
+        rss = max(comm.allgather(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
+        out[mode] = dict(walls=walls, needed=max(comm.allgather(needed)),
+                         window=max(comm.allgather(window)), reads=max(reads), rss=rss)
+    if comm.rank == 0:
+        out["diff"] = float(np.abs(last["hybrid"] - last["replicate"]).max())
+    return out
+
+
 def worker(spec_path):
     spec = json.load(open(spec_path))
     task = spec["task"]
@@ -456,8 +497,8 @@ def worker(spec_path):
     from mpi4py import MPI
 
     comm = MPI.COMM_WORLD
-    result = {"balance": work_balance, "frames": work_frames,
-              "sortlast": work_sortlast}[task](spec, comm)
+    result = {"balance": work_balance, "frames": work_frames, "sortlast": work_sortlast,
+              "shadows": work_shadows}[task](spec, comm)
     if comm.rank == 0:
         json.dump(result, open(spec["out"], "w"))
 
@@ -665,13 +706,44 @@ def sortlast(store, args):
                       f"{x['setup']:.2f} ({x['setup_reads']}) |")
 
 
+def shadows(store, args):
+    light = (0.35, 0.61, -0.71)  # the default light, across the brick grid
+    base = dict(task="shadows", store=store.path, size=args.size, frames=args.sl_frames,
+                tf=args.tf, light=light)
+    t0 = time.perf_counter()
+    res = {n: launch(base, ranks=n) for n in (1, 2, 4)}
+    seconds = time.perf_counter() - t0
+    visible = int(store.visible(transfer(args.tf)).sum())
+    print("\n### Shadows with hybrid partitioning (Section 6.5.2)\n")
+    print(f"{store.shape[0]}^3 uint8, bricks of {store.brick} ({visible} visible under "
+          f"'{args.tf}'), {args.size}x{args.size} pixels, the shadow model with one directional "
+          f"light {light}, step {RENDER['step']}, cache scale 0.5, early termination off in "
+          f"both modes; an axial rotation ({ROTATION:g}° per frame), the first frame (bricks "
+          f"read, transmittance cache built) and the median of the next {args.sl_frames}. "
+          f"'replicate': every rank holds every visible brick and renders its region of the "
+          f"image; 'hybrid': the light's image split across ranks, each rank its piece of the "
+          f"volume, partial images composited by direct send. Bytes: the most any rank "
+          f"held. FIELDRAY_THREADS=1 per rank on {os.cpu_count()} cores. ({seconds:.0f} s)\n")
+    print("| ranks | mode | bricks needed MiB | window MiB | bricks read | peak RSS MiB | "
+          "first frame s | frame s (median) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for n, r in res.items():
+        for mode in ("replicate", "hybrid"):
+            x = r[mode]
+            print(f"| {n} | {mode} | {fmt_bytes(x['needed'])} | {fmt_bytes(x['window'])} | "
+                  f"{x['reads']} | {fmt_bytes(x['rss'])} | {x['walls'][0]:.2f} | "
+                  f"{statistics.median(x['walls'][1:]):.3f} |")
+    print("\nLargest difference hybrid − replicate (last frame): " +
+          ", ".join(f"{n} ranks {r['diff']:.1e}" for n, r in res.items()) + ".")
+
+
 def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
                                 epilog=__doc__.split("\n", 2)[2],
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--quick", action="store_true",
                    help="256^3, bricks of 32, 256^2 pixels, few frames, 4 ranks (~1 min)")
-    for s in ("table61", "table62", "scaling", "sortlast"):
+    for s in SECTIONS:
         p.add_argument(f"--{s}", action="store_true", help=f"run the {s} section")
     p.add_argument("--data", default=str(HERE / "data"), help="cache folder of the store")
     p.add_argument("--n", type=int, help="volume side (1024; quick 256)")
@@ -703,8 +775,7 @@ def main():
             setattr(args, k, v)
     from machine import describe
 
-    sections = [s for s in ("table61", "table62", "scaling", "sortlast") if getattr(args, s)]
-    sections = sections or ["table61", "table62", "scaling", "sortlast"]
+    sections = [s for s in SECTIONS if getattr(args, s)] or list(SECTIONS)
     print(f"Machine: `{describe()}`.")
     print(f"Command: `python benchmarks/sortfirst.py {shlex.join(sys.argv[1:])}`"
           f" ({time.strftime('%Y-%m-%d')}; MPI ranks with "
@@ -720,7 +791,8 @@ def main():
     t0 = time.perf_counter()
     for s in sections:
         {"table61": lambda: table61(store, args.tf, args), "table62": lambda: table62(store, args),
-         "scaling": lambda: scaling(store, args), "sortlast": lambda: sortlast(store, args)}[s]()
+         "scaling": lambda: scaling(store, args), "sortlast": lambda: sortlast(store, args),
+         "shadows": lambda: shadows(store, args)}[s]()
         sys.stdout.flush()
     print(f"\n(total {time.perf_counter() - t0:.0f} s)")
 

@@ -64,6 +64,9 @@ def test_domain_is_checked():
     with pytest.raises(ValueError, match="domain"):  # off the whole volume's grid
         r.render(size=(8, 8), domain=((0.5, 0, 0), (32, 32, 32)))
     big = fr.Volume(np.zeros((16, 16, 32), np.float32))
-    with pytest.raises(ValueError, match="illumination"):
-        fr.Renderer(fr.Volume(v.array[:, :, :8].copy())).render(
-            size=(8, 8), model="shadow", domain=big)
+    # The ao and ambient caches average across a window's faces (the shadow
+    # model's cache over a window is the whole volume's: hybrid shadows).
+    for model in ("ao", "ambient"):
+        with pytest.raises(ValueError, match="ao and ambient"):
+            fr.Renderer(fr.Volume(v.array[:, :, :8].copy())).render(
+                size=(8, 8), model=model, domain=big)

@@ -3,27 +3,23 @@ every model's image equals the one-process image, culled bricks are never
 read, and each rank's bricks stay within its budget."""
 
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from mpirun import ENV, MPIEXEC, cam_dict, run_script
 
 import fieldray as fr
 from fieldray import bricks
 
 pytest.importorskip("mpi4py", reason="sort-first tests need mpi4py (pip install mpi4py mpich)")
-MPIEXEC = Path(sys.executable).parent / "mpiexec"
 if not MPIEXEC.exists():
     pytest.skip("sort-first tests need mpiexec next to the Python (pip install mpich)",
                 allow_module_level=True)
 
 SCRIPT = Path(__file__).with_name("sortfirst_render_mpi.py")
-# (MPICH's waiting ranks yield the 2 cores to the working ones.)
-ENV = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", FIELDRAY_THREADS="1",
-           MPIR_CVAR_ENABLE_HEAVY_YIELD="1", MPIR_CVAR_POLLS_BEFORE_YIELD="1")
 
 
 def _volume():
@@ -54,10 +50,6 @@ def _cameras(v):
     ]
 
 
-def _cam_dict(cam):
-    return {"eye": list(cam.eye), "target": list(cam.target), "up": list(cam.up),
-            "fov": cam.fov, "orthographic": cam.orthographic,
-            "ortho_height": cam.ortho_height}
 
 
 CASES = {
@@ -86,33 +78,27 @@ def scene(tmp_path_factory):
         tf = _tf(v, iso=name == "interval")
         cams = _cameras(v)
         cases[name] = {"tf": tf.to_dict(), "options": opts, "size": size, "budget": every,
-                       "cameras": [_cam_dict(c) for c in cams]}
+                       "cameras": [cam_dict(c) for c in cams]}
         r = fr.Renderer(v, tf, **opts)
         for i, c in enumerate(cams):
-            refs[f"{name}/{i}"] = r.render(fr.Camera(**_cam_dict(c)), size)
+            refs[f"{name}/{i}"] = r.render(fr.Camera(**cam_dict(c)), size)
         if name == "ea":  # then another transfer function, shaded for one frame
             tf2 = fr.TransferFunction.preset("bone").resolve(v)
             cases[name]["then"] = {"tf": tf2.to_dict(), "overrides": {"shading": True}}
             r.set_transfer_function(tf2)
-            refs[f"{name}/then"] = r.render(fr.Camera(**_cam_dict(cams[0])), size,
+            refs[f"{name}/then"] = r.render(fr.Camera(**cam_dict(cams[0])), size,
                                             shading=True)
     path = tmp / "cases.json"
     path.write_text(json.dumps(cases))
     return v, store, path, refs, tmp
 
 
-def _run(n, store, cases, out):
-    cmd = [str(MPIEXEC), "-n", str(n), sys.executable, str(SCRIPT), str(store), str(cases),
-           str(out)]
-    p = subprocess.run(cmd, env=ENV, capture_output=True, text=True, timeout=600)
-    assert p.returncode == 0, p.stdout[-3000:] + p.stderr[-3000:]
-    return np.load(out), json.loads(Path(str(out) + ".json").read_text())
 
 
 @pytest.mark.parametrize("n", [2, 4])
 def test_every_model_equals_the_one_rank_image(scene, n):
     v, store, cases, refs, tmp = scene
-    images, stats = _run(n, store, cases, tmp / f"out{n}.npz")
+    images, stats = run_script(SCRIPT, n, store, cases, out=tmp / f"out{n}.npz")
     for key, ref in refs.items():
         assert ref[..., 3].max() > 0.2, key  # the view shows the volume
         diff = np.abs(images[key] - ref).max()
@@ -178,9 +164,10 @@ def test_budget_holds_and_a_zoomed_view_loads_a_small_part(tmp_path):
     cam = fr.Camera(eye=c + (0.15, -3.0, 0.1), target=c + (0.2, 0, 0.12), fov=8)
     budget = every // 5
     cases = {"zoom": {"tf": tf.to_dict(), "options": {"model": "ea"}, "size": [40, 40],
-                      "budget": budget, "cameras": [_cam_dict(cam)] * 2}}
+                      "budget": budget, "cameras": [cam_dict(cam)] * 2}}
     (tmp_path / "cases.json").write_text(json.dumps(cases))
-    images, stats = _run(4, store.path, tmp_path / "cases.json", tmp_path / "out.npz")
+    images, stats = run_script(SCRIPT, 4, store.path, tmp_path / "cases.json",
+                               out=tmp_path / "out.npz")
     ref = fr.Renderer(v, tf, model="ea").render(cam, (40, 40))
     assert np.array_equal(images["zoom/0"], ref) and np.array_equal(images["zoom/1"], ref)
     for rank in stats["zoom"]:

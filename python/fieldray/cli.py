@@ -215,6 +215,12 @@ def _add_sort_first(p, description: str, one_process: str) -> None:
                     "times in the last frame [cost]")
     sf.add_argument("--brick", type=_int(2), default=64,
                     help="brick size in voxels for inputs that are not bricked already [64]")
+    sf.add_argument("--shadows", choices=("auto", "hybrid", "replicate"), default="auto",
+                    help="the shadow model over ranks: split the light's image (hybrid "
+                    "partitioning: each rank holds its piece of the light's frustum; early "
+                    "termination off), or hold every visible brick on every rank (the "
+                    "one-process image exactly); auto: hybrid when the visible bricks exceed "
+                    "--memory-budget [auto]")
 
 
 def _add_seed(p, what: str = "random") -> None:
@@ -261,6 +267,9 @@ def _add_sampling(p) -> None:
     g.add_argument("--tf", default="bands", help="preset name (see 'fieldray presets') or a "
                    "transfer-function JSON file [bands]")
     g.add_argument("--step", type=_float(1e-3), default=0.5, help="sample distance in voxels [0.5]")
+    g.add_argument("--early-termination", type=_float(0.0, lo_open=True), default=None,
+                   metavar="OPACITY", help="stop a ray once its opacity reaches this; 1 or "
+                   "more: never [0.98; 1 under --shadows hybrid]")
     g.add_argument("--shading", action="store_true", help="gradient Blinn-Phong shading")
     g.add_argument("--preintegrated", action="store_true", help="pre-integrated classification")
     g.add_argument("--jitter", action="store_true", help="jitter ray starts (no wood grain)")
@@ -343,6 +352,8 @@ def cmd_render(args) -> int:
                    lights=lights, g=args.g, radius=args.radius, albedo=args.albedo,
                    emission=args.emission, ao_fill=args.ao_fill,
                    reconstruction=args.reconstruction, exposure=args.exposure)
+    if args.early_termination is not None:
+        options["early_termination"] = args.early_termination
     from .sortfirst.render import launched_ranks
 
     if launched_ranks() > 1 or args.memory_budget is not None:
@@ -412,7 +423,8 @@ def _render_sort_first(args, vol, tf, options, w: int, h: int) -> int:
              f"'fieldray convert {args.input} OUT.zarr' once makes each rank read only the "
              f"bricks its part of the image needs", quiet)
     sf = SortFirst(vol, tf, comm=comm, memory_budget=args.memory_budget, cache=args.cache,
-                   balance=args.balance, brick=args.brick, threads=args.threads, **options)
+                   balance=args.balance, brick=args.brick, threads=args.threads,
+                   shadows=args.shadows, **options)
     cam = _orbit_camera(args, vol)
     t0 = time.perf_counter()
     frames = []
@@ -833,7 +845,7 @@ def cmd_view(args) -> int:
             viewer_ranks.view(vol, args.tf, port=args.port, host=args.host,
                               open_browser=not args.no_browser,
                               memory_budget=args.memory_budget, cache=args.cache,
-                              balance=args.balance, brick=args.brick)
+                              balance=args.balance, brick=args.brick, shadows=args.shadows)
             return 0
         app = Viewer(vol, args.tf)
     app.serve(port=args.port, host=args.host, open_browser=not args.no_browser)

@@ -155,6 +155,30 @@ def _background(bg) -> tuple:
     return tuple(b)
 
 
+
+def _own(own):
+    """``Renderer.render``'s ``own``: ``(box, None)``, ``(None, half-spaces)``
+    or ``(None, None)``."""
+    if own is None:
+        return None, None
+    try:
+        items = list(own)
+        if len(items) == 2 and all(len(v) == 3 for v in items) and \
+                all(np.isscalar(c) for v in items for c in v):
+            lo, hi = (tuple(float(c) for c in v) for v in items)
+            return (lo, hi), None
+        planes = []
+        for n, c, closed in items:
+            n = tuple(float(v) for v in n)
+            if len(n) != 3 or not isinstance(closed, (bool, np.bool_)):
+                raise ValueError
+            planes.append((n, float(c), bool(closed)))
+        return None, planes
+    except (TypeError, ValueError):
+        raise TypeError(f"own: expected a box ((x0, y0, z0), (x1, y1, z1)) or half-spaces "
+                        f"[((nx, ny, nz), offset, closed), ...], got {own!r:.80}") from None
+
+
 class Renderer:
     """A ray caster for one volume. Options (all keyword, all may be
     overridden per :meth:`render` call):
@@ -352,19 +376,17 @@ class Renderer:
         gives the whole volume's pixels, bit for bit, wherever it holds every
         sample they need.
 
-        ``own=((x0, y0, z0), (x1, y1, z1))`` (emission-absorption only): the
-        world box whose samples this frame takes, each lattice segment whose
-        front sample lies in it at its full length; the images of boxes
-        that tile the volume, composited front to back with early
-        termination off, are the whole image (sort-last rendering)."""
-        if own is not None:
-            try:
-                lo, hi = (tuple(float(c) for c in v) for v in own)
-                assert len(lo) == len(hi) == 3
-            except (TypeError, ValueError, AssertionError):
-                raise TypeError(f"own: expected ((x0, y0, z0), (x1, y1, z1)), "
-                                f"got {own!r:.80}") from None
-            own = (lo, hi)
+        ``own`` (emission-absorption, shadow and ao models): the part of the
+        volume whose samples this frame takes, each lattice segment whose
+        front sample lies in it at its full length; the images of parts that
+        tile the volume, composited front to back with early termination
+        off, are the whole image. Either a world box ``((x0, y0, z0), (x1,
+        y1, z1))`` (half-open, sort-last rendering) or a convex region, a
+        list of half-spaces ``((nx, ny, nz), offset, closed)`` meaning
+        ``n · p < offset`` (``<=`` when ``closed``): the two sides of one
+        plane, ``(n, c, False)`` and ``(-n, -c, True)``, split every ray
+        exactly (hybrid partitioning, :mod:`fieldray.sortfirst.shadows`)."""
+        own_box, own_convex = _own(own)
         if domain is not None:
             try:
                 origin, shape = ((domain.origin, domain.shape) if hasattr(domain, "shape")
@@ -385,7 +407,7 @@ class Renderer:
                 raise ValueError(f"region: expected (x0, y0, x1, y1) of non-negative "
                                  f"integers, got {region!r}")
         return self._render(camera, size, region, overrides, check_finite=True, domain=domain,
-                            own=own)
+                            own=(own_box, own_convex))
 
     def _render(self, camera, size, region, overrides, check_finite: bool,
                 domain=None, own=None) -> np.ndarray:
@@ -406,7 +428,7 @@ class Renderer:
         if o.model == "auto":  # chosen per frame: the transfer function may change
             o.model = "interval" if self._resolved.intervals else "ea"
         frame = self._frame(size, region, o, check_finite, domain)
-        frame["own"] = own
+        frame["own"], frame["own_convex"] = own if own is not None else (None, None)
         pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels

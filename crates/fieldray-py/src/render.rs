@@ -9,8 +9,8 @@ use fieldray::illum::table::{AmbientTable, Axes};
 use fieldray::illum::{Illumination, Kind, Light};
 use fieldray::interval::{Interval, Reconstruction};
 use fieldray::render::{
-    DirectionalLight, Domain, Image, IntervalOptions, Model, Region, RenderOptions, Renderer,
-    Shading,
+    DirectionalLight, Domain, HalfSpace, Image, IntervalOptions, Model, Own, Region, RenderOptions,
+    Renderer, Shading,
 };
 use fieldray::transfer::{ControlPoint, PreintTable, TransferFunction};
 use numpy::{PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyUntypedArrayMethods};
@@ -162,6 +162,7 @@ struct FrameArg {
     region: Option<(usize, usize, usize, usize)>,
     domain: Option<([f32; 3], [usize; 3])>,
     own: Option<([f32; 3], [f32; 3])>,
+    own_convex: Option<Vec<([f32; 3], f32, bool)>>,
     step: f32,
     shading: Option<ShadingArg>,
     preintegrated: bool,
@@ -215,10 +216,23 @@ impl FrameArg {
                 .region
                 .map(|(x0, y0, x1, y1)| Region { x0, y0, x1, y1 }),
             domain: self.domain.map(|(origin, dims)| Domain { origin, dims }),
-            own: self.own.map(|(lo, hi)| Aabb {
-                lo: V3::from_array(lo),
-                hi: V3::from_array(hi),
-            }),
+            own: match (self.own, self.own_convex) {
+                (Some((lo, hi)), _) => Some(Own::Box(Aabb {
+                    lo: V3::from_array(lo),
+                    hi: V3::from_array(hi),
+                })),
+                (None, Some(planes)) => Some(Own::Convex(
+                    planes
+                        .into_iter()
+                        .map(|(normal, offset, closed)| HalfSpace {
+                            normal,
+                            offset,
+                            closed,
+                        })
+                        .collect(),
+                )),
+                (None, None) => None,
+            },
             step: self.step,
             shading: self.shading.map(|s| Shading {
                 ambient: s.ambient,

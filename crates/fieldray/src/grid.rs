@@ -140,6 +140,12 @@ impl<'a, T: Scalar> Grid<'a, T> {
         self.offset
     }
 
+    /// Samples of the whole grid along (x, y, z) (this grid's, unless it is
+    /// a window).
+    pub fn whole_dims(&self) -> [usize; 3] {
+        self.whole
+    }
+
     /// Whether this grid is a window of a larger one.
     pub fn is_window(&self) -> bool {
         self.whole != self.dims

@@ -24,9 +24,14 @@ with the cache's.
 
 The illumination models (shadow, ao, ambient) build volume-wide light
 caches, which every sample reads along light paths that leave any region's
-frustum: under sort-first each rank holds all visible bricks and renders its
-region from them (performance scaling, not data scaling), so their images
-equal the one-rank image too.
+frustum. The shadow model with one light is split in the light's image
+space instead when the visible bricks do not fit a rank's budget (or when
+asked, ``shadows="hybrid"``): hybrid partitioning, Section 6.5.2
+(:mod:`.shadows`; early termination off, so the image equals the one-rank
+image rendered without it). Otherwise each rank holds all visible bricks,
+in a window of the whole volume, and renders its region from them
+(performance scaling, not data scaling): their images equal the one-rank
+image bit for bit.
 """
 
 from __future__ import annotations
@@ -44,6 +49,7 @@ from ..transfer import TransferFunction
 from . import cache as _cache
 from . import frustum as _frustum
 from . import partition as _partition
+from . import shadows as _shadows
 from . import window as _win
 
 #: The render core's empty-space block (`MinMaxGrid::DEFAULT_BLOCK`).
@@ -190,7 +196,8 @@ class SortFirst:
 
     def __init__(self, source, tf=None, *, comm=None, memory_budget=None, cache="proximity",
                  precache: int = 8, balance: str = "cost", cost_scale: int = 4,
-                 brick: int = 64, threads: int | None = None, **options):
+                 brick: int = 64, threads: int | None = None, shadows: str = "auto",
+                 **options):
         from .. import bricks as _bricks
 
         self.comm = comm if comm is not None else world_comm()
@@ -201,7 +208,11 @@ class SortFirst:
             raise ValueError(f"cache: expected 'lru' or 'proximity', got {cache!r}")
         if balance not in ("cost", "performance"):
             raise ValueError(f"balance: expected 'cost' or 'performance', got {balance!r}")
+        if shadows not in ("auto", "hybrid", "replicate"):
+            raise ValueError(f"shadows: expected 'auto', 'hybrid' or 'replicate', got "
+                             f"{shadows!r}")
         self.balance = balance
+        self.shadows = shadows
         self.cost_scale = int(cost_scale)
         self.threads = threads
         self.volume_info = s.volume  # shape, spacing, origin, range, bounds (no data)
@@ -225,6 +236,7 @@ class SortFirst:
         self._renderer = None
         self._window_key = None
         self.last: FrameReport | None = None
+        self._hybrid = _shadows.HybridShadows(self)
         self._check_same_everywhere()
         _report_death(self.rank)
 
@@ -234,7 +246,7 @@ class SortFirst:
         """Every rank must render the same thing: compare what each was given."""
         mine = (tuple(self.store.shape), str(self.store.dtype), self.store.brick,
                 repr(sorted((k, repr(v)) for k, v in self.options.items())),
-                self.tf.points.tobytes(), self.budget > 0)
+                self.tf.points.tobytes(), self.budget > 0, self.shadows)
         _win.check_same_everywhere(self.comm, mine, "sort-first")
 
     def _model(self, options: dict) -> str:
@@ -251,6 +263,22 @@ class SortFirst:
         self.visible = self.store.visible(self.tf)
         self._fill_value, self._unsafe = self._fills()
         self._renderer, self._window_key = None, None
+
+    def _hybrid_frame(self) -> bool:
+        """Whether this frame's shadows are split in the light's image space
+        (:mod:`.shadows`); a clear error when asked for and impossible."""
+        if self.model != "shadow" or self.shadows == "replicate":
+            return False
+        why = _shadows.HybridShadows.supported(self._frame_options, *self.volume_info.bounds)
+        if self.shadows == "hybrid":
+            if why is not None:
+                raise ValueError(f"shadows: 'hybrid' splits the light's image of one light "
+                                 f"outside the volume, got {why}; use shadows='replicate'")
+            return True
+        if why is not None or self._unbounded:
+            return False
+        every = int((self.visible | self._unsafe).sum()) * self.store.nbytes_brick
+        return every > self.budget
 
     def _fills(self):
         """The value culled bricks are filled with inside a window, and the
@@ -330,6 +358,9 @@ class SortFirst:
         # model walks the whole volume's blocks, bit for bit).
         v0 = np.maximum((b_lo * B - A) // _BLOCK * _BLOCK, 0)
         v1 = np.minimum(b_hi * B + B + A, np.array([nz, ny, nx]) - 1)
+        if self.model in GLOBAL_MODELS:
+            # Light caches over the whole volume's box, as on one rank.
+            v0, v1 = np.zeros(3, int), np.array([nz, ny, nx]) - 1
         key = (v0, v1, need)
         if self._window_key is not None:
             # The last window serves while it holds this frustum's box and
@@ -384,6 +415,11 @@ class SortFirst:
             raise TypeError(f"camera: expected a fieldray.Camera, got {type(camera).__name__}")
         self._frame_options = {**self.options, **overrides}
         self.model = self._model(self._frame_options)
+        if self._hybrid_frame():
+            image, local, strips, extra = self._hybrid.render(camera, width, height,
+                                                             self._frame_options)
+            self._report(local, strips, 0.0, extra)
+            return image
         tb = time.perf_counter()
         regions, sent = self._partition(camera, width, height)
         balance_seconds = time.perf_counter() - tb
@@ -393,14 +429,19 @@ class SortFirst:
         except Exception as e:  # reported by every rank below, then raised
             error, pixels, local = e, None, None
         _win.raise_if_any_failed(self.comm, error, SortFirstError)
-        everyone = self.comm.allgather(dict(local, balance_bytes=sent))
+        self._report(dict(local, balance_bytes=sent), regions, balance_seconds)
+        return self._gather(pixels, regions, width, height)
+
+    def _report(self, local: dict, regions, balance_seconds: float, extra=None) -> None:
+        """Every rank's statistics of the frame into :attr:`last`."""
+        everyone = self.comm.allgather(local)
         self._times = [e["seconds"] for e in everyone]
         self.last = FrameReport(regions=list(regions), balance_seconds=balance_seconds,
+                               extra=extra or {},
                                **{k: [e[k] for e in everyone] for k in
                                   ("samples", "seconds", "misses", "precached",
                                    "resident_bytes", "window_bytes", "needed_bytes", "reads",
                                    "balance_bytes")})
-        return self._gather(pixels, regions, width, height)
 
     def _gather(self, pixels, regions, width, height):
         """The final gather: every region's pixels to rank 0."""

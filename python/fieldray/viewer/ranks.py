@@ -160,12 +160,12 @@ def serve_ranks(sort_first) -> int:
 
 def view(volume, tf="bands", *, port: int = 0, host: str = "127.0.0.1",
          open_browser: bool = True, comm=None, memory_budget=None, cache: str = "proximity",
-         balance: str = "cost", brick: int = 64, **options):
+         balance: str = "cost", brick: int = 64, shadows: str = "auto", **options):
     """:func:`fieldray.view` under mpiexec (every rank calls it with the same
     arguments): rank 0 serves the page until it is stopped and returns the
     :class:`~fieldray.viewer.app.Viewer`; the other ranks render for it and
-    return ``None`` when it stops. ``memory_budget``, ``cache``, ``balance``
-    and ``brick`` are :class:`~fieldray.sortfirst.SortFirst`'s."""
+    return ``None`` when it stops. ``memory_budget``, ``cache``, ``balance``,
+    ``brick`` and ``shadows`` are :class:`~fieldray.sortfirst.SortFirst`'s."""
     from ..sortfirst import SortFirst, world_comm
     from ..transfer import TransferFunction
     from ..volume import as_volume
@@ -176,7 +176,7 @@ def view(volume, tf="bands", *, port: int = 0, host: str = "127.0.0.1",
     # The viewer's transfer function (ViewArea sends it again when it starts).
     start_tf = TransferFunction.coerce(tf).with_window("robust")
     sf = SortFirst(vol, start_tf, comm=comm, memory_budget=memory_budget, cache=cache,
-                   balance=balance, brick=brick, background=BACKGROUND)
+                   balance=balance, brick=brick, shadows=shadows, background=BACKGROUND)
     if comm.Get_rank() != 0:
         serve_ranks(sf)
         return None

@@ -44,7 +44,7 @@ pub mod table;
 use crate::cache::Keyed;
 use crate::cancel::Cancel;
 use crate::geometry::{Aabb, Ray, V3};
-use crate::grid::{cell_at, interpolate_cell, Grid, Scalar};
+use crate::grid::{cell_in, interpolate_cell, Grid, Scalar};
 use crate::transfer::Lut;
 use crate::{ensure_value, Result};
 use rayon::prelude::*;
@@ -256,31 +256,67 @@ impl Illumination {
 /// A field of `channels` values per point on its own lattice over the
 /// volume's bounds (a cache), interleaved so one trilinear look-up reads
 /// every channel from the same cache lines.
+///
+/// Over a window of a volume ([`Grid::within`]) the lattice is the part of
+/// the whole volume's lattice that covers the window: its points, their
+/// positions and every look-up's cell and weights are the whole volume's
+/// numbers, so a cache built from the window's samples equals the whole
+/// volume's, bit for bit, wherever its inputs lie in the window.
 #[derive(Debug, Clone)]
 pub struct Field {
     pub data: Vec<f32>,
     pub dims: [usize; 3],
     pub spacing: [f32; 3],
+    /// The position of the field's first point.
     pub origin: [f32; 3],
     pub channels: usize,
     inv_spacing: V3,
+    /// The first point's index in the whole volume's lattice, and that
+    /// lattice's origin (the field's own for a whole volume).
+    offset: [usize; 3],
+    frame: V3,
 }
 
 impl Field {
     /// A lattice of about `scale` times the volume's resolution spanning
-    /// the same box (corners on corners).
+    /// the whole volume's box (corners on corners); for a window, the
+    /// points of that lattice covering the window, one beyond it each side.
     fn over<T: Scalar>(grid: &Grid<T>, scale: f32, channels: usize) -> Self {
-        let dims = Self::lattice(grid.dims(), scale);
-        let b = grid.bounds();
+        let whole = Self::lattice(grid.whole_dims(), scale);
+        let b = grid.whole_bounds();
         let ext = (b.hi - b.lo).to_array();
-        let spacing = [0, 1, 2].map(|a| ext[a] / (dims[a] - 1) as f32);
+        let spacing = [0, 1, 2].map(|a| ext[a] / (whole[a] - 1) as f32);
+        let (offset, dims) = if !grid.is_window() {
+            ([0; 3], whole)
+        } else if whole == grid.whole_dims() {
+            // The volume's own samples: exactly the window's.
+            (grid.offset(), grid.dims())
+        } else {
+            let (lo, hi) = (grid.bounds().lo - b.lo, grid.bounds().hi - b.lo);
+            let (lo, hi) = (lo.to_array(), hi.to_array());
+            let mut offset = [0; 3];
+            let mut dims = [0; 3];
+            for a in 0..3 {
+                let i0 = ((lo[a] / spacing[a]).floor() - 1.0).max(0.0) as usize;
+                let i1 = (((hi[a] / spacing[a]).ceil() + 1.0) as usize).min(whole[a] - 1);
+                let i0 = i0.min(i1 - 1);
+                offset[a] = i0;
+                dims[a] = i1 - i0 + 1;
+            }
+            (offset, dims)
+        };
+        let frame = b.lo;
+        let origin =
+            frame + V3::from_array(offset.map(|o| o as f32)).mul_elem(V3::from_array(spacing));
         Self {
             data: vec![0.0; dims[0] * dims[1] * dims[2] * channels],
             dims,
             spacing,
-            origin: b.lo.to_array(),
+            origin: origin.to_array(),
             channels,
             inv_spacing: V3::new(1.0 / spacing[0], 1.0 / spacing[1], 1.0 / spacing[2]),
+            offset,
+            frame,
         }
     }
 
@@ -304,6 +340,20 @@ impl Field {
         dims.map(|n| (((n as f32) * scale).round() as usize).clamp(2, n))
     }
 
+    /// The whole lattice's origin and the field's first point in it (see
+    /// the type's docs): look-ups find their cell there.
+    #[cfg_attr(not(fieldray_x86), allow(dead_code))]
+    pub(crate) fn frame(&self) -> ([f32; 3], [usize; 3]) {
+        (self.frame.to_array(), self.offset)
+    }
+
+    /// Continuous coordinates on the whole lattice, the field's cell there.
+    #[inline(always)]
+    fn cell(&self, p: V3) -> (usize, [f32; 3]) {
+        let u = (p - self.frame).mul_elem(self.inv_spacing);
+        cell_in(self.dims, self.offset, u.x, u.y, u.z)
+    }
+
     /// Channel `c` as its own array (x fastest).
     pub fn channel(&self, c: usize) -> Vec<f32> {
         self.data
@@ -319,7 +369,8 @@ impl Field {
     fn fill(&mut self, cancel: &Cancel, f: impl Fn(V3, &mut [f32]) + Sync) -> Result<()> {
         let [nx, ny, _] = self.dims;
         let ch = self.channels;
-        let (sp, or) = (V3::from_array(self.spacing), V3::from_array(self.origin));
+        let (sp, or) = (V3::from_array(self.spacing), self.frame);
+        let [ox, oy, oz] = self.offset;
         self.data
             .par_chunks_mut(nx * ny * ch)
             .enumerate()
@@ -327,7 +378,8 @@ impl Field {
                 cancel.check()?;
                 for j in 0..ny {
                     for i in 0..nx {
-                        let p = or + V3::new(i as f32, j as f32, k as f32).mul_elem(sp);
+                        let at = V3::new((i + ox) as f32, (j + oy) as f32, (k + oz) as f32);
+                        let p = or + at.mul_elem(sp);
                         f(p, &mut plane[(j * nx + i) * ch..][..ch]);
                     }
                 }
@@ -351,13 +403,12 @@ impl Field {
 
     #[inline(always)]
     fn sample_n<const N: usize>(&self, p: V3, out: &mut [f32]) {
-        let u = (p - V3::from_array(self.origin)).mul_elem(self.inv_spacing);
-        let (b, a) = cell_at(self.dims, u.x, u.y, u.z);
+        let (b, a) = self.cell(p);
         let [nx, ny, _] = self.dims;
         let (sy, sz) = (nx * N, nx * ny * N);
         let b = b * N;
         debug_assert!(b + sz + sy + 2 * N <= self.data.len());
-        // SAFETY: `cell_at` keeps the cell's far corner in bounds.
+        // SAFETY: `cell_in` keeps the cell's far corner in bounds.
         let at = |o: usize| -> [f32; N] {
             let mut v = [0.0; N];
             for (c, x) in v.iter_mut().enumerate() {
@@ -382,8 +433,7 @@ impl Field {
 
     #[inline(always)]
     fn sample_any(&self, p: V3, out: &mut [f32]) {
-        let u = (p - V3::from_array(self.origin)).mul_elem(self.inv_spacing);
-        let (b, a) = cell_at(self.dims, u.x, u.y, u.z);
+        let (b, a) = self.cell(p);
         let ch = self.channels;
         let [nx, ny, _] = self.dims;
         let (sy, sz) = (nx * ch, nx * ny * ch);
@@ -403,7 +453,7 @@ impl Field {
         for (c, o) in out[..ch].iter_mut().enumerate() {
             let mut v = 0.0;
             for n in 0..8 {
-                // SAFETY: `cell_at` keeps the cell's far corner in bounds, so
+                // SAFETY: `cell_in` keeps the cell's far corner in bounds, so
                 // b + offs[n] + c < data.len().
                 v += w[n] * unsafe { *self.data.get_unchecked(b + offs[n] + c) };
             }
@@ -416,8 +466,7 @@ impl Field {
     #[inline(always)]
     pub fn sample(&self, p: V3) -> f32 {
         debug_assert_eq!(self.channels, 1);
-        let u = (p - V3::from_array(self.origin)).mul_elem(self.inv_spacing);
-        let (b, a) = cell_at(self.dims, u.x, u.y, u.z);
+        let (b, a) = self.cell(p);
         // SAFETY: one channel: data holds one value per lattice point (built
         // by `over`), and `b` is from `cell_at` for these dims.
         unsafe { interpolate_cell(&self.data, self.dims, b, a) }
@@ -607,7 +656,9 @@ impl Caches {
                     Ok(f)
                 })
             };
-        let bounds = grid.bounds();
+        // Light enters at the whole volume's faces (a window's light paths
+        // are the whole volume's).
+        let bounds = grid.whole_bounds();
         let caches = match illum.kind {
             Kind::Ao => ModelCaches::Ao {
                 occlusion: occlusion(&mut self.occlusion)?,
@@ -640,7 +691,7 @@ impl Caches {
                     expected: "a pre-integrated ambient table for the ambient model".into(),
                     got: "none".into(),
                 })?;
-                let lattice = Field::lattice(grid.dims(), light_scale);
+                let lattice = Field::lattice(grid.whole_dims(), light_scale);
                 let (_, amb) =
                     self.ambient
                         .get_or_build((tf_version, illum.radius, lattice), || {

@@ -102,8 +102,9 @@ pub(super) unsafe fn gather8<T: Scalar>(
         1.0 / lit.spacing[1],
         1.0 / lit.spacing[2],
     ];
-    let u = |a: usize| _mm256_mul_ps(_mm256_sub_ps(p[a], splat(lit.origin[a])), splat(inv[a]));
-    let c = cells(lit.dims, [0; 3], u(0), u(1), u(2));
+    let (frame, offset) = lit.frame();
+    let u = |a: usize| _mm256_mul_ps(_mm256_sub_ps(p[a], splat(frame[a])), splat(inv[a]));
+    let c = cells(lit.dims, offset, u(0), u(1), u(2));
     let [nx, ny, _] = lit.dims;
     let base = _mm256_mullo_epi32(c.base, _mm256_set1_epi32(ch as i32));
     let (sy, sz) = (nx * ch, nx * ny * ch);

@@ -138,7 +138,7 @@ impl<T: Scalar> Illuminated<'_, T> {
                 let one = |st: &mut RayState, k: i64| -> bool {
                     taken.set(taken.get() + 1);
                     let (ta, tb) = seg(k);
-                    if tb <= ta {
+                    if tb <= ta || !pr.owns(ta) {
                         return true;
                     }
                     let e = rescale_segment(
@@ -184,8 +184,8 @@ impl<T: Scalar> Illuminated<'_, T> {
                                 )
                             };
                             for (l, &a) in a8.iter().enumerate() {
-                                if a > 0.0 {
-                                    let ta = t_base + (k + l as i64) as f32 * dt;
+                                let ta = t_base + (k + l as i64) as f32 * dt;
+                                if a > 0.0 && pr.owns(ta) {
                                     let t_out = st.history.at(ta - self.prep.radius_world);
                                     if !self.composite(
                                         &mut st,
@@ -204,8 +204,8 @@ impl<T: Scalar> Illuminated<'_, T> {
                             continue;
                         }
                         for (l, &a) in a8.iter().enumerate() {
-                            if a > 0.0 {
-                                let ta = t_base + (k + l as i64) as f32 * dt;
+                            let ta = t_base + (k + l as i64) as f32 * dt;
+                            if a > 0.0 && pr.owns(ta) {
                                 let e = [r8[l], g8[l], b8[l], a];
                                 if !self.sample(&mut st, &ray, &ray_v, view, angles, ta, ta + dt, e)
                                 {

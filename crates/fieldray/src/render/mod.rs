@@ -34,6 +34,8 @@ mod shadow;
 
 pub use film::{Image, TileCost, TILE};
 pub use march::march;
-pub use options::{Domain, IntervalOptions, Model, Region, RenderOptions, MAX_SIZE, MIN_STEP};
+pub use options::{
+    Domain, HalfSpace, IntervalOptions, Model, Own, Region, RenderOptions, MAX_SIZE, MIN_STEP,
+};
 pub use renderer::{render, CacheStats, Renderer};
 pub use shading::{DirectionalLight, Shading};

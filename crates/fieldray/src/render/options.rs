@@ -4,7 +4,7 @@
 
 use super::shading::Shading;
 use crate::geometry::{Aabb, V3};
-use crate::illum::Illumination;
+use crate::illum::{Illumination, Kind};
 use crate::interval::{Interval, Reconstruction};
 use crate::{ensure_value, Result};
 
@@ -71,6 +71,30 @@ impl Region {
     }
 }
 
+/// A half-space `normal · p < offset` (`closed`: `<=`). The two sides of one
+/// plane, `(n, c, false)` and `(−n, −c, true)`, split every ray exactly
+/// (negation is exact in floating point), so regions bounded by shared
+/// planes tile space with no sample taken twice or lost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HalfSpace {
+    pub normal: [f32; 3],
+    pub offset: f32,
+    pub closed: bool,
+}
+
+/// The part of the volume whose samples a frame takes (sort-last and
+/// hybrid partitioning): a lattice segment is composited iff its front
+/// sample lies in it, at its full length.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Own {
+    /// A world box, half-open except on the whole volume's far faces (the
+    /// boxes of a k-d split of the volume: sort-last rendering).
+    Box(Aabb),
+    /// The intersection of half-spaces: one piece of a light's frustum
+    /// (hybrid partitioning for shadows, thesis Section 6.5).
+    Convex(Vec<HalfSpace>),
+}
+
 /// The whole volume of a window: its origin and samples along (x, y, z)
 /// (the spacing is the window's).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -100,12 +124,13 @@ pub struct RenderOptions {
     /// ([`crate::grid::Grid::within`]), so the window's samples are the whole
     /// volume's, bit for bit, wherever it holds them.
     pub domain: Option<Domain>,
-    /// The world box whose samples are this frame's (emission–absorption
-    /// only): a segment of the lattice is composited iff its front sample
-    /// lies in the box, at its full length, so the partial images of boxes
-    /// that tile the volume composite (in depth order, early termination
-    /// off) to the whole image: sort-last rendering.
-    pub own: Option<Aabb>,
+    /// The part of the volume whose samples are this frame's
+    /// (emission–absorption, shadow and ambient-occlusion models, whose
+    /// samples composite independently): a segment of the lattice is
+    /// composited iff its front sample lies in it, at its full length, so
+    /// the partial images of parts that tile the volume composite (in depth
+    /// order, early termination off) to the whole image.
+    pub own: Option<Own>,
     /// Distance between samples in voxels (of the smallest spacing).
     pub step: f32,
     pub shading: Option<Shading>,
@@ -183,8 +208,9 @@ impl RenderOptions {
                 format!("{d:?}")
             );
         }
-        if let Some(b) = self.own {
-            ensure_value!(
+        match &self.own {
+            None => {}
+            Some(Own::Box(b)) => ensure_value!(
                 b.lo.is_finite()
                     && b.hi.is_finite()
                     && b.lo.x <= b.hi.x
@@ -193,11 +219,31 @@ impl RenderOptions {
                 "own",
                 "a world box ((x0, y0, z0), (x1, y1, z1)) with lo <= hi",
                 format!("{:?}", (b.lo.to_array(), b.hi.to_array()))
-            );
+            ),
+            Some(Own::Convex(planes)) => {
+                for h in planes {
+                    let n = V3::from_array(h.normal);
+                    ensure_value!(
+                        n.is_finite() && n.length() > 0.0 && h.offset.is_finite(),
+                        "own",
+                        "half-spaces (normal, offset, closed) with a non-zero finite normal \
+                         and a finite offset",
+                        format!("{h:?}")
+                    );
+                }
+            }
+        }
+        if self.own.is_some() {
+            let independent = match &self.model {
+                Model::Ea { .. } => true,
+                Model::Illumination(il) => il.kind != Kind::Ambient,
+                Model::Interval(_) => false,
+            };
             ensure_value!(
-                matches!(self.model, Model::Ea { .. }),
+                independent,
                 "own",
-                "the emission-absorption model (the others composite along the whole ray)",
+                "the emission-absorption, shadow or ao model (the others composite along \
+                 the whole ray)",
                 format!("{:?}", self.model)
             );
         }

@@ -1,9 +1,9 @@
 //! A pixel's ray and the compositing over the background, shared by every
 //! optical model.
 
-use super::options::RenderOptions;
+use super::options::{HalfSpace, Own, RenderOptions};
 use crate::camera::Camera;
-use crate::geometry::Ray;
+use crate::geometry::{Ray, V3};
 use crate::grid::{Grid, Scalar};
 use crate::rng;
 
@@ -55,8 +55,8 @@ impl PixelRay {
             (d0, d1)
         };
         let start = d0;
-        let (own0, own1) = match o.own {
-            Some(b) => {
+        let (own0, own1) = match &o.own {
+            Some(Own::Box(b)) => {
                 // A ray in the plane two boxes share is the upper box's
                 // (half-open boxes tile the volume; its far faces stay closed).
                 let whole = g.whole_bounds();
@@ -67,6 +67,7 @@ impl PixelRay {
                 }
                 b.intersect(&ray)?
             }
+            Some(Own::Convex(planes)) => clip(planes, &ray)?,
             None => (f32::NEG_INFINITY, f32::INFINITY),
         };
         let origin_v = g.to_voxel(ray.origin);
@@ -109,6 +110,30 @@ impl PixelRay {
             (self.t_base + (k + 1) as f32 * dt).min(self.t1),
         )
     }
+}
+
+/// The parameter range `[t0, t1)` of `ray` inside the half-spaces, `None`
+/// if empty. Each plane's crossing is `(c − n·o) / (n·d)`, which the other
+/// side of the plane, `(−n, −c)`, computes to the same bits.
+fn clip(planes: &[HalfSpace], ray: &Ray) -> Option<(f32, f32)> {
+    let (mut t0, mut t1) = (f32::NEG_INFINITY, f32::INFINITY);
+    for h in planes {
+        let n = V3::from_array(h.normal);
+        let num = h.offset - n.dot(ray.origin);
+        let den = n.dot(ray.dir);
+        if den == 0.0 {
+            // Parallel: inside everywhere or nowhere.
+            let inside = if h.closed { num >= 0.0 } else { num > 0.0 };
+            if !inside {
+                return None;
+            }
+        } else if den > 0.0 {
+            t1 = t1.min(num / den);
+        } else {
+            t0 = t0.max(num / den);
+        }
+    }
+    (t0 < t1).then_some((t0, t1))
 }
 
 /// The background, straight RGBA → premultiplied.

@@ -161,12 +161,17 @@ impl Renderer {
         let grid = match opts.domain {
             Some(d) => {
                 windowed = grid.within(d.origin, d.dims)?;
-                // The light caches are the whole volume's, built from all of it.
+                // The shadow model's cache over a window is the whole
+                // volume's where the window holds the light paths (hybrid
+                // partitioning); the others average over neighbourhoods
+                // that cross any window's faces.
+                let averaging = matches!(&opts.model,
+                    Model::Illumination(il) if il.kind != crate::illum::Kind::Shadow);
                 ensure_value!(
-                    !windowed.is_window() || !matches!(opts.model, Model::Illumination(_)),
+                    !windowed.is_window() || !averaging,
                     "domain",
-                    "the whole volume for the illumination models (shadow, ao, ambient): \
-                     their light caches span the volume",
+                    "the whole volume for the ao and ambient models: their caches average \
+                     over neighbourhoods across the window's faces",
                     format!("a window of {:?} samples in {:?}", grid.dims(), d.dims)
                 );
                 &windowed
