@@ -465,26 +465,22 @@ def work_shadows(spec, comm):
     cams = [fr.Camera.orbit(store.volume, 30 + ROTATION * i, 15)
             for i in range(spec["frames"] + 1)]
     light = fr.DirectionalLight(tuple(spec["light"]))
-    out, last = {}, {}
-    for mode in ("replicate", "hybrid"):
-        sf = SortFirst(store, tf, comm=comm, shadows=mode, model="shadow", lights=[light],
-                       step=RENDER["step"], early_termination=1.0)
-        walls, needed, window, reads0 = [], 0, 0, store.reads
-        for cam in cams:
-            comm.Barrier()
-            t0 = time.perf_counter()
-            img = sf.render(cam, size)
-            walls.append(max(comm.allgather(time.perf_counter() - t0)))
-            needed = max(needed, sf.last.needed_bytes[sf.rank])
-            window = max(window, sf.last.window_bytes[sf.rank])
-        last[mode] = img
-        reads = comm.allgather(store.reads - reads0)
-        rss = max(comm.allgather(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024))
-        out[mode] = dict(walls=walls, needed=max(comm.allgather(needed)),
-                         window=max(comm.allgather(window)), reads=max(reads), rss=rss)
+    sf = SortFirst(store, tf, comm=comm, shadows=spec["mode"], model="shadow", lights=[light],
+                   step=RENDER["step"], early_termination=1.0)
+    walls, needed, window = [], 0, 0
+    for cam in cams:
+        comm.Barrier()
+        t0 = time.perf_counter()
+        img = sf.render(cam, size)
+        walls.append(max(comm.allgather(time.perf_counter() - t0)))
+        needed = max(needed, sf.last.needed_bytes[sf.rank])
+        window = max(window, sf.last.window_bytes[sf.rank])
     if comm.rank == 0:
-        out["diff"] = float(np.abs(last["hybrid"] - last["replicate"]).max())
-    return out
+        np.save(spec["image"], img)  # the last frame, for the driver's comparison
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    return dict(walls=walls, needed=max(comm.allgather(needed)),
+                window=max(comm.allgather(window)), reads=max(comm.allgather(store.reads)),
+                rss=max(comm.allgather(rss)))
 
 
 def worker(spec_path):
@@ -711,7 +707,15 @@ def shadows(store, args):
     base = dict(task="shadows", store=store.path, size=args.size, frames=args.sl_frames,
                 tf=args.tf, light=light)
     t0 = time.perf_counter()
-    res = {n: launch(base, ranks=n) for n in (1, 2, 4)}
+    res, diff = {}, {}
+    with tempfile.TemporaryDirectory(prefix="fieldray-shadows-") as d:
+        for n in (1, 2, 4):
+            res[n] = {}
+            for mode in ("replicate", "hybrid"):
+                spec = dict(base, mode=mode, image=os.path.join(d, f"{n}-{mode}.npy"))
+                res[n][mode] = launch(spec, ranks=n)
+            a, b = (np.load(os.path.join(d, f"{n}-{m}.npy")) for m in ("replicate", "hybrid"))
+            diff[n] = float(np.abs(a - b).max())
     seconds = time.perf_counter() - t0
     visible = int(store.visible(transfer(args.tf)).sum())
     print("\n### Shadows with hybrid partitioning (Section 6.5.2)\n")
@@ -723,7 +727,8 @@ def shadows(store, args):
           f"'replicate': every rank holds every visible brick and renders its region of the "
           f"image; 'hybrid': the light's image split across ranks, each rank its piece of the "
           f"volume, partial images composited by direct send. Bytes: the most any rank "
-          f"held. FIELDRAY_THREADS=1 per rank on {os.cpu_count()} cores. ({seconds:.0f} s)\n")
+          f"held; each mode and rank count its own `mpiexec` run. FIELDRAY_THREADS=1 per rank "
+          f"on {os.cpu_count()} cores. ({seconds:.0f} s)\n")
     print("| ranks | mode | bricks needed MiB | window MiB | bricks read | peak RSS MiB | "
           "first frame s | frame s (median) |")
     print("|---|---|---|---|---|---|---|---|")
@@ -734,7 +739,54 @@ def shadows(store, args):
                   f"{x['reads']} | {fmt_bytes(x['rss'])} | {x['walls'][0]:.2f} | "
                   f"{statistics.median(x['walls'][1:]):.3f} |")
     print("\nLargest difference hybrid − replicate (last frame): " +
-          ", ".join(f"{n} ranks {r['diff']:.1e}" for n, r in res.items()) + ".")
+          ", ".join(f"{n} ranks {d:.1e}" for n, d in diff.items()) + ".")
+    path = figure_6_8(store, args, light)
+    print(f"\nFig. 6.8's analogue (two units' partial images and their composite): "
+          f"`{path.relative_to(HERE.parent)}`.")
+
+
+def figure_6_8(store, args, light):
+    """The partial images of two pieces of the light's image and their
+    composite (one process, the core's ``own=`` as each rank renders it)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    import fieldray as fr
+    from fieldray.image import to_srgb8
+    from fieldray.sortfirst import shadows as sh
+
+    vol = store.to_volume()
+    tf = transfer(args.tf)
+    r = fr.Renderer(vol, tf, model="shadow", lights=[fr.DirectionalLight(light)],
+                    step=RENDER["step"], early_termination=1.0)
+    lo, hi = vol.bounds
+    view = sh.light_view(fr.DirectionalLight(light), lo, hi)
+    b_lo, b_hi = store.brick_boxes()
+    regions = sh.light_regions(view, b_lo, b_hi, store.visible(tf.resolve(vol)), 2)
+    pieces = [sh.piece(view, reg) for reg in regions]
+    cam = fr.Camera.orbit(vol, 60, 20)
+    size = (args.size, args.size)
+    full = (0, 0, *size)
+    parts = {i: (full, r.render(cam, size, own=p)) for i, p in enumerate(pieces)}
+    out = sh.composite_by_entry(parts, full, pieces, cam, *size, np.asarray(lo),
+                                np.asarray(hi))
+    fig, axes = plt.subplots(1, 3, figsize=(12, 4.3))
+    titles = ["(a) unit 1: its piece of the light's frustum",
+              "(b) unit 2", "(c) composited in each ray's order"]
+    for ax, img, title in zip(axes, [parts[0][1], parts[1][1], out], titles, strict=True):
+        over_black = np.concatenate([img[..., :3], np.ones_like(img[..., :1])], axis=-1)
+        ax.imshow(to_srgb8(over_black, tone="filmic"))
+        ax.set_title(title, fontsize=10)
+        ax.axis("off")
+    fig.suptitle(f"Hybrid partitioning for shadows (thesis Fig. 6.8): {store.shape[0]}^3, "
+                 f"light {light}", fontsize=11)
+    fig.tight_layout()
+    path = HERE / "shadows_fig6_8.png"
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+    return path
 
 
 def main():

@@ -2,11 +2,14 @@
 //! preconditioners and the solver.
 
 use crate::kernel::{make_pool, run_kernel};
+use fieldray::poisson::kernels::Fused;
 use fieldray::poisson::{
     self, kernels, BlockSsor, Domain, Identity, IncompletePoisson, Jacobi, Multigrid, Outside,
     Preconditioner, Real, SolveOptions, Ssor,
 };
-use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArray3, PyUntypedArrayMethods};
+use numpy::{
+    PyArray1, PyReadonlyArray1, PyReadonlyArray3, PyReadwriteArray1, PyUntypedArrayMethods,
+};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
@@ -44,6 +47,49 @@ fn make_pc<T: Real>(dom: &Domain, a: PcArgs) -> fieldray::Result<Box<dyn Precond
             })
         }
     })
+}
+
+impl PyDomain {
+    /// Rows `r0..r1` of this domain, checked.
+    fn rows(&self, r0: usize, r1: usize) -> PyResult<std::ops::Range<usize>> {
+        let [_, ny, nz] = self.inner.dims;
+        if r0 > r1 || r1 > ny * nz {
+            return Err(PyValueError::new_err(format!(
+                "rows: expected 0 <= r0 <= r1 <= {}, got {r0}..{r1}",
+                ny * nz
+            )));
+        }
+        Ok(r0..r1)
+    }
+}
+
+/// The stencil preconditioners the slab kernels evaluate in place.
+fn fused_kind(name: &str) -> PyResult<Fused> {
+    match name {
+        "none" => Ok(Fused::Identity),
+        "jacobi" => Ok(Fused::Jacobi),
+        "ip" => Ok(Fused::IncompletePoisson),
+        other => Err(PyValueError::new_err(format!(
+            "precond: expected none, jacobi or ip for a slab, got {other:?}"
+        ))),
+    }
+}
+
+fn flat_mut<'a>(
+    a: &'a mut PyReadwriteArray1<'_, f64>,
+    n: usize,
+    arg: &str,
+) -> PyResult<&'a mut [f64]> {
+    let s = a
+        .as_slice_mut()
+        .map_err(|_| PyValueError::new_err(format!("{arg}: expected a contiguous array")))?;
+    if s.len() != n {
+        return Err(PyValueError::new_err(format!(
+            "{arg}: expected {n} values (one per cell), got {}",
+            s.len()
+        )));
+    }
+    Ok(s)
 }
 
 fn flat<'a>(a: &'a PyReadonlyArray1<'_, f64>, n: usize, arg: &str) -> PyResult<&'a [f64]> {
@@ -148,6 +194,101 @@ impl PyDomain {
             Ok(h)
         })?;
         Ok(PyArray1::from_vec(py, h))
+    }
+
+    /// Slab kernels (a rank's part of a z-slab decomposition, this domain
+    /// being its slab with ghost planes): the PCG passes on the rows
+    /// `r0..r1` only (row = `z · ny + y`), in float64, in place; each
+    /// returns the per-row dot products (see `kernels::*_rows`).
+    /// Pass 1: `d_new = h + β d`, `t = A d_new`; per row `d_new·t`.
+    #[allow(clippy::too_many_arguments)]
+    fn slab_direction<'py>(
+        &self,
+        py: Python<'py>,
+        h: PyReadonlyArray1<'py, f64>,
+        d: PyReadonlyArray1<'py, f64>,
+        beta: f64,
+        mut d_new: PyReadwriteArray1<'py, f64>,
+        mut t: PyReadwriteArray1<'py, f64>,
+        r0: usize,
+        r1: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let dom = &self.inner;
+        let rows = self.rows(r0, r1)?;
+        let n = dom.len();
+        let (h, d) = (flat(&h, n, "h")?, flat(&d, n, "d")?);
+        let (dn, t) = (flat_mut(&mut d_new, n, "d_new")?, flat_mut(&mut t, n, "t")?);
+        let mut dots = vec![0.0; rows.len()];
+        py.detach(|| kernels::direction_matvec_rows(dom, rows, h, d, beta, dn, t, Some(&mut dots)));
+        Ok(PyArray1::from_vec(py, dots))
+    }
+
+    /// Pass 2 with a stencil preconditioner (`none`, `jacobi`, `ip`):
+    /// `x += α d`, `r_new = r − α t`, `h = M⁻¹ r_new`; per row
+    /// `(r_new·h, r_new·r_new)`, shape `(rows, 2)` flattened.
+    #[allow(clippy::too_many_arguments)]
+    fn slab_update<'py>(
+        &self,
+        py: Python<'py>,
+        precond: &str,
+        alpha: f64,
+        d: PyReadonlyArray1<'py, f64>,
+        t: PyReadonlyArray1<'py, f64>,
+        mut x: PyReadwriteArray1<'py, f64>,
+        r: PyReadonlyArray1<'py, f64>,
+        mut r_new: PyReadwriteArray1<'py, f64>,
+        mut h: PyReadwriteArray1<'py, f64>,
+        r0: usize,
+        r1: usize,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let dom = &self.inner;
+        let kind = fused_kind(precond)?;
+        let rows = self.rows(r0, r1)?;
+        let n = dom.len();
+        let (d, t, r) = (flat(&d, n, "d")?, flat(&t, n, "t")?, flat(&r, n, "r")?);
+        let x = flat_mut(&mut x, n, "x")?;
+        let (rn, h) = (flat_mut(&mut r_new, n, "r_new")?, flat_mut(&mut h, n, "h")?);
+        let mut dots = vec![0.0; 2 * rows.len()];
+        py.detach(|| {
+            kernels::update_fused_rows(dom, rows, kind, alpha, d, t, x, r, rn, h, Some(&mut dots))
+        });
+        Ok(PyArray1::from_vec(py, dots))
+    }
+
+    /// `h = M⁻¹ r` on rows `r0..r1` for a stencil preconditioner.
+    fn slab_precondition(
+        &self,
+        py: Python<'_>,
+        precond: &str,
+        r: PyReadonlyArray1<'_, f64>,
+        mut h: PyReadwriteArray1<'_, f64>,
+        r0: usize,
+        r1: usize,
+    ) -> PyResult<()> {
+        let dom = &self.inner;
+        let kind = fused_kind(precond)?;
+        let rows = self.rows(r0, r1)?;
+        let n = dom.len();
+        let (r, h) = (flat(&r, n, "r")?, flat_mut(&mut h, n, "h")?);
+        py.detach(|| kernels::apply_fused_rows(dom, rows, kind, r, h));
+        Ok(())
+    }
+
+    /// `out = A v` on rows `r0..r1` (float64).
+    fn slab_apply(
+        &self,
+        py: Python<'_>,
+        v: PyReadonlyArray1<'_, f64>,
+        mut out: PyReadwriteArray1<'_, f64>,
+        r0: usize,
+        r1: usize,
+    ) -> PyResult<()> {
+        let dom = &self.inner;
+        let rows = self.rows(r0, r1)?;
+        let n = dom.len();
+        let (v, out) = (flat(&v, n, "v")?, flat_mut(&mut out, n, "out")?);
+        py.detach(|| kernels::apply_rows(dom, rows, v, out));
+        Ok(())
     }
 
     /// Solve; returns `(x as float64 or float32 1-D array, info dict)`.

@@ -103,6 +103,25 @@ impl Ray {
     }
 }
 
+/// A half-space `normal · p < offset` (`closed`: `<=`). The two sides of one
+/// plane, `(n, c, false)` and `(−n, −c, true)`, split every ray exactly
+/// (negation is exact in floating point), so regions bounded by shared
+/// planes tile space with no sample taken twice or lost.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct HalfSpace {
+    pub normal: [f32; 3],
+    pub offset: f32,
+    pub closed: bool,
+}
+
+impl HalfSpace {
+    /// How far `p` lies outside (world units; negative inside).
+    pub fn distance(&self, p: V3) -> f32 {
+        let n = V3::from_array(self.normal);
+        (n.dot(p) - self.offset) / n.length()
+    }
+}
+
 /// An axis-aligned box `[lo, hi]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Aabb {

@@ -252,6 +252,11 @@ def composite_by_entry(parts, rect, halfspaces_per_rank, camera, width, height,
     if h == 0 or w == 0 or not parts:
         return np.zeros((h, w, 4), np.float32)
     ranks = sorted(parts)
+    if len(ranks) == 1:  # nothing to order
+        (px0, py0, px1, py1), pixels = parts[ranks[0]]
+        out = np.zeros((h, w, 4), np.float32)
+        out[py0 - y0:py1 - y0, px0 - x0:px1 - x0] = pixels
+        return out
     stack = np.zeros((len(ranks), h, w, 4), np.float32)
     for i, r in enumerate(ranks):
         (px0, py0, px1, py1), pixels = parts[r]

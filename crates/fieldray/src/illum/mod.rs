@@ -43,7 +43,7 @@ pub mod table;
 
 use crate::cache::Keyed;
 use crate::cancel::Cancel;
-use crate::geometry::{Aabb, Ray, V3};
+use crate::geometry::{Aabb, HalfSpace, Ray, V3};
 use crate::grid::{cell_in, interpolate_cell, Grid, Scalar};
 use crate::transfer::Lut;
 use crate::{ensure_value, Result};
@@ -516,6 +516,8 @@ struct LightKey {
     step: f32,
     g: f32,
     radius: f32,
+    /// The region whose samples the frame takes (transmittance only).
+    within: Option<Vec<HalfSpace>>,
 }
 
 /// The caches one model reads.
@@ -598,6 +600,7 @@ impl Caches {
         tf_version: u64,
         illum: &'a Illumination,
         table: Option<(u64, &AmbientTable)>,
+        within: Option<&[HalfSpace]>,
         cancel: &Cancel,
     ) -> Result<Prepared<'a>> {
         illum.validate()?;
@@ -672,11 +675,20 @@ impl Caches {
                     step: illum.shadow_step,
                     g: 0.0,
                     radius: 0.0,
+                    within: within.map(<[HalfSpace]>::to_vec),
                 };
                 let transmittance = self.transmittance.get_or_build(key, || {
                     let h = illum.shadow_step * grid.min_spacing();
                     let mut f = Field::over(grid, scale, nl);
+                    // Samples in `within` read the corners of their cells:
+                    // the points farther out are never read (left at 1).
+                    let reach = 1.001 * V3::from_array(f.spacing).length();
+                    let region = within.unwrap_or(&[]);
                     f.fill(cancel, |p, out| {
+                        if region.iter().any(|h| h.distance(p) > reach) {
+                            out.fill(1.0);
+                            return;
+                        }
                         for (o, light) in out.iter_mut().zip(&lights) {
                             *o = transmittance(ext, light.start(p, &bounds), p, h);
                         }
@@ -715,6 +727,7 @@ impl Caches {
                     step: 0.0,
                     g: illum.g,
                     radius: illum.radius,
+                    within: None,
                 };
                 let (_, lit) = self.radiance.get_or_build(key, || {
                     let step = 2.0 * radius_world;

@@ -612,19 +612,48 @@ pub fn direction_matvec<T: Real>(
     d_new: &mut [T],
     t: &mut [T],
 ) -> f64 {
+    direction_matvec_rows(dom, 0..n_rows(dom), h, d, beta, d_new, t, None)
+}
+
+/// [`direction_matvec`] on `rows` only (row = `z · ny + y`): one slab's
+/// interior or boundary planes under a z-slab decomposition. With
+/// `row_dots` (one per row of `rows`) each row's `d'·t` is written there,
+/// so a caller can sum them in an order that does not depend on how the
+/// rows were split between calls.
+#[allow(clippy::too_many_arguments)]
+pub fn direction_matvec_rows<T: Real>(
+    dom: &Domain,
+    rows: Range<usize>,
+    h: &[T],
+    d: &[T],
+    beta: T,
+    d_new: &mut [T],
+    t: &mut [T],
+    row_dots: Option<&mut [f64]>,
+) -> f64 {
+    let first = rows.start;
+    let dots = row_dots.map(|r| {
+        assert_eq!(r.len(), rows.len());
+        Shared::new(r)
+    });
     let tb = &dom.tables::<T>();
     let codes = Cells::new(&dom.codes, dom).0;
     let (od, ot) = (Shared::new(d_new), Shared::new(t));
     assert!(od.len == dom.len() && ot.len == dom.len());
     let (h, d) = (Cells::new(h, dom).0, Cells::new(d, dom).0);
     let nx = dom.dims[0];
-    let parts = par_rows(dom, 0..n_rows(dom), |rr| {
+    let parts = par_rows(dom, rows, |rr| {
         let mut s = 0.0;
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
             // SAFETY: chunks own disjoint rows.
             let (dn, tn) = unsafe { (od.row_mut(g.base, nx), ot.row_mut(g.base, nx)) };
-            s += direction_row_best(tb, codes, &g, h, d, beta, dn, tn);
+            let v = direction_row_best(tb, codes, &g, h, d, beta, dn, tn);
+            if let Some(o) = &dots {
+                // SAFETY: one entry per row, rows disjoint between chunks.
+                unsafe { o.row_mut(row - first, 1)[0] = v };
+            }
+            s += v;
         }
         s
     });
@@ -701,6 +730,30 @@ pub fn update_fused<T: Real>(
     r_new: &mut [T],
     h: &mut [T],
 ) -> (f64, f64) {
+    update_fused_rows(dom, 0..n_rows(dom), kind, alpha, d, t, x, r, r_new, h, None)
+}
+
+/// [`update_fused`] on `rows` only (see [`direction_matvec_rows`]);
+/// `row_dots` gets each row's `(r'·h, r'·r')`, two per row.
+#[allow(clippy::too_many_arguments)]
+pub fn update_fused_rows<T: Real>(
+    dom: &Domain,
+    rows: Range<usize>,
+    kind: Fused,
+    alpha: T,
+    d: &[T],
+    t: &[T],
+    x: &mut [T],
+    r: &[T],
+    r_new: &mut [T],
+    h: &mut [T],
+    row_dots: Option<&mut [f64]>,
+) -> (f64, f64) {
+    let first = rows.start;
+    let dots = row_dots.map(|o| {
+        assert_eq!(o.len(), 2 * rows.len());
+        Shared::new(o)
+    });
     let tb = &dom.tables::<T>();
     let codes = Cells::new(&dom.codes, dom).0;
     let (ox, or, oh) = (Shared::new(x), Shared::new(r_new), Shared::new(h));
@@ -711,7 +764,7 @@ pub fn update_fused<T: Real>(
         Cells::new(d, dom).0,
     );
     let nx = dom.dims[0];
-    let parts = par_rows(dom, 0..n_rows(dom), |rr| {
+    let parts = par_rows(dom, rows, |rr| {
         let (mut rh, mut r2) = (0.0, 0.0);
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
@@ -732,6 +785,10 @@ pub fn update_fused<T: Real>(
                     update_row_ip_best(tb, codes, &g, alpha, d, t, r, xr, rn, hr)
                 }
             };
+            if let Some(o) = &dots {
+                // SAFETY: two entries per row, rows disjoint between chunks.
+                unsafe { o.row_mut(2 * (row - first), 2).copy_from_slice(&[a, b]) };
+            }
             rh += a;
             r2 += b;
         }
@@ -795,13 +852,24 @@ fn precondition_row<T: Real>(
 
 /// `h = M⁻¹ r` for a stencil preconditioner, outside the solver.
 pub fn apply_fused<T: Real>(dom: &Domain, kind: Fused, r: &[T], h: &mut [T]) {
+    apply_fused_rows(dom, 0..n_rows(dom), kind, r, h)
+}
+
+/// [`apply_fused`] on `rows` only (the rest of `h` untouched).
+pub fn apply_fused_rows<T: Real>(
+    dom: &Domain,
+    rows: Range<usize>,
+    kind: Fused,
+    r: &[T],
+    h: &mut [T],
+) {
     let tb = &dom.tables::<T>();
     let codes = Cells::new(&dom.codes, dom).0;
     let oh = Shared::new(h);
     assert_eq!(oh.len, dom.len());
     let r = Cells::new(r, dom).0;
     let nx = dom.dims[0];
-    par_rows(dom, 0..n_rows(dom), |rr| {
+    par_rows(dom, rows, |rr| {
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
             // SAFETY: chunks own disjoint rows.

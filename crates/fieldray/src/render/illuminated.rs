@@ -138,6 +138,9 @@ impl<T: Scalar> Illuminated<'_, T> {
                 let one = |st: &mut RayState, k: i64| -> bool {
                     taken.set(taken.get() + 1);
                     let (ta, tb) = seg(k);
+                    if ta >= pr.own1 {
+                        return false; // no later segment is the frame's
+                    }
                     if tb <= ta || !pr.owns(ta) {
                         return true;
                     }
@@ -161,6 +164,16 @@ impl<T: Scalar> Illuminated<'_, T> {
                     // Eight full segments classified at once; only visible
                     // samples are lit.
                     while k + 8 <= k_to && t_base + (k + 8) as f32 * dt <= t1 {
+                        // Outside the frame's own stretch (`own`): nothing
+                        // to classify. (The groups of eight stay those of
+                        // the whole ray, so owned samples keep their bits.)
+                        if t_base + k as f32 * dt >= pr.own1 {
+                            return false;
+                        }
+                        if t_base + (k + 7) as f32 * dt < pr.own0 {
+                            k += 8;
+                            continue;
+                        }
                         taken.set(taken.get() + 8);
                         // SAFETY: `avx2` is set only when the CPU has AVX2 and FMA.
                         let e8 = unsafe {

@@ -32,10 +32,9 @@ mod renderer;
 mod shading;
 mod shadow;
 
+pub use crate::geometry::HalfSpace;
 pub use film::{Image, TileCost, TILE};
 pub use march::march;
-pub use options::{
-    Domain, HalfSpace, IntervalOptions, Model, Own, Region, RenderOptions, MAX_SIZE, MIN_STEP,
-};
+pub use options::{Domain, IntervalOptions, Model, Own, Region, RenderOptions, MAX_SIZE, MIN_STEP};
 pub use renderer::{render, CacheStats, Renderer};
 pub use shading::{DirectionalLight, Shading};

@@ -3,7 +3,7 @@
 //! is the one validator of a frame; its errors name the Python argument.
 
 use super::shading::Shading;
-use crate::geometry::{Aabb, V3};
+use crate::geometry::{Aabb, HalfSpace, V3};
 use crate::illum::{Illumination, Kind};
 use crate::interval::{Interval, Reconstruction};
 use crate::{ensure_value, Result};
@@ -69,17 +69,6 @@ impl Region {
     pub fn height(&self) -> usize {
         self.y1 - self.y0
     }
-}
-
-/// A half-space `normal · p < offset` (`closed`: `<=`). The two sides of one
-/// plane, `(n, c, false)` and `(−n, −c, true)`, split every ray exactly
-/// (negation is exact in floating point), so regions bounded by shared
-/// planes tile space with no sample taken twice or lost.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct HalfSpace {
-    pub normal: [f32; 3],
-    pub offset: f32,
-    pub closed: bool,
 }
 
 /// The part of the volume whose samples a frame takes (sort-last and

@@ -1,9 +1,9 @@
 //! A pixel's ray and the compositing over the background, shared by every
 //! optical model.
 
-use super::options::{HalfSpace, Own, RenderOptions};
+use super::options::{Own, RenderOptions};
 use crate::camera::Camera;
-use crate::geometry::{Ray, V3};
+use crate::geometry::{HalfSpace, Ray, V3};
 use crate::grid::{Grid, Scalar};
 use crate::rng;
 

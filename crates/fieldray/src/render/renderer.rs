@@ -6,7 +6,7 @@ use super::ea::{Classify, Ea};
 use super::film::Image;
 use super::illuminated::Illuminated;
 use super::interval::{IntervalScene, Occupancy};
-use super::options::{IntervalOptions, Model, Region, RenderOptions};
+use super::options::{IntervalOptions, Model, Own, Region, RenderOptions};
 use super::shading::Lighting;
 use crate::cache::Keyed;
 use crate::camera::Camera;
@@ -262,6 +262,10 @@ impl Renderer {
             tf_version,
             il,
             self.table.as_ref().map(|(v, t)| (*v, &**t)),
+            match &opts.own {
+                Some(Own::Convex(planes)) => Some(planes.as_slice()),
+                _ => None,
+            },
             cancel,
         )?;
         let lighting = opts.shading.as_ref().map(Lighting::new);
