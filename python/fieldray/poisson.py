@@ -180,7 +180,8 @@ def _check_precond(precond: str, allow=PRECONDITIONERS) -> str:
 def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: float = 0.0,
           maxiter: int | None = None, dtype=np.float64, x0=None, callback=None,
           omega: float = 1.0, block: int = 128, sweeps: int = 2,
-          threads: int | None = None) -> tuple[np.ndarray, SolveInfo]:
+          threads: int | None = None, comm=None, overlap: bool = True,
+          planes=None) -> tuple[np.ndarray, SolveInfo]:
     """Solve the Poisson system of ``domain`` for the right-hand side ``b``.
 
     Stops when ``‖b − Ax‖ ≤ max(rtol·‖b‖, atol)`` holds for the *true* residual
@@ -190,6 +191,15 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     called every iteration; returning ``False`` stops. ``omega`` is the SSOR
     relaxation, ``block`` the block size (cells) of ``block-ssor``, ``sweeps``
     the smoothing sweeps of ``mg``. Returns ``(x, info)``.
+
+    With ``comm`` (an mpi4py communicator, e.g. ``MPI.COMM_WORLD``; every rank
+    calls with the whole problem) the ranks split the grid into slabs of
+    planes along its first axis and iterate together (thesis Section 8.5,
+    :mod:`fieldray.distributed.poisson`): every rank returns the whole
+    solution and the same ``info``. There ``precond`` is ``none``,
+    ``jacobi`` or ``ip``, ``dtype`` float64; ``planes`` gives each rank's
+    number of planes (default: as even as possible) and ``overlap=False``
+    exchanges the ghost planes before computing instead of meanwhile.
     """
     if not isinstance(domain, Domain):
         raise TypeError(f"domain: expected a fieldray.poisson.Domain, got {type(domain).__name__}")
@@ -213,6 +223,13 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
         raise ValueError(f"block: expected a positive number of cells, got {block!r}")
     if int(sweeps) != sweeps or not 1 <= sweeps <= 16:
         raise ValueError(f"sweeps: expected 1 to 16 smoothing sweeps, got {sweeps!r}")
+    if comm is not None:
+        from .distributed import poisson as _dist
+
+        if dt != np.float64:
+            raise ValueError(f"dtype: the solver over ranks (comm) works in float64, got {dt}")
+        return _dist.solve(b, domain, precond, rtol, atol, int(maxiter), x0, callback, comm,
+                           overlap=bool(overlap), planes=planes)
     bf = domain._flat(b, "b")
     rhs = domain._native.rhs(bf)
     x0f = None if x0 is None else domain._flat(x0, "x0")

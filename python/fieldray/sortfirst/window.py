@@ -1,13 +1,17 @@
 """What sort-first (:mod:`.render`) and sort-last (:mod:`.sortlast`)
-rendering share: the value culled bricks are filled with inside a window,
-the window's assembly from bricks, and the agreement of every rank on a
-failure (so that no rank waits in a collective for one that raised)."""
+rendering share: the value culled bricks are filled with inside a window
+and the window's assembly from bricks. (The ranks' agreement on a failure
+and on their arguments is :mod:`fieldray.collective`'s, re-exported here.)"""
 
 from __future__ import annotations
 
 import numpy as np
 
+from ..collective import check_same_everywhere, raise_if_any_failed
 from ..volume import Volume
+
+__all__ = ["assemble_window", "box_slices", "check_same_everywhere", "culled_fill",
+           "raise_if_any_failed"]
 
 
 def box_slices(lo, hi) -> tuple:
@@ -91,29 +95,3 @@ def assemble_window(store, get, need: np.ndarray, v0, v1, fill: float) -> Volume
         # Finite bricks (their min and max say so): no second pass over them.
         return Volume._of_checked(win, s.spacing, origin)
     return Volume(win, s.spacing, origin)
-
-
-def check_same_everywhere(comm, given, what: str) -> None:
-    """Every rank must render the same thing: ``given`` (what this rank was
-    given, comparable) against every other rank's; a ``ValueError`` on every
-    rank naming the first that differs from rank 0 (a collective)."""
-    everyone = comm.allgather(given)
-    for r, theirs in enumerate(everyone):
-        if theirs != everyone[0]:
-            raise ValueError(f"{what}: rank {r} was given a different volume or options "
-                             f"than rank 0 (start every rank with the same arguments)")
-
-
-def raise_if_any_failed(comm, error: BaseException | None, failure: type,
-                        own=(ValueError, OSError, MemoryError)) -> None:
-    """Every rank learns whether any rank failed (a collective: every rank
-    calls it). The first failing rank's error is raised on every rank: as
-    itself on that rank when it is one of ``own`` (bad input, a damaged
-    store), else as ``failure`` naming the rank."""
-    errors = comm.allgather(None if error is None else f"{type(error).__name__}: {error}")
-    failed = [(r, m) for r, m in enumerate(errors) if m is not None]
-    if failed:
-        r, m = failed[0]
-        if error is not None and r == comm.Get_rank() and isinstance(error, own):
-            raise error
-        raise failure(f"rank {r} failed: {m}")

@@ -1,0 +1,333 @@
+"""The preconditioned conjugate-gradient Poisson solver over z-slabs
+(thesis Section 8.5, Figs. 8.1 and 8.2, Table 8.2).
+
+Each rank holds its slab of the domain with a ghost plane on each side
+(:class:`.slabs.Slabs`) and runs the same iteration as the one-node solver
+(``fieldray.poisson.solve``: Algorithm 8.1 with the two fused passes, the
+float64 true-residual check and its restarts) on its rows, with the core's
+row kernels. A pass whose stencil reads the neighbours' planes exchanges
+them first:
+
+- pass 1 (``d' = h + β d``, ``t = A d'``) needs ``d'`` on the ghost planes;
+- pass 2 (``x += α d``, ``r' = r − α t``, ``h = M⁻¹ r'``) needs ``r'`` there
+  when ``M⁻¹`` is a stencil (``ip``).
+
+Overlapped (the default, Fig. 8.2): a rank computes its two boundary planes
+of ``d'`` (or ``r'``) first, posts their sends and the receives of its
+ghosts, runs the kernel on its interior planes meanwhile, then on the
+boundary planes. Not overlapped ("n.o." in Table 8.2): the exchange, then
+all planes. Both give the same iterates bit for bit: every row is computed
+by the same kernel from the same numbers, and every dot product is the sum
+of the rows' dots in row order, then of the ranks' sums in rank order.
+
+The ghost values enter the kernels through the slots they read: a pass-1
+kernel reads ``h + β d`` at a neighbour, so the received ``d'`` goes into
+``h``'s ghost plane with ``d``'s ghost set to zero (``d' + β · 0 = d'``
+exactly); pass 2 reads ``r − α t``, so ``r'`` goes into ``r``'s ghost with
+``t``'s ghost zero.
+
+Distributed here: the stencil preconditioners ``none``, ``jacobi`` and
+``ip``, on domains without floating (pure Neumann) regions.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+import zlib
+
+import numpy as np
+
+from .slabs import Slabs
+
+#: The preconditioners that are local stencils (applied per slab exactly).
+PRECONDITIONERS = ("none", "jacobi", "ip")
+#: Restarts from the true residual before giving up (as the one-node solver).
+MAX_RESTARTS = 4
+
+
+class _Slab:
+    """One rank's slab: its planes with ghosts as a core domain, and the
+    rows of its owned, interior and boundary planes."""
+
+    def __init__(self, domain, slabs: Slabs):
+        from .. import _native
+
+        t = domain.cell_types
+        self.slabs = slabs
+        # Two planes of cell types beyond each side: a ghost cell's diagonal
+        # (which the ip stencil reads) depends on the plane past it. Values
+        # travel only in the first ghost plane.
+        e0, e1 = max(slabs.z0 - 2, 0), min(slabs.z1 + 2, slabs.n)
+        self.e0 = e0
+        local = np.ascontiguousarray(t[e0:e1])
+        self.shape = local.shape
+        self.plane = int(np.prod(local.shape[1:]))  # cells per plane
+        self.rows_per_plane = local.shape[1] if local.ndim == 3 else 1
+        sp3 = domain.spacing + (1.0,) * (3 - domain.ndim)
+        self.native = _native.PoissonDomain(
+            local.reshape((1,) * (3 - local.ndim) + local.shape), domain.ndim == 2, sp3,
+            domain.outside)
+        self.fluid = local.reshape(-1) == 0
+        self.p0, self.p1 = slabs.z0 - e0, slabs.z1 - e0  # owned local planes
+        #: the owned planes with their ghosts, as the halo exchange sees them
+        self.halo = slice(slabs.g0 - e0, slabs.g1 - e0)
+        self.ghosts = [g for g in (self.p0 - 1, self.p1) if self.halo.start <= g < self.halo.stop]
+        self.n = local.size
+
+    def rows(self, p0: int, p1: int) -> tuple[int, int]:
+        return p0 * self.rows_per_plane, p1 * self.rows_per_plane
+
+    def cells(self, p0: int, p1: int) -> slice:
+        return slice(p0 * self.plane, p1 * self.plane)
+
+    @property
+    def owned_cells(self) -> slice:
+        return self.cells(self.p0, self.p1)
+
+    def planes(self, v: np.ndarray) -> np.ndarray:
+        """``v`` viewed as ``(local planes, cells per plane)``."""
+        return v.reshape(-1, self.plane)
+
+    def boundary(self) -> list:
+        """The owned planes next to a neighbour (the ones its ghosts copy)."""
+        s = self.slabs
+        out = []
+        if s.rank > 0:
+            out.append(self.p0)
+        if s.rank < s.size - 1 and (self.p1 - 1) not in out:
+            out.append(self.p1 - 1)
+        return out
+
+
+def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, callback,
+          comm, overlap: bool = True, planes=None):
+    """:func:`fieldray.poisson.solve` over the ranks of ``comm`` (each rank
+    given the whole problem): the whole solution and the same
+    :class:`~fieldray.poisson.SolveInfo` on every rank. ``planes``: each
+    rank's number of planes (axis 0); ``overlap``: Fig. 8.2's overlapped
+    halo exchange (``False``: the n.o. variant)."""
+    from ..collective import check_same_everywhere, raise_if_any_failed
+    from ..poisson import AIR, SOLID, SolveInfo
+
+    t_setup = time.perf_counter()
+    error = None
+    try:  # every rank learns of a bad argument on any rank: no rank waits alone
+        if precond not in PRECONDITIONERS:
+            raise ValueError(f"precond: expected one of {', '.join(PRECONDITIONERS)} with "
+                             f"comm (the stencil preconditioners, exact per slab), got "
+                             f"{precond!r}")
+        if domain.n_floating > 0:
+            raise ValueError(f"domain: {domain.n_floating} FLUID region(s) without Dirichlet "
+                             "contact (pure Neumann) are not solved over ranks yet; solve on "
+                             "one rank (comm=None)")
+        slabs = Slabs(domain.shape[0], comm, planes)
+        sl = _Slab(domain, slabs)
+        bf = domain._flat(b, "b")
+        x0f = None if x0 is None else domain._flat(x0, "x0")
+    except (ValueError, TypeError) as e:
+        error = e
+    raise_if_any_failed(comm, error, ValueError, own=(ValueError, TypeError))
+    check_same_everywhere(comm, (domain.shape, zlib.crc32(domain.cell_types), domain.spacing,
+                                 domain.outside, precond, rtol, atol, maxiter, bool(overlap)),
+                          "poisson.solve")
+    cells = slice(sl.e0 * sl.plane, (sl.e0 + sl.shape[0]) * sl.plane)
+    rhs = np.asarray(sl.native.rhs(np.ascontiguousarray(bf[cells])))
+    rhs = np.where(sl.fluid, rhs, 0.0)
+    own = sl.owned_cells
+    b_norm = math.sqrt(slabs.sum(float(np.dot(rhs[own], rhs[own]))))
+    tol = max(rtol * b_norm, atol)
+    x = np.zeros(sl.n)
+    if x0f is not None:
+        x[sl.fluid] = x0f[cells][sl.fluid]
+    setup = time.perf_counter() - t_setup
+    t0 = time.perf_counter()
+    it = _Iteration(sl, precond, overlap)
+    residuals = []
+    r, true_norm = it.true_residual(rhs, x)
+    residuals.append(true_norm)
+    reason, restarts = "max_iterations", 0
+    iterations = 0
+    if b_norm == 0.0 and x0 is None:
+        reason = "zero_rhs"
+    elif true_norm <= tol:
+        reason = "converged"
+    else:
+        reason = None
+    while reason is None:  # 'restart
+        h = it.precondition(r)
+        rho = it.dot(r, h)
+        beta = 0.0
+        d = np.zeros(sl.n)
+        while True:
+            if iterations >= maxiter:
+                reason = "max_iterations"
+                break
+            d, t, sigma = it.direction(h, d, beta)
+            if not (sigma > 0.0 and math.isfinite(sigma) and math.isfinite(rho)):
+                reason = "breakdown"
+                break
+            alpha = rho / sigma
+            r, h, rho_new, rr = it.update(alpha, d, t, x, r)
+            iterations += 1
+            res = math.sqrt(rr)
+            residuals.append(res)
+            if callback is not None:
+                stop = callback(iterations, res) is False
+                if any(comm.allgather(stop)):
+                    reason = "stopped"
+                    break
+            if res <= tol:
+                r64, norm = it.true_residual(rhs, x)
+                if norm <= tol:
+                    true_norm, reason = norm, "converged"
+                    break
+                if restarts >= MAX_RESTARTS or norm > 0.5 * true_norm:
+                    true_norm, reason = norm, "precision_floor"
+                    break
+                true_norm = norm
+                restarts += 1
+                r = r64
+                break  # restart from the true residual
+            beta = rho_new / rho
+            rho = rho_new
+    if reason != "converged":
+        true_norm = it.true_residual(rhs, x)[1]
+    seconds = time.perf_counter() - t0
+    whole = slabs.gather_all(sl.planes(x)[sl.halo]).reshape(-1)
+    types = domain.cell_types.reshape(-1)
+    air = types == AIR
+    whole[air] = bf[air]
+    whole[types == SOLID] = 0
+    info = SolveInfo(
+        iterations=iterations, residuals=np.asarray(residuals),
+        converged=reason in ("converged", "zero_rhs"), reason=_describe(reason),
+        seconds=seconds, setup_seconds=setup, true_residual=true_norm, tolerance=tol,
+        b_norm=b_norm, precond=precond, dtype="float64", restarts=restarts, projected=0.0,
+        shape=domain.shape)
+    return whole.reshape(domain.shape), info
+
+
+def _describe(reason: str) -> str:
+    """The one-node solver's wording of each outcome."""
+    return {
+        "converged": "converged: true residual meets the tolerance",
+        "zero_rhs": "converged: the right-hand side is zero",
+        "max_iterations": "stopped: maximum number of iterations reached",
+        "precision_floor": "stopped: the true residual cannot reach the tolerance in this "
+                           "precision",
+        "breakdown": "stopped: breakdown (the system is not positive definite)",
+        "stopped": "stopped by the callback",
+    }[reason]
+
+
+class _Iteration:
+    """The passes of one rank's PCG iteration with their halo exchanges."""
+
+    def __init__(self, sl: _Slab, precond: str, overlap: bool):
+        self.sl, self.precond, self.overlap = sl, precond, overlap
+        self.slabs = sl.slabs
+        self.bnd = sl.boundary()
+        lo = sl.p0 + (1 if sl.p0 in self.bnd else 0)
+        hi = sl.p1 - (1 if (sl.p1 - 1) in self.bnd and sl.p1 - 1 >= lo else 0)
+        self.inner = (lo, max(lo, hi))  # owned planes that read no ghost
+        self.ghosts = sl.ghosts
+
+    # -- sums -----------------------------------------------------------------------
+    def _sum_rows(self, row_dots: np.ndarray) -> float:
+        """A rank's sum of its rows' dots (in row order), then over ranks."""
+        return self.slabs.sum(float(np.sum(row_dots)))
+
+    def dot(self, a: np.ndarray, b: np.ndarray) -> float:
+        own = self.sl.owned_cells
+        return self.slabs.sum(float(np.dot(a[own], b[own])))
+
+    # -- exchanges --------------------------------------------------------------------
+    def _exchange(self, src: np.ndarray, into: np.ndarray, zero: np.ndarray | None):
+        """Post: ``src``'s boundary planes to the neighbours, theirs into
+        ``into``'s ghost planes; ``zero``'s ghost planes cleared."""
+        P = self.sl.planes
+        if zero is not None:
+            for g in self.ghosts:
+                P(zero)[g] = 0.0
+        return self.slabs.exchange_begin(P(src)[self.sl.halo], P(into)[self.sl.halo])
+
+    # -- the passes -----------------------------------------------------------------
+    def _pieces(self):
+        """``(rows of the planes to do while messages travel, rows after)``."""
+        sl = self.sl
+        if not self.overlap:
+            return [], [(sl.p0, sl.p1)]
+        inner = [self.inner] if self.inner[1] > self.inner[0] else []
+        return inner, [(p, p + 1) for p in self.bnd]
+
+    def direction(self, h, d, beta):
+        """Pass 1: ``(d', t, d'·t)``."""
+        sl = self.sl
+        P = sl.planes
+        d_new = np.zeros(sl.n)
+        t = np.zeros(sl.n)
+        for p in self.bnd:  # the planes the neighbours need, first
+            P(d_new)[p] = P(h)[p] + beta * P(d)[p]
+        # h's and d's ghost planes are scratch: they take d' (see the module docs).
+        h_g = h
+        reqs = self._exchange(d_new, h_g, d)
+        during, after = self._pieces()
+        dots = np.zeros(sl.p1 * sl.rows_per_plane)
+        for p0, p1 in during:
+            r0, r1 = sl.rows(p0, p1)
+            dots[r0:r1] = sl.native.slab_direction(h, d, beta, d_new, t, r0, r1)
+            self.slabs.progress(reqs)
+        self.slabs.exchange_end(reqs)
+        for p0, p1 in after:
+            r0, r1 = sl.rows(p0, p1)
+            dots[r0:r1] = sl.native.slab_direction(h_g, d, beta, d_new, t, r0, r1)
+        r0, _ = sl.rows(sl.p0, sl.p1)
+        return d_new, t, self._sum_rows(dots[r0:])
+
+    def update(self, alpha, d, t, x, r):
+        """Pass 2: ``(r', h, r'·h, r'·r')``; ``x`` in place."""
+        sl = self.sl
+        P = sl.planes
+        r_new = np.zeros(sl.n)
+        h = np.zeros(sl.n)
+        for p in self.bnd:
+            P(r_new)[p] = P(r)[p] - alpha * P(t)[p]
+        r_g, t_g = r, t  # their ghost planes are scratch, as in pass 1
+        reqs = self._exchange(r_new, r_g, t_g)
+        during, after = self._pieces()
+        dots = np.zeros(2 * sl.p1 * sl.rows_per_plane)
+        for p0, p1 in during:
+            r0, r1 = sl.rows(p0, p1)
+            dots[2 * r0:2 * r1] = sl.native.slab_update(self.precond, alpha, d, t, x, r, r_new,
+                                                        h, r0, r1)
+            self.slabs.progress(reqs)
+        self.slabs.exchange_end(reqs)
+        for p0, p1 in after:
+            r0, r1 = sl.rows(p0, p1)
+            dots[2 * r0:2 * r1] = sl.native.slab_update(self.precond, alpha, d, t_g, x, r_g,
+                                                        r_new, h, r0, r1)
+        r0, _ = sl.rows(sl.p0, sl.p1)
+        pairs = dots[2 * r0:].reshape(-1, 2)
+        return r_new, h, self._sum_rows(pairs[:, 0]), self._sum_rows(pairs[:, 1])
+
+    def precondition(self, r):
+        """``h = M⁻¹ r`` on the owned rows (``r``'s ghosts exchanged first)."""
+        sl = self.sl
+        self.slabs.exchange(sl.planes(r)[sl.halo])
+        h = np.zeros(sl.n)
+        r0, r1 = sl.rows(sl.p0, sl.p1)
+        sl.native.slab_precondition(self.precond, r, h, r0, r1)
+        return h
+
+    def true_residual(self, rhs, x):
+        """``(r = b − A x`` on the owned cells, ``‖r‖``) in float64."""
+        sl = self.sl
+        self.slabs.exchange(sl.planes(x)[sl.halo])
+        ax = np.zeros(sl.n)
+        r0, r1 = sl.rows(sl.p0, sl.p1)
+        sl.native.slab_apply(x, ax, r0, r1)
+        r = np.zeros(sl.n)
+        own = sl.owned_cells
+        r[own] = np.where(sl.fluid[own], rhs[own] - ax[own], 0.0)
+        return r, math.sqrt(self.slabs.sum(float(np.dot(r[own], r[own]))))

@@ -1,0 +1,138 @@
+"""The Poisson solver over MPI ranks (thesis Section 8.5): z-slabs with
+ghost planes, the halo exchange overlapped or not. Under ``mpiexec -n 2``
+and ``-n 4`` the solution equals the one-rank solution to 1e-10 relative
+with the same iteration count, for 2D and 3D domains with obstacles and
+free surfaces, slabs of unequal thickness and a rank holding a single
+plane; the overlapped and non-overlapped variants give the same iterates
+bit for bit."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpirun import ENV, MPIEXEC, run_script
+
+import fieldray.poisson as P
+
+pytest.importorskip("mpi4py",
+                    reason="the solvers over ranks need mpi4py (pip install mpi4py mpich)")
+if not MPIEXEC.exists():
+    pytest.skip("the solvers over ranks need mpiexec next to the Python (pip install mpich)",
+                allow_module_level=True)
+
+SCRIPT = Path(__file__).with_name("poisson_mpi.py")
+
+
+def _cases():
+    rng = np.random.default_rng(7)
+    cases, arrays = {}, {}
+    # 3D: a solid block, a pool of AIR on top (free surface), walls outside.
+    t3 = np.zeros((22, 17, 15), np.int8)
+    t3[6:11, 4:12, 3:9] = P.SOLID
+    t3[-3:, :, :] = P.AIR
+    t3[-4, 5:9, 5:9] = P.AIR  # an uneven surface
+    # 2D: obstacles, Dirichlet outside.
+    t2 = np.zeros((41, 29), np.int8)
+    t2[10:18, 6:11] = P.SOLID
+    t2[25:27, :20] = P.SOLID
+    specs = {
+        "box3d": (t3, (1.0, 0.8, 1.2), "solid",
+                  {"2": [1, 21], "4": [5, 1, 9, 7]}),
+        "plane2d": (t2, 1.0, "air", {"2": [30, 11], "4": [1, 20, 1, 19]}),
+        "even3d": (np.zeros((16, 12, 10), np.int8), 1.0, "air", {}),
+    }
+    for name, (types, spacing, outside, planes) in specs.items():
+        b = rng.standard_normal(types.shape)
+        b[types == P.AIR] = rng.uniform(-1, 1, int((types == P.AIR).sum()))  # Dirichlet values
+        arrays[f"{name}/types"] = types
+        arrays[f"{name}/b"] = b
+        cases[name] = {"spacing": spacing, "outside": outside, "planes": planes,
+                       "rtol": 1e-12, "preconds": ["none", "jacobi", "ip"]}
+    return cases, arrays
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("poisson_mpi")
+    cases, arrays = _cases()
+    path = tmp / "cases.npz"
+    np.savez(path, spec=json.dumps(cases), **arrays)
+    refs = {}
+    for name, c in cases.items():
+        dom = P.Domain(arrays[f"{name}/types"], c["spacing"], c["outside"])
+        for pc in c["preconds"]:
+            refs[f"{name}/{pc}"] = P.solve(arrays[f"{name}/b"], dom, precond=pc, rtol=c["rtol"])
+    return tmp, path, refs
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_solutions_over_ranks_equal_the_one_rank_solution(setup, n):
+    tmp, path, refs = setup
+    images, stats = run_script(SCRIPT, n, path, out=tmp / f"out{n}.npz")
+    for key, (x1, info1) in refs.items():
+        assert info1.converged, key
+        for variant in ("ov", "no"):
+            k = f"{key}/{variant}"
+            x = images[k]
+            rel = np.abs(x - x1).max() / np.abs(x1).max()
+            assert rel <= 1e-10, f"{k} on {n} ranks: relative difference {rel:.2e}"
+            assert stats[k]["iterations"] == info1.iterations, (k, stats[k], info1.iterations)
+            assert stats[k]["converged"], k
+        # Overlapping the exchange with the interior rows changes nothing.
+        assert np.array_equal(images[f"{key}/ov"], images[f"{key}/no"]), key
+        assert np.array_equal(images[f"{key}/ov/residuals"], images[f"{key}/no/residuals"]), key
+
+
+FAULT = """
+import sys
+import numpy as np
+from mpi4py import MPI
+import fieldray.poisson as P
+comm = MPI.COMM_WORLD
+dom = P.Domain.box((12, 10, 8))
+b = np.ones((12, 10, 8))
+if comm.rank == int(sys.argv[1]):
+    b[3, 3, 3] = np.nan  # bad input on one rank only
+try:
+    P.solve(b, dom, comm=comm)
+except ValueError as e:
+    print(f"rank {comm.rank}: {e}", file=sys.stderr)
+    sys.exit(3)
+"""
+
+
+def test_bad_input_on_one_rank_stops_every_rank_with_the_same_error(tmp_path):
+    import subprocess
+    import sys
+
+    script = tmp_path / "fault.py"
+    script.write_text(FAULT)
+    p = subprocess.run([str(MPIEXEC), "-n", "3", sys.executable, str(script), "1"], env=ENV,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode != 0
+    assert "rank 1: b: expected finite values" in p.stderr, p.stderr
+    for r in (0, 2):
+        assert f"rank {r}: rank 1 failed: ValueError: b: expected finite" in p.stderr, p.stderr
+
+
+def test_options_the_ranks_cannot_share_are_clear_errors():
+    from mpi4py import MPI
+
+    comm = MPI.COMM_SELF
+    dom = P.Domain.box((6, 5, 4))
+    b = np.ones((6, 5, 4))
+    with pytest.raises(ValueError, match="precond"):
+        P.solve(b, dom, precond="mg", comm=comm)
+    with pytest.raises(ValueError, match="dtype"):
+        P.solve(b, dom, dtype=np.float32, comm=comm)
+    with pytest.raises(ValueError, match="planes"):
+        P.solve(b, dom, comm=comm, planes=[2, 4])
+    walls = P.Domain.box((6, 5, 4), outside="solid")  # pure Neumann: floating
+    with pytest.raises(ValueError, match="Neumann"):
+        P.solve(b, walls, comm=comm)
+    # One rank through the slab path is the one-node solve.
+    x, info = P.solve(b, dom, precond="ip", rtol=1e-12, comm=comm)
+    x1, info1 = P.solve(b, dom, precond="ip", rtol=1e-12)
+    assert info.iterations == info1.iterations
+    assert np.abs(x - x1).max() <= 1e-12 * np.abs(x1).max()
