@@ -43,6 +43,7 @@ def renderer() -> None:
     camera = fieldray.Camera((20.0, -15.0, 10.0), target=(3.0, 3.0, 3.0))
     pixels, costs = r.render(vol, camera, {
         "size": (8, 6), "region": (1, 1, 5, 4), "domain": None, "own": None,
+        "own_convex": [((1.0, 0.0, 0.0), 3.0, False)],
         "step": 0.5, "preintegrated": False,
         "early_termination": 0.99, "empty_space_skipping": True,
         "background": (0.0, 0.0, 0.0, 0.0), "jitter": False, "seed": 0, "model": "shadow",
@@ -67,7 +68,7 @@ def renderer() -> None:
         assert isinstance(c, tuple) and len(c) == 6
         assert all(isinstance(v, int) for v in c[:5]) and isinstance(c[5], float)
     pixels, _ = r.render(vol, camera, {
-        "size": (4, 4), "region": None, "domain": None, "own": None,
+        "size": (4, 4), "region": None, "domain": None, "own": None, "own_convex": None,
         "step": 0.5, "preintegrated": False,
         "early_termination": 0.99, "empty_space_skipping": False,
         "background": [0.0, 0.0, 0.0, 1.0], "jitter": True, "seed": 3, "model": "interval",

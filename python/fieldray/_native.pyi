@@ -88,6 +88,8 @@ class _Frame(TypedDict):
     # The whole volume this one is a block of: origin (x, y, z), samples (x, y, z).
     domain: tuple[tuple[float, float, float], tuple[int, int, int]] | None
     own: tuple[tuple[float, float, float], tuple[float, float, float]] | None  # a world box
+    # Or a convex region: half-spaces (normal, offset, closed): n·p < offset (<= closed).
+    own_convex: list[tuple[tuple[float, float, float], float, bool]] | None
     step: float
     shading: _Shading | None
     preintegrated: bool
@@ -195,6 +197,42 @@ class PoissonDomain:
         block: int = 128,
         sweeps: int = 2,
     ) -> _Array1[np.float64]: ...
+    # Slab kernels (fieldray.distributed.poisson): rows r0..r1 only, in place;
+    # the per-row dot products returned.
+    def slab_direction(
+        self,
+        h: _Array1[np.float64],
+        d: _Array1[np.float64],
+        beta: float,
+        d_new: _Array1[np.float64],
+        t: _Array1[np.float64],
+        r0: int,
+        r1: int,
+    ) -> _Array1[np.float64]: ...
+    def slab_update(
+        self,
+        precond: Literal["none", "jacobi", "ip"],
+        alpha: float,
+        d: _Array1[np.float64],
+        t: _Array1[np.float64],
+        x: _Array1[np.float64],
+        r: _Array1[np.float64],
+        r_new: _Array1[np.float64],
+        h: _Array1[np.float64],
+        r0: int,
+        r1: int,
+    ) -> _Array1[np.float64]: ...
+    def slab_precondition(
+        self,
+        precond: Literal["none", "jacobi", "ip"],
+        r: _Array1[np.float64],
+        h: _Array1[np.float64],
+        r0: int,
+        r1: int,
+    ) -> None: ...
+    def slab_apply(
+        self, v: _Array1[np.float64], out: _Array1[np.float64], r0: int, r1: int
+    ) -> None: ...
     # callback(k, residual) is called every iteration; returning False stops.
     def solve(
         self,

@@ -232,11 +232,18 @@ class _Iteration:
         hi = sl.p1 - (1 if (sl.p1 - 1) in self.bnd and sl.p1 - 1 >= lo else 0)
         self.inner = (lo, max(lo, hi))  # owned planes that read no ghost
         self.ghosts = sl.ghosts
+        # Work arrays, reused: t and h every iteration, the spares of the
+        # swapped pairs d / d' and r / r' (as the one-node solver swaps them).
+        self._t, self._h = np.zeros(sl.n), np.zeros(sl.n)
+        self._d_spare, self._r_spare = np.zeros(sl.n), np.zeros(sl.n)
 
     # -- sums -----------------------------------------------------------------------
-    def _sum_rows(self, row_dots: np.ndarray) -> float:
-        """A rank's sum of its rows' dots (in row order), then over ranks."""
-        return self.slabs.sum(float(np.sum(row_dots)))
+    def _sum_rows(self, *row_dots: np.ndarray):
+        """Per array of rows' dots: this rank's sum (in row order), then the
+        ranks' sums in rank order (one message for all of them)."""
+        mine = [float(np.sum(r)) for r in row_dots]
+        sums = [sum(v) for v in zip(*self.slabs.comm.allgather(mine), strict=True)]
+        return sums[0] if len(sums) == 1 else tuple(sums)
 
     def dot(self, a: np.ndarray, b: np.ndarray) -> float:
         own = self.sl.owned_cells
@@ -265,8 +272,7 @@ class _Iteration:
         """Pass 1: ``(d', t, d'·t)``."""
         sl = self.sl
         P = sl.planes
-        d_new = np.zeros(sl.n)
-        t = np.zeros(sl.n)
+        d_new, t = self._d_spare, self._t
         for p in self.bnd:  # the planes the neighbours need, first
             P(d_new)[p] = P(h)[p] + beta * P(d)[p]
         # h's and d's ghost planes are scratch: they take d' (see the module docs).
@@ -283,14 +289,14 @@ class _Iteration:
             r0, r1 = sl.rows(p0, p1)
             dots[r0:r1] = sl.native.slab_direction(h_g, d, beta, d_new, t, r0, r1)
         r0, _ = sl.rows(sl.p0, sl.p1)
+        self._d_spare = d  # free until the next pass 1
         return d_new, t, self._sum_rows(dots[r0:])
 
     def update(self, alpha, d, t, x, r):
         """Pass 2: ``(r', h, r'·h, r'·r')``; ``x`` in place."""
         sl = self.sl
         P = sl.planes
-        r_new = np.zeros(sl.n)
-        h = np.zeros(sl.n)
+        r_new, h = self._r_spare, self._h
         for p in self.bnd:
             P(r_new)[p] = P(r)[p] - alpha * P(t)[p]
         r_g, t_g = r, t  # their ghost planes are scratch, as in pass 1
@@ -309,13 +315,14 @@ class _Iteration:
                                                         r_new, h, r0, r1)
         r0, _ = sl.rows(sl.p0, sl.p1)
         pairs = dots[2 * r0:].reshape(-1, 2)
-        return r_new, h, self._sum_rows(pairs[:, 0]), self._sum_rows(pairs[:, 1])
+        self._r_spare = r
+        return r_new, h, *self._sum_rows(pairs[:, 0], pairs[:, 1])
 
     def precondition(self, r):
         """``h = M⁻¹ r`` on the owned rows (``r``'s ghosts exchanged first)."""
         sl = self.sl
         self.slabs.exchange(sl.planes(r)[sl.halo])
-        h = np.zeros(sl.n)
+        h = self._h
         r0, r1 = sl.rows(sl.p0, sl.p1)
         sl.native.slab_precondition(self.precond, r, h, r0, r1)
         return h
