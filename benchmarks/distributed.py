@@ -53,7 +53,8 @@ def worker(spec):
     kw = dict(precond=spec["precond"], rtol=1e-30, maxiter=its)
     if spec["ranks"] is None:
         x, info = P.solve(b, dom, threads=spec["threads"], **kw)
-        out = dict(seconds=info.seconds, iterations=info.iterations, sent=0)
+        out = dict(seconds=info.seconds - info.setup_seconds, iterations=info.iterations,
+                   sent=0)
     else:
         from mpi4py import MPI
 
@@ -62,7 +63,8 @@ def worker(spec):
         comm.Barrier()
         x, info = P.solve(b, dom, comm=comm, overlap=spec["overlap"], **kw)
         per_rank = comm.allgather(sent[0])
-        out = dict(seconds=info.seconds, iterations=info.iterations, sent=max(per_rank))
+        out = dict(seconds=info.seconds - info.setup_seconds, iterations=info.iterations,
+                   sent=max(per_rank))
         if comm.rank != 0:
             return
     json.dump(out, open(spec["out"], "w"))

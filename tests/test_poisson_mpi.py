@@ -136,3 +136,26 @@ def test_options_the_ranks_cannot_share_are_clear_errors():
     x1, info1 = P.solve(b, dom, precond="ip", rtol=1e-12)
     assert info.iterations == info1.iterations
     assert np.abs(x - x1).max() <= 1e-12 * np.abs(x1).max()
+
+
+def test_cli_poisson_under_mpiexec_prints_the_one_process_results(tmp_path):
+    import subprocess
+    import sys
+
+    args = ["-m", "fieldray.cli", "poisson", "--size", "20,24", "--precond", "ip,jacobi"]
+    one = subprocess.run([sys.executable, *args], env=ENV, capture_output=True, text=True,
+                         timeout=120)
+    two = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, *args], env=ENV,
+                         capture_output=True, text=True, timeout=120)
+    assert one.returncode == 0 and two.returncode == 0, one.stderr + two.stderr
+
+    def rows(out):  # size, precond, iterations, relative residual, result
+        return [(c[0], c[1], c[2], c[6], c[7]) for c in
+                (line.split() for line in out.splitlines()) if len(c) == 8 and "^" in c[0]]
+
+    assert rows(one.stdout) and rows(one.stdout) == rows(two.stdout), (one.stdout, two.stdout)
+    assert two.stdout.count("over 2 ranks") == 1  # rank 0 prints
+    bad = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, *args[:5], "--precond",
+                          "mg"], env=ENV, capture_output=True, text=True, timeout=120)
+    assert bad.returncode != 0
+    assert bad.stderr.count("fieldray poisson: error: --precond: mg") == 1, bad.stderr

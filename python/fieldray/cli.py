@@ -864,14 +864,31 @@ def _sizes(spec: str) -> list[int]:
 
 def cmd_poisson(args) -> int:
     from . import poisson as P
+    from .distributed.poisson import PRECONDITIONERS as OVER_RANKS
+    from .sortfirst.render import launched_ranks
 
     sizes = _sizes(args.size)
-    names = list(P.PRECONDITIONERS) if args.precond == "all" else args.precond.split(",")
+    comm = None
+    if launched_ranks() > 1:  # under mpiexec: the ranks solve together (Section 8.5)
+        from .sortfirst import world_comm
+
+        comm = world_comm()
+        if comm.Get_rank() != 0:
+            args.quiet, args.plot = True, None
+        if np.dtype(args.dtype) != np.float64:
+            raise ValueError("--dtype: the solver over ranks works in float64")
+    everything = OVER_RANKS if comm is not None else P.PRECONDITIONERS
+    names = list(everything) if args.precond == "all" else args.precond.split(",")
     for name in names:
         P._check_precond(name)
+        if comm is not None and name not in OVER_RANKS:
+            raise ValueError(f"--precond: {name} is not solved over ranks yet (under mpiexec: "
+                             f"{', '.join(OVER_RANKS)} or all)")
     if args.dim not in (2, 3):
         raise ValueError(f"--dim: expected 2 or 3, got {args.dim}")
     studies = {}
+    if not args.quiet and comm is not None:
+        print(f"over {comm.Get_size()} ranks (slabs of planes, Section 8.5)")
     if not args.quiet:
         print(f"{'size':>10} {'precond':>10} {'iters':>6} {'setup':>9} {'total':>9} "
               f"{'per iter':>9} {'rel. residual':>13}  result")
@@ -883,10 +900,11 @@ def cmd_poisson(args) -> int:
                     bar.update(1)
                     bar.set_postfix(residual=f"{r:.2e}", refresh=False)
 
+                extra = {"comm": comm} if comm is not None else {"threads": args.threads}
                 info = P.convergence_study(n, [name], rhs=args.rhs, rtol=args.rtol,
                                            dtype=args.dtype, seed=args.seed, ndim=args.dim,
                                            maxiter=args.maxiter, progress=progress,
-                                           threads=args.threads)[name]
+                                           **extra)[name]
             studies[n][name] = info
             if not args.quiet:
                 per = (info.seconds - info.setup_seconds) / max(info.iterations, 1)

@@ -141,7 +141,6 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
     if x0f is not None:
         x[sl.fluid] = x0f[cells][sl.fluid]
     setup = time.perf_counter() - t_setup
-    t0 = time.perf_counter()
     it = _Iteration(sl, precond, overlap)
     residuals = []
     r, true_norm = it.true_residual(rhs, x)
@@ -193,7 +192,7 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
             rho = rho_new
     if reason != "converged":
         true_norm = it.true_residual(rhs, x)[1]
-    seconds = time.perf_counter() - t0
+    seconds = time.perf_counter() - t_setup  # as the one-node solver: setup included
     whole = slabs.gather_all(sl.planes(x)[sl.halo]).reshape(-1)
     types = domain.cell_types.reshape(-1)
     air = types == AIR
