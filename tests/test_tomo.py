@@ -377,12 +377,14 @@ def test_perspective_projector_integrates_along_rays_from_the_eye():
 @pytest.mark.parametrize("axis", [0, 2])
 def test_subvolumes_add_up_to_the_whole(axis):
     """Two boxes sharing a sample plane: their projections sum to the whole
-    volume's (rays lying in the shared plane included, counted once), their
-    adjoints are the whole adjoint's parts."""
+    volume's (rays lying in the shared plane included, counted once; rays
+    grazing it, from the jittered axial views, split where the whole walk
+    crosses it), their adjoints are the whole adjoint's parts."""
     rng = np.random.default_rng(3)
     shape = (20, 13, 17)
     views = tomo.spherical_views(4, seed=2) + tomo.circular_views(3, axis="z") + \
-        tomo.circular_views(2, axis="x")
+        tomo.circular_views(2, axis="x") + tomo.axial_views(6, jitter=0.1, seed=4) + \
+        tomo.axial_views(3, axis_angle=90.0, jitter=0.05, seed=1)
     image, cut = (22, 21), 10
     whole = tomo.Projector(shape, views, image)
     x = rng.random(shape).astype(np.float32)
@@ -399,7 +401,7 @@ def test_subvolumes_add_up_to_the_whole(axis):
     got = parts[0].forward(np.ascontiguousarray(x[tuple(lo)])) + \
         parts[1].forward(np.ascontiguousarray(x[tuple(hi)]))
     assert want.max() > 5
-    np.testing.assert_allclose(got, want, atol=2e-5 * want.max())
+    np.testing.assert_allclose(got, want, atol=1e-6 * want.max())
     y = rng.random(want.shape).astype(np.float32)
     back = whole.adjoint(y)
     a, b = parts[0].adjoint(y), parts[1].adjoint(y)

@@ -738,7 +738,16 @@ def cmd_nebula(args) -> int:
     from . import nebula as N
     from .image import save_animation
     from .progress import note
+    from .sortfirst.render import launched_ranks
 
+    comm = None
+    if launched_ranks() > 1:  # under mpiexec: the ranks reconstruct together (Section 7.6)
+        from .sortfirst import world_comm
+
+        comm = world_comm()
+        if comm.Get_rank() != 0:  # rank 0 reports and writes
+            args.quiet = True
+    rank0 = comm is None or comm.Get_rank() == 0
     if args.inclination and args.symmetry != "axial":
         raise ValueError("--inclination: tilts the symmetry axis: needs --symmetry axial")
     encoding = N.image_encoding(args.image) if args.encoding == "auto" else args.encoding
@@ -777,7 +786,7 @@ def cmd_nebula(args) -> int:
             constrain_front=args.constrain_front, inner=args.inner, iterations=args.iterations,
             axis_angle=args.axis_angle, jitter=args.jitter, seed=args.seed, callback=progress,
             checkpoint=ckpt, resume=args.resume, checkpoint_every=args.checkpoint_every,
-            inclination=args.inclination)
+            inclination=args.inclination, comm=comm)
     except KeyboardInterrupt:
         bar.close()
         if os.path.exists(ckpt):
@@ -787,6 +796,8 @@ def cmd_nebula(args) -> int:
             print("interrupted before the first iteration: no checkpoint", file=sys.stderr)
         return 130
     bar.close()
+    if not rank0:
+        return 0
     N.save_model(vol, args.output, header=header)
     os.remove(ckpt)
     written = [args.output]

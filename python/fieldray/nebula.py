@@ -330,13 +330,17 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
                        iterations: int = 100, axis_angle: float = 0.0, jitter: float = 0.0,
                        seed: int = 0, callback=None, x0=None, checkpoint=None,
                        resume: bool = False, checkpoint_every: int | None = None,
-                       inclination: float = 0.0):
+                       inclination: float = 0.0, comm=None):
     """Reconstruct a volume ``[z, y, x]`` (``[z, y, x, 3]`` for an RGB image)
     from one prepared image. ``gamma``: a number, a per-voxel array, or
     ``"radial:K"`` for :func:`fieldray.tomo.radial_gamma`. ``callback(channel,
     iteration, x, info)`` may return False to stop; ``x0`` (a volume) starts
     from a guess; ``iterations`` is a number, or one per channel. Returns
     ``(volume, [ReconstructionInfo per channel])``.
+
+    ``comm`` (an mpi4py communicator, every rank calling alike): the ranks
+    reconstruct together (:func:`fieldray.tomo.reconstruct`); rank 0 writes
+    the checkpoint.
 
     Long runs: with ``checkpoint`` (a path, ``.npz``) the state of every
     channel is written there, atomically, when the run is interrupted
@@ -399,11 +403,13 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         raise ValueError(f"iterations: expected a number or {len(planes)} (one per channel), "
                          f"got {len(its)}")
     # The same constant for every channel, and on resume the one the run used.
-    lip = states[min(states)].info.lipschitz if states else tomo.lipschitz_constant(proj)
+    lip = states[min(states)].info.lipschitz if states else \
+        tomo.lipschitz_constant(proj, comm=comm)
 
     def save(c, state):
         states[c] = state
-        write_checkpoint(checkpoint, states, len(planes))
+        if comm is None or comm.Get_rank() == 0:
+            write_checkpoint(checkpoint, states, len(planes))
 
     vols, infos = [], []
     for c, (p, start, n_it) in enumerate(zip(planes, starts, its, strict=False)):
@@ -414,7 +420,7 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
                                    x0=start, lipschitz=lip, resume=states.get(c),
                                    checkpoint=None if checkpoint is None else
                                    (lambda state, c=c: save(c, state)),
-                                   checkpoint_every=checkpoint_every)
+                                   checkpoint_every=checkpoint_every, comm=comm)
         if turn:
             x = np.clip(ndimage.rotate(x, float(axis_angle), axes=(0, 2), reshape=False,
                                        order=1), 0, None).astype(np.float32)

@@ -226,7 +226,18 @@ class Projector:
             .ravel())
 
 
-class _VolumeOperator:
+class _OneNode:
+    """Sums over the volume and the momentum step of an operator that holds
+    the whole volume (the distributed one counts each rank's planes)."""
+
+    def total(self, value_of_owned):
+        return float(value_of_owned(slice(None)))
+
+    def momentum(self, y, new, old, beta):
+        return _native.fista_momentum(y, new, old, beta)
+
+
+class _VolumeOperator(_OneNode):
     """The 3D projector in the user's layout (``[z, y, x]`` volumes,
     ``(n_views, h, w)`` images)."""
 
@@ -250,7 +261,7 @@ class _VolumeOperator:
         return b
 
 
-class _SliceOperator:
+class _SliceOperator(_OneNode):
     """The slice fast path: the projector as one 2D projector applied to
     every slice, arrays with the slice axis last (see ``_native.SliceProjector``)."""
 
@@ -408,14 +419,22 @@ def _problem_key(images, projector, gamma, constrain_view, inner, slice_path: bo
     return h.hexdigest()[:32]
 
 
-def lipschitz_constant(projector: Projector, iterations: int = 10) -> float:
+def lipschitz_constant(projector: Projector, iterations: int = 10, comm=None) -> float:
     """``2 λ_max(AᵀA)`` by power iteration from the constant volume (the
     dominant direction of a projector), with 1 % margin; never above the
-    bound ``2 max(A1) max(Aᵀ1)``."""
-    return _lipschitz(_operator(projector, None), iterations)
+    bound ``2 max(A1) max(Aᵀ1)``. ``comm``: over MPI ranks, as
+    :func:`reconstruct` does."""
+    op = _operator(projector, None)
+    if comm is not None and not isinstance(op, _SliceOperator):
+        from .distributed.tomo import DistributedOperator
+
+        op = DistributedOperator(projector, comm)
+    return _lipschitz(op, iterations)
 
 
 def _lipschitz(op, iterations: int = 10) -> float:
+    if hasattr(op, "lipschitz"):  # over ranks
+        return op.lipschitz(iterations)
     if isinstance(op, _SliceOperator):  # the same on one slice's block
         lam, bound = op.native.normal_estimate(int(iterations))
         return min(2.0 * 1.01 * lam, 2.0 * bound) if lam > 0 else 2.0 * bound
@@ -446,7 +465,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                 constrain_view: int | None = None, inner: int = 0, callback=None,
                 tol: float | None = None, x0=None, lipschitz: float | None = None,
                 slices: bool | None = None, resume=None, checkpoint=None,
-                checkpoint_every: int | None = None):
+                checkpoint_every: int | None = None, comm=None):
     """Algorithm 7.1: FISTA on ``‖Ax − b‖² + Σ γ|x|`` with ``x ≥ 0``.
 
     ``images`` has one image per view (``(n_views, h, w)``), or one ``(h, w)``
@@ -516,13 +535,18 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         raise TypeError(f"resume: expected a FistaState or a checkpoint path, got "
                         f"{type(resume).__name__}")
     if isinstance(checkpoint, (str, os.PathLike)):
-        checkpoint = _save_to(os.fspath(checkpoint))
+        checkpoint = _save_to(os.fspath(checkpoint),
+                              write=comm is None or comm.Get_rank() == 0)
     if checkpoint is not None and not callable(checkpoint):
         raise TypeError(f"checkpoint: expected a path or a callable, got "
                         f"{type(checkpoint).__name__}")
     if checkpoint_every is not None:
         checkpoint_every = int(number(checkpoint_every, "checkpoint_every", 1))
     op = _operator(projector, slices)
+    if comm is not None and not isinstance(op, _SliceOperator):
+        from .distributed.tomo import DistributedOperator
+
+        op = DistributedOperator(projector, comm)
     key = None
     if resume is not None or checkpoint is not None:
         key = _problem_key(images, projector, g, constrain_view, inner,
@@ -548,7 +572,9 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                         projector.pixel_size, distance=projector.distance,
                         subvolume=projector.subvolume)
         sub = _VolumeOperator(one)
-        if isinstance(op, _SliceOperator):  # the same slice form as op
+        if not isinstance(op, (_VolumeOperator, _SliceOperator)):  # over ranks
+            sub = type(op)(one, op.comm)
+        elif isinstance(op, _SliceOperator):  # the same slice form as op
             sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows))
         c = bn[k:k + 1]
         rows = sub.forward(sub.adjoint(np.ones_like(c)))
@@ -573,8 +599,8 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     def record(x, ax, change):
         per_view = _native.squared_distances(ax, bn) + lost
         # x >= 0, so the l1 term is a dot product (or a sum).
-        l1 = float(np.dot(g.ravel(), x.ravel())) if g.ndim else \
-            (g_arg * float(x.sum()) if g_arg else 0.0)
+        l1 = op.total(lambda o: np.dot(g[o].ravel(), x[o].ravel())) if g.ndim else \
+            (g_arg * op.total(lambda o: x[o].sum()) if g_arg else 0.0)
         info.objective.append(float(per_view.sum()) + l1)
         info.residual.append(float(np.sqrt(per_view.sum())) / norm_b)
         info.earth_residual.append(float(np.sqrt(per_view[k_earth])) / norm_earth)
@@ -635,7 +661,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
             ax_new = op.forward(x_new, out=spare_ax)
             t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
             beta = (t - 1) / t_new
-            dd, nn = _native.fista_momentum(y, x_new, x, beta)
+            dd, nn = op.momentum(y, x_new, x, beta)
             _native.fista_momentum(ay, ax_new, ax, beta)
             change = float(np.sqrt(dd) / max(np.sqrt(nn), 1e-30))
             if third is None:
@@ -665,8 +691,10 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     return np.ascontiguousarray(op.volume_out(x)), info
 
 
-def _save_to(path: str):
+def _save_to(path: str, write: bool = True):
+    """A checkpoint callable saving to ``path`` (on one rank: ``write``)."""
     def save(state: FistaState) -> None:
-        state.save(path)
+        if write:
+            state.save(path)
     return save
 

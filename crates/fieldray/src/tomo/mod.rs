@@ -154,10 +154,16 @@ pub fn cell_weights(e: [f32; 3], d: [f32; 3], l: f32) -> [f32; 8] {
 /// an axis, on an integer coordinate) belongs to the cell above it (the last
 /// cell keeps its top face, unless `open_top` says that the grid is a
 /// sub-volume continued above along that axis), so no face is counted twice.
+///
+/// The grid may be a sub-volume from `off` of a larger one: the ray is then
+/// in the larger grid's coordinates and every face crossing is computed from
+/// the face's coordinate there, so neighbouring sub-volumes split a ray at
+/// the same parameter, bit for bit, as the whole grid's walk crosses it.
 #[inline(always)]
-fn walk(
+pub(crate) fn walk(
     ray: &Ray,
     dims: [usize; 3],
+    off: [usize; 3],
     open_top: [bool; 3],
     (t_start, t_end): (f32, f32),
     k: (usize, usize),
@@ -165,6 +171,7 @@ fn walk(
 ) {
     let o = ray.origin.to_array();
     let d = ray.dir.to_array();
+    let off = off.map(|v| v as isize);
     let cells = [dims[0] - 1, dims[1] - 1, dims[2] - 1];
     let stride = [1isize, dims[0] as isize, (dims[0] * dims[1]) as isize];
     // Cell index range per axis (z limited to k).
@@ -178,14 +185,14 @@ fn walk(
     let (mut cell, mut step) = ([0isize; 3], [0isize; 3]);
     let (mut lo, mut hi) = ([f32::NEG_INFINITY; 3], [f32::INFINITY; 3]);
     let mut inv = [0.0f32; 3];
-    let face = |c: isize, a: usize, inv: f32| (c as f32 - o[a]) * inv;
+    let face = |c: isize, a: usize, inv: f32| ((c + off[a]) as f32 - o[a]) * inv;
     let near_far = |c: isize, s: isize| if s > 0 { (c, c + 1) } else { (c + 1, c) };
     for a in 0..3 {
         let p = o[a] + if d[a] == 0.0 { 0.0 } else { d[a] * probe };
-        if d[a] == 0.0 && open_top[a] && p >= cells[a] as f32 {
+        if d[a] == 0.0 && open_top[a] && p >= (cells[a] as isize + off[a]) as f32 {
             return; // in the top face, which the sub-volume above owns
         }
-        cell[a] = (p.floor() as isize).clamp(first[a], last[a]);
+        cell[a] = (p.floor() as isize - off[a]).clamp(first[a], last[a]);
         if d[a] != 0.0 {
             inv[a] = 1.0 / d[a];
             step[a] = if d[a] > 0.0 { 1 } else { -1 };
@@ -219,7 +226,8 @@ fn walk(
         let t_in = lo[0].max(lo[1]).max(lo[2]);
         let t_out = hi[0].min(hi[1]).min(hi[2]);
         if t_out > t_in {
-            let e = [0, 1, 2].map(|a| (o[a] + d[a] * t_in - cell[a] as f32).clamp(0.0, 1.0));
+            let e =
+                [0, 1, 2].map(|a| (o[a] + d[a] * t_in - (cell[a] + off[a]) as f32).clamp(0.0, 1.0));
             visit(index as usize, e, t_out - t_in);
         }
         // Step across the nearest face (ties: lowest axis first).
@@ -319,6 +327,9 @@ impl Projector {
     /// The slice fast path for these views, where they are exactly around
     /// a volume axis (see [`SliceProjector`]).
     pub fn slices(&self) -> Option<SliceProjector> {
+        if self.whole != self.dims {
+            return None; // (the slice path works on whole volumes)
+        }
         SliceProjector::new(self)
     }
 
@@ -326,19 +337,23 @@ impl Projector {
         self.frames.len()
     }
 
-    /// The whole volume's centre, in this (sub-)volume's voxel coordinates.
+    /// The whole volume's centre, in its voxel coordinates (a sub-volume's
+    /// rays and boxes are in the whole volume's coordinates too).
     fn centre(&self) -> V3 {
-        let c = |a: usize| (self.whole[a] - 1) as f32 / 2.0 - self.offset[a] as f32;
+        let c = |a: usize| (self.whole[a] - 1) as f32 / 2.0;
         V3::new(c(0), c(1), c(2))
     }
 
+    /// The (sub-)volume's box, in the whole volume's voxel coordinates.
     fn bounds(&self) -> Aabb {
+        let (o, n) = (self.offset, self.dims);
+        let corner = |a: usize, k: usize| (o[a] + k) as f32;
         Aabb {
-            lo: V3::new(0.0, 0.0, 0.0),
+            lo: V3::new(corner(0, 0), corner(1, 0), corner(2, 0)),
             hi: V3::new(
-                (self.dims[0] - 1) as f32,
-                (self.dims[1] - 1) as f32,
-                (self.dims[2] - 1) as f32,
+                corner(0, n[0] - 1),
+                corner(1, n[1] - 1),
+                corner(2, n[2] - 1),
             ),
         }
     }
@@ -439,7 +454,7 @@ impl Projector {
         visit: impl FnMut(usize, [f32; 3], f32),
     ) {
         if let Some(span) = Self::span(ray, region) {
-            walk(ray, self.dims, self.open_top(), span, k, visit);
+            walk(ray, self.dims, self.offset, self.open_top(), span, k, visit);
         }
     }
 
@@ -575,9 +590,14 @@ impl Projector {
         let [nx, ny, nz] = self.dims;
         let z1 = (z0 + SLAB).min(nz);
         let (k0, k1) = (z0.saturating_sub(1), (z1 - 1).min(nz - 2));
+        let o = self.offset.map(|v| v as f32);
         let region = Aabb {
-            lo: V3::new(0.0, 0.0, k0 as f32),
-            hi: V3::new((nx - 1) as f32, (ny - 1) as f32, (k1 + 1) as f32),
+            lo: V3::new(o[0], o[1], o[2] + k0 as f32),
+            hi: V3::new(
+                o[0] + (nx - 1) as f32,
+                o[1] + (ny - 1) as f32,
+                o[2] + (k1 + 1) as f32,
+            ),
         };
         (region, (k0, k1), z1)
     }

@@ -360,7 +360,7 @@ impl SliceProjector {
                         hi: V3::new((plane[0] - 1) as f32, (plane[1] - 1) as f32, 1.0),
                     };
                     if let Some(span) = Projector::span(&ray, &box2) {
-                        walk(&ray, grid, [false; 3], span, (0, 0), |b, e, l| {
+                        walk(&ray, grid, [0; 3], [false; 3], span, (0, 0), |b, e, l| {
                             let wts = cell_weights(e, d.to_array(), l);
                             let corner = [b, b + 1, b + plane[0], b + plane[0] + 1];
                             for (n, &c) in corner.iter().enumerate() {

@@ -1,0 +1,147 @@
+"""The tomographic projector over MPI ranks (thesis Section 7.6, Fig. 7.5).
+
+The volume is split into z-slabs of sample planes, neighbours sharing their
+boundary plane (the projector's ``subvolume`` form: the boxes' projections
+add up to the whole volume's, their adjoints are its parts, summed on the
+shared planes). Per projection:
+
+- forward (Fig. 7.5b): each rank projects its slab for every view into
+  partial images; the partial images are composited round robin, view ``j``
+  summed on rank ``j mod N`` (a reduce-scatter), and the sums sent back to
+  every rank (an all-gather), so every rank holds the whole ``A x``;
+- adjoint (Fig. 7.5c): every rank holds the images, back-projects them into
+  its slab, and adds its neighbour's part of each shared plane (both ranks
+  add the same two numbers: the plane is the same on both).
+
+FISTA's vector operations then run per rank on its slab; its sums (the
+change of the iterate, the l1 term, the power iteration's norms) count each
+plane once, on the rank that owns it (the lower of two that share it).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import _native
+from .slabs import Slabs
+
+
+class DistributedOperator:
+    """:func:`fieldray.tomo.reconstruct`'s operator over the ranks of
+    ``comm`` for ``projector`` (the 3D path): volumes are this rank's slab
+    ``[z0, z1]`` (inclusive), images whole."""
+
+    def __init__(self, projector, comm):
+        from ..tomo import Projector
+
+        nz, ny, nx = projector.volume_shape
+        if projector.subvolume is not None:
+            raise ValueError("projector: a subvolume projector cannot be split over ranks again")
+        self.comm = comm
+        self.rank, self.size = comm.Get_rank(), comm.Get_size()
+        cells = Slabs(nz - 1, comm)  # cells split; planes shared at the cuts
+        self.z0, self.z1 = cells.z0, cells.z1  # this rank's sample planes z0..z1 inclusive
+        self.whole_shape = projector.volume_shape
+        self.volume_shape = (self.z1 - self.z0 + 1, ny, nx)
+        self.sub = Projector(self.volume_shape, projector.views, projector.image_shape,
+                             projector.pixel_size, distance=projector.distance,
+                             subvolume=((self.z0, 0, 0), projector.volume_shape))
+        self.n_views = projector.n_views
+        self.image_shape = projector.image_shape
+        # Views per rank for the round-robin compositing (contiguous blocks of
+        # a permutation: view j on rank j mod N).
+        self.order = np.concatenate([np.arange(r, self.n_views, self.size)
+                                     for r in range(self.size)])
+        self.counts = [len(range(r, self.n_views, self.size)) for r in range(self.size)]
+        #: planes this rank counts in sums (a shared plane: the lower rank's)
+        self.owned = slice(0, self.volume_shape[0] - (1 if self.rank < self.size - 1 else 0))
+
+    # -- the operator ----------------------------------------------------------------
+    def forward(self, x, out=None):
+        from mpi4py import MPI
+
+        part = self.sub._native.forward(np.ascontiguousarray(x, np.float32))
+        pix = int(np.prod(self.image_shape))
+        send = np.ascontiguousarray(part[self.order]).reshape(-1)
+        mine = np.empty(self.counts[self.rank] * pix, np.float32)
+        self.comm.Reduce_scatter(send, mine, [c * pix for c in self.counts], op=MPI.SUM)
+        total = np.empty(self.n_views * pix, np.float32)
+        self.comm.Allgatherv(mine, [total, [c * pix for c in self.counts]])
+        out = np.empty((self.n_views, *self.image_shape), np.float32) if out is None else out
+        out[self.order] = total.reshape(self.n_views, *self.image_shape)
+        return out
+
+    def adjoint(self, b, out=None):
+        a = self.sub._native.adjoint(np.ascontiguousarray(b, np.float32))
+        self._add_shared(a)
+        if out is not None:
+            out[...] = a
+            return out
+        return a
+
+    def _add_shared(self, a):
+        """Add the neighbours' parts of the shared planes (the same sum on
+        both ranks: ``mine + theirs`` is ``theirs + mine``)."""
+        reqs, got = [], {}
+        if self.rank > 0:
+            got[0] = np.empty_like(a[0])
+            reqs += [self.comm.Irecv(got[0], source=self.rank - 1, tag=3),
+                     self.comm.Isend(np.ascontiguousarray(a[0]), dest=self.rank - 1, tag=4)]
+        if self.rank < self.size - 1:
+            got[-1] = np.empty_like(a[-1])
+            reqs += [self.comm.Irecv(got[-1], source=self.rank + 1, tag=4),
+                     self.comm.Isend(np.ascontiguousarray(a[-1]), dest=self.rank + 1, tag=3)]
+        Slabs.exchange_end(reqs)
+        for k, v in got.items():
+            a[k] += v
+
+    # -- layouts ---------------------------------------------------------------------
+    def volume_in(self, x):
+        return np.ascontiguousarray(np.asarray(x, np.float32)[self.z0:self.z1 + 1])
+
+    def volume_out(self, x):
+        """The whole volume on every rank."""
+        parts = self.comm.allgather(np.ascontiguousarray(x[self.owned]))
+        return np.concatenate(parts, axis=0)
+
+    def images_in(self, b):
+        return b
+
+    # -- sums over the ranks ---------------------------------------------------------
+    def total(self, value_of_owned):
+        """``value_of_owned(sl)`` (a sum over the planes ``sl`` of this rank's
+        slab) summed over the ranks in rank order."""
+        return float(sum(self.comm.allgather(float(value_of_owned(self.owned)))))
+
+    def dot(self, a, b) -> float:
+        """``⟨a, b⟩`` of two slabs over the whole volume (float64)."""
+        o = self.owned
+        return self.total(lambda _: np.dot(a[o].ravel().astype(np.float64),
+                                           b[o].ravel().astype(np.float64)))
+
+    def momentum(self, y, new, old, beta):
+        """``fista_momentum`` on the slab; its two sums over the owned planes,
+        over all ranks."""
+        o = self.owned
+        dd, nn = _native.fista_momentum(y[o], new[o], old[o], beta)
+        if o.stop < y.shape[0]:  # the shared plane: updated, not counted
+            _native.fista_momentum(y[o.stop:], new[o.stop:], old[o.stop:], beta)
+        sums = self.comm.allgather((dd, nn))
+        return float(sum(s[0] for s in sums)), float(sum(s[1] for s in sums))
+
+    def lipschitz(self, iterations: int = 10) -> float:
+        """``tomo.lipschitz_constant`` over the ranks (norms and maxima global)."""
+        from mpi4py import MPI
+
+        x = np.ones(self.volume_shape, np.float32)
+        a1 = self.forward(x)
+        at1 = self.adjoint(np.ones_like(a1))
+        bound = 2.0 * float(a1.max()) * self.comm.allreduce(float(at1.max()), op=MPI.MAX)
+        lam = 0.0
+        for _ in range(int(iterations)):
+            y = self.adjoint(self.forward(x))
+            ny2, nx2 = self.dot(y, y), self.dot(x, x)
+            lam = float(np.sqrt(ny2) / max(np.sqrt(nx2), 1e-30))
+            ymax = self.comm.allreduce(float(np.abs(y).max()), op=MPI.MAX)
+            x = (y / max(ymax, 1e-30)).astype(np.float32)
+        return min(2.0 * 1.01 * lam, bound) if lam > 0 else bound

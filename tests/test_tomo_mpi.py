@@ -1,0 +1,97 @@
+"""Tomography over MPI ranks (thesis Section 7.6, Fig. 7.5): z-slabs of the
+volume sharing their boundary planes, partial images composited round robin,
+the adjoint's shared planes summed. Under ``mpiexec -n 2`` and ``-n 4`` the
+forward and adjoint projections equal the one-rank ones, adjointness holds
+across ranks, and ``reconstruct(..., comm=)`` gives the one-rank volume
+(1e-5 relative) for spherical and jittered axial views, constrained or not."""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from mpirun import MPIEXEC, run_script
+
+import fieldray.tomo as T
+
+pytest.importorskip("mpi4py",
+                    reason="tomography over ranks needs mpi4py (pip install mpi4py mpich)")
+if not MPIEXEC.exists():
+    pytest.skip("tomography over ranks needs mpiexec next to the Python (pip install mpich)",
+                allow_module_level=True)
+
+SCRIPT = Path(__file__).with_name("tomo_mpi.py")
+
+
+def _nebula(n):
+    z, y, x = np.indices((n, n + 2, n - 1))
+    c = np.array([n / 2, (n + 2) / 2, (n - 1) / 2])
+    r2 = (x - c[2]) ** 2 + (y - c[1]) ** 2 + (z - c[0]) ** 2
+    shell = np.exp(-((np.sqrt(r2) - 0.3 * n) ** 2) / 6.0)
+    return (shell * (1 + 0.3 * np.sin(x / 2.0))).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def setup(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("tomo_mpi")
+    rng = np.random.default_rng(5)
+    specs = {
+        "spherical": (T.spherical_views(10, seed=3), {"iterations": 12}),
+        "jittered": (T.axial_views(12, jitter=0.1, seed=4),
+                     {"iterations": 10, "gamma": 0.02, "constrain_view": 0, "inner": 2}),
+    }
+    arrays, spec, refs = {}, {}, {}
+    for name, (views, options) in specs.items():
+        vol = _nebula(18)
+        P = T.Projector(vol.shape, views, (24, 26))
+        assert P.slice_axis is None  # the 3D path
+        b = P.forward(vol)
+        arrays[f"{name}/views"] = np.array(views)
+        arrays[f"{name}/b"] = b
+        arrays[f"{name}/volume"] = vol
+        arrays[f"{name}/y"] = rng.standard_normal(b.shape).astype(np.float32)
+        spec[name] = {"shape": list(vol.shape), "image": [24, 26], "options": options}
+        refs[name] = (P.forward(vol), P.adjoint(b), *T.reconstruct(b, P, **options))
+    path = tmp / "cases.npz"
+    np.savez(path, spec=json.dumps(spec), **arrays)
+    return tmp, path, refs
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_projections_and_reconstructions_over_ranks_equal_one_rank(setup, n):
+    tmp, path, refs = setup
+    out, _ = run_script(SCRIPT, n, path, out=tmp / f"out{n}.npz")
+    for name, (fx, ab, x1, info1) in refs.items():
+        rel = lambda a, b: float(np.abs(a - b).max() / np.abs(b).max())  # noqa: E731
+        assert rel(out[f"{name}/forward"], fx) <= 1e-6, name
+        assert rel(out[f"{name}/adjoint"], ab) <= 1e-6, name
+        lhs, rhs = out[f"{name}/adjointness"]
+        assert abs(lhs - rhs) <= 1e-5 * abs(lhs), (name, lhs, rhs)
+        assert rel(out[f"{name}/x"], x1) <= 1e-5, (name, rel(out[f"{name}/x"], x1))
+        assert len(out[f"{name}/residual"]) == len(info1.residual)
+        np.testing.assert_allclose(out[f"{name}/residual"], info1.residual, rtol=1e-4)
+
+
+def test_cli_nebula_under_mpiexec_writes_the_one_process_model(tmp_path):
+    import subprocess
+    import sys
+
+    from mpirun import ENV
+    from PIL import Image
+
+    yy, xx = np.mgrid[0:30, 0:30]
+    img = np.exp(-((np.hypot(xx - 14.5, yy - 15) - 8) ** 2) / 8) * 220
+    Image.fromarray(img.astype(np.uint8)).save(tmp_path / "neb.png")
+    args = ["-m", "fieldray.cli", "nebula", str(tmp_path / "neb.png"), "--symmetry", "spherical",
+            "--views", "8", "--size", "20", "--iterations", "6", "--star-mask", "off", "-q"]
+    one = subprocess.run([sys.executable, *args, "-o", str(tmp_path / "one.npy")], env=ENV,
+                         capture_output=True, text=True, timeout=300)
+    assert one.returncode == 0, one.stderr
+    two = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, *args, "-o",
+                          str(tmp_path / "two.npy")], env=ENV, capture_output=True, text=True,
+                         timeout=300)
+    assert two.returncode == 0, two.stderr
+    a, b = np.load(tmp_path / "one.npy"), np.load(tmp_path / "two.npy")
+    assert a.shape == (20, 20, 20) and a.max() > 0
+    assert np.abs(a - b).max() <= 1e-5 * a.max()
+    assert not list(tmp_path.glob("*.checkpoint.npz"))  # removed once, by rank 0
