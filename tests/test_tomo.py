@@ -299,10 +299,16 @@ def test_slice_fast_path_equals_the_3d_path(views, image):
     op = p._slices()
     assert p.slice_axis is not None and op is not None
     x = rng.random(shape).astype(np.float32)
-    want = op.images_in(p.forward(x))
+    want = op.images_in(p._native.forward(x))  # the 3D path
     got = op.forward(op.volume_in(x))
     assert want.max() > 5
     np.testing.assert_allclose(got, want, atol=2e-6 * want.max())
+    # Projector.forward and adjoint take the slice path, with the 3D path's results.
+    full = p._native.forward(x)
+    np.testing.assert_allclose(p.forward(x), full, atol=2e-6 * full.max())
+    yi = rng.random(full.shape).astype(np.float32)
+    back = p._native.adjoint(yi)
+    np.testing.assert_allclose(p.adjoint(yi), back, atol=2e-6 * back.max())
     y = rng.random(got.shape).astype(np.float32)
     lhs = float(np.dot(got.ravel().astype(np.float64), y.ravel()))
     rhs = float(np.dot(op.volume_in(x).ravel().astype(np.float64), op.adjoint(y).ravel()))

@@ -179,22 +179,31 @@ class Projector:
         return (self.n_views * int(np.prod(self.image_shape)), int(np.prod(self.volume_shape)))
 
     def forward(self, x) -> np.ndarray:
-        """Project a volume ``x[z, y, x]``: ``(n_views, h, w)`` float32."""
+        """Project a volume ``x[z, y, x]``: ``(n_views, h, w)`` float32
+        (through the slice fast path where the views allow, see
+        :attr:`slice_axis`)."""
         x = np.ascontiguousarray(x, dtype=np.float32)
         if x.shape != self.volume_shape:
             raise ValueError(f"x: expected shape {self.volume_shape}, got {x.shape}")
         if not np.all(np.isfinite(x)):
             raise ValueError("x: expected finite values")
+        op = self._slices()
+        if op is not None:
+            return op.images_out(op.forward(op.volume_in(x)))
         return self._native.forward(x)
 
     def adjoint(self, b) -> np.ndarray:
-        """Back-project images ``b`` (``(n_views, h, w)``): a volume ``[z, y, x]``."""
+        """Back-project images ``b`` (``(n_views, h, w)``): a volume ``[z, y, x]``
+        (through the slice fast path where the views allow)."""
         b = np.ascontiguousarray(b, dtype=np.float32)
         want = (self.n_views, *self.image_shape)
         if b.shape != want:
             raise ValueError(f"b: expected shape {want}, got {b.shape}")
         if not np.all(np.isfinite(b)):
             raise ValueError("b: expected finite values")
+        op = self._slices()
+        if op is not None:
+            return np.ascontiguousarray(op.volume_out(op.adjoint(op.images_in(b))))
         return self._native.adjoint(b)
 
     @property
@@ -275,6 +284,7 @@ class _SliceOperator(_OneNode):
         self.line = np.array([i for i, s in enumerate(lines) if s is not None], np.intp)
         self.slice = np.array([s for s in lines if s is not None], np.intp)
         h, w = projector.image_shape
+        self.full_image = (h, w)
         self.image_shape = (projector.n_views, w if native.along_rows else h,
                             projector.volume_shape[self.axis])
 
@@ -293,6 +303,16 @@ class _SliceOperator(_OneNode):
             out[:, :, self.slice] = np.transpose(b[:, self.line, :], (0, 2, 1))
         else:
             out[:, :, self.slice] = b[:, :, self.line]
+        return out
+
+    def images_out(self, s):
+        """Slice-layout images as ``(n_views, h, w)`` (lines outside the
+        volume zero): the inverse of :meth:`images_in` where it keeps pixels."""
+        out = np.zeros((self.image_shape[0], *self.full_image), np.float32)
+        if self.native.along_rows:
+            out[:, self.line, :] = np.transpose(s[:, :, self.slice], (0, 2, 1))
+        else:
+            out[:, :, self.line] = s[:, :, self.slice]
         return out
 
 
