@@ -95,3 +95,47 @@ def test_cli_nebula_under_mpiexec_writes_the_one_process_model(tmp_path):
     assert a.shape == (20, 20, 20) and a.max() > 0
     assert np.abs(a - b).max() <= 1e-5 * a.max()
     assert not list(tmp_path.glob("*.checkpoint.npz"))  # removed once, by rank 0
+
+
+def test_the_slice_path_splits_its_slices_over_the_ranks(tmp_path):
+    """Exact axial views: each rank takes a run of slices (no compositing);
+    the reconstruction is the one-rank slice-path volume to float rounding."""
+    import subprocess
+    import sys
+
+    from mpirun import ENV
+
+    vol = _nebula(20)
+    views = T.axial_views(10)
+    P = T.Projector(vol.shape, views, (24, 26))
+    assert P.slice_axis == "z"
+    b = P.forward(vol)[0] + 0.01  # one image for every view, light outside the volume
+    kw = dict(iterations=12, gamma=0.01, constrain_view=0, inner=2)
+    x1, info1 = T.reconstruct(b, P, **kw)
+    np.save(tmp_path / "b.npy", b)
+    script = tmp_path / "slices.py"
+    script.write_text(f"""
+import numpy as np
+from mpi4py import MPI
+import fieldray.tomo as T
+comm = MPI.COMM_WORLD
+P = T.Projector({vol.shape}, T.axial_views(10), (24, 26))
+b = np.load({str(tmp_path / 'b.npy')!r})
+x, info = T.reconstruct(b, P, comm=comm, **{kw!r})
+from fieldray.distributed.tomo import DistributedSliceOperator
+op = DistributedSliceOperator(P._slices(), comm)
+shares = comm.gather(op.volume_shape[-1], root=0)
+if comm.rank == 0:
+    np.save({str(tmp_path / 'x.npy')!r}, x)
+    np.save({str(tmp_path / 'res.npy')!r}, np.asarray(info.residual))
+    print("shares", shares)
+""")
+    for n in (2, 3):
+        p = subprocess.run([str(MPIEXEC), "-n", str(n), sys.executable, str(script)], env=ENV,
+                           capture_output=True, text=True, timeout=300)
+        assert p.returncode == 0, p.stderr[-3000:]
+        shares = eval(p.stdout.split("shares", 1)[1])
+        assert len(shares) == n and sum(shares) == 20  # every slice once, split
+        x = np.load(tmp_path / "x.npy")
+        assert np.abs(x - x1).max() <= 1e-5 * np.abs(x1).max()
+        np.testing.assert_allclose(np.load(tmp_path / "res.npy"), info1.residual, rtol=1e-5)

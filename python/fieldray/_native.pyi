@@ -287,11 +287,18 @@ class SliceProjector:
     def entries(self) -> int: ...
     # (lambda_max estimate, bound).
     def normal_estimate(self, iterations: int) -> tuple[float, float]: ...
+    # slices=(s0, s1): those slices only, arrays s1 - s0 wide in the last axis.
     def forward(
-        self, x: _Array3[np.float32], out: _Array3[np.float32] | None = None
+        self,
+        x: _Array3[np.float32],
+        out: _Array3[np.float32] | None = None,
+        slices: tuple[int, int] | None = None,
     ) -> _Array3[np.float32]: ...
     def adjoint(
-        self, b: _Array3[np.float32], out: _Array3[np.float32] | None = None
+        self,
+        b: _Array3[np.float32],
+        out: _Array3[np.float32] | None = None,
+        slices: tuple[int, int] | None = None,
     ) -> _Array3[np.float32]: ...
 
 # The flat size * size * 4 table (row = front scalar, column = back).

@@ -245,6 +245,9 @@ class _OneNode:
     def momentum(self, y, new, old, beta):
         return _native.fista_momentum(y, new, old, beta)
 
+    def image_total(self, per_view):
+        return per_view
+
 
 class _VolumeOperator(_OneNode):
     """The 3D projector in the user's layout (``[z, y, x]`` volumes,
@@ -563,10 +566,11 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     if checkpoint_every is not None:
         checkpoint_every = int(number(checkpoint_every, "checkpoint_every", 1))
     op = _operator(projector, slices)
-    if comm is not None and not isinstance(op, _SliceOperator):
-        from .distributed.tomo import DistributedOperator
+    if comm is not None:
+        from .distributed import tomo as _dist
 
-        op = DistributedOperator(projector, comm)
+        op = _dist.DistributedSliceOperator(op, comm) if isinstance(op, _SliceOperator) \
+            else _dist.DistributedOperator(projector, comm)
     key = None
     if resume is not None or checkpoint is not None:
         key = _problem_key(images, projector, g, constrain_view, inner,
@@ -581,8 +585,8 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     # Everything below is in the operator's layout; pixels it cannot reach
     # (image lines outside the volume) add a constant to the residual.
     bn = op.images_in(np.ascontiguousarray(b))
-    lost = np.maximum(np.sum(b.astype(np.float64) ** 2, axis=(1, 2))
-                      - np.sum(bn.astype(np.float64) ** 2, axis=tuple(range(1, bn.ndim))), 0)
+    kept = op.image_total(np.sum(bn.astype(np.float64) ** 2, axis=tuple(range(1, bn.ndim))))
+    lost = np.maximum(np.sum(b.astype(np.float64) ** 2, axis=(1, 2)) - kept, 0)
     if g.ndim:
         g = op.volume_in(g)
     sub = None
@@ -592,10 +596,12 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                         projector.pixel_size, distance=projector.distance,
                         subvolume=projector.subvolume)
         sub = _VolumeOperator(one)
-        if not isinstance(op, (_VolumeOperator, _SliceOperator)):  # over ranks
-            sub = type(op)(one, op.comm)
-        elif isinstance(op, _SliceOperator):  # the same slice form as op
+        if hasattr(op, "native"):  # the same slice form as op, split as op is
             sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows))
+            if comm is not None:
+                sub = _dist.DistributedSliceOperator(sub, comm)
+        elif comm is not None:
+            sub = _dist.DistributedOperator(one, comm)
         c = bn[k:k + 1]
         rows = sub.forward(sub.adjoint(np.ones_like(c)))
         rows = np.where(rows > 1e-12 * max(float(rows.max()), 1e-30), rows, np.inf)
@@ -617,7 +623,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     g_arg = g if g.ndim else float(g)
 
     def record(x, ax, change):
-        per_view = _native.squared_distances(ax, bn) + lost
+        per_view = op.image_total(_native.squared_distances(ax, bn)) + lost
         # x >= 0, so the l1 term is a dot product (or a sum).
         l1 = op.total(lambda o: np.dot(g[o].ravel(), x[o].ravel())) if g.ndim else \
             (g_arg * op.total(lambda o: x[o].sum()) if g_arg else 0.0)

@@ -10,6 +10,7 @@ use numpy::{
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
+use std::ops::Range;
 
 /// `fieldray._native.Projector(volume_shape, views, image_shape, pixel_size, threads=None,
 /// distance=None)`: `volume_shape` is `(nz, ny, nx)`, a view is `(direction, up)`;
@@ -222,52 +223,84 @@ impl PySliceProjector {
     }
 
     /// `M x` for `x` of shape `(nq, np, n)`: float32 `(n_views, w or h, n)`,
-    /// written into `out` where given.
-    #[pyo3(signature = (x, out=None))]
+    /// written into `out` where given. `slices=(s0, s1)`: those slices only
+    /// (arrays `s1 - s0` wide in the last axis; one rank's share).
+    #[pyo3(signature = (x, out=None, slices=None))]
     fn forward<'py>(
         &self,
         py: Python<'py>,
         x: PyReadonlyArray3<'py, f32>,
         out: Option<Bound<'py, PyArray3<f32>>>,
+        slices: Option<(usize, usize)>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let shapes = (self.volume, self.images);
-        self.apply(py, ("x", x), out, shapes, SliceProjector::forward_into)
+        self.apply(
+            py,
+            ("x", x),
+            out,
+            shapes,
+            slices,
+            SliceProjector::forward_range,
+        )
     }
 
     /// `Mᵀ b` for `b` of shape `(n_views, w or h, n)`: float32 `(nq, np, n)`,
-    /// written into `out` where given.
-    #[pyo3(signature = (b, out=None))]
+    /// written into `out` where given; `slices` as for `forward`.
+    #[pyo3(signature = (b, out=None, slices=None))]
     fn adjoint<'py>(
         &self,
         py: Python<'py>,
         b: PyReadonlyArray3<'py, f32>,
         out: Option<Bound<'py, PyArray3<f32>>>,
+        slices: Option<(usize, usize)>,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let shapes = (self.images, self.volume);
-        self.apply(py, ("b", b), out, shapes, SliceProjector::adjoint_into)
+        self.apply(
+            py,
+            ("b", b),
+            out,
+            shapes,
+            slices,
+            SliceProjector::adjoint_range,
+        )
     }
 }
 
-type SliceProduct = fn(&SliceProjector, &[f32], &mut [f32], &Cancel) -> fieldray::Result<()>;
+type SliceProduct =
+    fn(&SliceProjector, &[f32], &mut [f32], Range<usize>, &Cancel) -> fieldray::Result<()>;
 
 impl PySliceProjector {
     /// Check `input` against the first shape, `out` against the second (or
-    /// make it), and run `product` into it.
+    /// make it), both `slices` wide in the last axis, and run `product`.
     fn apply<'py>(
         &self,
         py: Python<'py>,
         (name, input): (&str, PyReadonlyArray3<'py, f32>),
         out: Option<Bound<'py, PyArray3<f32>>>,
         (shape_in, shape_out): ([usize; 3], [usize; 3]),
+        slices: Option<(usize, usize)>,
         product: SliceProduct,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
+        let n = shape_in[2];
+        let (s0, s1) = slices.unwrap_or((0, n));
+        if s0 >= s1 || s1 > n {
+            return Err(PyValueError::new_err(format!(
+                "slices: expected (s0, s1) with 0 <= s0 < s1 <= {n}, got ({s0}, {s1})"
+            )));
+        }
+        let (shape_in, shape_out) = (
+            [shape_in[0], shape_in[1], s1 - s0],
+            [shape_out[0], shape_out[1], s1 - s0],
+        );
         check_shape(name, input.shape(), shape_in)?;
         let v = contiguous(&input, name)?;
         let out = output(py, out, shape_out)?;
         {
             let mut w = out.readwrite();
             let o = w.as_slice_mut().map_err(|_| not_contiguous("out"))?;
-            run_kernel(py, self.pool.as_ref(), |c| product(&self.inner, v, o, c))?;
+            run_kernel(py, self.pool.as_ref(), |c| {
+                product(&self.inner, v, o, s0..s1, c)
+            })?;
         }
         Ok(out)
     }

@@ -113,6 +113,10 @@ class DistributedOperator:
         slab) summed over the ranks in rank order."""
         return float(sum(self.comm.allgather(float(value_of_owned(self.owned)))))
 
+    def image_total(self, per_view):
+        """Per-view sums of whole images: the same on every rank already."""
+        return per_view
+
     def dot(self, a, b) -> float:
         """``⟨a, b⟩`` of two slabs over the whole volume (float64)."""
         o = self.owned
@@ -145,3 +149,57 @@ class DistributedOperator:
             ymax = self.comm.allreduce(float(np.abs(y).max()), op=MPI.MAX)
             x = (y / max(ymax, 1e-30)).astype(np.float32)
         return min(2.0 * 1.01 * lam, bound) if lam > 0 else bound
+
+
+class DistributedSliceOperator:
+    """The slice fast path over the ranks of ``comm``: the slices are
+    independent 2D problems, so each rank takes a run of them, volumes and
+    images alike; no images are composited, only FISTA's sums (and the
+    residual per view) are added over the ranks. ``slice_op``: the one-node
+    slice operator (``tomo._SliceOperator``)."""
+
+    def __init__(self, slice_op, comm):
+        self.comm = comm
+        self.op = slice_op
+        self.native = slice_op.native
+        n = slice_op.volume_shape[-1]
+        run = Slabs(n, comm)
+        self.s0, self.s1 = run.z0, run.z1
+        self.volume_shape = (*slice_op.volume_shape[:-1], self.s1 - self.s0)
+        self.image_shape = (*slice_op.image_shape[:-1], self.s1 - self.s0)
+
+    def forward(self, x, out=None):
+        return self.native.forward(x, out, (self.s0, self.s1))
+
+    def adjoint(self, b, out=None):
+        return self.native.adjoint(b, out, (self.s0, self.s1))
+
+    def volume_in(self, x):
+        return np.ascontiguousarray(self.op.volume_in(x)[..., self.s0:self.s1])
+
+    def volume_out(self, x):
+        """The whole volume on every rank (``[z, y, x]``)."""
+        whole = np.concatenate(self.comm.allgather(np.ascontiguousarray(x)), axis=-1)
+        return self.op.volume_out(whole)
+
+    def images_in(self, b):
+        return np.ascontiguousarray(self.op.images_in(b)[..., self.s0:self.s1])
+
+    def total(self, value_of_owned):
+        return float(sum(self.comm.allgather(float(value_of_owned(slice(None))))))
+
+    def image_total(self, per_view):
+        """Per-view sums over this rank's slices, added over the ranks."""
+        return np.sum(self.comm.allgather(np.asarray(per_view, np.float64)), axis=0)
+
+    def momentum(self, y, new, old, beta):
+        dd, nn = _native.fista_momentum(y, new, old, beta)
+        sums = self.comm.allgather((dd, nn))
+        return float(sum(s[0] for s in sums)), float(sum(s[1] for s in sums))
+
+    def lipschitz(self, iterations: int = 10) -> float:
+        """The one-node estimate (it comes from one slice's block, which all
+        slices share)."""
+        from ..tomo import _lipschitz
+
+        return _lipschitz(self.op, iterations)

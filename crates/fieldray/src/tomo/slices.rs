@@ -18,6 +18,7 @@ use crate::cancel::Cancel;
 use crate::geometry::{Ray, V3};
 use crate::{ensure_shape, ensure_value, Result};
 use rayon::prelude::*;
+use std::ops::Range;
 
 /// A sparse matrix in compressed rows: row `r` holds `(index, weight)` at
 /// `ptr[r] .. ptr[r + 1]`.
@@ -456,7 +457,31 @@ impl SliceProjector {
     /// pixel][slice]`, the detector pixels being the image columns (or
     /// rows); every value is written, slices that no image line sees are zero.
     pub fn forward_into(&self, v: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
-        self.apply(&self.by_ray, ("x", v), out, cancel)
+        self.apply(&self.by_ray, ("x", v), out, 0..self.slices, cancel)
+    }
+
+    /// [`Self::forward_into`] for the slices `range` only (arrays as wide
+    /// as the range in the slice axis): one rank's slices when the slice
+    /// path is split over ranks (the slices are independent).
+    pub fn forward_range(
+        &self,
+        v: &[f32],
+        out: &mut [f32],
+        range: Range<usize>,
+        cancel: &Cancel,
+    ) -> Result<()> {
+        self.apply(&self.by_ray, ("x", v), out, range, cancel)
+    }
+
+    /// [`Self::adjoint_into`] for the slices `range` only.
+    pub fn adjoint_range(
+        &self,
+        b: &[f32],
+        out: &mut [f32],
+        range: Range<usize>,
+        cancel: &Cancel,
+    ) -> Result<()> {
+        self.apply(&self.by_voxel, ("b", b), out, range, cancel)
     }
 
     /// `Mᵀ b` into `out`, with `b` laid out as [`Self::forward_into`]'s
@@ -464,18 +489,25 @@ impl SliceProjector {
     /// (the operator is block-diagonal by slice, so zeroing them in the
     /// result is the transpose of zeroing them in the forward's).
     pub fn adjoint_into(&self, b: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
-        self.apply(&self.by_voxel, ("b", b), out, cancel)
+        self.apply(&self.by_voxel, ("b", b), out, 0..self.slices, cancel)
     }
 
-    /// `out = m · input` over all slices, unobserved slices zeroed.
+    /// `out = m · input` over the slices `range`, unobserved slices zeroed.
     fn apply(
         &self,
         m: &Csr,
         (name, input): (&'static str, &[f32]),
         out: &mut [f32],
+        range: Range<usize>,
         cancel: &Cancel,
     ) -> Result<()> {
-        let n = self.slices;
+        ensure_value!(
+            range.start < range.end && range.end <= self.slices,
+            "slices",
+            format!("a range of slices in 0..{}", self.slices),
+            format!("{range:?}")
+        );
+        let n = range.len();
         let (rows, cols) = (m.ptr.len() - 1, m.columns);
         ensure_shape!(
             input.len() == cols * n,
@@ -490,17 +522,18 @@ impl SliceProjector {
             out.len()
         );
         m.product(input, n, out, cancel)?;
-        self.mask(out);
+        self.mask(out, &self.observed[range]);
         Ok(())
     }
 
-    /// Zero the unobserved slices of every row.
-    fn mask(&self, rows: &mut [f32]) {
-        if self.observed.iter().all(|&o| o) {
+    /// Zero the unobserved slices of every row (`observed`: per slice of
+    /// the rows' width).
+    fn mask(&self, rows: &mut [f32], observed: &[bool]) {
+        if observed.iter().all(|&o| o) {
             return;
         }
-        for row in rows.chunks_mut(self.slices) {
-            for (o, &seen) in row.iter_mut().zip(&self.observed) {
+        for row in rows.chunks_mut(observed.len()) {
+            for (o, &seen) in row.iter_mut().zip(observed) {
                 if !seen {
                     *o = 0.0;
                 }
