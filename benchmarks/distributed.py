@@ -16,11 +16,19 @@ per iteration:
   plus the allgathers of the dot products, against the n³/N cells a rank
   computes on.
 
+With ``--tomo``, FISTA reconstructions (``tomo.reconstruct(..., comm=)``,
+Section 7.6) instead: the 3D path (spherical views) and the slice path (exact
+axial views), seconds per iteration on one node with 2 threads against 2
+ranks × 1 thread, and Fig. 7.13's breakdown of a 3D-path iteration on 2 ranks
+(projection, compositing, back-projection, shared planes, the rest: FISTA's
+vector operations and records).
+
 Every case runs in its own mpiexec (or plain) process. Ranks beyond the
 cores (4 on a 2-core laptop) count for the message volume, not for time.
 
     python benchmarks/distributed.py [--sizes 128,256] [--ranks 1,2,4]
                                      [--iterations 30]
+    python benchmarks/distributed.py --tomo [--tomo-size 96] [--tomo-views 48]
 """
 
 from __future__ import annotations
@@ -44,7 +52,78 @@ MPI_ENV = {"FIELDRAY_THREADS": "1", "OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREAD
            "MPIR_CVAR_ENABLE_HEAVY_YIELD": "1", "MPIR_CVAR_POLLS_BEFORE_YIELD": "1"}
 
 
+def tomo_worker(spec):
+    import fieldray.tomo as T
+
+    n, v = spec["n"], spec["views"]
+    z, y, x = np.indices((n, n, n))
+    r = np.sqrt((x - n / 2) ** 2 + (y - n / 2) ** 2 + (z - n / 2) ** 2)
+    vol = np.exp(-((r - 0.3 * n) ** 2) / (0.01 * n * n)).astype(np.float32)
+    views = T.spherical_views(v, seed=1) if spec["path"] == "3d" else T.axial_views(v)
+    P = T.Projector(vol.shape, views, (n, n))
+    b = P.forward(vol)[0]  # the nebula case: one image for every view
+    lip = T.lipschitz_constant(P)  # outside the timing, as the slice path's matrices
+    P._slices()
+    comm, ops = None, []
+    if spec["ranks"] is not None:
+        from mpi4py import MPI
+
+        from fieldray.distributed import tomo as dist
+
+        comm = MPI.COMM_WORLD
+        init = dist.DistributedOperator.__init__
+
+        def recorded(self, *a, **k):
+            init(self, *a, **k)
+            ops.append(self)
+
+        dist.DistributedOperator.__init__ = recorded
+        comm.Barrier()
+    x, info = T.reconstruct(b, P, iterations=spec["iterations"], lipschitz=lip, comm=comm)
+    parts = {}
+    for op in ops:
+        for k, t in op.seconds.items():
+            parts[k] = parts.get(k, 0.0) + t
+    if comm is not None and comm.rank != 0:  # rank 0's own parts and time
+        return
+    json.dump(dict(seconds=info.seconds, iterations=info.iterations, parts=parts,
+                   slice_axis=P.slice_axis), open(spec["out"], "w"))
+
+
+def tomo_section(args):
+    n, v, its = args.tomo_size, args.tomo_views, args.tomo_iterations
+    print(f"#### Tomography over ranks: FISTA, {n}³ volume, {v} views of {n}×{n} pixels, "
+          f"{its} iterations (seconds per iteration including the start's projections; "
+          f"the Lipschitz constant and the slice path's matrices made before)\n")
+    print("| path | one node, 2 threads s/it | 2 ranks × 1 thread s/it | 2 ranks / 2 threads "
+          "(speed) |")
+    print("|---|---|---|---|")
+    breakdown = None
+    for path in ("3d", "slices"):
+        spec = dict(task="tomo", n=n, views=v, iterations=its, path=path)
+        one = launch(spec, env={"FIELDRAY_THREADS": "2"})
+        two = launch(spec, ranks=2)
+        a, b = one["seconds"] / its, two["seconds"] / its
+        print(f"| {path} ({one['slice_axis'] or 'spherical views'}) | {a:.3f} | {b:.3f} | "
+              f"**{a / b:.2f}** |")
+        if path == "3d":
+            breakdown = two
+    print("\n#### Fig. 7.13's breakdown of the 3D path on 2 ranks (rank 0, seconds per "
+          "iteration, the start's two projections spread over the iterations)\n")
+    print("| part | s/it | share |")
+    print("|---|---|---|")
+    total = breakdown["seconds"] / its
+    parts = {k: t / its for k, t in breakdown["parts"].items()}
+    parts["FISTA vector operations, records, the rest"] = total - sum(parts.values())
+    for k, t in parts.items():
+        print(f"| {k} | {t:.3f} | {100 * t / total:.0f} % |")
+    print(f"| **iteration** | {total:.3f} | |")
+
+
 def worker(spec):
+    if spec.get("task") == "tomo":
+        tomo_worker(spec)
+        return
     import fieldray.poisson as P
 
     n, its = spec["n"], spec["iterations"]
@@ -116,12 +195,26 @@ def main():
     p.add_argument("--sizes", default="128,256")
     p.add_argument("--ranks", default="1,2,4")
     p.add_argument("--iterations", type=int, default=30)
+    p.add_argument("--tomo", action="store_true", help="the tomography section instead")
+    p.add_argument("--tomo-size", type=int, default=96)
+    p.add_argument("--tomo-views", type=int, default=48)
+    p.add_argument("--tomo-iterations", type=int, default=6)
     p.add_argument("--_worker", help=argparse.SUPPRESS)
     args = p.parse_args()
     if args._worker:
         worker(json.load(open(args._worker)))
         return
     from machine import describe
+
+    if args.tomo:
+        print(f"Machine: `{describe()}`.")
+        print(f"Command: `python benchmarks/distributed.py {shlex.join(sys.argv[1:])}` "
+              f"({time.strftime('%Y-%m-%d')}; ranks with "
+              f"{' '.join(f'{k}={v}' for k, v in MPI_ENV.items())}).\n")
+        t0 = time.perf_counter()
+        tomo_section(args)
+        print(f"\n({time.perf_counter() - t0:.0f} s)")
+        return
 
     sizes = [int(s) for s in args.sizes.split(",")]
     ranks = [int(r) for r in args.ranks.split(",")]

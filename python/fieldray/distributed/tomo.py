@@ -20,6 +20,9 @@ plane once, on the rank that owns it (the lower of two that share it).
 
 from __future__ import annotations
 
+import time
+from collections import defaultdict
+
 import numpy as np
 
 from .. import _native
@@ -55,12 +58,18 @@ class DistributedOperator:
         self.counts = [len(range(r, self.n_views, self.size)) for r in range(self.size)]
         #: planes this rank counts in sums (a shared plane: the lower rank's)
         self.owned = slice(0, self.volume_shape[0] - (1 if self.rank < self.size - 1 else 0))
+        #: seconds spent per part (Fig. 7.13's breakdown): projection,
+        #: compositing, back-projection, shared planes
+        self.seconds = defaultdict(float)
 
     # -- the operator ----------------------------------------------------------------
     def forward(self, x, out=None):
         from mpi4py import MPI
 
+        t0 = time.perf_counter()
         part = self.sub._native.forward(np.ascontiguousarray(x, np.float32))
+        t1 = time.perf_counter()
+        self.seconds["projection"] += t1 - t0
         pix = int(np.prod(self.image_shape))
         send = np.ascontiguousarray(part[self.order]).reshape(-1)
         mine = np.empty(self.counts[self.rank] * pix, np.float32)
@@ -69,11 +78,16 @@ class DistributedOperator:
         self.comm.Allgatherv(mine, [total, [c * pix for c in self.counts]])
         out = np.empty((self.n_views, *self.image_shape), np.float32) if out is None else out
         out[self.order] = total.reshape(self.n_views, *self.image_shape)
+        self.seconds["compositing (reduce-scatter, all-gather)"] += time.perf_counter() - t1
         return out
 
     def adjoint(self, b, out=None):
+        t0 = time.perf_counter()
         a = self.sub._native.adjoint(np.ascontiguousarray(b, np.float32))
+        t1 = time.perf_counter()
         self._add_shared(a)
+        self.seconds["back-projection"] += t1 - t0
+        self.seconds["shared planes"] += time.perf_counter() - t1
         if out is not None:
             out[...] = a
             return out
