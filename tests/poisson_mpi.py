@@ -22,7 +22,7 @@ for name, case in spec.items():
     for pc in case["preconds"]:
         for overlap in (True, False):
             x, info = P.solve(b, dom, precond=pc, rtol=case["rtol"], comm=comm,
-                              overlap=overlap, planes=planes)
+                              overlap=overlap, planes=planes, block=case["block"])
             key = f"{name}/{pc}/{'ov' if overlap else 'no'}"
             # Every rank returns the same: compare with rank 0's.
             same = comm.allgather((x.tobytes(), info.iterations, info.true_residual))

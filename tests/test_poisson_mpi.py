@@ -36,19 +36,20 @@ def _cases():
     t2 = np.zeros((41, 29), np.int8)
     t2[10:18, 6:11] = P.SOLID
     t2[25:27, :20] = P.SOLID
+    # (block: block-ssor's block, dividing the cells of a plane)
     specs = {
         "box3d": (t3, (1.0, 0.8, 1.2), "solid",
-                  {"2": [1, 21], "4": [5, 1, 9, 7]}),
-        "plane2d": (t2, 1.0, "air", {"2": [30, 11], "4": [1, 20, 1, 19]}),
-        "even3d": (np.zeros((16, 12, 10), np.int8), 1.0, "air", {}),
+                  {"2": [1, 21], "4": [5, 1, 9, 7]}, 51),
+        "plane2d": (t2, 1.0, "air", {"2": [30, 11], "4": [1, 20, 1, 19]}, 29),
+        "even3d": (np.zeros((16, 12, 10), np.int8), 1.0, "air", {}, 40),
     }
-    for name, (types, spacing, outside, planes) in specs.items():
+    for name, (types, spacing, outside, planes, block) in specs.items():
         b = rng.standard_normal(types.shape)
         b[types == P.AIR] = rng.uniform(-1, 1, int((types == P.AIR).sum()))  # Dirichlet values
         arrays[f"{name}/types"] = types
         arrays[f"{name}/b"] = b
-        cases[name] = {"spacing": spacing, "outside": outside, "planes": planes,
-                       "rtol": 1e-12, "preconds": ["none", "jacobi", "ip"]}
+        cases[name] = {"spacing": spacing, "outside": outside, "planes": planes, "block": block,
+                       "rtol": 1e-12, "preconds": ["none", "jacobi", "ip", "block-ssor"]}
     return cases, arrays
 
 
@@ -62,7 +63,8 @@ def setup(tmp_path_factory):
     for name, c in cases.items():
         dom = P.Domain(arrays[f"{name}/types"], c["spacing"], c["outside"])
         for pc in c["preconds"]:
-            refs[f"{name}/{pc}"] = P.solve(arrays[f"{name}/b"], dom, precond=pc, rtol=c["rtol"])
+            refs[f"{name}/{pc}"] = P.solve(arrays[f"{name}/b"], dom, precond=pc, rtol=c["rtol"],
+                                           block=c["block"])
     return tmp, path, refs
 
 
@@ -128,6 +130,8 @@ def test_options_the_ranks_cannot_share_are_clear_errors():
         P.solve(b, dom, dtype=np.float32, comm=comm)
     with pytest.raises(ValueError, match="planes"):
         P.solve(b, dom, comm=comm, planes=[2, 4])
+    with pytest.raises(ValueError, match="block"):  # 7 does not divide the 20-cell planes
+        P.solve(b, dom, precond="block-ssor", block=7, comm=comm)
     walls = P.Domain.box((6, 5, 4), outside="solid")  # pure Neumann: floating
     with pytest.raises(ValueError, match="Neumann"):
         P.solve(b, walls, comm=comm)

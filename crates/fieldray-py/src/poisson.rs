@@ -1,7 +1,7 @@
 //! Bindings of `fieldray::poisson`: the domain, its operator, the
 //! preconditioners and the solver.
 
-use crate::kernel::{make_pool, run_kernel};
+use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::poisson::kernels::Fused;
 use fieldray::poisson::{
     self, kernels, BlockSsor, Domain, Identity, IncompletePoisson, Jacobi, Multigrid, Outside,
@@ -255,7 +255,11 @@ impl PyDomain {
         Ok(PyArray1::from_vec(py, dots))
     }
 
-    /// `h = M⁻¹ r` on rows `r0..r1` for a stencil preconditioner.
+    /// `h = M⁻¹ r` on rows `r0..r1` for a stencil preconditioner; for
+    /// `block-ssor` (blocks of `block` cells that never cross a plane, so
+    /// local to a slab) on every cell of this slab domain.
+    #[pyo3(signature = (precond, r, h, r0, r1, omega=1.0, block=128))]
+    #[allow(clippy::too_many_arguments)]
     fn slab_precondition(
         &self,
         py: Python<'_>,
@@ -264,12 +268,19 @@ impl PyDomain {
         mut h: PyReadwriteArray1<'_, f64>,
         r0: usize,
         r1: usize,
+        omega: f64,
+        block: usize,
     ) -> PyResult<()> {
         let dom = &self.inner;
-        let kind = fused_kind(precond)?;
         let rows = self.rows(r0, r1)?;
         let n = dom.len();
         let (r, h) = (flat(&r, n, "r")?, flat_mut(&mut h, n, "h")?);
+        if precond == "block-ssor" {
+            let pc = BlockSsor::new(omega, block).map_err(to_pyerr)?;
+            py.detach(|| Preconditioner::<f64>::apply(&pc, dom, r, h));
+            return Ok(());
+        }
+        let kind = fused_kind(precond)?;
         py.detach(|| kernels::apply_fused_rows(dom, rows, kind, r, h));
         Ok(())
     }

@@ -27,7 +27,10 @@ exactly); pass 2 reads ``r − α t``, so ``r'`` goes into ``r``'s ghost with
 ``t``'s ghost zero.
 
 Distributed here: the stencil preconditioners ``none``, ``jacobi`` and
-``ip``, on domains without floating (pure Neumann) regions.
+``ip``, and ``block-ssor`` with blocks that never cross a plane (``block``
+dividing the plane's cells: then every block lies in one slab, and pass 2
+is the one-node solver's unfused update with the blocks applied per slab);
+on domains without floating (pure Neumann) regions.
 """
 
 from __future__ import annotations
@@ -40,8 +43,10 @@ import numpy as np
 
 from .slabs import Slabs
 
-#: The preconditioners that are local stencils (applied per slab exactly).
-PRECONDITIONERS = ("none", "jacobi", "ip")
+#: The preconditioners that are local to a slab (applied per slab exactly).
+PRECONDITIONERS = ("none", "jacobi", "ip", "block-ssor")
+#: ... of which these are stencils the update pass evaluates in place.
+STENCILS = ("none", "jacobi", "ip")
 #: Restarts from the true residual before giving up (as the one-node solver).
 MAX_RESTARTS = 4
 
@@ -101,7 +106,7 @@ class _Slab:
 
 
 def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, callback,
-          comm, overlap: bool = True, planes=None):
+          comm, overlap: bool = True, planes=None, omega: float = 1.0, block: int = 128):
     """:func:`fieldray.poisson.solve` over the ranks of ``comm`` (each rank
     given the whole problem): the whole solution and the same
     :class:`~fieldray.poisson.SolveInfo` on every rank. ``planes``: each
@@ -121,6 +126,11 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
             raise ValueError(f"domain: {domain.n_floating} FLUID region(s) without Dirichlet "
                              "contact (pure Neumann) are not solved over ranks yet; solve on "
                              "one rank (comm=None)")
+        plane = int(np.prod(domain.shape[1:]))
+        if precond == "block-ssor" and (block > plane or plane % block):
+            raise ValueError(f"block: with comm, block-ssor's blocks must not cross a plane "
+                             f"of {plane} cells (so that each lies in one slab): give a block "
+                             f"that divides {plane}, got {block}")
         slabs = Slabs(domain.shape[0], comm, planes)
         sl = _Slab(domain, slabs)
         bf = domain._flat(b, "b")
@@ -141,7 +151,7 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
     if x0f is not None:
         x[sl.fluid] = x0f[cells][sl.fluid]
     setup = time.perf_counter() - t_setup
-    it = _Iteration(sl, precond, overlap)
+    it = _Iteration(sl, precond, overlap, omega, block)
     residuals = []
     r, true_norm = it.true_residual(rhs, x)
     residuals.append(true_norm)
@@ -223,8 +233,10 @@ def _describe(reason: str) -> str:
 class _Iteration:
     """The passes of one rank's PCG iteration with their halo exchanges."""
 
-    def __init__(self, sl: _Slab, precond: str, overlap: bool):
+    def __init__(self, sl: _Slab, precond: str, overlap: bool, omega: float = 1.0,
+                 block: int = 128):
         self.sl, self.precond, self.overlap = sl, precond, overlap
+        self.omega, self.block = float(omega), int(block)
         self.slabs = sl.slabs
         self.bnd = sl.boundary()
         lo = sl.p0 + (1 if sl.p0 in self.bnd else 0)
@@ -293,6 +305,8 @@ class _Iteration:
 
     def update(self, alpha, d, t, x, r):
         """Pass 2: ``(r', h, r'·h, r'·r')``; ``x`` in place."""
+        if self.precond not in STENCILS:
+            return self._update_unfused(alpha, d, t, x, r)
         sl = self.sl
         P = sl.planes
         r_new, h = self._r_spare, self._h
@@ -317,13 +331,27 @@ class _Iteration:
         self._r_spare = r
         return r_new, h, *self._sum_rows(pairs[:, 0], pairs[:, 1])
 
-    def precondition(self, r):
+    def _update_unfused(self, alpha, d, t, x, r):
+        """Pass 2 as the one-node solver runs it for a preconditioner it does
+        not fuse: ``x += α d``, ``r' = r − α t`` (element-wise), then
+        ``h = M⁻¹ r'`` (block-local: no exchange) and the two dots."""
+        own = self.sl.owned_cells
+        r_new = self._r_spare
+        x[own] += alpha * d[own]
+        r_new[own] = r[own] - alpha * t[own]
+        h = self.precondition(r_new, exchange=False)
+        self._r_spare = r
+        rh, rr = self._sum_rows(np.dot(r_new[own], h[own]), np.dot(r_new[own], r_new[own]))
+        return r_new, h, rh, rr
+
+    def precondition(self, r, exchange: bool = True):
         """``h = M⁻¹ r`` on the owned rows (``r``'s ghosts exchanged first)."""
         sl = self.sl
-        self.slabs.exchange(sl.planes(r)[sl.halo])
+        if exchange and self.precond in STENCILS:  # a stencil reads the ghosts
+            self.slabs.exchange(sl.planes(r)[sl.halo])
         h = self._h
         r0, r1 = sl.rows(sl.p0, sl.p1)
-        sl.native.slab_precondition(self.precond, r, h, r0, r1)
+        sl.native.slab_precondition(self.precond, r, h, r0, r1, self.omega, self.block)
         return h
 
     def true_residual(self, rhs, x):
