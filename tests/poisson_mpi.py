@@ -31,7 +31,7 @@ for name, case in spec.items():
                 results[key] = x
                 results[key + "/residuals"] = info.residuals
                 stats[key] = {"iterations": info.iterations, "converged": info.converged,
-                              "reason": info.reason}
+                              "reason": info.reason, "projected": info.projected}
 if comm.rank == 0:
     np.savez(out, **results)
     json.dump(stats, open(out + ".json", "w"))

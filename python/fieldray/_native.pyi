@@ -186,6 +186,8 @@ class PoissonDomain:
     def n_fluid(self) -> int: ...
     @property
     def n_floating(self) -> int: ...
+    # Per cell: its floating component, or 2**32 - 1.
+    def floating_labels(self) -> _Array1[np.uint32]: ...
     # Vectors are float64, one value per cell.
     def rhs(self, b: _Array1[np.float64]) -> _Array1[np.float64]: ...
     def apply(self, x: _Array1[np.float64]) -> _Array1[np.float64]: ...
@@ -224,11 +226,13 @@ class PoissonDomain:
     ) -> _Array1[np.float64]: ...
     def slab_precondition(
         self,
-        precond: Literal["none", "jacobi", "ip"],
+        precond: Literal["none", "jacobi", "ip", "block-ssor"],
         r: _Array1[np.float64],
         h: _Array1[np.float64],
         r0: int,
         r1: int,
+        omega: float = 1.0,
+        block: int = 128,
     ) -> None: ...
     def slab_apply(
         self, v: _Array1[np.float64], out: _Array1[np.float64], r0: int, r1: int

@@ -198,9 +198,11 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     :mod:`fieldray.distributed.poisson`): every rank returns the whole
     solution and the same ``info``. There ``precond`` is ``none``,
     ``jacobi``, ``ip`` or ``block-ssor`` (with ``block`` dividing the cells
-    of a plane, so that no block crosses slabs), ``dtype`` float64; ``planes`` gives each rank's
-    number of planes (default: as even as possible) and ``overlap=False``
-    exchanges the ghost planes before computing instead of meanwhile.
+    of a plane, so that no block crosses slabs) and ``dtype`` float64;
+    floating regions are solved in the zero-mean space as on one rank;
+    ``planes`` gives each rank's number of planes (default: as even as
+    possible) and ``overlap=False`` exchanges the ghost planes before
+    computing instead of meanwhile.
     """
     if not isinstance(domain, Domain):
         raise TypeError(f"domain: expected a fieldray.poisson.Domain, got {type(domain).__name__}")

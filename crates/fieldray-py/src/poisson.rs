@@ -146,6 +146,12 @@ impl PyDomain {
         self.inner.n_floating()
     }
 
+    /// Per cell: its floating component (pure Neumann: the solution there is
+    /// fixed to zero mean), or 2³² − 1.
+    fn floating_labels<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u32>> {
+        PyArray1::from_vec(py, self.inner.floating_labels())
+    }
+
     /// The homogeneous right-hand side (Dirichlet values folded in).
     fn rhs<'py>(
         &self,

@@ -29,8 +29,10 @@ exactly); pass 2 reads ``r − α t``, so ``r'`` goes into ``r``'s ghost with
 Distributed here: the stencil preconditioners ``none``, ``jacobi`` and
 ``ip``, and ``block-ssor`` with blocks that never cross a plane (``block``
 dividing the plane's cells: then every block lies in one slab, and pass 2
-is the one-node solver's unfused update with the blocks applied per slab);
-on domains without floating (pure Neumann) regions.
+is the one-node solver's unfused update with the blocks applied per slab).
+Floating (pure-Neumann) regions are solved in the zero-mean space as on one
+node: their means are removed from ``b``, from every preconditioned residual
+and from the solution, the sums per region added over the ranks.
 """
 
 from __future__ import annotations
@@ -105,6 +107,34 @@ class _Slab:
         return out
 
 
+class _Floating:
+    """The floating regions' null space over the ranks: each region's mean
+    over its cells (summed per rank in cell order, then over the ranks in
+    rank order) removed from the owned cells of a vector."""
+
+    NONE = np.iinfo(np.uint32).max
+
+    def __init__(self, domain, sl: _Slab):
+        labels = np.asarray(domain._native.floating_labels())
+        self.k = int(domain.n_floating)
+        self.sizes = np.bincount(labels[labels != self.NONE], minlength=self.k)
+        cells = slice(sl.e0 * sl.plane, (sl.e0 + sl.shape[0]) * sl.plane)
+        self.own = sl.owned_cells
+        mine = labels[cells][self.own]
+        self.where = np.flatnonzero(mine != self.NONE)
+        self.labels = mine[self.where].astype(np.intp)
+        self.comm = sl.slabs.comm
+
+    def project(self, v) -> float:
+        """Remove the means in place; the largest mean removed."""
+        own = v[self.own]
+        sums = np.bincount(self.labels, weights=own[self.where], minlength=self.k)
+        total = np.sum(self.comm.allgather(sums), axis=0)
+        means = total / self.sizes
+        own[self.where] -= means[self.labels]
+        return float(np.abs(means).max())
+
+
 def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, callback,
           comm, overlap: bool = True, planes=None, omega: float = 1.0, block: int = 128):
     """:func:`fieldray.poisson.solve` over the ranks of ``comm`` (each rank
@@ -122,10 +152,6 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
             raise ValueError(f"precond: expected one of {', '.join(PRECONDITIONERS)} with "
                              f"comm (the stencil preconditioners, exact per slab), got "
                              f"{precond!r}")
-        if domain.n_floating > 0:
-            raise ValueError(f"domain: {domain.n_floating} FLUID region(s) without Dirichlet "
-                             "contact (pure Neumann) are not solved over ranks yet; solve on "
-                             "one rank (comm=None)")
         plane = int(np.prod(domain.shape[1:]))
         if precond == "block-ssor" and (block > plane or plane % block):
             raise ValueError(f"block: with comm, block-ssor's blocks must not cross a plane "
@@ -144,6 +170,8 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
     cells = slice(sl.e0 * sl.plane, (sl.e0 + sl.shape[0]) * sl.plane)
     rhs = np.asarray(sl.native.rhs(np.ascontiguousarray(bf[cells])))
     rhs = np.where(sl.fluid, rhs, 0.0)
+    floating = _Floating(domain, sl) if domain.n_floating > 0 else None
+    projected = floating.project(rhs) if floating is not None else 0.0
     own = sl.owned_cells
     b_norm = math.sqrt(slabs.sum(float(np.dot(rhs[own], rhs[own]))))
     tol = max(rtol * b_norm, atol)
@@ -151,7 +179,7 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
     if x0f is not None:
         x[sl.fluid] = x0f[cells][sl.fluid]
     setup = time.perf_counter() - t_setup
-    it = _Iteration(sl, precond, overlap, omega, block)
+    it = _Iteration(sl, precond, overlap, omega, block, floating)
     residuals = []
     r, true_norm = it.true_residual(rhs, x)
     residuals.append(true_norm)
@@ -200,6 +228,8 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
                 break  # restart from the true residual
             beta = rho_new / rho
             rho = rho_new
+    if floating is not None:
+        floating.project(x)
     if reason != "converged":
         true_norm = it.true_residual(rhs, x)[1]
     seconds = time.perf_counter() - t_setup  # as the one-node solver: setup included
@@ -212,7 +242,8 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
         iterations=iterations, residuals=np.asarray(residuals),
         converged=reason in ("converged", "zero_rhs"), reason=_describe(reason),
         seconds=seconds, setup_seconds=setup, true_residual=true_norm, tolerance=tol,
-        b_norm=b_norm, precond=precond, dtype="float64", restarts=restarts, projected=0.0,
+        b_norm=b_norm, precond=precond, dtype="float64", restarts=restarts,
+        projected=projected,
         shape=domain.shape)
     return whole.reshape(domain.shape), info
 
@@ -234,8 +265,9 @@ class _Iteration:
     """The passes of one rank's PCG iteration with their halo exchanges."""
 
     def __init__(self, sl: _Slab, precond: str, overlap: bool, omega: float = 1.0,
-                 block: int = 128):
+                 block: int = 128, floating=None):
         self.sl, self.precond, self.overlap = sl, precond, overlap
+        self.floating = floating
         self.omega, self.block = float(omega), int(block)
         self.slabs = sl.slabs
         self.bnd = sl.boundary()
@@ -305,7 +337,7 @@ class _Iteration:
 
     def update(self, alpha, d, t, x, r):
         """Pass 2: ``(r', h, r'·h, r'·r')``; ``x`` in place."""
-        if self.precond not in STENCILS:
+        if self.precond not in STENCILS or self.floating is not None:
             return self._update_unfused(alpha, d, t, x, r)
         sl = self.sl
         P = sl.planes
@@ -333,25 +365,27 @@ class _Iteration:
 
     def _update_unfused(self, alpha, d, t, x, r):
         """Pass 2 as the one-node solver runs it for a preconditioner it does
-        not fuse: ``x += α d``, ``r' = r − α t`` (element-wise), then
-        ``h = M⁻¹ r'`` (block-local: no exchange) and the two dots."""
+        not fuse (or on a singular system): ``x += α d``, ``r' = r − α t``
+        (element-wise), then ``h = M⁻¹ r'`` and the two dots."""
         own = self.sl.owned_cells
         r_new = self._r_spare
         x[own] += alpha * d[own]
         r_new[own] = r[own] - alpha * t[own]
-        h = self.precondition(r_new, exchange=False)
+        h = self.precondition(r_new)
         self._r_spare = r
         rh, rr = self._sum_rows(np.dot(r_new[own], h[own]), np.dot(r_new[own], r_new[own]))
         return r_new, h, rh, rr
 
-    def precondition(self, r, exchange: bool = True):
+    def precondition(self, r):
         """``h = M⁻¹ r`` on the owned rows (``r``'s ghosts exchanged first)."""
         sl = self.sl
-        if exchange and self.precond in STENCILS:  # a stencil reads the ghosts
+        if self.precond in STENCILS:  # a stencil reads the ghosts
             self.slabs.exchange(sl.planes(r)[sl.halo])
         h = self._h
         r0, r1 = sl.rows(sl.p0, sl.p1)
         sl.native.slab_precondition(self.precond, r, h, r0, r1, self.omega, self.block)
+        if self.floating is not None:
+            self.floating.project(h)
         return h
 
     def true_residual(self, rhs, x):

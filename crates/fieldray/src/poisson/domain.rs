@@ -415,6 +415,15 @@ impl Domain {
 
     /// Number of FLUID components without Dirichlet contact (the dimension
     /// of the operator's null space).
+    /// Per cell: the index of its floating component, or `u32::MAX` (cells
+    /// that are not FLUID, or FLUID with Dirichlet contact).
+    pub fn floating_labels(&self) -> Vec<u32> {
+        if self.floating.is_empty() {
+            return vec![u32::MAX; self.len()];
+        }
+        self.floating.clone()
+    }
+
     pub fn n_floating(&self) -> usize {
         self.floating_sizes.len()
     }
