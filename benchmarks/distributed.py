@@ -29,6 +29,12 @@ cores (4 on a 2-core laptop) count for the message volume, not for time.
     python benchmarks/distributed.py [--sizes 128,256] [--ranks 1,2,4]
                                      [--iterations 30]
     python benchmarks/distributed.py --tomo [--tomo-size 96] [--tomo-views 48]
+
+With ``--flow``: the pressure solve of ``fieldray flow``'s default scene
+(410 × 256 cells) after 20 steps, the one-node MG-PCG and IP-PCG (2 threads)
+against IP-PCG over 2 ranks (whether the 2D flow is worth distributing).
+
+    python benchmarks/distributed.py --flow
 """
 
 from __future__ import annotations
@@ -120,9 +126,55 @@ def tomo_section(args):
     print(f"| **iteration** | {total:.3f} | |")
 
 
+def flow_worker(spec):
+    import fieldray.poisson as P
+    from fieldray import flow
+
+    sim = flow.FlowSimulation()
+    for _ in range(20):
+        sim.step()
+    b = -sim.divergence() / sim.dt
+    b[sim._types == P.AIR] = 0.0
+    comm = None
+    if spec["ranks"] is not None:
+        from mpi4py import MPI
+
+        comm = MPI.COMM_WORLD
+    out = {}
+    for pc in spec["preconds"]:
+        best = None
+        for _ in range(5):
+            comm and comm.Barrier()
+            t0 = time.perf_counter()
+            _, info = P.solve(b, sim._domain, precond=pc, rtol=1e-6, x0=sim.p,
+                              **({"comm": comm} if comm else {}))
+            t = time.perf_counter() - t0
+            best = t if best is None else min(best, t)
+        out[pc] = dict(seconds=best, iterations=info.iterations)
+    if comm is None or comm.rank == 0:
+        json.dump(out, open(spec["out"], "w"))
+
+
+def flow_section():
+    one = launch(dict(task="flow", preconds=["mg", "ip"]), env={"FIELDRAY_THREADS": "2"})
+    two = launch(dict(task="flow", preconds=["ip"]), ranks=2)
+    print("#### The 2D flow's pressure solve (410 × 256 cells, warm-started, rtol 1e-6, best "
+          "of 5)\n")
+    print("| solver | ms per solve | iterations | ms per iteration |")
+    print("|---|---|---|---|")
+    rows = [("one node, 2 threads, MG-PCG (the flow's)", one["mg"]),
+            ("one node, 2 threads, IP-PCG", one["ip"]), ("2 ranks × 1 thread, IP-PCG", two["ip"])]
+    for name, r in rows:
+        print(f"| {name} | {1e3 * r['seconds']:.1f} | {r['iterations']} | "
+              f"{1e3 * r['seconds'] / r['iterations']:.3f} |")
+
+
 def worker(spec):
     if spec.get("task") == "tomo":
         tomo_worker(spec)
+        return
+    if spec.get("task") == "flow":
+        flow_worker(spec)
         return
     import fieldray.poisson as P
 
@@ -196,6 +248,7 @@ def main():
     p.add_argument("--ranks", default="1,2,4")
     p.add_argument("--iterations", type=int, default=30)
     p.add_argument("--tomo", action="store_true", help="the tomography section instead")
+    p.add_argument("--flow", action="store_true", help="the 2D flow's pressure solve instead")
     p.add_argument("--tomo-size", type=int, default=96)
     p.add_argument("--tomo-views", type=int, default=48)
     p.add_argument("--tomo-iterations", type=int, default=6)
@@ -206,6 +259,12 @@ def main():
         return
     from machine import describe
 
+    if args.flow:
+        print(f"Machine: `{describe()}`.")
+        print(f"Command: `python benchmarks/distributed.py {shlex.join(sys.argv[1:])}` "
+              f"({time.strftime('%Y-%m-%d')}).\n")
+        flow_section()
+        return
     if args.tomo:
         print(f"Machine: `{describe()}`.")
         print(f"Command: `python benchmarks/distributed.py {shlex.join(sys.argv[1:])}` "
