@@ -176,3 +176,30 @@ def test_cli_poisson_under_mpiexec_prints_the_one_process_results(tmp_path):
                           "mg"], env=ENV, capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0
     assert bad.stderr.count("fieldray poisson: error: --precond: mg") == 1, bad.stderr
+
+
+@pytest.mark.parametrize("n", [2, 4])
+def test_the_slab_local_form_reads_only_each_ranks_planes(tmp_path, n):
+    zarr = pytest.importorskip("zarr", reason="the slab form reads Zarr arrays (pip install zarr)")
+    rng = np.random.default_rng(11)
+    t = np.zeros((20, 11, 9), np.int8)
+    t[6:12, 3:8, 2:6] = P.SOLID
+    t[-2:] = P.AIR
+    b = rng.standard_normal(t.shape)
+    group = zarr.open_group(str(tmp_path / "dom.zarr"), mode="w")
+    group.create_array("types", data=t, chunks=(1, 11, 9))
+    group.create_array("b", data=b, chunks=(1, 11, 9))
+    x1, info1 = P.solve(b, P.Domain(t, (1.0, 0.8, 1.2)), precond="ip", rtol=1e-12)
+    out, stats = run_script(Path(__file__).with_name("poisson_slabs_mpi.py"), n,
+                            tmp_path / "dom.zarr", out=tmp_path / "x.npz")
+    for source in ("zarr", "callback"):
+        x = out[source]
+        assert x.shape == t.shape
+        assert np.abs(x - x1).max() <= 1e-10 * np.abs(x1).max(), source
+        assert stats[source]["iterations"] == info1.iterations, source
+    # Every rank read its own planes and at most two beyond each side, once.
+    spans = stats["callback"]["spans"]
+    assert [s[0] for s in spans] == sorted(s[0] for s in spans) and spans[-1][1] == 20
+    for z0, z1, reads in spans:
+        want = (max(z0 - 2, 0), min(z1 + 2, 20))
+        assert [tuple(r) for r in reads] == [want, want], (z0, z1, reads)  # types, then b

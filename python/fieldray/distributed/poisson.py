@@ -57,30 +57,35 @@ class _Slab:
     """One rank's slab: its planes with ghosts as a core domain, and the
     rows of its owned, interior and boundary planes."""
 
-    def __init__(self, domain, slabs: Slabs):
+    def __init__(self, read_types, slabs: Slabs, spacing: tuple, outside: str):
         from .. import _native
 
-        t = domain.cell_types
         self.slabs = slabs
         # Two planes of cell types beyond each side: a ghost cell's diagonal
         # (which the ip stencil reads) depends on the plane past it. Values
         # travel only in the first ghost plane.
-        e0, e1 = max(slabs.z0 - 2, 0), min(slabs.z1 + 2, slabs.n)
+        e0, e1 = self.extent(slabs)
         self.e0 = e0
-        local = np.ascontiguousarray(t[e0:e1])
+        local = np.ascontiguousarray(read_types(e0, e1), dtype=np.int8)
         self.shape = local.shape
         self.plane = int(np.prod(local.shape[1:]))  # cells per plane
         self.rows_per_plane = local.shape[1] if local.ndim == 3 else 1
-        sp3 = domain.spacing + (1.0,) * (3 - domain.ndim)
+        sp3 = tuple(spacing) + (1.0,) * (3 - local.ndim)
         self.native = _native.PoissonDomain(
-            local.reshape((1,) * (3 - local.ndim) + local.shape), domain.ndim == 2, sp3,
-            domain.outside)
-        self.fluid = local.reshape(-1) == 0
+            local.reshape((1,) * (3 - local.ndim) + local.shape), local.ndim == 2, sp3,
+            outside)
+        self.native_types = local.reshape(-1)
+        self.fluid = self.native_types == 0
         self.p0, self.p1 = slabs.z0 - e0, slabs.z1 - e0  # owned local planes
         #: the owned planes with their ghosts, as the halo exchange sees them
         self.halo = slice(slabs.g0 - e0, slabs.g1 - e0)
         self.ghosts = [g for g in (self.p0 - 1, self.p1) if self.halo.start <= g < self.halo.stop]
         self.n = local.size
+
+    @staticmethod
+    def extent(slabs: Slabs) -> tuple[int, int]:
+        """The planes a rank reads: its own, and two beyond each side."""
+        return max(slabs.z0 - 2, 0), min(slabs.z1 + 2, slabs.n)
 
     def rows(self, p0: int, p1: int) -> tuple[int, int]:
         return p0 * self.rows_per_plane, p1 * self.rows_per_plane
@@ -135,30 +140,34 @@ class _Floating:
         return float(np.abs(means).max())
 
 
+def _check_args(precond: str, plane: int, block: int) -> None:
+    if precond not in PRECONDITIONERS:
+        raise ValueError(f"precond: expected one of {', '.join(PRECONDITIONERS)} with comm "
+                         f"(the preconditioners exact per slab), got {precond!r}")
+    if precond == "block-ssor" and (block > plane or plane % block):
+        raise ValueError(f"block: with comm, block-ssor's blocks must not cross a plane of "
+                         f"{plane} cells (so that each lies in one slab): give a block that "
+                         f"divides {plane}, got {block}")
+
+
 def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, callback,
           comm, overlap: bool = True, planes=None, omega: float = 1.0, block: int = 128):
     """:func:`fieldray.poisson.solve` over the ranks of ``comm`` (each rank
     given the whole problem): the whole solution and the same
     :class:`~fieldray.poisson.SolveInfo` on every rank. ``planes``: each
     rank's number of planes (axis 0); ``overlap``: Fig. 8.2's overlapped
-    halo exchange (``False``: the n.o. variant)."""
+    halo exchange (``False``: the n.o. variant); ``omega``, ``block``: the
+    block-SSOR preconditioner's."""
     from ..collective import check_same_everywhere, raise_if_any_failed
-    from ..poisson import AIR, SOLID, SolveInfo
+    from ..poisson import AIR, SOLID
 
     t_setup = time.perf_counter()
     error = None
     try:  # every rank learns of a bad argument on any rank: no rank waits alone
-        if precond not in PRECONDITIONERS:
-            raise ValueError(f"precond: expected one of {', '.join(PRECONDITIONERS)} with "
-                             f"comm (the stencil preconditioners, exact per slab), got "
-                             f"{precond!r}")
-        plane = int(np.prod(domain.shape[1:]))
-        if precond == "block-ssor" and (block > plane or plane % block):
-            raise ValueError(f"block: with comm, block-ssor's blocks must not cross a plane "
-                             f"of {plane} cells (so that each lies in one slab): give a block "
-                             f"that divides {plane}, got {block}")
+        _check_args(precond, int(np.prod(domain.shape[1:])), block)
         slabs = Slabs(domain.shape[0], comm, planes)
-        sl = _Slab(domain, slabs)
+        sl = _Slab(lambda z0, z1: domain.cell_types[z0:z1], slabs, domain.spacing,
+                   domain.outside)
         bf = domain._flat(b, "b")
         x0f = None if x0 is None else domain._flat(x0, "x0")
     except (ValueError, TypeError) as e:
@@ -168,16 +177,111 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
                                  domain.outside, precond, rtol, atol, maxiter, bool(overlap)),
                           "poisson.solve")
     cells = slice(sl.e0 * sl.plane, (sl.e0 + sl.shape[0]) * sl.plane)
-    rhs = np.asarray(sl.native.rhs(np.ascontiguousarray(bf[cells])))
-    rhs = np.where(sl.fluid, rhs, 0.0)
     floating = _Floating(domain, sl) if domain.n_floating > 0 else None
+    x, info = _iterate(sl, bf[cells], None if x0f is None else x0f[cells], floating, precond,
+                       rtol, atol, maxiter, callback, overlap, omega, block, t_setup)
+    whole = slabs.gather_all(sl.planes(x)[sl.halo]).reshape(-1)
+    types = domain.cell_types.reshape(-1)
+    air = types == AIR
+    whole[air] = bf[air]
+    whole[types == SOLID] = 0
+    info.shape = domain.shape
+    return whole.reshape(domain.shape), info
+
+
+def solve_slabs(cell_types, b, comm, *, shape=None, spacing=1.0, outside: str = "air",
+                precond: str = "ip", rtol: float = 1e-6, atol: float = 0.0, maxiter=None,
+                x0=None, callback=None, overlap: bool = True, planes=None, omega: float = 1.0,
+                block: int = 128):
+    """The slab-local form, for domains larger than one rank's memory: each
+    rank reads only its slab and two planes beyond each side, and returns
+    only its slab of the solution.
+
+    ``cell_types``, ``b`` (and ``x0``) are read by planes of their first
+    axis: arrays that slice lazily (a Zarr array, a NumPy memory map, or
+    any array) or callables ``f(z0, z1)`` returning the planes ``z0 ..
+    z1 - 1`` (then ``shape`` gives the whole grid's). Returns ``(x, info,
+    (z0, z1))``: this rank's planes ``z0 .. z1 - 1`` of the solution (AIR
+    cells their Dirichlet values, SOLID zero) and the same
+    :class:`~fieldray.poisson.SolveInfo` on every rank.
+
+    Floating (pure-Neumann) regions need the whole grid to be found, so they
+    are not looked for here: give each FLUID region a Dirichlet (AIR) cell,
+    else its solve is reported as not converged (or, with a right-hand side
+    of zero mean there, converges to one of its solutions)."""
+    from ..collective import check_same_everywhere, raise_if_any_failed
+    from ..poisson import AIR, SOLID, _spacing
+
+    t_setup = time.perf_counter()
+    error = None
+    try:
+        shape = tuple(int(n) for n in (shape if shape is not None else cell_types.shape))
+        if len(shape) not in (2, 3) or min(shape) < 1:
+            raise ValueError(f"shape: expected the whole grid's 2 or 3 sizes, got {shape}")
+        if outside not in ("air", "solid"):
+            raise ValueError(f"outside: expected 'air' or 'solid', got {outside!r}")
+        spacing = _spacing(spacing, len(shape))
+        if maxiter is None:
+            maxiter = 10 * max(shape) + 100
+        _check_args(precond, int(np.prod(shape[1:])), block)
+        slabs = Slabs(shape[0], comm, planes)
+        e0, e1 = _Slab.extent(slabs)
+        planes_of = {name: _reader(src, name, shape) for name, src in
+                     (("cell_types", cell_types), ("b", b), ("x0", x0)) if src is not None}
+        sl = _Slab(planes_of["cell_types"], slabs, spacing, outside)
+        bl = planes_of["b"](e0, e1).astype(np.float64).reshape(-1)
+        x0l = planes_of["x0"](e0, e1).astype(np.float64).reshape(-1) if "x0" in planes_of \
+            else None
+        used = sl.native_types != SOLID
+        for name, v in (("b", bl), ("x0", x0l)):
+            if v is not None and not np.all(np.isfinite(v[used])):
+                raise ValueError(f"{name}: expected finite values at FLUID and AIR cells, got "
+                                 "NaN or infinity")
+    except (ValueError, TypeError) as e:
+        error = e
+    raise_if_any_failed(comm, error, ValueError, own=(ValueError, TypeError))
+    check_same_everywhere(comm, (shape, spacing, outside, precond, rtol, atol, maxiter,
+                                 bool(overlap)), "poisson.solve_slabs")
+    x, info = _iterate(sl, bl, x0l, None, precond, rtol, atol, int(maxiter), callback, overlap,
+                       omega, block, t_setup)
+    own = sl.owned_cells
+    types = sl.native_types[own]
+    xo = x[own]
+    xo[types == AIR] = bl[own][types == AIR]
+    xo[types == SOLID] = 0
+    info.shape = shape
+    return xo.reshape((slabs.z1 - slabs.z0, *shape[1:])), info, (slabs.z0, slabs.z1)
+
+
+def _reader(src, name: str, shape):
+    """``(z0, z1) -> planes`` of ``src`` (an array or a callable), checked."""
+    def read(z0, z1):
+        a = np.asarray(src(z0, z1) if callable(src) else src[z0:z1])
+        want = (z1 - z0, *shape[1:])
+        if a.shape != want:
+            raise ValueError(f"{name}: expected planes {z0}..{z1 - 1} of shape {want}, got "
+                             f"{a.shape}")
+        return a
+    return read
+
+
+def _iterate(sl, b_local, x0_local, floating, precond, rtol, atol, maxiter, callback,
+             overlap, omega, block, t_setup):
+    """The PCG iteration on one rank's slab (Algorithm 8.1 as the one-node
+    solver runs it); ``(x over the slab's local planes, SolveInfo)``."""
+    from ..poisson import SolveInfo
+
+    slabs = sl.slabs
+    comm = slabs.comm
+    rhs = np.asarray(sl.native.rhs(np.ascontiguousarray(b_local, dtype=np.float64)))
+    rhs = np.where(sl.fluid, rhs, 0.0)
     projected = floating.project(rhs) if floating is not None else 0.0
     own = sl.owned_cells
     b_norm = math.sqrt(slabs.sum(float(np.dot(rhs[own], rhs[own]))))
     tol = max(rtol * b_norm, atol)
     x = np.zeros(sl.n)
-    if x0f is not None:
-        x[sl.fluid] = x0f[cells][sl.fluid]
+    if x0_local is not None:
+        x[sl.fluid] = x0_local[sl.fluid]
     setup = time.perf_counter() - t_setup
     it = _Iteration(sl, precond, overlap, omega, block, floating)
     residuals = []
@@ -185,7 +289,7 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
     residuals.append(true_norm)
     reason, restarts = "max_iterations", 0
     iterations = 0
-    if b_norm == 0.0 and x0 is None:
+    if b_norm == 0.0 and x0_local is None:
         reason = "zero_rhs"
     elif true_norm <= tol:
         reason = "converged"
@@ -233,19 +337,13 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
     if reason != "converged":
         true_norm = it.true_residual(rhs, x)[1]
     seconds = time.perf_counter() - t_setup  # as the one-node solver: setup included
-    whole = slabs.gather_all(sl.planes(x)[sl.halo]).reshape(-1)
-    types = domain.cell_types.reshape(-1)
-    air = types == AIR
-    whole[air] = bf[air]
-    whole[types == SOLID] = 0
     info = SolveInfo(
         iterations=iterations, residuals=np.asarray(residuals),
         converged=reason in ("converged", "zero_rhs"), reason=_describe(reason),
         seconds=seconds, setup_seconds=setup, true_residual=true_norm, tolerance=tol,
         b_norm=b_norm, precond=precond, dtype="float64", restarts=restarts,
-        projected=projected,
-        shape=domain.shape)
-    return whole.reshape(domain.shape), info
+        projected=projected)
+    return x, info
 
 
 def _describe(reason: str) -> str:
