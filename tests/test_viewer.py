@@ -588,20 +588,25 @@ def test_garbage_websocket_messages_leave_the_server_serving(server):
     base, tok = server["base"], server["token"]
     rng = np.random.default_rng(3)
 
+    garbage = [b"\x00\x01\x02garbage", b"\x93\xa4wslink",  # not msgpack, msgpack cut short
+               b"\xdf\xff\xff\xff\xff", rng.bytes(1 << 20), "{not json",
+               '{"wslink": "1.0", "id": "x", "method": "no.such", "args": [1, 2]}']
+
     async def send_garbage():
+        # One connection per message: the server may close a connection that
+        # sent garbage (then the next send on it would fail); it must serve on.
         async with aiohttp.ClientSession() as s:
-            async with s.ws_connect(f"ws://127.0.0.1:{server['port']}/ws?token={tok}",
-                                    max_msg_size=0) as ws:
-                for msg in (b"\x00\x01\x02garbage", b"\x93\xa4wslink",  # msgpack, cut short
-                            b"\xdf\xff\xff\xff\xff", rng.bytes(1 << 20)):
-                    await ws.send_bytes(msg)
-                await ws.send_str("{not json")
-                await ws.send_str('{"wslink": "1.0", "id": "x", "method": "no.such", '
-                                  '"args": [1, 2]}')
-                try:
-                    await asyncio.wait_for(ws.receive(), timeout=2)
-                except asyncio.TimeoutError:
-                    pass
+            for msg in garbage:
+                async with s.ws_connect(f"ws://127.0.0.1:{server['port']}/ws?token={tok}",
+                                        max_msg_size=0) as ws:
+                    try:
+                        if isinstance(msg, bytes):
+                            await ws.send_bytes(msg)
+                        else:
+                            await ws.send_str(msg)
+                        await asyncio.wait_for(ws.receive(), timeout=1)
+                    except (asyncio.TimeoutError, aiohttp.ClientError, ConnectionResetError):
+                        pass
 
     asyncio.run(send_garbage())
     assert server["proc"].poll() is None  # still running
