@@ -9,11 +9,20 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 MPIEXEC = Path(sys.executable).parent / "mpiexec"
 # One thread per rank; MPICH's waiting ranks yield the cores to the working ones.
 ENV = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", FIELDRAY_THREADS="1",
            MPIR_CVAR_ENABLE_HEAVY_YIELD="1", MPIR_CVAR_POLLS_BEFORE_YIELD="1")
+
+
+def require_mpi(what: str) -> None:
+    """Skip the calling test module, saying so, without mpi4py or mpiexec."""
+    pytest.importorskip("mpi4py", reason=f"{what} need mpi4py (pip install mpi4py mpich)")
+    if not MPIEXEC.exists():
+        pytest.skip(f"{what} need mpiexec next to the Python (pip install mpich)",
+                    allow_module_level=True)
 
 
 def cam_dict(cam) -> dict:

@@ -11,15 +11,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mpirun import ENV, MPIEXEC, run_script
+from mpirun import ENV, MPIEXEC, require_mpi, run_script
 
 import fieldray.poisson as P
 
-pytest.importorskip("mpi4py",
-                    reason="the solvers over ranks need mpi4py (pip install mpi4py mpich)")
-if not MPIEXEC.exists():
-    pytest.skip("the solvers over ranks need mpiexec next to the Python (pip install mpich)",
-                allow_module_level=True)
+require_mpi("the solvers over ranks")
 
 SCRIPT = Path(__file__).with_name("poisson_mpi.py")
 

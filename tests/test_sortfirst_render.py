@@ -9,15 +9,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mpirun import ENV, MPIEXEC, cam_dict, run_script
+from mpirun import ENV, MPIEXEC, cam_dict, require_mpi, run_script
 
 import fieldray as fr
 from fieldray import bricks
 
-pytest.importorskip("mpi4py", reason="sort-first tests need mpi4py (pip install mpi4py mpich)")
-if not MPIEXEC.exists():
-    pytest.skip("sort-first tests need mpiexec next to the Python (pip install mpich)",
-                allow_module_level=True)
+require_mpi("sort-first tests")
 
 SCRIPT = Path(__file__).with_name("sortfirst_render_mpi.py")
 

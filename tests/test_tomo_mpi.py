@@ -10,15 +10,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from mpirun import MPIEXEC, run_script
+from mpirun import ENV, MPIEXEC, require_mpi, run_script
 
 import fieldray.tomo as T
 
-pytest.importorskip("mpi4py",
-                    reason="tomography over ranks needs mpi4py (pip install mpi4py mpich)")
-if not MPIEXEC.exists():
-    pytest.skip("tomography over ranks needs mpiexec next to the Python (pip install mpich)",
-                allow_module_level=True)
+require_mpi("tomography over ranks")
 
 SCRIPT = Path(__file__).with_name("tomo_mpi.py")
 
@@ -76,7 +72,6 @@ def test_cli_nebula_under_mpiexec_writes_the_one_process_model(tmp_path):
     import subprocess
     import sys
 
-    from mpirun import ENV
     from PIL import Image
 
     yy, xx = np.mgrid[0:30, 0:30]
@@ -103,7 +98,6 @@ def test_the_slice_path_splits_its_slices_over_the_ranks(tmp_path):
     import subprocess
     import sys
 
-    from mpirun import ENV
 
     vol = _nebula(20)
     views = T.axial_views(10)

@@ -1,8 +1,25 @@
 """What every part of fieldray that runs over MPI ranks shares: the ranks'
 agreement on a failure (so that no rank waits in a collective for one that
-raised) and on the arguments they were given."""
+raised) and on the arguments they were given, and sums over the ranks that
+are the same bits on every rank."""
 
 from __future__ import annotations
+
+import numpy as np
+
+
+def sum_in_rank_order(comm, value):
+    """``value`` (a number, or numbers: a sequence or array) summed over the
+    ranks of ``comm`` in rank order, so that the result does not depend on
+    message timing and is the same on every rank: a float, or a float64
+    array."""
+    parts = comm.allgather(value)
+    if np.ndim(value) == 0:
+        return float(sum(float(p) for p in parts))
+    total = np.array(parts[0], np.float64)
+    for p in parts[1:]:
+        total = total + np.asarray(p, np.float64)
+    return total
 
 
 def check_same_everywhere(comm, given, what: str) -> None:

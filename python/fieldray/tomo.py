@@ -326,17 +326,31 @@ def _read_only(x):
     return v
 
 
-def _operator(projector, slices):
+def _operator(projector, slices, comm=None):
     """The operator :func:`reconstruct` iterates with: the slice fast path
-    where ``slices`` allows and the views permit it, else the 3D one."""
+    where ``slices`` allows and the views permit it, else the 3D one; split
+    over the ranks of ``comm`` if given."""
     if slices is None or slices:
         op = projector._slices()
         if op is not None:
-            return op
+            return _over_ranks(op, projector, comm)
         if slices:
             raise ValueError("slices: the views are not exactly around a volume axis with the "
                              "image rows (or columns) on its sample planes")
-    return _VolumeOperator(projector)
+    return _over_ranks(_VolumeOperator(projector), projector, comm)
+
+
+def _over_ranks(op, projector, comm):
+    """``op`` (one node's, for ``projector``) split over the ranks of
+    ``comm`` (:mod:`fieldray.distributed.tomo`): the slice path by slices,
+    the 3D path by slabs; ``op`` itself without ``comm``."""
+    if comm is None:
+        return op
+    from .distributed import tomo as _dist
+
+    if isinstance(op, _SliceOperator):
+        return _dist.DistributedSliceOperator(op, comm)
+    return _dist.DistributedOperator(projector, comm)
 
 
 # --- reconstruction (Algorithm 7.1) -------------------------------------------------------
@@ -447,12 +461,7 @@ def lipschitz_constant(projector: Projector, iterations: int = 10, comm=None) ->
     dominant direction of a projector), with 1 % margin; never above the
     bound ``2 max(A1) max(Aᵀ1)``. ``comm``: over MPI ranks, as
     :func:`reconstruct` does."""
-    op = _operator(projector, None)
-    if comm is not None and not isinstance(op, _SliceOperator):
-        from .distributed.tomo import DistributedOperator
-
-        op = DistributedOperator(projector, comm)
-    return _lipschitz(op, iterations)
+    return _lipschitz(_operator(projector, None, comm), iterations)
 
 
 def _lipschitz(op, iterations: int = 10) -> float:
@@ -565,12 +574,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                         f"{type(checkpoint).__name__}")
     if checkpoint_every is not None:
         checkpoint_every = int(number(checkpoint_every, "checkpoint_every", 1))
-    op = _operator(projector, slices)
-    if comm is not None:
-        from .distributed import tomo as _dist
-
-        op = _dist.DistributedSliceOperator(op, comm) if isinstance(op, _SliceOperator) \
-            else _dist.DistributedOperator(projector, comm)
+    op = _operator(projector, slices, comm)
     key = None
     if resume is not None or checkpoint is not None:
         key = _problem_key(images, projector, g, constrain_view, inner,
@@ -598,10 +602,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         sub = _VolumeOperator(one)
         if hasattr(op, "native"):  # the same slice form as op, split as op is
             sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows))
-            if comm is not None:
-                sub = _dist.DistributedSliceOperator(sub, comm)
-        elif comm is not None:
-            sub = _dist.DistributedOperator(one, comm)
+        sub = _over_ranks(sub, one, comm)
         c = bn[k:k + 1]
         rows = sub.forward(sub.adjoint(np.ones_like(c)))
         rows = np.where(rows > 1e-12 * max(float(rows.max()), 1e-30), rows, np.inf)

@@ -75,34 +75,28 @@ fn fused_kind(name: &str) -> PyResult<Fused> {
     }
 }
 
-fn flat_mut<'a>(
-    a: &'a mut PyReadwriteArray1<'_, f64>,
-    n: usize,
-    arg: &str,
-) -> PyResult<&'a mut [f64]> {
-    let s = a
-        .as_slice_mut()
-        .map_err(|_| PyValueError::new_err(format!("{arg}: expected a contiguous array")))?;
-    if s.len() != n {
+/// A vector argument's slice, if contiguous and of one value per cell.
+fn per_cell<S: AsRef<[f64]>>(s: Result<S, impl Sized>, n: usize, arg: &str) -> PyResult<S> {
+    let s = s.map_err(|_| PyValueError::new_err(format!("{arg}: expected a contiguous array")))?;
+    let len = s.as_ref().len();
+    if len != n {
         return Err(PyValueError::new_err(format!(
-            "{arg}: expected {n} values (one per cell), got {}",
-            s.len()
+            "{arg}: expected {n} values (one per cell), got {len}"
         )));
     }
     Ok(s)
 }
 
+fn flat_mut<'a>(
+    a: &'a mut PyReadwriteArray1<'_, f64>,
+    n: usize,
+    arg: &str,
+) -> PyResult<&'a mut [f64]> {
+    per_cell(a.as_slice_mut(), n, arg)
+}
+
 fn flat<'a>(a: &'a PyReadonlyArray1<'_, f64>, n: usize, arg: &str) -> PyResult<&'a [f64]> {
-    let s = a
-        .as_slice()
-        .map_err(|_| PyValueError::new_err(format!("{arg}: expected a contiguous array")))?;
-    if s.len() != n {
-        return Err(PyValueError::new_err(format!(
-            "{arg}: expected {n} values (one per cell), got {}",
-            s.len()
-        )));
-    }
-    Ok(s)
+    per_cell(a.as_slice(), n, arg)
 }
 
 #[pymethods]

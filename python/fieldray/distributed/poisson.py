@@ -43,6 +43,7 @@ import zlib
 
 import numpy as np
 
+from ..collective import sum_in_rank_order
 from .slabs import Slabs
 
 #: The preconditioners that are local to a slab (applied per slab exactly).
@@ -134,7 +135,7 @@ class _Floating:
         """Remove the means in place; the largest mean removed."""
         own = v[self.own]
         sums = np.bincount(self.labels, weights=own[self.where], minlength=self.k)
-        total = np.sum(self.comm.allgather(sums), axis=0)
+        total = sum_in_rank_order(self.comm, sums)
         means = total / self.sizes
         own[self.where] -= means[self.labels]
         return float(np.abs(means).max())
@@ -382,9 +383,8 @@ class _Iteration:
     def _sum_rows(self, *row_dots: np.ndarray):
         """Per array of rows' dots: this rank's sum (in row order), then the
         ranks' sums in rank order (one message for all of them)."""
-        mine = [float(np.sum(r)) for r in row_dots]
-        sums = [sum(v) for v in zip(*self.slabs.comm.allgather(mine), strict=True)]
-        return sums[0] if len(sums) == 1 else tuple(sums)
+        sums = sum_in_rank_order(self.slabs.comm, [float(np.sum(r)) for r in row_dots])
+        return float(sums[0]) if len(sums) == 1 else tuple(float(v) for v in sums)
 
     def dot(self, a: np.ndarray, b: np.ndarray) -> float:
         own = self.sl.owned_cells

@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..collective import sum_in_rank_order
+
 
 class Slabs:
     """``n_planes`` planes over the ranks of ``comm``: ``planes`` gives each
@@ -89,7 +91,7 @@ class Slabs:
     def sum(self, value: float) -> float:
         """The sum over ranks of ``value``, added in rank order (the same bits
         on every rank, whatever the timing)."""
-        return float(sum(self.comm.allgather(float(value))))
+        return sum_in_rank_order(self.comm, float(value))
 
     def gather_all(self, planes: np.ndarray) -> np.ndarray:
         """Every rank's owned planes, concatenated, on every rank."""

@@ -26,6 +26,7 @@ from collections import defaultdict
 import numpy as np
 
 from .. import _native
+from ..collective import sum_in_rank_order
 from .slabs import Slabs
 
 
@@ -125,7 +126,7 @@ class DistributedOperator:
     def total(self, value_of_owned):
         """``value_of_owned(sl)`` (a sum over the planes ``sl`` of this rank's
         slab) summed over the ranks in rank order."""
-        return float(sum(self.comm.allgather(float(value_of_owned(self.owned)))))
+        return sum_in_rank_order(self.comm, float(value_of_owned(self.owned)))
 
     def image_total(self, per_view):
         """Per-view sums of whole images: the same on every rank already."""
@@ -144,8 +145,8 @@ class DistributedOperator:
         dd, nn = _native.fista_momentum(y[o], new[o], old[o], beta)
         if o.stop < y.shape[0]:  # the shared plane: updated, not counted
             _native.fista_momentum(y[o.stop:], new[o.stop:], old[o.stop:], beta)
-        sums = self.comm.allgather((dd, nn))
-        return float(sum(s[0] for s in sums)), float(sum(s[1] for s in sums))
+        dd, nn = sum_in_rank_order(self.comm, (dd, nn))
+        return float(dd), float(nn)
 
     def lipschitz(self, iterations: int = 10) -> float:
         """``tomo.lipschitz_constant`` over the ranks (norms and maxima global)."""
@@ -200,16 +201,16 @@ class DistributedSliceOperator:
         return np.ascontiguousarray(self.op.images_in(b)[..., self.s0:self.s1])
 
     def total(self, value_of_owned):
-        return float(sum(self.comm.allgather(float(value_of_owned(slice(None))))))
+        return sum_in_rank_order(self.comm, float(value_of_owned(slice(None))))
 
     def image_total(self, per_view):
         """Per-view sums over this rank's slices, added over the ranks."""
-        return np.sum(self.comm.allgather(np.asarray(per_view, np.float64)), axis=0)
+        return sum_in_rank_order(self.comm, np.asarray(per_view, np.float64))
 
     def momentum(self, y, new, old, beta):
         dd, nn = _native.fista_momentum(y, new, old, beta)
-        sums = self.comm.allgather((dd, nn))
-        return float(sum(s[0] for s in sums)), float(sum(s[1] for s in sums))
+        dd, nn = sum_in_rank_order(self.comm, (dd, nn))
+        return float(dd), float(nn)
 
     def lipschitz(self, iterations: int = 10) -> float:
         """The one-node estimate (it comes from one slice's block, which all

@@ -1,7 +1,8 @@
-"""Image-space pieces of parallel compositing (thesis ch. 6.3, 6.5.2): the
+"""Image-space pieces of parallel rendering (thesis ch. 6.3, 6.5.2): the
 screen rectangle a world box covers, rectangle arithmetic, the *over*
-operator and direct-send compositing, shared by sort-last rendering
-(:mod:`.sortlast`) and hybrid-partitioned shadows (:mod:`.shadows`)."""
+operator, direct-send compositing and the final image on rank 0, shared by
+sort-first (:mod:`.render`), sort-last (:mod:`.sortlast`) and
+hybrid-partitioned shadows (:mod:`.shadows`)."""
 
 from __future__ import annotations
 
@@ -103,3 +104,28 @@ def direct_send(comm, pixels, rects, strips, composite):
     out = composite(parts, strip)
     sent = sum(p.nbytes for j, p in enumerate(send) if j != me)
     return out, strip, sent
+
+
+def premultiplied_background(background) -> np.ndarray:
+    """A background as the renderer takes it (a colour name, RGB or RGBA),
+    premultiplied linear RGBA: float32 ``(4,)``."""
+    from ..render import _background
+
+    bg = np.asarray(_background(background), np.float32)
+    return np.array([*(bg[:3] * bg[3]), bg[3]], np.float32)
+
+
+def final_image(parts, width: int, height: int, background=None) -> np.ndarray:
+    """Rank 0's image from ``parts`` (``(rect, pixels)`` per rank; pixels
+    not in any rectangle transparent), ``background`` put behind (``None``:
+    the pixels carry it already)."""
+    image = np.zeros((height, width, 4), np.float32)
+    for (x0, y0, x1, y1), p in parts:
+        if x0 < x1 and y0 < y1:
+            image[y0:y1, x0:x1] = p
+    if background is not None:
+        bg_pm = premultiplied_background(background)
+        if bg_pm.any():
+            image = over(image, np.broadcast_to(bg_pm, image.shape)).astype(np.float32)
+    return image
+

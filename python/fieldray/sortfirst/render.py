@@ -47,13 +47,11 @@ from ..camera import Camera
 from ..render import Renderer
 from ..transfer import TransferFunction
 from . import cache as _cache
+from . import compositing as _comp
 from . import frustum as _frustum
 from . import partition as _partition
 from . import shadows as _shadows
 from . import window as _win
-
-#: The render core's empty-space block (`MinMaxGrid::DEFAULT_BLOCK`).
-_BLOCK = 8
 
 #: Models whose caches are volume-wide: each rank holds every visible brick.
 GLOBAL_MODELS = ("shadow", "ao", "ambient")
@@ -349,18 +347,10 @@ class SortFirst:
         # A step longer than the apron could reach further: then the box of
         # every brick the frustum meets.
         step = float(self._frame_options.get("step", 0.5))
-        idx = np.argwhere(need if step <= s.apron else in_frustum)
-        b_lo, b_hi = idx.min(0), idx.max(0)  # brick indices (z, y, x), inclusive
-        B, A = s.brick, s.apron
-        nz, ny, nx = s.shape
-        # Voxel range [v0, v1] per axis (z, y, x), the apron included, from
-        # a whole number of the core's 8-voxel blocks (so the interval
-        # model walks the whole volume's blocks, bit for bit).
-        v0 = np.maximum((b_lo * B - A) // _BLOCK * _BLOCK, 0)
-        v1 = np.minimum(b_hi * B + B + A, np.array([nz, ny, nx]) - 1)
+        v0, v1 = _win.voxel_box(s, need if step <= s.apron else in_frustum)
         if self.model in GLOBAL_MODELS:
             # Light caches over the whole volume's box, as on one rank.
-            v0, v1 = np.zeros(3, int), np.array([nz, ny, nx]) - 1
+            v0, v1 = np.zeros(3, int), np.array(s.shape) - 1
         key = (v0, v1, need)
         if self._window_key is not None:
             # The last window serves while it holds this frustum's box and
@@ -385,11 +375,8 @@ class SortFirst:
         x0, y0, x1, y1 = region
         if renderer is None:
             # No visible brick in view: the background, premultiplied.
-            from ..render import _background
-
-            bg = np.asarray(_background(self._frame_options.get("background", (0, 0, 0, 0))),
-                            dtype=np.float32)
-            pm = np.array([*(bg[:3] * bg[3]), bg[3]], dtype=np.float32)
+            pm = _comp.premultiplied_background(self._frame_options.get("background",
+                                                                        (0, 0, 0, 0)))
             pixels = np.broadcast_to(pm, (y1 - y0, x1 - x0, 4)).copy()
             samples = 0
         else:
@@ -448,7 +435,4 @@ class SortFirst:
         parts = self.comm.gather(pixels, root=0)
         if self.rank != 0:
             return None
-        image = np.empty((height, width, 4), dtype=np.float32)
-        for (x0, y0, x1, y1), p in zip(regions, parts, strict=True):
-            image[y0:y1, x0:x1] = p
-        return image
+        return _comp.final_image(zip(regions, parts, strict=True), width, height)

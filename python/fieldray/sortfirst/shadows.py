@@ -53,11 +53,10 @@ from ..render import DEFAULT_LIGHT, DirectionalLight, PointLight, Renderer
 from . import frustum as _frustum
 from . import partition as _partition
 from . import window as _win
-from .compositing import direct_send, over, screen_rect
+from .compositing import direct_send, final_image, over, screen_rect
 
 #: Light-image pixels along its longer side (the partition's resolution).
 LIGHT_PIXELS = 64
-_BLOCK = 8
 
 
 @dataclass(frozen=True)
@@ -331,20 +330,15 @@ class HybridShadows:
         self._renderer = None
         return layout
 
-    def _window(self, near: np.ndarray, options: dict):
-        """The window of the bricks near this rank's piece (visible ones read,
-        the rest filled); ``None`` if none is visible."""
+    def _window(self, need: np.ndarray):
+        """The window of ``need``, the bricks near this rank's piece worth
+        holding (read; the rest of its box filled); ``None`` if none."""
         sf = self.sf
         s = sf.store
-        need = near & (sf.visible | sf._unsafe)
         if not need.any():
             return None, None
-        idx = np.argwhere(need)
-        b_lo, b_hi = idx.min(0), idx.max(0)
-        B, A = s.brick, s.apron
-        v0 = np.maximum((b_lo * B - A) // _BLOCK * _BLOCK, 0)
-        v1 = np.minimum(b_hi * B + B + A, np.array(s.shape) - 1)
-        if self._renderer is None:
+        if self._renderer is None:  # (made once per light layout: see _layout)
+            v0, v1 = _win.voxel_box(s, need)
             volume = _win.assemble_window(s, sf.cache.get, need, v0, v1, sf._fill_value)
             self._renderer = Renderer(volume, sf.tf, threads=sf.threads)
             self._window_bytes = volume.array.nbytes
@@ -369,7 +363,7 @@ class HybridShadows:
             reads0 = sf.store.reads
             cstats = sf.cache.frame(keys, {k: 0.0 for k in keys}
                                     if sf.cache.policy == "proximity" else None)
-            renderer, box = self._window(near, options)
+            renderer, box = self._window(wanted)
             samples = 0
             if renderer is not None:
                 rect = screen_rect(camera, *box, width, height)
@@ -409,16 +403,8 @@ class HybridShadows:
         local["balance_bytes"] = sent
         image = None
         if sf.rank == 0:
-            image = np.zeros((height, width, 4), np.float32)
-            for (x0, y0, x1, y1), p in parts:
-                if x0 < x1 and y0 < y1:
-                    image[y0:y1, x0:x1] = p
-            from ..render import _background
-
-            bg = np.asarray(_background(options.get("background", (0, 0, 0, 0))), np.float32)
-            bg_pm = np.array([*(bg[:3] * bg[3]), bg[3]], np.float32)
-            if bg_pm.any():
-                image = over(image, np.broadcast_to(bg_pm, image.shape)).astype(np.float32)
+            image = final_image(parts, width, height,
+                                background=options.get("background", (0, 0, 0, 0)))
         extra = dict(light_regions=list(regions), light_size=(view.width, view.height),
                      rects=rects)
         return image, local, strips, extra

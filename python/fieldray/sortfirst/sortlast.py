@@ -53,7 +53,16 @@ from ..camera import Camera
 from ..render import Renderer, _background
 from ..transfer import TransferFunction
 from . import window as _win
-from .compositing import _crop, _empty, _join, _meet, direct_send, over, screen_rect
+from .compositing import (
+    _crop,
+    _empty,
+    _join,
+    _meet,
+    direct_send,
+    final_image,
+    over,
+    screen_rect,
+)
 from .frustum import camera_rays
 from .render import world_comm
 
@@ -383,15 +392,7 @@ class SortLast:
                                    **{k: [e[k] for e in everyone] for k in everyone[0]})
         if self.rank != 0:
             return None
-        image = np.zeros((height, width, 4), np.float32)
-        for (x0, y0, x1, y1), p in parts:
-            if x0 < x1 and y0 < y1:
-                image[y0:y1, x0:x1] = p
-        bg = np.asarray(self.background, np.float32)
-        bg_pm = np.array([*(bg[:3] * bg[3]), bg[3]], np.float32)
-        if bg_pm.any():
-            image = over(image, np.broadcast_to(bg_pm, image.shape)).astype(np.float32)
-        return image
+        return final_image(parts, width, height, background=self.background)
 
     def _direct_send(self, camera, pixels, rects, width, height):
         """Strip ``j`` of the image (rows of the rectangles' union) to rank

@@ -10,8 +10,8 @@ import numpy as np
 from ..collective import check_same_everywhere, raise_if_any_failed
 from ..volume import Volume
 
-__all__ = ["assemble_window", "box_slices", "check_same_everywhere", "culled_fill",
-           "raise_if_any_failed"]
+__all__ = ["BLOCK", "assemble_window", "box_slices", "check_same_everywhere", "culled_fill",
+           "raise_if_any_failed", "voxel_box"]
 
 
 def box_slices(lo, hi) -> tuple:
@@ -67,6 +67,23 @@ def culled_fill(store, tf, visible: np.ndarray):
     fill = float(s.minmax[..., 0][culled & (run_of == best)].min())
     unsafe = culled & (run_of != best)
     return fill, unsafe
+
+
+#: The render core's empty-space block (`MinMaxGrid::DEFAULT_BLOCK`).
+BLOCK = 8
+
+
+def voxel_box(store, bricks: np.ndarray):
+    """The voxels ``v0 .. v1`` (inclusive, ``(z, y, x)``) of the box of the
+    ``bricks`` (bool over the brick grid, some true) with their apron,
+    starting on a whole number of the core's 8-voxel blocks (so that a
+    window walks the whole volume's blocks, bit for bit)."""
+    idx = np.argwhere(bricks)
+    b_lo, b_hi = idx.min(0), idx.max(0)  # brick indices (z, y, x), inclusive
+    B, A = store.brick, store.apron
+    v0 = np.maximum((b_lo * B - A) // BLOCK * BLOCK, 0)
+    v1 = np.minimum(b_hi * B + B + A, np.array(store.shape) - 1)
+    return v0, v1
 
 
 def assemble_window(store, get, need: np.ndarray, v0, v1, fill: float) -> Volume:
