@@ -409,6 +409,29 @@ class _Iteration:
         inner = [self.inner] if self.inner[1] > self.inner[0] else []
         return inner, [(p, p + 1) for p in self.bnd]
 
+    def _rows(self, reqs, width: int, kernel) -> np.ndarray:
+        """Run ``kernel(r0, r1)`` (returning ``width`` dots per row) on the
+        owned rows: the interior while the posted halo ``reqs`` travel, the
+        boundary planes once it has arrived. Returns the rows' dots in row
+        order, ``(rows, width)``: the same numbers however the rows were
+        split, so both variants sum them alike."""
+        sl = self.sl
+        during, after = self._pieces()
+        dots = np.zeros(width * sl.p1 * sl.rows_per_plane)
+
+        def run(p0, p1):
+            r0, r1 = sl.rows(p0, p1)
+            dots[width * r0:width * r1] = kernel(r0, r1)
+
+        for piece in during:
+            run(*piece)
+            self.slabs.progress(reqs)
+        self.slabs.exchange_end(reqs)
+        for piece in after:
+            run(*piece)
+        r0, _ = sl.rows(sl.p0, sl.p1)
+        return dots[width * r0:].reshape(-1, width)
+
     def direction(self, h, d, beta):
         """Pass 1: ``(d', t, d'·t)``."""
         sl = self.sl
@@ -417,21 +440,11 @@ class _Iteration:
         for p in self.bnd:  # the planes the neighbours need, first
             P(d_new)[p] = P(h)[p] + beta * P(d)[p]
         # h's and d's ghost planes are scratch: they take d' (see the module docs).
-        h_g = h
-        reqs = self._exchange(d_new, h_g, d)
-        during, after = self._pieces()
-        dots = np.zeros(sl.p1 * sl.rows_per_plane)
-        for p0, p1 in during:
-            r0, r1 = sl.rows(p0, p1)
-            dots[r0:r1] = sl.native.slab_direction(h, d, beta, d_new, t, r0, r1)
-            self.slabs.progress(reqs)
-        self.slabs.exchange_end(reqs)
-        for p0, p1 in after:
-            r0, r1 = sl.rows(p0, p1)
-            dots[r0:r1] = sl.native.slab_direction(h_g, d, beta, d_new, t, r0, r1)
-        r0, _ = sl.rows(sl.p0, sl.p1)
+        reqs = self._exchange(d_new, h, d)
+        dots = self._rows(reqs, 1, lambda r0, r1: sl.native.slab_direction(
+            h, d, beta, d_new, t, r0, r1))
         self._d_spare = d  # free until the next pass 1
-        return d_new, t, self._sum_rows(dots[r0:])
+        return d_new, t, self._sum_rows(dots[:, 0])
 
     def update(self, alpha, d, t, x, r):
         """Pass 2: ``(r', h, r'·h, r'·r')``; ``x`` in place."""
@@ -442,24 +455,12 @@ class _Iteration:
         r_new, h = self._r_spare, self._h
         for p in self.bnd:
             P(r_new)[p] = P(r)[p] - alpha * P(t)[p]
-        r_g, t_g = r, t  # their ghost planes are scratch, as in pass 1
-        reqs = self._exchange(r_new, r_g, t_g)
-        during, after = self._pieces()
-        dots = np.zeros(2 * sl.p1 * sl.rows_per_plane)
-        for p0, p1 in during:
-            r0, r1 = sl.rows(p0, p1)
-            dots[2 * r0:2 * r1] = sl.native.slab_update(self.precond, alpha, d, t, x, r, r_new,
-                                                        h, r0, r1)
-            self.slabs.progress(reqs)
-        self.slabs.exchange_end(reqs)
-        for p0, p1 in after:
-            r0, r1 = sl.rows(p0, p1)
-            dots[2 * r0:2 * r1] = sl.native.slab_update(self.precond, alpha, d, t_g, x, r_g,
-                                                        r_new, h, r0, r1)
-        r0, _ = sl.rows(sl.p0, sl.p1)
-        pairs = dots[2 * r0:].reshape(-1, 2)
+        # r's and t's ghost planes are scratch: they take r' (as in pass 1).
+        reqs = self._exchange(r_new, r, t)
+        dots = self._rows(reqs, 2, lambda r0, r1: sl.native.slab_update(
+            self.precond, alpha, d, t, x, r, r_new, h, r0, r1))
         self._r_spare = r
-        return r_new, h, *self._sum_rows(pairs[:, 0], pairs[:, 1])
+        return r_new, h, *self._sum_rows(dots[:, 0], dots[:, 1])
 
     def _update_unfused(self, alpha, d, t, x, r):
         """Pass 2 as the one-node solver runs it for a preconditioner it does
