@@ -10,7 +10,9 @@ per iteration:
   FIELDRAY_THREADS=1;
 - strong scaling: 2 ranks × 1 thread against the one-node solver on one
   rank with 2 threads (``solve(..., threads=2)``) and 1 thread (goal: 2 ranks
-  ≥ 0.85 of the two-thread speed at 256³ for IP);
+  ≥ 0.85 of the two-thread speed at 256³ for IP), for CG, IP and the
+  multigrid (whose coarse levels gather; it may stop before ``--iterations``
+  at the precision floor, so its rows are per iteration run);
 - the bytes each rank sends per iteration against Section 8.5's model: two
   halo exchanges of one n² plane each way (n² · 8 B · 2 · 2 per inner rank)
   plus the allgathers of the dot products, against the n³/N cells a rank
@@ -304,7 +306,7 @@ def main():
           "2 threads (speed) |")
     print("|---|---|---|---|---|---|")
     for n in sizes:
-        for pc in ("none", "ip"):
+        for pc in ("none", "ip", "mg"):
             one = {t: launch(dict(n=n, iterations=its, precond=pc, overlap=True, threads=t),
                              env={"FIELDRAY_THREADS": str(t)}) for t in (1, 2)}
             per = {t: one[t]["seconds"] / one[t]["iterations"] for t in one}

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 from mpi4py import MPI
 
+import fieldray.distributed.multigrid as M
 import fieldray.poisson as P
 
 cases_path, out = sys.argv[1:3]
@@ -15,14 +16,17 @@ comm = MPI.COMM_WORLD
 data = np.load(cases_path)
 spec = json.loads(str(data["spec"]))
 results, stats = {}, {}
+gather_default = M.GATHER_CELLS
 for name, case in spec.items():
     dom = P.Domain(data[f"{name}/types"], case["spacing"], case["outside"])
     b = data[f"{name}/b"]
     planes = case.get("planes", {}).get(str(comm.size))
     for pc in case["preconds"]:
+        # mg-deep: every multigrid level but the coarsest over the ranks.
+        M.GATHER_CELLS = 1 if pc == "mg-deep" else gather_default
         for overlap in (True, False):
-            x, info = P.solve(b, dom, precond=pc, rtol=case["rtol"], comm=comm,
-                              overlap=overlap, planes=planes, block=case["block"])
+            x, info = P.solve(b, dom, precond=pc.split("-deep")[0], rtol=case["rtol"],
+                              comm=comm, overlap=overlap, planes=planes, block=case["block"])
             key = f"{name}/{pc}/{'ov' if overlap else 'no'}"
             # Every rank returns the same: compare with rank 0's.
             same = comm.allgather((x.tobytes(), info.iterations, info.true_residual))

@@ -1,6 +1,7 @@
 """Run under mpiexec by tests/test_poisson_mpi.py: the slab-local form from a
 Zarr cell-type volume and from callbacks; each rank reads only its planes
-and two beyond each side. Rank 0 writes the gathered solution to OUT.npz."""
+and two beyond each side (the multigrid: its coarse levels' cell types from
+the planes under its own). Rank 0 writes the gathered solution to OUT.npz."""
 
 import json
 import sys
@@ -16,7 +17,7 @@ comm = MPI.COMM_WORLD
 group = zarr.open_group(store, mode="r")
 types, b = group["types"], group["b"]
 results, stats = {}, {}
-for source in ("zarr", "callback"):
+for source in ("zarr", "callback", "mg"):  # mg: from callbacks, the multigrid
     reads = []
 
     def planes(z0, z1, arr=None, reads=reads):
@@ -30,7 +31,7 @@ for source in ("zarr", "callback"):
         args = (lambda z0, z1: planes(z0, z1, arr=types), lambda z0, z1: planes(z0, z1, arr=b))
         kw = {"shape": types.shape}
     x, info, (z0, z1) = solve_slabs(*args, comm, spacing=(1.0, 0.8, 1.2), outside="air",
-                                    precond="ip", rtol=1e-12, **kw)
+                                    precond="mg" if source == "mg" else "ip", rtol=1e-12, **kw)
     parts = comm.gather(x, root=0)
     spans = comm.gather((z0, z1, reads), root=0)
     if comm.rank == 0:

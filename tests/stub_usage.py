@@ -127,6 +127,21 @@ def poisson() -> None:
     _array(dom.apply(b), np.float64, 1)
     _array(dom.precondition(b, "jacobi"), np.float64, 1)
     _array(dom.precondition(b, "block-ssor", omega=1.2, block=4, sweeps=1), np.float64, 1)
+    # The multigrid over ranks: a coarse level, its V-cycle, the slab kernels
+    # and transfers.
+    coarse = _native.PoissonDomain(np.zeros((1, 2, 2), np.int8), True, (2.0, 2.0, 1.0),
+                                   "air", level=1)
+    mg = _native.PoissonMultigrid(coarse, 2, 1.0)
+    assert_type(mg.n_levels, int)
+    _array(mg.apply(np.ones(4)), np.float64, 1)
+    xs = np.zeros(16)
+    dom.slab_smooth(b, xs, 0, 0, 4)
+    dom.slab_residual(b, xs, np.zeros(16), 0, 4)
+    _array(dom.corrected(), np.uint8, 1)
+    transfer = _native.PoissonTransfer([4, 4, 1], [2, 2, 1], True)
+    out = np.zeros(4)
+    transfer.restrict(0, b, 0, np.ones(4, np.uint8), out)
+    transfer.prolong_add(0, out, 0, np.ones(16, np.uint8), xs)
     calls: list[tuple[int, float]] = []
 
     def progress(k: int, residual: float) -> bool:

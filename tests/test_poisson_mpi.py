@@ -3,7 +3,9 @@ ghost planes, the halo exchange overlapped or not. Under ``mpiexec -n 2``
 and ``-n 4`` the solution equals the one-rank solution to 1e-10 relative
 with the same iteration count, for 2D and 3D domains with obstacles, free
 surfaces and floating (pure-Neumann) regions, slabs of unequal thickness
-and a rank holding a single plane; the overlapped and non-overlapped variants give the same iterates
+and a rank holding a single plane, for every preconditioner that runs over
+ranks, the multigrid with its coarse levels gathered and with all but the
+coarsest over the ranks; the overlapped and non-overlapped variants give the same iterates
 bit for bit."""
 
 import json
@@ -54,7 +56,8 @@ def _cases():
         arrays[f"{name}/types"] = types
         arrays[f"{name}/b"] = b
         cases[name] = {"spacing": spacing, "outside": outside, "planes": planes, "block": block,
-                       "rtol": 1e-12, "preconds": ["none", "jacobi", "ip", "block-ssor"]}
+                       "rtol": 1e-12,
+                       "preconds": ["none", "jacobi", "ip", "block-ssor", "mg", "mg-deep"]}
     return cases, arrays
 
 
@@ -68,8 +71,10 @@ def setup(tmp_path_factory):
     for name, c in cases.items():
         dom = P.Domain(arrays[f"{name}/types"], c["spacing"], c["outside"])
         for pc in c["preconds"]:
-            refs[f"{name}/{pc}"] = P.solve(arrays[f"{name}/b"], dom, precond=pc, rtol=c["rtol"],
-                                           block=c["block"])
+            # mg-deep: the multigrid with every level but the coarsest over the
+            # ranks (mg: the coarse levels gathered), the same V-cycle as one rank's.
+            refs[f"{name}/{pc}"] = P.solve(arrays[f"{name}/b"], dom, precond=pc.split("-deep")[0],
+                                           rtol=c["rtol"], block=c["block"])
     return tmp, path, refs
 
 
@@ -137,7 +142,7 @@ def test_options_the_ranks_cannot_share_are_clear_errors():
     dom = P.Domain.box((6, 5, 4))
     b = np.ones((6, 5, 4))
     with pytest.raises(ValueError, match="precond"):
-        P.solve(b, dom, precond="mg", comm=comm)
+        P.solve(b, dom, precond="ssor", comm=comm)
     with pytest.raises(ValueError, match="dtype"):
         P.solve(b, dom, dtype=np.float32, comm=comm)
     with pytest.raises(ValueError, match="planes"):
@@ -169,9 +174,9 @@ def test_cli_poisson_under_mpiexec_prints_the_one_process_results(tmp_path):
     assert rows(one.stdout) and rows(one.stdout) == rows(two.stdout), (one.stdout, two.stdout)
     assert two.stdout.count("over 2 ranks") == 1  # rank 0 prints
     bad = subprocess.run([str(MPIEXEC), "-n", "2", sys.executable, *args[:5], "--precond",
-                          "mg"], env=ENV, capture_output=True, text=True, timeout=120)
+                          "ssor"], env=ENV, capture_output=True, text=True, timeout=120)
     assert bad.returncode != 0
-    assert bad.stderr.count("fieldray poisson: error: --precond: mg") == 1, bad.stderr
+    assert bad.stderr.count("fieldray poisson: error: --precond: ssor") == 1, bad.stderr
 
 
 @pytest.mark.parametrize("n", [2, 4])
@@ -185,17 +190,73 @@ def test_the_slab_local_form_reads_only_each_ranks_planes(tmp_path, n):
     group = zarr.open_group(str(tmp_path / "dom.zarr"), mode="w")
     group.create_array("types", data=t, chunks=(1, 11, 9))
     group.create_array("b", data=b, chunks=(1, 11, 9))
-    x1, info1 = P.solve(b, P.Domain(t, (1.0, 0.8, 1.2)), precond="ip", rtol=1e-12)
+    dom = P.Domain(t, (1.0, 0.8, 1.2))
+    x1, info1 = P.solve(b, dom, precond="ip", rtol=1e-12)
+    xmg, infomg = P.solve(b, dom, precond="mg", rtol=1e-12)
     out, stats = run_script(Path(__file__).with_name("poisson_slabs_mpi.py"), n,
                             tmp_path / "dom.zarr", out=tmp_path / "x.npz")
-    for source in ("zarr", "callback"):
+    for source, (xr, infor) in (("zarr", (x1, info1)), ("callback", (x1, info1)),
+                                ("mg", (xmg, infomg))):
         x = out[source]
         assert x.shape == t.shape
-        assert np.abs(x - x1).max() <= 1e-10 * np.abs(x1).max(), source
-        assert stats[source]["iterations"] == info1.iterations, source
+        assert np.abs(x - xr).max() <= 1e-10 * np.abs(xr).max(), source
+        assert stats[source]["iterations"] == infor.iterations, source
+    # The multigrid's coarse cell types come from the planes under a rank's own.
+    for z0, z1, reads in stats["mg"]["spans"]:
+        assert reads[:2] == [[max(z0 - 2, 0), min(z1 + 2, 20)]] * 2, reads
+        assert all(max(z0 - 2, 0) <= a < c <= min(z1 + 2, 20) for a, c in reads), reads
     # Every rank read its own planes and at most two beyond each side, once.
     spans = stats["callback"]["spans"]
     assert [s[0] for s in spans] == sorted(s[0] for s in spans) and spans[-1][1] == 20
     for z0, z1, reads in spans:
         want = (max(z0 - 2, 0), min(z1 + 2, 20))
         assert [tuple(r) for r in reads] == [want, want], (z0, z1, reads)  # types, then b
+
+
+@pytest.mark.parametrize("n_f", [3, 4, 7, 8, 9])
+def test_multigrid_slab_transfers_are_interpolation_and_its_transpose(n_f):
+    from fieldray import _native
+
+    rng = np.random.default_rng(n_f)
+    n_c = -(-n_f // 2)
+    fine, coarse = [5, 3, n_f], [3, 3, n_c]  # x halved, y too short to halve, z halved
+    t = _native.PoissonTransfer(fine, coarse, False)
+    c, f = rng.standard_normal(int(np.prod(coarse))), rng.standard_normal(int(np.prod(fine)))
+    pc, rf = np.zeros_like(f), np.zeros_like(c)
+    t.prolong_add(0, c, 0, np.ones(f.size, np.uint8), pc)
+    t.restrict(0, f, 0, np.ones(c.size, np.uint8), rf)
+    scale = 0.25  # two axes coarsened
+    assert np.isclose(np.dot(pc, f) * scale, np.dot(c, rf), rtol=1e-13)  # R = scale Pᵀ
+    # Cell-centred linear interpolation: constants everywhere, lines inside
+    # (coarse plane j sits at fine plane 2j + ½).
+    ones = np.zeros_like(f)
+    t.prolong_add(0, np.ones(c.size), 0, np.ones(f.size, np.uint8), ones)
+    assert np.allclose(ones, 1.0)
+    line = np.zeros_like(f)
+    t.prolong_add(0, np.repeat(2.0 * np.arange(n_c) + 0.5, 9), 0, np.ones(f.size, np.uint8),
+                  line)
+    inside = slice(1, 2 * (n_c - 1))
+    assert np.allclose(line.reshape(n_f, 15)[inside], np.arange(n_f)[inside, None])
+    # A window of the restriction must hold every plane it gathers from.
+    part = np.zeros(15 * (n_f - 1))
+    with pytest.raises(ValueError, match="window"):
+        t.restrict(1, part, 0, np.ones(c.size, np.uint8), rf)
+    with pytest.raises(ValueError, match="coarse"):
+        _native.PoissonTransfer(fine, [2, 3, n_c], False)
+
+
+def test_multigrid_on_one_rank_with_every_level_distributed_is_the_one_node_cycle(monkeypatch):
+    from mpi4py import MPI
+
+    import fieldray.distributed.multigrid as M
+
+    monkeypatch.setattr(M, "GATHER_CELLS", 1)
+    t = np.zeros((19, 14, 11), np.int8)
+    t[4:9, 3:10, 2:6] = P.SOLID
+    t[-2:] = P.AIR
+    dom = P.Domain(t, (1.0, 0.9, 1.1))
+    b = np.random.default_rng(3).standard_normal(t.shape)
+    x1, info1 = P.solve(b, dom, precond="mg", rtol=1e-12, sweeps=3)
+    x, info = P.solve(b, dom, precond="mg", rtol=1e-12, sweeps=3, comm=MPI.COMM_SELF)
+    assert info.iterations == info1.iterations
+    assert np.abs(x - x1).max() <= 1e-12 * np.abs(x1).max()

@@ -123,6 +123,8 @@ class _SolveInfo(TypedDict):
 __all__ = [
     "Renderer",
     "PoissonDomain",
+    "PoissonMultigrid",
+    "PoissonTransfer",
     "Projector",
     "SliceProjector",
     "preintegrate",
@@ -181,6 +183,7 @@ class PoissonDomain:
         planar: bool,
         spacing: _Vec3,
         outside: Literal["solid", "air"],
+        level: int = 0,
     ) -> Self: ...
     @property
     def n_fluid(self) -> int: ...
@@ -237,6 +240,19 @@ class PoissonDomain:
     def slab_apply(
         self, v: _Array1[np.float64], out: _Array1[np.float64], r0: int, r1: int
     ) -> None: ...
+    def slab_smooth(
+        self, b: _Array1[np.float64], x: _Array1[np.float64], colour: int, r0: int, r1: int
+    ) -> None: ...
+    def slab_residual(
+        self,
+        b: _Array1[np.float64],
+        x: _Array1[np.float64],
+        r: _Array1[np.float64],
+        r0: int,
+        r1: int,
+    ) -> None: ...
+    # 1 where the multigrid's prolongation adds its correction.
+    def corrected(self) -> _Array1[np.uint8]: ...
     # callback(k, residual) is called every iteration; returning False stops.
     def solve(
         self,
@@ -253,6 +269,35 @@ class PoissonDomain:
         callback: Callable[[int, float], object] | None,
         threads: int | None,
     ) -> tuple[_Array1[np.float64] | _Array1[np.float32], _SolveInfo]: ...
+
+@final
+class PoissonMultigrid:
+    # The V-cycle below a coarse level (PoissonDomain(..., level=l)).
+    def __new__(cls, domain: PoissonDomain, sweeps: int, finest_spacing: float) -> Self: ...
+    @property
+    def n_levels(self) -> int: ...
+    def apply(self, r: _Array1[np.float64]) -> _Array1[np.float64]: ...
+
+@final
+class PoissonTransfer:
+    # Between two levels of [nx, ny, nz] cells, on windows of planes.
+    def __new__(cls, fine: Sequence[int], coarse: Sequence[int], planar: bool) -> Self: ...
+    def restrict(
+        self,
+        f0: int,
+        r: _Array1[np.float64],
+        c0: int,
+        keep: _Array1[np.uint8],
+        out: _Array1[np.float64],
+    ) -> None: ...
+    def prolong_add(
+        self,
+        c0: int,
+        xc: _Array1[np.float64],
+        f0: int,
+        keep: _Array1[np.uint8],
+        x: _Array1[np.float64],
+    ) -> None: ...
 
 @final
 class Projector:

@@ -893,7 +893,8 @@ def cmd_poisson(args) -> int:
     for name in names:
         P._check_precond(name)
         if comm is not None and name not in OVER_RANKS:
-            raise ValueError(f"--precond: {name} is not solved over ranks yet (under mpiexec: "
+            raise ValueError(f"--precond: {name} does not run over ranks: its sweep goes "
+                             f"through the whole grid in order (under mpiexec: "
                              f"{', '.join(OVER_RANKS)} or all)")
     if args.dim not in (2, 3):
         raise ValueError(f"--dim: expected 2 or 3, got {args.dim}")

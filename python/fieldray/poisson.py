@@ -197,8 +197,9 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     planes along its first axis and iterate together (thesis Section 8.5,
     :mod:`fieldray.distributed.poisson`): every rank returns the whole
     solution and the same ``info``. There ``precond`` is ``none``,
-    ``jacobi``, ``ip`` or ``block-ssor`` (with ``block`` dividing the cells
-    of a plane, so that no block crosses slabs) and ``dtype`` float64;
+    ``jacobi``, ``ip``, ``block-ssor`` (with ``block`` dividing the cells
+    of a plane, so that no block crosses slabs) or ``mg`` (fine levels over
+    the slabs, coarse levels gathered) and ``dtype`` float64;
     floating regions are solved in the zero-mean space as on one rank;
     ``planes`` gives each rank's number of planes (default: as even as
     possible) and ``overlap=False`` exchanges the ghost planes before
@@ -233,7 +234,7 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
             raise ValueError(f"dtype: the solver over ranks (comm) works in float64, got {dt}")
         return _dist.solve(b, domain, precond, rtol, atol, int(maxiter), x0, callback, comm,
                            overlap=bool(overlap), planes=planes, omega=float(omega),
-                           block=int(block))
+                           block=int(block), sweeps=int(sweeps))
     bf = domain._flat(b, "b")
     rhs = domain._native.rhs(bf)
     x0f = None if x0 is None else domain._flat(x0, "x0")

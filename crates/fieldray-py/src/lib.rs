@@ -14,6 +14,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     // Classes
     m.add_class::<render::PyRenderer>()?;
     m.add_class::<poisson::PyDomain>()?;
+    m.add_class::<poisson::PyMultigrid>()?;
+    m.add_class::<poisson::PyTransfer>()?;
     m.add_class::<tomo::PyProjector>()?;
     m.add_class::<tomo::PySliceProjector>()?;
     // Functions

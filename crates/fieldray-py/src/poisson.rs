@@ -4,8 +4,8 @@
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::poisson::kernels::Fused;
 use fieldray::poisson::{
-    self, kernels, BlockSsor, Domain, Identity, IncompletePoisson, Jacobi, Multigrid, Outside,
-    Preconditioner, Real, SolveOptions, Ssor,
+    self, kernels, multigrid, BlockSsor, Domain, Identity, IncompletePoisson, Jacobi, Multigrid,
+    Outside, Preconditioner, Real, SolveOptions, Ssor,
 };
 use numpy::{
     PyArray1, PyReadonlyArray1, PyReadonlyArray3, PyReadwriteArray1, PyUntypedArrayMethods,
@@ -101,13 +101,18 @@ fn flat<'a>(a: &'a PyReadonlyArray1<'_, f64>, n: usize, arg: &str) -> PyResult<&
 
 #[pymethods]
 impl PyDomain {
+    /// `level > 0`: a coarse multigrid level (or a slab of one) whose x was
+    /// coarsened `level` times (no floating regions looked for, the faces'
+    /// Dirichlet couplings as the V-cycle's coarse levels have them).
     #[new]
+    #[pyo3(signature = (cell_types, planar, spacing, outside, level=0))]
     fn new(
         py: Python<'_>,
         cell_types: PyReadonlyArray3<'_, i8>,
         planar: bool,
         spacing: [f64; 3],
         outside: &str,
+        level: u32,
     ) -> PyResult<Self> {
         let sh = cell_types.shape();
         let dims = [sh[2], sh[1], sh[0]];
@@ -124,8 +129,9 @@ impl PyDomain {
             .as_slice()
             .map_err(|_| PyValueError::new_err("cell_types: expected a C-contiguous array"))?
             .to_vec();
-        let inner = run_kernel(py, None, move |_| {
-            Domain::new(&types, dims, planar, spacing, outside)
+        let inner = run_kernel(py, None, move |_| match level {
+            0 => Domain::new(&types, dims, planar, spacing, outside),
+            l => multigrid::level_domain(&types, dims, planar, spacing, outside, l),
         })?;
         Ok(Self { inner })
     }
@@ -285,6 +291,61 @@ impl PyDomain {
         Ok(())
     }
 
+    /// One red–black Gauss–Seidel half sweep of the cells with
+    /// `(x + y + z) % 2 == colour` (this domain's coordinates) on rows
+    /// `r0..r1` (multigrid smoothing over ranks), in place.
+    #[allow(clippy::too_many_arguments)]
+    fn slab_smooth(
+        &self,
+        py: Python<'_>,
+        b: PyReadonlyArray1<'_, f64>,
+        mut x: PyReadwriteArray1<'_, f64>,
+        colour: usize,
+        r0: usize,
+        r1: usize,
+    ) -> PyResult<()> {
+        let dom = &self.inner;
+        let rows = self.rows(r0, r1)?;
+        if colour > 1 {
+            return Err(PyValueError::new_err(format!(
+                "colour: expected 0 (red) or 1 (black), got {colour}"
+            )));
+        }
+        let n = dom.len();
+        let (b, x) = (flat(&b, n, "b")?, flat_mut(&mut x, n, "x")?);
+        py.detach(|| kernels::gs_colour_rows(dom, rows, b, x, colour));
+        Ok(())
+    }
+
+    /// `r = b − A x` on rows `r0..r1` as the V-cycle computes it (zero at
+    /// cells without a non-SOLID neighbour), in place.
+    #[allow(clippy::too_many_arguments)]
+    fn slab_residual(
+        &self,
+        py: Python<'_>,
+        b: PyReadonlyArray1<'_, f64>,
+        x: PyReadonlyArray1<'_, f64>,
+        mut r: PyReadwriteArray1<'_, f64>,
+        r0: usize,
+        r1: usize,
+    ) -> PyResult<()> {
+        let dom = &self.inner;
+        let rows = self.rows(r0, r1)?;
+        let n = dom.len();
+        let (b, x, r) = (
+            flat(&b, n, "b")?,
+            flat(&x, n, "x")?,
+            flat_mut(&mut r, n, "r")?,
+        );
+        py.detach(|| kernels::residual_rows(dom, rows, b, x, r));
+        Ok(())
+    }
+
+    /// Per cell: 1 where the V-cycle's prolongation adds its correction.
+    fn corrected<'py>(&self, py: Python<'py>) -> Bound<'py, PyArray1<u8>> {
+        PyArray1::from_vec(py, multigrid::corrected_cells(&self.inner))
+    }
+
     /// `out = A v` on rows `r0..r1` (float64).
     fn slab_apply(
         &self,
@@ -437,4 +498,113 @@ fn fill(
     d.set_item("setup_seconds", setup)?;
     d.set_item("seconds", secs)?;
     Ok(())
+}
+
+/// `fieldray._native.PoissonMultigrid(domain, sweeps, finest_spacing)`: the
+/// V-cycle of the hierarchy below `domain`, a coarse level built with
+/// `PoissonDomain(..., level=l)` of a grid whose finest x spacing is
+/// `finest_spacing` (the coarse levels a solver over ranks gathers).
+#[pyclass(name = "PoissonMultigrid", module = "fieldray._native", frozen)]
+pub struct PyMultigrid {
+    dom: Domain,
+    mg: Multigrid<f64>,
+}
+
+#[pymethods]
+impl PyMultigrid {
+    #[new]
+    fn new(domain: &PyDomain, sweeps: usize, finest_spacing: f64) -> PyResult<Self> {
+        if !(finest_spacing.is_finite() && finest_spacing > 0.0) {
+            return Err(PyValueError::new_err(format!(
+                "finest_spacing: expected a positive finite cell size, got {finest_spacing}"
+            )));
+        }
+        let mg = Multigrid::from_level(&domain.inner, sweeps, finest_spacing).map_err(to_pyerr)?;
+        Ok(Self {
+            dom: domain.inner.clone(),
+            mg,
+        })
+    }
+
+    /// Number of grids, this one included.
+    #[getter]
+    fn n_levels(&self) -> usize {
+        self.mg.n_levels()
+    }
+
+    /// One V-cycle from a zero guess: `h ≈ A⁻¹ r` (float64).
+    fn apply<'py>(
+        &self,
+        py: Python<'py>,
+        r: PyReadonlyArray1<'py, f64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let r = flat(&r, self.dom.len(), "r")?;
+        let mut h = vec![0.0; r.len()];
+        py.detach(|| self.mg.apply(&self.dom, r, &mut h));
+        Ok(PyArray1::from_vec(py, h))
+    }
+}
+
+/// `fieldray._native.PoissonTransfer(fine, coarse, planar)`: the V-cycle's
+/// restriction and prolongation between two levels (`[nx, ny, nz]` cells
+/// each) on windows of planes along the slab axis (z, or y when planar), for
+/// the multigrid over ranks. Vectors are float64 over a window's cells.
+#[pyclass(name = "PoissonTransfer", module = "fieldray._native", frozen)]
+pub struct PyTransfer {
+    inner: multigrid::SlabTransfer,
+}
+
+#[pymethods]
+impl PyTransfer {
+    #[new]
+    fn new(fine: [usize; 3], coarse: [usize; 3], planar: bool) -> PyResult<Self> {
+        let inner = multigrid::SlabTransfer::new(fine, coarse, planar).map_err(to_pyerr)?;
+        Ok(Self { inner })
+    }
+
+    /// `out = scale · Pᵀ r` on coarse planes `c0 .. c0 + nc` (zero where
+    /// `keep` is 0) from `r` on fine planes `f0 ..`.
+    #[allow(clippy::too_many_arguments)]
+    fn restrict(
+        &self,
+        py: Python<'_>,
+        f0: usize,
+        r: PyReadonlyArray1<'_, f64>,
+        c0: usize,
+        keep: PyReadonlyArray1<'_, u8>,
+        mut out: PyReadwriteArray1<'_, f64>,
+    ) -> PyResult<()> {
+        let r = contiguous(r.as_slice(), "r")?;
+        let keep = contiguous(keep.as_slice(), "keep")?;
+        let out = contiguous(out.as_slice_mut(), "out")?;
+        let t = &self.inner;
+        let (fw, cw) = (t.window(f0, r.len(), true), t.window(c0, out.len(), false));
+        py.detach(|| t.restrict(fw?, r, cw?, keep, out))
+            .map_err(to_pyerr)
+    }
+
+    /// `x += P xc` on fine planes `f0 ..` (where `keep` is not 0) from `xc`
+    /// on coarse planes `c0 ..`.
+    #[allow(clippy::too_many_arguments)]
+    fn prolong_add(
+        &self,
+        py: Python<'_>,
+        c0: usize,
+        xc: PyReadonlyArray1<'_, f64>,
+        f0: usize,
+        keep: PyReadonlyArray1<'_, u8>,
+        mut x: PyReadwriteArray1<'_, f64>,
+    ) -> PyResult<()> {
+        let xc = contiguous(xc.as_slice(), "xc")?;
+        let keep = contiguous(keep.as_slice(), "keep")?;
+        let x = contiguous(x.as_slice_mut(), "x")?;
+        let t = &self.inner;
+        let (cw, fw) = (t.window(c0, xc.len(), false), t.window(f0, x.len(), true));
+        py.detach(|| t.prolong_add(cw?, xc, fw?, keep, x))
+            .map_err(to_pyerr)
+    }
+}
+
+fn contiguous<S>(s: Result<S, impl Sized>, arg: &str) -> PyResult<S> {
+    s.map_err(|_| PyValueError::new_err(format!("{arg}: expected a contiguous array")))
 }

@@ -29,7 +29,9 @@ exactly); pass 2 reads ``r − α t``, so ``r'`` goes into ``r``'s ghost with
 Distributed here: the stencil preconditioners ``none``, ``jacobi`` and
 ``ip``, and ``block-ssor`` with blocks that never cross a plane (``block``
 dividing the plane's cells: then every block lies in one slab, and pass 2
-is the one-node solver's unfused update with the blocks applied per slab).
+is the one-node solver's unfused update with the blocks applied per slab),
+and the multigrid V-cycle ``mg`` (:mod:`.multigrid`: its fine levels
+smoothed and transferred over the slabs, its coarse levels gathered).
 Floating (pure-Neumann) regions are solved in the zero-mean space as on one
 node: their means are removed from ``b``, from every preconditioned residual
 and from the solution, the sums per region added over the ranks.
@@ -46,8 +48,9 @@ import numpy as np
 from ..collective import sum_in_rank_order
 from .slabs import Slabs
 
-#: The preconditioners that are local to a slab (applied per slab exactly).
-PRECONDITIONERS = ("none", "jacobi", "ip", "block-ssor")
+#: The preconditioners that run over slabs (the one-node ones but ``ssor``,
+#: whose sweep runs through the whole grid in order).
+PRECONDITIONERS = ("none", "jacobi", "ip", "block-ssor", "mg")
 #: ... of which these are stencils the update pass evaluates in place.
 STENCILS = ("none", "jacobi", "ip")
 #: Restarts from the true residual before giving up (as the one-node solver).
@@ -144,7 +147,7 @@ class _Floating:
 def _check_args(precond: str, plane: int, block: int) -> None:
     if precond not in PRECONDITIONERS:
         raise ValueError(f"precond: expected one of {', '.join(PRECONDITIONERS)} with comm "
-                         f"(the preconditioners exact per slab), got {precond!r}")
+                         f"(the preconditioners that run over slabs), got {precond!r}")
     if precond == "block-ssor" and (block > plane or plane % block):
         raise ValueError(f"block: with comm, block-ssor's blocks must not cross a plane of "
                          f"{plane} cells (so that each lies in one slab): give a block that "
@@ -152,13 +155,14 @@ def _check_args(precond: str, plane: int, block: int) -> None:
 
 
 def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, callback,
-          comm, overlap: bool = True, planes=None, omega: float = 1.0, block: int = 128):
+          comm, overlap: bool = True, planes=None, omega: float = 1.0, block: int = 128,
+          sweeps: int = 2):
     """:func:`fieldray.poisson.solve` over the ranks of ``comm`` (each rank
     given the whole problem): the whole solution and the same
     :class:`~fieldray.poisson.SolveInfo` on every rank. ``planes``: each
     rank's number of planes (axis 0); ``overlap``: Fig. 8.2's overlapped
     halo exchange (``False``: the n.o. variant); ``omega``, ``block``: the
-    block-SSOR preconditioner's."""
+    block-SSOR preconditioner's; ``sweeps``: the multigrid's."""
     from ..collective import check_same_everywhere, raise_if_any_failed
     from ..poisson import AIR, SOLID
 
@@ -167,8 +171,8 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
     try:  # every rank learns of a bad argument on any rank: no rank waits alone
         _check_args(precond, int(np.prod(domain.shape[1:])), block)
         slabs = Slabs(domain.shape[0], comm, planes)
-        sl = _Slab(lambda z0, z1: domain.cell_types[z0:z1], slabs, domain.spacing,
-                   domain.outside)
+        read_types = lambda z0, z1: domain.cell_types[z0:z1]  # noqa: E731
+        sl = _Slab(read_types, slabs, domain.spacing, domain.outside)
         bf = domain._flat(b, "b")
         x0f = None if x0 is None else domain._flat(x0, "x0")
     except (ValueError, TypeError) as e:
@@ -179,8 +183,9 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
                           "poisson.solve")
     cells = slice(sl.e0 * sl.plane, (sl.e0 + sl.shape[0]) * sl.plane)
     floating = _Floating(domain, sl) if domain.n_floating > 0 else None
-    x, info = _iterate(sl, bf[cells], None if x0f is None else x0f[cells], floating, precond,
-                       rtol, atol, maxiter, callback, overlap, omega, block, t_setup)
+    pc = _Precond(precond, omega, block, sweeps, sl, read_types, domain.spacing, domain.outside)
+    x, info = _iterate(sl, bf[cells], None if x0f is None else x0f[cells], floating, pc,
+                       rtol, atol, maxiter, callback, overlap, t_setup)
     whole = slabs.gather_all(sl.planes(x)[sl.halo]).reshape(-1)
     types = domain.cell_types.reshape(-1)
     air = types == AIR
@@ -193,7 +198,7 @@ def solve(b, domain, precond: str, rtol: float, atol: float, maxiter: int, x0, c
 def solve_slabs(cell_types, b, comm, *, shape=None, spacing=1.0, outside: str = "air",
                 precond: str = "ip", rtol: float = 1e-6, atol: float = 0.0, maxiter=None,
                 x0=None, callback=None, overlap: bool = True, planes=None, omega: float = 1.0,
-                block: int = 128):
+                block: int = 128, sweeps: int = 2):
     """The slab-local form, for domains larger than one rank's memory: each
     rank reads only its slab and two planes beyond each side, and returns
     only its slab of the solution.
@@ -225,6 +230,8 @@ def solve_slabs(cell_types, b, comm, *, shape=None, spacing=1.0, outside: str = 
         if maxiter is None:
             maxiter = 10 * max(shape) + 100
         _check_args(precond, int(np.prod(shape[1:])), block)
+        if int(sweeps) != sweeps or not 1 <= sweeps <= 16:
+            raise ValueError(f"sweeps: expected 1 to 16 smoothing sweeps, got {sweeps!r}")
         slabs = Slabs(shape[0], comm, planes)
         e0, e1 = _Slab.extent(slabs)
         planes_of = {name: _reader(src, name, shape) for name, src in
@@ -243,8 +250,9 @@ def solve_slabs(cell_types, b, comm, *, shape=None, spacing=1.0, outside: str = 
     raise_if_any_failed(comm, error, ValueError, own=(ValueError, TypeError))
     check_same_everywhere(comm, (shape, spacing, outside, precond, rtol, atol, maxiter,
                                  bool(overlap)), "poisson.solve_slabs")
-    x, info = _iterate(sl, bl, x0l, None, precond, rtol, atol, int(maxiter), callback, overlap,
-                       omega, block, t_setup)
+    pc = _Precond(precond, omega, block, sweeps, sl, planes_of["cell_types"], spacing, outside)
+    x, info = _iterate(sl, bl, x0l, None, pc, rtol, atol, int(maxiter), callback, overlap,
+                       t_setup)
     own = sl.owned_cells
     types = sl.native_types[own]
     xo = x[own]
@@ -266,8 +274,21 @@ def _reader(src, name: str, shape):
     return read
 
 
-def _iterate(sl, b_local, x0_local, floating, precond, rtol, atol, maxiter, callback,
-             overlap, omega, block, t_setup):
+class _Precond:
+    """The preconditioner a rank applies: its name and parameters, and for
+    ``mg`` the V-cycle over the ranks (built here: a collective)."""
+
+    def __init__(self, name, omega, block, sweeps, sl, read_types, spacing, outside):
+        self.name, self.omega, self.block = name, float(omega), int(block)
+        self.mg = None
+        if name == "mg":
+            from .multigrid import DistributedMultigrid
+
+            self.mg = DistributedMultigrid(sl, read_types, spacing, outside, int(sweeps))
+
+
+def _iterate(sl, b_local, x0_local, floating, pc, rtol, atol, maxiter, callback,
+             overlap, t_setup):
     """The PCG iteration on one rank's slab (Algorithm 8.1 as the one-node
     solver runs it); ``(x over the slab's local planes, SolveInfo)``."""
     from ..poisson import SolveInfo
@@ -284,7 +305,7 @@ def _iterate(sl, b_local, x0_local, floating, precond, rtol, atol, maxiter, call
     if x0_local is not None:
         x[sl.fluid] = x0_local[sl.fluid]
     setup = time.perf_counter() - t_setup
-    it = _Iteration(sl, precond, overlap, omega, block, floating)
+    it = _Iteration(sl, pc, overlap, floating)
     residuals = []
     r, true_norm = it.true_residual(rhs, x)
     residuals.append(true_norm)
@@ -342,7 +363,7 @@ def _iterate(sl, b_local, x0_local, floating, precond, rtol, atol, maxiter, call
         iterations=iterations, residuals=np.asarray(residuals),
         converged=reason in ("converged", "zero_rhs"), reason=_describe(reason),
         seconds=seconds, setup_seconds=setup, true_residual=true_norm, tolerance=tol,
-        b_norm=b_norm, precond=precond, dtype="float64", restarts=restarts,
+        b_norm=b_norm, precond=pc.name, dtype="float64", restarts=restarts,
         projected=projected)
     return x, info
 
@@ -363,11 +384,9 @@ def _describe(reason: str) -> str:
 class _Iteration:
     """The passes of one rank's PCG iteration with their halo exchanges."""
 
-    def __init__(self, sl: _Slab, precond: str, overlap: bool, omega: float = 1.0,
-                 block: int = 128, floating=None):
-        self.sl, self.precond, self.overlap = sl, precond, overlap
+    def __init__(self, sl: _Slab, pc: _Precond, overlap: bool, floating=None):
+        self.sl, self.pc, self.precond, self.overlap = sl, pc, pc.name, overlap
         self.floating = floating
-        self.omega, self.block = float(omega), int(block)
         self.slabs = sl.slabs
         self.bnd = sl.boundary()
         lo = sl.p0 + (1 if sl.p0 in self.bnd else 0)
@@ -481,8 +500,12 @@ class _Iteration:
         if self.precond in STENCILS:  # a stencil reads the ghosts
             self.slabs.exchange(sl.planes(r)[sl.halo])
         h = self._h
-        r0, r1 = sl.rows(sl.p0, sl.p1)
-        sl.native.slab_precondition(self.precond, r, h, r0, r1, self.omega, self.block)
+        if self.pc.mg is not None:
+            h[:] = self.pc.mg.apply(r)
+        else:
+            r0, r1 = sl.rows(sl.p0, sl.p1)
+            sl.native.slab_precondition(self.precond, r, h, r0, r1, self.pc.omega,
+                                        self.pc.block)
         if self.floating is not None:
             self.floating.project(h)
         return h

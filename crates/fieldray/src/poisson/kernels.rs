@@ -513,6 +513,7 @@ fn residual_row_extra<U: Real>(
 /// `coupled_only`) into `r`; returns `‖r‖²` in f64.
 fn residual_into<T: Real, U: Real>(
     dom: &Domain,
+    rows: Range<usize>,
     b: &[U],
     x: &[T],
     r: &mut [U],
@@ -525,7 +526,7 @@ fn residual_into<T: Real, U: Real>(
     assert_eq!(o.len, dom.len());
     let keep = if coupled_only { &tb.coupled } else { &tb.mask };
     let nx = dom.dims[0];
-    let parts = par_rows(dom, 0..n_rows(dom), |rr| {
+    let parts = par_rows(dom, rows, |rr| {
         let mut s = 0.0;
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
@@ -540,15 +541,20 @@ fn residual_into<T: Real, U: Real>(
 /// `r = b − A x` and `‖r‖`, in f64 whatever the working precision.
 pub fn true_residual<T: Real>(dom: &Domain, b: &[f64], x: &[T]) -> (Vec<f64>, f64) {
     let mut r = vec![0.0; dom.len()];
-    let n2 = residual_into(dom, b, x, &mut r, false);
+    let n2 = residual_into(dom, 0..n_rows(dom), b, x, &mut r, false);
     (r, n2.sqrt())
 }
 
 /// `r = b − A x` in the working precision (multigrid levels); zero at cells
 /// without neighbours, which the multigrid hierarchy leaves out.
 pub(crate) fn residual<T: Real>(dom: &Domain, b: &[T], x: &[T], r: &mut [T]) {
+    residual_rows(dom, 0..n_rows(dom), b, x, r)
+}
+
+/// [`residual`] on `rows` only (the rest of `r` is untouched).
+pub fn residual_rows<T: Real>(dom: &Domain, rows: Range<usize>, b: &[T], x: &[T], r: &mut [T]) {
     let Some(extra) = &dom.extra_diag else {
-        residual_into(dom, b, x, r, true);
+        residual_into(dom, rows, b, x, r, true);
         return;
     };
     let tb = &dom.tables::<T>();
@@ -557,7 +563,7 @@ pub(crate) fn residual<T: Real>(dom: &Domain, b: &[T], x: &[T], r: &mut [T]) {
     let o = Shared::new(r);
     assert_eq!(o.len, dom.len());
     let nx = dom.dims[0];
-    par_rows(dom, 0..n_rows(dom), |rr| {
+    par_rows(dom, rows, |rr| {
         for row in rr {
             let g = RowGeo::new(dom, tb, row);
             // SAFETY: chunks own disjoint rows.
@@ -881,13 +887,25 @@ pub fn apply_fused_rows<T: Real>(
 /// One red–black Gauss–Seidel half sweep over the cells with
 /// `(x + y + z) % 2 == colour`: `x_c = (b_c + Σ a_cj x_j) / A_cc`.
 pub(crate) fn gs_colour<T: Real>(dom: &Domain, b: &[T], x: &mut [T], colour: usize) {
+    gs_colour_rows(dom, 0..n_rows(dom), b, x, colour)
+}
+
+/// [`gs_colour`] on `rows` only (a slab's owned rows; the other rows of `x`
+/// are read as they are).
+pub fn gs_colour_rows<T: Real>(
+    dom: &Domain,
+    rows: Range<usize>,
+    b: &[T],
+    x: &mut [T],
+    colour: usize,
+) {
     let tb = &dom.tables::<T>();
     let codes = Cells::new(&dom.codes, dom).0;
     let b = Cells::new(b, dom).0;
     let ox = Shared::new(x);
     assert_eq!(ox.len, dom.len());
     let nx = dom.dims[0];
-    par_rows(dom, 0..n_rows(dom), |rr| {
+    par_rows(dom, rows, |rr| {
         let ptr = ox.as_ptr();
         for r in rr {
             let g = RowGeo::new(dom, tb, r);

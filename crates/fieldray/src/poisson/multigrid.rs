@@ -9,11 +9,12 @@
 //! the coarse correction and black then red after it, so the cycle is a
 //! symmetric operator and PCG may use it.
 
-use super::domain::{Domain, AIR, FLUID, FLUID_BIT, SOLID};
-use super::kernels::{gs_pair, n_rows, par_rows, residual, Shared};
+use super::domain::{Domain, Outside, AIR, FLUID, FLUID_BIT, SOLID};
+use super::kernels::{gs_pair, residual};
 use super::precond::Preconditioner;
 use super::Real;
-use crate::{ensure_value, Result};
+use crate::{ensure_shape, ensure_value, Result};
+use rayon::prelude::*;
 use std::sync::Mutex;
 
 /// Coarsening stops when every axis has at most this many cells.
@@ -118,20 +119,49 @@ fn coarsen(dom: &Domain, finest_spacing: f64) -> (Domain, [AxisMap; 3], f64) {
     }
     let maps = [0, 1, 2].map(|a| AxisMap::new(f[a], c[a], coarsened[a]));
     let k = coarsened.iter().filter(|&&b| b).count();
+    let level = (spacing[0] / finest_spacing).log2().round() as u32;
     // A level without FLUID cells cannot be built; the caller stops before.
-    let coarse = Domain::build(&types, c, dom.planar, spacing, dom.outside, false)
+    let coarse = level_domain(&types, c, dom.planar, spacing, dom.outside, level)
         .unwrap_or_else(|_| dom.clone());
-    // Keep the finest grid's Dirichlet position at the grid's faces (see
-    // `with_dirichlet_scale`).
-    let level = (spacing[0] / finest_spacing).log2().round() as i32;
-    let coarse = coarse.with_dirichlet_scale(2.0 / (1.0 + 0.5f64.powi(level)));
     (coarse, maps, 0.5f64.powi(k as i32))
+}
+
+/// The domain of a coarse level (or of a slab of one) from its cell types:
+/// `level` is how often x was coarsened. Its Dirichlet couplings through the
+/// grid's faces keep the finest grid's position (see `with_dirichlet_scale`).
+pub fn level_domain(
+    types: &[i8],
+    dims: [usize; 3],
+    planar: bool,
+    spacing: [f64; 3],
+    outside: Outside,
+    level: u32,
+) -> Result<Domain> {
+    let dom = Domain::build(types, dims, planar, spacing, outside, false)?;
+    Ok(dom.with_dirichlet_scale(2.0 / (1.0 + 0.5f64.powi(level as i32))))
+}
+
+/// Per cell: 1 where the prolongation adds its correction (FLUID cells with
+/// a neighbour that is not SOLID), else 0.
+pub fn corrected_cells(dom: &Domain) -> Vec<u8> {
+    dom.codes
+        .iter()
+        .map(|&c| u8::from(c != 0 && c != FLUID_BIT))
+        .collect()
 }
 
 impl<T: Real> Multigrid<T> {
     /// Build the hierarchy for `dom`: `sweeps` red–black sweeps before and
     /// after each coarse correction.
     pub fn new(dom: &Domain, sweeps: usize) -> Result<Self> {
+        Self::from_level(dom, sweeps, dom.spacing[0])
+    }
+
+    /// The hierarchy below a coarse level `dom` (built by [`level_domain`])
+    /// of a grid whose finest x spacing is `finest_spacing`: the same levels
+    /// and cycle as the finest grid's hierarchy has from there down (a solver
+    /// over ranks gathers its coarse levels and runs this on each rank).
+    pub fn from_level(dom: &Domain, sweeps: usize, finest_spacing: f64) -> Result<Self> {
         ensure_value!(
             (1..=16).contains(&sweeps),
             "sweeps",
@@ -141,7 +171,7 @@ impl<T: Real> Multigrid<T> {
         let mut levels = Vec::new();
         let mut cur = dom.clone();
         while cur.dims.iter().any(|&n| n > COARSEST) && levels.len() < 24 {
-            let (coarse, maps, scale) = coarsen(&cur, dom.spacing[0]);
+            let (coarse, maps, scale) = coarsen(&cur, finest_spacing);
             if coarse.dims == cur.dims || coarse.n_fluid() == 0 {
                 break;
             }
@@ -215,45 +245,343 @@ impl<T: Real> Multigrid<T> {
     }
 }
 
-/// `bc = scale · Pᵀ r`, zero at coarse non-FLUID cells. Separable: the
-/// fine rows under a coarse row are first combined with their z and y
-/// weights (whole-row vector updates), then reduced along x.
+/// `bc = scale · Pᵀ r`, zero at coarse non-FLUID cells.
 fn restrict<T: Real>(level: &Level, coarse: &Domain, r: &[T], bc: &mut [T]) {
-    let [mx, my, mz] = &level.maps;
-    let f = level.dom.dims;
-    let [cx, cy, _] = coarse.dims;
-    let out = Shared::new(bc);
-    assert_eq!(r.len(), level.dom.len());
-    par_rows(coarse, 0..n_rows(coarse), |rows| {
-        let mut acc = vec![T::ZERO; f[0]];
-        for rw in rows {
-            let (y, z) = (rw % cy, rw / cy);
-            acc.iter_mut().for_each(|v| *v = T::ZERO);
-            for &(fz, wz) in &mz.restrict[z] {
-                for &(fy, wy) in &my.restrict[y] {
-                    let w = wz * wy * level.scale;
-                    if w != 0.0 {
-                        axpy(
-                            T::from_f64(w),
-                            &r[(fz * f[1] + fy) * f[0]..][..f[0]],
-                            &mut acc,
-                        );
+    let (f, c) = (level.dom.dims, coarse.dims);
+    let slab = slab_axis(level.dom.planar);
+    let (fw, cw) = (Window::whole(f, slab), Window::whole(c, slab));
+    let codes = &coarse.codes;
+    restrict_rows(
+        f,
+        c,
+        slab,
+        &level.maps,
+        level.scale,
+        fw,
+        r,
+        cw,
+        |i| codes[i] != 0,
+        bc,
+    );
+}
+
+/// `x += P xc` at fine FLUID cells with a neighbour that is not SOLID (the
+/// walled-in ones are left out of the hierarchy).
+fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
+    let (f, c) = (level.dom.dims, coarse.dims);
+    let slab = slab_axis(level.dom.planar);
+    let (fw, cw) = (Window::whole(f, slab), Window::whole(c, slab));
+    let codes = &level.dom.codes;
+    let keep = |i: usize| codes[i] != 0 && codes[i] != FLUID_BIT;
+    prolong_rows(f, c, slab, &level.maps, cw, xc, fw, keep, x);
+}
+
+/// The axis a solver over ranks splits into slabs: z, or y of a 2D grid.
+fn slab_axis(planar: bool) -> usize {
+    if planar {
+        1
+    } else {
+        2
+    }
+}
+
+/// Planes `first .. first + planes` of a grid along its slab axis.
+#[derive(Clone, Copy, Debug)]
+pub struct Window {
+    pub first: usize,
+    pub planes: usize,
+}
+
+impl Window {
+    fn whole(dims: [usize; 3], slab: usize) -> Self {
+        Window {
+            first: 0,
+            planes: dims[slab],
+        }
+    }
+
+    fn dims(self, dims: [usize; 3], slab: usize) -> [usize; 3] {
+        let mut d = dims;
+        d[slab] = self.planes;
+        d
+    }
+
+    /// The window row of the grid's row `(y, z)`.
+    #[inline]
+    fn row(self, dims: [usize; 3], slab: usize, y: usize, z: usize) -> usize {
+        let (ny, y, z) = if slab == 1 {
+            (self.planes, y - self.first, z)
+        } else {
+            (dims[1], y, z - self.first)
+        };
+        z * ny + y
+    }
+
+    /// The grid's `(y, z)` of window row `row`.
+    #[inline]
+    fn yz(self, dims: [usize; 3], slab: usize, row: usize) -> (usize, usize) {
+        let ny = self.dims(dims, slab)[1];
+        let (y, z) = (row % ny, row / ny);
+        if slab == 1 {
+            (y + self.first, z)
+        } else {
+            (y, z + self.first)
+        }
+    }
+}
+
+/// Rows of `cells` cells per parallel task (the transfers' work units).
+fn rows_per_task(nx: usize) -> usize {
+    (16384 / nx.max(1)).max(1)
+}
+
+/// The restriction on windows: the coarse planes `cw` (`out`, zero where
+/// `keep` of the window cell is false) from the fine planes `fw` (`r`),
+/// which hold every fine plane the coarse ones gather from. Separable: the
+/// fine rows under a coarse row are combined with their z and y weights
+/// (whole-row vector updates), then reduced along x.
+#[allow(clippy::too_many_arguments)]
+fn restrict_rows<T: Real>(
+    f: [usize; 3],
+    c: [usize; 3],
+    slab: usize,
+    maps: &[AxisMap; 3],
+    scale: f64,
+    fw: Window,
+    r: &[T],
+    cw: Window,
+    keep: impl Fn(usize) -> bool + Sync,
+    out: &mut [T],
+) {
+    let [mx, my, mz] = maps;
+    let (fx, cx) = (f[0], c[0]);
+    assert_eq!(r.len(), fw.dims(f, slab).iter().product::<usize>());
+    assert_eq!(out.len(), cw.dims(c, slab).iter().product::<usize>());
+    let per = rows_per_task(cx);
+    out.par_chunks_mut(cx * per).enumerate().for_each_init(
+        || vec![T::ZERO; fx],
+        |acc, (k, rows)| {
+            for (j, o) in rows.chunks_mut(cx).enumerate() {
+                let rw = k * per + j;
+                let (y, z) = cw.yz(c, slab, rw);
+                acc.iter_mut().for_each(|v| *v = T::ZERO);
+                for &(fz, wz) in &mz.restrict[z] {
+                    for &(fy, wy) in &my.restrict[y] {
+                        let w = wz * wy * scale;
+                        if w != 0.0 {
+                            let src = fw.row(f, slab, fy, fz) * fx;
+                            axpy(T::from_f64(w), &r[src..][..fx], acc);
+                        }
                     }
                 }
+                for (x, o) in o.iter_mut().enumerate() {
+                    let [a, b, c, d] = mx.restrict[x];
+                    let v = T::from_f64(a.1) * acc[a.0]
+                        + T::from_f64(b.1) * acc[b.0]
+                        + T::from_f64(c.1) * acc[c.0]
+                        + T::from_f64(d.1) * acc[d.0];
+                    *o = if keep(rw * cx + x) { v } else { T::ZERO };
+                }
             }
-            let codes = &coarse.codes[rw * cx..][..cx];
-            // SAFETY: chunks own disjoint coarse rows.
-            let o = unsafe { out.row_mut(rw * cx, cx) };
-            for (x, o) in o.iter_mut().enumerate() {
-                let [a, b, c, d] = mx.restrict[x];
-                let v = T::from_f64(a.1) * acc[a.0]
-                    + T::from_f64(b.1) * acc[b.0]
-                    + T::from_f64(c.1) * acc[c.0]
-                    + T::from_f64(d.1) * acc[d.0];
-                *o = if codes[x] != 0 { v } else { T::ZERO };
+        },
+    );
+}
+
+/// The prolongation on windows: `x += P xc` on the fine planes `fw` (`x`,
+/// where `keep` of the window cell) from the coarse planes `cw` (`xc`),
+/// which hold every coarse plane the fine ones interpolate from.
+#[allow(clippy::too_many_arguments)]
+fn prolong_rows<T: Real>(
+    f: [usize; 3],
+    c: [usize; 3],
+    slab: usize,
+    maps: &[AxisMap; 3],
+    cw: Window,
+    xc: &[T],
+    fw: Window,
+    keep: impl Fn(usize) -> bool + Sync,
+    x: &mut [T],
+) {
+    let [mx, my, mz] = maps;
+    let (fx, cx) = (f[0], c[0]);
+    assert_eq!(xc.len(), cw.dims(c, slab).iter().product::<usize>());
+    assert_eq!(x.len(), fw.dims(f, slab).iter().product::<usize>());
+    let per = rows_per_task(fx);
+    x.par_chunks_mut(fx * per).enumerate().for_each_init(
+        || vec![T::ZERO; cx],
+        |acc, (k, rows)| {
+            for (j, o) in rows.chunks_mut(fx).enumerate() {
+                let rw = k * per + j;
+                let (y, z) = fw.yz(f, slab, rw);
+                acc.iter_mut().for_each(|v| *v = T::ZERO);
+                for (zc, wz) in mz.prolong[z] {
+                    for (yc, wy) in my.prolong[y] {
+                        if wz * wy != 0.0 {
+                            let src = cw.row(c, slab, yc, zc) * cx;
+                            axpy(T::from_f64(wz * wy), &xc[src..][..cx], acc);
+                        }
+                    }
+                }
+                for (i, o) in o.iter_mut().enumerate() {
+                    let [(a, wa), (b, wb)] = mx.prolong[i];
+                    let v = T::from_f64(wa) * acc[a] + T::from_f64(wb) * acc[b];
+                    *o += if keep(rw * fx + i) { v } else { T::ZERO };
+                }
             }
+        },
+    );
+}
+
+/// The transfers between two levels of a grid split into slabs (a solver
+/// over ranks: each rank restricts to its coarse planes and prolongs to its
+/// fine ones); the same arithmetic as the V-cycle's on the whole grid.
+pub struct SlabTransfer {
+    fine: [usize; 3],
+    coarse: [usize; 3],
+    slab: usize,
+    maps: [AxisMap; 3],
+    scale: f64,
+}
+
+impl SlabTransfer {
+    /// Between the fine grid of `fine` cells and its coarse level of
+    /// `coarse` cells (each axis halved, rounding up, or kept).
+    pub fn new(fine: [usize; 3], coarse: [usize; 3], planar: bool) -> Result<Self> {
+        for a in 0..3 {
+            let ok = coarse[a] == fine[a] || (fine[a] > 2 && coarse[a] == fine[a].div_ceil(2));
+            ensure_value!(
+                ok && !(planar && a == 2 && coarse[a] != fine[a]),
+                "coarse",
+                format!("{} or half of {} cells along axis {a}", fine[a], fine[a]),
+                coarse[a]
+            );
         }
-    });
+        let coarsened = [0, 1, 2].map(|a| coarse[a] != fine[a]);
+        let k = coarsened.iter().filter(|&&b| b).count();
+        Ok(SlabTransfer {
+            fine,
+            coarse,
+            slab: slab_axis(planar),
+            maps: [0, 1, 2].map(|a| AxisMap::new(fine[a], coarse[a], coarsened[a])),
+            scale: 0.5f64.powi(k as i32),
+        })
+    }
+
+    /// The slab axis's planes of the coarse level plane `j` gathers from
+    /// (restriction) and of the fine level plane `i` reads (prolongation).
+    fn check(&self, fw: Window, cw: Window, restrict: bool) -> Result<()> {
+        let ax = &self.maps[self.slab];
+        let (nf, nc) = (self.fine[self.slab], self.coarse[self.slab]);
+        let inside = |w: Window, n: usize| w.first + w.planes <= n;
+        ensure_value!(
+            inside(fw, nf) && inside(cw, nc),
+            "window",
+            format!("planes within the {nf} fine and {nc} coarse ones"),
+            format!("{fw:?}, {cw:?}")
+        );
+        let covers = if restrict {
+            (cw.first..cw.first + cw.planes).all(|j| {
+                ax.restrict[j]
+                    .iter()
+                    .all(|&(i, w)| w == 0.0 || (fw.first..fw.first + fw.planes).contains(&i))
+            })
+        } else {
+            (fw.first..fw.first + fw.planes).all(|i| {
+                ax.prolong[i]
+                    .iter()
+                    .all(|&(j, w)| w == 0.0 || (cw.first..cw.first + cw.planes).contains(&j))
+            })
+        };
+        ensure_value!(
+            covers,
+            "window",
+            "source planes covering every plane the transfer reads",
+            format!("{fw:?}, {cw:?}")
+        );
+        Ok(())
+    }
+
+    /// `out = scale · Pᵀ r` on the coarse planes `cw` (zero where `keep` is
+    /// 0) from the fine planes `fw` of `r`.
+    pub fn restrict<T: Real>(
+        &self,
+        fw: Window,
+        r: &[T],
+        cw: Window,
+        keep: &[u8],
+        out: &mut [T],
+    ) -> Result<()> {
+        self.check(fw, cw, true)?;
+        self.lengths(fw, r.len(), cw, out.len())?;
+        ensure_value!(
+            keep.len() == out.len(),
+            "keep",
+            format!("{} cells", out.len()),
+            keep.len()
+        );
+        let (f, c, s) = (self.fine, self.coarse, self.slab);
+        restrict_rows(
+            f,
+            c,
+            s,
+            &self.maps,
+            self.scale,
+            fw,
+            r,
+            cw,
+            |i| keep[i] != 0,
+            out,
+        );
+        Ok(())
+    }
+
+    /// `x += P xc` on the fine planes `fw` (where `keep` is not 0) from the
+    /// coarse planes `cw` of `xc`.
+    pub fn prolong_add<T: Real>(
+        &self,
+        cw: Window,
+        xc: &[T],
+        fw: Window,
+        keep: &[u8],
+        x: &mut [T],
+    ) -> Result<()> {
+        self.check(fw, cw, false)?;
+        self.lengths(fw, x.len(), cw, xc.len())?;
+        ensure_value!(
+            keep.len() == x.len(),
+            "keep",
+            format!("{} cells", x.len()),
+            keep.len()
+        );
+        let (f, c, s) = (self.fine, self.coarse, self.slab);
+        prolong_rows(f, c, s, &self.maps, cw, xc, fw, |i| keep[i] != 0, x);
+        Ok(())
+    }
+
+    /// The window of `cells` values starting at plane `first` of the fine
+    /// (or coarse) level: whole planes.
+    pub fn window(&self, first: usize, cells: usize, fine: bool) -> Result<Window> {
+        let dims = if fine { self.fine } else { self.coarse };
+        let plane: usize = dims.iter().product::<usize>() / dims[self.slab];
+        ensure_shape!(
+            cells.is_multiple_of(plane),
+            if fine { "fine" } else { "coarse" },
+            format!("whole planes of {plane} cells"),
+            cells
+        );
+        Ok(Window {
+            first,
+            planes: cells / plane,
+        })
+    }
+
+    fn lengths(&self, fw: Window, nf: usize, cw: Window, nc: usize) -> Result<()> {
+        let want_f: usize = fw.dims(self.fine, self.slab).iter().product();
+        let want_c: usize = cw.dims(self.coarse, self.slab).iter().product();
+        ensure_shape!(nf == want_f, "fine", format!("{want_f} values"), nf);
+        ensure_shape!(nc == want_c, "coarse", format!("{want_c} values"), nc);
+        Ok(())
+    }
 }
 
 /// `y += a x` on equal-length rows.
@@ -262,45 +590,6 @@ fn axpy<T: Real>(a: T, x: &[T], y: &mut [T]) {
     for (y, x) in y.iter_mut().zip(x) {
         *y += a * *x;
     }
-}
-
-/// `x += P xc` at fine FLUID cells: the (up to four) coarse rows under a
-/// fine row are combined first, then interpolated along x.
-fn prolong_add<T: Real>(level: &Level, coarse: &Domain, xc: &[T], x: &mut [T]) {
-    let [mx, my, mz] = &level.maps;
-    let fine = &level.dom;
-    let [fx, fy, _] = fine.dims;
-    let [cx, cy, _] = coarse.dims;
-    let out = Shared::new(x);
-    assert_eq!(xc.len(), coarse.len());
-    par_rows(fine, 0..n_rows(fine), |rows| {
-        let mut acc = vec![T::ZERO; cx];
-        for rw in rows {
-            let (y, z) = (rw % fy, rw / fy);
-            acc.iter_mut().for_each(|v| *v = T::ZERO);
-            for (zc, wz) in mz.prolong[z] {
-                for (yc, wy) in my.prolong[y] {
-                    if wz * wy != 0.0 {
-                        axpy(
-                            T::from_f64(wz * wy),
-                            &xc[(zc * cy + yc) * cx..][..cx],
-                            &mut acc,
-                        );
-                    }
-                }
-            }
-            let codes = &fine.codes[rw * fx..][..fx];
-            // SAFETY: chunks own disjoint fine rows.
-            let o = unsafe { out.row_mut(rw * fx, fx) };
-            for (i, o) in o.iter_mut().enumerate() {
-                let [(a, wa), (b, wb)] = mx.prolong[i];
-                let v = T::from_f64(wa) * acc[a] + T::from_f64(wb) * acc[b];
-                // Not FLUID, or walled in (left out of the hierarchy): no correction.
-                let keep = codes[i] != 0 && codes[i] != FLUID_BIT;
-                *o += if keep { v } else { T::ZERO };
-            }
-        }
-    });
 }
 
 impl<T: Real> Preconditioner<T> for Multigrid<T> {
