@@ -261,21 +261,59 @@ pub unsafe fn sum8(v: F8) -> f32 {
 #[inline]
 #[target_feature(enable = "avx2,fma")]
 pub unsafe fn cell_weights8(e: [f32; 3], d: [f32; 3], l: f32) -> F8 {
-    let sign = |a: i32| {
-        let bit = _mm256_and_si256(
-            _mm256_srlv_epi32(
-                _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
-                _mm256_set1_epi32(a),
-            ),
-            _mm256_set1_epi32(1),
+    cell_weights8_along(e, &RaySlopes8::new(d), l)
+}
+
+/// The per-corner slopes `s d` of [`cell_weights8`]'s factors for one ray
+/// direction (the part of the weights a ray keeps from cell to cell).
+#[derive(Clone, Copy)]
+pub struct RaySlopes8 {
+    qx: F8,
+    qy: F8,
+    qz: F8,
+    qxy: F8,
+}
+
+/// Per axis, the corner factor's sign: +1 for the high corner, −1 for the low.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn corner_sign(a: i32) -> F8 {
+    let bit = _mm256_and_si256(
+        _mm256_srlv_epi32(
+            _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7),
+            _mm256_set1_epi32(a),
+        ),
+        _mm256_set1_epi32(1),
+    );
+    // 1 → +1, 0 → −1
+    _mm256_cvtepi32_ps(_mm256_sub_epi32(
+        _mm256_add_epi32(bit, bit),
+        _mm256_set1_epi32(1),
+    ))
+}
+
+impl RaySlopes8 {
+    #[inline]
+    #[target_feature(enable = "avx2,fma")]
+    pub unsafe fn new(d: [f32; 3]) -> Self {
+        let (qx, qy, qz) = (
+            _mm256_mul_ps(corner_sign(0), splat(d[0])),
+            _mm256_mul_ps(corner_sign(1), splat(d[1])),
+            _mm256_mul_ps(corner_sign(2), splat(d[2])),
         );
-        // 1 → +1, 0 → −1
-        _mm256_cvtepi32_ps(_mm256_sub_epi32(
-            _mm256_add_epi32(bit, bit),
-            _mm256_set1_epi32(1),
-        ))
-    };
-    let (sx, sy, sz) = (sign(0), sign(1), sign(2));
+        RaySlopes8 {
+            qx,
+            qy,
+            qz,
+            qxy: _mm256_mul_ps(qx, qy),
+        }
+    }
+}
+
+/// [`cell_weights8`] for a ray whose slopes are `q`: the same numbers.
+#[inline]
+#[target_feature(enable = "avx2,fma")]
+pub unsafe fn cell_weights8_along(e: [f32; 3], q: &RaySlopes8, l: f32) -> F8 {
     let one = splat(1.0);
     // o = (1 − s) / 2: 1 for the low corner, 0 for the high one.
     let p = |s: F8, e: f32| {
@@ -285,14 +323,13 @@ pub unsafe fn cell_weights8(e: [f32; 3], d: [f32; 3], l: f32) -> F8 {
             _mm256_mul_ps(_mm256_sub_ps(one, s), splat(0.5)),
         )
     };
-    let (px, py, pz) = (p(sx, e[0]), p(sy, e[1]), p(sz, e[2]));
-    let (qx, qy, qz) = (
-        _mm256_mul_ps(sx, splat(d[0])),
-        _mm256_mul_ps(sy, splat(d[1])),
-        _mm256_mul_ps(sz, splat(d[2])),
+    let (px, py, pz) = (
+        p(corner_sign(0), e[0]),
+        p(corner_sign(1), e[1]),
+        p(corner_sign(2), e[2]),
     );
+    let RaySlopes8 { qx, qy, qz, qxy } = *q;
     let pxy = _mm256_mul_ps(px, py);
-    let qxy = _mm256_mul_ps(qx, qy);
     let mixed = _mm256_fmadd_ps(qx, py, _mm256_mul_ps(px, qy));
     let c0 = _mm256_mul_ps(pxy, pz);
     let c1 = _mm256_fmadd_ps(mixed, pz, _mm256_mul_ps(pxy, qz));

@@ -26,6 +26,8 @@ use crate::{ensure_shape, ensure_value, Result};
 use rayon::prelude::*;
 
 pub mod fista;
+#[cfg(fieldray_x86)]
+mod packet;
 mod slices;
 pub use slices::SliceProjector;
 
@@ -160,91 +162,172 @@ pub fn cell_weights(e: [f32; 3], d: [f32; 3], l: f32) -> [f32; 8] {
 /// the face's coordinate there, so neighbouring sub-volumes split a ray at
 /// the same parameter, bit for bit, as the whole grid's walk crosses it.
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn walk(
     ray: &Ray,
     dims: [usize; 3],
     off: [usize; 3],
     open_top: [bool; 3],
-    (t_start, t_end): (f32, f32),
+    span: (f32, f32),
     k: (usize, usize),
-    mut visit: impl FnMut(usize, [f32; 3], f32),
+    visit: impl FnMut(usize, [f32; 3], f32),
 ) {
-    let o = ray.origin.to_array();
-    let d = ray.dir.to_array();
-    let off = off.map(|v| v as isize);
-    let cells = [dims[0] - 1, dims[1] - 1, dims[2] - 1];
-    let stride = [1isize, dims[0] as isize, (dims[0] * dims[1]) as isize];
-    // Cell index range per axis (z limited to k).
-    let first = [0, 0, k.0 as isize];
-    let last = [
-        cells[0] as isize - 1,
-        cells[1] as isize - 1,
-        k.1.min(cells[2] - 1) as isize,
-    ];
-    let probe = t_start + 0.5 * (t_end - t_start).min(1e-3);
-    let (mut cell, mut step) = ([0isize; 3], [0isize; 3]);
-    let (mut lo, mut hi) = ([f32::NEG_INFINITY; 3], [f32::INFINITY; 3]);
-    let mut inv = [0.0f32; 3];
-    let face = |c: isize, a: usize, inv: f32| ((c + off[a]) as f32 - o[a]) * inv;
-    let near_far = |c: isize, s: isize| if s > 0 { (c, c + 1) } else { (c + 1, c) };
-    for a in 0..3 {
-        let p = o[a] + if d[a] == 0.0 { 0.0 } else { d[a] * probe };
-        if d[a] == 0.0 && open_top[a] && p >= (cells[a] as isize + off[a]) as f32 {
-            return; // in the top face, which the sub-volume above owns
+    if let Some(w) = Walker::start(ray, dims, off, open_top, span, k) {
+        w.run(visit);
+    }
+}
+
+/// A ray's cell walk (see [`walk`]) at its current cell: the state that
+/// stepping reads and changes, so that several walks can step together
+/// (`packet::walk8`).
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct Walker {
+    pub o: [f32; 3],
+    pub d: [f32; 3],
+    pub inv: [f32; 3],
+    pub off: [isize; 3],
+    pub cell: [isize; 3],
+    pub step: [isize; 3],
+    /// The current cell's entry and exit crossings per axis.
+    pub lo: [f32; 3],
+    pub hi: [f32; 3],
+    pub first: [isize; 3],
+    pub last: [isize; 3],
+    pub stride: [isize; 3],
+    pub index: isize,
+}
+
+impl Walker {
+    /// The walk at the cell containing `ray(t_start)`; `None` if the ray
+    /// lies in a top face that the sub-volume above owns.
+    #[inline(always)]
+    pub(crate) fn start(
+        ray: &Ray,
+        dims: [usize; 3],
+        off: [usize; 3],
+        open_top: [bool; 3],
+        (t_start, t_end): (f32, f32),
+        k: (usize, usize),
+    ) -> Option<Self> {
+        let o = ray.origin.to_array();
+        let d = ray.dir.to_array();
+        let off = off.map(|v| v as isize);
+        let cells = [dims[0] - 1, dims[1] - 1, dims[2] - 1];
+        let stride = [1isize, dims[0] as isize, (dims[0] * dims[1]) as isize];
+        // Cell index range per axis (z limited to k).
+        let first = [0, 0, k.0 as isize];
+        let last = [
+            cells[0] as isize - 1,
+            cells[1] as isize - 1,
+            k.1.min(cells[2] - 1) as isize,
+        ];
+        let probe = t_start + 0.5 * (t_end - t_start).min(1e-3);
+        let (mut cell, mut step) = ([0isize; 3], [0isize; 3]);
+        let (mut lo, mut hi) = ([f32::NEG_INFINITY; 3], [f32::INFINITY; 3]);
+        let mut inv = [0.0f32; 3];
+        let face = |c: isize, a: usize, inv: f32| ((c + off[a]) as f32 - o[a]) * inv;
+        for a in 0..3 {
+            let p = o[a] + if d[a] == 0.0 { 0.0 } else { d[a] * probe };
+            if d[a] == 0.0 && open_top[a] && p >= (cells[a] as isize + off[a]) as f32 {
+                return None; // in the top face, which the sub-volume above owns
+            }
+            cell[a] = (p.floor() as isize - off[a]).clamp(first[a], last[a]);
+            if d[a] != 0.0 {
+                inv[a] = 1.0 / d[a];
+                step[a] = if d[a] > 0.0 { 1 } else { -1 };
+                let (near, far) = near_far(cell[a], step[a]);
+                (lo[a], hi[a]) = (face(near, a, inv[a]), face(far, a, inv[a]));
+            }
         }
-        cell[a] = (p.floor() as isize - off[a]).clamp(first[a], last[a]);
-        if d[a] != 0.0 {
-            inv[a] = 1.0 / d[a];
-            step[a] = if d[a] > 0.0 { 1 } else { -1 };
-            let (near, far) = near_far(cell[a], step[a]);
-            (lo[a], hi[a]) = (face(near, a, inv[a]), face(far, a, inv[a]));
+        // The probe may lie past tiny first cells: back up to the cell that
+        // contains t_start, so that every walk sees the same cells.
+        for _ in 0..3 {
+            if lo[0].max(lo[1]).max(lo[2]) <= t_start {
+                break;
+            }
+            let a = if lo[0] >= lo[1] && lo[0] >= lo[2] {
+                0
+            } else if lo[1] >= lo[2] {
+                1
+            } else {
+                2
+            };
+            let c = cell[a] - step[a];
+            if c < first[a] || c > last[a] {
+                break;
+            }
+            cell[a] = c;
+            hi[a] = lo[a];
+            lo[a] = face(near_far(c, step[a]).0, a, inv[a]);
+        }
+        let index = cell[0] + cell[1] * stride[1] + cell[2] * stride[2];
+        Some(Walker {
+            o,
+            d,
+            inv,
+            off,
+            cell,
+            step,
+            lo,
+            hi,
+            first,
+            last,
+            stride,
+            index,
+        })
+    }
+
+    /// The crossing of the face of coordinate `c` along axis `a`.
+    #[inline(always)]
+    fn face(&self, c: isize, a: usize) -> f32 {
+        ((c + self.off[a]) as f32 - self.o[a]) * self.inv[a]
+    }
+
+    /// The entry point in cell coordinates at `t_in`.
+    #[inline(always)]
+    fn entry(&self, t_in: f32) -> [f32; 3] {
+        [0, 1, 2].map(|a| {
+            (self.o[a] + self.d[a] * t_in - (self.cell[a] + self.off[a]) as f32).clamp(0.0, 1.0)
+        })
+    }
+
+    /// Visit the cells from the current one on.
+    #[inline(always)]
+    pub(crate) fn run(mut self, mut visit: impl FnMut(usize, [f32; 3], f32)) {
+        loop {
+            let (lo, hi) = (self.lo, self.hi);
+            let t_in = lo[0].max(lo[1]).max(lo[2]);
+            let t_out = hi[0].min(hi[1]).min(hi[2]);
+            if t_out > t_in {
+                visit(self.index as usize, self.entry(t_in), t_out - t_in);
+            }
+            // Step across the nearest face (ties: lowest axis first).
+            let a = if hi[0] <= hi[1] && hi[0] <= hi[2] {
+                0
+            } else if hi[1] <= hi[2] {
+                1
+            } else {
+                2
+            };
+            self.cell[a] += self.step[a];
+            let c = self.cell[a];
+            if self.step[a] == 0 || c < self.first[a] || c > self.last[a] {
+                return;
+            }
+            self.index += self.step[a] * self.stride[a];
+            self.lo[a] = hi[a];
+            self.hi[a] = self.face(near_far(c, self.step[a]).1, a);
         }
     }
-    // The probe may lie past tiny first cells: back up to the cell that
-    // contains t_start, so that every walk sees the same cells.
-    for _ in 0..3 {
-        if lo[0].max(lo[1]).max(lo[2]) <= t_start {
-            break;
-        }
-        let a = if lo[0] >= lo[1] && lo[0] >= lo[2] {
-            0
-        } else if lo[1] >= lo[2] {
-            1
-        } else {
-            2
-        };
-        let c = cell[a] - step[a];
-        if c < first[a] || c > last[a] {
-            break;
-        }
-        cell[a] = c;
-        hi[a] = lo[a];
-        lo[a] = face(near_far(c, step[a]).0, a, inv[a]);
-    }
-    let mut index = cell[0] + cell[1] * stride[1] + cell[2] * stride[2];
-    loop {
-        let t_in = lo[0].max(lo[1]).max(lo[2]);
-        let t_out = hi[0].min(hi[1]).min(hi[2]);
-        if t_out > t_in {
-            let e =
-                [0, 1, 2].map(|a| (o[a] + d[a] * t_in - (cell[a] + off[a]) as f32).clamp(0.0, 1.0));
-            visit(index as usize, e, t_out - t_in);
-        }
-        // Step across the nearest face (ties: lowest axis first).
-        let a = if hi[0] <= hi[1] && hi[0] <= hi[2] {
-            0
-        } else if hi[1] <= hi[2] {
-            1
-        } else {
-            2
-        };
-        cell[a] += step[a];
-        if step[a] == 0 || cell[a] < first[a] || cell[a] > last[a] {
-            return;
-        }
-        index += step[a] * stride[a];
-        lo[a] = hi[a];
-        hi[a] = face(near_far(cell[a], step[a]).1, a, inv[a]);
+}
+
+/// A cell's near and far face coordinates along an axis, by the step's sign.
+#[inline(always)]
+fn near_far(c: isize, s: isize) -> (isize, isize) {
+    if s > 0 {
+        (c, c + 1)
+    } else {
+        (c + 1, c)
     }
 }
 
@@ -483,23 +566,44 @@ impl Projector {
         }
     }
 
-    /// [`Self::forward_row`] with the weights and corner loads in eight lanes.
+    /// [`Self::forward_row`] with eight rays walked together
+    /// ([`packet::walk8`]) and each cell's weights and corner loads in
+    /// eight lanes: the same sums, bit for bit, as one ray at a time.
     #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn forward_row_avx2(&self, f: &Frame, r: usize, v: &[f32], row: &mut [f32]) {
         use std::arch::x86_64::*;
-        let all = (self.bounds(), (0, usize::MAX));
+        let bounds = self.bounds();
+        let open = self.open_top();
         let [nx, ny, _] = self.dims;
-        for (col, o) in row.iter_mut().enumerate() {
-            let ray = self.ray(f, r, col);
-            let d = ray.dir.to_array();
-            let mut acc = _mm256_setzero_ps();
-            self.walk(&ray, &all.0, all.1, |b, e, l| {
-                let w = simd::cell_weights8(e, d, l);
+        let mut walkers = Vec::with_capacity(8);
+        let mut cols = [0usize; 8];
+        let mut slopes = [simd::RaySlopes8::new([0.0; 3]); 8];
+        let mut col = 0;
+        while col < row.len() {
+            walkers.clear();
+            while walkers.len() < 8 && col < row.len() {
+                let ray = self.ray(f, r, col);
+                row[col] = 0.0;
+                let start = Self::span(&ray, &bounds).and_then(|span| {
+                    Walker::start(&ray, self.dims, self.offset, open, span, (0, usize::MAX))
+                });
+                if let Some(w) = start {
+                    let j = walkers.len();
+                    (cols[j], slopes[j]) = (col, simd::RaySlopes8::new(ray.dir.to_array()));
+                    walkers.push(w);
+                }
+                col += 1;
+            }
+            let mut acc = [_mm256_setzero_ps(); 8];
+            packet::walk8(&walkers, |j, b, e, l| {
+                let w = simd::cell_weights8_along(e, &slopes[j], l);
                 // SAFETY: b is the first corner of an in-bounds cell.
-                acc = _mm256_fmadd_ps(w, simd::corners8(v, b, nx, nx * ny), acc);
+                acc[j] = _mm256_fmadd_ps(w, simd::corners8(v, b, nx, nx * ny), acc[j]);
             });
-            *o = simd::sum8(acc);
+            for j in 0..walkers.len() {
+                row[cols[j]] = simd::sum8(acc[j]);
+            }
         }
     }
 
@@ -644,8 +748,9 @@ impl Projector {
         });
     }
 
-    /// [`Self::adjoint_slab`] with the weights in eight lanes and, for cells
-    /// inside the slab, the corners added as four pairs.
+    /// [`Self::adjoint_slab`] with eight rays walked together
+    /// ([`packet::walk8`]), the weights in eight lanes and, for cells inside
+    /// the slab, the corners added as four pairs.
     #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
     unsafe fn adjoint_slab_avx2(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
@@ -653,26 +758,53 @@ impl Projector {
         let off = self.corners();
         let [nx, ny, _] = self.dims;
         let (lo, hi) = self.slab_voxels(z0);
-        self.slab_cells(z0, b, |px, d, base, e, l| {
-            let wts = _mm256_mul_ps(_mm256_set1_ps(px), simd::cell_weights8(e, d, l));
-            if base >= lo && base + off[7] < hi {
-                // SAFETY: all eight corners lie in the owned planes.
-                simd::add_corners8(owned, base - lo, nx, nx * ny, wts);
-                return;
-            }
-            let wts = simd::to_array(wts);
-            for n in 0..8 {
-                let at = base + off[n];
-                if (lo..hi).contains(&at) {
-                    owned[at - lo] += wts[n];
+        let (region, k, _) = self.slab_region(z0);
+        let open = self.open_top();
+        let [h, w] = self.image;
+        let mut walkers = Vec::with_capacity(8);
+        let (mut pxs, mut slopes) = ([0.0f32; 8], [simd::RaySlopes8::new([0.0; 3]); 8]);
+        let mut flush = |walkers: &mut Vec<Walker>, pxs: &[f32; 8], q: &[simd::RaySlopes8; 8]| {
+            packet::walk8(walkers, |j, base, e, l| {
+                let wts = _mm256_mul_ps(
+                    _mm256_set1_ps(pxs[j]),
+                    simd::cell_weights8_along(e, &q[j], l),
+                );
+                if base >= lo && base + off[7] < hi {
+                    // SAFETY: all eight corners lie in the owned planes.
+                    simd::add_corners8(owned, base - lo, nx, nx * ny, wts);
+                    return;
+                }
+                let wts = simd::to_array(wts);
+                for n in 0..8 {
+                    let at = base + off[n];
+                    if (lo..hi).contains(&at) {
+                        owned[at - lo] += wts[n];
+                    }
+                }
+            });
+            walkers.clear();
+        };
+        for (vi, f) in self.frames.iter().enumerate() {
+            for (r, col, px) in self.pixels_over(f, &b[vi * h * w..][..h * w], &region) {
+                let ray = self.ray(f, r, col);
+                let start = Self::span(&ray, &region)
+                    .and_then(|span| Walker::start(&ray, self.dims, self.offset, open, span, k));
+                if let Some(wk) = start {
+                    let j = walkers.len();
+                    (pxs[j], slopes[j]) = (px, simd::RaySlopes8::new(ray.dir.to_array()));
+                    walkers.push(wk);
+                    if walkers.len() == 8 {
+                        flush(&mut walkers, &pxs, &slopes);
+                    }
                 }
             }
-        });
+        }
+        flush(&mut walkers, &pxs, &slopes);
     }
 }
 
 /// z planes per adjoint task.
-const SLAB: usize = 8;
+const SLAB: usize = 16;
 
 #[cfg(test)]
 mod tests {
@@ -710,6 +842,87 @@ mod tests {
         let w8 = unsafe { crate::simd::to_array(crate::simd::cell_weights8(e, d, l)) };
         for (a, b) in w8.iter().zip(cell_weights(e, d, l)) {
             assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+    }
+
+    /// Views that exercise the walk: oblique, axis-parallel rays on sample
+    /// planes (the face rules), and rays parallel to one axis only.
+    #[cfg(fieldray_x86)]
+    fn test_views() -> Vec<View> {
+        let mut views: Vec<View> = (0..6)
+            .map(|i| {
+                let (a, b) = (i as f32 * 0.9 + 0.3, i as f32 * 1.3 + 0.2);
+                View {
+                    direction: [a.cos() * b.sin(), a.sin() * b.sin(), b.cos()],
+                    up: [0.3, 0.1, 1.0],
+                }
+            })
+            .collect();
+        views.push(View {
+            direction: [0.0, 0.0, 1.0],
+            up: [0.0, 1.0, 0.0],
+        });
+        views.push(View {
+            direction: [0.6, 0.0, -0.8],
+            up: [0.0, 1.0, 0.0],
+        });
+        views
+    }
+
+    #[cfg(fieldray_x86)]
+    #[test]
+    #[cfg_attr(not(fieldray_host_avx2), ignore = "this CPU has no AVX2 + FMA")]
+    fn packets_of_eight_rays_give_the_one_ray_sums_bit_for_bit() {
+        let dims = [13, 11, 9];
+        let v: Vec<f32> = (0..dims.iter().product::<usize>())
+            .map(|i| ((i * 7919) % 997) as f32 / 997.0)
+            .collect();
+        let whole = Projector::new(dims, &test_views(), [17, 15], 0.8).unwrap();
+        let sub = Projector::new([13, 11, 5], &test_views(), [17, 15], 0.8)
+            .unwrap()
+            .with_subvolume([13, 11, 12], [0, 0, 3])
+            .unwrap();
+        let persp = whole.clone().with_distance(40.0).unwrap();
+        for p in [&whole, &sub, &persp] {
+            let v = &v[..p.dims.iter().product::<usize>()];
+            let packets = p.forward(v, &Cancel::new()).unwrap();
+            // One ray at a time: the same walk, weights and corner loads.
+            let [h, w] = p.image;
+            let [nx, ny, _] = p.dims;
+            for (k, f) in p.frames.iter().enumerate() {
+                for r in 0..h {
+                    for c in 0..w {
+                        let ray = p.ray(f, r, c);
+                        let d = ray.dir.to_array();
+                        // SAFETY: the test runs only where the CPU has AVX2 + FMA.
+                        let one = unsafe {
+                            use std::arch::x86_64::*;
+                            let mut acc = _mm256_setzero_ps();
+                            p.walk(&ray, &p.bounds(), (0, usize::MAX), |b, e, l| {
+                                let w8 = crate::simd::cell_weights8(e, d, l);
+                                acc = _mm256_fmadd_ps(w8, simd::corners8(v, b, nx, nx * ny), acc);
+                            });
+                            simd::sum8(acc)
+                        };
+                        let got = packets[(k * h + r) * w + c];
+                        assert_eq!(got.to_bits(), one.to_bits(), "view {k} pixel {r},{c}");
+                    }
+                }
+            }
+            // The adjoint walks the same cells: ⟨M x, y⟩ = ⟨x, Mᵀ y⟩.
+            let y: Vec<f32> = (0..packets.len()).map(|i| ((i * 31) % 17) as f32).collect();
+            let aty = p.adjoint(&y, &Cancel::new()).unwrap();
+            let lhs: f64 = packets
+                .iter()
+                .zip(&y)
+                .map(|(a, b)| (*a as f64) * (*b as f64))
+                .sum();
+            let rhs: f64 = aty
+                .iter()
+                .zip(v)
+                .map(|(a, b)| (*a as f64) * (*b as f64))
+                .sum();
+            assert!((lhs - rhs).abs() <= 1e-5 * lhs.abs(), "{lhs} vs {rhs}");
         }
     }
 }
