@@ -170,10 +170,13 @@ def tomo() -> None:
     p = _native.Projector((4, 5, 6), views, (5, 6), pixel_size=1.0, threads=1)
     x = np.ones((4, 5, 6), np.float32)
     fwd = p.forward(x)
-    assert_type(fwd, F32)
     _array(fwd, np.float32, 3)
     adj = p.adjoint(fwd)
     _array(adj, np.float32, 3)
+    # Colour: (nz, c, ny, nx) -> (n_views, h, c, w) in one traversal, and back.
+    fwd3 = p.forward(np.ones((4, 3, 5, 6), np.float32))
+    _array(fwd3, np.float32, 4)
+    _array(p.adjoint(fwd3), np.float32, 4)
     _native.Projector((4, 4, 4), views[:1], (4, 4), distance=40.0,
                       subvolume=((0, 0, 0), (8, 4, 4)))
 
@@ -194,6 +197,8 @@ def tomo() -> None:
     back = s.adjoint(b, out=np.empty_like(xs))
     assert_type(back, F32)
     _array(back, np.float32, 3)
+    two = s.forward(np.ones((4, 4, 8), np.float32), channels=2)
+    _array(s.adjoint(two, channels=2), np.float32, 3)
 
     grad = np.ones(8, np.float32)
     y = np.full(8, 2.0, np.float32)

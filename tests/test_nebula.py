@@ -245,8 +245,9 @@ def _interrupt_at(stop_channel, stop_iteration):
 def test_api_checkpoint_and_resume_give_the_uninterrupted_result(tmp_path, observed, rgb):
     """A run interrupted (Ctrl-C in the progress callback) writes a
     checkpoint; resuming it with the same function gives exactly the
-    uninterrupted run's model and records. An RGB run is stopped in its
-    second channel."""
+    uninterrupted run's model and records. An RGB run (its channels in one
+    run) is stopped in its second channel's callback; its model is each
+    channel's own reconstruction, bit for bit."""
     _, img = observed
     image = np.stack([img, 0.5 * img, 0.25 * img], -1) if rgb else img
     kw = dict(views=8, size=16, iterations=12, gamma="radial:0.3", constrain_front=True,
@@ -256,11 +257,15 @@ def test_api_checkpoint_and_resume_give_the_uninterrupted_result(tmp_path, obser
     stop = (1, 4) if rgb else (0, 5)
     with pytest.raises(KeyboardInterrupt):
         nebula.reconstruct_nebula(image, **kw, checkpoint=ckpt, callback=_interrupt_at(*stop))
-    assert nebula.checkpoint_done(ckpt) == ([12, 4, 0] if rgb else [5])
+    assert nebula.checkpoint_done(ckpt) == ([4, 4, 4] if rgb else [5])
     seen = []
     vol, infos = nebula.reconstruct_nebula(image, **kw, checkpoint=ckpt, resume=True,
                                            callback=lambda c, i, x, info: seen.append((c, i)))
-    assert seen[0] == ((1, 5) if rgb else (0, 6)) and seen[-1] == ((2, 12) if rgb else (0, 12))
+    assert seen[0] == ((0, 5) if rgb else (0, 6)) and seen[-1] == ((2, 12) if rgb else (0, 12))
+    if rgb:
+        one, one_info = nebula.reconstruct_nebula(image[..., 1], **kw)
+        assert np.array_equal(full[..., 1], one)
+        np.testing.assert_allclose(full_infos[1].residual, one_info[0].residual, rtol=1e-7)
     assert np.array_equal(vol, full)
     for a, b in zip(infos, full_infos, strict=False):
         assert a.iterations == b.iterations == 12

@@ -418,3 +418,53 @@ def test_subvolumes_add_up_to_the_whole(axis):
     assert whole.slice_axis is None or parts[0].slice_axis is None
     with pytest.raises(ValueError, match="subvolume"):
         tomo.Projector((12, 13, 17), views, image, subvolume=((10, 0, 0), shape))
+
+
+@pytest.mark.parametrize("path", ["3d", "slices"])
+def test_colour_volumes_project_in_one_traversal_as_their_channels_one_by_one(path):
+    rng = np.random.default_rng(11)
+    views = tomo.spherical_views(5) if path == "3d" else tomo.axial_views(6)
+    p = tomo.Projector((16, 15, 14), views, (18, 16))
+    assert (p.slice_axis is None) == (path == "3d")
+    x = rng.random((16, 15, 14, 3), dtype=np.float32)
+    b = p.forward(x)
+    a = p.adjoint(b)
+    assert b.shape == (len(views), 18, 16, 3) and a.shape == x.shape
+    for c in range(3):
+        assert np.array_equal(b[..., c], p.forward(x[..., c]))
+        one = p.adjoint(b[..., c])
+        assert np.abs(a[..., c] - one).max() <= 1e-6 * np.abs(one).max()
+    # Colour reconstructions: each channel's own run, the records per
+    # channel (bit for bit on the slice path; the 3D adjoint batches its
+    # rays differently when a channel's pixel is zero and another's is not,
+    # which changes the order of its sums).
+    kw = dict(iterations=4, gamma=0.01, constrain_view=0, inner=2)
+    xs, infos = tomo.reconstruct(b, p, **kw)
+    assert xs.shape == x.shape and len(infos) == 3
+    for c in range(3):
+        xc, ic = tomo.reconstruct(b[..., c], p, **kw)
+        if path == "slices":
+            assert np.array_equal(xs[..., c], xc)
+        assert np.abs(xs[..., c] - xc).max() <= 1e-5 * np.abs(xc).max()
+        np.testing.assert_allclose(infos[c].residual, ic.residual, rtol=1e-7)
+        np.testing.assert_allclose(infos[c].objective, ic.objective, rtol=1e-6)
+    with pytest.raises(ValueError, match="colour channels"):
+        p.forward(np.zeros((16, 15, 14, 5), np.float32))
+    with pytest.raises(ValueError, match="x0"):
+        tomo.reconstruct(b, p, iterations=1, x0=np.zeros((16, 15, 14), np.float32))
+
+
+def test_colour_reconstructions_checkpoint_and_resume_exactly(tmp_path):
+    p = tomo.Projector((12, 12, 12), tomo.spherical_views(4), (14, 14))
+    b = p.forward(np.random.default_rng(2).random((12, 12, 12, 2), dtype=np.float32))
+    full, full_infos = tomo.reconstruct(b, p, iterations=6)
+    ckpt = tmp_path / "c.npz"
+
+    def stop(i, x, infos):
+        assert len(infos) == 2 and x.shape == (12, 12, 12, 2)
+        return i < 3
+
+    tomo.reconstruct(b, p, iterations=6, checkpoint=ckpt, callback=stop)
+    x, infos = tomo.reconstruct(b, p, iterations=6, resume=ckpt)
+    assert np.array_equal(x, full)
+    assert [i.residual for i in infos] == [i.residual for i in full_infos]

@@ -3,7 +3,8 @@ volume sharing their boundary planes, partial images composited round robin,
 the adjoint's shared planes summed. Under ``mpiexec -n 2`` and ``-n 4`` the
 forward and adjoint projections equal the one-rank ones, adjointness holds
 across ranks, and ``reconstruct(..., comm=)`` gives the one-rank volume
-(1e-5 relative) for spherical and jittered axial views, constrained or not."""
+(1e-5 relative) for spherical and jittered axial views, constrained or not,
+and for colour volumes (the channels in one traversal)."""
 
 import json
 from pathlib import Path
@@ -35,19 +36,26 @@ def setup(tmp_path_factory):
         "spherical": (T.spherical_views(10, seed=3), {"iterations": 12}),
         "jittered": (T.axial_views(12, jitter=0.1, seed=4),
                      {"iterations": 10, "gamma": 0.02, "constrain_view": 0, "inner": 2}),
+        # Colour: three channels in one traversal, over the ranks too.
+        "colour": (T.spherical_views(8, seed=6), {"iterations": 8, "gamma": 0.01}),
     }
     arrays, spec, refs = {}, {}, {}
     for name, (views, options) in specs.items():
         vol = _nebula(18)
-        P = T.Projector(vol.shape, views, (24, 26))
+        if name == "colour":
+            vol = np.stack([vol, vol[::-1] * 0.5, np.roll(vol, 3, axis=2)], -1)
+        P = T.Projector(vol.shape[:3], views, (24, 26))
         assert P.slice_axis is None  # the 3D path
         b = P.forward(vol)
         arrays[f"{name}/views"] = np.array(views)
         arrays[f"{name}/b"] = b
         arrays[f"{name}/volume"] = vol
         arrays[f"{name}/y"] = rng.standard_normal(b.shape).astype(np.float32)
-        spec[name] = {"shape": list(vol.shape), "image": [24, 26], "options": options}
-        refs[name] = (P.forward(vol), P.adjoint(b), *T.reconstruct(b, P, **options))
+        spec[name] = {"shape": list(vol.shape[:3]), "image": [24, 26], "options": options}
+        x1, info1 = T.reconstruct(b, P, **options)
+        residual = np.asarray([i.residual for i in info1]).T if name == "colour" else \
+            np.asarray(info1.residual)
+        refs[name] = (P.forward(vol), P.adjoint(b), x1, residual)
     path = tmp / "cases.npz"
     np.savez(path, spec=json.dumps(spec), **arrays)
     return tmp, path, refs
@@ -57,15 +65,15 @@ def setup(tmp_path_factory):
 def test_projections_and_reconstructions_over_ranks_equal_one_rank(setup, n):
     tmp, path, refs = setup
     out, _ = run_script(SCRIPT, n, path, out=tmp / f"out{n}.npz")
-    for name, (fx, ab, x1, info1) in refs.items():
+    for name, (fx, ab, x1, residual1) in refs.items():
         rel = lambda a, b: float(np.abs(a - b).max() / np.abs(b).max())  # noqa: E731
         assert rel(out[f"{name}/forward"], fx) <= 1e-6, name
         assert rel(out[f"{name}/adjoint"], ab) <= 1e-6, name
         lhs, rhs = out[f"{name}/adjointness"]
         assert abs(lhs - rhs) <= 1e-5 * abs(lhs), (name, lhs, rhs)
         assert rel(out[f"{name}/x"], x1) <= 1e-5, (name, rel(out[f"{name}/x"], x1))
-        assert len(out[f"{name}/residual"]) == len(info1.residual)
-        np.testing.assert_allclose(out[f"{name}/residual"], info1.residual, rtol=1e-4)
+        assert out[f"{name}/residual"].shape == residual1.shape
+        np.testing.assert_allclose(out[f"{name}/residual"], residual1, rtol=1e-4)
 
 
 def test_cli_nebula_under_mpiexec_writes_the_one_process_model(tmp_path):
@@ -106,7 +114,10 @@ def test_the_slice_path_splits_its_slices_over_the_ranks(tmp_path):
     b = P.forward(vol)[0] + 0.01  # one image for every view, light outside the volume
     kw = dict(iterations=12, gamma=0.01, constrain_view=0, inner=2)
     x1, info1 = T.reconstruct(b, P, **kw)
+    bc = np.stack([b, 0.5 * b[::-1]], -1)  # two channels
+    xc1, _ = T.reconstruct(bc, P, **kw)
     np.save(tmp_path / "b.npy", b)
+    np.save(tmp_path / "bc.npy", bc)
     script = tmp_path / "slices.py"
     script.write_text(f"""
 import numpy as np
@@ -116,11 +127,13 @@ comm = MPI.COMM_WORLD
 P = T.Projector({vol.shape}, T.axial_views(10), (24, 26))
 b = np.load({str(tmp_path / 'b.npy')!r})
 x, info = T.reconstruct(b, P, comm=comm, **{kw!r})
+xc, _ = T.reconstruct(np.load({str(tmp_path / 'bc.npy')!r}), P, comm=comm, **{kw!r})
 from fieldray.distributed.tomo import DistributedSliceOperator
 op = DistributedSliceOperator(P._slices(), comm)
 shares = comm.gather(op.volume_shape[-1], root=0)
 if comm.rank == 0:
     np.save({str(tmp_path / 'x.npy')!r}, x)
+    np.save({str(tmp_path / 'xc.npy')!r}, xc)
     np.save({str(tmp_path / 'res.npy')!r}, np.asarray(info.residual))
     print("shares", shares)
 """)
@@ -132,4 +145,6 @@ if comm.rank == 0:
         assert len(shares) == n and sum(shares) == 20  # every slice once, split
         x = np.load(tmp_path / "x.npy")
         assert np.abs(x - x1).max() <= 1e-5 * np.abs(x1).max()
+        xc = np.load(tmp_path / "xc.npy")
+        assert xc.shape == xc1.shape and np.abs(xc - xc1).max() <= 1e-5 * np.abs(xc1).max()
         np.testing.assert_allclose(np.load(tmp_path / "res.npy"), info1.residual, rtol=1e-5)

@@ -20,22 +20,24 @@ for name, case in spec.items():
     P = T.Projector(tuple(case["shape"]), views, tuple(case["image"]))
     b = data[f"{name}/b"]
     vol = data[f"{name}/volume"]
-    op = DistributedOperator(P, comm)
-    fx = op.forward(op.volume_in(vol))
-    ab = op.volume_out(op.adjoint(b))
+    channels = vol.shape[-1] if vol.ndim == 4 else None
+    op = DistributedOperator(P, comm, channels)
+    fx = op.images_out(op.forward(op.volume_in(vol)))
+    ab = op.volume_out(op.adjoint(op.images_in(b)))
     # Adjointness across ranks: <A x, y> = <x, A^T y> with sums over the ranks.
     y = data[f"{name}/y"]
     lhs = float(np.dot(fx.ravel().astype(np.float64), y.ravel()))
-    aty = op.adjoint(y)
+    aty = op.adjoint(op.images_in(y))
     rhs = op.dot(op.volume_in(vol), aty)
     x, info = T.reconstruct(b, P, comm=comm, **case["options"])
-    same = comm.allgather((x.tobytes(), info.iterations, info.residual[-1]))
+    residual = np.asarray([i.residual for i in info]).T if channels else np.asarray(info.residual)
+    same = comm.allgather((x.tobytes(), residual.tobytes()))
     assert all(s == same[0] for s in same), name
     if comm.rank == 0:
         results[f"{name}/forward"] = fx
         results[f"{name}/adjoint"] = ab
         results[f"{name}/x"] = x
-        results[f"{name}/residual"] = np.asarray(info.residual)
+        results[f"{name}/residual"] = residual
         results[f"{name}/adjointness"] = np.array([lhs, rhs])
 if comm.rank == 0:
     np.savez(out, **results)

@@ -318,10 +318,11 @@ class Projector:
     def slices(
         self, axis: int | None = None, along_rows: bool | None = None
     ) -> SliceProjector | None: ...
-    # x (nz, ny, nx) -> (n_views, h, w).
-    def forward(self, x: _Array3[np.float32]) -> _Array3[np.float32]: ...
-    # b (n_views, h, w) -> (nz, ny, nx).
-    def adjoint(self, b: _Array3[np.float32]) -> _Array3[np.float32]: ...
+    # x (nz, ny, nx) -> (n_views, h, w); with channels (one traversal)
+    # x (nz, c, ny, nx) -> (n_views, h, c, w).
+    def forward(self, x: _ArrayN[np.float32]) -> _ArrayN[np.float32]: ...
+    # b (n_views, h, w) -> (nz, ny, nx); (n_views, h, c, w) -> (nz, c, ny, nx).
+    def adjoint(self, b: _ArrayN[np.float32]) -> _ArrayN[np.float32]: ...
 
 @final
 class SliceProjector:
@@ -337,17 +338,20 @@ class SliceProjector:
     # (lambda_max estimate, bound).
     def normal_estimate(self, iterations: int) -> tuple[float, float]: ...
     # slices=(s0, s1): those slices only, arrays s1 - s0 wide in the last axis.
+    # channels: the last axis [slice][channel], channels times as wide.
     def forward(
         self,
         x: _Array3[np.float32],
         out: _Array3[np.float32] | None = None,
         slices: tuple[int, int] | None = None,
+        channels: int = 1,
     ) -> _Array3[np.float32]: ...
     def adjoint(
         self,
         b: _Array3[np.float32],
         out: _Array3[np.float32] | None = None,
         slices: tuple[int, int] | None = None,
+        channels: int = 1,
     ) -> _Array3[np.float32]: ...
 
 # The flat size * size * 4 table (row = front scalar, column = back).

@@ -221,10 +221,11 @@ class Plan:
                 f"{self.solver} projector: about {duration(self.seconds)}")
 
 
-def _memory(size: int, views: int) -> float:
+def _memory(size: int, views: int, channels: int = 1) -> float:
     # FISTA's volumes (x, x_prev, y, the gradient and two temporaries) and
-    # its image stacks (A x, A y, the data and a residual), float32.
-    return 4.0 * (6 * float(size) ** 3 + 4 * float(views) * size * size)
+    # its image stacks (A x, A y, the data and a residual), float32, for
+    # every channel (an RGB image's channels are reconstructed together).
+    return 4.0 * channels * (6 * float(size) ** 3 + 4 * float(views) * size * size)
 
 
 def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int = 100,
@@ -303,7 +304,7 @@ def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int 
     size = int(size)
     return Plan(size=size, seconds=seconds(size), solver=solver,
                 pass_seconds=pass_seconds(size), vector_seconds=vector_seconds(size),
-                memory=_memory(size, views) * (1 if channels == 1 else 2), auto=auto,
+                memory=_memory(size, views, channels), auto=auto,
                 side=side)
 
 
@@ -342,6 +343,11 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
     reconstruct together (:func:`fieldray.tomo.reconstruct`); rank 0 writes
     the checkpoint.
 
+    An RGB image with one iteration count is reconstructed in one run, its
+    channels sharing every traversal of the projector (the same result as
+    channel by channel, which per-channel ``iterations`` or a checkpoint of
+    such a run still use).
+
     Long runs: with ``checkpoint`` (a path, ``.npz``) the state of every
     channel is written there, atomically, when the run is interrupted
     (Ctrl-C or an error, re-raised), every ``checkpoint_every`` iterations
@@ -368,7 +374,7 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         raise ValueError(f"size: expected at least 4 voxels, got {size}")
     from .resources import check_memory
 
-    check_memory(_memory(size, views) * (1 if img.ndim == 2 else 2), "size",
+    check_memory(_memory(size, views, 1 if img.ndim == 2 else img.shape[2]), "size",
                  f"a {size}^3 reconstruction with {views} views")
     img = resample(img, size)
     # A tilted axis (no jitter): turn the image so that the axis is vertical,
@@ -411,6 +417,25 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         if comm is None or comm.Get_rank() == 0:
             write_checkpoint(checkpoint, states, len(planes))
 
+    if len(planes) > 1 and len(set(its)) == 1 and all(s.x.ndim == 4 for s in states.values()):
+        # Every channel in one traversal per projection (one FISTA run on the
+        # colour volume, the same iterates as channel by channel). A
+        # checkpoint of such a run holds one state, as channel 0's.
+        def joint_cb(i, x, infos):
+            go = [callback(c, i, x[..., c], infos[c]) is not False for c in range(len(planes))]
+            return all(go)
+
+        x, infos = tomo.reconstruct(
+            img, proj, gamma=gamma, iterations=its[0],
+            constrain_view=0 if constrain_front else None, inner=inner if constrain_front else 0,
+            callback=None if callback is None else joint_cb,
+            x0=None if x0 is None else np.asarray(x0, np.float32), lipschitz=lip,
+            resume=states.get(0), checkpoint=None if checkpoint is None else
+            (lambda state: save(0, state)), checkpoint_every=checkpoint_every, comm=comm)
+        if turn:
+            x = np.clip(ndimage.rotate(x, float(axis_angle), axes=(0, 2), reshape=False,
+                                       order=1), 0, None).astype(np.float32)
+        return x, infos
     vols, infos = [], []
     for c, (p, start, n_it) in enumerate(zip(planes, starts, its, strict=False)):
         cb = None if callback is None else (lambda i, x, info, c=c: callback(c, i, x, info))
@@ -480,6 +505,8 @@ def checkpoint_done(states, channels: int | None = None) -> list:
                 raise FormatError(f"{os.fspath(states)}: not a fieldray nebula checkpoint")
             return [int(d) for d in z["done"]]
     n = channels if channels is not None else max(states, default=-1) + 1
+    if 0 in states and states[0].x.ndim == 4:  # every channel in one run
+        return [states[0].iteration] * max(n, states[0].x.shape[-1])
     return [states[c].iteration if c in states else 0 for c in range(n)]
 
 
@@ -500,7 +527,6 @@ def orbit_images(volume, frames: int = 36, axis=(0.0, 0.0, 1.0)) -> list:
     line of sight), starting at the Earth view; each normalized to the first
     frame's peak."""
     vol = np.asarray(volume, np.float32)
-    planes = [vol] if vol.ndim == 3 else [vol[..., c] for c in range(vol.shape[-1])]
     n = vol.shape[0]
     ax = tomo._unit(axis, "axis")
     d0, up0 = np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, 1.0])
@@ -509,8 +535,7 @@ def orbit_images(volume, frames: int = 36, axis=(0.0, 0.0, 1.0)) -> list:
         phi = 2 * np.pi * k / frames
         views.append((tuple(tomo._rotate(d0, ax, phi)), tuple(tomo._rotate(up0, ax, phi))))
     proj = tomo.Projector(vol.shape[:3], views, (n, n))
-    imgs = [proj.forward(p) for p in planes]
-    stack = imgs[0] if len(imgs) == 1 else np.stack(imgs, -1)
+    stack = proj.forward(vol)  # an RGB model's channels in one traversal
     peak = max(float(stack[0].max()), 1e-30)
     return [np.clip(s / peak, 0, 1) for s in stack]
 

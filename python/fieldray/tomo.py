@@ -24,6 +24,9 @@ import numpy as np
 from . import _native
 from ._checks import number
 
+#: The most colour channels a volume carries (the core's ``tomo::MAX_CHANNELS``).
+MAX_CHANNELS = 4
+
 __all__ = ["FistaState", "Projector", "ReconstructionInfo", "axial_views", "circular_views",
            "lipschitz_constant", "radial_gamma", "reconstruct", "spherical_views"]
 
@@ -181,30 +184,44 @@ class Projector:
     def forward(self, x) -> np.ndarray:
         """Project a volume ``x[z, y, x]``: ``(n_views, h, w)`` float32
         (through the slice fast path where the views allow, see
-        :attr:`slice_axis`)."""
-        x = np.ascontiguousarray(x, dtype=np.float32)
-        if x.shape != self.volume_shape:
-            raise ValueError(f"x: expected shape {self.volume_shape}, got {x.shape}")
+        :attr:`slice_axis`). A colour volume ``x[z, y, x, c]`` (up to four
+        channels) is projected in one traversal: ``(n_views, h, w, c)``."""
+        x = np.asarray(x, dtype=np.float32)
+        channels = self._channels("x", x.shape, self.volume_shape)
         if not np.all(np.isfinite(x)):
             raise ValueError("x: expected finite values")
-        op = self._slices()
-        if op is not None:
-            return op.images_out(op.forward(op.volume_in(x)))
-        return self._native.forward(x)
+        op = self._operator(channels)
+        return op.images_out(op.forward(op.volume_in(x)))
 
     def adjoint(self, b) -> np.ndarray:
         """Back-project images ``b`` (``(n_views, h, w)``): a volume ``[z, y, x]``
-        (through the slice fast path where the views allow)."""
-        b = np.ascontiguousarray(b, dtype=np.float32)
-        want = (self.n_views, *self.image_shape)
-        if b.shape != want:
-            raise ValueError(f"b: expected shape {want}, got {b.shape}")
+        (through the slice fast path where the views allow); colour images
+        ``(n_views, h, w, c)`` give ``[z, y, x, c]``, in one traversal."""
+        b = np.asarray(b, dtype=np.float32)
+        channels = self._channels("b", b.shape, (self.n_views, *self.image_shape))
         if not np.all(np.isfinite(b)):
             raise ValueError("b: expected finite values")
-        op = self._slices()
-        if op is not None:
-            return np.ascontiguousarray(op.volume_out(op.adjoint(op.images_in(b))))
-        return self._native.adjoint(b)
+        op = self._operator(channels)
+        return np.ascontiguousarray(op.volume_out(op.adjoint(op.images_in(b))))
+
+    @staticmethod
+    def _channels(name: str, shape, want) -> int | None:
+        """``None`` for ``want``-shaped arrays, the channel count for ``want +
+        (c,)`` ones (1 to ``MAX_CHANNELS``)."""
+        shape = tuple(shape)
+        if shape == tuple(want):
+            return None
+        if len(shape) == len(want) + 1 and shape[:-1] == tuple(want) and \
+                1 <= shape[-1] <= MAX_CHANNELS:
+            return int(shape[-1])
+        raise ValueError(f"{name}: expected shape {tuple(want)}, or that with a last axis of "
+                         f"1 to {MAX_CHANNELS} colour channels, got {shape}")
+
+    def _operator(self, channels: int | None = None):
+        """The slice fast path where the views allow it, else the 3D one,
+        for volumes of ``channels`` channels (``None``: scalar volumes)."""
+        op = self._slices(channels)
+        return op if op is not None else _VolumeOperator(self, channels)
 
     @property
     def slice_axis(self) -> str | None:
@@ -217,13 +234,13 @@ class Projector:
         op = self._slices()
         return None if op is None else "xyz"[op.native.axis]
 
-    def _slices(self):
-        if not hasattr(self, "_slice_op"):
-            native = self._native.slices()
-            self._slice_op = None if native is None else _SliceOperator(self, native)
-        return self._slice_op
+    def _slices(self, channels: int | None = None):
+        if not hasattr(self, "_slice_native"):
+            self._slice_native = self._native.slices()
+        native = self._slice_native
+        return None if native is None else _SliceOperator(self, native, channels)
 
-    def as_linear_operator(self):
+    def as_linear_operator(self):  # (scalar volumes)
         """The projector as a ``scipy.sparse.linalg.LinearOperator`` on
         flattened float32 arrays."""
         from scipy.sparse.linalg import LinearOperator
@@ -250,73 +267,121 @@ class _OneNode:
 
 
 class _VolumeOperator(_OneNode):
-    """The 3D projector in the user's layout (``[z, y, x]`` volumes,
-    ``(n_views, h, w)`` images)."""
+    """The 3D projector: ``[z, y, x]`` volumes and ``(n_views, h, w)``
+    images, or with ``channels``, volumes ``[z, channel, y, x]`` and images
+    ``(n_views, h, channel, w)`` (the core's layouts, projected in one
+    traversal) converted from and to the user's ``[..., channel]``."""
 
-    def __init__(self, projector):
+    def __init__(self, projector, channels: int | None = None):
         self.projector = projector
+        self.channels = channels
         self.volume_shape = projector.volume_shape
 
     def forward(self, x, out=None):
-        return self.projector.forward(x)
+        return self.projector._native.forward(x)
 
     def adjoint(self, b, out=None):
-        return self.projector.adjoint(b)
+        return self.projector._native.adjoint(b)
 
     def volume_in(self, x):
-        return np.ascontiguousarray(x, dtype=np.float32)
+        x = np.asarray(x, dtype=np.float32)
+        return np.ascontiguousarray(x if self.channels is None else np.moveaxis(x, 3, 1))
 
     def volume_out(self, x):
-        return x
+        """A view of ``x`` in the user's layout (no copy)."""
+        return x if self.channels is None else np.moveaxis(x, 1, 3)
 
     def images_in(self, b):
-        return b
+        b = np.asarray(b, dtype=np.float32)
+        return np.ascontiguousarray(b if self.channels is None else np.moveaxis(b, 3, 2))
+
+    def images_out(self, b):
+        return b if self.channels is None else np.ascontiguousarray(np.moveaxis(b, 2, 3))
+
+    def per_channel(self, a):
+        """Per-view, per-channel sums of an image array in this layout:
+        ``(n_views, channels)`` (one column without channels)."""
+        return a.sum(axis=(1, 2))[:, None] if self.channels is None else a.sum(axis=(1, 3))
+
+    def volume_channels(self, v):
+        """Per-channel sums of a volume array in this layout."""
+        return np.array([v.sum()]) if self.channels is None else v.sum(axis=(0, 2, 3))
 
 
 class _SliceOperator(_OneNode):
     """The slice fast path: the projector as one 2D projector applied to
-    every slice, arrays with the slice axis last (see ``_native.SliceProjector``)."""
+    every slice, arrays with the slice axis last (see ``_native.SliceProjector``);
+    with ``channels``, the last axis ``[slice][channel]`` (every slice of
+    every channel through one pass over the matrices)."""
 
-    def __init__(self, projector, native):
+    def __init__(self, projector, native, channels: int | None = None):
         self.native = native
-        self.forward, self.adjoint = native.forward, native.adjoint  # (array, out=None)
+        self.channels = channels
+        c = 1 if channels is None else channels
+        self.forward = lambda x, out=None, slices=None: native.forward(x, out, slices, c)
+        self.adjoint = lambda b, out=None, slices=None: native.adjoint(b, out, slices, c)
         self.axis = 2 - native.axis          # the slices' axis in [z, y, x]
-        self.volume_shape = tuple(np.delete(projector.volume_shape, self.axis)) + \
-            (projector.volume_shape[self.axis],)
+        n = projector.volume_shape[self.axis]
+        self.plane_shape = tuple(np.delete(projector.volume_shape, self.axis))
+        self.volume_shape = self.plane_shape + (n * c,)
         lines = native.lines
         self.line = np.array([i for i, s in enumerate(lines) if s is not None], np.intp)
         self.slice = np.array([s for s in lines if s is not None], np.intp)
         h, w = projector.image_shape
         self.full_image = (h, w)
-        self.image_shape = (projector.n_views, w if native.along_rows else h,
-                            projector.volume_shape[self.axis])
+        self.image_shape = (projector.n_views, w if native.along_rows else h, n * c)
+        self.n_slices = n
+
+    def _split(self, a):
+        """A view of a slice-layout array with the channel axis apart."""
+        return a if self.channels is None else a.reshape(*a.shape[:-1], -1, self.channels)
 
     def volume_in(self, x):
-        return np.ascontiguousarray(np.moveaxis(np.asarray(x, np.float32), self.axis, -1))
+        x = np.asarray(x, np.float32)
+        if self.channels is None:
+            return np.ascontiguousarray(np.moveaxis(x, self.axis, -1))
+        moved = np.ascontiguousarray(np.moveaxis(x, self.axis, 2))
+        return moved.reshape(*moved.shape[:2], -1)
 
     def volume_out(self, x):
-        """A view of ``x`` in ``[z, y, x]`` order (no copy)."""
-        return np.moveaxis(x, -1, self.axis)
+        """A view of ``x`` in ``[z, y, x]`` (``[..., channel]``) order (no copy)."""
+        if self.channels is None:
+            return np.moveaxis(x, -1, self.axis)
+        return np.moveaxis(self._split(x), 2, self.axis)
 
     def images_in(self, b):
-        """``(n_views, h, w)`` images in slice layout; pixels on lines outside
-        the volume (which the projector never reaches) are dropped."""
+        """``(n_views, h, w[, c])`` images in slice layout; pixels on lines
+        outside the volume (which the projector never reaches) are dropped."""
+        b = np.asarray(b, np.float32)
         out = np.zeros(self.image_shape, np.float32)
+        o = self._split(out)
         if self.native.along_rows:
-            out[:, :, self.slice] = np.transpose(b[:, self.line, :], (0, 2, 1))
+            o[:, :, self.slice] = np.swapaxes(b[:, self.line], 1, 2)
         else:
-            out[:, :, self.slice] = b[:, :, self.line]
+            o[:, :, self.slice] = b[:, :, self.line]
         return out
 
     def images_out(self, s):
-        """Slice-layout images as ``(n_views, h, w)`` (lines outside the
+        """Slice-layout images as ``(n_views, h, w[, c])`` (lines outside the
         volume zero): the inverse of :meth:`images_in` where it keeps pixels."""
-        out = np.zeros((self.image_shape[0], *self.full_image), np.float32)
+        extra = () if self.channels is None else (self.channels,)
+        out = np.zeros((self.image_shape[0], *self.full_image, *extra), np.float32)
+        si = self._split(s)
         if self.native.along_rows:
-            out[:, self.line, :] = np.transpose(s[:, :, self.slice], (0, 2, 1))
+            out[:, self.line] = np.swapaxes(si[:, :, self.slice], 1, 2)
         else:
-            out[:, :, self.line] = s[:, :, self.slice]
+            out[:, :, self.line] = si[:, :, self.slice]
         return out
+
+    def per_channel(self, a):
+        """Per-view, per-channel sums of an image array in this layout."""
+        return a.sum(axis=(1, 2))[:, None] if self.channels is None else \
+            self._split(a).sum(axis=(1, 2))
+
+    def volume_channels(self, v):
+        """Per-channel sums of a volume array in this layout."""
+        return np.array([v.sum()]) if self.channels is None else \
+            self._split(v).sum(axis=(0, 1, 2))
 
 
 def _read_only(x):
@@ -326,18 +391,19 @@ def _read_only(x):
     return v
 
 
-def _operator(projector, slices, comm=None):
+def _operator(projector, slices, comm=None, channels: int | None = None):
     """The operator :func:`reconstruct` iterates with: the slice fast path
     where ``slices`` allows and the views permit it, else the 3D one; split
-    over the ranks of ``comm`` if given."""
+    over the ranks of ``comm`` if given; for volumes of ``channels``
+    channels."""
     if slices is None or slices:
-        op = projector._slices()
+        op = projector._slices(channels)
         if op is not None:
             return _over_ranks(op, projector, comm)
         if slices:
             raise ValueError("slices: the views are not exactly around a volume axis with the "
                              "image rows (or columns) on its sample planes")
-    return _over_ranks(_VolumeOperator(projector), projector, comm)
+    return _over_ranks(_VolumeOperator(projector, channels), projector, comm)
 
 
 def _over_ranks(op, projector, comm):
@@ -350,7 +416,7 @@ def _over_ranks(op, projector, comm):
 
     if isinstance(op, _SliceOperator):
         return _dist.DistributedSliceOperator(op, comm)
-    return _dist.DistributedOperator(projector, comm)
+    return _dist.DistributedOperator(projector, comm, op.channels)
 
 
 # --- reconstruction (Algorithm 7.1) -------------------------------------------------------
@@ -413,7 +479,7 @@ class FistaState:
             info = ReconstructionInfo(
                 iterations=it, lipschitz=float(z[prefix + "lipschitz"]),
                 seconds=float(z[prefix + "seconds"]), reason=str(z[prefix + "reason"]),
-                **{k: [float(v) for v in z[prefix + k]] for k in _RECORDS})
+                **{k: np.asarray(z[prefix + k], np.float64).tolist() for k in _RECORDS})
             x = np.ascontiguousarray(z[prefix + "x"], np.float32)
             x_prev = np.ascontiguousarray(z[prefix + "x_prev"], np.float32)
             state = cls(it, x, x_prev, float(z[prefix + "t"]), float(z[prefix + "beta"]),
@@ -421,7 +487,8 @@ class FistaState:
         except (KeyError, ValueError, TypeError) as e:
             raise FormatError(f"{source}: not a fieldray reconstruction checkpoint "
                               f"({type(e).__name__}: {e})") from None
-        if x.ndim != 3 or x.shape != x_prev.shape or len(info.residual) != it + 1 or it < 0:
+        if x.ndim not in (3, 4) or x.shape != x_prev.shape or len(info.residual) != it + 1 \
+                or it < 0:
             raise FormatError(f"{source}: inconsistent reconstruction checkpoint")
         return state
 
@@ -529,6 +596,17 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     counts from the run's start, and the result and records are those of the
     uninterrupted run. A state of another problem (images, views, gamma,
     constraint) is refused with a ``ValueError``.
+
+    Colour images (``(n_views, h, w, c)`` or ``(h, w, c)``, up to four
+    channels) are reconstructed together: one forward and one backward
+    traversal per iteration serve every channel (the channels are
+    independent problems with the same operator, so FISTA's steps are the
+    same for all and each channel's iterates are those of its own run). The
+    volume is ``[z, y, x, c]`` (``gamma`` a number or ``[z, y, x]``, ``x0``
+    and the ``x`` the callback sees ``[z, y, x, c]``), and the records come
+    as one :class:`ReconstructionInfo` per channel: ``(x, [info, ...])``, the
+    callback getting that list; ``tol`` stops once every channel's change
+    is below it.
     """
     t_start = time.perf_counter()
     if not isinstance(projector, Projector):
@@ -536,16 +614,22 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                         f"{type(projector).__name__}")
     b = np.asarray(images, dtype=np.float32)
     want = (projector.n_views, *projector.image_shape)
+    channels = None
     if b.shape == projector.image_shape:
         b = np.broadcast_to(b, want)
-    if b.shape != want:
-        raise ValueError(f"images: expected shape {want} or {projector.image_shape}, "
-                         f"got {b.shape}")
+    elif b.shape != want and b.ndim in (3, 4) and b.shape[:-1] in (want, projector.image_shape) \
+            and 1 <= b.shape[-1] <= MAX_CHANNELS:
+        channels = int(b.shape[-1])
+        b = np.broadcast_to(b, (*want, channels))
+    if b.shape[:3] != want:
+        raise ValueError(f"images: expected shape {want} or {projector.image_shape} (with a "
+                         f"last axis of 1 to {MAX_CHANNELS} colour channels), got {b.shape}")
     if not np.all(np.isfinite(b)):
         raise ValueError("images: expected finite pixel values (NaN or inf found)")
     norm_b = float(np.linalg.norm(b))
     if norm_b == 0:
         raise ValueError("images: all pixels are zero; there is nothing to reconstruct")
+    shape = projector.volume_shape + (() if channels is None else (channels,))
     iterations = int(number(iterations, "iterations", 0))
     inner = int(number(inner, "inner", 0))
     g = np.asarray(gamma, dtype=np.float32)
@@ -557,8 +641,8 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     if constrain_view is not None and not 0 <= int(constrain_view) < projector.n_views:
         raise ValueError(f"constrain_view: expected a view index in [0, "
                          f"{projector.n_views}), got {constrain_view}")
-    if x0 is not None and np.shape(x0) != projector.volume_shape:
-        raise ValueError(f"x0: expected shape {projector.volume_shape}, got {np.shape(x0)}")
+    if x0 is not None and np.shape(x0) != shape:
+        raise ValueError(f"x0: expected shape {shape}, got {np.shape(x0)}")
     if resume is not None and x0 is not None:
         raise ValueError("x0, resume: give one start, not both")
     if isinstance(resume, (str, os.PathLike)):
@@ -574,7 +658,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
                         f"{type(checkpoint).__name__}")
     if checkpoint_every is not None:
         checkpoint_every = int(number(checkpoint_every, "checkpoint_every", 1))
-    op = _operator(projector, slices, comm)
+    op = _operator(projector, slices, comm, channels)
     key = None
     if resume is not None or checkpoint is not None:
         key = _problem_key(images, projector, g, constrain_view, inner,
@@ -583,37 +667,42 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         if resume.key != key:
             raise ValueError("resume: the checkpoint belongs to another problem (different "
                              "images, views, gamma or constraint)")
-        if resume.x.shape != projector.volume_shape:
-            raise ValueError(f"resume: expected a state of shape {projector.volume_shape}, "
-                             f"got {resume.x.shape}")
+        if resume.x.shape != shape:
+            raise ValueError(f"resume: expected a state of shape {shape}, got {resume.x.shape}")
     # Everything below is in the operator's layout; pixels it cannot reach
     # (image lines outside the volume) add a constant to the residual.
     bn = op.images_in(np.ascontiguousarray(b))
-    kept = op.image_total(np.sum(bn.astype(np.float64) ** 2, axis=tuple(range(1, bn.ndim))))
-    lost = np.maximum(np.sum(b.astype(np.float64) ** 2, axis=(1, 2)) - kept, 0)
+    # Per view (and channel): the squared pixels the operator keeps, and those
+    # it cannot reach (lines outside the volume).
+    kept = op.per_channel(bn.astype(np.float64) ** 2)
+    whole = b.astype(np.float64) ** 2
+    whole = whole.sum(axis=(1, 2))[:, None] if channels is None else whole.sum(axis=(1, 2))
+    lost = np.maximum(whole - kept, 0)
     if g.ndim:
-        g = op.volume_in(g)
+        g = op.volume_in(g if channels is None else np.repeat(g[..., None], channels, -1))
     sub = None
     if constrain_view is not None:
         k = int(constrain_view)
         one = Projector(projector.volume_shape, [projector.views[k]], projector.image_shape,
                         projector.pixel_size, distance=projector.distance,
                         subvolume=projector.subvolume)
-        sub = _VolumeOperator(one)
+        sub = _VolumeOperator(one, channels)
         if hasattr(op, "native"):  # the same slice form as op, split as op is
-            sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows))
+            sub = _SliceOperator(one, one._native.slices(op.native.axis, op.native.along_rows),
+                                 channels)
         sub = _over_ranks(sub, one, comm)
         c = bn[k:k + 1]
         rows = sub.forward(sub.adjoint(np.ones_like(c)))
         rows = np.where(rows > 1e-12 * max(float(rows.max()), 1e-30), rows, np.inf)
     # The Earth-view residual is read from the cached A x (view k of it).
     k_earth = 0 if constrain_view is None else int(constrain_view)
-    norm_earth = max(float(np.linalg.norm(b[k_earth])), 1e-30)
+    per_b = np.sqrt(whole.sum(axis=0))  # ‖b‖ per channel
+    norm_earth = np.maximum(np.sqrt(whole[k_earth]), 1e-30)
     if resume is not None:
         lip = resume.info.lipschitz
-    else:
-        lip = _lipschitz(op) if lipschitz is None else \
-            number(lipschitz, "lipschitz", 0.0, lo_open=True)
+    else:  # (every channel's operator is the scalar one)
+        lip = _lipschitz(op if channels is None else _operator(projector, slices, comm)) \
+            if lipschitz is None else number(lipschitz, "lipschitz", 0.0, lo_open=True)
     info = ReconstructionInfo(lipschitz=lip)
 
     def project(x):
@@ -624,14 +713,28 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     g_arg = g if g.ndim else float(g)
 
     def record(x, ax, change):
-        per_view = op.image_total(_native.squared_distances(ax, bn)) + lost
-        # x >= 0, so the l1 term is a dot product (or a sum).
-        l1 = op.total(lambda o: np.dot(g[o].ravel(), x[o].ravel())) if g.ndim else \
-            (g_arg * op.total(lambda o: x[o].sum()) if g_arg else 0.0)
-        info.objective.append(float(per_view.sum()) + l1)
-        info.residual.append(float(np.sqrt(per_view.sum())) / norm_b)
-        info.earth_residual.append(float(np.sqrt(per_view[k_earth])) / norm_earth)
-        info.change.append(change)
+        if channels is None:
+            per_view = op.image_total(_native.squared_distances(ax, bn))[:, None] + lost
+            # x >= 0, so the l1 term is a dot product (or a sum).
+            l1 = op.total(lambda o: np.dot(g[o].ravel(), x[o].ravel())) if g.ndim else \
+                (g_arg * op.total(lambda o: x[o].sum()) if g_arg else 0.0)
+        else:
+            per_view = op.per_channel((ax.astype(np.float64) - bn) ** 2) + lost
+            l1 = op.volume_channels(g * x) if g.ndim else \
+                (g_arg * op.volume_channels(x) if g_arg else np.zeros(channels))
+        values = (per_view.sum(axis=0) + l1, np.sqrt(per_view.sum(axis=0)) / per_b,
+                  np.sqrt(per_view[k_earth]) / norm_earth, change)
+        for k, v in zip(_RECORDS, values, strict=True):
+            v = np.atleast_1d(np.asarray(v, np.float64))
+            getattr(info, k).append(float(v[0]) if channels is None else v.tolist())
+
+    def changes(x_new, x_old, dd, nn):
+        """‖x_new − x_old‖ / ‖x_new‖: of the whole iterate, or per channel."""
+        if channels is None:
+            return float(np.sqrt(dd) / max(np.sqrt(nn), 1e-30))
+        d2 = op.volume_channels(np.square(x_new - x_old, dtype=np.float64))
+        n2 = op.volume_channels(np.square(x_new, dtype=np.float64))
+        return np.sqrt(d2) / np.maximum(np.sqrt(n2), 1e-30)
 
     if resume is None:
         if x0 is None:
@@ -642,7 +745,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         if sub is not None:
             x = project(x)
         ax = op.forward(x)
-        record(x, ax, float("nan"))
+        record(x, ax, float("nan") if channels is None else [float("nan")] * channels)
         # The start: x_prev = x, so the momentum point y is x itself.
         start, x_prev, t, beta, seconds = 0, x, 1.0, 0.0, 0.0
         y, ay = x.copy(), ax.copy()
@@ -688,9 +791,11 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
             ax_new = op.forward(x_new, out=spare_ax)
             t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
             beta = (t - 1) / t_new
+            change = changes(x_new, x, 0.0, 0.0) if channels is not None else None
             dd, nn = op.momentum(y, x_new, x, beta)
             _native.fista_momentum(ay, ax_new, ax, beta)
-            change = float(np.sqrt(dd) / max(np.sqrt(nn), 1e-30))
+            if change is None:
+                change = changes(x_new, x, dd, nn)
             if third is None:
                 spare_x = x
             else:
@@ -702,10 +807,11 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
             if checkpoint_every is not None and checkpoint is not None and \
                     i % checkpoint_every == 0 and i < iterations:
                 checkpoint(state("checkpoint"))
-            if callback is not None and callback(i, _read_only(op.volume_out(x)), info) is False:
+            if callback is not None and \
+                    callback(i, _read_only(op.volume_out(x)), _per_channel(info)) is False:
                 info.reason = "callback"
                 break
-            if tol is not None and change < tol:
+            if tol is not None and np.max(change) < tol:
                 info.reason = "tolerance"
                 break
     except BaseException:
@@ -715,7 +821,19 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     if checkpoint is not None:
         checkpoint(state(info.reason))
     info.seconds = seconds + time.perf_counter() - t_start
-    return np.ascontiguousarray(op.volume_out(x)), info
+    return np.ascontiguousarray(op.volume_out(x)), _per_channel(info)
+
+
+def _per_channel(info: ReconstructionInfo):
+    """``info`` itself for a scalar reconstruction; for a colour one (whose
+    records hold a value per channel) one info per channel."""
+    if not info.residual or np.ndim(info.residual[0]) == 0:
+        return info
+    n = len(info.residual[0])
+    return [ReconstructionInfo(iterations=info.iterations, lipschitz=info.lipschitz,
+                               seconds=info.seconds, reason=info.reason,
+                               **{k: [float(r[c]) for r in getattr(info, k)] for k in _RECORDS})
+            for c in range(n)]
 
 
 def _save_to(path: str, write: bool = True):

@@ -5,8 +5,8 @@ use fieldray::cancel::Cancel;
 use fieldray::tomo::fista::{self, Gamma};
 use fieldray::tomo::{Projector, SliceProjector, View};
 use numpy::{
-    PyArray1, PyArray3, PyArrayMethods, PyReadonlyArray3, PyReadonlyArrayDyn, PyReadwriteArrayDyn,
-    PyUntypedArrayMethods,
+    PyArray1, PyArray3, PyArrayDyn, PyArrayMethods, PyReadonlyArray3, PyReadonlyArrayDyn,
+    PyReadwriteArrayDyn, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::{PyTypeError, PyValueError};
 use pyo3::prelude::*;
@@ -125,45 +125,77 @@ impl PyProjector {
         }))
     }
 
-    /// `M x` for every view: float32 `(n_views, h, w)`.
+    /// `M x` for every view: float32 `(n_views, h, w)` for `x` of shape
+    /// `(nz, ny, nx)`; for `x` of shape `(nz, channels, ny, nx)` (a voxel
+    /// carrying one value per channel), `(n_views, h, channels, w)` in one
+    /// traversal.
     fn forward<'py>(
         &self,
         py: Python<'py>,
-        x: PyReadonlyArray3<'py, f32>,
-    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-        let v = contiguous(&x, "x")?;
-        let sh = x.shape();
-        if [sh[2], sh[1], sh[0]] != self.dims {
-            return Err(PyValueError::new_err(format!(
-                "x: expected shape {:?}, got {:?}",
-                [self.dims[2], self.dims[1], self.dims[0]],
-                sh
-            )));
-        }
-        let out = run_kernel(py, self.pool.as_ref(), |c| self.inner.forward(v, c))?;
+        x: PyReadonlyArrayDyn<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
+        let [nx, ny, nz] = self.dims;
+        let sh = x.shape().to_vec();
+        let channels = match sh.as_slice() {
+            &[z, y, xx] if [z, y, xx] == [nz, ny, nx] => None,
+            &[z, c, y, xx] if [z, y, xx] == [nz, ny, nx] => Some(c),
+            _ => {
+                return Err(PyValueError::new_err(format!(
+                    "x: expected shape {:?} or (nz, channels, ny, nx), got {sh:?}",
+                    [nz, ny, nx]
+                )))
+            }
+        };
+        let v = x
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("x: expected a C-contiguous float32 array"))?;
+        let c = channels.unwrap_or(1);
+        let out = run_kernel(py, self.pool.as_ref(), |k| {
+            self.inner.forward_channels(v, c, k)
+        })?;
         let [h, w] = self.image;
-        PyArray1::from_vec(py, out).reshape([self.inner.n_views(), h, w])
+        let views = self.inner.n_views();
+        let shape = match channels {
+            None => vec![views, h, w],
+            Some(c) => vec![views, h, c, w],
+        };
+        PyArray1::from_vec(py, out).reshape(shape)
     }
 
-    /// `Mᵀ b` summed over the views: float32 `(nz, ny, nx)`.
+    /// `Mᵀ b` summed over the views: float32 `(nz, ny, nx)` for `b` of shape
+    /// `(n_views, h, w)`; `(nz, channels, ny, nx)` for `(n_views, h,
+    /// channels, w)`.
     fn adjoint<'py>(
         &self,
         py: Python<'py>,
-        b: PyReadonlyArray3<'py, f32>,
-    ) -> PyResult<Bound<'py, PyArray3<f32>>> {
-        let sh = b.shape();
+        b: PyReadonlyArrayDyn<'py, f32>,
+    ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let [h, w] = self.image;
-        if sh != [self.inner.n_views(), h, w] {
-            return Err(PyValueError::new_err(format!(
-                "b: expected shape {:?}, got {:?}",
-                [self.inner.n_views(), h, w],
-                sh
-            )));
-        }
-        let v = contiguous(&b, "b")?;
-        let out = run_kernel(py, self.pool.as_ref(), |c| self.inner.adjoint(v, c))?;
+        let views = self.inner.n_views();
+        let sh = b.shape().to_vec();
+        let channels = match sh.as_slice() {
+            &[v, r, c] if [v, r, c] == [views, h, w] => None,
+            &[v, r, k, c] if [v, r, c] == [views, h, w] => Some(k),
+            _ => {
+                return Err(PyValueError::new_err(format!(
+                    "b: expected shape {:?} or (n_views, h, channels, w), got {sh:?}",
+                    [views, h, w]
+                )))
+            }
+        };
+        let v = b
+            .as_slice()
+            .map_err(|_| PyValueError::new_err("b: expected a C-contiguous float32 array"))?;
+        let c = channels.unwrap_or(1);
+        let out = run_kernel(py, self.pool.as_ref(), |k| {
+            self.inner.adjoint_channels(v, c, k)
+        })?;
         let [nx, ny, nz] = self.dims;
-        PyArray1::from_vec(py, out).reshape([nz, ny, nx])
+        let shape = match channels {
+            None => vec![nz, ny, nx],
+            Some(c) => vec![nz, c, ny, nx],
+        };
+        PyArray1::from_vec(py, out).reshape(shape)
     }
 }
 
@@ -225,13 +257,16 @@ impl PySliceProjector {
     /// `M x` for `x` of shape `(nq, np, n)`: float32 `(n_views, w or h, n)`,
     /// written into `out` where given. `slices=(s0, s1)`: those slices only
     /// (arrays `s1 - s0` wide in the last axis; one rank's share).
-    #[pyo3(signature = (x, out=None, slices=None))]
+    /// `channels`: values per voxel, the last axis `[slice][channel]` and
+    /// `channels` times as wide (one pass over the matrix for all).
+    #[pyo3(signature = (x, out=None, slices=None, channels=1))]
     fn forward<'py>(
         &self,
         py: Python<'py>,
         x: PyReadonlyArray3<'py, f32>,
         out: Option<Bound<'py, PyArray3<f32>>>,
         slices: Option<(usize, usize)>,
+        channels: usize,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let shapes = (self.volume, self.images);
         self.apply(
@@ -239,20 +274,22 @@ impl PySliceProjector {
             ("x", x),
             out,
             shapes,
-            slices,
+            (slices, channels),
             SliceProjector::forward_range,
         )
     }
 
     /// `Mᵀ b` for `b` of shape `(n_views, w or h, n)`: float32 `(nq, np, n)`,
-    /// written into `out` where given; `slices` as for `forward`.
-    #[pyo3(signature = (b, out=None, slices=None))]
+    /// written into `out` where given; `slices` and `channels` as for
+    /// `forward`.
+    #[pyo3(signature = (b, out=None, slices=None, channels=1))]
     fn adjoint<'py>(
         &self,
         py: Python<'py>,
         b: PyReadonlyArray3<'py, f32>,
         out: Option<Bound<'py, PyArray3<f32>>>,
         slices: Option<(usize, usize)>,
+        channels: usize,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let shapes = (self.images, self.volume);
         self.apply(
@@ -260,14 +297,14 @@ impl PySliceProjector {
             ("b", b),
             out,
             shapes,
-            slices,
+            (slices, channels),
             SliceProjector::adjoint_range,
         )
     }
 }
 
 type SliceProduct =
-    fn(&SliceProjector, &[f32], &mut [f32], Range<usize>, &Cancel) -> fieldray::Result<()>;
+    fn(&SliceProjector, &[f32], &mut [f32], Range<usize>, usize, &Cancel) -> fieldray::Result<()>;
 
 impl PySliceProjector {
     /// Check `input` against the first shape, `out` against the second (or
@@ -278,7 +315,7 @@ impl PySliceProjector {
         (name, input): (&str, PyReadonlyArray3<'py, f32>),
         out: Option<Bound<'py, PyArray3<f32>>>,
         (shape_in, shape_out): ([usize; 3], [usize; 3]),
-        slices: Option<(usize, usize)>,
+        (slices, channels): (Option<(usize, usize)>, usize),
         product: SliceProduct,
     ) -> PyResult<Bound<'py, PyArray3<f32>>> {
         let n = shape_in[2];
@@ -288,9 +325,10 @@ impl PySliceProjector {
                 "slices: expected (s0, s1) with 0 <= s0 < s1 <= {n}, got ({s0}, {s1})"
             )));
         }
+        let width = (s1 - s0) * channels;
         let (shape_in, shape_out) = (
-            [shape_in[0], shape_in[1], s1 - s0],
-            [shape_out[0], shape_out[1], s1 - s0],
+            [shape_in[0], shape_in[1], width],
+            [shape_out[0], shape_out[1], width],
         );
         check_shape(name, input.shape(), shape_in)?;
         let v = contiguous(&input, name)?;
@@ -299,7 +337,7 @@ impl PySliceProjector {
             let mut w = out.readwrite();
             let o = w.as_slice_mut().map_err(|_| not_contiguous("out"))?;
             run_kernel(py, self.pool.as_ref(), |c| {
-                product(&self.inner, v, o, s0..s1, c)
+                product(&self.inner, v, o, s0..s1, channels, c)
             })?;
         }
         Ok(out)

@@ -35,8 +35,8 @@ class DistributedOperator:
     ``comm`` for ``projector`` (the 3D path): volumes are this rank's slab
     ``[z0, z1]`` (inclusive), images whole."""
 
-    def __init__(self, projector, comm):
-        from ..tomo import Projector
+    def __init__(self, projector, comm, channels: int | None = None):
+        from ..tomo import Projector, _VolumeOperator
 
         nz, ny, nx = projector.volume_shape
         if projector.subvolume is not None:
@@ -50,6 +50,9 @@ class DistributedOperator:
         self.sub = Projector(self.volume_shape, projector.views, projector.image_shape,
                              projector.pixel_size, distance=projector.distance,
                              subvolume=((self.z0, 0, 0), projector.volume_shape))
+        #: the one-node layouts of the slab (channels apart or not)
+        self.layout = _VolumeOperator(self.sub, channels)
+        self.channels = channels
         self.n_views = projector.n_views
         self.image_shape = projector.image_shape
         # Views per rank for the round-robin compositing (contiguous blocks of
@@ -71,14 +74,14 @@ class DistributedOperator:
         part = self.sub._native.forward(np.ascontiguousarray(x, np.float32))
         t1 = time.perf_counter()
         self.seconds["projection"] += t1 - t0
-        pix = int(np.prod(self.image_shape))
+        pix = part[0].size  # one view's pixels (of every channel)
         send = np.ascontiguousarray(part[self.order]).reshape(-1)
         mine = np.empty(self.counts[self.rank] * pix, np.float32)
         self.comm.Reduce_scatter(send, mine, [c * pix for c in self.counts], op=MPI.SUM)
         total = np.empty(self.n_views * pix, np.float32)
         self.comm.Allgatherv(mine, [total, [c * pix for c in self.counts]])
-        out = np.empty((self.n_views, *self.image_shape), np.float32) if out is None else out
-        out[self.order] = total.reshape(self.n_views, *self.image_shape)
+        out = np.empty(part.shape, np.float32) if out is None else out
+        out[self.order] = total.reshape(part.shape)
         self.seconds["compositing (reduce-scatter, all-gather)"] += time.perf_counter() - t1
         return out
 
@@ -112,15 +115,25 @@ class DistributedOperator:
 
     # -- layouts ---------------------------------------------------------------------
     def volume_in(self, x):
-        return np.ascontiguousarray(np.asarray(x, np.float32)[self.z0:self.z1 + 1])
+        return self.layout.volume_in(np.asarray(x, np.float32)[self.z0:self.z1 + 1])
 
     def volume_out(self, x):
         """The whole volume on every rank."""
         parts = self.comm.allgather(np.ascontiguousarray(x[self.owned]))
-        return np.concatenate(parts, axis=0)
+        return self.layout.volume_out(np.concatenate(parts, axis=0))
 
     def images_in(self, b):
-        return b
+        return self.layout.images_in(b)
+
+    def images_out(self, b):
+        return self.layout.images_out(b)
+
+    def per_channel(self, a):
+        return self.layout.per_channel(a)
+
+    def volume_channels(self, v):
+        """Per-channel sums over the whole volume (each plane counted once)."""
+        return sum_in_rank_order(self.comm, self.layout.volume_channels(v[self.owned]))
 
     # -- sums over the ranks ---------------------------------------------------------
     def total(self, value_of_owned):
@@ -177,28 +190,37 @@ class DistributedSliceOperator:
         self.comm = comm
         self.op = slice_op
         self.native = slice_op.native
-        n = slice_op.volume_shape[-1]
-        run = Slabs(n, comm)
+        run = Slabs(slice_op.n_slices, comm)
         self.s0, self.s1 = run.z0, run.z1
-        self.volume_shape = (*slice_op.volume_shape[:-1], self.s1 - self.s0)
-        self.image_shape = (*slice_op.image_shape[:-1], self.s1 - self.s0)
+        self.channels = slice_op.channels
+        c = 1 if self.channels is None else self.channels
+        self.cut = slice(self.s0 * c, self.s1 * c)  # the last axis is [slice][channel]
+        self.volume_shape = (*slice_op.volume_shape[:-1], (self.s1 - self.s0) * c)
+        self.image_shape = (*slice_op.image_shape[:-1], (self.s1 - self.s0) * c)
 
     def forward(self, x, out=None):
-        return self.native.forward(x, out, (self.s0, self.s1))
+        return self.op.forward(x, out, (self.s0, self.s1))
 
     def adjoint(self, b, out=None):
-        return self.native.adjoint(b, out, (self.s0, self.s1))
+        return self.op.adjoint(b, out, (self.s0, self.s1))
 
     def volume_in(self, x):
-        return np.ascontiguousarray(self.op.volume_in(x)[..., self.s0:self.s1])
+        return np.ascontiguousarray(self.op.volume_in(x)[..., self.cut])
 
     def volume_out(self, x):
-        """The whole volume on every rank (``[z, y, x]``)."""
+        """The whole volume on every rank (``[z, y, x]``, ``[..., channel]``)."""
         whole = np.concatenate(self.comm.allgather(np.ascontiguousarray(x)), axis=-1)
         return self.op.volume_out(whole)
 
     def images_in(self, b):
-        return np.ascontiguousarray(self.op.images_in(b)[..., self.s0:self.s1])
+        return np.ascontiguousarray(self.op.images_in(b)[..., self.cut])
+
+    def per_channel(self, a):
+        """Per-view, per-channel sums over this rank's slices, added over the ranks."""
+        return sum_in_rank_order(self.comm, self.op.per_channel(a))
+
+    def volume_channels(self, v):
+        return sum_in_rank_order(self.comm, self.op.volume_channels(v))
 
     def total(self, value_of_owned):
         return sum_in_rank_order(self.comm, float(value_of_owned(slice(None))))

@@ -494,12 +494,15 @@ impl Projector {
         (t1 > t0).then_some((t0, t1))
     }
 
-    fn check_volume(&self, len: usize) -> Result<()> {
-        let n = self.dims.iter().product::<usize>();
+    fn check_volume(&self, len: usize, channels: usize) -> Result<()> {
+        let n = self.dims.iter().product::<usize>() * channels;
         ensure_shape!(
             len == n,
             "x",
-            format!("{n} values (volume {:?})", self.dims),
+            format!(
+                "{n} values (volume {:?} x {channels} channel(s))",
+                self.dims
+            ),
             len
         );
         Ok(())
@@ -507,62 +510,100 @@ impl Projector {
 
     /// `M v` for every view: `(n_views, h, w)` row-major; `v` x-fastest.
     pub fn forward(&self, v: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
-        self.check_volume(v.len())?;
+        self.forward_channels(v, 1, cancel)
+    }
+
+    /// [`Self::forward`] of `channels` volumes in one traversal (a voxel
+    /// carries one value per channel: the walk and the Eq. 7.5 weights of
+    /// every ray–cell pair serve all of them). `v` is laid out `[z][channel]
+    /// [y][x]`, the result `[view][row][channel][column]`.
+    pub fn forward_channels(
+        &self,
+        v: &[f32],
+        channels: usize,
+        cancel: &Cancel,
+    ) -> Result<Vec<f32>> {
+        self.check_channels(channels)?;
+        self.check_volume(v.len(), channels)?;
         let [h, w] = self.image;
         let wide = crate::cpu::avx2();
-        let mut out = vec![0.0f32; self.frames.len() * h * w];
-        out.par_chunks_mut(w).enumerate().try_for_each(|(r, row)| {
-            cancel.check()?;
-            let f = &self.frames[r / h];
-            #[cfg(fieldray_x86)]
-            if wide {
-                // SAFETY: the CPU has AVX2 and FMA (checked at run time).
-                unsafe { self.forward_row_avx2(f, r % h, v, row) };
-                return Ok(());
-            }
-            let _ = wide;
-            self.forward_row(f, r % h, v, row);
-            Ok(())
-        })?;
+        let mut out = vec![0.0f32; self.frames.len() * h * channels * w];
+        out.par_chunks_mut(channels * w)
+            .enumerate()
+            .try_for_each(|(r, row)| {
+                cancel.check()?;
+                let f = &self.frames[r / h];
+                #[cfg(fieldray_x86)]
+                if wide {
+                    // SAFETY: the CPU has AVX2 and FMA (checked at run time).
+                    unsafe { self.forward_row_avx2(f, r % h, v, channels, row) };
+                    return Ok(());
+                }
+                let _ = wide;
+                self.forward_row(f, r % h, v, channels, row);
+                Ok(())
+            })?;
         Ok(out)
     }
 
-    /// Walk the cells of `ray` inside `region`, with cell z in `k`.
+    fn check_channels(&self, channels: usize) -> Result<()> {
+        ensure_value!(
+            (1..=MAX_CHANNELS).contains(&channels),
+            "channels",
+            format!("1 to {MAX_CHANNELS} values per voxel"),
+            channels
+        );
+        Ok(())
+    }
+
+    /// The walk of `ray` inside `region` with cell z in `k`, its voxel
+    /// indices in the `[z][channel][y][x]` layout of `channels` channels.
     #[inline(always)]
-    fn walk(
+    fn walker(
         &self,
         ray: &Ray,
         region: &Aabb,
         k: (usize, usize),
-        visit: impl FnMut(usize, [f32; 3], f32),
-    ) {
-        if let Some(span) = Self::span(ray, region) {
-            walk(ray, self.dims, self.offset, self.open_top(), span, k, visit);
-        }
+        channels: usize,
+    ) -> Option<Walker> {
+        let span = Self::span(ray, region)?;
+        let mut w = Walker::start(ray, self.dims, self.offset, self.open_top(), span, k)?;
+        w.stride[2] *= channels as isize;
+        w.index = w.cell[0] + w.cell[1] * w.stride[1] + w.cell[2] * w.stride[2];
+        Some(w)
     }
 
-    /// Offsets of a cell's eight corners from its first, lane `cx + 2 cy + 4 cz`.
-    fn corners(&self) -> [usize; 8] {
+    /// Offsets of a cell's eight corners from its first, lane `cx + 2 cy + 4 cz`
+    /// (in the layout of `channels` channels).
+    fn corners(&self, channels: usize) -> [usize; 8] {
         let [nx, ny, _] = self.dims;
-        let pl = nx * ny;
+        let pl = nx * ny * channels;
         [0, 1, nx, nx + 1, pl, pl + 1, pl + nx, pl + nx + 1]
     }
 
-    /// One image row of the forward projection (portable).
-    fn forward_row(&self, f: &Frame, r: usize, v: &[f32], row: &mut [f32]) {
-        let all = (self.bounds(), (0, usize::MAX));
-        let off = self.corners();
-        for (col, o) in row.iter_mut().enumerate() {
+    /// One image row of the forward projection, every channel (portable).
+    fn forward_row(&self, f: &Frame, r: usize, v: &[f32], channels: usize, row: &mut [f32]) {
+        let bounds = self.bounds();
+        let off = self.corners(channels);
+        let plane = self.dims[0] * self.dims[1];
+        let w = row.len() / channels;
+        for col in 0..w {
             let ray = self.ray(f, r, col);
             let d = ray.dir.to_array();
-            let mut sum = 0.0f32;
-            self.walk(&ray, &all.0, all.1, |b, e, l| {
-                let w = cell_weights(e, d, l);
-                for n in 0..8 {
-                    sum += w[n] * v[b + off[n]];
-                }
-            });
-            *o = sum;
+            let mut sum = [0.0f32; MAX_CHANNELS];
+            if let Some(walk) = self.walker(&ray, &bounds, (0, usize::MAX), channels) {
+                walk.run(|b, e, l| {
+                    let wts = cell_weights(e, d, l);
+                    for (c, sum) in sum[..channels].iter_mut().enumerate() {
+                        for n in 0..8 {
+                            *sum += wts[n] * v[b + c * plane + off[n]];
+                        }
+                    }
+                });
+            }
+            for (c, s) in sum[..channels].iter().enumerate() {
+                row[c * w + col] = *s;
+            }
         }
     }
 
@@ -571,38 +612,48 @@ impl Projector {
     /// eight lanes: the same sums, bit for bit, as one ray at a time.
     #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn forward_row_avx2(&self, f: &Frame, r: usize, v: &[f32], row: &mut [f32]) {
+    unsafe fn forward_row_avx2(
+        &self,
+        f: &Frame,
+        r: usize,
+        v: &[f32],
+        channels: usize,
+        row: &mut [f32],
+    ) {
         use std::arch::x86_64::*;
         let bounds = self.bounds();
-        let open = self.open_top();
         let [nx, ny, _] = self.dims;
+        let (plane, sz) = (nx * ny, nx * ny * channels);
+        let w = row.len() / channels;
         let mut walkers = Vec::with_capacity(8);
         let mut cols = [0usize; 8];
         let mut slopes = [simd::RaySlopes8::new([0.0; 3]); 8];
+        row.fill(0.0);
         let mut col = 0;
-        while col < row.len() {
+        while col < w {
             walkers.clear();
-            while walkers.len() < 8 && col < row.len() {
+            while walkers.len() < 8 && col < w {
                 let ray = self.ray(f, r, col);
-                row[col] = 0.0;
-                let start = Self::span(&ray, &bounds).and_then(|span| {
-                    Walker::start(&ray, self.dims, self.offset, open, span, (0, usize::MAX))
-                });
-                if let Some(w) = start {
+                if let Some(wk) = self.walker(&ray, &bounds, (0, usize::MAX), channels) {
                     let j = walkers.len();
                     (cols[j], slopes[j]) = (col, simd::RaySlopes8::new(ray.dir.to_array()));
-                    walkers.push(w);
+                    walkers.push(wk);
                 }
                 col += 1;
             }
-            let mut acc = [_mm256_setzero_ps(); 8];
+            let mut acc = [[_mm256_setzero_ps(); 8]; MAX_CHANNELS];
             packet::walk8(&walkers, |j, b, e, l| {
-                let w = simd::cell_weights8_along(e, &slopes[j], l);
-                // SAFETY: b is the first corner of an in-bounds cell.
-                acc[j] = _mm256_fmadd_ps(w, simd::corners8(v, b, nx, nx * ny), acc[j]);
+                let wts = simd::cell_weights8_along(e, &slopes[j], l);
+                for (c, acc) in acc[..channels].iter_mut().enumerate() {
+                    // SAFETY: b is the first corner of an in-bounds cell.
+                    let corners = simd::corners8(v, b + c * plane, nx, sz);
+                    acc[j] = _mm256_fmadd_ps(wts, corners, acc[j]);
+                }
             });
-            for j in 0..walkers.len() {
-                row[cols[j]] = simd::sum8(acc[j]);
+            for (j, &col) in cols[..walkers.len()].iter().enumerate() {
+                for (c, acc) in acc[..channels].iter().enumerate() {
+                    row[c * w + col] = simd::sum8(acc[j]);
+                }
             }
         }
     }
@@ -616,46 +667,52 @@ impl Projector {
     /// (twice on slab borders) instead of once per corner as in a per-voxel
     /// gather.
     pub fn adjoint(&self, b: &[f32], cancel: &Cancel) -> Result<Vec<f32>> {
+        self.adjoint_channels(b, 1, cancel)
+    }
+
+    /// [`Self::adjoint`] of `channels` image sets in one traversal: `b` laid
+    /// out as [`Self::forward_channels`]'s result, the volumes as its input.
+    pub fn adjoint_channels(
+        &self,
+        b: &[f32],
+        channels: usize,
+        cancel: &Cancel,
+    ) -> Result<Vec<f32>> {
+        self.check_channels(channels)?;
         let [h, w] = self.image;
+        let want = self.frames.len() * h * w * channels;
         ensure_shape!(
-            b.len() == self.frames.len() * h * w,
+            b.len() == want,
             "b",
             format!(
-                "{} values ({} views of {h} x {w})",
-                self.frames.len() * h * w,
+                "{want} values ({} views of {h} x {w}, {channels} channel(s))",
                 self.frames.len()
             ),
             b.len()
         );
         let [nx, ny, nz] = self.dims;
         let wide = crate::cpu::avx2();
-        let mut out = vec![0.0f32; nx * ny * nz];
-        out.par_chunks_mut(nx * ny * SLAB)
+        let mut out = vec![0.0f32; nx * ny * nz * channels];
+        out.par_chunks_mut(nx * ny * channels * SLAB)
             .enumerate()
             .try_for_each(|(slab, owned)| {
                 cancel.check()?;
                 #[cfg(fieldray_x86)]
                 if wide {
                     // SAFETY: the CPU has AVX2 and FMA (checked at run time).
-                    unsafe { self.adjoint_slab_avx2(slab * SLAB, b, owned) };
+                    unsafe { self.adjoint_slab_avx2(slab * SLAB, b, channels, owned) };
                     return Ok(());
                 }
                 let _ = wide;
-                self.adjoint_slab(slab * SLAB, b, owned);
+                self.adjoint_slab(slab * SLAB, b, channels, owned);
                 Ok(())
             })?;
         Ok(out)
     }
 
-    /// The pixels `(row, col, value)` of image `img` of view `f` whose rays
-    /// can cross `region` (the bounding rectangle of its corners' images),
-    /// skipping zeros.
-    fn pixels_over<'a>(
-        &'a self,
-        f: &'a Frame,
-        img: &'a [f32],
-        region: &Aabb,
-    ) -> impl Iterator<Item = (usize, usize, f32)> + 'a {
+    /// The pixels `(row, col)` of view `f` whose rays can cross `region`
+    /// (the bounding rectangle of its corners' images).
+    fn pixels_over(&self, f: &Frame, region: &Aabb) -> impl Iterator<Item = (usize, usize)> {
         let [h, w] = self.image;
         let inv_px = 1.0 / self.pixel;
         let (mut x0, mut x1, mut y0, mut y1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
@@ -683,9 +740,7 @@ impl Projector {
                 (row1 as usize).min(h - 1) + 1,
             )
         };
-        (row0..row1)
-            .flat_map(move |r| (col0..col1).map(move |col| (r, col, img[r * w + col])))
-            .filter(|p| p.2 != 0.0)
+        (row0..row1).flat_map(move |r| (col0..col1).map(move |col| (r, col)))
     }
 
     /// The cells with a corner in planes `z0 .. z0 + SLAB`: their box, their
@@ -706,45 +761,61 @@ impl Projector {
         (region, (k0, k1), z1)
     }
 
-    /// Every cell of every ray that crosses the slab of planes
-    /// `z0 .. z0 + SLAB`: `cell(pixel value, ray direction, first voxel
-    /// index, entry point, length)`; returns the slab's voxel index range.
+    /// The rays that cross the slab of planes `z0 .. z0 + SLAB` with a
+    /// non-zero pixel in some channel: `ray(pixel values per channel, ray,
+    /// walk)`.
     #[inline(always)]
-    fn slab_cells(
+    fn slab_rays(
         &self,
         z0: usize,
         b: &[f32],
-        mut cell: impl FnMut(f32, [f32; 3], usize, [f32; 3], f32),
+        channels: usize,
+        mut ray_of: impl FnMut([f32; MAX_CHANNELS], &Ray, Walker),
     ) {
         let (region, k, _) = self.slab_region(z0);
         let [h, w] = self.image;
         for (vi, f) in self.frames.iter().enumerate() {
-            for (r, col, px) in self.pixels_over(f, &b[vi * h * w..][..h * w], &region) {
+            for (r, col) in self.pixels_over(f, &region) {
+                let mut px = [0.0f32; MAX_CHANNELS];
+                let at = ((vi * h + r) * channels) * w + col;
+                for (c, p) in px[..channels].iter_mut().enumerate() {
+                    *p = b[at + c * w];
+                }
+                if px.iter().all(|&p| p == 0.0) {
+                    continue;
+                }
                 let ray = self.ray(f, r, col);
-                let d = ray.dir.to_array();
-                self.walk(&ray, &region, k, |base, e, l| cell(px, d, base, e, l));
+                if let Some(walk) = self.walker(&ray, &region, k, channels) {
+                    ray_of(px, &ray, walk);
+                }
             }
         }
     }
 
     /// The voxel index range of the slab starting at plane `z0`.
-    fn slab_voxels(&self, z0: usize) -> (usize, usize) {
-        let plane = self.dims[0] * self.dims[1];
+    fn slab_voxels(&self, z0: usize, channels: usize) -> (usize, usize) {
+        let plane = self.dims[0] * self.dims[1] * channels;
         (z0 * plane, self.slab_region(z0).2 * plane)
     }
 
     /// The adjoint's values of planes `z0 .. z0 + SLAB` (`owned`), portable.
-    fn adjoint_slab(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
-        let off = self.corners();
-        let (lo, hi) = self.slab_voxels(z0);
-        self.slab_cells(z0, b, |px, d, base, e, l| {
-            let wts = cell_weights(e, d, l);
-            for n in 0..8 {
-                let at = base + off[n];
-                if (lo..hi).contains(&at) {
-                    owned[at - lo] += px * wts[n];
+    fn adjoint_slab(&self, z0: usize, b: &[f32], channels: usize, owned: &mut [f32]) {
+        let off = self.corners(channels);
+        let plane = self.dims[0] * self.dims[1];
+        let (lo, hi) = self.slab_voxels(z0, channels);
+        self.slab_rays(z0, b, channels, |px, ray, walk| {
+            let d = ray.dir.to_array();
+            walk.run(|base, e, l| {
+                let wts = cell_weights(e, d, l);
+                for (c, &p) in px[..channels].iter().enumerate() {
+                    for n in 0..8 {
+                        let at = base + c * plane + off[n];
+                        if (lo..hi).contains(&at) {
+                            owned[at - lo] += p * wts[n];
+                        }
+                    }
                 }
-            }
+            });
         });
     }
 
@@ -753,55 +824,53 @@ impl Projector {
     /// the slab, the corners added as four pairs.
     #[cfg(fieldray_x86)]
     #[target_feature(enable = "avx2,fma")]
-    unsafe fn adjoint_slab_avx2(&self, z0: usize, b: &[f32], owned: &mut [f32]) {
+    unsafe fn adjoint_slab_avx2(&self, z0: usize, b: &[f32], channels: usize, owned: &mut [f32]) {
         use std::arch::x86_64::*;
-        let off = self.corners();
+        let off = self.corners(channels);
         let [nx, ny, _] = self.dims;
-        let (lo, hi) = self.slab_voxels(z0);
-        let (region, k, _) = self.slab_region(z0);
-        let open = self.open_top();
-        let [h, w] = self.image;
+        let (plane, sz) = (nx * ny, nx * ny * channels);
+        let (lo, hi) = self.slab_voxels(z0, channels);
         let mut walkers = Vec::with_capacity(8);
-        let (mut pxs, mut slopes) = ([0.0f32; 8], [simd::RaySlopes8::new([0.0; 3]); 8]);
-        let mut flush = |walkers: &mut Vec<Walker>, pxs: &[f32; 8], q: &[simd::RaySlopes8; 8]| {
+        let mut pxs = [[0.0f32; MAX_CHANNELS]; 8];
+        let mut slopes = [simd::RaySlopes8::new([0.0; 3]); 8];
+        let mut flush = |walkers: &mut Vec<Walker>,
+                         pxs: &[[f32; MAX_CHANNELS]; 8],
+                         q: &[simd::RaySlopes8; 8]| {
             packet::walk8(walkers, |j, base, e, l| {
-                let wts = _mm256_mul_ps(
-                    _mm256_set1_ps(pxs[j]),
-                    simd::cell_weights8_along(e, &q[j], l),
-                );
-                if base >= lo && base + off[7] < hi {
-                    // SAFETY: all eight corners lie in the owned planes.
-                    simd::add_corners8(owned, base - lo, nx, nx * ny, wts);
-                    return;
-                }
-                let wts = simd::to_array(wts);
-                for n in 0..8 {
-                    let at = base + off[n];
-                    if (lo..hi).contains(&at) {
-                        owned[at - lo] += wts[n];
+                let wts = simd::cell_weights8_along(e, &q[j], l);
+                for (c, &p) in pxs[j][..channels].iter().enumerate() {
+                    let (base, wts) = (base + c * plane, _mm256_mul_ps(_mm256_set1_ps(p), wts));
+                    if base >= lo && base + off[7] < hi {
+                        // SAFETY: all eight corners lie in the owned planes.
+                        simd::add_corners8(owned, base - lo, nx, sz, wts);
+                        continue;
+                    }
+                    let wts = simd::to_array(wts);
+                    for n in 0..8 {
+                        let at = base + off[n];
+                        if (lo..hi).contains(&at) {
+                            owned[at - lo] += wts[n];
+                        }
                     }
                 }
             });
             walkers.clear();
         };
-        for (vi, f) in self.frames.iter().enumerate() {
-            for (r, col, px) in self.pixels_over(f, &b[vi * h * w..][..h * w], &region) {
-                let ray = self.ray(f, r, col);
-                let start = Self::span(&ray, &region)
-                    .and_then(|span| Walker::start(&ray, self.dims, self.offset, open, span, k));
-                if let Some(wk) = start {
-                    let j = walkers.len();
-                    (pxs[j], slopes[j]) = (px, simd::RaySlopes8::new(ray.dir.to_array()));
-                    walkers.push(wk);
-                    if walkers.len() == 8 {
-                        flush(&mut walkers, &pxs, &slopes);
-                    }
-                }
+        self.slab_rays(z0, b, channels, |px, ray, walk| {
+            let j = walkers.len();
+            (pxs[j], slopes[j]) = (px, simd::RaySlopes8::new(ray.dir.to_array()));
+            walkers.push(walk);
+            if walkers.len() == 8 {
+                flush(&mut walkers, &pxs, &slopes);
             }
-        }
+        });
         flush(&mut walkers, &pxs, &slopes);
     }
 }
+
+/// The most values a voxel carries ([`Projector::forward_channels`]): a
+/// colour image's three, and a fourth.
+pub const MAX_CHANNELS: usize = 4;
 
 /// z planes per adjoint task.
 const SLAB: usize = 16;
@@ -898,10 +967,13 @@ mod tests {
                         let one = unsafe {
                             use std::arch::x86_64::*;
                             let mut acc = _mm256_setzero_ps();
-                            p.walk(&ray, &p.bounds(), (0, usize::MAX), |b, e, l| {
-                                let w8 = crate::simd::cell_weights8(e, d, l);
-                                acc = _mm256_fmadd_ps(w8, simd::corners8(v, b, nx, nx * ny), acc);
-                            });
+                            if let Some(walk) = p.walker(&ray, &p.bounds(), (0, usize::MAX), 1) {
+                                walk.run(|b, e, l| {
+                                    let w8 = crate::simd::cell_weights8(e, d, l);
+                                    let c8 = simd::corners8(v, b, nx, nx * ny);
+                                    acc = _mm256_fmadd_ps(w8, c8, acc);
+                                });
+                            }
                             simd::sum8(acc)
                         };
                         let got = packets[(k * h + r) * w + c];
@@ -924,5 +996,57 @@ mod tests {
                 .sum();
             assert!((lhs - rhs).abs() <= 1e-5 * lhs.abs(), "{lhs} vs {rhs}");
         }
+    }
+
+    #[test]
+    fn channels_in_one_traversal_are_the_channels_one_by_one() {
+        let dims = [9, 8, 7];
+        let n: usize = dims.iter().product();
+        let views: Vec<View> = (0..4)
+            .map(|i| View {
+                direction: [0.3 + i as f32, -0.5, 0.8 - 0.4 * i as f32],
+                up: [0.0, 0.0, 1.0],
+            })
+            .collect();
+        let p = Projector::new(dims, &views, [11, 10], 0.9).unwrap();
+        let c = Cancel::new();
+        let vols: Vec<Vec<f32>> = (0..3)
+            .map(|k| {
+                (0..n)
+                    .map(|i| ((i * (k + 3) * 7919) % 613) as f32 / 613.0)
+                    .collect()
+            })
+            .collect();
+        // [z][channel][y][x] and [view][row][channel][column].
+        let plane = dims[0] * dims[1];
+        let mut v = vec![0.0f32; 3 * n];
+        for z in 0..dims[2] {
+            for (k, vol) in vols.iter().enumerate() {
+                v[(z * 3 + k) * plane..][..plane].copy_from_slice(&vol[z * plane..][..plane]);
+            }
+        }
+        let joint = p.forward_channels(&v, 3, &c).unwrap();
+        let back = p.adjoint_channels(&joint, 3, &c).unwrap();
+        let (rows, w) = (4 * 11, 10);
+        for (k, vol) in vols.iter().enumerate() {
+            let one = p.forward(vol, &c).unwrap();
+            for r in 0..rows {
+                assert_eq!(
+                    &joint[(r * 3 + k) * w..][..w],
+                    &one[r * w..][..w],
+                    "channel {k}"
+                );
+            }
+            let one_back = p.adjoint(&one, &c).unwrap();
+            for z in 0..dims[2] {
+                let got = &back[(z * 3 + k) * plane..][..plane];
+                let want = &one_back[z * plane..][..plane];
+                for (a, b) in got.iter().zip(want) {
+                    assert!((a - b).abs() <= 1e-5 * b.abs().max(1.0), "{a} vs {b}");
+                }
+            }
+        }
+        assert!(p.forward_channels(&v, 5, &c).is_err());
+        assert!(p.forward_channels(&v[1..], 3, &c).is_err());
     }
 }

@@ -457,31 +457,35 @@ impl SliceProjector {
     /// pixel][slice]`, the detector pixels being the image columns (or
     /// rows); every value is written, slices that no image line sees are zero.
     pub fn forward_into(&self, v: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
-        self.apply(&self.by_ray, ("x", v), out, 0..self.slices, cancel)
+        self.apply(&self.by_ray, ("x", v), out, (0..self.slices, 1), cancel)
     }
 
     /// [`Self::forward_into`] for the slices `range` only (arrays as wide
     /// as the range in the slice axis): one rank's slices when the slice
-    /// path is split over ranks (the slices are independent).
+    /// path is split over ranks (the slices are independent). With
+    /// `channels` values per voxel (the slice axis `[slice][channel]`,
+    /// `channels` times as wide) every matrix entry serves all channels.
     pub fn forward_range(
         &self,
         v: &[f32],
         out: &mut [f32],
         range: Range<usize>,
+        channels: usize,
         cancel: &Cancel,
     ) -> Result<()> {
-        self.apply(&self.by_ray, ("x", v), out, range, cancel)
+        self.apply(&self.by_ray, ("x", v), out, (range, channels), cancel)
     }
 
-    /// [`Self::adjoint_into`] for the slices `range` only.
+    /// [`Self::adjoint_into`] for the slices `range` (and `channels`) only.
     pub fn adjoint_range(
         &self,
         b: &[f32],
         out: &mut [f32],
         range: Range<usize>,
+        channels: usize,
         cancel: &Cancel,
     ) -> Result<()> {
-        self.apply(&self.by_voxel, ("b", b), out, range, cancel)
+        self.apply(&self.by_voxel, ("b", b), out, (range, channels), cancel)
     }
 
     /// `Mᵀ b` into `out`, with `b` laid out as [`Self::forward_into`]'s
@@ -489,16 +493,17 @@ impl SliceProjector {
     /// (the operator is block-diagonal by slice, so zeroing them in the
     /// result is the transpose of zeroing them in the forward's).
     pub fn adjoint_into(&self, b: &[f32], out: &mut [f32], cancel: &Cancel) -> Result<()> {
-        self.apply(&self.by_voxel, ("b", b), out, 0..self.slices, cancel)
+        self.apply(&self.by_voxel, ("b", b), out, (0..self.slices, 1), cancel)
     }
 
-    /// `out = m · input` over the slices `range`, unobserved slices zeroed.
+    /// `out = m · input` over the slices `range` of `channels` channels,
+    /// unobserved slices zeroed.
     fn apply(
         &self,
         m: &Csr,
         (name, input): (&'static str, &[f32]),
         out: &mut [f32],
-        range: Range<usize>,
+        (range, channels): (Range<usize>, usize),
         cancel: &Cancel,
     ) -> Result<()> {
         ensure_value!(
@@ -507,7 +512,13 @@ impl SliceProjector {
             format!("a range of slices in 0..{}", self.slices),
             format!("{range:?}")
         );
-        let n = range.len();
+        ensure_value!(
+            (1..=super::MAX_CHANNELS).contains(&channels),
+            "channels",
+            format!("1 to {} values per voxel", super::MAX_CHANNELS),
+            channels
+        );
+        let n = range.len() * channels;
         let (rows, cols) = (m.ptr.len() - 1, m.columns);
         ensure_shape!(
             input.len() == cols * n,
@@ -522,7 +533,11 @@ impl SliceProjector {
             out.len()
         );
         m.product(input, n, out, cancel)?;
-        self.mask(out, &self.observed[range]);
+        let observed: Vec<bool> = self.observed[range]
+            .iter()
+            .flat_map(|&o| std::iter::repeat_n(o, channels))
+            .collect();
+        self.mask(out, &observed);
         Ok(())
     }
 
