@@ -211,10 +211,26 @@ def tomo() -> None:
     _array(d, np.float64, 1)
 
 
+def rrte() -> None:
+    pts, dirs, s, opl = _native.rrte_trace("linear", [1.3, 0.0, -0.1, 0.0, 0.0, 0.0, 0.0], None,
+                                           (0.0, 0.0, 0.0), (1.0, 0.0, 0.0), 1.0, 0.1, "rk4",
+                                           None, 100)
+    _array(pts, np.float64, 2)
+    _array(dirs, np.float64, 2)
+    _array(s, np.float64, 1)
+    _array(opl, np.float64, 1)
+    grid = np.ones((2, 2, 2))
+    n, g = _native.rrte_index("grid", [0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0], grid,
+                              np.zeros((3, 3)))
+    _array(n, np.float64, 1)
+    _array(g, np.float64, 2)
+
+
 def main() -> None:
     renderer()
     poisson()
     tomo()
+    rrte()
 
 
 if __name__ == "__main__":

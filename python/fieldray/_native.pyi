@@ -135,6 +135,8 @@ __all__ = [
     "fista_prox",
     "fista_momentum",
     "squared_distances",
+    "rrte_trace",
+    "rrte_index",
     "advect_mac",
     "advect_points",
     "flow_ghost",
@@ -412,3 +414,23 @@ def flow_diffuse(
     u_inside: _Array2[np.bool_], v_moves: _Array2[np.bool_], v_inside: _Array2[np.bool_],
     air: _Array2[np.bool_], k: float, substeps: int
 ) -> None: ...
+
+# fieldray.rrte: an index field as (kind, params, grid [z, y, x] float64 or None).
+def rrte_trace(
+    kind: str,
+    params: Sequence[float],
+    grid: _Array3[np.float64] | None,
+    origin: Sequence[float],
+    direction: Sequence[float],
+    length: float,
+    step: float,
+    method: Literal["rk4", "euler", "snell"],
+    tolerance: float | None,
+    max_nodes: int,
+) -> tuple[_Array2[np.float64], _Array2[np.float64], _Array1[np.float64], _Array1[np.float64]]: ...
+def rrte_index(
+    kind: str,
+    params: Sequence[float],
+    grid: _Array3[np.float64] | None,
+    points: _Array2[np.float64],
+) -> tuple[_Array1[np.float64], _Array2[np.float64]]: ...

@@ -5,6 +5,7 @@ mod flow;
 mod kernel;
 mod poisson;
 mod render;
+mod rrte;
 mod tomo;
 
 use pyo3::prelude::*;
@@ -31,6 +32,8 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(flow::advect_points, m)?)?;
     m.add_function(wrap_pyfunction!(flow::flow_ghost, m)?)?;
     m.add_function(wrap_pyfunction!(flow::flow_diffuse, m)?)?;
+    m.add_function(wrap_pyfunction!(rrte::rrte_trace, m)?)?;
+    m.add_function(wrap_pyfunction!(rrte::rrte_index, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

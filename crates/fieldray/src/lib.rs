@@ -33,6 +33,7 @@ pub mod normals;
 pub mod poisson;
 pub mod render;
 pub mod rng;
+pub mod rrte;
 pub mod simd;
 pub mod tomo;
 pub mod transfer;

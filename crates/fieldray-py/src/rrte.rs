@@ -1,0 +1,167 @@
+//! Bindings of `fieldray::rrte`: index fields and curved light paths.
+
+use crate::kernel::{run_kernel, to_pyerr};
+use fieldray::rrte::{self, GridIndex, IndexField, Method, Trace};
+use numpy::{
+    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods,
+};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+
+/// The index field `kind` with its parameters in the order the Python layer
+/// (`fieldray.rrte`) writes them; `grid` (`[z, y, x]` float64) for `grid`.
+fn field(kind: &str, p: &[f64], grid: Option<PyReadonlyArray3<'_, f64>>) -> PyResult<IndexField> {
+    let want = match kind {
+        "constant" => 1,
+        "linear" => 7,
+        "luneburg" => 4,
+        "fisheye" => 5,
+        "erf" => 7,
+        "layered" => 7,
+        "grid" => 7,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "kind: expected constant, linear, luneburg, fisheye, erf, layered or grid, \
+                 got {other:?}"
+            )))
+        }
+    };
+    if p.len() != want {
+        return Err(PyValueError::new_err(format!(
+            "params: expected {want} numbers for a {kind} index, got {}",
+            p.len()
+        )));
+    }
+    let v3 = |i: usize| [p[i], p[i + 1], p[i + 2]];
+    let f = match kind {
+        "constant" => IndexField::Constant(p[0]),
+        "linear" => IndexField::Linear {
+            n0: p[0],
+            gradient: v3(1),
+            origin: v3(4),
+        },
+        "luneburg" => IndexField::Luneburg {
+            center: v3(0),
+            radius: p[3],
+        },
+        "fisheye" => IndexField::FishEye {
+            center: v3(0),
+            radius: p[3],
+            n0: p[4],
+        },
+        "erf" => IndexField::Erf {
+            center: v3(0),
+            r0: p[3],
+            width: p[4],
+            n_in: p[5],
+            n_out: p[6],
+        },
+        "layered" => IndexField::Layered {
+            up: v3(0),
+            ground: p[3],
+            n_air: p[4],
+            dn: p[5],
+            scale: p[6],
+        },
+        _ => {
+            let g = grid.ok_or_else(|| PyValueError::new_err("grid: expected the samples"))?;
+            let sh = g.shape();
+            let values = g
+                .as_slice()
+                .map_err(|_| PyValueError::new_err("grid: expected a C-contiguous array"))?
+                .to_vec();
+            IndexField::Grid(
+                GridIndex::new([sh[2], sh[1], sh[0]], values, v3(0), v3(3), p[6])
+                    .map_err(to_pyerr)?,
+            )
+        }
+    };
+    f.validate().map_err(to_pyerr)?;
+    Ok(f)
+}
+
+type PathArrays<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+);
+
+/// Trace a curved path: `(points (N, 3), unit directions (N, 3), arc
+/// lengths (N,), optical path lengths (N,))`.
+#[pyfunction]
+#[pyo3(signature = (kind, params, grid, origin, direction, length, step, method, tolerance,
+                    max_nodes))]
+#[allow(clippy::too_many_arguments)]
+pub fn rrte_trace<'py>(
+    py: Python<'py>,
+    kind: &str,
+    params: Vec<f64>,
+    grid: Option<PyReadonlyArray3<'py, f64>>,
+    origin: [f64; 3],
+    direction: [f64; 3],
+    length: f64,
+    step: f64,
+    method: &str,
+    tolerance: Option<f64>,
+    max_nodes: usize,
+) -> PyResult<PathArrays<'py>> {
+    let f = field(kind, &params, grid)?;
+    let method = match method {
+        "rk4" => Method::Rk4,
+        "euler" => Method::Euler,
+        "snell" => Method::Snell,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "method: expected rk4, euler or snell, got {other:?}"
+            )))
+        }
+    };
+    let t = Trace {
+        method,
+        step,
+        length,
+        tolerance,
+        max_nodes,
+    };
+    let path = run_kernel(py, None, |c| rrte::trace(&f, origin, direction, &t, c))?;
+    let n = path.points.len();
+    let flat = |v: Vec<[f64; 3]>| v.into_iter().flatten().collect::<Vec<f64>>();
+    Ok((
+        PyArray1::from_vec(py, flat(path.points)).reshape([n, 3])?,
+        PyArray1::from_vec(py, flat(path.directions)).reshape([n, 3])?,
+        PyArray1::from_vec(py, path.s),
+        PyArray1::from_vec(py, path.optical),
+    ))
+}
+
+/// `(n (N,), ∇n (N, 3))` of an index field at `points (N, 3)`.
+#[pyfunction]
+pub fn rrte_index<'py>(
+    py: Python<'py>,
+    kind: &str,
+    params: Vec<f64>,
+    grid: Option<PyReadonlyArray3<'py, f64>>,
+    points: PyReadonlyArray2<'py, f64>,
+) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+    let f = field(kind, &params, grid)?;
+    let sh = points.shape();
+    if sh[1] != 3 {
+        return Err(PyValueError::new_err(format!(
+            "points: expected shape (N, 3), got {sh:?}"
+        )));
+    }
+    let pts = points
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("points: expected a C-contiguous array"))?;
+    let (mut n, mut g) = (Vec::with_capacity(sh[0]), Vec::with_capacity(3 * sh[0]));
+    for p in pts.chunks_exact(3) {
+        let (v, grad) = f.eval([p[0], p[1], p[2]]);
+        n.push(v);
+        g.extend_from_slice(&grad);
+    }
+    Ok((
+        PyArray1::from_vec(py, n),
+        PyArray1::from_vec(py, g).reshape([sh[0], 3])?,
+    ))
+}

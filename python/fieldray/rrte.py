@@ -1,0 +1,227 @@
+"""Refractive radiative transfer (thesis ch. 3): light in media whose index
+of refraction varies continuously.
+
+Built so far: index fields and the curved light paths of the ray equation
+of geometric optics, ``d/ds (n dx/ds) = ∇n`` (Eq. 3.14), by the
+fourth-order Runge–Kutta method (the default, with optional step control),
+Euler's method, or straight steps refracted by Snell's law (the
+approximation the thesis compares against, Figs. 3.8/3.9); each path
+carries its optical path length ``∫ n ds``, the time of flight times ``c``.
+
+>>> import fieldray.rrte as R
+>>> lens = R.LuneburgLens(radius=1.0)
+>>> p = R.trace(lens, origin=(-0.6, 0.8, 0.0), direction=(1, 0, 0), length=3.0)
+>>> p.points.shape[1], round(float(p.s[-1]), 6)
+(3, 3.0)
+
+Index fields: :class:`ConstantIndex`, :class:`LinearIndex` (a constant
+gradient), :class:`LuneburgLens`, :class:`MaxwellFishEye`,
+:class:`ErfIndex` (a diffusion front about a sphere), :class:`LayeredIndex`
+(horizontal layers: mirages over a heated ground) and :class:`GridIndex`
+(samples on a grid, trilinear, with the exact gradient of the interpolant,
+e.g. a concentration ``fieldray.poisson`` or ``fieldray.flow`` computed).
+Positions and lengths are in world units.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from . import _native
+from ._checks import number
+
+#: The speed of light in vacuum, m/s (time of flight = optical length / c
+#: with lengths in metres).
+C = 299_792_458.0
+
+METHODS = ("rk4", "euler", "snell")
+
+
+def _vec(v, name: str) -> tuple:
+    try:
+        a = np.asarray(v, dtype=np.float64).reshape(3)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected 3 numbers, got {v!r}") from None
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: expected finite numbers, got {v!r}")
+    return tuple(float(c) for c in a)
+
+
+class IndexField:
+    """An index-of-refraction field: ``n(points)`` and ``gradient(points)``."""
+
+    kind = ""
+
+    def _native(self):
+        """``(kind, params, grid)`` as the core reads them."""
+        raise NotImplementedError
+
+    def index(self, points) -> tuple[np.ndarray, np.ndarray]:
+        """``(n, ∇n)`` at ``points`` (``(N, 3)`` or one point)."""
+        p = np.asarray(points, dtype=np.float64)
+        one = p.ndim == 1
+        p = np.ascontiguousarray(p.reshape(-1, 3))
+        n, g = _native.rrte_index(*self._native(), p)
+        n, g = np.asarray(n), np.asarray(g)
+        return (n[0], g[0]) if one else (n, g)
+
+
+@dataclass(frozen=True)
+class ConstantIndex(IndexField):
+    """The same index everywhere: straight paths."""
+
+    n: float = 1.0
+    kind = "constant"
+
+    def _native(self):
+        return "constant", [float(self.n)], None
+
+
+@dataclass(frozen=True)
+class LinearIndex(IndexField):
+    """``n(x) = n0 + gradient · (x − origin)``: the constant-gradient medium
+    with closed-form paths (the thesis's validation case, Section 3.7)."""
+
+    n0: float
+    gradient: tuple = (0.0, 0.0, 0.0)
+    origin: tuple = (0.0, 0.0, 0.0)
+    kind = "linear"
+
+    def _native(self):
+        return "linear", [float(self.n0), *_vec(self.gradient, "gradient"),
+                          *_vec(self.origin, "origin")], None
+
+
+@dataclass(frozen=True)
+class LuneburgLens(IndexField):
+    """``n = sqrt(2 − (r/R)²)`` inside the sphere, 1 outside: parallel rays
+    meet on the sphere's far side."""
+
+    radius: float = 1.0
+    center: tuple = (0.0, 0.0, 0.0)
+    kind = "luneburg"
+
+    def _native(self):
+        return "luneburg", [*_vec(self.center, "center"), float(self.radius)], None
+
+
+@dataclass(frozen=True)
+class MaxwellFishEye(IndexField):
+    """``n = n0 / (1 + (r/R)²)``: every path is a circle, and the paths from
+    a point ``p`` (about the centre) meet again at ``−R² p / |p|²``."""
+
+    radius: float = 1.0
+    n0: float = 2.0
+    center: tuple = (0.0, 0.0, 0.0)
+    kind = "fisheye"
+
+    def _native(self):
+        return "fisheye", [*_vec(self.center, "center"), float(self.radius),
+                           float(self.n0)], None
+
+
+@dataclass(frozen=True)
+class ErfIndex(IndexField):
+    """A diffusion front about a sphere: ``n_in`` inside radius ``r0``,
+    ``n_out`` outside, an error-function transition of width ``width``
+    (Fig. 3.9's profile)."""
+
+    r0: float
+    width: float
+    n_in: float
+    n_out: float
+    center: tuple = (0.0, 0.0, 0.0)
+    kind = "erf"
+
+    def _native(self):
+        return "erf", [*_vec(self.center, "center"), float(self.r0), float(self.width),
+                       float(self.n_in), float(self.n_out)], None
+
+
+@dataclass(frozen=True)
+class LayeredIndex(IndexField):
+    """Horizontal layers: ``n = n_air + dn · exp(−h / scale)`` at height
+    ``h`` above the ground plane (``ground`` along ``up``). Air over a
+    heated road (``dn < 0``, a few 1e-5) bends grazing rays up: the
+    inferior mirage of Fig. 3.1."""
+
+    n_air: float = 1.000_29
+    dn: float = -3e-5
+    scale: float = 0.3
+    ground: float = 0.0
+    up: tuple = (0.0, 0.0, 1.0)
+    kind = "layered"
+
+    def _native(self):
+        return "layered", [*_vec(self.up, "up"), float(self.ground), float(self.n_air),
+                           float(self.dn), float(self.scale)], None
+
+
+class GridIndex(IndexField):
+    """Indices sampled on a grid: ``values[z, y, x]`` (an array or a
+    ``fieldray.Volume``, whose spacing and origin are used when not given)
+    with sample ``[k, j, i]`` at ``origin + (i, j, k) * spacing``; trilinear
+    in between, ``outside`` beyond the samples."""
+
+    kind = "grid"
+
+    def __init__(self, values, spacing=None, origin=None, outside: float = 1.0):
+        from .volume import Volume
+
+        if isinstance(values, Volume):
+            spacing = values.spacing if spacing is None else spacing
+            origin = values.origin if origin is None else origin
+            values = values.array
+        a = np.ascontiguousarray(values, dtype=np.float64)
+        if a.ndim != 3 or min(a.shape) < 2:
+            raise ValueError(f"values: expected a [z, y, x] grid of at least 2 samples per "
+                             f"axis, got shape {a.shape}")
+        self.values = a
+        self.spacing = _vec((1.0, 1.0, 1.0) if spacing is None else spacing, "spacing")
+        self.origin = _vec((0.0, 0.0, 0.0) if origin is None else origin, "origin")
+        self.outside = number(outside, "outside", 0.0, lo_open=True)
+
+    def _native(self):
+        return "grid", [*self.origin, *self.spacing, self.outside], self.values
+
+
+@dataclass
+class Path:
+    """A traced path: ``points`` and unit ``directions`` ``(N, 3)``, arc
+    length ``s`` and optical path length ``optical`` (``∫ n ds``) per node."""
+
+    points: np.ndarray
+    directions: np.ndarray
+    s: np.ndarray
+    optical: np.ndarray
+
+    @property
+    def time_of_flight(self) -> np.ndarray:
+        """Seconds to each node at the group velocity ``c / n`` (lengths in
+        metres)."""
+        return self.optical / C
+
+
+def trace(medium: IndexField, origin, direction, length: float, step: float | None = None,
+          method: str = "rk4", tolerance: float | None = None,
+          max_nodes: int = 1_000_000) -> Path:
+    """The light path from ``origin`` along ``direction`` (any length)
+    through ``medium`` for an arc length ``length``: RK4 (``method``), Euler
+    or piecewise Snell with steps of ``step`` (default ``length / 1000``);
+    with ``tolerance`` (RK4) the step adapts so that each step's position
+    error stays below it. At most ``max_nodes`` nodes."""
+    if not isinstance(medium, IndexField):
+        raise TypeError(f"medium: expected a fieldray.rrte index field, got "
+                        f"{type(medium).__name__}")
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    length = number(length, "length", 0.0)
+    step = length / 1000 if step is None else number(step, "step", 0.0, lo_open=True)
+    if step <= 0:
+        raise ValueError(f"step: expected a positive step, got {step}")
+    pts, dirs, s, opl = _native.rrte_trace(
+        *medium._native(), _vec(origin, "origin"), _vec(direction, "direction"), length,
+        float(step), method, None if tolerance is None else float(tolerance), int(max_nodes))
+    return Path(np.asarray(pts), np.asarray(dirs), np.asarray(s), np.asarray(opl))

@@ -1,0 +1,94 @@
+"""Curved light paths (thesis ch. 3, Eq. 3.14): the ray equation through
+index fields, against closed forms and invariants."""
+
+import numpy as np
+import pytest
+
+import fieldray.rrte as R
+
+
+def test_a_constant_gradient_path_is_the_closed_form():
+    """With ds = n dσ, d²x/dσ² = n ∇n; for a constant gradient g the index
+    along the path is u(σ) = n0 cosh(|g|σ) + (g·v0/|g|) sinh(|g|σ) and the
+    position across g moves linearly: the thesis's validation medium."""
+    n0, g = 1.45, np.array([0.0, -0.12, 0.0])  # the cocktail: n falls with height
+    medium = R.LinearIndex(n0, g)
+    d = np.array([1.0, 0.2, 0.1]) / np.linalg.norm([1.0, 0.2, 0.1])
+    p = R.trace(medium, (0, 0, 0), d, length=4.0, step=0.02)
+    # σ at every node by the trapezoid rule on the path's own n.
+    n = medium.index(p.points)[0]
+    sigma = np.concatenate([[0.0], np.cumsum(np.diff(p.s) * 0.5 * (1 / n[1:] + 1 / n[:-1]))])
+    gl, gh = np.linalg.norm(g), g / np.linalg.norm(g)
+    v0 = n0 * d
+    u = n0 * np.cosh(gl * sigma) + (g @ v0) / gl * np.sinh(gl * sigma)
+    want = np.outer((u - n0) / gl, gh) + np.outer(sigma, v0 - gh * (v0 @ gh))
+    assert np.abs(p.points - want).max() < 1e-5
+    # The ray bends towards higher n (down), and n·cos θ along g is kept.
+    assert p.points[-1, 1] < p.points[0, 1] + 4.0 * d[1]
+    across = n * np.linalg.norm(p.directions - np.outer(p.directions @ gh, gh), axis=1)
+    assert np.ptp(across) < 1e-9
+
+
+def test_rk4_beats_euler_and_piecewise_snell_at_the_same_step():
+    medium = R.LinearIndex(1.4, (0.0, -0.1, 0.02))
+    ref = R.trace(medium, (0, 0, 0), (1, 0.3, 0), 5.0, step=1e-3).points[-1]
+    err = {m: np.linalg.norm(R.trace(medium, (0, 0, 0), (1, 0.3, 0), 5.0, step=0.05,
+                                     method=m).points[-1] - ref) for m in R.METHODS}
+    assert err["rk4"] * 100 < min(err["euler"], err["snell"]), err
+
+
+def test_maxwells_fish_eye_and_the_luneburg_lens_focus():
+    fe = R.MaxwellFishEye(radius=1.0, n0=2.0)
+    for d in [(0, 1, 0), (0.2, 1, 0.4), (-0.4, 0.5, -0.6)]:
+        p = R.trace(fe, (0.5, 0, 0), d, 12.0, step=2e-3)
+        assert np.linalg.norm(p.points - (-2.0, 0, 0), axis=1).min() < 3e-3  # −R² p/|p|²
+    lens = R.LuneburgLens(radius=2.0, center=(1.0, 0, 0))
+    for y in (0.4, 1.0, 1.6):
+        x0 = 1.0 - np.sqrt(4.0 - y * y)
+        p = R.trace(lens, (x0, y, 0), (1, 0, 0), 6.0, step=2e-3)
+        assert np.linalg.norm(p.points - (3.0, 0, 0), axis=1).min() < 4e-3
+
+
+def test_a_grid_index_bends_as_its_analytic_field_does():
+    """A grid sampled from a linear field reproduces it (trilinear is exact
+    for linear fields), so the paths agree."""
+    z, y, x = np.meshgrid(np.arange(9.0), np.arange(10.0), np.arange(11.0), indexing="ij")
+    spacing, origin = (0.5, 0.4, 0.3), (-1.0, -2.0, 0.0)
+    lin = R.LinearIndex(1.3, (0.02, -0.05, 0.01), origin=origin)
+    pos = np.stack([origin[0] + x * spacing[0], origin[1] + y * spacing[1],
+                    origin[2] + z * spacing[2]], -1)
+    grid = R.GridIndex(lin.index(pos.reshape(-1, 3))[0].reshape(x.shape), spacing, origin)
+    a = R.trace(lin, (0.0, 0.0, 1.0), (1, 0.1, 0.05), 3.0, step=0.01)
+    b = R.trace(grid, (0.0, 0.0, 1.0), (1, 0.1, 0.05), 3.0, step=0.01)
+    assert np.abs(a.points - b.points).max() < 1e-9
+    n, gr = grid.index((0.5, 0.5, 1.0))
+    assert np.allclose(gr, lin.gradient) and np.isclose(n, lin.index((0.5, 0.5, 1.0))[0])
+    assert grid.index((100.0, 0, 0))[0] == 1.0  # outside
+
+
+def test_a_mirage_bends_grazing_rays_up_and_time_of_flight():
+    air = R.LayeredIndex(n_air=1.00029, dn=-5e-5, scale=0.2)
+    # A ray descending at 0.2° towards the hot road turns before reaching it.
+    d = (np.cos(np.radians(0.2)), 0.0, -np.sin(np.radians(0.2)))
+    p = R.trace(air, (0, 0, 0.5), d, 400.0, step=0.5)
+    assert p.points[:, 2].min() > 0.0 and p.points[-1, 2] > p.points[:, 2].min() + 0.1
+    # Optical length = ∫ n ds; time of flight in seconds for metres.
+    c = R.trace(R.ConstantIndex(1.5), (0, 0, 0), (0, 0, 1), 3.0)
+    assert np.isclose(c.optical[-1], 4.5) and np.isclose(c.time_of_flight[-1], 4.5 / R.C)
+
+
+def test_step_control_and_bad_input():
+    front = R.ErfIndex(r0=0.5, width=0.04, n_in=1.6, n_out=1.0)
+    ref = R.trace(front, (-1.5, 0.3, 0), (1, 0, 0), 3.0, step=1e-4).points[-1]
+    p = R.trace(front, (-1.5, 0.3, 0), (1, 0, 0), 3.0, step=0.1, tolerance=1e-8)
+    assert np.linalg.norm(p.points[-1] - ref) < 1e-5 and len(p.s) < 3000
+    with pytest.raises(ValueError, match="method"):
+        R.trace(front, (0, 0, 0), (1, 0, 0), 1.0, method="rk2")
+    with pytest.raises(ValueError, match="direction"):
+        R.trace(front, (0, 0, 0), (0, 0, 0), 1.0)
+    with pytest.raises(ValueError, match="radius"):
+        R.trace(R.LuneburgLens(radius=-1.0), (0, 0, 0), (1, 0, 0), 1.0)
+    with pytest.raises(ValueError, match="index"):
+        R.GridIndex(np.zeros((3, 3, 3))).index((0.5, 0.5, 0.5))
+    with pytest.raises(TypeError, match="medium"):
+        R.trace("glass", (0, 0, 0), (1, 0, 0), 1.0)
