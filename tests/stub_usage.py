@@ -224,6 +224,8 @@ def rrte() -> None:
                               np.zeros((3, 3)))
     _array(n, np.float64, 1)
     _array(g, np.float64, 2)
+    _array(_native.phase_eval("hg", 0.5, np.zeros(3, np.float32)), np.float32, 1)
+    _array(_native.phase_sample("rayleigh", 0.0, np.zeros(3, np.float32)), np.float32, 1)
 
 
 def main() -> None:

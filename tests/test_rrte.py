@@ -92,3 +92,32 @@ def test_step_control_and_bad_input():
         R.GridIndex(np.zeros((3, 3, 3))).index((0.5, 0.5, 0.5))
     with pytest.raises(TypeError, match="medium"):
         R.trace("glass", (0, 0, 0), (1, 0, 0), 1.0)
+
+
+@pytest.mark.parametrize("name,g", [("hg", 0.6), ("hg", -0.3), ("rayleigh", 0.0),
+                                    ("mie-hazy", 0.0), ("mie-murky", 0.0)])
+def test_phase_functions_are_normalized_and_sampled_by_their_density(name, g):
+    mu = np.linspace(-1, 1, 200_001)
+    p = R.phase(name, mu, g)
+    assert abs(2 * np.pi * np.trapezoid(p, mu) - 1.0) < 1e-4  # ∫ P dω = 1
+    # The thesis's forms (Eqs. 2.20, 2.21, 2.23, 2.24) at a few angles.
+    c = np.array([-0.7, 0.0, 0.5, 0.95])
+    want = {"hg": (1 - g * g) / (4 * np.pi * (1 + g * g - 2 * g * c) ** 1.5),
+            "rayleigh": 3 / (16 * np.pi) * (1 + c * c),
+            "mie-hazy": (0.5 + 4.5 * ((1 + c) / 2) ** 8) / (4 * np.pi),
+            "mie-murky": (0.5 + 16.5 * ((1 + c) / 2) ** 32) / (4 * np.pi)}[name]
+    np.testing.assert_allclose(R.phase(name, c, g), want, rtol=1e-5)
+    # Sampling: the histogram of 4·10⁵ draws against the density, bin by bin
+    # within 5 standard deviations of a binomial count.
+    u = np.random.default_rng(3).random(400_000, dtype=np.float32)
+    s = R.sample_phase(name, u, g)
+    edges = np.linspace(-1, 1, 41)
+    counts, _ = np.histogram(s, edges)
+    fine = np.linspace(-1, 1, 40 * 2000 + 1)
+    cdf = np.concatenate([[0.0], np.cumsum(2 * np.pi * R.phase(name, 0.5 * (fine[1:] + fine[:-1]),
+                                                                g) * np.diff(fine))])
+    prob = np.diff(cdf[::2000])
+    expect = prob * len(u)
+    assert np.all(np.abs(counts - expect) <= 5 * np.sqrt(expect * (1 - prob)) + 5), (counts, expect)
+    with pytest.raises(ValueError, match="name"):
+        R.phase("mie", 0.0)

@@ -137,6 +137,8 @@ __all__ = [
     "squared_distances",
     "rrte_trace",
     "rrte_index",
+    "phase_eval",
+    "phase_sample",
     "advect_mac",
     "advect_points",
     "flow_ghost",
@@ -434,3 +436,6 @@ def rrte_index(
     grid: _Array3[np.float64] | None,
     points: _Array2[np.float64],
 ) -> tuple[_Array1[np.float64], _Array2[np.float64]]: ...
+# Phase functions: name hg, rayleigh, mie-hazy or mie-murky.
+def phase_eval(name: str, g: float, cos: _Array1[np.float32]) -> _Array1[np.float32]: ...
+def phase_sample(name: str, g: float, u: _Array1[np.float32]) -> _Array1[np.float32]: ...

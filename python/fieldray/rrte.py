@@ -20,7 +20,8 @@ gradient), :class:`LuneburgLens`, :class:`MaxwellFishEye`,
 (horizontal layers: mirages over a heated ground) and :class:`GridIndex`
 (samples on a grid, trilinear, with the exact gradient of the interpolant,
 e.g. a concentration ``fieldray.poisson`` or ``fieldray.flow`` computed).
-Positions and lengths are in world units.
+Positions and lengths are in world units. The phase functions of Section
+2.2.1 and their importance sampling: :func:`phase`, :func:`sample_phase`.
 """
 
 from __future__ import annotations
@@ -37,6 +38,36 @@ from ._checks import number
 C = 299_792_458.0
 
 METHODS = ("rk4", "euler", "snell")
+#: Phase functions (Section 2.2.1): Henyey–Greenstein (anisotropy g),
+#: Rayleigh, Mie-hazy and Mie-murky.
+PHASES = ("hg", "rayleigh", "mie-hazy", "mie-murky")
+
+
+def _phase_args(name: str, g: float):
+    if name not in PHASES:
+        raise ValueError(f"name: expected one of {', '.join(PHASES)}, got {name!r}")
+    return name, float(number(g, "g", -1.0, 1.0))
+
+
+def phase(name: str, cos, g: float = 0.0) -> np.ndarray:
+    """The phase function ``name`` per steradian at ``cos`` (the cosine of
+    the scattering angle, an array or a number): it integrates to 1 over the
+    sphere."""
+    c = np.asarray(cos, dtype=np.float32)
+    out = np.asarray(_native.phase_eval(*_phase_args(name, g), np.ascontiguousarray(c.ravel())))
+    return out.reshape(c.shape)
+
+
+def sample_phase(name: str, u, g: float = 0.0) -> np.ndarray:
+    """Cosines of scattering angles distributed as ``phase(name, ·, g)``,
+    one per uniform number in ``u`` (importance sampling: the density of
+    the result is the phase function itself)."""
+    uu = np.asarray(u, dtype=np.float32)
+    if np.any((uu < 0) | (uu >= 1)):
+        raise ValueError("u: expected uniform numbers in [0, 1)")
+    out = np.asarray(_native.phase_sample(*_phase_args(name, g),
+                                          np.ascontiguousarray(uu.ravel())))
+    return out.reshape(uu.shape)
 
 
 def _vec(v, name: str) -> tuple:

@@ -1,9 +1,11 @@
 //! Bindings of `fieldray::rrte`: index fields and curved light paths.
 
 use crate::kernel::{run_kernel, to_pyerr};
+use fieldray::illum::phase::Phase;
 use fieldray::rrte::{self, GridIndex, IndexField, Method, Trace};
 use numpy::{
-    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray2, PyReadonlyArray3, PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
+    PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -163,5 +165,60 @@ pub fn rrte_index<'py>(
     Ok((
         PyArray1::from_vec(py, n),
         PyArray1::from_vec(py, g).reshape([sh[0], 3])?,
+    ))
+}
+
+fn phase(kind: &str, g: f32) -> PyResult<Phase> {
+    if !(g.is_finite() && g > -1.0 && g < 1.0) {
+        return Err(PyValueError::new_err(format!(
+            "g: expected an anisotropy in (-1, 1), got {g}"
+        )));
+    }
+    Ok(match kind {
+        "hg" => Phase::HenyeyGreenstein(g),
+        "rayleigh" => Phase::Rayleigh,
+        "mie-hazy" => Phase::MieHazy,
+        "mie-murky" => Phase::MieMurky,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "name: expected hg, rayleigh, mie-hazy or mie-murky, got {other:?}"
+            )))
+        }
+    })
+}
+
+/// The phase function `name` per steradian at `cos` (float32 array).
+#[pyfunction]
+pub fn phase_eval<'py>(
+    py: Python<'py>,
+    name: &str,
+    g: f32,
+    cos: PyReadonlyArray1<'py, f32>,
+) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    let p = phase(name, g)?;
+    let c = cos
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("cos: expected a contiguous array"))?;
+    Ok(PyArray1::from_vec(
+        py,
+        c.iter().map(|&c| p.eval(c)).collect(),
+    ))
+}
+
+/// `cos α` drawn from the phase function `name`, one per uniform `u`.
+#[pyfunction]
+pub fn phase_sample<'py>(
+    py: Python<'py>,
+    name: &str,
+    g: f32,
+    u: PyReadonlyArray1<'py, f32>,
+) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    let p = phase(name, g)?;
+    let u = u
+        .as_slice()
+        .map_err(|_| PyValueError::new_err("u: expected a contiguous array"))?;
+    Ok(PyArray1::from_vec(
+        py,
+        u.iter().map(|&u| p.sample_cos(u)).collect(),
     ))
 }
