@@ -137,6 +137,8 @@ pub fn rrte_trace<'py>(
     ))
 }
 
+type IndexArrays<'py> = (Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>);
+
 /// `(n (N,), ∇n (N, 3))` of an index field at `points (N, 3)`.
 #[pyfunction]
 pub fn rrte_index<'py>(
@@ -145,7 +147,7 @@ pub fn rrte_index<'py>(
     params: Vec<f64>,
     grid: Option<PyReadonlyArray3<'py, f64>>,
     points: PyReadonlyArray2<'py, f64>,
-) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray2<f64>>)> {
+) -> PyResult<IndexArrays<'py>> {
     let f = field(kind, &params, grid)?;
     let sh = points.shape();
     if sh[1] != 3 {
@@ -187,6 +189,19 @@ fn phase(kind: &str, g: f32) -> PyResult<Phase> {
     })
 }
 
+/// `f` of every value of a float32 array argument `arg`.
+fn each<'py>(
+    py: Python<'py>,
+    a: PyReadonlyArray1<'py, f32>,
+    arg: &str,
+    f: impl Fn(f32) -> f32,
+) -> PyResult<Bound<'py, PyArray1<f32>>> {
+    let v = a
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{arg}: expected a contiguous array")))?;
+    Ok(PyArray1::from_vec(py, v.iter().map(|&x| f(x)).collect()))
+}
+
 /// The phase function `name` per steradian at `cos` (float32 array).
 #[pyfunction]
 pub fn phase_eval<'py>(
@@ -196,13 +211,7 @@ pub fn phase_eval<'py>(
     cos: PyReadonlyArray1<'py, f32>,
 ) -> PyResult<Bound<'py, PyArray1<f32>>> {
     let p = phase(name, g)?;
-    let c = cos
-        .as_slice()
-        .map_err(|_| PyValueError::new_err("cos: expected a contiguous array"))?;
-    Ok(PyArray1::from_vec(
-        py,
-        c.iter().map(|&c| p.eval(c)).collect(),
-    ))
+    each(py, cos, "cos", |c| p.eval(c))
 }
 
 /// `cos α` drawn from the phase function `name`, one per uniform `u`.
@@ -214,11 +223,5 @@ pub fn phase_sample<'py>(
     u: PyReadonlyArray1<'py, f32>,
 ) -> PyResult<Bound<'py, PyArray1<f32>>> {
     let p = phase(name, g)?;
-    let u = u
-        .as_slice()
-        .map_err(|_| PyValueError::new_err("u: expected a contiguous array"))?;
-    Ok(PyArray1::from_vec(
-        py,
-        u.iter().map(|&u| p.sample_cos(u)).collect(),
-    ))
+    each(py, u, "u", |u| p.sample_cos(u))
 }
