@@ -136,9 +136,9 @@ impl PyProjector {
     ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
         let [nx, ny, nz] = self.dims;
         let sh = x.shape().to_vec();
-        let channels = match sh.as_slice() {
-            &[z, y, xx] if [z, y, xx] == [nz, ny, nx] => None,
-            &[z, c, y, xx] if [z, y, xx] == [nz, ny, nx] => Some(c),
+        let channels = match *sh.as_slice() {
+            [z, y, xx] if [z, y, xx] == [nz, ny, nx] => None,
+            [z, c, y, xx] if [z, y, xx] == [nz, ny, nx] => Some(c),
             _ => {
                 return Err(PyValueError::new_err(format!(
                     "x: expected shape {:?} or (nz, channels, ny, nx), got {sh:?}",
@@ -173,9 +173,9 @@ impl PyProjector {
         let [h, w] = self.image;
         let views = self.inner.n_views();
         let sh = b.shape().to_vec();
-        let channels = match sh.as_slice() {
-            &[v, r, c] if [v, r, c] == [views, h, w] => None,
-            &[v, r, k, c] if [v, r, c] == [views, h, w] => Some(k),
+        let channels = match *sh.as_slice() {
+            [v, r, c] if [v, r, c] == [views, h, w] => None,
+            [v, r, k, c] if [v, r, c] == [views, h, w] => Some(k),
             _ => {
                 return Err(PyValueError::new_err(format!(
                     "b: expected shape {:?} or (n_views, h, channels, w), got {sh:?}",
