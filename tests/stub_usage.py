@@ -226,6 +226,15 @@ def rrte() -> None:
     _array(g, np.float64, 2)
     _array(_native.phase_eval("hg", 0.5, np.zeros(3, np.float32)), np.float32, 1)
     _array(_native.phase_sample("rayleigh", 0.0, np.zeros(3, np.float32)), np.float32, 1)
+    pos, d2, flux, opt, bounce = _native.rrte_photons(
+        "constant", [1.0], None, 1.0, (np.ones((2, 2, 2)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)),
+        "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), ("point", (0.0, 0.0, 0.0), 1.0), 10,
+        0.1, 4, 0)
+    _array(pos, np.float64, 2)
+    _array(d2, np.float64, 2)
+    _array(flux, np.float64, 1)
+    _array(opt, np.float64, 1)
+    _array(bounce, np.uint32, 1)
 
 
 def main() -> None:

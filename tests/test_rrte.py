@@ -121,3 +121,38 @@ def test_phase_functions_are_normalized_and_sampled_by_their_density(name, g):
     assert np.all(np.abs(counts - expect) <= 5 * np.sqrt(expect * (1 - prob)) + 5), (counts, expect)
     with pytest.raises(ValueError, match="name"):
         R.phase("mie", 0.0)
+
+
+def test_photons_in_a_homogeneous_medium_travel_exponential_free_paths():
+    m = R.Medium(R.ConstantIndex(1.33), sigma_a=2.0, sigma_s=0.0,
+                 bounds=((-20, -20, -20), (20, 20, 20)))
+    p = R.trace_photons(m, R.PointLight(power=3.0), photons=30_000, step=0.05, seed=1)
+    r = np.linalg.norm(p.positions, axis=1)
+    assert len(r) == 30_000 and abs(r.mean() - 0.5) < 3 * 0.5 / np.sqrt(30_000)
+    assert np.allclose(p.optical, 1.33 * r) and np.allclose(p.flux, 3.0 / 30_000)
+    assert np.allclose(p.time_of_flight, 1.33 * r / R.C)
+    # An isotropic point light: directions uniform on the sphere, radial.
+    assert np.abs(p.directions.mean(axis=0)).max() < 0.02
+    assert np.allclose(np.einsum("ij,ij->i", p.directions, p.positions), r)
+
+
+def test_a_scattering_grid_medium_and_the_same_photons_again():
+    """σs on a grid (a Volume): albedo 1 inside the box, so photons scatter
+    until they leave it; each photon's stream makes runs repeatable."""
+    import fieldray as fr
+
+    vol = fr.Volume(np.full((3, 3, 3), 4.0, np.float32), spacing=(1.0, 1.0, 1.0),
+                    origin=(-1.0, -1.0, -1.0))
+    m = R.Medium(R.ErfIndex(r0=0.5, width=0.2, n_in=1.3, n_out=1.0), sigma_a=0.0,
+                 sigma_s=vol, phase="mie-hazy", bounds=((-1, -1, -1), (1, 1, 1)))
+    a = R.trace_photons(m, R.Beam((-1, 0.1, 0), (1, 0, 0)), photons=3000, max_bounces=200, seed=4)
+    b = R.trace_photons(m, R.Beam((-1, 0.1, 0), (1, 0, 0)), photons=3000, max_bounces=200, seed=4)
+    assert np.array_equal(a.positions, b.positions) and np.array_equal(a.bounce, b.bounce)
+    assert a.bounce.max() > 3 and np.all(np.abs(a.positions) <= 1 + 1e-9)
+    # Optical lengths grow along each photon's path.
+    same = np.diff(a.bounce) == 1
+    assert np.all(np.diff(a.optical)[same] > 0)
+    with pytest.raises(ValueError, match="sigma_s"):
+        R.trace_photons(R.Medium(R.ConstantIndex(), sigma_s=-1.0), R.PointLight(), photons=10)
+    with pytest.raises(TypeError, match="light"):
+        R.trace_photons(m, (0, 0, 0), photons=10)

@@ -137,6 +137,7 @@ __all__ = [
     "squared_distances",
     "rrte_trace",
     "rrte_index",
+    "rrte_photons",
     "phase_eval",
     "phase_sample",
     "advect_mac",
@@ -439,3 +440,27 @@ def rrte_index(
 # Phase functions: name hg, rayleigh, mie-hazy or mie-murky.
 def phase_eval(name: str, g: float, cos: _Array1[np.float32]) -> _Array1[np.float32]: ...
 def phase_sample(name: str, g: float, u: _Array1[np.float32]) -> _Array1[np.float32]: ...
+# Photons: (positions, directions, flux, optical lengths, bounces); a coefficient
+# is a number or (values [z, y, x], origin, spacing).
+def rrte_photons(
+    kind: str,
+    params: Sequence[float],
+    grid: _Array3[np.float64] | None,
+    sigma_a: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
+    sigma_s: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
+    phase_name: str,
+    g: float,
+    bounds: tuple[Sequence[float], Sequence[float]],
+    light: tuple[Any, ...],
+    photons: int,
+    step: float,
+    max_bounces: int,
+    seed: int,
+) -> tuple[
+    _Array2[np.float64],
+    _Array2[np.float64],
+    _Array1[np.float64],
+    _Array1[np.float64],
+    _Array1[np.uint32],
+]: ...
+

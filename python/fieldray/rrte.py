@@ -22,6 +22,9 @@ gradient), :class:`LuneburgLens`, :class:`MaxwellFishEye`,
 e.g. a concentration ``fieldray.poisson`` or ``fieldray.flow`` computed).
 Positions and lengths are in world units. The phase functions of Section
 2.2.1 and their importance sampling: :func:`phase`, :func:`sample_phase`.
+Photon tracing through a participating medium (the first pass of Section
+3.6's photon mapping): :class:`Medium`, :class:`PointLight`, :class:`Beam`,
+:func:`trace_photons`.
 """
 
 from __future__ import annotations
@@ -256,3 +259,115 @@ def trace(medium: IndexField, origin, direction, length: float, step: float | No
         *medium._native(), _vec(origin, "origin"), _vec(direction, "direction"), length,
         float(step), method, None if tolerance is None else float(tolerance), int(max_nodes))
     return Path(np.asarray(pts), np.asarray(dirs), np.asarray(s), np.asarray(opl))
+
+
+# -- participating media and photon tracing (Section 3.6, first pass) -----------------------
+
+def _coefficient(c, name: str):
+    """A coefficient for the core: a number, or ``(values, origin, spacing)``
+    of a grid (an array ``[z, y, x]`` with ``spacing`` and ``origin``, or a
+    ``fieldray.Volume``)."""
+    from .volume import Volume
+
+    if isinstance(c, Volume):
+        return (np.ascontiguousarray(c.array, np.float64), _vec(c.origin, "origin"),
+                _vec(c.spacing, "spacing"))
+    if isinstance(c, tuple) and len(c) == 3:
+        values, origin, spacing = c
+        return (np.ascontiguousarray(values, np.float64), _vec(origin, f"{name} origin"),
+                _vec(spacing, f"{name} spacing"))
+    try:
+        return float(number(c, name, 0.0))
+    except TypeError:
+        raise TypeError(f"{name}: expected a number >= 0, a Volume or (values, origin, "
+                        f"spacing), got {type(c).__name__}") from None
+
+
+@dataclass
+class Medium:
+    """A participating medium in the box ``bounds = (lo, hi)``: its index of
+    refraction (an :class:`IndexField`), absorption and scattering
+    coefficients ``sigma_a``, ``sigma_s`` per world unit (numbers, or grids:
+    a ``fieldray.Volume`` or ``(values[z, y, x], origin, spacing)``), and
+    its phase function (``phase`` one of :data:`PHASES`, ``g`` the
+    Henyey–Greenstein anisotropy)."""
+
+    index: IndexField
+    sigma_a: object = 0.0
+    sigma_s: object = 1.0
+    phase: str = "hg"
+    g: float = 0.0
+    bounds: tuple = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
+
+
+@dataclass(frozen=True)
+class PointLight:
+    """Isotropic emission of ``power`` from ``position``."""
+
+    position: tuple = (0.0, 0.0, 0.0)
+    power: float = 1.0
+
+    def _native(self):
+        return ("point", _vec(self.position, "position"), float(self.power))
+
+
+@dataclass(frozen=True)
+class Beam:
+    """A laser beam: all photons from ``origin`` along ``direction``."""
+
+    origin: tuple = (0.0, 0.0, 0.0)
+    direction: tuple = (1.0, 0.0, 0.0)
+    power: float = 1.0
+
+    def _native(self):
+        return ("beam", _vec(self.origin, "origin"), _vec(self.direction, "direction"),
+                float(self.power))
+
+
+@dataclass
+class Photons:
+    """Stored photons (interactions with the medium): ``positions`` and the
+    unit ``directions`` they arrived from ``(N, 3)``, ``flux``, optical path
+    length ``optical`` from the light and ``bounce`` (scatterings before)."""
+
+    positions: np.ndarray
+    directions: np.ndarray
+    flux: np.ndarray
+    optical: np.ndarray
+    bounce: np.ndarray
+
+    @property
+    def time_of_flight(self) -> np.ndarray:
+        """Seconds from the light (lengths in metres)."""
+        return self.optical / C
+
+
+def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
+                  max_bounces: int = 64, seed: int = 0) -> Photons:
+    """Trace ``photons`` photon paths from ``light`` (:class:`PointLight` or
+    :class:`Beam`) through ``medium``: curved by the index (RK4 steps of
+    ``step``, default 1/200 of the box's diagonal), interacting where delta
+    tracking against the largest ``σt`` says so, scattering by the phase
+    function or absorbed by Russian roulette, at most ``max_bounces``
+    scatterings. The same photons for any number of threads (one random
+    stream per photon from ``seed``)."""
+    if not isinstance(medium, Medium):
+        raise TypeError(f"medium: expected a fieldray.rrte.Medium, got {type(medium).__name__}")
+    if not isinstance(medium.index, IndexField):
+        raise TypeError("medium.index: expected a fieldray.rrte index field")
+    if not isinstance(light, (PointLight, Beam)):
+        raise TypeError(f"light: expected a PointLight or a Beam, got {type(light).__name__}")
+    if medium.phase not in PHASES:
+        raise ValueError(f"phase: expected one of {', '.join(PHASES)}, got {medium.phase!r}")
+    lo, hi = (_vec(b, "bounds") for b in medium.bounds)
+    if step is None:
+        step = float(np.linalg.norm(np.subtract(hi, lo))) / 200
+    pos, dirs, flux, opl, bounce = _native.rrte_photons(
+        *medium.index._native(), _coefficient(medium.sigma_a, "sigma_a"),
+        _coefficient(medium.sigma_s, "sigma_s"), medium.phase,
+        float(number(medium.g, "g", -1.0, 1.0)), (lo, hi), light._native(),
+        int(number(photons, "photons", 1)), float(number(step, "step", 0.0, lo_open=True)),
+        int(number(max_bounces, "max_bounces", 0)), int(seed))
+    return Photons(np.asarray(pos), np.asarray(dirs), np.asarray(flux), np.asarray(opl),
+                   np.asarray(bounce))
+

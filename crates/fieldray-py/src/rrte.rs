@@ -2,7 +2,10 @@
 
 use crate::kernel::{run_kernel, to_pyerr};
 use fieldray::illum::phase::Phase;
-use fieldray::rrte::{self, GridIndex, IndexField, Method, Trace};
+use fieldray::rrte::{
+    self, trace_photons, Coefficient, GridIndex, IndexField, Light, Medium, Method, PhotonOptions,
+    Sampled, Trace,
+};
 use numpy::{
     PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
     PyUntypedArrayMethods,
@@ -224,4 +227,109 @@ pub fn phase_sample<'py>(
 ) -> PyResult<Bound<'py, PyArray1<f32>>> {
     let p = phase(name, g)?;
     each(py, u, "u", |u| p.sample_cos(u))
+}
+
+/// A coefficient as the Python layer passes it: a number, or `(values
+/// [z, y, x] float64, origin, spacing)`.
+fn coefficient(c: &Bound<'_, PyAny>, what: &'static str) -> PyResult<Coefficient> {
+    if let Ok(v) = c.extract::<f64>() {
+        return Ok(Coefficient::Constant(v));
+    }
+    let (g, origin, spacing): (PyReadonlyArray3<'_, f64>, [f64; 3], [f64; 3]) =
+        c.extract().map_err(|_| {
+            PyValueError::new_err(format!(
+                "{what}: expected a number or (values, origin, spacing)"
+            ))
+        })?;
+    let sh = g.shape();
+    let values = g
+        .as_slice()
+        .map_err(|_| PyValueError::new_err(format!("{what}: expected a C-contiguous array")))?
+        .to_vec();
+    Sampled::coefficient([sh[2], sh[1], sh[0]], values, origin, spacing, what)
+        .map(Coefficient::Grid)
+        .map_err(to_pyerr)
+}
+
+type PhotonArrays<'py> = (
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray2<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<f64>>,
+    Bound<'py, PyArray1<u32>>,
+);
+
+/// Trace photons: `(positions (N, 3), directions (N, 3), flux (N,), optical
+/// path lengths (N,), bounces (N,))`. `light` is `("point", position,
+/// power)` or `("beam", origin, direction, power)`.
+#[pyfunction]
+#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, light,
+                    photons, step, max_bounces, seed))]
+#[allow(clippy::too_many_arguments)]
+pub fn rrte_photons<'py>(
+    py: Python<'py>,
+    kind: &str,
+    params: Vec<f64>,
+    grid: Option<PyReadonlyArray3<'py, f64>>,
+    sigma_a: &Bound<'py, PyAny>,
+    sigma_s: &Bound<'py, PyAny>,
+    phase_name: &str,
+    g: f32,
+    bounds: ([f64; 3], [f64; 3]),
+    light: &Bound<'py, PyAny>,
+    photons: usize,
+    step: f64,
+    max_bounces: u32,
+    seed: u64,
+) -> PyResult<PhotonArrays<'py>> {
+    let medium = Medium {
+        index: field(kind, &params, grid)?,
+        sigma_a: coefficient(sigma_a, "sigma_a")?,
+        sigma_s: coefficient(sigma_s, "sigma_s")?,
+        phase: phase(phase_name, g)?,
+        bounds,
+    };
+    let bad = || {
+        PyValueError::new_err(
+            "light: expected ('point', position, power) or ('beam', origin, direction, power)",
+        )
+    };
+    let kind_of: String = light
+        .get_item(0)
+        .and_then(|k| k.extract())
+        .map_err(|_| bad())?;
+    let light = match kind_of.as_str() {
+        "point" => {
+            let (_, position, power): (String, [f64; 3], f64) =
+                light.extract().map_err(|_| bad())?;
+            Light::Point { position, power }
+        }
+        "beam" => {
+            let (_, origin, direction, power): (String, [f64; 3], [f64; 3], f64) =
+                light.extract().map_err(|_| bad())?;
+            Light::Beam {
+                origin,
+                direction,
+                power,
+            }
+        }
+        _ => return Err(bad()),
+    };
+    let opts = PhotonOptions {
+        photons,
+        step,
+        max_bounces,
+        seed,
+    };
+    let map = run_kernel(py, None, |c| trace_photons(&medium, &light, &opts, c))?;
+    let n = map.len();
+    let pos: Vec<f64> = map.iter().flat_map(|p| p.position).collect();
+    let dir: Vec<f64> = map.iter().flat_map(|p| p.direction).collect();
+    Ok((
+        PyArray1::from_vec(py, pos).reshape([n, 3])?,
+        PyArray1::from_vec(py, dir).reshape([n, 3])?,
+        PyArray1::from_vec(py, map.iter().map(|p| p.flux).collect()),
+        PyArray1::from_vec(py, map.iter().map(|p| p.optical).collect()),
+        PyArray1::from_vec(py, map.iter().map(|p| p.bounce).collect()),
+    ))
 }

@@ -69,8 +69,13 @@ pub enum IndexField {
 }
 
 /// An index field sampled on a grid.
+pub type GridIndex = Sampled;
+
+/// A scalar field sampled on a grid (an index of refraction, a scattering
+/// coefficient): trilinear between the samples, with the exact gradient of
+/// that interpolant.
 #[derive(Debug, Clone)]
-pub struct GridIndex {
+pub struct Sampled {
     dims: [usize; 3],
     values: Vec<f64>,
     origin: P3,
@@ -78,7 +83,8 @@ pub struct GridIndex {
     outside: f64,
 }
 
-impl GridIndex {
+impl Sampled {
+    /// An index of refraction on a grid (positive values, `outside` beyond).
     pub fn new(
         dims: [usize; 3],
         values: Vec<f64>,
@@ -86,17 +92,46 @@ impl GridIndex {
         spacing: P3,
         outside: f64,
     ) -> Result<Self> {
+        Self::build(dims, values, origin, spacing, outside, "index", true)
+    }
+
+    /// A coefficient on a grid (values `>= 0`), named `what` in errors.
+    pub fn coefficient(
+        dims: [usize; 3],
+        values: Vec<f64>,
+        origin: P3,
+        spacing: P3,
+        what: &'static str,
+    ) -> Result<Self> {
+        Self::build(dims, values, origin, spacing, 0.0, what, false)
+    }
+
+    fn build(
+        dims: [usize; 3],
+        values: Vec<f64>,
+        origin: P3,
+        spacing: P3,
+        outside: f64,
+        what: &'static str,
+        positive: bool,
+    ) -> Result<Self> {
         ensure_shape!(
             dims.iter().all(|&n| n >= 2) && values.len() == dims.iter().product::<usize>(),
-            "index",
+            what,
             "at least 2 samples along every axis, one value per sample",
             format!("{dims:?} with {} values", values.len())
         );
         ensure_value!(
-            values.iter().all(|&v| v.is_finite() && v > 0.0),
-            "index",
-            "positive finite indices of refraction",
-            "a value <= 0 or not finite"
+            values
+                .iter()
+                .all(|&v| v.is_finite() && (v > 0.0 || (!positive && v == 0.0))),
+            what,
+            if positive {
+                "positive finite values"
+            } else {
+                "finite values >= 0"
+            },
+            "a value out of range or not finite"
         );
         ensure_value!(
             spacing.iter().all(|&s| s.is_finite() && s > 0.0),
@@ -105,7 +140,7 @@ impl GridIndex {
             format!("{spacing:?}")
         );
         ensure_value!(
-            outside.is_finite() && outside > 0.0,
+            outside.is_finite() && (outside > 0.0 || !positive && outside == 0.0),
             "outside",
             "a positive finite index beyond the grid",
             outside
@@ -119,8 +154,13 @@ impl GridIndex {
         })
     }
 
-    /// `n` and `∇n` of the trilinear interpolant at `p`.
-    fn eval(&self, p: P3) -> (f64, P3) {
+    /// The largest sample (a majorant of the interpolant).
+    pub fn max(&self) -> f64 {
+        self.values.iter().copied().fold(self.outside, f64::max)
+    }
+
+    /// The value and the gradient of the trilinear interpolant at `p`.
+    pub fn eval(&self, p: P3) -> (f64, P3) {
         let [nx, ny, nz] = self.dims;
         let mut cell = [0usize; 3];
         let mut f = [0.0f64; 3];

@@ -2,13 +2,17 @@
 //! of refraction varies continuously.
 //!
 //! Built so far: the index fields (analytic profiles and grids, with exact
-//! gradients) and the curved paths of the ray equation (Eq. 3.14) by RK4,
-//! Euler or piecewise Snell, with the optical path length for the time of
-//! flight. The photon tracing and beam gathering of Section 3.6 build on
-//! these paths.
+//! gradients), the curved paths of the ray equation (Eq. 3.14) by RK4,
+//! Euler or piecewise Snell with the optical path length for the time of
+//! flight, and the first pass of Section 3.6's photon mapping: photons
+//! traced along curved paths through a participating medium by delta
+//! tracking, stored with flux, direction and time of flight. The beam
+//! gathering of the second pass builds on these.
 
 pub mod index;
 pub mod path;
+pub mod photons;
 
-pub use index::{GridIndex, IndexField, P3};
+pub use index::{GridIndex, IndexField, Sampled, P3};
 pub use path::{refract, trace, Method, Path, Trace};
+pub use photons::{trace_photons, Coefficient, Light, Medium, Photon, PhotonOptions};

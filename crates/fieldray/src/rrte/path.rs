@@ -86,6 +86,14 @@ fn rk4(f: &IndexField, s: State, h: f64) -> State {
     }
 }
 
+/// One RK4 step of length `h` from `x` with `v = n dx/ds` and optical
+/// length `opl` (the photon tracer's step).
+#[inline]
+pub(crate) fn step_rk4(f: &IndexField, x: P3, v: P3, opl: f64, h: f64) -> (P3, P3, f64) {
+    let s = rk4(f, State { x, v, opl }, h);
+    (s.x, s.v, s.opl)
+}
+
 fn euler(f: &IndexField, s: State, h: f64) -> State {
     let (dx, dv, dn) = rate(f, s.x, s.v);
     State {
