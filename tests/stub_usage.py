@@ -235,6 +235,11 @@ def rrte() -> None:
     _array(flux, np.float64, 1)
     _array(opt, np.float64, 1)
     _array(bounce, np.uint32, 1)
+    img = _native.rrte_render(
+        "constant", [1.0], None, 1.0, 1.0, "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)),
+        pos, d2, flux, ((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 40.0), (4, 3), 0.2,
+        0.05, 8.0, True)
+    _array(img, np.float32, 2)
 
 
 def main() -> None:

@@ -156,3 +156,33 @@ def test_a_scattering_grid_medium_and_the_same_photons_again():
         R.trace_photons(R.Medium(R.ConstantIndex(), sigma_s=-1.0), R.PointLight(), photons=10)
     with pytest.raises(TypeError, match="light"):
         R.trace_photons(m, (0, 0, 0), photons=10)
+
+
+def test_a_rendered_laser_in_a_sugar_gradient_bends_and_basic_radiance_matters():
+    """The sugar-tank laser (Figs. 3.5/3.6): n falls with height, a laser
+    entering level bends down; the image shows the curved beam. With n
+    constant basic radiance equals the standard estimate; where the eye sits
+    in air (n = 1) and the photons in the solution (n ≈ 1.4), basic radiance
+    is the standard one divided by n² at the photons."""
+    tank = R.LinearIndex(1.40, (0.0, 0.0, -0.08), origin=(0.0, 0.0, 0.0))
+    m = R.Medium(tank, sigma_a=0.05, sigma_s=0.3, phase="hg", g=0.3,
+                 bounds=((-1.5, -0.3, -1.0), (1.5, 0.3, 1.0)))
+    ph = R.trace_photons(m, R.Beam((-1.5, 0.0, 0.3), (1, 0, 0)), photons=60_000, step=0.01,
+                         max_bounces=0, seed=2)
+    path = R.trace(tank, (-1.5, 0.0, 0.3), (1, 0, 0), 3.0, step=0.01).points
+    assert path[-1, 2] < 0.3 - 0.1  # bent down towards the higher index
+    img = R.render(m, ph, eye=(0.0, -6.0, 0.0), target=(0.0, 0.0, 0.0), fov=32, size=(64, 48),
+                   radius=0.05, step=0.01)
+    assert img.shape == (48, 64) and img.max() > 0
+    # The brightest row drifts down across the image (the beam's curve).
+    left, right = img[:, 8:16].sum(axis=1).argmax(), img[:, 48:56].sum(axis=1).argmax()
+    assert right > left
+    std = R.render(m, ph, eye=(0.0, -6.0, 0.0), target=(0.0, 0.0, 0.0), fov=32, size=(64, 48),
+                   radius=0.05, step=0.01, basic=False)
+    # Outside the box the index is the linear field too; n at the eye:
+    n_eye = float(tank.index((0.0, -6.0, 0.0))[0])
+    n_ph = tank.index(ph.positions)[0]
+    ratio = img.sum() / std.sum()
+    assert n_eye ** 2 / n_ph.max() ** 2 - 1e-6 <= ratio <= n_eye ** 2 / n_ph.min() ** 2 + 1e-6
+    with pytest.raises(ValueError, match="size"):
+        R.render(m, ph, eye=(0, -6, 0), target=(0, 0, 0), size=(0, 5))

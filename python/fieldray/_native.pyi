@@ -138,6 +138,7 @@ __all__ = [
     "rrte_trace",
     "rrte_index",
     "rrte_photons",
+    "rrte_render",
     "phase_eval",
     "phase_sample",
     "advect_mac",
@@ -463,4 +464,23 @@ def rrte_photons(
     _Array1[np.float64],
     _Array1[np.uint32],
 ]: ...
+def rrte_render(
+    kind: str,
+    params: Sequence[float],
+    grid: _Array3[np.float64] | None,
+    sigma_a: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
+    sigma_s: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
+    phase_name: str,
+    g: float,
+    bounds: tuple[Sequence[float], Sequence[float]],
+    positions: _Array2[np.float64],
+    directions: _Array2[np.float64],
+    flux: _Array1[np.float64],
+    camera: tuple[Sequence[float], Sequence[float], Sequence[float], float],
+    size: tuple[int, int],
+    radius: float,
+    step: float,
+    length: float,
+    basic: bool,
+) -> _Array2[np.float32]: ...
 

@@ -22,9 +22,10 @@ gradient), :class:`LuneburgLens`, :class:`MaxwellFishEye`,
 e.g. a concentration ``fieldray.poisson`` or ``fieldray.flow`` computed).
 Positions and lengths are in world units. The phase functions of Section
 2.2.1 and their importance sampling: :func:`phase`, :func:`sample_phase`.
-Photon tracing through a participating medium (the first pass of Section
-3.6's photon mapping): :class:`Medium`, :class:`PointLight`, :class:`Beam`,
-:func:`trace_photons`.
+Photon mapping through a participating medium (Section 3.6): photons
+traced along curved paths (:class:`Medium`, :class:`PointLight`,
+:class:`Beam`, :func:`trace_photons`), then gathered by curved view rays
+with basic radiance (:func:`render`).
 """
 
 from __future__ import annotations
@@ -342,6 +343,20 @@ class Photons:
         return self.optical / C
 
 
+def _medium_args(medium: Medium):
+    """The medium's pieces as the core reads them (checked)."""
+    if not isinstance(medium, Medium):
+        raise TypeError(f"medium: expected a fieldray.rrte.Medium, got {type(medium).__name__}")
+    if not isinstance(medium.index, IndexField):
+        raise TypeError("medium.index: expected a fieldray.rrte index field")
+    if medium.phase not in PHASES:
+        raise ValueError(f"phase: expected one of {', '.join(PHASES)}, got {medium.phase!r}")
+    lo, hi = (_vec(b, "bounds") for b in medium.bounds)
+    return (*medium.index._native(), _coefficient(medium.sigma_a, "sigma_a"),
+            _coefficient(medium.sigma_s, "sigma_s"), medium.phase,
+            float(number(medium.g, "g", -1.0, 1.0)), (lo, hi))
+
+
 def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
                   max_bounces: int = 64, seed: int = 0) -> Photons:
     """Trace ``photons`` photon paths from ``light`` (:class:`PointLight` or
@@ -351,23 +366,56 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     function or absorbed by Russian roulette, at most ``max_bounces``
     scatterings. The same photons for any number of threads (one random
     stream per photon from ``seed``)."""
-    if not isinstance(medium, Medium):
-        raise TypeError(f"medium: expected a fieldray.rrte.Medium, got {type(medium).__name__}")
-    if not isinstance(medium.index, IndexField):
-        raise TypeError("medium.index: expected a fieldray.rrte index field")
+    args = _medium_args(medium)
     if not isinstance(light, (PointLight, Beam)):
         raise TypeError(f"light: expected a PointLight or a Beam, got {type(light).__name__}")
-    if medium.phase not in PHASES:
-        raise ValueError(f"phase: expected one of {', '.join(PHASES)}, got {medium.phase!r}")
-    lo, hi = (_vec(b, "bounds") for b in medium.bounds)
     if step is None:
-        step = float(np.linalg.norm(np.subtract(hi, lo))) / 200
+        step = _diagonal(medium) / 200
     pos, dirs, flux, opl, bounce = _native.rrte_photons(
-        *medium.index._native(), _coefficient(medium.sigma_a, "sigma_a"),
-        _coefficient(medium.sigma_s, "sigma_s"), medium.phase,
-        float(number(medium.g, "g", -1.0, 1.0)), (lo, hi), light._native(),
-        int(number(photons, "photons", 1)), float(number(step, "step", 0.0, lo_open=True)),
+        *args, light._native(), int(number(photons, "photons", 1)),
+        float(number(step, "step", 0.0, lo_open=True)),
         int(number(max_bounces, "max_bounces", 0)), int(seed))
     return Photons(np.asarray(pos), np.asarray(dirs), np.asarray(flux), np.asarray(opl),
                    np.asarray(bounce))
+
+
+def _diagonal(medium: Medium) -> float:
+    lo, hi = (np.asarray(_vec(b, "bounds")) for b in medium.bounds)
+    return float(np.linalg.norm(hi - lo))
+
+
+def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
+           fov: float = 40.0, size=(256, 256), radius: float | None = None,
+           step: float | None = None, basic: bool = True) -> np.ndarray:
+    """The in-scattered radiance ``photons`` estimate, seen from a pinhole
+    camera at ``eye`` looking at ``target`` (vertical field of view ``fov``
+    degrees, ``size = (width, height)``): a float32 ``(height, width)``
+    image, row 0 at the top.
+
+    View rays are curved beams (RK4 steps of ``step``, default 1/400 of the
+    box's diagonal) with transmittance by Simpson's rule; each gathers the
+    photons within ``radius`` (default 1/50 of the diagonal) of it.
+    ``basic=True`` gathers basic radiance ``L/n²`` (Eqs. 3.34/3.35), the
+    quantity a curved path conserves, and multiplies by ``n²`` at the eye;
+    ``basic=False`` is the standard estimate, for comparison."""
+    args = _medium_args(medium)
+    if not isinstance(photons, Photons):
+        raise TypeError(f"photons: expected fieldray.rrte.Photons, got {type(photons).__name__}")
+    try:
+        w, h = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise ValueError(f"size: expected (width, height), got {size!r}") from None
+    diag = _diagonal(medium)
+    radius = diag / 50 if radius is None else number(radius, "radius", 0.0, lo_open=True)
+    step = diag / 400 if step is None else number(step, "step", 0.0, lo_open=True)
+    eye = _vec(eye, "eye")
+    # Long enough to reach the box and cross it.
+    reach = float(np.linalg.norm(np.subtract(eye, _vec(target, "target")))) + 2 * diag
+    img = _native.rrte_render(
+        *args, np.ascontiguousarray(photons.positions, np.float64),
+        np.ascontiguousarray(photons.directions, np.float64),
+        np.ascontiguousarray(photons.flux, np.float64),
+        (eye, _vec(target, "target"), _vec(up, "up"), float(number(fov, "fov"))), (w, h),
+        float(radius), float(step), reach, bool(basic))
+    return np.asarray(img)
 

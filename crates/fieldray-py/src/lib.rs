@@ -35,6 +35,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rrte::rrte_trace, m)?)?;
     m.add_function(wrap_pyfunction!(rrte::rrte_index, m)?)?;
     m.add_function(wrap_pyfunction!(rrte::rrte_photons, m)?)?;
+    m.add_function(wrap_pyfunction!(rrte::rrte_render, m)?)?;
     m.add_function(wrap_pyfunction!(rrte::phase_eval, m)?)?;
     m.add_function(wrap_pyfunction!(rrte::phase_sample, m)?)?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;

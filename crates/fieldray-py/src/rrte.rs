@@ -1,10 +1,11 @@
-//! Bindings of `fieldray::rrte`: index fields and curved light paths.
+//! Bindings of `fieldray::rrte`: index fields, curved light paths, photon
+//! tracing and the beam gathering of images.
 
 use crate::kernel::{run_kernel, to_pyerr};
 use fieldray::illum::phase::Phase;
 use fieldray::rrte::{
-    self, trace_photons, Coefficient, GridIndex, IndexField, Light, Medium, Method, PhotonOptions,
-    Sampled, Trace,
+    self, trace_photons, Coefficient, Gather, GridIndex, IndexField, Light, Medium, Method, Photon,
+    PhotonOptions, Pinhole, Sampled, Trace,
 };
 use numpy::{
     PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
@@ -251,6 +252,22 @@ fn coefficient(c: &Bound<'_, PyAny>, what: &'static str) -> PyResult<Coefficient
         .map_err(to_pyerr)
 }
 
+/// A medium from the Python layer's pieces.
+fn medium(
+    (kind, params, grid): (&str, &[f64], Option<PyReadonlyArray3<'_, f64>>),
+    (sigma_a, sigma_s): (&Bound<'_, PyAny>, &Bound<'_, PyAny>),
+    (phase_name, g): (&str, f32),
+    bounds: ([f64; 3], [f64; 3]),
+) -> PyResult<Medium> {
+    Ok(Medium {
+        index: field(kind, params, grid)?,
+        sigma_a: coefficient(sigma_a, "sigma_a")?,
+        sigma_s: coefficient(sigma_s, "sigma_s")?,
+        phase: phase(phase_name, g)?,
+        bounds,
+    })
+}
+
 type PhotonArrays<'py> = (
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray2<f64>>,
@@ -282,13 +299,12 @@ pub fn rrte_photons<'py>(
     max_bounces: u32,
     seed: u64,
 ) -> PyResult<PhotonArrays<'py>> {
-    let medium = Medium {
-        index: field(kind, &params, grid)?,
-        sigma_a: coefficient(sigma_a, "sigma_a")?,
-        sigma_s: coefficient(sigma_s, "sigma_s")?,
-        phase: phase(phase_name, g)?,
+    let medium = medium(
+        (kind, &params, grid),
+        (sigma_a, sigma_s),
+        (phase_name, g),
         bounds,
-    };
+    )?;
     let bad = || {
         PyValueError::new_err(
             "light: expected ('point', position, power) or ('beam', origin, direction, power)",
@@ -332,4 +348,78 @@ pub fn rrte_photons<'py>(
         PyArray1::from_vec(py, map.iter().map(|p| p.optical).collect()),
         PyArray1::from_vec(py, map.iter().map(|p| p.bounce).collect()),
     ))
+}
+
+/// Gather an image from photons (`positions`, `directions` `(N, 3)`,
+/// `flux (N,)`) with curved view rays: float32 `(height, width)`.
+#[pyfunction]
+#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, positions,
+                    directions, flux, camera, size, radius, step, length, basic))]
+#[allow(clippy::too_many_arguments)]
+pub fn rrte_render<'py>(
+    py: Python<'py>,
+    kind: &str,
+    params: Vec<f64>,
+    grid: Option<PyReadonlyArray3<'py, f64>>,
+    sigma_a: &Bound<'py, PyAny>,
+    sigma_s: &Bound<'py, PyAny>,
+    phase_name: &str,
+    g: f32,
+    bounds: ([f64; 3], [f64; 3]),
+    positions: PyReadonlyArray2<'py, f64>,
+    directions: PyReadonlyArray2<'py, f64>,
+    flux: PyReadonlyArray1<'py, f64>,
+    camera: ([f64; 3], [f64; 3], [f64; 3], f64),
+    size: (usize, usize),
+    radius: f64,
+    step: f64,
+    length: f64,
+    basic: bool,
+) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    let m = medium(
+        (kind, &params, grid),
+        (sigma_a, sigma_s),
+        (phase_name, g),
+        bounds,
+    )?;
+    let n = flux.len();
+    if positions.shape() != [n, 3] || directions.shape() != [n, 3] {
+        return Err(PyValueError::new_err(format!(
+            "positions/directions: expected shape ({n}, 3) like flux, got {:?} and {:?}",
+            positions.shape(),
+            directions.shape()
+        )));
+    }
+    let err = |a: &str| PyValueError::new_err(format!("{a}: expected a C-contiguous array"));
+    let (p, d, f) = (
+        positions.as_slice().map_err(|_| err("positions"))?,
+        directions.as_slice().map_err(|_| err("directions"))?,
+        flux.as_slice().map_err(|_| err("flux"))?,
+    );
+    let photons: Vec<Photon> = (0..n)
+        .map(|i| Photon {
+            position: [p[3 * i], p[3 * i + 1], p[3 * i + 2]],
+            direction: [d[3 * i], d[3 * i + 1], d[3 * i + 2]],
+            flux: f[i],
+            optical: 0.0,
+            bounce: 0,
+        })
+        .collect();
+    let (eye, target, up, fov) = camera;
+    let cam = Pinhole {
+        eye,
+        target,
+        up,
+        fov,
+    };
+    let gather = Gather {
+        width: size.0,
+        height: size.1,
+        radius,
+        step,
+        length,
+        basic,
+    };
+    let img = run_kernel(py, None, |c| rrte::render(&m, &photons, &cam, &gather, c))?;
+    PyArray1::from_vec(py, img).reshape([size.1, size.0])
 }

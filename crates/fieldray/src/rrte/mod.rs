@@ -6,13 +6,15 @@
 //! Euler or piecewise Snell with the optical path length for the time of
 //! flight, and the first pass of Section 3.6's photon mapping: photons
 //! traced along curved paths through a participating medium by delta
-//! tracking, stored with flux, direction and time of flight. The beam
-//! gathering of the second pass builds on these.
+//! tracking, stored with flux, direction and time of flight, and the second
+//! pass: view rays as curved beams gathering basic radiance from them.
 
+pub mod beams;
 pub mod index;
 pub mod path;
 pub mod photons;
 
+pub use beams::{render, Gather, Pinhole};
 pub use index::{GridIndex, IndexField, Sampled, P3};
 pub use path::{refract, trace, Method, Path, Trace};
 pub use photons::{trace_photons, Coefficient, Light, Medium, Photon, PhotonOptions};
