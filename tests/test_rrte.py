@@ -186,3 +186,29 @@ def test_a_rendered_laser_in_a_sugar_gradient_bends_and_basic_radiance_matters()
     assert n_eye ** 2 / n_ph.max() ** 2 - 1e-6 <= ratio <= n_eye ** 2 / n_ph.min() ** 2 + 1e-6
     with pytest.raises(ValueError, match="size"):
         R.render(m, ph, eye=(0, -6, 0), target=(0, 0, 0), size=(0, 5))
+
+
+def test_transient_frames_show_a_pulse_travelling_and_add_up_to_the_steady_image():
+    """A 1 ns laser pulse in a cloud (lengths in metres): each frame shows
+    the light that left during the pulse; summed over time the frames are
+    the steady image times the pulse; nothing arrives before light could."""
+    m = R.Medium(R.ConstantIndex(1.0), sigma_a=0.2, sigma_s=1.0, phase="hg", g=0.5,
+                 bounds=((-1.0, -0.5, -0.5), (1.0, 0.5, 0.5)))
+    ph = R.trace_photons(m, R.Beam((-1.0, 0.0, 0.0), (1, 0, 0)), photons=20_000, seed=5,
+                         max_bounces=4)
+    cam = dict(eye=(0.0, -4.0, 0.0), target=(0.0, 0.0, 0.0), fov=40, size=(24, 12),
+               radius=0.08)
+    steady = R.render(m, ph, **cam)
+    dt = 0.25e-9
+    times = np.arange(0, 240) * dt  # 60 ns: light crosses 18 m
+    movie = R.render(m, ph, **cam, times=times, emission=R.Pulse(0.0, 1e-9))
+    assert movie.shape == (240, 12, 24)
+    np.testing.assert_allclose(movie.sum(axis=0) * dt, steady * 1e-9, rtol=0.15, atol=1e-14)
+    # The eye is 3.5 m from the medium: the first light arrives after 3.5 m / c.
+    first = int(np.ceil(3.5 / R.C / dt))
+    assert movie[:first - 1].max() == 0.0 and movie[first:].max() > 0
+    # Single scattering on the beam at x left the light at t − ((x + 1) + |eye − x|)/c:
+    # the pulse sweeps the beam from x = −1 (13.8 ns) to x = 1 (20.4 ns), so the
+    # brightest column of an early frame lies left of a later one's.
+    cols = [int(movie[int(t / dt)].sum(axis=0).argmax()) for t in (15e-9, 19e-9)]
+    assert movie[int(15e-9 / dt)].max() > 0 and cols[0] < cols[1], cols

@@ -476,11 +476,14 @@ def rrte_render(
     positions: _Array2[np.float64],
     directions: _Array2[np.float64],
     flux: _Array1[np.float64],
+    optical: _Array1[np.float64],
     camera: tuple[Sequence[float], Sequence[float], Sequence[float], float],
     size: tuple[int, int],
     radius: float,
     step: float,
     length: float,
     basic: bool,
-) -> _Array2[np.float32]: ...
+    times: Sequence[float] | None = None,
+    emission: tuple[str, float, float] | None = None,
+) -> _ArrayN[np.float32]: ...
 

@@ -25,7 +25,8 @@ Positions and lengths are in world units. The phase functions of Section
 Photon mapping through a participating medium (Section 3.6): photons
 traced along curved paths (:class:`Medium`, :class:`PointLight`,
 :class:`Beam`, :func:`trace_photons`), then gathered by curved view rays
-with basic radiance (:func:`render`).
+with basic radiance (:func:`render`), steady or transient (a light's
+:class:`Pulse` or :class:`Step` seen over time: light echoes).
 """
 
 from __future__ import annotations
@@ -384,9 +385,32 @@ def _diagonal(medium: Medium) -> float:
     return float(np.linalg.norm(hi - lo))
 
 
+@dataclass(frozen=True)
+class Pulse:
+    """A light on from ``start`` for ``duration`` seconds."""
+
+    start: float = 0.0
+    duration: float = 1e-9
+
+    def _native(self):
+        return ("pulse", float(self.start) * C, float(number(self.duration, "duration", 0.0,
+                                                                lo_open=True)) * C)
+
+
+@dataclass(frozen=True)
+class Step:
+    """A light switched on at ``start`` seconds."""
+
+    start: float = 0.0
+
+    def _native(self):
+        return ("step", float(self.start) * C, 0.0)
+
+
 def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
            fov: float = 40.0, size=(256, 256), radius: float | None = None,
-           step: float | None = None, basic: bool = True) -> np.ndarray:
+           step: float | None = None, basic: bool = True, times=None,
+           emission=None) -> np.ndarray:
     """The in-scattered radiance ``photons`` estimate, seen from a pinhole
     camera at ``eye`` looking at ``target`` (vertical field of view ``fov``
     degrees, ``size = (width, height)``): a float32 ``(height, width)``
@@ -397,7 +421,14 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
     photons within ``radius`` (default 1/50 of the diagonal) of it.
     ``basic=True`` gathers basic radiance ``L/n²`` (Eqs. 3.34/3.35), the
     quantity a curved path conserves, and multiplies by ``n²`` at the eye;
-    ``basic=False`` is the standard estimate, for comparison."""
+    ``basic=False`` is the standard estimate, for comparison.
+
+    Transient rendering (Eq. 3.36): ``times`` (seconds at the camera, lengths
+    in metres) gives one image per time, ``(len(times), height, width)``:
+    each photon's light is the light's ``emission`` (:class:`Pulse` or
+    :class:`Step`; ``None``: always on) when it left the light, the camera
+    time less the time of flight light → photon → eye (the medium is
+    quasi-static: one photon map serves every time)."""
     args = _medium_args(medium)
     if not isinstance(photons, Photons):
         raise TypeError(f"photons: expected fieldray.rrte.Photons, got {type(photons).__name__}")
@@ -411,11 +442,20 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
     eye = _vec(eye, "eye")
     # Long enough to reach the box and cross it.
     reach = float(np.linalg.norm(np.subtract(eye, _vec(target, "target")))) + 2 * diag
+    if emission is not None and not isinstance(emission, (Pulse, Step)):
+        raise TypeError(f"emission: expected a Pulse or a Step, got {type(emission).__name__}")
+    if times is not None:
+        times = np.asarray(times, np.float64).ravel()
+        if times.size == 0 or not np.all(np.isfinite(times)):
+            raise ValueError("times: expected finite camera times in seconds")
+        times = (times * C).tolist()
     img = _native.rrte_render(
         *args, np.ascontiguousarray(photons.positions, np.float64),
         np.ascontiguousarray(photons.directions, np.float64),
         np.ascontiguousarray(photons.flux, np.float64),
+        np.ascontiguousarray(photons.optical, np.float64),
         (eye, _vec(target, "target"), _vec(up, "up"), float(number(fov, "fov"))), (w, h),
-        float(radius), float(step), reach, bool(basic))
+        float(radius), float(step), reach, bool(basic), times,
+        None if emission is None else emission._native())
     return np.asarray(img)
 

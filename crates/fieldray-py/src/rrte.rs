@@ -4,12 +4,12 @@
 use crate::kernel::{run_kernel, to_pyerr};
 use fieldray::illum::phase::Phase;
 use fieldray::rrte::{
-    self, trace_photons, Coefficient, Gather, GridIndex, IndexField, Light, Medium, Method, Photon,
-    PhotonOptions, Pinhole, Sampled, Trace,
+    self, trace_photons, Coefficient, Emission, Gather, GridIndex, IndexField, Light, Medium,
+    Method, Photon, PhotonOptions, Pinhole, Sampled, Trace,
 };
 use numpy::{
-    PyArray1, PyArray2, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyReadonlyArray3,
-    PyUntypedArrayMethods,
+    PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
+    PyReadonlyArray3, PyUntypedArrayMethods,
 };
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -354,7 +354,8 @@ pub fn rrte_photons<'py>(
 /// `flux (N,)`) with curved view rays: float32 `(height, width)`.
 #[pyfunction]
 #[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, positions,
-                    directions, flux, camera, size, radius, step, length, basic))]
+                    directions, flux, optical, camera, size, radius, step, length, basic,
+                    times=None, emission=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_render<'py>(
     py: Python<'py>,
@@ -369,13 +370,16 @@ pub fn rrte_render<'py>(
     positions: PyReadonlyArray2<'py, f64>,
     directions: PyReadonlyArray2<'py, f64>,
     flux: PyReadonlyArray1<'py, f64>,
+    optical: PyReadonlyArray1<'py, f64>,
     camera: ([f64; 3], [f64; 3], [f64; 3], f64),
     size: (usize, usize),
     radius: f64,
     step: f64,
     length: f64,
     basic: bool,
-) -> PyResult<Bound<'py, PyArray2<f32>>> {
+    times: Option<Vec<f64>>,
+    emission: Option<(String, f64, f64)>,
+) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let m = medium(
         (kind, &params, grid),
         (sigma_a, sigma_s),
@@ -383,7 +387,7 @@ pub fn rrte_render<'py>(
         bounds,
     )?;
     let n = flux.len();
-    if positions.shape() != [n, 3] || directions.shape() != [n, 3] {
+    if positions.shape() != [n, 3] || directions.shape() != [n, 3] || optical.len() != n {
         return Err(PyValueError::new_err(format!(
             "positions/directions: expected shape ({n}, 3) like flux, got {:?} and {:?}",
             positions.shape(),
@@ -391,17 +395,18 @@ pub fn rrte_render<'py>(
         )));
     }
     let err = |a: &str| PyValueError::new_err(format!("{a}: expected a C-contiguous array"));
-    let (p, d, f) = (
+    let (p, d, f, o) = (
         positions.as_slice().map_err(|_| err("positions"))?,
         directions.as_slice().map_err(|_| err("directions"))?,
         flux.as_slice().map_err(|_| err("flux"))?,
+        optical.as_slice().map_err(|_| err("optical"))?,
     );
     let photons: Vec<Photon> = (0..n)
         .map(|i| Photon {
             position: [p[3 * i], p[3 * i + 1], p[3 * i + 2]],
             direction: [d[3 * i], d[3 * i + 1], d[3 * i + 2]],
             flux: f[i],
-            optical: 0.0,
+            optical: o[i],
             bounce: 0,
         })
         .collect();
@@ -412,6 +417,17 @@ pub fn rrte_render<'py>(
         up,
         fov,
     };
+    let emission = match emission.as_ref().map(|(k, a, b)| (k.as_str(), *a, *b)) {
+        None | Some(("constant", _, _)) => Emission::Constant,
+        Some(("pulse", start, duration)) => Emission::Pulse { start, duration },
+        Some(("step", start, _)) => Emission::Step { start },
+        Some((k, _, _)) => {
+            return Err(PyValueError::new_err(format!(
+                "emission: expected constant, pulse or step, got {k:?}"
+            )))
+        }
+    };
+    let transient = times.is_some();
     let gather = Gather {
         width: size.0,
         height: size.1,
@@ -419,7 +435,15 @@ pub fn rrte_render<'py>(
         step,
         length,
         basic,
+        times: times.unwrap_or_default(),
+        emission,
     };
+    let frames = gather.times.len();
     let img = run_kernel(py, None, |c| rrte::render(&m, &photons, &cam, &gather, c))?;
-    PyArray1::from_vec(py, img).reshape([size.1, size.0])
+    let shape = if transient {
+        vec![frames, size.1, size.0]
+    } else {
+        vec![size.1, size.0]
+    };
+    PyArray1::from_vec(py, img).reshape(shape)
 }

@@ -31,8 +31,32 @@ pub struct Pinhole {
     pub fov: f64,
 }
 
+/// A light's emission over time (times as `c t`, world units of optical
+/// path length): what a transient image (Eq. 3.36) looks up at each
+/// photon's emission time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Emission {
+    /// Always on.
+    Constant,
+    /// On from `start` for `duration`.
+    Pulse { start: f64, duration: f64 },
+    /// On from `start`.
+    Step { start: f64 },
+}
+
+impl Emission {
+    #[inline]
+    pub fn at(self, t: f64) -> f64 {
+        match self {
+            Emission::Constant => 1.0,
+            Emission::Pulse { start, duration } => f64::from(t >= start && t < start + duration),
+            Emission::Step { start } => f64::from(t >= start),
+        }
+    }
+}
+
 /// How the image is gathered.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 pub struct Gather {
     pub width: usize,
     pub height: usize,
@@ -44,6 +68,11 @@ pub struct Gather {
     pub length: f64,
     /// Basic radiance (the RRTE) or the standard estimate.
     pub basic: bool,
+    /// Transient rendering: one image per camera time (`c t`), each photon's
+    /// flux taken at its emission time (the camera time less the optical
+    /// lengths light → photon → eye). Empty: one steady image.
+    pub times: Vec<f64>,
+    pub emission: Emission,
 }
 
 /// Photons in a uniform hash grid of cells `radius` wide over the box.
@@ -122,7 +151,8 @@ impl<'a> PhotonGrid<'a> {
 }
 
 /// Render the in-scattered radiance the photons estimate: `(height, width)`
-/// row-major, row 0 at the top.
+/// row-major, row 0 at the top; with `g.times`, one such image per time
+/// (`(times, height, width)`).
 pub fn render(
     medium: &Medium,
     photons: &[Photon],
@@ -160,20 +190,38 @@ pub fn render(
     let aspect = g.width as f64 / g.height as f64;
     let grid = PhotonGrid::new(photons, medium.bounds, g.radius);
     let (n_eye, _) = medium.index.eval(camera.eye);
-    let mut out = vec![0.0f32; g.width * g.height];
-    out.par_chunks_mut(g.width)
-        .enumerate()
-        .try_for_each(|(row, px)| {
+    let frames = g.times.len().max(1);
+    let plane = g.width * g.height;
+    let rows: Vec<Vec<f64>> = (0..g.height)
+        .into_par_iter()
+        .map(|row| {
             cancel.check()?;
-            for (col, o) in px.iter_mut().enumerate() {
+            let mut sums = vec![0.0f64; g.width * frames];
+            for col in 0..g.width {
                 let sx = (2.0 * (col as f64 + 0.5) / g.width as f64 - 1.0) * half * aspect;
                 let sy = (1.0 - 2.0 * (row as f64 + 0.5) / g.height as f64) * half;
                 let d = add(fwd, add(scale(right, sx), scale(up, sy)));
-                let l = pixel(medium, &grid, camera.eye, d, g);
-                *o = (if g.basic { n_eye * n_eye * l } else { l }) as f32;
+                pixel(
+                    medium,
+                    &grid,
+                    camera.eye,
+                    d,
+                    g,
+                    &mut sums[col * frames..][..frames],
+                );
             }
-            Ok(())
-        })?;
+            Ok(sums)
+        })
+        .collect::<Result<_>>()?;
+    let eye2 = if g.basic { n_eye * n_eye } else { 1.0 };
+    let mut out = vec![0.0f32; plane * frames];
+    for (row, sums) in rows.iter().enumerate() {
+        for col in 0..g.width {
+            for f in 0..frames {
+                out[f * plane + row * g.width + col] = (eye2 * sums[col * frames + f]) as f32;
+            }
+        }
+    }
     Ok(out)
 }
 
@@ -185,15 +233,15 @@ fn cross(a: P3, b: P3) -> P3 {
     ]
 }
 
-/// One view ray's gathered (basic) radiance.
-fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather) -> f64 {
+/// One view ray's gathered (basic) radiance, added into `sums` (one per
+/// camera time, or one).
+fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather, sums: &mut [f64]) {
     let sigma_t = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
     let (n0, _) = m.index.eval(eye);
     let (mut x, mut v, mut opl) = (eye, scale(d, n0 / norm(d)), 0.0);
     let (mut s, mut tau) = (0.0, 0.0);
     let mut entered = false;
     let area = PI * g.radius * g.radius;
-    let mut sum = 0.0;
     while s < g.length {
         let h = g.step.min(g.length - s);
         let (x1, v1, opl1) = step_rk4(&m.index, x, v, opl, h);
@@ -231,7 +279,16 @@ fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather) -> f64 {
                     let (n, _) = m.index.eval(p.position);
                     term /= n * n;
                 }
-                sum += term;
+                if g.times.is_empty() {
+                    sums[0] += term;
+                    return;
+                }
+                // The optical length light → photon → eye, and per camera
+                // time the light's emission when this light left it.
+                let path = p.optical + opl + t * (opl1 - opl);
+                for (sum, &tc) in sums.iter_mut().zip(&g.times) {
+                    *sum += term * g.emission.at(tc - path);
+                }
             });
             tau += dtau;
             if (-tau).exp() < 1e-6 {
@@ -245,7 +302,6 @@ fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather) -> f64 {
             break;
         }
     }
-    sum
 }
 
 #[inline]
@@ -299,6 +355,8 @@ mod tests {
             step: 0.02,
             length: 12.0,
             basic: true,
+            times: Vec::new(),
+            emission: Emission::Constant,
         };
         let got = render(&m, &photons, &cam, &g, &Cancel::new()).unwrap()[0] as f64;
         let st = ss + sa;
@@ -355,6 +413,8 @@ mod tests {
             step: 0.02,
             length: 8.0,
             basic: true,
+            times: Vec::new(),
+            emission: Emission::Constant,
         };
         let b = render(&m, &photons, &cam, &g, &Cancel::new()).unwrap();
         g.basic = false;
@@ -363,5 +423,27 @@ mod tests {
             assert!((x - y).abs() <= 1e-6 * y.abs().max(1e-12), "{x} vs {y}");
         }
         assert!(s.iter().any(|&v| v > 0.0));
+        // Transient: a pulse of duration 0.2 (c t) at t = 0, frames every
+        // 0.02 over everything: summed over the frames (× 0.02) the steady
+        // image times the pulse's duration; nothing before light can arrive.
+        g.times = (0..600).map(|k| 0.02 * k as f64).collect();
+        g.emission = Emission::Pulse {
+            start: 0.0,
+            duration: 0.2,
+        };
+        let movie = render(&m, &photons, &cam, &g, &Cancel::new()).unwrap();
+        let plane = 8 * 6;
+        for i in 0..plane {
+            let total: f64 = (0..600).map(|f| movie[f * plane + i] as f64 * 0.02).sum();
+            let want = s[i] as f64 * 0.2;
+            assert!(
+                (total - want).abs() <= 0.11 * want + 1e-12,
+                "{total} vs {want}"
+            );
+        }
+        // The beam starts at x = −1 and the eye is 3 from the plane x = 0:
+        // no light arrives before c t = 2 (‖eye − medium‖ + path ≥ 2 · 1.5).
+        let early: f32 = movie[..100 * plane].iter().sum();
+        assert_eq!(early, 0.0);
     }
 }

@@ -14,7 +14,7 @@ pub mod index;
 pub mod path;
 pub mod photons;
 
-pub use beams::{render, Gather, Pinhole};
+pub use beams::{render, Emission, Gather, Pinhole};
 pub use index::{GridIndex, IndexField, Sampled, P3};
 pub use path::{refract, trace, Method, Path, Trace};
 pub use photons::{trace_photons, Coefficient, Light, Medium, Photon, PhotonOptions};
