@@ -212,3 +212,31 @@ def test_transient_frames_show_a_pulse_travelling_and_add_up_to_the_steady_image
     # brightest column of an early frame lies left of a later one's.
     cols = [int(movie[int(t / dt)].sum(axis=0).argmax()) for t in (15e-9, 19e-9)]
     assert movie[int(15e-9 / dt)].max() > 0 and cols[0] < cols[1], cols
+
+
+def test_progressive_radii_converge_to_single_scattering():
+    """The beam estimate of single scattering from a point light in a
+    homogeneous medium against its quadrature: a large fixed radius is
+    biased; shrinking the radius over passes removes the bias."""
+    ss, sa, g = 0.4, 0.1, 0.3
+    m = R.Medium(R.ConstantIndex(1.0), sigma_a=sa, sigma_s=ss, g=g,
+                 bounds=((-3, -3, -3), (3, 3, 3)))
+    view = dict(eye=(-5.0, 0.4, 0.0), target=(0.0, 0.4, 0.0), fov=0.01, size=(1, 1), step=0.02)
+    x = np.linspace(-3, 3, 20001)[:-1] + 3e-4 / 2
+    dist = np.sqrt(x * x + 0.16)
+    want = float(np.sum(ss * R.phase("hg", -x / dist, g) * np.exp(-(ss + sa) * dist)
+                        / (4 * np.pi * dist ** 2) * np.exp(-(ss + sa) * (x + 3)) * 3e-4))
+    first = None
+
+    def record(k, image):
+        nonlocal first
+        if k == 1:
+            first = float(image[0, 0])
+
+    img, radii = R.render_progressive(m, R.PointLight(), passes=16, photons=60_000,
+                                      radius=0.3, alpha=0.3, max_bounces=0, callback=record,
+                                      **view)
+    want_radii = 0.3 * np.sqrt(np.cumprod([1.0] + [(k + 0.3) / (k + 1) for k in range(1, 16)]))
+    np.testing.assert_allclose(radii, want_radii)
+    assert abs(first - want) > 0.06 * want  # a large radius is biased (+12 % here)
+    assert abs(float(img[0, 0]) - want) < 0.5 * abs(first - want)

@@ -26,7 +26,8 @@ Photon mapping through a participating medium (Section 3.6): photons
 traced along curved paths (:class:`Medium`, :class:`PointLight`,
 :class:`Beam`, :func:`trace_photons`), then gathered by curved view rays
 with basic radiance (:func:`render`), steady or transient (a light's
-:class:`Pulse` or :class:`Step` seen over time: light echoes).
+:class:`Pulse` or :class:`Step` seen over time: light echoes), and
+progressively with shrinking radii (:func:`render_progressive`).
 """
 
 from __future__ import annotations
@@ -458,4 +459,35 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
         float(radius), float(step), reach, bool(basic), times,
         None if emission is None else emission._native())
     return np.asarray(img)
+
+
+def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 100_000,
+                       radius: float | None = None, alpha: float = 2.0 / 3.0,
+                       max_bounces: int = 64, seed: int = 0, callback=None,
+                       **view) -> tuple[np.ndarray, list]:
+    """Progressive photon mapping: ``passes`` independent photon maps of
+    ``photons`` each, gathered with radii that shrink as ``r²_{k+1} = r²_k
+    (k + α)/(k + 1)`` (Knaus and Zwicker's schedule for a kernel over a
+    beam's 2D cross-section), their images averaged. Both the kernel's
+    bias and the noise go to zero as the passes grow, so the estimate
+    converges to the solution of the RRTE (the thesis's open point, photon
+    mapping being biased for any fixed radius). ``view``: the keyword
+    arguments of :func:`render` (``eye``, ``target``, ``size``, ``times``,
+    …). ``callback(k, image)`` after each pass (the average so far) may
+    return False to stop. Returns ``(image, radii)``."""
+    passes = int(number(passes, "passes", 1))
+    alpha = float(number(alpha, "alpha", 0.0, 1.0, lo_open=True))
+    r2 = (_diagonal(medium) / 50 if radius is None else
+          float(number(radius, "radius", 0.0, lo_open=True))) ** 2
+    total, radii = None, []
+    for k in range(1, passes + 1):
+        ph = trace_photons(medium, light, photons=photons, max_bounces=max_bounces,
+                           seed=int(seed) * 1_000_003 + k)
+        img = render(medium, ph, radius=float(np.sqrt(r2)), **view)
+        total = img.astype(np.float64) if total is None else total + img
+        radii.append(float(np.sqrt(r2)))
+        r2 *= (k + alpha) / (k + 1)
+        if callback is not None and callback(k, (total / k).astype(np.float32)) is False:
+            break
+    return (total / len(radii)).astype(np.float32), radii
 
