@@ -240,3 +240,36 @@ def test_progressive_radii_converge_to_single_scattering():
     np.testing.assert_allclose(radii, want_radii)
     assert abs(first - want) > 0.06 * want  # a large radius is biased (+12 % here)
     assert abs(float(img[0, 0]) - want) < 0.5 * abs(first - want)
+
+
+def test_scenes_load_from_files_and_the_command_renders_them(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    assert {"sugar-laser", "light-echo"} <= set(R.examples())
+    s = R.Scene.example("sugar-laser")
+    assert isinstance(s.medium.index, R.LinearIndex) and isinstance(s.light, R.Beam)
+    # The same scene as JSON, smaller, rendered through the API.
+    d = {"medium": {"index": {"kind": "linear", "n0": 1.4, "gradient": [0, 0, -0.08]},
+                    "sigma_a": 0.05, "sigma_s": 0.3, "bounds": [[-1.5, -0.3, -1], [1.5, 0.3, 1]]},
+         "light": {"kind": "beam", "origin": [-1.5, 0, 0.3], "direction": [1, 0, 0]},
+         "camera": {"eye": [0, -6, 0], "target": [0, 0, 0], "fov": 32, "size": [32, 24]},
+         "render": {"photons": 5000, "passes": 2}}
+    (tmp_path / "s.json").write_text(json.dumps(d))
+    img = R.Scene.load(tmp_path / "s.json").render()
+    assert img.shape == (24, 32) and img.max() > 0
+    run = lambda *a: subprocess.run([sys.executable, "-m", "fieldray.cli", "rrte", *a],  # noqa: E731
+                                    capture_output=True, text=True, timeout=300)
+    p = run(str(tmp_path / "s.json"), "-o", str(tmp_path / "s.png"), "--photons", "3000", "-q")
+    assert p.returncode == 0 and (tmp_path / "s.png").exists(), p.stderr
+    p = run("--example", "light-echo", "-o", str(tmp_path / "e.npy"), "--photons", "2000",
+            "--size", "24x24", "--time", "15e-9:20e-9:3", "--preview", str(tmp_path / "e.gif"),
+            "-q")
+    assert p.returncode == 0, p.stderr
+    assert np.load(tmp_path / "e.npy").shape == (3, 24, 24) and (tmp_path / "e.gif").exists()
+    bad = run(str(tmp_path / "s.json"), "-o", str(tmp_path / "s.bmp"))
+    assert bad.returncode != 0 and "--output" in bad.stderr
+    (tmp_path / "broken.toml").write_text("[medium\n")
+    bad = run(str(tmp_path / "broken.toml"), "-o", str(tmp_path / "b.png"))
+    assert bad.returncode != 0 and "not a readable scene" in bad.stderr

@@ -1,5 +1,5 @@
 """The ``fieldray`` command line: ``render``, ``info``, ``convert``, ``demo``,
-``presets``, ``nebula``, ``precompute-ambient``, ``poisson``, ``flow``.
+``presets``, ``nebula``, ``precompute-ambient``, ``poisson``, ``rrte``, ``flow``.
 
 Each subcommand parses its options and calls the API (figure building,
 checkpoints and file writing live there: :mod:`fieldray.demo`,
@@ -955,6 +955,79 @@ def cmd_flow(args) -> int:
     return 0
 
 
+def cmd_rrte(args) -> int:
+    from . import rrte
+    from .image import save_animation, save_image
+
+    if (args.scene is None) == (args.example is None):
+        raise ValueError("scene: give a scene file or --example NAME (one of "
+                         f"{', '.join(rrte.examples())})")
+    scene = rrte.Scene.example(args.example) if args.example else rrte.Scene.load(args.scene)
+    for name in ("photons", "passes", "radius", "seed"):
+        if getattr(args, name) is not None:
+            setattr(scene, name, getattr(args, name))
+    if args.size is not None:
+        scene.size = args.size
+    if args.time is not None:
+        scene.times = np.linspace(*args.time[:2], int(args.time[2]))
+    ext = os.path.splitext(args.output)[1].lower()
+    if ext not in (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr", ".npy"):
+        raise ValueError(f"--output: expected .png, .jpg, .tif, .exr or .npy, got {args.output!r}")
+    if args.preview is not None and not args.preview.lower().endswith((".gif", ".mp4")):
+        raise ValueError(f"--preview: expected a .gif or .mp4 file, got {args.preview!r}")
+    transient = scene.times is not None
+    if transient and ext not in (".npy", ".exr"):
+        raise ValueError("--output: a transient render (time) writes .npy (t, h, w) or one .exr "
+                         "per frame (NAME.exr -> NAME_0000.exr ...)")
+    w, h = scene.size
+    note_ = f"{scene.photons} photons x {scene.passes} pass(es), {w}x{h}" + \
+        (f", {len(scene.times)} frames" if transient else "")
+    t0 = time.perf_counter()
+    with _bar(args, total=scene.passes, desc="rrte", unit="pass") as bar:
+        img = scene.render(callback=lambda k, image: bar.update())
+    seconds = time.perf_counter() - t0
+    frames = img if transient else img[None]
+    peak = float(np.percentile(frames, 99.5)) if frames.max() > 0 else 1.0
+    exposure = args.exposure / max(peak, 1e-30)
+
+    def rgba(a):  # radiance as grey, opaque (the image is emission only)
+        v = np.asarray(a, np.float32)[..., None]
+        return np.concatenate([np.repeat(v, 3, -1), np.ones_like(v)], -1)
+
+    written = [args.output]
+    if ext == ".npy":
+        np.save(args.output, img)
+    elif transient:
+        stem = os.path.splitext(args.output)[0]
+        written = [f"{stem}_{k:04d}.exr" for k in range(len(frames))]
+        for k, f in enumerate(frames):
+            save_image(rgba(f), written[k])
+    else:
+        save_image(rgba(img if ext == ".exr" else img * exposure), args.output,
+                   tone=args.tone)
+    if args.preview:
+        save_animation([rgba(f * exposure) for f in frames], args.preview, fps=args.fps,
+                       tone=args.tone)
+        written.append(args.preview)
+    if not args.quiet:
+        print(f"rrte: {note_} in {seconds:.1f} s; wrote {', '.join(written[:3])}"
+              f"{' ...' if len(written) > 3 else ''}")
+    return 0
+
+
+def _time_range(spec: str):
+    """--time T0:T1:N (seconds)."""
+    try:
+        t0, t1, n = spec.split(":")
+        t0, t1, n = float(t0), float(t1), int(n)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T0:T1:N (seconds, frames), got "
+                                         f"{spec!r}") from None
+    if not (math.isfinite(t0) and math.isfinite(t1) and t1 >= t0 and n >= 1):
+        raise argparse.ArgumentTypeError(f"expected T0 <= T1 and N >= 1, got {spec!r}")
+    return (t0, t1, n)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="fieldray", description="Compute and visualize scalar "
                                 "fields on uniform grids.")
@@ -1181,6 +1254,36 @@ def build_parser() -> argparse.ArgumentParser:
     _add_threads(po)
     _add_quiet(po)
     po.set_defaults(func=cmd_poisson)
+
+    rr = sub.add_parser("rrte", help="render a refracting, scattering medium by photon "
+                        "mapping with curved light paths (thesis ch. 3)",
+                        description="Photon mapping for the refractive radiative transfer "
+                        "equation: photons follow the ray equation of geometric optics "
+                        "through the scene's medium and are gathered by curved view rays "
+                        "with basic radiance; with --time, transient frames of a pulsed "
+                        "light. Scenes are TOML files ([medium], [light], [camera], [render]; "
+                        "see --example).")
+    rr.add_argument("scene", nargs="?", help="a scene file (.toml or .json)")
+    rr.add_argument("--example", help="a shipped scene instead: sugar-laser, light-echo")
+    rr.add_argument("-o", "--output", required=True,
+                    help=".png/.jpg/.tif (auto exposure), .exr (linear) or .npy (the "
+                    "radiance array; (t, h, w) with --time)")
+    rr.add_argument("--photons", type=_int(1), help="photons per pass (the scene's)")
+    rr.add_argument("--passes", type=_int(1),
+                    help="progressive passes with shrinking radii (the scene's, default 1)")
+    rr.add_argument("--radius", type=_float(0.0, lo_open=True),
+                    help="the first pass's gathering radius (world units)")
+    rr.add_argument("--size", type=size2, help="image WxH")
+    rr.add_argument("--time", type=_time_range, metavar="T0:T1:N",
+                    help="transient frames at N camera times from T0 to T1 seconds")
+    rr.add_argument("--seed", type=_int(0))
+    rr.add_argument("--preview", help="an animated .gif/.mp4 of the frames")
+    rr.add_argument("--fps", type=_float(0.0, lo_open=True), default=6.0)
+    rr.add_argument("--exposure", type=_float(0.0, lo_open=True), default=0.9,
+                    help="the value the 99.5th percentile maps to in previews (default 0.9)")
+    rr.add_argument("--tone", choices=("clip", "reinhard", "filmic"), default="clip")
+    rr.add_argument("-q", "--quiet", action="store_true")
+    rr.set_defaults(func=cmd_rrte)
 
     fl = sub.add_parser("flow", help="2D Navier-Stokes flow around an obstacle (thesis "
                         "Fig. 8.3): pressure + tracers animation, FTLE images",

@@ -27,11 +27,14 @@ traced along curved paths (:class:`Medium`, :class:`PointLight`,
 :class:`Beam`, :func:`trace_photons`), then gathered by curved view rays
 with basic radiance (:func:`render`), steady or transient (a light's
 :class:`Pulse` or :class:`Step` seen over time: light echoes), and
-progressively with shrinking radii (:func:`render_progressive`).
+progressively with shrinking radii (:func:`render_progressive`). Scenes
+from TOML files (:class:`Scene`, the shipped :func:`examples`) and the
+``fieldray rrte`` command.
 """
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 
 import numpy as np
@@ -490,4 +493,144 @@ def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 10
         if callback is not None and callback(k, (total / k).astype(np.float32)) is False:
             break
     return (total / len(radii)).astype(np.float32), radii
+
+
+# -- scenes: a medium, a light, a camera and the render's settings, from a file ----------------
+
+#: The example scenes shipped with fieldray (``fieldray rrte --example NAME``).
+def examples() -> list:
+    """The names of the shipped example scenes."""
+    from importlib import resources
+
+    d = resources.files("fieldray") / "data" / "scenes"
+    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
+
+
+_INDEX = {"constant": ConstantIndex, "linear": LinearIndex, "luneburg": LuneburgLens,
+          "fisheye": MaxwellFishEye, "erf": ErfIndex, "layered": LayeredIndex}
+
+
+@dataclass
+class Scene:
+    """Everything a render needs: ``medium``, ``light``, the camera
+    (``eye``, ``target``, ``up``, ``fov``, ``size``) and the render's
+    settings (``photons``, ``passes``, ``radius``, ``max_bounces``,
+    ``basic``, ``times``, ``emission``, ``seed``)."""
+
+    medium: Medium
+    light: object
+    eye: tuple = (0.0, -5.0, 0.0)
+    target: tuple = (0.0, 0.0, 0.0)
+    up: tuple = (0.0, 0.0, 1.0)
+    fov: float = 40.0
+    size: tuple = (256, 256)
+    photons: int = 100_000
+    passes: int = 1
+    radius: float | None = None
+    max_bounces: int = 64
+    basic: bool = True
+    times: object = None
+    emission: object = None
+    seed: int = 0
+
+    @classmethod
+    def load(cls, path) -> Scene:
+        """A scene from a TOML (or JSON) file: tables ``[medium]``,
+        ``[light]``, ``[camera]``, ``[render]`` (see the shipped examples,
+        :func:`examples`); grid fields name a volume file (``file =``,
+        relative to the scene), read with ``fieldray.load``."""
+        import json
+
+        from .io import FormatError
+
+        path = os.fspath(path)
+        if path.lower().endswith(".json"):
+            loads, errors = json.load, (json.JSONDecodeError, UnicodeDecodeError)
+        else:
+            try:
+                import tomllib
+            except ImportError:  # Python 3.10
+                try:
+                    import tomli as tomllib
+                except ImportError:
+                    raise ImportError("TOML scenes need Python 3.11 or `pip install tomli` "
+                                      "(JSON scenes need neither)") from None
+            loads, errors = tomllib.load, (tomllib.TOMLDecodeError, UnicodeDecodeError)
+        try:
+            with open(path, "rb") as f:
+                d = loads(f)
+        except errors as e:
+            raise FormatError(f"{path}: not a readable scene ({e})") from None
+        try:
+            return cls._from_dict(d, os.path.dirname(os.path.abspath(path)))
+        except KeyError as e:
+            raise ValueError(f"{path}: the scene lacks {e.args[0]!r}") from None
+
+    @classmethod
+    def example(cls, name: str) -> Scene:
+        """A shipped example scene by name (:func:`examples`)."""
+        from importlib import resources
+
+        if name not in examples():
+            raise ValueError(f"example: expected one of {', '.join(examples())}, got {name!r}")
+        with resources.as_file(resources.files("fieldray") / "data" / "scenes" /
+                               f"{name}.toml") as p:
+            return cls.load(p)
+
+    @classmethod
+    def _from_dict(cls, d: dict, base: str) -> Scene:
+        from . import io
+
+        def grid_of(spec, what):
+            if isinstance(spec, dict):
+                if "file" not in spec:
+                    raise ValueError(f"{what}: expected a number or {{ file = ... }}")
+                return io.load(os.path.join(base, spec["file"]))
+            return spec
+
+        m = d["medium"]
+        ix = dict(m.get("index", {"kind": "constant", "n": 1.0}))
+        kind = ix.pop("kind", "constant")
+        if kind == "grid":
+            index = GridIndex(io.load(os.path.join(base, ix.pop("file"))), **ix)
+        elif kind in _INDEX:
+            index = _INDEX[kind](**ix)
+        else:
+            raise ValueError(f"medium.index.kind: expected one of "
+                             f"{', '.join([*_INDEX, 'grid'])}, got {kind!r}")
+        medium = Medium(index, sigma_a=grid_of(m.get("sigma_a", 0.0), "sigma_a"),
+                        sigma_s=grid_of(m.get("sigma_s", 1.0), "sigma_s"),
+                        phase=m.get("phase", "hg"), g=m.get("g", 0.0),
+                        bounds=tuple(tuple(b) for b in m["bounds"]))
+        li = dict(d["light"])
+        emission = li.pop("emission", None)
+        lkind = li.pop("kind", "point")
+        if lkind not in ("point", "beam"):
+            raise ValueError(f"light.kind: expected point or beam, got {lkind!r}")
+        light = PointLight(**li) if lkind == "point" else Beam(**li)
+        if emission is not None:
+            e = dict(emission)
+            ekind = e.pop("kind", "pulse")
+            if ekind not in ("pulse", "step"):
+                raise ValueError(f"light.emission.kind: expected pulse or step, got {ekind!r}")
+            emission = Pulse(**e) if ekind == "pulse" else Step(**e)
+        cam, r = d.get("camera", {}), dict(d.get("render", {}))
+        times = r.pop("time", None)
+        if times is not None:
+            t0, t1, n = times
+            times = np.linspace(float(t0), float(t1), int(n))
+        return cls(medium, light, emission=emission, times=times,
+                   **{k: tuple(v) if isinstance(v, list) else v for k, v in cam.items()}, **r)
+
+    def render(self, callback=None) -> np.ndarray:
+        """Trace and gather: ``(h, w)`` (or ``(times, h, w)``) float32.
+        ``callback(pass, image)`` after each pass (progressive radii when
+        ``passes > 1``); returning False stops."""
+        view = dict(eye=self.eye, target=self.target, up=self.up, fov=self.fov, size=self.size,
+                    times=self.times, emission=self.emission, basic=self.basic)
+        img, _ = render_progressive(self.medium, self.light, passes=self.passes,
+                                    photons=self.photons, radius=self.radius,
+                                    max_bounces=self.max_bounces, seed=self.seed,
+                                    callback=callback, **view)
+        return img
 
