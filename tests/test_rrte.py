@@ -273,3 +273,21 @@ def test_scenes_load_from_files_and_the_command_renders_them(tmp_path):
     (tmp_path / "broken.toml").write_text("[medium\n")
     bad = run(str(tmp_path / "broken.toml"), "-o", str(tmp_path / "b.png"))
     assert bad.returncode != 0 and "not a readable scene" in bad.stderr
+
+
+@pytest.mark.parametrize("light", [R.SpotLight((0, 0, 0.9), (0, 0, -1), angle=25.0),
+                                   R.AreaLight((0, 0, 0.9), (0, 0, -1), radius=0.3),
+                                   R.ParallelLight((0, 0, -1), (0, 0, 0.9), radius=0.3)])
+def test_spot_area_and_parallel_lights_light_what_they_face(light):
+    m = R.Medium(R.ConstantIndex(1.0), sigma_a=1.0, sigma_s=0.0,
+                 bounds=((-1, -1, -1), (1, 1, 1)))
+    p = R.trace_photons(m, light, photons=5000, seed=3)
+    assert len(p.flux) > 0 and np.all(p.positions[:, 2] < 0.9)
+    r = np.hypot(p.positions[:, 0], p.positions[:, 1])
+    depth = 0.9 - p.positions[:, 2]
+    if isinstance(light, R.SpotLight):
+        assert np.all(r <= depth * np.tan(np.radians(25.0)) + 1e-9)
+    elif isinstance(light, R.ParallelLight):
+        assert np.all(r <= 0.3 + 1e-9)
+    else:  # a Lambertian disc reaches beyond its rim
+        assert np.any(r > 0.3)

@@ -330,6 +330,54 @@ class Beam:
                 float(self.power))
 
 
+@dataclass(frozen=True)
+class SpotLight:
+    """From ``position``, uniformly within the cone of half-angle ``angle``
+    degrees about ``direction``."""
+
+    position: tuple = (0.0, 0.0, 0.0)
+    direction: tuple = (0.0, 0.0, -1.0)
+    angle: float = 20.0
+    power: float = 1.0
+
+    def _native(self):
+        return ("spot", _vec(self.position, "position"), _vec(self.direction, "direction"),
+                float(np.radians(number(self.angle, "angle", 0.0, 180.0, lo_open=True))),
+                float(self.power))
+
+
+@dataclass(frozen=True)
+class AreaLight:
+    """A Lambertian disc of ``radius`` about ``center`` facing ``normal``."""
+
+    center: tuple = (0.0, 0.0, 0.0)
+    normal: tuple = (0.0, 0.0, -1.0)
+    radius: float = 0.5
+    power: float = 1.0
+
+    def _native(self):
+        return ("area", _vec(self.center, "center"), _vec(self.normal, "normal"),
+                float(self.radius), float(self.power))
+
+
+@dataclass(frozen=True)
+class ParallelLight:
+    """Parallel light along ``direction`` through the disc of ``radius``
+    about ``center`` (sunlight through an aperture)."""
+
+    direction: tuple = (0.0, 0.0, -1.0)
+    center: tuple = (0.0, 0.0, 0.0)
+    radius: float = 1.0
+    power: float = 1.0
+
+    def _native(self):
+        return ("parallel", _vec(self.center, "center"), _vec(self.direction, "direction"),
+                float(self.radius), float(self.power))
+
+
+LIGHTS = (PointLight, Beam, SpotLight, AreaLight, ParallelLight)
+
+
 @dataclass
 class Photons:
     """Stored photons (interactions with the medium): ``positions`` and the
@@ -364,16 +412,18 @@ def _medium_args(medium: Medium):
 
 def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
                   max_bounces: int = 64, seed: int = 0) -> Photons:
-    """Trace ``photons`` photon paths from ``light`` (:class:`PointLight` or
-    :class:`Beam`) through ``medium``: curved by the index (RK4 steps of
+    """Trace ``photons`` photon paths from ``light`` (:class:`PointLight`,
+    :class:`Beam`, :class:`SpotLight`, :class:`AreaLight` or
+    :class:`ParallelLight`) through ``medium``: curved by the index (RK4 steps of
     ``step``, default 1/200 of the box's diagonal), interacting where delta
     tracking against the largest ``σt`` says so, scattering by the phase
     function or absorbed by Russian roulette, at most ``max_bounces``
     scatterings. The same photons for any number of threads (one random
     stream per photon from ``seed``)."""
     args = _medium_args(medium)
-    if not isinstance(light, (PointLight, Beam)):
-        raise TypeError(f"light: expected a PointLight or a Beam, got {type(light).__name__}")
+    if not isinstance(light, LIGHTS):
+        raise TypeError(f"light: expected one of {', '.join(c.__name__ for c in LIGHTS)}, got "
+                        f"{type(light).__name__}")
     if step is None:
         step = _diagonal(medium) / 200
     pos, dirs, flux, opl, bounce = _native.rrte_photons(
@@ -605,9 +655,11 @@ class Scene:
         li = dict(d["light"])
         emission = li.pop("emission", None)
         lkind = li.pop("kind", "point")
-        if lkind not in ("point", "beam"):
-            raise ValueError(f"light.kind: expected point or beam, got {lkind!r}")
-        light = PointLight(**li) if lkind == "point" else Beam(**li)
+        kinds = {"point": PointLight, "beam": Beam, "spot": SpotLight, "area": AreaLight,
+                 "parallel": ParallelLight}
+        if lkind not in kinds:
+            raise ValueError(f"light.kind: expected one of {', '.join(kinds)}, got {lkind!r}")
+        light = kinds[lkind](**li)
         if emission is not None:
             e = dict(emission)
             ekind = e.pop("kind", "pulse")

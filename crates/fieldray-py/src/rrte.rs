@@ -276,9 +276,67 @@ type PhotonArrays<'py> = (
     Bound<'py, PyArray1<u32>>,
 );
 
+/// A light as the Python layer passes it: `("point", position, power)`,
+/// `("beam", origin, direction, power)`, `("spot", position, direction,
+/// angle, power)`, `("area", center, normal, radius, power)` or
+/// `("parallel", center, direction, radius, power)` (angles in radians).
+fn light_of(light: &Bound<'_, PyAny>) -> PyResult<Light> {
+    let bad = || {
+        PyValueError::new_err(
+            "light: expected ('point', position, power), ('beam', origin, direction, power), \
+             ('spot', position, direction, angle, power), ('area', center, normal, radius, \
+             power) or ('parallel', center, direction, radius, power)",
+        )
+    };
+    let kind: String = light
+        .get_item(0)
+        .and_then(|k| k.extract())
+        .map_err(|_| bad())?;
+    type Five = (String, [f64; 3], [f64; 3], f64, f64);
+    Ok(match kind.as_str() {
+        "point" => {
+            let (_, position, power): (String, [f64; 3], f64) =
+                light.extract().map_err(|_| bad())?;
+            Light::Point { position, power }
+        }
+        "beam" => {
+            let (_, origin, direction, power): (String, [f64; 3], [f64; 3], f64) =
+                light.extract().map_err(|_| bad())?;
+            Light::Beam {
+                origin,
+                direction,
+                power,
+            }
+        }
+        "spot" | "area" | "parallel" => {
+            let (_, a, b, c, power): Five = light.extract().map_err(|_| bad())?;
+            match kind.as_str() {
+                "spot" => Light::Spot {
+                    position: a,
+                    direction: b,
+                    angle: c,
+                    power,
+                },
+                "area" => Light::Area {
+                    center: a,
+                    normal: b,
+                    radius: c,
+                    power,
+                },
+                _ => Light::Directional {
+                    center: a,
+                    direction: b,
+                    radius: c,
+                    power,
+                },
+            }
+        }
+        _ => return Err(bad()),
+    })
+}
+
 /// Trace photons: `(positions (N, 3), directions (N, 3), flux (N,), optical
-/// path lengths (N,), bounces (N,))`. `light` is `("point", position,
-/// power)` or `("beam", origin, direction, power)`.
+/// path lengths (N,), bounces (N,))`; `light` as for [`light_of`].
 #[pyfunction]
 #[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, light,
                     photons, step, max_bounces, seed))]
@@ -305,32 +363,7 @@ pub fn rrte_photons<'py>(
         (phase_name, g),
         bounds,
     )?;
-    let bad = || {
-        PyValueError::new_err(
-            "light: expected ('point', position, power) or ('beam', origin, direction, power)",
-        )
-    };
-    let kind_of: String = light
-        .get_item(0)
-        .and_then(|k| k.extract())
-        .map_err(|_| bad())?;
-    let light = match kind_of.as_str() {
-        "point" => {
-            let (_, position, power): (String, [f64; 3], f64) =
-                light.extract().map_err(|_| bad())?;
-            Light::Point { position, power }
-        }
-        "beam" => {
-            let (_, origin, direction, power): (String, [f64; 3], [f64; 3], f64) =
-                light.extract().map_err(|_| bad())?;
-            Light::Beam {
-                origin,
-                direction,
-                power,
-            }
-        }
-        _ => return Err(bad()),
-    };
+    let light = light_of(light)?;
     let opts = PhotonOptions {
         photons,
         step,

@@ -11,7 +11,7 @@
 //! Every photon draws from its own random stream (seed, photon index), so
 //! the photon map is the same for any number of threads.
 
-use super::index::{norm, scale, IndexField, Sampled, P3};
+use super::index::{add, norm, scale, IndexField, Sampled, P3};
 use super::path::step_rk4;
 use crate::cancel::Cancel;
 use crate::geometry::V3;
@@ -93,6 +93,188 @@ pub enum Light {
         direction: P3,
         power: f64,
     },
+    /// A spot light: from a point, uniformly within the cone of half-angle
+    /// `angle` (radians) about `direction`.
+    Spot {
+        position: P3,
+        direction: P3,
+        angle: f64,
+        power: f64,
+    },
+    /// A Lambertian disc of `radius` facing `normal` (cosine-weighted
+    /// directions about it).
+    Area {
+        center: P3,
+        normal: P3,
+        radius: f64,
+        power: f64,
+    },
+    /// Parallel light along `direction` through a disc of `radius` about
+    /// `center` (sunlight through an aperture).
+    Directional {
+        center: P3,
+        direction: P3,
+        radius: f64,
+        power: f64,
+    },
+}
+
+/// Two unit vectors completing the unit `d` to an orthonormal basis.
+fn basis(d: P3) -> (P3, P3) {
+    let a = if d[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let u = cross(a, d);
+    let u = scale(u, 1.0 / norm(u));
+    (u, cross(d, u))
+}
+
+fn cross(a: P3, b: P3) -> P3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// The direction at polar `cos` and azimuth `phi` about the unit `d`.
+fn about(d: P3, cos: f64, phi: f64) -> P3 {
+    let (u, v) = basis(d);
+    let sin = (1.0 - cos * cos).max(0.0).sqrt();
+    let w = add(scale(u, sin * phi.cos()), scale(v, sin * phi.sin()));
+    add(w, scale(d, cos))
+}
+
+/// A point uniform on the disc of `radius` about `c` perpendicular to `d`.
+fn on_disc(c: P3, d: P3, radius: f64, u1: f64, u2: f64) -> P3 {
+    let (u, v) = basis(d);
+    let (r, phi) = (radius * u1.sqrt(), 2.0 * std::f64::consts::PI * u2);
+    add(c, add(scale(u, r * phi.cos()), scale(v, r * phi.sin())))
+}
+
+impl Light {
+    fn validate(&self) -> Result<()> {
+        let (at, power) = match *self {
+            Light::Point { position, power } => (position, power),
+            Light::Beam { origin, power, .. } => (origin, power),
+            Light::Spot {
+                position,
+                angle,
+                power,
+                ..
+            } => {
+                ensure_value!(
+                    angle > 0.0 && angle <= std::f64::consts::PI,
+                    "angle",
+                    "a cone half-angle in (0, 180] degrees",
+                    angle.to_degrees()
+                );
+                (position, power)
+            }
+            Light::Area {
+                center,
+                radius,
+                power,
+                ..
+            }
+            | Light::Directional {
+                center,
+                radius,
+                power,
+                ..
+            } => {
+                ensure_value!(
+                    radius.is_finite() && radius > 0.0,
+                    "radius",
+                    "a positive radius",
+                    radius
+                );
+                (center, power)
+            }
+        };
+        let dir = match *self {
+            Light::Point { .. } => [0.0, 0.0, 1.0],
+            Light::Beam { direction, .. }
+            | Light::Spot { direction, .. }
+            | Light::Directional { direction, .. } => direction,
+            Light::Area { normal, .. } => normal,
+        };
+        ensure_value!(
+            norm(dir) > 0.0 && dir.iter().all(|c| c.is_finite()),
+            "direction",
+            "a finite, non-zero direction",
+            format!("{dir:?}")
+        );
+        ensure_value!(
+            at.iter().all(|c| c.is_finite()),
+            "light",
+            "a finite position",
+            format!("{at:?}")
+        );
+        ensure_value!(
+            power.is_finite() && power > 0.0,
+            "power",
+            "a positive power",
+            power
+        );
+        Ok(())
+    }
+
+    fn power(&self) -> f64 {
+        match *self {
+            Light::Point { power, .. }
+            | Light::Beam { power, .. }
+            | Light::Spot { power, .. }
+            | Light::Area { power, .. }
+            | Light::Directional { power, .. } => power,
+        }
+    }
+
+    /// A photon's start and unit direction.
+    fn emit(&self, rng: &mut Stream) -> (P3, P3) {
+        let two_pi = 2.0 * std::f64::consts::PI;
+        let mut u = || rng.next_f32() as f64;
+        let unit = |d: P3| scale(d, 1.0 / norm(d));
+        match *self {
+            Light::Point { position, .. } => {
+                let cos = 1.0 - 2.0 * u();
+                (position, about([0.0, 0.0, 1.0], cos, two_pi * u()))
+            }
+            Light::Beam {
+                origin, direction, ..
+            } => (origin, unit(direction)),
+            Light::Spot {
+                position,
+                direction,
+                angle,
+                ..
+            } => {
+                let cos = 1.0 - u() * (1.0 - angle.cos());
+                (position, about(unit(direction), cos, two_pi * u()))
+            }
+            Light::Area {
+                center,
+                normal,
+                radius,
+                ..
+            } => {
+                let n = unit(normal);
+                let p = on_disc(center, n, radius, u(), u());
+                (p, about(n, u().sqrt(), two_pi * u())) // cos-weighted: cos = sqrt(u)
+            }
+            Light::Directional {
+                center,
+                direction,
+                radius,
+                ..
+            } => {
+                let d = unit(direction);
+                (on_disc(center, d, radius, u(), u()), d)
+            }
+        }
+    }
 }
 
 /// A stored photon: an interaction of a photon path with the medium.
@@ -139,36 +321,9 @@ pub fn trace_photons(
         "a positive step",
         opts.step
     );
-    let (start, power) = match *light {
-        Light::Point { position, power } => (position, power),
-        Light::Beam {
-            origin,
-            direction,
-            power,
-        } => {
-            ensure_value!(
-                norm(direction) > 0.0 && direction.iter().all(|c| c.is_finite()),
-                "direction",
-                "a finite, non-zero direction",
-                format!("{direction:?}")
-            );
-            (origin, power)
-        }
-    };
-    ensure_value!(
-        start.iter().all(|c| c.is_finite()),
-        "light",
-        "a finite position",
-        format!("{start:?}")
-    );
-    ensure_value!(
-        power.is_finite() && power > 0.0,
-        "power",
-        "a positive power",
-        power
-    );
+    light.validate()?;
     let majorant = medium.sigma_a.max() + medium.sigma_s.max();
-    let flux = power / opts.photons as f64;
+    let flux = light.power() / opts.photons as f64;
     let chunks: Vec<Vec<Photon>> = (0..opts.photons)
         .into_par_iter()
         .map(|i| {
@@ -176,15 +331,7 @@ pub fn trace_photons(
                 cancel.check()?;
             }
             let mut rng = Stream::new(opts.seed, i as u64);
-            let dir = match *light {
-                Light::Point { .. } => {
-                    let cos = 1.0 - 2.0 * rng.next_f32() as f64;
-                    let phi = 2.0 * std::f64::consts::PI * rng.next_f32() as f64;
-                    let sin = (1.0 - cos * cos).max(0.0).sqrt();
-                    [sin * phi.cos(), sin * phi.sin(), cos]
-                }
-                Light::Beam { direction, .. } => scale(direction, 1.0 / norm(direction)),
-            };
+            let (start, dir) = light.emit(&mut rng);
             Ok(walk(medium, start, dir, flux, majorant, opts, &mut rng))
         })
         .collect::<Result<_>>()?;
@@ -255,6 +402,7 @@ fn walk(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::rrte::index::dot;
     use crate::rrte::{trace, Method, Trace};
 
     fn medium(index: IndexField, sa: Coefficient, ss: Coefficient) -> Medium {
@@ -412,5 +560,52 @@ mod tests {
         };
         let e = trace_photons(&m, &light, &opts(10), &Cancel::new()).unwrap_err();
         assert!(e.to_string().contains("sigma_a"), "{e}");
+    }
+
+    #[test]
+    fn lights_emit_from_where_and_whither_they_should() {
+        let mut rng = Stream::new(1, 2);
+        let d = [0.0, 0.6, 0.8];
+        let spot = Light::Spot {
+            position: [1.0, 2.0, 3.0],
+            direction: d,
+            angle: 0.3,
+            power: 1.0,
+        };
+        let area = Light::Area {
+            center: [0.0; 3],
+            normal: [0.0, 0.0, 2.0],
+            radius: 0.5,
+            power: 1.0,
+        };
+        let sun = Light::Directional {
+            center: [0.0, 0.0, 5.0],
+            direction: [1.0, 0.0, -1.0],
+            radius: 2.0,
+            power: 1.0,
+        };
+        let (mut mean_cos, n) = (0.0, 20_000);
+        for _ in 0..n {
+            let (p, w) = spot.emit(&mut rng);
+            assert_eq!(p, [1.0, 2.0, 3.0]);
+            assert!(dot(w, d) >= 0.3f64.cos() - 1e-9 && (norm(w) - 1.0).abs() < 1e-12);
+            let (p, w) = area.emit(&mut rng);
+            assert!(p[2] == 0.0 && norm(p) <= 0.5 + 1e-12 && w[2] >= 0.0);
+            mean_cos += w[2] / n as f64;
+            let (p, w) = sun.emit(&mut rng);
+            let axis = scale([1.0, 0.0, -1.0], 0.5f64.sqrt());
+            assert!((dot(w, axis) - 1.0).abs() < 1e-12);
+            let off = [p[0], p[1], p[2] - 5.0];
+            assert!(dot(off, axis).abs() < 1e-9 && norm(off) <= 2.0 + 1e-9);
+        }
+        // A Lambertian emitter: E[cos] = 2/3.
+        assert!((mean_cos - 2.0 / 3.0).abs() < 0.01, "{mean_cos}");
+        let bad = Light::Spot {
+            position: [0.0; 3],
+            direction: d,
+            angle: 0.0,
+            power: 1.0,
+        };
+        assert!(bad.validate().unwrap_err().to_string().contains("angle"));
     }
 }
