@@ -291,3 +291,15 @@ def test_spot_area_and_parallel_lights_light_what_they_face(light):
         assert np.all(r <= 0.3 + 1e-9)
     else:  # a Lambertian disc reaches beyond its rim
         assert np.any(r > 0.3)
+
+
+def test_the_same_photons_and_image_for_any_thread_count():
+    m = R.Medium(R.LuneburgLens(radius=0.8), sigma_a=0.1, sigma_s=0.6, phase="rayleigh",
+                 bounds=((-1, -1, -1), (1, 1, 1)))
+    a = R.trace_photons(m, R.SpotLight((0, 0, 0.95), (0, 0, -1), 30), photons=3000, threads=1)
+    b = R.trace_photons(m, R.SpotLight((0, 0, 0.95), (0, 0, -1), 30), photons=3000, threads=2)
+    assert np.array_equal(a.positions, b.positions)
+    view = dict(eye=(0, -4, 0), target=(0, 0, 0), size=(16, 12), radius=0.1)
+    assert np.array_equal(R.render(m, a, **view, threads=1), R.render(m, a, **view, threads=2))
+    with pytest.raises(ValueError, match="threads"):
+        R.trace_photons(m, R.PointLight(), photons=10, threads=0)

@@ -457,6 +457,7 @@ def rrte_photons(
     step: float,
     max_bounces: int,
     seed: int,
+    threads: int | None = None,
 ) -> tuple[
     _Array2[np.float64],
     _Array2[np.float64],
@@ -485,5 +486,6 @@ def rrte_render(
     basic: bool,
     times: Sequence[float] | None = None,
     emission: tuple[str, float, float] | None = None,
+    threads: int | None = None,
 ) -> _ArrayN[np.float32]: ...
 

@@ -963,7 +963,7 @@ def cmd_rrte(args) -> int:
         raise ValueError("scene: give a scene file or --example NAME (one of "
                          f"{', '.join(rrte.examples())})")
     scene = rrte.Scene.example(args.example) if args.example else rrte.Scene.load(args.scene)
-    for name in ("photons", "passes", "radius", "seed"):
+    for name in ("photons", "passes", "radius", "seed", "threads"):
         if getattr(args, name) is not None:
             setattr(scene, name, getattr(args, name))
     if args.size is not None:
@@ -983,8 +983,23 @@ def cmd_rrte(args) -> int:
     note_ = f"{scene.photons} photons x {scene.passes} pass(es), {w}x{h}" + \
         (f", {len(scene.times)} frames" if transient else "")
     t0 = time.perf_counter()
+    done = []  # (passes, the average so far): what Ctrl-C keeps
+
+    def progress(k, image):
+        done[:] = [(k, image)]
+        bar.update()
+
     with _bar(args, total=scene.passes, desc="rrte", unit="pass") as bar:
-        img = scene.render(callback=lambda k, image: bar.update())
+        try:
+            img = scene.render(callback=progress)
+        except KeyboardInterrupt:
+            if not done:
+                print("interrupted before the first pass ended: nothing written",
+                      file=sys.stderr)
+                return 130
+            k, img = done[0]
+            print(f"interrupted: writing the average of the {k} pass(es) done",
+                  file=sys.stderr)
     seconds = time.perf_counter() - t0
     frames = img if transient else img[None]
     peak = float(np.percentile(frames, 99.5)) if frames.max() > 0 else 1.0
@@ -1277,6 +1292,7 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--time", type=_time_range, metavar="T0:T1:N",
                     help="transient frames at N camera times from T0 to T1 seconds")
     rr.add_argument("--seed", type=_int(0))
+    _add_threads(rr)
     rr.add_argument("--preview", help="an animated .gif/.mp4 of the frames")
     rr.add_argument("--fps", type=_float(0.0, lo_open=True), default=6.0)
     rr.add_argument("--exposure", type=_float(0.0, lo_open=True), default=0.9,

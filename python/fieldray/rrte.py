@@ -411,7 +411,7 @@ def _medium_args(medium: Medium):
 
 
 def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
-                  max_bounces: int = 64, seed: int = 0) -> Photons:
+                  max_bounces: int = 64, seed: int = 0, threads: int | None = None) -> Photons:
     """Trace ``photons`` photon paths from ``light`` (:class:`PointLight`,
     :class:`Beam`, :class:`SpotLight`, :class:`AreaLight` or
     :class:`ParallelLight`) through ``medium``: curved by the index (RK4 steps of
@@ -419,7 +419,8 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     tracking against the largest ``σt`` says so, scattering by the phase
     function or absorbed by Russian roulette, at most ``max_bounces``
     scatterings. The same photons for any number of threads (one random
-    stream per photon from ``seed``)."""
+    stream per photon from ``seed``). ``threads``: worker threads
+    (default: ``FIELDRAY_THREADS`` or all cores)."""
     args = _medium_args(medium)
     if not isinstance(light, LIGHTS):
         raise TypeError(f"light: expected one of {', '.join(c.__name__ for c in LIGHTS)}, got "
@@ -429,9 +430,13 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     pos, dirs, flux, opl, bounce = _native.rrte_photons(
         *args, light._native(), int(number(photons, "photons", 1)),
         float(number(step, "step", 0.0, lo_open=True)),
-        int(number(max_bounces, "max_bounces", 0)), int(seed))
+        int(number(max_bounces, "max_bounces", 0)), int(seed), _threads(threads))
     return Photons(np.asarray(pos), np.asarray(dirs), np.asarray(flux), np.asarray(opl),
                    np.asarray(bounce))
+
+
+def _threads(threads):
+    return None if threads is None else int(number(threads, "threads", 1))
 
 
 def _diagonal(medium: Medium) -> float:
@@ -464,7 +469,7 @@ class Step:
 def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
            fov: float = 40.0, size=(256, 256), radius: float | None = None,
            step: float | None = None, basic: bool = True, times=None,
-           emission=None) -> np.ndarray:
+           emission=None, threads: int | None = None) -> np.ndarray:
     """The in-scattered radiance ``photons`` estimate, seen from a pinhole
     camera at ``eye`` looking at ``target`` (vertical field of view ``fov``
     degrees, ``size = (width, height)``): a float32 ``(height, width)``
@@ -510,7 +515,7 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
         np.ascontiguousarray(photons.optical, np.float64),
         (eye, _vec(target, "target"), _vec(up, "up"), float(number(fov, "fov"))), (w, h),
         float(radius), float(step), reach, bool(basic), times,
-        None if emission is None else emission._native())
+        None if emission is None else emission._native(), _threads(threads))
     return np.asarray(img)
 
 
@@ -535,7 +540,7 @@ def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 10
     total, radii = None, []
     for k in range(1, passes + 1):
         ph = trace_photons(medium, light, photons=photons, max_bounces=max_bounces,
-                           seed=int(seed) * 1_000_003 + k)
+                           seed=int(seed) * 1_000_003 + k, threads=view.get("threads"))
         img = render(medium, ph, radius=float(np.sqrt(r2)), **view)
         total = img.astype(np.float64) if total is None else total + img
         radii.append(float(np.sqrt(r2)))
@@ -582,6 +587,7 @@ class Scene:
     times: object = None
     emission: object = None
     seed: int = 0
+    threads: int | None = None
 
     @classmethod
     def load(cls, path) -> Scene:
@@ -679,7 +685,8 @@ class Scene:
         ``callback(pass, image)`` after each pass (progressive radii when
         ``passes > 1``); returning False stops."""
         view = dict(eye=self.eye, target=self.target, up=self.up, fov=self.fov, size=self.size,
-                    times=self.times, emission=self.emission, basic=self.basic)
+                    times=self.times, emission=self.emission, basic=self.basic,
+                    threads=self.threads)
         img, _ = render_progressive(self.medium, self.light, passes=self.passes,
                                     photons=self.photons, radius=self.radius,
                                     max_bounces=self.max_bounces, seed=self.seed,

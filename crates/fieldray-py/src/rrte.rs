@@ -1,7 +1,7 @@
 //! Bindings of `fieldray::rrte`: index fields, curved light paths, photon
 //! tracing and the beam gathering of images.
 
-use crate::kernel::{run_kernel, to_pyerr};
+use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::illum::phase::Phase;
 use fieldray::rrte::{
     self, trace_photons, Coefficient, Emission, Gather, GridIndex, IndexField, Light, Medium,
@@ -339,7 +339,7 @@ fn light_of(light: &Bound<'_, PyAny>) -> PyResult<Light> {
 /// path lengths (N,), bounces (N,))`; `light` as for [`light_of`].
 #[pyfunction]
 #[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, light,
-                    photons, step, max_bounces, seed))]
+                    photons, step, max_bounces, seed, threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_photons<'py>(
     py: Python<'py>,
@@ -356,6 +356,7 @@ pub fn rrte_photons<'py>(
     step: f64,
     max_bounces: u32,
     seed: u64,
+    threads: Option<usize>,
 ) -> PyResult<PhotonArrays<'py>> {
     let medium = medium(
         (kind, &params, grid),
@@ -370,7 +371,10 @@ pub fn rrte_photons<'py>(
         max_bounces,
         seed,
     };
-    let map = run_kernel(py, None, |c| trace_photons(&medium, &light, &opts, c))?;
+    let pool = make_pool(threads)?;
+    let map = run_kernel(py, pool.as_ref(), |c| {
+        trace_photons(&medium, &light, &opts, c)
+    })?;
     let n = map.len();
     let pos: Vec<f64> = map.iter().flat_map(|p| p.position).collect();
     let dir: Vec<f64> = map.iter().flat_map(|p| p.direction).collect();
@@ -388,7 +392,7 @@ pub fn rrte_photons<'py>(
 #[pyfunction]
 #[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, positions,
                     directions, flux, optical, camera, size, radius, step, length, basic,
-                    times=None, emission=None))]
+                    times=None, emission=None, threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_render<'py>(
     py: Python<'py>,
@@ -412,6 +416,7 @@ pub fn rrte_render<'py>(
     basic: bool,
     times: Option<Vec<f64>>,
     emission: Option<(String, f64, f64)>,
+    threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
     let m = medium(
         (kind, &params, grid),
@@ -472,7 +477,10 @@ pub fn rrte_render<'py>(
         emission,
     };
     let frames = gather.times.len();
-    let img = run_kernel(py, None, |c| rrte::render(&m, &photons, &cam, &gather, c))?;
+    let pool = make_pool(threads)?;
+    let img = run_kernel(py, pool.as_ref(), |c| {
+        rrte::render(&m, &photons, &cam, &gather, c)
+    })?;
     let shape = if transient {
         vec![frames, size.1, size.0]
     } else {
