@@ -303,3 +303,23 @@ def test_the_same_photons_and_image_for_any_thread_count():
     assert np.array_equal(R.render(m, a, **view, threads=1), R.render(m, a, **view, threads=2))
     with pytest.raises(ValueError, match="threads"):
         R.trace_photons(m, R.PointLight(), photons=10, threads=0)
+
+
+def test_ctrl_c_keeps_the_passes_done(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "int.png"
+    p = subprocess.Popen([sys.executable, "-m", "fieldray.cli", "rrte", "--example",
+                          "sugar-laser", "-o", str(out), "--photons", "5000", "--passes", "500",
+                          "--size", "32x24"], stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and p.poll() is None:
+        time.sleep(4)  # past the first passes
+        p.send_signal(signal.SIGINT)
+        break
+    _, err = p.communicate(timeout=120)
+    assert p.returncode == 0 and out.exists(), err[-2000:]
+    assert "interrupted: writing the average of the" in err
