@@ -317,7 +317,7 @@ def test_ctrl_c_keeps_the_passes_done(tmp_path):
                           "--size", "32x24"], stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 120
     while time.time() < deadline and p.poll() is None:
-        time.sleep(4)  # past the first passes
+        time.sleep(6)  # past the import and the first passes (500 take minutes)
         p.send_signal(signal.SIGINT)
         break
     _, err = p.communicate(timeout=120)
