@@ -315,11 +315,8 @@ def test_ctrl_c_keeps_the_passes_done(tmp_path):
     p = subprocess.Popen([sys.executable, "-m", "fieldray.cli", "rrte", "--example",
                           "sugar-laser", "-o", str(out), "--photons", "5000", "--passes", "500",
                           "--size", "32x24"], stderr=subprocess.PIPE, text=True)
-    deadline = time.time() + 120
-    while time.time() < deadline and p.poll() is None:
-        time.sleep(6)  # past the import and the first passes (500 take minutes)
-        p.send_signal(signal.SIGINT)
-        break
+    time.sleep(6)  # past the import and the first passes (all 500 take minutes)
+    p.send_signal(signal.SIGINT)
     _, err = p.communicate(timeout=120)
     assert p.returncode == 0 and out.exists(), err[-2000:]
     assert "interrupted: writing the average of the" in err
