@@ -228,7 +228,7 @@ def rrte() -> None:
     _array(_native.phase_sample("rayleigh", 0.0, np.zeros(3, np.float32)), np.float32, 1)
     pos, d2, flux, opt, bounce = _native.rrte_photons(
         "constant", [1.0], None, 1.0, (np.ones((2, 2, 2)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)),
-        "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), ("point", (0.0, 0.0, 0.0), 1.0), 10,
+        "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0, ("point", (0.0, 0.0, 0.0), 1.0), 10,
         0.1, 4, 0)
     _array(pos, np.float64, 2)
     _array(d2, np.float64, 2)
@@ -236,12 +236,12 @@ def rrte() -> None:
     _array(opt, np.float64, 1)
     _array(bounce, np.uint32, 1)
     img = _native.rrte_render(
-        "constant", [1.0], None, 1.0, 1.0, "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)),
+        "constant", [1.0], None, 1.0, 1.0, "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0,
         pos, d2, flux, opt, ((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 40.0), (4, 3),
         0.2, 0.05, 8.0, True)
     _array(img, np.float32, 2)
     movie = _native.rrte_render(
-        "constant", [1.0], None, 1.0, 1.0, "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)),
+        "constant", [1.0], None, 1.0, 1.0, "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0,
         pos, d2, flux, opt, ((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 40.0), (4, 3),
         0.2, 0.05, 8.0, True, [1.0, 2.0], ("pulse", 0.0, 1.0))
     _array(movie, np.float32, 3)

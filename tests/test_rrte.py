@@ -63,7 +63,12 @@ def test_a_grid_index_bends_as_its_analytic_field_does():
     assert np.abs(a.points - b.points).max() < 1e-9
     n, gr = grid.index((0.5, 0.5, 1.0))
     assert np.allclose(gr, lin.gradient) and np.isclose(n, lin.index((0.5, 0.5, 1.0))[0])
-    assert grid.index((100.0, 0, 0))[0] == 1.0  # outside
+    # Beyond the samples: the boundary's values extended (no slope across), or a given index.
+    n_far, g_far = grid.index((100.0, 0.5, 1.0))
+    n_edge = grid.index((origin[0] + 10 * spacing[0], 0.5, 1.0))[0]
+    assert np.isclose(n_far, n_edge) and g_far[0] == 0.0 and np.isclose(g_far[1], -0.05)
+    apart = R.GridIndex(grid.values, spacing, origin, outside=1.0)
+    assert apart.index((100.0, 0, 0))[0] == 1.0
 
 
 def test_a_mirage_bends_grazing_rays_up_and_time_of_flight():
@@ -179,8 +184,7 @@ def test_a_rendered_laser_in_a_sugar_gradient_bends_and_basic_radiance_matters()
     assert right > left
     std = R.render(m, ph, eye=(0.0, -6.0, 0.0), target=(0.0, 0.0, 0.0), fov=32, size=(64, 48),
                    radius=0.05, step=0.01, basic=False)
-    # Outside the box the index is the linear field too; n at the eye:
-    n_eye = float(tank.index((0.0, -6.0, 0.0))[0])
+    n_eye = m.outside  # the eye is in the air around the tank
     n_ph = tank.index(ph.positions)[0]
     ratio = img.sum() / std.sum()
     assert n_eye ** 2 / n_ph.max() ** 2 - 1e-6 <= ratio <= n_eye ** 2 / n_ph.min() ** 2 + 1e-6
@@ -247,7 +251,12 @@ def test_scenes_load_from_files_and_the_command_renders_them(tmp_path):
     import subprocess
     import sys
 
-    assert {"sugar-laser", "light-echo"} <= set(R.examples())
+    assert {"sugar-laser", "light-echo", "mixing-cup"} <= set(R.examples())
+    cup = R.Scene.example("mixing-cup")  # n from a diffusion solve (fieldray.poisson)
+    v = cup.medium.index.values
+    assert np.isclose(v.min(), 1.333) and 1.40 < v.max() <= 1.433 + 1e-12
+    bent = R.trace(cup.medium.index, cup.light.origin, (1, 0, 0), 0.9, step=0.005).points
+    assert bent[-1, 2] < cup.light.origin[2] - 0.01 and np.ptp(bent[:, 0]) > 0.85  # down
     s = R.Scene.example("sugar-laser")
     assert isinstance(s.medium.index, R.LinearIndex) and isinstance(s.light, R.Beam)
     # The same scene as JSON, smaller, rendered through the API.

@@ -1279,7 +1279,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "light. Scenes are TOML files ([medium], [light], [camera], [render]; "
                         "see --example).")
     rr.add_argument("scene", nargs="?", help="a scene file (.toml or .json)")
-    rr.add_argument("--example", help="a shipped scene instead: sugar-laser, light-echo")
+    rr.add_argument("--example", help="a shipped scene instead: sugar-laser, light-echo, "
+                    "mixing-cup")
     rr.add_argument("-o", "--output", required=True,
                     help=".png/.jpg/.tif (auto exposure), .exr (linear) or .npy (the "
                     "radiance array; (t, h, w) with --time)")

@@ -203,11 +203,14 @@ class GridIndex(IndexField):
     """Indices sampled on a grid: ``values[z, y, x]`` (an array or a
     ``fieldray.Volume``, whose spacing and origin are used when not given)
     with sample ``[k, j, i]`` at ``origin + (i, j, k) * spacing``; trilinear
-    in between, ``outside`` beyond the samples."""
+    in between. Beyond the samples: by default the boundary's values
+    extended (a continuous field, as the ray equation assumes), else the
+    index ``outside`` (a jump there is not refracted: the ray equation has
+    no gradient at a jump, and surfaces are not built yet)."""
 
     kind = "grid"
 
-    def __init__(self, values, spacing=None, origin=None, outside: float = 1.0):
+    def __init__(self, values, spacing=None, origin=None, outside: float | None = None):
         from .volume import Volume
 
         if isinstance(values, Volume):
@@ -221,10 +224,12 @@ class GridIndex(IndexField):
         self.values = a
         self.spacing = _vec((1.0, 1.0, 1.0) if spacing is None else spacing, "spacing")
         self.origin = _vec((0.0, 0.0, 0.0) if origin is None else origin, "origin")
-        self.outside = number(outside, "outside", 0.0, lo_open=True)
+        self.outside = None if outside is None else number(outside, "outside", 0.0,
+                                                            lo_open=True)
 
     def _native(self):
-        return "grid", [*self.origin, *self.spacing, self.outside], self.values
+        beyond = float("nan") if self.outside is None else self.outside
+        return "grid", [*self.origin, *self.spacing, beyond], self.values
 
 
 @dataclass
@@ -296,7 +301,10 @@ class Medium:
     coefficients ``sigma_a``, ``sigma_s`` per world unit (numbers, or grids:
     a ``fieldray.Volume`` or ``(values[z, y, x], origin, spacing)``), and
     its phase function (``phase`` one of :data:`PHASES`, ``g`` the
-    Henyey–Greenstein anisotropy)."""
+    Henyey–Greenstein anisotropy). Around the box is a clear medium of
+    index ``outside`` (air: 1.0): light enters the box by Snell's law at its
+    faces, Fresnel's share of it (photons leaving the box are gone; inside,
+    the index field alone bends the light)."""
 
     index: IndexField
     sigma_a: object = 0.0
@@ -304,6 +312,7 @@ class Medium:
     phase: str = "hg"
     g: float = 0.0
     bounds: tuple = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
+    outside: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -407,7 +416,8 @@ def _medium_args(medium: Medium):
     lo, hi = (_vec(b, "bounds") for b in medium.bounds)
     return (*medium.index._native(), _coefficient(medium.sigma_a, "sigma_a"),
             _coefficient(medium.sigma_s, "sigma_s"), medium.phase,
-            float(number(medium.g, "g", -1.0, 1.0)), (lo, hi))
+            float(number(medium.g, "g", -1.0, 1.0)), (lo, hi),
+            float(number(medium.outside, "outside", 0.0, lo_open=True)))
 
 
 def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
@@ -552,13 +562,50 @@ def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 10
 
 # -- scenes: a medium, a light, a camera and the render's settings, from a file ----------------
 
-#: The example scenes shipped with fieldray (``fieldray rrte --example NAME``).
 def examples() -> list:
-    """The names of the shipped example scenes."""
+    """The names of the shipped example scenes (``fieldray rrte --example
+    NAME``): TOML files, and scenes built from fields fieldray computes."""
     from importlib import resources
 
     d = resources.files("fieldray") / "data" / "scenes"
-    return sorted(p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml"))
+    return sorted([p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml")] +
+                  list(_BUILT))
+
+
+def mixing_cup(size: int = 24) -> Scene:
+    """A cup of water with a sugar cube dissolving at its bottom: the sugar
+    concentration is the steady diffusion solution (``fieldray.poisson``:
+    Laplace's equation with the cube's surface at concentration 1, the
+    water's surface at 0 and walls that let nothing through), the index
+    ``n = 1.333 + 0.1 c`` on the grid, and a laser crossing the cup above
+    the cube bends down towards the sugar."""
+    from . import poisson as P
+
+    n = int(number(size, "size", 8))
+    z, y, x = np.indices((n, n, n)) + 0.5
+    c = (n / 2.0, n / 2.0)
+    types = np.full((n, n, n), P.FLUID, np.int8)
+    types[(x - c[0]) ** 2 + (y - c[1]) ** 2 > (0.48 * n) ** 2] = P.SOLID  # the cup's wall
+    cube = (np.abs(x - c[0]) < 0.15 * n) & (np.abs(y - c[1]) < 0.15 * n) & (z < 0.25 * n)
+    types[cube] = P.AIR
+    types[-1] = np.where(types[-1] == P.SOLID, P.SOLID, P.AIR)  # the water's surface
+    b = np.where(cube, 1.0, 0.0)
+    conc, info = P.solve(b, P.Domain(types, 1.0 / n, outside="solid"), precond="mg",
+                         rtol=1e-8)
+    if not info.converged:
+        raise RuntimeError(f"mixing_cup: the diffusion solve did not converge ({info.reason})")
+    conc = np.where(types == P.SOLID, 0.0, conc)
+    index = GridIndex(1.333 + 0.1 * np.clip(conc, 0, 1), spacing=(1.0 / n,) * 3,
+                      origin=(0.5 / n - 0.5, 0.5 / n - 0.5, 0.5 / n))
+    medium = Medium(index, sigma_a=0.05, sigma_s=0.6, phase="hg", g=0.4,
+                    bounds=((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)))
+    return Scene(medium, Beam(origin=(-0.48, 0.0, 0.42), direction=(1.0, 0.0, 0.0)),
+                 eye=(0.0, -2.6, 0.5), target=(0.0, 0.0, 0.45), fov=30.0, size=(240, 240),
+                 photons=200_000)
+
+
+#: Example scenes built by code (their fields computed when asked for).
+_BUILT = {"mixing-cup": mixing_cup}
 
 
 _INDEX = {"constant": ConstantIndex, "linear": LinearIndex, "luneburg": LuneburgLens,
@@ -629,6 +676,8 @@ class Scene:
 
         if name not in examples():
             raise ValueError(f"example: expected one of {', '.join(examples())}, got {name!r}")
+        if name in _BUILT:
+            return _BUILT[name]()
         with resources.as_file(resources.files("fieldray") / "data" / "scenes" /
                                f"{name}.toml") as p:
             return cls.load(p)
@@ -657,7 +706,8 @@ class Scene:
         medium = Medium(index, sigma_a=grid_of(m.get("sigma_a", 0.0), "sigma_a"),
                         sigma_s=grid_of(m.get("sigma_s", 1.0), "sigma_s"),
                         phase=m.get("phase", "hg"), g=m.get("g", 0.0),
-                        bounds=tuple(tuple(b) for b in m["bounds"]))
+                        bounds=tuple(tuple(b) for b in m["bounds"]),
+                        outside=m.get("outside", 1.0))
         li = dict(d["light"])
         emission = li.pop("emission", None)
         lkind = li.pop("kind", "point")

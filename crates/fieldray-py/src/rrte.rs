@@ -76,8 +76,10 @@ fn field(kind: &str, p: &[f64], grid: Option<PyReadonlyArray3<'_, f64>>) -> PyRe
                 .as_slice()
                 .map_err(|_| PyValueError::new_err("grid: expected a C-contiguous array"))?
                 .to_vec();
+            // (NaN beyond: the boundary's values extended)
+            let outside = (!p[6].is_nan()).then_some(p[6]);
             IndexField::Grid(
-                GridIndex::new([sh[2], sh[1], sh[0]], values, v3(0), v3(3), p[6])
+                GridIndex::new([sh[2], sh[1], sh[0]], values, v3(0), v3(3), outside)
                     .map_err(to_pyerr)?,
             )
         }
@@ -257,7 +259,7 @@ fn medium(
     (kind, params, grid): (&str, &[f64], Option<PyReadonlyArray3<'_, f64>>),
     (sigma_a, sigma_s): (&Bound<'_, PyAny>, &Bound<'_, PyAny>),
     (phase_name, g): (&str, f32),
-    bounds: ([f64; 3], [f64; 3]),
+    (bounds, outside): (([f64; 3], [f64; 3]), f64),
 ) -> PyResult<Medium> {
     Ok(Medium {
         index: field(kind, params, grid)?,
@@ -265,6 +267,7 @@ fn medium(
         sigma_s: coefficient(sigma_s, "sigma_s")?,
         phase: phase(phase_name, g)?,
         bounds,
+        outside,
     })
 }
 
@@ -338,8 +341,8 @@ fn light_of(light: &Bound<'_, PyAny>) -> PyResult<Light> {
 /// Trace photons: `(positions (N, 3), directions (N, 3), flux (N,), optical
 /// path lengths (N,), bounces (N,))`; `light` as for [`light_of`].
 #[pyfunction]
-#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, light,
-                    photons, step, max_bounces, seed, threads=None))]
+#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, outside,
+                    light, photons, step, max_bounces, seed, threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_photons<'py>(
     py: Python<'py>,
@@ -351,6 +354,7 @@ pub fn rrte_photons<'py>(
     phase_name: &str,
     g: f32,
     bounds: ([f64; 3], [f64; 3]),
+    outside: f64,
     light: &Bound<'py, PyAny>,
     photons: usize,
     step: f64,
@@ -362,7 +366,7 @@ pub fn rrte_photons<'py>(
         (kind, &params, grid),
         (sigma_a, sigma_s),
         (phase_name, g),
-        bounds,
+        (bounds, outside),
     )?;
     let light = light_of(light)?;
     let opts = PhotonOptions {
@@ -390,9 +394,9 @@ pub fn rrte_photons<'py>(
 /// Gather an image from photons (`positions`, `directions` `(N, 3)`,
 /// `flux (N,)`) with curved view rays: float32 `(height, width)`.
 #[pyfunction]
-#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, positions,
-                    directions, flux, optical, camera, size, radius, step, length, basic,
-                    times=None, emission=None, threads=None))]
+#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, outside,
+                    positions, directions, flux, optical, camera, size, radius, step, length,
+                    basic, times=None, emission=None, threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_render<'py>(
     py: Python<'py>,
@@ -404,6 +408,7 @@ pub fn rrte_render<'py>(
     phase_name: &str,
     g: f32,
     bounds: ([f64; 3], [f64; 3]),
+    outside: f64,
     positions: PyReadonlyArray2<'py, f64>,
     directions: PyReadonlyArray2<'py, f64>,
     flux: PyReadonlyArray1<'py, f64>,
@@ -422,7 +427,7 @@ pub fn rrte_render<'py>(
         (kind, &params, grid),
         (sigma_a, sigma_s),
         (phase_name, g),
-        bounds,
+        (bounds, outside),
     )?;
     let n = flux.len();
     if positions.shape() != [n, 3] || directions.shape() != [n, 3] || optical.len() != n {

@@ -189,7 +189,11 @@ pub fn render(
     let half = (camera.fov.to_radians() / 2.0).tan();
     let aspect = g.width as f64 / g.height as f64;
     let grid = PhotonGrid::new(photons, medium.bounds, g.radius);
-    let (n_eye, _) = medium.index.eval(camera.eye);
+    let n_eye = if medium.inside(camera.eye) {
+        medium.index.eval(camera.eye).0
+    } else {
+        medium.outside
+    };
     let frames = g.times.len().max(1);
     let plane = g.width * g.height;
     let rows: Vec<Vec<f64>> = (0..g.height)
@@ -237,17 +241,23 @@ fn cross(a: P3, b: P3) -> P3 {
 /// camera time, or one).
 fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather, sums: &mut [f64]) {
     let sigma_t = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
-    let (n0, _) = m.index.eval(eye);
-    let (mut x, mut v, mut opl) = (eye, scale(d, n0 / norm(d)), 0.0);
-    let (mut s, mut tau) = (0.0, 0.0);
-    let mut entered = false;
+    let d = scale(d, 1.0 / norm(d));
+    // From outside: straight to the box, in by Snell's law; Fresnel's
+    // transmittance scales what is seen through the face.
+    let (mut x, mut v, mut opl, mut s, share) = if m.inside(eye) {
+        (eye, scale(d, m.index.eval(eye).0), 0.0, 0.0, 1.0)
+    } else {
+        match m.enter(eye, d) {
+            Some((at, v, dist, t)) if t > 0.0 => (at, v, m.outside * dist, dist, t),
+            _ => return,
+        }
+    };
+    let mut tau = 0.0;
     let area = PI * g.radius * g.radius;
     while s < g.length {
         let h = g.step.min(g.length - s);
         let (x1, v1, opl1) = step_rk4(&m.index, x, v, opl, h);
-        let inside = inside(m, x) || inside(m, x1);
-        if inside {
-            entered = true;
+        if m.inside(x) {
             // Simpson's rule for ∫ σt over the step (the chord's midpoint).
             let mid = scale(add(x, x1), 0.5);
             let dtau = h / 6.0 * (sigma_t(x) + 4.0 * sigma_t(mid) + sigma_t(x1));
@@ -274,7 +284,7 @@ fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather, sums: &mut [
                 // unit flux), so σs φ = (σs / σt) × their density.
                 let (ss, st) = (m.sigma_s.at(p.position), sigma_t(p.position));
                 let albedo = if st > 0.0 { ss / st } else { 0.0 };
-                let mut term = p.flux * albedo * phase * trans / area;
+                let mut term = share * p.flux * albedo * phase * trans / area;
                 if g.basic {
                     let (n, _) = m.index.eval(p.position);
                     term /= n * n;
@@ -294,7 +304,7 @@ fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather, sums: &mut [
             if (-tau).exp() < 1e-6 {
                 break;
             }
-        } else if entered {
+        } else {
             break; // left the medium
         }
         (x, v, opl, s) = (x1, v1, opl1, s + h);
@@ -302,12 +312,6 @@ fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather, sums: &mut [
             break;
         }
     }
-}
-
-#[inline]
-fn inside(m: &Medium, p: P3) -> bool {
-    let (lo, hi) = m.bounds;
-    (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])
 }
 
 #[cfg(test)]
@@ -329,6 +333,7 @@ mod tests {
             sigma_s: Coefficient::Constant(ss),
             phase: Phase::HenyeyGreenstein(0.3),
             bounds: ([-3.0; 3], [3.0; 3]),
+            outside: 1.0,
         };
         let light = Light::Point {
             position: [0.0, 0.0, 0.0],
@@ -387,6 +392,7 @@ mod tests {
             sigma_s: Coefficient::Constant(0.5),
             phase: Phase::Rayleigh,
             bounds: ([-1.0; 3], [1.0; 3]),
+            outside: 1.5,
         };
         let light = Light::Beam {
             origin: [-1.0, 0.0, 0.0],

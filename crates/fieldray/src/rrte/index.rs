@@ -63,8 +63,9 @@ pub enum IndexField {
         scale: f64,
     },
     /// Samples on a grid (x fastest) with the sample `[i, j, k]` at
-    /// `origin + (i, j, k) · spacing`; trilinear in between, `outside`
-    /// beyond the samples' box (the gradient there is zero).
+    /// `origin + (i, j, k) · spacing`; trilinear in between; beyond the
+    /// samples' box the nearest boundary value (continuous, as the ray
+    /// equation needs) or a given `outside` value.
     Grid(GridIndex),
 }
 
@@ -80,17 +81,20 @@ pub struct Sampled {
     values: Vec<f64>,
     origin: P3,
     spacing: P3,
-    outside: f64,
+    /// The value beyond the samples' box; `None`: the nearest boundary
+    /// value (the field extended continuously).
+    outside: Option<f64>,
 }
 
 impl Sampled {
-    /// An index of refraction on a grid (positive values, `outside` beyond).
+    /// An index of refraction on a grid (positive values; `outside` beyond,
+    /// or with `None` the boundary's values extended).
     pub fn new(
         dims: [usize; 3],
         values: Vec<f64>,
         origin: P3,
         spacing: P3,
-        outside: f64,
+        outside: Option<f64>,
     ) -> Result<Self> {
         Self::build(dims, values, origin, spacing, outside, "index", true)
     }
@@ -103,7 +107,7 @@ impl Sampled {
         spacing: P3,
         what: &'static str,
     ) -> Result<Self> {
-        Self::build(dims, values, origin, spacing, 0.0, what, false)
+        Self::build(dims, values, origin, spacing, Some(0.0), what, false)
     }
 
     fn build(
@@ -111,7 +115,7 @@ impl Sampled {
         values: Vec<f64>,
         origin: P3,
         spacing: P3,
-        outside: f64,
+        outside: Option<f64>,
         what: &'static str,
         positive: bool,
     ) -> Result<Self> {
@@ -139,12 +143,14 @@ impl Sampled {
             "positive finite sample spacings",
             format!("{spacing:?}")
         );
-        ensure_value!(
-            outside.is_finite() && (outside > 0.0 || !positive && outside == 0.0),
-            "outside",
-            "a positive finite index beyond the grid",
-            outside
-        );
+        if let Some(o) = outside {
+            ensure_value!(
+                o.is_finite() && (o > 0.0 || !positive && o == 0.0),
+                "outside",
+                "a positive finite index beyond the grid",
+                o
+            );
+        }
         Ok(Self {
             dims,
             values,
@@ -156,7 +162,8 @@ impl Sampled {
 
     /// The largest sample (a majorant of the interpolant).
     pub fn max(&self) -> f64 {
-        self.values.iter().copied().fold(self.outside, f64::max)
+        let beyond = self.outside.unwrap_or(0.0);
+        self.values.iter().copied().fold(beyond, f64::max)
     }
 
     /// The value and the gradient of the trilinear interpolant at `p`.
@@ -164,11 +171,18 @@ impl Sampled {
         let [nx, ny, nz] = self.dims;
         let mut cell = [0usize; 3];
         let mut f = [0.0f64; 3];
+        let mut flat = [false; 3]; // beyond the box along this axis: no slope
         for a in 0..3 {
-            let u = (p[a] - self.origin[a]) / self.spacing[a];
+            let mut u = (p[a] - self.origin[a]) / self.spacing[a];
             let n = self.dims[a];
             if !(u >= 0.0 && u <= (n - 1) as f64) {
-                return (self.outside, [0.0; 3]);
+                match self.outside {
+                    Some(o) => return (o, [0.0; 3]),
+                    None => {
+                        flat[a] = true;
+                        u = u.clamp(0.0, (n - 1) as f64);
+                    }
+                }
             }
             let c = (u.floor() as usize).min(n - 2);
             cell[a] = c;
@@ -193,11 +207,16 @@ impl Sampled {
         }
         let (a, b) = (plane[0], plane[1]);
         let n = a.0 + fz * (b.0 - a.0);
-        let g = [
+        let mut g = [
             (a.1 + fz * (b.1 - a.1)) / self.spacing[0],
             (a.2 + fz * (b.2 - a.2)) / self.spacing[1],
             (b.0 - a.0) / self.spacing[2],
         ];
+        for (g, &flat) in g.iter_mut().zip(&flat) {
+            if flat {
+                *g = 0.0;
+            }
+        }
         (n, g)
     }
 }
@@ -367,7 +386,7 @@ mod tests {
                 .collect(),
             [-1.0, -1.0, -1.0],
             [1.0, 0.7, 1.1],
-            1.0,
+            Some(1.0),
         )
         .unwrap();
         let fields = [

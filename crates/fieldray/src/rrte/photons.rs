@@ -46,7 +46,9 @@ impl Coefficient {
 }
 
 /// A participating medium inside an axis-aligned box: index of refraction,
-/// absorption and scattering coefficients, phase function.
+/// absorption and scattering coefficients, phase function. Outside the box
+/// is a clear medium of index `outside` (air: 1): light enters the box by
+/// Snell's law at its faces, its share by Fresnel's equations.
 #[derive(Debug, Clone)]
 pub struct Medium {
     pub index: IndexField,
@@ -55,6 +57,21 @@ pub struct Medium {
     pub phase: Phase,
     /// The box `(lo, hi)`; photons leaving it are gone.
     pub bounds: (P3, P3),
+    pub outside: f64,
+}
+
+/// Fresnel's transmittance for unpolarized light from index `n1` into `n2`
+/// at incidence cosine `cos_i` (0 beyond the critical angle).
+pub fn fresnel_transmittance(cos_i: f64, n1: f64, n2: f64) -> f64 {
+    let cos_i = cos_i.abs().min(1.0);
+    let sin_t = n1 / n2 * (1.0 - cos_i * cos_i).max(0.0).sqrt();
+    if sin_t >= 1.0 {
+        return 0.0;
+    }
+    let cos_t = (1.0 - sin_t * sin_t).sqrt();
+    let rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t);
+    let rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
+    1.0 - 0.5 * (rs * rs + rp * rp)
 }
 
 impl Medium {
@@ -72,13 +89,53 @@ impl Medium {
             "a box (lo, hi) with lo < hi on every axis",
             format!("{lo:?}, {hi:?}")
         );
+        ensure_value!(
+            self.outside.is_finite() && self.outside > 0.0,
+            "outside",
+            "a positive index around the box",
+            self.outside
+        );
         Ok(())
     }
 
     #[inline]
-    fn inside(&self, p: P3) -> bool {
+    pub(crate) fn inside(&self, p: P3) -> bool {
         let (lo, hi) = self.bounds;
         (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])
+    }
+
+    /// A straight ray from `x` (outside) along the unit `d` into the box:
+    /// `(the entry point, v = n dx/ds inside after Snell's law, the distance
+    /// travelled, Fresnel's transmittance)`; `None` if it misses the box.
+    pub(crate) fn enter(&self, x: P3, d: P3) -> Option<(P3, P3, f64, f64)> {
+        let (lo, hi) = self.bounds;
+        let (mut t0, mut t1, mut axis) = (0.0f64, f64::INFINITY, 0usize);
+        for a in 0..3 {
+            if d[a] == 0.0 {
+                if x[a] < lo[a] || x[a] > hi[a] {
+                    return None;
+                }
+                continue;
+            }
+            let (ta, tb) = ((lo[a] - x[a]) / d[a], (hi[a] - x[a]) / d[a]);
+            let (near, far) = (ta.min(tb), ta.max(tb));
+            if near > t0 {
+                (t0, axis) = (near, a);
+            }
+            t1 = t1.min(far);
+        }
+        if t0 > t1 {
+            return None;
+        }
+        let mut at = add(x, scale(d, t0));
+        // On the face exactly (rounding must not leave it just outside).
+        at[axis] = if d[axis] > 0.0 { lo[axis] } else { hi[axis] };
+        let mut normal = [0.0; 3];
+        normal[axis] = if d[axis] > 0.0 { -1.0 } else { 1.0 };
+        let (n2, _) = self.index.eval(at);
+        let t = fresnel_transmittance(d[axis], self.outside, n2);
+        let dir = super::path::refract(d, normal, self.outside, n2);
+        Some((at, scale(dir, n2), t0, t))
     }
 }
 
@@ -349,12 +406,20 @@ fn walk(
     rng: &mut Stream,
 ) -> Vec<Photon> {
     let mut out = Vec::new();
-    if majorant <= 0.0 || !m.inside(start) {
+    if majorant <= 0.0 {
         return out;
     }
     let u01 = |rng: &mut Stream| (rng.next_f32() as f64).min(1.0 - 1e-9);
-    let (n0, _) = m.index.eval(start);
-    let (mut x, mut v, mut opl) = (start, scale(dir, n0), 0.0);
+    // From outside: straight to the box, in by Snell's law with Fresnel's
+    // share of the flux.
+    let (mut x, mut v, mut opl, flux) = if m.inside(start) {
+        (start, scale(dir, m.index.eval(start).0), 0.0, flux)
+    } else {
+        match m.enter(start, dir) {
+            Some((at, v, dist, t)) if t > 0.0 => (at, v, m.outside * dist, flux * t),
+            _ => return out,
+        }
+    };
     let mut bounce = 0u32;
     loop {
         // Delta tracking: tentative collisions at rate `majorant` along the
@@ -412,6 +477,7 @@ mod tests {
             sigma_s: ss,
             phase: Phase::HenyeyGreenstein(0.0),
             bounds: ([-50.0; 3], [50.0; 3]),
+            outside: 1.0,
         }
     }
 
@@ -607,5 +673,36 @@ mod tests {
             power: 1.0,
         };
         assert!(bad.validate().unwrap_err().to_string().contains("angle"));
+    }
+
+    #[test]
+    fn light_enters_the_box_by_snell_and_fresnel() {
+        assert!((fresnel_transmittance(1.0, 1.0, 1.5) - 0.96).abs() < 1e-12); // 1 − ((n−1)/(n+1))²
+        assert_eq!(fresnel_transmittance(1.0, 1.3, 1.3), 1.0);
+        assert_eq!(fresnel_transmittance(0.5, 1.5, 1.0), 0.0); // 60° from glass: reflected
+        let mut m = medium(
+            IndexField::Constant(1.5),
+            Coefficient::Constant(1.0),
+            Coefficient::Constant(0.0),
+        );
+        m.bounds = ([-1.0; 3], [1.0; 3]);
+        // A beam from outside at 45° onto the face z = 1: refracted to
+        // sin t = sin 45° / 1.5, its photons carrying Fresnel's share.
+        let h = 0.5f64.sqrt();
+        let light = Light::Beam {
+            origin: [-1.0, 0.0, 2.0],
+            direction: [h, 0.0, -h],
+            power: 1.0,
+        };
+        let p = trace_photons(&m, &light, &opts(2000), &Cancel::new()).unwrap();
+        let want_t = fresnel_transmittance(h, 1.0, 1.5);
+        let sin_t = h / 1.5;
+        for q in &p {
+            assert!((q.flux - want_t / 2000.0).abs() < 1e-15);
+            assert!((q.direction[0] - sin_t).abs() < 1e-9 && q.direction[2] < 0.0);
+            // On the refracted line from the entry point (0, 0, 1).
+            let depth = 1.0 - q.position[2];
+            assert!((q.position[0] - depth * sin_t / (1.0 - sin_t * sin_t).sqrt()).abs() < 1e-9);
+        }
     }
 }
