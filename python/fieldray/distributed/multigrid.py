@@ -120,7 +120,6 @@ class DistributedMultigrid:
         fine.corrected = np.asarray(slab.native.corrected())[slab.owned_cells]
         self.levels = [fine]
         # Walk down as the core does; stop at the first level to gather.
-        self.gathered = 0
         while True:
             cur = self.levels[-1]
             if all(n <= COARSEST for n in cur.shape) or len(self.levels) > MAX_LEVELS:
@@ -155,10 +154,9 @@ class DistributedMultigrid:
         dom = _native.PoissonDomain(self._as3d(whole.reshape(last.shape)), self.planar,
                                     self._sp3(last), outside, level=last.x_level)
         self.tail = _native.PoissonMultigrid(dom, self.sweeps, float(self.levels[0].spacing[-1]))
-        #: the number of grids, as the one-node hierarchy has them
+        #: the number of grids, as the one-node hierarchy has them (the first
+        #: ``gathered`` of them smoothed over the ranks)
         self.n_levels = self.gathered + self.tail.n_levels
-        #: the levels smoothed over the ranks
-        self.n_distributed = self.gathered
 
     # -- set-up -----------------------------------------------------------------
     def _types(self, lvl: _Level, z0: int, z1: int) -> np.ndarray:
