@@ -226,24 +226,30 @@ def rrte() -> None:
     _array(g, np.float64, 2)
     _array(_native.phase_eval("hg", 0.5, np.zeros(3, np.float32)), np.float32, 1)
     _array(_native.phase_sample("rayleigh", 0.0, np.zeros(3, np.float32)), np.float32, 1)
-    pos, d2, flux, opt, bounce = _native.rrte_photons(
-        "constant", [1.0], None, 1.0, (np.ones((2, 2, 2)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)),
-        "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0, ("point", (0.0, 0.0, 0.0), 1.0), 10,
-        0.1, 4, 0)
+    medium = ("constant", [1.0], None, 1.0,
+              (np.ones((2, 2, 2)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), "hg", 0.0,
+              ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0)
+    floor = (("plane", (0.0, 0.0, -1.0), (0.0, 0.0, 1.0)), ("diffuse", 0.5), None)
+    glass = (("sphere", (0.0, 0.0, 0.0), 0.3), ("dielectric", 0.0),
+             ("constant", [1.5], None, 0.0, 0.0, "hg", 0.0,
+              ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0))
+    mesh = (("mesh", np.eye(3), np.array([[0, 1, 2]], np.uint32)), ("mirror", 1.0), None)
+    scene = (medium, [floor, glass, mesh])
+    pos, d2, flux, opt, bounce, media, surf = _native.rrte_photons(
+        scene, ("point", (0.0, 0.0, 0.0), 1.0), 10, 0.1, 4, 0)
     _array(pos, np.float64, 2)
     _array(d2, np.float64, 2)
     _array(flux, np.float64, 1)
     _array(opt, np.float64, 1)
     _array(bounce, np.uint32, 1)
-    img = _native.rrte_render(
-        "constant", [1.0], None, 1.0, 1.0, "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0,
-        pos, d2, flux, opt, ((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 40.0), (4, 3),
-        0.2, 0.05, 8.0, True)
+    _array(media, np.int32, 1)
+    _array(surf, np.int32, 1)
+    cam = ((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 40.0)
+    img = _native.rrte_render(scene, pos, d2, flux, opt, media, surf, cam, (4, 3), 0.2, 0.05,
+                              8.0, True, False, 8)
     _array(img, np.float32, 2)
-    movie = _native.rrte_render(
-        "constant", [1.0], None, 1.0, 1.0, "hg", 0.0, ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0,
-        pos, d2, flux, opt, ((0.0, -3.0, 0.0), (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 40.0), (4, 3),
-        0.2, 0.05, 8.0, True, [1.0, 2.0], ("pulse", 0.0, 1.0))
+    movie = _native.rrte_render(scene, pos, d2, flux, opt, media, surf, cam, (4, 3), 0.2, 0.05,
+                                8.0, True, False, 8, [1.0, 2.0], ("pulse", 0.0, 1.0))
     _array(movie, np.float32, 3)
 
 

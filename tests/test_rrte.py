@@ -168,7 +168,10 @@ def test_a_rendered_laser_in_a_sugar_gradient_bends_and_basic_radiance_matters()
     entering level bends down; the image shows the curved beam. With n
     constant basic radiance equals the standard estimate; where the eye sits
     in air (n = 1) and the photons in the solution (n ≈ 1.4), basic radiance
-    is the standard one divided by n² at the photons."""
+    is the naive estimate (radiance conserved everywhere, the symmetric
+    BTDF at the tank's face) divided by n² at the photons. The standard
+    estimate with the correct BTDF scales by n² at the face instead: here,
+    with view rays crossing the layers level, nearly the same."""
     tank = R.LinearIndex(1.40, (0.0, 0.0, -0.08), origin=(0.0, 0.0, 0.0))
     m = R.Medium(tank, sigma_a=0.05, sigma_s=0.3, phase="hg", g=0.3,
                  bounds=((-1.5, -0.3, -1.0), (1.5, 0.3, 1.0)))
@@ -182,12 +185,15 @@ def test_a_rendered_laser_in_a_sugar_gradient_bends_and_basic_radiance_matters()
     # The brightest row drifts down across the image (the beam's curve).
     left, right = img[:, 8:16].sum(axis=1).argmax(), img[:, 48:56].sum(axis=1).argmax()
     assert right > left
-    std = R.render(m, ph, eye=(0.0, -6.0, 0.0), target=(0.0, 0.0, 0.0), fov=32, size=(64, 48),
-                   radius=0.05, step=0.01, basic=False)
+    view = dict(eye=(0.0, -6.0, 0.0), target=(0.0, 0.0, 0.0), fov=32, size=(64, 48),
+                radius=0.05, step=0.01, basic=False)
+    naive = R.render(m, ph, symmetric_btdf=True, **view)
     n_eye = m.outside  # the eye is in the air around the tank
     n_ph = tank.index(ph.positions)[0]
-    ratio = img.sum() / std.sum()
+    ratio = img.sum() / naive.sum()
     assert n_eye ** 2 / n_ph.max() ** 2 - 1e-6 <= ratio <= n_eye ** 2 / n_ph.min() ** 2 + 1e-6
+    std = R.render(m, ph, **view)
+    assert abs(img.sum() / std.sum() - 1) < 0.01
     with pytest.raises(ValueError, match="size"):
         R.render(m, ph, eye=(0, -6, 0), target=(0, 0, 0), size=(0, 5))
 

@@ -441,18 +441,20 @@ def rrte_index(
 # Phase functions: name hg, rayleigh, mie-hazy or mie-murky.
 def phase_eval(name: str, g: float, cos: _Array1[np.float32]) -> _Array1[np.float32]: ...
 def phase_sample(name: str, g: float, u: _Array1[np.float32]) -> _Array1[np.float32]: ...
-# Photons: (positions, directions, flux, optical lengths, bounces); a coefficient
-# is a number or (values [z, y, x], origin, spacing).
+# A medium: (kind, params, grid, sigma_a, sigma_s, phase, g, bounds, outside); a
+# coefficient is a number or (values [z, y, x], origin, spacing).
+_Coefficient = float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]]
+_Medium = tuple[
+    str, Sequence[float], _Array3[np.float64] | None, _Coefficient, _Coefficient, str, float,
+    tuple[Sequence[float], Sequence[float]], float,
+]
+# A scene: (medium, [(shape, (bsdf, parameter), inside medium or None)]); a shape is
+# ("plane", point, normal), ("sphere", center, radius), ("box", lo, hi) or
+# ("mesh", vertices float64 (N, 3), faces uint32 (M, 3)).
+_Scene = tuple[_Medium, Sequence[tuple[tuple[Any, ...], tuple[str, float], _Medium | None]]]
+# Photons: (positions, directions, flux, optical lengths, bounces, media, surfaces).
 def rrte_photons(
-    kind: str,
-    params: Sequence[float],
-    grid: _Array3[np.float64] | None,
-    sigma_a: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
-    sigma_s: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
-    phase_name: str,
-    g: float,
-    bounds: tuple[Sequence[float], Sequence[float]],
-    outside: float,
+    scene_parts: _Scene,
     light: tuple[Any, ...],
     photons: int,
     step: float,
@@ -465,27 +467,25 @@ def rrte_photons(
     _Array1[np.float64],
     _Array1[np.float64],
     _Array1[np.uint32],
+    _Array1[np.int32],
+    _Array1[np.int32],
 ]: ...
 def rrte_render(
-    kind: str,
-    params: Sequence[float],
-    grid: _Array3[np.float64] | None,
-    sigma_a: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
-    sigma_s: float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]],
-    phase_name: str,
-    g: float,
-    bounds: tuple[Sequence[float], Sequence[float]],
-    outside: float,
+    scene_parts: _Scene,
     positions: _Array2[np.float64],
     directions: _Array2[np.float64],
     flux: _Array1[np.float64],
     optical: _Array1[np.float64],
+    media: _Array1[np.int32],
+    surfaces: _Array1[np.int32],
     camera: tuple[Sequence[float], Sequence[float], Sequence[float], float],
     size: tuple[int, int],
     radius: float,
     step: float,
     length: float,
     basic: bool,
+    symmetric_btdf: bool,
+    max_depth: int,
     times: Sequence[float] | None = None,
     emission: tuple[str, float, float] | None = None,
     threads: int | None = None,

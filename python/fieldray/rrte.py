@@ -35,7 +35,7 @@ from TOML files (:class:`Scene`, the shipped :func:`examples`) and the
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -389,15 +389,20 @@ LIGHTS = (PointLight, Beam, SpotLight, AreaLight, ParallelLight)
 
 @dataclass
 class Photons:
-    """Stored photons (interactions with the medium): ``positions`` and the
-    unit ``directions`` they arrived from ``(N, 3)``, ``flux``, optical path
-    length ``optical`` from the light and ``bounce`` (scatterings before)."""
+    """Stored photons (interactions with media and surfaces): ``positions``
+    and the unit ``directions`` they travelled in ``(N, 3)``, ``flux``,
+    optical path length ``optical`` from the light, ``bounce`` (scatterings
+    before), ``medium`` (0 the box's medium, ``k + 1`` inside surface
+    ``k``, −1 on a surface) and ``surface`` (the surface's index, −1 in a
+    medium)."""
 
     positions: np.ndarray
     directions: np.ndarray
     flux: np.ndarray
     optical: np.ndarray
     bounce: np.ndarray
+    medium: np.ndarray = None
+    surface: np.ndarray = None
 
     @property
     def time_of_flight(self) -> np.ndarray:
@@ -405,23 +410,190 @@ class Photons:
         return self.optical / C
 
 
-def _medium_args(medium: Medium):
-    """The medium's pieces as the core reads them (checked)."""
+def _medium_args(medium: Medium, bounds=None):
+    """The medium as the core reads it (checked): ``(kind, params, grid,
+    sigma_a, sigma_s, phase, g, bounds, outside)``; ``bounds`` replaces the
+    medium's own (an interior's are its shape's)."""
     if not isinstance(medium, Medium):
         raise TypeError(f"medium: expected a fieldray.rrte.Medium, got {type(medium).__name__}")
     if not isinstance(medium.index, IndexField):
         raise TypeError("medium.index: expected a fieldray.rrte index field")
     if medium.phase not in PHASES:
         raise ValueError(f"phase: expected one of {', '.join(PHASES)}, got {medium.phase!r}")
-    lo, hi = (_vec(b, "bounds") for b in medium.bounds)
+    lo, hi = (_vec(b, "bounds") for b in (medium.bounds if bounds is None else bounds))
     return (*medium.index._native(), _coefficient(medium.sigma_a, "sigma_a"),
             _coefficient(medium.sigma_s, "sigma_s"), medium.phase,
             float(number(medium.g, "g", -1.0, 1.0)), (lo, hi),
             float(number(medium.outside, "outside", 0.0, lo_open=True)))
 
 
+# -- surfaces and their scattering -----------------------------------------------------------
+
+@dataclass(frozen=True)
+class Diffuse:
+    """Lambertian reflection of ``albedo`` (opaque)."""
+
+    albedo: float = 0.8
+
+    def _native(self, _):
+        return ("diffuse", float(number(self.albedo, "albedo", 0.0, 1.0))), None
+
+
+@dataclass(frozen=True)
+class Mirror:
+    """A perfect mirror reflecting ``reflectance`` of the light (opaque)."""
+
+    reflectance: float = 1.0
+
+    def _native(self, _):
+        return ("mirror", float(number(self.reflectance, "reflectance", 0.0, 1.0))), None
+
+
+@dataclass(frozen=True)
+class Dielectric:
+    """A refracting interface around a closed shape's interior: ``inside``
+    is the interior's index (clear glass: a number) or a :class:`Medium`
+    (a scattering, continuously refracting interior; its ``bounds`` are the
+    shape's). Fresnel's equations with the local indices on both sides,
+    smooth (``roughness = 0``) or rough (GGX's α)."""
+
+    inside: object = 1.5
+    roughness: float = 0.0
+
+    def _native(self, bounds):
+        inside = self.inside
+        if not isinstance(inside, Medium):
+            inside = Medium(ConstantIndex(float(number(inside, "inside", 0.0, lo_open=True))),
+                            sigma_a=0.0, sigma_s=0.0)
+        return (("dielectric", float(number(self.roughness, "roughness", 0.0, 1.0))),
+                _medium_args(inside, bounds))
+
+
+BSDFS = (Diffuse, Mirror, Dielectric)
+
+
+class Surface:
+    """A shape with a BSDF (:class:`Diffuse`, :class:`Mirror`,
+    :class:`Dielectric`)."""
+
+    def _shape(self):
+        raise NotImplementedError
+
+    def _bounds(self):
+        return ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+
+    def _native(self):
+        if not isinstance(self.bsdf, BSDFS):
+            raise TypeError(f"bsdf: expected one of {', '.join(c.__name__ for c in BSDFS)}, "
+                            f"got {type(self.bsdf).__name__}")
+        bsdf, inside = self.bsdf._native(self._bounds())
+        return self._shape(), bsdf, inside
+
+
+@dataclass(frozen=True)
+class Plane(Surface):
+    """The infinite plane through ``point`` facing ``normal`` (a floor)."""
+
+    point: tuple = (0.0, 0.0, 0.0)
+    normal: tuple = (0.0, 0.0, 1.0)
+    bsdf: object = Diffuse()
+
+    def _shape(self):
+        return ("plane", _vec(self.point, "point"), _vec(self.normal, "normal"))
+
+
+@dataclass(frozen=True)
+class Sphere(Surface):
+    center: tuple = (0.0, 0.0, 0.0)
+    radius: float = 1.0
+    bsdf: object = Diffuse()
+
+    def _shape(self):
+        return ("sphere", _vec(self.center, "center"),
+                float(number(self.radius, "radius", 0.0, lo_open=True)))
+
+    def _bounds(self):
+        c, r = np.asarray(_vec(self.center, "center")), float(self.radius)
+        return tuple(c - r), tuple(c + r)
+
+
+@dataclass(frozen=True)
+class Box(Surface):
+    """An axis-aligned box from corner ``lo`` to ``hi``."""
+
+    lo: tuple = (-0.5, -0.5, -0.5)
+    hi: tuple = (0.5, 0.5, 0.5)
+    bsdf: object = Diffuse()
+
+    def _shape(self):
+        return ("box", _vec(self.lo, "lo"), _vec(self.hi, "hi"))
+
+    def _bounds(self):
+        return _vec(self.lo, "lo"), _vec(self.hi, "hi")
+
+
+class Mesh(Surface):
+    """A triangle mesh: ``vertices (N, 3)`` and ``faces (M, 3)`` (vertex
+    indices, counter-clockwise seen from outside). :meth:`load` reads OBJ,
+    PLY, STL and the other formats of ``trimesh``. A dielectric needs a
+    closed (watertight) mesh."""
+
+    def __init__(self, vertices, faces, bsdf=Diffuse()):
+        v = np.ascontiguousarray(vertices, dtype=np.float64)
+        f = np.asarray(faces)
+        if v.ndim != 2 or v.shape[1] != 3 or len(v) < 3:
+            raise ValueError(f"vertices: expected (N, 3) with N >= 3, got shape {v.shape}")
+        if f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+            raise ValueError(f"faces: expected (M, 3) triangles, got shape {f.shape}")
+        if not np.issubdtype(f.dtype, np.integer) or f.min() < 0 or f.max() >= len(v):
+            raise ValueError(f"faces: expected vertex indices in [0, {len(v)})")
+        self.vertices, self.faces = v, np.ascontiguousarray(f, dtype=np.uint32)
+        self.bsdf = bsdf
+
+    @classmethod
+    def load(cls, path, bsdf=Diffuse(), scale: float = 1.0, translate=(0.0, 0.0, 0.0)) -> Mesh:
+        """Read a mesh file (``.obj``, ``.ply``, ``.stl``, ...), scaled by
+        ``scale`` and moved by ``translate``; a dielectric mesh must be
+        watertight."""
+        import trimesh
+
+        from .io import FormatError
+
+        path = os.fspath(path)
+        if not os.path.exists(path):
+            raise FileNotFoundError(f"path: no mesh file {path!r}")
+        try:
+            m = trimesh.load(path, force="mesh", process=True)
+        except Exception as e:  # trimesh raises many kinds
+            raise FormatError(f"{path}: not a readable mesh ({e})") from None
+        if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
+            raise FormatError(f"{path}: no triangles in the file")
+        if isinstance(bsdf, Dielectric) and not m.is_watertight:
+            raise ValueError(f"{path}: a dielectric needs a closed (watertight) mesh")
+        v = np.asarray(m.vertices, np.float64) * float(number(scale, "scale", 0.0,
+                                                               lo_open=True))
+        return cls(v + np.asarray(_vec(translate, "translate")), m.faces, bsdf)
+
+    def _shape(self):
+        return ("mesh", self.vertices, self.faces)
+
+    def _bounds(self):
+        return tuple(self.vertices.min(0)), tuple(self.vertices.max(0))
+
+
+def _scene_args(medium: Medium, surfaces):
+    """``(medium, [surface, ...])`` as the core reads them."""
+    surfaces = list(surfaces or ())
+    for i, s in enumerate(surfaces):
+        if not isinstance(s, Surface):
+            raise TypeError(f"surfaces[{i}]: expected a Plane, Sphere, Box or Mesh, got "
+                            f"{type(s).__name__}")
+    return _medium_args(medium), [s._native() for s in surfaces]
+
+
 def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
-                  max_bounces: int = 64, seed: int = 0, threads: int | None = None) -> Photons:
+                  max_bounces: int = 64, seed: int = 0, threads: int | None = None,
+                  surfaces=()) -> Photons:
     """Trace ``photons`` photon paths from ``light`` (:class:`PointLight`,
     :class:`Beam`, :class:`SpotLight`, :class:`AreaLight` or
     :class:`ParallelLight`) through ``medium``: curved by the index (RK4 steps of
@@ -430,19 +602,23 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     function or absorbed by Russian roulette, at most ``max_bounces``
     scatterings. The same photons for any number of threads (one random
     stream per photon from ``seed``). ``threads``: worker threads
-    (default: ``FIELDRAY_THREADS`` or all cores)."""
-    args = _medium_args(medium)
+    (default: ``FIELDRAY_THREADS`` or all cores). ``surfaces``: planes,
+    spheres, boxes and meshes with their BSDFs; photons are stored on the
+    diffuse and rough ones too (``Photons.surface``), reflected or
+    refracted by Fresnel's share at smooth dielectrics and the box's
+    faces."""
+    args = _scene_args(medium, surfaces)
     if not isinstance(light, LIGHTS):
         raise TypeError(f"light: expected one of {', '.join(c.__name__ for c in LIGHTS)}, got "
                         f"{type(light).__name__}")
     if step is None:
         step = _diagonal(medium) / 200
-    pos, dirs, flux, opl, bounce = _native.rrte_photons(
-        *args, light._native(), int(number(photons, "photons", 1)),
+    pos, dirs, flux, opl, bounce, media, surf = _native.rrte_photons(
+        args, light._native(), int(number(photons, "photons", 1)),
         float(number(step, "step", 0.0, lo_open=True)),
         int(number(max_bounces, "max_bounces", 0)), int(seed), _threads(threads))
     return Photons(np.asarray(pos), np.asarray(dirs), np.asarray(flux), np.asarray(opl),
-                   np.asarray(bounce))
+                   np.asarray(bounce), np.asarray(media), np.asarray(surf))
 
 
 def _threads(threads):
@@ -479,7 +655,8 @@ class Step:
 def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
            fov: float = 40.0, size=(256, 256), radius: float | None = None,
            step: float | None = None, basic: bool = True, times=None,
-           emission=None, threads: int | None = None) -> np.ndarray:
+           emission=None, threads: int | None = None, surfaces=(),
+           symmetric_btdf: bool = False, max_depth: int = 8) -> np.ndarray:
     """The in-scattered radiance ``photons`` estimate, seen from a pinhole
     camera at ``eye`` looking at ``target`` (vertical field of view ``fov``
     degrees, ``size = (width, height)``): a float32 ``(height, width)``
@@ -492,13 +669,21 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
     quantity a curved path conserves, and multiplies by ``n²`` at the eye;
     ``basic=False`` is the standard estimate, for comparison.
 
+    ``surfaces`` (those the photons were traced with): view rays reflect
+    off mirrors, split into Fresnel's reflected and refracted parts at
+    smooth dielectrics (at most ``max_depth`` times), and end on diffuse
+    and rough surfaces with the density estimate of the photons there.
+    Across a refracting surface radiance scales by ``n²`` (the
+    non-symmetric BTDF); ``symmetric_btdf=True`` uses the incorrect
+    symmetric one instead, for the thesis's comparisons (Figs. 3.9/3.10).
+
     Transient rendering (Eq. 3.36): ``times`` (seconds at the camera, lengths
     in metres) gives one image per time, ``(len(times), height, width)``:
     each photon's light is the light's ``emission`` (:class:`Pulse` or
     :class:`Step`; ``None``: always on) when it left the light, the camera
     time less the time of flight light → photon → eye (the medium is
     quasi-static: one photon map serves every time)."""
-    args = _medium_args(medium)
+    args = _scene_args(medium, surfaces)
     if not isinstance(photons, Photons):
         raise TypeError(f"photons: expected fieldray.rrte.Photons, got {type(photons).__name__}")
     try:
@@ -510,7 +695,7 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
     step = diag / 400 if step is None else number(step, "step", 0.0, lo_open=True)
     eye = _vec(eye, "eye")
     # Long enough to reach the box and cross it.
-    reach = float(np.linalg.norm(np.subtract(eye, _vec(target, "target")))) + 2 * diag
+    reach = float(np.linalg.norm(np.subtract(eye, _vec(target, "target")))) + 4 * diag
     if emission is not None and not isinstance(emission, (Pulse, Step)):
         raise TypeError(f"emission: expected a Pulse or a Step, got {type(emission).__name__}")
     if times is not None:
@@ -518,20 +703,26 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
         if times.size == 0 or not np.all(np.isfinite(times)):
             raise ValueError("times: expected finite camera times in seconds")
         times = (times * C).tolist()
+    n = len(photons.flux)
+    media = (np.zeros(n, np.int32) if photons.medium is None else
+             np.ascontiguousarray(photons.medium, np.int32))
+    surf = (np.full(n, -1, np.int32) if photons.surface is None else
+            np.ascontiguousarray(photons.surface, np.int32))
     img = _native.rrte_render(
-        *args, np.ascontiguousarray(photons.positions, np.float64),
+        args, np.ascontiguousarray(photons.positions, np.float64),
         np.ascontiguousarray(photons.directions, np.float64),
         np.ascontiguousarray(photons.flux, np.float64),
-        np.ascontiguousarray(photons.optical, np.float64),
+        np.ascontiguousarray(photons.optical, np.float64), media, surf,
         (eye, _vec(target, "target"), _vec(up, "up"), float(number(fov, "fov"))), (w, h),
-        float(radius), float(step), reach, bool(basic), times,
+        float(radius), float(step), reach, bool(basic), bool(symmetric_btdf),
+        int(number(max_depth, "max_depth", 0)), times,
         None if emission is None else emission._native(), _threads(threads))
     return np.asarray(img)
 
 
 def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 100_000,
                        radius: float | None = None, alpha: float = 2.0 / 3.0,
-                       max_bounces: int = 64, seed: int = 0, callback=None,
+                       max_bounces: int = 64, seed: int = 0, callback=None, surfaces=(),
                        **view) -> tuple[np.ndarray, list]:
     """Progressive photon mapping: ``passes`` independent photon maps of
     ``photons`` each, gathered with radii that shrink as ``r²_{k+1} = r²_k
@@ -550,8 +741,9 @@ def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 10
     total, radii = None, []
     for k in range(1, passes + 1):
         ph = trace_photons(medium, light, photons=photons, max_bounces=max_bounces,
-                           seed=int(seed) * 1_000_003 + k, threads=view.get("threads"))
-        img = render(medium, ph, radius=float(np.sqrt(r2)), **view)
+                           seed=int(seed) * 1_000_003 + k, threads=view.get("threads"),
+                           surfaces=surfaces)
+        img = render(medium, ph, radius=float(np.sqrt(r2)), surfaces=surfaces, **view)
         total = img.astype(np.float64) if total is None else total + img
         radii.append(float(np.sqrt(r2)))
         r2 *= (k + alpha) / (k + 1)
@@ -604,6 +796,29 @@ def mixing_cup(size: int = 24) -> Scene:
                  photons=200_000)
 
 
+def _surface_of(sd: dict, base: str, medium_of) -> Surface:
+    """A ``[[surface]]`` table: ``kind`` (plane, sphere, box, mesh with
+    ``file`` relative to the scene), the shape's keys, and ``bsdf = { kind =
+    "diffuse" | "mirror" | "dielectric", ... }`` (a dielectric's ``inside``
+    a number or a medium table)."""
+    kind = sd.pop("kind", None)
+    b = dict(sd.pop("bsdf", {"kind": "diffuse"}))
+    bkind = b.pop("kind", "diffuse")
+    if bkind == "dielectric" and isinstance(b.get("inside"), dict):
+        b["inside"] = medium_of(b["inside"], "surface.bsdf.inside")
+    kinds = {"diffuse": Diffuse, "mirror": Mirror, "dielectric": Dielectric}
+    if bkind not in kinds:
+        raise ValueError(f"surface.bsdf.kind: expected one of {', '.join(kinds)}, got {bkind!r}")
+    bsdf = kinds[bkind](**b)
+    if kind == "mesh":
+        return Mesh.load(os.path.join(base, sd.pop("file")), bsdf=bsdf, **sd)
+    shapes = {"plane": Plane, "sphere": Sphere, "box": Box}
+    if kind not in shapes:
+        raise ValueError(f"surface.kind: expected one of plane, sphere, box, mesh, got {kind!r}")
+    return shapes[kind](**{k: tuple(v) if isinstance(v, list) else v for k, v in sd.items()},
+                        bsdf=bsdf)
+
+
 #: Example scenes built by code (their fields computed when asked for).
 _BUILT = {"mixing-cup": mixing_cup}
 
@@ -615,9 +830,9 @@ _INDEX = {"constant": ConstantIndex, "linear": LinearIndex, "luneburg": Luneburg
 @dataclass
 class Scene:
     """Everything a render needs: ``medium``, ``light``, the camera
-    (``eye``, ``target``, ``up``, ``fov``, ``size``) and the render's
-    settings (``photons``, ``passes``, ``radius``, ``max_bounces``,
-    ``basic``, ``times``, ``emission``, ``seed``)."""
+    (``eye``, ``target``, ``up``, ``fov``, ``size``), ``surfaces`` and the
+    render's settings (``photons``, ``passes``, ``radius``, ``max_bounces``,
+    ``basic``, ``symmetric_btdf``, ``times``, ``emission``, ``seed``)."""
 
     medium: Medium
     light: object
@@ -635,6 +850,9 @@ class Scene:
     emission: object = None
     seed: int = 0
     threads: int | None = None
+    surfaces: list = field(default_factory=list)
+    symmetric_btdf: bool = False
+    max_depth: int = 8
 
     @classmethod
     def load(cls, path) -> Scene:
@@ -693,21 +911,25 @@ class Scene:
                 return io.load(os.path.join(base, spec["file"]))
             return spec
 
-        m = d["medium"]
-        ix = dict(m.get("index", {"kind": "constant", "n": 1.0}))
-        kind = ix.pop("kind", "constant")
-        if kind == "grid":
-            index = GridIndex(io.load(os.path.join(base, ix.pop("file"))), **ix)
-        elif kind in _INDEX:
-            index = _INDEX[kind](**ix)
-        else:
-            raise ValueError(f"medium.index.kind: expected one of "
-                             f"{', '.join([*_INDEX, 'grid'])}, got {kind!r}")
-        medium = Medium(index, sigma_a=grid_of(m.get("sigma_a", 0.0), "sigma_a"),
-                        sigma_s=grid_of(m.get("sigma_s", 1.0), "sigma_s"),
-                        phase=m.get("phase", "hg"), g=m.get("g", 0.0),
-                        bounds=tuple(tuple(b) for b in m["bounds"]),
-                        outside=m.get("outside", 1.0))
+        def medium_of(m, where, bounds=None):
+            ix = dict(m.get("index", {"kind": "constant", "n": 1.0}))
+            kind = ix.pop("kind", "constant")
+            if kind == "grid":
+                index = GridIndex(io.load(os.path.join(base, ix.pop("file"))), **ix)
+            elif kind in _INDEX:
+                index = _INDEX[kind](**ix)
+            else:
+                raise ValueError(f"{where}.index.kind: expected one of "
+                                 f"{', '.join([*_INDEX, 'grid'])}, got {kind!r}")
+            return Medium(index, sigma_a=grid_of(m.get("sigma_a", 0.0), "sigma_a"),
+                          sigma_s=grid_of(m.get("sigma_s", 1.0), "sigma_s"),
+                          phase=m.get("phase", "hg"), g=m.get("g", 0.0),
+                          bounds=tuple(tuple(b) for b in (bounds or m["bounds"])),
+                          outside=m.get("outside", 1.0))
+
+        medium = medium_of(d["medium"], "medium")
+        surfaces = [_surface_of(dict(sd), base, lambda m, w: medium_of(
+            m, w, ((0, 0, 0), (1, 1, 1)))) for sd in d.get("surface", [])]
         li = dict(d["light"])
         emission = li.pop("emission", None)
         lkind = li.pop("kind", "point")
@@ -727,7 +949,7 @@ class Scene:
         if times is not None:
             t0, t1, n = times
             times = np.linspace(float(t0), float(t1), int(n))
-        return cls(medium, light, emission=emission, times=times,
+        return cls(medium, light, emission=emission, times=times, surfaces=surfaces,
                    **{k: tuple(v) if isinstance(v, list) else v for k, v in cam.items()}, **r)
 
     def render(self, callback=None) -> np.ndarray:
@@ -736,10 +958,11 @@ class Scene:
         ``passes > 1``); returning False stops."""
         view = dict(eye=self.eye, target=self.target, up=self.up, fov=self.fov, size=self.size,
                     times=self.times, emission=self.emission, basic=self.basic,
-                    threads=self.threads)
+                    threads=self.threads, symmetric_btdf=self.symmetric_btdf,
+                    max_depth=self.max_depth)
         img, _ = render_progressive(self.medium, self.light, passes=self.passes,
                                     photons=self.photons, radius=self.radius,
                                     max_bounces=self.max_bounces, seed=self.seed,
-                                    callback=callback, **view)
+                                    callback=callback, surfaces=self.surfaces, **view)
         return img
 

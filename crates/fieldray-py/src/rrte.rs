@@ -4,8 +4,8 @@
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::illum::phase::Phase;
 use fieldray::rrte::{
-    self, trace_photons, Coefficient, Emission, Gather, GridIndex, IndexField, Light, Medium,
-    Method, Photon, PhotonOptions, Pinhole, Sampled, Trace,
+    self, trace_photons, Bsdf, Coefficient, Emission, Gather, GridIndex, IndexField, Light, Medium,
+    Mesh, Method, Photon, PhotonOptions, Pinhole, Sampled, Scene, Shape, Site, Surface, Trace,
 };
 use numpy::{
     PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
@@ -254,21 +254,116 @@ fn coefficient(c: &Bound<'_, PyAny>, what: &'static str) -> PyResult<Coefficient
         .map_err(to_pyerr)
 }
 
-/// A medium from the Python layer's pieces.
-fn medium(
-    (kind, params, grid): (&str, &[f64], Option<PyReadonlyArray3<'_, f64>>),
-    (sigma_a, sigma_s): (&Bound<'_, PyAny>, &Bound<'_, PyAny>),
-    (phase_name, g): (&str, f32),
-    (bounds, outside): (([f64; 3], [f64; 3]), f64),
-) -> PyResult<Medium> {
+/// A medium as the Python layer passes it: `(kind, params, grid, sigma_a,
+/// sigma_s, phase, g, bounds, outside)`.
+fn medium(m: &Bound<'_, PyAny>) -> PyResult<Medium> {
+    type Parts<'py> = (
+        String,
+        Vec<f64>,
+        Option<PyReadonlyArray3<'py, f64>>,
+        Bound<'py, PyAny>,
+        Bound<'py, PyAny>,
+        String,
+        f32,
+        ([f64; 3], [f64; 3]),
+        f64,
+    );
+    let (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, outside): Parts =
+        m.extract().map_err(|_| {
+            PyValueError::new_err(
+                "medium: expected (kind, params, grid, sigma_a, sigma_s, phase, g, bounds, \
+                 outside)",
+            )
+        })?;
     Ok(Medium {
-        index: field(kind, params, grid)?,
-        sigma_a: coefficient(sigma_a, "sigma_a")?,
-        sigma_s: coefficient(sigma_s, "sigma_s")?,
-        phase: phase(phase_name, g)?,
+        index: field(&kind, &params, grid)?,
+        sigma_a: coefficient(&sigma_a, "sigma_a")?,
+        sigma_s: coefficient(&sigma_s, "sigma_s")?,
+        phase: phase(&phase_name, g)?,
         bounds,
         outside,
     })
+}
+
+/// A shape: `("plane", point, normal)`, `("sphere", center, radius)`,
+/// `("box", lo, hi)` or `("mesh", vertices (N, 3) float64, faces (M, 3)
+/// uint32)`.
+fn shape(s: &Bound<'_, PyAny>) -> PyResult<Shape> {
+    let bad = |what: &str| PyValueError::new_err(format!("shape: expected {what}"));
+    let kind: String = s
+        .get_item(0)
+        .and_then(|k| k.extract())
+        .map_err(|_| bad("a (kind, ...) tuple"))?;
+    Ok(match kind.as_str() {
+        "plane" => {
+            let (_, point, normal): (String, [f64; 3], [f64; 3]) =
+                s.extract().map_err(|_| bad("('plane', point, normal)"))?;
+            Shape::Plane { point, normal }
+        }
+        "sphere" => {
+            let (_, center, radius): (String, [f64; 3], f64) =
+                s.extract().map_err(|_| bad("('sphere', center, radius)"))?;
+            Shape::Sphere { center, radius }
+        }
+        "box" => {
+            let (_, lo, hi): (String, [f64; 3], [f64; 3]) =
+                s.extract().map_err(|_| bad("('box', lo, hi)"))?;
+            Shape::Cuboid { lo, hi }
+        }
+        "mesh" => {
+            let (_, v, f): (String, PyReadonlyArray2<'_, f64>, PyReadonlyArray2<'_, u32>) = s
+                .extract()
+                .map_err(|_| bad("('mesh', vertices float64 (N, 3), faces uint32 (M, 3))"))?;
+            if v.shape()[1] != 3 || f.shape()[1] != 3 {
+                return Err(bad("vertices (N, 3) and faces (M, 3)"));
+            }
+            let (v, f) = (
+                v.as_slice().map_err(|_| bad("C-contiguous vertices"))?,
+                f.as_slice().map_err(|_| bad("C-contiguous faces"))?,
+            );
+            let vertices = v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+            let faces = f.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
+            Shape::Mesh(Mesh::new(vertices, faces).map_err(to_pyerr)?)
+        }
+        other => return Err(bad(&format!("plane, sphere, box or mesh, not {other:?}"))),
+    })
+}
+
+/// A scene: `(medium, [(shape, (bsdf, parameter), inside medium or None)])`,
+/// the BSDF `diffuse` (albedo), `mirror` (reflectance) or `dielectric`
+/// (roughness).
+fn scene(sc: &Bound<'_, PyAny>) -> PyResult<Scene> {
+    let (m, surfaces): (Bound<'_, PyAny>, Vec<Bound<'_, PyAny>>) = sc
+        .extract()
+        .map_err(|_| PyValueError::new_err("scene: expected (medium, surfaces)"))?;
+    let surfaces = surfaces
+        .iter()
+        .map(|s| {
+            let (sh, (kind, p), inside): (
+                Bound<'_, PyAny>,
+                (String, f64),
+                Option<Bound<'_, PyAny>>,
+            ) = s.extract().map_err(|_| {
+                PyValueError::new_err("surface: expected (shape, (bsdf, parameter), inside)")
+            })?;
+            let bsdf = match kind.as_str() {
+                "diffuse" => Bsdf::Diffuse { albedo: p },
+                "mirror" => Bsdf::Mirror { reflectance: p },
+                "dielectric" => Bsdf::Dielectric { roughness: p },
+                other => {
+                    return Err(PyValueError::new_err(format!(
+                        "bsdf: expected diffuse, mirror or dielectric, got {other:?}"
+                    )))
+                }
+            };
+            Ok(Surface {
+                shape: shape(&sh)?,
+                bsdf,
+                inside: inside.map(|m| medium(&m)).transpose()?,
+            })
+        })
+        .collect::<PyResult<Vec<_>>>()?;
+    Scene::new(medium(&m)?, surfaces).map_err(to_pyerr)
 }
 
 type PhotonArrays<'py> = (
@@ -277,6 +372,8 @@ type PhotonArrays<'py> = (
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<f64>>,
     Bound<'py, PyArray1<u32>>,
+    Bound<'py, PyArray1<i32>>,
+    Bound<'py, PyArray1<i32>>,
 );
 
 /// A light as the Python layer passes it: `("point", position, power)`,
@@ -339,22 +436,15 @@ fn light_of(light: &Bound<'_, PyAny>) -> PyResult<Light> {
 }
 
 /// Trace photons: `(positions (N, 3), directions (N, 3), flux (N,), optical
-/// path lengths (N,), bounces (N,))`; `light` as for [`light_of`].
+/// path lengths (N,), bounces (N,), media (N,), surfaces (N,))` (the medium
+/// code, or −1 on a surface; the surface, or −1 in a medium); `light` as
+/// for [`light_of`], `scene` as for [`scene`].
 #[pyfunction]
-#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, outside,
-                    light, photons, step, max_bounces, seed, threads=None))]
+#[pyo3(signature = (scene_parts, light, photons, step, max_bounces, seed, threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_photons<'py>(
     py: Python<'py>,
-    kind: &str,
-    params: Vec<f64>,
-    grid: Option<PyReadonlyArray3<'py, f64>>,
-    sigma_a: &Bound<'py, PyAny>,
-    sigma_s: &Bound<'py, PyAny>,
-    phase_name: &str,
-    g: f32,
-    bounds: ([f64; 3], [f64; 3]),
-    outside: f64,
+    scene_parts: &Bound<'py, PyAny>,
     light: &Bound<'py, PyAny>,
     photons: usize,
     step: f64,
@@ -362,12 +452,7 @@ pub fn rrte_photons<'py>(
     seed: u64,
     threads: Option<usize>,
 ) -> PyResult<PhotonArrays<'py>> {
-    let medium = medium(
-        (kind, &params, grid),
-        (sigma_a, sigma_s),
-        (phase_name, g),
-        (bounds, outside),
-    )?;
+    let sc = scene(scene_parts)?;
     let light = light_of(light)?;
     let opts = PhotonOptions {
         photons,
@@ -376,61 +461,64 @@ pub fn rrte_photons<'py>(
         seed,
     };
     let pool = make_pool(threads)?;
-    let map = run_kernel(py, pool.as_ref(), |c| {
-        trace_photons(&medium, &light, &opts, c)
-    })?;
+    let map = run_kernel(py, pool.as_ref(), |c| trace_photons(&sc, &light, &opts, c))?;
     let n = map.len();
     let pos: Vec<f64> = map.iter().flat_map(|p| p.position).collect();
     let dir: Vec<f64> = map.iter().flat_map(|p| p.direction).collect();
+    let (media, surfaces): (Vec<i32>, Vec<i32>) = map
+        .iter()
+        .map(|p| match p.site {
+            Site::Medium(c) => (c as i32, -1),
+            Site::Surface(k) => (-1, k as i32),
+        })
+        .unzip();
     Ok((
         PyArray1::from_vec(py, pos).reshape([n, 3])?,
         PyArray1::from_vec(py, dir).reshape([n, 3])?,
         PyArray1::from_vec(py, map.iter().map(|p| p.flux).collect()),
         PyArray1::from_vec(py, map.iter().map(|p| p.optical).collect()),
         PyArray1::from_vec(py, map.iter().map(|p| p.bounce).collect()),
+        PyArray1::from_vec(py, media),
+        PyArray1::from_vec(py, surfaces),
     ))
 }
 
 /// Gather an image from photons (`positions`, `directions` `(N, 3)`,
 /// `flux (N,)`) with curved view rays: float32 `(height, width)`.
 #[pyfunction]
-#[pyo3(signature = (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, outside,
-                    positions, directions, flux, optical, camera, size, radius, step, length,
-                    basic, times=None, emission=None, threads=None))]
+#[pyo3(signature = (scene_parts, positions, directions, flux, optical, media, surfaces,
+                    camera, size, radius, step, length, basic, symmetric_btdf, max_depth,
+                    times=None, emission=None, threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_render<'py>(
     py: Python<'py>,
-    kind: &str,
-    params: Vec<f64>,
-    grid: Option<PyReadonlyArray3<'py, f64>>,
-    sigma_a: &Bound<'py, PyAny>,
-    sigma_s: &Bound<'py, PyAny>,
-    phase_name: &str,
-    g: f32,
-    bounds: ([f64; 3], [f64; 3]),
-    outside: f64,
+    scene_parts: &Bound<'py, PyAny>,
     positions: PyReadonlyArray2<'py, f64>,
     directions: PyReadonlyArray2<'py, f64>,
     flux: PyReadonlyArray1<'py, f64>,
     optical: PyReadonlyArray1<'py, f64>,
+    media: PyReadonlyArray1<'py, i32>,
+    surfaces: PyReadonlyArray1<'py, i32>,
     camera: ([f64; 3], [f64; 3], [f64; 3], f64),
     size: (usize, usize),
     radius: f64,
     step: f64,
     length: f64,
     basic: bool,
+    symmetric_btdf: bool,
+    max_depth: u32,
     times: Option<Vec<f64>>,
     emission: Option<(String, f64, f64)>,
     threads: Option<usize>,
 ) -> PyResult<Bound<'py, PyArrayDyn<f32>>> {
-    let m = medium(
-        (kind, &params, grid),
-        (sigma_a, sigma_s),
-        (phase_name, g),
-        (bounds, outside),
-    )?;
+    let sc = scene(scene_parts)?;
     let n = flux.len();
-    if positions.shape() != [n, 3] || directions.shape() != [n, 3] || optical.len() != n {
+    if positions.shape() != [n, 3]
+        || directions.shape() != [n, 3]
+        || optical.len() != n
+        || media.len() != n
+        || surfaces.len() != n
+    {
         return Err(PyValueError::new_err(format!(
             "positions/directions: expected shape ({n}, 3) like flux, got {:?} and {:?}",
             positions.shape(),
@@ -444,6 +532,10 @@ pub fn rrte_render<'py>(
         flux.as_slice().map_err(|_| err("flux"))?,
         optical.as_slice().map_err(|_| err("optical"))?,
     );
+    let (md, sf) = (
+        media.as_slice().map_err(|_| err("media"))?,
+        surfaces.as_slice().map_err(|_| err("surfaces"))?,
+    );
     let photons: Vec<Photon> = (0..n)
         .map(|i| Photon {
             position: [p[3 * i], p[3 * i + 1], p[3 * i + 2]],
@@ -451,6 +543,11 @@ pub fn rrte_render<'py>(
             flux: f[i],
             optical: o[i],
             bounce: 0,
+            site: if sf[i] >= 0 {
+                Site::Surface(sf[i] as u32)
+            } else {
+                Site::Medium(md[i].max(0) as u32)
+            },
         })
         .collect();
     let (eye, target, up, fov) = camera;
@@ -480,11 +577,13 @@ pub fn rrte_render<'py>(
         basic,
         times: times.unwrap_or_default(),
         emission,
+        symmetric_btdf,
+        max_depth,
     };
     let frames = gather.times.len();
     let pool = make_pool(threads)?;
     let img = run_kernel(py, pool.as_ref(), |c| {
-        rrte::render(&m, &photons, &cam, &gather, c)
+        rrte::render(&sc, &photons, &cam, &gather, c)
     })?;
     let shape = if transient {
         vec![frames, size.1, size.0]

@@ -12,10 +12,19 @@
 //! sum multiplied by `n²` at the eye: the conserved quantity along a curved
 //! path is `L / n²`, not `L`. `basic = false` gives the standard estimate,
 //! for the thesis's comparison.
+//!
+//! Surfaces as in standard photon mapping: a view ray goes on by mirrors,
+//! splits at smooth dielectrics into its reflected and refracted parts
+//! (Fresnel's shares; across the interface basic radiance is continuous,
+//! radiance scales by `n²`: the non-symmetric BTDF, or on request the
+//! incorrect symmetric one), and ends on diffuse and rough surfaces with
+//! the density estimate of the photons stored there.
 
+use super::bsdf::{fresnel_reflectance, ggx_eval, reflect, refract_through, Bsdf};
 use super::index::{add, dot, norm, scale, sub, P3};
-use super::path::step_rk4;
-use super::photons::{Medium, Photon};
+use super::photons::{Medium, Photon, Site};
+use super::scene::{Move, Ray, Scene, Wall};
+use super::surface::Hit;
 use crate::cancel::Cancel;
 use crate::{ensure_value, Result};
 use rayon::prelude::*;
@@ -73,11 +82,17 @@ pub struct Gather {
     /// lengths light → photon → eye). Empty: one steady image.
     pub times: Vec<f64>,
     pub emission: Emission,
+    /// The incorrect, symmetric BTDF (radiance not scaled by `n²` across a
+    /// refracting surface), for Figs. 3.9/3.10's comparisons.
+    pub symmetric_btdf: bool,
+    /// The most smooth-dielectric and mirror interactions along a view ray.
+    pub max_depth: u32,
 }
 
-/// Photons in a uniform hash grid of cells `radius` wide over the box.
-struct PhotonGrid<'a> {
-    photons: &'a [Photon],
+/// Photons in a uniform hash grid of cells about `radius` wide over
+/// their bounding box.
+struct PhotonGrid {
+    photons: Vec<Photon>,
     lo: P3,
     cell: f64,
     dims: [usize; 3],
@@ -86,9 +101,19 @@ struct PhotonGrid<'a> {
     order: Vec<u32>,
 }
 
-impl<'a> PhotonGrid<'a> {
-    fn new(photons: &'a [Photon], bounds: (P3, P3), radius: f64) -> Self {
-        let (lo, hi) = bounds;
+impl PhotonGrid {
+    fn new(photons: Vec<Photon>, radius: f64) -> Self {
+        let mut lo = [f64::INFINITY; 3];
+        let mut hi = [f64::NEG_INFINITY; 3];
+        for p in &photons {
+            for a in 0..3 {
+                lo[a] = lo[a].min(p.position[a]);
+                hi[a] = hi[a].max(p.position[a]);
+            }
+        }
+        if photons.is_empty() {
+            (lo, hi) = ([0.0; 3], [0.0; 3]);
+        }
         let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / radius).ceil() as usize).clamp(1, 512));
         let cell = (0..3)
             .map(|a| (hi[a] - lo[a]) / dims[a] as f64)
@@ -100,7 +125,7 @@ impl<'a> PhotonGrid<'a> {
             (c[2] * dims[1] + c[1]) * dims[0] + c[0]
         };
         let mut count = vec![0usize; n + 1];
-        for p in photons {
+        for p in &photons {
             count[at(p.position) + 1] += 1;
         }
         for i in 0..n {
@@ -125,6 +150,9 @@ impl<'a> PhotonGrid<'a> {
 
     /// Every photon in the cells overlapping the box `[a, b]` grown by `r`.
     fn near(&self, a: P3, b: P3, r: f64, mut f: impl FnMut(&Photon)) {
+        if self.photons.is_empty() {
+            return;
+        }
         let range = |k: usize| {
             let lo = ((a[k].min(b[k]) - r - self.lo[k]) / self.cell).floor();
             let hi = ((a[k].max(b[k]) + r - self.lo[k]) / self.cell).floor();
@@ -150,11 +178,37 @@ impl<'a> PhotonGrid<'a> {
     }
 }
 
-/// Render the in-scattered radiance the photons estimate: `(height, width)`
-/// row-major, row 0 at the top; with `g.times`, one such image per time
+/// The photon maps: one grid per medium (by region code) and per surface.
+struct Maps {
+    media: Vec<PhotonGrid>,
+    surfaces: Vec<PhotonGrid>,
+}
+
+impl Maps {
+    fn new(scene: &Scene, photons: &[Photon], radius: f64) -> Self {
+        let k = scene.surfaces.len();
+        let (mut media, mut surfaces) = (vec![Vec::new(); k + 1], vec![Vec::new(); k]);
+        for p in photons {
+            match p.site {
+                Site::Medium(c) if (c as usize) <= k => media[c as usize].push(*p),
+                Site::Surface(c) if (c as usize) < k => surfaces[c as usize].push(*p),
+                _ => {} // (photons of another scene)
+            }
+        }
+        let grid =
+            |v: Vec<Vec<Photon>>| v.into_iter().map(|p| PhotonGrid::new(p, radius)).collect();
+        Maps {
+            media: grid(media),
+            surfaces: grid(surfaces),
+        }
+    }
+}
+
+/// Render the radiance the photons estimate: `(height, width)` row-major,
+/// row 0 at the top; with `g.times`, one such image per time
 /// (`(times, height, width)`).
 pub fn render(
-    medium: &Medium,
+    scene: &Scene,
     photons: &[Photon],
     camera: &Pinhole,
     g: &Gather,
@@ -188,12 +242,13 @@ pub fn render(
     let up = cross(right, fwd);
     let half = (camera.fov.to_radians() / 2.0).tan();
     let aspect = g.width as f64 / g.height as f64;
-    let grid = PhotonGrid::new(photons, medium.bounds, g.radius);
-    let n_eye = if medium.inside(camera.eye) {
-        medium.index.eval(camera.eye).0
-    } else {
-        medium.outside
+    let view = View {
+        scene,
+        maps: Maps::new(scene, photons, g.radius),
+        g,
+        area: PI * g.radius * g.radius,
     };
+    let n_eye = scene.n(scene.region_at(camera.eye), camera.eye);
     let frames = g.times.len().max(1);
     let plane = g.width * g.height;
     let rows: Vec<Vec<f64>> = (0..g.height)
@@ -205,14 +260,8 @@ pub fn render(
                 let sx = (2.0 * (col as f64 + 0.5) / g.width as f64 - 1.0) * half * aspect;
                 let sy = (1.0 - 2.0 * (row as f64 + 0.5) / g.height as f64) * half;
                 let d = add(fwd, add(scale(right, sx), scale(up, sy)));
-                pixel(
-                    medium,
-                    &grid,
-                    camera.eye,
-                    d,
-                    g,
-                    &mut sums[col * frames..][..frames],
-                );
+                let ray = scene.ray(camera.eye, scale(d, 1.0 / norm(d)), 0.0);
+                view.trace(ray, 1.0, 0, &mut sums[col * frames..][..frames]);
             }
             Ok(sums)
         })
@@ -237,80 +286,234 @@ fn cross(a: P3, b: P3) -> P3 {
     ]
 }
 
-/// One view ray's gathered (basic) radiance, added into `sums` (one per
-/// camera time, or one).
-fn pixel(m: &Medium, grid: &PhotonGrid, eye: P3, d: P3, g: &Gather, sums: &mut [f64]) {
-    let sigma_t = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
-    let d = scale(d, 1.0 / norm(d));
-    // From outside: straight to the box, in by Snell's law; Fresnel's
-    // transmittance scales what is seen through the face.
-    let (mut x, mut v, mut opl, mut s, share) = if m.inside(eye) {
-        (eye, scale(d, m.index.eval(eye).0), 0.0, 0.0, 1.0)
-    } else {
-        match m.enter(eye, d) {
-            Some((at, v, dist, t)) if t > 0.0 => (at, v, m.outside * dist, dist, t),
-            _ => return,
+/// Weights below this end a view ray (or one of its branches).
+const CUTOFF: f64 = 1e-6;
+
+/// The gathering pass's shared state.
+struct View<'a> {
+    scene: &'a Scene,
+    maps: Maps,
+    g: &'a Gather,
+    area: f64,
+}
+
+impl View<'_> {
+    /// Add `term` of light that travelled the optical length `path` from
+    /// the light to the eye: to the steady sum, or per camera time by the
+    /// light's emission when it left.
+    #[inline]
+    fn add(&self, sums: &mut [f64], term: f64, path: f64) {
+        if self.g.times.is_empty() {
+            sums[0] += term;
+            return;
         }
-    };
-    let mut tau = 0.0;
-    let area = PI * g.radius * g.radius;
-    while s < g.length {
-        let h = g.step.min(g.length - s);
-        let (x1, v1, opl1) = step_rk4(&m.index, x, v, opl, h);
-        if m.inside(x) {
-            // Simpson's rule for ∫ σt over the step (the chord's midpoint).
-            let mid = scale(add(x, x1), 0.5);
-            let dtau = h / 6.0 * (sigma_t(x) + 4.0 * sigma_t(mid) + sigma_t(x1));
-            let chord = sub(x1, x);
-            let len2 = dot(chord, chord).max(1e-300);
-            let view = scale(chord, -1.0 / len2.sqrt()); // towards the eye
-            grid.near(x, x1, g.radius, |p| {
-                let w = sub(p.position, x);
-                let t = dot(w, chord) / len2;
-                if !(0.0..1.0).contains(&t) {
-                    return;
-                }
-                let foot = add(x, scale(chord, t));
-                if norm(sub(p.position, foot)) > g.radius {
-                    return;
-                }
-                // The photon travelled along p.direction; it is seen by
-                // light scattered from there towards the eye: the angle
-                // between its direction and `view`.
-                let cos = dot(p.direction, view) as f32;
-                let phase = m.phase.eval(cos) as f64;
-                let trans = (-(tau + t * dtau)).exp();
-                // Photons are stored at every interaction (density σt φ per
-                // unit flux), so σs φ = (σs / σt) × their density.
-                let (ss, st) = (m.sigma_s.at(p.position), sigma_t(p.position));
-                let albedo = if st > 0.0 { ss / st } else { 0.0 };
-                let mut term = share * p.flux * albedo * phase * trans / area;
-                if g.basic {
-                    let (n, _) = m.index.eval(p.position);
-                    term /= n * n;
-                }
-                if g.times.is_empty() {
-                    sums[0] += term;
-                    return;
-                }
-                // The optical length light → photon → eye, and per camera
-                // time the light's emission when this light left it.
-                let path = p.optical + opl + t * (opl1 - opl);
-                for (sum, &tc) in sums.iter_mut().zip(&g.times) {
-                    *sum += term * g.emission.at(tc - path);
-                }
-            });
-            tau += dtau;
-            if (-tau).exp() < 1e-6 {
-                break;
-            }
+        for (sum, &tc) in sums.iter_mut().zip(&self.g.times) {
+            *sum += term * self.g.emission.at(tc - path);
+        }
+    }
+
+    /// The factor on radiance crossing a smooth interface towards the eye,
+    /// from index `far` into `near`: the non-symmetric BTDF's `(near /
+    /// far)²` on radiance, none on basic radiance; the symmetric (incorrect)
+    /// one `(far / near)²` more.
+    fn crossing(&self, near: f64, far: f64) -> f64 {
+        let base = if self.g.basic {
+            1.0
         } else {
-            break; // left the medium
+            (near / far).powi(2)
+        };
+        if self.g.symmetric_btdf {
+            base * (far / near).powi(2)
+        } else {
+            base
         }
-        (x, v, opl, s) = (x1, v1, opl1, s + h);
-        if !x.iter().all(|c| c.is_finite()) {
-            break;
+    }
+
+    /// Follow a view ray of weight `w` (transmittance × Fresnel's shares so
+    /// far), gathering into `sums`: through media (the beam estimate along
+    /// each chord), on by mirrors, split at smooth dielectrics, ending on
+    /// diffuse and rough surfaces (the surface estimate there).
+    fn trace(&self, mut ray: Ray, mut w: f64, mut depth: u32, sums: &mut [f64]) {
+        let (s, g) = (self.scene, self.g);
+        let mut travelled = 0.0;
+        while w > CUTOFF && travelled < g.length {
+            let m = s.medium_of(ray.region);
+            let scattering = s.majorant(ray.region) > 0.0;
+            let h = if scattering {
+                g.step.min(g.length - travelled)
+            } else {
+                f64::INFINITY
+            };
+            let opl0 = ray.opl;
+            let (from, len, wall) = match s.advance(&mut ray, h) {
+                Move::Gone => return,
+                Move::Step { from, h } => (from, h, None),
+                Move::Hit { from, h, hit, wall } => (from, h, Some((hit, wall))),
+            };
+            travelled += len;
+            if scattering && len > 0.0 {
+                w *= self.chord(
+                    m,
+                    ray.region.code(),
+                    from,
+                    ray.x,
+                    len,
+                    (opl0, ray.opl),
+                    w,
+                    sums,
+                );
+            }
+            let Some((hit, wall)) = wall else {
+                continue;
+            };
+            let d = ray.direction();
+            let wo = scale(d, -1.0); // towards the eye
+            let n = hit.normal;
+            let bsdf = match wall {
+                Wall::Box => Bsdf::Dielectric { roughness: 0.0 },
+                Wall::Surface(k) => s.surfaces[k as usize].bsdf,
+            };
+            let here = s.n(ray.region, hit.point);
+            match bsdf {
+                Bsdf::Diffuse { albedo } => {
+                    let k = match wall {
+                        Wall::Surface(k) => k,
+                        Wall::Box => unreachable!("the box is a dielectric"),
+                    };
+                    let f = albedo / PI;
+                    self.surface(k, &hit, ray.opl, w, here, sums, |p, _| {
+                        // Light from the eye's side only.
+                        (dot(p.direction, n) * dot(d, n) > 0.0).then_some(f)
+                    });
+                    return;
+                }
+                Bsdf::Mirror { reflectance } => {
+                    w *= reflectance;
+                    ray.v = scale(reflect(wo, n), here);
+                }
+                Bsdf::Dielectric { roughness } => {
+                    let (n1, n2, next) = s.across(ray.region, wall, &hit);
+                    if roughness > 0.0 {
+                        let Wall::Surface(k) = wall else {
+                            unreachable!("the box is smooth")
+                        };
+                        let sym = g.symmetric_btdf;
+                        self.surface(k, &hit, ray.opl, w, n1, sums, |_, wi| {
+                            let same = dot(wi, n) * dot(wo, n) > 0.0;
+                            let (ni, nt) = if same { (n1, n2) } else { (n2, n1) };
+                            let f = ggx_eval(wi, wo, n, ni, nt, roughness);
+                            Some(if sym && !same {
+                                f * (ni / n1).powi(2)
+                            } else {
+                                f
+                            })
+                        });
+                        return;
+                    }
+                    if depth >= g.max_depth {
+                        return;
+                    }
+                    depth += 1;
+                    let f = fresnel_reflectance(dot(wo, n), n1, n2);
+                    let mirrored = Ray {
+                        v: scale(reflect(wo, n), n1),
+                        ..ray
+                    };
+                    match refract_through(wo, n, n1, n2) {
+                        Some(t) if f < 1.0 => {
+                            if w * f > CUTOFF {
+                                self.trace(mirrored, w * f, depth, sums);
+                            }
+                            w *= (1.0 - f) * self.crossing(n1, n2);
+                            ray.region = next;
+                            ray.v = scale(t, n2);
+                        }
+                        _ => ray = mirrored, // total internal reflection
+                    }
+                }
+            }
         }
+    }
+
+    /// The beam estimate along the chord `a → b` (arc length `h`, optical
+    /// lengths `opl` at its ends) in the medium `m` stored under `code`,
+    /// for a ray of weight `w`: adds to `sums`, returns the chord's
+    /// transmittance (Simpson's rule for `∫ σt`).
+    #[allow(clippy::too_many_arguments)]
+    fn chord(
+        &self,
+        m: &Medium,
+        code: u32,
+        a: P3,
+        b: P3,
+        h: f64,
+        opl: (f64, f64),
+        w: f64,
+        sums: &mut [f64],
+    ) -> f64 {
+        let g = self.g;
+        let sigma_t = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
+        let mid = scale(add(a, b), 0.5);
+        let dtau = h / 6.0 * (sigma_t(a) + 4.0 * sigma_t(mid) + sigma_t(b));
+        let chord = sub(b, a);
+        let len2 = dot(chord, chord).max(1e-300);
+        let view = scale(chord, -1.0 / len2.sqrt()); // towards the eye
+        self.maps.media[code as usize].near(a, b, g.radius, |p| {
+            let t = dot(sub(p.position, a), chord) / len2;
+            if !(0.0..1.0).contains(&t) {
+                return;
+            }
+            let foot = add(a, scale(chord, t));
+            if norm(sub(p.position, foot)) > g.radius {
+                return;
+            }
+            // The photon travelled along p.direction; it is seen by light
+            // scattered from there towards the eye.
+            let phase = m.phase.eval(dot(p.direction, view) as f32) as f64;
+            // Photons are stored at every interaction (density σt φ per
+            // unit flux), so σs φ = (σs / σt) × their density.
+            let (ss, st) = (m.sigma_s.at(p.position), sigma_t(p.position));
+            let albedo = if st > 0.0 { ss / st } else { 0.0 };
+            let mut term = w * p.flux * albedo * phase * (-t * dtau).exp() / self.area;
+            if g.basic {
+                let n = m.index.eval(p.position).0;
+                term /= n * n;
+            }
+            self.add(sums, term, p.optical + opl.0 + t * (opl.1 - opl.0));
+        });
+        (-dtau).exp()
+    }
+
+    /// The surface estimate at `hit` on surface `k` (index `n_eye_side` on
+    /// the eye's side): `Σ f Φ / (π r²)` over the photons within the
+    /// radius, `f(photon, wi)` the BSDF (or `None`: not seen).
+    #[allow(clippy::too_many_arguments)]
+    fn surface(
+        &self,
+        k: u32,
+        hit: &Hit,
+        opl: f64,
+        w: f64,
+        n_eye_side: f64,
+        sums: &mut [f64],
+        f: impl Fn(&Photon, P3) -> Option<f64>,
+    ) {
+        let r = self.g.radius;
+        let scale_basic = if self.g.basic {
+            1.0 / (n_eye_side * n_eye_side)
+        } else {
+            1.0
+        };
+        self.maps.surfaces[k as usize].near(hit.point, hit.point, r, |p| {
+            if norm(sub(p.position, hit.point)) > r {
+                return;
+            }
+            let wi = scale(p.direction, -1.0);
+            if let Some(fv) = f(p, wi) {
+                let term = w * fv * p.flux * scale_basic / self.area;
+                self.add(sums, term, p.optical + opl);
+            }
+        });
     }
 }
 
@@ -319,6 +522,10 @@ mod tests {
     use super::*;
     use crate::illum::phase::Phase;
     use crate::rrte::{trace_photons, Coefficient, IndexField, Light, PhotonOptions};
+
+    fn scene(m: Medium) -> Scene {
+        Scene::new(m, Vec::new()).unwrap()
+    }
 
     /// Single scattering of a point light in a homogeneous, non-refracting
     /// medium, seen along a ray: the estimate converges to the quadrature of
@@ -345,7 +552,7 @@ mod tests {
             max_bounces: 0,
             seed: 5,
         };
-        let photons = trace_photons(&m, &light, &opts, &Cancel::new()).unwrap();
+        let photons = trace_photons(&scene(m.clone()), &light, &opts, &Cancel::new()).unwrap();
         // A ray from outside the box along +x at height y = 0.7.
         let cam = Pinhole {
             eye: [-5.0, 0.7, 0.0],
@@ -362,8 +569,10 @@ mod tests {
             basic: true,
             times: Vec::new(),
             emission: Emission::Constant,
+            symmetric_btdf: false,
+            max_depth: 8,
         };
-        let got = render(&m, &photons, &cam, &g, &Cancel::new()).unwrap()[0] as f64;
+        let got = render(&scene(m.clone()), &photons, &cam, &g, &Cancel::new()).unwrap()[0] as f64;
         let st = ss + sa;
         let mut want = 0.0;
         let n = 20_000;
@@ -405,7 +614,7 @@ mod tests {
             max_bounces: 4,
             seed: 1,
         };
-        let photons = trace_photons(&m, &light, &opts, &Cancel::new()).unwrap();
+        let photons = trace_photons(&scene(m.clone()), &light, &opts, &Cancel::new()).unwrap();
         let cam = Pinhole {
             eye: [0.0, -3.0, 0.0],
             target: [0.0, 0.0, 0.0],
@@ -421,10 +630,12 @@ mod tests {
             basic: true,
             times: Vec::new(),
             emission: Emission::Constant,
+            symmetric_btdf: false,
+            max_depth: 8,
         };
-        let b = render(&m, &photons, &cam, &g, &Cancel::new()).unwrap();
+        let b = render(&scene(m.clone()), &photons, &cam, &g, &Cancel::new()).unwrap();
         g.basic = false;
-        let s = render(&m, &photons, &cam, &g, &Cancel::new()).unwrap();
+        let s = render(&scene(m.clone()), &photons, &cam, &g, &Cancel::new()).unwrap();
         for (x, y) in b.iter().zip(&s) {
             assert!((x - y).abs() <= 1e-6 * y.abs().max(1e-12), "{x} vs {y}");
         }
@@ -437,7 +648,7 @@ mod tests {
             start: 0.0,
             duration: 0.2,
         };
-        let movie = render(&m, &photons, &cam, &g, &Cancel::new()).unwrap();
+        let movie = render(&scene(m.clone()), &photons, &cam, &g, &Cancel::new()).unwrap();
         let plane = 8 * 6;
         for i in 0..plane {
             let total: f64 = (0..600).map(|f| movie[f * plane + i] as f64 * 0.02).sum();

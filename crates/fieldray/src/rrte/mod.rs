@@ -8,13 +8,22 @@
 //! traced along curved paths through a participating medium by delta
 //! tracking, stored with flux, direction and time of flight, and the second
 //! pass: view rays as curved beams gathering basic radiance from them.
+//! Surfaces (planes, spheres, boxes, triangle meshes) scatter by diffuse,
+//! mirror and smooth or rough dielectric BSDFs; a dielectric's closed
+//! shape holds a medium of its own.
 
 pub mod beams;
+pub mod bsdf;
 pub mod index;
 pub mod path;
 pub mod photons;
+pub mod scene;
+pub mod surface;
 
 pub use beams::{render, Emission, Gather, Pinhole};
+pub use bsdf::Bsdf;
 pub use index::{GridIndex, IndexField, Sampled, P3};
 pub use path::{refract, trace, Method, Path, Trace};
-pub use photons::{trace_photons, Coefficient, Light, Medium, Photon, PhotonOptions};
+pub use photons::{trace_photons, Coefficient, Light, Medium, Photon, PhotonOptions, Site};
+pub use scene::{Region, Scene, Surface};
+pub use surface::{Mesh, Shape};

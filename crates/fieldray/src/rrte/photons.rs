@@ -11,8 +11,10 @@
 //! Every photon draws from its own random stream (seed, photon index), so
 //! the photon map is the same for any number of threads.
 
-use super::index::{add, norm, scale, IndexField, Sampled, P3};
-use super::path::step_rk4;
+use super::bsdf::{fresnel_reflectance, ggx_sample, reflect, refract_through, Bsdf};
+use super::index::{add, dot, norm, scale, IndexField, Sampled, P3};
+use super::scene::{Move, Ray, Scene, Wall};
+use super::surface::Hit;
 use crate::cancel::Cancel;
 use crate::geometry::V3;
 use crate::illum::phase::{rotate, Phase};
@@ -47,35 +49,22 @@ impl Coefficient {
 
 /// A participating medium inside an axis-aligned box: index of refraction,
 /// absorption and scattering coefficients, phase function. Outside the box
-/// is a clear medium of index `outside` (air: 1): light enters the box by
-/// Snell's law at its faces, its share by Fresnel's equations.
+/// is a clear medium of index `outside` (air: 1): the box's faces are a
+/// smooth dielectric interface (Snell's law, Fresnel's reflection, total
+/// internal reflection).
 #[derive(Debug, Clone)]
 pub struct Medium {
     pub index: IndexField,
     pub sigma_a: Coefficient,
     pub sigma_s: Coefficient,
     pub phase: Phase,
-    /// The box `(lo, hi)`; photons leaving it are gone.
+    /// The box `(lo, hi)`.
     pub bounds: (P3, P3),
     pub outside: f64,
 }
 
-/// Fresnel's transmittance for unpolarized light from index `n1` into `n2`
-/// at incidence cosine `cos_i` (0 beyond the critical angle).
-pub fn fresnel_transmittance(cos_i: f64, n1: f64, n2: f64) -> f64 {
-    let cos_i = cos_i.abs().min(1.0);
-    let sin_t = n1 / n2 * (1.0 - cos_i * cos_i).max(0.0).sqrt();
-    if sin_t >= 1.0 {
-        return 0.0;
-    }
-    let cos_t = (1.0 - sin_t * sin_t).sqrt();
-    let rs = (n1 * cos_i - n2 * cos_t) / (n1 * cos_i + n2 * cos_t);
-    let rp = (n1 * cos_t - n2 * cos_i) / (n1 * cos_t + n2 * cos_i);
-    1.0 - 0.5 * (rs * rs + rp * rp)
-}
-
 impl Medium {
-    fn validate(&self) -> Result<()> {
+    pub(crate) fn validate(&self) -> Result<()> {
         self.index.validate()?;
         for (name, c) in [("sigma_a", &self.sigma_a), ("sigma_s", &self.sigma_s)] {
             if let Coefficient::Constant(v) = c {
@@ -102,40 +91,6 @@ impl Medium {
     pub(crate) fn inside(&self, p: P3) -> bool {
         let (lo, hi) = self.bounds;
         (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a])
-    }
-
-    /// A straight ray from `x` (outside) along the unit `d` into the box:
-    /// `(the entry point, v = n dx/ds inside after Snell's law, the distance
-    /// travelled, Fresnel's transmittance)`; `None` if it misses the box.
-    pub(crate) fn enter(&self, x: P3, d: P3) -> Option<(P3, P3, f64, f64)> {
-        let (lo, hi) = self.bounds;
-        let (mut t0, mut t1, mut axis) = (0.0f64, f64::INFINITY, 0usize);
-        for a in 0..3 {
-            if d[a] == 0.0 {
-                if x[a] < lo[a] || x[a] > hi[a] {
-                    return None;
-                }
-                continue;
-            }
-            let (ta, tb) = ((lo[a] - x[a]) / d[a], (hi[a] - x[a]) / d[a]);
-            let (near, far) = (ta.min(tb), ta.max(tb));
-            if near > t0 {
-                (t0, axis) = (near, a);
-            }
-            t1 = t1.min(far);
-        }
-        if t0 > t1 {
-            return None;
-        }
-        let mut at = add(x, scale(d, t0));
-        // On the face exactly (rounding must not leave it just outside).
-        at[axis] = if d[axis] > 0.0 { lo[axis] } else { hi[axis] };
-        let mut normal = [0.0; 3];
-        normal[axis] = if d[axis] > 0.0 { -1.0 } else { 1.0 };
-        let (n2, _) = self.index.eval(at);
-        let t = fresnel_transmittance(d[axis], self.outside, n2);
-        let dir = super::path::refract(d, normal, self.outside, n2);
-        Some((at, scale(dir, n2), t0, t))
     }
 }
 
@@ -177,7 +132,7 @@ pub enum Light {
 }
 
 /// Two unit vectors completing the unit `d` to an orthonormal basis.
-fn basis(d: P3) -> (P3, P3) {
+pub(crate) fn basis(d: P3) -> (P3, P3) {
     let a = if d[0].abs() < 0.9 {
         [1.0, 0.0, 0.0]
     } else {
@@ -197,7 +152,7 @@ fn cross(a: P3, b: P3) -> P3 {
 }
 
 /// The direction at polar `cos` and azimuth `phi` about the unit `d`.
-fn about(d: P3, cos: f64, phi: f64) -> P3 {
+pub(crate) fn about(d: P3, cos: f64, phi: f64) -> P3 {
     let (u, v) = basis(d);
     let sin = (1.0 - cos * cos).max(0.0).sqrt();
     let w = add(scale(u, sin * phi.cos()), scale(v, sin * phi.sin()));
@@ -334,7 +289,17 @@ impl Light {
     }
 }
 
-/// A stored photon: an interaction of a photon path with the medium.
+/// Where a photon is stored.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Site {
+    /// In a medium: 0 the box's, `k + 1` the interior of surface `k`.
+    Medium(u32),
+    /// On the diffuse or rough surface `k`.
+    Surface(u32),
+}
+
+/// A stored photon: an interaction of a photon path with a medium or a
+/// diffuse or rough surface.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Photon {
     pub position: P3,
@@ -345,6 +310,7 @@ pub struct Photon {
     pub optical: f64,
     /// Scattering events before this one (0: the first interaction).
     pub bounce: u32,
+    pub site: Site,
 }
 
 /// How photons are traced.
@@ -357,15 +323,14 @@ pub struct PhotonOptions {
     pub seed: u64,
 }
 
-/// Trace `opts.photons` photon paths from `light` through `medium`; the
+/// Trace `opts.photons` photon paths from `light` through `scene`; the
 /// photons of every path, paths in order.
 pub fn trace_photons(
-    medium: &Medium,
+    scene: &Scene,
     light: &Light,
     opts: &PhotonOptions,
     cancel: &Cancel,
 ) -> Result<Vec<Photon>> {
-    medium.validate()?;
     ensure_value!(
         opts.photons > 0,
         "photons",
@@ -379,7 +344,6 @@ pub fn trace_photons(
         opts.step
     );
     light.validate()?;
-    let majorant = medium.sigma_a.max() + medium.sigma_s.max();
     let flux = light.power() / opts.photons as f64;
     let chunks: Vec<Vec<Photon>> = (0..opts.photons)
         .into_par_iter()
@@ -389,67 +353,97 @@ pub fn trace_photons(
             }
             let mut rng = Stream::new(opts.seed, i as u64);
             let (start, dir) = light.emit(&mut rng);
-            Ok(walk(medium, start, dir, flux, majorant, opts, &mut rng))
+            Ok(walk(scene, start, dir, flux, opts, &mut rng))
         })
         .collect::<Result<_>>()?;
     Ok(chunks.into_iter().flatten().collect())
 }
 
+/// Steps one photon path may take (total internal reflection in a clear
+/// box could otherwise trap it for ever).
+const MAX_STEPS: usize = 1 << 20;
+
+#[inline]
+fn u01(rng: &mut Stream) -> f64 {
+    (rng.next_f32() as f64).min(1.0 - 1e-9)
+}
+
 /// One photon path's interactions.
 fn walk(
-    m: &Medium,
+    s: &Scene,
     start: P3,
     dir: P3,
-    flux: f64,
-    majorant: f64,
+    mut flux: f64,
     opts: &PhotonOptions,
     rng: &mut Stream,
 ) -> Vec<Photon> {
     let mut out = Vec::new();
-    if majorant <= 0.0 {
-        return out;
-    }
-    let u01 = |rng: &mut Stream| (rng.next_f32() as f64).min(1.0 - 1e-9);
-    // From outside: straight to the box, in by Snell's law with Fresnel's
-    // share of the flux.
-    let (mut x, mut v, mut opl, flux) = if m.inside(start) {
-        (start, scale(dir, m.index.eval(start).0), 0.0, flux)
-    } else {
-        match m.enter(start, dir) {
-            Some((at, v, dist, t)) if t > 0.0 => (at, v, m.outside * dist, flux * t),
-            _ => return out,
+    let mut ray = s.ray(start, dir, 0.0);
+    let (mut bounce, mut steps) = (0u32, 0usize);
+    let free_path = |rng: &mut Stream, majorant: f64| {
+        if majorant > 0.0 {
+            -(1.0 - u01(rng)).ln() / majorant
+        } else {
+            f64::INFINITY
         }
     };
-    let mut bounce = 0u32;
-    loop {
+    'flight: loop {
         // Delta tracking: tentative collisions at rate `majorant` along the
         // curved path, each real with probability σt(x) / majorant.
-        let mut left = -(1.0 - u01(rng)).ln() / majorant;
+        let majorant = s.majorant(ray.region);
+        let mut left = free_path(rng, majorant);
         loop {
-            let h = left.min(opts.step);
-            (x, v, opl) = step_rk4(&m.index, x, v, opl, h);
-            if !m.inside(x) || !x.iter().chain(&v).all(|c| c.is_finite()) {
+            steps += 1;
+            if steps > MAX_STEPS {
                 return out;
             }
-            left -= h;
-            if left > 0.0 {
-                continue;
+            let h = if s.constant(ray.region) {
+                left
+            } else {
+                left.min(opts.step)
+            };
+            match s.advance(&mut ray, h) {
+                Move::Gone => return out,
+                Move::Step { h, .. } => {
+                    left -= h;
+                    if left > 0.0 {
+                        continue;
+                    }
+                    let m = s.medium_of(ray.region);
+                    let sigma_t = m.sigma_a.at(ray.x) + m.sigma_s.at(ray.x);
+                    if u01(rng) * majorant < sigma_t {
+                        break;
+                    }
+                    left = free_path(rng, majorant);
+                }
+                Move::Hit { hit, wall, .. } => {
+                    let stored = out.len();
+                    if !at_wall(s, &mut ray, &mut flux, hit, wall, bounce, &mut out, rng) {
+                        return out;
+                    }
+                    if out.len() > stored {
+                        bounce += 1;
+                        if bounce > opts.max_bounces {
+                            return out;
+                        }
+                    }
+                    // A new free path in the region now entered (the
+                    // exponential has no memory).
+                    continue 'flight;
+                }
             }
-            let sigma_t = m.sigma_a.at(x) + m.sigma_s.at(x);
-            if u01(rng) * majorant < sigma_t {
-                break;
-            }
-            left = -(1.0 - u01(rng)).ln() / majorant;
         }
-        let d = scale(v, 1.0 / norm(v));
+        let d = ray.direction();
         out.push(Photon {
-            position: x,
+            position: ray.x,
             direction: d,
             flux,
-            optical: opl,
+            optical: ray.opl,
             bounce,
+            site: Site::Medium(ray.region.code()),
         });
-        let (sa, ss) = (m.sigma_a.at(x), m.sigma_s.at(x));
+        let m = s.medium_of(ray.region);
+        let (sa, ss) = (m.sigma_a.at(ray.x), m.sigma_s.at(ray.x));
         if bounce >= opts.max_bounces || u01(rng) * (sa + ss) >= ss {
             return out; // absorbed (Russian roulette with the albedo)
         }
@@ -458,17 +452,99 @@ fn walk(
         let dv = V3::new(d[0] as f32, d[1] as f32, d[2] as f32);
         let nd = rotate(dv, cos, phi).normalized();
         let nd = [nd.x as f64, nd.y as f64, nd.z as f64];
-        let (n, _) = m.index.eval(x);
-        v = scale(nd, n / norm(nd));
+        ray.v = scale(nd, m.index.eval(ray.x).0 / norm(nd));
         bounce += 1;
     }
+}
+
+/// A photon meets a wall: stored there if the surface is diffuse or
+/// rough, then reflected or transmitted (Russian roulette with the
+/// reflectance or albedo, Fresnel's reflectance choosing between the two
+/// at a smooth dielectric) or absorbed (`false`).
+#[allow(clippy::too_many_arguments)]
+fn at_wall(
+    s: &Scene,
+    ray: &mut Ray,
+    flux: &mut f64,
+    hit: Hit,
+    wall: Wall,
+    bounce: u32,
+    out: &mut Vec<Photon>,
+    rng: &mut Stream,
+) -> bool {
+    let d = ray.direction();
+    let wi = scale(d, -1.0);
+    let n = hit.normal;
+    let bsdf = match wall {
+        Wall::Box => Bsdf::Dielectric { roughness: 0.0 },
+        Wall::Surface(k) => s.surfaces[k as usize].bsdf,
+    };
+    let mut store = |k: u32| {
+        out.push(Photon {
+            position: hit.point,
+            direction: d,
+            flux: *flux,
+            optical: ray.opl,
+            bounce,
+            site: Site::Surface(k),
+        })
+    };
+    let here = s.n(ray.region, hit.point);
+    match bsdf {
+        Bsdf::Diffuse { albedo } => {
+            if let Wall::Surface(k) = wall {
+                store(k);
+            }
+            if u01(rng) >= albedo {
+                return false;
+            }
+            let side = if dot(wi, n) > 0.0 { n } else { scale(n, -1.0) };
+            let w = about(side, u01(rng).sqrt(), 2.0 * std::f64::consts::PI * u01(rng));
+            ray.v = scale(w, here);
+        }
+        Bsdf::Mirror { reflectance } => {
+            if u01(rng) >= reflectance {
+                return false;
+            }
+            ray.v = scale(reflect(wi, n), here);
+        }
+        Bsdf::Dielectric { roughness } => {
+            let (n1, n2, next) = s.across(ray.region, wall, &hit);
+            if roughness > 0.0 {
+                if let Wall::Surface(k) = wall {
+                    store(k);
+                }
+                let u = [u01(rng), u01(rng), u01(rng)];
+                let Some((wo, crossed, w)) = ggx_sample(wi, n, n1, n2, roughness, u) else {
+                    return false;
+                };
+                *flux *= w;
+                if crossed {
+                    ray.region = next;
+                    ray.v = scale(wo, n2);
+                } else {
+                    ray.v = scale(wo, n1);
+                }
+                return true;
+            }
+            let f = fresnel_reflectance(dot(wi, n), n1, n2);
+            match refract_through(wi, n, n1, n2) {
+                Some(t) if u01(rng) >= f => {
+                    ray.region = next;
+                    ray.v = scale(t, n2);
+                }
+                _ => ray.v = scale(reflect(wi, n), n1),
+            }
+        }
+    }
+    true
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::rrte::index::dot;
-    use crate::rrte::{trace, Method, Trace};
+    use crate::rrte::{trace, Method, Shape, Surface, Trace};
 
     fn medium(index: IndexField, sa: Coefficient, ss: Coefficient) -> Medium {
         Medium {
@@ -479,6 +555,10 @@ mod tests {
             bounds: ([-50.0; 3], [50.0; 3]),
             outside: 1.0,
         }
+    }
+
+    fn scene(m: &Medium) -> Scene {
+        Scene::new(m.clone(), Vec::new()).unwrap()
     }
 
     fn opts(photons: usize) -> PhotonOptions {
@@ -501,7 +581,7 @@ mod tests {
             position: [0.0; 3],
             power: 5.0,
         };
-        let p = trace_photons(&m, &light, &opts(40_000), &Cancel::new()).unwrap();
+        let p = trace_photons(&scene(&m), &light, &opts(40_000), &Cancel::new()).unwrap();
         assert_eq!(p.len(), 40_000); // each absorbed at its first interaction
         let r: Vec<f64> = p.iter().map(|q| norm(q.position)).collect();
         let mean = r.iter().sum::<f64>() / r.len() as f64;
@@ -542,7 +622,7 @@ mod tests {
             power: 1.0,
         };
         let n = 40_000;
-        let p = trace_photons(&m, &light, &opts(n), &Cancel::new()).unwrap();
+        let p = trace_photons(&scene(&m), &light, &opts(n), &Cancel::new()).unwrap();
         for l in [0.5f64, 1.5, 3.0] {
             let want = (-(0.2 * l + 0.15 * l * l)).exp();
             let got = (n - p.iter().filter(|q| q.position[0] <= l).count()) as f64 / n as f64;
@@ -583,7 +663,7 @@ mod tests {
                 .num_threads(threads)
                 .build()
                 .unwrap()
-                .install(|| trace_photons(&m, &light, &o, &Cancel::new()).unwrap())
+                .install(|| trace_photons(&scene(&m), &light, &o, &Cancel::new()).unwrap())
         };
         let (one, two) = (run(1), run(2));
         assert_eq!(one, two);
@@ -596,7 +676,13 @@ mod tests {
             max_nodes: 1 << 20,
         };
         let path = trace(&index, [0.0; 3], [1.0, 0.2, 0.0], &t, &Cancel::new()).unwrap();
-        for q in one.iter().filter(|q| q.bounce == 0).take(200) {
+        // (Forward photons: the beam's Fresnel reflection at the far face
+        // comes back.)
+        for q in one
+            .iter()
+            .filter(|q| q.bounce == 0 && q.direction[0] > 0.0)
+            .take(200)
+        {
             let d = path
                 .points
                 .iter()
@@ -624,8 +710,9 @@ mod tests {
             position: [0.0; 3],
             power: 1.0,
         };
-        let e = trace_photons(&m, &light, &opts(10), &Cancel::new()).unwrap_err();
+        let e = Scene::new(m, Vec::new()).unwrap_err();
         assert!(e.to_string().contains("sigma_a"), "{e}");
+        let _ = light;
     }
 
     #[test]
@@ -677,32 +764,80 @@ mod tests {
 
     #[test]
     fn light_enters_the_box_by_snell_and_fresnel() {
-        assert!((fresnel_transmittance(1.0, 1.0, 1.5) - 0.96).abs() < 1e-12); // 1 − ((n−1)/(n+1))²
-        assert_eq!(fresnel_transmittance(1.0, 1.3, 1.3), 1.0);
-        assert_eq!(fresnel_transmittance(0.5, 1.5, 1.0), 0.0); // 60° from glass: reflected
         let mut m = medium(
             IndexField::Constant(1.5),
-            Coefficient::Constant(1.0),
+            Coefficient::Constant(50.0), // (all interact at once)
             Coefficient::Constant(0.0),
         );
         m.bounds = ([-1.0; 3], [1.0; 3]);
         // A beam from outside at 45° onto the face z = 1: refracted to
-        // sin t = sin 45° / 1.5, its photons carrying Fresnel's share.
+        // sin t = sin 45° / 1.5, Fresnel's share of the photons entering.
         let h = 0.5f64.sqrt();
         let light = Light::Beam {
             origin: [-1.0, 0.0, 2.0],
             direction: [h, 0.0, -h],
             power: 1.0,
         };
-        let p = trace_photons(&m, &light, &opts(2000), &Cancel::new()).unwrap();
-        let want_t = fresnel_transmittance(h, 1.0, 1.5);
+        let n = 20_000;
+        let p = trace_photons(&scene(&m), &light, &opts(n), &Cancel::new()).unwrap();
+        let want_t = 1.0 - fresnel_reflectance(h, 1.0, 1.5);
+        let got = p.len() as f64 / n as f64;
+        assert!((got - want_t).abs() < 4.0 * (want_t * (1.0 - want_t) / n as f64).sqrt());
         let sin_t = h / 1.5;
         for q in &p {
-            assert!((q.flux - want_t / 2000.0).abs() < 1e-15);
+            assert!((q.flux - 1.0 / n as f64).abs() < 1e-15);
             assert!((q.direction[0] - sin_t).abs() < 1e-9 && q.direction[2] < 0.0);
             // On the refracted line from the entry point (0, 0, 1).
             let depth = 1.0 - q.position[2];
             assert!((q.position[0] - depth * sin_t / (1.0 - sin_t * sin_t).sqrt()).abs() < 1e-9);
         }
+    }
+
+    /// A clear glass slab (the box, n = 1.5, no absorption) lit from inside:
+    /// beyond the critical angle every photon stays in, reflected totally
+    /// from face to face; below it each face lets Fresnel's share out.
+    #[test]
+    fn the_box_reflects_internally() {
+        let mut m = medium(
+            IndexField::Constant(1.5),
+            Coefficient::Constant(0.0),
+            Coefficient::Constant(0.0),
+        );
+        m.bounds = ([-1.0, -1.0, -0.5], [1.0, 1.0, 0.5]);
+        // A black block at x > 0.85 records what arrives there.
+        let block = Surface {
+            shape: Shape::Cuboid {
+                lo: [0.85, -0.5, -0.49],
+                hi: [0.95, 0.5, 0.49],
+            },
+            bsdf: Bsdf::Diffuse { albedo: 0.0 },
+            inside: None,
+        };
+        let s = Scene::new(m, vec![block]).unwrap();
+        let arrived = |degrees: f64| {
+            let a = degrees.to_radians();
+            let light = Light::Beam {
+                origin: [-0.9, 0.0, 0.0],
+                direction: [a.sin(), 0.0, a.cos()],
+                power: 1.0,
+            };
+            let p = trace_photons(&s, &light, &opts(4000), &Cancel::new()).unwrap();
+            assert!(p.iter().all(|q| q.site == Site::Surface(0)));
+            // Faces met on the way: the z faces at z-travel 0.5, 1.5, ...
+            let travel = 1.75 / a.tan();
+            let faces = (0..).take_while(|k| 0.5 + *k as f64 <= travel).count() as i32;
+            (p.len() as f64 / 4000.0, faces, a.cos())
+        };
+        // 60° from the normal (> 41.8°): all arrive.
+        let (got, faces, _) = arrived(60.0);
+        assert_eq!((got, faces), (1.0, 1));
+        // 40°: R^faces arrive.
+        let (got, faces, cos) = arrived(40.0);
+        let want = fresnel_reflectance(cos, 1.5, 1.0).powi(faces);
+        assert!(faces == 2 && want > 0.05);
+        assert!(
+            (got - want).abs() < 4.0 * (want / 4000.0).sqrt(),
+            "{got} vs {want}"
+        );
     }
 }

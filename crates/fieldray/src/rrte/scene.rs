@@ -1,0 +1,331 @@
+//! A refracting scene: the medium in its box, clear space of index
+//! `outside` around it, and surfaces; and how light moves through it, one
+//! step at a time, for photons and view rays alike.
+//!
+//! Light is always in one region: the box's medium, the clear space
+//! outside, or the interior of a dielectric surface (a medium of its own:
+//! clear glass, or a scattering, continuously refracting liquid). Inside a
+//! medium whose index varies a step follows the ray equation by RK4 and the
+//! chord between its ends is tested against the surfaces and the box's
+//! faces (a curved segment's surface hits, approximated by its chord); in
+//! clear, constant-index regions light goes straight to the next surface.
+
+use super::bsdf::Bsdf;
+use super::index::{add, norm, scale, sub, IndexField, P3};
+use super::path::step_rk4;
+use super::photons::{Coefficient, Medium};
+use super::surface::{Hit, Shape};
+use crate::illum::phase::Phase;
+use crate::{ensure_value, Result};
+
+/// A surface: its shape and scattering; a dielectric's closed shape holds
+/// `inside`, the medium of its interior (its `bounds` and `outside` are set
+/// from the shape).
+#[derive(Debug, Clone)]
+pub struct Surface {
+    pub shape: Shape,
+    pub bsdf: Bsdf,
+    pub inside: Option<Medium>,
+}
+
+/// Where light is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Region {
+    /// Clear space of index `outside` around the box.
+    Outside,
+    /// The box's medium.
+    World,
+    /// The interior of the dielectric surface with this index.
+    Inside(u32),
+}
+
+impl Region {
+    /// The medium photons in this region are stored under: 0 the box's,
+    /// `k + 1` the interior of surface `k` (none outside).
+    pub fn code(self) -> u32 {
+        match self {
+            Region::Outside => u32::MAX,
+            Region::World => 0,
+            Region::Inside(k) => k + 1,
+        }
+    }
+}
+
+/// What a step met.
+#[derive(Debug, Clone, Copy)]
+pub enum Wall {
+    Surface(u32),
+    /// A face of the medium's box.
+    Box,
+}
+
+/// The outcome of one step.
+pub enum Move {
+    /// Moved along the chord from `from`, arc length `h`.
+    Step { from: P3, h: f64 },
+    /// Stopped on `wall` at `hit`, arc length `h` from `from`.
+    Hit {
+        from: P3,
+        h: f64,
+        hit: Hit,
+        wall: Wall,
+    },
+    /// Left the scene (nothing more ahead in clear space).
+    Gone,
+}
+
+/// Light on its way: position, `v = n dx/ds`, optical length, region.
+#[derive(Debug, Clone, Copy)]
+pub struct Ray {
+    pub x: P3,
+    pub v: P3,
+    pub opl: f64,
+    pub region: Region,
+}
+
+impl Ray {
+    pub fn direction(&self) -> P3 {
+        scale(self.v, 1.0 / norm(self.v))
+    }
+}
+
+/// A medium, its surfaces, and the clear space around.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub medium: Medium,
+    pub surfaces: Vec<Surface>,
+    clear: Medium,
+    /// Straight travel's chord length: far beyond everything.
+    far: f64,
+    /// Per region code (box, interiors): the largest σt and whether the
+    /// index is constant there (light goes straight).
+    majorants: Vec<f64>,
+    constant: Vec<bool>,
+}
+
+fn shape_bounds(s: &Shape) -> Option<(P3, P3)> {
+    match s {
+        Shape::Plane { .. } => None,
+        Shape::Sphere { center, radius } => {
+            Some((sub(*center, [*radius; 3]), add(*center, [*radius; 3])))
+        }
+        Shape::Cuboid { lo, hi } => Some((*lo, *hi)),
+        Shape::Mesh(m) => Some(m.bounds_all()),
+    }
+}
+
+impl Scene {
+    pub fn new(medium: Medium, mut surfaces: Vec<Surface>) -> Result<Self> {
+        medium.validate()?;
+        let (lo, hi) = medium.bounds;
+        let mut extent = norm(sub(hi, lo)) + norm(lo).max(norm(hi));
+        for (k, s) in surfaces.iter_mut().enumerate() {
+            s.shape.validate()?;
+            match s.bsdf {
+                Bsdf::Diffuse { albedo: r } | Bsdf::Mirror { reflectance: r } => {
+                    ensure_value!(
+                        (0.0..=1.0).contains(&r),
+                        "albedo",
+                        "a reflectance in [0, 1]",
+                        r
+                    );
+                }
+                Bsdf::Dielectric { roughness } => {
+                    ensure_value!(
+                        roughness.is_finite() && (0.0..=1.0).contains(&roughness),
+                        "roughness",
+                        "a GGX roughness in [0, 1] (0: smooth)",
+                        roughness
+                    );
+                    let bounds = shape_bounds(&s.shape);
+                    ensure_value!(
+                        bounds.is_some() && s.inside.is_some(),
+                        "surface",
+                        "a dielectric with a closed shape (sphere, box, mesh) and its \
+                         inside medium",
+                        format!("surface {k}")
+                    );
+                    let inner = s.inside.as_mut().expect("checked above");
+                    inner.bounds = bounds.expect("checked above");
+                    inner.outside = medium.outside;
+                    inner.validate()?;
+                }
+            }
+            if let Some((a, b)) = shape_bounds(&s.shape) {
+                extent = extent.max(norm(a)).max(norm(b));
+            }
+        }
+        let clear = Medium {
+            index: IndexField::Constant(medium.outside),
+            sigma_a: Coefficient::Constant(0.0),
+            sigma_s: Coefficient::Constant(0.0),
+            phase: Phase::HenyeyGreenstein(0.0),
+            bounds: medium.bounds,
+            outside: medium.outside,
+        };
+        let media = std::iter::once(&medium).chain(surfaces.iter().map(|s| {
+            s.inside.as_ref().unwrap_or(&clear) // (opaque surfaces have none)
+        }));
+        let majorants: Vec<f64> = media
+            .clone()
+            .map(|m| m.sigma_a.max() + m.sigma_s.max())
+            .collect();
+        let constant = media
+            .map(|m| matches!(m.index, IndexField::Constant(_)))
+            .collect();
+        Ok(Scene {
+            medium,
+            surfaces,
+            clear,
+            far: 1e3 * extent.max(1.0),
+            majorants,
+            constant,
+        })
+    }
+
+    /// The medium of a region.
+    pub fn medium_of(&self, r: Region) -> &Medium {
+        match r {
+            Region::Outside => &self.clear,
+            Region::World => &self.medium,
+            Region::Inside(k) => self.surfaces[k as usize]
+                .inside
+                .as_ref()
+                .unwrap_or(&self.clear),
+        }
+    }
+
+    /// The largest σt of a region (0 outside).
+    pub fn majorant(&self, r: Region) -> f64 {
+        match r {
+            Region::Outside => 0.0,
+            _ => self.majorants[r.code() as usize],
+        }
+    }
+
+    /// Whether the index is constant in a region (straight paths).
+    pub fn constant(&self, r: Region) -> bool {
+        match r {
+            Region::Outside => true,
+            _ => self.constant[r.code() as usize],
+        }
+    }
+
+    /// The index at `p` in region `r`.
+    #[inline]
+    pub fn n(&self, r: Region, p: P3) -> f64 {
+        self.medium_of(r).index.eval(p).0
+    }
+
+    /// Where light starting at `p` is (lights inside dielectrics are not
+    /// looked for: the box's medium or clear space).
+    pub fn region_at(&self, p: P3) -> Region {
+        if self.medium.inside(p) {
+            Region::World
+        } else {
+            Region::Outside
+        }
+    }
+
+    /// The region beyond a wall for light crossing it at `hit` from `from`.
+    pub fn beyond(&self, from: Region, wall: Wall, hit: &Hit) -> Region {
+        match (wall, from) {
+            (Wall::Box, Region::Outside) => Region::World,
+            (Wall::Box, _) => Region::Outside,
+            (Wall::Surface(k), Region::Inside(j)) if j == k => self.region_at(hit.point),
+            (Wall::Surface(k), _) => Region::Inside(k),
+        }
+    }
+
+    /// A ray starting at `p` along `d` (unit) in its region.
+    pub fn ray(&self, p: P3, d: P3, opl: f64) -> Ray {
+        let region = self.region_at(p);
+        Ray {
+            x: p,
+            v: scale(d, self.n(region, p)),
+            opl,
+            region,
+        }
+    }
+
+    /// The nearest wall on the chord `a → b` for light in region `r`.
+    fn nearest(&self, r: Region, a: P3, b: P3) -> Option<(Hit, Wall)> {
+        const EPS: f64 = 1e-9;
+        let mut best: Option<(Hit, Wall)> = None;
+        let mut offer = |h: Option<Hit>, w: Wall| {
+            if let Some(h) = h {
+                if best.as_ref().is_none_or(|b| h.t < b.0.t) {
+                    best = Some((h, w));
+                }
+            }
+        };
+        if !matches!(r, Region::Inside(_)) {
+            let (lo, hi) = self.medium.bounds;
+            offer(Shape::Cuboid { lo, hi }.intersect(a, b, EPS), Wall::Box);
+        }
+        for (k, s) in self.surfaces.iter().enumerate() {
+            offer(s.shape.intersect(a, b, EPS), Wall::Surface(k as u32));
+        }
+        best
+    }
+
+    /// Move `ray` by one step of arc length up to `h` (straight where the
+    /// index is constant, `h` may then be infinite: to the next wall),
+    /// stopping at the first wall.
+    pub fn advance(&self, ray: &mut Ray, h: f64) -> Move {
+        let from = ray.x;
+        if self.constant(ray.region) {
+            let (d, n, len) = (ray.direction(), norm(ray.v), h.min(self.far));
+            let to = add(from, scale(d, len));
+            return match self.nearest(ray.region, from, to) {
+                Some((hit, wall)) => {
+                    ray.x = hit.point;
+                    ray.opl += n * hit.t * len;
+                    Move::Hit {
+                        from,
+                        h: hit.t * len,
+                        hit,
+                        wall,
+                    }
+                }
+                None if len < self.far => {
+                    ray.x = to;
+                    ray.opl += n * len;
+                    Move::Step { from, h: len }
+                }
+                None => Move::Gone,
+            };
+        }
+        let m = self.medium_of(ray.region);
+        let (x1, v1, opl1) = step_rk4(&m.index, ray.x, ray.v, ray.opl, h);
+        if !x1.iter().chain(&v1).all(|c| c.is_finite()) {
+            return Move::Gone;
+        }
+        match self.nearest(ray.region, from, x1) {
+            Some((hit, wall)) => {
+                let t = hit.t;
+                let v = add(scale(ray.v, 1.0 - t), scale(v1, t));
+                ray.x = hit.point;
+                ray.v = scale(v, m.index.eval(hit.point).0 / norm(v));
+                ray.opl += t * (opl1 - ray.opl);
+                Move::Hit {
+                    from,
+                    h: t * h,
+                    hit,
+                    wall,
+                }
+            }
+            None => {
+                (ray.x, ray.v, ray.opl) = (x1, v1, opl1);
+                Move::Step { from, h }
+            }
+        }
+    }
+
+    /// The indices on this side and beyond a dielectric wall at `hit` for
+    /// light in region `r`, and the region beyond.
+    pub fn across(&self, r: Region, wall: Wall, hit: &Hit) -> (f64, f64, Region) {
+        let next = self.beyond(r, wall, hit);
+        (self.n(r, hit.point), self.n(next, hit.point), next)
+    }
+}
