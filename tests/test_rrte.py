@@ -335,3 +335,135 @@ def test_ctrl_c_keeps_the_passes_done(tmp_path):
     _, err = p.communicate(timeout=120)
     assert p.returncode == 0 and out.exists(), err[-2000:]
     assert "interrupted: writing the average of the" in err
+
+
+# -- surfaces ---------------------------------------------------------------------------------
+
+def _clear_box(n=1.0, half=2.0):
+    """A clear medium (no scattering) filling a box, in air."""
+    return R.Medium(R.ConstantIndex(n), sigma_a=0.0, sigma_s=0.0,
+                    bounds=((-half, -half, -half), (half, half, half)))
+
+
+def test_a_diffuse_floor_under_a_point_light_has_lamberts_radiance():
+    """Photons on a diffuse floor gathered by view rays: L = albedo E / π with
+    E = Φ cos θ / (4π d²) the point light's irradiance (a closed form the
+    photon density estimate must meet within its noise and kernel bias)."""
+    m = _clear_box()
+    floor = R.Plane(point=(0, 0, -1.0), normal=(0, 0, 1), bsdf=R.Diffuse(0.6))
+    light = R.PointLight((0.0, 0.0, 0.5), power=10.0)
+    ph = R.trace_photons(m, light, photons=1_000_000, surfaces=[floor], max_bounces=0, seed=3)
+    assert np.all(ph.surface == 0) and np.all(ph.medium == -1)
+    # The floor is hit by the lower hemisphere: half the photons.
+    assert abs(len(ph.flux) / 1_000_000 - 0.5) < 0.002
+    view = dict(eye=(0.0, -0.01, 1.9), target=(0.0, 0.0, -1.0), up=(0, 1, 0), fov=40,
+                size=(9, 9), radius=0.1)
+    img = R.render(m, ph, surfaces=[floor], **view)
+    # Where each pixel's ray meets the floor (straight: the medium is clear).
+    h = np.tan(np.radians(20.0))
+    fwd = np.subtract(view["target"], view["eye"])
+    fwd /= np.linalg.norm(fwd)
+    right = np.cross(fwd, view["up"])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    want = np.zeros((9, 9))
+    for row in range(9):
+        for col in range(9):
+            sx, sy = (2 * (col + 0.5) / 9 - 1) * h, (1 - 2 * (row + 0.5) / 9) * h
+            d = fwd + sx * right + sy * up
+            p = np.asarray(view["eye"]) + d * (-1.0 - view["eye"][2]) / d[2]
+            dist2 = p[0] ** 2 + p[1] ** 2 + 1.5 ** 2
+            e = 10.0 * (1.5 / np.sqrt(dist2)) / (4 * np.pi * dist2)
+            want[row, col] = 0.6 * e / np.pi
+    # About 1000 photons per disc: 3 % noise per pixel, the 81 discs apart.
+    assert np.all(np.abs(img / want - 1) < 0.15), img / want
+    assert abs(img.sum() / want.sum() - 1) < 0.015, img.sum() / want.sum()
+
+
+def test_a_glass_sphere_focuses_a_parallel_beam_and_a_mesh_sphere_does_the_same():
+    """A narrow parallel beam through a clear glass sphere (n = 1.5, R = 0.5)
+    focuses at the paraxial focus f = nR / (2 (n − 1)) from the centre, with
+    (1 − R₀)² of the flux past both faces (Fresnel at near-normal incidence);
+    an icosphere mesh of the same sphere does the same."""
+    import trimesh
+
+    m = _clear_box(half=3.0)
+    f = 1.5 * 0.5 / (2 * 0.5)  # 0.75 from the centre
+    screen = R.Plane(point=(0, 0, -f), normal=(0, 0, 1), bsdf=R.Diffuse(0.0))
+    beam = R.ParallelLight(direction=(0, 0, -1), center=(0, 0, 2.0), radius=0.05, power=1.0)
+    ico = trimesh.creation.icosphere(subdivisions=5, radius=0.5)
+    spheres = [R.Sphere((0, 0, 0), 0.5, R.Dielectric(1.5)),
+               R.Mesh(ico.vertices, ico.faces, R.Dielectric(1.5))]
+    r0 = (0.5 / 2.5) ** 2
+    spots = []
+    for glass in spheres:
+        ph = R.trace_photons(m, beam, photons=20_000, surfaces=[glass, screen], seed=1)
+        on = ph.surface == 1
+        # Flux straight through both faces: (1 − R0)²; a little more via
+        # paths reflected inside (R0² ≈ 0.0016 more).
+        share = ph.flux[on].sum()
+        assert abs(share - (1 - r0) ** 2) < 0.01, share
+        through = on & (ph.bounce == 0)
+        rho = np.hypot(ph.positions[through, 0], ph.positions[through, 1])
+        spots.append(np.median(rho))
+    # At the focus the 0.05-wide beam shrinks to a spot of spherical
+    # aberration only (the mesh's flat facets, about 1° apart, blur it to a
+    # few thousandths); a screen 30 % nearer sees it wide.
+    assert spots[0] < 1e-3 and spots[1] < 0.006, spots
+    near = R.Plane(point=(0, 0, -0.7 * f), normal=(0, 0, 1), bsdf=R.Diffuse(0.0))
+    ph = R.trace_photons(m, beam, photons=5_000, surfaces=[spheres[0], near], seed=1)
+    on = (ph.surface == 1) & (ph.bounce == 0)
+    assert np.median(np.hypot(ph.positions[on, 0], ph.positions[on, 1])) > 0.008
+
+
+def test_radiance_seen_into_glass_scales_by_n_squared_the_non_symmetric_btdf():
+    """A lit diffuse floor inside a glass block (n = 1.5, light inside too),
+    seen straight down once from inside the glass and once from the air
+    above it, from the same photons: the eye in air sees the radiance in
+    the glass times Fresnel's T and (1 / 1.5)² (radiance ∝ n², basic
+    radiance invariant); the incorrect symmetric BTDF gives T alone."""
+    floor = R.Plane(point=(0, 0, -1.0), normal=(0, 0, 1), bsdf=R.Diffuse(0.8))
+    glass = R.Box((-2, -2, -1.9), (2, 2, 1.0), R.Dielectric(1.5))
+    air = _clear_box(1.0)
+    ph = R.trace_photons(air, R.PointLight((0.0, 0.0, 0.0), power=10.0), photons=100_000,
+                         surfaces=[glass, floor], seed=5)
+    assert np.all(ph.medium[ph.surface < 0] == 1)  # stored inside the glass
+    view = dict(target=(0.0, 0.0, -1.0), up=(0, 1, 0), fov=1, size=(3, 3), radius=0.1,
+                surfaces=[glass, floor])
+    inside = R.render(air, ph, eye=(0.0, 0.0, 0.9), **view)[1, 1]
+    outside = R.render(air, ph, eye=(0.0, 0.0, 2.5), **view)[1, 1]
+    symmetric = R.render(air, ph, eye=(0.0, 0.0, 2.5), symmetric_btdf=True, **view)[1, 1]
+    t = 1 - (0.5 / 2.5) ** 2
+    assert inside > 0
+    assert abs(outside / inside - t / 1.5 ** 2) < 1e-5, outside / inside
+    assert abs(symmetric / inside - t) < 1e-5, symmetric / inside
+    # The standard estimate (radiance, not basic) with the correct BTDF
+    # agrees; with the symmetric one it too sees T alone.
+    std = R.render(air, ph, eye=(0.0, 0.0, 2.5), basic=False, **view)[1, 1]
+    assert abs(std / outside - 1) < 1e-5
+
+
+def test_bad_surfaces_are_refused(tmp_path):
+    m = _clear_box()
+    light = R.PointLight()
+    with pytest.raises(ValueError, match="dielectric with a closed shape"):
+        R.trace_photons(m, light, photons=10, surfaces=[R.Plane(bsdf=R.Dielectric(1.5))])
+    with pytest.raises(ValueError, match="albedo"):
+        R.trace_photons(m, light, photons=10, surfaces=[R.Sphere(bsdf=R.Diffuse(1.5))])
+    with pytest.raises(ValueError, match="radius"):
+        R.trace_photons(m, light, photons=10, surfaces=[R.Sphere(radius=-1)])
+    with pytest.raises(ValueError, match="n"):
+        R.trace_photons(m, light, photons=10, surfaces=[R.Sphere(bsdf=R.Dielectric(0.0))])
+    with pytest.raises(TypeError, match="surfaces"):
+        R.trace_photons(m, light, photons=10, surfaces=["floor"])
+    with pytest.raises(FileNotFoundError, match="mesh"):
+        R.Mesh.load(tmp_path / "missing.obj")
+    (tmp_path / "open.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    assert len(R.Mesh.load(tmp_path / "open.obj").faces) == 1
+    with pytest.raises(ValueError, match="watertight"):
+        R.Mesh.load(tmp_path / "open.obj", bsdf=R.Dielectric(1.5))
+    (tmp_path / "junk.ply").write_text("not a mesh")
+    with pytest.raises(Exception, match="junk.ply"):
+        R.Mesh.load(tmp_path / "junk.ply")
+    with pytest.raises(ValueError, match="faces"):
+        R.Mesh(np.zeros((3, 3)), [[0, 1, 3]])

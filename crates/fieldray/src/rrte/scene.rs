@@ -217,9 +217,21 @@ impl Scene {
         self.medium_of(r).index.eval(p).0
     }
 
-    /// Where light starting at `p` is (lights inside dielectrics are not
-    /// looked for: the box's medium or clear space).
+    /// Where light starting at `p` is: inside a dielectric (the first that
+    /// holds it; dielectrics do not nest), in the box's medium, or outside.
     pub fn region_at(&self, p: P3) -> Region {
+        let holder = self
+            .surfaces
+            .iter()
+            .position(|s| matches!(s.bsdf, Bsdf::Dielectric { .. }) && s.shape.contains(p));
+        match holder {
+            Some(k) => Region::Inside(k as u32),
+            None => self.outer_at(p),
+        }
+    }
+
+    /// The box's medium or clear space at `p` (outside every dielectric).
+    fn outer_at(&self, p: P3) -> Region {
         if self.medium.inside(p) {
             Region::World
         } else {
@@ -232,7 +244,7 @@ impl Scene {
         match (wall, from) {
             (Wall::Box, Region::Outside) => Region::World,
             (Wall::Box, _) => Region::Outside,
-            (Wall::Surface(k), Region::Inside(j)) if j == k => self.region_at(hit.point),
+            (Wall::Surface(k), Region::Inside(j)) if j == k => self.outer_at(hit.point),
             (Wall::Surface(k), _) => Region::Inside(k),
         }
     }

@@ -84,6 +84,36 @@ impl Shape {
         Ok(())
     }
 
+    /// Whether `p` lies inside the closed shape (planes have no inside;
+    /// meshes count crossings of a ray from `p`, so need to be closed).
+    pub fn contains(&self, p: P3) -> bool {
+        match self {
+            Shape::Plane { .. } => false,
+            Shape::Sphere { center, radius } => norm(sub(p, *center)) < *radius,
+            Shape::Cuboid { lo, hi } => (0..3).all(|a| p[a] > lo[a] && p[a] < hi[a]),
+            Shape::Mesh(m) => {
+                let (lo, hi) = m.bounds_all();
+                if (0..3).any(|a| p[a] < lo[a] || p[a] > hi[a]) {
+                    return false;
+                }
+                // An odd number of crossings along an arbitrary direction.
+                let d = scale(
+                    [0.5773, 0.5774, 0.5775],
+                    4.0 * norm(sub(hi, lo)).max(1e-300),
+                );
+                let (mut a, mut crossings) = (p, 0u32);
+                while let Some((t, _)) = m.intersect(a, d, 1e-9) {
+                    crossings += 1;
+                    a = add(a, scale(d, t));
+                    if crossings > 1 << 16 {
+                        break;
+                    }
+                }
+                crossings % 2 == 1
+            }
+        }
+    }
+
     /// The nearest hit of the chord `a → b` with `t` in `(eps, 1]`.
     pub fn intersect(&self, a: P3, b: P3, eps: f64) -> Option<Hit> {
         let d = sub(b, a);
@@ -580,6 +610,31 @@ mod tests {
         }
         assert!(hits > 300, "{hits}");
         assert!(sphere_err < 3e-3, "{sphere_err}");
+    }
+
+    #[test]
+    fn points_are_inside_closed_shapes_and_meshes_by_crossings() {
+        let cube = Shape::Mesh(cube_mesh([-1.0; 3], [1.0; 3]));
+        let ico = Shape::Mesh(icosphere(2));
+        let ball = Shape::Sphere {
+            center: [0.0; 3],
+            radius: 1.0,
+        };
+        let mut rng = crate::rng::Stream::new(4, 4);
+        let mut u = || 3.0 * rng.next_f32() as f64 - 1.5;
+        for _ in 0..2000 {
+            let p = [u(), u(), u()];
+            let inside_cube = p.iter().all(|c| c.abs() < 1.0);
+            assert_eq!(cube.contains(p), inside_cube, "{p:?}");
+            if (norm(p) - 1.0).abs() > 0.05 {
+                assert_eq!(ico.contains(p), ball.contains(p), "{p:?}");
+            }
+        }
+        let plane = Shape::Plane {
+            point: [0.0; 3],
+            normal: [0.0, 0.0, 1.0],
+        };
+        assert!(!plane.contains([0.0, 0.0, -1.0]));
     }
 
     #[test]
