@@ -234,7 +234,7 @@ def rrte() -> None:
              ("constant", [1.5], None, 0.0, 0.0, "hg", 0.0,
               ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0))
     mesh = (("mesh", np.eye(3), np.array([[0, 1, 2]], np.uint32)), ("mirror", 1.0), None)
-    scene = (medium, [floor, glass, mesh])
+    scene = (medium, [floor, glass, mesh], "rk4")
     pos, d2, flux, opt, bounce, media, surf = _native.rrte_photons(
         scene, ("point", (0.0, 0.0, 0.0), 1.0), 10, 0.1, 4, 0)
     _array(pos, np.float64, 2)

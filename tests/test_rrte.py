@@ -252,12 +252,40 @@ def test_progressive_radii_converge_to_single_scattering():
     assert abs(float(img[0, 0]) - want) < 0.5 * abs(first - want)
 
 
+@pytest.mark.parametrize("name", ["glass-spheres", "cocktail", "mirage", "nebula-echo"])
+def test_the_surface_and_nebula_examples_render_small(name):
+    """Each shipped scene builds and renders a small version with light in
+    it; the pieces each reproduces are there."""
+    s = R.Scene.example(name)
+    kinds = [type(x).__name__ for x in s.surfaces]
+    if name == "glass-spheres":  # Fig. 3.9: glass over an erf-profile, scattering sphere
+        inner = s.surfaces[2].bsdf.inside
+        assert isinstance(inner.index, R.ErfIndex) and s.surfaces[1].bsdf.inside == 1.5
+    elif name == "cocktail":  # Fig. 3.7: n(z) 1.45 -> 1.33 in a meshed glass, cherries
+        drink = s.surfaces[1].bsdf.inside.index
+        assert kinds[:2] == ["Plane", "Mesh"] and kinds.count("Sphere") == 3
+        assert drink.index((0, 0, 0))[0] == pytest.approx(1.45)
+        assert drink.index((0, 0, 1))[0] == pytest.approx(1.33)
+    elif name == "mirage":  # Fig. 3.1: thinner air over a hot ground bends grazing rays up
+        p = R.trace(s.medium.index, s.eye, (1.0, 0.0, -0.03), 12.0, step=0.01).points
+        assert p[:, 2].min() > 0 and p[-1, 2] > s.eye[2]
+    else:  # Fig. 3.14: the density fieldray.nebula reconstructed, a flashing star
+        assert isinstance(s.medium.index, R.GridIndex) and len(s.times) == 9
+        assert 1.0 <= s.medium.index.values.min() and s.medium.index.values.max() <= 1.01
+    s.photons, s.size = 20_000, (24, 24)
+    if s.times is not None:
+        s.times = s.times[:3]
+    img = s.render()
+    assert np.all(np.isfinite(img)) and img.max() > 0
+
+
 def test_scenes_load_from_files_and_the_command_renders_them(tmp_path):
     import json
     import subprocess
     import sys
 
-    assert {"sugar-laser", "light-echo", "mixing-cup"} <= set(R.examples())
+    assert {"sugar-laser", "light-echo", "mixing-cup", "glass-spheres", "cocktail", "mirage",
+            "nebula-echo"} <= set(R.examples())
     cup = R.Scene.example("mixing-cup")  # n from a diffusion solve (fieldray.poisson)
     v = cup.medium.index.values
     assert np.isclose(v.min(), 1.333) and 1.40 < v.max() <= 1.433 + 1e-12
@@ -283,6 +311,9 @@ def test_scenes_load_from_files_and_the_command_renders_them(tmp_path):
             "-q")
     assert p.returncode == 0, p.stderr
     assert np.load(tmp_path / "e.npy").shape == (3, 24, 24) and (tmp_path / "e.gif").exists()
+    p = run("example:mirage", "-o", str(tmp_path / "m.png"), "--photons", "2000", "--size",
+            "32x18", "--method", "snell", "--standard", "--symmetric-btdf", "-q")
+    assert p.returncode == 0 and (tmp_path / "m.png").exists(), p.stderr
     bad = run(str(tmp_path / "s.json"), "-o", str(tmp_path / "s.bmp"))
     assert bad.returncode != 0 and "--output" in bad.stderr
     (tmp_path / "broken.toml").write_text("[medium\n")

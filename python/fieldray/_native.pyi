@@ -448,10 +448,10 @@ _Medium = tuple[
     str, Sequence[float], _Array3[np.float64] | None, _Coefficient, _Coefficient, str, float,
     tuple[Sequence[float], Sequence[float]], float,
 ]
-# A scene: (medium, [(shape, (bsdf, parameter), inside medium or None)]); a shape is
+# A scene: (medium, [(shape, (bsdf, parameter), inside medium or None)], method); a shape is
 # ("plane", point, normal), ("sphere", center, radius), ("box", lo, hi) or
 # ("mesh", vertices float64 (N, 3), faces uint32 (M, 3)).
-_Scene = tuple[_Medium, Sequence[tuple[tuple[Any, ...], tuple[str, float], _Medium | None]]]
+_Scene = tuple[_Medium, Sequence[tuple[Any, ...]], str]
 # Photons: (positions, directions, flux, optical lengths, bounces, media, surfaces).
 def rrte_photons(
     scene_parts: _Scene,

@@ -959,13 +959,19 @@ def cmd_rrte(args) -> int:
     from . import rrte
     from .image import save_animation, save_image
 
+    if args.scene is not None and args.scene.startswith("example:"):
+        args.scene, args.example = None, args.scene[len("example:"):]
     if (args.scene is None) == (args.example is None):
-        raise ValueError("scene: give a scene file or --example NAME (one of "
+        raise ValueError("scene: give a scene file or example:NAME (one of "
                          f"{', '.join(rrte.examples())})")
     scene = rrte.Scene.example(args.example) if args.example else rrte.Scene.load(args.scene)
-    for name in ("photons", "passes", "radius", "seed", "threads"):
+    for name in ("photons", "passes", "radius", "seed", "threads", "method"):
         if getattr(args, name) is not None:
             setattr(scene, name, getattr(args, name))
+    if args.standard:
+        scene.basic = False
+    if args.symmetric_btdf:
+        scene.symmetric_btdf = True
     if args.size is not None:
         scene.size = args.size
     if args.time is not None:
@@ -1278,9 +1284,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "with basic radiance; with --time, transient frames of a pulsed "
                         "light. Scenes are TOML files ([medium], [light], [camera], [render]; "
                         "see --example).")
-    rr.add_argument("scene", nargs="?", help="a scene file (.toml or .json)")
-    rr.add_argument("--example", help="a shipped scene instead: sugar-laser, light-echo, "
-                    "mixing-cup")
+    rr.add_argument("scene", nargs="?", help="a scene file (.toml or .json), or "
+                    "example:NAME for a shipped one")
+    rr.add_argument("--example", help="a shipped scene: sugar-laser, light-echo, mixing-cup, "
+                    "glass-spheres, cocktail, mirage, nebula-echo")
     rr.add_argument("-o", "--output", required=True,
                     help=".png/.jpg/.tif (auto exposure), .exr (linear) or .npy (the "
                     "radiance array; (t, h, w) with --time)")
@@ -1293,6 +1300,14 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("--time", type=_time_range, metavar="T0:T1:N",
                     help="transient frames at N camera times from T0 to T1 seconds")
     rr.add_argument("--seed", type=_int(0))
+    rr.add_argument("--method", choices=("rk4", "euler", "snell"),
+                    help="how curved steps are integrated (default rk4; the others for the "
+                    "thesis's comparisons)")
+    rr.add_argument("--standard", action="store_true",
+                    help="the standard radiance estimate instead of basic radiance (wrong "
+                    "where n varies: for comparison)")
+    rr.add_argument("--symmetric-btdf", action="store_true",
+                    help="the incorrect symmetric BTDF at refracting surfaces (for comparison)")
     _add_threads(rr)
     rr.add_argument("--preview", help="an animated .gif/.mp4 of the frames")
     rr.add_argument("--fps", type=_float(0.0, lo_open=True), default=6.0)

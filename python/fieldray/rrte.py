@@ -581,19 +581,21 @@ class Mesh(Surface):
         return tuple(self.vertices.min(0)), tuple(self.vertices.max(0))
 
 
-def _scene_args(medium: Medium, surfaces):
-    """``(medium, [surface, ...])`` as the core reads them."""
+def _scene_args(medium: Medium, surfaces, method: str = "rk4"):
+    """``(medium, [surface, ...], method)`` as the core reads them."""
     surfaces = list(surfaces or ())
     for i, s in enumerate(surfaces):
         if not isinstance(s, Surface):
             raise TypeError(f"surfaces[{i}]: expected a Plane, Sphere, Box or Mesh, got "
                             f"{type(s).__name__}")
-    return _medium_args(medium), [s._native() for s in surfaces]
+    if method not in METHODS:
+        raise ValueError(f"method: expected one of {', '.join(METHODS)}, got {method!r}")
+    return _medium_args(medium), [s._native() for s in surfaces], method
 
 
 def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
                   max_bounces: int = 64, seed: int = 0, threads: int | None = None,
-                  surfaces=()) -> Photons:
+                  surfaces=(), method: str = "rk4") -> Photons:
     """Trace ``photons`` photon paths from ``light`` (:class:`PointLight`,
     :class:`Beam`, :class:`SpotLight`, :class:`AreaLight` or
     :class:`ParallelLight`) through ``medium``: curved by the index (RK4 steps of
@@ -606,8 +608,9 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     spheres, boxes and meshes with their BSDFs; photons are stored on the
     diffuse and rough ones too (``Photons.surface``), reflected or
     refracted by Fresnel's share at smooth dielectrics and the box's
-    faces."""
-    args = _scene_args(medium, surfaces)
+    faces. ``method``: how curved steps are integrated (``rk4``; ``euler``
+    or ``snell``, the approximations the thesis compares, Fig. 3.8)."""
+    args = _scene_args(medium, surfaces, method)
     if not isinstance(light, LIGHTS):
         raise TypeError(f"light: expected one of {', '.join(c.__name__ for c in LIGHTS)}, got "
                         f"{type(light).__name__}")
@@ -656,7 +659,8 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
            fov: float = 40.0, size=(256, 256), radius: float | None = None,
            step: float | None = None, basic: bool = True, times=None,
            emission=None, threads: int | None = None, surfaces=(),
-           symmetric_btdf: bool = False, max_depth: int = 8) -> np.ndarray:
+           symmetric_btdf: bool = False, max_depth: int = 8,
+           method: str = "rk4") -> np.ndarray:
     """The in-scattered radiance ``photons`` estimate, seen from a pinhole
     camera at ``eye`` looking at ``target`` (vertical field of view ``fov``
     degrees, ``size = (width, height)``): a float32 ``(height, width)``
@@ -676,6 +680,8 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
     Across a refracting surface radiance scales by ``n²`` (the
     non-symmetric BTDF); ``symmetric_btdf=True`` uses the incorrect
     symmetric one instead, for the thesis's comparisons (Figs. 3.9/3.10).
+    ``method`` integrates the view rays' curved steps (as for
+    :func:`trace_photons`).
 
     Transient rendering (Eq. 3.36): ``times`` (seconds at the camera, lengths
     in metres) gives one image per time, ``(len(times), height, width)``:
@@ -683,7 +689,7 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
     :class:`Step`; ``None``: always on) when it left the light, the camera
     time less the time of flight light → photon → eye (the medium is
     quasi-static: one photon map serves every time)."""
-    args = _scene_args(medium, surfaces)
+    args = _scene_args(medium, surfaces, method)
     if not isinstance(photons, Photons):
         raise TypeError(f"photons: expected fieldray.rrte.Photons, got {type(photons).__name__}")
     try:
@@ -742,7 +748,7 @@ def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 10
     for k in range(1, passes + 1):
         ph = trace_photons(medium, light, photons=photons, max_bounces=max_bounces,
                            seed=int(seed) * 1_000_003 + k, threads=view.get("threads"),
-                           surfaces=surfaces)
+                           surfaces=surfaces, method=view.get("method", "rk4"))
         img = render(medium, ph, radius=float(np.sqrt(r2)), surfaces=surfaces, **view)
         total = img.astype(np.float64) if total is None else total + img
         radii.append(float(np.sqrt(r2)))
@@ -761,39 +767,7 @@ def examples() -> list:
 
     d = resources.files("fieldray") / "data" / "scenes"
     return sorted([p.name[:-5] for p in d.iterdir() if p.name.endswith(".toml")] +
-                  list(_BUILT))
-
-
-def mixing_cup(size: int = 24) -> Scene:
-    """A cup of water with a sugar cube dissolving at its bottom: the sugar
-    concentration is the steady diffusion solution (``fieldray.poisson``:
-    Laplace's equation with the cube's surface at concentration 1, the
-    water's surface at 0 and walls that let nothing through), the index
-    ``n = 1.333 + 0.1 c`` on the grid, and a laser crossing the cup above
-    the cube bends down towards the sugar."""
-    from . import poisson as P
-
-    n = int(number(size, "size", 8))
-    z, y, x = np.indices((n, n, n)) + 0.5
-    c = (n / 2.0, n / 2.0)
-    types = np.full((n, n, n), P.FLUID, np.int8)
-    types[(x - c[0]) ** 2 + (y - c[1]) ** 2 > (0.48 * n) ** 2] = P.SOLID  # the cup's wall
-    cube = (np.abs(x - c[0]) < 0.15 * n) & (np.abs(y - c[1]) < 0.15 * n) & (z < 0.25 * n)
-    types[cube] = P.AIR
-    types[-1] = np.where(types[-1] == P.SOLID, P.SOLID, P.AIR)  # the water's surface
-    b = np.where(cube, 1.0, 0.0)
-    conc, info = P.solve(b, P.Domain(types, 1.0 / n, outside="solid"), precond="mg",
-                         rtol=1e-8)
-    if not info.converged:
-        raise RuntimeError(f"mixing_cup: the diffusion solve did not converge ({info.reason})")
-    conc = np.where(types == P.SOLID, 0.0, conc)
-    index = GridIndex(1.333 + 0.1 * np.clip(conc, 0, 1), spacing=(1.0 / n,) * 3,
-                      origin=(0.5 / n - 0.5, 0.5 / n - 0.5, 0.5 / n))
-    medium = Medium(index, sigma_a=0.05, sigma_s=0.6, phase="hg", g=0.4,
-                    bounds=((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)))
-    return Scene(medium, Beam(origin=(-0.48, 0.0, 0.42), direction=(1.0, 0.0, 0.0)),
-                 eye=(0.0, -2.6, 0.5), target=(0.0, 0.0, 0.45), fov=30.0, size=(240, 240),
-                 photons=200_000)
+                  list(_built()))
 
 
 def _surface_of(sd: dict, base: str, medium_of) -> Surface:
@@ -819,8 +793,11 @@ def _surface_of(sd: dict, base: str, medium_of) -> Surface:
                         bsdf=bsdf)
 
 
-#: Example scenes built by code (their fields computed when asked for).
-_BUILT = {"mixing-cup": mixing_cup}
+def _built() -> dict:
+    """Example scenes built by code (their fields computed when asked for)."""
+    from . import rrte_examples as E
+
+    return {"mixing-cup": E.mixing_cup, "cocktail": E.cocktail, "nebula-echo": E.nebula_echo}
 
 
 _INDEX = {"constant": ConstantIndex, "linear": LinearIndex, "luneburg": LuneburgLens,
@@ -832,7 +809,8 @@ class Scene:
     """Everything a render needs: ``medium``, ``light``, the camera
     (``eye``, ``target``, ``up``, ``fov``, ``size``), ``surfaces`` and the
     render's settings (``photons``, ``passes``, ``radius``, ``max_bounces``,
-    ``basic``, ``symmetric_btdf``, ``times``, ``emission``, ``seed``)."""
+    ``basic``, ``symmetric_btdf``, ``method``, ``times``, ``emission``,
+    ``seed``)."""
 
     medium: Medium
     light: object
@@ -853,6 +831,7 @@ class Scene:
     surfaces: list = field(default_factory=list)
     symmetric_btdf: bool = False
     max_depth: int = 8
+    method: str = "rk4"
 
     @classmethod
     def load(cls, path) -> Scene:
@@ -894,8 +873,9 @@ class Scene:
 
         if name not in examples():
             raise ValueError(f"example: expected one of {', '.join(examples())}, got {name!r}")
-        if name in _BUILT:
-            return _BUILT[name]()
+        built = _built()
+        if name in built:
+            return built[name]()
         with resources.as_file(resources.files("fieldray") / "data" / "scenes" /
                                f"{name}.toml") as p:
             return cls.load(p)
@@ -959,7 +939,7 @@ class Scene:
         view = dict(eye=self.eye, target=self.target, up=self.up, fov=self.fov, size=self.size,
                     times=self.times, emission=self.emission, basic=self.basic,
                     threads=self.threads, symmetric_btdf=self.symmetric_btdf,
-                    max_depth=self.max_depth)
+                    max_depth=self.max_depth, method=self.method)
         img, _ = render_progressive(self.medium, self.light, passes=self.passes,
                                     photons=self.photons, radius=self.radius,
                                     max_bounces=self.max_bounces, seed=self.seed,

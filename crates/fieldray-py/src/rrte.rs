@@ -88,6 +88,19 @@ fn field(kind: &str, p: &[f64], grid: Option<PyReadonlyArray3<'_, f64>>) -> PyRe
     Ok(f)
 }
 
+fn method_of(method: &str) -> PyResult<Method> {
+    Ok(match method {
+        "rk4" => Method::Rk4,
+        "euler" => Method::Euler,
+        "snell" => Method::Snell,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "method: expected rk4, euler or snell, got {other:?}"
+            )))
+        }
+    })
+}
+
 type PathArrays<'py> = (
     Bound<'py, PyArray2<f64>>,
     Bound<'py, PyArray2<f64>>,
@@ -115,16 +128,7 @@ pub fn rrte_trace<'py>(
     max_nodes: usize,
 ) -> PyResult<PathArrays<'py>> {
     let f = field(kind, &params, grid)?;
-    let method = match method {
-        "rk4" => Method::Rk4,
-        "euler" => Method::Euler,
-        "snell" => Method::Snell,
-        other => {
-            return Err(PyValueError::new_err(format!(
-                "method: expected rk4, euler or snell, got {other:?}"
-            )))
-        }
-    };
+    let method = method_of(method)?;
     let t = Trace {
         method,
         step,
@@ -329,13 +333,13 @@ fn shape(s: &Bound<'_, PyAny>) -> PyResult<Shape> {
     })
 }
 
-/// A scene: `(medium, [(shape, (bsdf, parameter), inside medium or None)])`,
-/// the BSDF `diffuse` (albedo), `mirror` (reflectance) or `dielectric`
-/// (roughness).
+/// A scene: `(medium, [(shape, (bsdf, parameter), inside medium or None)],
+/// method)`, the BSDF `diffuse` (albedo), `mirror` (reflectance) or
+/// `dielectric` (roughness), the method `rk4`, `euler` or `snell`.
 fn scene(sc: &Bound<'_, PyAny>) -> PyResult<Scene> {
-    let (m, surfaces): (Bound<'_, PyAny>, Vec<Bound<'_, PyAny>>) = sc
+    let (m, surfaces, method): (Bound<'_, PyAny>, Vec<Bound<'_, PyAny>>, String) = sc
         .extract()
-        .map_err(|_| PyValueError::new_err("scene: expected (medium, surfaces)"))?;
+        .map_err(|_| PyValueError::new_err("scene: expected (medium, surfaces, method)"))?;
     let surfaces = surfaces
         .iter()
         .map(|s| {
@@ -363,7 +367,9 @@ fn scene(sc: &Bound<'_, PyAny>) -> PyResult<Scene> {
             })
         })
         .collect::<PyResult<Vec<_>>>()?;
-    Scene::new(medium(&m)?, surfaces).map_err(to_pyerr)
+    let mut sc = Scene::new(medium(&m)?, surfaces).map_err(to_pyerr)?;
+    sc.method = method_of(&method)?;
+    Ok(sc)
 }
 
 type PhotonArrays<'py> = (

@@ -89,88 +89,96 @@ pub struct Gather {
     pub max_depth: u32,
 }
 
-/// Photons in a uniform hash grid of cells about `radius` wide over
-/// their bounding box.
+/// Photons in a hashed uniform grid of cells `radius` wide: the cost of a
+/// query depends on the photons near it, not on how far apart the photons
+/// lie (an infinite floor gathers photons far out).
 struct PhotonGrid {
     photons: Vec<Photon>,
-    lo: P3,
     cell: f64,
-    dims: [usize; 3],
-    /// Photon indices by cell (`start[c] .. start[c + 1]` in `order`).
+    mask: usize,
+    /// Photon indices by bucket (`start[b] .. start[b + 1]` in `order`).
     start: Vec<usize>,
     order: Vec<u32>,
 }
 
 impl PhotonGrid {
     fn new(photons: Vec<Photon>, radius: f64) -> Self {
-        let mut lo = [f64::INFINITY; 3];
-        let mut hi = [f64::NEG_INFINITY; 3];
-        for p in &photons {
-            for a in 0..3 {
-                lo[a] = lo[a].min(p.position[a]);
-                hi[a] = hi[a].max(p.position[a]);
-            }
-        }
-        if photons.is_empty() {
-            (lo, hi) = ([0.0; 3], [0.0; 3]);
-        }
-        let dims = [0, 1, 2].map(|a| (((hi[a] - lo[a]) / radius).ceil() as usize).clamp(1, 512));
-        let cell = (0..3)
-            .map(|a| (hi[a] - lo[a]) / dims[a] as f64)
-            .fold(0.0, f64::max)
-            .max(radius);
-        let n = dims.iter().product::<usize>();
-        let at = |p: P3| -> usize {
-            let c = [0, 1, 2].map(|a| (((p[a] - lo[a]) / cell) as usize).min(dims[a] - 1));
-            (c[2] * dims[1] + c[1]) * dims[0] + c[0]
-        };
-        let mut count = vec![0usize; n + 1];
-        for p in &photons {
-            count[at(p.position) + 1] += 1;
-        }
-        for i in 0..n {
-            count[i + 1] += count[i];
-        }
-        let mut fill = count.clone();
-        let mut order = vec![0u32; photons.len()];
-        for (i, p) in photons.iter().enumerate() {
-            let c = at(p.position);
-            order[fill[c]] = i as u32;
-            fill[c] += 1;
-        }
-        PhotonGrid {
+        let buckets = (2 * photons.len()).next_power_of_two().max(1);
+        let mut g = PhotonGrid {
             photons,
-            lo,
-            cell,
-            dims,
-            start: count,
-            order,
+            cell: radius,
+            mask: buckets - 1,
+            start: vec![0; buckets + 1],
+            order: Vec::new(),
+        };
+        let keys: Vec<usize> = g
+            .photons
+            .iter()
+            .map(|p| g.bucket(g.cell_of(p.position)))
+            .collect();
+        for &k in &keys {
+            g.start[k + 1] += 1;
         }
+        for i in 0..buckets {
+            g.start[i + 1] += g.start[i];
+        }
+        let mut fill = g.start.clone();
+        g.order = vec![0u32; keys.len()];
+        for (i, &k) in keys.iter().enumerate() {
+            g.order[fill[k]] = i as u32;
+            fill[k] += 1;
+        }
+        g
     }
 
-    /// Every photon in the cells overlapping the box `[a, b]` grown by `r`.
+    #[inline]
+    fn cell_of(&self, p: P3) -> [i64; 3] {
+        p.map(|c| (c / self.cell).floor() as i64)
+    }
+
+    #[inline]
+    fn bucket(&self, c: [i64; 3]) -> usize {
+        let h = (c[0].wrapping_mul(73_856_093))
+            ^ (c[1].wrapping_mul(19_349_663))
+            ^ (c[2].wrapping_mul(83_492_791));
+        (h as u64 as usize) & self.mask
+    }
+
+    /// Every photon in the cells that may hold points within `r` of the
+    /// segment `a → b` (each once: a bucket's photons of other cells are
+    /// skipped), a superset of those within `r`.
     fn near(&self, a: P3, b: P3, r: f64, mut f: impl FnMut(&Photon)) {
         if self.photons.is_empty() {
             return;
         }
-        let range = |k: usize| {
-            let lo = ((a[k].min(b[k]) - r - self.lo[k]) / self.cell).floor();
-            let hi = ((a[k].max(b[k]) + r - self.lo[k]) / self.cell).floor();
-            let last = self.dims[k] as f64 - 1.0;
-            if hi < 0.0 || lo > last {
-                return None;
-            }
-            Some((lo.max(0.0) as usize, hi.min(last) as usize))
-        };
-        let (Some(x), Some(y), Some(z)) = (range(0), range(1), range(2)) else {
-            return;
-        };
-        for k in z.0..=z.1 {
-            for j in y.0..=y.1 {
-                let row = (k * self.dims[1] + j) * self.dims[0];
-                for c in row + x.0..=row + x.1 {
-                    for &i in &self.order[self.start[c]..self.start[c + 1]] {
-                        f(&self.photons[i as usize]);
+        let lo = self.cell_of([0, 1, 2].map(|k| a[k].min(b[k]) - r));
+        let hi = self.cell_of([0, 1, 2].map(|k| a[k].max(b[k]) + r));
+        let ab = sub(b, a);
+        let len2 = dot(ab, ab);
+        // A cell may hold such points if its centre is within r plus half
+        // its diagonal of the segment.
+        let reach = r + 0.5 * 3f64.sqrt() * self.cell;
+        for k in lo[2]..=hi[2] {
+            for j in lo[1]..=hi[1] {
+                for i in lo[0]..=hi[0] {
+                    let c = [i, j, k];
+                    let centre = c.map(|v| (v as f64 + 0.5) * self.cell);
+                    let w = sub(centre, a);
+                    let t = if len2 > 0.0 {
+                        (dot(w, ab) / len2).clamp(0.0, 1.0)
+                    } else {
+                        0.0
+                    };
+                    let off = sub(w, scale(ab, t));
+                    if dot(off, off) > reach * reach {
+                        continue;
+                    }
+                    let bk = self.bucket(c);
+                    for &idx in &self.order[self.start[bk]..self.start[bk + 1]] {
+                        let p = &self.photons[idx as usize];
+                        if self.cell_of(p.position) == c {
+                            f(p);
+                        }
                     }
                 }
             }
@@ -286,6 +294,27 @@ fn cross(a: P3, b: P3) -> P3 {
     ]
 }
 
+/// A stretch of a view ray gathered at once: its start, optical length and
+/// weight there, and its optical depth and arc length so far.
+struct Segment {
+    from: P3,
+    opl: f64,
+    w: f64,
+    tau: f64,
+    len: f64,
+}
+
+/// A gathered segment's length in radii: the cells a segment's query
+/// visits grow by a radius on each side, so longer segments test fewer
+/// photons twice; the path's sag over four radii is far below one.
+const SEGMENT: f64 = 4.0;
+
+/// `∫ σt ds` over the step `a → b` of arc length `h` (Simpson's rule).
+fn optical_depth(m: &Medium, a: P3, b: P3, h: f64) -> f64 {
+    let sigma_t = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
+    h / 6.0 * (sigma_t(a) + 4.0 * sigma_t(scale(add(a, b), 0.5)) + sigma_t(b))
+}
+
 /// Weights below this end a view ray (or one of its branches).
 const CUTOFF: f64 = 1e-6;
 
@@ -336,32 +365,41 @@ impl View<'_> {
     fn trace(&self, mut ray: Ray, mut w: f64, mut depth: u32, sums: &mut [f64]) {
         let (s, g) = (self.scene, self.g);
         let mut travelled = 0.0;
+        // The beam estimate runs over segments a few radii long (several
+        // integrator steps; see SEGMENT).
+        let mut seg: Option<Segment> = None;
         while w > CUTOFF && travelled < g.length {
             let m = s.medium_of(ray.region);
             let scattering = s.majorant(ray.region) > 0.0;
-            let h = if scattering {
+            // Straight through clear, constant media: to the next wall.
+            let h = if scattering || !s.constant(ray.region) {
                 g.step.min(g.length - travelled)
             } else {
                 f64::INFINITY
             };
             let opl0 = ray.opl;
             let (from, len, wall) = match s.advance(&mut ray, h) {
-                Move::Gone => return,
+                Move::Gone => break,
                 Move::Step { from, h } => (from, h, None),
                 Move::Hit { from, h, hit, wall } => (from, h, Some((hit, wall))),
             };
             travelled += len;
             if scattering && len > 0.0 {
-                w *= self.chord(
-                    m,
-                    ray.region.code(),
+                let dtau = optical_depth(m, from, ray.x, len);
+                let sg = seg.get_or_insert(Segment {
                     from,
-                    ray.x,
-                    len,
-                    (opl0, ray.opl),
+                    opl: opl0,
                     w,
-                    sums,
-                );
+                    tau: 0.0,
+                    len: 0.0,
+                });
+                sg.tau += dtau;
+                sg.len += len;
+                w *= (-dtau).exp();
+                if sg.len >= SEGMENT * g.radius || wall.is_some() {
+                    self.beam(m, ray.region.code(), sg, ray.x, ray.opl, sums);
+                    seg = None;
+                }
             }
             let Some((hit, wall)) = wall else {
                 continue;
@@ -433,28 +471,17 @@ impl View<'_> {
                 }
             }
         }
+        if let Some(sg) = seg {
+            let m = s.medium_of(ray.region);
+            self.beam(m, ray.region.code(), &sg, ray.x, ray.opl, sums);
+        }
     }
 
-    /// The beam estimate along the chord `a → b` (arc length `h`, optical
-    /// lengths `opl` at its ends) in the medium `m` stored under `code`,
-    /// for a ray of weight `w`: adds to `sums`, returns the chord's
-    /// transmittance (Simpson's rule for `∫ σt`).
-    #[allow(clippy::too_many_arguments)]
-    fn chord(
-        &self,
-        m: &Medium,
-        code: u32,
-        a: P3,
-        b: P3,
-        h: f64,
-        opl: (f64, f64),
-        w: f64,
-        sums: &mut [f64],
-    ) -> f64 {
+    /// The beam estimate along a segment's chord to `b` (optical length
+    /// `opl_b` there) in the medium `m` stored under `code`: adds to `sums`.
+    fn beam(&self, m: &Medium, code: u32, sg: &Segment, b: P3, opl_b: f64, sums: &mut [f64]) {
         let g = self.g;
-        let sigma_t = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
-        let mid = scale(add(a, b), 0.5);
-        let dtau = h / 6.0 * (sigma_t(a) + 4.0 * sigma_t(mid) + sigma_t(b));
+        let a = sg.from;
         let chord = sub(b, a);
         let len2 = dot(chord, chord).max(1e-300);
         let view = scale(chord, -1.0 / len2.sqrt()); // towards the eye
@@ -463,8 +490,8 @@ impl View<'_> {
             if !(0.0..1.0).contains(&t) {
                 return;
             }
-            let foot = add(a, scale(chord, t));
-            if norm(sub(p.position, foot)) > g.radius {
+            let off = sub(sub(p.position, a), scale(chord, t));
+            if dot(off, off) > g.radius * g.radius {
                 return;
             }
             // The photon travelled along p.direction; it is seen by light
@@ -472,16 +499,15 @@ impl View<'_> {
             let phase = m.phase.eval(dot(p.direction, view) as f32) as f64;
             // Photons are stored at every interaction (density σt φ per
             // unit flux), so σs φ = (σs / σt) × their density.
-            let (ss, st) = (m.sigma_s.at(p.position), sigma_t(p.position));
-            let albedo = if st > 0.0 { ss / st } else { 0.0 };
-            let mut term = w * p.flux * albedo * phase * (-t * dtau).exp() / self.area;
+            let (ss, sa) = (m.sigma_s.at(p.position), m.sigma_a.at(p.position));
+            let albedo = if ss + sa > 0.0 { ss / (ss + sa) } else { 0.0 };
+            let mut term = sg.w * p.flux * albedo * phase * (-t * sg.tau).exp() / self.area;
             if g.basic {
                 let n = m.index.eval(p.position).0;
                 term /= n * n;
             }
-            self.add(sums, term, p.optical + opl.0 + t * (opl.1 - opl.0));
+            self.add(sums, term, p.optical + sg.opl + t * (opl_b - sg.opl));
         });
-        (-dtau).exp()
     }
 
     /// The surface estimate at `hit` on surface `k` (index `n_eye_side` on

@@ -86,11 +86,23 @@ fn rk4(f: &IndexField, s: State, h: f64) -> State {
     }
 }
 
-/// One RK4 step of length `h` from `x` with `v = n dx/ds` and optical
-/// length `opl` (the photon tracer's step).
+/// One step of length `h` by `method` from `x` with `v = n dx/ds` and
+/// optical length `opl` (the photon tracer's and the view rays' step).
 #[inline]
-pub(crate) fn step_rk4(f: &IndexField, x: P3, v: P3, opl: f64, h: f64) -> (P3, P3, f64) {
-    let s = rk4(f, State { x, v, opl }, h);
+pub(crate) fn step(
+    method: Method,
+    f: &IndexField,
+    x: P3,
+    v: P3,
+    opl: f64,
+    h: f64,
+) -> (P3, P3, f64) {
+    let st = State { x, v, opl };
+    let s = match method {
+        Method::Rk4 => rk4(f, st, h),
+        Method::Euler => euler(f, st, h),
+        Method::Snell => snell(f, st, h),
+    };
     (s.x, s.v, s.opl)
 }
 

@@ -12,7 +12,7 @@
 
 use super::bsdf::Bsdf;
 use super::index::{add, norm, scale, sub, IndexField, P3};
-use super::path::step_rk4;
+use super::path::{step, Method};
 use super::photons::{Coefficient, Medium};
 use super::surface::{Hit, Shape};
 use crate::illum::phase::Phase;
@@ -94,6 +94,9 @@ impl Ray {
 pub struct Scene {
     pub medium: Medium,
     pub surfaces: Vec<Surface>,
+    /// How curved steps are integrated (RK4; Euler or piecewise Snell for
+    /// the thesis's comparisons, Fig. 3.8).
+    pub method: Method,
     clear: Medium,
     /// Straight travel's chord length: far beyond everything.
     far: f64,
@@ -176,6 +179,7 @@ impl Scene {
         Ok(Scene {
             medium,
             surfaces,
+            method: Method::Rk4,
             clear,
             far: 1e3 * extent.max(1.0),
             majorants,
@@ -309,7 +313,7 @@ impl Scene {
             };
         }
         let m = self.medium_of(ray.region);
-        let (x1, v1, opl1) = step_rk4(&m.index, ray.x, ray.v, ray.opl, h);
+        let (x1, v1, opl1) = step(self.method, &m.index, ray.x, ray.v, ray.opl, h);
         if !x1.iter().chain(&v1).all(|c| c.is_finite()) {
             return Move::Gone;
         }
