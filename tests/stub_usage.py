@@ -226,12 +226,12 @@ def rrte() -> None:
     _array(g, np.float64, 2)
     _array(_native.phase_eval("hg", 0.5, np.zeros(3, np.float32)), np.float32, 1)
     _array(_native.phase_sample("rayleigh", 0.0, np.zeros(3, np.float32)), np.float32, 1)
-    medium = ("constant", [1.0], None, 1.0,
-              (np.ones((2, 2, 2)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0)), "hg", 0.0,
+    ones = (np.ones((2, 2, 2)), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    medium = (("constant", [1.0], None), 1.0, ones, ("hg", 0.0, None), 0.0,
               ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0)
     floor = (("plane", (0.0, 0.0, -1.0), (0.0, 0.0, 1.0)), ("diffuse", 0.5), None)
     glass = (("sphere", (0.0, 0.0, 0.0), 0.3), ("dielectric", 0.0),
-             ("constant", [1.5], None, 0.0, 0.0, "hg", 0.0,
+             (("constant", [1.5], None), 0.0, 0.0, ("hg", 0.0, (0.5 * ones[0], *ones[1:])), ones,
               ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0)), 1.0))
     mesh = (("mesh", np.eye(3), np.array([[0, 1, 2]], np.uint32)), ("mirror", 1.0), None)
     scene = (medium, [floor, glass, mesh], "rk4")

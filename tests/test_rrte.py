@@ -498,3 +498,91 @@ def test_bad_surfaces_are_refused(tmp_path):
         R.Mesh.load(tmp_path / "junk.ply")
     with pytest.raises(ValueError, match="faces"):
         R.Mesh(np.zeros((3, 3)), [[0, 1, 3]])
+
+
+# -- emission, equilibrium and the invariance of basic radiance ---------------------------------
+
+def _grid(a, lo=-2.0, hi=2.0):
+    n = a.shape[0]
+    return a, (lo,) * 3, ((hi - lo) / (n - 1),) * 3
+
+
+def test_a_closed_sphere_in_equilibrium_glows_with_n_squared_radiance():
+    """Black-body walls (a thick shell that absorbs and emits σa L_w) around
+    a non-absorbing scattering medium whose index rises smoothly from 1 at
+    the walls to 1.3 at the centre: in equilibrium the radiance inside is
+    isotropic and equals L_w n(x)² / n_w² everywhere (thesis Section 3.4).
+    The walls' photons (a Glow light) scatter until the walls take them
+    back; the view from three points, averaged over 81 directions, meets
+    n(x)² within the photons' noise. Without basic radiance (the standard
+    estimate) the renderer misses it by 15–30 %."""
+    ax = np.linspace(-2, 2, 41)
+    z, y, x = np.meshgrid(ax, ax, ax, indexing="ij")
+    r = np.sqrt(x ** 2 + y ** 2 + z ** 2)
+    wall = np.where(r > 1.0, 8.0, 0.0)  # optical depth >= 8 to the box
+    index = R.ErfIndex(r0=0.4, width=0.2, n_in=1.3, n_out=1.0)
+    m = R.Medium(index, sigma_a=_grid(wall), sigma_s=_grid(np.where(r > 1.0, 0.0, 1.0)),
+                 emission=_grid(wall * 1.0), bounds=((-2.0,) * 3, (2.0,) * 3))
+    ph = R.trace_photons(m, R.Glow(), photons=2_000_000, seed=2)
+    assert np.sum(np.linalg.norm(ph.positions, axis=1) < 1) > 20_000
+    for eye in ((0.0, 0.0, 0.0), (0.4, 0.0, 0.0), (0.0, 0.7, 0.0)):
+        view = dict(eye=eye, target=tuple(np.add(eye, (0.3, 0.9, 0.1))), fov=60, size=(9, 9),
+                    radius=0.1, step=0.01)
+        want = index.index(eye)[0] ** 2
+        img = R.render(m, ph, **view)
+        assert abs(img.mean() / want - 1) < 0.05, (eye, img.mean(), want)
+        assert img.std() / img.mean() < 0.08  # isotropic, within the noise
+        if eye[1] < 0.5:  # (near the walls n is 1 and both estimates agree)
+            std = R.render(m, ph, basic=False, **view)
+            assert std.mean() / want < 0.85, (eye, std.mean(), want)
+
+
+def test_an_emitter_seen_through_a_smooth_field_has_basic_radiance_invariance():
+    """An optically thick emitter of radiance L inside index n_e = 1.5, seen
+    from index n_c = 1.0 through a smooth (erf) transition: the eye measures
+    L n_c² / n_e² (basic radiance L/n² is conserved along the curved ray);
+    the standard estimate sees L."""
+    ax = np.linspace(-2, 2, 41)
+    z, y, x = np.meshgrid(ax, ax, ax, indexing="ij")
+    core = np.where(np.sqrt(x ** 2 + y ** 2 + z ** 2) < 0.4, 60.0, 0.0)
+    m = R.Medium(R.ErfIndex(r0=0.8, width=0.15, n_in=1.5, n_out=1.0), sigma_a=_grid(core),
+                 sigma_s=0.0, emission=_grid(core * 2.0), bounds=((-2.0,) * 3, (2.0,) * 3))
+    none = R.Photons(*(np.zeros((0, 3)),) * 2, *(np.zeros(0),) * 2, np.zeros(0, np.uint32))
+    view = dict(eye=(0.0, -1.9, 0.3), target=(0.0, 0.0, 0.0), fov=1, size=(3, 3), step=0.005)
+    seen = R.render(m, none, **view)[1, 1]
+    assert abs(seen - 2.0 / 1.5 ** 2) < 0.01 * 2.0 / 1.5 ** 2, seen
+    assert abs(R.render(m, none, basic=False, **view)[1, 1] - 2.0) < 0.02
+
+
+def test_an_anisotropy_grid_scatters_as_its_values_say():
+    """g on a grid: where it is 0.6 everywhere the photons and the image are
+    those of the constant g = 0.6; a grid that is forward-scattering in one
+    half and backward in the other sends the beam's scattered photons on
+    forwards in the first half only. Out-of-range or misplaced g are
+    refused."""
+    bounds = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
+    beam = R.Beam((-1.0, 0.0, 0.0), (1, 0, 0))
+    flat = R.Medium(R.ConstantIndex(1.2), sigma_s=1.0, g=0.6, bounds=bounds)
+    grid = R.Medium(R.ConstantIndex(1.2), sigma_s=1.0, g=_grid(np.full((3, 3, 3), 0.6), -1, 1),
+                    bounds=bounds)
+    a, b = (R.trace_photons(m, beam, photons=3000, seed=4) for m in (flat, grid))
+    assert np.array_equal(a.positions, b.positions)
+    view = dict(eye=(0, -4, 0), target=(0, 0, 0), size=(8, 6), radius=0.1)
+    assert np.array_equal(R.render(flat, a, **view), R.render(grid, b, **view))
+    xs = np.linspace(-1, 1, 41)
+    g = np.broadcast_to(np.where(xs < 0, 0.9, -0.9), (3, 3, 41)).copy()
+    halves = R.Medium(R.ConstantIndex(1.0), sigma_s=1.0,
+                      g=(g, (-1.0, -1.0, -1.0), (0.05, 1.0, 1.0)), bounds=bounds)
+    ph = R.trace_photons(halves, beam, photons=20_000, max_bounces=1, seed=1)
+    # A path's photons are consecutive: each second event follows its first,
+    # and arrived along the direction the first scattered it into.
+    second = np.flatnonzero(ph.bounce == 1)
+    x0, forward = ph.positions[second - 1, 0], ph.directions[second, 0] > 0
+    assert np.all(ph.bounce[second - 1] == 0)
+    assert forward[x0 < -0.1].mean() > 0.9 and forward[x0 > 0.1].mean() < 0.1
+    with pytest.raises(ValueError, match="g"):
+        R.trace_photons(R.Medium(R.ConstantIndex(), g=_grid(np.full((2, 2, 2), 1.5))), beam,
+                        photons=10)
+    with pytest.raises(ValueError, match="hg"):
+        R.trace_photons(R.Medium(R.ConstantIndex(), phase="rayleigh",
+                                 g=_grid(np.zeros((2, 2, 2)))), beam, photons=10)

@@ -441,12 +441,15 @@ def rrte_index(
 # Phase functions: name hg, rayleigh, mie-hazy or mie-murky.
 def phase_eval(name: str, g: float, cos: _Array1[np.float32]) -> _Array1[np.float32]: ...
 def phase_sample(name: str, g: float, u: _Array1[np.float32]) -> _Array1[np.float32]: ...
-# A medium: (kind, params, grid, sigma_a, sigma_s, phase, g, bounds, outside); a
-# coefficient is a number or (values [z, y, x], origin, spacing).
-_Coefficient = float | tuple[_Array3[np.float64], Sequence[float], Sequence[float]]
+# A medium: ((kind, params, grid), sigma_a, sigma_s, (phase, g, g grid or None),
+# emission, bounds, outside); a coefficient is a number or (values [z, y, x], origin,
+# spacing).
+_Grid = tuple[_Array3[np.float64], Sequence[float], Sequence[float]]
+_Coefficient = float | _Grid
 _Medium = tuple[
-    str, Sequence[float], _Array3[np.float64] | None, _Coefficient, _Coefficient, str, float,
-    tuple[Sequence[float], Sequence[float]], float,
+    tuple[str, Sequence[float], _Array3[np.float64] | None], _Coefficient, _Coefficient,
+    tuple[str, float, _Grid | None], _Coefficient, tuple[Sequence[float], Sequence[float]],
+    float,
 ]
 # A scene: (medium, [(shape, (bsdf, parameter), inside medium or None)], method); a shape is
 # ("plane", point, normal), ("sphere", center, radius), ("box", lo, hi) or

@@ -274,10 +274,10 @@ def trace(medium: IndexField, origin, direction, length: float, step: float | No
 
 # -- participating media and photon tracing (Section 3.6, first pass) -----------------------
 
-def _coefficient(c, name: str):
-    """A coefficient for the core: a number, or ``(values, origin, spacing)``
-    of a grid (an array ``[z, y, x]`` with ``spacing`` and ``origin``, or a
-    ``fieldray.Volume``)."""
+def _coefficient(c, name: str, lo: float = 0.0):
+    """A coefficient for the core: a number (``>= lo``), or ``(values,
+    origin, spacing)`` of a grid (an array ``[z, y, x]`` with ``spacing``
+    and ``origin``, or a ``fieldray.Volume``)."""
     from .volume import Volume
 
     if isinstance(c, Volume):
@@ -288,9 +288,9 @@ def _coefficient(c, name: str):
         return (np.ascontiguousarray(values, np.float64), _vec(origin, f"{name} origin"),
                 _vec(spacing, f"{name} spacing"))
     try:
-        return float(number(c, name, 0.0))
+        return float(number(c, name, lo, 1.0 if lo < 0 else None))
     except TypeError:
-        raise TypeError(f"{name}: expected a number >= 0, a Volume or (values, origin, "
+        raise TypeError(f"{name}: expected a number >= {lo:g}, a Volume or (values, origin, "
                         f"spacing), got {type(c).__name__}") from None
 
 
@@ -301,18 +301,21 @@ class Medium:
     coefficients ``sigma_a``, ``sigma_s`` per world unit (numbers, or grids:
     a ``fieldray.Volume`` or ``(values[z, y, x], origin, spacing)``), and
     its phase function (``phase`` one of :data:`PHASES`, ``g`` the
-    Henyey–Greenstein anisotropy). Around the box is a clear medium of
-    index ``outside`` (air: 1.0): light enters the box by Snell's law at its
-    faces, Fresnel's share of it (photons leaving the box are gone; inside,
-    the index field alone bends the light)."""
+    Henyey–Greenstein anisotropy: a number, or a grid for ``hg``).
+    ``emission`` (a number or a grid) is the light the medium emits per unit
+    length (``σa Le``): seen along view rays, and its photons sent by
+    :class:`Glow`. Around the box is a clear medium of index ``outside``
+    (air: 1.0): its faces refract and reflect (Fresnel, total internal
+    reflection); inside, the index field bends the light."""
 
     index: IndexField
     sigma_a: object = 0.0
     sigma_s: object = 1.0
     phase: str = "hg"
-    g: float = 0.0
+    g: object = 0.0
     bounds: tuple = ((-1.0, -1.0, -1.0), (1.0, 1.0, 1.0))
     outside: float = 1.0
+    emission: object = 0.0
 
 
 @dataclass(frozen=True)
@@ -384,7 +387,16 @@ class ParallelLight:
                 float(self.radius), float(self.power))
 
 
-LIGHTS = (PointLight, Beam, SpotLight, AreaLight, ParallelLight)
+@dataclass(frozen=True)
+class Glow:
+    """The medium's own emission (``Medium.emission``) as a light: photons
+    from where it glows, isotropic, of total power ``4π ∫ emission dV``."""
+
+    def _native(self):
+        return ("glow",)
+
+
+LIGHTS = (PointLight, Beam, SpotLight, AreaLight, ParallelLight, Glow)
 
 
 @dataclass
@@ -421,9 +433,13 @@ def _medium_args(medium: Medium, bounds=None):
     if medium.phase not in PHASES:
         raise ValueError(f"phase: expected one of {', '.join(PHASES)}, got {medium.phase!r}")
     lo, hi = (_vec(b, "bounds") for b in (medium.bounds if bounds is None else bounds))
-    return (*medium.index._native(), _coefficient(medium.sigma_a, "sigma_a"),
-            _coefficient(medium.sigma_s, "sigma_s"), medium.phase,
-            float(number(medium.g, "g", -1.0, 1.0)), (lo, hi),
+    g = _coefficient(medium.g, "g", lo=-1.0)
+    if isinstance(g, tuple) and medium.phase != "hg":
+        raise ValueError(f"g: a grid of anisotropies needs phase 'hg', got {medium.phase!r}")
+    phase = (medium.phase, 0.0, g) if isinstance(g, tuple) else (medium.phase, g, None)
+    return (medium.index._native(), _coefficient(medium.sigma_a, "sigma_a"),
+            _coefficient(medium.sigma_s, "sigma_s"), phase,
+            _coefficient(medium.emission, "emission"), (lo, hi),
             float(number(medium.outside, "outside", 0.0, lo_open=True)))
 
 
@@ -903,7 +919,8 @@ class Scene:
                                  f"{', '.join([*_INDEX, 'grid'])}, got {kind!r}")
             return Medium(index, sigma_a=grid_of(m.get("sigma_a", 0.0), "sigma_a"),
                           sigma_s=grid_of(m.get("sigma_s", 1.0), "sigma_s"),
-                          phase=m.get("phase", "hg"), g=m.get("g", 0.0),
+                          phase=m.get("phase", "hg"), g=grid_of(m.get("g", 0.0), "g"),
+                          emission=grid_of(m.get("emission", 0.0), "emission"),
                           bounds=tuple(tuple(b) for b in (bounds or m["bounds"])),
                           outside=m.get("outside", 1.0))
 
@@ -914,7 +931,7 @@ class Scene:
         emission = li.pop("emission", None)
         lkind = li.pop("kind", "point")
         kinds = {"point": PointLight, "beam": Beam, "spot": SpotLight, "area": AreaLight,
-                 "parallel": ParallelLight}
+                 "parallel": ParallelLight, "glow": Glow}
         if lkind not in kinds:
             raise ValueError(f"light.kind: expected one of {', '.join(kinds)}, got {lkind!r}")
         light = kinds[lkind](**li)

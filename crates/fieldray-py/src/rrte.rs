@@ -236,12 +236,10 @@ pub fn phase_sample<'py>(
     each(py, u, "u", |u| p.sample_cos(u))
 }
 
-/// A coefficient as the Python layer passes it: a number, or `(values
-/// [z, y, x] float64, origin, spacing)`.
-fn coefficient(c: &Bound<'_, PyAny>, what: &'static str) -> PyResult<Coefficient> {
-    if let Ok(v) = c.extract::<f64>() {
-        return Ok(Coefficient::Constant(v));
-    }
+type Samples = (([usize; 3], Vec<f64>), [f64; 3], [f64; 3]);
+
+/// `(values [z, y, x] float64, origin, spacing)` as the core's pieces.
+fn grid_of(c: &Bound<'_, PyAny>, what: &str) -> PyResult<Samples> {
     let (g, origin, spacing): (PyReadonlyArray3<'_, f64>, [f64; 3], [f64; 3]) =
         c.extract().map_err(|_| {
             PyValueError::new_err(format!(
@@ -253,37 +251,62 @@ fn coefficient(c: &Bound<'_, PyAny>, what: &'static str) -> PyResult<Coefficient
         .as_slice()
         .map_err(|_| PyValueError::new_err(format!("{what}: expected a C-contiguous array")))?
         .to_vec();
-    Sampled::coefficient([sh[2], sh[1], sh[0]], values, origin, spacing, what)
+    Ok((([sh[2], sh[1], sh[0]], values), origin, spacing))
+}
+
+/// A coefficient as the Python layer passes it: a number, or `(values
+/// [z, y, x] float64, origin, spacing)`.
+fn coefficient(c: &Bound<'_, PyAny>, what: &'static str) -> PyResult<Coefficient> {
+    if let Ok(v) = c.extract::<f64>() {
+        return Ok(Coefficient::Constant(v));
+    }
+    let ((dims, values), origin, spacing) = grid_of(c, what)?;
+    Sampled::coefficient(dims, values, origin, spacing, what)
         .map(Coefficient::Grid)
         .map_err(to_pyerr)
 }
 
 /// A medium as the Python layer passes it: `(kind, params, grid, sigma_a,
-/// sigma_s, phase, g, bounds, outside)`.
+/// sigma_s, phase, g, g_grid, emission, bounds, outside)`, `g_grid` None or
+/// `(values, origin, spacing)` of Henyey–Greenstein's g.
 fn medium(m: &Bound<'_, PyAny>) -> PyResult<Medium> {
     type Parts<'py> = (
-        String,
-        Vec<f64>,
-        Option<PyReadonlyArray3<'py, f64>>,
+        (String, Vec<f64>, Option<PyReadonlyArray3<'py, f64>>),
         Bound<'py, PyAny>,
         Bound<'py, PyAny>,
-        String,
-        f32,
+        (String, f32, Option<Bound<'py, PyAny>>),
+        Bound<'py, PyAny>,
         ([f64; 3], [f64; 3]),
         f64,
     );
-    let (kind, params, grid, sigma_a, sigma_s, phase_name, g, bounds, outside): Parts =
-        m.extract().map_err(|_| {
-            PyValueError::new_err(
-                "medium: expected (kind, params, grid, sigma_a, sigma_s, phase, g, bounds, \
-                 outside)",
-            )
-        })?;
+    let (
+        (kind, params, grid),
+        sigma_a,
+        sigma_s,
+        (phase_name, g, g_grid),
+        emission,
+        bounds,
+        outside,
+    ): Parts = m.extract().map_err(|_| {
+        PyValueError::new_err(
+            "medium: expected ((kind, params, grid), sigma_a, sigma_s, (phase, g, g_grid), \
+                 emission, bounds, outside)",
+        )
+    })?;
+    let anisotropy = match g_grid {
+        None => None,
+        Some(gg) => {
+            let (v, origin, spacing) = grid_of(&gg, "g")?;
+            Some(Sampled::anisotropy(v.0, v.1, origin, spacing).map_err(to_pyerr)?)
+        }
+    };
     Ok(Medium {
         index: field(&kind, &params, grid)?,
         sigma_a: coefficient(&sigma_a, "sigma_a")?,
         sigma_s: coefficient(&sigma_s, "sigma_s")?,
         phase: phase(&phase_name, g)?,
+        anisotropy,
+        emission: coefficient(&emission, "emission")?,
         bounds,
         outside,
     })
@@ -391,13 +414,16 @@ fn light_of(light: &Bound<'_, PyAny>) -> PyResult<Light> {
         PyValueError::new_err(
             "light: expected ('point', position, power), ('beam', origin, direction, power), \
              ('spot', position, direction, angle, power), ('area', center, normal, radius, \
-             power) or ('parallel', center, direction, radius, power)",
+             power), ('parallel', center, direction, radius, power) or ('glow',)",
         )
     };
     let kind: String = light
         .get_item(0)
         .and_then(|k| k.extract())
         .map_err(|_| bad())?;
+    if kind == "glow" {
+        return Ok(Light::Glow);
+    }
     type Five = (String, [f64; 3], [f64; 3], f64, f64);
     Ok(match kind.as_str() {
         "point" => {

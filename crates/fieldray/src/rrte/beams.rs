@@ -302,6 +302,28 @@ struct Segment {
     w: f64,
     tau: f64,
     len: f64,
+    /// `(arc length, optical depth)` from the start at each step's end, so
+    /// that the transmittance to a photon follows σt within the segment.
+    marks: [(f64, f64); MARKS],
+    count: usize,
+}
+
+/// Steps one gathered segment holds at most.
+const MARKS: usize = 32;
+
+impl Segment {
+    /// The optical depth from the start at the fraction `t` of its length.
+    fn tau_at(&self, t: f64) -> f64 {
+        let s = t * self.len;
+        let (mut s0, mut tau0) = (0.0, 0.0);
+        for &(s1, tau1) in &self.marks[..self.count] {
+            if s <= s1 {
+                return tau0 + (tau1 - tau0) * (s - s0) / (s1 - s0).max(1e-300);
+            }
+            (s0, tau0) = (s1, tau1);
+        }
+        self.tau
+    }
 }
 
 /// A gathered segment's length in radii: the cells a segment's query
@@ -370,9 +392,10 @@ impl View<'_> {
         let mut seg: Option<Segment> = None;
         while w > CUTOFF && travelled < g.length {
             let m = s.medium_of(ray.region);
+            let glows = m.emission.max() > 0.0;
             let scattering = s.majorant(ray.region) > 0.0;
             // Straight through clear, constant media: to the next wall.
-            let h = if scattering || !s.constant(ray.region) {
+            let h = if scattering || glows || !s.constant(ray.region) {
                 g.step.min(g.length - travelled)
             } else {
                 f64::INFINITY
@@ -384,6 +407,9 @@ impl View<'_> {
                 Move::Hit { from, h, hit, wall } => (from, h, Some((hit, wall))),
             };
             travelled += len;
+            if glows && len > 0.0 {
+                self.glow(m, from, ray.x, len, (opl0, ray.opl), w, sums);
+            }
             if scattering && len > 0.0 {
                 let dtau = optical_depth(m, from, ray.x, len);
                 let sg = seg.get_or_insert(Segment {
@@ -392,11 +418,15 @@ impl View<'_> {
                     w,
                     tau: 0.0,
                     len: 0.0,
+                    marks: [(0.0, 0.0); MARKS],
+                    count: 0,
                 });
                 sg.tau += dtau;
                 sg.len += len;
+                sg.marks[sg.count] = (sg.len, sg.tau);
+                sg.count += 1;
                 w *= (-dtau).exp();
-                if sg.len >= SEGMENT * g.radius || wall.is_some() {
+                if sg.len >= SEGMENT * g.radius || sg.count == MARKS || wall.is_some() {
                     self.beam(m, ray.region.code(), sg, ray.x, ray.opl, sums);
                     seg = None;
                 }
@@ -477,6 +507,29 @@ impl View<'_> {
         }
     }
 
+    /// The medium's emission seen along the step `a → b` (arc length `h`,
+    /// optical lengths `opl` at its ends) by a ray of weight `w`: `∫ T ε`
+    /// (basic: `ε / n²`) by Simpson's rule, the transmittance from the
+    /// step's start.
+    #[allow(clippy::too_many_arguments)]
+    fn glow(&self, m: &Medium, a: P3, b: P3, h: f64, opl: (f64, f64), w: f64, sums: &mut [f64]) {
+        let mid = scale(add(a, b), 0.5);
+        let e = |p: P3| {
+            let v = m.emission.at(p);
+            if self.g.basic {
+                v / m.index.eval(p).0.powi(2)
+            } else {
+                v
+            }
+        };
+        let st = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
+        let (sa, sm, sb) = (st(a), st(mid), st(b));
+        let t_mid = (-(sa + sm) * h / 4.0).exp();
+        let t_end = (-h / 6.0 * (sa + 4.0 * sm + sb)).exp();
+        let sum = h / 6.0 * (e(a) + 4.0 * e(mid) * t_mid + e(b) * t_end);
+        self.add(sums, w * sum, 0.5 * (opl.0 + opl.1));
+    }
+
     /// The beam estimate along a segment's chord to `b` (optical length
     /// `opl_b` there) in the medium `m` stored under `code`: adds to `sums`.
     fn beam(&self, m: &Medium, code: u32, sg: &Segment, b: P3, opl_b: f64, sums: &mut [f64]) {
@@ -496,12 +549,12 @@ impl View<'_> {
             }
             // The photon travelled along p.direction; it is seen by light
             // scattered from there towards the eye.
-            let phase = m.phase.eval(dot(p.direction, view) as f32) as f64;
+            let phase = m.phase_at(p.position).eval(dot(p.direction, view) as f32) as f64;
             // Photons are stored at every interaction (density σt φ per
             // unit flux), so σs φ = (σs / σt) × their density.
             let (ss, sa) = (m.sigma_s.at(p.position), m.sigma_a.at(p.position));
             let albedo = if ss + sa > 0.0 { ss / (ss + sa) } else { 0.0 };
-            let mut term = sg.w * p.flux * albedo * phase * (-t * sg.tau).exp() / self.area;
+            let mut term = sg.w * p.flux * albedo * phase * (-sg.tau_at(t)).exp() / self.area;
             if g.basic {
                 let n = m.index.eval(p.position).0;
                 term /= n * n;
@@ -565,6 +618,8 @@ mod tests {
             sigma_a: Coefficient::Constant(sa),
             sigma_s: Coefficient::Constant(ss),
             phase: Phase::HenyeyGreenstein(0.3),
+            anisotropy: None,
+            emission: Coefficient::Constant(0.0),
             bounds: ([-3.0; 3], [3.0; 3]),
             outside: 1.0,
         };
@@ -626,6 +681,8 @@ mod tests {
             sigma_a: Coefficient::Constant(0.1),
             sigma_s: Coefficient::Constant(0.5),
             phase: Phase::Rayleigh,
+            anisotropy: None,
+            emission: Coefficient::Constant(0.0),
             bounds: ([-1.0; 3], [1.0; 3]),
             outside: 1.5,
         };

@@ -72,15 +72,23 @@ pub enum IndexField {
 /// An index field sampled on a grid.
 pub type GridIndex = Sampled;
 
+/// What a grid's samples may be.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Range {
+    Positive,
+    NonNegative,
+    Anisotropy,
+}
+
 /// A scalar field sampled on a grid (an index of refraction, a scattering
 /// coefficient): trilinear between the samples, with the exact gradient of
 /// that interpolant.
 #[derive(Debug, Clone)]
 pub struct Sampled {
-    dims: [usize; 3],
-    values: Vec<f64>,
-    origin: P3,
-    spacing: P3,
+    pub(crate) dims: [usize; 3],
+    pub(crate) values: Vec<f64>,
+    pub(crate) origin: P3,
+    pub(crate) spacing: P3,
     /// The value beyond the samples' box; `None`: the nearest boundary
     /// value (the field extended continuously).
     outside: Option<f64>,
@@ -96,7 +104,15 @@ impl Sampled {
         spacing: P3,
         outside: Option<f64>,
     ) -> Result<Self> {
-        Self::build(dims, values, origin, spacing, outside, "index", true)
+        Self::build(
+            dims,
+            values,
+            origin,
+            spacing,
+            outside,
+            "index",
+            Range::Positive,
+        )
     }
 
     /// A coefficient on a grid (values `>= 0`), named `what` in errors.
@@ -107,7 +123,21 @@ impl Sampled {
         spacing: P3,
         what: &'static str,
     ) -> Result<Self> {
-        Self::build(dims, values, origin, spacing, Some(0.0), what, false)
+        Self::build(
+            dims,
+            values,
+            origin,
+            spacing,
+            Some(0.0),
+            what,
+            Range::NonNegative,
+        )
+    }
+
+    /// Henyey–Greenstein anisotropies on a grid (values in `(−1, 1)`),
+    /// extended beyond the samples by the boundary's.
+    pub fn anisotropy(dims: [usize; 3], values: Vec<f64>, origin: P3, spacing: P3) -> Result<Self> {
+        Self::build(dims, values, origin, spacing, None, "g", Range::Anisotropy)
     }
 
     fn build(
@@ -117,8 +147,14 @@ impl Sampled {
         spacing: P3,
         outside: Option<f64>,
         what: &'static str,
-        positive: bool,
+        range: Range,
     ) -> Result<Self> {
+        let positive = range == Range::Positive;
+        let ok = |v: f64| match range {
+            Range::Positive => v.is_finite() && v > 0.0,
+            Range::NonNegative => v.is_finite() && v >= 0.0,
+            Range::Anisotropy => v.is_finite() && v.abs() < 1.0,
+        };
         ensure_shape!(
             dims.iter().all(|&n| n >= 2) && values.len() == dims.iter().product::<usize>(),
             what,
@@ -126,14 +162,12 @@ impl Sampled {
             format!("{dims:?} with {} values", values.len())
         );
         ensure_value!(
-            values
-                .iter()
-                .all(|&v| v.is_finite() && (v > 0.0 || (!positive && v == 0.0))),
+            values.iter().all(|&v| ok(v)),
             what,
-            if positive {
-                "positive finite values"
-            } else {
-                "finite values >= 0"
+            match range {
+                Range::Positive => "positive finite values",
+                Range::NonNegative => "finite values >= 0",
+                Range::Anisotropy => "anisotropies in (-1, 1)",
             },
             "a value out of range or not finite"
         );

@@ -58,15 +58,34 @@ pub struct Medium {
     pub sigma_a: Coefficient,
     pub sigma_s: Coefficient,
     pub phase: Phase,
+    /// Henyey–Greenstein's g on a grid, in place of `phase` where given.
+    pub anisotropy: Option<Sampled>,
+    /// Light the medium emits per unit length (`σa Le`, `Le` the radiance
+    /// in the medium): seen along view rays, and sent out as photons by
+    /// [`Light::Glow`].
+    pub emission: Coefficient,
     /// The box `(lo, hi)`.
     pub bounds: (P3, P3),
     pub outside: f64,
 }
 
 impl Medium {
+    /// The phase function at `p`.
+    #[inline]
+    pub fn phase_at(&self, p: P3) -> Phase {
+        match &self.anisotropy {
+            Some(g) => Phase::HenyeyGreenstein(g.eval(p).0 as f32),
+            None => self.phase,
+        }
+    }
+
     pub(crate) fn validate(&self) -> Result<()> {
         self.index.validate()?;
-        for (name, c) in [("sigma_a", &self.sigma_a), ("sigma_s", &self.sigma_s)] {
+        for (name, c) in [
+            ("sigma_a", &self.sigma_a),
+            ("sigma_s", &self.sigma_s),
+            ("emission", &self.emission),
+        ] {
             if let Coefficient::Constant(v) = c {
                 ensure_value!(v.is_finite() && *v >= 0.0, name, "a coefficient >= 0", v);
             }
@@ -129,6 +148,86 @@ pub enum Light {
         radius: f64,
         power: f64,
     },
+    /// The box medium's own emission, isotropic from where it glows: power
+    /// `4π ∫ emission dV`.
+    Glow,
+}
+
+/// Where a glowing medium emits: points drawn by the emission's cell
+/// averages, weighted by the trilinear value over the average (unbiased).
+struct GlowSampler {
+    power: f64,
+    cdf: Vec<f64>,
+    cells: Vec<(P3, P3)>,
+    means: Vec<f64>,
+}
+
+impl GlowSampler {
+    fn new(m: &Medium) -> Result<Self> {
+        let (lo, hi) = m.bounds;
+        let (cells, means): (Vec<(P3, P3)>, Vec<f64>) = match &m.emission {
+            Coefficient::Constant(c) => (vec![(lo, hi)], vec![*c]),
+            Coefficient::Grid(g) => {
+                let [nx, ny, nz] = g.dims;
+                let at = |i: usize, j: usize, k: usize| g.values[(k * ny + j) * nx + i];
+                let mut out = (Vec::new(), Vec::new());
+                for k in 0..nz - 1 {
+                    for j in 0..ny - 1 {
+                        for i in 0..nx - 1 {
+                            let mean = (0..8)
+                                .map(|c| at(i + (c & 1), j + (c >> 1 & 1), k + (c >> 2)))
+                                .sum::<f64>()
+                                / 8.0;
+                            let a = [i, j, k].map(|v| v as f64);
+                            let c0 = [0, 1, 2].map(|d| g.origin[d] + a[d] * g.spacing[d]);
+                            out.0.push((c0, add(c0, g.spacing)));
+                            out.1.push(mean);
+                        }
+                    }
+                }
+                out
+            }
+        };
+        let volume = |(a, b): &(P3, P3)| (b[0] - a[0]) * (b[1] - a[1]) * (b[2] - a[2]);
+        let mut cdf = Vec::with_capacity(cells.len());
+        let mut total = 0.0;
+        for (c, &e) in cells.iter().zip(&means) {
+            total += e * volume(c);
+            cdf.push(total);
+        }
+        ensure_value!(
+            total > 0.0 && total.is_finite(),
+            "light",
+            "a glow in a medium with emission somewhere",
+            "no emission"
+        );
+        Ok(GlowSampler {
+            power: 4.0 * std::f64::consts::PI * total,
+            cdf,
+            cells,
+            means,
+        })
+    }
+
+    /// A start, direction and flux weight (1 on average).
+    fn emit(&self, m: &Medium, rng: &mut Stream) -> (P3, P3, f64) {
+        let mut u = || rng.next_f32() as f64;
+        let pick = u() * self.cdf[self.cdf.len() - 1];
+        let i = self
+            .cdf
+            .partition_point(|&c| c <= pick)
+            .min(self.cdf.len() - 1);
+        let (a, b) = self.cells[i];
+        let p = [0, 1, 2].map(|d| a[d] + u() * (b[d] - a[d]));
+        let cos = 1.0 - 2.0 * u();
+        let dir = about([0.0, 0.0, 1.0], cos, 2.0 * std::f64::consts::PI * u());
+        let w = if self.means[i] > 0.0 {
+            m.emission.at(p) / self.means[i]
+        } else {
+            0.0
+        };
+        (p, dir, w)
+    }
 }
 
 /// Two unit vectors completing the unit `d` to an orthonormal basis.
@@ -169,6 +268,7 @@ fn on_disc(c: P3, d: P3, radius: f64, u1: f64, u2: f64) -> P3 {
 impl Light {
     fn validate(&self) -> Result<()> {
         let (at, power) = match *self {
+            Light::Glow => return Ok(()), // checked by its sampler
             Light::Point { position, power } => (position, power),
             Light::Beam { origin, power, .. } => (origin, power),
             Light::Spot {
@@ -207,7 +307,7 @@ impl Light {
             }
         };
         let dir = match *self {
-            Light::Point { .. } => [0.0, 0.0, 1.0],
+            Light::Point { .. } | Light::Glow => [0.0, 0.0, 1.0],
             Light::Beam { direction, .. }
             | Light::Spot { direction, .. }
             | Light::Directional { direction, .. } => direction,
@@ -236,6 +336,7 @@ impl Light {
 
     fn power(&self) -> f64 {
         match *self {
+            Light::Glow => 0.0, // the sampler's
             Light::Point { power, .. }
             | Light::Beam { power, .. }
             | Light::Spot { power, .. }
@@ -250,6 +351,7 @@ impl Light {
         let mut u = || rng.next_f32() as f64;
         let unit = |d: P3| scale(d, 1.0 / norm(d));
         match *self {
+            Light::Glow => unreachable!("a glow emits through its sampler"),
             Light::Point { position, .. } => {
                 let cos = 1.0 - 2.0 * u();
                 (position, about([0.0, 0.0, 1.0], cos, two_pi * u()))
@@ -344,7 +446,12 @@ pub fn trace_photons(
         opts.step
     );
     light.validate()?;
-    let flux = light.power() / opts.photons as f64;
+    let glow = match light {
+        Light::Glow => Some(GlowSampler::new(&scene.medium)?),
+        _ => None,
+    };
+    let power = glow.as_ref().map_or(light.power(), |g| g.power);
+    let flux = power / opts.photons as f64;
     let chunks: Vec<Vec<Photon>> = (0..opts.photons)
         .into_par_iter()
         .map(|i| {
@@ -352,8 +459,14 @@ pub fn trace_photons(
                 cancel.check()?;
             }
             let mut rng = Stream::new(opts.seed, i as u64);
-            let (start, dir) = light.emit(&mut rng);
-            Ok(walk(scene, start, dir, flux, opts, &mut rng))
+            let (start, dir, w) = match &glow {
+                Some(g) => g.emit(&scene.medium, &mut rng),
+                None => {
+                    let (s, d) = light.emit(&mut rng);
+                    (s, d, 1.0)
+                }
+            };
+            Ok(walk(scene, start, dir, flux * w, opts, &mut rng))
         })
         .collect::<Result<_>>()?;
     Ok(chunks.into_iter().flatten().collect())
@@ -447,7 +560,7 @@ fn walk(
         if bounce >= opts.max_bounces || u01(rng) * (sa + ss) >= ss {
             return out; // absorbed (Russian roulette with the albedo)
         }
-        let cos = m.phase.sample_cos(rng.next_f32());
+        let cos = m.phase_at(ray.x).sample_cos(rng.next_f32());
         let phi = 2.0 * std::f32::consts::PI * rng.next_f32();
         let dv = V3::new(d[0] as f32, d[1] as f32, d[2] as f32);
         let nd = rotate(dv, cos, phi).normalized();
@@ -552,6 +665,8 @@ mod tests {
             sigma_a: sa,
             sigma_s: ss,
             phase: Phase::HenyeyGreenstein(0.0),
+            anisotropy: None,
+            emission: Coefficient::Constant(0.0),
             bounds: ([-50.0; 3], [50.0; 3]),
             outside: 1.0,
         }

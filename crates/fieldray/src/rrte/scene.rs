@@ -163,6 +163,8 @@ impl Scene {
             sigma_a: Coefficient::Constant(0.0),
             sigma_s: Coefficient::Constant(0.0),
             phase: Phase::HenyeyGreenstein(0.0),
+            anisotropy: None,
+            emission: Coefficient::Constant(0.0),
             bounds: medium.bounds,
             outside: medium.outside,
         };
