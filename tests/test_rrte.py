@@ -586,3 +586,22 @@ def test_an_anisotropy_grid_scatters_as_its_values_say():
     with pytest.raises(ValueError, match="hg"):
         R.trace_photons(R.Medium(R.ConstantIndex(), phase="rayleigh",
                                  g=_grid(np.zeros((2, 2, 2)))), beam, photons=10)
+
+
+def test_colours_render_one_pass_per_channel():
+    """RGB values (an albedo, a coefficient, a light's power) make the scene
+    render per channel into (h, w, 3); the floor's photons of the first
+    bounce are the same in every channel, so the channels are in the
+    albedos' ratios exactly. A colour where one value is expected is
+    refused with a pointer to Scene.render."""
+    floor = R.Plane((0, 0, -1.0), (0, 0, 1), R.Diffuse(R.RGB(0.8, 0.4, 0.2)))
+    s = R.Scene(_clear_box(), R.PointLight((0, 0, 0.5), power=R.RGB(1.0, 1.0, 2.0)),
+                eye=(0, -0.01, 1.9), target=(0, 0, -1), up=(0, 1, 0), size=(6, 4),
+                photons=20_000, max_bounces=0, radius=0.2, surfaces=[floor])
+    assert s.colour() and not s.channel(0).colour()
+    img = s.render()
+    assert img.shape == (4, 6, 3) and img.min() > 0
+    assert np.allclose(img[..., 1] / img[..., 0], 0.5, rtol=1e-5)
+    assert np.allclose(img[..., 2] / img[..., 0], 0.5, rtol=1e-5)  # (0.2 × 2) / 0.8
+    with pytest.raises(TypeError, match="Scene.render"):
+        R.trace_photons(_clear_box(), s.light, photons=10)

@@ -986,7 +986,8 @@ def cmd_rrte(args) -> int:
         raise ValueError("--output: a transient render (time) writes .npy (t, h, w) or one .exr "
                          "per frame (NAME.exr -> NAME_0000.exr ...)")
     w, h = scene.size
-    note_ = f"{scene.photons} photons x {scene.passes} pass(es), {w}x{h}" + \
+    note_ = f"{scene.photons} photons x {scene.passes} pass(es)" + \
+        (" x 3 colours" if scene.colour() else "") + f", {w}x{h}" + \
         (f", {len(scene.times)} frames" if transient else "")
     t0 = time.perf_counter()
     done = []  # (passes, the average so far): what Ctrl-C keeps
@@ -995,7 +996,8 @@ def cmd_rrte(args) -> int:
         done[:] = [(k, image)]
         bar.update()
 
-    with _bar(args, total=scene.passes, desc="rrte", unit="pass") as bar:
+    with _bar(args, total=scene.passes * (3 if scene.colour() else 1), desc="rrte",
+              unit="pass") as bar:
         try:
             img = scene.render(callback=progress)
         except KeyboardInterrupt:
@@ -1011,9 +1013,12 @@ def cmd_rrte(args) -> int:
     peak = float(np.percentile(frames, 99.5)) if frames.max() > 0 else 1.0
     exposure = args.exposure / max(peak, 1e-30)
 
-    def rgba(a):  # radiance as grey, opaque (the image is emission only)
-        v = np.asarray(a, np.float32)[..., None]
-        return np.concatenate([np.repeat(v, 3, -1), np.ones_like(v)], -1)
+    colour = scene.colour()
+
+    def rgba(a):  # radiance (grey without colours), opaque: the image is emission only
+        v = np.asarray(a, np.float32)
+        v = v if colour else np.repeat(v[..., None], 3, -1)
+        return np.concatenate([v, np.ones_like(v[..., :1])], -1)
 
     written = [args.output]
     if ext == ".npy":

@@ -52,6 +52,27 @@ METHODS = ("rk4", "euler", "snell")
 PHASES = ("hg", "rayleigh", "mie-hazy", "mie-murky")
 
 
+class RGB(tuple):
+    """A colour: red, green and blue values of a coefficient, an albedo, a
+    reflectance or a light's power. A :class:`Scene` with colours renders
+    one pass per channel (the same photons' paths where only albedos
+    differ) and returns ``(..., 3)`` images."""
+
+    def __new__(cls, r, g, b):
+        return super().__new__(cls, (r, g, b))
+
+
+def _no_colour(v, name: str):
+    if isinstance(v, RGB):
+        raise TypeError(f"{name}: an RGB colour renders through Scene.render (one pass per "
+                        f"channel); here give one channel's value")
+    return v
+
+
+def _power(p) -> float:
+    return float(number(_no_colour(p, "power"), "power", 0.0, lo_open=True))
+
+
 def _phase_args(name: str, g: float):
     if name not in PHASES:
         raise ValueError(f"name: expected one of {', '.join(PHASES)}, got {name!r}")
@@ -280,6 +301,7 @@ def _coefficient(c, name: str, lo: float = 0.0):
     and ``origin``, or a ``fieldray.Volume``)."""
     from .volume import Volume
 
+    _no_colour(c, name)
     if isinstance(c, Volume):
         return (np.ascontiguousarray(c.array, np.float64), _vec(c.origin, "origin"),
                 _vec(c.spacing, "spacing"))
@@ -326,7 +348,7 @@ class PointLight:
     power: float = 1.0
 
     def _native(self):
-        return ("point", _vec(self.position, "position"), float(self.power))
+        return ("point", _vec(self.position, "position"), _power(self.power))
 
 
 @dataclass(frozen=True)
@@ -339,7 +361,7 @@ class Beam:
 
     def _native(self):
         return ("beam", _vec(self.origin, "origin"), _vec(self.direction, "direction"),
-                float(self.power))
+                _power(self.power))
 
 
 @dataclass(frozen=True)
@@ -355,7 +377,7 @@ class SpotLight:
     def _native(self):
         return ("spot", _vec(self.position, "position"), _vec(self.direction, "direction"),
                 float(np.radians(number(self.angle, "angle", 0.0, 180.0, lo_open=True))),
-                float(self.power))
+                _power(self.power))
 
 
 @dataclass(frozen=True)
@@ -369,7 +391,7 @@ class AreaLight:
 
     def _native(self):
         return ("area", _vec(self.center, "center"), _vec(self.normal, "normal"),
-                float(self.radius), float(self.power))
+                float(self.radius), _power(self.power))
 
 
 @dataclass(frozen=True)
@@ -384,7 +406,7 @@ class ParallelLight:
 
     def _native(self):
         return ("parallel", _vec(self.center, "center"), _vec(self.direction, "direction"),
-                float(self.radius), float(self.power))
+                float(self.radius), _power(self.power))
 
 
 @dataclass(frozen=True)
@@ -452,7 +474,8 @@ class Diffuse:
     albedo: float = 0.8
 
     def _native(self, _):
-        return ("diffuse", float(number(self.albedo, "albedo", 0.0, 1.0))), None
+        return ("diffuse", float(number(_no_colour(self.albedo, "albedo"), "albedo", 0.0,
+                                        1.0))), None
 
 
 @dataclass(frozen=True)
@@ -462,7 +485,8 @@ class Mirror:
     reflectance: float = 1.0
 
     def _native(self, _):
-        return ("mirror", float(number(self.reflectance, "reflectance", 0.0, 1.0))), None
+        return ("mirror", float(number(_no_colour(self.reflectance, "reflectance"),
+                                       "reflectance", 0.0, 1.0))), None
 
 
 @dataclass(frozen=True)
@@ -794,6 +818,9 @@ def _surface_of(sd: dict, base: str, medium_of) -> Surface:
     kind = sd.pop("kind", None)
     b = dict(sd.pop("bsdf", {"kind": "diffuse"}))
     bkind = b.pop("kind", "diffuse")
+    for k in ("albedo", "reflectance"):
+        if _is_rgb(b.get(k)):
+            b[k] = RGB(*b[k])
     if bkind == "dielectric" and isinstance(b.get("inside"), dict):
         b["inside"] = medium_of(b["inside"], "surface.bsdf.inside")
     kinds = {"diffuse": Diffuse, "mirror": Mirror, "dielectric": Dielectric}
@@ -807,6 +834,48 @@ def _surface_of(sd: dict, base: str, medium_of) -> Surface:
         raise ValueError(f"surface.kind: expected one of plane, sphere, box, mesh, got {kind!r}")
     return shapes[kind](**{k: tuple(v) if isinstance(v, list) else v for k, v in sd.items()},
                         bsdf=bsdf)
+
+
+def _is_rgb(v) -> bool:
+    """A list of three numbers, as a scene file writes a colour."""
+    return (isinstance(v, list) and len(v) == 3 and
+            all(isinstance(x, (int, float)) and not isinstance(x, bool) for x in v))
+
+
+def _channel(obj, c):
+    """``obj`` (a scene, medium, light, surface, BSDF) with each RGB value
+    replaced by its component ``c``; with ``c=None``, True if it holds any
+    RGB value (else the object)."""
+    import copy
+    import dataclasses
+
+    found = []
+
+    def pick(v):
+        if isinstance(v, RGB):
+            found.append(True)
+            return v if c is None else float(v[c])
+        if isinstance(v, (Medium, Dielectric, Diffuse, Mirror, Surface, *LIGHTS)):
+            return walk(v)
+        return v
+
+    def walk(o):
+        if dataclasses.is_dataclass(o):
+            names = [f.name for f in dataclasses.fields(o)]
+            return dataclasses.replace(o, **{k: pick(getattr(o, k)) for k in names
+                                             if k in _COLOUR_FIELDS})
+        o = copy.copy(o)  # (a Mesh)
+        o.bsdf = pick(o.bsdf)
+        return o
+
+    out = dataclasses.replace(obj, medium=pick(obj.medium), light=pick(obj.light),
+                              surfaces=[pick(s) for s in obj.surfaces])
+    return bool(found) if c is None else out
+
+
+#: The fields that may hold colours, and those that lead to them.
+_COLOUR_FIELDS = {"sigma_a", "sigma_s", "emission", "albedo", "reflectance", "power", "bsdf",
+                  "inside"}
 
 
 def _built() -> dict:
@@ -901,6 +970,8 @@ class Scene:
         from . import io
 
         def grid_of(spec, what):
+            if _is_rgb(spec):
+                return RGB(*spec)
             if isinstance(spec, dict):
                 if "file" not in spec:
                     raise ValueError(f"{what}: expected a number or {{ file = ... }}")
@@ -928,6 +999,8 @@ class Scene:
         surfaces = [_surface_of(dict(sd), base, lambda m, w: medium_of(
             m, w, ((0, 0, 0), (1, 1, 1)))) for sd in d.get("surface", [])]
         li = dict(d["light"])
+        if _is_rgb(li.get("power")):
+            li["power"] = RGB(*li["power"])
         emission = li.pop("emission", None)
         lkind = li.pop("kind", "point")
         kinds = {"point": PointLight, "beam": Beam, "spot": SpotLight, "area": AreaLight,
@@ -949,10 +1022,36 @@ class Scene:
         return cls(medium, light, emission=emission, times=times, surfaces=surfaces,
                    **{k: tuple(v) if isinstance(v, list) else v for k, v in cam.items()}, **r)
 
+    def colour(self) -> bool:
+        """Whether any of the scene's values is an :class:`RGB` colour."""
+        return _channel(self, None) is True
+
+    def channel(self, c: int) -> Scene:
+        """The scene of one colour channel (``c`` 0, 1, 2): each RGB value
+        replaced by its ``c``-th component."""
+        return _channel(self, int(c))
+
     def render(self, callback=None) -> np.ndarray:
-        """Trace and gather: ``(h, w)`` (or ``(times, h, w)``) float32.
-        ``callback(pass, image)`` after each pass (progressive radii when
-        ``passes > 1``); returning False stops."""
+        """Trace and gather: ``(h, w)`` (or ``(times, h, w)``) float32, with
+        colours ``(..., 3)`` (one pass per channel). ``callback(pass,
+        image)`` after each pass (progressive radii when ``passes > 1``);
+        returning False stops."""
+        if self.colour():
+            done = []
+
+            def one(k, image):  # the channels' passes in turn, each shown in full colour
+                if callback is None:
+                    return None
+                rest = [np.zeros_like(image)] * (2 - len(done))
+                return callback(len(done) * self.passes + k,
+                                np.stack([*done, image, *rest], axis=-1))
+
+            for c in range(3):
+                done.append(self.channel(c)._render(one))
+            return np.stack(done, axis=-1)
+        return self._render(callback)
+
+    def _render(self, callback=None) -> np.ndarray:
         view = dict(eye=self.eye, target=self.target, up=self.up, fov=self.fov, size=self.size,
                     times=self.times, emission=self.emission, basic=self.basic,
                     threads=self.threads, symmetric_btdf=self.symmetric_btdf,
