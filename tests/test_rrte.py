@@ -605,3 +605,47 @@ def test_colours_render_one_pass_per_channel():
     assert np.allclose(img[..., 2] / img[..., 0], 0.5, rtol=1e-5)  # (0.2 × 2) / 0.8
     with pytest.raises(TypeError, match="Scene.render"):
         R.trace_photons(_clear_box(), s.light, photons=10)
+
+
+def _laser_bounces(launch: float, length: float, n_of_z) -> int:
+    """Bottom bounces of a level laser at height ``launch`` (cm) along a tank
+    ``length`` long whose index ``n_of_z`` falls with height, counted from
+    the photons of its first interactions (the stretches along the beam
+    where it runs within 0.15 cm of the bottom)."""
+    zs = np.linspace(0.0, 8.0, 321)
+    vals = np.repeat(n_of_z(zs)[:, None, None], 2, 1).repeat(2, 2)
+    tank = R.Medium(R.GridIndex(vals, spacing=(length, 4.0, zs[1]), origin=(0.0, -2.0, 0.0)),
+                    sigma_a=0.0, sigma_s=0.04, bounds=((0.0, -2.0, 0.0), (length, 2.0, 8.0)))
+    ph = R.trace_photons(tank, R.Beam((1e-6, 0.0, launch), (1, 0, 0)), photons=20_000,
+                         step=0.05, max_bounces=0, seed=1)
+    assert ph.positions[:, 2].min() > -1e-9  # reflected at the bottom (total reflection)
+    forward = ph.directions[:, 0] > 0  # (not the 2 % the far wall reflects back)
+    p = ph.positions[forward]
+    low = p[np.argsort(p[:, 0]), 2] < 0.15
+    return int(low[0]) + int(np.sum(~low[:-1] & low[1:]))
+
+
+def test_the_sugar_tank_laser_bounces_once_from_3_30_cm_and_twice_from_2_58_cm():
+    """Figs. 3.5/3.6: sugar diffusing up from the bottom of a tank of water,
+    n(z) = 1.33 + 0.09 erfc(z / 2 cm) (1.42 at the bottom, 1.33 above about
+    4 cm, as measured in the thesis). A level laser curves down, is totally
+    reflected at the bottom, and rises back to level after twice the
+    distance X(z0) to its bounce (by the invariant n cos θ: a quadrature,
+    independent of the renderer). In a tank 2 X(3.30 cm) long the laser
+    from 3.30 cm bounces once and leaves level, the one from 2.58 cm
+    bounces twice, as in the photographs."""
+    from scipy.integrate import quad
+    from scipy.special import erfc
+
+    def n_of_z(z):
+        return 1.33 + 0.09 * erfc(np.asarray(z) / 2.0)
+
+    def reach(z0):  # the horizontal distance from level at z0 to the bottom
+        n0 = n_of_z(z0)
+        return quad(lambda z: n0 / np.sqrt(max(n_of_z(z) ** 2 - n0 ** 2, 1e-300)), 0, z0,
+                    limit=200)[0]
+
+    length = 2 * reach(3.30) * 1.02
+    assert 3 * reach(2.58) < length < 5 * reach(2.58)
+    assert _laser_bounces(3.30, length, n_of_z) == 1
+    assert _laser_bounces(2.58, length, n_of_z) == 2

@@ -323,6 +323,48 @@ mod tests {
         assert!(eu2 < 0.6 * eu && eu2 > 0.4 * eu, "{eu} -> {eu2}");
     }
 
+    /// RK4 is fourth order: halving the step cuts the error about 16×
+    /// (against a path of a 64th of the step), in a strong gradient and in
+    /// the Luneburg lens.
+    #[test]
+    fn rk4_error_falls_sixteenfold_per_halving_of_the_step() {
+        let fields = [
+            (
+                IndexField::Linear {
+                    n0: 1.5,
+                    gradient: [0.0, -0.25, 0.1],
+                    origin: [0.0; 3],
+                },
+                [0.0; 3],
+            ),
+            (
+                IndexField::Luneburg {
+                    center: [0.0; 3],
+                    radius: 1.0,
+                },
+                [-0.8, 0.35, 0.0],
+            ),
+        ];
+        for (f, o) in &fields {
+            let end = |h: f64| {
+                *run(f, *o, [1.0, 0.1, 0.0], Method::Rk4, h, 1.6)
+                    .points
+                    .last()
+                    .unwrap()
+            };
+            let reference = end(0.2 / 64.0);
+            let (e1, e2) = (
+                norm(sub(end(0.2), reference)),
+                norm(sub(end(0.1), reference)),
+            );
+            let ratio = e1 / e2;
+            assert!(
+                (12.0..20.0).contains(&ratio),
+                "{f:?}: {e1} / {e2} = {ratio}"
+            );
+        }
+    }
+
     #[test]
     fn the_path_keeps_its_invariants() {
         // |v| = n along the path (|dx/ds| = 1), and the optical length is
