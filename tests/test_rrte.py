@@ -649,3 +649,80 @@ def test_the_sugar_tank_laser_bounces_once_from_3_30_cm_and_twice_from_2_58_cm()
     assert 3 * reach(2.58) < length < 5 * reach(2.58)
     assert _laser_bounces(3.30, length, n_of_z) == 1
     assert _laser_bounces(2.58, length, n_of_z) == 2
+
+
+def _numpy_path_tracer(eyes, dirs, sigma_s, sigma_a, power, paths, seed=0):
+    """An independent straight-ray path tracer (NumPy) for a homogeneous,
+    isotropically scattering cube [-1, 1]³ with a point light at its centre,
+    seen from outside: per view ray the mean and standard error of the
+    radiance over ``paths`` paths (collisions by truncated exponentials,
+    the light by next-event estimation, all orders of scattering)."""
+    rng = np.random.default_rng(seed)
+    st = sigma_s + sigma_a
+
+    def to_exit(o, d):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = np.where(d > 0, (1 - o) / d, np.where(d < 0, (-1 - o) / d, np.inf))
+        return t.min(axis=1)
+
+    means, errs = [], []
+    for e, d0 in zip(eyes, dirs):
+        e, d0 = np.asarray(e, float), np.asarray(d0, float) / np.linalg.norm(d0)
+        with np.errstate(divide="ignore"):
+            ta = np.where(d0 != 0, (-1 - e) / d0, -np.inf)
+            tb = np.where(d0 != 0, (1 - e) / d0, np.inf)
+        t_in = np.minimum(ta, tb).max()
+        o = np.repeat((e + t_in * d0)[None], paths, 0)
+        d = np.repeat(d0[None], paths, 0)
+        thr, total = np.ones(paths), np.zeros(paths)
+        alive = np.ones(paths, bool)
+        for _ in range(200):
+            if not alive.any():
+                break
+            length = to_exit(o, d)
+            p_hit = 1 - np.exp(-st * length)
+            s = -np.log(1 - rng.random(paths) * p_hit) / st
+            x = o + d * s[:, None]
+            thr = thr * p_hit * sigma_s / st
+            r2 = np.sum(x * x, axis=1)
+            direct = power * np.exp(-st * np.sqrt(r2)) / (4 * np.pi * r2) / (4 * np.pi)
+            total += np.where(alive, thr * direct, 0.0)
+            z = 1 - 2 * rng.random(paths)
+            phi = 2 * np.pi * rng.random(paths)
+            rr = np.sqrt(1 - z * z)
+            d = np.stack([rr * np.cos(phi), rr * np.sin(phi), z], 1)
+            o = x
+            alive &= thr > 1e-6
+        means.append(total.mean())
+        errs.append(total.std() / np.sqrt(paths))
+    return np.array(means), np.array(errs)
+
+
+def test_constant_n_matches_an_independent_numpy_path_tracer():
+    """Where n is constant the RRTE is the RTE: progressive photon mapping of
+    a homogeneous cube lit from its centre meets an independent NumPy path
+    tracer within its noise and the kernel's remaining bias (3 %), and the
+    progressive passes bring it closer than one pass."""
+    ss, sa, power = 0.6, 0.25, 10.0
+    m = R.Medium(R.ConstantIndex(1.0), sigma_a=sa, sigma_s=ss, phase="hg", g=0.0,
+                 bounds=((-1.0,) * 3, (1.0,) * 3))
+    view = dict(eye=(0.0, -3.0, 0.0), target=(0.6, 0.0, 0.5), up=(0, 0, 1), fov=16,
+                size=(3, 3), step=0.01)
+    # The pixels' rays, as the renderer casts them (pixel centres).
+    fwd = np.subtract(view["target"], view["eye"])
+    fwd = fwd / np.linalg.norm(fwd)
+    right = np.cross(fwd, view["up"])
+    right /= np.linalg.norm(right)
+    up = np.cross(right, fwd)
+    h = np.tan(np.radians(8.0))
+    dirs = [fwd + (2 * (c + 0.5) / 3 - 1) * h * right + (1 - 2 * (r + 0.5) / 3) * h * up
+            for r in range(3) for c in range(3)]
+    want, err = _numpy_path_tracer([view["eye"]] * 9, dirs, ss, sa, power, 200_000)
+    light = R.PointLight((0.0, 0.0, 0.0), power)
+    one, _ = R.render_progressive(m, light, passes=1, photons=400_000, radius=0.12, **view)
+    ppm, radii = R.render_progressive(m, light, passes=12, photons=400_000, radius=0.12,
+                                      **view)
+    got = ppm.ravel()
+    assert radii[-1] < 0.7 * radii[0]
+    assert np.all(np.abs(got - want) < 0.03 * want + 4 * err), np.c_[got, want, err]
+    assert np.mean(np.abs(got - want) / want) < np.mean(np.abs(one.ravel() - want) / want)

@@ -1,7 +1,8 @@
 """The demo gallery (``fieldray demo``): the built-in data sets rendered to a
 folder with an index page, and the thesis figures it includes (Fig. 4.1: the
-illumination models; Figs. 5.10 and 5.8: interval volumes). A script calls
-:func:`build`; the strip functions return the figures as arrays."""
+illumination models; Figs. 5.10 and 5.8: interval volumes; ch. 3's scenes,
+small). A script calls :func:`build`; the strip functions return the
+figures as arrays."""
 
 from __future__ import annotations
 
@@ -55,7 +56,7 @@ def build(outdir="fieldray-demo", size=(512, 512), progress=None) -> list:
     w, h = size2(size, "size")
     outdir = os.fspath(outdir)
     os.makedirs(outdir, exist_ok=True)
-    total = len(DEMO) + 2
+    total = len(DEMO) + 3
     rows, written = [], []
 
     def wrote(img, fname, title, preset, seconds):
@@ -97,6 +98,12 @@ def build(outdir="fieldray-demo", size=(512, 512), progress=None) -> list:
           "(cracks) | cubic reconstruction, DVR interval (too opaque) | interval model",
           "custom", dt)
     step("interval.png, cells.png")
+    # Ch. 3: the refractive radiative transfer examples, small.
+    t0 = time.perf_counter()
+    wrote(rrte_strip(max(8, w // 3), max(8, h // 3)), "rrte.png", "Refractive radiative "
+          "transfer (ch. 3), small: " + " | ".join(RRTE), "photon mapping",
+          time.perf_counter() - t0)
+    step("rrte.png")
     items = "\n".join(
         f'<figure><img src="{html.escape(f)}" width="{w}" height="{h}">'
         f"<figcaption>{html.escape(t)} — preset <code>{html.escape(p)}</code>, "
@@ -107,8 +114,10 @@ def build(outdir="fieldray-demo", size=(512, 512), progress=None) -> list:
 <style>body{{font-family:sans-serif;background:#111;color:#ddd}}figure{{display:inline-block;
 margin:8px}}code{{color:#fc8}}</style><h1>fieldray demo</h1>
 <p>Ray casting of the built-in data sets: emission–absorption (thesis ch. 2.2.4,
-2.3.2), the illumination models of ch. 4 (illumination.png) and the interval
-volumes of ch. 5 (interval.png, cells.png).</p>
+2.3.2), the illumination models of ch. 4 (illumination.png), the interval
+volumes of ch. 5 (interval.png, cells.png) and photon mapping with curved light
+paths, ch. 3 (rrte.png; <code>fieldray rrte example:NAME</code> renders each
+at full size).</p>
 {items}
 """)
     written.append(index)
@@ -179,6 +188,33 @@ def illumination_strip(w: int, h: int, n: int = 128) -> np.ndarray:
         else:
             img = r.render(cam, (w, h), **opts)
         tiles.append((img, label))
+    return labelled_strip(tiles)
+
+
+#: The ch. 3 example scenes of the demo (``fieldray.rrte.examples()``).
+RRTE = ["sugar-laser", "cocktail", "glass-spheres", "mirage", "mixing-cup", "nebula-echo"]
+
+
+def rrte_strip(w: int, h: int) -> np.ndarray:
+    """The refractive radiative transfer examples (:data:`RRTE`) at ``w × h``
+    each, their photons scaled down with their pixels (at least 20 000),
+    each exposed to its 99.5th percentile; a transient scene shows its
+    brightest frame. A labelled RGBA array."""
+    from . import rrte
+
+    tiles = []
+    for name in RRTE:
+        s = rrte.Scene.example(name)
+        sw, sh = s.size
+        s.photons = max(20_000, int(s.photons * w * h / (sw * sh)))
+        s.size = (w, h)
+        img = s.render()
+        if s.times is not None:
+            img = img[int(np.argmax(img.reshape(len(img), -1).sum(1)))]
+        peak = float(np.percentile(img, 99.5)) if img.max() > 0 else 1.0
+        v = np.clip(img / max(peak, 1e-30) * 0.9, 0, 1).astype(np.float32)
+        v = v if v.ndim == 3 else np.repeat(v[..., None], 3, -1)
+        tiles.append((np.concatenate([v, np.ones_like(v[..., :1])], -1), name))
     return labelled_strip(tiles)
 
 
