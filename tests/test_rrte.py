@@ -666,7 +666,7 @@ def _numpy_path_tracer(eyes, dirs, sigma_s, sigma_a, power, paths, seed=0):
         return t.min(axis=1)
 
     means, errs = [], []
-    for e, d0 in zip(eyes, dirs):
+    for e, d0 in zip(eyes, dirs, strict=True):
         e, d0 = np.asarray(e, float), np.asarray(d0, float) / np.linalg.norm(d0)
         with np.errstate(divide="ignore"):
             ta = np.where(d0 != 0, (-1 - e) / d0, -np.inf)
