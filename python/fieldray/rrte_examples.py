@@ -43,7 +43,7 @@ def mixing_cup(size: int = 24) -> R.Scene:
                       bounds=((-0.5, -0.5, 0.0), (0.5, 0.5, 1.0)))
     return R.Scene(medium, R.Beam(origin=(-0.48, 0.0, 0.42), direction=(1.0, 0.0, 0.0)),
                    eye=(0.0, -2.6, 0.5), target=(0.0, 0.0, 0.45), fov=30.0, size=(240, 240),
-                   photons=200_000)
+                   photons=200_000, max_depth=3)
 
 
 def cocktail(sections: int = 48) -> R.Scene:
