@@ -29,6 +29,23 @@ def test_a_constant_gradient_path_is_the_closed_form():
     assert np.ptp(across) < 1e-9
 
 
+def test_n_squared_linear_gives_parabolas_and_n_inverse_to_height_gives_circles():
+    """Two more closed forms of the ray equation: where n² = n0² + k·y a level
+    ray traces the parabola y = k x² / (4 n0²); where n = c / y (Poincaré's
+    half-plane) a level ray at height h0 traces the circle of radius h0
+    about its foot on y = 0."""
+    para = R.SquareLinearIndex(1.5, k=(0.0, 0.4, 0.0))
+    p = R.trace(para, (0, 0, 0), (1, 0, 0), 3.0, step=0.01).points
+    assert np.abs(p[:, 1] - 0.4 * p[:, 0] ** 2 / (4 * 1.5 ** 2)).max() < 1e-8
+    assert p[-1, 1] > 0.1  # (bent by a visible amount)
+    n, g = para.index((0.3, 2.0, 0.0))
+    assert n == pytest.approx(np.sqrt(2.25 + 0.8)) and g[1] == pytest.approx(0.2 / n)
+    circle = R.HyperbolicIndex(c=1.2, up=(0.0, 1.0, 0.0))
+    p = R.trace(circle, (0.5, 1.0, 0.0), (1, 0, 0), 1.2, step=0.005).points  # (< π/2)
+    assert np.abs(np.hypot(p[:, 0] - 0.5, p[:, 1]) - 1.0).max() < 1e-9
+    assert p[-1, 1] < 0.5 and p[-1, 0] > 1.2  # most of the way round the quarter
+
+
 def test_rk4_beats_euler_and_piecewise_snell_at_the_same_step():
     medium = R.LinearIndex(1.4, (0.0, -0.1, 0.02))
     ref = R.trace(medium, (0, 0, 0), (1, 0.3, 0), 5.0, step=1e-3).points[-1]
@@ -97,6 +114,16 @@ def test_step_control_and_bad_input():
         R.GridIndex(np.zeros((3, 3, 3))).index((0.5, 0.5, 0.5))
     with pytest.raises(TypeError, match="medium"):
         R.trace("glass", (0, 0, 0), (1, 0, 0), 1.0)
+    # Bad scenes: n <= 0, NaN fields.
+    with pytest.raises(ValueError, match="n"):
+        R.trace(R.ConstantIndex(-1.0), (0, 0, 0), (1, 0, 0), 1.0)
+    with pytest.raises(ValueError, match="index"):
+        R.GridIndex(np.full((3, 3, 3), np.nan)).index((0.5, 0.5, 0.5))
+    nan = (np.full((2, 2, 2), np.nan), (0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
+    with pytest.raises(ValueError, match="sigma_s"):
+        R.trace_photons(R.Medium(R.ConstantIndex(), sigma_s=nan), R.PointLight(), photons=10)
+    with pytest.raises(ValueError, match="emission"):
+        R.trace_photons(R.Medium(R.ConstantIndex(), emission=nan), R.Glow(), photons=10)
 
 
 @pytest.mark.parametrize("name,g", [("hg", 0.6), ("hg", -0.3), ("rayleigh", 0.0),

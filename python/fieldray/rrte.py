@@ -1,12 +1,12 @@
 """Refractive radiative transfer (thesis ch. 3): light in media whose index
 of refraction varies continuously.
 
-Built so far: index fields and the curved light paths of the ray equation
-of geometric optics, ``d/ds (n dx/ds) = ∇n`` (Eq. 3.14), by the
-fourth-order Runge–Kutta method (the default, with optional step control),
-Euler's method, or straight steps refracted by Snell's law (the
-approximation the thesis compares against, Figs. 3.8/3.9); each path
-carries its optical path length ``∫ n ds``, the time of flight times ``c``.
+Light follows the ray equation of geometric optics, ``d/ds (n dx/ds) = ∇n``
+(Eq. 3.14), by the fourth-order Runge–Kutta method (the default, with
+optional step control), Euler's method, or straight steps refracted by
+Snell's law (the approximation the thesis compares against, Figs.
+3.8/3.9); each path carries its optical path length ``∫ n ds``, the time of
+flight times ``c``.
 
 >>> import fieldray.rrte as R
 >>> lens = R.LuneburgLens(radius=1.0)
@@ -17,19 +17,26 @@ carries its optical path length ``∫ n ds``, the time of flight times ``c``.
 Index fields: :class:`ConstantIndex`, :class:`LinearIndex` (a constant
 gradient), :class:`LuneburgLens`, :class:`MaxwellFishEye`,
 :class:`ErfIndex` (a diffusion front about a sphere), :class:`LayeredIndex`
-(horizontal layers: mirages over a heated ground) and :class:`GridIndex`
-(samples on a grid, trilinear, with the exact gradient of the interpolant,
-e.g. a concentration ``fieldray.poisson`` or ``fieldray.flow`` computed).
-Positions and lengths are in world units. The phase functions of Section
-2.2.1 and their importance sampling: :func:`phase`, :func:`sample_phase`.
-Photon mapping through a participating medium (Section 3.6): photons
-traced along curved paths (:class:`Medium`, :class:`PointLight`,
-:class:`Beam`, :func:`trace_photons`), then gathered by curved view rays
-with basic radiance (:func:`render`), steady or transient (a light's
-:class:`Pulse` or :class:`Step` seen over time: light echoes), and
-progressively with shrinking radii (:func:`render_progressive`). Scenes
-from TOML files (:class:`Scene`, the shipped :func:`examples`) and the
-``fieldray rrte`` command.
+(horizontal layers: mirages over a heated ground), :class:`SquareLinearIndex`
+and :class:`HyperbolicIndex` (closed-form parabolas and circles), and
+:class:`GridIndex` (samples on a grid, trilinear, with the exact gradient of
+the interpolant, e.g. a concentration ``fieldray.poisson`` or
+``fieldray.flow`` computed). Positions and lengths are in world units. The
+phase functions of Section 2.2.1 and their importance sampling:
+:func:`phase`, :func:`sample_phase`.
+
+Photon mapping (Section 3.6): photons traced along curved paths through a
+participating :class:`Medium` from a light (:class:`PointLight`,
+:class:`Beam`, :class:`SpotLight`, :class:`AreaLight`,
+:class:`ParallelLight`, or the medium's own emission, :class:`Glow`) by
+:func:`trace_photons`, then gathered by curved view rays with basic radiance
+(:func:`render`), steady or transient (a light's :class:`Pulse` or
+:class:`Step` seen over time: light echoes), and progressively with
+shrinking radii (:func:`render_progressive`). Surfaces (:class:`Plane`,
+:class:`Sphere`, :class:`Box`, :class:`Mesh`) scatter by :class:`Diffuse`,
+:class:`Mirror` and :class:`Dielectric` BSDFs. Scenes from TOML files
+(:class:`Scene`, the shipped :func:`examples`), colours (:class:`RGB`) one
+pass per channel, and the ``fieldray rrte`` command.
 """
 
 from __future__ import annotations
@@ -218,6 +225,36 @@ class LayeredIndex(IndexField):
     def _native(self):
         return "layered", [*_vec(self.up, "up"), float(self.ground), float(self.n_air),
                            float(self.dn), float(self.scale)], None
+
+
+@dataclass(frozen=True)
+class SquareLinearIndex(IndexField):
+    """``n² = n0² + k · (x − origin)``: n² varies linearly, and every path is
+    a parabola (a closed form the tests check)."""
+
+    n0: float
+    k: tuple = (0.0, 0.0, 0.0)
+    origin: tuple = (0.0, 0.0, 0.0)
+    kind = "square-linear"
+
+    def _native(self):
+        return "square-linear", [float(self.n0), *_vec(self.k, "k"),
+                                 *_vec(self.origin, "origin")], None
+
+
+@dataclass(frozen=True)
+class HyperbolicIndex(IndexField):
+    """``n = c / h`` at height ``h > 0`` above the plane ``ground`` along
+    ``up`` (Poincaré's half-space): every path is a circle centred on that
+    plane."""
+
+    c: float = 1.0
+    ground: float = 0.0
+    up: tuple = (0.0, 0.0, 1.0)
+    kind = "hyperbolic"
+
+    def _native(self):
+        return "hyperbolic", [*_vec(self.up, "up"), float(self.ground), float(self.c)], None
 
 
 class GridIndex(IndexField):
@@ -886,7 +923,8 @@ def _built() -> dict:
 
 
 _INDEX = {"constant": ConstantIndex, "linear": LinearIndex, "luneburg": LuneburgLens,
-          "fisheye": MaxwellFishEye, "erf": ErfIndex, "layered": LayeredIndex}
+          "fisheye": MaxwellFishEye, "erf": ErfIndex, "layered": LayeredIndex,
+          "square-linear": SquareLinearIndex, "hyperbolic": HyperbolicIndex}
 
 
 @dataclass

@@ -24,11 +24,13 @@ fn field(kind: &str, p: &[f64], grid: Option<PyReadonlyArray3<'_, f64>>) -> PyRe
         "fisheye" => 5,
         "erf" => 7,
         "layered" => 7,
+        "square-linear" => 7,
+        "hyperbolic" => 5,
         "grid" => 7,
         other => {
             return Err(PyValueError::new_err(format!(
-                "kind: expected constant, linear, luneburg, fisheye, erf, layered or grid, \
-                 got {other:?}"
+                "kind: expected constant, linear, luneburg, fisheye, erf, layered, \
+                 square-linear, hyperbolic or grid, got {other:?}"
             )))
         }
     };
@@ -68,6 +70,16 @@ fn field(kind: &str, p: &[f64], grid: Option<PyReadonlyArray3<'_, f64>>) -> PyRe
             n_air: p[4],
             dn: p[5],
             scale: p[6],
+        },
+        "square-linear" => IndexField::SquareLinear {
+            n0: p[0],
+            k: v3(1),
+            origin: v3(4),
+        },
+        "hyperbolic" => IndexField::Hyperbolic {
+            up: v3(0),
+            ground: p[3],
+            c: p[4],
         },
         _ => {
             let g = grid.ok_or_else(|| PyValueError::new_err("grid: expected the samples"))?;

@@ -62,6 +62,12 @@ pub enum IndexField {
         dn: f64,
         scale: f64,
     },
+    /// `n² = n0² + k · (x − origin)`: the rays are parabolas (in the
+    /// parameter `dτ = ds / n`, `d²x/dτ² = k / 2`).
+    SquareLinear { n0: f64, k: P3, origin: P3 },
+    /// `n = c / h` at height `h > 0` above the plane `ground` along `up`
+    /// (Poincaré's half-space): the rays are circles centred on that plane.
+    Hyperbolic { up: P3, ground: f64, c: f64 },
     /// Samples on a grid (x fastest) with the sample `[i, j, k]` at
     /// `origin + (i, j, k) · spacing`; trilinear in between; beyond the
     /// samples' box the nearest boundary value (continuous, as the ray
@@ -91,7 +97,7 @@ pub struct Sampled {
     pub(crate) spacing: P3,
     /// The value beyond the samples' box; `None`: the nearest boundary
     /// value (the field extended continuously).
-    outside: Option<f64>,
+    pub(crate) outside: Option<f64>,
 }
 
 impl Sampled {
@@ -336,6 +342,24 @@ impl IndexField {
                     format!("{n_air}, {dn}")
                 );
             }
+            IndexField::SquareLinear { n0, k, origin } => {
+                ensure_value!(positive(*n0), "n0", "a positive finite index", n0);
+                ensure_value!(
+                    k.iter().chain(origin).all(|v| v.is_finite()),
+                    "k",
+                    "a finite slope of n² and origin",
+                    format!("{k:?}")
+                );
+            }
+            IndexField::Hyperbolic { up, ground, c } => {
+                ensure_value!(positive(*c), "c", "a positive constant", c);
+                ensure_value!(
+                    norm(*up) > 0.0 && up.iter().all(|v| v.is_finite()) && ground.is_finite(),
+                    "up",
+                    "a finite, non-zero up and a finite ground",
+                    format!("{up:?}, {ground}")
+                );
+            }
             IndexField::Grid(_) => {} // checked when built
         }
         Ok(())
@@ -400,6 +424,23 @@ impl IndexField {
                     0.0
                 };
                 (n_air + e, scale(u, slope))
+            }
+            IndexField::SquareLinear { n0, k, origin } => {
+                let n2 = n0 * n0 + dot(*k, sub(p, *origin));
+                // (Where n² would fall below a small floor the field stops
+                // changing: the medium is not defined there.)
+                let n = n2.max(1e-12).sqrt();
+                let g = if n2 > 1e-12 {
+                    scale(*k, 0.5 / n)
+                } else {
+                    [0.0; 3]
+                };
+                (n, g)
+            }
+            IndexField::Hyperbolic { up, ground, c } => {
+                let u = scale(*up, 1.0 / norm(*up));
+                let h = (dot(p, u) - ground).max(1e-12);
+                (c / h, scale(u, -c / (h * h)))
             }
             IndexField::Grid(g) => g.eval(p),
         }

@@ -15,6 +15,7 @@
 pub mod beams;
 pub mod bsdf;
 pub mod index;
+pub mod majorant;
 pub mod path;
 pub mod photons;
 pub mod scene;

@@ -493,41 +493,51 @@ fn walk(
     let mut out = Vec::new();
     let mut ray = s.ray(start, dir, 0.0);
     let (mut bounce, mut steps) = (0u32, 0usize);
-    let free_path = |rng: &mut Stream, majorant: f64| {
-        if majorant > 0.0 {
-            -(1.0 - u01(rng)).ln() / majorant
+    // An optical depth to the next tentative collision (Exp(1)).
+    let depth = |rng: &mut Stream| -(1.0 - u01(rng)).ln();
+    'flight: loop {
+        // Delta tracking: tentative collisions at a rate `mu` that bounds σt
+        // along each step (the region's local majorant about the step's
+        // start, or its one global bound where the medium is uniform), each
+        // real with probability σt(x) / mu.
+        let grid = s.majorant_grid(ray.region);
+        let mut left = if s.majorant(ray.region) > 0.0 {
+            depth(rng)
         } else {
             f64::INFINITY
-        }
-    };
-    'flight: loop {
-        // Delta tracking: tentative collisions at rate `majorant` along the
-        // curved path, each real with probability σt(x) / majorant.
-        let majorant = s.majorant(ray.region);
-        let mut left = free_path(rng, majorant);
+        };
         loop {
             steps += 1;
             if steps > MAX_STEPS {
                 return out;
             }
-            let h = if s.constant(ray.region) {
-                left
-            } else {
-                left.min(opts.step)
+            let (mu, reach) = match grid {
+                Some(g) if !g.uniform => {
+                    let r = (0.5 * g.cell_size()).min(opts.step);
+                    (g.around(ray.x, r), r)
+                }
+                _ => (s.majorant(ray.region), f64::INFINITY),
             };
-            match s.advance(&mut ray, h) {
+            let dist = if mu > 0.0 { left / mu } else { f64::INFINITY };
+            let limit = if s.constant(ray.region) {
+                reach
+            } else {
+                reach.min(opts.step)
+            };
+            let collides = dist <= limit;
+            match s.advance(&mut ray, dist.min(limit)) {
                 Move::Gone => return out,
                 Move::Step { h, .. } => {
-                    left -= h;
-                    if left > 0.0 {
+                    if !collides {
+                        left -= mu * h;
                         continue;
                     }
                     let m = s.medium_of(ray.region);
                     let sigma_t = m.sigma_a.at(ray.x) + m.sigma_s.at(ray.x);
-                    if u01(rng) * majorant < sigma_t {
+                    if u01(rng) * mu < sigma_t {
                         break;
                     }
-                    left = free_path(rng, majorant);
+                    left = depth(rng);
                 }
                 Move::Hit { hit, wall, .. } => {
                     let stored = out.len();

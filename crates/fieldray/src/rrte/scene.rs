@@ -12,6 +12,7 @@
 
 use super::bsdf::Bsdf;
 use super::index::{add, norm, scale, sub, IndexField, P3};
+use super::majorant::MajorantGrid;
 use super::path::{step, Method};
 use super::photons::{Coefficient, Medium};
 use super::surface::{Hit, Shape};
@@ -100,9 +101,9 @@ pub struct Scene {
     clear: Medium,
     /// Straight travel's chord length: far beyond everything.
     far: f64,
-    /// Per region code (box, interiors): the largest σt and whether the
+    /// Per region code (box, interiors): the bounds of σt and whether the
     /// index is constant there (light goes straight).
-    majorants: Vec<f64>,
+    majorants: Vec<MajorantGrid>,
     constant: Vec<bool>,
 }
 
@@ -171,10 +172,7 @@ impl Scene {
         let media = std::iter::once(&medium).chain(surfaces.iter().map(|s| {
             s.inside.as_ref().unwrap_or(&clear) // (opaque surfaces have none)
         }));
-        let majorants: Vec<f64> = media
-            .clone()
-            .map(|m| m.sigma_a.max() + m.sigma_s.max())
-            .collect();
+        let majorants: Vec<MajorantGrid> = media.clone().map(MajorantGrid::new).collect();
         let constant = media
             .map(|m| matches!(m.index, IndexField::Constant(_)))
             .collect();
@@ -203,9 +201,14 @@ impl Scene {
 
     /// The largest σt of a region (0 outside).
     pub fn majorant(&self, r: Region) -> f64 {
+        self.majorant_grid(r).map_or(0.0, |g| g.max)
+    }
+
+    /// The local bounds of σt in a region (none outside: it is clear).
+    pub fn majorant_grid(&self, r: Region) -> Option<&MajorantGrid> {
         match r {
-            Region::Outside => 0.0,
-            _ => self.majorants[r.code() as usize],
+            Region::Outside => None,
+            _ => Some(&self.majorants[r.code() as usize]),
         }
     }
 

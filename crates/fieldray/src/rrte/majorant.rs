@@ -1,0 +1,182 @@
+//! A grid of local majorants of `σt` over a medium's box, for delta
+//! tracking: where the medium is thin, tentative collisions come at its
+//! local bound instead of the global one, so far fewer of them are null.
+
+use super::index::{Sampled, P3};
+use super::photons::{Coefficient, Medium};
+
+/// Cells per axis of the majorant grid (at most).
+const CELLS: usize = 16;
+
+/// The largest `σt` over coarse cells of a box; beyond the box, the
+/// largest anywhere.
+#[derive(Debug, Clone)]
+pub struct MajorantGrid {
+    lo: P3,
+    cell: P3,
+    dims: [usize; 3],
+    values: Vec<f64>,
+    /// The largest value (the global majorant).
+    pub max: f64,
+    /// Whether every cell holds the same bound (constant coefficients):
+    /// one global rate is then exact and needs no stepping.
+    pub uniform: bool,
+}
+
+/// The largest value of a coefficient's interpolant over the box `[a, b]`.
+fn max_over(c: &Coefficient, a: P3, b: P3) -> f64 {
+    match c {
+        Coefficient::Constant(v) => *v,
+        Coefficient::Grid(g) => grid_max(g, a, b),
+    }
+}
+
+/// The largest sample whose trilinear support meets `[a, b]`, and the value
+/// beyond the samples where the box reaches past them.
+fn grid_max(g: &Sampled, a: P3, b: P3) -> f64 {
+    let mut lo = [0usize; 3];
+    let mut hi = [0usize; 3];
+    let mut beyond = false;
+    for k in 0..3 {
+        let n = g.dims[k];
+        let (ua, ub) = (
+            (a[k] - g.origin[k]) / g.spacing[k],
+            (b[k] - g.origin[k]) / g.spacing[k],
+        );
+        beyond |= ua < 0.0 || ub > (n - 1) as f64;
+        if ub < 0.0 || ua > (n - 1) as f64 {
+            return g.outside.unwrap_or(0.0); // (a coefficient's beyond: 0)
+        }
+        lo[k] = ua.floor().max(0.0) as usize;
+        hi[k] = (ub.ceil().max(0.0) as usize).min(n - 1);
+    }
+    let mut m: f64 = if beyond {
+        g.outside.unwrap_or(0.0)
+    } else {
+        0.0
+    };
+    let [nx, ny, _] = g.dims;
+    for z in lo[2]..=hi[2] {
+        for y in lo[1]..=hi[1] {
+            let row = (z * ny + y) * nx;
+            for v in &g.values[row + lo[0]..=row + hi[0]] {
+                m = m.max(*v);
+            }
+        }
+    }
+    m
+}
+
+impl MajorantGrid {
+    pub fn new(m: &Medium) -> Self {
+        let (lo, hi) = m.bounds;
+        let uniform = matches!(
+            (&m.sigma_a, &m.sigma_s),
+            (Coefficient::Constant(_), Coefficient::Constant(_))
+        );
+        let dims = if uniform { [1; 3] } else { [CELLS; 3] };
+        let cell = [0, 1, 2].map(|k| (hi[k] - lo[k]) / dims[k] as f64);
+        let mut values = Vec::with_capacity(dims.iter().product());
+        for z in 0..dims[2] {
+            for y in 0..dims[1] {
+                for x in 0..dims[0] {
+                    let i = [x, y, z];
+                    let a = [0, 1, 2].map(|k| lo[k] + i[k] as f64 * cell[k]);
+                    let b = [0, 1, 2].map(|k| a[k] + cell[k]);
+                    values.push(max_over(&m.sigma_a, a, b) + max_over(&m.sigma_s, a, b));
+                }
+            }
+        }
+        let max = m.sigma_a.max() + m.sigma_s.max();
+        MajorantGrid {
+            lo,
+            cell,
+            dims,
+            values,
+            max,
+            uniform,
+        }
+    }
+
+    /// The smallest cell side: steps of half of it meet at most two cells
+    /// per axis.
+    pub fn cell_size(&self) -> f64 {
+        self.cell.iter().copied().fold(f64::INFINITY, f64::min)
+    }
+
+    /// A bound of `σt` over the ball of radius `r` about `x`.
+    pub fn around(&self, x: P3, r: f64) -> f64 {
+        if self.uniform {
+            return self.max;
+        }
+        let mut lo = [0usize; 3];
+        let mut hi = [0usize; 3];
+        for k in 0..3 {
+            let (a, b) = (
+                ((x[k] - r - self.lo[k]) / self.cell[k]).floor(),
+                ((x[k] + r - self.lo[k]) / self.cell[k]).floor(),
+            );
+            if a < 0.0 || b >= self.dims[k] as f64 {
+                return self.max; // (reaching out of the box)
+            }
+            (lo[k], hi[k]) = (a as usize, b as usize);
+        }
+        let mut m: f64 = 0.0;
+        for z in lo[2]..=hi[2] {
+            for y in lo[1]..=hi[1] {
+                let row = (z * self.dims[1] + y) * self.dims[0];
+                for v in &self.values[row + lo[0]..=row + hi[0]] {
+                    m = m.max(*v);
+                }
+            }
+        }
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::illum::phase::Phase;
+    use crate::rrte::IndexField;
+
+    #[test]
+    fn local_majorants_bound_sigma_t_and_are_tight_where_the_medium_is_thin() {
+        // σs = x² on [0, 4] (a grid), σa = 0.1.
+        let n = 41;
+        let values: Vec<f64> = (0..n * 2 * 2)
+            .map(|i| (0.1 * (i % n) as f64).powi(2))
+            .collect();
+        let g =
+            Sampled::coefficient([n, 2, 2], values, [0.0, 0.0, 0.0], [0.1, 1.0, 1.0], "s").unwrap();
+        let m = Medium {
+            index: IndexField::Constant(1.0),
+            sigma_a: Coefficient::Constant(0.1),
+            sigma_s: Coefficient::Grid(g),
+            phase: Phase::HenyeyGreenstein(0.0),
+            anisotropy: None,
+            emission: Coefficient::Constant(0.0),
+            bounds: ([0.0; 3], [4.0, 1.0, 1.0]),
+            outside: 1.0,
+        };
+        let mg = MajorantGrid::new(&m);
+        assert!(!mg.uniform && (mg.max - 16.1).abs() < 1e-12);
+        let mut rng = crate::rng::Stream::new(1, 1);
+        for _ in 0..5000 {
+            let x = [
+                4.0 * rng.next_f32() as f64,
+                rng.next_f32() as f64,
+                rng.next_f32() as f64,
+            ];
+            let r = 0.1;
+            let bound = mg.around(x, r);
+            for dx in [-r, -0.5 * r, 0.0, 0.5 * r, r] {
+                let p = [(x[0] + dx).clamp(0.0, 4.0), x[1], x[2]];
+                let st = m.sigma_a.at(p) + m.sigma_s.at(p);
+                assert!(st <= bound + 1e-12, "{p:?}: {st} > {bound}");
+            }
+        }
+        // Near x = 0 the bound is near σt there, far below the global 16.1.
+        assert!(mg.around([0.1, 0.5, 0.5], 0.05) < 0.5);
+    }
+}
