@@ -104,6 +104,36 @@ def fieldray_render(medium, size, photons, passes, radius, threads=None, seed=0)
     return img.astype(np.float64), time.perf_counter() - t0
 
 
+def cloud() -> R.Medium:
+    """A small dense cloud (σt up to 40) in a 4-unit box of σt 0.02: where a
+    grid of local majorants pays."""
+    ax = np.linspace(-2, 2, 33)
+    z, y, x = np.meshgrid(ax, ax, ax, indexing="ij")
+    s = 40 * np.exp(-((x - 0.5) ** 2 + y ** 2 + z ** 2) / 0.05) + 0.02
+    return R.Medium(R.ConstantIndex(1.0), sigma_a=0.0, sigma_s=(s, (-2.0,) * 3, (0.125,) * 3),
+                    bounds=((-2.0,) * 3, (2.0,) * 3))
+
+
+def majorants(shell: R.Medium):
+    """Seconds to trace photons (best of 3) with one global bound of σt, the
+    grid of local bounds, and the automatic choice."""
+    cases = [("a small dense cloud, 300 000 paths", cloud(), R.PointLight((-1.5, 0, 0)),
+              300_000),
+             ("the shell below, 1 000 000 paths", shell, sunlight(), 1_000_000)]
+    rows = []
+    for name, m, light, n in cases:
+        times = []
+        for choice in ("global", "grid", "auto"):
+            best = np.inf
+            for _ in range(3):
+                t0 = time.perf_counter()
+                R.trace_photons(m, light, photons=n, max_bounces=256, majorant=choice)
+                best = min(best, time.perf_counter() - t0)
+            times.append(best)
+        rows.append((name, *times))
+    return rows
+
+
 def rms(a, ref):
     return float(np.sqrt(np.mean((a - ref) ** 2)) / np.mean(ref))
 
@@ -136,6 +166,9 @@ def main(argv=None) -> int:
     print("\n| threads | photon paths/s | stored photons/s | view rays/s |\n|---|---|---|---|")
     for t, paths, stored, rays in throughput(medium, [1, os.cpu_count() or 1]):
         print(f"| {t} | {paths:,.0f} | {stored:,.0f} | {rays:,.0f} |")
+    print("\n| delta tracking in | global bound | majorant grid | auto |\n|---|---|---|---|")
+    for name, g, grid, auto in majorants(medium):
+        print(f"| {name} | {g:.2f} s | {grid:.2f} s | {auto:.2f} s |")
     try:
         import mitsuba as mi
     except ImportError:

@@ -753,3 +753,28 @@ def test_constant_n_matches_an_independent_numpy_path_tracer():
     assert radii[-1] < 0.7 * radii[0]
     assert np.all(np.abs(got - want) < 0.03 * want + 4 * err), np.c_[got, want, err]
     assert np.mean(np.abs(got - want) / want) < np.mean(np.abs(one.ravel() - want) / want)
+
+
+def test_delta_tracking_over_the_majorant_grid_gives_the_global_bounds_photons_in_law():
+    """Local bounds change how many tentative collisions there are, not where
+    the real ones fall: through a dense cloud the first interactions'
+    distribution and the light getting through are the same (within noise)
+    for the global bound, the grid and the automatic choice."""
+    ax = np.linspace(-2, 2, 33)
+    z, y, x = np.meshgrid(ax, ax, ax, indexing="ij")
+    s = 40 * np.exp(-((x - 0.5) ** 2 + y ** 2 + z ** 2) / 0.05) + 0.02
+    m = R.Medium(R.ConstantIndex(1.0), sigma_a=0.0, sigma_s=(s, (-2.0,) * 3, (0.125,) * 3),
+                 bounds=((-2.0,) * 3, (2.0,) * 3))
+    beam = R.Beam((-2.0, 0.0, 0.0), (1, 0, 0))
+    n = 40_000
+    first = {}
+    for choice in ("global", "grid", "auto"):
+        ph = R.trace_photons(m, beam, photons=n, max_bounces=0, majorant=choice, seed=7)
+        first[choice] = ph.positions[:, 0]
+    # Transmittance through the line exp(−∫ σs dx), by quadrature.
+    xs = np.linspace(-2, 2, 4001)
+    tau = np.trapezoid(40 * np.exp(-((xs - 0.5) ** 2) / 0.05) + 0.02, xs)
+    for choice, x0 in first.items():
+        through = 1 - len(x0) / n
+        assert abs(through - np.exp(-tau)) < 4 * np.sqrt(np.exp(-tau) / n) + 1e-3, choice
+        assert abs(np.median(x0) - np.median(first["global"])) < 0.01, choice

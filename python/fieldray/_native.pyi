@@ -464,6 +464,7 @@ def rrte_photons(
     max_bounces: int,
     seed: int,
     threads: int | None = None,
+    majorant: Literal["auto", "global", "grid"] = "auto",
 ) -> tuple[
     _Array2[np.float64],
     _Array2[np.float64],

@@ -672,7 +672,7 @@ def _scene_args(medium: Medium, surfaces, method: str = "rk4"):
 
 def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | None = None,
                   max_bounces: int = 64, seed: int = 0, threads: int | None = None,
-                  surfaces=(), method: str = "rk4") -> Photons:
+                  surfaces=(), method: str = "rk4", majorant: str = "auto") -> Photons:
     """Trace ``photons`` photon paths from ``light`` (:class:`PointLight`,
     :class:`Beam`, :class:`SpotLight`, :class:`AreaLight` or
     :class:`ParallelLight`) through ``medium``: curved by the index (RK4 steps of
@@ -686,7 +686,11 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     diffuse and rough ones too (``Photons.surface``), reflected or
     refracted by Fresnel's share at smooth dielectrics and the box's
     faces. ``method``: how curved steps are integrated (``rk4``; ``euler``
-    or ``snell``, the approximations the thesis compares, Fig. 3.8)."""
+    or ``snell``, the approximations the thesis compares, Fig. 3.8).
+    ``majorant``: delta tracking's bound of σt, ``global`` (one per medium),
+    ``grid`` (16³ local bounds, stepped cell by cell) or ``auto`` (the
+    cheaper for each medium: the grid where the medium is far denser in
+    places than elsewhere)."""
     args = _scene_args(medium, surfaces, method)
     if not isinstance(light, LIGHTS):
         raise TypeError(f"light: expected one of {', '.join(c.__name__ for c in LIGHTS)}, got "
@@ -696,7 +700,7 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     pos, dirs, flux, opl, bounce, media, surf = _native.rrte_photons(
         args, light._native(), int(number(photons, "photons", 1)),
         float(number(step, "step", 0.0, lo_open=True)),
-        int(number(max_bounces, "max_bounces", 0)), int(seed), _threads(threads))
+        int(number(max_bounces, "max_bounces", 0)), int(seed), _threads(threads), majorant)
     return Photons(np.asarray(pos), np.asarray(dirs), np.asarray(flux), np.asarray(opl),
                    np.asarray(bounce), np.asarray(media), np.asarray(surf))
 

@@ -4,8 +4,9 @@
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::illum::phase::Phase;
 use fieldray::rrte::{
-    self, trace_photons, Bsdf, Coefficient, Emission, Gather, GridIndex, IndexField, Light, Medium,
-    Mesh, Method, Photon, PhotonOptions, Pinhole, Sampled, Scene, Shape, Site, Surface, Trace,
+    self, trace_photons, Bsdf, Coefficient, Emission, Gather, GridIndex, IndexField, Light,
+    Majorant, Medium, Mesh, Method, Photon, PhotonOptions, Pinhole, Sampled, Scene, Shape, Site,
+    Surface, Trace,
 };
 use numpy::{
     PyArray1, PyArray2, PyArrayDyn, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2,
@@ -484,7 +485,8 @@ fn light_of(light: &Bound<'_, PyAny>) -> PyResult<Light> {
 /// code, or −1 on a surface; the surface, or −1 in a medium); `light` as
 /// for [`light_of`], `scene` as for [`scene`].
 #[pyfunction]
-#[pyo3(signature = (scene_parts, light, photons, step, max_bounces, seed, threads=None))]
+#[pyo3(signature = (scene_parts, light, photons, step, max_bounces, seed, threads=None,
+                    majorant="auto"))]
 #[allow(clippy::too_many_arguments)]
 pub fn rrte_photons<'py>(
     py: Python<'py>,
@@ -495,14 +497,26 @@ pub fn rrte_photons<'py>(
     max_bounces: u32,
     seed: u64,
     threads: Option<usize>,
+    majorant: &str,
 ) -> PyResult<PhotonArrays<'py>> {
     let sc = scene(scene_parts)?;
     let light = light_of(light)?;
+    let majorant = match majorant {
+        "auto" => Majorant::Auto,
+        "global" => Majorant::Global,
+        "grid" => Majorant::Grid,
+        other => {
+            return Err(PyValueError::new_err(format!(
+                "majorant: expected auto, global or grid, got {other:?}"
+            )))
+        }
+    };
     let opts = PhotonOptions {
         photons,
         step,
         max_bounces,
         seed,
+        majorant,
     };
     let pool = make_pool(threads)?;
     let map = run_kernel(py, pool.as_ref(), |c| trace_photons(&sc, &light, &opts, c))?;

@@ -632,6 +632,7 @@ mod tests {
             step: 0.05,
             max_bounces: 0,
             seed: 5,
+            majorant: Default::default(),
         };
         let photons = trace_photons(&scene(m.clone()), &light, &opts, &Cancel::new()).unwrap();
         // A ray from outside the box along +x at height y = 0.7.
@@ -696,6 +697,7 @@ mod tests {
             step: 0.02,
             max_bounces: 4,
             seed: 1,
+            majorant: Default::default(),
         };
         let photons = trace_photons(&scene(m.clone()), &light, &opts, &Cancel::new()).unwrap();
         let cam = Pinhole {

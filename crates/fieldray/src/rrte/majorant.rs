@@ -3,10 +3,12 @@
 //! local bound instead of the global one, so far fewer of them are null.
 
 use super::index::{Sampled, P3};
-use super::photons::{Coefficient, Medium};
+use super::photons::{Coefficient, Majorant, Medium};
 
 /// Cells per axis of the majorant grid (at most).
 const CELLS: usize = 16;
+/// A grid step's cost in tentative collisions.
+const STEP_COST: f64 = 2.0;
 
 /// The largest `σt` over coarse cells of a box; beyond the box, the
 /// largest anywhere.
@@ -18,9 +20,41 @@ pub struct MajorantGrid {
     values: Vec<f64>,
     /// The largest value (the global majorant).
     pub max: f64,
-    /// Whether every cell holds the same bound (constant coefficients):
-    /// one global rate is then exact and needs no stepping.
+    /// Whether one global rate is used: constant coefficients, or cells whose
+    /// bounds are close enough to the global one that stepping them would
+    /// cost more than the null collisions it saves.
     pub uniform: bool,
+}
+
+/// A majorant grid with the global-or-local choice made.
+#[derive(Debug, Clone, Copy)]
+pub struct MajorantView<'a> {
+    grid: &'a MajorantGrid,
+    pub uniform: bool,
+}
+
+impl MajorantView<'_> {
+    pub fn cell_size(&self) -> f64 {
+        self.grid.cell_size()
+    }
+
+    /// As [`MajorantGrid::around`], with the choice made.
+    pub fn around(&self, x: P3, r: f64) -> f64 {
+        if self.uniform {
+            self.grid.max
+        } else {
+            self.grid.around_cells(x, r)
+        }
+    }
+
+    /// As [`MajorantGrid::along`], with the choice made.
+    pub fn along(&self, x: P3, d: P3) -> (f64, f64) {
+        if self.uniform {
+            (self.grid.max, f64::INFINITY)
+        } else {
+            self.grid.along_cells(x, d)
+        }
+    }
 }
 
 /// The largest value of a coefficient's interpolant over the box `[a, b]`.
@@ -88,6 +122,13 @@ impl MajorantGrid {
             }
         }
         let max = m.sigma_a.max() + m.sigma_s.max();
+        // Per unit length the grid pays a step per cell crossed (about 1.5
+        // per cell side) and its tentative collisions, the global bound
+        // `max` tentative collisions; a step costs about two of those
+        // (measured: benchmarks/RESULTS.md). The cheaper one is used.
+        let mean = values.iter().sum::<f64>() / values.len() as f64;
+        let side = cell.iter().copied().fold(f64::INFINITY, f64::min);
+        let uniform = uniform || max < STEP_COST * (1.5 / side + mean);
         MajorantGrid {
             lo,
             cell,
@@ -98,17 +139,57 @@ impl MajorantGrid {
         }
     }
 
+    /// This grid as `choice` asks: `Global` or `Grid` override the choice
+    /// made for the medium (a grid of constant coefficients stays global).
+    pub fn forced(&self, choice: Majorant) -> MajorantView<'_> {
+        let uniform = match choice {
+            Majorant::Auto => self.uniform,
+            Majorant::Global => true,
+            Majorant::Grid => self.dims == [1; 3],
+        };
+        MajorantView {
+            grid: self,
+            uniform,
+        }
+    }
+
     /// The smallest cell side: steps of half of it meet at most two cells
     /// per axis.
     pub fn cell_size(&self) -> f64 {
         self.cell.iter().copied().fold(f64::INFINITY, f64::min)
     }
 
+    /// For a straight ray from `x` along the unit `d`: the bound of the
+    /// cell it is in and the distance to that cell's exit (a 3D-DDA step).
+    pub fn along(&self, x: P3, d: P3) -> (f64, f64) {
+        self.forced(Majorant::Auto).along(x, d)
+    }
+
+    fn along_cells(&self, x: P3, d: P3) -> (f64, f64) {
+        let mut t_exit = f64::INFINITY;
+        let mut c = [0usize; 3];
+        for k in 0..3 {
+            // The cell ahead where x lies on a boundary.
+            let u = (x[k] - self.lo[k]) / self.cell[k] + 1e-9 * d[k].signum();
+            if u < 0.0 || u >= self.dims[k] as f64 {
+                return (self.max, f64::INFINITY);
+            }
+            c[k] = u as usize;
+            if d[k] != 0.0 {
+                let wall = self.lo[k] + (c[k] + usize::from(d[k] > 0.0)) as f64 * self.cell[k];
+                t_exit = t_exit.min((wall - x[k]) / d[k]);
+            }
+        }
+        let v = self.values[(c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]];
+        (v, t_exit.max(0.0))
+    }
+
     /// A bound of `σt` over the ball of radius `r` about `x`.
     pub fn around(&self, x: P3, r: f64) -> f64 {
-        if self.uniform {
-            return self.max;
-        }
+        self.forced(Majorant::Auto).around(x, r)
+    }
+
+    fn around_cells(&self, x: P3, r: f64) -> f64 {
         let mut lo = [0usize; 3];
         let mut hi = [0usize; 3];
         for k in 0..3 {
@@ -141,6 +222,32 @@ mod tests {
     use crate::rrte::IndexField;
 
     #[test]
+    fn the_grid_is_chosen_where_it_saves_tentative_collisions() {
+        let cloud = |peak: f64| {
+            let n = 17;
+            let values: Vec<f64> = (0..n * n * n)
+                .map(|i| {
+                    let c = [i % n, i / n % n, i / (n * n)].map(|v| v as f64 / 4.0 - 2.0);
+                    peak * (-(c[0] * c[0] + c[1] * c[1] + c[2] * c[2]) / 0.05).exp() + 0.02
+                })
+                .collect();
+            let g = Sampled::coefficient([n; 3], values, [-2.0; 3], [0.25; 3], "s").unwrap();
+            MajorantGrid::new(&Medium {
+                index: IndexField::Constant(1.0),
+                sigma_a: Coefficient::Constant(0.0),
+                sigma_s: Coefficient::Grid(g),
+                phase: Phase::HenyeyGreenstein(0.0),
+                anisotropy: None,
+                emission: Coefficient::Constant(0.0),
+                bounds: ([-2.0; 3], [2.0; 3]),
+                outside: 1.0,
+            })
+        };
+        assert!(!cloud(40.0).uniform); // a dense, small cloud: the grid
+        assert!(cloud(2.0).uniform); // a faint one: the global bound
+    }
+
+    #[test]
     fn local_majorants_bound_sigma_t_and_are_tight_where_the_medium_is_thin() {
         // σs = x² on [0, 4] (a grid), σa = 0.1.
         let n = 41;
@@ -160,7 +267,9 @@ mod tests {
             outside: 1.0,
         };
         let mg = MajorantGrid::new(&m);
-        assert!(!mg.uniform && (mg.max - 16.1).abs() < 1e-12);
+        assert!((mg.max - 16.1).abs() < 1e-12);
+        // (x² up to 16 is not steep enough to choose the grid itself.)
+        let mg = mg.forced(Majorant::Grid);
         let mut rng = crate::rng::Stream::new(1, 1);
         for _ in 0..5000 {
             let x = [

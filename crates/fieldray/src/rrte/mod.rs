@@ -25,6 +25,8 @@ pub use beams::{render, Emission, Gather, Pinhole};
 pub use bsdf::Bsdf;
 pub use index::{GridIndex, IndexField, Sampled, P3};
 pub use path::{refract, trace, Method, Path, Trace};
-pub use photons::{trace_photons, Coefficient, Light, Medium, Photon, PhotonOptions, Site};
+pub use photons::{
+    trace_photons, Coefficient, Light, Majorant, Medium, Photon, PhotonOptions, Site,
+};
 pub use scene::{Region, Scene, Surface};
 pub use surface::{Mesh, Shape};

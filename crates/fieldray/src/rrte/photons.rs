@@ -423,6 +423,20 @@ pub struct PhotonOptions {
     pub step: f64,
     pub max_bounces: u32,
     pub seed: u64,
+    /// How delta tracking bounds σt.
+    pub majorant: Majorant,
+}
+
+/// The bound of σt delta tracking uses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Majorant {
+    /// Each medium's cheaper one (see [`super::majorant::MajorantGrid`]).
+    #[default]
+    Auto,
+    /// One global bound.
+    Global,
+    /// The grid of local bounds (where the coefficients vary).
+    Grid,
 }
 
 /// Trace `opts.photons` photon paths from `light` through `scene`; the
@@ -500,7 +514,7 @@ fn walk(
         // along each step (the region's local majorant about the step's
         // start, or its one global bound where the medium is uniform), each
         // real with probability σt(x) / mu.
-        let grid = s.majorant_grid(ray.region);
+        let grid = s.majorant_grid(ray.region).map(|g| g.forced(opts.majorant));
         let mut left = if s.majorant(ray.region) > 0.0 {
             depth(rng)
         } else {
@@ -511,7 +525,11 @@ fn walk(
             if steps > MAX_STEPS {
                 return out;
             }
+            let straight = s.constant(ray.region);
             let (mu, reach) = match grid {
+                // Straight: cell by cell. Curved: steps within a ball of
+                // at most half a cell.
+                Some(g) if !g.uniform && straight => g.along(ray.x, ray.direction()),
                 Some(g) if !g.uniform => {
                     let r = (0.5 * g.cell_size()).min(opts.step);
                     (g.around(ray.x, r), r)
@@ -519,7 +537,7 @@ fn walk(
                 _ => (s.majorant(ray.region), f64::INFINITY),
             };
             let dist = if mu > 0.0 { left / mu } else { f64::INFINITY };
-            let limit = if s.constant(ray.region) {
+            let limit = if straight {
                 reach
             } else {
                 reach.min(opts.step)
@@ -692,6 +710,7 @@ mod tests {
             step: 0.05,
             max_bounces: 64,
             seed: 3,
+            majorant: Majorant::Auto,
         }
     }
 
@@ -782,6 +801,7 @@ mod tests {
             step: 0.01,
             max_bounces: 8,
             seed: 9,
+            majorant: Majorant::Auto,
         };
         let run = |threads: usize| {
             rayon::ThreadPoolBuilder::new()
