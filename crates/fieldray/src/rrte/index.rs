@@ -206,6 +206,58 @@ impl Sampled {
         self.values.iter().copied().fold(beyond, f64::max)
     }
 
+    /// The value of the trilinear interpolant at `p` (without the gradient:
+    /// what a coefficient needs, many times per photon).
+    pub fn value(&self, p: P3) -> f64 {
+        let [nx, ny, _] = self.dims;
+        let mut cell = [0usize; 3];
+        let mut f = [0.0f64; 3];
+        for a in 0..3 {
+            let n = self.dims[a];
+            let mut u = (p[a] - self.origin[a]) / self.spacing[a];
+            if !(u >= 0.0 && u <= (n - 1) as f64) {
+                match self.outside {
+                    Some(o) => return o,
+                    None => u = u.clamp(0.0, (n - 1) as f64),
+                }
+            }
+            let c = (u as usize).min(n - 2);
+            cell[a] = c;
+            f[a] = u - c as f64;
+        }
+        let base = (cell[2] * ny + cell[1]) * nx + cell[0];
+        let v = &self.values;
+        let lerp = |a: f64, b: f64, t: f64| a + t * (b - a);
+        let plane = |o: usize| {
+            let (c00, c10) = (v[o], v[o + 1]);
+            let (c01, c11) = (v[o + nx], v[o + nx + 1]);
+            lerp(lerp(c00, c10, f[0]), lerp(c01, c11, f[0]), f[1])
+        };
+        lerp(plane(base), plane(base + nx * ny), f[2])
+    }
+
+    /// The same grid with `other`'s samples added (same layout), and `c`.
+    pub(crate) fn plus(&self, other: Option<&Sampled>, c: f64) -> Option<Sampled> {
+        let mut out = self.clone();
+        if let Some(o) = other {
+            if (o.dims, o.origin, o.spacing, o.outside)
+                != (self.dims, self.origin, self.spacing, self.outside)
+            {
+                return None;
+            }
+            for (a, b) in out.values.iter_mut().zip(&o.values) {
+                *a += b;
+            }
+        }
+        for a in out.values.iter_mut() {
+            *a += c;
+        }
+        out.outside = out
+            .outside
+            .map(|o| o + other.and_then(|g| g.outside).unwrap_or(0.0) + c);
+        Some(out)
+    }
+
     /// The value and the gradient of the trilinear interpolant at `p`.
     pub fn eval(&self, p: P3) -> (f64, P3) {
         let [nx, ny, nz] = self.dims;
@@ -452,6 +504,28 @@ mod tests {
     use super::*;
 
     /// Every analytic gradient against central differences of `n`.
+    #[test]
+    fn a_grids_value_is_its_interpolants_inside_and_beyond() {
+        let values: Vec<f64> = (0..4 * 3 * 5)
+            .map(|i| ((i * 37) % 11) as f64 + 0.5)
+            .collect();
+        for outside in [None, Some(0.25)] {
+            let g = Sampled::new(
+                [4, 3, 5],
+                values.clone(),
+                [0.1, -0.2, 0.3],
+                [0.5, 0.7, 0.3],
+                outside,
+            )
+            .unwrap();
+            let mut rng = crate::rng::Stream::new(3, 3);
+            for _ in 0..2000 {
+                let p = [0, 1, 2].map(|_| 4.0 * rng.next_f32() as f64 - 1.5);
+                assert!((g.value(p) - g.eval(p).0).abs() < 1e-12, "{p:?}");
+            }
+        }
+    }
+
     #[test]
     fn gradients_are_the_derivatives_of_the_index() {
         let grid = GridIndex::new(

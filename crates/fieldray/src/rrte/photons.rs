@@ -34,8 +34,19 @@ impl Coefficient {
     pub fn at(&self, p: P3) -> f64 {
         match self {
             Coefficient::Constant(c) => *c,
-            Coefficient::Grid(g) => g.eval(p).0,
+            Coefficient::Grid(g) => g.value(p),
         }
+    }
+
+    /// `self + other` as one coefficient where both fit one grid (a
+    /// constant, a grid and a constant, or two grids of one layout).
+    pub(crate) fn sum(&self, other: &Coefficient) -> Option<Coefficient> {
+        use Coefficient::{Constant, Grid};
+        Some(match (self, other) {
+            (Constant(a), Constant(b)) => Constant(a + b),
+            (Grid(g), Constant(c)) | (Constant(c), Grid(g)) => Grid(g.plus(None, *c)?),
+            (Grid(a), Grid(b)) => Grid(a.plus(Some(b), 0.0)?),
+        })
     }
 
     /// An upper bound of the coefficient everywhere.
@@ -550,9 +561,7 @@ fn walk(
                         left -= mu * h;
                         continue;
                     }
-                    let m = s.medium_of(ray.region);
-                    let sigma_t = m.sigma_a.at(ray.x) + m.sigma_s.at(ray.x);
-                    if u01(rng) * mu < sigma_t {
+                    if u01(rng) * mu < s.sigma_t(ray.region, ray.x) {
                         break;
                     }
                     left = depth(rng);

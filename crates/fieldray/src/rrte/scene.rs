@@ -104,6 +104,9 @@ pub struct Scene {
     /// Per region code (box, interiors): the bounds of σt and whether the
     /// index is constant there (light goes straight).
     majorants: Vec<MajorantGrid>,
+    /// σa + σs as one coefficient where they fit one grid (one lookup per
+    /// tentative collision instead of two).
+    sigma_t: Vec<Option<Coefficient>>,
     constant: Vec<bool>,
 }
 
@@ -173,6 +176,7 @@ impl Scene {
             s.inside.as_ref().unwrap_or(&clear) // (opaque surfaces have none)
         }));
         let majorants: Vec<MajorantGrid> = media.clone().map(MajorantGrid::new).collect();
+        let sigma_t = media.clone().map(|m| m.sigma_a.sum(&m.sigma_s)).collect();
         let constant = media
             .map(|m| matches!(m.index, IndexField::Constant(_)))
             .collect();
@@ -183,6 +187,7 @@ impl Scene {
             clear,
             far: 1e3 * extent.max(1.0),
             majorants,
+            sigma_t,
             constant,
         })
     }
@@ -202,6 +207,21 @@ impl Scene {
     /// The largest σt of a region (0 outside).
     pub fn majorant(&self, r: Region) -> f64 {
         self.majorant_grid(r).map_or(0.0, |g| g.max)
+    }
+
+    /// σt at `p` in region `r`.
+    #[inline]
+    pub fn sigma_t(&self, r: Region, p: P3) -> f64 {
+        match r {
+            Region::Outside => 0.0,
+            _ => match &self.sigma_t[r.code() as usize] {
+                Some(c) => c.at(p),
+                None => {
+                    let m = self.medium_of(r);
+                    m.sigma_a.at(p) + m.sigma_s.at(p)
+                }
+            },
+        }
     }
 
     /// The local bounds of σt in a region (none outside: it is clear).
