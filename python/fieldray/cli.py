@@ -1285,17 +1285,18 @@ def build_parser() -> argparse.ArgumentParser:
                         "mapping with curved light paths (thesis ch. 3)",
                         description="Photon mapping for the refractive radiative transfer "
                         "equation: photons follow the ray equation of geometric optics "
-                        "through the scene's medium and are gathered by curved view rays "
-                        "with basic radiance; with --time, transient frames of a pulsed "
-                        "light. Scenes are TOML files ([medium], [light], [camera], [render]; "
-                        "see --example).")
+                        "through the scene's media, refract and reflect at its surfaces, and "
+                        "are gathered by curved view rays with basic radiance; with --time, "
+                        "transient frames of a pulsed light. Scenes are TOML files ([medium], "
+                        "[[surface]], [light], [camera], [render]; see the shipped "
+                        "example:NAME scenes).")
     rr.add_argument("scene", nargs="?", help="a scene file (.toml or .json), or "
                     "example:NAME for a shipped one")
     rr.add_argument("--example", help="a shipped scene: sugar-laser, light-echo, mixing-cup, "
                     "glass-spheres, cocktail, mirage, nebula-echo")
     rr.add_argument("-o", "--output", required=True,
                     help=".png/.jpg/.tif (auto exposure), .exr (linear) or .npy (the "
-                    "radiance array; (t, h, w) with --time)")
+                    "radiance array; (t, h, w) with --time, a last axis of 3 with colours)")
     rr.add_argument("--photons", type=_int(1), help="photons per pass (the scene's)")
     rr.add_argument("--passes", type=_int(1),
                     help="progressive passes with shrinking radii (the scene's, default 1)")
