@@ -264,7 +264,8 @@ class GridIndex(IndexField):
     in between. Beyond the samples: by default the boundary's values
     extended (a continuous field, as the ray equation assumes), else the
     index ``outside`` (a jump there is not refracted: the ray equation has
-    no gradient at a jump, and surfaces are not built yet)."""
+    no gradient at a jump; a :class:`Dielectric` surface there refracts
+    it)."""
 
     kind = "grid"
 

@@ -1,16 +1,16 @@
 //! Refractive radiative transfer (thesis ch. 3): light in media whose index
 //! of refraction varies continuously.
 //!
-//! Built so far: the index fields (analytic profiles and grids, with exact
-//! gradients), the curved paths of the ray equation (Eq. 3.14) by RK4,
-//! Euler or piecewise Snell with the optical path length for the time of
-//! flight, and the first pass of Section 3.6's photon mapping: photons
-//! traced along curved paths through a participating medium by delta
-//! tracking, stored with flux, direction and time of flight, and the second
-//! pass: view rays as curved beams gathering basic radiance from them.
-//! Surfaces (planes, spheres, boxes, triangle meshes) scatter by diffuse,
-//! mirror and smooth or rough dielectric BSDFs; a dielectric's closed
-//! shape holds a medium of its own.
+//! The index fields (analytic profiles and grids, with exact gradients);
+//! the curved paths of the ray equation (Eq. 3.14) by RK4, Euler or
+//! piecewise Snell, with the optical path length for the time of flight;
+//! and Section 3.6's photon mapping. Its first pass traces photons along
+//! curved paths through participating media by delta tracking (over a
+//! majorant grid where that pays) and stores them with flux, direction and
+//! time of flight. Its second pass casts view rays as curved beams that
+//! gather basic radiance from them. Surfaces (planes, spheres, boxes,
+//! triangle meshes) scatter by diffuse, mirror and smooth or rough
+//! dielectric BSDFs; a dielectric's closed shape holds a medium of its own.
 
 pub mod beams;
 pub mod bsdf;
