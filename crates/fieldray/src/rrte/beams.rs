@@ -21,7 +21,7 @@
 //! the density estimate of the photons stored there.
 
 use super::bsdf::{fresnel_reflectance, ggx_eval, reflect, refract_through, Bsdf};
-use super::index::{add, dot, norm, scale, sub, P3};
+use super::index::{add, cross, dot, norm, scale, sub, P3};
 use super::photons::{Medium, Photon, Site};
 use super::scene::{Move, Ray, Scene, Wall};
 use super::surface::Hit;
@@ -284,14 +284,6 @@ pub fn render(
         }
     }
     Ok(out)
-}
-
-fn cross(a: P3, b: P3) -> P3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 /// A stretch of a view ray gathered at once: its start, optical length and

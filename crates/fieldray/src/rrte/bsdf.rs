@@ -11,7 +11,7 @@
 //! the `n²` of the radiance cancels the compression of solid angle, so a
 //! smooth interface passes `1 − F` of a photon's flux whatever the indices.
 
-use super::index::{add, dot, norm, scale, sub, P3};
+use super::index::{add, basis, dot, norm, scale, sub, P3};
 use std::f64::consts::PI;
 
 /// A surface's scattering.
@@ -140,7 +140,7 @@ pub fn ggx_sample(wi: P3, n: P3, ni: f64, nt: f64, a: f64, u: [f64; 3]) -> Optio
     let cos_h = 1.0 / (1.0 + tan2).sqrt();
     let sin_h = (1.0 - cos_h * cos_h).max(0.0).sqrt();
     let phi = 2.0 * PI * u[1];
-    let (t, b) = super::photons::basis(ns);
+    let (t, b) = basis(ns);
     let h = add(
         scale(ns, cos_h),
         add(scale(t, sin_h * phi.cos()), scale(b, sin_h * phi.sin())),

@@ -28,6 +28,26 @@ pub(crate) fn dot(a: P3, b: P3) -> f64 {
 pub(crate) fn norm(a: P3) -> f64 {
     dot(a, a).sqrt()
 }
+#[inline]
+pub(crate) fn cross(a: P3, b: P3) -> P3 {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// Two unit vectors completing the unit `d` to an orthonormal basis.
+pub(crate) fn basis(d: P3) -> (P3, P3) {
+    let a = if d[0].abs() < 0.9 {
+        [1.0, 0.0, 0.0]
+    } else {
+        [0.0, 1.0, 0.0]
+    };
+    let u = cross(a, d);
+    let u = scale(u, 1.0 / norm(u));
+    (u, cross(d, u))
+}
 
 /// A field of refractive indices.
 #[derive(Debug, Clone)]

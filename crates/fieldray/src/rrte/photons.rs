@@ -12,7 +12,7 @@
 //! the photon map is the same for any number of threads.
 
 use super::bsdf::{fresnel_reflectance, ggx_sample, reflect, refract_through, Bsdf};
-use super::index::{add, dot, norm, scale, IndexField, Sampled, P3};
+use super::index::{add, basis, dot, norm, scale, IndexField, Sampled, P3};
 use super::scene::{Move, Ray, Scene, Wall};
 use super::surface::Hit;
 use crate::cancel::Cancel;
@@ -239,26 +239,6 @@ impl GlowSampler {
         };
         (p, dir, w)
     }
-}
-
-/// Two unit vectors completing the unit `d` to an orthonormal basis.
-pub(crate) fn basis(d: P3) -> (P3, P3) {
-    let a = if d[0].abs() < 0.9 {
-        [1.0, 0.0, 0.0]
-    } else {
-        [0.0, 1.0, 0.0]
-    };
-    let u = cross(a, d);
-    let u = scale(u, 1.0 / norm(u));
-    (u, cross(d, u))
-}
-
-fn cross(a: P3, b: P3) -> P3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 /// The direction at polar `cos` and azimuth `phi` about the unit `d`.

@@ -7,7 +7,7 @@
 //! (spheres, boxes, closed meshes) bound an interior, which a dielectric
 //! fills with a medium of its own.
 
-use super::index::{add, dot, norm, scale, sub, P3};
+use super::index::{add, cross, dot, norm, scale, sub, P3};
 use crate::{ensure_value, Result};
 
 /// A shape.
@@ -37,14 +37,6 @@ pub struct Hit {
     pub t: f64,
     pub point: P3,
     pub normal: P3,
-}
-
-pub(crate) fn cross(a: P3, b: P3) -> P3 {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 fn unit(v: P3) -> P3 {
