@@ -38,7 +38,7 @@ impl MajorantView<'_> {
         self.grid.cell_size()
     }
 
-    /// As [`MajorantGrid::around`], with the choice made.
+    /// A bound of `σt` over the ball of radius `r` about `x`.
     pub fn around(&self, x: P3, r: f64) -> f64 {
         if self.uniform {
             self.grid.max
@@ -47,7 +47,8 @@ impl MajorantView<'_> {
         }
     }
 
-    /// As [`MajorantGrid::along`], with the choice made.
+    /// For a straight ray from `x` along the unit `d`: a bound of `σt` and
+    /// how far it holds (to the cell's exit; for ever with one bound).
     pub fn along(&self, x: P3, d: P3) -> (f64, f64) {
         if self.uniform {
             (self.grid.max, f64::INFINITY)
@@ -161,10 +162,6 @@ impl MajorantGrid {
 
     /// For a straight ray from `x` along the unit `d`: the bound of the
     /// cell it is in and the distance to that cell's exit (a 3D-DDA step).
-    pub fn along(&self, x: P3, d: P3) -> (f64, f64) {
-        self.forced(Majorant::Auto).along(x, d)
-    }
-
     fn along_cells(&self, x: P3, d: P3) -> (f64, f64) {
         let mut t_exit = f64::INFINITY;
         let mut c = [0usize; 3];
@@ -185,10 +182,6 @@ impl MajorantGrid {
     }
 
     /// A bound of `σt` over the ball of radius `r` about `x`.
-    pub fn around(&self, x: P3, r: f64) -> f64 {
-        self.forced(Majorant::Auto).around(x, r)
-    }
-
     fn around_cells(&self, x: P3, r: f64) -> f64 {
         let mut lo = [0usize; 3];
         let mut hi = [0usize; 3];
