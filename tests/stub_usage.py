@@ -58,6 +58,8 @@ def renderer() -> None:
         "interval": None,
         "exposure": 1.0,
         "check_finite": True,
+        "device": "cpu",
+        "gpu_filter": "hardware",
     })
     assert_type(pixels, F32)
     _array(pixels, np.float32, 3)
@@ -77,6 +79,8 @@ def renderer() -> None:
                      "reconstruction": "none", "interval_table": 64},
         "exposure": 2.0,
         "check_finite": False,
+        "device": "cpu",
+        "gpu_filter": "hardware",
     })
     _array(pixels, np.float32, 3)
 
@@ -109,6 +113,14 @@ def renderer() -> None:
     assert isinstance(fp, int)
     for other in (vol.astype(np.uint8), vol.astype(np.uint16)):
         assert isinstance(_native.fingerprint(other), int)
+    for a in _native.gpu_adapters():
+        assert_type(a["name"], str)
+        assert isinstance(a["software"], bool)
+    try:
+        d = _native.gpu_device()
+        assert isinstance(d["backend"], str)
+    except _native.GpuError as e:
+        assert isinstance(e, RuntimeError)
     paths = _native.cpu_paths()
     assert_type(paths, str)
     assert isinstance(paths, str)

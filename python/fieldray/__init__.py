@@ -11,7 +11,7 @@ import os as _os
 if "FIELDRAY_THREADS" in _os.environ and "RAYON_NUM_THREADS" not in _os.environ:
     _os.environ["RAYON_NUM_THREADS"] = _os.environ["FIELDRAY_THREADS"]
 
-from . import ambient, datasets  # noqa: E402
+from . import ambient, datasets, gpu  # noqa: E402
 from ._native import __version__, cpu_paths  # noqa: E402
 from .camera import Camera  # noqa: E402
 from .image import save_animation, save_image, to_srgb8, tone_map  # noqa: E402
@@ -42,6 +42,7 @@ __all__ = [
     "cpu_paths",
     "ambient",
     "datasets",
+    "gpu",
     "load",
     "render",
     "save",

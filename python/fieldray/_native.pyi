@@ -103,9 +103,22 @@ class _Frame(TypedDict):
     interval: _Interval | None  # required by interval
     exposure: float  # scales the volume's light (not opacity, not background)
     check_finite: bool  # refuse a frame with a NaN or infinite pixel
+    device: Literal["cpu", "gpu"]  # ("auto" is resolved in Python)
+    gpu_filter: Literal["hardware", "exact"]
 
 # A tile's cost: (x0, y0, x1, y1, samples, seconds).
 _TileCost: TypeAlias = tuple[int, int, int, int, int, float]
+
+class _Adapter(TypedDict):
+    name: str
+    backend: str  # vulkan, metal, dx12
+    device_type: str  # discrete, integrated, virtual, cpu, other
+    software: bool
+    driver: str
+
+class GpuError(RuntimeError):
+    """The GPU could not do the work (no adapter, a device limit, a lost
+    device)."""
 
 class _SolveInfo(TypedDict):
     iterations: int
@@ -131,6 +144,9 @@ __all__ = [
     "ambient_table",
     "fingerprint",
     "cpu_paths",
+    "gpu_adapters",
+    "gpu_device",
+    "GpuError",
     "srgb8",
     "fista_prox",
     "fista_momentum",
@@ -378,6 +394,8 @@ def ambient_table(
 ) -> _Array3[np.float32]: ...
 def fingerprint(volume: _Volume) -> int: ...
 def cpu_paths() -> str: ...
+def gpu_adapters() -> list[_Adapter]: ...
+def gpu_device() -> _Adapter: ...
 
 # In place: grad <- max(y - step * grad - scale * gamma, 0).
 def fista_prox(

@@ -564,7 +564,30 @@ def _interval_spec(spec: str, flag: str, values: int):
     return nums[0], nums[1], rgb, strength
 
 
+def _print_gpus() -> int:
+    from . import gpu
+
+    found = gpu.adapters()
+    if not found:
+        print("no GPU adapter found (Vulkan, Metal or DX12): device='gpu' raises, "
+              "device='auto' runs on the CPU")
+        return 0
+    for a in found:
+        kind = "software" if a["software"] else "hardware"
+        print(f"{a['name']}  [{a['backend']}, {a['device_type']}, {kind}]  {a['driver']}")
+    try:
+        d = gpu.device()
+        print(f"device='gpu' uses: {d['name']} ({d['backend']})")
+    except gpu.GpuError as e:
+        print(f"device='gpu' fails: {e}")
+    return 0
+
+
 def cmd_info(args) -> int:
+    if args.gpu:
+        return _print_gpus()
+    if args.input is None:
+        raise ValueError("INPUT: expected a volume file or dataset:NAME (or --gpu)")
     vol = _open_input(args.input, args)
     a = vol.array
     lo, hi = vol.bounds
@@ -1111,9 +1134,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_quiet(r)
     r.set_defaults(func=cmd_render)
 
-    i = sub.add_parser("info", help="print shape, dtype, spacing, value range and histogram")
-    _add_input(i)
+    i = sub.add_parser("info", help="print shape, dtype, spacing, value range and histogram",
+                       description="Describe INPUT: shape, type, spacing, orientation, value "
+                       "range, percentiles and a histogram; or, with --gpu, the GPU adapters "
+                       "fieldray finds and the one device=\"gpu\" would use.")
+    _add_input(i, optional=True)
     i.add_argument("--bins", type=_int(1), default=16, help="histogram bins [16]")
+    i.add_argument("--gpu", action="store_true",
+                   help="list the GPU adapters (name, backend, type, software or hardware) "
+                        "instead")
     i.set_defaults(func=cmd_info)
 
     cv = sub.add_parser("convert", help="write a volume as a bricked, chunked Zarr store",

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _native
+from . import _native, gpu
 from ._checks import number, size2, vec3
 from .camera import Camera
 from .image import srgb_to_linear
@@ -114,6 +114,8 @@ class _Options:
     reconstruction: str = "cubic"
     interval_table: int = 128
     exposure: float = 1.0
+    device: str = "cpu"
+    gpu_filter: str = "hardware"
 
 
 def _flag(value, name: str) -> bool:
@@ -194,7 +196,16 @@ class Renderer:
       wood-grain artifacts);
     - ``exposure``: scales the light the volume sends to the eye (2: one
       stop brighter), not its opacity or the background (1);
-    - ``threads``: worker threads (default: ``FIELDRAY_THREADS`` or all cores).
+    - ``threads``: worker threads (default: ``FIELDRAY_THREADS`` or all cores);
+    - ``device``: ``"cpu"`` (default), ``"gpu"`` or ``"auto"`` (the GPU where
+      one exists, see :mod:`fieldray.gpu`). The GPU renders the ``"ea"``
+      model (shaded, pre-integrated, jittered, regions) of a whole volume,
+      the CPU's image to the texture unit's filter precision; ``"auto"``
+      takes the CPU for the other models;
+    - ``gpu_filter``: ``"hardware"`` (default: the texture unit's trilinear
+      filter, fastest; its fixed-point weights may move a sample by 1/512
+      of its cell's range) or ``"exact"`` (interpolated in float32 as on
+      the CPU, up to eight texture reads per sample).
 
     Illumination (thesis ch. 4), selected with ``model``:
 
@@ -303,6 +314,9 @@ class Renderer:
             raise ValueError(f"reconstruction: expected one of {', '.join(RECONSTRUCTIONS)}, "
                              f"got {o.reconstruction!r}")
         o.interval_table = _integer(o.interval_table, "interval_table", 0, 2**63 - 1)
+        o.device = gpu._check(o.device)
+        if o.gpu_filter not in ("hardware", "exact"):
+            raise ValueError(f"gpu_filter: expected 'hardware' or 'exact', got {o.gpu_filter!r}")
         o.background = _background(o.background)
         o.seed = _integer(o.seed, "seed", 0, 2**64 - 1)
         for k in ("preintegrated", "empty_space_skipping", "jitter"):
@@ -321,7 +335,7 @@ class Renderer:
             "empty_space_skipping": o.empty_space_skipping, "background": o.background,
             "jitter": o.jitter, "seed": o.seed, "model": o.model,
             "shading": None, "illumination": None, "interval": None, "exposure": o.exposure,
-            "check_finite": check_finite,
+            "check_finite": check_finite, "device": o.device, "gpu_filter": o.gpu_filter,
         }
         if o.model in ("ea", "interval"):
             head = o.head_light if o.head_light is not None else not o.lights
@@ -427,9 +441,22 @@ class Renderer:
         o = self._merged(overrides)
         if o.model == "auto":  # chosen per frame: the transfer function may change
             o.model = "interval" if self._resolved.intervals else "ea"
+        own_box, own_convex = own if own is not None else (None, None)
+        auto = o.device == "auto"
+        if auto:
+            whole = domain is None and own_box is None and own_convex is None
+            o.device = gpu.resolve("auto", o.model == "ea" and whole,
+                                   f"the {o.model!r} model" if whole else "a part of a volume")
         frame = self._frame(size, region, o, check_finite, domain)
-        frame["own"], frame["own_convex"] = own if own is not None else (None, None)
-        pixels, costs = self._native.render(self.volume.array, camera, frame)
+        frame["own"], frame["own_convex"] = own_box, own_convex
+        try:
+            pixels, costs = self._native.render(self.volume.array, camera, frame)
+        except gpu.GpuError as e:
+            if not (auto and o.device == "gpu"):
+                raise
+            gpu.notice(f"device='auto': the GPU failed ({e}); rendering on the CPU")
+            frame["device"] = "cpu"
+            pixels, costs = self._native.render(self.volume.array, camera, frame)
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels
 

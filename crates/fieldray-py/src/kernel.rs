@@ -7,6 +7,14 @@ use pyo3::exceptions::{PyFloatingPointError, PyKeyboardInterrupt, PyRuntimeError
 use pyo3::prelude::*;
 use std::time::Duration;
 
+pyo3::create_exception!(
+    _native,
+    GpuError,
+    PyRuntimeError,
+    "The GPU could not do the work (no adapter, a device limit, a lost device); \
+     device=\"auto\" falls back to the CPU on it."
+);
+
 /// Map a core error to the Python exception named in DESIGN.md.
 pub fn to_pyerr(e: fieldray::Error) -> PyErr {
     match e {
@@ -15,6 +23,7 @@ pub fn to_pyerr(e: fieldray::Error) -> PyErr {
         }
         fieldray::Error::Interrupted => PyKeyboardInterrupt::new_err("interrupted"),
         fieldray::Error::NonFinite { .. } => PyFloatingPointError::new_err(e.to_string()),
+        fieldray::Error::Device(_) => GpuError::new_err(e.to_string()),
     }
 }
 

@@ -2,6 +2,7 @@
 //! Only conversion and dispatch live here; every algorithm is in the core.
 
 mod flow;
+mod gpu;
 mod kernel;
 mod poisson;
 mod render;
@@ -38,6 +39,9 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rrte::rrte_render, m)?)?;
     m.add_function(wrap_pyfunction!(rrte::phase_eval, m)?)?;
     m.add_function(wrap_pyfunction!(rrte::phase_sample, m)?)?;
+    m.add_function(wrap_pyfunction!(gpu::gpu_adapters, m)?)?;
+    m.add_function(wrap_pyfunction!(gpu::gpu_device, m)?)?;
+    m.add("GpuError", m.py().get_type::<kernel::GpuError>())?;
     m.add("__version__", env!("CARGO_PKG_VERSION"))?;
     Ok(())
 }

@@ -4,6 +4,7 @@
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::camera::{Camera, Projection};
 use fieldray::geometry::{Aabb, V3};
+use fieldray::gpu::{Device, Filter};
 use fieldray::grid::{Grid, Scalar};
 use fieldray::illum::table::{AmbientTable, Axes};
 use fieldray::illum::{Illumination, Kind, Light};
@@ -176,6 +177,8 @@ struct FrameArg {
     interval: Option<IntervalArg>,
     exposure: f32,
     check_finite: bool,
+    device: String,
+    gpu_filter: String,
 }
 
 impl FrameArg {
@@ -254,6 +257,24 @@ impl FrameArg {
             model,
             exposure: self.exposure,
             check_finite: self.check_finite,
+            device: match self.device.as_str() {
+                "cpu" => Device::Cpu,
+                "gpu" => Device::Gpu,
+                d => {
+                    return Err(PyValueError::new_err(format!(
+                        "device: expected \"cpu\" or \"gpu\" (\"auto\" is resolved in Python), got {d:?}"
+                    )))
+                }
+            },
+            gpu_filter: match self.gpu_filter.as_str() {
+                "hardware" => Filter::Hardware,
+                "exact" => Filter::Exact,
+                f => {
+                    return Err(PyValueError::new_err(format!(
+                        "gpu_filter: expected \"hardware\" or \"exact\", got {f:?}"
+                    )))
+                }
+            },
         })
     }
 }

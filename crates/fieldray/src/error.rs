@@ -28,14 +28,20 @@ pub enum Error {
          Renderer.render_pixel(camera, size, {x}, {y}) to trace its ray, and please report it"
     )]
     NonFinite { x: usize, y: usize },
+    /// The GPU could not do the work: no adapter, a limit of the device
+    /// exceeded, the device lost. The message says what and how to go on
+    /// (`device="cpu"`, or `"auto"`, which falls back).
+    #[error("{0}")]
+    Device(String),
 }
 
 impl Error {
-    /// The argument the error is about (`None` for an interruption).
+    /// The argument the error is about (`None` for an interruption, a
+    /// failed pixel or the device).
     pub fn arg(&self) -> Option<&'static str> {
         match self {
             Error::Shape { arg, .. } | Error::Value { arg, .. } => Some(arg),
-            Error::Interrupted | Error::NonFinite { .. } => None,
+            Error::Interrupted | Error::NonFinite { .. } | Error::Device(_) => None,
         }
     }
 }

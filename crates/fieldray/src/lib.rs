@@ -24,6 +24,7 @@ pub mod display;
 pub mod error;
 pub mod flow;
 pub mod geometry;
+pub mod gpu;
 pub mod grid;
 pub mod illum;
 pub mod interval;

@@ -4,6 +4,7 @@
 
 use super::shading::Shading;
 use crate::geometry::{Aabb, HalfSpace, V3};
+use crate::gpu::{Device, Filter};
 use crate::illum::{Illumination, Kind};
 use crate::interval::{Interval, Reconstruction};
 use crate::{ensure_value, Result};
@@ -138,6 +139,11 @@ pub struct RenderOptions {
     /// Refuse a frame with a NaN or infinite pixel (on by default; off to
     /// look at such a pixel, as `render_pixel` does).
     pub check_finite: bool,
+    /// Where the frame is rendered: the GPU renders the emission–absorption
+    /// model (with or without pre-integration) of a whole volume.
+    pub device: Device,
+    /// How the GPU interpolates the volume (the CPU is always exact).
+    pub gpu_filter: Filter,
 }
 
 impl Default for RenderOptions {
@@ -158,6 +164,8 @@ impl Default for RenderOptions {
             model: Model::default(),
             exposure: 1.0,
             check_finite: true,
+            device: Device::Cpu,
+            gpu_filter: Filter::Hardware,
         }
     }
 }
@@ -296,6 +304,31 @@ impl RenderOptions {
                     format!("{:?}", l.color)
                 );
             }
+        }
+        if self.device == Device::Gpu {
+            ensure_value!(
+                matches!(self.model, Model::Ea { .. }),
+                "device",
+                "\"cpu\" for this model (the GPU renders the ea model, with or without \
+                 pre-integration; device=\"auto\" picks the CPU by itself)",
+                format!("\"gpu\" with {:?}", self.model)
+            );
+            ensure_value!(
+                self.domain.is_none() && self.own.is_none(),
+                "device",
+                "\"cpu\" with domain= or own= (the GPU renders whole volumes)",
+                "\"gpu\""
+            );
+            let lights = self.shading.as_ref().map_or(0, |s| s.lights.len());
+            ensure_value!(
+                lights <= crate::gpu::MAX_LIGHTS,
+                "lights",
+                format!(
+                    "at most {} lights on the GPU (or device=\"cpu\")",
+                    crate::gpu::MAX_LIGHTS
+                ),
+                lights
+            );
         }
         Ok(())
     }

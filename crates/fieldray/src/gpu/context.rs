@@ -1,0 +1,235 @@
+//! The adapters, the one shared device, and the error handling every GPU
+//! kernel goes through: wgpu reports errors asynchronously (its default
+//! handler panics), so each piece of work runs inside error scopes and a
+//! failure comes back as [`Error::Device`], never as a panic.
+
+use super::AdapterSummary;
+use crate::{Error, Result};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// The backends fieldray uses (the GL backend lacks what the kernels need);
+/// `WGPU_BACKEND` may narrow them.
+fn instance() -> wgpu::Instance {
+    let mut desc = wgpu::InstanceDescriptor::new_without_display_handle();
+    desc.backends = wgpu::Backends::PRIMARY;
+    wgpu::Instance::new(desc.with_env())
+}
+
+fn summary(info: &wgpu::AdapterInfo) -> AdapterSummary {
+    use wgpu::DeviceType as D;
+    let device_type = match info.device_type {
+        D::DiscreteGpu => "discrete",
+        D::IntegratedGpu => "integrated",
+        D::VirtualGpu => "virtual",
+        D::Cpu => "cpu",
+        D::Other => "other",
+    };
+    AdapterSummary {
+        name: info.name.clone(),
+        backend: info.backend.to_str().to_string(),
+        device_type: device_type.to_string(),
+        software: info.device_type == D::Cpu,
+        driver: format!("{} {}", info.driver, info.driver_info)
+            .trim()
+            .to_string(),
+    }
+}
+
+pub(super) fn adapters() -> Vec<AdapterSummary> {
+    let found = pollster::block_on(instance().enumerate_adapters(wgpu::Backends::PRIMARY));
+    found.iter().map(|a| summary(&a.get_info())).collect()
+}
+
+/// A device and its queue, with what the kernels need to know of it.
+pub struct Gpu {
+    pub(crate) device: wgpu::Device,
+    pub(crate) queue: wgpu::Queue,
+    pub(crate) info: AdapterSummary,
+    /// `r32float` textures filter in hardware.
+    pub(crate) float32_filterable: bool,
+    /// `r16unorm` textures exist (and filter).
+    pub(crate) unorm16: bool,
+    lost: Arc<AtomicBool>,
+    /// The first error no scope caught (wgpu's default would panic).
+    uncaptured: Arc<Mutex<Option<String>>>,
+}
+
+impl std::fmt::Debug for Gpu {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Gpu").field("info", &self.info).finish()
+    }
+}
+
+static SHARED: Mutex<Option<Arc<Gpu>>> = Mutex::new(None);
+
+impl Gpu {
+    /// The shared device: made on first use from the best adapter
+    /// (`FIELDRAY_GPU` picks one by a part of its name), made again after a
+    /// device loss.
+    pub fn shared() -> Result<Arc<Gpu>> {
+        let mut slot = SHARED.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(g) = slot.as_ref().filter(|g| !g.lost.load(Ordering::Acquire)) {
+            return Ok(g.clone());
+        }
+        let g = Arc::new(Self::open()?);
+        *slot = Some(g.clone());
+        Ok(g)
+    }
+
+    fn open() -> Result<Self> {
+        let inst = instance();
+        let adapter = match std::env::var("FIELDRAY_GPU") {
+            Ok(want) if !want.is_empty() => {
+                let all = pollster::block_on(inst.enumerate_adapters(wgpu::Backends::PRIMARY));
+                let names: Vec<String> = all.iter().map(|a| a.get_info().name).collect();
+                all.into_iter()
+                    .find(|a| {
+                        a.get_info()
+                            .name
+                            .to_lowercase()
+                            .contains(&want.to_lowercase())
+                    })
+                    .ok_or_else(|| {
+                        Error::Device(format!(
+                            "FIELDRAY_GPU: expected a part of an adapter's name ({}), got {want:?}",
+                            if names.is_empty() {
+                                "none found".to_string()
+                            } else {
+                                names.join(", ")
+                            }
+                        ))
+                    })?
+            }
+            _ => pollster::block_on(inst.request_adapter(&wgpu::RequestAdapterOptions {
+                power_preference: wgpu::PowerPreference::HighPerformance,
+                ..Default::default()
+            }))
+            .map_err(|_| {
+                Error::Device(
+                    "device: no GPU adapter found (Vulkan, Metal or DX12); use device=\"cpu\", \
+                     or device=\"auto\" to fall back by itself"
+                        .into(),
+                )
+            })?,
+        };
+        let wanted = wgpu::Features::FLOAT32_FILTERABLE | wgpu::Features::TEXTURE_FORMAT_16BIT_NORM;
+        let features = adapter.features() & wanted;
+        let info = summary(&adapter.get_info());
+        let (device, queue) = pollster::block_on(adapter.request_device(&wgpu::DeviceDescriptor {
+            label: Some("fieldray"),
+            required_features: features,
+            // The adapter's own limits: large volumes need more than
+            // WebGPU's defaults.
+            required_limits: adapter.limits(),
+            ..Default::default()
+        }))
+        .map_err(|e| Error::Device(format!("device: could not open {}: {e}", info.name)))?;
+        let lost = Arc::new(AtomicBool::new(false));
+        let flag = lost.clone();
+        device.set_device_lost_callback(move |_, _| flag.store(true, Ordering::Release));
+        let uncaptured = Arc::new(Mutex::new(None));
+        let sink = uncaptured.clone();
+        device.on_uncaptured_error(Arc::new(move |e: wgpu::Error| {
+            let mut s = sink.lock().unwrap_or_else(|p| p.into_inner());
+            s.get_or_insert_with(|| e.to_string());
+        }));
+        Ok(Self {
+            device,
+            queue,
+            info,
+            float32_filterable: features.contains(wgpu::Features::FLOAT32_FILTERABLE),
+            unorm16: features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM),
+            lost,
+            uncaptured,
+        })
+    }
+
+    pub fn info(&self) -> &AdapterSummary {
+        &self.info
+    }
+
+    pub fn limits(&self) -> wgpu::Limits {
+        self.device.limits()
+    }
+
+    /// Run `f` (allocations, encoding, submission) inside out-of-memory and
+    /// validation scopes; any error wgpu reports becomes `Error::Device`
+    /// naming `what`.
+    pub(crate) fn checked<R>(&self, what: &str, f: impl FnOnce() -> R) -> Result<R> {
+        let oom = self.device.push_error_scope(wgpu::ErrorFilter::OutOfMemory);
+        let valid = self.device.push_error_scope(wgpu::ErrorFilter::Validation);
+        let r = f();
+        let v = pollster::block_on(valid.pop());
+        let o = pollster::block_on(oom.pop());
+        if let Some(e) = o {
+            return Err(Error::Device(format!(
+                "{what}: the GPU ({}) ran out of memory: {e}; use device=\"cpu\"",
+                self.info.name
+            )));
+        }
+        if let Some(e) = v {
+            return Err(Error::Device(format!(
+                "{what}: the GPU ({}) refused the work: {e}; please report it",
+                self.info.name
+            )));
+        }
+        self.healthy(what)?;
+        Ok(r)
+    }
+
+    /// An error if the device was lost or reported an error no scope caught.
+    fn healthy(&self, what: &str) -> Result<()> {
+        if self.lost.load(Ordering::Acquire) {
+            return Err(Error::Device(format!(
+                "{what}: the GPU device ({}) was lost; the next call opens it again",
+                self.info.name
+            )));
+        }
+        let mut u = self.uncaptured.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(e) = u.take() {
+            return Err(Error::Device(format!("{what}: GPU error: {e}")));
+        }
+        Ok(())
+    }
+
+    /// Wait for the queue, then copy `bytes` bytes of `src` back.
+    pub(crate) fn read_back(&self, src: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+        let staging = self.checked("read-back", || {
+            let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("read-back"),
+                size: bytes,
+                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+                mapped_at_creation: false,
+            });
+            let mut enc = self
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
+            enc.copy_buffer_to_buffer(src, 0, &staging, 0, bytes);
+            self.queue.submit([enc.finish()]);
+            staging
+        })?;
+        let slice = staging.slice(..);
+        let done = Arc::new(Mutex::new(None));
+        let d = done.clone();
+        slice.map_async(wgpu::MapMode::Read, move |r| {
+            *d.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
+        });
+        self.device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| Error::Device(format!("read-back: waiting for the GPU failed: {e}")))?;
+        let status = done.lock().unwrap_or_else(|p| p.into_inner()).take();
+        match status {
+            Some(Ok(())) => {}
+            Some(Err(e)) => return Err(Error::Device(format!("read-back: {e}"))),
+            None => return Err(Error::Device("read-back: the GPU never finished".into())),
+        }
+        self.healthy("read-back")?;
+        let out = slice
+            .get_mapped_range()
+            .map_err(|e| Error::Device(format!("read-back: {e}")))?
+            .to_vec();
+        staging.unmap();
+        Ok(out)
+    }
+}

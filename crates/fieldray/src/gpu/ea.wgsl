@@ -1,0 +1,260 @@
+// Emission–absorption ray casting (thesis ch. 2.2.4, 2.3.2), one thread per
+// pixel: the CPU renderer's ray (render/ray.rs), sample lattice and
+// compositing (render/ea.rs), per-step table or pre-integration
+// (transfer.rs) and Blinn–Phong (render/shading.rs), in float32. Blocks the
+// occupancy texture marks empty are leapt over; only segments that add
+// nothing are skipped, so the image does not change.
+
+struct Params {
+    eye: vec4f,       // w: half height of the image plane
+    forward: vec4f,   // w: aspect (width / height)
+    right: vec4f,     // w: dt, the sample distance (world)
+    up: vec4f,        // w: 1 - early termination
+    lo: vec4f,        // the volume's box (world); w: exposure
+    hi: vec4f,        // w: texel -> sample value
+    spacing: vec4f,   // w: the table's first scalar
+    bg: vec4f,        // premultiplied background
+    table: vec4f,     // scale (entries per unit scalar), entries - 1, ambient, diffuse
+    shade: vec4f,     // specular, shininess
+    light_dir: array<vec4f, 8>,    // unit vectors toward the lights
+    light_color: array<vec4f, 8>,
+    image: vec4u,     // width, height, region x0, y0
+    region: vec4u,    // region width, height, lights, flags
+    dims: vec4u,      // samples along x, y, z; the jitter seed's hash
+    blocks: vec4u,    // cells per block
+}
+
+const ORTHO: u32 = 1u;
+const JITTER: u32 = 2u;
+const SHADED: u32 = 4u;
+const HEAD_LIGHT: u32 = 8u;
+const SKIP: u32 = 16u;
+const PREINT: u32 = 32u;
+
+@group(0) @binding(0) var<uniform> P: Params;
+@group(0) @binding(1) var volume: texture_3d<f32>;
+@group(0) @binding(2) var linear: sampler;
+@group(0) @binding(3) var table: texture_2d<f32>;
+@group(0) @binding(4) var normals: texture_3d<f32>;
+@group(0) @binding(5) var occupancy: texture_3d<u32>;
+@group(0) @binding(6) var<storage, read_write> pixels: array<vec4f>;
+
+// rng::pcg_hash
+fn pcg_hash(v: u32) -> u32 {
+    let state = v * 747796405u + 2891336453u;
+    let word = ((state >> ((state >> 28u) + 4u)) ^ state) * 277803737u;
+    return (word >> 22u) ^ word;
+}
+
+//SAMPLE//
+
+// The gradient direction (not renormalized), as NormalVolume::sample.
+fn normal(u: vec3f) -> vec3f {
+    let n = vec3f(P.dims.xyz);
+    let c = clamp(u, vec3f(0.0), n - 1.0);
+    return textureSampleLevel(normals, linear, (c + 0.5) / n, 0.0).xyz;
+}
+
+// StepLut::lookup: linear between entries, clamped at both ends.
+fn step_entry(s: f32) -> vec4f {
+    let last = P.table.y;
+    let f = min(max((s - P.spacing.w) * P.table.x, 0.0), last);
+    let i = min(i32(f), i32(last) - 1);
+    let w = f - f32(i);
+    let a = textureLoad(table, vec2i(i, 0), 0);
+    let b = textureLoad(table, vec2i(i + 1, 0), 0);
+    return a + w * (b - a);
+}
+
+// PreintTable::lookup: bilinear; row = front value, column = back value.
+fn preint_entry(sf: f32, sb: f32) -> vec4f {
+    let last = P.table.y;
+    let fx = clamp((sf - P.spacing.w) * P.table.x, 0.0, last);
+    let fy = clamp((sb - P.spacing.w) * P.table.x, 0.0, last);
+    let i = min(i32(fx), i32(last) - 1);
+    let j = min(i32(fy), i32(last) - 1);
+    let wx = fx - f32(i);
+    let wy = fy - f32(j);
+    let a = textureLoad(table, vec2i(j, i), 0);
+    let b = textureLoad(table, vec2i(j + 1, i), 0);
+    let c = textureLoad(table, vec2i(j, i + 1), 0);
+    let e = textureLoad(table, vec2i(j + 1, i + 1), 0);
+    let top = a + wy * (b - a);
+    let bot = c + wy * (e - c);
+    return top + wx * (bot - top);
+}
+
+// transfer::rescale_segment: a clipped segment's opacity for its length.
+fn rescale(e: vec4f, len: f32, full: f32) -> vec4f {
+    if (len >= full * 0.9999 || e.w <= 0.0) {
+        return e;
+    }
+    let a2 = 1.0 - pow(1.0 - min(e.w, 0.999999), len / full);
+    return vec4f(e.xyz * (a2 / e.w), a2);
+}
+
+fn highlight(x: f32) -> f32 {
+    return P.shade.x * pow(clamp(x, 1e-30, 1.0), P.shade.y);
+}
+
+// Lighting::shade: two-sided Blinn–Phong; flat regions keep their colour.
+fn shade(c: vec3f, alpha: f32, dir: vec3f, view: vec3f) -> vec3f {
+    let gl = length(dir);
+    if (gl < 1e-3) {
+        return c;
+    }
+    let n = dir * (1.0 / gl);
+    var diffuse = vec3f(P.table.z);
+    var spec = vec3f(0.0);
+    if ((P.region.w & HEAD_LIGHT) != 0u) {
+        let nv = abs(dot(n, view));
+        diffuse += vec3f(nv * P.table.w);
+        spec += vec3f(highlight(nv));
+    }
+    for (var l = 0u; l < P.region.z; l++) {
+        let to_light = P.light_dir[l].xyz;
+        let color = P.light_color[l].xyz;
+        diffuse += abs(dot(n, to_light)) * P.table.w * color;
+        spec += highlight(abs(dot(n, normalize(to_light + view)))) * color;
+    }
+    return c * diffuse + alpha * spec;
+}
+
+// The block occupancy (L∞ distance to the nearest visible block) at voxel
+// coordinates u, and the block itself.
+fn block_of(u: vec3f) -> vec3i {
+    let n = vec3i(P.dims.xyz);
+    let cell = clamp(vec3i(floor(u)), vec3i(0), n - 2);
+    return cell / i32(P.blocks.x);
+}
+
+@compute @workgroup_size(8, 8)
+fn main(@builtin(global_invocation_id) gid: vec3u) {
+    if (gid.x >= P.region.x || gid.y >= P.region.y) {
+        return;
+    }
+    let flags = P.region.w;
+    let x = P.image.z + gid.x;
+    let y = P.image.w + gid.y;
+    let out = gid.y * P.region.x + gid.x;
+    let bg = P.bg;
+
+    // Camera::ray through the pixel's centre.
+    let w = f32(P.image.x);
+    let h = f32(P.image.y);
+    let sx = 2.0 * (f32(x) + 0.5) / w - 1.0;
+    let sy = 1.0 - 2.0 * (f32(y) + 0.5) / h;
+    let half = P.eye.w;
+    let aspect = P.forward.w;
+    var origin = P.eye.xyz;
+    var dir = P.forward.xyz;
+    if ((flags & ORTHO) != 0u) {
+        origin = P.eye.xyz + P.right.xyz * (sx * half * aspect) + P.up.xyz * (sy * half);
+    } else {
+        dir = normalize(P.forward.xyz + P.right.xyz * (sx * half * aspect) + P.up.xyz * (sy * half));
+    }
+
+    // Aabb::intersect with the volume's box.
+    var t0 = 0.0;
+    var t1 = 3.0e38;
+    for (var a = 0; a < 3; a++) {
+        let o = origin[a];
+        let d = dir[a];
+        if (d == 0.0) {
+            if (o < P.lo[a] || o > P.hi[a]) {
+                pixels[out] = bg;
+                return;
+            }
+            continue;
+        }
+        let inv = 1.0 / d;
+        let ta = (P.lo[a] - o) * inv;
+        let tb = (P.hi[a] - o) * inv;
+        t0 = max(t0, min(ta, tb));
+        t1 = min(t1, max(ta, tb));
+        if (t0 > t1) {
+            pixels[out] = bg;
+            return;
+        }
+    }
+
+    let dt = P.right.w;
+    var t_base = t0;
+    if ((flags & JITTER) != 0u) {
+        let hsh = pcg_hash((y * P.image.x + x) ^ P.dims.w);
+        let r = f32(hsh >> 8u) * (1.0 / 16777216.0);
+        t_base = t0 - (1.0 - r) * dt;
+    }
+    let ro = (origin - P.lo.xyz) / P.spacing.xyz;
+    let rd = dir / P.spacing.xyz;
+    let inv_dt = 1.0 / dt;
+    let k_lo = max(i32(floor((t0 - t_base) * inv_dt)), 0);
+    let k_hi = i32(floor((t1 - t_base) * inv_dt)) + 1;
+    let view = -dir;
+    let stop_at = P.up.w;
+    let preint = (flags & PREINT) != 0u;
+    var rgb = vec3f(0.0);
+    var trans = 1.0;
+    var k = k_lo;
+    if (t1 <= t0) {
+        k = k_hi;
+    }
+    loop {
+        if (k >= k_hi) {
+            break;
+        }
+        let ta = max(t_base + f32(k) * dt, t0);
+        let tb = min(t_base + f32(k + 1) * dt, t1);
+        if (tb <= ta) {
+            k++;
+            continue;
+        }
+        let u = ro + rd * ta;
+        let ub = ro + rd * tb;
+        if ((flags & SKIP) != 0u) {
+            let b = block_of(u);
+            let dist = i32(textureLoad(occupancy, b, 0).r);
+            // A segment adds nothing where its front block is empty (and,
+            // pre-integrated, its back block too).
+            let empty_back = !preint || textureLoad(occupancy, block_of(ub), 0).r > 0u;
+            if (dist > 0 && empty_back) {
+                // Every block within L∞ distance dist - 1 is empty: leap to
+                // the segment where the ray leaves that cube of blocks.
+                let bs = f32(P.blocks.x);
+                let lo_v = vec3f(b - (dist - 1)) * bs;
+                let hi_v = vec3f(b + dist) * bs;
+                var t_exit = 3.0e38;
+                for (var a = 0; a < 3; a++) {
+                    if (rd[a] > 0.0) {
+                        t_exit = min(t_exit, (hi_v[a] - ro[a]) / rd[a]);
+                    } else if (rd[a] < 0.0) {
+                        t_exit = min(t_exit, (lo_v[a] - ro[a]) / rd[a]);
+                    }
+                }
+                k = max(k + 1, i32(floor((min(t_exit, t1) - t_base) * inv_dt)));
+                continue;
+            }
+        }
+        var e: vec4f;
+        if (preint) {
+            e = preint_entry(value(u), value(ub));
+        } else {
+            e = step_entry(value(u));
+        }
+        if (e.w > 0.0) {
+            e = rescale(e, tb - ta, dt);
+            var c = e.xyz;
+            if ((flags & SHADED) != 0u) {
+                c = shade(c, e.w, normal(u), view);
+            }
+            rgb += trans * c;
+            trans *= 1.0 - e.w;
+            if (trans <= stop_at) {
+                break;
+            }
+        }
+        k++;
+    }
+    let light = rgb * P.lo.w;
+    pixels[out] = vec4f(light + trans * bg.xyz, (1.0 - trans) + trans * bg.w);
+}

@@ -1,0 +1,123 @@
+//! Volumes as 3D textures. A sample's value comes back as the same `f32`
+//! the CPU reads (`unorm` formats scaled back by 255 or 65535 in the
+//! shader), filtered by the texture unit where the format allows it.
+
+use super::Gpu;
+use crate::grid::{Grid, Scalar};
+use crate::{Error, Result};
+
+/// A volume on the device.
+pub(crate) struct VolumeTexture {
+    pub(crate) view: wgpu::TextureView,
+    /// Multiplies a texel to the sample's value (255, 65535 or 1).
+    pub(crate) value_scale: f32,
+    /// The texture unit filters this format (else the shader interpolates
+    /// the eight texels itself, to the same weights as the CPU).
+    pub(crate) filterable: bool,
+}
+
+/// Refuse a 3D texture the device cannot hold, before allocating it.
+pub(crate) fn check_dims(gpu: &Gpu, dims: [usize; 3], what: &str) -> Result<()> {
+    let max = gpu.limits().max_texture_dimension_3d as usize;
+    if dims.iter().any(|&n| n > max) {
+        return Err(Error::Device(format!(
+            "{what}: {dims:?} samples exceed the GPU's 3D texture limit of {max} per axis \
+             ({}); use device=\"cpu\" (or \"auto\", which falls back)",
+            gpu.info.name
+        )));
+    }
+    Ok(())
+}
+
+/// Upload `bytes` (C order, x fastest) as a `dims` texture of `format`.
+pub(crate) fn texture_3d(
+    gpu: &Gpu,
+    dims: [usize; 3],
+    format: wgpu::TextureFormat,
+    texel_bytes: usize,
+    bytes: &[u8],
+    label: &'static str,
+) -> Result<wgpu::TextureView> {
+    check_dims(gpu, dims, label)?;
+    let size = wgpu::Extent3d {
+        width: dims[0] as u32,
+        height: dims[1] as u32,
+        depth_or_array_layers: dims[2] as u32,
+    };
+    gpu.checked(label, || {
+        let tex = gpu.device.create_texture(&wgpu::TextureDescriptor {
+            label: Some(label),
+            size,
+            mip_level_count: 1,
+            sample_count: 1,
+            dimension: wgpu::TextureDimension::D3,
+            format,
+            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
+            view_formats: &[],
+        });
+        gpu.queue.write_texture(
+            wgpu::TexelCopyTextureInfo {
+                texture: &tex,
+                mip_level: 0,
+                origin: wgpu::Origin3d::ZERO,
+                aspect: wgpu::TextureAspect::All,
+            },
+            bytes,
+            wgpu::TexelCopyBufferLayout {
+                offset: 0,
+                bytes_per_row: Some((dims[0] * texel_bytes) as u32),
+                rows_per_image: Some(dims[1] as u32),
+            },
+            size,
+        );
+        tex.create_view(&wgpu::TextureViewDescriptor::default())
+    })
+}
+
+/// The bytes of a slice of plain numbers.
+pub(crate) fn as_bytes<T: Copy>(v: &[T]) -> &[u8] {
+    // SAFETY: T is a plain number type (u8, i8, u16, u32, f32 and arrays of
+    // them here): no padding, every byte initialized.
+    unsafe { std::slice::from_raw_parts(v.as_ptr().cast::<u8>(), std::mem::size_of_val(v)) }
+}
+
+impl VolumeTexture {
+    pub(crate) fn new<T: Scalar>(gpu: &Gpu, grid: &Grid<T>) -> Result<Self> {
+        use wgpu::TextureFormat as F;
+        let dims = grid.dims();
+        let data = grid.data();
+        let (view, value_scale, filterable) = match T::BITS {
+            8 => (
+                texture_3d(gpu, dims, F::R8Unorm, 1, as_bytes(data), "volume")?,
+                255.0,
+                true,
+            ),
+            16 if gpu.unorm16 => (
+                texture_3d(gpu, dims, F::R16Unorm, 2, as_bytes(data), "volume")?,
+                65535.0,
+                true,
+            ),
+            _ => {
+                // float32, and uint16 where r16unorm is missing (r16float
+                // would round values above 2048).
+                let owned: Vec<f32>;
+                let floats: &[u8] = if T::BITS == 32 {
+                    as_bytes(data)
+                } else {
+                    owned = data.iter().map(|v| v.to_f32()).collect();
+                    as_bytes(&owned)
+                };
+                (
+                    texture_3d(gpu, dims, F::R32Float, 4, floats, "volume")?,
+                    1.0,
+                    gpu.float32_filterable,
+                )
+            }
+        };
+        Ok(Self {
+            view,
+            value_scale,
+            filterable,
+        })
+    }
+}

@@ -1,0 +1,65 @@
+"""The GPU backend (wgpu: Vulkan, Metal, DX12): which adapters exist, and
+how ``device=`` is resolved.
+
+``device="cpu"`` (the default) runs on the CPU; ``"gpu"`` on the GPU, and
+raises :class:`GpuError` (a ``RuntimeError``) when there is no adapter or
+the work does not fit it; ``"auto"`` uses the GPU where one exists and the
+work runs there, else the CPU, saying so in one line (a ``RuntimeWarning``).
+``FIELDRAY_GPU=NAME`` picks an adapter by a part of its name.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+from . import _native
+
+GpuError = _native.GpuError
+
+DEVICES = ("cpu", "gpu", "auto")
+
+__all__ = ["DEVICES", "GpuError", "adapters", "device", "resolve"]
+
+
+def adapters() -> list[dict]:
+    """The adapters wgpu finds: dicts with ``name``, ``backend``,
+    ``device_type`` (``discrete``, ``integrated``, ``virtual``, ``cpu``),
+    ``software`` (a software rasterizer such as lavapipe: correct, slow) and
+    ``driver``. Empty where there is none (or fieldray was built without
+    its GPU backend)."""
+    return list(_native.gpu_adapters())
+
+
+def device() -> dict:
+    """The adapter GPU work runs on (opening it); :class:`GpuError` if none."""
+    return dict(_native.gpu_device())
+
+
+def _check(device: str) -> str:
+    if not isinstance(device, str) or device not in DEVICES:
+        raise ValueError(f"device: expected one of {', '.join(map(repr, DEVICES))}, "
+                         f"got {device!r}")
+    return device
+
+
+def notice(message: str) -> None:
+    """The one-line notice of a fallback to the CPU."""
+    warnings.warn(message, RuntimeWarning, stacklevel=4)
+
+
+def resolve(device: str, supported: bool = True, what: str = "this work") -> str:
+    """``"cpu"`` or ``"gpu"`` for ``device``: ``"auto"`` becomes ``"gpu"``
+    when an adapter opens and ``supported`` (the GPU can do ``what``), else
+    ``"cpu"`` with a notice."""
+    device = _check(device)
+    if device != "auto":
+        return device
+    if not supported:
+        notice(f"device='auto': {what} runs on the CPU (the GPU backend does not do it)")
+        return "cpu"
+    try:
+        _native.gpu_device()
+    except GpuError as e:
+        notice(f"device='auto': no GPU ({e}); running on the CPU")
+        return "cpu"
+    return "gpu"

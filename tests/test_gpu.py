@@ -1,0 +1,151 @@
+"""The GPU backend against the CPU path (issue: GPU backend through wgpu).
+
+Needs an adapter: CI installs Debian's software Vulkan (lavapipe); where
+none exists the comparisons are skipped, visibly. The device selection
+tests (errors, fallback) run everywhere, in subprocesses, so that an
+adapter named by ``FIELDRAY_GPU`` is looked for afresh.
+"""
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import fieldray as fr
+from fieldray import gpu
+
+HAVE_GPU = bool(gpu.adapters())
+needs_gpu = pytest.mark.skipif(not HAVE_GPU, reason="no GPU adapter (install "
+                               "mesa-vulkan-drivers for lavapipe)")
+
+
+def _ball(n=24, dtype=np.float32):
+    z, y, x = np.mgrid[0:n, 0:n, 0:n].astype(np.float32)
+    c = (n - 1) / 2
+    r = np.sqrt((x - c) ** 2 + (y - 0.8 * c) ** 2 + (z - c) ** 2) / c
+    f = np.clip(1.0 - r, 0.0, 1.0) + 0.15 * np.sin(x / 3.0) * (r < 1)
+    f = np.clip(f, 0.0, 1.0)
+    if dtype == np.uint8:
+        return (f * 255).round().astype(np.uint8)
+    if dtype == np.uint16:
+        return (f * 4000).round().astype(np.uint16)
+    return f.astype(np.float32)
+
+
+def test_adapters_are_described():
+    for a in gpu.adapters():
+        assert set(a) == {"name", "backend", "device_type", "software", "driver"}
+        assert a["backend"] in ("vulkan", "metal", "dx12")
+        assert isinstance(a["software"], bool)
+
+
+def test_bad_device_names_the_argument():
+    with pytest.raises(ValueError, match="device: expected one of 'cpu', 'gpu', 'auto'"):
+        fr.Renderer(_ball(8), "bands", device="cuda")
+
+
+def _run(code: str, **env) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          env={**os.environ, **env}, timeout=300)
+
+
+def test_gpu_without_an_adapter_is_a_clear_error_and_auto_falls_back():
+    code = """
+import warnings, numpy as np, fieldray as fr
+from fieldray import gpu
+v = np.random.default_rng(1).random((12, 12, 12), dtype=np.float32)
+try:
+    fr.render(v, "bands", size=(16, 16), device="gpu")
+    print("NO ERROR")
+except gpu.GpuError as e:
+    assert isinstance(e, RuntimeError)
+    print("ERROR", e)
+with warnings.catch_warnings(record=True) as w:
+    warnings.simplefilter("always")
+    a = fr.render(v, "bands", size=(16, 16), device="auto")
+for x in w:
+    print("WARN", x.message)
+b = fr.render(v, "bands", size=(16, 16))
+print("SAME", bool(np.array_equal(a, b)))
+"""
+    r = _run(code, FIELDRAY_GPU="no-such-adapter")
+    assert r.returncode == 0, r.stderr
+    out = r.stdout
+    assert "ERROR FIELDRAY_GPU: expected a part of an adapter's name" in out
+    assert "no-such-adapter" in out
+    assert "WARN device='auto': no GPU (FIELDRAY_GPU" in out
+    assert "SAME True" in out
+
+
+def test_info_gpu_lists_the_adapters():
+    r = _run("from fieldray.cli import main; raise SystemExit(main(['info', '--gpu']))")
+    assert r.returncode == 0, r.stderr
+    if HAVE_GPU:
+        for a in gpu.adapters():
+            assert a["name"] in r.stdout
+        assert "device='gpu' uses:" in r.stdout
+    else:
+        assert "no GPU adapter found" in r.stdout
+
+
+def test_gpu_refuses_models_it_does_not_render():
+    with pytest.raises(ValueError, match="device:.*the GPU renders the ea model"):
+        fr.render(_ball(8), "bands", size=(8, 8), model="shadow", device="gpu")
+
+
+@needs_gpu
+@pytest.mark.parametrize("dtype", [np.float32, np.uint16, np.uint8])
+@pytest.mark.parametrize("preintegrated", [False, True])
+def test_gpu_image_is_the_cpu_image(dtype, preintegrated):
+    vol = fr.Volume(_ball(24, dtype), spacing=(1.0, 0.9, 1.2))
+    cam = fr.Camera.orbit(vol, 35.0, elevation=20.0)
+    opts = dict(preintegrated=preintegrated, shading=True, jitter=True, seed=3,
+                background=(0.1, 0.1, 0.2, 1.0),
+                lights=[fr.DirectionalLight((1.0, -0.5, -0.2), (1.0, 0.9, 0.8))])
+    r = fr.Renderer(vol, "bands", **opts)
+    cpu = r.render(cam, (48, 40))
+    g = r.render(cam, (48, 40), device="gpu")
+    assert g.shape == cpu.shape and g.dtype == np.float32
+    assert (cpu[..., 3] > 0.5).sum() > 50  # a picture, not an empty frame
+    # Interpolated in the kernel: the CPU's image to float rounding.
+    exact = r.render(cam, (48, 40), device="gpu", gpu_filter="exact")
+    assert np.abs(exact - cpu).max() < 1e-4
+    # By the texture unit: lavapipe filters float32 and unorm16 in float,
+    # but unorm8 with 8-bit weights, as most hardware does for every
+    # format (a sample moves by up to |dv| / 512), which the steep bands of
+    # this transfer function amplify.
+    tol = 5e-2 if dtype == np.uint8 else 2e-3
+    assert np.abs(g - cpu).max() < tol
+    # A region is the crop of the full GPU image, bit for bit.
+    part = r.render(cam, (48, 40), region=(5, 7, 40, 30), device="gpu")
+    np.testing.assert_array_equal(part, g[7:30, 5:40])
+
+
+@needs_gpu
+def test_gpu_is_exact_on_voxel_centres():
+    # An axis-aligned orthographic view with one sample per voxel centre:
+    # the filter's weights are 0 or 1 whatever its precision.
+    n = 16
+    vol = fr.Volume(_ball(n, np.uint8))
+    c = (n - 1) / 2
+    cam = fr.Camera((c, -40.0, c), (c, c, c), up=(0, 0, 1), orthographic=True,
+                    ortho_height=float(n))
+    r = fr.Renderer(vol, "bands", step=1.0, shading=True)
+    cpu = r.render(cam, (n, n))
+    g = r.render(cam, (n, n), device="gpu")
+    assert cpu[..., 3].max() > 0.3
+    np.testing.assert_allclose(g, cpu, atol=1e-5, rtol=0)
+
+
+@needs_gpu
+def test_auto_uses_the_gpu_for_ea_and_the_cpu_for_other_models():
+    vol = _ball(16)
+    r = fr.Renderer(vol, "bands")
+    a = r.render(size=(24, 24), device="auto")
+    g = r.render(size=(24, 24), device="gpu")
+    np.testing.assert_array_equal(a, g)
+    with pytest.warns(RuntimeWarning, match="'shadow' model runs on the CPU"):
+        s = r.render(size=(24, 24), device="auto", model="shadow")
+    np.testing.assert_array_equal(s, r.render(size=(24, 24), model="shadow"))
