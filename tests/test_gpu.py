@@ -149,3 +149,66 @@ def test_auto_uses_the_gpu_for_ea_and_the_cpu_for_other_models():
     with pytest.warns(RuntimeWarning, match="'shadow' model runs on the CPU"):
         s = r.render(size=(24, 24), device="auto", model="shadow")
     np.testing.assert_array_equal(s, r.render(size=(24, 24), model="shadow"))
+
+
+# -- PCG ------------------------------------------------------------------------------------
+
+def _poisson_domain(shape=(14, 19, 23), outside="air"):
+    from fieldray import poisson
+
+    t = np.full(shape, poisson.FLUID, np.int8)
+    t[..., 4:9, 6:11] = poisson.SOLID
+    return poisson.Domain(t, spacing=(1.0, 0.8, 1.3)[: len(shape)][::-1], outside=outside)
+
+
+def _rhs(shape):
+    return np.random.default_rng(5).standard_normal(shape)
+
+
+def test_gpu_solver_options_are_checked():
+    from fieldray import poisson
+
+    dom = _poisson_domain((6, 7, 8))
+    b = _rhs(dom.shape)
+    with pytest.raises(ValueError, match="dtype: the GPU solver works in float32"):
+        poisson.solve(b, dom, device="gpu")
+    with pytest.raises(ValueError, match="precond: the GPU solver takes none, jacobi, ip"):
+        poisson.solve(b, dom, precond="mg", dtype=np.float32, device="gpu")
+    with pytest.warns(RuntimeWarning, match="float64 solve with precond='ip' runs on the CPU"):
+        x, info = poisson.solve(b, dom, device="auto")
+    assert info.dtype == "float64" and info.converged
+
+
+@needs_gpu
+@pytest.mark.parametrize("shape", [(14, 19, 23), (31, 40)])
+@pytest.mark.parametrize("precond", ["none", "jacobi", "ip"])
+def test_gpu_pcg_is_the_cpu_float32_pcg(shape, precond):
+    from fieldray import poisson
+
+    dom = _poisson_domain(shape)
+    b = _rhs(shape)
+    xc, ic = poisson.solve(b, dom, precond=precond, dtype=np.float32, rtol=1e-5)
+    xg, ig = poisson.solve(b, dom, precond=precond, dtype=np.float32, rtol=1e-5, device="gpu")
+    assert ic.converged and ig.converged and ig.reason == ic.reason
+    assert abs(ig.iterations - ic.iterations) <= 1  # summation order differs
+    assert ig.true_residual <= ig.tolerance  # checked in float64, as on the CPU
+    k = min(ic.iterations, ig.iterations, 12)
+    np.testing.assert_allclose(ig.residuals[:k], ic.residuals[:k], rtol=1e-4)
+    assert xg.dtype == np.float32
+    assert np.abs(xg - xc).max() <= 1e-3 * np.abs(xc).max()
+    # And against float64: the solution is right, not just equally wrong.
+    x64, _ = poisson.solve(b, dom, precond=precond, rtol=1e-8)
+    assert np.abs(xg - x64).max() <= 1e-3 * np.abs(x64).max()
+
+
+@needs_gpu
+def test_gpu_pcg_refuses_floating_regions_and_auto_falls_back():
+    from fieldray import poisson
+
+    dom = _poisson_domain((8, 9, 10), outside="solid")  # no Dirichlet contact: singular
+    b = _rhs(dom.shape)
+    with pytest.raises(gpu.GpuError, match="floating"):
+        poisson.solve(b, dom, dtype=np.float32, device="gpu")
+    with pytest.warns(RuntimeWarning, match="the GPU failed"):
+        x, info = poisson.solve(b, dom, dtype=np.float32, device="auto")
+    assert info.converged

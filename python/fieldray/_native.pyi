@@ -290,6 +290,7 @@ class PoissonDomain:
         sweeps: int,
         callback: Callable[[int, float], object] | None,
         threads: int | None,
+        device: Literal["cpu", "gpu"] = "cpu",
     ) -> tuple[_Array1[np.float64] | _Array1[np.float32], _SolveInfo]: ...
 
 @final

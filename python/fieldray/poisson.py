@@ -23,13 +23,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _native
+from . import _native, gpu
 from ._checks import number
 
 FLUID = 0
 SOLID = 1
 AIR = 2
 PRECONDITIONERS = ("none", "jacobi", "ssor", "block-ssor", "ip", "mg")
+# What the GPU solver applies (stencils evaluated in one pass).
+GPU_PRECONDS = ("none", "jacobi", "ip")
 
 __all__ = [
     "AIR",
@@ -181,7 +183,7 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
           maxiter: int | None = None, dtype=np.float64, x0=None, callback=None,
           omega: float = 1.0, block: int = 128, sweeps: int = 2,
           threads: int | None = None, comm=None, overlap: bool = True,
-          planes=None) -> tuple[np.ndarray, SolveInfo]:
+          planes=None, device: str = "cpu") -> tuple[np.ndarray, SolveInfo]:
     """Solve the Poisson system of ``domain`` for the right-hand side ``b``.
 
     Stops when ``‖b − Ax‖ ≤ max(rtol·‖b‖, atol)`` holds for the *true* residual
@@ -204,6 +206,14 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     ``planes`` gives each rank's number of planes (default: as even as
     possible) and ``overlap=False`` exchanges the ghost planes before
     computing instead of meanwhile.
+
+    ``device="gpu"`` iterates on the GPU (:mod:`fieldray.gpu`) in float32
+    with ``precond`` ``none``, ``jacobi`` or ``ip``: the CPU's float32
+    iterates to rounding, with the same float64 true-residual check before
+    convergence is reported; domains with floating regions stay on the
+    CPU. ``device="auto"`` takes the GPU where one exists and the solve can
+    run there (``dtype=float32``, one of those preconditioners, no
+    ``comm``), else the CPU with a one-line notice.
     """
     if not isinstance(domain, Domain):
         raise TypeError(f"domain: expected a fieldray.poisson.Domain, got {type(domain).__name__}")
@@ -227,6 +237,22 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
         raise ValueError(f"block: expected a positive number of cells, got {block!r}")
     if int(sweeps) != sweeps or not 1 <= sweeps <= 16:
         raise ValueError(f"sweeps: expected 1 to 16 smoothing sweeps, got {sweeps!r}")
+    auto = device == "auto"
+    if auto:
+        fits = dt == np.float32 and precond in GPU_PRECONDS and comm is None
+        device = gpu.resolve("auto", fits, f"a {dt.name} solve with precond={precond!r}"
+                             + (" over ranks" if comm is not None else ""))
+    else:
+        device = gpu._check(device)
+    if device == "gpu":
+        if comm is not None:
+            raise ValueError("device: the solver over ranks (comm) runs on the CPU; "
+                             "use device='cpu'")
+        if dt != np.float32:
+            raise ValueError(f"dtype: the GPU solver works in float32, got {dt}")
+        if precond not in GPU_PRECONDS:
+            raise ValueError(f"precond: the GPU solver takes {', '.join(GPU_PRECONDS)}, "
+                             f"got {precond!r}")
     if comm is not None:
         from .distributed import poisson as _dist
 
@@ -238,8 +264,15 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     bf = domain._flat(b, "b")
     rhs = domain._native.rhs(bf)
     x0f = None if x0 is None else domain._flat(x0, "x0")
-    xf, d = domain._native.solve(rhs, x0f, precond, rtol, atol, int(maxiter), dt.name,
-                                 float(omega), int(block), int(sweeps), callback, threads)
+    args = (rhs, x0f, precond, rtol, atol, int(maxiter), dt.name, float(omega), int(block),
+            int(sweeps), callback, threads)
+    try:
+        xf, d = domain._native.solve(*args, device)
+    except gpu.GpuError as e:
+        if not (auto and device == "gpu"):
+            raise
+        gpu.notice(f"device='auto': the GPU failed ({e}); solving on the CPU")
+        xf, d = domain._native.solve(*args, "cpu")
     types = domain.cell_types.reshape(-1)
     xf = np.asarray(xf)
     air = types == AIR

@@ -29,6 +29,8 @@ struct PcArgs<'a> {
     omega: f64,
     block: usize,
     sweeps: usize,
+    /// Solve on the GPU (a stencil preconditioner, float32).
+    gpu: bool,
 }
 
 fn make_pc<T: Real>(dom: &Domain, a: PcArgs) -> fieldray::Result<Box<dyn Preconditioner<T>>> {
@@ -191,6 +193,7 @@ impl PyDomain {
             omega,
             block,
             sweeps,
+            gpu: false,
         };
         let dom = &self.inner;
         let h = run_kernel(py, None, move |_| {
@@ -364,7 +367,7 @@ impl PyDomain {
     }
 
     /// Solve; returns `(x as float64 or float32 1-D array, info dict)`.
-    #[pyo3(signature = (b, x0, precond, rtol, atol, maxiter, dtype, omega, block, sweeps, callback, threads))]
+    #[pyo3(signature = (b, x0, precond, rtol, atol, maxiter, dtype, omega, block, sweeps, callback, threads, device="cpu"))]
     #[allow(clippy::too_many_arguments)]
     fn solve<'py>(
         &self,
@@ -381,7 +384,29 @@ impl PyDomain {
         sweeps: usize,
         callback: Option<Py<PyAny>>,
         threads: Option<usize>,
+        device: &str,
     ) -> PyResult<(Py<PyAny>, Bound<'py, PyDict>)> {
+        let gpu = match (device, dtype) {
+            ("cpu", _) => false,
+            ("gpu", "float32") => true,
+            ("gpu", _) => {
+                return Err(PyValueError::new_err(format!(
+                    "dtype: the GPU solver works in float32, got {dtype}"
+                )))
+            }
+            (d, _) => {
+                return Err(PyValueError::new_err(format!(
+                    "device: expected \"cpu\" or \"gpu\", got {d:?}"
+                )))
+            }
+        };
+        if gpu {
+            fused_kind(precond).map_err(|_| {
+                PyValueError::new_err(format!(
+                    "precond: the GPU solver takes none, jacobi or ip, got {precond:?}"
+                ))
+            })?;
+        }
         let n = self.inner.len();
         let b = flat(&b, n, "b")?.to_vec();
         let x0 = match &x0 {
@@ -399,6 +424,7 @@ impl PyDomain {
             omega,
             block,
             sweeps,
+            gpu,
         };
         let pool = make_pool(threads)?;
         let dom = &self.inner;
@@ -449,7 +475,11 @@ fn run_solve<T: Real>(
 ) -> PyResult<SolveOut<T>> {
     run_kernel(py, pool, move |cancel| {
         let t0 = Instant::now();
-        let pc = make_pc::<T>(dom, args)?;
+        let pc = if args.gpu {
+            None
+        } else {
+            Some(make_pc::<T>(dom, args)?)
+        };
         let setup = t0.elapsed().as_secs_f64();
         let mut err: Option<PyErr> = None;
         let mut progress = |k: usize, res: f64| -> bool {
@@ -463,15 +493,34 @@ fn run_solve<T: Real>(
                 }
             })
         };
-        let (x, info) = poisson::solve::<T>(
-            dom,
-            b,
-            x0.as_deref(),
-            pc.as_ref(),
-            opts,
-            &mut progress,
-            cancel,
-        )?;
+        let (x, info) = match pc {
+            Some(pc) => poisson::solve::<T>(
+                dom,
+                b,
+                x0.as_deref(),
+                pc.as_ref(),
+                opts,
+                &mut progress,
+                cancel,
+            )?,
+            None => {
+                let kind = match args.name {
+                    "none" => Fused::Identity,
+                    "jacobi" => Fused::Jacobi,
+                    _ => Fused::IncompletePoisson,
+                };
+                let (x, info) = fieldray::gpu::pcg::solve(
+                    dom,
+                    b,
+                    x0.as_deref(),
+                    kind,
+                    opts,
+                    &mut progress,
+                    cancel,
+                )?;
+                (x.into_iter().map(|v| T::from_f64(v as f64)).collect(), info)
+            }
+        };
         Ok((x, setup, t0.elapsed().as_secs_f64(), info, err))
     })
 }

@@ -193,8 +193,9 @@ impl Gpu {
         Ok(())
     }
 
-    /// Wait for the queue, then copy `bytes` bytes of `src` back.
-    pub(crate) fn read_back(&self, src: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+    /// Wait for the queue, then copy `bytes` bytes of `src` from `offset`
+    /// back.
+    pub(crate) fn read_back(&self, src: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
         let staging = self.checked("read-back", || {
             let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("read-back"),
@@ -205,7 +206,7 @@ impl Gpu {
             let mut enc = self
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
-            enc.copy_buffer_to_buffer(src, 0, &staging, 0, bytes);
+            enc.copy_buffer_to_buffer(src, offset, &staging, 0, bytes);
             self.queue.submit([enc.finish()]);
             staging
         })?;

@@ -387,7 +387,7 @@ impl EaCaches {
             gpu.queue.submit([enc.finish()]);
             out
         })?;
-        let raw = gpu.read_back(&out, bytes)?;
+        let raw = gpu.read_back(&out, 0, bytes)?;
         cancel.check()?;
         Ok(raw
             .chunks_exact(4)

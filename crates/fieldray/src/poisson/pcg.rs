@@ -87,18 +87,28 @@ pub struct SolveInfo {
     pub projected: f64,
 }
 
-/// Solve `A x = b` for the homogeneous right-hand side `b` (see
-/// [`Domain::rhs`]) from `x0` (or zero). `progress(k, ‖r‖)` is called every
-/// iteration and may return `false` to stop.
-pub fn solve<T: Real>(
+/// What every PCG starts from (on the CPU and the GPU alike).
+pub(crate) struct Start<T> {
+    /// The right-hand side: zero off FLUID cells, null-space part removed.
+    pub b: Vec<f64>,
+    /// `x0` at FLUID cells (or zero), in the working precision.
+    pub x: Vec<T>,
+    /// `b − A x` in f64, and its norm.
+    pub r64: Vec<f64>,
+    pub true_norm: f64,
+    /// Tolerance, ‖b‖ and the projected mean filled in; residuals[0] set.
+    pub info: SolveInfo,
+    /// `x` already solves the system (`info.reason` says why).
+    pub done: bool,
+}
+
+/// Check the arguments and set up a solve: see [`Start`].
+pub(crate) fn start<T: Real>(
     dom: &Domain,
     b: &[f64],
     x0: Option<&[f64]>,
-    pc: &dyn Preconditioner<T>,
     opts: &SolveOptions,
-    progress: &mut dyn FnMut(usize, f64) -> bool,
-    cancel: &Cancel,
-) -> Result<(Vec<T>, SolveInfo)> {
+) -> Result<Start<T>> {
     let n = dom.len();
     ensure_shape!(b.len() == n, "b", format!("{n} values"), b.len());
     ensure_value!(
@@ -114,7 +124,6 @@ pub fn solve<T: Real>(
         }
     }
     let projected = dom.project(&mut b);
-    let singular = dom.n_floating() > 0;
     let b_norm = b.iter().map(|v| v * v).sum::<f64>().sqrt();
     let tol = (opts.rtol * b_norm).max(opts.atol);
 
@@ -137,15 +146,99 @@ pub fn solve<T: Real>(
         restarts: 0,
         projected,
     };
-    let (r64, mut true_norm) = true_residual(dom, &b, &x);
+    let (r64, true_norm) = true_residual(dom, &b, &x);
     info.residuals.push(true_norm);
+    let mut done = false;
     if b_norm == 0.0 && x0.is_none() {
         info.reason = Reason::ZeroRhs;
-        return Ok((x, info));
-    }
-    if true_norm <= tol {
+        done = true;
+    } else if true_norm <= tol {
         info.true_residual = true_norm;
         info.reason = Reason::Converged;
+        done = true;
+    }
+    Ok(Start {
+        b,
+        x,
+        r64,
+        true_norm,
+        info,
+        done,
+    })
+}
+
+/// After the recursive residual met the tolerance at `x`: `Ok(norm)` when
+/// the true residual does too, else whether to restart from the true
+/// residual (`Err(Some(r64))`) or stop at the precision floor (`Err(None)`);
+/// updates `true_norm` and the restart count.
+#[allow(clippy::type_complexity)]
+pub(crate) fn confirm<T: Real>(
+    dom: &Domain,
+    b: &[f64],
+    x: &[T],
+    true_norm: &mut f64,
+    info: &mut SolveInfo,
+    opts: &SolveOptions,
+) -> std::result::Result<(), Option<Vec<f64>>> {
+    let (r64, norm) = true_residual(dom, b, x);
+    let tol = info.tolerance;
+    if norm <= tol {
+        *true_norm = norm;
+        info.reason = Reason::Converged;
+        return Ok(());
+    }
+    // Replace the drifted residual by the true one and restart, unless the
+    // last replacement did not help.
+    if info.restarts >= opts.max_restarts || norm > 0.5 * *true_norm {
+        *true_norm = norm;
+        info.reason = Reason::PrecisionFloor;
+        return Err(None);
+    }
+    *true_norm = norm;
+    info.restarts += 1;
+    Err(Some(r64))
+}
+
+/// Count an iteration whose recursive residual norm is `res`; `false`
+/// (with the reason set) when `progress` asks to stop.
+pub(crate) fn record(
+    info: &mut SolveInfo,
+    res: f64,
+    progress: &mut dyn FnMut(usize, f64) -> bool,
+) -> bool {
+    info.iterations += 1;
+    info.residuals.push(res);
+    if !progress(info.iterations, res) {
+        info.reason = Reason::Stopped;
+        return false;
+    }
+    true
+}
+
+/// Solve `A x = b` for the homogeneous right-hand side `b` (see
+/// [`Domain::rhs`]) from `x0` (or zero). `progress(k, ‖r‖)` is called every
+/// iteration and may return `false` to stop.
+pub fn solve<T: Real>(
+    dom: &Domain,
+    b: &[f64],
+    x0: Option<&[f64]>,
+    pc: &dyn Preconditioner<T>,
+    opts: &SolveOptions,
+    progress: &mut dyn FnMut(usize, f64) -> bool,
+    cancel: &Cancel,
+) -> Result<(Vec<T>, SolveInfo)> {
+    let n = dom.len();
+    let singular = dom.n_floating() > 0;
+    let Start {
+        b,
+        x,
+        r64,
+        true_norm,
+        mut info,
+        done,
+    } = start::<T>(dom, b, x0, opts)?;
+    let (mut x, mut true_norm, tol) = (x, true_norm, info.tolerance);
+    if done {
         return Ok((x, info));
     }
 
@@ -191,31 +284,18 @@ pub fn solve<T: Real>(
                 }
             };
             std::mem::swap(&mut r, &mut r_new);
-            info.iterations += 1;
             let res = rr.sqrt();
-            info.residuals.push(res);
-            if !progress(info.iterations, res) {
-                info.reason = Reason::Stopped;
+            if !record(&mut info, res, progress) {
                 break 'restart;
             }
             if res <= tol {
-                let (r64, norm) = true_residual(dom, &b, &x);
-                if norm <= tol {
-                    true_norm = norm;
-                    info.reason = Reason::Converged;
-                    break 'restart;
+                match confirm(dom, &b, &x, &mut true_norm, &mut info, opts) {
+                    Ok(()) | Err(None) => break 'restart,
+                    Err(Some(r64)) => {
+                        r = r64.iter().map(|&v| T::from_f64(v)).collect();
+                        continue 'restart;
+                    }
                 }
-                // Replace the drifted residual by the true one and restart,
-                // unless the last replacement did not help.
-                if info.restarts >= opts.max_restarts || norm > 0.5 * true_norm {
-                    true_norm = norm;
-                    info.reason = Reason::PrecisionFloor;
-                    break 'restart;
-                }
-                true_norm = norm;
-                info.restarts += 1;
-                r = r64.iter().map(|&v| T::from_f64(v)).collect();
-                continue 'restart;
             }
             beta = T::from_f64(rho_new / rho);
             rho = rho_new;
