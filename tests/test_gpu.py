@@ -212,3 +212,66 @@ def test_gpu_pcg_refuses_floating_regions_and_auto_falls_back():
     with pytest.warns(RuntimeWarning, match="the GPU failed"):
         x, info = poisson.solve(b, dom, dtype=np.float32, device="auto")
     assert info.converged
+
+
+# -- tomography projector ------------------------------------------------------------------
+
+def _views(n=6):
+    out = []
+    for k in range(n):
+        a = 0.5 * k + 0.2
+        out.append(((np.cos(a), np.sin(a), 0.25 * (k - 2.5)), (0.0, 0.0, 1.0)))
+    return out
+
+
+@needs_gpu
+@pytest.mark.parametrize("distance", [None, 50.0])
+def test_gpu_projector_is_the_cpu_projector(distance):
+    from fieldray import tomo
+
+    shape, image = (9, 12, 14), (13, 16)
+    cpu = tomo.Projector(shape, _views(), image, 0.9, distance=distance)
+    g = tomo.Projector(shape, _views(), image, 0.9, distance=distance, device="gpu")
+    rng = np.random.default_rng(2)
+    for x in (rng.random(shape, np.float32), rng.random((*shape, 3), np.float32)):
+        a, b = cpu.forward(x), g.forward(x)
+        assert a.shape == b.shape and np.abs(a).max() > 1
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-5 * np.abs(a).max())
+        y = rng.standard_normal(a.shape).astype(np.float32)
+        at, bt = cpu.adjoint(y), g.adjoint(y)
+        np.testing.assert_allclose(bt, at, rtol=0, atol=1e-5 * np.abs(at).max())
+        # <Mx, y> = <x, Mᵀy> on the GPU's own results.
+        lhs = float(np.dot(b.ravel().astype(np.float64), y.ravel()))
+        rhs = float(np.dot(x.ravel().astype(np.float64), bt.ravel()))
+        assert abs(lhs - rhs) <= 1e-6 * float(np.abs(b.ravel() * y.ravel()).sum())
+
+
+@needs_gpu
+def test_gpu_projector_axis_views_take_the_3d_path_and_auto_keeps_slices():
+    from fieldray import tomo
+
+    shape, image = (8, 10, 12), (8, 12)
+    views = [((np.cos(a), np.sin(a), 0.0), (0.0, 0.0, 1.0)) for a in (0.0, 0.7, 1.9)]
+    cpu = tomo.Projector(shape, views, image)
+    assert cpu.slice_axis == "z"
+    g = tomo.Projector(shape, views, image, device="gpu")
+    x = np.random.default_rng(3).random(shape, np.float32)
+    np.testing.assert_allclose(g.forward(x), cpu.forward(x), atol=2e-5 * cpu.forward(x).max())
+    assert tomo.Projector(shape, views, image, device="auto").device == "cpu"
+    assert tomo.Projector(shape, _views(), (8, 12), device="auto").device == "gpu"
+
+
+@needs_gpu
+def test_reconstruct_with_a_gpu_projector_is_the_cpu_reconstruction():
+    from fieldray import tomo
+
+    shape, image = (8, 9, 10), (10, 11)
+    truth = np.zeros(shape, np.float32)
+    truth[2:6, 3:7, 3:8] = 1.0
+    cpu = tomo.Projector(shape, _views(5), image)
+    g = tomo.Projector(shape, _views(5), image, device="gpu")
+    b = cpu.forward(truth)
+    xc, _ = tomo.reconstruct(b, cpu, iterations=15, lipschitz=1000.0)
+    xg, _ = tomo.reconstruct(b, g, iterations=15, lipschitz=1000.0)
+    assert np.abs(xc - truth).mean() < np.abs(truth).mean()  # it reconstructs something
+    np.testing.assert_allclose(xg, xc, atol=1e-4 * np.abs(xc).max())

@@ -336,6 +336,7 @@ class Projector:
         threads: int | None = None,
         distance: float | None = None,
         subvolume: tuple[_Shape3, _Shape3] | None = None,
+        device: Literal["cpu", "gpu"] = "cpu",
     ) -> Self: ...
     # axis: 0 = x, 1 = y, 2 = z.
     def slices(

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import _native
+from . import _native, gpu
 from ._checks import number
 
 #: The most colour channels a volume carries (the core's ``tomo::MAX_CHANNELS``).
@@ -136,10 +136,17 @@ class Projector:
     in the whole volume's geometry: boxes that share their boundary sample
     planes have projections that add up to the whole volume's, and adjoints
     that are its parts (summed on the shared planes) — the split a
-    distributed solver makes."""
+    distributed solver makes.
+
+    ``device="gpu"`` projects on the GPU (:mod:`fieldray.gpu`) through the
+    general 3D path: the CPU's images to float rounding, its adjoint exact to
+    float32 rounding. ``"auto"`` takes the GPU where one exists and the
+    views need the 3D path (views exactly around an axis keep the CPU's
+    slice fast path), else the CPU with a one-line notice."""
 
     def __init__(self, volume_shape, views, image_shape, pixel_size: float = 1.0, *,
-                 distance: float | None = None, subvolume=None, threads: int | None = None):
+                 distance: float | None = None, subvolume=None, threads: int | None = None,
+                 device: str = "cpu"):
         try:
             self.volume_shape = tuple(int(n) for n in volume_shape)
             self.image_shape = tuple(int(n) for n in image_shape)
@@ -168,9 +175,22 @@ class Projector:
                 raise ValueError("subvolume: expected (offset, whole_shape), each (z, y, x), "
                                  f"got {subvolume!r}") from None
             self.subvolume = (offset, whole)
-        self._native = _native.Projector(self.volume_shape, self.views, self.image_shape,
-                                         self.pixel_size, threads, self.distance,
-                                         self.subvolume)
+        args = (self.volume_shape, self.views, self.image_shape, self.pixel_size, threads,
+                self.distance, self.subvolume)
+        self.device = gpu._check(device)
+        if self.device == "auto":
+            if _native.Projector(*args).slices() is not None:
+                self.device = "cpu"  # the slice fast path: no 3D projection to move
+            else:
+                self.device = gpu.resolve("auto")
+        try:
+            self._native = _native.Projector(*args, self.device)
+        except gpu.GpuError as e:
+            if device != "auto":
+                raise
+            gpu.notice(f"device='auto': the GPU failed ({e}); projecting on the CPU")
+            self.device = "cpu"
+            self._native = _native.Projector(*args, "cpu")
 
     @property
     def n_views(self) -> int:
@@ -218,9 +238,10 @@ class Projector:
                          f"1 to {MAX_CHANNELS} colour channels, got {shape}")
 
     def _operator(self, channels: int | None = None):
-        """The slice fast path where the views allow it, else the 3D one,
-        for volumes of ``channels`` channels (``None``: scalar volumes)."""
-        op = self._slices(channels)
+        """The slice fast path where the views allow it (on the CPU), else
+        the 3D one, for volumes of ``channels`` channels (``None``: scalar
+        volumes)."""
+        op = None if self.device == "gpu" else self._slices(channels)
         return op if op is not None else _VolumeOperator(self, channels)
 
     @property

@@ -2,6 +2,7 @@
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
 use fieldray::cancel::Cancel;
+use fieldray::gpu::project::GpuProjector;
 use fieldray::tomo::fista::{self, Gamma};
 use fieldray::tomo::{Projector, SliceProjector, View};
 use numpy::{
@@ -20,6 +21,8 @@ use std::ops::Range;
 #[pyclass(name = "Projector", module = "fieldray._native")]
 pub struct PyProjector {
     inner: Projector,
+    /// Forward and adjoint on the GPU (`device="gpu"`).
+    gpu: Option<std::sync::Mutex<GpuProjector>>,
     dims: [usize; 3],
     image: [usize; 2],
     threads: Option<usize>,
@@ -36,7 +39,7 @@ fn contiguous<'a>(a: &'a PyReadonlyArray3<'_, f32>, name: &str) -> PyResult<&'a 
 impl PyProjector {
     #[new]
     #[pyo3(signature = (volume_shape, views, image_shape, pixel_size=1.0, threads=None,
-                        distance=None, subvolume=None))]
+                        distance=None, subvolume=None, device="cpu"))]
     #[allow(clippy::too_many_arguments)]
     fn new(
         volume_shape: [usize; 3],
@@ -46,6 +49,7 @@ impl PyProjector {
         threads: Option<usize>,
         distance: Option<f32>,
         subvolume: Option<([usize; 3], [usize; 3])>,
+        device: &str,
     ) -> PyResult<Self> {
         let dims = [volume_shape[2], volume_shape[1], volume_shape[0]];
         let views: Vec<View> = views
@@ -64,8 +68,20 @@ impl PyProjector {
         if let Some(d) = distance {
             inner = inner.with_distance(d).map_err(to_pyerr)?;
         }
+        let gpu = match device {
+            "cpu" => None,
+            "gpu" => Some(std::sync::Mutex::new(
+                GpuProjector::new(&inner).map_err(to_pyerr)?,
+            )),
+            d => {
+                return Err(PyValueError::new_err(format!(
+                    "device: expected \"cpu\" or \"gpu\", got {d:?}"
+                )))
+            }
+        };
         Ok(Self {
             inner,
+            gpu,
             dims,
             image: image_shape,
             threads,
@@ -150,8 +166,9 @@ impl PyProjector {
             .as_slice()
             .map_err(|_| PyValueError::new_err("x: expected a C-contiguous float32 array"))?;
         let c = channels.unwrap_or(1);
-        let out = run_kernel(py, self.pool.as_ref(), |k| {
-            self.inner.forward_channels(v, c, k)
+        let out = run_kernel(py, self.pool.as_ref(), |k| match &self.gpu {
+            Some(g) => on_gpu(&self.inner, g, |g| g.forward_channels(&self.inner, v, c, k)),
+            None => self.inner.forward_channels(v, c, k),
         })?;
         let [h, w] = self.image;
         let views = self.inner.n_views();
@@ -187,8 +204,9 @@ impl PyProjector {
             .as_slice()
             .map_err(|_| PyValueError::new_err("b: expected a C-contiguous float32 array"))?;
         let c = channels.unwrap_or(1);
-        let out = run_kernel(py, self.pool.as_ref(), |k| {
-            self.inner.adjoint_channels(v, c, k)
+        let out = run_kernel(py, self.pool.as_ref(), |k| match &self.gpu {
+            Some(g) => on_gpu(&self.inner, g, |g| g.adjoint_channels(&self.inner, v, c, k)),
+            None => self.inner.adjoint_channels(v, c, k),
         })?;
         let [nx, ny, nz] = self.dims;
         let shape = match channels {
@@ -197,6 +215,20 @@ impl PyProjector {
         };
         PyArray1::from_vec(py, out).reshape(shape)
     }
+}
+
+/// Run `f` on the projector's GPU copy, made again first if the device it
+/// was on has been lost.
+fn on_gpu<R>(
+    p: &Projector,
+    g: &std::sync::Mutex<GpuProjector>,
+    f: impl FnOnce(&mut GpuProjector) -> fieldray::Result<R>,
+) -> fieldray::Result<R> {
+    let mut g = g.lock().unwrap_or_else(|e| e.into_inner());
+    if !g.current() {
+        *g = GpuProjector::new(p)?;
+    }
+    f(&mut g)
 }
 
 /// The slice form of a projector: arrays in slice layout, the slice axis

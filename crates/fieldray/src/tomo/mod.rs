@@ -331,7 +331,67 @@ fn near_far(c: isize, s: isize) -> (isize, isize) {
     }
 }
 
+/// A projector's geometry as plain numbers (what the GPU kernels take).
+#[cfg_attr(not(feature = "gpu"), allow(dead_code))]
+pub(crate) struct Geometry {
+    pub dims: [usize; 3],
+    pub offset: [usize; 3],
+    pub open_top: [bool; 3],
+    /// Rows, columns.
+    pub image: [usize; 2],
+    pub pixel: f32,
+    /// 0: parallel beams.
+    pub distance: f32,
+    pub centre: [f32; 3],
+    pub lo: [f32; 3],
+    pub hi: [f32; 3],
+    /// Per view: ray direction, image right, image up.
+    pub frames: Vec<[[f32; 3]; 3]>,
+}
+
 impl Projector {
+    #[cfg_attr(not(feature = "gpu"), allow(dead_code))]
+    pub(crate) fn geometry(&self) -> Geometry {
+        let b = self.bounds();
+        Geometry {
+            dims: self.dims,
+            offset: self.offset,
+            open_top: self.open_top(),
+            image: self.image,
+            pixel: self.pixel,
+            distance: self.distance.unwrap_or(0.0),
+            centre: self.centre().to_array(),
+            lo: b.lo.to_array(),
+            hi: b.hi.to_array(),
+            frames: self
+                .frames
+                .iter()
+                .map(|f| [f.d.to_array(), f.right.to_array(), f.up.to_array()])
+                .collect(),
+        }
+    }
+
+    /// Check a channel count and an input's length for `forward_channels`
+    /// (`images: false`) or `adjoint_channels` (`images: true`).
+    pub(crate) fn check_input(&self, len: usize, channels: usize, images: bool) -> Result<()> {
+        self.check_channels(channels)?;
+        if !images {
+            return self.check_volume(len, channels);
+        }
+        let [h, w] = self.image;
+        let want = self.frames.len() * h * w * channels;
+        ensure_shape!(
+            len == want,
+            "b",
+            format!(
+                "{want} values ({} views of {h} x {w}, {channels} channel(s))",
+                self.frames.len()
+            ),
+            len
+        );
+        Ok(())
+    }
+
     pub fn new(dims: [usize; 3], views: &[View], image: [usize; 2], pixel: f32) -> Result<Self> {
         ensure_shape!(
             dims.iter().all(|&n| n >= 2) && dims.iter().product::<usize>() < i32::MAX as usize,
@@ -523,8 +583,7 @@ impl Projector {
         channels: usize,
         cancel: &Cancel,
     ) -> Result<Vec<f32>> {
-        self.check_channels(channels)?;
-        self.check_volume(v.len(), channels)?;
+        self.check_input(v.len(), channels, false)?;
         let [h, w] = self.image;
         let wide = crate::cpu::avx2();
         let mut out = vec![0.0f32; self.frames.len() * h * channels * w];
@@ -678,18 +737,7 @@ impl Projector {
         channels: usize,
         cancel: &Cancel,
     ) -> Result<Vec<f32>> {
-        self.check_channels(channels)?;
-        let [h, w] = self.image;
-        let want = self.frames.len() * h * w * channels;
-        ensure_shape!(
-            b.len() == want,
-            "b",
-            format!(
-                "{want} values ({} views of {h} x {w}, {channels} channel(s))",
-                self.frames.len()
-            ),
-            b.len()
-        );
+        self.check_input(b.len(), channels, true)?;
         let [nx, ny, nz] = self.dims;
         let wide = crate::cpu::avx2();
         let mut out = vec![0.0f32; nx * ny * nz * channels];
