@@ -275,3 +275,18 @@ def test_reconstruct_with_a_gpu_projector_is_the_cpu_reconstruction():
     xg, _ = tomo.reconstruct(b, g, iterations=15, lipschitz=1000.0)
     assert np.abs(xc - truth).mean() < np.abs(truth).mean()  # it reconstructs something
     np.testing.assert_allclose(xg, xc, atol=1e-4 * np.abs(xc).max())
+
+
+@needs_gpu
+def test_cli_render_on_the_gpu(tmp_path):
+    from PIL import Image
+
+    from fieldray.cli import main
+
+    for device in ("cpu", "gpu"):
+        assert main(["render", "dataset:marschner_lobb:32", "-o", str(tmp_path / f"{device}.png"),
+                     "--size", "48x40", "--shading", "--device", device, "-q"]) == 0
+    a = np.asarray(Image.open(tmp_path / "cpu.png"), np.int16)
+    b = np.asarray(Image.open(tmp_path / "gpu.png"), np.int16)
+    assert a.shape == b.shape and a.shape[:2] == (40, 48) and a.max() > 50
+    assert np.abs(a - b).max() <= 2  # 8-bit sRGB of images 2e-3 apart

@@ -357,8 +357,11 @@ def cmd_render(args) -> int:
     from .sortfirst.render import launched_ranks
 
     if launched_ranks() > 1 or args.memory_budget is not None:
+        if args.device == "gpu":
+            raise ValueError("--device: parallel rendering (mpiexec, --memory-budget) runs on "
+                             "the CPU; expected cpu or auto there")
         return _render_sort_first(args, vol, tf, options, w, h)
-    r = Renderer(vol, tf, threads=args.threads, **options)
+    r = Renderer(vol, tf, threads=args.threads, device=args.device, **options)
     cam = _orbit_camera(args, vol)
 
     t0 = time.perf_counter()
@@ -1130,6 +1133,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "store ('fieldray convert') is read lazily; other inputs are read whole "
                     "by every rank.", "renders a bricked store on one process within that "
                     "budget")
+    r.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
+                   help="where to render: the GPU renders the ea model (see 'fieldray info "
+                        "--gpu'); auto falls back to the CPU with a notice [cpu]")
     _add_threads(r)
     _add_quiet(r)
     r.set_defaults(func=cmd_render)

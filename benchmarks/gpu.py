@@ -1,0 +1,132 @@
+"""Benchmark: the GPU backend next to the CPU path, in one run, on whatever
+adapter wgpu finds (``FIELDRAY_GPU=NAME`` picks one).
+
+- DVR (emission–absorption, shaded): frames per second, ``marschner_lobb``
+  at 256³ → 512² and 512³ → 1024² (``--sizes``), orbit views, GPU with the
+  texture unit's filter and with ``gpu_filter="exact"``;
+- PCG with the incomplete-Poisson preconditioner, float32: ns per unknown
+  and iteration, 128³ and 256³ (``--pcg``), a box of fluid under air;
+- the general 3D tomography projector: voxel–rays per second (rays × their
+  crossed cells) forward and adjoint, 128³ with 64 spherical views
+  (``--tomo``).
+
+Each GPU time includes the upload of the frame's inputs and the read-back of
+its result (what a Python caller waits for); the first call (shader
+compilation, volume upload) is timed apart as "setup". On a software
+adapter (lavapipe) the numbers only show that it runs: pass ``--quick``.
+
+    python benchmarks/gpu.py [--quick] [--sizes 256,512] [--pcg 128,256] [--tomo 128]
+
+The ambient-volume-scattering and interval models are not on the GPU yet;
+their rows say so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+from machine import describe
+
+import fieldray as fr
+from fieldray import datasets, gpu, poisson, tomo
+
+
+def timed(f, repeat):
+    best = float("inf")
+    out = None
+    for _ in range(repeat):
+        t = time.perf_counter()
+        out = f()
+        best = min(best, time.perf_counter() - t)
+    return best, out
+
+
+def dvr(n, size, frames):
+    vol = datasets.marschner_lobb(n)
+    r = fr.Renderer(vol, "bands", shading=True)
+    cams = [fr.Camera.orbit(vol, 30.0 + 360.0 * k / frames) for k in range(frames)]
+    rows = []
+    for label, opts in (("cpu", {}), ("gpu", {"device": "gpu"}),
+                        ("gpu exact", {"device": "gpu", "gpu_filter": "exact"})):
+        t0 = time.perf_counter()
+        r.render(cams[0], (size, size), **opts)  # caches, shaders, upload
+        setup = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for c in cams:
+            r.render(c, (size, size), **opts)
+        fps = frames / (time.perf_counter() - t0)
+        rows.append((label, fps, setup))
+    print(f"\nDVR marschner_lobb({n}) -> {size}^2, shaded, {frames} orbit frames")
+    cpu = rows[0][1]
+    for label, fps, setup in rows:
+        print(f"  {label:<10} {fps:8.2f} fps  ({fps / cpu:5.2f}x CPU)   first frame {setup:.2f} s")
+
+
+def pcg(n, repeat):
+    t = np.full((n, n, n), poisson.FLUID, np.int8)
+    dom = poisson.Domain(t, outside="air")
+    b = np.random.default_rng(0).standard_normal(t.shape)
+    print(f"\nPCG-IP float32, {n}^3 fluid under air, rtol 1e-5")
+    for device in ("cpu", "gpu"):
+        secs, (x, info) = timed(lambda d=device: poisson.solve(b, dom, "ip", rtol=1e-5,
+                                                                dtype=np.float32, device=d),
+                                repeat)
+        ns = secs / (info.iterations * n ** 3) * 1e9
+        print(f"  {device:<4} {info.iterations:4d} iterations  {secs:7.2f} s  "
+              f"{ns:7.2f} ns per unknown and iteration  (true residual "
+              f"{info.true_residual / info.b_norm:.1e})")
+
+
+def projector(n, views, repeat):
+    vs = tomo.spherical_views(views, seed=0)
+    x = np.random.default_rng(0).random((n, n, n), np.float32)
+    print(f"\nprojector {n}^3, {views} spherical views, {n}x{n} images")
+    for device in ("cpu", "gpu"):
+        p = tomo.Projector((n, n, n), vs, (n, n), device=device)
+        b = p.forward(x)  # warm-up (and shaders)
+        tf, _ = timed(lambda p=p: p.forward(x), repeat)
+        ta, _ = timed(lambda p=p, b=b: p.adjoint(b), repeat)
+        pairs = views * n * n * n * 1.7  # ~ cells per ray: n x (|dx|+|dy|+|dz|) ~ 1.7 n
+        print(f"  {device:<4} forward {tf:6.2f} s ({pairs / tf / 1e9:6.2f} G voxel-rays/s)   "
+              f"adjoint {ta:6.2f} s ({pairs / ta / 1e9:6.2f} G voxel-rays/s)")
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true",
+                    help="small sizes (a software adapter): 64^3 -> 256^2, PCG 32^3, "
+                         "projector 32^3 x 8 views")
+    ap.add_argument("--sizes", default="256,512", help="DVR volume edges [256,512]")
+    ap.add_argument("--pcg", default="128,256", help="PCG grid edges [128,256]")
+    ap.add_argument("--tomo", default="128", help="projector volume edges [128]")
+    ap.add_argument("--frames", type=int, default=8)
+    ap.add_argument("--repeat", type=int, default=2)
+    a = ap.parse_args(argv)
+    found = gpu.adapters()
+    print(f"CPU: {describe()}")
+    if not found:
+        print("no GPU adapter found: nothing to compare")
+        return 1
+    d = gpu.device()
+    kind = "software" if d["software"] else "hardware"
+    print(f"GPU: {d['name']} [{d['backend']}, {d['device_type']}, {kind}] {d['driver']}")
+    if a.quick:
+        dvr(64, 256, 4)
+        pcg(32, 1)
+        projector(32, 8, 1)
+    else:
+        for n in map(int, a.sizes.split(",")):
+            dvr(n, 2 * n, a.frames)
+        for n in map(int, a.pcg.split(",")):
+            pcg(n, a.repeat)
+        for n in map(int, a.tomo.split(",")):
+            projector(n, 64, a.repeat)
+    print("\nambient volume scattering, interval model, multigrid: CPU only (not on the GPU "
+          "yet)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
