@@ -290,3 +290,14 @@ def test_cli_render_on_the_gpu(tmp_path):
     b = np.asarray(Image.open(tmp_path / "gpu.png"), np.int16)
     assert a.shape == b.shape and a.shape[:2] == (40, 48) and a.max() > 50
     assert np.abs(a - b).max() <= 2  # 8-bit sRGB of images 2e-3 apart
+
+
+@needs_gpu
+def test_viewer_frames_on_the_gpu():
+    from fieldray.viewer.area import ViewArea
+
+    vol = fr.Volume(_ball(20))
+    cpu = ViewArea(vol, "bands").render((40, 32))
+    g = ViewArea(vol, "bands", device="gpu").render((40, 32))
+    assert cpu[..., 3].max() > 0.3
+    assert np.abs(g - cpu).max() < 2e-3

@@ -871,6 +871,9 @@ def cmd_view(args) -> int:
             raise ValueError("INPUT: expected a volume (a file or dataset:NAME[:N]), or --flow")
         vol = _open_input(args.input, args)
         if ranks > 1 or args.memory_budget is not None:
+            if args.device == "gpu":
+                raise ValueError("--device: parallel rendering (mpiexec, --memory-budget) "
+                                 "runs on the CPU; expected cpu or auto there")
             # Every rank renders (sort-first); rank 0 serves the page.
             from .progress import note
             from .viewer import ranks as viewer_ranks
@@ -884,7 +887,13 @@ def cmd_view(args) -> int:
                               memory_budget=args.memory_budget, cache=args.cache,
                               balance=args.balance, brick=args.brick, shadows=args.shadows)
             return 0
-        app = Viewer(vol, args.tf)
+        device = args.device
+        if device == "gpu":
+            from . import gpu
+
+            gpu.device()  # GpuError now, not on the first frame
+            device = "auto"  # the models the GPU does not render fall back per frame
+        app = Viewer(vol, args.tf, device=device)
     app.serve(port=args.port, host=args.host, open_browser=not args.no_browser)
     return 0
 
@@ -1201,6 +1210,9 @@ def build_parser() -> argparse.ArgumentParser:
     vw.add_argument("--host", default="127.0.0.1", help="interface to bind [127.0.0.1: this "
                     "machine only]")
     vw.add_argument("--no-browser", action="store_true", help="do not open a browser")
+    vw.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
+                    help="where frames are rendered: gpu renders the ea model on the GPU "
+                         "(the other models on the CPU), auto does so where a GPU exists [cpu]")
     _add_sort_first(vw, "Under 'mpiexec -n N fieldray view ...' every rank renders one region "
                     "of each frame (sort-first) and rank 0 serves the page; drags then use "
                     "only the reduced resolution (no coarse level) and the clipping box is "
