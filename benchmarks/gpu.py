@@ -4,8 +4,9 @@ adapter wgpu finds (``FIELDRAY_GPU=NAME`` picks one).
 - DVR (emission–absorption, shaded): frames per second, ``marschner_lobb``
   at 256³ → 512² and 512³ → 1024² (``--sizes``), orbit views, GPU with the
   texture unit's filter and with ``gpu_filter="exact"``;
-- PCG with the incomplete-Poisson preconditioner, float32: ns per unknown
-  and iteration, 128³ and 256³ (``--pcg``), a box of fluid under air;
+- PCG with the incomplete-Poisson and the multigrid preconditioners,
+  float32: ns per unknown and iteration, 128³ and 256³ (``--pcg``), a box
+  of fluid under air;
 - the general 3D tomography projector: voxel–rays per second (rays × their
   crossed cells) forward and adjoint, 128³ with 64 spherical views
   (``--tomo``).
@@ -18,7 +19,7 @@ adapter (lavapipe) the numbers only show that it runs: pass ``--quick``.
     python benchmarks/gpu.py [--quick] [--sizes 256,512] [--pcg 128,256] [--tomo 128]
 
 The ambient-volume-scattering and interval models are not on the GPU yet;
-their rows say so.
+the last line says so.
 """
 
 from __future__ import annotations
@@ -68,13 +69,12 @@ def pcg(n, repeat):
     t = np.full((n, n, n), poisson.FLUID, np.int8)
     dom = poisson.Domain(t, outside="air")
     b = np.random.default_rng(0).standard_normal(t.shape)
-    print(f"\nPCG-IP float32, {n}^3 fluid under air, rtol 1e-5")
-    for device in ("cpu", "gpu"):
-        secs, (x, info) = timed(lambda d=device: poisson.solve(b, dom, "ip", rtol=1e-5,
-                                                                dtype=np.float32, device=d),
-                                repeat)
+    print(f"\nPCG float32, {n}^3 fluid under air, rtol 1e-5")
+    for pc, device in (("ip", "cpu"), ("ip", "gpu"), ("mg", "cpu"), ("mg", "gpu")):
+        secs, (x, info) = timed(lambda d=device, pc=pc: poisson.solve(
+            b, dom, pc, rtol=1e-5, dtype=np.float32, device=d), repeat)
         ns = secs / (info.iterations * n ** 3) * 1e9
-        print(f"  {device:<4} {info.iterations:4d} iterations  {secs:7.2f} s  "
+        print(f"  {pc:<3} {device:<4} {info.iterations:4d} iterations  {secs:7.2f} s  "
               f"{ns:7.2f} ns per unknown and iteration  (true residual "
               f"{info.true_residual / info.b_norm:.1e})")
 
@@ -123,8 +123,7 @@ def main(argv=None) -> int:
             pcg(n, a.repeat)
         for n in map(int, a.tomo.split(",")):
             projector(n, 64, a.repeat)
-    print("\nambient volume scattering, interval model, multigrid: CPU only (not on the GPU "
-          "yet)")
+    print("\nambient volume scattering, interval model: CPU only (not on the GPU yet)")
     return 0
 
 

@@ -172,8 +172,8 @@ def test_gpu_solver_options_are_checked():
     b = _rhs(dom.shape)
     with pytest.raises(ValueError, match="dtype: the GPU solver works in float32"):
         poisson.solve(b, dom, device="gpu")
-    with pytest.raises(ValueError, match="precond: the GPU solver takes none, jacobi, ip"):
-        poisson.solve(b, dom, precond="mg", dtype=np.float32, device="gpu")
+    with pytest.raises(ValueError, match="precond: the GPU solver takes none, jacobi, ip, mg"):
+        poisson.solve(b, dom, precond="ssor", dtype=np.float32, device="gpu")
     with pytest.warns(RuntimeWarning, match="float64 solve with precond='ip' runs on the CPU"):
         x, info = poisson.solve(b, dom, device="auto")
     assert info.dtype == "float64" and info.converged
@@ -181,7 +181,7 @@ def test_gpu_solver_options_are_checked():
 
 @needs_gpu
 @pytest.mark.parametrize("shape", [(14, 19, 23), (31, 40)])
-@pytest.mark.parametrize("precond", ["none", "jacobi", "ip"])
+@pytest.mark.parametrize("precond", ["none", "jacobi", "ip", "mg"])
 def test_gpu_pcg_is_the_cpu_float32_pcg(shape, precond):
     from fieldray import poisson
 

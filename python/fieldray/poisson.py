@@ -31,7 +31,7 @@ SOLID = 1
 AIR = 2
 PRECONDITIONERS = ("none", "jacobi", "ssor", "block-ssor", "ip", "mg")
 # What the GPU solver applies (stencils evaluated in one pass).
-GPU_PRECONDS = ("none", "jacobi", "ip")
+GPU_PRECONDS = ("none", "jacobi", "ip", "mg")
 
 __all__ = [
     "AIR",
@@ -208,7 +208,7 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     computing instead of meanwhile.
 
     ``device="gpu"`` iterates on the GPU (:mod:`fieldray.gpu`) in float32
-    with ``precond`` ``none``, ``jacobi`` or ``ip``: the CPU's float32
+    with ``precond`` ``none``, ``jacobi``, ``ip`` or ``mg``: the CPU's float32
     iterates to rounding, with the same float64 true-residual check before
     convergence is reported; domains with floating regions stay on the
     CPU. ``device="auto"`` takes the GPU where one exists and the solve can

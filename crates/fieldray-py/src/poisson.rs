@@ -2,6 +2,7 @@
 //! preconditioners and the solver.
 
 use crate::kernel::{make_pool, run_kernel, to_pyerr};
+use fieldray::gpu::pcg::GpuPrecond;
 use fieldray::poisson::kernels::Fused;
 use fieldray::poisson::{
     self, kernels, multigrid, BlockSsor, Domain, Identity, IncompletePoisson, Jacobi, Multigrid,
@@ -400,12 +401,10 @@ impl PyDomain {
                 )))
             }
         };
-        if gpu {
-            fused_kind(precond).map_err(|_| {
-                PyValueError::new_err(format!(
-                    "precond: the GPU solver takes none, jacobi or ip, got {precond:?}"
-                ))
-            })?;
+        if gpu && !matches!(precond, "none" | "jacobi" | "ip" | "mg") {
+            return Err(PyValueError::new_err(format!(
+                "precond: the GPU solver takes none, jacobi, ip or mg, got {precond:?}"
+            )));
         }
         let n = self.inner.len();
         let b = flat(&b, n, "b")?.to_vec();
@@ -505,9 +504,12 @@ fn run_solve<T: Real>(
             )?,
             None => {
                 let kind = match args.name {
-                    "none" => Fused::Identity,
-                    "jacobi" => Fused::Jacobi,
-                    _ => Fused::IncompletePoisson,
+                    "none" => GpuPrecond::Stencil(Fused::Identity),
+                    "jacobi" => GpuPrecond::Stencil(Fused::Jacobi),
+                    "mg" => GpuPrecond::Multigrid {
+                        sweeps: args.sweeps,
+                    },
+                    _ => GpuPrecond::Stencil(Fused::IncompletePoisson),
                 };
                 let (x, info) = fieldray::gpu::pcg::solve(
                     dom,

@@ -193,6 +193,54 @@ impl Gpu {
         Ok(())
     }
 
+    /// A storage buffer holding `data` (at least 4 bytes), with `extra`
+    /// usages; inside [`Self::checked`].
+    pub(crate) fn storage(
+        &self,
+        label: &str,
+        data: &[u8],
+        extra: wgpu::BufferUsages,
+    ) -> wgpu::Buffer {
+        let b = self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size: data.len().max(4) as u64,
+            usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_DST | extra,
+            mapped_at_creation: false,
+        });
+        self.queue.write_buffer(&b, 0, data);
+        b
+    }
+
+    /// One compute pipeline per entry point of the WGSL `source`, each
+    /// with the layout derived from what it uses; inside [`Self::checked`].
+    pub(crate) fn entry_points(
+        &self,
+        label: &str,
+        source: &str,
+        entries: &[&str],
+    ) -> Vec<wgpu::ComputePipeline> {
+        let module = self
+            .device
+            .create_shader_module(wgpu::ShaderModuleDescriptor {
+                label: Some(label),
+                source: wgpu::ShaderSource::Wgsl(source.into()),
+            });
+        entries
+            .iter()
+            .map(|&entry| {
+                self.device
+                    .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                        label: Some(entry),
+                        layout: None,
+                        module: &module,
+                        entry_point: Some(entry),
+                        compilation_options: Default::default(),
+                        cache: None,
+                    })
+            })
+            .collect()
+    }
+
     /// Wait for the queue, then copy `bytes` bytes of `src` from `offset`
     /// back.
     pub(crate) fn read_back(&self, src: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {

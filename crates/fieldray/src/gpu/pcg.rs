@@ -5,6 +5,7 @@
 //! device and across workgroups in f64 here; the true residual is checked
 //! in f64 before convergence is reported, as on the CPU.
 
+use super::mg::{coefficients, packed_codes, GpuMultigrid};
 use super::volume::as_bytes;
 use super::Gpu;
 use crate::cancel::Cancel;
@@ -15,10 +16,18 @@ use crate::{Error, Result};
 use std::sync::Arc;
 
 const SHADER: &str = include_str!("pcg.wgsl");
-const WG: usize = 256;
 
 /// The passes of one iteration.
-const PASSES: [&str; 4] = ["direction", "matvec", "update", "precondition"];
+const PASSES: [&str; 5] = ["direction", "matvec", "update", "precondition", "dot_rh"];
+
+/// A preconditioner the GPU solver applies.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum GpuPrecond {
+    /// None, Jacobi or incomplete Poisson: one stencil pass.
+    Stencil(Fused),
+    /// The multigrid V-cycle with this many smoothing sweeps.
+    Multigrid { sweeps: usize },
+}
 
 struct Device {
     gpu: Arc<Gpu>,
@@ -33,17 +42,16 @@ struct Device {
     /// Workgroups along x and y of each dispatch, and their product.
     groups: (u32, u32, usize),
     params: [u8; 64],
+    /// Replaces the stencil pass where the preconditioner is multigrid.
+    mg: Option<GpuMultigrid>,
 }
 
 impl Device {
-    fn new(dom: &Domain, kind: Fused, x: &[f32], r: &[f32]) -> Result<Self> {
+    fn new(dom: &Domain, pc: GpuPrecond, x: &[f32], r: &[f32]) -> Result<Self> {
         let gpu = Gpu::shared()?;
         let n = dom.len();
-        let total = n.div_ceil(WG);
-        let max = gpu.limits().max_compute_workgroups_per_dimension as usize;
-        let gx = total.min(max);
-        let gy = total.div_ceil(gx);
-        let groups = (gx as u32, gy as u32, gx * gy);
+        let (gx, gy) = super::mg::groups(&gpu, n);
+        let groups = (gx, gy, (gx * gy) as usize);
         let bytes = (n * 4) as u64;
         let limits = gpu.limits();
         let largest = limits
@@ -56,19 +64,15 @@ impl Device {
                 gpu.info.name
             )));
         }
-        let mut codes = vec![0u32; n.div_ceil(4)];
-        for (c, &k) in dom.codes.iter().enumerate() {
-            codes[c / 4] |= (k as u32) << ((c % 4) * 8);
-        }
+        let codes = packed_codes(dom);
+        let coeff = coefficients(dom);
         let tb = dom.tables::<f32>();
-        let coeff: Vec<[f32; 4]> = (0..256)
-            .map(|k| [tb.diag[k], tb.inv[k], tb.mask[k], 0.0])
-            .collect();
         let mut params = [0u8; 64];
-        let pc = match kind {
-            Fused::Identity => 0u32,
-            Fused::Jacobi => 1,
-            Fused::IncompletePoisson => 2,
+        let kind = match pc {
+            GpuPrecond::Stencil(Fused::Identity) => 0u32,
+            GpuPrecond::Stencil(Fused::Jacobi) => 1,
+            GpuPrecond::Stencil(Fused::IncompletePoisson) => 2,
+            GpuPrecond::Multigrid { .. } => 3,
         };
         let [nx, ny, nz] = dom.dims;
         let words: [u32; 8] = [
@@ -77,7 +81,7 @@ impl Device {
             nz as u32,
             n as u32,
             groups.0,
-            pc,
+            kind,
             groups.2 as u32,
             0,
         ];
@@ -90,16 +94,7 @@ impl Device {
         let dev = &gpu.device;
         let (uniform, xb, rb, partial, bind, pipelines) = gpu.checked("pcg", || {
             use wgpu::BufferUsages as U;
-            let storage = |label, data: &[u8], extra: U| {
-                let b = dev.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some(label),
-                    size: data.len().max(4) as u64,
-                    usage: U::STORAGE | U::COPY_DST | extra,
-                    mapped_at_creation: false,
-                });
-                gpu.queue.write_buffer(&b, 0, data);
-                b
-            };
+            let storage = |label, data: &[u8], extra: U| gpu.storage(label, data, extra);
             let zeros = vec![0u8; n * 4];
             let uniform = dev.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("pcg params"),
@@ -116,23 +111,7 @@ impl Device {
             let db = storage("d", &zeros, U::empty());
             let tb = storage("t", &zeros, U::empty());
             let partial = storage("partial sums", &vec![0u8; 3 * groups.2 * 4], U::COPY_SRC);
-            let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some("pcg"),
-                source: wgpu::ShaderSource::Wgsl(SHADER.into()),
-            });
-            let pipelines: Vec<wgpu::ComputePipeline> = PASSES
-                .iter()
-                .map(|&entry| {
-                    dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                        label: Some(entry),
-                        layout: None,
-                        module: &module,
-                        entry_point: Some(entry),
-                        compilation_options: Default::default(),
-                        cache: None,
-                    })
-                })
-                .collect();
+            let pipelines = gpu.entry_points("pcg", SHADER, &PASSES);
             (
                 uniform,
                 xb,
@@ -154,11 +133,12 @@ impl Device {
             (7, tb),
             (8, &partial),
         ];
-        let used: [&[u32]; 4] = [
+        let used: [&[u32]; 5] = [
             &[0, 5, 6],
             &[0, 1, 2, 6, 7, 8],
             &[0, 3, 4, 6, 7, 8],
             &[0, 1, 2, 4, 5, 8],
+            &[0, 4, 5, 8],
         ];
         let binds = gpu.checked("pcg bind groups", || {
             pipelines
@@ -181,7 +161,14 @@ impl Device {
                 })
                 .collect::<Vec<_>>()
         })?;
+        let mg = match pc {
+            GpuPrecond::Multigrid { sweeps } => {
+                Some(GpuMultigrid::new(&gpu, dom, sweeps, &rb, hb)?)
+            }
+            GpuPrecond::Stencil(_) => None,
+        };
         Ok(Self {
+            mg,
             gpu: gpu.clone(),
             uniform,
             x: xb,
@@ -214,6 +201,14 @@ impl Device {
             {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
                 for &p in passes {
+                    // A V-cycle takes the stencil's place, then r·h apart.
+                    let p = match (&self.mg, p) {
+                        (Some(mg), PRECONDITION) => {
+                            mg.record(&mut pass, 0);
+                            DOT_RH
+                        }
+                        _ => p,
+                    };
                     pass.set_pipeline(&self.pipelines[p]);
                     pass.set_bind_group(0, &self.binds[p], &[]);
                     pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
@@ -263,15 +258,16 @@ const DIRECTION: usize = 0;
 const MATVEC: usize = 1;
 const UPDATE: usize = 2;
 const PRECONDITION: usize = 3;
+const DOT_RH: usize = 4;
 
 /// Solve `A x = b` (see [`crate::poisson::solve`]) in float32 on the GPU
-/// with the stencil preconditioner `kind`. Domains with floating regions
+/// with the preconditioner `pc`. Domains with floating regions
 /// (no Dirichlet contact) need the CPU's zero-mean projection.
 pub fn solve(
     dom: &Domain,
     b: &[f64],
     x0: Option<&[f64]>,
-    kind: Fused,
+    pc: GpuPrecond,
     opts: &SolveOptions,
     progress: &mut dyn FnMut(usize, f64) -> bool,
     cancel: &Cancel,
@@ -291,7 +287,7 @@ pub fn solve(
     let tol = info.tolerance;
     let n = dom.len();
     let r0: Vec<f32> = st.r64.iter().map(|&v| v as f32).collect();
-    let mut g = Device::new(dom, kind, &st.x, &r0)?;
+    let mut g = Device::new(dom, pc, &st.x, &r0)?;
     let mut x: Vec<f32>;
     'restart: loop {
         let mut rho = g.run(&[PRECONDITION], 0.0, 0.0, &[2])?[0];
@@ -341,7 +337,8 @@ pub fn solve(
 mod tests {
     use super::*;
     use crate::poisson::{
-        self, Identity, IncompletePoisson, Jacobi, Outside, Preconditioner, AIR, FLUID, SOLID,
+        self, Identity, IncompletePoisson, Jacobi, Multigrid, Outside, Preconditioner, AIR, FLUID,
+        SOLID,
     };
 
     /// A box of fluid with a solid obstacle, air on one face, unequal
@@ -382,10 +379,15 @@ mod tests {
                 rtol: 1e-5,
                 ..Default::default()
             };
-            let pcs: [(Fused, &dyn Preconditioner<f32>); 3] = [
-                (Fused::Identity, &Identity),
-                (Fused::Jacobi, &Jacobi),
-                (Fused::IncompletePoisson, &IncompletePoisson),
+            let mg = Multigrid::<f32>::new(&dom, 2).unwrap();
+            let pcs: [(GpuPrecond, &dyn Preconditioner<f32>); 4] = [
+                (GpuPrecond::Stencil(Fused::Identity), &Identity),
+                (GpuPrecond::Stencil(Fused::Jacobi), &Jacobi),
+                (
+                    GpuPrecond::Stencil(Fused::IncompletePoisson),
+                    &IncompletePoisson,
+                ),
+                (GpuPrecond::Multigrid { sweeps: 2 }, &mg),
             ];
             for (kind, pc) in pcs {
                 let cancel = Cancel::new();

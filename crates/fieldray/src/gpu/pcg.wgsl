@@ -179,3 +179,15 @@ fn precondition(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_inde
     }
     reduce(wg, lid, rh, 2u);
 }
+
+// Partial sums of r·h (after a preconditioner that is not a stencil: the
+// multigrid V-cycle).
+@compute @workgroup_size(256)
+fn dot_rh(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid: u32) {
+    let c = cell(wg, lid);
+    var rh = 0.0;
+    if (c < P.dims.w) {
+        rh = r[c] * h[c];
+    }
+    reduce(wg, lid, rh, 2u);
+}

@@ -169,18 +169,8 @@ impl GpuProjector {
             });
             gpu.queue.write_buffer(&frames_b, 0, as_bytes(&frames));
             let pipeline = |label, pass: &str| {
-                let module = dev.create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(label),
-                    source: wgpu::ShaderSource::Wgsl(COMMON.replace("//PASS//", pass).into()),
-                });
-                dev.create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                    label: Some(label),
-                    layout: None,
-                    module: &module,
-                    entry_point: Some("main"),
-                    compilation_options: Default::default(),
-                    cache: None,
-                })
+                let source = COMMON.replace("//PASS//", pass);
+                gpu.entry_points(label, &source, &["main"]).remove(0)
             };
             (
                 uniform,

@@ -83,6 +83,25 @@ struct Scratch<T> {
     r: Vec<Vec<T>>,
 }
 
+/// A level of [`Multigrid::hierarchy`]: per axis, for each coarse index up
+/// to four (fine index, weight) pairs of the restriction, for each fine
+/// index two (coarse index, weight) pairs of the prolongation.
+#[cfg_attr(not(feature = "gpu"), allow(dead_code))]
+pub(crate) struct HierarchyLevel<'a> {
+    pub dom: &'a Domain,
+    pub restrict: [Vec<[(usize, f64); 4]>; 3],
+    pub prolong: [Vec<[(usize, f64); 2]>; 3],
+    pub scale: f64,
+}
+
+#[cfg_attr(not(feature = "gpu"), allow(dead_code))]
+pub(crate) struct Hierarchy<'a> {
+    pub levels: Vec<HierarchyLevel<'a>>,
+    pub coarsest: &'a Domain,
+    pub sweeps: usize,
+    pub coarse_sweeps: usize,
+}
+
 /// The V-cycle preconditioner.
 pub struct Multigrid<T: Real> {
     levels: Vec<Level>,
@@ -197,6 +216,29 @@ impl<T: Real> Multigrid<T> {
                 r: alloc(),
             }),
         })
+    }
+
+    /// The hierarchy as plain data (what the GPU's V-cycle takes): per
+    /// level above the coarsest its domain, its transfer weights to the
+    /// next coarser level and the restriction's scale; the coarsest
+    /// domain; the smoothing sweeps per level and on the coarsest.
+    #[cfg_attr(not(feature = "gpu"), allow(dead_code))]
+    pub(crate) fn hierarchy(&self) -> Hierarchy<'_> {
+        Hierarchy {
+            levels: self
+                .levels
+                .iter()
+                .map(|l| HierarchyLevel {
+                    dom: &l.dom,
+                    restrict: [0, 1, 2].map(|a| l.maps[a].restrict.clone()),
+                    prolong: [0, 1, 2].map(|a| l.maps[a].prolong.clone()),
+                    scale: l.scale,
+                })
+                .collect(),
+            coarsest: &self.coarsest,
+            sweeps: self.sweeps,
+            coarse_sweeps: self.coarse_sweeps,
+        }
     }
 
     /// Number of grids, the finest included.
