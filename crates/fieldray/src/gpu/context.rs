@@ -245,12 +245,7 @@ impl Gpu {
     /// back.
     pub(crate) fn read_back(&self, src: &wgpu::Buffer, offset: u64, bytes: u64) -> Result<Vec<u8>> {
         let staging = self.checked("read-back", || {
-            let staging = self.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("read-back"),
-                size: bytes,
-                usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
+            let staging = self.staging(bytes);
             let mut enc = self
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
@@ -258,16 +253,43 @@ impl Gpu {
             self.queue.submit([enc.finish()]);
             staging
         })?;
-        let slice = staging.slice(..);
+        self.map_read(&staging, bytes)
+    }
+
+    /// A `MAP_READ` buffer for [`Self::map_read`].
+    pub(crate) fn staging(&self, bytes: u64) -> wgpu::Buffer {
+        self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some("read-back"),
+            size: bytes,
+            usage: wgpu::BufferUsages::MAP_READ | wgpu::BufferUsages::COPY_DST,
+            mapped_at_creation: false,
+        })
+    }
+
+    /// Wait for the queue, then the first `bytes` of the `MAP_READ`
+    /// buffer `staging` (which the submitted work filled).
+    pub(crate) fn map_read(&self, staging: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+        let slice = staging.slice(..bytes);
         let done = Arc::new(Mutex::new(None));
         let d = done.clone();
         slice.map_async(wgpu::MapMode::Read, move |r| {
             *d.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
         });
-        self.device
-            .poll(wgpu::PollType::wait_indefinitely())
-            .map_err(|e| Error::Device(format!("read-back: waiting for the GPU failed: {e}")))?;
-        let status = done.lock().unwrap_or_else(|p| p.into_inner()).take();
+        // Another thread's poll may be the one that runs this callback, a
+        // moment after our own poll returned: wait for it.
+        let start = std::time::Instant::now();
+        let status = loop {
+            self.device
+                .poll(wgpu::PollType::wait_indefinitely())
+                .map_err(|e| {
+                    Error::Device(format!("read-back: waiting for the GPU failed: {e}"))
+                })?;
+            let status = done.lock().unwrap_or_else(|p| p.into_inner()).take();
+            if status.is_some() || start.elapsed() > std::time::Duration::from_secs(60) {
+                break status;
+            }
+            std::thread::sleep(std::time::Duration::from_micros(200));
+        };
         match status {
             Some(Ok(())) => {}
             Some(Err(e)) => return Err(Error::Device(format!("read-back: {e}"))),

@@ -109,6 +109,16 @@ pub(crate) struct EaCaches {
     /// Compiled on first use: by the texture unit's filter, and exact.
     hardware: Option<wgpu::ComputePipeline>,
     exact: Option<wgpu::ComputePipeline>,
+    /// The last frame's uniform, pixel and read-back buffers, kept for the
+    /// next frame of as many bytes (an interactive loop allocates nothing).
+    frame: Option<FrameBuffers>,
+}
+
+struct FrameBuffers {
+    bytes: u64,
+    uniform: wgpu::Buffer,
+    pixels: wgpu::Buffer,
+    staging: wgpu::Buffer,
 }
 
 impl std::fmt::Debug for EaCaches {
@@ -221,6 +231,7 @@ impl EaCaches {
             layout,
             hardware: None,
             exact: None,
+            frame: None,
         })
     }
 
@@ -348,31 +359,41 @@ impl EaCaches {
             entries,
             block,
         );
-        let out = gpu.checked("render", || {
-            let uniform = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("ea params"),
-                size: params.len() as u64,
-                usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
-                mapped_at_creation: false,
-            });
-            gpu.queue.write_buffer(&uniform, 0, &params);
-            let out = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("pixels"),
-                size: bytes,
-                usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
-                mapped_at_creation: false,
-            });
+        if self.frame.as_ref().is_none_or(|fb| fb.bytes != bytes) {
+            self.frame = None;
+            self.frame = Some(gpu.checked("frame buffers", || FrameBuffers {
+                bytes,
+                uniform: gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("ea params"),
+                    size: params.len() as u64,
+                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
+                pixels: gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("pixels"),
+                    size: bytes,
+                    usage: wgpu::BufferUsages::STORAGE | wgpu::BufferUsages::COPY_SRC,
+                    mapped_at_creation: false,
+                }),
+                staging: gpu.staging(bytes),
+            })?);
+        }
+        let Some(fb) = self.frame.as_ref() else {
+            unreachable!("made above")
+        };
+        gpu.checked("render", || {
+            gpu.queue.write_buffer(&fb.uniform, 0, &params);
             let bind = gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("ea"),
                 layout: &self.layout,
                 entries: &[
-                    entry(0, uniform.as_entire_binding()),
+                    entry(0, fb.uniform.as_entire_binding()),
                     entry(1, wgpu::BindingResource::TextureView(&self.volume.view)),
                     entry(2, wgpu::BindingResource::Sampler(&self.sampler)),
                     entry(3, wgpu::BindingResource::TextureView(table)),
                     entry(4, wgpu::BindingResource::TextureView(normals)),
                     entry(5, wgpu::BindingResource::TextureView(occupancy)),
-                    entry(6, out.as_entire_binding()),
+                    entry(6, fb.pixels.as_entire_binding()),
                 ],
             });
             let mut enc = gpu
@@ -384,10 +405,11 @@ impl EaCaches {
                 pass.set_bind_group(0, &bind, &[]);
                 pass.dispatch_workgroups(rw.div_ceil(8) as u32, rh.div_ceil(8) as u32, 1);
             }
+            // The read-back copy in the same submission.
+            enc.copy_buffer_to_buffer(&fb.pixels, 0, &fb.staging, 0, bytes);
             gpu.queue.submit([enc.finish()]);
-            out
         })?;
-        let raw = gpu.read_back(&out, 0, bytes)?;
+        let raw = gpu.map_read(&fb.staging, bytes)?;
         cancel.check()?;
         Ok(raw
             .chunks_exact(4)
