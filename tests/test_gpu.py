@@ -301,3 +301,18 @@ def test_viewer_frames_on_the_gpu():
     g = ViewArea(vol, "bands", device="gpu").render((40, 32))
     assert cpu[..., 3].max() > 0.3
     assert np.abs(g - cpu).max() < 2e-3
+
+
+@needs_gpu
+def test_gpu_pcg_callback_sees_every_iteration_and_can_stop():
+    from fieldray import poisson
+
+    dom = _poisson_domain((10, 12, 14))
+    b = _rhs(dom.shape)
+    seen = []
+    x, info = poisson.solve(b, dom, dtype=np.float32, device="gpu",
+                            callback=lambda k, res: seen.append((k, res)) or k < 4)
+    assert [k for k, _ in seen] == [1, 2, 3, 4]
+    assert info.iterations == 4 and not info.converged
+    full, finfo = poisson.solve(b, dom, dtype=np.float32, device="gpu")
+    np.testing.assert_array_equal(info.residuals, finfo.residuals[:5])

@@ -481,6 +481,7 @@ fn run_solve<T: Real>(
         };
         let setup = t0.elapsed().as_secs_f64();
         let mut err: Option<PyErr> = None;
+        let watched = callback.is_some();
         let mut progress = |k: usize, res: f64| -> bool {
             let Some(cb) = &callback else { return true };
             Python::attach(|py| match cb.call1(py, (k, res)) {
@@ -511,12 +512,19 @@ fn run_solve<T: Real>(
                     },
                     _ => GpuPrecond::Stencil(Fused::IncompletePoisson),
                 };
+                // A callback may stop at any iteration: one per submission.
+                let batch = if watched {
+                    1
+                } else {
+                    fieldray::gpu::pcg::BATCH
+                };
                 let (x, info) = fieldray::gpu::pcg::solve(
                     dom,
                     b,
                     x0.as_deref(),
                     kind,
                     opts,
+                    batch,
                     &mut progress,
                     cancel,
                 )?;

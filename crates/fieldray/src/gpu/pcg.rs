@@ -1,11 +1,13 @@
-//! PCG (Algorithm 8.1) on the GPU in float32 with a stencil preconditioner
-//! (none, Jacobi, incomplete Poisson): the CPU solver's iteration, passes
-//! and convergence decision ([`crate::poisson::pcg`]), with the vectors on
-//! the device (`pcg.wgsl`). Dot products are summed per workgroup on the
-//! device and across workgroups in f64 here; the true residual is checked
-//! in f64 before convergence is reported, as on the CPU.
+//! PCG (Algorithm 8.1) on the GPU in float32 with the none, Jacobi,
+//! incomplete-Poisson or multigrid preconditioner: the CPU solver's
+//! iteration, passes and convergence decision ([`crate::poisson::pcg`]),
+//! with the vectors and the scalars on the device (`pcg.wgsl`). The host
+//! records `batch` iterations per submission and reads back only the
+//! scalars and the residuals; the device stops updating once the
+//! recursive residual meets the tolerance, so the iterate is that
+//! iteration's. The true residual is then checked in f64, as on the CPU.
 
-use super::mg::{coefficients, packed_codes, GpuMultigrid};
+use super::mg::{coefficients, groups, packed_codes, GpuMultigrid};
 use super::volume::as_bytes;
 use super::Gpu;
 use crate::cancel::Cancel;
@@ -17,8 +19,45 @@ use std::sync::Arc;
 
 const SHADER: &str = include_str!("pcg.wgsl");
 
-/// The passes of one iteration.
-const PASSES: [&str; 5] = ["direction", "matvec", "update", "precondition", "dot_rh"];
+/// The passes (entry points of `pcg.wgsl`).
+const PASSES: [&str; 8] = [
+    "direction",
+    "matvec",
+    "update",
+    "precondition",
+    "dot_rh",
+    "finish_rho",
+    "finish_sigma",
+    "finish_update",
+];
+const DIRECTION: usize = 0;
+const MATVEC: usize = 1;
+const UPDATE: usize = 2;
+const PRECONDITION: usize = 3;
+const DOT_RH: usize = 4;
+const FINISH_RHO: usize = 5;
+const FINISH_SIGMA: usize = 6;
+const FINISH_UPDATE: usize = 7;
+/// The bindings each pass uses (its derived layout).
+const USES: [&[u32]; 8] = [
+    &[0, 5, 6, 9],
+    &[0, 1, 2, 6, 7, 8, 9],
+    &[0, 3, 4, 6, 7, 8, 9],
+    &[0, 1, 2, 4, 5, 8, 9],
+    &[0, 4, 5, 8, 9],
+    &[0, 8, 9],
+    &[0, 8, 9],
+    &[0, 8, 9, 10],
+];
+
+/// The device's solver states (`pcg.wgsl`).
+const RUNNING: u32 = 0;
+const SMALL_RESIDUAL: u32 = 1;
+const BREAKDOWN: u32 = 2;
+/// The residual history's ring (at least the largest batch).
+const HISTORY: usize = 64;
+/// Iterations per submission when nobody watches each one.
+pub const BATCH: usize = 8;
 
 /// A preconditioner the GPU solver applies.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -31,27 +70,33 @@ pub enum GpuPrecond {
 
 struct Device {
     gpu: Arc<Gpu>,
-    uniform: wgpu::Buffer,
     x: wgpu::Buffer,
     r: wgpu::Buffer,
-    partial: wgpu::Buffer,
-    /// Per pass (each entry point's derived layout holds only the
-    /// bindings it uses).
+    scalars: wgpu::Buffer,
+    history: wgpu::Buffer,
+    staging: wgpu::Buffer,
+    /// Per pass.
     binds: Vec<wgpu::BindGroup>,
     pipelines: Vec<wgpu::ComputePipeline>,
-    /// Workgroups along x and y of each dispatch, and their product.
-    groups: (u32, u32, usize),
-    params: [u8; 64],
+    /// Workgroups along x and y of each cell pass.
+    groups: (u32, u32),
     /// Replaces the stencil pass where the preconditioner is multigrid.
     mg: Option<GpuMultigrid>,
 }
 
 impl Device {
-    fn new(dom: &Domain, pc: GpuPrecond, x: &[f32], r: &[f32]) -> Result<Self> {
+    fn new(
+        dom: &Domain,
+        pc: GpuPrecond,
+        x: &[f32],
+        r: &[f32],
+        tol: f64,
+        max_iterations: usize,
+    ) -> Result<Self> {
         let gpu = Gpu::shared()?;
         let n = dom.len();
-        let (gx, gy) = super::mg::groups(&gpu, n);
-        let groups = (gx, gy, (gx * gy) as usize);
+        let (gx, gy) = groups(&gpu, n);
+        let total = (gx * gy) as usize;
         let bytes = (n * 4) as u64;
         let limits = gpu.limits();
         let largest = limits
@@ -64,10 +109,6 @@ impl Device {
                 gpu.info.name
             )));
         }
-        let codes = packed_codes(dom);
-        let coeff = coefficients(dom);
-        let tb = dom.tables::<f32>();
-        let mut params = [0u8; 64];
         let kind = match pc {
             GpuPrecond::Stencil(Fused::Identity) => 0u32,
             GpuPrecond::Stencil(Fused::Jacobi) => 1,
@@ -75,176 +116,162 @@ impl Device {
             GpuPrecond::Multigrid { .. } => 3,
         };
         let [nx, ny, nz] = dom.dims;
-        let words: [u32; 8] = [
-            nx as u32,
-            ny as u32,
-            nz as u32,
-            n as u32,
-            groups.0,
-            kind,
-            groups.2 as u32,
-            0,
-        ];
-        for (i, w) in words.iter().enumerate() {
-            params[i * 4..i * 4 + 4].copy_from_slice(&w.to_le_bytes());
-        }
-        for (i, a) in tb.a.iter().enumerate() {
-            params[32 + i * 4..36 + i * 4].copy_from_slice(&a.to_le_bytes());
-        }
-        let dev = &gpu.device;
-        let (uniform, xb, rb, partial, bind, pipelines) = gpu.checked("pcg", || {
-            use wgpu::BufferUsages as U;
-            let storage = |label, data: &[u8], extra: U| gpu.storage(label, data, extra);
-            let zeros = vec![0u8; n * 4];
-            let uniform = dev.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("pcg params"),
-                size: 64,
-                usage: U::UNIFORM | U::COPY_DST,
-                mapped_at_creation: false,
-            });
-            gpu.queue.write_buffer(&uniform, 0, &params);
-            let codes_b = storage("codes", as_bytes(&codes), U::empty());
-            let coeff_b = storage("coefficients", as_bytes(&coeff), U::empty());
-            let xb = storage("x", as_bytes(x), U::COPY_SRC);
-            let rb = storage("r", as_bytes(r), U::empty());
-            let hb = storage("h", &zeros, U::empty());
-            let db = storage("d", &zeros, U::empty());
-            let tb = storage("t", &zeros, U::empty());
-            let partial = storage("partial sums", &vec![0u8; 3 * groups.2 * 4], U::COPY_SRC);
-            let pipelines = gpu.entry_points("pcg", SHADER, &PASSES);
-            (
-                uniform,
-                xb,
-                rb,
-                partial,
-                [codes_b, coeff_b, hb, db, tb],
-                pipelines,
-            )
-        })?;
-        let [codes_b, coeff_b, hb, db, tb] = &bind;
-        let all: [(u32, &wgpu::Buffer); 9] = [
-            (0, &uniform),
-            (1, codes_b),
-            (2, coeff_b),
-            (3, &xb),
-            (4, &rb),
-            (5, hb),
-            (6, db),
-            (7, tb),
-            (8, &partial),
-        ];
-        let used: [&[u32]; 5] = [
-            &[0, 5, 6],
-            &[0, 1, 2, 6, 7, 8],
-            &[0, 3, 4, 6, 7, 8],
-            &[0, 1, 2, 4, 5, 8],
-            &[0, 4, 5, 8],
-        ];
-        let binds = gpu.checked("pcg bind groups", || {
-            pipelines
-                .iter()
-                .zip(used)
-                .map(|(p, used)| {
-                    let entries: Vec<wgpu::BindGroupEntry> = all
-                        .iter()
-                        .filter(|(b, _)| used.contains(b))
-                        .map(|&(binding, buf)| wgpu::BindGroupEntry {
-                            binding,
-                            resource: buf.as_entire_binding(),
+        let tb = dom.tables::<f32>();
+        let mut params: Vec<u8> = Vec::with_capacity(80);
+        let words = [nx, ny, nz, n, gx as usize, kind as usize, total, 0];
+        words
+            .iter()
+            .for_each(|&w| params.extend((w as u32).to_le_bytes()));
+        tb.a.iter()
+            .chain(&[0.0])
+            .for_each(|a| params.extend(a.to_le_bytes()));
+        [tol as f32, 0.0, 0.0, 0.0]
+            .iter()
+            .for_each(|v| params.extend(v.to_le_bytes()));
+        [max_iterations.min(u32::MAX as usize) as u32, 0, 0, 0]
+            .iter()
+            .for_each(|v| params.extend(v.to_le_bytes()));
+        let (xb, rb, hb, scalars, history, staging, pipelines, binds) =
+            gpu.checked("pcg", || {
+                use wgpu::BufferUsages as U;
+                let storage = |label, data: &[u8], extra: U| gpu.storage(label, data, extra);
+                let zeros = vec![0u8; n * 4];
+                let uniform = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("pcg params"),
+                    size: params.len() as u64,
+                    usage: U::UNIFORM | U::COPY_DST,
+                    mapped_at_creation: false,
+                });
+                gpu.queue.write_buffer(&uniform, 0, &params);
+                let codes = storage("codes", as_bytes(&packed_codes(dom)), U::empty());
+                let coeff = storage("coefficients", as_bytes(&coefficients(dom)), U::empty());
+                let xb = storage("x", as_bytes(x), U::COPY_SRC);
+                let rb = storage("r", as_bytes(r), U::empty());
+                let hb = storage("h", &zeros, U::empty());
+                let db = storage("d", &zeros, U::empty());
+                let tbuf = storage("t", &zeros, U::empty());
+                let partial = storage("partial sums", &vec![0u8; 3 * total * 4], U::empty());
+                let scalars = storage("scalars", &[0u8; 32], U::COPY_SRC);
+                let history = storage("residuals", &[0u8; HISTORY * 4], U::COPY_SRC);
+                let staging = gpu.staging((32 + HISTORY * 4) as u64);
+                let pipelines = gpu.entry_points("pcg", SHADER, &PASSES);
+                let all: [&wgpu::Buffer; 11] = [
+                    &uniform, &codes, &coeff, &xb, &rb, &hb, &db, &tbuf, &partial, &scalars,
+                    &history,
+                ];
+                let binds = pipelines
+                    .iter()
+                    .zip(USES)
+                    .map(|(p, used)| {
+                        let entries: Vec<wgpu::BindGroupEntry> = used
+                            .iter()
+                            .map(|&binding| wgpu::BindGroupEntry {
+                                binding,
+                                resource: all[binding as usize].as_entire_binding(),
+                            })
+                            .collect();
+                        gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                            label: Some("pcg"),
+                            layout: &p.get_bind_group_layout(0),
+                            entries: &entries,
                         })
-                        .collect();
-                    dev.create_bind_group(&wgpu::BindGroupDescriptor {
-                        label: Some("pcg"),
-                        layout: &p.get_bind_group_layout(0),
-                        entries: &entries,
                     })
-                })
-                .collect::<Vec<_>>()
-        })?;
+                    .collect::<Vec<_>>();
+                (xb, rb, hb, scalars, history, staging, pipelines, binds)
+            })?;
         let mg = match pc {
             GpuPrecond::Multigrid { sweeps } => {
-                Some(GpuMultigrid::new(&gpu, dom, sweeps, &rb, hb)?)
+                Some(GpuMultigrid::new(&gpu, dom, sweeps, &rb, &hb)?)
             }
             GpuPrecond::Stencil(_) => None,
         };
         Ok(Self {
-            mg,
-            gpu: gpu.clone(),
-            uniform,
+            gpu,
             x: xb,
             r: rb,
-            partial,
+            scalars,
+            history,
+            staging,
             binds,
             pipelines,
-            groups,
-            params,
+            groups: (gx, gy),
+            mg,
         })
     }
 
-    /// Run `passes` (indices into [`PASSES`]) with `alpha`, `beta`, then
-    /// return the f64 sums of the partial-sum `slots` they filled.
-    fn run(
-        &mut self,
-        passes: &[usize],
-        alpha: f32,
-        beta: f32,
-        slots: &[usize],
-    ) -> Result<Vec<f64>> {
+    fn pass(&self, pass: &mut wgpu::ComputePass<'_>, p: usize) {
+        let p = match (&self.mg, p) {
+            // A V-cycle takes the stencil's place, then r·h apart.
+            (Some(mg), PRECONDITION) => {
+                mg.record(pass, 0);
+                DOT_RH
+            }
+            _ => p,
+        };
+        pass.set_pipeline(&self.pipelines[p]);
+        pass.set_bind_group(0, &self.binds[p], &[]);
+        let finish = matches!(p, FINISH_RHO | FINISH_SIGMA | FINISH_UPDATE);
+        let (gx, gy) = if finish { (1, 1) } else { self.groups };
+        pass.dispatch_workgroups(gx, gy, 1);
+    }
+
+    /// Start (or restart) from the residual `r` after `iterations`:
+    /// h = M⁻¹ r, ρ = r·h, on the device.
+    fn start(&self, r: Option<&[f32]>, iterations: usize) -> Result<()> {
         let gpu = &self.gpu;
-        self.params[48..52].copy_from_slice(&alpha.to_le_bytes());
-        self.params[52..56].copy_from_slice(&beta.to_le_bytes());
-        gpu.checked("pcg iteration", || {
-            gpu.queue.write_buffer(&self.uniform, 0, &self.params);
+        let mut s = [0u8; 32];
+        s[16..20].copy_from_slice(&(iterations as u32).to_le_bytes());
+        gpu.checked("pcg start", || {
+            if let Some(r) = r {
+                gpu.queue.write_buffer(&self.r, 0, as_bytes(r));
+            }
+            gpu.queue.write_buffer(&self.scalars, 0, &s);
             let mut enc = gpu
                 .device
                 .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
             {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
-                for &p in passes {
-                    // A V-cycle takes the stencil's place, then r·h apart.
-                    let p = match (&self.mg, p) {
-                        (Some(mg), PRECONDITION) => {
-                            mg.record(&mut pass, 0);
-                            DOT_RH
-                        }
-                        _ => p,
-                    };
-                    pass.set_pipeline(&self.pipelines[p]);
-                    pass.set_bind_group(0, &self.binds[p], &[]);
-                    pass.dispatch_workgroups(self.groups.0, self.groups.1, 1);
-                }
+                self.pass(&mut pass, PRECONDITION);
+                self.pass(&mut pass, FINISH_RHO);
             }
             gpu.queue.submit([enc.finish()]);
+        })
+    }
+
+    /// Record `batch` iterations and wait for them: the device's state,
+    /// its iteration count and the last `HISTORY` squared residuals.
+    fn iterate(&self, batch: usize) -> Result<(u32, usize, Vec<f32>)> {
+        let gpu = &self.gpu;
+        gpu.checked("pcg iteration", || {
+            let mut enc = gpu
+                .device
+                .create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
+            {
+                let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+                for _ in 0..batch {
+                    for p in [
+                        DIRECTION,
+                        MATVEC,
+                        FINISH_SIGMA,
+                        UPDATE,
+                        PRECONDITION,
+                        FINISH_UPDATE,
+                    ] {
+                        self.pass(&mut pass, p);
+                    }
+                }
+            }
+            enc.copy_buffer_to_buffer(&self.scalars, 0, &self.staging, 0, 32);
+            enc.copy_buffer_to_buffer(&self.history, 0, &self.staging, 32, (HISTORY * 4) as u64);
+            gpu.queue.submit([enc.finish()]);
         })?;
-        let Some((&first, &last)) = slots.first().zip(slots.last()) else {
-            return Ok(Vec::new());
-        };
-        let per = self.groups.2;
-        let raw = gpu.read_back(
-            &self.partial,
-            (first * per * 4) as u64,
-            ((last + 1 - first) * per * 4) as u64,
-        )?;
-        let vals = floats(&raw);
-        Ok(slots
-            .iter()
-            .map(|&s| {
-                vals[(s - first) * per..(s - first + 1) * per]
-                    .iter()
-                    .map(|&v| v as f64)
-                    .sum()
-            })
-            .collect())
+        let raw = floats(&gpu.map_read(&self.staging, (32 + HISTORY * 4) as u64)?);
+        let (iteration, state) = (raw[4].to_bits() as usize, raw[5].to_bits());
+        Ok((state, iteration, raw[8..].to_vec()))
     }
 
     fn read_x(&self, n: usize) -> Result<Vec<f32>> {
         Ok(floats(&self.gpu.read_back(&self.x, 0, (n * 4) as u64)?))
-    }
-
-    fn write_r(&self, r: &[f32]) -> Result<()> {
-        self.gpu.checked("pcg restart", || {
-            self.gpu.queue.write_buffer(&self.r, 0, as_bytes(r))
-        })
     }
 }
 
@@ -254,21 +281,19 @@ fn floats(raw: &[u8]) -> Vec<f32> {
         .collect()
 }
 
-const DIRECTION: usize = 0;
-const MATVEC: usize = 1;
-const UPDATE: usize = 2;
-const PRECONDITION: usize = 3;
-const DOT_RH: usize = 4;
-
 /// Solve `A x = b` (see [`crate::poisson::solve`]) in float32 on the GPU
-/// with the preconditioner `pc`. Domains with floating regions
-/// (no Dirichlet contact) need the CPU's zero-mean projection.
+/// with the preconditioner `pc`, `batch` iterations per submission (1
+/// where `progress` may stop the solve: it then stops at exactly that
+/// iteration; else [`BATCH`]). Domains with floating regions (no Dirichlet
+/// contact) need the CPU's zero-mean projection.
+#[allow(clippy::too_many_arguments)]
 pub fn solve(
     dom: &Domain,
     b: &[f64],
     x0: Option<&[f64]>,
     pc: GpuPrecond,
     opts: &SolveOptions,
+    batch: usize,
     progress: &mut dyn FnMut(usize, f64) -> bool,
     cancel: &Cancel,
 ) -> Result<(Vec<f32>, SolveInfo)> {
@@ -283,49 +308,49 @@ pub fn solve(
                 .into(),
         ));
     }
+    let batch = batch.clamp(1, HISTORY);
     let (b, mut info, mut true_norm) = (st.b, st.info, st.true_norm);
-    let tol = info.tolerance;
     let n = dom.len();
     let r0: Vec<f32> = st.r64.iter().map(|&v| v as f32).collect();
-    let mut g = Device::new(dom, pc, &st.x, &r0)?;
-    let mut x: Vec<f32>;
+    let g = Device::new(dom, pc, &st.x, &r0, info.tolerance, opts.max_iterations)?;
+    let mut restart: Option<Vec<f32>> = None;
     'restart: loop {
-        let mut rho = g.run(&[PRECONDITION], 0.0, 0.0, &[2])?[0];
-        let mut beta = 0.0f32;
+        g.start(restart.as_deref(), info.iterations)?;
         loop {
             cancel.check()?;
             if info.iterations >= opts.max_iterations {
                 info.reason = Reason::MaxIterations;
                 break 'restart;
             }
-            let sigma = g.run(&[DIRECTION, MATVEC], 0.0, beta, &[0])?[0];
-            if !(sigma > 0.0 && sigma.is_finite() && rho.is_finite()) {
-                info.reason = Reason::Breakdown;
-                break 'restart;
-            }
-            let alpha = (rho / sigma) as f32;
-            let sums = g.run(&[UPDATE, PRECONDITION], alpha, beta, &[1, 2])?;
-            let (rr, rho_new) = (sums[0], sums[1]);
-            let res = rr.sqrt();
-            if !record(&mut info, res, progress) {
-                break 'restart;
-            }
-            if res <= tol {
-                x = g.read_x(n)?;
-                match confirm(dom, &b, &x, &mut true_norm, &mut info, opts) {
-                    Ok(()) | Err(None) => break 'restart,
-                    Err(Some(r64)) => {
-                        let r: Vec<f32> = r64.iter().map(|&v| v as f32).collect();
-                        g.write_r(&r)?;
-                        continue 'restart;
-                    }
+            let (state, done, history) = g.iterate(batch)?;
+            while info.iterations < done {
+                let rr = history[(info.iterations + 1) % HISTORY] as f64;
+                if !record(&mut info, rr.sqrt(), progress) {
+                    break 'restart;
                 }
             }
-            beta = (rho_new / rho) as f32;
-            rho = rho_new;
+            match state {
+                RUNNING => {}
+                BREAKDOWN => {
+                    info.reason = Reason::Breakdown;
+                    break 'restart;
+                }
+                SMALL_RESIDUAL => {
+                    let x = g.read_x(n)?;
+                    match confirm(dom, &b, &x, &mut true_norm, &mut info, opts) {
+                        Ok(()) | Err(None) => break 'restart,
+                        Err(Some(r64)) => {
+                            restart = Some(r64.iter().map(|&v| v as f32).collect());
+                            continue 'restart;
+                        }
+                    }
+                }
+                // The iteration limit: the loop's check says so.
+                _ => {}
+            }
         }
     }
-    x = g.read_x(n)?;
+    let x = g.read_x(n)?;
     if info.reason != Reason::Converged {
         true_norm = crate::poisson::kernels::true_residual(dom, &b, &x).1;
     }
@@ -394,8 +419,31 @@ mod tests {
                 let (xc, ic) =
                     poisson::solve::<f32>(&dom, &b, None, pc, &opts, &mut |_, _| true, &cancel)
                         .unwrap();
-                let (xg, ig) =
-                    solve(&dom, &b, None, kind, &opts, &mut |_, _| true, &cancel).unwrap();
+                let (xg, ig) = solve(
+                    &dom,
+                    &b,
+                    None,
+                    kind,
+                    &opts,
+                    BATCH,
+                    &mut |_, _| true,
+                    &cancel,
+                )
+                .unwrap();
+                // One iteration per submission: the same work, bit for bit,
+                // and a callback that stops at iteration 3 stops there.
+                let (x1, i1) =
+                    solve(&dom, &b, None, kind, &opts, 1, &mut |_, _| true, &cancel).unwrap();
+                assert_eq!(
+                    (i1.iterations, &i1.residuals),
+                    (ig.iterations, &ig.residuals)
+                );
+                assert!(x1 == xg, "{kind:?}: batches changed the iterate");
+                let (x3, i3) =
+                    solve(&dom, &b, None, kind, &opts, 1, &mut |k, _| k < 3, &cancel).unwrap();
+                assert_eq!((i3.iterations, i3.reason), (3, Reason::Stopped));
+                assert_eq!(i3.residuals[..], ig.residuals[..4]);
+                assert!(x3 != xg);
                 assert_eq!(ic.reason, Reason::Converged);
                 assert_eq!(ig.reason, ic.reason, "{kind:?}");
                 assert!(

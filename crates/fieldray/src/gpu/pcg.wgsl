@@ -3,12 +3,37 @@
 // of poisson/kernels.rs (same coefficients, indexed by the cell's code),
 // each pass reducing its dot products per workgroup in workgroup memory.
 // Vectors hold zero at every non-FLUID cell, as on the CPU.
+//
+// The scalars (ρ, σ, α, β) stay on the device: one-workgroup `finish_*`
+// passes add the workgroups' sums and take the solver's decisions
+// (breakdown, the recursive residual under the tolerance, the iteration
+// limit), after which every pass leaves the vectors alone. So the host
+// records several iterations per submission and reads back only the
+// scalars and the residual history.
 
 struct Params {
     dims: vec4u,      // nx, ny, nz, cells
     groups: vec4u,    // workgroups along x, preconditioner (0 none, 1 jacobi, 2 ip), workgroups
     a: vec4f,         // 1/h² along x, y, z
-    scalars: vec4f,   // alpha, beta
+    control: vec4f,   // tolerance on ‖r‖
+    limits: vec4u,    // maximum iterations
+}
+
+const RUNNING: u32 = 0u;
+const SMALL_RESIDUAL: u32 = 1u;
+const BREAKDOWN: u32 = 2u;
+const LIMIT: u32 = 3u;
+const HISTORY: u32 = 64u;
+
+struct Scalars {
+    rho: f32,
+    sigma: f32,
+    alpha: f32,
+    beta: f32,
+    iteration: u32,
+    state: u32,
+    pad0: u32,
+    pad1: u32,
 }
 
 // Per code: diagonal, 1/diagonal (FLUID), FLUID mask.
@@ -29,6 +54,9 @@ struct Coeff {
 @group(0) @binding(7) var<storage, read_write> t: array<f32>;
 // Per pass that reduces (matvec, update, precondition): one sum per workgroup.
 @group(0) @binding(8) var<storage, read_write> partial: array<f32>;
+@group(0) @binding(9) var<storage, read_write> S: Scalars;
+// ‖r‖² after iteration k at k % HISTORY.
+@group(0) @binding(10) var<storage, read_write> history: array<f32>;
 
 const WG: u32 = 256u;
 var<workgroup> sums: array<f32, 256>;
@@ -107,8 +135,8 @@ fn code_at(c: u32, off: i32, w: f32) -> u32 {
 @compute @workgroup_size(256)
 fn direction(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid: u32) {
     let c = cell(wg, lid);
-    if (c < P.dims.w) {
-        d[c] = h[c] + P.scalars.y * d[c];
+    if (c < P.dims.w && S.state == RUNNING) {
+        d[c] = h[c] + S.beta * d[c];
     }
 }
 
@@ -117,7 +145,7 @@ fn direction(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) 
 fn matvec(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid: u32) {
     let c = cell(wg, lid);
     var dt = 0.0;
-    if (c < P.dims.w) {
+    if (c < P.dims.w && S.state == RUNNING) {
         let g = geo(c);
         let k = code(c);
         let sy = i32(g.sy);
@@ -137,8 +165,8 @@ fn matvec(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid
 fn update(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid: u32) {
     let c = cell(wg, lid);
     var rr = 0.0;
-    if (c < P.dims.w) {
-        let alpha = P.scalars.x;
+    if (c < P.dims.w && S.state == RUNNING) {
+        let alpha = S.alpha;
         x[c] += alpha * d[c];
         let rc = r[c] - alpha * t[c];
         r[c] = rc;
@@ -153,7 +181,7 @@ fn update(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid
 fn precondition(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid: u32) {
     let c = cell(wg, lid);
     var rh = 0.0;
-    if (c < P.dims.w) {
+    if (c < P.dims.w && S.state == RUNNING) {
         let k = code(c);
         var hc: f32;
         switch P.groups.y {
@@ -186,8 +214,74 @@ fn precondition(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_inde
 fn dot_rh(@builtin(workgroup_id) wg: vec3u, @builtin(local_invocation_index) lid: u32) {
     let c = cell(wg, lid);
     var rh = 0.0;
-    if (c < P.dims.w) {
+    if (c < P.dims.w && S.state == RUNNING) {
         rh = r[c] * h[c];
     }
     reduce(wg, lid, rh, 2u);
+}
+
+// The sum of a pass's workgroup sums (one workgroup adds them all).
+fn total(slot: u32, lid: u32) -> f32 {
+    var s = 0.0;
+    for (var i = lid; i < P.groups.z; i += WG) {
+        s += partial[slot * P.groups.z + i];
+    }
+    sums[lid] = s;
+    workgroupBarrier();
+    for (var k = WG / 2u; k > 0u; k >>= 1u) {
+        if (lid < k) {
+            sums[lid] += sums[lid + k];
+        }
+        workgroupBarrier();
+    }
+    return sums[0];
+}
+
+fn finite(v: f32) -> bool {
+    return abs(v) <= 3.4028235e38;
+}
+
+// ρ = r·h of a fresh start (β = 0: the first direction is h).
+@compute @workgroup_size(256)
+fn finish_rho(@builtin(local_invocation_index) lid: u32) {
+    let rh = total(2u, lid);
+    if (lid == 0u && S.state == RUNNING) {
+        S.rho = rh;
+        S.beta = 0.0;
+    }
+}
+
+// σ = d·A d; α = ρ / σ, or a breakdown.
+@compute @workgroup_size(256)
+fn finish_sigma(@builtin(local_invocation_index) lid: u32) {
+    let sigma = total(0u, lid);
+    if (lid == 0u && S.state == RUNNING) {
+        S.sigma = sigma;
+        if (!(sigma > 0.0 && finite(sigma) && finite(S.rho))) {
+            S.state = BREAKDOWN;
+        } else {
+            S.alpha = S.rho / sigma;
+        }
+    }
+}
+
+// One iteration done: record ‖r‖², stop where it meets the tolerance (the
+// host then checks the true residual) or at the limit, else β = ρ'/ρ.
+@compute @workgroup_size(256)
+fn finish_update(@builtin(local_invocation_index) lid: u32) {
+    let rr = total(1u, lid);
+    let rho_new = total(2u, lid);
+    if (lid == 0u && S.state == RUNNING) {
+        S.iteration += 1u;
+        history[S.iteration % HISTORY] = rr;
+        if (sqrt(rr) <= P.control.x) {
+            S.state = SMALL_RESIDUAL;
+        } else {
+            S.beta = rho_new / S.rho;
+            S.rho = rho_new;
+            if (S.iteration >= P.limits.x) {
+                S.state = LIMIT;
+            }
+        }
+    }
 }
