@@ -202,14 +202,14 @@ def test_gpu_pcg_is_the_cpu_float32_pcg(shape, precond):
 
 
 @needs_gpu
-def test_gpu_pcg_refuses_floating_regions_and_auto_falls_back():
+def test_gpu_pcg_refuses_floating_regions_and_auto_uses_the_cpu():
     from fieldray import poisson
 
     dom = _poisson_domain((8, 9, 10), outside="solid")  # no Dirichlet contact: singular
     b = _rhs(dom.shape)
-    with pytest.raises(gpu.GpuError, match="floating"):
+    with pytest.raises(ValueError, match="domain: 1 region.*floating"):
         poisson.solve(b, dom, dtype=np.float32, device="gpu")
-    with pytest.warns(RuntimeWarning, match="the GPU failed"):
+    with pytest.warns(RuntimeWarning, match="floating regions runs on the CPU"):
         x, info = poisson.solve(b, dom, dtype=np.float32, device="auto")
     assert info.converged
 
@@ -316,3 +316,40 @@ def test_gpu_pcg_callback_sees_every_iteration_and_can_stop():
     assert info.iterations == 4 and not info.converged
     full, finfo = poisson.solve(b, dom, dtype=np.float32, device="gpu")
     np.testing.assert_array_equal(info.residuals, finfo.residuals[:5])
+
+
+
+def test_viewer_state_round_trips_with_a_device():
+    from fieldray.viewer.area import ViewArea
+
+    a = ViewArea(fr.Volume(_ball(8)), "bands", device="cpu")
+    b = ViewArea(fr.Volume(_ball(8)), "bands", device="auto")
+    b.restore(a.state())
+    assert b.device == "auto" and "device" not in a.state().get("options", {})
+
+
+@needs_gpu
+def test_auto_with_more_lights_than_the_gpu_takes_uses_the_cpu():
+    lights = [fr.DirectionalLight((1.0, 0.1 * k, -0.5)) for k in range(9)]
+    r = fr.Renderer(_ball(12), "bands", shading=True, lights=lights)
+    with pytest.warns(RuntimeWarning, match="more than 8 lights"):
+        a = r.render(size=(16, 16), device="auto")
+    np.testing.assert_array_equal(a, r.render(size=(16, 16)))
+
+
+@needs_gpu
+def test_gpu_preintegrated_segments_longer_than_a_block_are_not_skipped():
+    # A narrow band between empty blocks, crossed by 20-voxel segments
+    # whose ends both lie in empty blocks.
+    n = 48
+    x = np.broadcast_to(np.linspace(0.0, 1.0, n, dtype=np.float32), (n, n, n)).copy()
+    tf = fr.TransferFunction([(0.0, 1, 1, 1, 0.0), (0.565, 1, 1, 1, 0.0),
+                              (0.57, 1, 0.5, 0.2, 50.0), (0.575, 1, 1, 1, 0.0),
+                              (1.0, 1, 1, 1, 0.0)])
+    c = (n - 1) / 2
+    cam = fr.Camera((-60.0, c + 0.3, c + 0.2), (c, c, c), up=(0, 0, 1), orthographic=True,
+                    ortho_height=20.0)
+    r = fr.Renderer(x, tf, preintegrated=True, step=20.0)
+    cpu = r.render(cam, (8, 8))
+    assert cpu[..., 3].min() > 0.5
+    np.testing.assert_allclose(r.render(cam, (8, 8), device="gpu"), cpu, atol=2e-3)

@@ -10,6 +10,7 @@ work runs there, else the CPU, saying so in one line (a ``RuntimeWarning``).
 
 from __future__ import annotations
 
+import os
 import warnings
 
 from . import _native
@@ -17,6 +18,12 @@ from . import _native
 GpuError = _native.GpuError
 
 DEVICES = ("cpu", "gpu", "auto")
+#: The most directional lights a GPU frame shades with.
+MAX_LIGHTS = 8
+
+# device="auto" asks for the device once per process (and FIELDRAY_GPU
+# value): a machine without one is not probed again on every frame.
+_probed: dict = {}
 
 __all__ = ["DEVICES", "GpuError", "adapters", "device", "resolve"]
 
@@ -57,9 +64,14 @@ def resolve(device: str, supported: bool = True, what: str = "this work") -> str
     if not supported:
         notice(f"device='auto': {what} runs on the CPU (the GPU backend does not do it)")
         return "cpu"
-    try:
-        _native.gpu_device()
-    except GpuError as e:
-        notice(f"device='auto': no GPU ({e}); running on the CPU")
+    key = os.environ.get("FIELDRAY_GPU", "")
+    if key not in _probed:
+        try:
+            _native.gpu_device()
+            _probed[key] = None
+        except GpuError as e:
+            _probed[key] = str(e)
+    if _probed[key] is not None:
+        notice(f"device='auto': no GPU ({_probed[key]}); running on the CPU")
         return "cpu"
     return "gpu"

@@ -210,8 +210,8 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     ``device="gpu"`` iterates on the GPU (:mod:`fieldray.gpu`) in float32
     with ``precond`` ``none``, ``jacobi``, ``ip`` or ``mg``: the CPU's float32
     iterates to rounding, with the same float64 true-residual check before
-    convergence is reported; domains with floating regions stay on the
-    CPU. ``device="auto"`` takes the GPU where one exists and the solve can
+    convergence is reported; a domain with floating regions is refused
+    (``ValueError``: it needs the CPU's zero-mean projection). ``device="auto"`` takes the GPU where one exists and the solve can
     run there (``dtype=float32``, one of those preconditioners, no
     ``comm``), else the CPU with a one-line notice.
     """
@@ -239,8 +239,10 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
         raise ValueError(f"sweeps: expected 1 to 16 smoothing sweeps, got {sweeps!r}")
     auto = device == "auto"
     if auto:
-        fits = dt == np.float32 and precond in GPU_PRECONDS and comm is None
-        device = gpu.resolve("auto", fits, f"a {dt.name} solve with precond={precond!r}"
+        floating = domain.n_floating > 0
+        fits = dt == np.float32 and precond in GPU_PRECONDS and comm is None and not floating
+        device = gpu.resolve("auto", fits, "a domain with floating regions" if floating else
+                             f"a {dt.name} solve with precond={precond!r}"
                              + (" over ranks" if comm is not None else ""))
     else:
         device = gpu._check(device)
@@ -253,6 +255,10 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
         if precond not in GPU_PRECONDS:
             raise ValueError(f"precond: the GPU solver takes {', '.join(GPU_PRECONDS)}, "
                              f"got {precond!r}")
+        if domain.n_floating > 0:
+            raise ValueError(f"domain: {domain.n_floating} region(s) without Dirichlet "
+                             f"contact (floating) need the zero-mean projection, which the "
+                             f"GPU solver does not do; use device='cpu'")
     if comm is not None:
         from .distributed import poisson as _dist
 

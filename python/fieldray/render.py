@@ -445,8 +445,11 @@ class Renderer:
         auto = o.device == "auto"
         if auto:
             whole = domain is None and own_box is None and own_convex is None
-            o.device = gpu.resolve("auto", o.model == "ea" and whole,
-                                   f"the {o.model!r} model" if whole else "a part of a volume")
+            lights = len(o.lights) <= gpu.MAX_LIGHTS
+            what = (f"the {o.model!r} model" if o.model != "ea" else
+                    "a part of a volume" if not whole else
+                    f"a frame with more than {gpu.MAX_LIGHTS} lights")
+            o.device = gpu.resolve("auto", o.model == "ea" and whole and lights, what)
         frame = self._frame(size, region, o, check_finite, domain)
         frame["own"], frame["own_convex"] = own_box, own_convex
         try:

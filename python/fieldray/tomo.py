@@ -140,7 +140,8 @@ class Projector:
 
     ``device="gpu"`` projects on the GPU (:mod:`fieldray.gpu`) through the
     general 3D path: the CPU's images to float rounding, its adjoint exact to
-    float32 rounding. ``"auto"`` takes the GPU where one exists and the
+    float32 rounding (added by atomics in no fixed order: repeated adjoints
+    differ in the last bits). ``"auto"`` takes the GPU where one exists and the
     views need the 3D path (views exactly around an axis keep the CPU's
     slice fast path), else the CPU with a one-line notice."""
 

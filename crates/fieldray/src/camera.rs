@@ -91,15 +91,15 @@ impl Camera {
         })
     }
 
-    /// The ray through continuous pixel position `(px, py)` of a `w × h`
-    /// image (pixel centres at `+0.5`). Directions are unit length.
-    #[inline]
     /// Half the image plane's height at unit distance (perspective:
     /// `tan(fov / 2)`) or in world units (orthographic).
     pub fn half_height(&self) -> f32 {
         self.half_height
     }
 
+    /// The ray through continuous pixel position `(px, py)` of a `w × h`
+    /// image (pixel centres at `+0.5`). Directions are unit length.
+    #[inline]
     pub fn ray(&self, px: f32, py: f32, w: usize, h: usize) -> Ray {
         let aspect = w as f32 / h as f32;
         let sx = 2.0 * px / w as f32 - 1.0;

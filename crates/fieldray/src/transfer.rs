@@ -296,13 +296,13 @@ impl PreintTable {
         self.length
     }
 
-    /// Table entry for front index `f` and back index `b`.
     /// `(lo, scale, n, data)`: row `f` (front value `lo + f / scale`),
     /// column `b` (back value) at `data[f * n + b]`.
     pub fn raw(&self) -> (f32, f32, usize, &[[f32; 4]]) {
         (self.lo, self.scale, self.n, &self.data)
     }
 
+    /// Table entry for front index `f` and back index `b`.
     pub fn entry(&self, f: usize, b: usize) -> [f32; 4] {
         self.data[f * self.n + b]
     }

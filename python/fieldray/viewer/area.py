@@ -58,8 +58,10 @@ class ViewArea:
     never read here: drags use only the reduced resolution (no coarse
     level) and the clipping box is refused (:meth:`set_clip`)."""
 
-    def __init__(self, volume, tf="bands", renderer=None, **options):
+    def __init__(self, volume, tf="bands", renderer=None, device: str = "cpu", **options):
         self.volume = volume
+        #: Where frames are rendered (not part of the saved view).
+        self.device = device
         self.lock = threading.Lock()  # the state, between the loop and the render thread
         self.render_lock = threading.Lock()  # a Renderer serves one thread at a time
         self.orbit = Orbit()
@@ -262,7 +264,7 @@ class ViewArea:
         :meth:`coarse_renderer`; ignored without one, :attr:`coarse_available`)."""
         with self.lock:
             camera = (orbit or self.orbit).camera(self.volume)
-            opts = dict(self.options)
+            opts = dict(self.options, device=self.device)
             if self.light is not None:
                 opts["lights"] = [self._world_light(camera)]
             tf = self.tf

@@ -269,6 +269,13 @@ impl Gpu {
     /// Wait for the queue, then the first `bytes` of the `MAP_READ`
     /// buffer `staging` (which the submitted work filled).
     pub(crate) fn map_read(&self, staging: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
+        let out = self.map_read_once(staging, bytes);
+        // Unmapped whatever happened, so the buffer serves the next call.
+        staging.unmap();
+        out
+    }
+
+    fn map_read_once(&self, staging: &wgpu::Buffer, bytes: u64) -> Result<Vec<u8>> {
         let slice = staging.slice(..bytes);
         let done = Arc::new(Mutex::new(None));
         let d = done.clone();
@@ -277,7 +284,7 @@ impl Gpu {
         });
         // Another thread's poll may be the one that runs this callback, a
         // moment after our own poll returned: wait for it.
-        let start = std::time::Instant::now();
+        let mut since: Option<std::time::Instant> = None;
         let status = loop {
             self.device
                 .poll(wgpu::PollType::wait_indefinitely())
@@ -285,7 +292,8 @@ impl Gpu {
                     Error::Device(format!("read-back: waiting for the GPU failed: {e}"))
                 })?;
             let status = done.lock().unwrap_or_else(|p| p.into_inner()).take();
-            if status.is_some() || start.elapsed() > std::time::Duration::from_secs(60) {
+            let waited = since.get_or_insert_with(std::time::Instant::now).elapsed();
+            if status.is_some() || waited > std::time::Duration::from_secs(60) {
                 break status;
             }
             std::thread::sleep(std::time::Duration::from_micros(200));
@@ -300,7 +308,6 @@ impl Gpu {
             .get_mapped_range()
             .map_err(|e| Error::Device(format!("read-back: {e}")))?
             .to_vec();
-        staging.unmap();
         Ok(out)
     }
 }

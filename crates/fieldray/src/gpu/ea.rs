@@ -16,37 +16,62 @@ use std::sync::Arc;
 
 const SHADER: &str = include_str!("ea.wgsl");
 
-/// The volume read through the texture unit's trilinear filter.
+/// The volume and its gradient directions read through the texture unit's
+/// trilinear filter.
 const FILTERED: &str = "
 fn value(u: vec3f) -> f32 {
     let n = vec3f(P.dims.xyz);
     let c = clamp(u, vec3f(0.0), n - 1.0);
     return textureSampleLevel(volume, linear, (c + 0.5) / n, 0.0).r * P.hi.w;
+}
+
+// The gradient direction (not renormalized), as NormalVolume::sample.
+fn normal(u: vec3f) -> vec3f {
+    let n = vec3f(P.dims.xyz);
+    let c = clamp(u, vec3f(0.0), n - 1.0);
+    return textureSampleLevel(normals, linear, (c + 0.5) / n, 0.0).xyz;
 }";
 
-/// The volume interpolated by hand (a format the device cannot filter), in
-/// the order of `grid::interpolate_cell`.
+/// The volume and its gradient directions interpolated by hand (exactly,
+/// or a format the device cannot filter), in the order of
+/// `grid::interpolate_cell`.
 const MANUAL: &str = "
-fn value(u: vec3f) -> f32 {
+// The cell of u (clamped to the grid) and the fractions within it.
+fn cell_of(u: vec3f) -> array<vec3f, 2> {
     let n = vec3i(P.dims.xyz);
     let c = clamp(u, vec3f(0.0), vec3f(n - 1));
     let i = min(vec3i(c), n - 2);
-    let a = c - vec3f(i);
-    let v000 = textureLoad(volume, i, 0).r;
-    let v100 = textureLoad(volume, i + vec3i(1, 0, 0), 0).r;
-    let v010 = textureLoad(volume, i + vec3i(0, 1, 0), 0).r;
-    let v110 = textureLoad(volume, i + vec3i(1, 1, 0), 0).r;
-    let v001 = textureLoad(volume, i + vec3i(0, 0, 1), 0).r;
-    let v101 = textureLoad(volume, i + vec3i(1, 0, 1), 0).r;
-    let v011 = textureLoad(volume, i + vec3i(0, 1, 1), 0).r;
-    let v111 = textureLoad(volume, i + vec3i(1, 1, 1), 0).r;
-    let c00 = v000 + a.x * (v100 - v000);
-    let c10 = v010 + a.x * (v110 - v010);
-    let c01 = v001 + a.x * (v101 - v001);
-    let c11 = v011 + a.x * (v111 - v011);
+    return array<vec3f, 2>(vec3f(i), c - vec3f(i));
+}
+
+fn lerp_cell(v: array<vec4f, 8>, a: vec3f) -> vec4f {
+    let c00 = v[0] + a.x * (v[1] - v[0]);
+    let c10 = v[2] + a.x * (v[3] - v[2]);
+    let c01 = v[4] + a.x * (v[5] - v[4]);
+    let c11 = v[6] + a.x * (v[7] - v[6]);
     let c0 = c00 + a.y * (c10 - c00);
     let c1 = c01 + a.y * (c11 - c01);
-    return (c0 + a.z * (c1 - c0)) * P.hi.w;
+    return c0 + a.z * (c1 - c0);
+}
+
+fn value(u: vec3f) -> f32 {
+    let ca = cell_of(u);
+    let i = vec3i(ca[0]);
+    var v: array<vec4f, 8>;
+    for (var k = 0; k < 8; k++) {
+        v[k] = textureLoad(volume, i + vec3i(k & 1, (k >> 1) & 1, k >> 2), 0);
+    }
+    return lerp_cell(v, ca[1]).r * P.hi.w;
+}
+
+fn normal(u: vec3f) -> vec3f {
+    let ca = cell_of(u);
+    let i = vec3i(ca[0]);
+    var v: array<vec4f, 8>;
+    for (var k = 0; k < 8; k++) {
+        v[k] = textureLoad(normals, i + vec3i(k & 1, (k >> 1) & 1, k >> 2), 0);
+    }
+    return lerp_cell(v, ca[1]).xyz;
 }";
 
 /// How segments are classified (the CPU path's tables).
@@ -287,6 +312,14 @@ impl EaCaches {
 
     /// Render `f.region` into premultiplied RGBA, row-major.
     pub(crate) fn render(&mut self, f: &EaFrame, cancel: &Cancel) -> Result<Vec<f32>> {
+        let out = self.render_once(f, cancel);
+        if out.is_err() {
+            self.frame = None; // (made again for the next frame)
+        }
+        out
+    }
+
+    fn render_once(&mut self, f: &EaFrame, cancel: &Cancel) -> Result<Vec<f32>> {
         cancel.check()?;
         self.pipeline(f.exact)?;
         let gpu = self.gpu.clone();
@@ -299,8 +332,9 @@ impl EaCaches {
             .min(limits.max_buffer_size);
         if bytes > max {
             return Err(Error::Device(format!(
-                "region: {rw}x{rh} pixels ({bytes} bytes) exceed the GPU's largest buffer \
-                 ({max} bytes, {}); render it in parts with region=, or use device=\"cpu\"",
+                "size: a {rw}x{rh}-pixel frame ({bytes} bytes) exceeds the GPU's largest \
+                 buffer ({max} bytes, {}); render it in parts with region=, or use \
+                 device=\"cpu\"",
                 gpu.info.name
             )));
         }

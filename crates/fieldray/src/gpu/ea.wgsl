@@ -3,7 +3,8 @@
 // compositing (render/ea.rs), per-step table or pre-integration
 // (transfer.rs) and Blinn–Phong (render/shading.rs), in float32. Blocks the
 // occupancy texture marks empty are leapt over; only segments that add
-// nothing are skipped, so the image does not change.
+// nothing are skipped (a pre-integrated one only where every block its
+// front and back span is empty), so the image does not change.
 
 struct Params {
     eye: vec4f,       // w: half height of the image plane
@@ -48,12 +49,6 @@ fn pcg_hash(v: u32) -> u32 {
 
 //SAMPLE//
 
-// The gradient direction (not renormalized), as NormalVolume::sample.
-fn normal(u: vec3f) -> vec3f {
-    let n = vec3f(P.dims.xyz);
-    let c = clamp(u, vec3f(0.0), n - 1.0);
-    return textureSampleLevel(normals, linear, (c + 0.5) / n, 0.0).xyz;
-}
 
 // StepLut::lookup: linear between entries, clamped at both ends.
 fn step_entry(s: f32) -> vec4f {
@@ -126,6 +121,27 @@ fn block_of(u: vec3f) -> vec3i {
     let n = vec3i(P.dims.xyz);
     let cell = clamp(vec3i(floor(u)), vec3i(0), n - 2);
     return cell / i32(P.blocks.x);
+}
+
+// Whether a pre-integrated segment from block b0 to block b1 adds nothing:
+// every block of their bounding box is empty (a segment spanning more than
+// two blocks along an axis is always taken).
+fn empty_between(b0: vec3i, b1: vec3i) -> bool {
+    let lo = min(b0, b1);
+    let hi = max(b0, b1);
+    if (any(hi - lo > vec3i(1))) {
+        return false;
+    }
+    for (var z = lo.z; z <= hi.z; z++) {
+        for (var y = lo.y; y <= hi.y; y++) {
+            for (var x = lo.x; x <= hi.x; x++) {
+                if (textureLoad(occupancy, vec3i(x, y, z), 0).r == 0u) {
+                    return false;
+                }
+            }
+        }
+    }
+    return true;
 }
 
 @compute @workgroup_size(8, 8)
@@ -214,10 +230,7 @@ fn main(@builtin(global_invocation_id) gid: vec3u) {
         if ((flags & SKIP) != 0u) {
             let b = block_of(u);
             let dist = i32(textureLoad(occupancy, b, 0).r);
-            // A segment adds nothing where its front block is empty (and,
-            // pre-integrated, its back block too).
-            let empty_back = !preint || textureLoad(occupancy, block_of(ub), 0).r > 0u;
-            if (dist > 0 && empty_back) {
+            if (dist > 0 && (!preint || empty_between(b, block_of(ub)))) {
                 // Every block within L∞ distance dist - 1 is empty: leap to
                 // the segment where the ray leaves that cube of blocks.
                 let bs = f32(P.blocks.x);

@@ -3,7 +3,7 @@
 // residual, the restriction (separable, scaled transpose of the
 // prolongation) and the prolongation (cell-centred trilinear), on the
 // level this bind group holds and the next coarser one. The host records a
-// whole cycle into one command buffer.
+// whole cycle into the command buffer of the PCG iterations it serves.
 
 struct Level {
     fine: vec4u,     // cells along x, y, z; cells

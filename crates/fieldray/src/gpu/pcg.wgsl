@@ -13,7 +13,7 @@
 
 struct Params {
     dims: vec4u,      // nx, ny, nz, cells
-    groups: vec4u,    // workgroups along x, preconditioner (0 none, 1 jacobi, 2 ip), workgroups
+    groups: vec4u,    // workgroups along x, preconditioner (0 none, 1 jacobi, 2 ip, 3 multigrid: dot_rh after the V-cycle), workgroups
     a: vec4f,         // 1/h² along x, y, z
     control: vec4f,   // tolerance on ‖r‖
     limits: vec4u,    // maximum iterations
@@ -70,7 +70,7 @@ fn cell(wg: vec3u, lid: u32) -> u32 {
 }
 
 // Sum v over the workgroup; thread 0 stores it in the pass's slot for the
-// host, which adds the workgroups' sums in float64.
+// finish_* passes, which add the workgroups' sums on the device.
 fn reduce(wg: vec3u, lid: u32, v: f32, slot: u32) {
     sums[lid] = v;
     workgroupBarrier();
@@ -237,8 +237,9 @@ fn total(slot: u32, lid: u32) -> f32 {
     return sums[0];
 }
 
+// (By the bits: WGSL does not promise IEEE comparisons with NaN or inf.)
 fn finite(v: f32) -> bool {
-    return abs(v) <= 3.4028235e38;
+    return (bitcast<u32>(v) & 0x7f800000u) != 0x7f800000u;
 }
 
 // ρ = r·h of a fresh start (β = 0: the first direction is h).
@@ -257,7 +258,7 @@ fn finish_sigma(@builtin(local_invocation_index) lid: u32) {
     let sigma = total(0u, lid);
     if (lid == 0u && S.state == RUNNING) {
         S.sigma = sigma;
-        if (!(sigma > 0.0 && finite(sigma) && finite(S.rho))) {
+        if (!(finite(sigma) && finite(S.rho) && sigma > 0.0)) {
             S.state = BREAKDOWN;
         } else {
             S.alpha = S.rho / sigma;

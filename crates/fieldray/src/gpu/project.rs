@@ -135,6 +135,30 @@ impl GpuProjector {
     pub fn new(p: &Projector) -> Result<Self> {
         let gpu = Gpu::shared()?;
         let g = p.geometry();
+        // Refused here rather than on the first projection, so that
+        // device="auto" falls back when the projector is made.
+        let limits = gpu.limits();
+        let views = g.frames.len();
+        if views > limits.max_compute_workgroups_per_dimension as usize {
+            return Err(Error::Device(format!(
+                "views: {views} views exceed the {} one GPU dispatch takes ({}); use \
+                 device=\"cpu\"",
+                limits.max_compute_workgroups_per_dimension, gpu.info.name
+            )));
+        }
+        let largest = limits
+            .max_storage_buffer_binding_size
+            .min(limits.max_buffer_size) as usize;
+        let volume = g.dims.iter().product::<usize>() * 4;
+        let images = views * g.image[0] * g.image[1] * 4;
+        if volume.max(images) > largest {
+            return Err(Error::Device(format!(
+                "volume_shape/image_shape: {} bytes exceed the GPU's largest buffer ({largest} \
+                 bytes, {}); use device=\"cpu\"",
+                volume.max(images),
+                gpu.info.name
+            )));
+        }
         let mut params = Vec::with_capacity(112);
         let mut ints = |v: [i32; 4]| v.iter().for_each(|x| params.extend(x.to_le_bytes()));
         let i = |v: usize| v as i32;
@@ -242,8 +266,9 @@ impl GpuProjector {
         let big = (input.len().max(out_len) * 4) as u64;
         if big > largest {
             return Err(Error::Device(format!(
-                "x: {big} bytes exceed the GPU's largest buffer ({largest} bytes, {}); \
+                "{}: {big} bytes exceed the GPU's largest buffer ({largest} bytes, {}); \
                  use device=\"cpu\"",
+                if forward { "x" } else { "b" },
                 gpu.info.name
             )));
         }

@@ -21,8 +21,8 @@ pub(crate) fn check_dims(gpu: &Gpu, dims: [usize; 3], what: &str) -> Result<()> 
     let max = gpu.limits().max_texture_dimension_3d as usize;
     if dims.iter().any(|&n| n > max) {
         return Err(Error::Device(format!(
-            "{what}: {dims:?} samples exceed the GPU's 3D texture limit of {max} per axis \
-             ({}); use device=\"cpu\" (or \"auto\", which falls back)",
+            "{what}: {dims:?} samples along (x, y, z) exceed the GPU's 3D texture limit of \
+             {max} per axis ({}); use device=\"cpu\" (or \"auto\", which falls back)",
             gpu.info.name
         )));
     }
