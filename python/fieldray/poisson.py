@@ -211,9 +211,10 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     with ``precond`` ``none``, ``jacobi``, ``ip`` or ``mg``: the CPU's float32
     iterates to rounding, with the same float64 true-residual check before
     convergence is reported; a domain with floating regions is refused
-    (``ValueError``: it needs the CPU's zero-mean projection). ``device="auto"`` takes the GPU where one exists and the solve can
-    run there (``dtype=float32``, one of those preconditioners, no
-    ``comm``), else the CPU with a one-line notice.
+    (``ValueError``: it needs the CPU's zero-mean projection).
+    ``device="auto"`` takes the GPU where one exists and the solve can run
+    there (``dtype=float32``, one of those preconditioners, no ``comm``, no
+    floating regions), else the CPU with a one-line notice.
     """
     if not isinstance(domain, Domain):
         raise TypeError(f"domain: expected a fieldray.poisson.Domain, got {type(domain).__name__}")
