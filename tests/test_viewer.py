@@ -459,7 +459,7 @@ def test_flow_page_steers_the_running_simulation(flow_server):
         assert status()["steps"] == n + 1
         b.close()
     code, mp4 = get(f"{base}/fieldray/flow/record?token={tok}")
-    assert code == 200 and mp4[4:8] == b"ftyp"
+    assert code == 200 and mp4[4:8] == b"ftyp", mp4[:300]
 
 
 def test_touch_gestures_zoom_and_pan():

@@ -510,7 +510,14 @@ fn run_solve<T: Real>(
                     "mg" => GpuPrecond::Multigrid {
                         sweeps: args.sweeps,
                     },
-                    _ => GpuPrecond::Stencil(Fused::IncompletePoisson),
+                    "ip" => GpuPrecond::Stencil(Fused::IncompletePoisson),
+                    other => {
+                        return Err(fieldray::Error::Value {
+                            arg: "precond",
+                            expected: "none, jacobi, ip or mg on the GPU".into(),
+                            got: other.into(),
+                        })
+                    }
                 };
                 // A callback may stop at any iteration: one per submission.
                 let batch = if watched {

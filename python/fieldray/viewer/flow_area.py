@@ -217,9 +217,11 @@ class FlowArea:
         values = None if self.overlay == "pressure" else self._ftle_field()
         kind = self.overlay if values is not None else "pressure"
         with self.lock:
-            rgb = flow.render_field(self.sim, kind, values=values,
-                                    scale=1 if self.playing else 2)
-        self.recorded.append(rgb if self.playing else rgb[::2, ::2].copy())
+            # Read once: a pause between two reads would record a frame of
+            # the other size, and the video writer refuses mixed sizes.
+            playing = self.playing
+            rgb = flow.render_field(self.sim, kind, values=values, scale=1 if playing else 2)
+        self.recorded.append(rgb if playing else rgb[::2, ::2].copy())
         return rgb
 
     def report_error(self, e: Exception) -> None:
