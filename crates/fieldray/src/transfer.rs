@@ -213,6 +213,16 @@ impl StepLut {
     }
 }
 
+/// How an emission–absorption ray segment is classified (on the CPU and
+/// the GPU alike).
+#[derive(Clone, Copy, Debug)]
+pub enum Classify<'a> {
+    /// By its front sample through the per-step table.
+    Steps(&'a StepLut),
+    /// By its front and back samples through the pre-integration table.
+    Preintegrated(&'a PreintTable),
+}
+
 /// Linear interpolation in a table of `[f32; 4]` whose entry `i` holds
 /// scalar `lo + i / scale`, clamped at both ends.
 #[inline(always)]

@@ -153,6 +153,12 @@ impl Gpu {
         self.device.limits()
     }
 
+    /// The largest storage buffer one binding may hold, in bytes.
+    pub(crate) fn largest_buffer(&self) -> u64 {
+        let l = self.device.limits();
+        l.max_storage_buffer_binding_size.min(l.max_buffer_size)
+    }
+
     /// Run `f` (allocations, encoding, submission) inside out-of-memory and
     /// validation scopes; any error wgpu reports becomes `Error::Device`
     /// naming `what`.

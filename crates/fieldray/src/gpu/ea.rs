@@ -3,14 +3,14 @@
 //! normals and occupancy the CPU path uses), and this module keeps their
 //! device copies, each uploaded again only when its key changes.
 
-use super::volume::{as_bytes, texture_3d, VolumeTexture};
+use super::volume::{as_bytes, floats, texture_3d, upload, VolumeTexture};
 use super::{Gpu, MAX_LIGHTS};
 use crate::cache::Keyed;
 use crate::camera::{Camera, Projection};
 use crate::cancel::Cancel;
 use crate::grid::{Grid, Scalar};
 use crate::normals::NormalVolume;
-use crate::transfer::{PreintTable, StepLut};
+use crate::transfer::Classify;
 use crate::{Error, Result};
 use std::sync::Arc;
 
@@ -74,13 +74,6 @@ fn normal(u: vec3f) -> vec3f {
     return lerp_cell(v, ca[1]).xyz;
 }";
 
-/// How segments are classified (the CPU path's tables).
-#[derive(Clone, Copy)]
-pub(crate) enum Table<'a> {
-    Steps(&'a StepLut),
-    Preintegrated(&'a PreintTable),
-}
-
 /// Blinn–Phong as the shader takes it: unit vectors toward the lights.
 pub(crate) struct Light {
     pub ambient: f32,
@@ -101,7 +94,7 @@ pub(crate) struct EaFrame<'a> {
     /// The volume's box (world) and its spacing.
     pub bounds: ([f32; 3], [f32; 3], [f32; 3]),
     pub dt: f32,
-    pub table: Table<'a>,
+    pub table: Classify<'a>,
     /// What the table was built from (transfer-function version, length).
     pub table_key: (u64, f32),
     pub light: Option<Light>,
@@ -326,10 +319,7 @@ impl EaCaches {
         let [x0, y0, x1, y1] = f.region;
         let (rw, rh) = (x1 - x0, y1 - y0);
         let bytes = (rw * rh * 16) as u64;
-        let limits = gpu.limits();
-        let max = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
+        let max = gpu.largest_buffer();
         if bytes > max {
             return Err(Error::Device(format!(
                 "size: a {rw}x{rh}-pixel frame ({bytes} bytes) exceeds the GPU's largest \
@@ -338,21 +328,21 @@ impl EaCaches {
                 gpu.info.name
             )));
         }
-        let preint = matches!(f.table, Table::Preintegrated(_));
+        let preint = matches!(f.table, Classify::Preintegrated(_));
         let (lo, scale, entries) = match f.table {
-            Table::Steps(t) => {
+            Classify::Steps(t) => {
                 let (lo, scale, e) = t.raw();
                 (lo, scale, e.len())
             }
-            Table::Preintegrated(t) => {
+            Classify::Preintegrated(t) => {
                 let (lo, scale, n, _) = t.raw();
                 (lo, scale, n)
             }
         };
         let key = (f.table_key.0, f.table_key.1.to_bits(), preint);
         let table = self.table.get_or_build(key, || match f.table {
-            Table::Steps(t) => table_2d(&gpu, t.raw().2, entries, 1),
-            Table::Preintegrated(t) => table_2d(&gpu, t.raw().3, entries, entries),
+            Classify::Steps(t) => table_2d(&gpu, t.raw().2, entries, 1),
+            Classify::Preintegrated(t) => table_2d(&gpu, t.raw().3, entries, entries),
         })?;
         let normals = match f.normals {
             Some(nv) => self.normals.get_or_build((), || {
@@ -445,10 +435,7 @@ impl EaCaches {
         })?;
         let raw = gpu.map_read(&fb.staging, bytes)?;
         cancel.check()?;
-        Ok(raw
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect())
+        Ok(floats(&raw))
     }
 }
 
@@ -471,39 +458,15 @@ fn table_2d(
              of {max}; use device=\"cpu\""
         )));
     }
-    let size = wgpu::Extent3d {
-        width: width as u32,
-        height: height as u32,
-        depth_or_array_layers: 1,
-    };
-    gpu.checked("transfer function table", || {
-        let tex = gpu.device.create_texture(&wgpu::TextureDescriptor {
-            label: Some("table"),
-            size,
-            mip_level_count: 1,
-            sample_count: 1,
-            dimension: wgpu::TextureDimension::D2,
-            format: wgpu::TextureFormat::Rgba32Float,
-            usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
-            view_formats: &[],
-        });
-        gpu.queue.write_texture(
-            wgpu::TexelCopyTextureInfo {
-                texture: &tex,
-                mip_level: 0,
-                origin: wgpu::Origin3d::ZERO,
-                aspect: wgpu::TextureAspect::All,
-            },
-            as_bytes(data),
-            wgpu::TexelCopyBufferLayout {
-                offset: 0,
-                bytes_per_row: Some((width * 16) as u32),
-                rows_per_image: Some(height as u32),
-            },
-            size,
-        );
-        tex.create_view(&wgpu::TextureViewDescriptor::default())
-    })
+    upload(
+        gpu,
+        wgpu::TextureDimension::D2,
+        [width, height, 1],
+        wgpu::TextureFormat::Rgba32Float,
+        16,
+        as_bytes(data),
+        "transfer function table",
+    )
 }
 
 /// The uniform block of `ea.wgsl` (`Params`), little-endian.
@@ -562,7 +525,7 @@ fn params(
         (l.is_some(), 4),
         (l.is_some_and(|l| l.head_light), 8),
         (f.occupancy.is_some(), 16),
-        (matches!(f.table, Table::Preintegrated(_)), 32),
+        (matches!(f.table, Classify::Preintegrated(_)), 32),
     ] {
         if on {
             flags |= bit;

@@ -184,7 +184,7 @@ impl GpuMultigrid {
                         }
                     }
                     let maps_b = storage("transfer weights", as_bytes(&maps));
-                    let a = tb_a(d);
+                    let a = d.tables::<f32>().a;
                     let mut p: Vec<u8> = Vec::with_capacity(80);
                     let u = |p: &mut Vec<u8>, v: [u32; 4]| {
                         v.iter().for_each(|x| p.extend(x.to_le_bytes()))
@@ -308,8 +308,4 @@ impl GpuMultigrid {
             self.dispatch(pass, l, RED);
         }
     }
-}
-
-fn tb_a(d: &Domain) -> [f32; 3] {
-    d.tables::<f32>().a
 }

@@ -8,7 +8,7 @@
 //! iteration's. The true residual is then checked in f64, as on the CPU.
 
 use super::mg::{coefficients, groups, packed_codes, GpuMultigrid};
-use super::volume::as_bytes;
+use super::volume::{as_bytes, floats};
 use super::Gpu;
 use crate::cancel::Cancel;
 use crate::poisson::kernels::Fused;
@@ -98,10 +98,7 @@ impl Device {
         let (gx, gy) = groups(&gpu, n);
         let total = (gx * gy) as usize;
         let bytes = (n * 4) as u64;
-        let limits = gpu.limits();
-        let largest = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
+        let largest = gpu.largest_buffer();
         if bytes > largest {
             return Err(Error::Device(format!(
                 "domain: {n} cells ({bytes} bytes per vector) exceed the GPU's largest \
@@ -273,12 +270,6 @@ impl Device {
     fn read_x(&self, n: usize) -> Result<Vec<f32>> {
         Ok(floats(&self.gpu.read_back(&self.x, 0, (n * 4) as u64)?))
     }
-}
-
-fn floats(raw: &[u8]) -> Vec<f32> {
-    raw.chunks_exact(4)
-        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-        .collect()
 }
 
 /// Solve `A x = b` (see [`crate::poisson::solve`]) in float32 on the GPU

@@ -5,7 +5,7 @@
 //! the adjoint is exact to float32 rounding (its sums are added in another
 //! order, by atomic float additions).
 
-use super::volume::as_bytes;
+use super::volume::{as_bytes, floats};
 use super::Gpu;
 use crate::cancel::Cancel;
 use crate::tomo::Projector;
@@ -146,9 +146,7 @@ impl GpuProjector {
                 limits.max_compute_workgroups_per_dimension, gpu.info.name
             )));
         }
-        let largest = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size) as usize;
+        let largest = gpu.largest_buffer() as usize;
         let volume = g.dims.iter().product::<usize>() * 4;
         let images = views * g.image[0] * g.image[1] * 4;
         if volume.max(images) > largest {
@@ -259,10 +257,7 @@ impl GpuProjector {
     ) -> Result<Vec<f32>> {
         cancel.check()?;
         let gpu = self.gpu.clone();
-        let limits = gpu.limits();
-        let largest = limits
-            .max_storage_buffer_binding_size
-            .min(limits.max_buffer_size);
+        let largest = gpu.largest_buffer();
         let big = (input.len().max(out_len) * 4) as u64;
         if big > largest {
             return Err(Error::Device(format!(
@@ -336,10 +331,7 @@ impl GpuProjector {
         })?;
         let raw = gpu.read_back(&out, 0, (out_len * 4) as u64)?;
         cancel.check()?;
-        Ok(raw
-            .chunks_exact(4)
-            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
-            .collect())
+        Ok(floats(&raw))
     }
 }
 

@@ -29,7 +29,8 @@ pub(crate) fn check_dims(gpu: &Gpu, dims: [usize; 3], what: &str) -> Result<()> 
     Ok(())
 }
 
-/// Upload `bytes` (C order, x fastest) as a `dims` texture of `format`.
+/// Upload `bytes` (C order, x fastest) as a 3D texture of `dims` texels of
+/// `format`, after checking the device's 3D limit.
 pub(crate) fn texture_3d(
     gpu: &Gpu,
     dims: [usize; 3],
@@ -39,18 +40,41 @@ pub(crate) fn texture_3d(
     label: &'static str,
 ) -> Result<wgpu::TextureView> {
     check_dims(gpu, dims, label)?;
-    let size = wgpu::Extent3d {
-        width: dims[0] as u32,
-        height: dims[1] as u32,
-        depth_or_array_layers: dims[2] as u32,
+    upload(
+        gpu,
+        wgpu::TextureDimension::D3,
+        dims,
+        format,
+        texel_bytes,
+        bytes,
+        label,
+    )
+}
+
+/// A texture of `dimension` and `size` (width, height, depth or 1) of
+/// `format` holding `bytes`, rows of `size[0]` texels; the caller checked
+/// the device's limit for that dimension.
+pub(crate) fn upload(
+    gpu: &Gpu,
+    dimension: wgpu::TextureDimension,
+    size: [usize; 3],
+    format: wgpu::TextureFormat,
+    texel_bytes: usize,
+    bytes: &[u8],
+    label: &'static str,
+) -> Result<wgpu::TextureView> {
+    let extent = wgpu::Extent3d {
+        width: size[0] as u32,
+        height: size[1] as u32,
+        depth_or_array_layers: size[2] as u32,
     };
     gpu.checked(label, || {
         let tex = gpu.device.create_texture(&wgpu::TextureDescriptor {
             label: Some(label),
-            size,
+            size: extent,
             mip_level_count: 1,
             sample_count: 1,
-            dimension: wgpu::TextureDimension::D3,
+            dimension,
             format,
             usage: wgpu::TextureUsages::TEXTURE_BINDING | wgpu::TextureUsages::COPY_DST,
             view_formats: &[],
@@ -65,13 +89,20 @@ pub(crate) fn texture_3d(
             bytes,
             wgpu::TexelCopyBufferLayout {
                 offset: 0,
-                bytes_per_row: Some((dims[0] * texel_bytes) as u32),
-                rows_per_image: Some(dims[1] as u32),
+                bytes_per_row: Some((size[0] * texel_bytes) as u32),
+                rows_per_image: Some(size[1] as u32),
             },
-            size,
+            extent,
         );
         tex.create_view(&wgpu::TextureViewDescriptor::default())
     })
+}
+
+/// Little-endian bytes read back from the device as `f32`s.
+pub(crate) fn floats(raw: &[u8]) -> Vec<f32> {
+    raw.chunks_exact(4)
+        .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+        .collect()
 }
 
 /// The bytes of a slice of plain numbers.

@@ -19,18 +19,9 @@ use crate::cancel::Cancel;
 use crate::grid::{Grid, Scalar};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
-use crate::transfer::{rescale_segment, PreintTable, StepLut};
+use crate::transfer::{rescale_segment, Classify};
 use crate::Result;
 use std::cell::Cell;
-
-/// How a segment is classified.
-#[derive(Clone, Copy)]
-pub(crate) enum Classify<'a> {
-    /// By its front sample through the per-step table.
-    Steps(&'a StepLut),
-    /// By its front and back samples through the pre-integration table.
-    Preintegrated(&'a PreintTable),
-}
 
 /// Everything one emission–absorption frame reads.
 pub(crate) struct Ea<'a, T: Scalar> {

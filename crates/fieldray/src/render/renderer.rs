@@ -2,7 +2,7 @@
 //! transfer function and from the frame's model, each keyed by what it was
 //! built from, and the dispatch of a frame to its optical model.
 
-use super::ea::{Classify, Ea};
+use super::ea::Ea;
 use super::film::Image;
 use super::illuminated::Illuminated;
 use super::interval::{IntervalScene, Occupancy};
@@ -19,7 +19,7 @@ use crate::interval::preint::IntervalTable;
 use crate::interval::{Interval, Intervals};
 use crate::macrocell::MinMaxGrid;
 use crate::normals::NormalVolume;
-use crate::transfer::{Lut, PreintTable, StepLut, TransferFunction};
+use crate::transfer::{Classify, Lut, PreintTable, StepLut, TransferFunction};
 use crate::{ensure_shape, ensure_value, Result};
 use std::sync::Arc;
 
@@ -231,22 +231,40 @@ impl Renderer {
         if opts.device == Device::Gpu {
             #[cfg(feature = "gpu")]
             {
-                let occupancy = occupancy.map(|o| (o, minmax.dims, minmax.block, tf_version));
-                let table = match classify {
-                    Classify::Steps(t) => GpuTable::Steps(t),
-                    Classify::Preintegrated(t) => GpuTable::Preintegrated(t),
-                };
-                let frame = GpuFrame {
-                    grid,
+                use crate::gpu::ea::{EaFrame, Light};
+                let light = opts.shading.as_ref().map(|s| Light {
+                    ambient: s.ambient,
+                    diffuse: s.diffuse,
+                    specular: s.specular,
+                    shininess: s.shininess,
+                    head_light: s.head_light,
+                    // (Not Lighting::new: the GPU needs no x^shininess table.)
+                    lights: super::shading::toward_lights(s)
+                        .into_iter()
+                        .map(|(d, c)| (d.to_array(), c))
+                        .collect(),
+                });
+                let b = grid.whole_bounds();
+                let frame = EaFrame {
                     camera,
-                    opts,
+                    width: opts.width,
+                    height: opts.height,
+                    region: [region.x0, region.y0, region.x1, region.y1],
+                    bounds: (b.lo.to_array(), b.hi.to_array(), grid.spacing().to_array()),
                     dt,
-                    table,
+                    table: classify,
                     table_key: (tf_version, dt),
+                    light,
                     normals,
-                    occupancy,
+                    occupancy: occupancy.map(|o| (o, minmax.dims, minmax.block, tf_version)),
+                    exact: opts.gpu_filter == crate::gpu::Filter::Exact,
+                    early_termination: opts.early_termination,
+                    background: opts.background,
+                    jitter: opts.jitter,
+                    seed: opts.seed,
+                    exposure: opts.exposure,
                 };
-                return render_ea_gpu(&mut self.gpu, &frame, region, cancel);
+                return render_ea_gpu(&mut self.gpu, grid, &frame, region, cancel);
             }
             #[cfg(not(feature = "gpu"))]
             return Err(crate::gpu::unavailable());
@@ -379,77 +397,26 @@ impl Renderer {
     }
 }
 
-/// What an emission–absorption frame hands the GPU backend.
-#[cfg(feature = "gpu")]
-struct GpuFrame<'a, T: Scalar> {
-    grid: &'a Grid<'a, T>,
-    camera: &'a Camera,
-    opts: &'a RenderOptions,
-    dt: f32,
-    table: GpuTable<'a>,
-    table_key: (u64, f32),
-    normals: Option<&'a NormalVolume>,
-    occupancy: Option<(&'a [u8], [usize; 3], usize, u64)>,
-}
-
-#[cfg(feature = "gpu")]
-use crate::gpu::ea::Table as GpuTable;
-
 /// Emission–absorption on the GPU: the device copies of the volume are
 /// made on the first GPU frame (and again after a device loss).
 #[cfg(feature = "gpu")]
 fn render_ea_gpu<T: Scalar>(
     cache: &mut Option<crate::gpu::ea::EaCaches>,
-    f: &GpuFrame<T>,
+    grid: &Grid<T>,
+    frame: &crate::gpu::ea::EaFrame,
     region: Region,
     cancel: &Cancel,
 ) -> Result<Image> {
-    use crate::gpu::ea::{EaCaches, EaFrame, Light};
+    use crate::gpu::ea::EaCaches;
     let start = std::time::Instant::now();
     if !cache.as_ref().is_some_and(|c| c.current()) {
         *cache = None;
-        *cache = Some(EaCaches::new(f.grid)?);
+        *cache = Some(EaCaches::new(grid)?);
     }
     let Some(c) = cache.as_mut() else {
         unreachable!("made above")
     };
-    let o = f.opts;
-    let light = o.shading.as_ref().map(|s| {
-        let l = Lighting::new(s);
-        Light {
-            ambient: s.ambient,
-            diffuse: s.diffuse,
-            specular: s.specular,
-            shininess: s.shininess,
-            head_light: s.head_light,
-            lights: l.lights.iter().map(|(d, c)| (d.to_array(), *c)).collect(),
-        }
-    });
-    let b = f.grid.whole_bounds();
-    let frame = EaFrame {
-        camera: f.camera,
-        width: o.width,
-        height: o.height,
-        region: [region.x0, region.y0, region.x1, region.y1],
-        bounds: (
-            b.lo.to_array(),
-            b.hi.to_array(),
-            f.grid.spacing().to_array(),
-        ),
-        dt: f.dt,
-        table: f.table,
-        table_key: f.table_key,
-        light,
-        normals: f.normals,
-        occupancy: f.occupancy,
-        exact: o.gpu_filter == crate::gpu::Filter::Exact,
-        early_termination: o.early_termination,
-        background: o.background,
-        jitter: o.jitter,
-        seed: o.seed,
-        exposure: o.exposure,
-    };
-    let pixels = c.render(&frame, cancel)?;
+    let pixels = c.render(frame, cancel)?;
     Ok(Image {
         region,
         pixels,

@@ -49,6 +49,14 @@ pub(crate) struct Lighting {
     pub(super) pow: Vec<f32>,
 }
 
+/// Unit vectors toward the shading's lights, and their colours.
+pub(crate) fn toward_lights(sh: &Shading) -> Vec<(V3, [f32; 3])> {
+    sh.lights
+        .iter()
+        .map(|l| (-V3::from_array(l.direction).normalized(), l.color))
+        .collect()
+}
+
 impl Lighting {
     const POW_SIZE: usize = 4096;
 
@@ -61,11 +69,7 @@ impl Lighting {
             diffuse: sh.diffuse,
             specular: sh.specular,
             head_light: sh.head_light,
-            lights: sh
-                .lights
-                .iter()
-                .map(|l| (-V3::from_array(l.direction).normalized(), l.color))
-                .collect(),
+            lights: toward_lights(sh),
             pow,
         }
     }
