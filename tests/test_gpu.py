@@ -353,3 +353,19 @@ def test_gpu_preintegrated_segments_longer_than_a_block_are_not_skipped():
     cpu = r.render(cam, (8, 8))
     assert cpu[..., 3].min() > 0.5
     np.testing.assert_allclose(r.render(cam, (8, 8), device="gpu"), cpu, atol=2e-3)
+
+
+def test_auto_falls_back_when_the_gpu_fails_and_gpu_reraises():
+    calls = []
+
+    def work(device):
+        calls.append(device)
+        if device == "gpu":
+            raise gpu.GpuError("out of memory")
+        return device
+
+    with pytest.warns(RuntimeWarning, match="the GPU failed \\(out of memory\\); solving on"):
+        assert gpu.run("gpu", True, "solving", work) == ("cpu", "cpu")
+    with pytest.raises(gpu.GpuError, match="out of memory"):
+        gpu.run("gpu", False, "solving", work)
+    assert calls == ["gpu", "cpu", "gpu"]

@@ -25,7 +25,7 @@ MAX_LIGHTS = 8
 # value): a machine without one is not probed again on every frame.
 _probed: dict = {}
 
-__all__ = ["DEVICES", "GpuError", "adapters", "device", "resolve"]
+__all__ = ["DEVICES", "GpuError", "adapters", "device", "resolve", "run"]
 
 
 def adapters() -> list[dict]:
@@ -75,3 +75,16 @@ def resolve(device: str, supported: bool = True, what: str = "this work") -> str
         notice(f"device='auto': no GPU ({_probed[key]}); running on the CPU")
         return "cpu"
     return "gpu"
+
+
+def run(device: str, auto: bool, what: str, work):
+    """``(work(device), device)``; where ``auto`` chose the GPU and it fails
+    (:class:`GpuError`), ``(work("cpu"), "cpu")`` after a notice that
+    ``what`` (e.g. "rendering") goes on on the CPU."""
+    try:
+        return work(device), device
+    except GpuError as e:
+        if not (auto and device == "gpu"):
+            raise
+        notice(f"device='auto': the GPU failed ({e}); {what} on the CPU")
+        return work("cpu"), "cpu"

@@ -273,13 +273,7 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     x0f = None if x0 is None else domain._flat(x0, "x0")
     args = (rhs, x0f, precond, rtol, atol, int(maxiter), dt.name, float(omega), int(block),
             int(sweeps), callback, threads)
-    try:
-        xf, d = domain._native.solve(*args, device)
-    except gpu.GpuError as e:
-        if not (auto and device == "gpu"):
-            raise
-        gpu.notice(f"device='auto': the GPU failed ({e}); solving on the CPU")
-        xf, d = domain._native.solve(*args, "cpu")
+    (xf, d), _ = gpu.run(device, auto, "solving", lambda dev: domain._native.solve(*args, dev))
     types = domain.cell_types.reshape(-1)
     xf = np.asarray(xf)
     air = types == AIR

@@ -452,14 +452,8 @@ class Renderer:
             o.device = gpu.resolve("auto", o.model == "ea" and whole and lights, what)
         frame = self._frame(size, region, o, check_finite, domain)
         frame["own"], frame["own_convex"] = own_box, own_convex
-        try:
-            pixels, costs = self._native.render(self.volume.array, camera, frame)
-        except gpu.GpuError as e:
-            if not (auto and o.device == "gpu"):
-                raise
-            gpu.notice(f"device='auto': the GPU failed ({e}); rendering on the CPU")
-            frame["device"] = "cpu"
-            pixels, costs = self._native.render(self.volume.array, camera, frame)
+        (pixels, costs), _ = gpu.run(o.device, auto, "rendering", lambda d: self._native.render(
+            self.volume.array, camera, {**frame, "device": d}))
         self._tile_costs = np.array(costs, dtype=TILE_COST_DTYPE)
         return pixels
 

@@ -184,14 +184,8 @@ class Projector:
                 self.device = "cpu"  # the slice fast path: no 3D projection to move
             else:
                 self.device = gpu.resolve("auto")
-        try:
-            self._native = _native.Projector(*args, self.device)
-        except gpu.GpuError as e:
-            if device != "auto":
-                raise
-            gpu.notice(f"device='auto': the GPU failed ({e}); projecting on the CPU")
-            self.device = "cpu"
-            self._native = _native.Projector(*args, "cpu")
+        self._native, self.device = gpu.run(self.device, device == "auto", "projecting",
+                                            lambda d: _native.Projector(*args, d))
 
     @property
     def n_views(self) -> int:
