@@ -91,8 +91,9 @@ def test_info_gpu_lists_the_adapters():
 
 
 def test_gpu_refuses_models_it_does_not_render():
-    with pytest.raises(ValueError, match="device:.*the GPU renders the ea model"):
-        fr.render(_ball(8), "bands", size=(8, 8), model="shadow", device="gpu")
+    tf = fr.TransferFunction.preset("bands").add_interval(0.3, 0.5, (1.0, 0.5, 0.2), 0.5)
+    with pytest.raises(ValueError, match="device:.*for the interval model"):
+        fr.render(_ball(8), tf, size=(8, 8), model="interval", device="gpu")
 
 
 @needs_gpu
@@ -140,15 +141,39 @@ def test_gpu_is_exact_on_voxel_centres():
 
 
 @needs_gpu
-def test_auto_uses_the_gpu_for_ea_and_the_cpu_for_other_models():
+def test_auto_uses_the_gpu_for_ea_and_illumination_and_the_cpu_for_intervals():
     vol = _ball(16)
     r = fr.Renderer(vol, "bands")
-    a = r.render(size=(24, 24), device="auto")
-    g = r.render(size=(24, 24), device="gpu")
-    np.testing.assert_array_equal(a, g)
-    with pytest.warns(RuntimeWarning, match="'shadow' model runs on the CPU"):
-        s = r.render(size=(24, 24), device="auto", model="shadow")
-    np.testing.assert_array_equal(s, r.render(size=(24, 24), model="shadow"))
+    for model in ["ea", "shadow"]:
+        a = r.render(size=(24, 24), device="auto", model=model)
+        g = r.render(size=(24, 24), device="gpu", model=model)
+        np.testing.assert_array_equal(a, g)
+    r.set_transfer_function(r.transfer_function.add_interval(0.3, 0.5, (1.0, 0.5, 0.2), 0.5))
+    with pytest.warns(RuntimeWarning, match="'interval' model runs on the CPU"):
+        s = r.render(size=(24, 24), device="auto", model="interval")
+    np.testing.assert_array_equal(s, r.render(size=(24, 24), model="interval"))
+
+
+@needs_gpu
+@pytest.mark.parametrize("model", ["shadow", "ao", "ambient"])
+def test_gpu_illumination_is_the_cpu_illumination(model):
+    vol = fr.Volume(_ball(24), spacing=(1.0, 0.9, 1.2))
+    cam = fr.Camera.orbit(vol, 35.0, elevation=20.0)
+    lights = [fr.DirectionalLight((1.0, -0.5, -0.2), (1.0, 0.9, 0.8)),
+              fr.PointLight((30.0, -5.0, 40.0), (0.3, 0.4, 0.9))]
+    r = fr.Renderer(vol, "bands", model=model, lights=lights, radius=3.0, shading=True,
+                    jitter=True, seed=2, background=(0.1, 0.1, 0.2, 1.0))
+    cpu = r.render(cam, (48, 40))
+    assert (cpu[..., 3] > 0.5).sum() > 50
+    g = r.render(cam, (48, 40), device="gpu")
+    assert np.abs(g - cpu).max() < 2e-3
+    exact = r.render(cam, (48, 40), device="gpu", gpu_filter="exact")
+    assert np.abs(exact - cpu).max() < 1e-4
+    # Changing the lights rebuilds the light caches for both devices.
+    r.set_lights([fr.DirectionalLight((-1.0, 0.3, -0.4))])
+    cpu2, g2 = r.render(cam, (48, 40)), r.render(cam, (48, 40), device="gpu")
+    assert np.abs(cpu2 - cpu).max() > 1e-2
+    assert np.abs(g2 - cpu2).max() < 2e-3
 
 
 # -- PCG ------------------------------------------------------------------------------------

@@ -3,6 +3,7 @@
 //! normals and occupancy the CPU path uses), and this module keeps their
 //! device copies, each uploaded again only when its key changes.
 
+use super::illum::{IllumBuffers, IllumFrame};
 use super::volume::{as_bytes, floats, texture_3d, upload, VolumeTexture};
 use super::{Gpu, MAX_LIGHTS};
 use crate::cache::Keyed;
@@ -15,6 +16,9 @@ use crate::{Error, Result};
 use std::sync::Arc;
 
 const SHADER: &str = include_str!("ea.wgsl");
+
+/// Bytes of `illum.wgsl`'s uniform block.
+const ILLUM_PARAMS: u64 = 384;
 
 /// The volume and its gradient directions read through the texture unit's
 /// trilinear filter.
@@ -124,9 +128,13 @@ pub(crate) struct EaCaches {
     dummy_occupancy: wgpu::TextureView,
     sampler: wgpu::Sampler,
     layout: wgpu::BindGroupLayout,
-    /// Compiled on first use: by the texture unit's filter, and exact.
-    hardware: Option<wgpu::ComputePipeline>,
-    exact: Option<wgpu::ComputePipeline>,
+    /// Compiled on first use, `[exact][illuminated]`: by the texture
+    /// unit's filter or exact, emission–absorption or illuminated.
+    pipelines: [[Option<wgpu::ComputePipeline>; 2]; 2],
+    /// The illumination models' group (made on first use) and the device
+    /// copies of their caches.
+    illum_layout: Option<wgpu::BindGroupLayout>,
+    illum: Keyed<Vec<u64>, IllumBuffers>,
     /// The last frame's uniform, pixel and read-back buffers, kept for the
     /// next frame of as many bytes (an interactive loop allocates nothing).
     frame: Option<FrameBuffers>,
@@ -135,6 +143,7 @@ pub(crate) struct EaCaches {
 struct FrameBuffers {
     bytes: u64,
     uniform: wgpu::Buffer,
+    illum_uniform: wgpu::Buffer,
     pixels: wgpu::Buffer,
     staging: wgpu::Buffer,
 }
@@ -247,25 +256,36 @@ impl EaCaches {
             dummy_occupancy,
             sampler,
             layout,
-            hardware: None,
-            exact: None,
+            pipelines: Default::default(),
+            illum_layout: None,
+            illum: Keyed::default(),
             frame: None,
         })
     }
 
     /// The pipeline that interpolates by the texture unit (where the
-    /// format filters) or `exact`ly, compiled on first use.
-    fn pipeline(&mut self, exact: bool) -> Result<&wgpu::ComputePipeline> {
+    /// format filters) or `exact`ly, for emission–absorption or the
+    /// `illuminated` models, compiled on first use.
+    fn pipeline(&mut self, exact: bool, illuminated: bool) -> Result<&wgpu::ComputePipeline> {
         let exact = exact || !self.volume.filterable;
-        let slot = if exact {
-            &mut self.exact
-        } else {
-            &mut self.hardware
-        };
+        if illuminated && self.illum_layout.is_none() {
+            let gpu = &self.gpu;
+            self.illum_layout =
+                Some(gpu.checked("illumination layout", || super::illum::layout(gpu))?);
+        }
+        let slot = &mut self.pipelines[exact as usize][illuminated as usize];
         if slot.is_none() {
             let (gpu, layout) = (&self.gpu, &self.layout);
+            let groups = [
+                Some(layout),
+                self.illum_layout.as_ref().filter(|_| illuminated),
+            ];
             let p = gpu.checked("ea pipeline", || {
-                let source = SHADER.replace("//SAMPLE//", if exact { MANUAL } else { FILTERED });
+                let mut source =
+                    SHADER.replace("//SAMPLE//", if exact { MANUAL } else { FILTERED });
+                if illuminated {
+                    source.push_str(super::illum::SHADER);
+                }
                 let module = gpu
                     .device
                     .create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -276,7 +296,7 @@ impl EaCaches {
                     .device
                     .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                         label: Some("ea"),
-                        bind_group_layouts: &[Some(layout)],
+                        bind_group_layouts: &groups[..1 + illuminated as usize],
                         immediate_size: 0,
                     });
                 gpu.device
@@ -284,7 +304,7 @@ impl EaCaches {
                         label: Some("ea"),
                         layout: Some(&pl),
                         module: &module,
-                        entry_point: Some("main"),
+                        entry_point: Some(if illuminated { "illuminated" } else { "main" }),
                         compilation_options: Default::default(),
                         cache: None,
                     })
@@ -304,17 +324,29 @@ impl EaCaches {
     }
 
     /// Render `f.region` into premultiplied RGBA, row-major.
-    pub(crate) fn render(&mut self, f: &EaFrame, cancel: &Cancel) -> Result<Vec<f32>> {
-        let out = self.render_once(f, cancel);
+    /// With `illum`, the illumination model's frame (its classification
+    /// is `f.table`'s per-step table).
+    pub(crate) fn render(
+        &mut self,
+        f: &EaFrame,
+        illum: Option<&IllumFrame>,
+        cancel: &Cancel,
+    ) -> Result<Vec<f32>> {
+        let out = self.render_once(f, illum, cancel);
         if out.is_err() {
             self.frame = None; // (made again for the next frame)
         }
         out
     }
 
-    fn render_once(&mut self, f: &EaFrame, cancel: &Cancel) -> Result<Vec<f32>> {
+    fn render_once(
+        &mut self,
+        f: &EaFrame,
+        illum: Option<&IllumFrame>,
+        cancel: &Cancel,
+    ) -> Result<Vec<f32>> {
         cancel.check()?;
-        self.pipeline(f.exact)?;
+        self.pipeline(f.exact, illum.is_some())?;
         let gpu = self.gpu.clone();
         let [x0, y0, x1, y1] = f.region;
         let (rw, rh) = (x1 - x0, y1 - y0);
@@ -366,12 +398,9 @@ impl EaCaches {
             ),
             None => (&self.dummy_occupancy, 1),
         };
-        let compiled = if f.exact || !self.volume.filterable {
-            &self.exact
-        } else {
-            &self.hardware
-        };
-        let Some(pipeline) = compiled.as_ref() else {
+        let exact = f.exact || !self.volume.filterable;
+        let Some(pipeline) = self.pipelines[exact as usize][illum.is_some() as usize].as_ref()
+        else {
             unreachable!("compiled above")
         };
         let params = params(
@@ -393,6 +422,12 @@ impl EaCaches {
                     usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                     mapped_at_creation: false,
                 }),
+                illum_uniform: gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("illumination params"),
+                    size: ILLUM_PARAMS,
+                    usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
+                    mapped_at_creation: false,
+                }),
                 pixels: gpu.device.create_buffer(&wgpu::BufferDescriptor {
                     label: Some("pixels"),
                     size: bytes,
@@ -404,6 +439,28 @@ impl EaCaches {
         }
         let Some(fb) = self.frame.as_ref() else {
             unreachable!("made above")
+        };
+        let illum_group = match illum {
+            Some(il) => {
+                let bufs = self
+                    .illum
+                    .get_or_build(il.key.clone(), || IllumBuffers::new(&gpu, il))?;
+                let Some(layout) = self.illum_layout.as_ref() else {
+                    unreachable!("made with the pipeline")
+                };
+                let il_params = super::illum::params(il);
+                debug_assert_eq!(il_params.len() as u64, ILLUM_PARAMS);
+                Some(gpu.checked("illumination group", || {
+                    gpu.queue.write_buffer(&fb.illum_uniform, 0, &il_params);
+                    let [a, b, c] = bufs.entries();
+                    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                        label: Some("illumination"),
+                        layout,
+                        entries: &[entry(0, fb.illum_uniform.as_entire_binding()), a, b, c],
+                    })
+                })?)
+            }
+            None => None,
         };
         gpu.checked("render", || {
             gpu.queue.write_buffer(&fb.uniform, 0, &params);
@@ -427,6 +484,9 @@ impl EaCaches {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
                 pass.set_pipeline(pipeline);
                 pass.set_bind_group(0, &bind, &[]);
+                if let Some(g) = &illum_group {
+                    pass.set_bind_group(1, g, &[]);
+                }
                 pass.dispatch_workgroups(rw.div_ceil(8) as u32, rh.div_ceil(8) as u32, 1);
             }
             // The read-back copy in the same submission.

@@ -144,6 +144,136 @@ fn empty_between(b0: vec3i, b1: vec3i) -> bool {
     return true;
 }
 
+// A pixel's ray (Camera::ray through its centre) clipped to the volume's
+// box, its sample lattice t_base + k dt and its voxel-space form.
+struct PixelRay {
+    origin: vec3f,
+    dir: vec3f,
+    ro: vec3f,      // the ray in voxel coordinates, world parameter t
+    rd: vec3f,
+    t0: f32,
+    t1: f32,
+    t_base: f32,
+    k_lo: i32,
+    k_hi: i32,
+    hit: bool,
+}
+
+fn pixel_ray(x: u32, y: u32) -> PixelRay {
+    var r: PixelRay;
+    let flags = P.region.w;
+    let w = f32(P.image.x);
+    let h = f32(P.image.y);
+    let sx = 2.0 * (f32(x) + 0.5) / w - 1.0;
+    let sy = 1.0 - 2.0 * (f32(y) + 0.5) / h;
+    let half = P.eye.w;
+    let aspect = P.forward.w;
+    r.origin = P.eye.xyz;
+    r.dir = P.forward.xyz;
+    if ((flags & ORTHO) != 0u) {
+        r.origin = P.eye.xyz + P.right.xyz * (sx * half * aspect) + P.up.xyz * (sy * half);
+    } else {
+        r.dir = normalize(P.forward.xyz + P.right.xyz * (sx * half * aspect) + P.up.xyz * (sy * half));
+    }
+    r.hit = false;
+    // Aabb::intersect with the volume's box.
+    var t0 = 0.0;
+    var t1 = 3.0e38;
+    for (var a = 0; a < 3; a++) {
+        let o = r.origin[a];
+        let d = r.dir[a];
+        if (d == 0.0) {
+            if (o < P.lo[a] || o > P.hi[a]) {
+                return r;
+            }
+            continue;
+        }
+        let inv = 1.0 / d;
+        let ta = (P.lo[a] - o) * inv;
+        let tb = (P.hi[a] - o) * inv;
+        t0 = max(t0, min(ta, tb));
+        t1 = min(t1, max(ta, tb));
+        if (t0 > t1) {
+            return r;
+        }
+    }
+    r.hit = true;
+    let dt = P.right.w;
+    var t_base = t0;
+    if ((flags & JITTER) != 0u) {
+        let hsh = pcg_hash((y * P.image.x + x) ^ P.dims.w);
+        let u = f32(hsh >> 8u) * (1.0 / 16777216.0);
+        t_base = t0 - (1.0 - u) * dt;
+    }
+    r.t0 = t0;
+    r.t1 = t1;
+    r.t_base = t_base;
+    r.ro = (r.origin - P.lo.xyz) / P.spacing.xyz;
+    r.rd = r.dir / P.spacing.xyz;
+    let inv_dt = 1.0 / dt;
+    r.k_lo = max(i32(floor((t0 - t_base) * inv_dt)), 0);
+    r.k_hi = i32(floor((t1 - t_base) * inv_dt)) + 1;
+    if (t1 <= t0) {
+        r.k_lo = r.k_hi;
+    }
+    return r;
+}
+
+// Segment k of the lattice, clipped to the box.
+fn segment(r: PixelRay, k: i32) -> vec2f {
+    let dt = P.right.w;
+    return vec2f(max(r.t_base + f32(k) * dt, r.t0), min(r.t_base + f32(k + 1) * dt, r.t1));
+}
+
+// The first segment from k on that the occupancy does not leap over
+// (k_hi past the end).
+fn skip_to(r: PixelRay, k0: i32, preint: bool) -> i32 {
+    var k = k0;
+    if ((P.region.w & SKIP) == 0u) {
+        return k;
+    }
+    let inv_dt = 1.0 / P.right.w;
+    loop {
+        if (k >= r.k_hi) {
+            return k;
+        }
+        let s = segment(r, k);
+        if (s.y <= s.x) {
+            return k;
+        }
+        let b = block_of(r.ro + r.rd * s.x);
+        let dist = i32(textureLoad(occupancy, b, 0).r);
+        if (dist == 0 || (preint && !empty_between(b, block_of(r.ro + r.rd * s.y)))) {
+            return k;
+        }
+        // Every block within L∞ distance dist - 1 is empty: leap to the
+        // segment where the ray leaves that cube of blocks.
+        let bs = f32(P.blocks.x);
+        let lo_v = vec3f(b - (dist - 1)) * bs;
+        let hi_v = vec3f(b + dist) * bs;
+        var t_exit = 3.0e38;
+        for (var a = 0; a < 3; a++) {
+            if (r.rd[a] > 0.0) {
+                t_exit = min(t_exit, (hi_v[a] - r.ro[a]) / r.rd[a]);
+            } else if (r.rd[a] < 0.0) {
+                t_exit = min(t_exit, (lo_v[a] - r.ro[a]) / r.rd[a]);
+            }
+        }
+        k = max(k + 1, i32(floor((min(t_exit, r.t1) - r.t_base) * inv_dt)));
+    }
+    return k;
+}
+
+// A segment's premultiplied colour and opacity by the per-step table,
+// rescaled to its clipped length.
+fn classify_step(r: PixelRay, s: vec2f) -> vec4f {
+    let e = step_entry(value(r.ro + r.rd * s.x));
+    if (e.w <= 0.0) {
+        return e;
+    }
+    return rescale(e, s.y - s.x, P.right.w);
+}
+
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3u) {
     if (gid.x >= P.region.x || gid.y >= P.region.y) {
@@ -154,119 +284,44 @@ fn main(@builtin(global_invocation_id) gid: vec3u) {
     let y = P.image.w + gid.y;
     let out = gid.y * P.region.x + gid.x;
     let bg = P.bg;
-
-    // Camera::ray through the pixel's centre.
-    let w = f32(P.image.x);
-    let h = f32(P.image.y);
-    let sx = 2.0 * (f32(x) + 0.5) / w - 1.0;
-    let sy = 1.0 - 2.0 * (f32(y) + 0.5) / h;
-    let half = P.eye.w;
-    let aspect = P.forward.w;
-    var origin = P.eye.xyz;
-    var dir = P.forward.xyz;
-    if ((flags & ORTHO) != 0u) {
-        origin = P.eye.xyz + P.right.xyz * (sx * half * aspect) + P.up.xyz * (sy * half);
-    } else {
-        dir = normalize(P.forward.xyz + P.right.xyz * (sx * half * aspect) + P.up.xyz * (sy * half));
+    let r = pixel_ray(x, y);
+    if (!r.hit) {
+        pixels[out] = bg;
+        return;
     }
-
-    // Aabb::intersect with the volume's box.
-    var t0 = 0.0;
-    var t1 = 3.0e38;
-    for (var a = 0; a < 3; a++) {
-        let o = origin[a];
-        let d = dir[a];
-        if (d == 0.0) {
-            if (o < P.lo[a] || o > P.hi[a]) {
-                pixels[out] = bg;
-                return;
-            }
-            continue;
-        }
-        let inv = 1.0 / d;
-        let ta = (P.lo[a] - o) * inv;
-        let tb = (P.hi[a] - o) * inv;
-        t0 = max(t0, min(ta, tb));
-        t1 = min(t1, max(ta, tb));
-        if (t0 > t1) {
-            pixels[out] = bg;
-            return;
-        }
-    }
-
-    let dt = P.right.w;
-    var t_base = t0;
-    if ((flags & JITTER) != 0u) {
-        let hsh = pcg_hash((y * P.image.x + x) ^ P.dims.w);
-        let r = f32(hsh >> 8u) * (1.0 / 16777216.0);
-        t_base = t0 - (1.0 - r) * dt;
-    }
-    let ro = (origin - P.lo.xyz) / P.spacing.xyz;
-    let rd = dir / P.spacing.xyz;
-    let inv_dt = 1.0 / dt;
-    let k_lo = max(i32(floor((t0 - t_base) * inv_dt)), 0);
-    let k_hi = i32(floor((t1 - t_base) * inv_dt)) + 1;
-    let view = -dir;
+    let view = -r.dir;
     let stop_at = P.up.w;
     let preint = (flags & PREINT) != 0u;
     var rgb = vec3f(0.0);
     var trans = 1.0;
-    var k = k_lo;
-    if (t1 <= t0) {
-        k = k_hi;
-    }
+    var k = skip_to(r, r.k_lo, preint);
     loop {
-        if (k >= k_hi) {
+        if (k >= r.k_hi) {
             break;
         }
-        let ta = max(t_base + f32(k) * dt, t0);
-        let tb = min(t_base + f32(k + 1) * dt, t1);
-        if (tb <= ta) {
-            k++;
-            continue;
-        }
-        let u = ro + rd * ta;
-        let ub = ro + rd * tb;
-        if ((flags & SKIP) != 0u) {
-            let b = block_of(u);
-            let dist = i32(textureLoad(occupancy, b, 0).r);
-            if (dist > 0 && (!preint || empty_between(b, block_of(ub)))) {
-                // Every block within L∞ distance dist - 1 is empty: leap to
-                // the segment where the ray leaves that cube of blocks.
-                let bs = f32(P.blocks.x);
-                let lo_v = vec3f(b - (dist - 1)) * bs;
-                let hi_v = vec3f(b + dist) * bs;
-                var t_exit = 3.0e38;
-                for (var a = 0; a < 3; a++) {
-                    if (rd[a] > 0.0) {
-                        t_exit = min(t_exit, (hi_v[a] - ro[a]) / rd[a]);
-                    } else if (rd[a] < 0.0) {
-                        t_exit = min(t_exit, (lo_v[a] - ro[a]) / rd[a]);
-                    }
+        let s = segment(r, k);
+        if (s.y > s.x) {
+            let u = r.ro + r.rd * s.x;
+            var e: vec4f;
+            if (preint) {
+                e = preint_entry(value(u), value(r.ro + r.rd * s.y));
+            } else {
+                e = step_entry(value(u));
+            }
+            if (e.w > 0.0) {
+                e = rescale(e, s.y - s.x, P.right.w);
+                var c = e.xyz;
+                if ((flags & SHADED) != 0u) {
+                    c = shade(c, e.w, normal(u), view);
                 }
-                k = max(k + 1, i32(floor((min(t_exit, t1) - t_base) * inv_dt)));
-                continue;
+                rgb += trans * c;
+                trans *= 1.0 - e.w;
+                if (trans <= stop_at) {
+                    break;
+                }
             }
         }
-        var e: vec4f;
-        if (preint) {
-            e = preint_entry(value(u), value(ub));
-        } else {
-            e = step_entry(value(u));
-        }
-        if (e.w > 0.0) {
-            e = rescale(e, tb - ta, dt);
-            var c = e.xyz;
-            if ((flags & SHADED) != 0u) {
-                c = shade(c, e.w, normal(u), view);
-            }
-            rgb += trans * c;
-            trans *= 1.0 - e.w;
-            if (trans <= stop_at) {
-                break;
-            }
-        }
-        k++;
+        k = skip_to(r, k + 1, preint);
     }
     let light = rgb * P.lo.w;
     pixels[out] = vec4f(light + trans * bg.xyz, (1.0 - trans) + trans * bg.w);

@@ -307,12 +307,23 @@ impl RenderOptions {
         }
         if self.device == Device::Gpu {
             ensure_value!(
-                matches!(self.model, Model::Ea { .. }),
+                !matches!(self.model, Model::Interval(_)),
                 "device",
-                "\"cpu\" for this model (the GPU renders the ea model, with or without \
-                 pre-integration; device=\"auto\" picks the CPU by itself)",
-                format!("\"gpu\" with {:?}", self.model)
+                "\"cpu\" for the interval model (the GPU renders the ea, shadow, ao and \
+                 ambient models; device=\"auto\" picks the CPU by itself)",
+                "\"gpu\" with the interval model"
             );
+            if let Model::Illumination(il) = &self.model {
+                ensure_value!(
+                    il.lights.len() <= crate::gpu::MAX_LIGHTS,
+                    "lights",
+                    format!(
+                        "at most {} lights on the GPU (or device=\"cpu\")",
+                        crate::gpu::MAX_LIGHTS
+                    ),
+                    il.lights.len()
+                );
+            }
             ensure_value!(
                 self.domain.is_none() && self.own.is_none(),
                 "device",

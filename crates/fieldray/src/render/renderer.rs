@@ -231,40 +231,13 @@ impl Renderer {
         if opts.device == Device::Gpu {
             #[cfg(feature = "gpu")]
             {
-                use crate::gpu::ea::{EaFrame, Light};
-                let light = opts.shading.as_ref().map(|s| Light {
-                    ambient: s.ambient,
-                    diffuse: s.diffuse,
-                    specular: s.specular,
-                    shininess: s.shininess,
-                    head_light: s.head_light,
-                    // (Not Lighting::new: the GPU needs no x^shininess table.)
-                    lights: super::shading::toward_lights(s)
-                        .into_iter()
-                        .map(|(d, c)| (d.to_array(), c))
-                        .collect(),
-                });
-                let b = grid.whole_bounds();
-                let frame = EaFrame {
-                    camera,
-                    width: opts.width,
-                    height: opts.height,
-                    region: [region.x0, region.y0, region.x1, region.y1],
-                    bounds: (b.lo.to_array(), b.hi.to_array(), grid.spacing().to_array()),
-                    dt,
-                    table: classify,
-                    table_key: (tf_version, dt),
-                    light,
+                let frame = gpu_frame(grid, camera, opts, dt, classify, tf_version, region);
+                let frame = crate::gpu::ea::EaFrame {
                     normals,
                     occupancy: occupancy.map(|o| (o, minmax.dims, minmax.block, tf_version)),
-                    exact: opts.gpu_filter == crate::gpu::Filter::Exact,
-                    early_termination: opts.early_termination,
-                    background: opts.background,
-                    jitter: opts.jitter,
-                    seed: opts.seed,
-                    exposure: opts.exposure,
+                    ..frame
                 };
-                return render_ea_gpu(&mut self.gpu, grid, &frame, region, cancel);
+                return render_gpu(&mut self.gpu, grid, &frame, None, region, cancel);
             }
             #[cfg(not(feature = "gpu"))]
             return Err(crate::gpu::unavailable());
@@ -315,6 +288,71 @@ impl Renderer {
             },
             cancel,
         )?;
+        if opts.device == Device::Gpu {
+            #[cfg(feature = "gpu")]
+            {
+                let frame = gpu_frame(
+                    grid,
+                    camera,
+                    opts,
+                    dt,
+                    Classify::Steps(step_lut),
+                    tf_version,
+                    region,
+                );
+                let frame = crate::gpu::ea::EaFrame {
+                    normals,
+                    occupancy: occupancy.map(|o| (o, minmax.dims, minmax.block, tf_version)),
+                    ..frame
+                };
+                let (field, fill, slice) = match prep.caches {
+                    ModelCaches::Shadow { transmittance } => (transmittance, None, None),
+                    ModelCaches::Ao { occlusion } => (occlusion, None, None),
+                    ModelCaches::Ambient {
+                        lit,
+                        slice,
+                        occlusion,
+                    } => (lit, occlusion, Some(slice)),
+                };
+                // What the caches were built from (the renderer's volume
+                // is fixed): their device copies are kept while it holds.
+                let mut key = vec![
+                    il.kind as u64,
+                    tf_version,
+                    self.table.as_ref().map_or(0, |t| t.0),
+                    fill.is_some() as u64,
+                ];
+                key.extend(
+                    [il.g, il.radius, il.cache_scale, il.shadow_step].map(|x| x.to_bits() as u64),
+                );
+                for l in &il.lights {
+                    let (kind, a, c) = match *l {
+                        crate::illum::Light::Point { position, color } => (0, position, color),
+                        crate::illum::Light::Directional { direction, color } => {
+                            (1, direction, color)
+                        }
+                    };
+                    key.push(kind);
+                    key.extend(a.iter().chain(&c).map(|x| x.to_bits() as u64));
+                }
+                let illum = crate::gpu::illum::IllumFrame {
+                    kind: il.kind,
+                    field,
+                    fill,
+                    slice,
+                    lights: &prep.lights,
+                    radius_world: prep.radius_world,
+                    albedo: il.albedo,
+                    emission: il.emission,
+                    ao_fill: il.ao_fill,
+                    g: il.g,
+                    key,
+                };
+                return render_gpu(&mut self.gpu, grid, &frame, Some(&illum), region, cancel);
+            }
+            #[cfg(not(feature = "gpu"))]
+            return Err(crate::gpu::unavailable());
+        }
         let lighting = opts.shading.as_ref().map(Lighting::new);
         let scene = Illuminated {
             grid,
@@ -397,13 +435,61 @@ impl Renderer {
     }
 }
 
-/// Emission–absorption on the GPU: the device copies of the volume are
-/// made on the first GPU frame (and again after a device loss).
+/// A GPU frame of `opts` (without normals or occupancy, which the caller
+/// adds).
 #[cfg(feature = "gpu")]
-fn render_ea_gpu<T: Scalar>(
+fn gpu_frame<'a>(
+    grid: &Grid<impl Scalar>,
+    camera: &'a Camera,
+    opts: &RenderOptions,
+    dt: f32,
+    table: Classify<'a>,
+    tf_version: u64,
+    region: Region,
+) -> crate::gpu::ea::EaFrame<'a> {
+    let light = opts.shading.as_ref().map(|s| crate::gpu::ea::Light {
+        ambient: s.ambient,
+        diffuse: s.diffuse,
+        specular: s.specular,
+        shininess: s.shininess,
+        head_light: s.head_light,
+        // (Not Lighting::new: the GPU needs no x^shininess table.)
+        lights: super::shading::toward_lights(s)
+            .into_iter()
+            .map(|(d, c)| (d.to_array(), c))
+            .collect(),
+    });
+    let b = grid.whole_bounds();
+    crate::gpu::ea::EaFrame {
+        camera,
+        width: opts.width,
+        height: opts.height,
+        region: [region.x0, region.y0, region.x1, region.y1],
+        bounds: (b.lo.to_array(), b.hi.to_array(), grid.spacing().to_array()),
+        dt,
+        table,
+        table_key: (tf_version, dt),
+        light,
+        normals: None,
+        occupancy: None,
+        exact: opts.gpu_filter == crate::gpu::Filter::Exact,
+        early_termination: opts.early_termination,
+        background: opts.background,
+        jitter: opts.jitter,
+        seed: opts.seed,
+        exposure: opts.exposure,
+    }
+}
+
+/// A frame on the GPU (emission–absorption, or `illum`'s model): the
+/// device copies of the volume are made on the first GPU frame (and again
+/// after a device loss).
+#[cfg(feature = "gpu")]
+fn render_gpu<T: Scalar>(
     cache: &mut Option<crate::gpu::ea::EaCaches>,
     grid: &Grid<T>,
     frame: &crate::gpu::ea::EaFrame,
+    illum: Option<&crate::gpu::illum::IllumFrame>,
     region: Region,
     cancel: &Cancel,
 ) -> Result<Image> {
@@ -416,7 +502,7 @@ fn render_ea_gpu<T: Scalar>(
     let Some(c) = cache.as_mut() else {
         unreachable!("made above")
     };
-    let pixels = c.render(frame, cancel)?;
+    let pixels = c.render(frame, illum, cancel)?;
     Ok(Image {
         region,
         pixels,
@@ -586,6 +672,104 @@ mod tests {
             assert!((img[3] - alpha).abs() < 1e-4, "{} vs {alpha}", img[3]);
             assert!((img[0] - alpha).abs() < 1e-4);
         }
+    }
+
+    /// The illumination models on the GPU: the CPU's image to float
+    /// rounding with the kernel's own interpolation, within 2e-3 through the
+    /// texture unit, for the shadow, AO and ambient models with point and
+    /// directional lights, highlights, the fill light, emission, jitter and
+    /// skipping (the ambient model's lagging cursor against the CPU's
+    /// transmittance history); needs an adapter (CI: lavapipe).
+    #[cfg(feature = "gpu")]
+    #[test]
+    #[ignore = "needs a GPU adapter (CI installs lavapipe and runs it with --ignored)"]
+    fn the_gpu_renders_the_cpu_illumination() {
+        use crate::illum::{Kind, Light};
+        let n = 20;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n; 3], [1.0, 1.1, 0.9], [0.0; 3]).unwrap();
+        let axes = crate::illum::table::Axes {
+            n_theta: 16,
+            n_tau: 16,
+            n_g: 3,
+            tau_max: 20.0,
+            g_min: -0.5,
+            g_max: 0.5,
+        };
+        let table = Arc::new(AmbientTable::compute(axes, 0.9, 64, 1, &Cancel::new()).unwrap());
+        let lights = vec![
+            Light::Directional {
+                direction: [0.35, 0.61, -0.71],
+                color: [1.0, 0.9, 0.8],
+            },
+            Light::Point {
+                position: [25.0, -10.0, 30.0],
+                color: [0.4, 0.5, 0.9],
+            },
+        ];
+        let shading = Shading::default();
+        let mut r = Renderer::new(&g, tf());
+        r.set_ambient_table(table);
+        let mut worst = 0.0f32;
+        for (kind, g_hg, ao_fill, emission, albedo, shaded, jitter, skip) in [
+            (Kind::Shadow, 0.3, 0.0, 0.0, 0.9, false, false, true),
+            (Kind::Shadow, -0.2, 0.0, 0.5, 0.6, true, true, false),
+            (Kind::Ao, 0.0, 0.0, 0.2, 0.9, true, false, true),
+            (Kind::Ao, 0.0, 0.0, 0.0, 0.9, false, true, true),
+            (Kind::Ambient, 0.0, 0.0, 0.0, 0.9, false, false, true),
+            (Kind::Ambient, 0.4, 0.5, 0.3, 0.7, true, true, true),
+            (Kind::Ambient, -0.3, 0.0, 0.0, 0.9, false, true, false),
+            (Kind::Ambient, 0.0, 0.0, 1.0, 0.0, true, false, true),
+        ] {
+            for radius in [1.5, 4.0] {
+                let opts = RenderOptions {
+                    width: 33,
+                    height: 27,
+                    model: Model::Illumination(Illumination {
+                        kind,
+                        lights: lights.clone(),
+                        g: g_hg,
+                        radius,
+                        albedo,
+                        emission,
+                        ao_fill,
+                        cache_scale: 0.7,
+                        shadow_step: 0.8,
+                    }),
+                    shading: shaded.then(|| shading.clone()),
+                    jitter,
+                    seed: 11,
+                    empty_space_skipping: skip,
+                    background: [0.1, 0.2, 0.3, 0.5],
+                    ..Default::default()
+                };
+                let cam = camera(n);
+                let a = r.render(&g, &cam, &opts, &Cancel::new()).unwrap().pixels;
+                let gpu = RenderOptions {
+                    device: Device::Gpu,
+                    ..opts.clone()
+                };
+                let b = r.render(&g, &cam, &gpu, &Cancel::new()).unwrap().pixels;
+                let exact = RenderOptions {
+                    gpu_filter: crate::gpu::Filter::Exact,
+                    ..gpu.clone()
+                };
+                let c = r.render(&g, &cam, &exact, &Cancel::new()).unwrap().pixels;
+                let what = format!(
+                    "{kind:?} g={g_hg} fill={ao_fill} emission={emission} shaded={shaded} \
+                     jitter={jitter} skip={skip} r={radius}"
+                );
+                let (d, de) = (max_diff(&a, &b), max_diff(&a, &c));
+                assert!(d < 2e-3, "{what}: max difference {d}");
+                assert!(de < 1e-4, "{what}, exact: max difference {de}");
+                assert!(
+                    a.chunks(4).filter(|p| p[3] > 0.3).count() > 20,
+                    "{what}: a blank image"
+                );
+                worst = worst.max(d);
+            }
+        }
+        eprintln!("largest GPU - CPU difference (illumination): {worst}");
     }
 
     /// The GPU's image is the CPU's to float rounding and the texture
