@@ -4,6 +4,9 @@ adapter wgpu finds (``FIELDRAY_GPU=NAME`` picks one).
 - DVR (emission–absorption, shaded): frames per second, ``marschner_lobb``
   at 256³ → 512² and 512³ → 1024² (``--sizes``), orbit views, GPU with the
   texture unit's filter and with ``gpu_filter="exact"``;
+- ambient volume scattering (ch. 4.4): frame time at 256³ → 512²
+  (``--avs``), and the frames after a light change (the radiance caches
+  rebuilt) and after a transfer-function change (every cache rebuilt);
 - PCG with the incomplete-Poisson and the multigrid preconditioners,
   float32: ns per unknown and iteration, 128³ and 256³ (``--pcg``), a box
   of fluid under air;
@@ -16,10 +19,10 @@ its result (what a Python caller waits for); the first call (shader
 compilation, volume upload) is timed apart as "setup". On a software
 adapter (lavapipe) the numbers only show that it runs: pass ``--quick``.
 
-    python benchmarks/gpu.py [--quick] [--sizes 256,512] [--pcg 128,256] [--tomo 128]
+    python benchmarks/gpu.py [--quick] [--sizes 256,512] [--avs 256] [--pcg 128,256]
+                             [--tomo 128]
 
-The ambient-volume-scattering and interval models are not on the GPU yet;
-the last line says so.
+The interval model is not on the GPU yet; the last line says so.
 """
 
 from __future__ import annotations
@@ -65,6 +68,40 @@ def dvr(n, size, frames):
         print(f"  {label:<10} {fps:8.2f} fps  ({fps / cpu:5.2f}x CPU)   first frame {setup:.2f} s")
 
 
+def avs(n, size, frames):
+    vol = datasets.marschner_lobb(n)
+    tf = fr.TransferFunction.preset("bands")
+    other = fr.TransferFunction.preset("fire")
+    lights = [fr.DirectionalLight((0.35, 0.61, -0.71))]
+    moved = [fr.DirectionalLight((-0.5, 0.4, -0.7))]
+    cams = [fr.Camera.orbit(vol, 30.0 + 360.0 * k / frames) for k in range(frames)]
+    print(f"\nAVS marschner_lobb({n}) -> {size}^2, radius 8, {frames} orbit frames")
+    rows = []
+    for device in ("cpu", "gpu"):
+        r = fr.Renderer(vol, tf, model="ambient", lights=lights)
+        t0 = time.perf_counter()
+        r.render(cams[0], (size, size), device=device)  # caches, shaders, upload
+        first = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        for c in cams:
+            r.render(c, (size, size), device=device)
+        frame = (time.perf_counter() - t0) / frames
+        r.set_lights(moved)
+        t0 = time.perf_counter()
+        r.render(cams[0], (size, size), device=device)
+        light = time.perf_counter() - t0
+        r.set_transfer_function(other)
+        t0 = time.perf_counter()
+        r.render(cams[0], (size, size), device=device)
+        tfc = time.perf_counter() - t0
+        rows.append((device, frame, first, light, tfc))
+    cpu = rows[0][1]
+    for device, frame, first, light, tfc in rows:
+        print(f"  {device:<4} {frame * 1e3:8.1f} ms/frame ({1 / frame:6.2f} fps, "
+              f"{cpu / frame:5.2f}x CPU)   first {first:6.2f} s   after a light change "
+              f"{light:6.2f} s   after a TF change {tfc:6.2f} s")
+
+
 def pcg(n, repeat):
     t = np.full((n, n, n), poisson.FLUID, np.int8)
     dom = poisson.Domain(t, outside="air")
@@ -96,9 +133,10 @@ def projector(n, views, repeat):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true",
-                    help="small sizes (a software adapter): 64^3 -> 256^2, PCG 32^3, "
+                    help="small sizes (a software adapter): 64^3 -> 256^2 (DVR, AVS), PCG 32^3, "
                          "projector 32^3 x 8 views")
     ap.add_argument("--sizes", default="256,512", help="DVR volume edges [256,512]")
+    ap.add_argument("--avs", default="256", help="AVS volume edges [256]")
     ap.add_argument("--pcg", default="128,256", help="PCG grid edges [128,256]")
     ap.add_argument("--tomo", default="128", help="projector volume edges [128]")
     ap.add_argument("--frames", type=int, default=8)
@@ -114,16 +152,19 @@ def main(argv=None) -> int:
     print(f"GPU: {d['name']} [{d['backend']}, {d['device_type']}, {kind}] {d['driver']}")
     if a.quick:
         dvr(64, 256, 4)
+        avs(64, 256, 2)
         pcg(32, 1)
         projector(32, 8, 1)
     else:
         for n in map(int, a.sizes.split(",")):
             dvr(n, 2 * n, a.frames)
+        for n in map(int, a.avs.split(",")):
+            avs(n, 2 * n, a.frames)
         for n in map(int, a.pcg.split(",")):
             pcg(n, a.repeat)
         for n in map(int, a.tomo.split(",")):
             projector(n, 64, a.repeat)
-    print("\nambient volume scattering, interval model: CPU only (not on the GPU yet)")
+    print("\ninterval model: CPU only (not on the GPU yet)")
     return 0
 
 

@@ -169,11 +169,17 @@ def test_gpu_illumination_is_the_cpu_illumination(model):
     assert np.abs(g - cpu).max() < 2e-3
     exact = r.render(cam, (48, 40), device="gpu", gpu_filter="exact")
     assert np.abs(exact - cpu).max() < 1e-4
-    # Changing the lights rebuilds the light caches for both devices.
+    # The caches were built on the GPU, once: new lights rebuild only the
+    # light caches (the AO model has none).
+    light_cache = {"shadow": "transmittance", "ao": "occlusion", "ambient": "radiance"}[model]
+    assert r.stats["gpu_extinction_builds"] == 1
+    assert r.stats[f"gpu_{light_cache}_builds"] == 1
     r.set_lights([fr.DirectionalLight((-1.0, 0.3, -0.4))])
     cpu2, g2 = r.render(cam, (48, 40)), r.render(cam, (48, 40), device="gpu")
-    assert np.abs(cpu2 - cpu).max() > 1e-2
+    assert np.abs(cpu2 - cpu).max() > (1e-2 if model != "ao" else 0.0)
     assert np.abs(g2 - cpu2).max() < 2e-3
+    assert r.stats["gpu_extinction_builds"] == 1
+    assert r.stats[f"gpu_{light_cache}_builds"] == (1 if model == "ao" else 2)
 
 
 # -- PCG ------------------------------------------------------------------------------------

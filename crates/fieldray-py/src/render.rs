@@ -379,7 +379,8 @@ impl PyRenderer {
         Ok(())
     }
 
-    /// Build counts of the caches: minmax, classification, preintegration, normals.
+    /// Build counts of the caches: minmax, classification, preintegration,
+    /// normals, interval, the illumination caches (and those on the GPU).
     fn stats<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let s = self.inner.stats();
         let d = PyDict::new(py);
@@ -398,6 +399,13 @@ impl PyRenderer {
         d.set_item("occlusion_builds", i.occlusion_builds)?;
         d.set_item("transmittance_builds", i.transmittance_builds)?;
         d.set_item("radiance_builds", i.radiance_builds)?;
+        // The same caches built on the GPU (its illuminated frames).
+        let i = self.inner.gpu_illum_stats();
+        d.set_item("gpu_extinction_builds", i.extinction_builds)?;
+        d.set_item("gpu_ambient_extinction_builds", i.ambient_extinction_builds)?;
+        d.set_item("gpu_occlusion_builds", i.occlusion_builds)?;
+        d.set_item("gpu_transmittance_builds", i.transmittance_builds)?;
+        d.set_item("gpu_radiance_builds", i.radiance_builds)?;
         Ok(d)
     }
 

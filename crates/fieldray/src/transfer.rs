@@ -139,6 +139,11 @@ impl Lut {
         }
     }
 
+    /// `(lo, entries per unit scalar, entries)`, for the GPU.
+    pub fn raw(&self) -> (f32, f32, &[[f32; 4]]) {
+        (self.lo, self.scale, &self.entries)
+    }
+
     /// `[r, g, b, σ_t]` at `s`, linear between table entries.
     #[inline(always)]
     pub fn lookup(&self, s: f32) -> [f32; 4] {

@@ -3,7 +3,7 @@
 //! normals and occupancy the CPU path uses), and this module keeps their
 //! device copies, each uploaded again only when its key changes.
 
-use super::illum::{IllumBuffers, IllumFrame};
+use super::illum::{DeviceCaches, IllumFrame};
 use super::volume::{as_bytes, floats, texture_3d, upload, VolumeTexture};
 use super::{Gpu, MAX_LIGHTS};
 use crate::cache::Keyed;
@@ -134,7 +134,7 @@ pub(crate) struct EaCaches {
     /// The illumination models' group (made on first use) and the device
     /// copies of their caches.
     illum_layout: Option<wgpu::BindGroupLayout>,
-    illum: Keyed<Vec<u64>, IllumBuffers>,
+    illum: DeviceCaches,
     /// The last frame's uniform, pixel and read-back buffers, kept for the
     /// next frame of as many bytes (an interactive loop allocates nothing).
     frame: Option<FrameBuffers>,
@@ -258,7 +258,7 @@ impl EaCaches {
             layout,
             pipelines: Default::default(),
             illum_layout: None,
-            illum: Keyed::default(),
+            illum: DeviceCaches::default(),
             frame: None,
         })
     }
@@ -284,7 +284,7 @@ impl EaCaches {
                 let mut source =
                     SHADER.replace("//SAMPLE//", if exact { MANUAL } else { FILTERED });
                 if illuminated {
-                    source.push_str(super::illum::SHADER);
+                    source.push_str(&super::illum::shader());
                 }
                 let module = gpu
                     .device
@@ -315,6 +315,11 @@ impl EaCaches {
             Some(p) => Ok(p),
             None => unreachable!("compiled above"),
         }
+    }
+
+    /// How often each illumination cache was built on the device.
+    pub(crate) fn illum_stats(&self) -> crate::illum::IllumStats {
+        self.illum.stats()
     }
 
     /// Whether these copies are on the shared device as it is now (a lost
@@ -442,17 +447,15 @@ impl EaCaches {
         };
         let illum_group = match illum {
             Some(il) => {
-                let bufs = self
-                    .illum
-                    .get_or_build(il.key.clone(), || IllumBuffers::new(&gpu, il))?;
+                let bound = self.illum.prepare(&gpu, &self.volume, il)?;
                 let Some(layout) = self.illum_layout.as_ref() else {
                     unreachable!("made with the pipeline")
                 };
-                let il_params = super::illum::params(il);
+                let il_params = bound.params(il);
                 debug_assert_eq!(il_params.len() as u64, ILLUM_PARAMS);
                 Some(gpu.checked("illumination group", || {
                     gpu.queue.write_buffer(&fb.illum_uniform, 0, &il_params);
-                    let [a, b, c] = bufs.entries();
+                    let [a, b, c] = bound.entries();
                     gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
                         label: Some("illumination"),
                         layout,

@@ -33,58 +33,23 @@ const FOUR_PI: f32 = 12.566370614359172;
 @group(1) @binding(2) var<storage, read> fill: array<f32>;
 @group(1) @binding(3) var<storage, read> slice_values: array<f32>;
 
-// grid::cell_in on a lattice from its origin: the first corner's index
-// and the fractions, clamped to the lattice.
-struct Cell {
-    base: u32,
-    a: vec3f,
-}
-
-fn cell_in(dims: vec4u, lo: vec3f, inv: vec3f, p: vec3f) -> Cell {
-    let n = vec3f(dims.xyz);
-    let f = clamp((p - lo) * inv, vec3f(0.0), n - 1.0);
-    let i = min(vec3u(f), dims.xyz - 2u);
-    var c: Cell;
-    c.base = ((i.z * dims.y + i.y) * dims.x + i.x) * dims.w;
-    c.a = f - vec3f(i);
-    return c;
-}
-
-// Field::sample_into's channel ch at a cell: nested lerps along x, y, z.
-fn lerp_field(c: Cell, dims: vec4u, ch: u32, which: u32) -> f32 {
-    let sx = dims.w;
-    let sy = dims.x * dims.w;
-    let sz = dims.x * dims.y * dims.w;
+// Channel ch of the model's cache (which = 0) or the fill light's
+// occlusion (1) at a cell.
+fn lerp_field(c: Cell, ch: u32, which: u32) -> f32 {
     var v: array<f32, 8>;
     for (var k = 0u; k < 8u; k++) {
-        let at = c.base + ch + (k & 1u) * sx + ((k >> 1u) & 1u) * sy + (k >> 2u) * sz;
+        let at = c.base + ch + corner(c, k);
         if (which == 0u) {
             v[k] = field[at];
         } else {
             v[k] = fill[at];
         }
     }
-    let c00 = v[0] + c.a.x * (v[1] - v[0]);
-    let c10 = v[2] + c.a.x * (v[3] - v[2]);
-    let c01 = v[4] + c.a.x * (v[5] - v[4]);
-    let c11 = v[6] + c.a.x * (v[7] - v[6]);
-    let c0 = c00 + c.a.y * (c10 - c00);
-    let c1 = c01 + c.a.y * (c11 - c01);
-    return c0 + c.a.z * (c1 - c0);
+    return lerp8(v, c.a);
 }
 
-// SceneLight::travel: the direction of a light's rays at p.
 fn travel(l: u32, p: vec3f) -> vec3f {
-    let q = I.light_pos[l];
-    if (q.w == 0.0) {
-        return q.xyz;
-    }
-    let d = p - q.xyz;
-    let l2 = dot(d, d);
-    if (l2 > 0.0) {
-        return d * (1.0 / sqrt(l2));
-    }
-    return vec3f(0.0, 0.0, -1.0);
+    return travel_of(I.light_pos[l], p);
 }
 
 fn hg(cos: f32, g: f32) -> f32 {
@@ -233,7 +198,7 @@ fn illuminated(@builtin(global_invocation_id) gid: vec3u) {
                 var t_out = trans;
                 if (model == AO) {
                     let c = cell_in(I.field_dims, I.field_lo.xyz, I.field_inv.xyz, p);
-                    own = e.xyz * lerp_field(c, I.field_dims, 0u, 0u);
+                    own = e.xyz * lerp_field(c, 0u, 0u);
                     if (shaded) {
                         own = shade(own, e.w, n, view);
                     }
@@ -241,7 +206,7 @@ fn illuminated(@builtin(global_invocation_id) gid: vec3u) {
                     let c = cell_in(I.field_dims, I.field_lo.xyz, I.field_inv.xyz, p);
                     var tau = 0.0;
                     if (model == AMBIENT) {
-                        tau = lerp_field(c, I.field_dims, 0u, 0u);
+                        tau = lerp_field(c, 0u, 0u);
                         if (scatter) {
                             t_out = lag_at(r, &lag, s.x - radius);
                         }
@@ -251,7 +216,7 @@ fn illuminated(@builtin(global_invocation_id) gid: vec3u) {
                         let color = I.light_color[l].xyz;
                         var v: f32;
                         if (model == AMBIENT) {
-                            v = lerp_field(c, I.field_dims, 1u + l, 0u);
+                            v = lerp_field(c, 1u + l, 0u);
                             if (scatter) {
                                 var ia = angles[l];
                                 if (I.light_pos[l].w != 0.0) {
@@ -260,7 +225,7 @@ fn illuminated(@builtin(global_invocation_id) gid: vec3u) {
                                 scattered += lookup_at(ia, tau) * v * color;
                             }
                         } else {
-                            v = lerp_field(c, I.field_dims, l, 0u);
+                            v = lerp_field(c, l, 0u);
                             if (scatter) {
                                 scattered += FOUR_PI * hg(dot(dir, view), I.slice.w) * v * color;
                             }
@@ -271,7 +236,7 @@ fn illuminated(@builtin(global_invocation_id) gid: vec3u) {
                     }
                     if (model == AMBIENT && I.counts.z != 0u) {
                         let co = cell_in(I.occ_dims, I.occ_lo.xyz, I.occ_inv.xyz, p);
-                        own += e.xyz * (I.occ_lo.w * lerp_field(co, I.occ_dims, 0u, 1u));
+                        own += e.xyz * (I.occ_lo.w * lerp_field(co, 0u, 1u));
                     }
                 }
                 let before = trans;

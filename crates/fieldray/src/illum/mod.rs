@@ -174,6 +174,14 @@ impl Default for Illumination {
 }
 
 impl Illumination {
+    /// The resolution of the ambient model's light caches: σ̄_t is an
+    /// average over a cube of about r voxels and the light is distributed
+    /// in steps of 2r, so they need no finer lattice than r/2 voxels (at
+    /// most `cache_scale`).
+    pub(crate) fn light_scale(&self) -> f32 {
+        self.cache_scale.min(2.0 / self.radius)
+    }
+
     pub fn validate(&self) -> Result<()> {
         ensure_value!(
             self.g > -1.0 && self.g < 1.0,
@@ -281,7 +289,7 @@ impl Field {
     /// A lattice of about `scale` times the volume's resolution spanning
     /// the whole volume's box (corners on corners); for a window, the
     /// points of that lattice covering the window, one beyond it each side.
-    fn over<T: Scalar>(grid: &Grid<T>, scale: f32, channels: usize) -> Self {
+    pub(crate) fn over<T: Scalar>(grid: &Grid<T>, scale: f32, channels: usize) -> Self {
         let whole = Self::lattice(grid.whole_dims(), scale);
         let b = grid.whole_bounds();
         let ext = (b.hi - b.lo).to_array();
@@ -336,7 +344,7 @@ impl Field {
     }
 
     /// Lattice points per axis at `scale` of a volume of `dims` samples.
-    fn lattice(dims: [usize; 3], scale: f32) -> [usize; 3] {
+    pub(crate) fn lattice(dims: [usize; 3], scale: f32) -> [usize; 3] {
         dims.map(|n| (((n as f32) * scale).round() as usize).clamp(2, n))
     }
 
@@ -507,17 +515,17 @@ pub struct Caches {
 /// What a per-light cache was built from (`g` and `radius` only matter to
 /// the radiance cache, `step` only to the transmittance; unused ones are 0).
 #[derive(Debug, Clone, PartialEq)]
-struct LightKey {
-    tf_version: u64,
+pub(crate) struct LightKey {
+    pub(crate) tf_version: u64,
     /// Which ambient table (radiance cache only; 0 otherwise).
-    table_version: u64,
-    lights: Vec<Light>,
-    scale: f32,
-    step: f32,
-    g: f32,
-    radius: f32,
+    pub(crate) table_version: u64,
+    pub(crate) lights: Vec<Light>,
+    pub(crate) scale: f32,
+    pub(crate) step: f32,
+    pub(crate) g: f32,
+    pub(crate) radius: f32,
     /// The region whose samples the frame takes (transmittance only).
-    within: Option<Vec<HalfSpace>>,
+    pub(crate) within: Option<Vec<HalfSpace>>,
 }
 
 /// The caches one model reads.
@@ -554,6 +562,9 @@ pub struct Prepared<'a> {
 pub fn cube_half_side() -> f32 {
     (std::f32::consts::PI / 6.0).cbrt()
 }
+
+/// Nested shells of the occlusion (Schlegel et al.).
+pub(crate) const SHELLS: usize = 3;
 
 /// Largest number of lights of the illumination models.
 pub const MAX_LIGHTS: usize = 16;
@@ -608,10 +619,7 @@ impl Caches {
         let scale = illum.cache_scale;
         let nl = illum.lights.len();
         let lights: Vec<SceneLight> = illum.lights.iter().map(SceneLight::new).collect();
-        // σ̄_t is an average over a cube of about r voxels and the light is
-        // distributed in steps of 2r, so the ambient model's light caches
-        // need no finer lattice than r/2 voxels (at most `cache_scale`).
-        let light_scale = scale.min(2.0 / illum.radius);
+        let light_scale = illum.light_scale();
         // σ_t per voxel (pre-classified).
         let ext = self.extinction.get_or_build(tf_version, || {
             let mut f = Field::over(grid, 1.0, 1);
@@ -636,7 +644,6 @@ impl Caches {
                 cache.get_or_build((tf_version, illum.radius, scale), || {
                     // Schlegel et al.: optical depth through nested cubic shells,
                     // each with its mean extinction (three SAT evaluations).
-                    const SHELLS: usize = 3;
                     let mut depth = vec![0.0f32; ext.data.len()];
                     let (mut inner_mean, mut inner_vol) = (vec![0.0f32; depth.len()], 0.0f32);
                     for s in 1..=SHELLS {

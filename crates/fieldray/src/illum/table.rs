@@ -325,6 +325,11 @@ impl PhaseSlice {
         a + wi * (b - a)
     }
 
+    /// The forward factors per τ entry (for the GPU's tube marching).
+    pub fn forward_factors(&self) -> &[f32] {
+        &self.forward
+    }
+
     /// Fraction of a front kept across one tube step of optical radius τ.
     #[inline(always)]
     pub fn forward(&self, tau: f32) -> f32 {

@@ -111,6 +111,16 @@ impl Renderer {
         self.illum.stats()
     }
 
+    /// How often each illumination cache was built on the GPU (zeros
+    /// before the first illuminated GPU frame).
+    pub fn gpu_illum_stats(&self) -> IllumStats {
+        #[cfg(feature = "gpu")]
+        if let Some(c) = &self.gpu {
+            return c.illum_stats();
+        }
+        IllumStats::default()
+    }
+
     /// The illumination caches (for inspection and tests).
     pub fn illum_caches(&self) -> &Caches {
         &self.illum
@@ -276,21 +286,11 @@ impl Renderer {
         let minmax = &self.minmax;
         let occupancy = occupancy(&mut self.occupancy, opts, tf_version, minmax, lut)?;
         let normals = normals(&mut self.normals, opts, grid)?;
-        let prep = self.illum.prepare(
-            grid,
-            lut,
-            tf_version,
-            il,
-            self.table.as_ref().map(|(v, t)| (*v, &**t)),
-            match &opts.own {
-                Some(Own::Convex(planes)) => Some(planes.as_slice()),
-                _ => None,
-            },
-            cancel,
-        )?;
         if opts.device == Device::Gpu {
             #[cfg(feature = "gpu")]
             {
+                use crate::gpu::illum::{IllumFrame, Lattice};
+                il.validate()?;
                 let frame = gpu_frame(
                     grid,
                     camera,
@@ -305,54 +305,42 @@ impl Renderer {
                     occupancy: occupancy.map(|o| (o, minmax.dims, minmax.block, tf_version)),
                     ..frame
                 };
-                let (field, fill, slice) = match prep.caches {
-                    ModelCaches::Shadow { transmittance } => (transmittance, None, None),
-                    ModelCaches::Ao { occlusion } => (occlusion, None, None),
-                    ModelCaches::Ambient {
-                        lit,
-                        slice,
-                        occlusion,
-                    } => (lit, occlusion, Some(slice)),
-                };
-                // What the caches were built from (the renderer's volume
-                // is fixed): their device copies are kept while it holds.
-                let mut key = vec![
-                    il.kind as u64,
+                let lights: Vec<_> = il
+                    .lights
+                    .iter()
+                    .map(crate::illum::SceneLight::new)
+                    .collect();
+                let b = grid.whole_bounds();
+                let illum = IllumFrame {
+                    illum: il,
+                    lights: &lights,
                     tf_version,
-                    self.table.as_ref().map_or(0, |t| t.0),
-                    fill.is_some() as u64,
-                ];
-                key.extend(
-                    [il.g, il.radius, il.cache_scale, il.shadow_step].map(|x| x.to_bits() as u64),
-                );
-                for l in &il.lights {
-                    let (kind, a, c) = match *l {
-                        crate::illum::Light::Point { position, color } => (0, position, color),
-                        crate::illum::Light::Directional { direction, color } => {
-                            (1, direction, color)
-                        }
-                    };
-                    key.push(kind);
-                    key.extend(a.iter().chain(&c).map(|x| x.to_bits() as u64));
-                }
-                let illum = crate::gpu::illum::IllumFrame {
-                    kind: il.kind,
-                    field,
-                    fill,
-                    slice,
-                    lights: &prep.lights,
-                    radius_world: prep.radius_world,
-                    albedo: il.albedo,
-                    emission: il.emission,
-                    ao_fill: il.ao_fill,
-                    g: il.g,
-                    key,
+                    lut,
+                    table: self.table.as_ref().map(|(v, t)| (*v, &**t)),
+                    voxels: Lattice::over(grid, 1.0, 1),
+                    light: Lattice::over(grid, il.light_scale(), 1),
+                    cache: Lattice::over(grid, il.cache_scale, 1),
+                    bounds: (b.lo.to_array(), b.hi.to_array()),
+                    spacing: grid.spacing().to_array(),
+                    radius_world: il.radius * grid.min_spacing(),
                 };
                 return render_gpu(&mut self.gpu, grid, &frame, Some(&illum), region, cancel);
             }
             #[cfg(not(feature = "gpu"))]
             return Err(crate::gpu::unavailable());
         }
+        let prep = self.illum.prepare(
+            grid,
+            lut,
+            tf_version,
+            il,
+            self.table.as_ref().map(|(v, t)| (*v, &**t)),
+            match &opts.own {
+                Some(Own::Convex(planes)) => Some(planes.as_slice()),
+                _ => None,
+            },
+            cancel,
+        )?;
         let lighting = opts.shading.as_ref().map(Lighting::new);
         let scene = Illuminated {
             grid,
@@ -770,6 +758,49 @@ mod tests {
             }
         }
         eprintln!("largest GPU - CPU difference (illumination): {worst}");
+        // The device caches are keyed as the CPU's: new lights rebuild only
+        // the light caches, a new transfer function all of them, and the
+        // CPU's caches are not built for GPU frames.
+        let mut r = Renderer::new(&g, tf());
+        r.set_ambient_table(Arc::new(
+            AmbientTable::compute(axes, 0.9, 16, 1, &Cancel::new()).unwrap(),
+        ));
+        let ambient = |lights: Vec<Light>| RenderOptions {
+            width: 16,
+            height: 16,
+            device: Device::Gpu,
+            model: Model::Illumination(Illumination {
+                lights,
+                ao_fill: 0.3,
+                radius: 3.0,
+                ..Default::default()
+            }),
+            ..Default::default()
+        };
+        let cam = camera(n);
+        let frame = |r: &mut Renderer, o: &RenderOptions| {
+            r.render(&g, &cam, o, &Cancel::new()).unwrap();
+            let s = r.gpu_illum_stats();
+            [
+                s.extinction_builds,
+                s.ambient_extinction_builds,
+                s.occlusion_builds,
+                s.radiance_builds,
+            ]
+        };
+        assert_eq!(frame(&mut r, &ambient(lights.clone())), [1, 1, 1, 1]);
+        assert_eq!(frame(&mut r, &ambient(lights.clone())), [1, 1, 1, 1]);
+        assert_eq!(frame(&mut r, &ambient(lights[..1].to_vec())), [1, 1, 1, 2]);
+        r.set_transfer_function(
+            TransferFunction::new(vec![ControlPoint {
+                s: 0.5,
+                rgb: [1.0; 3],
+                sigma_t: 0.2,
+            }])
+            .unwrap(),
+        );
+        assert_eq!(frame(&mut r, &ambient(lights[..1].to_vec())), [2, 2, 2, 3]);
+        assert_eq!(r.illum_stats(), crate::illum::IllumStats::default());
     }
 
     /// The GPU's image is the CPU's to float rounding and the texture
