@@ -7,6 +7,10 @@ adapter wgpu finds (``FIELDRAY_GPU=NAME`` picks one).
 - ambient volume scattering (ch. 4.4): frame time at 256³ → 512²
   (``--avs``), and the frames after a light change (the radiance caches
   rebuilt) and after a transfer-function change (every cache rebuilt);
+- the interval model (ch. 5): frames per second with the explicit cubic
+  (eight corners per cell) and the accelerated Newton cubic (three
+  texture-filtered samples per cell, Section 5.7), ``--interval``, the
+  cubic's speed-up over explicit on each device (issue #4's goal: 1.5×);
 - PCG with the incomplete-Poisson and the multigrid preconditioners,
   float32: ns per unknown and iteration, 128³ and 256³ (``--pcg``), a box
   of fluid under air;
@@ -19,10 +23,8 @@ its result (what a Python caller waits for); the first call (shader
 compilation, volume upload) is timed apart as "setup". On a software
 adapter (lavapipe) the numbers only show that it runs: pass ``--quick``.
 
-    python benchmarks/gpu.py [--quick] [--sizes 256,512] [--avs 256] [--pcg 128,256]
-                             [--tomo 128]
-
-The interval model is not on the GPU yet; the last line says so.
+    python benchmarks/gpu.py [--quick] [--sizes 256,512] [--avs 256] [--interval 256]
+                             [--pcg 128,256] [--tomo 128]
 """
 
 from __future__ import annotations
@@ -102,6 +104,28 @@ def avs(n, size, frames):
               f"{light:6.2f} s   after a TF change {tfc:6.2f} s")
 
 
+def interval(n, size, frames):
+    vol = datasets.marschner_lobb(n)
+    tf = fr.TransferFunction.preset("bands").add_interval(0.3, 0.45, (0.2, 0.9, 0.3), 0.6) \
+        .add_isosurface(0.6, (0.9, 0.9, 0.9), 0.5)
+    r = fr.Renderer(vol, tf, model="interval", shading=True)
+    cams = [fr.Camera.orbit(vol, 30.0 + 360.0 * k / frames) for k in range(frames)]
+    print(f"\ninterval model marschner_lobb({n}) -> {size}^2, an interval and an isosurface, "
+          f"shaded, {frames} orbit frames")
+    fps = {}
+    for device in ("cpu", "gpu"):
+        for rec in ("explicit", "cubic"):
+            r.render(cams[0], (size, size), device=device, reconstruction=rec)  # warm-up
+            t0 = time.perf_counter()
+            for c in cams:
+                r.render(c, (size, size), device=device, reconstruction=rec)
+            fps[device, rec] = frames / (time.perf_counter() - t0)
+    for device in ("cpu", "gpu"):
+        e, c = fps[device, "explicit"], fps[device, "cubic"]
+        print(f"  {device:<4} explicit {e:8.2f} fps   cubic {c:8.2f} fps   cubic / explicit "
+              f"{c / e:5.2f}x   (cubic {c / fps['cpu', 'cubic']:5.2f}x CPU)")
+
+
 def pcg(n, repeat):
     t = np.full((n, n, n), poisson.FLUID, np.int8)
     dom = poisson.Domain(t, outside="air")
@@ -133,10 +157,11 @@ def projector(n, views, repeat):
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--quick", action="store_true",
-                    help="small sizes (a software adapter): 64^3 -> 256^2 (DVR, AVS), PCG 32^3, "
-                         "projector 32^3 x 8 views")
+                    help="small sizes (a software adapter): 64^3 -> 256^2 (DVR, AVS, interval), "
+                         "PCG 32^3, projector 32^3 x 8 views")
     ap.add_argument("--sizes", default="256,512", help="DVR volume edges [256,512]")
     ap.add_argument("--avs", default="256", help="AVS volume edges [256]")
+    ap.add_argument("--interval", default="256", help="interval-model volume edges [256]")
     ap.add_argument("--pcg", default="128,256", help="PCG grid edges [128,256]")
     ap.add_argument("--tomo", default="128", help="projector volume edges [128]")
     ap.add_argument("--frames", type=int, default=8)
@@ -153,6 +178,7 @@ def main(argv=None) -> int:
     if a.quick:
         dvr(64, 256, 4)
         avs(64, 256, 2)
+        interval(64, 256, 2)
         pcg(32, 1)
         projector(32, 8, 1)
     else:
@@ -160,11 +186,12 @@ def main(argv=None) -> int:
             dvr(n, 2 * n, a.frames)
         for n in map(int, a.avs.split(",")):
             avs(n, 2 * n, a.frames)
+        for n in map(int, a.interval.split(",")):
+            interval(n, 2 * n, a.frames)
         for n in map(int, a.pcg.split(",")):
             pcg(n, a.repeat)
         for n in map(int, a.tomo.split(",")):
             projector(n, 64, a.repeat)
-    print("\ninterval model: CPU only (not on the GPU yet)")
     return 0
 
 

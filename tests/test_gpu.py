@@ -90,10 +90,10 @@ def test_info_gpu_lists_the_adapters():
         assert "no GPU adapter found" in r.stdout
 
 
-def test_gpu_refuses_models_it_does_not_render():
-    tf = fr.TransferFunction.preset("bands").add_interval(0.3, 0.5, (1.0, 0.5, 0.2), 0.5)
-    with pytest.raises(ValueError, match="device:.*for the interval model"):
-        fr.render(_ball(8), tf, size=(8, 8), model="interval", device="gpu")
+def test_gpu_refuses_parts_of_a_volume():
+    with pytest.raises(ValueError, match="device:.*the GPU renders whole volumes"):
+        fr.Renderer(_ball(8), "bands").render(size=(8, 8), device="gpu",
+                                               domain=((0, 0, 0), (8, 8, 4)))
 
 
 @needs_gpu
@@ -141,17 +141,33 @@ def test_gpu_is_exact_on_voxel_centres():
 
 
 @needs_gpu
-def test_auto_uses_the_gpu_for_ea_and_illumination_and_the_cpu_for_intervals():
+def test_auto_uses_the_gpu_for_every_model():
     vol = _ball(16)
-    r = fr.Renderer(vol, "bands")
-    for model in ["ea", "shadow"]:
+    tf = fr.TransferFunction.preset("bands").add_interval(0.3, 0.5, (1.0, 0.5, 0.2), 0.5)
+    r = fr.Renderer(vol, tf)
+    for model in ["ea", "shadow", "interval"]:
         a = r.render(size=(24, 24), device="auto", model=model)
         g = r.render(size=(24, 24), device="gpu", model=model)
         np.testing.assert_array_equal(a, g)
-    r.set_transfer_function(r.transfer_function.add_interval(0.3, 0.5, (1.0, 0.5, 0.2), 0.5))
-    with pytest.warns(RuntimeWarning, match="'interval' model runs on the CPU"):
-        s = r.render(size=(24, 24), device="auto", model="interval")
-    np.testing.assert_array_equal(s, r.render(size=(24, 24), model="interval"))
+
+
+@needs_gpu
+@pytest.mark.parametrize("reconstruction", ["none", "explicit", "cubic"])
+def test_gpu_intervals_are_the_cpu_intervals(reconstruction):
+    vol = fr.Volume(_ball(24), spacing=(1.0, 0.9, 1.2))
+    cam = fr.Camera.orbit(vol, 35.0, elevation=20.0)
+    tf = fr.TransferFunction.preset("bands").add_interval(0.35, 0.5, (0.2, 0.9, 0.3), 0.7) \
+        .add_isosurface(0.65, (0.9, 0.9, 0.9), 0.5)
+    r = fr.Renderer(vol, tf, model="interval", reconstruction=reconstruction, shading=True,
+                    background=(0.1, 0.1, 0.2, 1.0))
+    cpu = r.render(cam, (48, 40))
+    assert (cpu[..., 3] > 0.5).sum() > 50
+    g = r.render(cam, (48, 40), device="gpu")
+    assert np.abs(g - cpu).max() < 2e-3
+    exact = r.render(cam, (48, 40), device="gpu", gpu_filter="exact")
+    assert np.abs(exact - cpu).max() < 2e-3
+    part = r.render(cam, (48, 40), region=(5, 7, 40, 30), device="gpu")
+    np.testing.assert_array_equal(part, g[7:30, 5:40])
 
 
 @needs_gpu

@@ -892,7 +892,7 @@ def cmd_view(args) -> int:
             from . import gpu
 
             gpu.device()  # GpuError now, not on the first frame
-            device = "auto"  # the models the GPU does not render fall back per frame
+            device = "auto"  # frames the GPU does not render (> 8 lights) fall back
         app = Viewer(vol, args.tf, device=device)
     app.serve(port=args.port, host=args.host, open_browser=not args.no_browser)
     return 0
@@ -1143,9 +1143,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "by every rank.", "renders a bricked store on one process within that "
                     "budget")
     r.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
-                   help="where to render: the GPU renders the ea, shadow, ao and ambient "
-                        "models (see 'fieldray info --gpu'); auto falls back to the CPU with a "
-                        "notice [cpu]")
+                   help="where to render: the GPU renders every model (see 'fieldray info "
+                        "--gpu'); auto falls back to the CPU with a notice [cpu]")
     _add_threads(r)
     _add_quiet(r)
     r.set_defaults(func=cmd_render)
@@ -1212,9 +1211,9 @@ def build_parser() -> argparse.ArgumentParser:
                     "machine only]")
     vw.add_argument("--no-browser", action="store_true", help="do not open a browser")
     vw.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
-                    help="where frames are rendered: gpu renders the ea, shadow, ao and "
-                         "ambient models on the GPU (the interval model on the CPU), auto does "
-                         "so where a GPU exists [cpu]")
+                    help="where frames are rendered: gpu renders them on the GPU (frames "
+                         "with more than 8 lights on the CPU), auto does so where a GPU exists "
+                         "[cpu]")
     _add_sort_first(vw, "Under 'mpiexec -n N fieldray view ...' every rank renders one region "
                     "of each frame (sort-first) and rank 0 serves the page; drags then use "
                     "only the reduced resolution (no coarse level) and the clipping box is "

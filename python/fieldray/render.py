@@ -198,11 +198,11 @@ class Renderer:
       stop brighter), not its opacity or the background (1);
     - ``threads``: worker threads (default: ``FIELDRAY_THREADS`` or all cores);
     - ``device``: ``"cpu"`` (default), ``"gpu"`` or ``"auto"`` (the GPU where
-      one exists, see :mod:`fieldray.gpu`). The GPU renders the ``"ea"``
-      model (shaded, pre-integrated, jittered, regions) and the
-      ``"shadow"``, ``"ao"`` and ``"ambient"`` models of a whole volume with
-      up to 8 lights, the CPU's image to the texture unit's filter
-      precision; ``"auto"`` takes the CPU for the interval model;
+      one exists, see :mod:`fieldray.gpu`). The GPU renders every model
+      (shaded, jittered, regions) of a whole volume with up to 8 lights,
+      the CPU's image to the texture unit's filter precision; ``"auto"``
+      takes the CPU for a part of a volume (``domain``, ``own``) or more
+      lights;
     - ``gpu_filter``: ``"hardware"`` (default: the texture unit's trilinear
       filter, fastest; its fixed-point weights may move a sample by 1/512
       of its cell's range) or ``"exact"`` (interpolated in float32 as on
@@ -447,11 +447,9 @@ class Renderer:
         if auto:
             whole = domain is None and own_box is None and own_convex is None
             lights = len(o.lights) <= gpu.MAX_LIGHTS
-            what = (f"the {o.model!r} model" if o.model == "interval" else
-                    "a part of a volume" if not whole else
+            what = ("a part of a volume" if not whole else
                     f"a frame with more than {gpu.MAX_LIGHTS} lights")
-            on_gpu = o.model in ("ea", "shadow", "ao", "ambient")
-            o.device = gpu.resolve("auto", on_gpu and whole and lights, what)
+            o.device = gpu.resolve("auto", whole and lights, what)
         frame = self._frame(size, region, o, check_finite, domain)
         frame["own"], frame["own_convex"] = own_box, own_convex
         (pixels, costs), _ = gpu.run(o.device, auto, "rendering", lambda d: self._native.render(

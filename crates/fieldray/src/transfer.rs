@@ -144,6 +144,11 @@ impl Lut {
         (self.lo, self.scale, &self.entries)
     }
 
+    /// `visible[i]`: the entries `< i` with σ_t > 0 (see [`Self::any_visible`]).
+    pub fn visible_counts(&self) -> &[u32] {
+        &self.visible
+    }
+
     /// `[r, g, b, σ_t]` at `s`, linear between table entries.
     #[inline(always)]
     pub fn lookup(&self, s: f32) -> [f32; 4] {

@@ -217,6 +217,29 @@ impl Gpu {
         b
     }
 
+    /// A bind-group layout of a uniform block (binding 0) and `storage`
+    /// read-only storage buffers (bindings 1 to `storage`).
+    pub(crate) fn uniform_and_storage(&self, label: &str, storage: u32) -> wgpu::BindGroupLayout {
+        let buffer = |binding, ty| wgpu::BindGroupLayoutEntry {
+            binding,
+            visibility: wgpu::ShaderStages::COMPUTE,
+            ty: wgpu::BindingType::Buffer {
+                ty,
+                has_dynamic_offset: false,
+                min_binding_size: None,
+            },
+            count: None,
+        };
+        let read = wgpu::BufferBindingType::Storage { read_only: true };
+        let mut entries = vec![buffer(0, wgpu::BufferBindingType::Uniform)];
+        entries.extend((1..=storage).map(|b| buffer(b, read)));
+        self.device
+            .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
+                label: Some(label),
+                entries: &entries,
+            })
+    }
+
     /// One compute pipeline per entry point of the WGSL `source`, each
     /// with the layout derived from what it uses; inside [`Self::checked`].
     pub(crate) fn entry_points(

@@ -4,6 +4,7 @@
 //! device copies, each uploaded again only when its key changes.
 
 use super::illum::{DeviceCaches, IllumFrame};
+use super::interval::{DeviceIntervals, IntervalFrame};
 use super::volume::{as_bytes, floats, texture_3d, upload, VolumeTexture};
 use super::{Gpu, MAX_LIGHTS};
 use crate::cache::Keyed;
@@ -78,6 +79,31 @@ fn normal(u: vec3f) -> vec3f {
     return lerp_cell(v, ca[1]).xyz;
 }";
 
+/// Which kernel renders a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kernel {
+    Ea = 0,
+    Illuminated = 1,
+    Interval = 2,
+}
+
+/// The optical model of a frame beyond its [`EaFrame`].
+pub(crate) enum Model<'a> {
+    Ea,
+    Illuminated(&'a IllumFrame<'a>),
+    Interval(&'a IntervalFrame<'a>),
+}
+
+impl Model<'_> {
+    fn kernel(&self) -> Kernel {
+        match self {
+            Model::Ea => Kernel::Ea,
+            Model::Illuminated(_) => Kernel::Illuminated,
+            Model::Interval(_) => Kernel::Interval,
+        }
+    }
+}
+
 /// Blinn–Phong as the shader takes it: unit vectors toward the lights.
 pub(crate) struct Light {
     pub ambient: f32,
@@ -128,13 +154,15 @@ pub(crate) struct EaCaches {
     dummy_occupancy: wgpu::TextureView,
     sampler: wgpu::Sampler,
     layout: wgpu::BindGroupLayout,
-    /// Compiled on first use, `[exact][illuminated]`: by the texture
-    /// unit's filter or exact, emission–absorption or illuminated.
-    pipelines: [[Option<wgpu::ComputePipeline>; 2]; 2],
-    /// The illumination models' group (made on first use) and the device
-    /// copies of their caches.
-    illum_layout: Option<wgpu::BindGroupLayout>,
+    /// Compiled on first use, `[exact][kernel]`: by the texture unit's
+    /// filter or exact, for each [`Kernel`].
+    pipelines: [[Option<wgpu::ComputePipeline>; 3]; 2],
+    /// The illuminated and interval kernels' group 1 (made on first use).
+    layouts: [Option<wgpu::BindGroupLayout>; 3],
+    /// The device copies of the illumination caches and of the interval
+    /// model's inputs.
     illum: DeviceCaches,
+    intervals: DeviceIntervals,
     /// The last frame's uniform, pixel and read-back buffers, kept for the
     /// next frame of as many bytes (an interactive loop allocates nothing).
     frame: Option<FrameBuffers>,
@@ -143,7 +171,8 @@ pub(crate) struct EaCaches {
 struct FrameBuffers {
     bytes: u64,
     uniform: wgpu::Buffer,
-    illum_uniform: wgpu::Buffer,
+    /// The illuminated or interval kernel's uniform block.
+    model_uniform: wgpu::Buffer,
     pixels: wgpu::Buffer,
     staging: wgpu::Buffer,
 }
@@ -257,34 +286,35 @@ impl EaCaches {
             sampler,
             layout,
             pipelines: Default::default(),
-            illum_layout: None,
+            layouts: Default::default(),
             illum: DeviceCaches::default(),
+            intervals: DeviceIntervals::default(),
             frame: None,
         })
     }
 
-    /// The pipeline that interpolates by the texture unit (where the
-    /// format filters) or `exact`ly, for emission–absorption or the
-    /// `illuminated` models, compiled on first use.
-    fn pipeline(&mut self, exact: bool, illuminated: bool) -> Result<&wgpu::ComputePipeline> {
+    /// The pipeline of `kernel` that interpolates by the texture unit
+    /// (where the format filters) or `exact`ly, compiled on first use.
+    fn pipeline(&mut self, exact: bool, kernel: Kernel) -> Result<&wgpu::ComputePipeline> {
         let exact = exact || !self.volume.filterable;
-        if illuminated && self.illum_layout.is_none() {
-            let gpu = &self.gpu;
-            self.illum_layout =
-                Some(gpu.checked("illumination layout", || super::illum::layout(gpu))?);
+        let k = kernel as usize;
+        let gpu = &self.gpu;
+        if kernel != Kernel::Ea && self.layouts[k].is_none() {
+            // Group 1: a uniform block and the model's storage buffers.
+            let storage = if kernel == Kernel::Interval { 5 } else { 3 };
+            self.layouts[k] =
+                Some(gpu.checked("frame layout", || gpu.uniform_and_storage("model", storage))?);
         }
-        let slot = &mut self.pipelines[exact as usize][illuminated as usize];
+        let slot = &mut self.pipelines[exact as usize][k];
         if slot.is_none() {
-            let (gpu, layout) = (&self.gpu, &self.layout);
-            let groups = [
-                Some(layout),
-                self.illum_layout.as_ref().filter(|_| illuminated),
-            ];
+            let groups = [Some(&self.layout), self.layouts[k].as_ref()];
             let p = gpu.checked("ea pipeline", || {
                 let mut source =
                     SHADER.replace("//SAMPLE//", if exact { MANUAL } else { FILTERED });
-                if illuminated {
-                    source.push_str(&super::illum::shader());
+                match kernel {
+                    Kernel::Ea => {}
+                    Kernel::Illuminated => source.push_str(&super::illum::shader()),
+                    Kernel::Interval => source.push_str(super::interval::SHADER),
                 }
                 let module = gpu
                     .device
@@ -296,7 +326,7 @@ impl EaCaches {
                     .device
                     .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
                         label: Some("ea"),
-                        bind_group_layouts: &groups[..1 + illuminated as usize],
+                        bind_group_layouts: &groups[..1 + (kernel != Kernel::Ea) as usize],
                         immediate_size: 0,
                     });
                 gpu.device
@@ -304,7 +334,11 @@ impl EaCaches {
                         label: Some("ea"),
                         layout: Some(&pl),
                         module: &module,
-                        entry_point: Some(if illuminated { "illuminated" } else { "main" }),
+                        entry_point: Some(match kernel {
+                            Kernel::Ea => "main",
+                            Kernel::Illuminated => "illuminated",
+                            Kernel::Interval => "interval",
+                        }),
                         compilation_options: Default::default(),
                         cache: None,
                     })
@@ -329,29 +363,25 @@ impl EaCaches {
     }
 
     /// Render `f.region` into premultiplied RGBA, row-major.
-    /// With `illum`, the illumination model's frame (its classification
-    /// is `f.table`'s per-step table).
+    /// With `model`, the illumination model's frame (its classification
+    /// is `f.table`'s per-step table) or the interval model's.
     pub(crate) fn render(
         &mut self,
         f: &EaFrame,
-        illum: Option<&IllumFrame>,
+        model: Model,
         cancel: &Cancel,
     ) -> Result<Vec<f32>> {
-        let out = self.render_once(f, illum, cancel);
+        let out = self.render_once(f, model, cancel);
         if out.is_err() {
             self.frame = None; // (made again for the next frame)
         }
         out
     }
 
-    fn render_once(
-        &mut self,
-        f: &EaFrame,
-        illum: Option<&IllumFrame>,
-        cancel: &Cancel,
-    ) -> Result<Vec<f32>> {
+    fn render_once(&mut self, f: &EaFrame, model: Model, cancel: &Cancel) -> Result<Vec<f32>> {
         cancel.check()?;
-        self.pipeline(f.exact, illum.is_some())?;
+        let kernel = model.kernel();
+        self.pipeline(f.exact, kernel)?;
         let gpu = self.gpu.clone();
         let [x0, y0, x1, y1] = f.region;
         let (rw, rh) = (x1 - x0, y1 - y0);
@@ -404,8 +434,7 @@ impl EaCaches {
             None => (&self.dummy_occupancy, 1),
         };
         let exact = f.exact || !self.volume.filterable;
-        let Some(pipeline) = self.pipelines[exact as usize][illum.is_some() as usize].as_ref()
-        else {
+        let Some(pipeline) = self.pipelines[exact as usize][kernel as usize].as_ref() else {
             unreachable!("compiled above")
         };
         let params = params(
@@ -427,9 +456,9 @@ impl EaCaches {
                     usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                     mapped_at_creation: false,
                 }),
-                illum_uniform: gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("illumination params"),
-                    size: ILLUM_PARAMS,
+                model_uniform: gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some("model params"),
+                    size: ILLUM_PARAMS.max(super::interval::PARAMS),
                     usage: wgpu::BufferUsages::UNIFORM | wgpu::BufferUsages::COPY_DST,
                     mapped_at_creation: false,
                 }),
@@ -445,25 +474,32 @@ impl EaCaches {
         let Some(fb) = self.frame.as_ref() else {
             unreachable!("made above")
         };
-        let illum_group = match illum {
-            Some(il) => {
+        let layout = self.layouts[kernel as usize].as_ref();
+        let group = |params: &[u8], rest: &[wgpu::BindGroupEntry]| {
+            let Some(layout) = layout else {
+                unreachable!("made with the pipeline")
+            };
+            gpu.checked("frame group", || {
+                gpu.queue.write_buffer(&fb.model_uniform, 0, params);
+                let mut entries = vec![entry(0, fb.model_uniform.as_entire_binding())];
+                entries.extend(rest.iter().cloned());
+                gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                    label: Some("model"),
+                    layout,
+                    entries: &entries,
+                })
+            })
+        };
+        let model_group = match model {
+            Model::Ea => None,
+            Model::Illuminated(il) => {
                 let bound = self.illum.prepare(&gpu, &self.volume, il)?;
-                let Some(layout) = self.illum_layout.as_ref() else {
-                    unreachable!("made with the pipeline")
-                };
-                let il_params = bound.params(il);
-                debug_assert_eq!(il_params.len() as u64, ILLUM_PARAMS);
-                Some(gpu.checked("illumination group", || {
-                    gpu.queue.write_buffer(&fb.illum_uniform, 0, &il_params);
-                    let [a, b, c] = bound.entries();
-                    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                        label: Some("illumination"),
-                        layout,
-                        entries: &[entry(0, fb.illum_uniform.as_entire_binding()), a, b, c],
-                    })
-                })?)
+                Some(group(&bound.params(il), &bound.entries())?)
             }
-            None => None,
+            Model::Interval(iv) => {
+                let bound = self.intervals.prepare(&gpu, iv, f.table_key.0)?;
+                Some(group(&bound.params, &bound.entries())?)
+            }
         };
         gpu.checked("render", || {
             gpu.queue.write_buffer(&fb.uniform, 0, &params);
@@ -487,7 +523,7 @@ impl EaCaches {
                 let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
                 pass.set_pipeline(pipeline);
                 pass.set_bind_group(0, &bind, &[]);
-                if let Some(g) = &illum_group {
+                if let Some(g) = &model_group {
                     pass.set_bind_group(1, g, &[]);
                 }
                 pass.dispatch_workgroups(rw.div_ceil(8) as u32, rh.div_ceil(8) as u32, 1);

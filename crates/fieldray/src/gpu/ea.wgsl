@@ -219,6 +219,38 @@ fn pixel_ray(x: u32, y: u32) -> PixelRay {
     return r;
 }
 
+// Whether this thread has a pixel of the region, and that pixel's ray.
+fn in_region(gid: vec3u) -> bool {
+    return gid.x < P.region.x && gid.y < P.region.y;
+}
+
+fn ray_of(gid: vec3u) -> PixelRay {
+    return pixel_ray(P.image.z + gid.x, P.image.w + gid.y);
+}
+
+// The pixel: light gathered (scaled by the exposure) over the background.
+fn write_pixel(gid: vec3u, rgb: vec3f, trans: f32) {
+    let bg = P.bg;
+    pixels[gid.y * P.region.x + gid.x] =
+        vec4f(rgb * P.lo.w + trans * bg.xyz, (1.0 - trans) + trans * bg.w);
+}
+
+// Where a ray in voxel coordinates leaves the cube of blocks (of bs cells)
+// within L∞ distance dist - 1 of block b: all empty, to be leapt over.
+fn cube_exit(r: PixelRay, b: vec3i, dist: i32, bs: f32) -> f32 {
+    let lo_v = vec3f(b - (dist - 1)) * bs;
+    let hi_v = vec3f(b + dist) * bs;
+    var t_exit = 3.0e38;
+    for (var a = 0; a < 3; a++) {
+        if (r.rd[a] > 0.0) {
+            t_exit = min(t_exit, (hi_v[a] - r.ro[a]) / r.rd[a]);
+        } else if (r.rd[a] < 0.0) {
+            t_exit = min(t_exit, (lo_v[a] - r.ro[a]) / r.rd[a]);
+        }
+    }
+    return t_exit;
+}
+
 // Segment k of the lattice, clipped to the box.
 fn segment(r: PixelRay, k: i32) -> vec2f {
     let dt = P.right.w;
@@ -246,19 +278,8 @@ fn skip_to(r: PixelRay, k0: i32, preint: bool) -> i32 {
         if (dist == 0 || (preint && !empty_between(b, block_of(r.ro + r.rd * s.y)))) {
             return k;
         }
-        // Every block within L∞ distance dist - 1 is empty: leap to the
-        // segment where the ray leaves that cube of blocks.
-        let bs = f32(P.blocks.x);
-        let lo_v = vec3f(b - (dist - 1)) * bs;
-        let hi_v = vec3f(b + dist) * bs;
-        var t_exit = 3.0e38;
-        for (var a = 0; a < 3; a++) {
-            if (r.rd[a] > 0.0) {
-                t_exit = min(t_exit, (hi_v[a] - r.ro[a]) / r.rd[a]);
-            } else if (r.rd[a] < 0.0) {
-                t_exit = min(t_exit, (lo_v[a] - r.ro[a]) / r.rd[a]);
-            }
-        }
+        // Leap to the segment where the ray leaves the empty blocks.
+        let t_exit = cube_exit(r, b, dist, f32(P.blocks.x));
         k = max(k + 1, i32(floor((min(t_exit, r.t1) - r.t_base) * inv_dt)));
     }
     return k;
@@ -276,17 +297,13 @@ fn classify_step(r: PixelRay, s: vec2f) -> vec4f {
 
 @compute @workgroup_size(8, 8)
 fn main(@builtin(global_invocation_id) gid: vec3u) {
-    if (gid.x >= P.region.x || gid.y >= P.region.y) {
+    if (!in_region(gid)) {
         return;
     }
     let flags = P.region.w;
-    let x = P.image.z + gid.x;
-    let y = P.image.w + gid.y;
-    let out = gid.y * P.region.x + gid.x;
-    let bg = P.bg;
-    let r = pixel_ray(x, y);
+    let r = ray_of(gid);
     if (!r.hit) {
-        pixels[out] = bg;
+        write_pixel(gid, vec3f(0.0), 1.0);
         return;
     }
     let view = -r.dir;
@@ -323,6 +340,5 @@ fn main(@builtin(global_invocation_id) gid: vec3u) {
         }
         k = skip_to(r, k + 1, preint);
     }
-    let light = rgb * P.lo.w;
-    pixels[out] = vec4f(light + trans * bg.xyz, (1.0 - trans) + trans * bg.w);
+    write_pixel(gid, rgb, trans);
 }

@@ -745,29 +745,3 @@ impl Bound<'_> {
         v
     }
 }
-
-/// The layout of `illum.wgsl`'s group 1: a uniform and three read-only
-/// storage buffers.
-pub(crate) fn layout(gpu: &Gpu) -> wgpu::BindGroupLayout {
-    let buffer = |binding, ty| wgpu::BindGroupLayoutEntry {
-        binding,
-        visibility: wgpu::ShaderStages::COMPUTE,
-        ty: wgpu::BindingType::Buffer {
-            ty,
-            has_dynamic_offset: false,
-            min_binding_size: None,
-        },
-        count: None,
-    };
-    let read = wgpu::BufferBindingType::Storage { read_only: true };
-    gpu.device
-        .create_bind_group_layout(&wgpu::BindGroupLayoutDescriptor {
-            label: Some("illumination"),
-            entries: &[
-                buffer(0, wgpu::BufferBindingType::Uniform),
-                buffer(1, read),
-                buffer(2, read),
-                buffer(3, read),
-            ],
-        })
-}

@@ -143,17 +143,13 @@ fn lag_at(r: PixelRay, lag: ptr<function, Lag>, t: f32) -> f32 {
 
 @compute @workgroup_size(8, 8)
 fn illuminated(@builtin(global_invocation_id) gid: vec3u) {
-    if (gid.x >= P.region.x || gid.y >= P.region.y) {
+    if (!in_region(gid)) {
         return;
     }
     let flags = P.region.w;
-    let x = P.image.z + gid.x;
-    let y = P.image.w + gid.y;
-    let out = gid.y * P.region.x + gid.x;
-    let bg = P.bg;
-    let r = pixel_ray(x, y);
+    let r = ray_of(gid);
     if (!r.hit) {
-        pixels[out] = bg;
+        write_pixel(gid, vec3f(0.0), 1.0);
         return;
     }
     let view = -r.dir;
@@ -254,6 +250,5 @@ fn illuminated(@builtin(global_invocation_id) gid: vec3u) {
         }
         k = skip_to(r, k + 1, false);
     }
-    let light = rgb * P.lo.w;
-    pixels[out] = vec4f(light + trans * bg.xyz, (1.0 - trans) + trans * bg.w);
+    write_pixel(gid, rgb, trans);
 }

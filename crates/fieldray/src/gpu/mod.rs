@@ -10,6 +10,7 @@
 //! | `mg.rs`, `mg.wgsl` | the multigrid V-cycle (the CPU's hierarchy, red–black Gauss–Seidel, transfers), recorded into the PCG iteration's command buffer |
 //! | `project.rs`, `project.wgsl` | the tomography projector's general 3D path (ch. 7.5): forward per ray, adjoint by atomic float additions over the same walk and Eq. 7.5 weights |
 //! | `ea.rs`, `ea.wgsl` | the emission–absorption ray caster (ch. 2.2.4, 2.3.2): per-step tables or pre-integration, Blinn–Phong, jitter, early termination, empty-space skipping over the occupancy texture; the CPU renderer's image to float rounding |
+//! | `interval.rs`, `interval.wgsl` | the interval model (ch. 5) in the EA frame: the cell walk, the three reconstructions (the Newton cubic from three texture-filtered samples, Section 5.7), the monotonic pieces and Algorithm 5.2's traversal, the CPU's occupancy of blocks and cells for skipping |
 //! | `illum.rs`, `illum.wgsl`, `illum_caches.wgsl`, `lattice.wgsl` | the shadow, ambient-occlusion and ambient-scattering models (ch. 4) in the EA frame: their caches (σ_t, box averages, occlusion shells, transmittance, tube marching) built by kernels and keyed as the CPU's, read as storage buffers; the ambient model's transmittance r behind the front by a second cursor |
 //!
 //! Without the feature, [`adapters`] is empty and `Device::Gpu` is refused.
@@ -20,6 +21,8 @@ mod context;
 pub(crate) mod ea;
 #[cfg(feature = "gpu")]
 pub(crate) mod illum;
+#[cfg(feature = "gpu")]
+pub(crate) mod interval;
 #[cfg(feature = "gpu")]
 mod mg;
 #[cfg(feature = "gpu")]

@@ -85,6 +85,20 @@ impl IntervalTable {
         })
     }
 
+    /// `(n, n_d, lo, entries per unit, d_min, ln(d_max / d_min), entries
+    /// [s_f][s_b][d])`, for the GPU.
+    pub fn raw(&self) -> (usize, usize, f32, f32, f32, f32, &[[f32; 4]]) {
+        (
+            self.n,
+            self.n_d,
+            self.lo,
+            self.scale,
+            self.d_min,
+            self.log_ratio,
+            &self.entries,
+        )
+    }
+
     /// Trilinear look-up (lengths below the axis clamp to its first entry).
     #[inline(always)]
     pub fn lookup(&self, sf: f32, sb: f32, d: f32) -> [f32; 4] {

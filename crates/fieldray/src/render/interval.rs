@@ -62,14 +62,14 @@ pub(crate) struct IntervalScene<'a, T: Scalar> {
 pub(crate) struct Occupancy {
     /// Per block, the L∞ distance (in blocks) to the nearest block where
     /// something can be visible (0 there).
-    distance: Vec<u8>,
+    pub(crate) distance: Vec<u8>,
     /// Blocks along (x, y, z) and `log2` of the block width in cells.
-    bdims: [usize; 3],
-    shift: u32,
+    pub(crate) bdims: [usize; 3],
+    pub(crate) shift: u32,
     /// One row of cells (fixed y, z) per `row_words` words, bit `i % 64`
     /// of word `i / 64` for cell `i` (rows padded, so rows fill in parallel).
-    cells: Vec<u64>,
-    row_words: usize,
+    pub(crate) cells: Vec<u64>,
+    pub(crate) row_words: usize,
     cdims: [usize; 3],
 }
 

@@ -22,7 +22,7 @@ mod ao;
 mod ea;
 mod film;
 mod illuminated;
-mod interval;
+pub(crate) mod interval;
 mod march;
 mod options;
 #[cfg(fieldray_x86)]

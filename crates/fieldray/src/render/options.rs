@@ -306,13 +306,6 @@ impl RenderOptions {
             }
         }
         if self.device == Device::Gpu {
-            ensure_value!(
-                !matches!(self.model, Model::Interval(_)),
-                "device",
-                "\"cpu\" for the interval model (the GPU renders the ea, shadow, ao and \
-                 ambient models; device=\"auto\" picks the CPU by itself)",
-                "\"gpu\" with the interval model"
-            );
             if let Model::Illumination(il) = &self.model {
                 ensure_value!(
                     il.lights.len() <= crate::gpu::MAX_LIGHTS,

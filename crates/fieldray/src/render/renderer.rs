@@ -247,7 +247,14 @@ impl Renderer {
                     occupancy: occupancy.map(|o| (o, minmax.dims, minmax.block, tf_version)),
                     ..frame
                 };
-                return render_gpu(&mut self.gpu, grid, &frame, None, region, cancel);
+                return render_gpu(
+                    &mut self.gpu,
+                    grid,
+                    &frame,
+                    crate::gpu::ea::Model::Ea,
+                    region,
+                    cancel,
+                );
             }
             #[cfg(not(feature = "gpu"))]
             return Err(crate::gpu::unavailable());
@@ -324,7 +331,14 @@ impl Renderer {
                     spacing: grid.spacing().to_array(),
                     radius_world: il.radius * grid.min_spacing(),
                 };
-                return render_gpu(&mut self.gpu, grid, &frame, Some(&illum), region, cancel);
+                return render_gpu(
+                    &mut self.gpu,
+                    grid,
+                    &frame,
+                    crate::gpu::ea::Model::Illuminated(&illum),
+                    region,
+                    cancel,
+                );
             }
             #[cfg(not(feature = "gpu"))]
             return Err(crate::gpu::unavailable());
@@ -377,6 +391,8 @@ impl Renderer {
         let d_max = 3f32.sqrt() * sp.x.max(sp.y).max(sp.z);
         let (tf_version, lut, tf, minmax) = (self.tf_version, &self.lut, &self.tf, &self.minmax);
         let key = (tf_version, iv.intervals.clone(), d_max, iv.table);
+        #[cfg(feature = "gpu")]
+        let key_of_table = key.clone();
         let (ivs, table) = self.interval.get_or_build(key, || {
             // The table spans the data, the transfer function and the intervals.
             let (mut lo, mut hi) = tf.domain();
@@ -406,6 +422,46 @@ impl Renderer {
         } else {
             None
         };
+        if opts.device == Device::Gpu {
+            #[cfg(feature = "gpu")]
+            {
+                // (The EA frame's per-step table is bound, not read.)
+                let dt = opts.step * grid.min_spacing();
+                let step_lut = self
+                    .step_lut
+                    .get_or_build((tf_version, dt), || Ok(StepLut::new(lut, dt)))?;
+                let frame = gpu_frame(
+                    grid,
+                    camera,
+                    opts,
+                    dt,
+                    Classify::Steps(step_lut),
+                    tf_version,
+                    region,
+                );
+                let frame = crate::gpu::ea::EaFrame { normals, ..frame };
+                let [nx, ny, nz] = grid.dims();
+                let iv_frame = crate::gpu::interval::IntervalFrame {
+                    intervals: ivs,
+                    table,
+                    lut,
+                    occupancy: occupied,
+                    reconstruction: iv.reconstruction,
+                    cells: [nx - 1, ny - 1, nz - 1],
+                    table_key: key_of_table,
+                };
+                return render_gpu(
+                    &mut self.gpu,
+                    grid,
+                    &frame,
+                    crate::gpu::ea::Model::Interval(&iv_frame),
+                    region,
+                    cancel,
+                );
+            }
+            #[cfg(not(feature = "gpu"))]
+            return Err(crate::gpu::unavailable());
+        }
         let lighting = opts.shading.as_ref().map(Lighting::new);
         let scene = IntervalScene {
             grid,
@@ -477,7 +533,7 @@ fn render_gpu<T: Scalar>(
     cache: &mut Option<crate::gpu::ea::EaCaches>,
     grid: &Grid<T>,
     frame: &crate::gpu::ea::EaFrame,
-    illum: Option<&crate::gpu::illum::IllumFrame>,
+    model: crate::gpu::ea::Model,
     region: Region,
     cancel: &Cancel,
 ) -> Result<Image> {
@@ -490,7 +546,7 @@ fn render_gpu<T: Scalar>(
     let Some(c) = cache.as_mut() else {
         unreachable!("made above")
     };
-    let pixels = c.render(frame, illum, cancel)?;
+    let pixels = c.render(frame, model, cancel)?;
     Ok(Image {
         region,
         pixels,
@@ -662,6 +718,30 @@ mod tests {
         }
     }
 
+    /// The CPU's image of `opts`, and how far the GPU's images through the
+    /// texture unit and with `gpu_filter = exact` are from it.
+    #[cfg(feature = "gpu")]
+    fn on_three_devices(
+        r: &mut Renderer,
+        g: &Grid<f32>,
+        cam: &Camera,
+        opts: &RenderOptions,
+    ) -> (Vec<f32>, f32, f32) {
+        let mut render = |o: &RenderOptions| r.render(g, cam, o, &Cancel::new()).unwrap().pixels;
+        let a = render(opts);
+        let gpu = RenderOptions {
+            device: Device::Gpu,
+            ..opts.clone()
+        };
+        let b = render(&gpu);
+        let c = render(&RenderOptions {
+            gpu_filter: crate::gpu::Filter::Exact,
+            ..gpu
+        });
+        let (d, de) = (max_diff(&a, &b), max_diff(&a, &c));
+        (a, d, de)
+    }
+
     /// The illumination models on the GPU: the CPU's image to float
     /// rounding with the kernel's own interpolation, within 2e-3 through the
     /// texture unit, for the shadow, AO and ambient models with point and
@@ -731,23 +811,11 @@ mod tests {
                     background: [0.1, 0.2, 0.3, 0.5],
                     ..Default::default()
                 };
-                let cam = camera(n);
-                let a = r.render(&g, &cam, &opts, &Cancel::new()).unwrap().pixels;
-                let gpu = RenderOptions {
-                    device: Device::Gpu,
-                    ..opts.clone()
-                };
-                let b = r.render(&g, &cam, &gpu, &Cancel::new()).unwrap().pixels;
-                let exact = RenderOptions {
-                    gpu_filter: crate::gpu::Filter::Exact,
-                    ..gpu.clone()
-                };
-                let c = r.render(&g, &cam, &exact, &Cancel::new()).unwrap().pixels;
+                let (a, d, de) = on_three_devices(&mut r, &g, &camera(n), &opts);
                 let what = format!(
                     "{kind:?} g={g_hg} fill={ao_fill} emission={emission} shaded={shaded} \
                      jitter={jitter} skip={skip} r={radius}"
                 );
-                let (d, de) = (max_diff(&a, &b), max_diff(&a, &c));
                 assert!(d < 2e-3, "{what}: max difference {d}");
                 assert!(de < 1e-4, "{what}, exact: max difference {de}");
                 assert!(
@@ -801,6 +869,81 @@ mod tests {
         );
         assert_eq!(frame(&mut r, &ambient(lights[..1].to_vec())), [2, 2, 2, 3]);
         assert_eq!(r.illum_stats(), crate::illum::IllumStats::default());
+    }
+
+    /// The interval model on the GPU: the CPU's image to float rounding
+    /// for every reconstruction, with intervals, isosurfaces (shaded or
+    /// not), DVR between them, and empty space skipped or walked; needs an
+    /// adapter (CI: lavapipe).
+    #[cfg(feature = "gpu")]
+    #[test]
+    #[ignore = "needs a GPU adapter (CI installs lavapipe and runs it with --ignored)"]
+    fn the_gpu_renders_the_cpu_intervals() {
+        use crate::interval::Reconstruction;
+        let n = 20;
+        let data = sphere(n);
+        let g = Grid::new(&data, [n; 3], [1.0, 1.1, 0.9], [0.0; 3]).unwrap();
+        let list = vec![
+            Interval {
+                lo: 0.3,
+                hi: 0.45,
+                color: [0.2, 0.9, 0.3],
+                alpha: 0.6,
+            },
+            Interval {
+                lo: 0.6,
+                hi: 0.6,
+                color: [0.9, 0.9, 0.9],
+                alpha: 0.5,
+            },
+            Interval {
+                lo: 0.7,
+                hi: 0.8,
+                color: [0.9, 0.3, 0.2],
+                alpha: 0.9,
+            },
+        ];
+        let mut r = Renderer::new(&g, tf());
+        let mut worst = 0.0f32;
+        for reconstruction in [
+            Reconstruction::None,
+            Reconstruction::Explicit,
+            Reconstruction::Cubic,
+        ] {
+            for (intervals, shaded, skip) in [
+                (list.clone(), false, true),
+                (list.clone(), true, false),
+                (list[1..2].to_vec(), true, true),
+                (Vec::new(), false, true),
+            ] {
+                let opts = RenderOptions {
+                    width: 31,
+                    height: 27,
+                    model: Model::Interval(IntervalOptions {
+                        intervals: intervals.clone(),
+                        reconstruction,
+                        table: 32,
+                    }),
+                    shading: shaded.then(Shading::default),
+                    empty_space_skipping: skip,
+                    background: [0.1, 0.2, 0.3, 0.5],
+                    ..Default::default()
+                };
+                let (a, d, de) = on_three_devices(&mut r, &g, &camera(n), &opts);
+                let what = format!(
+                    "{reconstruction:?} {} intervals shaded={shaded} skip={skip}",
+                    intervals.len()
+                );
+                assert!(d < 2e-3, "{what}: max difference {d}");
+                assert!(de < 2e-3, "{what}, exact: max difference {de}");
+                assert!(
+                    a.chunks(4).filter(|p| p[3] > 0.3).count() > 20,
+                    "{what}: a blank image"
+                );
+                worst = worst.max(d).max(de);
+            }
+        }
+        eprintln!("largest GPU - CPU difference (intervals): {worst}");
     }
 
     /// The GPU's image is the CPU's to float rounding and the texture
