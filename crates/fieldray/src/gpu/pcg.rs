@@ -302,8 +302,20 @@ pub fn solve(
     let batch = batch.clamp(1, HISTORY);
     let (b, mut info, mut true_norm) = (st.b, st.info, st.true_norm);
     let n = dom.len();
-    let r0: Vec<f32> = st.r64.iter().map(|&v| v as f32).collect();
-    let g = Device::new(dom, pc, &st.x, &r0, info.tolerance, opts.max_iterations)?;
+    // Solved for s b with s a power of two that brings the residual near
+    // 1: every operation is linear, so the iterates are the unscaled ones
+    // times s exactly, but ‖r‖² stays in float32's range for data far from
+    // 1 (|r| ~ 1e20 overflowed it, 1e-20 underflowed to a breakdown).
+    let s = scale_for(&st.r64);
+    let r0: Vec<f32> = st.r64.iter().map(|&v| (v * s) as f32).collect();
+    let x0: Vec<f32> = st.x.iter().map(|&v| (v as f64 * s) as f32).collect();
+    let g = Device::new(dom, pc, &x0, &r0, info.tolerance * s, opts.max_iterations)?;
+    let read_x = || -> Result<Vec<f32>> {
+        Ok(g.read_x(n)?
+            .into_iter()
+            .map(|v| (v as f64 / s) as f32)
+            .collect())
+    };
     let mut restart: Option<Vec<f32>> = None;
     'restart: loop {
         g.start(restart.as_deref(), info.iterations)?;
@@ -315,7 +327,7 @@ pub fn solve(
             }
             let (state, done, history) = g.iterate(batch)?;
             while info.iterations < done {
-                let rr = history[(info.iterations + 1) % HISTORY] as f64;
+                let rr = history[(info.iterations + 1) % HISTORY] as f64 / (s * s);
                 if !record(&mut info, rr.sqrt(), progress) {
                     break 'restart;
                 }
@@ -327,11 +339,11 @@ pub fn solve(
                     break 'restart;
                 }
                 SMALL_RESIDUAL => {
-                    let x = g.read_x(n)?;
+                    let x = read_x()?;
                     match confirm(dom, &b, &x, &mut true_norm, &mut info, opts) {
                         Ok(()) | Err(None) => break 'restart,
                         Err(Some(r64)) => {
-                            restart = Some(r64.iter().map(|&v| v as f32).collect());
+                            restart = Some(r64.iter().map(|&v| (v * s) as f32).collect());
                             continue 'restart;
                         }
                     }
@@ -341,12 +353,23 @@ pub fn solve(
             }
         }
     }
-    let x = g.read_x(n)?;
+    let x = read_x()?;
     if info.reason != Reason::Converged {
         true_norm = crate::poisson::kernels::true_residual(dom, &b, &x).1;
     }
     info.true_residual = true_norm;
     Ok((x, info))
+}
+
+/// The power of two nearest to `1 / max |r|` (1 for a zero or non-finite
+/// residual).
+fn scale_for(r: &[f64]) -> f64 {
+    let peak = r.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if peak > 0.0 && peak.is_finite() {
+        2f64.powi(-(peak.log2().round() as i32).clamp(-120, 120))
+    } else {
+        1.0
+    }
 }
 
 #[cfg(test)]
@@ -444,6 +467,28 @@ mod tests {
                     ic.iterations
                 );
                 assert!(ig.true_residual <= ig.tolerance);
+                // Data far from 1 (‖r‖² would overflow or underflow
+                // float32): the same iterations, the solution scaled exactly.
+                for k in [70, -70] {
+                    let f = 2f64.powi(k);
+                    let bs: Vec<f64> = b.iter().map(|v| v * f).collect();
+                    let (xs, is) = solve(
+                        &dom,
+                        &bs,
+                        None,
+                        kind,
+                        &opts,
+                        BATCH,
+                        &mut |_, _| true,
+                        &cancel,
+                    )
+                    .unwrap();
+                    assert_eq!((is.iterations, is.reason), (ig.iterations, ig.reason));
+                    assert!(
+                        xs.iter().zip(&xg).all(|(a, c)| *a as f64 == *c as f64 * f),
+                        "{kind:?}: b x 2^{k} changed the iterate"
+                    );
+                }
                 // The iterates agree to float32 rounding (summation order
                 // differs) while rounding has not yet been amplified.
                 for k in 0..ic.iterations.min(ig.iterations).min(12) {
