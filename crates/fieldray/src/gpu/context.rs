@@ -53,7 +53,11 @@ pub struct Gpu {
     lost: Arc<AtomicBool>,
     /// The first error no scope caught (wgpu's default would panic).
     uncaptured: Arc<Mutex<Option<String>>>,
+    /// Compiled pipelines by (WGSL source, entry points).
+    pipelines: Mutex<PipelineCache>,
 }
+
+type PipelineCache = std::collections::HashMap<(String, String), Vec<wgpu::ComputePipeline>>;
 
 impl std::fmt::Debug for Gpu {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -142,6 +146,7 @@ impl Gpu {
             unorm16: features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM),
             lost,
             uncaptured,
+            pipelines: Mutex::default(),
         })
     }
 
@@ -241,33 +246,44 @@ impl Gpu {
     }
 
     /// One compute pipeline per entry point of the WGSL `source`, each
-    /// with the layout derived from what it uses; inside [`Self::checked`].
+    /// with the layout derived from what it uses, compiled once per device
+    /// (a solve or projector made again reuses them: compiling costs more
+    /// than a small solve).
     pub(crate) fn entry_points(
         &self,
         label: &str,
         source: &str,
         entries: &[&str],
-    ) -> Vec<wgpu::ComputePipeline> {
-        let module = self
-            .device
-            .create_shader_module(wgpu::ShaderModuleDescriptor {
-                label: Some(label),
-                source: wgpu::ShaderSource::Wgsl(source.into()),
-            });
-        entries
-            .iter()
-            .map(|&entry| {
-                self.device
-                    .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                        label: Some(entry),
-                        layout: None,
-                        module: &module,
-                        entry_point: Some(entry),
-                        compilation_options: Default::default(),
-                        cache: None,
-                    })
-            })
-            .collect()
+    ) -> Result<Vec<wgpu::ComputePipeline>> {
+        let key = (source.to_string(), entries.join(","));
+        let mut cache = self.pipelines.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(p) = cache.get(&key) {
+            return Ok(p.clone());
+        }
+        let compiled = self.checked(label, || {
+            let module = self
+                .device
+                .create_shader_module(wgpu::ShaderModuleDescriptor {
+                    label: Some(label),
+                    source: wgpu::ShaderSource::Wgsl(source.into()),
+                });
+            entries
+                .iter()
+                .map(|&entry| {
+                    self.device
+                        .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                            label: Some(entry),
+                            layout: None,
+                            module: &module,
+                            entry_point: Some(entry),
+                            compilation_options: Default::default(),
+                            cache: None,
+                        })
+                })
+                .collect::<Vec<_>>()
+        })?;
+        cache.insert(key, compiled.clone());
+        Ok(compiled)
     }
 
     /// Wait for the queue, then copy `bytes` bytes of `src` from `offset`

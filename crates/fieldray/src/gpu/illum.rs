@@ -276,12 +276,12 @@ fn whole(b: &wgpu::Buffer) -> wgpu::BindingResource<'_> {
 
 impl Kernels {
     fn new(gpu: &Gpu, volume: &VolumeTexture) -> Result<Self> {
+        let names = [
+            "box_axis", "shell", "transmit", "resample", "shadow", "tube", "view",
+        ];
+        let source = caches_shader();
+        let mut p = gpu.entry_points("illumination caches", &source, &names)?;
         gpu.checked("illumination cache kernels", || {
-            let names = [
-                "box_axis", "shell", "transmit", "resample", "shadow", "tube", "view",
-            ];
-            let source = caches_shader();
-            let mut p = gpu.entry_points("illumination caches", &source, &names);
             // The extinction kernel reads the volume's texels: its layout
             // says whether the format filters (a derived one would claim it).
             let layout = extinction_layout(gpu, volume.filterable);

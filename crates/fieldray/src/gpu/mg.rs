@@ -91,10 +91,10 @@ impl GpuMultigrid {
         let h = mg.hierarchy();
         let doms: Vec<&Domain> = h.levels.iter().map(|l| l.dom).chain([h.coarsest]).collect();
         let dev = &gpu.device;
+        let pipelines = gpu.entry_points("multigrid", SHADER, &ENTRIES)?;
         gpu.checked("multigrid", || {
             use wgpu::BufferUsages as U;
             let storage = |label, data: &[u8]| gpu.storage(label, data, U::empty());
-            let pipelines = gpu.entry_points("multigrid", SHADER, &ENTRIES);
             // Per level: codes, coefficients, extra diagonal, GS factors, x, b, r.
             struct Bufs {
                 codes: wgpu::Buffer,

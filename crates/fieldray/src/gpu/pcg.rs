@@ -128,54 +128,52 @@ impl Device {
         [max_iterations.min(u32::MAX as usize) as u32, 0, 0, 0]
             .iter()
             .for_each(|v| params.extend(v.to_le_bytes()));
-        let (xb, rb, hb, scalars, history, staging, pipelines, binds) =
-            gpu.checked("pcg", || {
-                use wgpu::BufferUsages as U;
-                let storage = |label, data: &[u8], extra: U| gpu.storage(label, data, extra);
-                let zeros = vec![0u8; n * 4];
-                let uniform = gpu.device.create_buffer(&wgpu::BufferDescriptor {
-                    label: Some("pcg params"),
-                    size: params.len() as u64,
-                    usage: U::UNIFORM | U::COPY_DST,
-                    mapped_at_creation: false,
-                });
-                gpu.queue.write_buffer(&uniform, 0, &params);
-                let codes = storage("codes", as_bytes(&packed_codes(dom)), U::empty());
-                let coeff = storage("coefficients", as_bytes(&coefficients(dom)), U::empty());
-                let xb = storage("x", as_bytes(x), U::COPY_SRC);
-                let rb = storage("r", as_bytes(r), U::empty());
-                let hb = storage("h", &zeros, U::empty());
-                let db = storage("d", &zeros, U::empty());
-                let tbuf = storage("t", &zeros, U::empty());
-                let partial = storage("partial sums", &vec![0u8; 3 * total * 4], U::empty());
-                let scalars = storage("scalars", &[0u8; 32], U::COPY_SRC);
-                let history = storage("residuals", &[0u8; HISTORY * 4], U::COPY_SRC);
-                let staging = gpu.staging((32 + HISTORY * 4) as u64);
-                let pipelines = gpu.entry_points("pcg", SHADER, &PASSES);
-                let all: [&wgpu::Buffer; 11] = [
-                    &uniform, &codes, &coeff, &xb, &rb, &hb, &db, &tbuf, &partial, &scalars,
-                    &history,
-                ];
-                let binds = pipelines
-                    .iter()
-                    .zip(USES)
-                    .map(|(p, used)| {
-                        let entries: Vec<wgpu::BindGroupEntry> = used
-                            .iter()
-                            .map(|&binding| wgpu::BindGroupEntry {
-                                binding,
-                                resource: all[binding as usize].as_entire_binding(),
-                            })
-                            .collect();
-                        gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
-                            label: Some("pcg"),
-                            layout: &p.get_bind_group_layout(0),
-                            entries: &entries,
+        let pipelines = gpu.entry_points("pcg", SHADER, &PASSES)?;
+        let (xb, rb, hb, scalars, history, staging, binds) = gpu.checked("pcg", || {
+            use wgpu::BufferUsages as U;
+            let storage = |label, data: &[u8], extra: U| gpu.storage(label, data, extra);
+            let zeros = vec![0u8; n * 4];
+            let uniform = gpu.device.create_buffer(&wgpu::BufferDescriptor {
+                label: Some("pcg params"),
+                size: params.len() as u64,
+                usage: U::UNIFORM | U::COPY_DST,
+                mapped_at_creation: false,
+            });
+            gpu.queue.write_buffer(&uniform, 0, &params);
+            let codes = storage("codes", as_bytes(&packed_codes(dom)), U::empty());
+            let coeff = storage("coefficients", as_bytes(&coefficients(dom)), U::empty());
+            let xb = storage("x", as_bytes(x), U::COPY_SRC);
+            let rb = storage("r", as_bytes(r), U::empty());
+            let hb = storage("h", &zeros, U::empty());
+            let db = storage("d", &zeros, U::empty());
+            let tbuf = storage("t", &zeros, U::empty());
+            let partial = storage("partial sums", &vec![0u8; 3 * total * 4], U::empty());
+            let scalars = storage("scalars", &[0u8; 32], U::COPY_SRC);
+            let history = storage("residuals", &[0u8; HISTORY * 4], U::COPY_SRC);
+            let staging = gpu.staging((32 + HISTORY * 4) as u64);
+            let all: [&wgpu::Buffer; 11] = [
+                &uniform, &codes, &coeff, &xb, &rb, &hb, &db, &tbuf, &partial, &scalars, &history,
+            ];
+            let binds = pipelines
+                .iter()
+                .zip(USES)
+                .map(|(p, used)| {
+                    let entries: Vec<wgpu::BindGroupEntry> = used
+                        .iter()
+                        .map(|&binding| wgpu::BindGroupEntry {
+                            binding,
+                            resource: all[binding as usize].as_entire_binding(),
                         })
+                        .collect();
+                    gpu.device.create_bind_group(&wgpu::BindGroupDescriptor {
+                        label: Some("pcg"),
+                        layout: &p.get_bind_group_layout(0),
+                        entries: &entries,
                     })
-                    .collect::<Vec<_>>();
-                (xb, rb, hb, scalars, history, staging, pipelines, binds)
-            })?;
+                })
+                .collect::<Vec<_>>();
+            (xb, rb, hb, scalars, history, staging, binds)
+        })?;
         let mg = match pc {
             GpuPrecond::Multigrid { sweeps } => {
                 Some(GpuMultigrid::new(&gpu, dom, sweeps, &rb, &hb)?)

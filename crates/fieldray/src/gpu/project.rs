@@ -175,7 +175,13 @@ impl GpuProjector {
             .flat_map(|f| f.map(|v| [v[0], v[1], v[2], 0.0]))
             .collect();
         let dev = &gpu.device;
-        let (uniform, frames_b, forward, adjoint) = gpu.checked("projector", || {
+        let pipeline = |label, pass: &str| -> Result<wgpu::ComputePipeline> {
+            let source = COMMON.replace("//PASS//", pass);
+            Ok(gpu.entry_points(label, &source, &["main"])?.remove(0))
+        };
+        let forward = pipeline("forward projection", FORWARD)?;
+        let adjoint = pipeline("back projection", ADJOINT)?;
+        let (uniform, frames_b) = gpu.checked("projector", || {
             use wgpu::BufferUsages as U;
             let uniform = dev.create_buffer(&wgpu::BufferDescriptor {
                 label: Some("projector params"),
@@ -190,16 +196,7 @@ impl GpuProjector {
                 mapped_at_creation: false,
             });
             gpu.queue.write_buffer(&frames_b, 0, as_bytes(&frames));
-            let pipeline = |label, pass: &str| {
-                let source = COMMON.replace("//PASS//", pass);
-                gpu.entry_points(label, &source, &["main"]).remove(0)
-            };
-            (
-                uniform,
-                frames_b,
-                pipeline("forward projection", FORWARD),
-                pipeline("back projection", ADJOINT),
-            )
+            (uniform, frames_b)
         })?;
         Ok(Self {
             gpu,
