@@ -340,6 +340,36 @@ def test_cli_render_on_the_gpu(tmp_path):
 
 
 @needs_gpu
+def test_cli_poisson_and_nebula_on_the_gpu(tmp_path, capsys):
+    from PIL import Image
+
+    from fieldray.cli import main
+
+    # poisson: float32 and its tolerance by default on the GPU; the
+    # preconditioners it lacks are refused (gpu) or fall back (auto).
+    assert main(["poisson", "--size", "16", "--precond", "ip,mg", "--device", "gpu"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("converged") == 2, out
+    assert main(["poisson", "--size", "16", "--precond", "ssor", "--device", "gpu"]) == 2
+    assert "precond: the GPU solver takes" in capsys.readouterr().err
+    assert main(["poisson", "--size", "16", "--precond", "ssor", "--device", "auto"]) == 0
+    captured = capsys.readouterr()
+    assert "converged" in captured.out and "runs on the CPU" in captured.err
+    # nebula: a spherical reconstruction (the 3D projector) on the GPU is
+    # the CPU's to float32 rounding.
+    y, x = np.mgrid[0:24, 0:24].astype(np.float32)
+    img = np.exp(-((x - 11.5) ** 2 + (y - 11.5) ** 2) / 30.0)
+    Image.fromarray((img / img.max() * 255).astype(np.uint8)).save(tmp_path / "n.png")
+    for device in ("cpu", "gpu"):
+        assert main(["nebula", str(tmp_path / "n.png"), "-o", str(tmp_path / f"{device}.npy"),
+                     "--symmetry", "spherical", "--views", "6", "--iterations", "5",
+                     "--star-mask", "off", "--device", device, "-q"]) == 0
+    a, b = np.load(tmp_path / "cpu.npy"), np.load(tmp_path / "gpu.npy")
+    assert a.shape == b.shape and a.max() > 0
+    assert np.abs(a - b).max() < 1e-3 * a.max()
+
+
+@needs_gpu
 def test_viewer_frames_on_the_gpu():
     from fieldray.viewer.area import ViewArea
 

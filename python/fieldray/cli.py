@@ -14,6 +14,7 @@ import math
 import os
 import sys
 import time
+import warnings
 
 import numpy as np
 
@@ -774,6 +775,9 @@ def cmd_nebula(args) -> int:
         if comm.Get_rank() != 0:  # rank 0 reports and writes
             args.quiet = True
     rank0 = comm is None or comm.Get_rank() == 0
+    if comm is not None and args.device == "gpu":
+        raise ValueError("--device: the reconstruction over ranks (mpiexec) projects on the "
+                         "CPU; use --device cpu")
     if args.inclination and args.symmetry != "axial":
         raise ValueError("--inclination: tilts the symmetry axis: needs --symmetry axial")
     encoding = N.image_encoding(args.image) if args.encoding == "auto" else args.encoding
@@ -812,7 +816,7 @@ def cmd_nebula(args) -> int:
             constrain_front=args.constrain_front, inner=args.inner, iterations=args.iterations,
             axis_angle=args.axis_angle, jitter=args.jitter, seed=args.seed, callback=progress,
             checkpoint=ckpt, resume=args.resume, checkpoint_every=args.checkpoint_every,
-            inclination=args.inclination, comm=comm)
+            inclination=args.inclination, comm=comm, device=args.device)
     except KeyboardInterrupt:
         bar.close()
         if os.path.exists(ckpt):
@@ -914,6 +918,10 @@ def cmd_poisson(args) -> int:
     from .sortfirst.render import launched_ranks
 
     sizes = _sizes(args.size)
+    if args.dtype is None:
+        args.dtype = "float64" if args.device == "cpu" else "float32"
+    if args.rtol is None:
+        args.rtol = 1e-6 if args.dtype == "float64" else 1e-5
     comm = None
     if launched_ranks() > 1:  # under mpiexec: the ranks solve together (Section 8.5)
         from .sortfirst import world_comm
@@ -923,6 +931,9 @@ def cmd_poisson(args) -> int:
             args.quiet, args.plot = True, None
         if np.dtype(args.dtype) != np.float64:
             raise ValueError("--dtype: the solver over ranks works in float64")
+        if args.device != "cpu":
+            raise ValueError("--device: the solver over ranks (mpiexec) runs on the CPU; use "
+                             "--device cpu")
     everything = OVER_RANKS if comm is not None else P.PRECONDITIONERS
     names = list(everything) if args.precond == "all" else args.precond.split(",")
     for name in names:
@@ -947,7 +958,8 @@ def cmd_poisson(args) -> int:
                     bar.update(1)
                     bar.set_postfix(residual=f"{r:.2e}", refresh=False)
 
-                extra = {"comm": comm} if comm is not None else {"threads": args.threads}
+                extra = {"comm": comm} if comm is not None else {"threads": args.threads,
+                                                                   "device": args.device}
                 info = P.convergence_study(n, [name], rhs=args.rhs, rtol=args.rtol,
                                            dtype=args.dtype, seed=args.seed, ndim=args.dim,
                                            maxiter=args.maxiter, progress=progress,
@@ -1277,6 +1289,10 @@ def build_parser() -> argparse.ArgumentParser:
     ne.add_argument("--log", help="convergence log (.csv or .json, with a .png plot)")
     ne.add_argument("--resume", action="store_true", help="continue from the checkpoint of "
                     "an interrupted run")
+    ne.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
+                    help="where the projector runs: gpu on the GPU (see 'fieldray info "
+                         "--gpu'), auto there where one exists and the views need the 3D "
+                         "projector; the time estimate is the CPU's [cpu]")
     ne.add_argument("--checkpoint-every", type=_int(1), default=None, metavar="N",
                     help="also write the checkpoint every N iterations (against crashes) "
                     "[only on Ctrl-C]")
@@ -1317,10 +1333,13 @@ def build_parser() -> argparse.ArgumentParser:
                     "a comma-separated list, or 'all' [ip]")
     po.add_argument("--rhs", choices=("ones", "random"), default="ones", help="right-hand "
                     "side [ones]")
-    po.add_argument("--rtol", type=float, default=1e-6, help="relative tolerance on the true "
-                    "residual [1e-6]")
-    po.add_argument("--dtype", choices=("float64", "float32"), default="float64",
-                    help="solver precision [float64]")
+    po.add_argument("--rtol", type=float, default=None, help="relative tolerance on the true "
+                    "residual [1e-6; 1e-5 in float32, which cannot reach much less]")
+    po.add_argument("--dtype", choices=("float64", "float32"), default=None,
+                    help="solver precision [float64; float32 with --device gpu or auto]")
+    po.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
+                    help="where PCG iterates: gpu on the GPU in float32 (none, jacobi, ip, "
+                         "mg), auto there where one exists [cpu]")
     po.add_argument("--maxiter", type=int, default=None, help="iteration limit "
                     "[10 N + 100]")
     _add_seed(po, "random right-hand side")
@@ -1462,6 +1481,10 @@ def main(argv=None) -> int:
         return e.code if isinstance(e.code, int) else 0 if e.code is None else 2
     stdout = sys.stdout
     sys.stdout = _GuardedStdout(stdout)
+    shown = warnings.showwarning
+    # Notices (a fallback to the CPU, ...) as one line, not a source line.
+    warnings.showwarning = lambda message, *a, **k: print(
+        f"fieldray {args.command}: {message}", file=sys.stderr)
     try:
         rc = args.func(args)
         sys.stdout.flush()  # a closed reader shows here, not at interpreter exit
@@ -1473,7 +1496,8 @@ def main(argv=None) -> int:
         print("interrupted", file=sys.stderr)
         return 130
     except (ValueError, TypeError, OSError, MemoryError, RuntimeError) as e:
-        if isinstance(e, RuntimeError) and type(e).__name__ != "SortFirstError":
+        if isinstance(e, RuntimeError) and type(e).__name__ not in ("SortFirstError",
+                                                                     "GpuError"):
             raise
         # Under mpiexec every rank fails with the same error: rank 0 says it.
         if os.environ.get("PMI_RANK", os.environ.get("OMPI_COMM_WORLD_RANK", "0")) == "0":
@@ -1481,6 +1505,7 @@ def main(argv=None) -> int:
         return 2
     finally:
         sys.stdout = stdout
+        warnings.showwarning = shown
 
 
 if __name__ == "__main__":

@@ -331,7 +331,7 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
                        iterations: int = 100, axis_angle: float = 0.0, jitter: float = 0.0,
                        seed: int = 0, callback=None, x0=None, checkpoint=None,
                        resume: bool = False, checkpoint_every: int | None = None,
-                       inclination: float = 0.0, comm=None):
+                       inclination: float = 0.0, comm=None, device: str = "cpu"):
     """Reconstruct a volume ``[z, y, x]`` (``[z, y, x, 3]`` for an RGB image)
     from one prepared image. ``gamma``: a number, a per-voxel array, or
     ``"radial:K"`` for :func:`fieldray.tomo.radial_gamma`. ``callback(channel,
@@ -342,6 +342,10 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
     ``comm`` (an mpi4py communicator, every rank calling alike): the ranks
     reconstruct together (:func:`fieldray.tomo.reconstruct`); rank 0 writes
     the checkpoint.
+
+    ``device`` (``"cpu"``, ``"gpu"``, ``"auto"``): where the projector runs
+    (:class:`fieldray.tomo.Projector`; views along one axis keep the CPU's
+    slice fast path under ``"auto"``).
 
     An RGB image with one iteration count is reconstructed in one run, its
     channels sharing every traversal of the projector (the same result as
@@ -388,7 +392,7 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
     proj = tomo.Projector((size, size, size),
                           views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed,
                                     inclination),
-                          (size, size))
+                          (size, size), device=device)
     if isinstance(gamma, str):
         if not gamma.startswith("radial:"):
             raise ValueError(f"gamma: expected a number or 'radial:K', got {gamma!r}")
