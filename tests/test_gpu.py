@@ -340,6 +340,24 @@ def test_cli_render_on_the_gpu(tmp_path):
 
 
 @needs_gpu
+@pytest.mark.parametrize("model", ["ea", "shadow", "ao", "ambient"])
+def test_a_light_shining_at_the_eye_gives_no_nan(model):
+    # An orthographic view along -y with the light travelling toward the
+    # eye: the half vector of every pixel is zero (normalize() gave NaN).
+    n = 16
+    vol = fr.Volume(_ball(n))
+    c = (n - 1) / 2
+    cam = fr.Camera((c, -40.0, c), (c, c, c), up=(0, 0, 1), orthographic=True,
+                    ortho_height=float(n))
+    r = fr.Renderer(vol, "bands", model=model, shading=True, radius=2.0,
+                    lights=[fr.DirectionalLight((0.0, -1.0, 0.0))])
+    cpu = r.render(cam, (24, 24))  # (render checks that the image is finite)
+    g = r.render(cam, (24, 24), device="gpu")
+    assert np.isfinite(g).all() and cpu[..., 3].max() > 0.3
+    assert np.abs(g - cpu).max() < 2e-3
+
+
+@needs_gpu
 def test_cli_poisson_and_nebula_on_the_gpu(tmp_path, capsys):
     from PIL import Image
 

@@ -331,6 +331,17 @@ def test_changing_only_what_changed_rebuilds_only_its_caches():
     r.set_lights([fr.DirectionalLight((0, 1, 0))])
     r.render(size=(16, 16), model="shadow")
     assert r.stats["transmittance_builds"] == t0 + 1
+    # A new colour is applied by the ray caster: no cache is rebuilt, and
+    # the image is the one a fresh renderer gives.
+    before = r.stats
+    r.set_lights([fr.DirectionalLight((0, 1, 0), (0.2, 0.5, 1.0))])
+    for model in ("shadow", "ambient"):
+        img = r.render(size=(16, 16), model=model)
+        fresh = fr.Renderer(vol, "fire", model=model, radius=5, g=0.7,
+                            lights=[fr.DirectionalLight((0, 1, 0), (0.2, 0.5, 1.0))])
+        np.testing.assert_array_equal(img, fresh.render(size=(16, 16)))
+    assert r.stats["transmittance_builds"] == before["transmittance_builds"]
+    assert r.stats["radiance_builds"] == before["radiance_builds"] + 1  # (the ambient's first)
 
 
 def test_several_lights_superpose_and_the_image_stays_finite():

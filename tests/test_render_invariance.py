@@ -96,6 +96,8 @@ def dvr_stats(r):
                                        "occlusion_builds", "transmittance_builds",
                                        "radiance_builds", "interval_table_builds",
                                        "interval_classification_builds"))
+    # (Nor the GPU's copies: these frames ran on the CPU.)
+    assert all(s.pop(k) == 0 for k in list(s) if k.startswith("gpu_"))
     return s
 
 

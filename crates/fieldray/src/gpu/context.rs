@@ -204,6 +204,29 @@ impl Gpu {
         Ok(())
     }
 
+    /// [`Self::storage`] (read-only use) after checking that `data` fits
+    /// the device's largest buffer: else an error naming `arg`, the
+    /// argument that sets the size.
+    pub(crate) fn storage_checked(
+        &self,
+        label: &str,
+        data: &[u8],
+        arg: &str,
+    ) -> Result<wgpu::Buffer> {
+        let max = self.largest_buffer();
+        if data.len() as u64 > max {
+            return Err(Error::Device(format!(
+                "{arg}: the {label} ({} bytes) exceeds the GPU's largest buffer ({max} bytes, \
+                 {}); make it smaller or use device=\"cpu\"",
+                data.len(),
+                self.info.name
+            )));
+        }
+        self.checked(label, || {
+            self.storage(label, data, wgpu::BufferUsages::empty())
+        })
+    }
+
     /// A storage buffer holding `data` (at least 4 bytes), with `extra`
     /// usages; inside [`Self::checked`].
     pub(crate) fn storage(

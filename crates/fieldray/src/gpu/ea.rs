@@ -64,9 +64,9 @@ fn value(u: vec3f) -> f32 {
     let i = vec3i(ca[0]);
     var v: array<vec4f, 8>;
     for (var k = 0; k < 8; k++) {
-        v[k] = textureLoad(volume, i + vec3i(k & 1, (k >> 1) & 1, k >> 2), 0);
+        v[k] = vec4f(texel_value(textureLoad(volume, i + vec3i(k & 1, (k >> 1) & 1, k >> 2), 0).r));
     }
-    return lerp_cell(v, ca[1]).r * P.hi.w;
+    return lerp_cell(v, ca[1]).r;
 }
 
 fn normal(u: vec3f) -> vec3f {
@@ -493,7 +493,7 @@ impl EaCaches {
         let model_group = match model {
             Model::Ea => None,
             Model::Illuminated(il) => {
-                let bound = self.illum.prepare(&gpu, &self.volume, il)?;
+                let bound = self.illum.prepare(&gpu, &self.volume, il, cancel)?;
                 Some(group(&bound.params(il), &bound.entries())?)
             }
             Model::Interval(iv) => {

@@ -88,6 +88,27 @@ fn rescale(e: vec4f, len: f32, full: f32) -> vec4f {
     return vec4f(e.xyz * (a2 / e.w), a2);
 }
 
+// V3::normalized of a + b: a zero vector stays zero (a light shining
+// straight at the eye has no half vector; normalize() would give NaN).
+fn half_dir(a: vec3f, b: vec3f) -> vec3f {
+    let h = a + b;
+    let l = length(h);
+    if (l > 0.0) {
+        return h * (1.0 / l);
+    }
+    return h;
+}
+
+// A texel as the CPU reads the sample: unorm texels scaled back to their
+// integers exactly (a GPU may convert unorm to float by a reciprocal
+// multiply, off by an ulp; the interval model compares values exactly).
+fn texel_value(t: f32) -> f32 {
+    if (P.hi.w == 1.0) {
+        return t;
+    }
+    return round(t * P.hi.w);
+}
+
 fn highlight(x: f32) -> f32 {
     return P.shade.x * pow(clamp(x, 1e-30, 1.0), P.shade.y);
 }
@@ -110,7 +131,7 @@ fn shade(c: vec3f, alpha: f32, dir: vec3f, view: vec3f) -> vec3f {
         let to_light = P.light_dir[l].xyz;
         let color = P.light_color[l].xyz;
         diffuse += abs(dot(n, to_light)) * P.table.w * color;
-        spec += highlight(abs(dot(n, normalize(to_light + view)))) * color;
+        spec += highlight(abs(dot(n, half_dir(to_light, view)))) * color;
     }
     return c * diffuse + alpha * spec;
 }

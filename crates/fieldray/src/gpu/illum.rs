@@ -8,6 +8,7 @@
 use super::volume::{as_bytes, VolumeTexture};
 use super::{Gpu, MAX_LIGHTS};
 use crate::cache::Keyed;
+use crate::cancel::Cancel;
 use crate::grid::{Grid, Scalar};
 use crate::illum::table::{AmbientTable, PhaseSlice};
 use crate::illum::{cube_half_side, Field, IllumStats, Illumination, Kind, LightKey, SceneLight};
@@ -152,10 +153,13 @@ pub(crate) struct Bound<'a> {
 /// Dispatches into one encoder, one job each.
 struct Jobs<'g> {
     gpu: &'g Gpu,
-    enc: wgpu::CommandEncoder,
+    cancel: &'g Cancel,
+    /// `None` only while a flush swaps it.
+    enc: Option<wgpu::CommandEncoder>,
 }
 
 /// The parameters of one cache kernel (`illum_caches.wgsl`'s `Job`).
+#[derive(Clone, Copy)]
 struct Job<'a> {
     out: Lattice,
     src: Lattice,
@@ -192,26 +196,59 @@ fn put_lights(v: &mut Vec<u8>, lights: &[SceneLight]) {
     }
 }
 
+/// Lattice points per dispatch: a kernel's work is cut into chunks, each
+/// waited for before the next with a check of the frame's cancel (a cache
+/// at 512³ with a large radius or many lights would otherwise be one
+/// dispatch of many seconds, past a GPU watchdog, and not cancellable).
+const CHUNK: usize = 1 << 20;
+
 impl<'g> Jobs<'g> {
-    fn new(gpu: &'g Gpu) -> Self {
+    fn new(gpu: &'g Gpu, cancel: &'g Cancel) -> Self {
         Self {
             gpu,
-            enc: gpu
-                .device
-                .create_command_encoder(&wgpu::CommandEncoderDescriptor::default()),
+            cancel,
+            enc: Some(Self::encoder(gpu)),
         }
     }
 
+    fn encoder(gpu: &Gpu) -> wgpu::CommandEncoder {
+        gpu.device
+            .create_command_encoder(&wgpu::CommandEncoderDescriptor::default())
+    }
+
     /// Run `pipeline` over the points of `job.out` with these buffers
-    /// bound (binding 0 is the job's uniform).
+    /// bound (binding 0 is the job's uniform), chunk by chunk.
     fn run(
         &mut self,
         pipeline: &wgpu::ComputePipeline,
         job: &Job,
         buffers: &[(u32, wgpu::BindingResource<'_>)],
+    ) -> Result<()> {
+        let total = job.out.points();
+        let mut start = 0;
+        while start < total {
+            let end = (start + CHUNK).min(total);
+            self.dispatch(pipeline, job, buffers, start, end);
+            if end < total {
+                self.flush()?;
+            }
+            start = end;
+        }
+        Ok(())
+    }
+
+    fn dispatch(
+        &mut self,
+        pipeline: &wgpu::ComputePipeline,
+        job: &Job,
+        buffers: &[(u32, wgpu::BindingResource<'_>)],
+        start: usize,
+        end: usize,
     ) {
         let dev = &self.gpu.device;
-        let params = job.bytes();
+        let mut u = job.u;
+        (u[2], u[3]) = (end as u32, start as u32);
+        let params = Job { u, ..*job }.bytes();
         let uniform = dev.create_buffer(&wgpu::BufferDescriptor {
             label: Some("cache job"),
             size: params.len() as u64,
@@ -236,18 +273,38 @@ impl<'g> Jobs<'g> {
             layout: &pipeline.get_bind_group_layout(0),
             entries: &entries,
         });
-        let groups = job.out.points().div_ceil(64) as u32;
+        let groups = (end - start).div_ceil(64) as u32;
         let (gx, gy) = (groups.min(65535), groups.div_ceil(65535));
-        let mut pass = self
-            .enc
-            .begin_compute_pass(&wgpu::ComputePassDescriptor::default());
+        let Some(enc) = self.enc.as_mut() else {
+            unreachable!("an encoder between flushes")
+        };
+        let mut pass = enc.begin_compute_pass(&wgpu::ComputePassDescriptor::default());
         pass.set_pipeline(pipeline);
         pass.set_bind_group(0, &bind, &[]);
         pass.dispatch_workgroups(gx, gy.max(1), 1);
     }
 
-    fn submit(self) {
-        self.gpu.queue.submit([self.enc.finish()]);
+    /// Submit what is recorded, wait for it, and check the cancel.
+    fn flush(&mut self) -> Result<()> {
+        if let Some(enc) = self.enc.replace(Self::encoder(self.gpu)) {
+            self.gpu.queue.submit([enc.finish()]);
+        }
+        self.gpu
+            .device
+            .poll(wgpu::PollType::wait_indefinitely())
+            .map_err(|e| {
+                Error::Device(format!(
+                    "illumination caches: waiting for the GPU failed: {e}"
+                ))
+            })?;
+        self.cancel.check()
+    }
+
+    fn submit(mut self) -> Result<()> {
+        if let Some(enc) = self.enc.take() {
+            self.gpu.queue.submit([enc.finish()]);
+        }
+        self.cancel.check()
     }
 }
 
@@ -392,6 +449,7 @@ impl DeviceCaches {
         gpu: &Gpu,
         volume: &VolumeTexture,
         f: &IllumFrame,
+        cancel: &Cancel,
     ) -> Result<Bound<'s>> {
         let il = f.illum;
         if self.kernels.is_none() {
@@ -410,7 +468,7 @@ impl DeviceCaches {
             gpu.checked("extinction", || {
                 let lut = gpu.storage("sigma_t", as_bytes(&sigma), wgpu::BufferUsages::empty());
                 let out = buffer(gpu, f.voxels, "extinction")?;
-                let mut jobs = Jobs::new(gpu);
+                let mut jobs = Jobs::new(gpu, cancel);
                 let job = Job {
                     out: f.voxels,
                     src: f.voxels,
@@ -426,8 +484,8 @@ impl DeviceCaches {
                         (3, whole(&out)),
                         (4, wgpu::BindingResource::TextureView(&volume.view)),
                     ],
-                );
-                jobs.submit();
+                )?;
+                jobs.submit()?;
                 Ok(DeviceField {
                     lattice: f.voxels,
                     buffer: out,
@@ -448,8 +506,8 @@ impl DeviceCaches {
                     let shells = crate::illum::SHELLS;
                     for s in 1..=shells {
                         let h = half * s as f32 / shells as f32;
-                        let mut jobs = Jobs::new(gpu);
-                        box_average(&mut jobs, k, f, &ext.buffer, &tmp, &mean, half_voxels(h));
+                        let mut jobs = Jobs::new(gpu, cancel);
+                        box_average(&mut jobs, k, f, &ext.buffer, &tmp, &mean, half_voxels(h))?;
                         let vol = h * h * h;
                         let job = Job {
                             out: v,
@@ -464,12 +522,12 @@ impl DeviceCaches {
                             &k.shell,
                             &job,
                             &[(1, whole(&mean)), (2, whole(im)), (3, whole(&depth))],
-                        );
-                        jobs.submit();
+                        )?;
+                        jobs.submit()?;
                         std::mem::swap(&mut inner, &mut mean);
                         inner_vol = vol;
                     }
-                    let mut jobs = Jobs::new(gpu);
+                    let mut jobs = Jobs::new(gpu, cancel);
                     let job = Job {
                         out: v,
                         src: v,
@@ -477,15 +535,15 @@ impl DeviceCaches {
                         u: [0; 4],
                         frame: f,
                     };
-                    jobs.run(&k.transmit, &job, &[(3, whole(&depth))]);
+                    jobs.run(&k.transmit, &job, &[(3, whole(&depth))])?;
                     let out = buffer(gpu, f.cache, "occlusion")?;
                     let job = Job {
                         out: f.cache,
                         src: v,
                         ..job
                     };
-                    jobs.run(&k.resample, &job, &[(1, whole(&depth)), (3, whole(&out))]);
-                    jobs.submit();
+                    jobs.run(&k.resample, &job, &[(1, whole(&depth)), (3, whole(&out))])?;
+                    jobs.submit()?;
                     Ok(DeviceField {
                         lattice: f.cache,
                         buffer: out,
@@ -500,7 +558,7 @@ impl DeviceCaches {
                 let key = LightKey {
                     tf_version: tf,
                     table_version: 0,
-                    lights: il.lights.clone(),
+                    lights: crate::illum::light_paths(&il.lights),
                     scale: il.cache_scale,
                     step: il.shadow_step,
                     g: 0.0,
@@ -515,7 +573,7 @@ impl DeviceCaches {
                         };
                         let out = buffer(gpu, lattice, "transmittance")?;
                         let h = il.shadow_step * f.spacing.iter().copied().fold(f32::MAX, f32::min);
-                        let mut jobs = Jobs::new(gpu);
+                        let mut jobs = Jobs::new(gpu, cancel);
                         let job = Job {
                             out: lattice,
                             src: f.voxels,
@@ -527,8 +585,8 @@ impl DeviceCaches {
                             &k.shadow,
                             &job,
                             &[(1, whole(&ext.buffer)), (3, whole(&out))],
-                        );
-                        jobs.submit();
+                        )?;
+                        jobs.submit()?;
                         Ok(DeviceField {
                             lattice,
                             buffer: out,
@@ -550,8 +608,8 @@ impl DeviceCaches {
                         let mean = buffer(gpu, v, "box mean")?;
                         let tmp = buffer(gpu, v, "box pass")?;
                         let out = buffer(gpu, light, "ambient extinction")?;
-                        let mut jobs = Jobs::new(gpu);
-                        box_average(&mut jobs, k, f, &ext.buffer, &tmp, &mean, half_voxels(half));
+                        let mut jobs = Jobs::new(gpu, cancel);
+                        box_average(&mut jobs, k, f, &ext.buffer, &tmp, &mean, half_voxels(half))?;
                         let job = Job {
                             out: light,
                             src: v,
@@ -559,8 +617,8 @@ impl DeviceCaches {
                             u: [0; 4],
                             frame: f,
                         };
-                        jobs.run(&k.resample, &job, &[(1, whole(&mean)), (3, whole(&out))]);
-                        jobs.submit();
+                        jobs.run(&k.resample, &job, &[(1, whole(&mean)), (3, whole(&out))])?;
+                        jobs.submit()?;
                         Ok(DeviceField {
                             lattice: light,
                             buffer: out,
@@ -571,10 +629,9 @@ impl DeviceCaches {
                     let s: PhaseSlice = table.slice(il.g);
                     let (values, n_theta, n_tau, tau_scale) = s.raw();
                     let fw = s.forward_factors();
-                    let none = wgpu::BufferUsages::empty();
-                    gpu.checked("phase slice", || DeviceSlice {
-                        values: gpu.storage("phase slice", as_bytes(values), none),
-                        forward: gpu.storage("forward", as_bytes(fw), none),
+                    Ok(DeviceSlice {
+                        values: gpu.storage_checked("phase slice", as_bytes(values), "table")?,
+                        forward: gpu.storage_checked("forward factors", as_bytes(fw), "table")?,
                         dims: [n_theta, n_tau],
                         tau_scale,
                     })
@@ -582,7 +639,7 @@ impl DeviceCaches {
                 let key = LightKey {
                     tf_version: tf,
                     table_version,
-                    lights: il.lights.clone(),
+                    lights: crate::illum::light_paths(&il.lights),
                     scale: il.cache_scale,
                     step: 0.0,
                     g: il.g,
@@ -601,7 +658,7 @@ impl DeviceCaches {
                         };
                         let radiance = buffer(gpu, per_light, "radiance")?;
                         let out = buffer(gpu, view, "ambient view")?;
-                        let mut jobs = Jobs::new(gpu);
+                        let mut jobs = Jobs::new(gpu, cancel);
                         let job = Job {
                             out: per_light,
                             src: light,
@@ -622,7 +679,7 @@ impl DeviceCaches {
                                 (2, whole(&sl.forward)),
                                 (3, whole(&radiance)),
                             ],
-                        );
+                        )?;
                         let job = Job { out: view, ..job };
                         jobs.run(
                             &k.view,
@@ -632,8 +689,8 @@ impl DeviceCaches {
                                 (2, whole(&radiance)),
                                 (3, whole(&out)),
                             ],
-                        );
-                        jobs.submit();
+                        )?;
+                        jobs.submit()?;
                         Ok(DeviceField {
                             lattice: view,
                             buffer: out,
@@ -659,6 +716,7 @@ impl DeviceCaches {
 
 /// The box average of `src` (voxels) with half-widths `half` (voxels per
 /// axis) into `out`, through `tmp`: sat::box_average's three passes.
+#[allow(clippy::too_many_arguments)]
 fn box_average(
     jobs: &mut Jobs,
     k: &Kernels,
@@ -667,7 +725,7 @@ fn box_average(
     tmp: &wgpu::Buffer,
     out: &wgpu::Buffer,
     half: [f32; 3],
-) {
+) -> Result<()> {
     let vol = 8.0 * half[0] * half[1] * half[2];
     for (axis, from, to, scale) in [
         (0u32, src, out, 1.0),
@@ -681,8 +739,9 @@ fn box_average(
             u: [axis, 0, 0, 0],
             frame: f,
         };
-        jobs.run(&k.box_axis, &job, &[(1, whole(from)), (3, whole(to))]);
+        jobs.run(&k.box_axis, &job, &[(1, whole(from)), (3, whole(to))])?;
     }
+    Ok(())
 }
 
 impl Bound<'_> {

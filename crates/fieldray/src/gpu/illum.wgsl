@@ -97,7 +97,7 @@ fn highlight_of(n: vec3f, dir: vec3f, view: vec3f, vis: f32, alpha: f32) -> f32 
         return 0.0;
     }
     let nn = n * (1.0 / gl);
-    return highlight(abs(dot(nn, normalize(-dir + view)))) * vis * alpha;
+    return highlight(abs(dot(nn, half_dir(-dir, view)))) * vis * alpha;
 }
 
 // The transmittance r behind the ray's front: History::at over the

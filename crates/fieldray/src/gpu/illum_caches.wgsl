@@ -16,7 +16,7 @@ struct Job {
     out: Lattice,   // the lattice written
     src: Lattice,   // the lattice read
     a: vec4f,       // per kernel (see each)
-    u: vec4u,       // per kernel
+    u: vec4u,       // per kernel in x and y; z, w: the chunk's end and start
     box_lo: vec4f,  // the volume's box (world): where light enters
     box_hi: vec4f,
     light_pos: array<vec4f, 8>,  // point: position, w = 1; directional: unit travel, w = 0
@@ -28,14 +28,10 @@ struct Job {
 @group(0) @binding(3) var<storage, read_write> dst: array<f32>;
 @group(0) @binding(4) var volume: texture_3d<f32>;
 
-// The lattice point of this thread (the 2D grid of workgroups of 64 laid
-// out row by row), or none past the end.
+// The lattice point of this thread: the job's chunk of points starts at
+// u.w and ends before u.z, its workgroups of 64 laid out row by row.
 fn point_index(gid: vec3u, nwg: vec3u) -> u32 {
-    return gid.y * nwg.x * 64u + gid.x;
-}
-
-fn count(l: Lattice) -> u32 {
-    return l.dims.x * l.dims.y * l.dims.z;
+    return J.u.w + gid.y * nwg.x * 64u + gid.x;
 }
 
 fn position(l: Lattice, i: u32) -> vec3f {
@@ -111,7 +107,7 @@ fn light_start(l: u32, p: vec3f) -> vec3f {
 @compute @workgroup_size(64)
 fn extinction(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     let d = J.out.dims;
@@ -129,7 +125,7 @@ fn extinction(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups
 @compute @workgroup_size(64)
 fn box_axis(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     let d = J.out.dims;
@@ -163,7 +159,7 @@ fn box_axis(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) 
 @compute @workgroup_size(64)
 fn shell(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     dst[i] += (src[i] * J.a.x - aux[i] * J.a.y) / (J.a.x - J.a.y) * J.a.z;
@@ -173,7 +169,7 @@ fn shell(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg
 @compute @workgroup_size(64)
 fn transmit(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     dst[i] = exp(-dst[i]);
@@ -183,7 +179,7 @@ fn transmit(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) 
 @compute @workgroup_size(64)
 fn resample(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     dst[i] = sample_src(position(J.out, i), 0u, 1u);
@@ -195,7 +191,7 @@ fn resample(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) 
 @compute @workgroup_size(64)
 fn shadow(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     let p = position(J.out, i);
@@ -244,7 +240,7 @@ fn forward(tau: f32) -> f32 {
 @compute @workgroup_size(64)
 fn tube(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     let x = position(J.out, i);
@@ -287,7 +283,7 @@ fn tube(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg:
 @compute @workgroup_size(64)
 fn view(@builtin(global_invocation_id) gid: vec3u, @builtin(num_workgroups) nwg: vec3u) {
     let i = point_index(gid, nwg);
-    if (i >= count(J.out)) {
+    if (i >= J.u.z) {
         return;
     }
     let p = position(J.out, i);

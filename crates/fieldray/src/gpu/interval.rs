@@ -95,18 +95,14 @@ impl DeviceIntervals {
             if list.is_empty() {
                 list.push([0.0; 4]); // (a binding holds at least one element)
             }
-            gpu.checked("interval table", || {
-                (
-                    gpu.storage("intervals", as_bytes(&list), none),
-                    gpu.storage("interval table", as_bytes(entries), none),
-                )
-            })
+            Ok((
+                gpu.storage_checked("intervals", as_bytes(&list), "intervals")?,
+                gpu.storage_checked("interval table", as_bytes(entries), "interval_table")?,
+            ))
         })?;
         let counts = f.lut.visible_counts();
         let visible = self.visible.get_or_build(tf_version, || {
-            gpu.checked("visibility", || {
-                gpu.storage("visible", as_bytes(counts), none)
-            })
+            gpu.storage_checked("transfer-function table", as_bytes(counts), "tf")
         })?;
         let key = (tf_version, f.table_key.1.clone());
         let occ = match f.occupancy {
@@ -118,12 +114,10 @@ impl DeviceIntervals {
                     // word w is bit i mod 32 of u32 word 2w + i / 32).
                     let mut packed = dist.to_vec();
                     packed.resize(dist.len().div_ceil(4) * 4, 0);
-                    gpu.checked("interval occupancy", || {
-                        (
-                            gpu.storage("block distances", &packed, none),
-                            gpu.storage("cell bits", as_bytes(cells), none),
-                        )
-                    })
+                    Ok((
+                        gpu.storage_checked("block occupancy", &packed, "volume")?,
+                        gpu.storage_checked("cell occupancy", as_bytes(cells), "volume")?,
+                    ))
                 })?)
             }
             None => None,
@@ -161,6 +155,7 @@ impl DeviceIntervals {
             &mut v,
             [bdims[0] as u32, bdims[1] as u32, bdims[2] as u32, 0],
         );
+        debug_assert_eq!(v.len() as u64, PARAMS, "interval.wgsl's Iv");
         let (dist, bits) = match occ {
             Some((d, b)) => (d, b),
             None => (dummy, dummy),

@@ -367,7 +367,7 @@ fn pieces(c: vec4f) -> vec4f {
 fn corner_values(c: vec3i) -> array<f32, 8> {
     var v: array<f32, 8>;
     for (var k = 0; k < 8; k++) {
-        v[k] = textureLoad(volume, c + vec3i(k & 1, (k >> 1) & 1, k >> 2), 0).r * P.hi.w;
+        v[k] = texel_value(textureLoad(volume, c + vec3i(k & 1, (k >> 1) & 1, k >> 2), 0).r);
     }
     return v;
 }

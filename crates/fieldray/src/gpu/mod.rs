@@ -95,7 +95,8 @@ pub fn device_info() -> crate::Result<AdapterSummary> {
     }
 }
 
-/// The most directional lights a GPU frame shades with.
+/// The most lights a GPU frame shades or illuminates with (the WGSL
+/// uniform blocks hold `array<vec4f, 8>` per light property).
 pub const MAX_LIGHTS: usize = 8;
 
 /// Whether this build has the GPU backend.

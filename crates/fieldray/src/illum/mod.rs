@@ -519,13 +519,30 @@ pub(crate) struct LightKey {
     pub(crate) tf_version: u64,
     /// Which ambient table (radiance cache only; 0 otherwise).
     pub(crate) table_version: u64,
-    pub(crate) lights: Vec<Light>,
+    /// Where each light is and which way it shines (not its colour, which
+    /// the ray caster applies: a new colour rebuilds nothing).
+    pub(crate) lights: Vec<LightPath>,
     pub(crate) scale: f32,
     pub(crate) step: f32,
     pub(crate) g: f32,
     pub(crate) radius: f32,
     /// The region whose samples the frame takes (transmittance only).
     pub(crate) within: Option<Vec<HalfSpace>>,
+}
+
+/// A light's place in a cache key: a point light's position or a
+/// directional light's direction, and which of the two.
+pub(crate) type LightPath = (bool, [f32; 3]);
+
+/// The lights' places (see [`LightKey::lights`]).
+pub(crate) fn light_paths(lights: &[Light]) -> Vec<LightPath> {
+    lights
+        .iter()
+        .map(|l| match *l {
+            Light::Point { position, .. } => (true, position),
+            Light::Directional { direction, .. } => (false, direction),
+        })
+        .collect()
 }
 
 /// The caches one model reads.
@@ -677,7 +694,7 @@ impl Caches {
                 let key = LightKey {
                     tf_version,
                     table_version: 0,
-                    lights: illum.lights.clone(),
+                    lights: light_paths(&illum.lights),
                     scale,
                     step: illum.shadow_step,
                     g: 0.0,
@@ -729,7 +746,7 @@ impl Caches {
                 let key = LightKey {
                     tf_version,
                     table_version,
-                    lights: illum.lights.clone(),
+                    lights: light_paths(&illum.lights),
                     scale,
                     step: 0.0,
                     g: illum.g,
