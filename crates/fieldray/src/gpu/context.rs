@@ -53,11 +53,11 @@ pub struct Gpu {
     lost: Arc<AtomicBool>,
     /// The first error no scope caught (wgpu's default would panic).
     uncaptured: Arc<Mutex<Option<String>>>,
-    /// Compiled pipelines by (WGSL source, entry points).
-    pipelines: Mutex<PipelineCache>,
+    /// What is made once per device (compiled pipelines, layouts), by key.
+    memo: Mutex<Memo>,
 }
 
-type PipelineCache = std::collections::HashMap<(String, String), Vec<wgpu::ComputePipeline>>;
+type Memo = std::collections::HashMap<String, Box<dyn std::any::Any + Send + Sync>>;
 
 impl std::fmt::Debug for Gpu {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -146,7 +146,7 @@ impl Gpu {
             unorm16: features.contains(wgpu::Features::TEXTURE_FORMAT_16BIT_NORM),
             lost,
             uncaptured,
-            pipelines: Mutex::default(),
+            memo: Mutex::default(),
         })
     }
 
@@ -278,35 +278,56 @@ impl Gpu {
         source: &str,
         entries: &[&str],
     ) -> Result<Vec<wgpu::ComputePipeline>> {
-        let key = (source.to_string(), entries.join(","));
-        let mut cache = self.pipelines.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(p) = cache.get(&key) {
-            return Ok(p.clone());
+        let key = format!("pipelines {entries:?} of {source}");
+        self.memo(&key, || {
+            self.checked(label, || {
+                let module = self
+                    .device
+                    .create_shader_module(wgpu::ShaderModuleDescriptor {
+                        label: Some(label),
+                        source: wgpu::ShaderSource::Wgsl(source.into()),
+                    });
+                entries
+                    .iter()
+                    .map(|&entry| {
+                        self.device
+                            .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                                label: Some(entry),
+                                layout: None,
+                                module: &module,
+                                entry_point: Some(entry),
+                                compilation_options: Default::default(),
+                                cache: None,
+                            })
+                    })
+                    .collect::<Vec<_>>()
+            })
+        })
+    }
+
+    /// How many values [`Self::memo`] holds.
+    #[cfg(test)]
+    pub(crate) fn memo_len(&self) -> usize {
+        self.memo.lock().unwrap_or_else(|p| p.into_inner()).len()
+    }
+
+    /// The value `make` gave for `key` on this device, made on first use
+    /// (a failed `make` is not kept). Compiling a frame's pipelines costs
+    /// more than a small frame: a renderer or solver made again reuses
+    /// them.
+    pub(crate) fn memo<T: Clone + Send + Sync + 'static>(
+        &self,
+        key: &str,
+        make: impl FnOnce() -> Result<T>,
+    ) -> Result<T> {
+        let lock = || self.memo.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(v) = lock().get(key).and_then(|b| b.downcast_ref::<T>()) {
+            return Ok(v.clone());
         }
-        let compiled = self.checked(label, || {
-            let module = self
-                .device
-                .create_shader_module(wgpu::ShaderModuleDescriptor {
-                    label: Some(label),
-                    source: wgpu::ShaderSource::Wgsl(source.into()),
-                });
-            entries
-                .iter()
-                .map(|&entry| {
-                    self.device
-                        .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                            label: Some(entry),
-                            layout: None,
-                            module: &module,
-                            entry_point: Some(entry),
-                            compilation_options: Default::default(),
-                            cache: None,
-                        })
-                })
-                .collect::<Vec<_>>()
-        })?;
-        cache.insert(key, compiled.clone());
-        Ok(compiled)
+        // (Not holding the lock: `make` may ask for other values.)
+        let v = make()?;
+        lock().insert(key.to_string(), Box::new(v.clone()));
+        Ok(v)
     }
 
     /// Wait for the queue, then copy `bytes` bytes of `src` from `offset`

@@ -246,17 +246,20 @@ impl EaCaches {
     pub(crate) fn new<T: Scalar>(grid: &Grid<T>) -> Result<Self> {
         let gpu = Gpu::shared()?;
         let volume = VolumeTexture::new(&gpu, grid)?;
-        let (layout, sampler) = gpu.checked("ea layout", || {
-            let sampler = gpu.device.create_sampler(&wgpu::SamplerDescriptor {
-                label: Some("trilinear"),
-                address_mode_u: wgpu::AddressMode::ClampToEdge,
-                address_mode_v: wgpu::AddressMode::ClampToEdge,
-                address_mode_w: wgpu::AddressMode::ClampToEdge,
-                mag_filter: wgpu::FilterMode::Linear,
-                min_filter: wgpu::FilterMode::Linear,
-                ..Default::default()
-            });
-            (layout(&gpu, volume.filterable), sampler)
+        let filterable = volume.filterable;
+        let (layout, sampler) = gpu.memo(&format!("ea layout, filterable {filterable}"), || {
+            gpu.checked("ea layout", || {
+                let sampler = gpu.device.create_sampler(&wgpu::SamplerDescriptor {
+                    label: Some("trilinear"),
+                    address_mode_u: wgpu::AddressMode::ClampToEdge,
+                    address_mode_v: wgpu::AddressMode::ClampToEdge,
+                    address_mode_w: wgpu::AddressMode::ClampToEdge,
+                    mag_filter: wgpu::FilterMode::Linear,
+                    min_filter: wgpu::FilterMode::Linear,
+                    ..Default::default()
+                });
+                (layout(&gpu, filterable), sampler)
+            })
         })?;
         let dummy_normals = texture_3d(
             &gpu,
@@ -303,45 +306,53 @@ impl EaCaches {
             // Group 1: a uniform block and the model's storage buffers.
             let storage = if kernel == Kernel::Interval { 5 } else { 3 };
             self.layouts[k] =
-                Some(gpu.checked("frame layout", || gpu.uniform_and_storage("model", storage))?);
+                Some(gpu.memo(&format!("model layout, {storage} buffers"), || {
+                    gpu.checked("frame layout", || gpu.uniform_and_storage("model", storage))
+                })?);
         }
         let slot = &mut self.pipelines[exact as usize][k];
         if slot.is_none() {
             let groups = [Some(&self.layout), self.layouts[k].as_ref()];
-            let p = gpu.checked("ea pipeline", || {
-                let mut source =
-                    SHADER.replace("//SAMPLE//", if exact { MANUAL } else { FILTERED });
-                match kernel {
-                    Kernel::Ea => {}
-                    Kernel::Illuminated => source.push_str(&super::illum::shader()),
-                    Kernel::Interval => source.push_str(super::interval::SHADER),
-                }
-                let module = gpu
-                    .device
-                    .create_shader_module(wgpu::ShaderModuleDescriptor {
-                        label: Some("ea"),
-                        source: wgpu::ShaderSource::Wgsl(source.into()),
-                    });
-                let pl = gpu
-                    .device
-                    .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
-                        label: Some("ea"),
-                        bind_group_layouts: &groups[..1 + (kernel != Kernel::Ea) as usize],
-                        immediate_size: 0,
-                    });
-                gpu.device
-                    .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
-                        label: Some("ea"),
-                        layout: Some(&pl),
-                        module: &module,
-                        entry_point: Some(match kernel {
-                            Kernel::Ea => "main",
-                            Kernel::Illuminated => "illuminated",
-                            Kernel::Interval => "interval",
-                        }),
-                        compilation_options: Default::default(),
-                        cache: None,
-                    })
+            let key = format!(
+                "ea pipeline {kernel:?}, exact {exact}, filterable {}",
+                self.volume.filterable
+            );
+            let p = gpu.memo(&key, || {
+                gpu.checked("ea pipeline", || {
+                    let mut source =
+                        SHADER.replace("//SAMPLE//", if exact { MANUAL } else { FILTERED });
+                    match kernel {
+                        Kernel::Ea => {}
+                        Kernel::Illuminated => source.push_str(&super::illum::shader()),
+                        Kernel::Interval => source.push_str(super::interval::SHADER),
+                    }
+                    let module = gpu
+                        .device
+                        .create_shader_module(wgpu::ShaderModuleDescriptor {
+                            label: Some("ea"),
+                            source: wgpu::ShaderSource::Wgsl(source.into()),
+                        });
+                    let pl = gpu
+                        .device
+                        .create_pipeline_layout(&wgpu::PipelineLayoutDescriptor {
+                            label: Some("ea"),
+                            bind_group_layouts: &groups[..1 + (kernel != Kernel::Ea) as usize],
+                            immediate_size: 0,
+                        });
+                    gpu.device
+                        .create_compute_pipeline(&wgpu::ComputePipelineDescriptor {
+                            label: Some("ea"),
+                            layout: Some(&pl),
+                            module: &module,
+                            entry_point: Some(match kernel {
+                                Kernel::Ea => "main",
+                                Kernel::Illuminated => "illuminated",
+                                Kernel::Interval => "interval",
+                            }),
+                            compilation_options: Default::default(),
+                            cache: None,
+                        })
+                })
             })?;
             *slot = Some(p);
         }

@@ -131,6 +131,7 @@ struct DeviceSlice {
 }
 
 /// The compiled cache kernels.
+#[derive(Clone)]
 struct Kernels {
     extinction: wgpu::ComputePipeline,
     box_axis: wgpu::ComputePipeline,
@@ -453,7 +454,11 @@ impl DeviceCaches {
     ) -> Result<Bound<'s>> {
         let il = f.illum;
         if self.kernels.is_none() {
-            self.kernels = Some(Kernels::new(gpu, volume)?);
+            let key = format!(
+                "illumination cache kernels, filterable {}",
+                volume.filterable
+            );
+            self.kernels = Some(gpu.memo(&key, || Kernels::new(gpu, volume))?);
             self.dummy = Some(gpu.checked("dummy", || {
                 gpu.storage("none", &[0; 16], wgpu::BufferUsages::empty())
             })?);

@@ -944,6 +944,32 @@ mod tests {
             }
         }
         eprintln!("largest GPU - CPU difference (intervals): {worst}");
+        // A renderer of another volume compiles nothing again: the
+        // pipelines and layouts are the device's.
+        let made = crate::gpu::Gpu::shared().unwrap().memo_len();
+        let other = sphere(12);
+        let g2 = Grid::new(&other, [12; 3], [1.0; 3], [0.0; 3]).unwrap();
+        let mut r2 = Renderer::new(&g2, tf());
+        for model in [
+            Model::Ea {
+                preintegrated: false,
+            },
+            Model::Interval(IntervalOptions {
+                intervals: list.clone(),
+                reconstruction: Reconstruction::Cubic,
+                table: 32,
+            }),
+        ] {
+            let o = RenderOptions {
+                width: 8,
+                height: 8,
+                model,
+                device: Device::Gpu,
+                ..Default::default()
+            };
+            r2.render(&g2, &camera(12), &o, &Cancel::new()).unwrap();
+        }
+        assert_eq!(crate::gpu::Gpu::shared().unwrap().memo_len(), made);
     }
 
     /// The GPU's image is the CPU's to float rounding and the texture
