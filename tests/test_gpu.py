@@ -125,6 +125,24 @@ def test_gpu_image_is_the_cpu_image(dtype, preintegrated):
 
 
 @needs_gpu
+def test_uint8_features_between_two_sample_values_survive_the_texture_unit():
+    # A transfer function that lives between the values 100 and 101 only:
+    # some texture units (lavapipe's) return filtered r8unorm at 8-bit
+    # precision, whole values, which made this image black on the GPU.
+    v = (100 + (np.random.default_rng(0).random((24, 24, 24)) > 0.5)).astype(np.uint8)
+    tf = fr.TransferFunction.from_points([(100, 0, 0, 0, 0), (100.5, 1, 1, 1, 0.5),
+                                          (101, 1, 0, 0, 0)])
+    r = fr.Renderer(fr.Volume(v), tf)
+    cam = fr.Camera.orbit(fr.Volume(v))
+    cpu = r.render(cam, (48, 48))
+    assert cpu.mean() > 0.1
+    for model in ("ea", "shadow"):
+        a = r.render(cam, (48, 48), model=model)
+        g = r.render(cam, (48, 48), model=model, device="gpu")
+        assert np.abs(g - a).max() < 2e-2, model  # the filter's 8-bit weights remain
+
+
+@needs_gpu
 def test_gpu_is_exact_on_voxel_centres():
     # An axis-aligned orthographic view with one sample per voxel centre:
     # the filter's weights are 0 or 1 whatever its precision.
@@ -218,7 +236,7 @@ def test_gpu_solver_options_are_checked():
     dom = _poisson_domain((6, 7, 8))
     b = _rhs(dom.shape)
     with pytest.raises(ValueError, match="dtype: the GPU solver works in float32"):
-        poisson.solve(b, dom, device="gpu")
+        poisson.solve(b, dom, dtype=np.float64, device="gpu")
     with pytest.raises(ValueError, match="precond: the GPU solver takes none, jacobi, ip, mg"):
         poisson.solve(b, dom, precond="ssor", dtype=np.float32, device="gpu")
     with pytest.warns(RuntimeWarning, match="float64 solve with precond='ip' runs on the CPU"):
@@ -235,7 +253,9 @@ def test_gpu_pcg_is_the_cpu_float32_pcg(shape, precond):
     dom = _poisson_domain(shape)
     b = _rhs(shape)
     xc, ic = poisson.solve(b, dom, precond=precond, dtype=np.float32, rtol=1e-5)
-    xg, ig = poisson.solve(b, dom, precond=precond, dtype=np.float32, rtol=1e-5, device="gpu")
+    # (float32 is the GPU's default dtype.)
+    xg, ig = poisson.solve(b, dom, precond=precond, rtol=1e-5, device="gpu")
+    assert xg.dtype == np.float32
     assert ic.converged and ig.converged and ig.reason == ic.reason
     assert abs(ig.iterations - ic.iterations) <= 1  # summation order differs
     assert ig.true_residual <= ig.tolerance  # checked in float64, as on the CPU
@@ -306,6 +326,11 @@ def test_gpu_projector_axis_views_take_the_3d_path_and_auto_keeps_slices():
     np.testing.assert_allclose(g.forward(x), cpu.forward(x), atol=2e-5 * cpu.forward(x).max())
     assert tomo.Projector(shape, views, image, device="auto").device == "cpu"
     assert tomo.Projector(shape, _views(), (8, 12), device="auto").device == "gpu"
+    # reconstruct with a GPU projector iterates on the GPU (the 3D path),
+    # not the CPU's slices: the device asked for is the device used.
+    assert isinstance(tomo._operator(g, None), tomo._VolumeOperator)
+    assert not isinstance(tomo._operator(cpu, None), tomo._VolumeOperator)
+    assert not isinstance(tomo._operator(g, True), tomo._VolumeOperator)
 
 
 @needs_gpu
@@ -369,7 +394,12 @@ def test_cli_poisson_and_nebula_on_the_gpu(tmp_path, capsys):
     out = capsys.readouterr().out
     assert out.count("converged") == 2, out
     assert main(["poisson", "--size", "16", "--precond", "ssor", "--device", "gpu"]) == 2
-    assert "precond: the GPU solver takes" in capsys.readouterr().err
+    assert "--precond: the GPU solver takes" in capsys.readouterr().err
+    assert main(["poisson", "--size", "16", "--precond", "all", "--device", "gpu"]) == 0
+    assert capsys.readouterr().out.count("converged") == 4  # none, jacobi, ip, mg
+    assert main(["poisson", "--size", "16", "--dtype", "float64", "--device", "gpu"]) == 2
+    captured = capsys.readouterr()
+    assert "--dtype: the GPU solver works in float32" in captured.err and not captured.out
     assert main(["poisson", "--size", "16", "--precond", "ssor", "--device", "auto"]) == 0
     captured = capsys.readouterr()
     assert "converged" in captured.out and "runs on the CPU" in captured.err

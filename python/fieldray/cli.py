@@ -795,7 +795,8 @@ def cmd_nebula(args) -> int:
     plan = N.plan(image.shape, args.symmetry, views=args.views, iterations=args.iterations,
                   size=args.size, budget=args.time_budget, axis_angle=args.axis_angle,
                   jitter=args.jitter, inclination=args.inclination,
-                  constrain_front=args.constrain_front, inner=args.inner, seed=args.seed)
+                  constrain_front=args.constrain_front, inner=args.inner, seed=args.seed,
+                  device=args.device)
     check_memory(plan.memory, "--size", f"a {plan.size}^3 reconstruction with {args.views} "
                  f"views")
     stars = "off" if star_mask is None else f"on ({star_mask:g} sigma; --star-mask off keeps " \
@@ -934,10 +935,16 @@ def cmd_poisson(args) -> int:
         if args.device != "cpu":
             raise ValueError("--device: the solver over ranks (mpiexec) runs on the CPU; use "
                              "--device cpu")
-    everything = OVER_RANKS if comm is not None else P.PRECONDITIONERS
+    if args.device == "gpu" and args.dtype != "float32":
+        raise ValueError("--dtype: the GPU solver works in float32 (--device gpu)")
+    everything = OVER_RANKS if comm is not None else \
+        P.GPU_PRECONDS if args.device == "gpu" else P.PRECONDITIONERS
     names = list(everything) if args.precond == "all" else args.precond.split(",")
     for name in names:
         P._check_precond(name)
+        if args.device == "gpu" and name not in P.GPU_PRECONDS:
+            raise ValueError(f"--precond: the GPU solver takes {', '.join(P.GPU_PRECONDS)} "
+                             f"(or all), got {name!r}")
         if comm is not None and name not in OVER_RANKS:
             raise ValueError(f"--precond: {name} does not run over ranks: its sweep goes "
                              f"through the whole grid in order (under mpiexec: "
@@ -1290,9 +1297,9 @@ def build_parser() -> argparse.ArgumentParser:
     ne.add_argument("--resume", action="store_true", help="continue from the checkpoint of "
                     "an interrupted run")
     ne.add_argument("--device", choices=("cpu", "gpu", "auto"), default="cpu",
-                    help="where the projector runs: gpu on the GPU (see 'fieldray info "
-                         "--gpu'), auto there where one exists and the views need the 3D "
-                         "projector; the time estimate is the CPU's [cpu]")
+                    help="where the projector runs: gpu on the GPU (the 3D projector, "
+                         "timed there for the estimate; see 'fieldray info --gpu'), auto there "
+                         "where one exists and the views need the 3D projector [cpu]")
     ne.add_argument("--checkpoint-every", type=_int(1), default=None, metavar="N",
                     help="also write the checkpoint every N iterations (against crashes) "
                     "[only on Ctrl-C]")

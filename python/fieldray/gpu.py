@@ -2,9 +2,12 @@
 how ``device=`` is resolved.
 
 ``device="cpu"`` (the default) runs on the CPU; ``"gpu"`` on the GPU, and
-raises :class:`GpuError` (a ``RuntimeError``) when there is no adapter or
-the work does not fit it; ``"auto"`` uses the GPU where one exists and the
-work runs there, else the CPU, saying so in one line (a ``RuntimeWarning``).
+raises :class:`GpuError` (a ``RuntimeError``) when there is no adapter, the
+device fails or the work does not fit its memory, and a ``ValueError``
+naming the argument for work the GPU backend does not do (``domain=``,
+``own=``, more than 8 lights, a float64 or ``ssor`` solve, floating
+regions); ``"auto"`` uses the GPU where one exists and the work runs there,
+else the CPU, saying so in one line (a ``RuntimeWarning``).
 ``FIELDRAY_GPU=NAME`` picks an adapter by a part of its name.
 """
 

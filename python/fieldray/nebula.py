@@ -201,7 +201,7 @@ class Plan:
 
     size: int
     seconds: float
-    solver: str          # "slices" (the fast path) or "3D"
+    solver: str          # "slices" (the fast path), "3D" or "3D (GPU)"
     pass_seconds: float  # one forward + adjoint projection at ``size``
     vector_seconds: float  # FISTA's vector passes of one iteration at ``size``
     memory: float        # bytes, about
@@ -231,7 +231,7 @@ def _memory(size: int, views: int, channels: int = 1) -> float:
 def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int = 100,
          size: int | None = None, budget: float = 300.0, axis_angle: float = 0.0,
          jitter: float = 0.0, inclination: float = 0.0, constrain_front: bool = False,
-         inner: int = 4, seed: int = 0) -> Plan:
+         inner: int = 4, seed: int = 0, device: str = "cpu") -> Plan:
     """The cost of :func:`reconstruct_nebula` on an image of ``image_shape``
     (``(h, w)`` or ``(h, w, 3)``): one projection pass is timed on a small
     grid (a fraction of a second) and scaled with the voxels and views (the
@@ -256,14 +256,18 @@ def plan(image_shape, symmetry: str = "axial", views: int = 64, iterations: int 
     turn = _turned(symmetry, axis_angle, jitter, inclination)
     cal_views = views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed,
                           inclination)
-    solver = "slices" if tomo.Projector((8,) * 3, cal_views, (8, 8)).slice_axis else "3D"
+    probe = tomo.Projector((8,) * 3, cal_views, (8, 8), device=device)
+    solver = "slices" if probe.slice_axis and probe.device != "gpu" else "3D"
+    if probe.device == "gpu":
+        solver = "3D (GPU)"
     # Timed where the fixed costs no longer dominate and the caches no longer
     # hold the arrays: up to 256^3 for the slices (a fraction of a second),
     # 64^3 and 8 views for the 3D projector (whose work is per view).
     s0 = min(side if size is None else int(size), 256 if solver == "slices" else 64)
-    if solver == "3D":
+    if solver != "slices":
         cal_views = cal_views[:8]
-    op = tomo._operator(tomo.Projector((s0,) * 3, cal_views, (s0, s0)), None)
+    op = tomo._operator(tomo.Projector((s0,) * 3, cal_views, (s0, s0), device=probe.device),
+                        None)
     x = op.volume_in(np.ones((s0,) * 3, np.float32))
     best = np.inf
     for _ in range(2):

@@ -180,7 +180,7 @@ def _check_precond(precond: str, allow=PRECONDITIONERS) -> str:
 
 
 def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: float = 0.0,
-          maxiter: int | None = None, dtype=np.float64, x0=None, callback=None,
+          maxiter: int | None = None, dtype=None, x0=None, callback=None,
           omega: float = 1.0, block: int = 128, sweeps: int = 2,
           threads: int | None = None, comm=None, overlap: bool = True,
           planes=None, device: str = "cpu") -> tuple[np.ndarray, SolveInfo]:
@@ -188,8 +188,9 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
 
     Stops when ``‖b − Ax‖ ≤ max(rtol·‖b‖, atol)`` holds for the *true* residual
     (recomputed in float64), or after ``maxiter`` iterations (default 10 · the
-    largest grid dimension + 100). ``dtype`` (float32 or float64) is the working
-    precision and that of the result. ``callback(iteration, residual_norm)`` is
+    largest grid dimension + 100). ``dtype`` (float32 or float64; default
+    float64, float32 with ``device="gpu"``) is the working precision and that
+    of the result. ``callback(iteration, residual_norm)`` is
     called every iteration; returning ``False`` stops. ``omega`` is the SSOR
     relaxation, ``block`` the block size (cells) of ``block-ssor``, ``sweeps``
     the smoothing sweeps of ``mg``. Returns ``(x, info)``.
@@ -219,7 +220,7 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     if not isinstance(domain, Domain):
         raise TypeError(f"domain: expected a fieldray.poisson.Domain, got {type(domain).__name__}")
     _check_precond(precond)
-    dt = np.dtype(dtype)
+    dt = np.dtype(dtype if dtype is not None else np.float32 if device == "gpu" else np.float64)
     if dt not in (np.float32, np.float64):
         raise ValueError(f"dtype: expected float32 or float64, got {dt}")
     rtol = number(rtol, "rtol", lo=0.0)

@@ -412,7 +412,8 @@ def _operator(projector, slices, comm=None, channels: int | None = None):
     where ``slices`` allows and the views permit it, else the 3D one; split
     over the ranks of ``comm`` if given; for volumes of ``channels``
     channels."""
-    if slices is None or slices:
+    # (On the GPU the 3D projector: a device asked for is the device used.)
+    if (slices is None and projector.device != "gpu") or slices:
         op = projector._slices(channels)
         if op is not None:
             return _over_ranks(op, projector, comm)
@@ -600,8 +601,9 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
 
     Where the views are exactly around a volume axis (``projector.slice_axis``)
     the system is block-diagonal by slices and is iterated in that form
-    (``slices=None``: automatically; ``True``: required; ``False``: never):
-    the same iterates, far less work.
+    (``slices=None``: automatically, unless the projector is on the GPU,
+    which iterates in 3D there; ``True``: required, on the CPU; ``False``:
+    never): the same iterates, far less work.
 
     Long runs (checkpoint and resume): ``checkpoint`` is a path (``.npz``) or
     a callable ``checkpoint(state)`` taking a :class:`FistaState`; it gets the

@@ -5,7 +5,7 @@
 //! | file | what it is |
 //! |---|---|
 //! | `context.rs` | the adapters found, the one shared device (chosen once, recreated after a loss), error scopes that turn wgpu's errors into [`crate::Error::Device`], buffer read-back |
-//! | `volume.rs` | a volume as a hardware-filtered 3D texture (`r8unorm`, `r16unorm`, `r32float` by type; a float32 fallback where a format is unfilterable) |
+//! | `volume.rs` | a volume as a hardware-filtered 3D texture (`r16unorm` for uint8 and uint16, `r32float` for float32 and where `r16unorm` is missing; the kernel interpolates where a format is unfilterable) |
 //! | `pcg.rs`, `pcg.wgsl` | PCG (Algorithm 8.1) in float32 with the none, Jacobi, incomplete-Poisson and multigrid preconditioners: the CPU solver's iterates to rounding, the true residual checked in f64 |
 //! | `mg.rs`, `mg.wgsl` | the multigrid V-cycle (the CPU's hierarchy, red–black Gauss–Seidel, transfers), recorded into the PCG iteration's command buffer |
 //! | `project.rs`, `project.wgsl` | the tomography projector's general 3D path (ch. 7.5): forward per ray, adjoint by atomic float additions over the same walk and Eq. 7.5 weights |

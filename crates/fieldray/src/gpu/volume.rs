@@ -118,19 +118,27 @@ impl VolumeTexture {
         let dims = grid.dims();
         let data = grid.data();
         let (view, value_scale, filterable) = match T::BITS {
-            8 => (
-                texture_3d(gpu, dims, F::R8Unorm, 1, as_bytes(data), "volume")?,
-                255.0,
-                true,
-            ),
+            // uint8 as r16unorm, v·257 (= v / 255 of the unorm range, so
+            // the scale stays 255): some texture units (lavapipe's) return
+            // a filtered r8unorm at 8-bit precision, whole sample values
+            // only, which drops every feature of a transfer function
+            // between two of them.
+            8 if gpu.unorm16 => {
+                let wide: Vec<u16> = data.iter().map(|v| v.to_f32() as u16 * 257).collect();
+                (
+                    texture_3d(gpu, dims, F::R16Unorm, 2, as_bytes(&wide), "volume")?,
+                    255.0,
+                    true,
+                )
+            }
             16 if gpu.unorm16 => (
                 texture_3d(gpu, dims, F::R16Unorm, 2, as_bytes(data), "volume")?,
                 65535.0,
                 true,
             ),
             _ => {
-                // float32, and uint16 where r16unorm is missing (r16float
-                // would round values above 2048).
+                // float32, and uint8 and uint16 where r16unorm is missing
+                // (r16float would round values above 2048).
                 let owned: Vec<f32>;
                 let floats: &[u8] = if T::BITS == 32 {
                     as_bytes(data)
