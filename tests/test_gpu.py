@@ -457,8 +457,9 @@ def test_viewer_state_round_trips_with_a_device():
 def test_auto_with_more_lights_than_the_gpu_takes_uses_the_cpu():
     lights = [fr.DirectionalLight((1.0, 0.1 * k, -0.5)) for k in range(9)]
     r = fr.Renderer(_ball(12), "bands", shading=True, lights=lights)
-    with pytest.warns(RuntimeWarning, match="more than 8 lights"):
+    with pytest.warns(RuntimeWarning, match="more than 8 lights") as caught:
         a = r.render(size=(16, 16), device="auto")
+    assert caught[0].filename == __file__  # the notice points at the caller's line
     np.testing.assert_array_equal(a, r.render(size=(16, 16)))
 
 

@@ -14,6 +14,7 @@ else the CPU, saying so in one line (a ``RuntimeWarning``).
 from __future__ import annotations
 
 import os
+import sys
 import warnings
 
 from . import _native
@@ -53,8 +54,12 @@ def _check(device: str) -> str:
 
 
 def notice(message: str) -> None:
-    """The one-line notice of a fallback to the CPU."""
-    warnings.warn(message, RuntimeWarning, stacklevel=4)
+    """The one-line notice of a fallback to the CPU, shown at the caller's
+    line (the first frame outside fieldray), however deep the call."""
+    level, frame = 2, sys._getframe(1)
+    while frame is not None and frame.f_globals.get("__name__", "").startswith("fieldray"):
+        level, frame = level + 1, frame.f_back
+    warnings.warn(message, RuntimeWarning, stacklevel=level)
 
 
 def resolve(device: str, supported: bool = True, what: str = "this work") -> str:

@@ -279,7 +279,8 @@ class Renderer:
         """The cost of each tile of the last render, a structured array with
         fields ``x0, y0, x1, y1`` (the tile's pixels in the full image),
         ``samples`` (ray samples its rays took) and ``seconds``; ``None``
-        before the first render."""
+        before the first render. A GPU frame is one tile whose samples are
+        not counted (0)."""
         return self._tile_costs
 
     def _merged(self, overrides: dict) -> _Options:
