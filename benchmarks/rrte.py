@@ -96,6 +96,19 @@ def mitsuba_render(mi, sigma_t, size, spp, seed=0):
     return img.reshape(size, size), time.perf_counter() - t0
 
 
+def mitsuba_at(mi, sigma_t, size, budget, per_spp, tries=4):
+    """Mitsuba's render in the time ``budget``: the sample count from its
+    time per sample, corrected from each try's time until within 5 %
+    (the machine's load moves it). Returns ``(image, seconds, spp)``."""
+    spp = max(1, int(round(budget / per_spp)))
+    for _ in range(tries):
+        img, t = mitsuba_render(mi, sigma_t, size, spp, seed=4)
+        if abs(t / budget - 1) <= 0.05:
+            break
+        spp = max(1, int(round(spp * budget / t)))
+    return img, t, spp
+
+
 def fieldray_render(medium, size, photons, passes, radius, threads=None, seed=0):
     t0 = time.perf_counter()
     img, _ = R.render_progressive(medium, sunlight(), passes=passes,
@@ -192,18 +205,23 @@ def main(argv=None) -> int:
           f"RMS {rms(conv, ref):.2%}")
     print("\n| budget | fieldray (PPM) | RMS error | Mitsuba volpath | RMS error |\n"
           "|---|---|---|---|---|")
-    # Mitsuba's time per sample, then equal-time pairs.
-    _, t16 = mitsuba_render(mi, sigma_t, size, 16, seed=2)
-    per_spp = t16 / 16
-    # (The gather's cost is per pass and about fixed: photons are cheap, so
-    # each budget takes one pass with as many photons as it affords, the
-    # radius shrinking with the photons' density.)
-    budgets = ((1_000_000, 1, 0.06), (3_000_000, 1, 0.04), (8_000_000, 1, 0.03),
-               (3_000_000, 4, 0.04))
+    # Mitsuba's time per sample (a warm-up render first: its kernels are
+    # compiled on the first call), then equal-time pairs.
+    mitsuba_render(mi, sigma_t, size, 4, seed=2)
+    _, t64 = mitsuba_render(mi, sigma_t, size, 64, seed=2)
+    per_spp = t64 / 64
+    # The gather's cost is per pass and about fixed while photons are
+    # cheap, so each budget takes one pass with as many photons as it
+    # affords, the radius the one that holds a fixed count of photons
+    # (r ∝ N^(-1/3), as a k-nearest-neighbour radius would), from
+    # r = 0.06 at 10⁶. The last row: progressive passes at the budget of
+    # the one before.
+    budgets = [(n, 1, round(0.06 * (n / 1e6) ** (-1 / 3), 4))
+               for n in (1_000_000, 3_000_000, 8_000_000, 16_000_000)]
+    budgets.append((4_000_000, 4, budgets[2][2]))
     for photons, passes, radius in budgets if not a.quick else ((50_000, 1, 0.1),):
         img, t_f = fieldray_render(medium, size, photons, passes, radius=radius, seed=3)
-        spp = max(1, int(round(t_f / per_spp)))
-        m_img, t_m = mitsuba_render(mi, sigma_t, size, spp, seed=4)
+        m_img, t_m, spp = mitsuba_at(mi, sigma_t, size, t_f, per_spp)
         print(f"| {t_f:.1f} s | {passes} × {photons:,} photons, r {radius} | "
               f"{rms(img, ref):.1%} | "
               f"{spp} spp ({t_m:.1f} s) | {rms(m_img, ref):.1%} |")

@@ -23,9 +23,10 @@
 use super::bsdf::{fresnel_reflectance, ggx_eval, reflect, refract_through, Bsdf};
 use super::index::{add, cross, dot, norm, scale, sub, P3};
 use super::photons::{Medium, Photon, Site};
-use super::scene::{Move, Ray, Scene, Wall};
+use super::scene::{Move, Ray, Region, Scene, Wall};
 use super::surface::Hit;
 use crate::cancel::Cancel;
+use crate::illum::phase::Phase;
 use crate::{ensure_value, Result};
 use rayon::prelude::*;
 use std::f64::consts::PI;
@@ -89,66 +90,105 @@ pub struct Gather {
     pub max_depth: u32,
 }
 
+/// What the gather needs of a photon beyond its place, in the order of the
+/// grid's cells: the factors of its term that depend on the photon alone,
+/// computed once per render instead of once per view ray that passes it.
+#[derive(Debug, Clone, Copy)]
+struct Gathered {
+    /// The unit direction the photon travelled in when it arrived.
+    direction: P3,
+    /// In a medium: `Φ σs/σt`, over `n²` for basic radiance; on a surface `Φ`.
+    weight: f64,
+    optical: f64,
+    phase: Phase,
+}
+
 /// Photons in a hashed uniform grid of cells `radius` wide: the cost of a
 /// query depends on the photons near it, not on how far apart the photons
-/// lie (an infinite floor gathers photons far out).
+/// lie (an infinite floor gathers photons far out). The cells of a row
+/// along x hash to consecutive buckets and the photons are stored in bucket
+/// order, so a query reads each row's photons from one stretch of memory
+/// (the gather was bound by a cache miss per photon before).
 struct PhotonGrid {
-    photons: Vec<Photon>,
     cell: f64,
     mask: usize,
-    /// Photon indices by bucket (`start[b] .. start[b + 1]` in `order`).
+    /// Photons by bucket: `start[b] .. start[b + 1]`.
     start: Vec<usize>,
-    order: Vec<u32>,
+    /// Each photon's position and cell (to skip a bucket's photons of
+    /// other cells), read for every photon a query passes.
+    places: Vec<(P3, [i32; 3])>,
+    /// The rest, read for those within the radius.
+    gathered: Vec<Gathered>,
 }
 
 impl PhotonGrid {
-    fn new(photons: Vec<Photon>, radius: f64) -> Self {
+    fn new(photons: Vec<(P3, Gathered)>, radius: f64) -> Self {
         let buckets = (2 * photons.len()).next_power_of_two().max(1);
         let mut g = PhotonGrid {
-            photons,
             cell: radius,
             mask: buckets - 1,
             start: vec![0; buckets + 1],
-            order: Vec::new(),
+            places: Vec::new(),
+            gathered: Vec::new(),
         };
-        let keys: Vec<usize> = g
-            .photons
+        let keys: Vec<([i32; 3], usize)> = photons
             .iter()
-            .map(|p| g.bucket(g.cell_of(p.position)))
+            .map(|(p, _)| {
+                let c = g.cell_of(*p);
+                (c, g.bucket(c))
+            })
             .collect();
-        for &k in &keys {
-            g.start[k + 1] += 1;
+        for &(_, b) in &keys {
+            g.start[b + 1] += 1;
         }
         for i in 0..buckets {
             g.start[i + 1] += g.start[i];
         }
         let mut fill = g.start.clone();
-        g.order = vec![0u32; keys.len()];
-        for (i, &k) in keys.iter().enumerate() {
-            g.order[fill[k]] = i as u32;
-            fill[k] += 1;
+        let mut slot = vec![0usize; photons.len()];
+        for (i, &(_, b)) in keys.iter().enumerate() {
+            slot[i] = fill[b];
+            fill[b] += 1;
+        }
+        let blank = Gathered {
+            direction: [0.0; 3],
+            weight: 0.0,
+            optical: 0.0,
+            phase: Phase::Rayleigh,
+        };
+        g.places = vec![([0.0; 3], [0; 3]); photons.len()];
+        g.gathered = vec![blank; photons.len()];
+        for ((&(p, info), &(c, _)), &s) in photons.iter().zip(&keys).zip(&slot) {
+            g.places[s] = (p, c);
+            g.gathered[s] = info;
         }
         g
     }
 
+    /// The cell of `p` (saturated far out: a query there still tests each
+    /// photon's distance, so only its speed suffers).
     #[inline]
-    fn cell_of(&self, p: P3) -> [i64; 3] {
-        p.map(|c| (c / self.cell).floor() as i64)
+    fn cell_of(&self, p: P3) -> [i32; 3] {
+        p.map(|c| (c / self.cell).floor() as i32)
     }
 
     #[inline]
-    fn bucket(&self, c: [i64; 3]) -> usize {
-        let h = (c[0].wrapping_mul(73_856_093))
-            ^ (c[1].wrapping_mul(19_349_663))
-            ^ (c[2].wrapping_mul(83_492_791));
-        (h as u64 as usize) & self.mask
+    fn row(&self, j: i32, k: i32) -> u64 {
+        let h = (j as i64 as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (k as i64 as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+        h ^ (h >> 29)
+    }
+
+    #[inline]
+    fn bucket(&self, c: [i32; 3]) -> usize {
+        (self.row(c[1], c[2]).wrapping_add(c[0] as i64 as u64) as usize) & self.mask
     }
 
     /// Every photon in the cells that may hold points within `r` of the
     /// segment `a → b` (each once: a bucket's photons of other cells are
-    /// skipped), a superset of those within `r`.
-    fn near(&self, a: P3, b: P3, r: f64, mut f: impl FnMut(&Photon)) {
-        if self.photons.is_empty() {
+    /// skipped), a superset of those within `r`: `f(position, gathered)`.
+    fn near(&self, a: P3, b: P3, r: f64, mut f: impl FnMut(P3, &Gathered)) {
+        if self.places.is_empty() {
             return;
         }
         let lo = self.cell_of([0, 1, 2].map(|k| a[k].min(b[k]) - r));
@@ -160,6 +200,7 @@ impl PhotonGrid {
         let reach = r + 0.5 * 3f64.sqrt() * self.cell;
         for k in lo[2]..=hi[2] {
             for j in lo[1]..=hi[1] {
+                let row = self.row(j, k);
                 for i in lo[0]..=hi[0] {
                     let c = [i, j, k];
                     let centre = c.map(|v| (v as f64 + 0.5) * self.cell);
@@ -173,11 +214,13 @@ impl PhotonGrid {
                     if dot(off, off) > reach * reach {
                         continue;
                     }
-                    let bk = self.bucket(c);
-                    for &idx in &self.order[self.start[bk]..self.start[bk + 1]] {
-                        let p = &self.photons[idx as usize];
-                        if self.cell_of(p.position) == c {
-                            f(p);
+                    let bk = (row.wrapping_add(i as i64 as u64) as usize) & self.mask;
+                    let span = self.start[bk]..self.start[bk + 1];
+                    for (&(p, pc), info) in
+                        self.places[span.clone()].iter().zip(&self.gathered[span])
+                    {
+                        if pc == c {
+                            f(p, info);
                         }
                     }
                 }
@@ -193,18 +236,45 @@ struct Maps {
 }
 
 impl Maps {
-    fn new(scene: &Scene, photons: &[Photon], radius: f64) -> Self {
+    fn new(scene: &Scene, photons: &[Photon], radius: f64, basic: bool) -> Self {
         let k = scene.surfaces.len();
         let (mut media, mut surfaces) = (vec![Vec::new(); k + 1], vec![Vec::new(); k]);
+        let info = |p: &Photon, weight: f64, phase: Phase| Gathered {
+            direction: p.direction,
+            weight,
+            optical: p.optical,
+            phase,
+        };
         for p in photons {
             match p.site {
-                Site::Medium(c) if (c as usize) <= k => media[c as usize].push(*p),
-                Site::Surface(c) if (c as usize) < k => surfaces[c as usize].push(*p),
+                Site::Medium(c) if (c as usize) <= k => {
+                    let region = if c == 0 {
+                        Region::World
+                    } else {
+                        Region::Inside(c - 1)
+                    };
+                    let m = scene.medium_of(region);
+                    let x = p.position;
+                    // Photons are stored at every interaction (density σt φ
+                    // per unit flux), so σs φ = (σs / σt) × their density.
+                    let (ss, sa) = (m.sigma_s.at(x), m.sigma_a.at(x));
+                    let albedo = if ss + sa > 0.0 { ss / (ss + sa) } else { 0.0 };
+                    let mut w = p.flux * albedo;
+                    if basic {
+                        let n = m.index.eval(x).0;
+                        w /= n * n;
+                    }
+                    media[c as usize].push((x, info(p, w, m.phase_at(x))));
+                }
+                Site::Surface(c) if (c as usize) < k => {
+                    surfaces[c as usize].push((p.position, info(p, p.flux, Phase::Rayleigh)))
+                }
                 _ => {} // (photons of another scene)
             }
         }
-        let grid =
-            |v: Vec<Vec<Photon>>| v.into_iter().map(|p| PhotonGrid::new(p, radius)).collect();
+        let grid = |v: Vec<Vec<(P3, Gathered)>>| {
+            v.into_iter().map(|p| PhotonGrid::new(p, radius)).collect()
+        };
         Maps {
             media: grid(media),
             surfaces: grid(surfaces),
@@ -252,7 +322,7 @@ pub fn render(
     let aspect = g.width as f64 / g.height as f64;
     let view = View {
         scene,
-        maps: Maps::new(scene, photons, g.radius),
+        maps: Maps::new(scene, photons, g.radius, g.basic),
         g,
         area: PI * g.radius * g.radius,
     };
@@ -324,8 +394,8 @@ impl Segment {
 const SEGMENT: f64 = 4.0;
 
 /// `∫ σt ds` over the step `a → b` of arc length `h` (Simpson's rule).
-fn optical_depth(m: &Medium, a: P3, b: P3, h: f64) -> f64 {
-    let sigma_t = |p: P3| m.sigma_a.at(p) + m.sigma_s.at(p);
+fn optical_depth(s: &Scene, r: Region, a: P3, b: P3, h: f64) -> f64 {
+    let sigma_t = |p: P3| s.sigma_t(r, p);
     h / 6.0 * (sigma_t(a) + 4.0 * sigma_t(scale(add(a, b), 0.5)) + sigma_t(b))
 }
 
@@ -382,6 +452,7 @@ impl View<'_> {
         // The beam estimate runs over segments a few radii long (several
         // integrator steps; see SEGMENT).
         let mut seg: Option<Segment> = None;
+        let mut ahead = None;
         while w > CUTOFF && travelled < g.length {
             let m = s.medium_of(ray.region);
             let glows = m.emission.max() > 0.0;
@@ -393,7 +464,7 @@ impl View<'_> {
                 f64::INFINITY
             };
             let opl0 = ray.opl;
-            let (from, len, wall) = match s.advance(&mut ray, h) {
+            let (from, len, wall) = match s.advance_straight(&mut ray, h, &mut ahead) {
                 Move::Gone => break,
                 Move::Step { from, h } => (from, h, None),
                 Move::Hit { from, h, hit, wall } => (from, h, Some((hit, wall))),
@@ -403,7 +474,7 @@ impl View<'_> {
                 self.glow(m, from, ray.x, len, (opl0, ray.opl), w, sums);
             }
             if scattering && len > 0.0 {
-                let dtau = optical_depth(m, from, ray.x, len);
+                let dtau = optical_depth(s, ray.region, from, ray.x, len);
                 let sg = seg.get_or_insert(Segment {
                     from,
                     opl: opl0,
@@ -419,7 +490,7 @@ impl View<'_> {
                 sg.count += 1;
                 w *= (-dtau).exp();
                 if sg.len >= SEGMENT * g.radius || sg.count == MARKS || wall.is_some() {
-                    self.beam(m, ray.region.code(), sg, ray.x, ray.opl, sums);
+                    self.beam(ray.region.code(), sg, ray.x, ray.opl, sums);
                     seg = None;
                 }
             }
@@ -441,9 +512,9 @@ impl View<'_> {
                         Wall::Box => unreachable!("the box is a dielectric"),
                     };
                     let f = albedo / PI;
-                    self.surface(k, &hit, ray.opl, w, here, sums, |p, _| {
+                    self.surface(k, &hit, ray.opl, w, here, sums, |direction, _| {
                         // Light from the eye's side only.
-                        (dot(p.direction, n) * dot(d, n) > 0.0).then_some(f)
+                        (dot(direction, n) * dot(d, n) > 0.0).then_some(f)
                     });
                     return;
                 }
@@ -494,8 +565,7 @@ impl View<'_> {
             }
         }
         if let Some(sg) = seg {
-            let m = s.medium_of(ray.region);
-            self.beam(m, ray.region.code(), &sg, ray.x, ray.opl, sums);
+            self.beam(ray.region.code(), &sg, ray.x, ray.opl, sums);
         }
     }
 
@@ -523,34 +593,26 @@ impl View<'_> {
     }
 
     /// The beam estimate along a segment's chord to `b` (optical length
-    /// `opl_b` there) in the medium `m` stored under `code`: adds to `sums`.
-    fn beam(&self, m: &Medium, code: u32, sg: &Segment, b: P3, opl_b: f64, sums: &mut [f64]) {
+    /// `opl_b` there) in the medium stored under `code`: adds to `sums`.
+    fn beam(&self, code: u32, sg: &Segment, b: P3, opl_b: f64, sums: &mut [f64]) {
         let g = self.g;
         let a = sg.from;
         let chord = sub(b, a);
         let len2 = dot(chord, chord).max(1e-300);
         let view = scale(chord, -1.0 / len2.sqrt()); // towards the eye
-        self.maps.media[code as usize].near(a, b, g.radius, |p| {
-            let t = dot(sub(p.position, a), chord) / len2;
+        self.maps.media[code as usize].near(a, b, g.radius, |x, p| {
+            let t = dot(sub(x, a), chord) / len2;
             if !(0.0..1.0).contains(&t) {
                 return;
             }
-            let off = sub(sub(p.position, a), scale(chord, t));
+            let off = sub(sub(x, a), scale(chord, t));
             if dot(off, off) > g.radius * g.radius {
                 return;
             }
             // The photon travelled along p.direction; it is seen by light
             // scattered from there towards the eye.
-            let phase = m.phase_at(p.position).eval(dot(p.direction, view) as f32) as f64;
-            // Photons are stored at every interaction (density σt φ per
-            // unit flux), so σs φ = (σs / σt) × their density.
-            let (ss, sa) = (m.sigma_s.at(p.position), m.sigma_a.at(p.position));
-            let albedo = if ss + sa > 0.0 { ss / (ss + sa) } else { 0.0 };
-            let mut term = sg.w * p.flux * albedo * phase * (-sg.tau_at(t)).exp() / self.area;
-            if g.basic {
-                let n = m.index.eval(p.position).0;
-                term /= n * n;
-            }
+            let phase = p.phase.eval(dot(p.direction, view) as f32) as f64;
+            let term = sg.w * p.weight * phase * (-sg.tau_at(t)).exp() / self.area;
             self.add(sums, term, p.optical + sg.opl + t * (opl_b - sg.opl));
         });
     }
@@ -567,7 +629,7 @@ impl View<'_> {
         w: f64,
         n_eye_side: f64,
         sums: &mut [f64],
-        f: impl Fn(&Photon, P3) -> Option<f64>,
+        f: impl Fn(P3, P3) -> Option<f64>,
     ) {
         let r = self.g.radius;
         let scale_basic = if self.g.basic {
@@ -575,13 +637,13 @@ impl View<'_> {
         } else {
             1.0
         };
-        self.maps.surfaces[k as usize].near(hit.point, hit.point, r, |p| {
-            if norm(sub(p.position, hit.point)) > r {
+        self.maps.surfaces[k as usize].near(hit.point, hit.point, r, |x, p| {
+            if norm(sub(x, hit.point)) > r {
                 return;
             }
             let wi = scale(p.direction, -1.0);
-            if let Some(fv) = f(p, wi) {
-                let term = w * fv * p.flux * scale_basic / self.area;
+            if let Some(fv) = f(p.direction, wi) {
+                let term = w * fv * p.weight * scale_basic / self.area;
                 self.add(sums, term, p.optical + opl);
             }
         });

@@ -500,6 +500,7 @@ fn walk(
     let (mut bounce, mut steps) = (0u32, 0usize);
     // An optical depth to the next tentative collision (Exp(1)).
     let depth = |rng: &mut Stream| -(1.0 - u01(rng)).ln();
+    let mut ahead = None;
     'flight: loop {
         // Delta tracking: tentative collisions at a rate `mu` that bounds σt
         // along each step (the region's local majorant about the step's
@@ -534,7 +535,7 @@ fn walk(
                 reach.min(opts.step)
             };
             let collides = dist <= limit;
-            match s.advance(&mut ray, dist.min(limit)) {
+            match s.advance_straight(&mut ray, dist.min(limit), &mut ahead) {
                 Move::Gone => return out,
                 Move::Step { h, .. } => {
                     if !collides {

@@ -52,6 +52,21 @@ impl Region {
     }
 }
 
+/// The wall ahead of a straight flight (see [`Scene::advance_straight`]).
+#[derive(Debug, Clone, Copy)]
+pub struct Ahead {
+    /// Where the ray is, and its `n`-scaled direction and region.
+    x: P3,
+    v: P3,
+    region: Region,
+    /// The unit direction and the index.
+    d: P3,
+    n: f64,
+    /// Arc length to the wall (or to the chord's end).
+    left: f64,
+    wall: Option<(Hit, Wall)>,
+}
+
 /// What a step met.
 #[derive(Debug, Clone, Copy)]
 pub enum Wall {
@@ -101,6 +116,9 @@ pub struct Scene {
     clear: Medium,
     /// Straight travel's chord length: far beyond everything.
     far: f64,
+    /// The radius of a ball about the origin that holds every bounded
+    /// shape and the box.
+    extent: f64,
     /// Per region code (box, interiors): the bounds of σt and whether the
     /// index is constant there (light goes straight).
     majorants: Vec<MajorantGrid>,
@@ -186,6 +204,7 @@ impl Scene {
             method: Method::Rk4,
             clear,
             far: 1e3 * extent.max(1.0),
+            extent: extent.max(1.0),
             majorants,
             sigma_t,
             constant,
@@ -359,6 +378,63 @@ impl Scene {
             None => {
                 (ray.x, ray.v, ray.opl) = (x1, v1, opl1);
                 Move::Step { from, h }
+            }
+        }
+    }
+
+    /// [`Scene::advance`] for the many short steps of one straight flight
+    /// (delta tracking's tentative collisions, a view ray's nodes): the
+    /// wall ahead is found once per flight and kept in `ahead`, so that a
+    /// step short of it tests no shape. `ahead` is dropped, and found again,
+    /// whenever the ray is not where the last step left it (turned,
+    /// refracted, moved by the caller). Steps short of the wall land where
+    /// [`Scene::advance`] puts them, bit for bit.
+    pub fn advance_straight(&self, ray: &mut Ray, h: f64, ahead: &mut Option<Ahead>) -> Move {
+        if !self.constant(ray.region) {
+            *ahead = None;
+            return self.advance(ray, h);
+        }
+        let fresh =
+            matches!(ahead, Some(a) if a.x == ray.x && a.v == ray.v && a.region == ray.region);
+        if !fresh {
+            if norm(ray.x) > self.extent {
+                *ahead = None;
+                return self.advance(ray, h);
+            }
+            // Every bounded wall lies within 2 extents of a point inside
+            // the extent; a chord of 4 keeps `EPS`'s share of it small.
+            let (d, chord) = (ray.direction(), 4.0 * self.extent);
+            let wall = self.nearest(ray.region, ray.x, add(ray.x, scale(d, chord)));
+            *ahead = Some(Ahead {
+                x: ray.x,
+                v: ray.v,
+                region: ray.region,
+                d,
+                n: norm(ray.v),
+                left: wall.map_or(chord, |(hit, _)| hit.t * chord),
+                wall,
+            });
+        }
+        let a = ahead.as_mut().expect("set above");
+        if h < a.left {
+            let from = ray.x;
+            ray.x = add(from, scale(a.d, h));
+            ray.opl += a.n * h;
+            a.left -= h;
+            a.x = ray.x;
+            return Move::Step { from, h };
+        }
+        match a.wall.take() {
+            Some((hit, wall)) => {
+                let (from, h) = (ray.x, a.left);
+                ray.x = hit.point;
+                ray.opl += a.n * h;
+                *ahead = None;
+                Move::Hit { from, h, hit, wall }
+            }
+            None => {
+                *ahead = None;
+                self.advance(ray, h)
             }
         }
     }
