@@ -124,6 +124,11 @@ struct PhotonGrid {
 impl PhotonGrid {
     fn new(photons: Vec<(P3, Gathered)>, radius: f64) -> Self {
         let buckets = (2 * photons.len()).next_power_of_two().max(1);
+        Self::with_buckets(photons, radius, buckets)
+    }
+
+    /// The grid with `buckets` (a power of two) hash buckets.
+    fn with_buckets(photons: Vec<(P3, Gathered)>, radius: f64, buckets: usize) -> Self {
         let mut g = PhotonGrid {
             cell: radius,
             mask: buckets - 1,
@@ -658,6 +663,46 @@ mod tests {
 
     fn scene(m: Medium) -> Scene {
         Scene::new(m, Vec::new()).unwrap()
+    }
+
+    /// The grid's query against brute force: every photon within `r` of a
+    /// segment is passed exactly once, whatever the segment's length and
+    /// direction (rows of cells share buckets, so cells of one query can
+    /// collide: a small table forces that here).
+    #[test]
+    fn a_query_passes_each_photon_near_the_segment_once() {
+        let mut rng = crate::rng::Stream::new(3, 0);
+        let mut u = move || 4.0 * rng.next_f32() as f64 - 2.0;
+        let info = |k: usize| Gathered {
+            direction: [0.0, 0.0, 1.0],
+            weight: k as f64,
+            optical: 0.0,
+            phase: Phase::Rayleigh,
+        };
+        let photons: Vec<(P3, Gathered)> = (0..3000).map(|k| ([u(), u(), u()], info(k))).collect();
+        let r = 0.3;
+        // 64 buckets for thousands of cells: many collisions.
+        let grid = PhotonGrid::with_buckets(photons.clone(), r, 64);
+        let dist2 = |p: P3, a: P3, b: P3| {
+            let ab = sub(b, a);
+            let t = (dot(sub(p, a), ab) / dot(ab, ab).max(1e-300)).clamp(0.0, 1.0);
+            let off = sub(sub(p, a), scale(ab, t));
+            dot(off, off)
+        };
+        for _ in 0..200 {
+            let a = [u(), u(), u()];
+            let b = add(a, scale([u(), u(), u()], 0.5));
+            let mut seen = vec![0u32; photons.len()];
+            grid.near(a, b, r, |x, g| {
+                if dist2(x, a, b) <= r * r {
+                    seen[g.weight as usize] += 1;
+                }
+            });
+            for (k, (x, _)) in photons.iter().enumerate() {
+                let want = u32::from(dist2(*x, a, b) <= r * r);
+                assert_eq!(seen[k], want, "photon {k} at {x:?}, segment {a:?} -> {b:?}");
+            }
+        }
     }
 
     /// Single scattering of a point light in a homogeneous, non-refracting

@@ -446,3 +446,82 @@ impl Scene {
         (self.n(r, hit.point), self.n(next, hit.point), next)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Stream;
+
+    fn medium(n: f64) -> Medium {
+        Medium {
+            index: IndexField::Constant(n),
+            sigma_a: Coefficient::Constant(0.1),
+            sigma_s: Coefficient::Constant(0.5),
+            phase: Phase::HenyeyGreenstein(0.0),
+            anisotropy: None,
+            emission: Coefficient::Constant(0.0),
+            bounds: ([-1.0; 3], [1.0; 3]),
+            outside: 1.0,
+        }
+    }
+
+    /// Many short steps along straight flights, through a box holding a
+    /// glass sphere and over a floor: `advance_straight` puts every step
+    /// where `advance` does, bit for bit, and meets the same walls.
+    #[test]
+    fn straight_flights_step_as_advance_does() {
+        let surfaces = vec![
+            Surface {
+                shape: Shape::Sphere {
+                    center: [0.3, 0.0, 0.0],
+                    radius: 0.4,
+                },
+                bsdf: Bsdf::Dielectric { roughness: 0.0 },
+                inside: Some(medium(1.5)),
+            },
+            Surface {
+                shape: Shape::Plane {
+                    point: [0.0, 0.0, -0.9],
+                    normal: [0.0, 0.0, 1.0],
+                },
+                bsdf: Bsdf::Diffuse { albedo: 0.5 },
+                inside: None,
+            },
+        ];
+        let s = Scene::new(medium(1.33), surfaces).unwrap();
+        let mut rng = Stream::new(7, 0);
+        let (mut steps, mut hits) = (0, 0);
+        for _ in 0..400 {
+            let u = |r: &mut Stream| 2.0 * r.next_f32() as f64 - 1.0;
+            let p = [0.95 * u(&mut rng), 0.95 * u(&mut rng), 0.95 * u(&mut rng)];
+            let d = [u(&mut rng), u(&mut rng), u(&mut rng)];
+            if norm(d) < 0.1 {
+                continue;
+            }
+            let mut a = s.ray(p, scale(d, 1.0 / norm(d)), 0.0);
+            let mut b = a;
+            let mut ahead = None;
+            for _ in 0..200 {
+                let h = 0.05 * rng.next_f32() as f64;
+                match (
+                    s.advance(&mut a, h),
+                    s.advance_straight(&mut b, h, &mut ahead),
+                ) {
+                    (Move::Step { .. }, Move::Step { .. }) => {
+                        assert_eq!((a.x, a.opl), (b.x, b.opl));
+                        steps += 1;
+                    }
+                    (Move::Hit { wall: wa, .. }, Move::Hit { wall: wb, .. }) => {
+                        assert_eq!(format!("{wa:?}"), format!("{wb:?}"));
+                        assert!(norm(sub(a.x, b.x)) < 1e-12, "{:?} vs {:?}", a.x, b.x);
+                        assert!((a.opl - b.opl).abs() < 1e-12);
+                        hits += 1;
+                        break;
+                    }
+                    _ => panic!("advance and advance_straight moved differently from {p:?}"),
+                }
+            }
+        }
+        assert!(steps > 5_000 && hits > 300, "{steps} steps, {hits} hits");
+    }
+}
