@@ -140,10 +140,11 @@ class Projector:
 
     ``device="gpu"`` projects on the GPU (:mod:`fieldray.gpu`) through the
     general 3D path: the CPU's images to float rounding, its adjoint exact to
-    float32 rounding (added by atomics in no fixed order: repeated adjoints
-    differ in the last bits). ``"auto"`` takes the GPU where one exists and the
-    views need the 3D path (views exactly around an axis keep the CPU's
-    slice fast path), else the CPU with a one-line notice."""
+    float32 rounding and the same on every run (the threads add in 64-bit
+    fixed point, whose sums do not depend on their order). ``"auto"`` takes
+    the GPU where one exists and the views need the 3D path (views exactly
+    around an axis keep the CPU's slice fast path), else the CPU with a
+    one-line notice."""
 
     def __init__(self, volume_shape, views, image_shape, pixel_size: float = 1.0, *,
                  distance: float | None = None, subvolume=None, threads: int | None = None,

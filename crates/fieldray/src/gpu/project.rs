@@ -2,8 +2,11 @@
 //! [`crate::tomo::Projector::forward_channels`] and `adjoint_channels` with
 //! the same layouts, the same walk and the same Eq. 7.5 weights per
 //! ray–cell pair, so the forward images are the CPU's to float rounding and
-//! the adjoint is exact to float32 rounding (its sums are added in another
-//! order, by atomic float additions).
+//! the adjoint is exact to float32 rounding. The adjoint's sums are added
+//! by atomics in whatever order the threads run, so it adds in 64-bit
+//! fixed point, whose sums do not depend on the order: the same input gives
+//! the same volume, bit for bit, on every run (with float atomics it would
+//! differ in the last bits from run to run).
 
 use super::volume::{as_bytes, floats};
 use super::Gpu;
@@ -54,18 +57,37 @@ fn main(@builtin(global_invocation_id) id: vec3u) {
 }";
 
 const ADJOINT: &str = "
-@group(0) @binding(2) var<storage, read_write> volume: array<atomic<u32>>;
+@group(0) @binding(2) var<storage, read_write> low: array<atomic<u32>>;
 @group(0) @binding(3) var<storage, read> images: array<f32>;
+@group(0) @binding(4) var<storage, read_write> high: array<atomic<u32>>;
 
-// volume[i] += v, as a compare-and-swap loop on the float's bits.
+// voxel i += v, in 64-bit two's-complement fixed point (v 2^k rounded to
+// an integer, k = P.offset.w) kept as two 32-bit words: integer addition
+// is associative, so the sums do not depend on the order the threads add
+// in, and the adjoint is the same on every run. The split of |x| into
+// words is exact in f32 (the low word keeps some of x's 24 mantissa bits).
 fn add(i: i32, v: f32) {
-    var old = atomicLoad(&volume[i]);
-    loop {
-        let r = atomicCompareExchangeWeak(&volume[i], old, bitcast<u32>(bitcast<f32>(old) + v));
-        if (r.exchanged) {
-            break;
+    let x = round(ldexp(v, P.offset.w));
+    let a = abs(x);
+    let ha = floor(ldexp(a, -32));
+    var lo = u32(a - ldexp(ha, 32));
+    var hi = u32(ha);
+    if (x < 0.0) {
+        // -(hi 2^32 + lo) mod 2^64
+        if (lo == 0u) {
+            hi = 0u - hi;
+        } else {
+            lo = 0u - lo;
+            hi = ~hi;
         }
-        old = r.old_value;
+    }
+    var carry = 0u;
+    if (lo != 0u) {
+        let old = atomicAdd(&low[i], lo);
+        carry = select(0u, 1u, old > 0xffffffffu - lo);
+    }
+    if (hi + carry != 0u) {
+        atomicAdd(&high[i], hi + carry);
     }
 }
 
@@ -264,52 +286,74 @@ impl GpuProjector {
                 gpu.info.name
             )));
         }
+        // The adjoint's fixed point: 2^k with every voxel's sum below 2^62
+        // in magnitude. A ray adds at most the integral of one voxel's
+        // trilinear basis along it, at most its support's diagonal 2√3, so
+        // |sum| <= 2√3 Σ|b|.
+        let mut k = 0i32;
+        if !forward {
+            let bound = 2.0 * 3f64.sqrt() * input.iter().map(|v| v.abs() as f64).sum::<f64>();
+            if bound == 0.0 {
+                return Ok(vec![0.0; out_len]);
+            }
+            crate::ensure_value!(
+                bound.is_finite(),
+                "b",
+                "finite values",
+                "values whose magnitudes sum past float64's range, or NaN"
+            );
+            // (ldexp's exponent must stay within f32's.)
+            k = ((62.0 - bound.log2()).floor() as i32).clamp(-126, 127);
+        }
         self.params[12..16].copy_from_slice(&(channels as i32).to_le_bytes());
+        self.params[28..32].copy_from_slice(&k.to_le_bytes());
         let pipeline = if forward {
             &self.forward
         } else {
             &self.adjoint
         };
         let dev = &gpu.device;
-        let out = gpu.checked(if forward { "forward" } else { "adjoint" }, || {
+        let (out, high) = gpu.checked(if forward { "forward" } else { "adjoint" }, || {
             use wgpu::BufferUsages as U;
             gpu.queue.write_buffer(&self.uniform, 0, &self.params);
-            let inp = dev.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("input"),
-                size: (input.len() * 4).max(4) as u64,
-                usage: U::STORAGE | U::COPY_DST,
-                mapped_at_creation: false,
-            });
+            let buffer = |label, len: usize, usage| {
+                dev.create_buffer(&wgpu::BufferDescriptor {
+                    label: Some(label),
+                    size: (len * 4).max(4) as u64,
+                    usage,
+                    mapped_at_creation: false,
+                })
+            };
+            let inp = buffer("input", input.len(), U::STORAGE | U::COPY_DST);
             gpu.queue.write_buffer(&inp, 0, as_bytes(input));
-            // (Created zeroed: the adjoint adds into it.)
-            let out = dev.create_buffer(&wgpu::BufferDescriptor {
-                label: Some("output"),
-                size: (out_len * 4).max(4) as u64,
-                usage: U::STORAGE | U::COPY_SRC,
-                mapped_at_creation: false,
-            });
+            // (Created zeroed: the adjoint adds into them.)
+            let out = buffer("output", out_len, U::STORAGE | U::COPY_SRC);
+            let high =
+                (!forward).then(|| buffer("output, high words", out_len, U::STORAGE | U::COPY_SRC));
             let (vol, img) = if forward { (&inp, &out) } else { (&out, &inp) };
+            let mut entries: Vec<wgpu::BindGroupEntry> = [
+                self.uniform.as_entire_binding(),
+                self.frames.as_entire_binding(),
+                vol.as_entire_binding(),
+                img.as_entire_binding(),
+            ]
+            .into_iter()
+            .enumerate()
+            .map(|(binding, resource)| wgpu::BindGroupEntry {
+                binding: binding as u32,
+                resource,
+            })
+            .collect();
+            if let Some(h) = &high {
+                entries.push(wgpu::BindGroupEntry {
+                    binding: 4,
+                    resource: h.as_entire_binding(),
+                });
+            }
             let bind = dev.create_bind_group(&wgpu::BindGroupDescriptor {
                 label: Some("projector"),
                 layout: &pipeline.get_bind_group_layout(0),
-                entries: &[
-                    wgpu::BindGroupEntry {
-                        binding: 0,
-                        resource: self.uniform.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 1,
-                        resource: self.frames.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 2,
-                        resource: vol.as_entire_binding(),
-                    },
-                    wgpu::BindGroupEntry {
-                        binding: 3,
-                        resource: img.as_entire_binding(),
-                    },
-                ],
+                entries: &entries,
             });
             let mut enc = dev.create_command_encoder(&wgpu::CommandEncoderDescriptor::default());
             {
@@ -324,18 +368,98 @@ impl GpuProjector {
                 );
             }
             gpu.queue.submit([enc.finish()]);
-            out
+            (out, high)
         })?;
         let raw = gpu.read_back(&out, 0, (out_len * 4) as u64)?;
+        let out = match high {
+            None => floats(&raw),
+            Some(h) => {
+                let raw_high = gpu.read_back(&h, 0, (out_len * 4) as u64)?;
+                fixed_to_floats(&raw, &raw_high, k)
+            }
+        };
         cancel.check()?;
-        Ok(floats(&raw))
+        Ok(out)
     }
+}
+
+/// The adjoint's 64-bit fixed-point sums (low and high words, little
+/// endian) as floats: `value · 2^-k`.
+fn fixed_to_floats(low: &[u8], high: &[u8], k: i32) -> Vec<f32> {
+    let unit = 2f64.powi(-k);
+    low.chunks_exact(4)
+        .zip(high.chunks_exact(4))
+        .map(|(l, h)| {
+            let word = |b: &[u8]| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64;
+            let v = ((word(h) << 32) | word(l)) as i64;
+            (v as f64 * unit) as f32
+        })
+        .collect()
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::tomo::View;
+
+    /// The largest `|want − got|` and the largest `|want|`.
+    fn off_by(want: &[f32], got: &[f32]) -> (f32, f32) {
+        let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+        let diff = want
+            .iter()
+            .zip(got)
+            .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+        (diff, scale)
+    }
+
+    /// Two views of one direction with images +1e8 and −1e8, and a third of
+    /// small values: in exact arithmetic the first two cancel. Float atomics
+    /// add the small terms to partial sums near 1e8 (ulp 8) in whatever
+    /// order the threads run and lose them; the fixed-point sums cancel the
+    /// large terms exactly, whatever the order, and give the third view's
+    /// adjoint, the same bits on every run.
+    #[test]
+    #[ignore = "needs a GPU adapter (CI installs lavapipe and runs it with --ignored)"]
+    fn the_gpu_adjoint_sums_exactly_in_any_order() {
+        let dims = [9, 10, 11];
+        let along = View {
+            direction: [0.6, 0.7, 0.3],
+            up: [0.0, 0.0, 1.0],
+        };
+        let other = View {
+            direction: [-0.2, 0.9, -0.4],
+            up: [0.0, 0.0, 1.0],
+        };
+        let p = Projector::new(dims, &[along, along, other], [12, 15], 0.8).unwrap();
+        let mut g = GpuProjector::new(&p).unwrap();
+        let plane = 12 * 15;
+        let small: Vec<f32> = (0..plane)
+            .map(|i| ((i * 7) % 5) as f32 * 0.25 + 0.5)
+            .collect();
+        let mut y = vec![1e8f32; plane];
+        y.extend(vec![-1e8f32; plane]);
+        y.extend(&small);
+        let mut only_small = vec![0.0f32; 2 * plane];
+        only_small.extend(&small);
+        let cancel = Cancel::new();
+        let want = p.adjoint_channels(&only_small, 1, &cancel).unwrap();
+        let got = g.adjoint_channels(&p, &y, 1, &cancel).unwrap();
+        let (diff, scale) = off_by(&want, &got);
+        assert!(scale > 0.5);
+        assert!(diff <= 1e-5 * scale, "{diff} of {scale}");
+        for _ in 0..3 {
+            let again = g.adjoint_channels(&p, &y, 1, &cancel).unwrap();
+            assert!(again
+                .iter()
+                .zip(&got)
+                .all(|(a, b)| a.to_bits() == b.to_bits()));
+        }
+        // Nothing to add: zeros, without a dispatch.
+        let zero = g
+            .adjoint_channels(&p, &vec![0.0; 3 * plane], 1, &cancel)
+            .unwrap();
+        assert!(zero.iter().all(|&v| v == 0.0));
+    }
 
     #[test]
     #[ignore = "needs a GPU adapter (CI installs lavapipe and runs it with --ignored)"]
@@ -368,21 +492,13 @@ mod tests {
                 .collect();
             let fc = p.forward_channels(&x, channels, &cancel).unwrap();
             let fg = g.forward_channels(&p, &x, channels, &cancel).unwrap();
-            let scale = fc.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let (diff, scale) = off_by(&fc, &fg);
             assert!(scale > 1.0);
-            let diff = fc
-                .iter()
-                .zip(&fg)
-                .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
             assert!(diff <= 1e-5 * scale, "forward: {diff} of {scale}");
             let y: Vec<f32> = (0..fc.len()).map(|i| ((i * 13) % 7) as f32 - 3.0).collect();
             let ac = p.adjoint_channels(&y, channels, &cancel).unwrap();
             let ag = g.adjoint_channels(&p, &y, channels, &cancel).unwrap();
-            let scale = ac.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let diff = ac
-                .iter()
-                .zip(&ag)
-                .fold(0.0f32, |m, (a, b)| m.max((a - b).abs()));
+            let (diff, scale) = off_by(&ac, &ag);
             assert!(diff <= 1e-5 * scale, "adjoint: {diff} of {scale}");
             // <M x, y> = <x, Mᵀ y>, in f64 over the GPU's own results.
             let lhs: f64 = fg.iter().zip(&y).map(|(a, b)| *a as f64 * *b as f64).sum();
