@@ -5,7 +5,7 @@
 
 use super::illum::{DeviceCaches, IllumFrame};
 use super::interval::{DeviceIntervals, IntervalFrame};
-use super::volume::{as_bytes, floats, texture_3d, upload, VolumeTexture};
+use super::volume::{as_bytes, floats, put4, texture_3d, upload, VolumeTexture};
 use super::{Gpu, MAX_LIGHTS};
 use crate::cache::Keyed;
 use crate::camera::{Camera, Projection};
@@ -594,7 +594,7 @@ fn params(
     let ortho = matches!(c.projection, Projection::Orthographic { .. });
     let half = c.half_height();
     let mut v: Vec<u8> = Vec::with_capacity(480);
-    let mut vec4 = |a: [f32; 4]| a.iter().for_each(|x| v.extend(x.to_le_bytes()));
+    let mut vec4 = |a: [f32; 4]| put4(&mut v, a);
     let aspect = f.width as f32 / f.height as f32;
     let (flo, fhi, sp) = f.bounds;
     vec4([c.eye.x, c.eye.y, c.eye.z, half]);
@@ -645,7 +645,7 @@ fn params(
     let seed = crate::rng::pcg_hash(crate::rng::pcg_hash(
         f.seed as u32 ^ crate::rng::pcg_hash((f.seed >> 32) as u32),
     ));
-    let mut uvec4 = |a: [u32; 4]| a.iter().for_each(|x| v.extend(x.to_le_bytes()));
+    let mut uvec4 = |a: [u32; 4]| put4(&mut v, a);
     uvec4([f.width as u32, f.height as u32, x0 as u32, y0 as u32]);
     uvec4([
         (x1 - x0) as u32,

@@ -5,7 +5,7 @@
 //! machinery of [`super::ea`], reading them as storage buffers in the
 //! CPU's trilinear order.
 
-use super::volume::{as_bytes, VolumeTexture};
+use super::volume::{as_bytes, put4, VolumeTexture};
 use super::{Gpu, MAX_LIGHTS};
 use crate::cache::Keyed;
 use crate::cancel::Cancel;
@@ -61,20 +61,12 @@ impl Lattice {
     /// field descriptors).
     fn put(&self, v: &mut Vec<u8>) {
         let d = self.dims.map(|n| n as u32);
-        put_u(v, [d[0], d[1], d[2], self.channels as u32]);
+        put4(v, [d[0], d[1], d[2], self.channels as u32]);
         let (o, s) = (self.origin, self.spacing);
-        put_f(v, [o[0], o[1], o[2], 0.0]);
-        put_f(v, [1.0 / s[0], 1.0 / s[1], 1.0 / s[2], 0.0]);
-        put_f(v, [s[0], s[1], s[2], 0.0]);
+        put4(v, [o[0], o[1], o[2], 0.0]);
+        put4(v, [1.0 / s[0], 1.0 / s[1], 1.0 / s[2], 0.0]);
+        put4(v, [s[0], s[1], s[2], 0.0]);
     }
-}
-
-fn put_u(v: &mut Vec<u8>, a: [u32; 4]) {
-    a.iter().for_each(|x| v.extend(x.to_le_bytes()));
-}
-
-fn put_f(v: &mut Vec<u8>, a: [f32; 4]) {
-    a.iter().for_each(|x| v.extend(x.to_le_bytes()));
 }
 
 /// A cache on the device.
@@ -174,11 +166,11 @@ impl Job<'_> {
         let mut v = Vec::with_capacity(320);
         self.out.put(&mut v);
         self.src.put(&mut v);
-        put_f(&mut v, self.a);
-        put_u(&mut v, self.u);
+        put4(&mut v, self.a);
+        put4(&mut v, self.u);
         let (lo, hi) = self.frame.bounds;
-        put_f(&mut v, [lo[0], lo[1], lo[2], 0.0]);
-        put_f(&mut v, [hi[0], hi[1], hi[2], 0.0]);
+        put4(&mut v, [lo[0], lo[1], lo[2], 0.0]);
+        put4(&mut v, [hi[0], hi[1], hi[2], 0.0]);
         put_lights(&mut v, self.frame.lights);
         v
     }
@@ -193,7 +185,7 @@ fn put_lights(v: &mut Vec<u8>, lights: &[SceneLight]) {
             Some((None, d)) => [d.x, d.y, d.z, 0.0],
             None => [0.0; 4],
         };
-        put_f(v, p);
+        put4(v, p);
     }
 }
 
@@ -779,20 +771,20 @@ impl Bound<'_> {
         };
         let (fd, flo, finv) = lattice(Some(&self.field.lattice));
         let (od, olo, oinv) = lattice(self.fill.map(|o| &o.lattice));
-        put_u(&mut v, fd);
-        put_f(&mut v, [flo[0], flo[1], flo[2], f.radius_world]);
-        put_f(&mut v, [finv[0], finv[1], finv[2], il.albedo]);
-        put_u(&mut v, od);
-        put_f(&mut v, [olo[0], olo[1], olo[2], il.ao_fill]);
-        put_f(&mut v, [oinv[0], oinv[1], oinv[2], il.emission]);
+        put4(&mut v, fd);
+        put4(&mut v, [flo[0], flo[1], flo[2], f.radius_world]);
+        put4(&mut v, [finv[0], finv[1], finv[2], il.albedo]);
+        put4(&mut v, od);
+        put4(&mut v, [olo[0], olo[1], olo[2], il.ao_fill]);
+        put4(&mut v, [oinv[0], oinv[1], oinv[2], il.emission]);
         let ([n_theta, n_tau], tau_scale) = self.slice.map_or(([2, 2], 1.0), |s| (s.1, s.2));
-        put_f(&mut v, [n_theta as f32, n_tau as f32, tau_scale, il.g]);
+        put4(&mut v, [n_theta as f32, n_tau as f32, tau_scale, il.g]);
         let model = match il.kind {
             Kind::Shadow => 0,
             Kind::Ao => 1,
             Kind::Ambient => 2,
         };
-        put_u(
+        put4(
             &mut v,
             [
                 f.lights.len().min(MAX_LIGHTS) as u32,
@@ -804,7 +796,7 @@ impl Bound<'_> {
         put_lights(&mut v, f.lights);
         for i in 0..MAX_LIGHTS {
             let c = f.lights.get(i).map_or([0.0; 3], |l| l.color);
-            put_f(&mut v, [c[0], c[1], c[2], 0.0]);
+            put4(&mut v, [c[0], c[1], c[2], 0.0]);
         }
         v
     }

@@ -4,7 +4,7 @@
 //! CPU's occupancy (blocks, cells) as storage buffers, each uploaded again
 //! only when what it was built from changes.
 
-use super::volume::as_bytes;
+use super::volume::{as_bytes, put4};
 use super::Gpu;
 use crate::cache::Keyed;
 use crate::interval::preint::IntervalTable;
@@ -132,9 +132,7 @@ impl DeviceIntervals {
         let (shift, bdims, words) = f
             .occupancy
             .map_or((0, [1; 3], 0), |o| (o.shift, o.bdims, 2 * o.row_words));
-        let u = |v: &mut Vec<u8>, a: [u32; 4]| a.iter().for_each(|x| v.extend(x.to_le_bytes()));
-        let fl = |v: &mut Vec<u8>, a: [f32; 4]| a.iter().for_each(|x| v.extend(x.to_le_bytes()));
-        u(
+        put4(
             &mut v,
             [
                 f.intervals.list().len() as u32,
@@ -143,15 +141,15 @@ impl DeviceIntervals {
                 shift,
             ],
         );
-        u(&mut v, [n as u32, n_d as u32, lut_entries.len() as u32, 0]);
-        fl(&mut v, [lo, scale, d_min, log_ratio]);
-        fl(&mut v, [a_lut, lut_scale, 0.0, 0.0]);
+        put4(&mut v, [n as u32, n_d as u32, lut_entries.len() as u32, 0]);
+        put4(&mut v, [lo, scale, d_min, log_ratio]);
+        put4(&mut v, [a_lut, lut_scale, 0.0, 0.0]);
         let c = f.cells;
-        u(
+        put4(
             &mut v,
             [c[0] as u32, c[1] as u32, c[2] as u32, words as u32],
         );
-        u(
+        put4(
             &mut v,
             [bdims[0] as u32, bdims[1] as u32, bdims[2] as u32, 0],
         );

@@ -3,7 +3,7 @@
 //! transfer weights and sweeps) with its vectors on the device, a whole
 //! cycle recorded into the PCG iteration's command buffer.
 
-use super::volume::as_bytes;
+use super::volume::{as_bytes, put4};
 use super::Gpu;
 use crate::poisson::{Domain, Multigrid};
 use crate::Result;
@@ -186,10 +186,7 @@ impl GpuMultigrid {
                     let maps_b = storage("transfer weights", as_bytes(&maps));
                     let a = d.tables::<f32>().a;
                     let mut p: Vec<u8> = Vec::with_capacity(80);
-                    let u = |p: &mut Vec<u8>, v: [u32; 4]| {
-                        v.iter().for_each(|x| p.extend(x.to_le_bytes()))
-                    };
-                    u(
+                    put4(
                         &mut p,
                         [
                             d.dims[0] as u32,
@@ -198,7 +195,7 @@ impl GpuMultigrid {
                             n as u32,
                         ],
                     );
-                    u(
+                    put4(
                         &mut p,
                         [cdims[0] as u32, cdims[1] as u32, cdims[2] as u32, cn as u32],
                     );
@@ -206,9 +203,9 @@ impl GpuMultigrid {
                         .chain([&0.0])
                         .for_each(|x| p.extend(x.to_le_bytes()));
                     // restrict y, restrict z, prolong x, prolong y; prolong z.
-                    u(&mut p, [offsets[1], offsets[2], offsets[3], offsets[4]]);
+                    put4(&mut p, [offsets[1], offsets[2], offsets[3], offsets[4]]);
                     let prolong_z = offsets[5];
-                    u(&mut p, [prolong_z, g.0, cg.0, 0]);
+                    put4(&mut p, [prolong_z, g.0, cg.0, 0]);
                     let uniform = dev.create_buffer(&wgpu::BufferDescriptor {
                         label: Some("level"),
                         size: p.len() as u64,

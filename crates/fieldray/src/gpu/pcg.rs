@@ -8,7 +8,7 @@
 //! iteration's. The true residual is then checked in f64, as on the CPU.
 
 use super::mg::{coefficients, groups, packed_codes, GpuMultigrid};
-use super::volume::{as_bytes, floats};
+use super::volume::{as_bytes, floats, put4};
 use super::Gpu;
 use crate::cancel::Cancel;
 use crate::poisson::kernels::Fused;
@@ -115,19 +115,15 @@ impl Device {
         let [nx, ny, nz] = dom.dims;
         let tb = dom.tables::<f32>();
         let mut params: Vec<u8> = Vec::with_capacity(80);
-        let words = [nx, ny, nz, n, gx as usize, kind as usize, total, 0];
-        words
-            .iter()
-            .for_each(|&w| params.extend((w as u32).to_le_bytes()));
-        tb.a.iter()
-            .chain(&[0.0])
-            .for_each(|a| params.extend(a.to_le_bytes()));
-        [tol as f32, 0.0, 0.0, 0.0]
-            .iter()
-            .for_each(|v| params.extend(v.to_le_bytes()));
-        [max_iterations.min(u32::MAX as usize) as u32, 0, 0, 0]
-            .iter()
-            .for_each(|v| params.extend(v.to_le_bytes()));
+        let u = |v: usize| v as u32;
+        put4(&mut params, [u(nx), u(ny), u(nz), u(n)]);
+        put4(&mut params, [gx, kind, u(total), 0]);
+        put4(&mut params, [tb.a[0], tb.a[1], tb.a[2], 0.0]);
+        put4(&mut params, [tol as f32, 0.0, 0.0, 0.0]);
+        put4(
+            &mut params,
+            [max_iterations.min(u32::MAX as usize) as u32, 0, 0, 0],
+        );
         let pipelines = gpu.entry_points("pcg", SHADER, &PASSES)?;
         let (xb, rb, hb, scalars, history, staging, binds) = gpu.checked("pcg", || {
             use wgpu::BufferUsages as U;

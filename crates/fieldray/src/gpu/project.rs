@@ -8,7 +8,7 @@
 //! the same volume, bit for bit, on every run (with float atomics it would
 //! differ in the last bits from run to run).
 
-use super::volume::{as_bytes, floats};
+use super::volume::{as_bytes, floats, put4};
 use super::Gpu;
 use crate::cancel::Cancel;
 use crate::tomo::Projector;
@@ -180,14 +180,14 @@ impl GpuProjector {
             )));
         }
         let mut params = Vec::with_capacity(112);
-        let mut ints = |v: [i32; 4]| v.iter().for_each(|x| params.extend(x.to_le_bytes()));
+        let mut ints = |v: [i32; 4]| put4(&mut params, v);
         let i = |v: usize| v as i32;
         ints([i(g.dims[0]), i(g.dims[1]), i(g.dims[2]), 1]);
         ints([i(g.offset[0]), i(g.offset[1]), i(g.offset[2]), 0]);
         let t = g.open_top.map(i32::from);
         ints([t[0], t[1], t[2], i(g.frames.len())]);
         ints([i(g.image[0]), i(g.image[1]), 0, 0]);
-        let mut floats = |v: [f32; 4]| v.iter().for_each(|x| params.extend(x.to_le_bytes()));
+        let mut floats = |v: [f32; 4]| put4(&mut params, v);
         floats([g.centre[0], g.centre[1], g.centre[2], g.pixel]);
         floats([g.lo[0], g.lo[1], g.lo[2], g.distance]);
         floats([g.hi[0], g.hi[1], g.hi[2], 0.0]);

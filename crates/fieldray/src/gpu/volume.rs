@@ -106,6 +106,13 @@ pub(crate) fn floats(raw: &[u8]) -> Vec<f32> {
 }
 
 /// The bytes of a slice of plain numbers.
+/// Append one `vec4` member of a uniform block (`vec4f`, `vec4u` or
+/// `vec4i`: 16 bytes), the unit every parameter block here is built of.
+pub(crate) fn put4<T: Copy>(block: &mut Vec<u8>, v: [T; 4]) {
+    debug_assert_eq!(std::mem::size_of::<T>(), 4, "a 32-bit member");
+    block.extend_from_slice(as_bytes(&v));
+}
+
 pub(crate) fn as_bytes<T: Copy>(v: &[T]) -> &[u8] {
     // SAFETY: T is a plain number type (u8, i8, u16, u32, f32 and arrays of
     // them here): no padding, every byte initialized.
