@@ -87,19 +87,20 @@ enum Kernel {
     Interval = 2,
 }
 
-/// The optical model of a frame beyond its [`EaFrame`].
-pub(crate) enum Model<'a> {
+/// The part of a frame its optical model adds to its [`EaFrame`] (named
+/// apart from [`crate::render::Model`], the model a user asks for).
+pub(crate) enum ModelFrame<'a> {
     Ea,
     Illuminated(&'a IllumFrame<'a>),
     Interval(&'a IntervalFrame<'a>),
 }
 
-impl Model<'_> {
+impl ModelFrame<'_> {
     fn kernel(&self) -> Kernel {
         match self {
-            Model::Ea => Kernel::Ea,
-            Model::Illuminated(_) => Kernel::Illuminated,
-            Model::Interval(_) => Kernel::Interval,
+            ModelFrame::Ea => Kernel::Ea,
+            ModelFrame::Illuminated(_) => Kernel::Illuminated,
+            ModelFrame::Interval(_) => Kernel::Interval,
         }
     }
 }
@@ -379,7 +380,7 @@ impl EaCaches {
     pub(crate) fn render(
         &mut self,
         f: &EaFrame,
-        model: Model,
+        model: ModelFrame,
         cancel: &Cancel,
     ) -> Result<Vec<f32>> {
         let out = self.render_once(f, model, cancel);
@@ -389,7 +390,7 @@ impl EaCaches {
         out
     }
 
-    fn render_once(&mut self, f: &EaFrame, model: Model, cancel: &Cancel) -> Result<Vec<f32>> {
+    fn render_once(&mut self, f: &EaFrame, model: ModelFrame, cancel: &Cancel) -> Result<Vec<f32>> {
         cancel.check()?;
         let kernel = model.kernel();
         self.pipeline(f.exact, kernel)?;
@@ -502,12 +503,12 @@ impl EaCaches {
             })
         };
         let model_group = match model {
-            Model::Ea => None,
-            Model::Illuminated(il) => {
+            ModelFrame::Ea => None,
+            ModelFrame::Illuminated(il) => {
                 let bound = self.illum.prepare(&gpu, &self.volume, il, cancel)?;
                 Some(group(&bound.params(il), &bound.entries())?)
             }
-            Model::Interval(iv) => {
+            ModelFrame::Interval(iv) => {
                 let bound = self.intervals.prepare(&gpu, iv, f.table_key.0)?;
                 Some(group(&bound.params, &bound.entries())?)
             }

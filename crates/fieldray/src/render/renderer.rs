@@ -251,7 +251,7 @@ impl Renderer {
                     &mut self.gpu,
                     grid,
                     &frame,
-                    crate::gpu::ea::Model::Ea,
+                    crate::gpu::ea::ModelFrame::Ea,
                     region,
                     cancel,
                 );
@@ -335,7 +335,7 @@ impl Renderer {
                     &mut self.gpu,
                     grid,
                     &frame,
-                    crate::gpu::ea::Model::Illuminated(&illum),
+                    crate::gpu::ea::ModelFrame::Illuminated(&illum),
                     region,
                     cancel,
                 );
@@ -454,7 +454,7 @@ impl Renderer {
                     &mut self.gpu,
                     grid,
                     &frame,
-                    crate::gpu::ea::Model::Interval(&iv_frame),
+                    crate::gpu::ea::ModelFrame::Interval(&iv_frame),
                     region,
                     cancel,
                 );
@@ -533,7 +533,7 @@ fn render_gpu<T: Scalar>(
     cache: &mut Option<crate::gpu::ea::EaCaches>,
     grid: &Grid<T>,
     frame: &crate::gpu::ea::EaFrame,
-    model: crate::gpu::ea::Model,
+    model: crate::gpu::ea::ModelFrame,
     region: Region,
     cancel: &Cancel,
 ) -> Result<Image> {
