@@ -62,12 +62,12 @@ const ADJOINT: &str = "
 @group(0) @binding(4) var<storage, read_write> high: array<atomic<u32>>;
 
 // voxel i += v, in 64-bit two's-complement fixed point (v 2^k rounded to
-// an integer, k = P.offset.w) kept as two 32-bit words: integer addition
+// an integer, k the channel's P.scale) kept as two 32-bit words: integer addition
 // is associative, so the sums do not depend on the order the threads add
 // in, and the adjoint is the same on every run. The split of |x| into
 // words is exact in f32 (the low word keeps some of x's 24 mantissa bits).
-fn add(i: i32, v: f32) {
-    let x = round(ldexp(v, P.offset.w));
+fn add(i: i32, v: f32, k: i32) {
+    let x = round(ldexp(v, k));
     let a = abs(x);
     let ha = floor(ldexp(a, -32));
     var lo = u32(a - ldexp(ha, 32));
@@ -120,7 +120,7 @@ fn main(@builtin(global_invocation_id) id: vec3u) {
             let wt = weights(s.e, ray[1], s.l);
             for (var c = 0; c < P.dims.w; c++) {
                 for (var n = 0u; n < 8u; n++) {
-                    add(s.index + c * plane + corner(n), px[c] * wt[n]);
+                    add(s.index + c * plane + corner(n), px[c] * wt[n], P.scale[c]);
                 }
             }
         }
@@ -140,7 +140,7 @@ pub struct GpuProjector {
     dims: [usize; 3],
     image: [usize; 2],
     views: usize,
-    /// The uniform block, its channel count patched per call.
+    /// The uniform block, its channel count and scales patched per call.
     params: Vec<u8>,
 }
 
@@ -179,7 +179,7 @@ impl GpuProjector {
                 gpu.info.name
             )));
         }
-        let mut params = Vec::with_capacity(112);
+        let mut params = Vec::with_capacity(128);
         let mut ints = |v: [i32; 4]| put4(&mut params, v);
         let i = |v: usize| v as i32;
         ints([i(g.dims[0]), i(g.dims[1]), i(g.dims[2]), 1]);
@@ -191,6 +191,7 @@ impl GpuProjector {
         floats([g.centre[0], g.centre[1], g.centre[2], g.pixel]);
         floats([g.lo[0], g.lo[1], g.lo[2], g.distance]);
         floats([g.hi[0], g.hi[1], g.hi[2], 0.0]);
+        put4(&mut params, [0i32; 4]); // the adjoint's scales, set per call
         let frames: Vec<[f32; 4]> = g
             .frames
             .iter()
@@ -286,27 +287,36 @@ impl GpuProjector {
                 gpu.info.name
             )));
         }
-        // The adjoint's fixed point: 2^k with every voxel's sum below 2^62
-        // in magnitude. A ray adds at most the integral of one voxel's
-        // trilinear basis along it, at most its support's diagonal 2√3, so
-        // |sum| <= 2√3 Σ|b|.
-        let mut k = 0i32;
+        // The adjoint's fixed point, per channel: 2^k with every voxel's
+        // sum below 2^62 in magnitude. A ray adds at most the integral of
+        // one voxel's trilinear basis along it, at most its support's
+        // diagonal 2√3, so |sum| <= 2√3 Σ|b| over the channel's pixels.
+        let mut k = [0i32; 4];
         if !forward {
-            let bound = 2.0 * 3f64.sqrt() * input.iter().map(|v| v.abs() as f64).sum::<f64>();
-            if bound == 0.0 {
-                return Ok(vec![0.0; out_len]);
+            let mut sums = [0f64; 4];
+            // [view][row][channel][col]
+            for (r, row) in input.chunks_exact(self.image[1]).enumerate() {
+                sums[r % channels] += row.iter().map(|v| v.abs() as f64).sum::<f64>();
             }
             crate::ensure_value!(
-                bound.is_finite(),
+                sums.iter().all(|v| v.is_finite()),
                 "b",
                 "finite values",
-                "values whose magnitudes sum past float64's range, or NaN"
+                "inf or NaN"
             );
-            // (ldexp's exponent must stay within f32's.)
-            k = ((62.0 - bound.log2()).floor() as i32).clamp(-126, 127);
+            if sums.iter().all(|&v| v == 0.0) {
+                return Ok(vec![0.0; out_len]);
+            }
+            for (k, sum) in k.iter_mut().zip(sums) {
+                if sum > 0.0 {
+                    // (ldexp's exponent must stay within f32's.)
+                    let bound = 2.0 * 3f64.sqrt() * sum;
+                    *k = ((62.0 - bound.log2()).floor() as i32).clamp(-126, 127);
+                }
+            }
         }
         self.params[12..16].copy_from_slice(&(channels as i32).to_le_bytes());
-        self.params[28..32].copy_from_slice(&k.to_le_bytes());
+        self.params[112..128].copy_from_slice(as_bytes(&k));
         let pipeline = if forward {
             &self.forward
         } else {
@@ -375,7 +385,7 @@ impl GpuProjector {
             None => floats(&raw),
             Some(h) => {
                 let raw_high = gpu.read_back(&h, 0, (out_len * 4) as u64)?;
-                fixed_to_floats(&raw, &raw_high, k)
+                fixed_to_floats(&raw, &raw_high, k, self.dims[0] * self.dims[1], channels)
             }
         };
         cancel.check()?;
@@ -384,15 +394,22 @@ impl GpuProjector {
 }
 
 /// The adjoint's 64-bit fixed-point sums (low and high words, little
-/// endian) as floats: `value · 2^-k`.
-fn fixed_to_floats(low: &[u8], high: &[u8], k: i32) -> Vec<f32> {
-    let unit = 2f64.powi(-k);
+/// endian; `[z][channel][y][x]`, `plane` voxels per xy plane) as floats:
+/// `value · 2^-k` with the channel's `k`.
+fn fixed_to_floats(
+    low: &[u8],
+    high: &[u8],
+    k: [i32; 4],
+    plane: usize,
+    channels: usize,
+) -> Vec<f32> {
     low.chunks_exact(4)
         .zip(high.chunks_exact(4))
-        .map(|(l, h)| {
+        .enumerate()
+        .map(|(i, (l, h))| {
             let word = |b: &[u8]| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as u64;
             let v = ((word(h) << 32) | word(l)) as i64;
-            (v as f64 * unit) as f32
+            (v as f64 * 2f64.powi(-k[(i / plane) % channels])) as f32
         })
         .collect()
 }
@@ -459,6 +476,32 @@ mod tests {
             .adjoint_channels(&p, &vec![0.0; 3 * plane], 1, &cancel)
             .unwrap();
         assert!(zero.iter().all(|&v| v == 0.0));
+        // Channels 10^12 apart in brightness: each has its own scale, so the
+        // dim one is as exact as the bright one (one scale for all would
+        // round it at 1e-10 absolute, 1e-4 of its values).
+        let gains = [1e6f32, 1.0, 1e-6];
+        let y3: Vec<f32> = (0..3 * 12)
+            .flat_map(|vr| {
+                gains.iter().flat_map(move |&gain| {
+                    (0..15).map(move |col| gain * (((vr * 15 + col) * 7) % 5 + 1) as f32)
+                })
+            })
+            .collect();
+        let want = p.adjoint_channels(&y3, 3, &cancel).unwrap();
+        let got = g.adjoint_channels(&p, &y3, 3, &cancel).unwrap();
+        let n = dims.iter().product::<usize>();
+        let [nx, ny, _] = dims;
+        for (c, gain) in gains.iter().enumerate() {
+            // [z][channel][y][x]
+            let pick = |v: &[f32]| -> Vec<f32> {
+                (0..n)
+                    .map(|i| v[(i / (nx * ny)) * 3 * nx * ny + c * nx * ny + i % (nx * ny)])
+                    .collect()
+            };
+            let (diff, scale) = off_by(&pick(&want), &pick(&got));
+            assert!(scale > 0.1 * gain, "channel {c}: {scale}");
+            assert!(diff <= 1e-5 * scale, "channel {c}: {diff} of {scale}");
+        }
     }
 
     #[test]

@@ -3,8 +3,9 @@
 // crossing computed from the face's integer coordinate (`Walker`), and the
 // exact integral of the trilinear basis over each ray–cell segment
 // (Eq. 7.5, `cell_weights`). The forward pass sums per ray; the adjoint
-// adds each ray's share into the voxels with atomic float additions, so
-// both see the same matrix entries and <Mx, y> = <x, Mᵀy> to rounding.
+// adds each ray's share into the voxels with atomic additions in 64-bit
+// fixed point (project.rs), so both see the same matrix entries and
+// <Mx, y> = <x, Mᵀy> to rounding.
 
 struct Params {
     dims: vec4i,      // samples along x, y, z; channels
@@ -14,6 +15,7 @@ struct Params {
     centre: vec4f,    // the whole volume's centre; w: pixel size (voxels)
     lo: vec4f,        // the (sub-)volume's box; w: eye distance (0: parallel)
     hi: vec4f,
+    scale: vec4i,     // the adjoint's fixed point per channel: 2^scale
 }
 
 @group(0) @binding(0) var<uniform> P: Params;
