@@ -97,9 +97,11 @@ pub struct Gather {
 struct Gathered {
     /// The unit direction the photon travelled in when it arrived.
     direction: P3,
-    /// In a medium: `Φ σs/σt`, over `n²` for basic radiance; on a surface `Φ`.
+    /// In a medium: `Φ σs/σt`, over `n²` for basic radiance; on a surface
+    /// `Φ` (the surface estimate applies the eye side's `n²` itself).
     weight: f64,
     optical: f64,
+    /// The medium's phase function at the photon (surface photons: unused).
     phase: Phase,
 }
 
@@ -116,7 +118,7 @@ struct PhotonGrid {
     start: Vec<usize>,
     /// Each photon's position and cell (to skip a bucket's photons of
     /// other cells), read for every photon a query passes.
-    places: Vec<(P3, [i32; 3])>,
+    places: Vec<(P3, [i64; 3])>,
     /// The rest, read for those within the radius.
     gathered: Vec<Gathered>,
 }
@@ -136,7 +138,7 @@ impl PhotonGrid {
             places: Vec::new(),
             gathered: Vec::new(),
         };
-        let keys: Vec<([i32; 3], usize)> = photons
+        let keys: Vec<([i64; 3], usize)> = photons
             .iter()
             .map(|(p, _)| {
                 let c = g.cell_of(*p);
@@ -170,23 +172,23 @@ impl PhotonGrid {
         g
     }
 
-    /// The cell of `p` (saturated far out: a query there still tests each
-    /// photon's distance, so only its speed suffers).
+    /// The cell of `p` (64-bit: photons on a floor far out keep cells of
+    /// their own).
     #[inline]
-    fn cell_of(&self, p: P3) -> [i32; 3] {
-        p.map(|c| (c / self.cell).floor() as i32)
+    fn cell_of(&self, p: P3) -> [i64; 3] {
+        p.map(|c| (c / self.cell).floor() as i64)
     }
 
     #[inline]
-    fn row(&self, j: i32, k: i32) -> u64 {
-        let h = (j as i64 as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
-            ^ (k as i64 as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+    fn row(&self, j: i64, k: i64) -> u64 {
+        let h = (j as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (k as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
         h ^ (h >> 29)
     }
 
     #[inline]
-    fn bucket(&self, c: [i32; 3]) -> usize {
-        (self.row(c[1], c[2]).wrapping_add(c[0] as i64 as u64) as usize) & self.mask
+    fn bucket(&self, c: [i64; 3]) -> usize {
+        (self.row(c[1], c[2]).wrapping_add(c[0] as u64) as usize) & self.mask
     }
 
     /// Every photon in the cells that may hold points within `r` of the
@@ -219,7 +221,7 @@ impl PhotonGrid {
                     if dot(off, off) > reach * reach {
                         continue;
                     }
-                    let bk = (row.wrapping_add(i as i64 as u64) as usize) & self.mask;
+                    let bk = (row.wrapping_add(i as u64) as usize) & self.mask;
                     let span = self.start[bk]..self.start[bk + 1];
                     for (&(p, pc), info) in
                         self.places[span.clone()].iter().zip(&self.gathered[span])

@@ -114,6 +114,27 @@ impl Medium {
             "a positive index around the box",
             self.outside
         );
+        // A gradient that takes n (or n²) to zero inside the box would
+        // pass the parameters' checks; n and n² are linear there, so their
+        // least value is at a corner.
+        let slope = match self.index {
+            IndexField::Linear { .. } => Some("gradient"),
+            IndexField::SquareLinear { .. } => Some("k"),
+            _ => None,
+        };
+        if let Some(arg) = slope {
+            for c in 0..8 {
+                let p = [0, 1, 2].map(|a| if (c >> a) & 1 == 1 { hi[a] } else { lo[a] });
+                let n = self.index.eval(p).0;
+                ensure_value!(
+                    n.is_finite() && n > 0.0,
+                    arg,
+                    "an index > 0 throughout the medium's box (a surface's inside: its \
+                     bounding box)",
+                    format!("n = {n} at the corner {p:?}")
+                );
+            }
+        }
         Ok(())
     }
 

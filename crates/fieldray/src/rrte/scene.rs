@@ -319,12 +319,20 @@ impl Scene {
                 }
             }
         };
-        if !matches!(r, Region::Inside(_)) {
-            let (lo, hi) = self.medium.bounds;
-            offer(Shape::Cuboid { lo, hi }.intersect(a, b, EPS), Wall::Box);
-        }
         for (k, s) in self.surfaces.iter().enumerate() {
             offer(s.shape.intersect(a, b, EPS), Wall::Surface(k as u32));
+        }
+        // A surface in a face of the box (a floor under the medium) is met
+        // first: else light would cross the face, start beyond the surface
+        // within EPS of it, and pass through it.
+        if !matches!(r, Region::Inside(_)) {
+            let (lo, hi) = self.medium.bounds;
+            let cuboid = Shape::Cuboid { lo, hi };
+            if let Some(h) = cuboid.intersect(a, b, EPS) {
+                if best.as_ref().is_none_or(|b| h.t < b.0.t - EPS) {
+                    best = Some((h, Wall::Box));
+                }
+            }
         }
         best
     }
@@ -388,7 +396,10 @@ impl Scene {
     /// step short of it tests no shape. `ahead` is dropped, and found again,
     /// whenever the ray is not where the last step left it (turned,
     /// refracted, moved by the caller). Steps short of the wall land where
-    /// [`Scene::advance`] puts them, bit for bit.
+    /// [`Scene::advance`] puts them, bit for bit; only which wall a step
+    /// meets within the intersection tolerance (`EPS` of the chord, here
+    /// the flight's 4 extents rather than the step) may differ. A hit's `t`
+    /// is a fraction of that chord.
     pub fn advance_straight(&self, ray: &mut Ray, h: f64, ahead: &mut Option<Ahead>) -> Move {
         if !self.constant(ray.region) {
             *ahead = None;
@@ -463,6 +474,56 @@ mod tests {
             bounds: ([-1.0; 3], [1.0; 3]),
             outside: 1.0,
         }
+    }
+
+    /// A diffuse floor in the box's bottom face: light going down meets the
+    /// floor, not the face (crossing the face first, it would start beyond
+    /// the floor within the tolerance and pass through it).
+    #[test]
+    fn a_surface_in_a_face_of_the_box_is_met_before_the_face() {
+        let floor = Surface {
+            shape: Shape::Plane {
+                point: [0.0, 0.0, -1.0],
+                normal: [0.0, 0.0, 1.0],
+            },
+            bsdf: Bsdf::Diffuse { albedo: 0.5 },
+            inside: None,
+        };
+        let s = Scene::new(medium(1.33), vec![floor]).unwrap();
+        for (start, h) in [([0.1, 0.2, 0.5], f64::INFINITY), ([0.1, 0.2, -0.5], 0.7)] {
+            let mut ray = s.ray(start, [0.3, 0.0, -0.954], 0.0);
+            let mut b = ray;
+            let ahead = &mut None;
+            for m in [s.advance(&mut ray, h), s.advance_straight(&mut b, h, ahead)] {
+                match m {
+                    Move::Hit { wall, .. } => assert!(matches!(wall, Wall::Surface(0))),
+                    _ => panic!("no wall met from {start:?}"),
+                }
+            }
+        }
+    }
+
+    /// A linear index that reaches zero inside the box is refused, naming
+    /// the gradient (its parameters alone pass).
+    #[test]
+    fn an_index_through_zero_in_the_box_is_refused() {
+        let mut m = medium(1.0);
+        m.index = IndexField::Linear {
+            n0: 1.35,
+            gradient: [0.0, 0.0, -2.0],
+            origin: [0.0; 3],
+        };
+        let e = Scene::new(m.clone(), Vec::new()).unwrap_err().to_string();
+        assert!(
+            e.contains("gradient") && e.contains("> 0 throughout"),
+            "{e}"
+        );
+        m.index = IndexField::Linear {
+            n0: 1.35,
+            gradient: [0.0, 0.0, -0.3],
+            origin: [0.0; 3],
+        };
+        assert!(Scene::new(m, Vec::new()).is_ok());
     }
 
     /// Many short steps along straight flights, through a box holding a
