@@ -343,6 +343,10 @@ def test_scenes_load_from_files_and_the_command_renders_them(tmp_path):
     assert p.returncode == 0 and (tmp_path / "m.png").exists(), p.stderr
     bad = run(str(tmp_path / "s.json"), "-o", str(tmp_path / "s.bmp"))
     assert bad.returncode != 0 and "--output" in bad.stderr
+    bad = run(str(tmp_path / "s.json"), "-o", str(tmp_path / "s.png"), "--size", "abc")
+    assert bad.returncode != 0 and "--size: expected 'WIDTHxHEIGHT'" in bad.stderr, bad.stderr
+    bad = run("example:mirage", "--example", "cocktail", "-o", str(tmp_path / "s.png"))
+    assert bad.returncode != 0 and "not both" in bad.stderr, bad.stderr
     (tmp_path / "broken.toml").write_text("[medium\n")
     bad = run(str(tmp_path / "broken.toml"), "-o", str(tmp_path / "b.png"))
     assert bad.returncode != 0 and "not a readable scene" in bad.stderr
@@ -387,12 +391,16 @@ def test_ctrl_c_keeps_the_passes_done(tmp_path):
     out = tmp_path / "int.png"
     p = subprocess.Popen([sys.executable, "-m", "fieldray.cli", "rrte", "--example",
                           "sugar-laser", "-o", str(out), "--photons", "5000", "--passes", "500",
-                          "--size", "32x24"], stderr=subprocess.PIPE, text=True)
+                          "--size", "32x24"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                         text=True)
     time.sleep(6)  # past the import and the first passes (all 500 take minutes)
     p.send_signal(signal.SIGINT)
-    _, err = p.communicate(timeout=120)
-    assert p.returncode == 0 and out.exists(), err[-2000:]
+    summary, err = p.communicate(timeout=120)
+    # The passes done are written, and the exit status says the run was cut
+    # short (130, as for any Ctrl-C), as does the summary.
+    assert p.returncode == 130 and out.exists(), err[-2000:]
     assert "interrupted: writing the average of the" in err
+    assert "interrupted after" in summary and "of 500 passes" in summary, summary
 
 
 # -- surfaces ---------------------------------------------------------------------------------
@@ -499,6 +507,54 @@ def test_radiance_seen_into_glass_scales_by_n_squared_the_non_symmetric_btdf():
     # agrees; with the symmetric one it too sees T alone.
     std = R.render(air, ph, eye=(0.0, 0.0, 2.5), basic=False, **view)[1, 1]
     assert abs(std / outside - 1) < 1e-5
+
+
+def test_scene_files_with_unknown_keys_or_bad_values_are_refused(tmp_path):
+    """A misspelt key anywhere in a scene file names its table and the keys
+    it takes (a typo in [medium] used to fall back to the default silently:
+    sigma_scatter rendered with sigma_s = 1); the shortcuts a user writes
+    (a number for the index, "WxH" sizes) load."""
+    import json
+
+    good = {"medium": {"index": 1.33, "sigma_s": 0.3, "bounds": [[-1, -1, -1], [1, 1, 1]]},
+            "light": {"kind": "spot", "position": [0, 0, 0.9], "direction": [0, 0, -1],
+                      "angle": 20},
+            "surface": [{"kind": "sphere", "radius": 0.3, "bsdf": {"kind": "diffuse"}}],
+            "camera": {"eye": [0, -5, 0], "size": "24x16"},
+            "render": {"photons": 1e3}}
+
+    def load(**change):
+        d = json.loads(json.dumps(good))
+        for path, v in change.items():
+            *head, last = path.split("__")
+            t = d
+            for k in head:
+                t = t[int(k)] if k.isdigit() else t[k]
+            t[last] = v
+        (tmp_path / "s.json").write_text(json.dumps(d))
+        return R.Scene.load(tmp_path / "s.json")
+
+    sc = load()
+    assert sc.medium.index == R.ConstantIndex(1.33) and sc.size == (24, 16)
+    assert sc.photons == 1000
+    cases = [({"medium__sigma_scatter": 0.25}, r"medium: unknown key 'sigma_scatter'.*sigma_s"),
+             ({"camra": {}}, r"scene: unknown table 'camra'"),
+             ({"light__angel": 15}, r"light \(spot\): unknown key 'angel'.*angle"),
+             ({"surface__0__colour": 1}, r"surface \(sphere\): unknown key 'colour'"),
+             ({"surface__0__bsdf": {"kind": "diffuse", "albedoo": 0.5}},
+              r"surface.bsdf \(diffuse\): unknown key 'albedoo'"),
+             ({"medium__index": {"kind": "linear", "n": 1.4}},
+              r"medium.index \(linear\): unknown key 'n'.*n0"),
+             ({"camera__fvo": 30}, r"camera: unknown key 'fvo'"),
+             ({"render__photon": 10}, r"render: unknown key 'photon'.*photons"),
+             ({"camera__size": "abc"}, r"camera.size: expected 'WIDTHxHEIGHT'")]
+    for change, message in cases:
+        with pytest.raises(ValueError, match=message):
+            load(**change)
+    with pytest.raises(ValueError, match="photons: expected a whole number"):
+        load(render__photons=1000.5).render()
+    with pytest.raises(TypeError, match="photons"):
+        R.trace_photons(sc.medium, sc.light, photons=True)
 
 
 def test_bad_surfaces_are_refused(tmp_path):

@@ -43,6 +43,17 @@ def number(value, name: str, lo: float | None = None, hi: float | None = None,
     return v
 
 
+def count(value, name: str, lo: int | None = None, hi: int | None = None) -> int:
+    """A whole number within ``[lo, hi]`` (``1e5`` from a scene file is
+    one; ``1.5`` and ``True`` are not)."""
+    if isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name}: expected a whole number, got {value!r}")
+    v = number(value, name, lo, hi)
+    if not v.is_integer():
+        raise ValueError(f"{name}: expected a whole number, got {value!r}")
+    return int(v)
+
+
 def size2(value, name: str = "size") -> tuple[int, int]:
     """``(width, height)`` from a pair, an int (square) or ``'WxH'``."""
     if isinstance(value, str):

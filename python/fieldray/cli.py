@@ -1014,6 +1014,8 @@ def cmd_rrte(args) -> int:
     from .image import save_animation, save_image
 
     if args.scene is not None and args.scene.startswith("example:"):
+        if args.example is not None:
+            raise ValueError(f"scene: give {args.scene} or --example {args.example}, not both")
         args.scene, args.example = None, args.scene[len("example:"):]
     if (args.scene is None) == (args.example is None):
         raise ValueError("scene: give a scene file or example:NAME (one of "
@@ -1037,21 +1039,27 @@ def cmd_rrte(args) -> int:
         raise ValueError(f"--preview: expected a .gif or .mp4 file, got {args.preview!r}")
     transient = scene.times is not None
     if transient and ext not in (".npy", ".exr"):
-        raise ValueError("--output: a transient render (time) writes .npy (t, h, w) or one .exr "
-                         "per frame (NAME.exr -> NAME_0000.exr ...)")
+        raise ValueError("--output: a transient render (--time, or the scene's render.time) "
+                         "writes .npy (t, h, w) or one .exr per frame (NAME.exr -> "
+                         "NAME_0000.exr ...)")
+    if transient and scene.emission is None and not args.quiet:
+        print("note: the light has no emission profile (light.emission = { kind = \"pulse\", "
+              "... }): it shines at all times, so every frame is the steady image",
+              file=sys.stderr)
     w, h = scene.size
     note_ = f"{scene.photons} photons x {scene.passes} pass(es)" + \
         (" x 3 colours" if scene.colour() else "") + f", {w}x{h}" + \
         (f", {len(scene.times)} frames" if transient else "")
     t0 = time.perf_counter()
     done = []  # (passes, the average so far): what Ctrl-C keeps
+    rc = 0
 
     def progress(k, image):
         done[:] = [(k, image)]
         bar.update()
 
-    with _bar(args, total=scene.passes * (3 if scene.colour() else 1), desc="rrte",
-              unit="pass") as bar:
+    total = scene.passes * (3 if scene.colour() else 1)
+    with _bar(args, total=total, desc="rrte", unit="pass") as bar:
         try:
             img = scene.render(callback=progress)
         except KeyboardInterrupt:
@@ -1062,6 +1070,8 @@ def cmd_rrte(args) -> int:
             k, img = done[0]
             print(f"interrupted: writing the average of the {k} pass(es) done",
                   file=sys.stderr)
+            note_ = f"interrupted after {k} of {total} passes; " + note_
+            rc = 130
     seconds = time.perf_counter() - t0
     frames = img if transient else img[None]
     peak = float(np.percentile(frames, 99.5)) if frames.max() > 0 else 1.0
@@ -1092,7 +1102,15 @@ def cmd_rrte(args) -> int:
     if not args.quiet:
         print(f"rrte: {note_} in {seconds:.1f} s; wrote {', '.join(written[:3])}"
               f"{' ...' if len(written) > 3 else ''}")
-    return 0
+    return rc
+
+
+def _image_size(spec: str):
+    """--size WxH (argparse shows this message, not its own 'invalid value')."""
+    try:
+        return size2(spec, "--size")
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e).removeprefix("--size: ")) from None
 
 
 def _time_range(spec: str):
@@ -1376,7 +1394,7 @@ def build_parser() -> argparse.ArgumentParser:
                     help="progressive passes with shrinking radii (the scene's, default 1)")
     rr.add_argument("--radius", type=_float(0.0, lo_open=True),
                     help="the first pass's gathering radius (world units)")
-    rr.add_argument("--size", type=size2, help="image WxH")
+    rr.add_argument("--size", type=_image_size, help="image WxH")
     rr.add_argument("--time", type=_time_range, metavar="T0:T1:N",
                     help="transient frames at N camera times from T0 to T1 seconds")
     rr.add_argument("--seed", type=_int(0))

@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _native, gpu
-from ._checks import number, size2, vec3
+from ._checks import count, number, size2, vec3
 from .camera import Camera
 from .image import srgb_to_linear
 from .resources import check_memory
@@ -243,7 +243,7 @@ class Renderer:
         self._tf = TransferFunction.coerce(tf)
         self._resolved = self._tf.resolve(self.volume)
         if threads is not None:
-            threads = int(number(threads, "threads", 1))
+            threads = count(threads, "threads", 1)
         self._options = _Options()
         self._options = self._merged(options)
         self._native = _native.Renderer(self.volume.array, self.volume.spacing,
@@ -572,7 +572,7 @@ def render(volume, tf=None, camera: Camera | None = None, size=(512, 512), regio
     a JSON path."""
     threads = options.pop("threads", None)
     if threads is not None:
-        threads = int(number(threads, "threads", 1))
+        threads = count(threads, "threads", 1)
     r, key = _OneShot.checkout(volume, tf, threads)
     try:
         return r.render(camera, size, region=region, **options)

@@ -47,7 +47,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _native
-from ._checks import number
+from ._checks import count, number, size2
 
 #: The speed of light in vacuum, m/s (time of flight = optical length / c
 #: with lengths in metres).
@@ -699,15 +699,15 @@ def trace_photons(medium: Medium, light, photons: int = 100_000, step: float | N
     if step is None:
         step = _diagonal(medium) / 200
     pos, dirs, flux, opl, bounce, media, surf = _native.rrte_photons(
-        args, light._native(), int(number(photons, "photons", 1)),
+        args, light._native(), count(photons, "photons", 1),
         float(number(step, "step", 0.0, lo_open=True)),
-        int(number(max_bounces, "max_bounces", 0)), int(seed), _threads(threads), majorant)
+        count(max_bounces, "max_bounces", 0), count(seed, "seed", 0), _threads(threads), majorant)
     return Photons(np.asarray(pos), np.asarray(dirs), np.asarray(flux), np.asarray(opl),
                    np.asarray(bounce), np.asarray(media), np.asarray(surf))
 
 
 def _threads(threads):
-    return None if threads is None else int(number(threads, "threads", 1))
+    return None if threads is None else count(threads, "threads", 1)
 
 
 def _diagonal(medium: Medium) -> float:
@@ -803,7 +803,7 @@ def render(medium: Medium, photons: Photons, eye, target, up=(0.0, 0.0, 1.0),
         np.ascontiguousarray(photons.optical, np.float64), media, surf,
         (eye, _vec(target, "target"), _vec(up, "up"), float(number(fov, "fov"))), (w, h),
         float(radius), float(step), reach, bool(basic), bool(symmetric_btdf),
-        int(number(max_depth, "max_depth", 0)), times,
+        count(max_depth, "max_depth", 0), times,
         None if emission is None else emission._native(), _threads(threads))
     return np.asarray(img)
 
@@ -822,7 +822,7 @@ def render_progressive(medium: Medium, light, passes: int = 8, photons: int = 10
     arguments of :func:`render` (``eye``, ``target``, ``size``, ``times``,
     …). ``callback(k, image)`` after each pass (the average so far) may
     return False to stop. Returns ``(image, radii)``."""
-    passes = int(number(passes, "passes", 1))
+    passes = count(passes, "passes", 1)
     alpha = float(number(alpha, "alpha", 0.0, 1.0, lo_open=True))
     r2 = (_diagonal(medium) / 50 if radius is None else
           float(number(radius, "radius", 0.0, lo_open=True))) ** 2
@@ -852,6 +852,43 @@ def examples() -> list:
                   list(_built()))
 
 
+def _build(make, kw: dict, where: str, given=(), also=("kind",)):
+    """``make(**kw)`` for a scene file's table ``where``: a key ``make``
+    does not take, or one it needs and the table lacks, is a ValueError
+    that names the table and the keys it takes (not Python's TypeError
+    about a constructor), and so is a bad value (``where: radius: ...``).
+    ``given``: the keys the loader supplies itself; ``also``: the table's
+    keys the loader reads first."""
+    import inspect
+
+    params = [p for p in inspect.signature(make).parameters.values()
+              if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)]
+    names = [p.name for p in params if p.name not in given] + list(also)
+    unknown = [k for k in kw if k not in names and k not in given]
+    if unknown:
+        raise ValueError(f"{where}: unknown key {unknown[0]!r}; expected one of "
+                         f"{', '.join(names)}")
+    lacking = [p.name for p in params if p.default is p.empty and p.name not in kw]
+    if lacking:
+        raise ValueError(f"{where}: lacks {lacking[0]!r} (keys: {', '.join(names)})")
+    try:
+        return make(**kw)
+    except (TypeError, ValueError) as e:
+        raise type(e)(f"{where}: {e}") from None
+
+
+def _keys(table: dict, where: str, allowed, what: str = "key") -> dict:
+    """``table`` (a dict), checked to hold only ``allowed`` keys (or
+    tables: ``what``)."""
+    if not isinstance(table, dict):
+        raise ValueError(f"{where}: expected a table, got {table!r}")
+    unknown = [k for k in table if k not in allowed]
+    if unknown:
+        raise ValueError(f"{where}: unknown {what} {unknown[0]!r}; expected one of "
+                         f"{', '.join(allowed)}")
+    return table
+
+
 def _surface_of(sd: dict, base: str, medium_of) -> Surface:
     """A ``[[surface]]`` table: ``kind`` (plane, sphere, box, mesh with
     ``file`` relative to the scene), the shape's keys, and ``bsdf = { kind =
@@ -868,14 +905,20 @@ def _surface_of(sd: dict, base: str, medium_of) -> Surface:
     kinds = {"diffuse": Diffuse, "mirror": Mirror, "dielectric": Dielectric}
     if bkind not in kinds:
         raise ValueError(f"surface.bsdf.kind: expected one of {', '.join(kinds)}, got {bkind!r}")
-    bsdf = kinds[bkind](**b)
+    bsdf = _build(kinds[bkind], b, f"surface.bsdf ({bkind})")
     if kind == "mesh":
-        return Mesh.load(os.path.join(base, sd.pop("file")), bsdf=bsdf, **sd)
+        if "file" not in sd:
+            raise ValueError("surface (mesh): lacks 'file' (keys: file, scale, translate)")
+        path = os.path.join(base, sd.pop("file"))
+        return _build(lambda scale=1.0, translate=(0.0, 0.0, 0.0): Mesh.load(
+            path, bsdf=bsdf, scale=scale, translate=translate), sd, "surface (mesh)",
+            also=("kind", "file", "bsdf"))
     shapes = {"plane": Plane, "sphere": Sphere, "box": Box}
     if kind not in shapes:
         raise ValueError(f"surface.kind: expected one of plane, sphere, box, mesh, got {kind!r}")
-    return shapes[kind](**{k: tuple(v) if isinstance(v, list) else v for k, v in sd.items()},
-                        bsdf=bsdf)
+    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in sd.items()}
+    return _build(shapes[kind], {**kw, "bsdf": bsdf}, f"surface ({kind})", given=("bsdf",),
+                  also=("kind", "bsdf"))
 
 
 def _is_rgb(v) -> bool:
@@ -1010,6 +1053,9 @@ class Scene:
 
     @classmethod
     def _from_dict(cls, d: dict, base: str) -> Scene:
+        import dataclasses
+        import functools
+
         from . import io
 
         def grid_of(spec, what):
@@ -1022,12 +1068,24 @@ class Scene:
             return spec
 
         def medium_of(m, where, bounds=None):
-            ix = dict(m.get("index", {"kind": "constant", "n": 1.0}))
+            _keys(m, where, ("index", "sigma_a", "sigma_s", "phase", "g", "emission",
+                             "outside") + (() if bounds else ("bounds",)))
+            ix = m.get("index", 1.0)
+            # (A number: a constant index.)
+            ix = {"kind": "constant", "n": ix} if isinstance(ix, (int, float)) else dict(
+                _keys(ix, f"{where}.index", ("kind", "file", "n", "n0", "gradient", "origin",
+                                             "center", "radius", "r0", "width", "n_in", "n_out",
+                                             "up", "ground", "n_air", "dn", "scale", "k", "c",
+                                             "spacing", "outside")))
             kind = ix.pop("kind", "constant")
             if kind == "grid":
-                index = GridIndex(io.load(os.path.join(base, ix.pop("file"))), **ix)
+                if "file" not in ix:
+                    raise ValueError(f"{where}.index (grid): lacks 'file'")
+                vol = io.load(os.path.join(base, ix.pop("file")))
+                index = _build(functools.partial(GridIndex, vol), ix, f"{where}.index (grid)",
+                               also=("kind", "file"))
             elif kind in _INDEX:
-                index = _INDEX[kind](**ix)
+                index = _build(_INDEX[kind], ix, f"{where}.index ({kind})")
             else:
                 raise ValueError(f"{where}.index.kind: expected one of "
                                  f"{', '.join([*_INDEX, 'grid'])}, got {kind!r}")
@@ -1038,6 +1096,7 @@ class Scene:
                           bounds=tuple(tuple(b) for b in (bounds or m["bounds"])),
                           outside=m.get("outside", 1.0))
 
+        _keys(d, "scene", ("medium", "light", "camera", "render", "surface"), what="table")
         medium = medium_of(d["medium"], "medium")
         surfaces = [_surface_of(dict(sd), base, lambda m, w: medium_of(
             m, w, ((0, 0, 0), (1, 1, 1)))) for sd in d.get("surface", [])]
@@ -1050,14 +1109,24 @@ class Scene:
                  "parallel": ParallelLight, "glow": Glow}
         if lkind not in kinds:
             raise ValueError(f"light.kind: expected one of {', '.join(kinds)}, got {lkind!r}")
-        light = kinds[lkind](**li)
+        light = _build(kinds[lkind], {k: tuple(v) if isinstance(v, list) else v
+                                      for k, v in li.items()}, f"light ({lkind})",
+                       also=("kind", "emission"))
         if emission is not None:
             e = dict(emission)
             ekind = e.pop("kind", "pulse")
             if ekind not in ("pulse", "step"):
                 raise ValueError(f"light.emission.kind: expected pulse or step, got {ekind!r}")
-            emission = Pulse(**e) if ekind == "pulse" else Step(**e)
-        cam, r = d.get("camera", {}), dict(d.get("render", {}))
+            emission = _build(Pulse if ekind == "pulse" else Step, e,
+                              f"light.emission ({ekind})")
+        cam_keys = ("eye", "target", "up", "fov", "size")
+        cam = dict(_keys(d.get("camera", {}), "camera", cam_keys))
+        if "size" in cam:
+            cam["size"] = size2(cam["size"], "camera.size")
+        render_keys = [f.name for f in dataclasses.fields(cls)
+                       if f.name not in ("medium", "light", "surfaces", "emission", "times",
+                                         *cam_keys)]
+        r = dict(_keys(d.get("render", {}), "render", (*render_keys, "time")))
         times = r.pop("time", None)
         if times is not None:
             t0, t1, n = times

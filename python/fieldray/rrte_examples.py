@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import rrte as R
-from ._checks import number
+from ._checks import count
 
 #: A light year in metres (the nebula's scale).
 LIGHT_YEAR = 9.4607e15
@@ -23,7 +23,7 @@ def mixing_cup(size: int = 24) -> R.Scene:
     the cube bends down towards the sugar."""
     from . import poisson as P
 
-    n = int(number(size, "size", 8))
+    n = count(size, "size", 8)
     z, y, x = np.indices((n, n, n)) + 0.5
     c = (n / 2.0, n / 2.0)
     types = np.full((n, n, n), P.FLUID, np.int8)
@@ -57,7 +57,7 @@ def cocktail(sections: int = 48) -> R.Scene:
     thesis) is left out, as dielectrics here do not nest."""
     import trimesh
 
-    k = int(number(sections, "sections", 8))
+    k = count(sections, "sections", 8)
     cup = trimesh.creation.cylinder(radius=0.5, height=1.0, sections=k)
     cup.apply_translation((0.0, 0.0, 0.5 + 1e-3))
     drink = R.Medium(R.LinearIndex(1.45, (0.0, 0.0, -0.12)), sigma_a=0.15, sigma_s=0.5,
@@ -85,7 +85,7 @@ def nebula_echo(size: int = 24, frames: int = 9) -> R.Scene:
     year across its radius, so times are real seconds."""
     from . import datasets, nebula
 
-    n = int(number(size, "size", 8))
+    n = count(size, "size", 8)
     image = nebula.emission_image(datasets.turbulent_shell(32).array, direction=(0, 1, 0),
                                   size=(2 * n, 2 * n))
     model, infos = nebula.reconstruct_nebula(image, symmetry="axial", views=24, size=n,

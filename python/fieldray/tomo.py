@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _native, gpu
-from ._checks import number
+from ._checks import count, number
 
 #: The most colour channels a volume carries (the core's ``tomo::MAX_CHANNELS``).
 MAX_CHANNELS = 4
@@ -51,7 +51,7 @@ def _up_for(d, hint=(0.0, 0.0, 1.0)):
 def circular_views(n: int, axis: str = "z") -> list:
     """``n`` directions evenly spaced over a half turn about ``axis`` (x, y or
     z), perpendicular to it, with ``axis`` as the image's up: the CT setup."""
-    n = int(number(n, "n", 1))
+    n = count(n, "n", 1)
     axes = {"x": 0, "y": 1, "z": 2}
     if axis not in axes:
         raise ValueError(f"axis: expected 'x', 'y' or 'z', got {axis!r}")
@@ -69,7 +69,7 @@ def circular_views(n: int, axis: str = "z") -> list:
 def spherical_views(n: int, seed: int = 0, earth=(0.0, 1.0, 0.0)) -> list:
     """Spherical symmetry (Section 7.3): view 0 is the Earth view ``earth``,
     the other ``n − 1`` directions uniformly random on the sphere (seeded)."""
-    n = int(number(n, "n", 1))
+    n = count(n, "n", 1)
     d0 = _unit(earth, "earth")
     rng = np.random.default_rng(seed)
     dirs = [d0]
@@ -91,7 +91,7 @@ def axial_views(n: int, axis_angle: float = 0.0, jitter: float = 0.0, seed: int 
     hemisphere (−90°…90°) for an axis in the image plane (the back views are their
     mirror images), over the whole turn for an inclined one. ``jitter``
     (degrees) tilts the axis randomly per view (seeded)."""
-    n = int(number(n, "n", 1))
+    n = count(n, "n", 1)
     jitter = number(jitter, "jitter", 0.0)
     inc = number(inclination, "inclination", -89.0, 89.0)
     d0 = _unit(earth, "earth")
@@ -649,8 +649,8 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     if norm_b == 0:
         raise ValueError("images: all pixels are zero; there is nothing to reconstruct")
     shape = projector.volume_shape + (() if channels is None else (channels,))
-    iterations = int(number(iterations, "iterations", 0))
-    inner = int(number(inner, "inner", 0))
+    iterations = count(iterations, "iterations", 0)
+    inner = count(inner, "inner", 0)
     g = np.asarray(gamma, dtype=np.float32)
     if g.ndim and g.shape != projector.volume_shape:
         raise ValueError(f"gamma: expected a number or shape {projector.volume_shape}, "
@@ -676,7 +676,7 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         raise TypeError(f"checkpoint: expected a path or a callable, got "
                         f"{type(checkpoint).__name__}")
     if checkpoint_every is not None:
-        checkpoint_every = int(number(checkpoint_every, "checkpoint_every", 1))
+        checkpoint_every = count(checkpoint_every, "checkpoint_every", 1)
     op = _operator(projector, slices, comm, channels)
     key = None
     if resume is not None or checkpoint is not None:
