@@ -581,6 +581,19 @@ def test_bad_surfaces_are_refused(tmp_path):
         R.Mesh.load(tmp_path / "junk.ply")
     with pytest.raises(ValueError, match="faces"):
         R.Mesh(np.zeros((3, 3)), [[0, 1, 3]])
+    # Refused where they are made, not at the first trace; colours channel
+    # by channel.
+    for make, message in [(lambda: R.SpotLight(angle=200), "angle"),
+                          (lambda: R.Beam(power=-1), "power"),
+                          (lambda: R.ConstantIndex(-1), "n: expected a positive"),
+                          (lambda: R.LinearIndex("1.4x"), "n0"),
+                          (lambda: R.Sphere(radius=-1), "radius"),
+                          (lambda: R.Dielectric(0), "inside"),
+                          (lambda: R.Diffuse(R.RGB(0.5, 0.2, 1.5)), "albedo"),
+                          (lambda: R.Plane(bsdf="floor"), "bsdf")]:
+        with pytest.raises((ValueError, TypeError), match=message):
+            make()
+    assert R.PointLight(power=R.RGB(1.0, 2.0, 3.0)).power == (1.0, 2.0, 3.0)
 
 
 # -- emission, equilibrium and the invariance of basic radiance ---------------------------------

@@ -117,8 +117,31 @@ def _vec(v, name: str) -> tuple:
     return tuple(float(c) for c in a)
 
 
-class IndexField:
+class _Checked:
+    """Checked when made, so that a bad value is an error at the line that
+    gives it, not at the first trace: the class's own conversion for the
+    core (``_check``) run once, for each colour channel in turn."""
+
+    def __post_init__(self):
+        import dataclasses
+
+        rgb = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)
+               if isinstance(getattr(self, f.name), RGB)}
+        if not rgb:
+            self._check()
+        for c in range(3 if rgb else 0):  # (each channel's copy checks itself)
+            dataclasses.replace(self, **{k: v[c] for k, v in rgb.items()})
+
+    def _check(self):
+        self._native()
+
+
+class IndexField(_Checked):
     """An index-of-refraction field: ``n(points)`` and ``gradient(points)``."""
+
+    def _check(self):
+        # (The core checks the parameters, as it would at the first trace.)
+        _native.rrte_index(*self._native(), np.zeros((1, 3)))
 
     kind = ""
 
@@ -144,7 +167,7 @@ class ConstantIndex(IndexField):
     kind = "constant"
 
     def _native(self):
-        return "constant", [float(self.n)], None
+        return "constant", [number(self.n, "n")], None
 
 
 @dataclass(frozen=True)
@@ -158,7 +181,7 @@ class LinearIndex(IndexField):
     kind = "linear"
 
     def _native(self):
-        return "linear", [float(self.n0), *_vec(self.gradient, "gradient"),
+        return "linear", [number(self.n0, "n0"), *_vec(self.gradient, "gradient"),
                           *_vec(self.origin, "origin")], None
 
 
@@ -172,7 +195,7 @@ class LuneburgLens(IndexField):
     kind = "luneburg"
 
     def _native(self):
-        return "luneburg", [*_vec(self.center, "center"), float(self.radius)], None
+        return "luneburg", [*_vec(self.center, "center"), number(self.radius, "radius")], None
 
 
 @dataclass(frozen=True)
@@ -186,8 +209,8 @@ class MaxwellFishEye(IndexField):
     kind = "fisheye"
 
     def _native(self):
-        return "fisheye", [*_vec(self.center, "center"), float(self.radius),
-                           float(self.n0)], None
+        return "fisheye", [*_vec(self.center, "center"), number(self.radius, "radius"),
+                           number(self.n0, "n0")], None
 
 
 @dataclass(frozen=True)
@@ -204,8 +227,9 @@ class ErfIndex(IndexField):
     kind = "erf"
 
     def _native(self):
-        return "erf", [*_vec(self.center, "center"), float(self.r0), float(self.width),
-                       float(self.n_in), float(self.n_out)], None
+        return "erf", [*_vec(self.center, "center"), number(self.r0, "r0"),
+                       number(self.width, "width"),
+                       number(self.n_in, "n_in"), number(self.n_out, "n_out")], None
 
 
 @dataclass(frozen=True)
@@ -223,8 +247,9 @@ class LayeredIndex(IndexField):
     kind = "layered"
 
     def _native(self):
-        return "layered", [*_vec(self.up, "up"), float(self.ground), float(self.n_air),
-                           float(self.dn), float(self.scale)], None
+        return "layered", [*_vec(self.up, "up"), number(self.ground, "ground"),
+                           number(self.n_air, "n_air"),
+                           number(self.dn, "dn"), number(self.scale, "scale")], None
 
 
 @dataclass(frozen=True)
@@ -238,7 +263,7 @@ class SquareLinearIndex(IndexField):
     kind = "square-linear"
 
     def _native(self):
-        return "square-linear", [float(self.n0), *_vec(self.k, "k"),
+        return "square-linear", [number(self.n0, "n0"), *_vec(self.k, "k"),
                                  *_vec(self.origin, "origin")], None
 
 
@@ -254,7 +279,8 @@ class HyperbolicIndex(IndexField):
     kind = "hyperbolic"
 
     def _native(self):
-        return "hyperbolic", [*_vec(self.up, "up"), float(self.ground), float(self.c)], None
+        return "hyperbolic", [*_vec(self.up, "up"), number(self.ground, "ground"),
+                              number(self.c, "c")], None
 
 
 class GridIndex(IndexField):
@@ -379,7 +405,7 @@ class Medium:
 
 
 @dataclass(frozen=True)
-class PointLight:
+class PointLight(_Checked):
     """Isotropic emission of ``power`` from ``position``."""
 
     position: tuple = (0.0, 0.0, 0.0)
@@ -390,7 +416,7 @@ class PointLight:
 
 
 @dataclass(frozen=True)
-class Beam:
+class Beam(_Checked):
     """A laser beam: all photons from ``origin`` along ``direction``."""
 
     origin: tuple = (0.0, 0.0, 0.0)
@@ -403,7 +429,7 @@ class Beam:
 
 
 @dataclass(frozen=True)
-class SpotLight:
+class SpotLight(_Checked):
     """From ``position``, uniformly within the cone of half-angle ``angle``
     degrees about ``direction``."""
 
@@ -419,7 +445,7 @@ class SpotLight:
 
 
 @dataclass(frozen=True)
-class AreaLight:
+class AreaLight(_Checked):
     """A Lambertian disc of ``radius`` about ``center`` facing ``normal``."""
 
     center: tuple = (0.0, 0.0, 0.0)
@@ -433,7 +459,7 @@ class AreaLight:
 
 
 @dataclass(frozen=True)
-class ParallelLight:
+class ParallelLight(_Checked):
     """Parallel light along ``direction`` through the disc of ``radius``
     about ``center`` (sunlight through an aperture)."""
 
@@ -506,10 +532,13 @@ def _medium_args(medium: Medium, bounds=None):
 # -- surfaces and their scattering -----------------------------------------------------------
 
 @dataclass(frozen=True)
-class Diffuse:
+class Diffuse(_Checked):
     """Lambertian reflection of ``albedo`` (opaque)."""
 
     albedo: float = 0.8
+
+    def _check(self):
+        self._native(None)
 
     def _native(self, _):
         return ("diffuse", float(number(_no_colour(self.albedo, "albedo"), "albedo", 0.0,
@@ -517,10 +546,13 @@ class Diffuse:
 
 
 @dataclass(frozen=True)
-class Mirror:
+class Mirror(_Checked):
     """A perfect mirror reflecting ``reflectance`` of the light (opaque)."""
 
     reflectance: float = 1.0
+
+    def _check(self):
+        self._native(None)
 
     def _native(self, _):
         return ("mirror", float(number(_no_colour(self.reflectance, "reflectance"),
@@ -528,7 +560,7 @@ class Mirror:
 
 
 @dataclass(frozen=True)
-class Dielectric:
+class Dielectric(_Checked):
     """A refracting interface around a closed shape's interior: ``inside``
     is the interior's index (clear glass: a number) or a :class:`Medium`
     (a scattering, continuously refracting interior; its ``bounds`` are the
@@ -537,6 +569,11 @@ class Dielectric:
 
     inside: object = 1.5
     roughness: float = 0.0
+
+    def _check(self):
+        if not isinstance(self.inside, Medium):
+            number(self.inside, "inside", 0.0, lo_open=True)
+        number(self.roughness, "roughness", 0.0, 1.0)
 
     def _native(self, bounds):
         inside = self.inside
@@ -550,12 +587,18 @@ class Dielectric:
 BSDFS = (Diffuse, Mirror, Dielectric)
 
 
-class Surface:
+class Surface(_Checked):
     """A shape with a BSDF (:class:`Diffuse`, :class:`Mirror`,
     :class:`Dielectric`)."""
 
     def _shape(self):
         raise NotImplementedError
+
+    def _check(self):
+        if not isinstance(self.bsdf, BSDFS):
+            raise TypeError(f"bsdf: expected one of {', '.join(c.__name__ for c in BSDFS)}, "
+                            f"got {type(self.bsdf).__name__}")
+        self._shape()
 
     def _bounds(self):
         return ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
