@@ -478,24 +478,31 @@ pub fn trace_photons(
     };
     let power = glow.as_ref().map_or(light.power(), |g| g.power);
     let flux = power / opts.photons as f64;
-    let chunks: Vec<Vec<Photon>> = (0..opts.photons)
+    // Paths in chunks of consecutive indices, each chunk's photons in one
+    // vector, joined in index order: the same photons in the same order for
+    // any thread count (one vector per path cost more than the walks of the
+    // many paths that store nothing).
+    const CHUNK: usize = 4096;
+    let chunks: Vec<Vec<Photon>> = (0..opts.photons.div_ceil(CHUNK))
         .into_par_iter()
-        .map(|i| {
-            if i % 4096 == 0 {
-                cancel.check()?;
+        .map(|c| {
+            cancel.check()?;
+            let mut out = Vec::new();
+            for i in c * CHUNK..((c + 1) * CHUNK).min(opts.photons) {
+                let mut rng = Stream::new(opts.seed, i as u64);
+                let (start, dir, w) = match &glow {
+                    Some(g) => g.emit(&scene.medium, &mut rng),
+                    None => {
+                        let (s, d) = light.emit(&mut rng);
+                        (s, d, 1.0)
+                    }
+                };
+                out.extend(walk(scene, start, dir, flux * w, opts, &mut rng));
             }
-            let mut rng = Stream::new(opts.seed, i as u64);
-            let (start, dir, w) = match &glow {
-                Some(g) => g.emit(&scene.medium, &mut rng),
-                None => {
-                    let (s, d) = light.emit(&mut rng);
-                    (s, d, 1.0)
-                }
-            };
-            Ok(walk(scene, start, dir, flux * w, opts, &mut rng))
+            Ok(out)
         })
         .collect::<Result<_>>()?;
-    Ok(chunks.into_iter().flatten().collect())
+    Ok(chunks.concat())
 }
 
 /// Steps one photon path may take (total internal reflection in a clear
