@@ -69,10 +69,37 @@ def test_background_and_star_mask():
     out = nebula.prepare_image(img, star_mask=3.0)
     assert out[20, 20] == pytest.approx(1.0, abs=0.05)
     assert out[5, 35] < 0.1 and out[0, 0] < 0.05
-    with pytest.raises(ValueError, match="^image: NaN"):
+    with pytest.raises(ValueError, match="^image: no finite pixels"):
         nebula.prepare_image(np.full((8, 8), np.nan))
     with pytest.raises(ValueError, match="^image: nothing left"):
         nebula.prepare_image(np.ones((8, 8)))
+    # FITS blanks (NaN) inside the nebula are filled from around them, with
+    # a warning, not refused and not left as dark holes.
+    holed = img.copy()
+    holed[18:22, 18:22] = np.nan
+    with pytest.warns(UserWarning, match="16 NaN or infinite pixels"):
+        filled = nebula.prepare_image(holed, star_mask=3.0)
+    assert np.all(np.isfinite(filled)) and filled[20, 20] == pytest.approx(1.0, abs=0.05)
+
+
+def test_an_off_centre_nebula_is_warned_about(observed):
+    """The symmetry passes through the image centre: a nebula moved off it
+    gives a model of another object, so the user is told (an axial one only
+    across its axis: a brighter lobe along it is fine)."""
+    _, img = observed
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        nebula.reconstruct_nebula(img, views=8, iterations=1)
+        lopsided = img.copy()
+        lopsided[: img.shape[0] // 2] *= 3.0  # the upper lobe brighter
+        nebula.reconstruct_nebula(lopsided, views=8, iterations=1)
+    moved = np.roll(img, 8, axis=1)
+    with pytest.warns(UserWarning, match=r"centroid lies 2[0-9]% .*\(across the axis\)"):
+        nebula.reconstruct_nebula(moved, views=8, iterations=1)
+    with pytest.warns(UserWarning, match="centroid lies"):
+        nebula.reconstruct_nebula(np.roll(img, 8, axis=0), "spherical", views=8, iterations=1)
 
 
 def test_cli_reconstructs_writes_log_preview_and_keeps_the_fits_header(tmp_path, observed):

@@ -131,6 +131,8 @@ def test_bad_projector_input():
         tomo.Projector((4, 4, 4), [((0, 0, 1), (0, 0, 2))], (4, 4))
     with pytest.raises(ValueError, match="views"):
         tomo.Projector((4, 4, 4), [], (4, 4))
+    with pytest.raises(ValueError, match="^image_shape: expected sizes >= 1"):
+        tomo.Projector((4, 4, 4), tomo.circular_views(2), (-1, 4))
     p = tomo.Projector((4, 4, 4), tomo.circular_views(2), (5, 5))
     with pytest.raises(ValueError, match="x: expected shape"):
         p.forward(np.zeros((4, 4, 5)))
@@ -180,6 +182,11 @@ def test_front_constraint_reproduces_the_earth_view():
     free, info_free = tomo.reconstruct(image, p, iterations=30)
     con, info = tomo.reconstruct(image, p, iterations=30, constrain_view=0, inner=4,
                                  gamma=tomo.radial_gamma(truth.shape, 0.5))
+    # A constraint asked for is applied with the default inner projections
+    # (inner=0 made it a no-op, silently).
+    default, _ = tomo.reconstruct(image, p, iterations=30, constrain_view=0,
+                                  gamma=tomo.radial_gamma(truth.shape, 0.5))
+    assert np.array_equal(default, con)
     assert info.earth_residual[-1] < 0.01
     assert info.earth_residual[-1] < 0.1 * info_free.earth_residual[-1]
     # The object is axially symmetric, so the one image determines it.

@@ -48,10 +48,14 @@ def count(value, name: str, lo: int | None = None, hi: int | None = None) -> int
     one; ``1.5`` and ``True`` are not)."""
     if isinstance(value, (bool, np.bool_)):
         raise TypeError(f"{name}: expected a whole number, got {value!r}")
-    v = number(value, name, lo, hi)
+    v = number(value, name)
     if not v.is_integer():
         raise ValueError(f"{name}: expected a whole number, got {value!r}")
-    return int(v)
+    n = int(v)
+    if (lo is not None and n < lo) or (hi is not None and n > hi):
+        want = " and ".join(f"{op} {b}" for op, b in ((">=", lo), ("<=", hi)) if b is not None)
+        raise ValueError(f"{name}: expected a whole number {want}, got {n}")
+    return n
 
 
 def size2(value, name: str = "size") -> tuple[int, int]:

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from . import tomo
-from ._checks import number
+from ._checks import count, number
 from .io import FITS_EXTENSIONS, FormatError, read_fits
 
 IMAGE_EXTENSIONS = (*FITS_EXTENSIONS, ".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -111,7 +111,8 @@ def prepare_image(image, background="auto", star_mask: float | None = None,
     the stars,
     dilated by ``dilate`` pixels, are replaced by the mean of the pixels
     around them that are not stars. ``star_mask=None`` keeps every pixel.
-    Clipped at 0."""
+    NaN or infinite pixels (a FITS file's blanks) are filled the same way,
+    with a warning. Clipped at 0."""
 
     if isinstance(background, str) and background.lower() in ("none", "transparent"):
         background = None
@@ -121,9 +122,18 @@ def prepare_image(image, background="auto", star_mask: float | None = None,
     img = np.asarray(image, dtype=np.float32)
     if img.ndim not in (2, 3) or min(img.shape[:2]) < 2:
         raise ValueError(f"image: expected (h, w) or (h, w, 3) with h, w >= 2, got {img.shape}")
-    if not np.all(np.isfinite(img)):
-        raise ValueError("image: NaN or infinite pixels; mask or fill them first")
     planes = [img] if img.ndim == 2 else [img[..., c] for c in range(img.shape[2])]
+    # Blank pixels (NaN in FITS): filled from the pixels around them, as stars
+    # are, so that they neither stop the run nor leave dark holes.
+    blank = ~np.all(np.isfinite(img), axis=-1) if img.ndim == 3 else ~np.isfinite(img)
+    if blank.all():
+        raise ValueError("image: no finite pixels (all NaN or infinite)")
+    if blank.any():
+        import warnings
+
+        warnings.warn(f"image: {int(blank.sum())} NaN or infinite pixels (blanks) filled "
+                      f"from the pixels around them", stacklevel=2)
+        planes = [fill_masked(p, blank) for p in planes]
     out = []
     for p in planes:
         if background == "auto":
@@ -330,6 +340,32 @@ def resample(image, size: int) -> np.ndarray:
     return np.clip(ndimage.zoom(sq, zoom, order=1), 0, None).astype(np.float32)
 
 
+def _warn_off_centre(img, upright: bool) -> None:
+    """Warn when the light's centroid lies off the image centre, through
+    which the symmetry's axis or centre passes (``img``: the image as
+    solved; ``upright``: an axial symmetry whose axis runs vertically
+    through it): the model would be of another object, with only a high
+    residual to show for it."""
+    light = np.sum(img, axis=-1) if img.ndim == 3 else img
+    light = np.maximum(light, 0)
+    total = float(light.sum())
+    if total <= 0:
+        return
+    h, w = light.shape
+    cy = (float((light.sum(axis=1) * np.arange(h)).sum()) / total - (h - 1) / 2) / h
+    cx = (float((light.sum(axis=0) * np.arange(w)).sum()) / total - (w - 1) / 2) / w
+    # Along an upright axis a nebula may be brighter at one end: only the
+    # offset across it counts.
+    off = abs(cx) if upright else float(np.hypot(cx, cy))
+    if off > 0.1:
+        import warnings
+
+        warnings.warn(f"image: the light's centroid lies {off:.0%} of the image's size off "
+                      f"the image centre{' (across the axis)' if upright else ''}, through "
+                      f"which the symmetry passes: crop or pad the image so that the nebula "
+                      f"is centred", stacklevel=3)
+
+
 def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: int | None = None,
                        gamma=0.0, constrain_front: bool = False, inner: int = 4,
                        iterations: int = 100, axis_angle: float = 0.0, jitter: float = 0.0,
@@ -377,9 +413,10 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
     ``size=None`` is the image's larger side; :func:`plan` estimates the
     time of a run beforehand and chooses a size within a time budget."""
     img = np.asarray(image, dtype=np.float32)
-    size = int(size or max(img.shape[:2]))
+    size = count(size or max(img.shape[:2]), "size")
     if size < 4:
         raise ValueError(f"size: expected at least 4 voxels, got {size}")
+    views = count(views, "views", 1)
     from .resources import check_memory
 
     check_memory(_memory(size, views, 1 if img.ndim == 2 else img.shape[2]), "size",
@@ -393,6 +430,8 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         from scipy import ndimage
 
         img = np.clip(ndimage.rotate(img, float(axis_angle), reshape=False, order=1), 0, None)
+    _warn_off_centre(img, symmetry == "axial" and not inclination and
+                     (turn or float(axis_angle) % 360 == 0))
     proj = tomo.Projector((size, size, size),
                           views_for(symmetry, views, 0.0 if turn else axis_angle, jitter, seed,
                                     inclination),

@@ -159,6 +159,9 @@ class Projector:
             raise ValueError(f"volume_shape: expected (nz, ny, nx), got {volume_shape}")
         if len(self.image_shape) != 2:
             raise ValueError(f"image_shape: expected (h, w), got {image_shape}")
+        for name, shape in (("volume_shape", self.volume_shape), ("image_shape", self.image_shape)):
+            if min(shape) < 1:
+                raise ValueError(f"{name}: expected sizes >= 1, got {shape}")
         try:
             self.views = [(tuple(float(c) for c in d), tuple(float(c) for c in u))
                           for d, u in views]
@@ -579,7 +582,7 @@ def radial_gamma(shape, k: float, center=None) -> np.ndarray:
 
 
 def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
-                constrain_view: int | None = None, inner: int = 0, callback=None,
+                constrain_view: int | None = None, inner: int | None = None, callback=None,
                 tol: float | None = None, x0=None, lipschitz: float | None = None,
                 slices: bool | None = None, resume=None, checkpoint=None,
                 checkpoint_every: int | None = None, comm=None):
@@ -590,7 +593,9 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
     per-voxel array (see :func:`radial_gamma`). ``constrain_view`` = k
     enforces ``M_k x = b_k`` by ``inner`` alternating projections per
     iteration (onto the view's constraint, with its rows normalized, and onto
-    ``x ≥ 0``). Stops after ``iterations``, when the relative change drops
+    ``x ≥ 0``; ``inner=None``: 4 with a constraint, 0 without, since a
+    constraint with no projections would do nothing). Stops after
+    ``iterations``, when the relative change drops
     below ``tol``, or when ``callback(i, x, info)`` returns False (``x`` is a
     read-only view of the solver's buffer: copy it to keep it). Returns
     ``(x, ReconstructionInfo)``.
@@ -650,7 +655,8 @@ def reconstruct(images, projector: Projector, gamma=0.0, iterations: int = 100,
         raise ValueError("images: all pixels are zero; there is nothing to reconstruct")
     shape = projector.volume_shape + (() if channels is None else (channels,))
     iterations = count(iterations, "iterations", 0)
-    inner = count(inner, "inner", 0)
+    inner = (4 if constrain_view is not None else 0) if inner is None else \
+        count(inner, "inner", 0)
     g = np.asarray(gamma, dtype=np.float32)
     if g.ndim and g.shape != projector.volume_shape:
         raise ValueError(f"gamma: expected a number or shape {projector.volume_shape}, "
