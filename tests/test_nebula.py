@@ -257,8 +257,20 @@ def test_bad_background_and_gamma_are_usage_errors(tmp_path, capsys):
     assert main(["nebula", str(tmp_path / "x.png"), "-o", str(tmp_path / "m.npy"),
                  "--gamma", "radial:x"]) == 2
     assert "--gamma" in capsys.readouterr().err
+    # Refused while parsing, before the plan is printed.
+    assert main(["nebula", str(tmp_path / "x.png"), "-o", str(tmp_path / "m.npy"),
+                 "--gamma", "-1"]) == 2
+    assert "--gamma: expected a number >= 0" in capsys.readouterr().err
+    assert main(["nebula", str(tmp_path / "x.png"), "-o", str(tmp_path / "m.npy"),
+                 "--star-mask", "banana"]) == 2
+    assert "off or auto" in capsys.readouterr().err
     with pytest.raises(ValueError, match="background"):
         nebula.prepare_image(np.ones((8, 8)), background="sky")
+    with pytest.raises(ValueError, match=r"^image: expected \(h, w\) or \(h, w, 3\)"):
+        nebula.reconstruct_nebula(np.ones((8, 8, 4)), iterations=1)
+    with pytest.raises(FileNotFoundError, match="^checkpoint: directory .* does not exist"):
+        nebula.reconstruct_nebula(np.ones((8, 8)), iterations=1,
+                                  checkpoint=str(tmp_path / "missing" / "c.npz"))
 
 
 def _interrupt_at(stop_channel, stop_iteration):

@@ -743,7 +743,11 @@ def _star_mask(spec: str):
     s = spec.strip().lower()
     if s in ("auto", "off"):
         return None if s == "off" else s
-    return _float(0.0, lo_open=True)(spec)
+    try:
+        return _float(0.0, lo_open=True)(spec)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected a number of sigmas > 0, off or auto, got "
+                                         f"{spec!r}") from None
 
 
 def _gamma(spec: str):
@@ -755,10 +759,13 @@ def _gamma(spec: str):
                                              f"{spec!r}") from None
         return spec
     try:
-        return float(spec)
+        g = float(spec)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a number or radial:K, got {spec!r}") \
             from None
+    if not (math.isfinite(g) and g >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number >= 0 or radial:K, got {spec!r}")
+    return g
 
 
 def cmd_nebula(args) -> int:
@@ -792,6 +799,9 @@ def cmd_nebula(args) -> int:
     if args.resume and not os.path.exists(ckpt):
         raise FileNotFoundError(f"--resume: no checkpoint {ckpt!r}")
     done = N.checkpoint_done(ckpt) if args.resume else [0] * channels
+    if max(done) > args.iterations:
+        note(f"note: the checkpoint holds {max(done)} iterations, more than --iterations "
+             f"{args.iterations}: its model is written as it is", args.quiet)
     plan = N.plan(image.shape, args.symmetry, views=args.views, iterations=args.iterations,
                   size=args.size, budget=args.time_budget, axis_angle=args.axis_angle,
                   jitter=args.jitter, inclination=args.inclination,

@@ -193,6 +193,15 @@ def save(volume, path, **options) -> None:
         writer(volume, tmp, **options)
 
 
+def check_folder(path, name: str = "path") -> str:
+    """The folder ``path`` will be written in, which must exist: checked
+    before long work, so that the work does not fail at its end."""
+    folder = os.path.dirname(os.path.abspath(os.fspath(path)))
+    if not os.path.isdir(folder):
+        raise FileNotFoundError(f"{name}: directory {folder!r} does not exist")
+    return folder
+
+
 @contextlib.contextmanager
 def atomic_output(path):
     """Write ``path`` completely or not at all: ``with atomic_output(path) as
@@ -209,9 +218,7 @@ def atomic_output(path):
     ``0o666 & ~umask`` (folders ``0o777 & ~umask``), whatever the library
     that wrote them chose (``mkstemp`` and some writers create ``0o600``)."""
     path = os.fspath(path)
-    target_dir = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(target_dir):
-        raise FileNotFoundError(f"path: directory {target_dir!r} does not exist")
+    target_dir = check_folder(path)
     name = os.path.basename(path)
     scratch = tempfile.mkdtemp(dir=target_dir, prefix=".fieldray-")
     try:

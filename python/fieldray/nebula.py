@@ -413,6 +413,9 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
     ``size=None`` is the image's larger side; :func:`plan` estimates the
     time of a run beforehand and chooses a size within a time budget."""
     img = np.asarray(image, dtype=np.float32)
+    if not (img.ndim == 2 or (img.ndim == 3 and img.shape[2] == 3)):
+        raise ValueError(f"image: expected (h, w) or (h, w, 3), got shape {img.shape} (an "
+                         f"alpha channel: load_image multiplies it in)")
     size = count(size or max(img.shape[:2]), "size")
     if size < 4:
         raise ValueError(f"size: expected at least 4 voxels, got {size}")
@@ -448,6 +451,10 @@ def reconstruct_nebula(image, symmetry: str = "axial", views: int = 64, size: in
         raise ValueError("resume: needs checkpoint= (the file to continue from)")
     if resume and x0 is not None:
         raise ValueError("x0, resume: give one start, not both")
+    if checkpoint is not None and (comm is None or comm.Get_rank() == 0):
+        from .io import check_folder
+
+        check_folder(checkpoint, "checkpoint")  # (now, not at the first save)
     states = read_checkpoint(checkpoint, len(planes)) if resume else {}
     starts = [None] * len(planes) if x0 is None else \
         ([x0] if np.ndim(x0) == 3 else [x0[..., c] for c in range(x0.shape[-1])])

@@ -125,7 +125,10 @@ def _rotate(v, axis, angle):
 class Projector:
     """``Projector(volume_shape, views, image_shape, pixel_size=1.0,
     distance=None)``: ``volume_shape`` is ``(nz, ny, nx)``, ``views`` a list
-    of ``(direction, up)``, ``image_shape`` ``(h, w)``. Parallel beams by
+    of ``(direction, up)``, ``image_shape`` ``(h, w)``. Volumes are indexed
+    ``[z, y, x]`` but a view's vectors are ``(x, y, z)``: ``direction`` is
+    the way the camera looks, ``up`` the image's upward direction (image
+    row 0 is the top, the side ``up`` points to; column 0 the left). Parallel beams by
     default (astronomical distances); ``distance`` (voxels from the volume's
     centre to the eye, beyond the volume) gives perspective rays from the eye
     through the pixels of the image plane through the centre (``pixel_size``
@@ -862,7 +865,13 @@ def _per_channel(info: ReconstructionInfo):
 
 
 def _save_to(path: str, write: bool = True):
-    """A checkpoint callable saving to ``path`` (on one rank: ``write``)."""
+    """A checkpoint callable saving to ``path`` (on one rank: ``write``),
+    its folder checked now rather than at the first save."""
+    if write:
+        from .io import check_folder
+
+        check_folder(path, "checkpoint")
+
     def save(state: FistaState) -> None:
         if write:
             state.save(path)
