@@ -530,6 +530,10 @@ def test_preview_of_an_axial_model_orbits_across_its_axis(observed):
     # About the symmetry axis every frame is the Earth view; across it they differ.
     assert max(np.abs(f - about_axis[0]).max() for f in about_axis) < 0.05
     assert np.abs(across[1] - across[0]).max() > 0.2
+    # One exposure for the orbit, set by its brightest frame: the pole-on view
+    # outshines the Earth view and is not clipped (it was, normalized to the
+    # Earth view).
+    assert max(f.max() for f in across) == 1.0 and across[0].max() < 0.8
 
 
 def test_fits_model_has_a_3d_wcs_in_voxels_and_keeps_the_description(tmp_path, observed):

@@ -578,8 +578,10 @@ def orbit_images(volume, frames: int = 36, axis=(0.0, 0.0, 1.0)) -> list:
     """Emission-only renders (exact line integrals, the model's own image
     formation) of ``volume`` from ``frames`` directions about ``axis`` (a
     world direction; x = image right, z = image up, y = the Earth view's
-    line of sight), starting at the Earth view; each normalized to the first
-    frame's peak."""
+    line of sight), starting at the Earth view; all normalized to the
+    brightest frame's peak (one exposure, so that the orbit shows how the
+    brightness changes, and no frame clips: a bipolar nebula seen pole-on
+    outshines its Earth view)."""
     vol = np.asarray(volume, np.float32)
     n = vol.shape[0]
     ax = tomo._unit(axis, "axis")
@@ -590,7 +592,7 @@ def orbit_images(volume, frames: int = 36, axis=(0.0, 0.0, 1.0)) -> list:
         views.append((tuple(tomo._rotate(d0, ax, phi)), tuple(tomo._rotate(up0, ax, phi))))
     proj = tomo.Projector(vol.shape[:3], views, (n, n))
     stack = proj.forward(vol)  # an RGB model's channels in one traversal
-    peak = max(float(stack[0].max()), 1e-30)
+    peak = max(float(stack.max()), 1e-30)
     return [np.clip(s / peak, 0, 1) for s in stack]
 
 
