@@ -1115,11 +1115,11 @@ class Scene:
                              "outside") + (() if bounds else ("bounds",)))
             ix = m.get("index", 1.0)
             # (A number: a constant index.)
-            ix = {"kind": "constant", "n": ix} if isinstance(ix, (int, float)) else dict(
-                _keys(ix, f"{where}.index", ("kind", "file", "n", "n0", "gradient", "origin",
-                                             "center", "radius", "r0", "width", "n_in", "n_out",
-                                             "up", "ground", "n_air", "dn", "scale", "k", "c",
-                                             "spacing", "outside")))
+            if isinstance(ix, (int, float)) and not isinstance(ix, bool):
+                ix = {"kind": "constant", "n": ix}
+            if not isinstance(ix, dict):
+                raise ValueError(f"{where}.index: expected a number or a table, got {ix!r}")
+            ix = dict(ix)  # (its keys are checked by kind below)
             kind = ix.pop("kind", "constant")
             if kind == "grid":
                 if "file" not in ix:
