@@ -120,6 +120,14 @@ def test_cli_poisson_prints_and_plots(tmp_path, capsys):
     assert "converged" in text and "16^3" in text and plot.stat().st_size > 0
     assert main(["poisson", "--precond", "ilu"]) == 2
     assert "precond: expected one of" in capsys.readouterr().err
+    # A solve that stops short fails the command; a bad --plot is refused
+    # before the solves.
+    assert main(["poisson", "--size", "12", "--maxiter", "3", "-q"]) == 1
+    assert "not converged: 12^3 ip" in capsys.readouterr().err
+    assert main(["poisson", "--size", "12", "--plot", str(tmp_path / "c.txt")]) == 2
+    assert "--plot: expected a .png" in capsys.readouterr().err
+    assert main(["poisson", "--size", "12", "--plot", str(tmp_path / "no" / "c.png")]) == 2
+    assert "--plot: directory" in capsys.readouterr().err
 
 
 # -- the core's advection against its NumPy form ---------------------------------------------

@@ -161,6 +161,29 @@ def test_float32_reports_true_residual_honestly():
     assert not P.solve(b, dom, rtol=1e-8, dtype=np.float32)[1].converged
 
 
+@pytest.mark.parametrize("dtype, scales", [(np.float64, (2.0 ** 500, 2.0 ** -500, 1e160)),
+                                            (np.float32, (2.0 ** 70, 2.0 ** -70, 1e20))])
+def test_the_solve_does_not_depend_on_the_scale_of_b(dtype, scales):
+    """x(s b) = s x(b): b far from 1 (‖b‖² outside the floating range) was
+    a breakdown in float32 and an infinite true residual reported as
+    converged in float64. With s a power of two the iterates are the same
+    bits, scaled."""
+    rng = np.random.default_rng(4)
+    dom = random_domain(rng, (12, 10, 9))
+    b = rng.standard_normal(dom.shape)
+    x, info = P.solve(b, dom, rtol=1e-5, dtype=dtype)
+    for s in scales:
+        xs, i = P.solve(b * s, dom, rtol=1e-5, dtype=dtype)
+        assert i.converged, (s, i.reason)
+        assert np.isfinite(i.true_residual) and i.true_residual <= 1e-5 * i.b_norm
+        if np.log2(s).is_integer():
+            assert i.iterations == info.iterations
+            assert np.array_equal(xs, (x * np.asarray(s, dtype)).astype(dtype))
+        else:  # (b s rounds differently: an iteration more or less in float32)
+            assert abs(i.iterations - info.iterations) <= 1
+            assert np.allclose(xs / s, x, rtol=1e-4, atol=1e-4 * np.abs(x).max())
+
+
 def test_pure_neumann_is_solved_in_the_zero_mean_space():
     rng = np.random.default_rng(5)
     t = np.zeros((10, 12), np.int8)

@@ -961,6 +961,12 @@ def cmd_poisson(args) -> int:
                              f"{', '.join(OVER_RANKS)} or all)")
     if args.dim not in (2, 3):
         raise ValueError(f"--dim: expected 2 or 3, got {args.dim}")
+    if args.plot:  # (checked before the solves, not after them)
+        from .io import check_folder
+
+        if not args.plot.lower().endswith((".png", ".pdf", ".svg")):
+            raise ValueError(f"--plot: expected a .png, .pdf or .svg file, got {args.plot!r}")
+        check_folder(args.plot, "--plot")
     studies = {}
     if not args.quiet and comm is not None:
         print(f"over {comm.Get_size()} ranks (slabs of planes, Section 8.5)")
@@ -992,6 +998,12 @@ def cmd_poisson(args) -> int:
         P.plot_convergence(studies, args.plot)
         if not args.quiet:
             print(f"wrote {args.plot}")
+    # A solve that stopped short fails the command, so that scripts notice.
+    stopped = [f"{n}^{args.dim} {name}" for n, row in studies.items()
+               for name, info in row.items() if not info.converged]
+    if stopped:
+        print(f"not converged: {', '.join(stopped)}", file=sys.stderr)
+        return 1
     return 0
 
 

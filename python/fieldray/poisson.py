@@ -24,7 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _native, gpu
-from ._checks import number
+from ._checks import count, number
 
 FLUID = 0
 SOLID = 1
@@ -270,22 +270,33 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
                            overlap=bool(overlap), planes=planes, omega=float(omega),
                            block=int(block), sweeps=int(sweeps))
     bf = domain._flat(b, "b")
-    rhs = domain._native.rhs(bf)
     x0f = None if x0 is None else domain._flat(x0, "x0")
-    args = (rhs, x0f, precond, rtol, atol, int(maxiter), dt.name, float(omega), int(block),
-            int(sweeps), callback, threads)
+    if threads is not None:
+        threads = count(threads, "threads", 1)
+    # The system is linear: solved for b scaled by a power of two to a
+    # largest value in [0.5, 1) (exact), the solution scaled back. Far from
+    # 1, ‖b‖² leaves the floating range (b ~ 1e20 in float32, 1e160 in
+    # float64) and the solve broke down or reported an infinite residual
+    # as converged.
+    peak = float(np.max(np.abs(bf))) if bf.size else 0.0
+    unit = 2.0 ** -np.frexp(peak)[1] if peak > 0 else 1.0
+    rhs = domain._native.rhs(bf * unit)
+    args = (rhs, None if x0f is None else x0f * unit, precond, rtol, atol * unit,
+            int(maxiter), dt.name, float(omega), int(block), int(sweeps),
+            None if callback is None else (lambda i, r: callback(i, r / unit)), threads)
     (xf, d), _ = gpu.run(device, auto, "solving", lambda dev: domain._native.solve(*args, dev))
     types = domain.cell_types.reshape(-1)
-    xf = np.asarray(xf)
+    xf = np.asarray(xf) / np.asarray(unit, dtype=dt)
     air = types == AIR
     xf[air] = bf[air]
     xf[types == SOLID] = 0
     info = SolveInfo(
-        iterations=d["iterations"], residuals=np.asarray(d["residuals"]),
+        iterations=d["iterations"], residuals=np.asarray(d["residuals"]) / unit,
         converged=d["converged"], reason=d["reason"], seconds=d["seconds"],
-        setup_seconds=d["setup_seconds"], true_residual=d["true_residual"],
-        tolerance=d["tolerance"], b_norm=d["b_norm"], precond=precond, dtype=dt.name,
-        restarts=d["restarts"], projected=d["projected"], shape=domain.shape,
+        setup_seconds=d["setup_seconds"], true_residual=d["true_residual"] / unit,
+        tolerance=d["tolerance"] / unit, b_norm=d["b_norm"] / unit, precond=precond,
+        dtype=dt.name, restarts=d["restarts"], projected=d["projected"] / unit,
+        shape=domain.shape,
     )
     return xf.reshape(domain.shape), info
 
