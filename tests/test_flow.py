@@ -95,6 +95,11 @@ def test_bad_scene_and_arguments():
         flow.ftle([(np.zeros((4, 5)), np.zeros((5, 4)))], 0.1, direction="sideways")
     with pytest.raises(ValueError, match="dt"):
         flow.FlowSimulation(dt=0)
+    # Refused when made, not at the first step.
+    with pytest.raises(ValueError, match="^precond: expected one of"):
+        flow.FlowSimulation(precond="foo")
+    with pytest.raises(ValueError, match="^rtol"):
+        flow.FlowSimulation(rtol=-1)
 
 
 def test_cli_flow_writes_frames_animation_and_ftle(tmp_path, capsys):
@@ -111,6 +116,15 @@ def test_cli_flow_writes_frames_animation_and_ftle(tmp_path, capsys):
     assert z["forward"].shape == (40, 64) and int(z["steps"]) == 4
     assert main(["flow", "-o", str(tmp_path / "f.avi"), "--steps", "2"]) == 2
     assert "expected a .mp4 or .gif" in capsys.readouterr().err
+    # A second run under the name replaces the first one's frames (they
+    # mixed, of two sizes); a mistyped folder is refused, not made.
+    assert main(["flow", "-o", str(out), "--steps", "2", "--every", "1", "--size", "64x40",
+                 "--particles", "100", "-q"]) == 0
+    frames = sorted((tmp_path / "f_frames").glob("*.png"))
+    assert [f.name for f in frames] == ["frame_00000.png", "frame_00001.png"]
+    assert main(["flow", "-o", str(tmp_path / "no" / "f.gif"), "--steps", "2"]) == 2
+    assert "--output: directory" in capsys.readouterr().err and not (tmp_path / "no").exists()
+    assert main(["flow", "-o", str(out), "--scale", "0"]) == 2
 
 
 def test_cli_poisson_prints_and_plots(tmp_path, capsys):

@@ -1017,6 +1017,9 @@ def cmd_flow(args) -> int:
     ext = os.path.splitext(args.output)[1].lower()
     if ext not in (".mp4", ".gif"):
         raise ValueError(f"--output: expected a .mp4 or .gif file, got {args.output!r}")
+    from .io import check_folder
+
+    check_folder(args.output, "--output")
     scene = flow.FlowScene() if (w, h) == (410, 256) else flow.FlowScene.scaled(w, h)
     sim = flow.FlowSimulation(scene, dt=args.dt, viscosity=args.viscosity,
                               particles=args.particles, seed=args.seed,
@@ -1457,8 +1460,8 @@ def build_parser() -> argparse.ArgumentParser:
                     "inflow speed) [0.5]")
     fl.add_argument("--viscosity", type=float, default=0.02, help="kinematic viscosity "
                     "[0.02]")
-    fl.add_argument("--particles", type=int, default=20000, help="tracer particles [20000]")
-    fl.add_argument("--scale", type=int, default=2, help="pixels per cell [2]")
+    fl.add_argument("--particles", type=_int(0), default=20000, help="tracer particles [20000]")
+    fl.add_argument("--scale", type=_int(1), default=2, help="pixels per cell [2]")
     _add_seed(fl, "tracer")
     _add_quiet(fl)
     fl.set_defaults(func=cmd_flow)

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import _native, poisson
+from ._checks import count, number
 
 __all__ = ["FlowRun", "FlowScene", "FlowSimulation", "animate", "ftle", "render_field",
            "fig_8_3_scene"]
@@ -123,13 +124,14 @@ class FlowSimulation:
                  viscosity: float = 0.02, precond: str = "mg", rtol: float = 1e-6,
                  particles: int = 20000, seed: int = 0, record: int = 0):
         self.scene = scene or FlowScene()
-        if not (dt > 0 and h > 0 and viscosity >= 0):
-            raise ValueError(f"dt, h: expected positive numbers and viscosity >= 0, got "
-                             f"dt={dt}, h={h}, viscosity={viscosity}")
-        self.dt, self.h, self.viscosity = float(dt), float(h), float(viscosity)
-        self.precond, self.rtol = precond, float(rtol)
-        self.rng = np.random.default_rng(seed)
-        self.max_particles = int(particles)
+        # (Checked here, not at the first step.)
+        self.dt = number(dt, "dt", 0.0, lo_open=True)
+        self.h = number(h, "h", 0.0, lo_open=True)
+        self.viscosity = number(viscosity, "viscosity", 0.0)
+        self.precond = poisson._check_precond(precond)
+        self.rtol = number(rtol, "rtol", 0.0, lo_open=True)
+        self.rng = np.random.default_rng(count(seed, "seed", 0))
+        self.max_particles = count(particles, "particles", 0)
         self.inflow_speed = float(self.scene.inflow_speed)
         self._types = None
         self.cell_types = self.scene.cell_types()
@@ -380,24 +382,28 @@ def animate(sim: FlowSimulation, output, steps: int = 240, every: int = 2, fps: 
     import imageio.v2 as imageio
     from PIL import Image
 
-    from .io import atomic_output
+    from .io import atomic_output, check_folder
 
     out = os.fspath(output)
     stem, ext = os.path.splitext(out)
     ext = ext.lower()
     if ext not in (".mp4", ".gif"):
         raise ValueError(f"output: expected a .mp4 or .gif file, got {out!r}")
-    steps, every = int(steps), int(every)
-    if steps < 1 or every < 1:
-        raise ValueError(f"steps, every: expected positive integers, got {steps}, {every}")
+    steps, every = count(steps, "steps", 1), count(every, "every", 1)
+    scale = count(scale, "scale", 1)
     if ftle_steps is not None:
         if not 1 <= int(ftle_steps) <= steps:
             raise ValueError(f"ftle_steps: expected 1 to steps ({steps}), got {ftle_steps}")
         if sim.record < int(ftle_steps):
             raise ValueError(f"ftle_steps: the simulation records {sim.record} fields; make it "
                              f"with record={int(ftle_steps)}")
+    check_folder(out, "output")  # (a mistyped folder is not made)
     frames_dir = stem + "_frames"
     os.makedirs(frames_dir, exist_ok=True)
+    # The frames of an earlier run under this name would mix with these.
+    for old in os.listdir(frames_dir):
+        if old.startswith("frame_") and old.endswith(".png"):
+            os.remove(os.path.join(frames_dir, old))
 
     def save_png(img, path):
         with atomic_output(path) as tmp:
