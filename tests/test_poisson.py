@@ -258,6 +258,12 @@ def test_bad_input():
     t[0, 0] = P.SOLID
     x, info = P.solve(np.where(t == P.SOLID, np.nan, 1.0), P.Domain(t))
     assert info.converged and np.isfinite(x).all()
+    # Errors that name the argument rather than NumPy's or the binding's.
+    for call, message in [(lambda: P.Domain(t, spacing="a"), "^spacing: expected one number"),
+                          (lambda: P.solve(good, dom, dtype="bogus"), "^dtype: expected float32"),
+                          (lambda: P.solve(good, dom, threads=-1), "^threads: expected a whole")]:
+        with pytest.raises(ValueError, match=message):
+            call()
 
 
 @pytest.mark.parametrize("shape,outside", [((40, 37), "air"), ((30, 33), "solid"),

@@ -961,6 +961,9 @@ def cmd_poisson(args) -> int:
                              f"{', '.join(OVER_RANKS)} or all)")
     if args.dim not in (2, 3):
         raise ValueError(f"--dim: expected 2 or 3, got {args.dim}")
+    # About ten float64 vectors per cell (PCG's, the preconditioner's, b, x).
+    check_memory(80.0 * max(sizes) ** args.dim, "--size",
+                 f"a {max(sizes)}^{args.dim} problem")
     if args.plot:  # (checked before the solves, not after them)
         from .io import check_folder
 

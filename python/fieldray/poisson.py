@@ -134,7 +134,11 @@ class Domain:
 
 
 def _spacing(spacing, ndim: int) -> tuple[float, ...]:
-    s = np.asarray(spacing, dtype=np.float64).reshape(-1)
+    try:
+        s = np.asarray(spacing, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"spacing: expected one number or {ndim} (x first), got "
+                         f"{spacing!r}") from None
     if s.size == 1:
         s = np.repeat(s, ndim)
     if s.size != ndim:
@@ -220,7 +224,11 @@ def solve(b, domain: Domain, precond: str = "ip", rtol: float = 1e-6, atol: floa
     if not isinstance(domain, Domain):
         raise TypeError(f"domain: expected a fieldray.poisson.Domain, got {type(domain).__name__}")
     _check_precond(precond)
-    dt = np.dtype(dtype if dtype is not None else np.float32 if device == "gpu" else np.float64)
+    try:
+        dt = np.dtype(dtype if dtype is not None else
+                      np.float32 if device == "gpu" else np.float64)
+    except TypeError:
+        raise ValueError(f"dtype: expected float32 or float64, got {dtype!r}") from None
     if dt not in (np.float32, np.float64):
         raise ValueError(f"dtype: expected float32 or float64, got {dt}")
     rtol = number(rtol, "rtol", lo=0.0)
