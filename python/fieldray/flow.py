@@ -376,7 +376,8 @@ def animate(sim: FlowSimulation, output, steps: int = 240, every: int = 2, fps: 
     the last steps as ``STEM_ftle_forward.png``, ``STEM_ftle_backward.png``
     and ``STEM_ftle.npz``. ``progress(step, info)`` is called after each step.
     Every file is written atomically (an interrupted run leaves complete
-    frames and no partial animation)."""
+    frames and no partial animation); a complete run removes the frames an
+    earlier run left under the same name."""
     import time
 
     import imageio.v2 as imageio
@@ -400,10 +401,7 @@ def animate(sim: FlowSimulation, output, steps: int = 240, every: int = 2, fps: 
     check_folder(out, "output")  # (a mistyped folder is not made)
     frames_dir = stem + "_frames"
     os.makedirs(frames_dir, exist_ok=True)
-    # The frames of an earlier run under this name would mix with these.
-    for old in os.listdir(frames_dir):
-        if old.startswith("frame_") and old.endswith(".png"):
-            os.remove(os.path.join(frames_dir, old))
+    frame_names = set()
 
     def save_png(img, path):
         with atomic_output(path) as tmp:
@@ -421,12 +419,19 @@ def animate(sim: FlowSimulation, output, steps: int = 240, every: int = 2, fps: 
                 solve_s += info.seconds
                 if k % every == 0 or k == steps - 1:
                     img = render_field(sim, scale=scale)
+                    frame_names.add(f"frame_{k:05d}.png")
                     save_png(img, os.path.join(frames_dir, f"frame_{k:05d}.png"))
                     writer.append_data(img)
                 if progress is not None:
                     progress(k, info)
         finally:
             writer.close()
+    # An earlier run's frames under this name would mix with these: once the
+    # run is complete (an interrupted one leaves them as they were), the
+    # folder holds this run's frames only.
+    for old in os.listdir(frames_dir):
+        if old.startswith("frame_") and old.endswith(".png") and old not in frame_names:
+            os.remove(os.path.join(frames_dir, old))
     written = [out, frames_dir + os.sep]
     if ftle_steps is not None:
         fields = sim.history[-int(ftle_steps):]
