@@ -571,17 +571,16 @@ class Dielectric(_Checked):
     roughness: float = 0.0
 
     def _check(self):
-        if not isinstance(self.inside, Medium):
+        """``(inside, roughness)``, checked: a Medium or a positive index."""
+        inside = self.inside if isinstance(self.inside, Medium) else \
             number(self.inside, "inside", 0.0, lo_open=True)
-        number(self.roughness, "roughness", 0.0, 1.0)
+        return inside, number(self.roughness, "roughness", 0.0, 1.0)
 
     def _native(self, bounds):
-        inside = self.inside
+        inside, roughness = self._check()
         if not isinstance(inside, Medium):
-            inside = Medium(ConstantIndex(float(number(inside, "inside", 0.0, lo_open=True))),
-                            sigma_a=0.0, sigma_s=0.0)
-        return (("dielectric", float(number(self.roughness, "roughness", 0.0, 1.0))),
-                _medium_args(inside, bounds))
+            inside = Medium(ConstantIndex(inside), sigma_a=0.0, sigma_s=0.0)
+        return ("dielectric", roughness), _medium_args(inside, bounds)
 
 
 BSDFS = (Diffuse, Mirror, Dielectric)
@@ -594,20 +593,22 @@ class Surface(_Checked):
     def _shape(self):
         raise NotImplementedError
 
-    def _check(self):
+    def _checked_bsdf(self):
         if not isinstance(self.bsdf, BSDFS):
             raise TypeError(f"bsdf: expected one of {', '.join(c.__name__ for c in BSDFS)}, "
                             f"got {type(self.bsdf).__name__}")
+        return self.bsdf
+
+    def _check(self):
+        self._checked_bsdf()
         self._shape()
 
     def _bounds(self):
         return ((0.0, 0.0, 0.0), (1.0, 1.0, 1.0))
 
     def _native(self):
-        if not isinstance(self.bsdf, BSDFS):
-            raise TypeError(f"bsdf: expected one of {', '.join(c.__name__ for c in BSDFS)}, "
-                            f"got {type(self.bsdf).__name__}")
-        bsdf, inside = self.bsdf._native(self._bounds())
+        # (A Mesh's bsdf is not frozen: checked again here.)
+        bsdf, inside = self._checked_bsdf()._native(self._bounds())
         return self._shape(), bsdf, inside
 
 
@@ -914,8 +915,8 @@ def _build(make, kw: dict, where: str, given=(), also=("kind",)):
     lacking = [p.name for p in params if p.default is p.empty and p.name not in kw]
     if lacking:
         raise ValueError(f"{where}: lacks {lacking[0]!r} (keys: {', '.join(names)})")
-    try:
-        return make(**kw)
+    try:  # (a scene file's lists are the classes' tuples)
+        return make(**{k: tuple(v) if isinstance(v, list) else v for k, v in kw.items()})
     except (TypeError, ValueError) as e:
         raise type(e)(f"{where}: {e}") from None
 
@@ -959,8 +960,7 @@ def _surface_of(sd: dict, base: str, medium_of) -> Surface:
     shapes = {"plane": Plane, "sphere": Sphere, "box": Box}
     if kind not in shapes:
         raise ValueError(f"surface.kind: expected one of plane, sphere, box, mesh, got {kind!r}")
-    kw = {k: tuple(v) if isinstance(v, list) else v for k, v in sd.items()}
-    return _build(shapes[kind], {**kw, "bsdf": bsdf}, f"surface ({kind})", given=("bsdf",),
+    return _build(shapes[kind], {**sd, "bsdf": bsdf}, f"surface ({kind})", given=("bsdf",),
                   also=("kind", "bsdf"))
 
 
@@ -1152,9 +1152,7 @@ class Scene:
                  "parallel": ParallelLight, "glow": Glow}
         if lkind not in kinds:
             raise ValueError(f"light.kind: expected one of {', '.join(kinds)}, got {lkind!r}")
-        light = _build(kinds[lkind], {k: tuple(v) if isinstance(v, list) else v
-                                      for k, v in li.items()}, f"light ({lkind})",
-                       also=("kind", "emission"))
+        light = _build(kinds[lkind], li, f"light ({lkind})", also=("kind", "emission"))
         if emission is not None:
             e = dict(emission)
             ekind = e.pop("kind", "pulse")
